@@ -1,0 +1,39 @@
+"""conncbf: multi-robot connectivity maintenance with Control Barrier Functions.
+
+Reference implementation of Capelli & Sabattini, "Connectivity Maintenance: Global and Optimized
+approach through Control Barrier Functions" (ICRA 2020).
+"""
+
+from __future__ import annotations
+
+from .cbf import class_k, collision_constraints, connectivity_constraint, local_constraints
+from .controllers import CONTROLLERS, FilterParams, SafetyController
+from .errors import ConnCBFError, InfeasibleError, ParameterError
+from .filter import FilterResult, solve_qp
+from .graph import edge_weights, fiedler, lambda2_gradient, laplacian
+from .sim import SimResult, simulate
+from .tasks import make_task
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CONTROLLERS",
+    "ConnCBFError",
+    "FilterParams",
+    "FilterResult",
+    "InfeasibleError",
+    "ParameterError",
+    "SafetyController",
+    "SimResult",
+    "class_k",
+    "collision_constraints",
+    "connectivity_constraint",
+    "edge_weights",
+    "fiedler",
+    "lambda2_gradient",
+    "laplacian",
+    "local_constraints",
+    "make_task",
+    "simulate",
+    "solve_qp",
+]

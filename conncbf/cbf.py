@@ -1,0 +1,146 @@
+"""Control Barrier Functions of the paper as linear constraint rows ``G u ≥ b``.
+
+With single-integrator dynamics (eq. sinint) ``ḣ = ∂h/∂x · u``, so the CBF condition
+(eq. derivative) ``ḣ ≥ −α(h)`` is one linear row in the stacked input ``u ∈ R^{N·n}``
+(robot-major: ``u[i*n + k]`` is component k of robot i).
+
+* global connectivity, eq. (cbf):      ``h = λ2 − ε``,          row ``β``  (eq. beta / der_conn)
+* local connectivity, Sec. VI-C:       ``h_ij = R² − d_ij²``,   row ``−2(x_i − x_j)ᵀ(u_i − u_j)``
+* collision, eq. (cbf_collision):      ``h_ij = d_ij² − d_min²``, row ``2(x_i − x_j)ᵀ(u_i − u_j)``
+
+Class-K functions (footnote of eq. derivative): linear ``k·h`` and cubic ``k·h³``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import ParameterError, check_positive
+
+CLASS_K = ("linear", "cubic")
+
+
+def class_k(h: np.ndarray | float, kind: str = "linear", gain: float = 1.0) -> np.ndarray:
+    """Extended class-K function ``α(h)``: ``k·h`` (linear) or ``k·h³`` (cubic)."""
+    check_positive("filter.gain", gain)
+    h = np.asarray(h, dtype=float)
+    if kind == "linear":
+        return gain * h
+    if kind == "cubic":
+        return gain * h**3
+    raise ParameterError("filter.alpha", kind, "must be one of linear|cubic")
+
+
+@dataclass(frozen=True)
+class Constraints:
+    """A block of rows ``G u ≥ b`` in COO form, with the barrier values ``h`` they protect.
+
+    ``pairs`` holds the robot pair ``(i, j)`` of each row for pairwise CBFs (``None`` for the
+    single global row).
+    """
+
+    kind: str
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    b: np.ndarray
+    h: np.ndarray
+    n_vars: int
+    pairs: np.ndarray | None = None
+
+    @property
+    def m(self) -> int:
+        return int(self.b.shape[0])
+
+    def matrix(self) -> sp.csr_matrix:
+        return sp.csr_matrix((self.vals, (self.rows, self.cols)), shape=(self.m, self.n_vars))
+
+    def dense(self) -> np.ndarray:
+        return self.matrix().toarray()
+
+    def residual(self, u: np.ndarray) -> np.ndarray:
+        """``G u − b`` (≥ 0 where satisfied) for a stacked or (N, n) input."""
+        return self.matrix() @ np.ravel(u) - self.b
+
+
+def empty(kind: str, n_vars: int) -> Constraints:
+    z = np.zeros(0)
+    zi = np.zeros(0, dtype=np.intp)
+    return Constraints(kind, zi, zi, z, z, z, n_vars, np.zeros((0, 2), dtype=np.intp))
+
+
+def connectivity_constraint(
+    lambda2: float, grad: np.ndarray, eps: float, alpha: str = "linear", gain: float = 1.0
+) -> Constraints:
+    """eq. (full_constraint): ``β u ≥ −α(λ2 − ε)`` with ``β = ∂λ2/∂x`` (shape (N, n))."""
+    check_positive("filter.eps", eps)
+    g = np.ravel(grad)
+    h = np.array([lambda2 - eps])
+    nz = np.flatnonzero(g)
+    return Constraints(
+        "connectivity",
+        np.zeros(nz.size, dtype=np.intp),
+        nz,
+        g[nz],
+        -class_k(h, alpha, gain),
+        h,
+        g.size,
+    )
+
+
+def spectral_constraints(
+    lambdas: np.ndarray, grads: np.ndarray, eps: float, alpha: str = "linear", gain: float = 1.0
+) -> Constraints:
+    """One row ``∂λ_k/∂x · u ≥ −α(λ_k − ε)`` per almost-minimal eigenvalue (see
+    :func:`conncbf.graph.low_spectrum_gradients`); with the single λ2 this is eq. (full_constraint)."""
+    check_positive("filter.eps", eps)
+    m = len(lambdas)
+    G = np.asarray(grads).reshape(m, -1)
+    h = np.asarray(lambdas, dtype=float) - eps
+    r, c = np.nonzero(G)
+    return Constraints("connectivity", r, c, G[r, c], -class_k(h, alpha, gain), h, G.shape[1])
+
+
+def _pair_rows(
+    kind: str, x: np.ndarray, pairs: np.ndarray, h: np.ndarray, sign: float, alpha: str, gain: float
+) -> Constraints:
+    N, n = x.shape
+    pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    m = pairs.shape[0]
+    if m == 0:
+        return empty(kind, N * n)
+    i, j = pairs[:, 0], pairs[:, 1]
+    diff = sign * 2.0 * (x[i] - x[j])  # (m, n): coefficient on u_i; −diff on u_j
+    k = np.arange(n)
+    rows = np.repeat(np.arange(m), 2 * n)
+    cols = np.concatenate([i[:, None] * n + k, j[:, None] * n + k], axis=1).ravel()
+    vals = np.concatenate([diff, -diff], axis=1).ravel()
+    return Constraints(kind, rows, cols, vals, -class_k(h, alpha, gain), h, N * n, pairs)
+
+
+def collision_constraints(
+    x: np.ndarray, pairs: np.ndarray, d_min: float, alpha: str = "linear", gain: float = 1.0
+) -> Constraints:
+    """eq. (cbf_collision) for each pair: ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −α(d_ij² − d_min²)``."""
+    pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    d = x[pairs[:, 0]] - x[pairs[:, 1]]
+    h = np.einsum("pk,pk->p", d, d) - d_min**2
+    return _pair_rows("collision", x, pairs, h, +1.0, alpha, gain)
+
+
+def local_constraints(
+    x: np.ndarray, pairs: np.ndarray, R: float, alpha: str = "linear", gain: float = 1.0
+) -> Constraints:
+    """``h_local = R² − d_ij²`` (Sec. VI-C) for each initial edge: ``−2(x_i − x_j)ᵀ(u_i − u_j) ≥ −α(h)``."""
+    pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    d = x[pairs[:, 0]] - x[pairs[:, 1]]
+    h = R**2 - np.einsum("pk,pk->p", d, d)
+    return _pair_rows("local", x, pairs, h, -1.0, alpha, gain)
+
+
+def all_pairs(N: int) -> np.ndarray:
+    i, j = np.triu_indices(N, k=1)
+    return np.stack([i, j], axis=1)

@@ -1,0 +1,181 @@
+"""Safety controllers: which CBF rows go into the QP of eq. (qp).
+
+* ``global`` -- the paper's method: ``h(x) = λ2 − ε`` (eq. cbf) + collision CBFs (eq. cbf_collision)
+* ``local``  -- ``h_local = R² − d_ij²`` on every edge of the initial graph + collision CBFs
+* ``none``   -- collision CBFs only (the paper's "h(x) disabled")
+* ``off``    -- the raw desired input, no filter at all
+
+Collision rows are only built for pairs that can be active. For a pair at distance d, whatever
+u with ``max_i ‖u_i‖ ≤ U``, ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −4dU``; so the row holds for every pair with
+``α(d² − d_min²) ≥ 4dU``. ``α(d² − d_min²)/d`` is increasing in d for d > d_min (linear and cubic
+α), hence beyond the root ``d*(U)`` no pair can be violated. The filter solves with the pairs
+closer than ``d*(U)``, ``U`` a guess (``u_max`` if set, else ``max ‖u_des,i‖``), and re-solves with a
+larger radius whenever the solution's own ``max ‖u_i‖`` exceeds the guess: the returned ``u``
+satisfies every pair's row, so it is the optimum of the QP with all pairs (it solves a
+relaxation and is feasible for the full problem).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .cbf import (
+    CLASS_K,
+    Constraints,
+    class_k,
+    collision_constraints,
+    spectral_constraints,
+    local_constraints,
+)
+from .errors import ParameterError, check_positive
+from .filter import POLICIES, FilterResult, solve_qp
+from .graph import DENSE_MAX_N, default_sigma, edges, fiedler, low_spectrum_gradients
+
+CONTROLLERS = ("global", "local", "none", "off")
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Parameters of the safety filter (config group ``filter``)."""
+
+    eps: float = 0.1
+    gain: float = 1.0
+    alpha: str = "linear"
+    d_min: float = 0.0
+    collision_gain: float | None = None
+    u_max: float | None = None
+    infeasible: str = "relax"
+    slack_penalty: float = 1e6
+    tol: float = 1e-9
+    eig_band: float = 0.05
+    eig_max: int = 4
+
+    def __post_init__(self) -> None:
+        check_positive("filter.eig_band", self.eig_band, strict=False)
+        if not (isinstance(self.eig_max, int) and self.eig_max >= 1):
+            raise ParameterError("filter.eig_max", self.eig_max, "must be an integer >= 1")
+        check_positive("filter.eps", self.eps)
+        check_positive("filter.gain", self.gain)
+        check_positive("filter.d_min", self.d_min, strict=False)
+        check_positive("filter.slack_penalty", self.slack_penalty)
+        check_positive("filter.tol", self.tol)
+        if self.collision_gain is not None:
+            check_positive("filter.collision_gain", self.collision_gain)
+        if self.u_max is not None:
+            check_positive("filter.u_max", self.u_max)
+        if self.alpha not in CLASS_K:
+            raise ParameterError("filter.alpha", self.alpha, "must be one of linear|cubic")
+        if self.infeasible not in POLICIES:
+            raise ParameterError("filter.infeasible", self.infeasible, "must be one of relax|stop|raise")
+
+    @property
+    def k_collision(self) -> float:
+        return self.gain if self.collision_gain is None else self.collision_gain
+
+
+@dataclass
+class ControlStep:
+    """What one control step computed: the filtered input and the figures behind it."""
+
+    u: np.ndarray
+    lambda2: float
+    h: float
+    degenerate: bool
+    result: FilterResult | None
+    n_collision_rows: int
+
+
+def safe_radius(U: float, d_min: float, alpha: str, gain: float) -> float:
+    """``d*(U)``: beyond it a collision row cannot be violated by inputs with ``‖u_i‖ ≤ U``."""
+    if U <= 0:
+        return d_min
+    if alpha == "linear":
+        a = 4.0 * U / gain
+        return 0.5 * (a + math.sqrt(a * a + 4.0 * d_min * d_min))
+    lo, hi = d_min, max(2.0 * d_min, 1.0)
+    f = lambda d: float(class_k(d * d - d_min * d_min, alpha, gain)) / d - 4.0 * U  # noqa: E731
+    while f(hi) < 0:
+        hi *= 2.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid) < 0 else (lo, mid)
+    return hi
+
+
+def pairs_closer_than(x: np.ndarray, r: float) -> np.ndarray:
+    """Pairs ``i < j`` with ``d_ij ≤ r``, shape (P, 2), sorted."""
+    N = x.shape[0]
+    if N <= DENSE_MAX_N:
+        i, j = np.triu_indices(N, k=1)
+        d = x[i] - x[j]
+        keep = np.einsum("pk,pk->p", d, d) <= r * r
+        return np.stack([i[keep], j[keep]], axis=1)
+    ij = cKDTree(x).query_pairs(r, output_type="ndarray")
+    return ij[np.lexsort((ij[:, 1], ij[:, 0]))] if len(ij) else np.zeros((0, 2), dtype=np.intp)
+
+
+class SafetyController:
+    """Composes the graph maths, the CBF rows and the QP for one of :data:`CONTROLLERS`.
+
+    ``initial_x`` fixes the edge set of the ``local`` controller (the initial graph).
+    """
+
+    def __init__(
+        self,
+        kind: str,
+        R: float,
+        params: FilterParams,
+        initial_x: np.ndarray | None = None,
+        sigma: float | None = None,
+    ) -> None:
+        if kind not in CONTROLLERS:
+            raise ParameterError("controller", kind, "must be one of " + "|".join(CONTROLLERS))
+        self.kind = kind
+        self.R = check_positive("robots.R", R)
+        self.sigma = default_sigma(R) if sigma is None else check_positive("sigma", sigma)
+        self.params = params
+        self.initial_edges = (
+            edges(initial_x, R) if initial_x is not None else np.zeros((0, 2), dtype=np.intp)
+        )
+        if kind == "local" and initial_x is None:
+            raise ParameterError("initial_x", None, "the local controller needs the initial positions")
+
+    def step(self, x: np.ndarray, u_des: np.ndarray) -> ControlStep:
+        p = self.params
+        blocks: list[Constraints] = []
+        if self.kind == "global":
+            low = low_spectrum_gradients(x, self.R, self.sigma, p.eig_band, p.eig_max)
+            lam, degenerate = float(low.lambdas[0]), low.degenerate
+            blocks.append(spectral_constraints(low.lambdas, low.grads, p.eps, p.alpha, p.gain))
+        else:
+            spec = fiedler(x, self.R, self.sigma)
+            lam, degenerate = spec.lambda2, spec.degenerate
+        h = lam - p.eps
+        if self.kind == "off":
+            return ControlStep(np.array(u_des, dtype=float), lam, h, degenerate, None, 0)
+        if self.kind == "local":
+            blocks.append(local_constraints(x, self.initial_edges, self.R, p.alpha, p.gain))
+        if p.d_min <= 0:
+            res = self._solve(u_des, blocks)
+            return ControlStep(res.u, lam, h, degenerate, res, 0)
+        U = p.u_max if p.u_max is not None else float(np.linalg.norm(u_des, axis=1).max())
+        for _ in range(8):
+            r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
+            pairs = pairs_closer_than(x, r)
+            coll = collision_constraints(x, pairs, p.d_min, p.alpha, p.k_collision)
+            res = self._solve(u_des, blocks + [coll])
+            U_sol = float(np.linalg.norm(res.u, axis=1).max())
+            if p.u_max is not None or U_sol <= U * (1 + 1e-9) or not res.success:
+                break
+            U = 1.25 * U_sol  # the solution moves faster than assumed: widen the pair list
+        return ControlStep(res.u, lam, h, degenerate, res, coll.m)
+
+    def _solve(self, u_des: np.ndarray, blocks: list[Constraints]) -> FilterResult:
+        p = self.params
+        return solve_qp(
+            u_des, blocks, u_max=p.u_max, policy=p.infeasible, penalty=p.slack_penalty, tol=p.tol
+        )

@@ -1,0 +1,246 @@
+"""The safety filter: the QP of eq. (qp), solved with Clarabel.
+
+    u* = argmin_u ½‖u − u_des‖²   s.t.   G u ≥ b   (CBF rows, :mod:`conncbf.cbf`)
+                                         ‖u_i‖ ≤ u_max  (optional, a second-order cone per robot)
+
+Clarabel's form is ``min ½zᵀPz + qᵀz  s.t.  A z + s = b_c, s ∈ K``: a row ``G u ≥ b`` becomes
+``−G u + s = −b`` with ``s`` in the nonnegative cone, and ``‖u_i‖ ≤ u_max`` is
+``s = (u_max, u_i) ∈ SOC``.
+
+Infeasibility is real (the paper's Theorem 1 covers the connectivity row alone, not its
+interaction with collision rows). Policies, for the rows of kind ``connectivity``/``local``:
+
+* ``relax`` (default): solve the hard QP; if it is infeasible, solve again with one slack
+  ``s_r ≥ 0`` per connectivity row (``G_r u + s_r ≥ b_r``), penalised by ``ρ(s_r + ½s_r²)``,
+  collision rows and speed limit staying hard. The slack is reported.
+* ``stop``: report the infeasibility (``success=False``, ``u`` = zeros) so the caller stops.
+* ``raise``: raise :class:`~conncbf.errors.InfeasibleError`.
+
+``u_des`` is never returned in place of a solution.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from .cbf import Constraints
+from .errors import InfeasibleError, ParameterError
+
+POLICIES = ("relax", "stop", "raise")
+SOFT_KINDS = ("connectivity", "local")
+
+
+@dataclass
+class FilterResult:
+    """Outcome of one filter step, in the spirit of ``scipy.optimize.OptimizeResult``.
+
+    ``status`` is one of ``solved`` (hard QP optimal), ``closed_form`` (single half-space,
+    projected analytically), ``relaxed`` (hard QP infeasible, slack QP optimal),
+    ``infeasible`` and ``failed`` (numerical trouble); ``success`` is False for the last two.
+    """
+
+    u: np.ndarray
+    status: str
+    success: bool
+    solver_status: str
+    iterations: int
+    solve_time: float
+    n_constraints: int
+    active: dict[str, np.ndarray]
+    slack: float
+    duals: np.ndarray
+    residual: np.ndarray
+    message: str = ""
+    kinds: list[str] = field(default_factory=list)
+
+    @property
+    def n_active(self) -> int:
+        return int(sum(len(v) for v in self.active.values()))
+
+
+def _stack(blocks: list[Constraints], n_vars: int) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+    rows, cols, vals, bs, kinds = [], [], [], [], []
+    off = 0
+    for blk in blocks:
+        rows.append(blk.rows + off)
+        cols.append(blk.cols)
+        vals.append(blk.vals)
+        bs.append(blk.b)
+        kinds.append(np.full(blk.m, blk.kind, dtype=object))
+        off += blk.m
+    if off == 0:
+        return sp.csr_matrix((0, n_vars)), np.zeros(0), np.zeros(0, dtype=object)
+    G = sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(off, n_vars)
+    )
+    return G, np.concatenate(bs), np.concatenate(kinds)
+
+
+_SETTINGS_CACHE: dict[tuple, clarabel.DefaultSettings] = {}
+
+
+def _settings(tol: float, max_iter: int) -> clarabel.DefaultSettings:
+    key = (tol, max_iter)
+    s = _SETTINGS_CACHE.get(key)
+    if s is None:
+        s = clarabel.DefaultSettings()
+        s.verbose = False
+        s.tol_gap_abs = tol
+        s.tol_gap_rel = tol
+        s.tol_feas = tol
+        s.max_iter = max_iter
+        _SETTINGS_CACHE[key] = s
+    return s
+
+
+def _clarabel(
+    u_des: np.ndarray,
+    G: sp.csr_matrix,
+    b: np.ndarray,
+    soft_rows: np.ndarray,
+    n_robots: int,
+    dim: int,
+    u_max: float | None,
+    penalty: float,
+    tol: float,
+    max_iter: int,
+):
+    """Build and solve one Clarabel problem; returns (u, slack, z_nonneg, status, iters, time)."""
+    nu = u_des.size
+    ns = soft_rows.size
+    nz = nu + ns
+    P = sp.diags(np.concatenate([np.ones(nu), np.full(ns, penalty)]), format="csc")
+    q = np.concatenate([-u_des, np.full(ns, penalty)])
+    m = G.shape[0]
+    blocks = [sp.hstack([-G, sp.csr_matrix((m, ns))]) if ns else -G]
+    rhs = [-b]
+    cones: list = []
+    if ns:
+        # G_r u + s_r ≥ b_r for the soft rows, and s ≥ 0
+        E = sp.csr_matrix((-np.ones(ns), (soft_rows, np.arange(ns))), shape=(m, ns))
+        blocks[0] = sp.hstack([-G, E])
+        blocks.append(sp.hstack([sp.csr_matrix((ns, nu)), -sp.eye(ns)]))
+        rhs.append(np.zeros(ns))
+    n_nonneg = m + ns
+    if n_nonneg:
+        cones.append(clarabel.NonnegativeConeT(n_nonneg))
+    if u_max is not None:
+        # per robot: s = (u_max, u_i) ∈ SOC(dim+1)  ⇔  rows [0; −I] z + s = [u_max; 0]
+        r = np.concatenate([np.arange(dim) + 1 + k * (dim + 1) for k in range(n_robots)])
+        S = sp.csr_matrix((-np.ones(nu), (r, np.arange(nu))), shape=(n_robots * (dim + 1), nz))
+        blocks.append(S)
+        c = np.zeros(n_robots * (dim + 1))
+        c[:: dim + 1] = u_max
+        rhs.append(c)
+        cones.extend(clarabel.SecondOrderConeT(dim + 1) for _ in range(n_robots))
+    A = sp.vstack(blocks, format="csc") if blocks else sp.csc_matrix((0, nz))
+    bc = np.concatenate(rhs) if rhs else np.zeros(0)
+    if A.shape[0] == 0:  # unconstrained: the minimiser is u_des itself
+        return u_des.copy(), np.zeros(0), np.zeros(0), "Solved", 0, 0.0
+    solver = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, A, bc, cones, _settings(tol, max_iter))
+    sol = solver.solve()
+    x = np.asarray(sol.x)
+    z = np.asarray(sol.z)
+    return x[:nu], x[nu:], z[:m], str(sol.status), int(sol.iterations), float(sol.solve_time)
+
+
+def _status_class(status: str) -> str:
+    if status in ("Solved", "AlmostSolved"):
+        return "ok"
+    if "Infeasible" in status:
+        return "infeasible"
+    return "failed"
+
+
+def solve_qp(
+    u_des: np.ndarray,
+    blocks: list[Constraints],
+    *,
+    u_max: float | None = None,
+    policy: str = "relax",
+    penalty: float = 1e6,
+    tol: float = 1e-9,
+    max_iter: int = 200,
+    active_tol: float = 1e-6,
+    closed_form: bool = True,
+) -> FilterResult:
+    """Solve eq. (qp) for the stacked CBF rows of ``blocks``; ``u_des`` has shape (N, n).
+
+    With a single row and no speed limit the solution is the closed-form projection onto the
+    half-space ``{u : g·u ≥ b}``: ``u = u_des + max(0, b − g·u_des)/‖g‖² g``.
+    """
+    if policy not in POLICIES:
+        raise ParameterError("filter.infeasible", policy, "must be one of relax|stop|raise")
+    if u_max is not None and not (u_max > 0):
+        raise ParameterError("filter.u_max", u_max, "must be > 0 or null")
+    u_des = np.asarray(u_des, dtype=float)
+    N, n = u_des.shape
+    ud = u_des.ravel()
+    G, b, kinds = _stack(blocks, ud.size)
+    m = G.shape[0]
+    t0 = time.perf_counter()
+    slack = np.zeros(0)
+    if closed_form and m == 1 and u_max is None:
+        g = G.toarray().ravel()
+        gg = float(g @ g)
+        viol = float(b[0] - g @ ud)
+        if viol <= 0:
+            u, duals, sstat = ud.copy(), np.zeros(1), "Solved"
+        elif gg > 0:
+            lam = viol / gg
+            u, duals, sstat = ud + lam * g, np.array([lam]), "Solved"
+        else:
+            u, duals, sstat = ud.copy(), np.zeros(1), "PrimalInfeasible"
+        status, iters, stime = ("closed_form" if sstat == "Solved" else "infeasible"), 0, time.perf_counter() - t0
+    else:
+        u, _, duals, sstat, iters, stime = _clarabel(
+            ud, G, b, np.zeros(0, dtype=np.intp), N, n, u_max, penalty, tol, max_iter
+        )
+        status = {"ok": "solved", "infeasible": "infeasible", "failed": "failed"}[_status_class(sstat)]
+    message = ""
+    if status == "infeasible" and policy == "relax":
+        soft = np.flatnonzero(np.isin(kinds, SOFT_KINDS))
+        if soft.size:
+            u, slack, duals, sstat2, it2, st2 = _clarabel(
+                ud, G, b, soft, N, n, u_max, penalty, tol, max_iter
+            )
+            iters += it2
+            stime += st2
+            cls = _status_class(sstat2)
+            status = "relaxed" if cls == "ok" else ("infeasible" if cls == "infeasible" else "failed")
+            message = f"hard QP {sstat}; relaxed QP {sstat2}"
+            sstat = sstat2
+        else:
+            message = f"hard QP {sstat}; no connectivity row to relax"
+    success = status in ("solved", "closed_form", "relaxed")
+    if not success:
+        msg = message or f"QP {sstat}"
+        if policy == "raise":
+            raise InfeasibleError(f"safety filter: {msg}")
+        u = np.zeros_like(ud)  # never hand back u_des as if it were safe
+        message = msg
+    residual = G @ u - b if m else np.zeros(0)
+    scale = active_tol * (1.0 + np.abs(b))
+    act = np.abs(residual) <= scale
+    active = {k: np.flatnonzero(act & (kinds == k)) for k in dict.fromkeys(kinds)}
+    slack_max = float(slack.max()) if slack.size else 0.0
+    return FilterResult(
+        u=u.reshape(N, n),
+        status=status,
+        success=success,
+        solver_status=sstat,
+        iterations=iters,
+        solve_time=stime,
+        n_constraints=m,
+        active=active,
+        slack=slack_max,
+        duals=np.asarray(duals),
+        residual=residual,
+        message=message,
+        kinds=list(kinds),
+    )

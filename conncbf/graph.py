@@ -1,0 +1,286 @@
+"""Graph maths of the paper: edge weights, weighted Laplacian, Fiedler value and its gradient.
+
+Positions ``x`` have shape ``(N, n)``: N robots in n-dimensional space (paper, Sec. IV).
+All functions are pure NumPy/SciPy.
+
+* :func:`edge_weights` -- eq. (weight): ``a_ij = exp((R² − d_ij²)²/σ) − 1`` for ``d_ij ≤ R``, else 0.
+* :func:`laplacian`    -- ``L = D − A`` (Sec. III-A).
+* :func:`fiedler`      -- ``λ2`` and the unit-norm eigenvector ``v2``.
+* :func:`lambda2_gradient` -- eq. (der_conn):
+  ``∂λ2/∂x_i = Σ_{j∈N_i} ∂a_ij/∂x_i (v2_i − v2_j)²`` with
+  ``∂a_ij/∂x_i = −(4/σ)(R² − d²) exp((R² − d²)²/σ) (x_i − x_j)``.
+
+Pairs beyond R contribute nothing to the weight nor to the gradient; the exponential is only
+evaluated inside range (evaluating it for far pairs overflows).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from scipy.spatial import cKDTree
+
+from .errors import ParameterError, check_positive
+
+#: Above this many robots :func:`fiedler` switches (``method="auto"``) from dense ``eigh`` to a
+#: sparse Laplacian with shift-invert ``eigsh`` (measured crossover, see ``conncbf bench``).
+DENSE_MAX_N = 150
+
+#: Relative spectral gap ``(λ3 − λ2)/max(λ2, 1)`` below which λ2 is flagged as (nearly) repeated.
+DEGENERATE_RTOL = 1e-6
+
+
+def default_sigma(R: float) -> float:
+    """``σ = R⁴/ln 2``, the normalisation that gives ``a_ij(d=0) = 1`` so that ``a_ij ≤ 1``."""
+    return R**4 / math.log(2.0)
+
+
+def check_positions(x: np.ndarray, name: str = "x") -> np.ndarray:
+    """Return ``x`` as a float array of shape (N, n) with N ≥ 2, or raise :class:`ParameterError`."""
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 2:
+        raise ParameterError(name, f"array of shape {x.shape}", "must have shape (N, n)")
+    if x.shape[0] < 2:
+        raise ParameterError("robots.n", x.shape[0], "must be >= 2")
+    if x.shape[1] < 1:
+        raise ParameterError("robots.dim", x.shape[1], "must be >= 1")
+    if not np.all(np.isfinite(x)):
+        raise ParameterError(name, "non-finite entries", "positions must be finite (no NaN/inf)")
+    return x
+
+
+def _sigma(R: float, sigma: float | None) -> float:
+    check_positive("robots.R", R)
+    return default_sigma(R) if sigma is None else check_positive("sigma", sigma)
+
+
+@dataclass(frozen=True)
+class Pairs:
+    """Unordered pairs ``i < j`` within range R, with their squared distances."""
+
+    i: np.ndarray
+    j: np.ndarray
+    d2: np.ndarray
+    n_robots: int
+
+
+def pairs_within(x: np.ndarray, R: float) -> Pairs:
+    """All pairs ``i < j`` with ``d_ij ≤ R`` (dense below :data:`DENSE_MAX_N`, else kd-tree)."""
+    N = x.shape[0]
+    if N <= DENSE_MAX_N:
+        i, j = np.triu_indices(N, k=1)
+        diff = x[i] - x[j]
+        d2 = np.einsum("pk,pk->p", diff, diff)
+        keep = d2 <= R * R
+        return Pairs(i[keep], j[keep], d2[keep], N)
+    ij = cKDTree(x).query_pairs(R, output_type="ndarray")
+    if len(ij) == 0:
+        e = np.zeros(0, dtype=np.intp)
+        return Pairs(e, e, np.zeros(0), N)
+    ij = ij[np.lexsort((ij[:, 1], ij[:, 0]))]
+    diff = x[ij[:, 0]] - x[ij[:, 1]]
+    d2 = np.einsum("pk,pk->p", diff, diff)
+    keep = d2 <= R * R  # kd-tree uses <= too; guards rounding differences
+    return Pairs(ij[keep, 0], ij[keep, 1], d2[keep], N)
+
+
+def pair_weights(d2: np.ndarray, R: float, sigma: float) -> np.ndarray:
+    """eq. (weight) for squared distances already known to be ``≤ R²``."""
+    s = R * R - d2
+    return np.expm1(s * s / sigma)
+
+
+def edge_weights(x: np.ndarray, R: float, sigma: float | None = None) -> np.ndarray:
+    """Weighted adjacency matrix ``A`` of eq. (weight), shape (N, N), zero diagonal."""
+    x = check_positions(x)
+    sig = _sigma(R, sigma)
+    p = pairs_within(x, R)
+    A = np.zeros((p.n_robots, p.n_robots))
+    w = pair_weights(p.d2, R, sig)
+    A[p.i, p.j] = w
+    A[p.j, p.i] = w
+    return A
+
+
+def laplacian(A: np.ndarray) -> np.ndarray:
+    """Weighted Laplacian ``L = D − A`` with ``D = diag(Σ_j a_ij)`` (Sec. III-A)."""
+    A = np.asarray(A, dtype=float)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ParameterError("A", f"array of shape {A.shape}", "must be a square matrix")
+    return np.diag(A.sum(axis=1)) - A
+
+
+def _sparse_laplacian(p: Pairs, w: np.ndarray) -> sp.csc_matrix:
+    N = p.n_robots
+    deg = np.bincount(p.i, weights=w, minlength=N) + np.bincount(p.j, weights=w, minlength=N)
+    rows = np.concatenate([p.i, p.j, np.arange(N)])
+    cols = np.concatenate([p.j, p.i, np.arange(N)])
+    vals = np.concatenate([-w, -w, deg])
+    return sp.csc_matrix((vals, (rows, cols)), shape=(N, N))
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    """λ2, its unit-norm eigenvector and the next eigenvalue (to judge simplicity)."""
+
+    lambda2: float
+    v2: np.ndarray
+    lambda3: float
+    degenerate: bool
+
+    def __iter__(self) -> Iterator:
+        # ``lam, v = fiedler(...)`` keeps working: the public contract is (lambda2, v2).
+        return iter((self.lambda2, self.v2))
+
+
+def _eigs(p: Pairs, w: np.ndarray, method: str, k_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues ``λ1..λ_{k_max+1}`` (ascending) and eigenvectors of the weighted Laplacian."""
+    N = p.n_robots
+    if method not in ("auto", "dense", "sparse"):
+        raise ParameterError("method", method, "must be one of auto|dense|sparse")
+    use_dense = method == "dense" or (method == "auto" and N <= DENSE_MAX_N)
+    k_hi = min(k_max, N - 1)
+    if use_dense or N < k_hi + 3:
+        L = np.zeros((N, N))
+        L[p.i, p.j] = -w
+        L[p.j, p.i] = -w
+        L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
+        return scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")
+    L = _sparse_laplacian(p, w)
+    # Shift-invert just below 0 finds the smallest eigenvalues; a fixed start vector keeps the
+    # result deterministic (ARPACK's default start is random).
+    v0 = np.linspace(1.0, 2.0, N)
+    vals, vecs = spla.eigsh(L, k=k_hi + 1, sigma=-1e-3, which="LM", v0=v0, tol=1e-12)
+    order = np.argsort(vals)
+    return vals[order], vecs[:, order]
+
+
+def _spectrum(p: Pairs, w: np.ndarray, method: str) -> Spectrum:
+    vals, vecs = _eigs(p, w, method, 2)
+    lam2 = float(max(vals[1], 0.0)) + 0.0
+    lam3 = float(vals[2]) if len(vals) > 2 else math.inf
+    v2 = vecs[:, 1] / np.linalg.norm(vecs[:, 1])
+    degenerate = bool(lam3 - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0))
+    return Spectrum(lam2, v2, lam3, degenerate)
+
+
+def fiedler(x: np.ndarray, R: float, sigma: float | None = None, method: str = "auto") -> Spectrum:
+    """Algebraic connectivity ``λ2`` of the weighted Laplacian and its unit-norm eigenvector.
+
+    Returns a :class:`Spectrum`, which unpacks as ``(lambda2, v2)``. ``degenerate`` is True when
+    λ2 is (numerically) repeated: then ``v2`` is not unique and eq. (der_conn) is not defined.
+    """
+    x = check_positions(x)
+    sig = _sigma(R, sigma)
+    p = pairs_within(x, R)
+    return _spectrum(p, pair_weights(p.d2, R, sig), method)
+
+
+@dataclass(frozen=True)
+class FiedlerGradient:
+    """λ2 and ``∂λ2/∂x`` (eq. der_conn); unpacks as ``(lambda2, grad)``."""
+
+    lambda2: float
+    grad: np.ndarray
+    v2: np.ndarray
+    lambda3: float
+    degenerate: bool
+    pairs: Pairs
+    weights: np.ndarray
+
+    def __iter__(self) -> Iterator:
+        return iter((self.lambda2, self.grad))
+
+
+def gradient_from_pairs(
+    x: np.ndarray, p: Pairs, v2: np.ndarray, R: float, sigma: float
+) -> np.ndarray:
+    """eq. (der_conn) summed over the in-range pairs ``p`` only."""
+    s = R * R - p.d2
+    dv2 = (v2[p.i] - v2[p.j]) ** 2
+    # ∂a_ij/∂x_i = c_ij (x_i − x_j), c_ij = −(4/σ)(R² − d²) exp((R² − d²)²/σ)
+    c = -(4.0 / sigma) * s * np.exp(s * s / sigma) * dv2
+    diff = x[p.i] - x[p.j]
+    contrib = c[:, None] * diff
+    grad = np.zeros_like(x)
+    np.add.at(grad, p.i, contrib)
+    np.add.at(grad, p.j, -contrib)
+    return grad
+
+
+def lambda2_gradient(
+    x: np.ndarray, R: float, sigma: float | None = None, method: str = "auto"
+) -> FiedlerGradient:
+    """``λ2`` and its gradient ``β = ∂λ2/∂x`` of shape (N, n), eq. (der_conn)/(beta).
+
+    When λ2 is (nearly) repeated the gradient is not defined; it is still returned (from the
+    eigenvector the solver gives) with ``degenerate=True`` so callers can flag the step.
+    """
+    x = check_positions(x)
+    sig = _sigma(R, sigma)
+    p = pairs_within(x, R)
+    w = pair_weights(p.d2, R, sig)
+    spec = _spectrum(p, w, method)
+    grad = gradient_from_pairs(x, p, spec.v2, R, sig)
+    return FiedlerGradient(spec.lambda2, grad, spec.v2, spec.lambda3, spec.degenerate, p, w)
+
+
+@dataclass(frozen=True)
+class LowSpectrum:
+    """The eigenvalues ``λ2 ≤ … ≤ λ_m`` within ``band`` of λ2 and their gradients (m−1, N, n)."""
+
+    lambdas: np.ndarray
+    grads: np.ndarray
+    degenerate: bool
+
+
+def low_spectrum_gradients(
+    x: np.ndarray,
+    R: float,
+    sigma: float | None = None,
+    band: float = 0.0,
+    k_max: int = 4,
+    method: str = "auto",
+) -> LowSpectrum:
+    """Every nontrivial eigenvalue within ``band`` of λ2 (at most ``k_max``) with its gradient.
+
+    λ2 = min_{k≥2} λ_k is not differentiable where eigenvalues cross. Each λ_k is smooth where
+    simple, with eq. (der_conn) applied to its own eigenvector v_k; imposing the CBF row of every
+    almost-minimal λ_k (Glotfelter et al.'s almost-active set for a min of barriers) keeps the
+    next eigenvalue from taking over from below within one step.
+    """
+    x = check_positions(x)
+    sig = _sigma(R, sigma)
+    p = pairs_within(x, R)
+    w = pair_weights(p.d2, R, sig)
+    vals, vecs = _eigs(p, w, method, k_max + 1)
+    lam2 = max(float(vals[1]), 0.0)
+    ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
+    lambdas = np.maximum(vals[ks], 0.0)
+    grads = np.stack([gradient_from_pairs(x, p, vecs[:, k], R, sig) for k in ks])
+    nxt = float(vals[2]) if len(vals) > 2 else math.inf
+    return LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
+
+
+def pairwise_distances(x: np.ndarray) -> np.ndarray:
+    """Euclidean distance matrix, shape (N, N)."""
+    diff = x[:, None, :] - x[None, :, :]
+    return np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+
+
+def min_pairwise_distance(x: np.ndarray) -> float:
+    """Smallest distance between two distinct robots (kd-tree, O(N log N))."""
+    d, _ = cKDTree(x).query(x, k=2)
+    return float(d[:, 1].min())
+
+
+def edges(x: np.ndarray, R: float) -> np.ndarray:
+    """Edges ``(i, j)``, ``i < j``, of the communication graph (``d_ij ≤ R``), shape (E, 2)."""
+    p = pairs_within(np.asarray(x, dtype=float), R)
+    return np.stack([p.i, p.j], axis=1)

@@ -1,0 +1,33 @@
+"""Desired controllers (tasks) of the paper's evaluation (Sec. VI)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ..errors import ParameterError
+from .base import Task
+from .consensus import Consensus
+from .coverage import Coverage, Density, GaussianBump
+from .disgregative import Disgregative
+
+TASKS = ("consensus", "disgregative", "coverage")
+
+
+def make_task(name: str, R: float, **params: Any) -> Task:
+    """Build a task by name; ``params`` are the task's own fields (gain, domain, density, ...)."""
+    if name == "consensus":
+        return Consensus(R=R, **params)
+    if name == "disgregative":
+        return Disgregative(**params)
+    if name == "coverage":
+        dens = params.pop("density", None)
+        if isinstance(dens, dict):
+            bumps = [GaussianBump(tuple(b["mean"]), b["std"], b.get("weight", 1.0)) for b in dens.get("bumps", [])]
+            dens = Density(base=dens.get("base", 1.0), bumps=bumps)
+        if dens is not None:
+            params["density"] = dens
+        return Coverage(**params)
+    raise ParameterError("task", name, "must be one of " + "|".join(TASKS))
+
+
+__all__ = ["TASKS", "Task", "Consensus", "Coverage", "Density", "GaussianBump", "Disgregative", "make_task"]

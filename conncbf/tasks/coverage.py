@@ -1,0 +1,138 @@
+"""Lloyd / Voronoi coverage (Sec. VI-C).
+
+Desired input ``u_des^i = −k (x_i − c_i)`` with ``c_i`` the centre of mass of the Voronoi cell
+``V_i = {q ∈ Υ : ‖q − x_i‖ ≤ ‖q − x_j‖ ∀j}`` under the density φ, and the locational cost of
+eq. (locational_cost) ``H(x) = Σ_i ∫_{V_i} ‖q − x_i‖² φ(q) dq``.
+
+Υ is a rectangle. The integrals use a midpoint raster of ``resolution`` cells along the longer
+side (cells assigned to their nearest robot with scipy's kd-tree, i.e. the Voronoi partition
+bounded by the domain). The midpoint rule's error is O(h²) in the cell size h; it is tested
+against closed forms and finer rasters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import ParameterError, check_positive
+
+
+@dataclass(frozen=True)
+class GaussianBump:
+    """``weight · exp(−‖q − mean‖² / (2 std²))``."""
+
+    mean: tuple[float, float]
+    std: float
+    weight: float = 1.0
+
+
+@dataclass
+class Density:
+    """``φ(q) = base + Σ_k bump_k(q)``; ``base`` alone is the uniform density."""
+
+    base: float = 1.0
+    bumps: list[GaussianBump] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        check_positive("task.density.base", self.base, strict=False)
+        for b in self.bumps:
+            check_positive("task.density.bumps.std", b.std)
+            check_positive("task.density.bumps.weight", b.weight, strict=False)
+        if self.base == 0 and not self.bumps:
+            raise ParameterError("task.density", "zero", "density must be positive somewhere")
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        phi = np.full(q.shape[0], float(self.base))
+        for b in self.bumps:
+            d = q - np.asarray(b.mean, dtype=float)
+            phi += b.weight * np.exp(-np.einsum("pk,pk->p", d, d) / (2.0 * b.std**2))
+        return phi
+
+
+@dataclass
+class Raster:
+    """Midpoint sample points of the domain with their weights ``φ(q) dA``."""
+
+    points: np.ndarray
+    weights: np.ndarray
+    cell_area: float
+
+
+def make_raster(domain: tuple[float, float, float, float], density: Density, resolution: int) -> Raster:
+    x0, x1, y0, y1 = domain
+    if not (x1 > x0 and y1 > y0):
+        raise ParameterError("task.domain", domain, "must be [xmin, xmax, ymin, ymax] with xmax > xmin, ymax > ymin")
+    if int(resolution) < 2:
+        raise ParameterError("task.resolution", resolution, "must be an integer >= 2")
+    w, h = x1 - x0, y1 - y0
+    cell = max(w, h) / int(resolution)
+    nx, ny = max(1, round(w / cell)), max(1, round(h / cell))
+    dx, dy = w / nx, h / ny
+    gx = x0 + dx * (np.arange(nx) + 0.5)
+    gy = y0 + dy * (np.arange(ny) + 0.5)
+    X, Y = np.meshgrid(gx, gy, indexing="xy")
+    pts = np.stack([X.ravel(), Y.ravel()], axis=1)
+    return Raster(pts, density(pts) * dx * dy, dx * dy)
+
+
+@dataclass
+class CellIntegrals:
+    mass: np.ndarray  # ∫_{V_i} φ
+    centroid: np.ndarray  # c_i (x_i where the cell has no mass)
+    cost: np.ndarray  # ∫_{V_i} ‖q − x_i‖² φ
+
+
+def voronoi_integrals(x: np.ndarray, raster: Raster) -> CellIntegrals:
+    """Mass, centre of mass and locational cost of every robot's domain-bounded Voronoi cell."""
+    N = x.shape[0]
+    d, owner = cKDTree(x).query(raster.points, k=1)
+    w = raster.weights
+    mass = np.bincount(owner, weights=w, minlength=N)
+    first = np.stack(
+        [np.bincount(owner, weights=w * raster.points[:, k], minlength=N) for k in range(2)], axis=1
+    )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = first / mass[:, None]
+    c = np.where(mass[:, None] > 0, c, x)
+    cost = np.bincount(owner, weights=w * d * d, minlength=N)
+    return CellIntegrals(mass, c, cost)
+
+
+@dataclass
+class Coverage:
+    """Lloyd coverage over ``domain = (xmin, xmax, ymin, ymax)`` with density φ."""
+
+    domain: tuple[float, float, float, float] = (0.0, 10.0, 0.0, 10.0)
+    gain: float = 1.0
+    density: Density = field(default_factory=Density)
+    resolution: int = 100
+    name: str = "coverage"
+
+    def __post_init__(self) -> None:
+        check_positive("task.gain", self.gain)
+        self.domain = tuple(float(v) for v in self.domain)  # type: ignore[assignment]
+        if len(self.domain) != 4:
+            raise ParameterError("task.domain", self.domain, "must be [xmin, xmax, ymin, ymax]")
+        self.raster = make_raster(self.domain, self.density, self.resolution)
+        self._cache: tuple[bytes, CellIntegrals] | None = None
+
+    def cells(self, x: np.ndarray) -> CellIntegrals:
+        """Voronoi integrals at ``x`` (cached: u_des and H of one step share them)."""
+        self._check(x)
+        key = x.tobytes()
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, voronoi_integrals(x, self.raster))
+        return self._cache[1]
+
+    def _check(self, x: np.ndarray) -> None:
+        if x.shape[1] != 2:
+            raise ParameterError("robots.dim", x.shape[1], "coverage needs dim = 2")
+
+    def desired(self, x: np.ndarray, t: float) -> np.ndarray:
+        return -self.gain * (x - self.cells(x).centroid)
+
+    def locational_cost(self, x: np.ndarray) -> float:
+        return float(self.cells(x).cost.sum())
