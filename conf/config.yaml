@@ -1,0 +1,36 @@
+# conncbf root config. Groups mirror the code: task (conncbf/tasks), controller
+# (conncbf/controllers.py), robots (conncbf/layouts.py), sim (conncbf/sim.py),
+# filter (conncbf/filter.py + cbf.py), output (conncbf/store.py, mcaplog.py).
+defaults:
+  - schema
+  - task: consensus
+  - controller: global
+  - robots: default
+  - sim: default
+  - filter: default
+  - output: default
+  - _self_
+  - optional paper: null   # experiments/paper/*.yaml: the paper's figures
+  - override hydra/launcher: joblib
+
+# run name recorded in the manifest (experiment configs set it)
+experiment: adhoc
+seed: 0
+
+hydra:
+  searchpath:
+    - pkg://conncbf.experiments
+  run:
+    dir: ${output.root}/${output.run_id}
+  sweep:
+    dir: ${output.root}/${output.sweep_id}
+    subdir: ${hydra:job.override_dirname}
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        kv_sep: "="
+        item_sep: "/"
+        exclude_keys: [output.root, output.sweep_id, output.run_id, hydra.launcher.n_jobs]
+  launcher:
+    n_jobs: 1

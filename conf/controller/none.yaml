@@ -1,0 +1,2 @@
+# collision CBFs only: the paper's "h(x) disabled"
+name: none

@@ -1,0 +1,2 @@
+# raw desired input, no safety filter
+name: off

@@ -1,0 +1,6 @@
+root: results       # results root
+run_id: ???         # set by the CLI (timestamp + random suffix)
+sweep_id: ???       # set by the CLI for sweeps
+mcap: true          # write run.mcap
+distances: true     # write distances.parquet
+flush_every: 50     # MCAP chunk flush period [steps]

@@ -1,0 +1,101 @@
+"""Initial layouts ``x(0)`` (shape (N, n)): generators and the paper's named starts.
+
+Every parameter of a named start is data with a one-line reason (``PAPER_LAYOUTS``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from .errors import ParameterError, check_positive
+
+#: 9-robot consensus start, found by ``experiments/paper/search_consensus.py --seed 1`` (a leaf,
+#: a bridge robot 0.74 R away, a cluster of 7 behind it): weighted consensus ``u = −L x``
+#: pulls the bridge into the cluster faster than the leaf follows, so with collision CBFs only
+#: ("h(x) disabled") λ2 hits 0 at t ≈ 2.3 s, while λ2(0) = 0.147 > ε.
+CONSENSUS_9 = np.array(
+    [
+        [0.0, 0.0],
+        [5.153, 0.0],
+        [14.043, 2.07],
+        [9.356, -0.691],
+        [12.893, -2.881],
+        [7.541, 2.578],
+        [10.236, 1.857],
+        [12.391, 2.628],
+        [14.688, -1.774],
+    ]
+)
+
+
+def circle(n: int, radius: float, dim: int = 2) -> np.ndarray:
+    """Robot i (1-based) at angle 2πi/(N+1): the direction eq. (disgregative) pushes it."""
+    check_positive("robots.radius", radius)
+    ang = 2.0 * np.pi * np.arange(1, n + 1) / (n + 1)
+    x = np.zeros((n, dim))
+    x[:, 0], x[:, 1] = radius * np.cos(ang), radius * np.sin(ang)
+    return x
+
+
+def grid(n: int, spacing: float, dim: int = 2, jitter: float = 0.0, seed: int = 0) -> np.ndarray:
+    """``n`` robots on a near-square grid (row-major), centred, optional uniform jitter."""
+    check_positive("robots.spacing", spacing)
+    cols = int(np.ceil(np.sqrt(n)))
+    idx = np.arange(n)
+    x = np.zeros((n, dim))
+    x[:, 0], x[:, 1] = (idx % cols) * spacing, (idx // cols) * spacing
+    x -= x.mean(axis=0)
+    if jitter > 0:
+        x += np.random.default_rng(seed).uniform(-jitter, jitter, size=x.shape)
+    return x
+
+
+def random_connected(
+    n: int, R: float, dim: int = 2, box: float | None = None, d_min: float = 0.0, seed: int = 0
+) -> np.ndarray:
+    """Random layout in a box, redrawn (seeded) until connected with all distances > d_min."""
+    from .graph import fiedler, min_pairwise_distance
+
+    rng = np.random.default_rng(seed)
+    box = box if box is not None else R * max(1.0, (n ** (1.0 / dim)) * 0.6)
+    for _ in range(10_000):
+        x = rng.uniform(0.0, box, size=(n, dim))
+        if min_pairwise_distance(x) > d_min and fiedler(x, R).lambda2 > 1e-6:
+            return x
+    raise ParameterError("robots.layout", "random", f"no connected layout found in a box of {box:g}")
+
+
+@dataclass(frozen=True)
+class NamedLayout:
+    make: Callable[[], np.ndarray]
+    reason: str
+
+
+PAPER_LAYOUTS: dict[str, NamedLayout] = {
+    "consensus_9": NamedLayout(
+        lambda: CONSENSUS_9.copy(),
+        "searched start (R=7, d_min=1.5) where consensus disconnects without h(x)",
+    ),
+    "disgregative_4": NamedLayout(
+        lambda: circle(4, 2.7),
+        "radius 2.7 with R=4 gives λ2(0)=0.058 in (0, ε): the paper's x(0) ∈ D \\ C",
+    ),
+    "disgregative_40": NamedLayout(
+        lambda: grid(40, 1.0),
+        "7-column grid, spacing 1 with R=2.5 gives λ2(0)=0.36 > ε: x(0) ∈ C",
+    ),
+    "coverage_4": NamedLayout(
+        lambda: np.array([[1.0, 1.0], [2.0, 1.0], [1.0, 2.0], [2.0, 2.0]]),
+        "unit square in a corner of the 10x10 domain: complete initial graph, far from the optimum",
+    ),
+}
+
+
+def named(name: str) -> np.ndarray:
+    try:
+        return PAPER_LAYOUTS[name].make()
+    except KeyError:
+        raise ParameterError("robots.layout", name, "must be one of " + "|".join(PAPER_LAYOUTS)) from None

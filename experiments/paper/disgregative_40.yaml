@@ -1,0 +1,9 @@
+# @package _global_
+# Fig. disgregative (b): N = 40 starting in C (lambda2(0) = 0.36 > eps).
+defaults:
+  - override /task: disgregative
+  - override /controller: global
+experiment: disgregative_40
+robots: {n: 40, R: 2.5, layout: disgregative_40}  # 7-column grid, spacing 1
+filter: {eps: 0.1, d_min: 0.5}
+sim: {dt: 0.01, T: 20.0}

@@ -1,0 +1,24 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conncbf.graph import fiedler
+
+
+def connected_layout(rng: np.random.Generator, n: int, dim: int, R: float) -> np.ndarray:
+    """Random connected layout: each robot placed within 0.8 R of an earlier one."""
+    x = np.zeros((n, dim))
+    for k in range(1, n):
+        while True:
+            p = x[rng.integers(k)] + rng.uniform(-0.8 * R, 0.8 * R, size=dim) / np.sqrt(dim)
+            if np.min(np.linalg.norm(x[:k] - p, axis=1)) > 0.2 * R:
+                x[k] = p
+                break
+    assert fiedler(x, R).lambda2 > 0
+    return x
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)

@@ -1,0 +1,65 @@
+"""CBF rows: G u must equal the time derivative of h along ẋ = u (finite differences)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conncbf.cbf import (
+    all_pairs,
+    class_k,
+    collision_constraints,
+    local_constraints,
+    spectral_constraints,
+)
+from conncbf.errors import ParameterError
+from conncbf.graph import fiedler, low_spectrum_gradients
+from tests.conftest import connected_layout
+
+
+def _hdot_fd(h, x, u, tau=1e-6):
+    return (h(x + tau * u) - h(x - tau * u)) / (2 * tau)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_collision_rows_are_hdot(rng, dim):
+    x = rng.normal(size=(6, dim))
+    u = rng.normal(size=(6, dim))
+    pairs = all_pairs(6)
+    c = collision_constraints(x, pairs, d_min=0.3, alpha="linear", gain=2.0)
+    hfun = lambda z: np.array([np.sum((z[i] - z[j]) ** 2) - 0.09 for i, j in pairs])  # noqa: E731
+    assert np.allclose(c.matrix() @ u.ravel(), _hdot_fd(hfun, x, u), atol=1e-6)
+    assert np.allclose(c.h, hfun(x))
+    assert np.allclose(c.b, -2.0 * hfun(x))
+
+
+def test_local_rows_are_hdot(rng):
+    x = rng.normal(size=(5, 2))
+    u = rng.normal(size=(5, 2))
+    pairs = np.array([[0, 1], [1, 3], [2, 4]])
+    c = local_constraints(x, pairs, R=3.0, alpha="cubic", gain=0.5)
+    hfun = lambda z: np.array([9.0 - np.sum((z[i] - z[j]) ** 2) for i, j in pairs])  # noqa: E731
+    assert np.allclose(c.matrix() @ u.ravel(), _hdot_fd(hfun, x, u), atol=1e-6)
+    assert np.allclose(c.b, -0.5 * hfun(x) ** 3)
+
+
+def test_connectivity_row_is_lambda2_dot(rng):
+    R = 3.0
+    x = connected_layout(rng, 7, 2, R)
+    u = rng.normal(size=x.shape)
+    low = low_spectrum_gradients(x, R, band=0.0)
+    c = spectral_constraints(low.lambdas, low.grads, eps=0.1)
+    fd = _hdot_fd(lambda z: fiedler(z, R).lambda2, x, u)
+    assert c.m == 1
+    assert (c.matrix() @ u.ravel())[0] == pytest.approx(fd, rel=1e-5)
+    assert c.h[0] == pytest.approx(fiedler(x, R).lambda2 - 0.1)
+
+
+def test_class_k():
+    h = np.array([-2.0, 0.0, 0.5])
+    assert np.allclose(class_k(h, "linear", 3.0), 3 * h)
+    assert np.allclose(class_k(h, "cubic", 3.0), 3 * h**3)
+    with pytest.raises(ParameterError, match="filter.alpha"):
+        class_k(h, "quadratic")
+    with pytest.raises(ParameterError, match="filter.gain"):
+        class_k(h, "linear", 0.0)

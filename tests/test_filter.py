@@ -1,0 +1,173 @@
+"""The QP of eq. (qp): against an independent solver (cvxpy + OSQP/SCS), KKT residuals, policies."""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from conncbf.cbf import Constraints, collision_constraints, spectral_constraints
+from conncbf.controllers import FilterParams, SafetyController, pairs_closer_than, safe_radius
+from conncbf.errors import InfeasibleError, ParameterError
+from conncbf.filter import solve_qp
+from conncbf.graph import low_spectrum_gradients
+from tests.conftest import connected_layout
+
+
+def dense_block(G: np.ndarray, b: np.ndarray, kind: str = "collision") -> Constraints:
+    r, c = np.nonzero(G)
+    return Constraints(kind, r, c, G[r, c], b, b.copy(), G.shape[1])
+
+
+def random_feasible(rng, N=5, n=2, m=8):
+    u0 = rng.normal(size=N * n)
+    G = rng.normal(size=(m, N * n))
+    b = G @ u0 - rng.uniform(0, 1, size=m)  # u0 strictly feasible
+    u_des = rng.normal(scale=3.0, size=(N, n))
+    return G, b, u_des
+
+
+def cvxpy_reference(G, b, u_des, u_max=None):
+    N, n = u_des.shape
+    u = cp.Variable(N * n)
+    cons = [G @ u >= b]
+    if u_max is not None:
+        cons += [cp.norm(u[i * n : (i + 1) * n]) <= u_max for i in range(N)]
+    cp.Problem(cp.Minimize(0.5 * cp.sum_squares(u - u_des.ravel())), cons).solve(
+        solver=cp.SCS, eps=1e-10, max_iters=200000
+    )
+    return u.value.reshape(N, n)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_matches_independent_solver(seed):
+    rng = np.random.default_rng(seed)
+    G, b, u_des = random_feasible(rng)
+    res = solve_qp(u_des, [dense_block(G, b)])
+    assert res.status == "solved" and res.success
+    assert np.allclose(res.u, cvxpy_reference(G, b, u_des), atol=1e-5)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_matches_independent_solver_with_speed_limit(seed):
+    rng = np.random.default_rng(100 + seed)
+    N, n = 4, 2
+    G = rng.normal(size=(5, N * n))
+    b = -rng.uniform(0.1, 1.0, size=5)  # u = 0 strictly feasible
+    u_des = rng.normal(scale=3.0, size=(N, n))
+    res = solve_qp(u_des, [dense_block(G, b)], u_max=0.7)
+    assert res.success
+    assert np.all(np.linalg.norm(res.u, axis=1) <= 0.7 + 1e-7)
+    assert np.allclose(res.u, cvxpy_reference(G, b, u_des, u_max=0.7), atol=1e-5)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_kkt_residuals(seed):
+    """u is optimal iff u − u_des = Gᵀλ, λ ≥ 0, Gu ≥ b, λ·(Gu − b) = 0 (convex QP)."""
+    rng = np.random.default_rng(200 + seed)
+    G, b, u_des = random_feasible(rng, m=12)
+    res = solve_qp(u_des, [dense_block(G, b)])
+    lam = res.duals
+    u = res.u.ravel()
+    assert np.linalg.norm(u - u_des.ravel() - G.T @ lam) <= 1e-7 * (1 + np.linalg.norm(u_des))
+    assert lam.min() >= -1e-9
+    assert (G @ u - b).min() >= -1e-8
+    assert np.abs(lam * (G @ u - b)).max() <= 1e-7
+    assert res.n_active == int(np.sum(lam > 1e-6))
+
+
+def test_closed_form_single_row(rng):
+    g = rng.normal(size=6)
+    u_des = rng.normal(size=(3, 2))
+    b = np.array([g @ u_des.ravel() + 2.0])  # violated by u_des
+    res = solve_qp(u_des, [dense_block(g[None, :], b, "connectivity")])
+    assert res.status == "closed_form"
+    assert np.allclose(res.u, cvxpy_reference(g[None, :], b, u_des), atol=1e-6)
+    inactive = solve_qp(u_des, [dense_block(g[None, :], b - 10.0, "connectivity")])
+    assert np.array_equal(inactive.u, u_des) and inactive.n_active == 0
+
+
+def _infeasible_blocks():
+    # connectivity row demands g·u ≥ 5 but the collision rows force u = 0 (±u1 ≥ 0)
+    g = np.array([[1.0, 0.0, 0.0, 0.0]])
+    conn = dense_block(g, np.array([5.0]), "connectivity")
+    coll = dense_block(np.array([[1.0, 0, 0, 0], [-1.0, 0, 0, 0]]), np.zeros(2), "collision")
+    return [conn, coll]
+
+
+def test_relax_policy_keeps_collision_hard_and_reports_slack():
+    u_des = np.array([[2.0, 1.0], [0.0, -1.0]])
+    res = solve_qp(u_des, _infeasible_blocks(), policy="relax")
+    assert res.status == "relaxed" and res.success
+    assert res.slack == pytest.approx(5.0, rel=1e-5)
+    assert abs(res.u[0, 0]) <= 1e-7  # collision rows hold
+    assert np.allclose(res.u[1], u_des[1], atol=1e-6)  # unconstrained robot keeps u_des
+
+
+def test_stop_policy_never_returns_u_des():
+    u_des = np.array([[2.0, 1.0], [0.0, -1.0]])
+    res = solve_qp(u_des, _infeasible_blocks(), policy="stop")
+    assert not res.success and res.status == "infeasible"
+    assert np.array_equal(res.u, np.zeros_like(u_des))
+
+
+def test_raise_policy():
+    with pytest.raises(InfeasibleError, match="Infeasible"):
+        solve_qp(np.ones((2, 2)), _infeasible_blocks(), policy="raise")
+    with pytest.raises(ParameterError, match="filter.infeasible"):
+        solve_qp(np.ones((2, 2)), _infeasible_blocks(), policy="ignore")
+
+
+def barbell(s: float) -> np.ndarray:
+    """Two 4-robot squares (side 1.6) joined by one bridge robot ``s`` to the right of the first."""
+    left = np.array([[0, 0], [1.6, 0], [0, 1.6], [1.6, 1.6]], float)
+    return np.vstack([left, [[1.6 + s, 0.8]], left + [1.6 + 2 * s, 0]])
+
+
+def test_barbell_below_eps_with_collisions_is_relaxed_not_unsafe():
+    """Field notes: 9-robot barbell at λ2 ≈ 0.002 < ε with collision CBFs (d_min 1.5), α = 1·h."""
+    R, d_min = 4.0, 1.5
+    x = barbell(3.75)
+    p = FilterParams(eps=0.1, d_min=d_min)
+    step = SafetyController("global", R, p, initial_x=x).step(x, np.zeros_like(x))
+    assert 0 < step.lambda2 < 0.003
+    # independent check that the hard QP is infeasible: SCS on the same rows
+    low = low_spectrum_gradients(x, R, band=p.eig_band, k_max=p.eig_max)
+    allp = np.array(np.triu_indices(9, 1)).T
+    conn, coll = spectral_constraints(low.lambdas, low.grads, p.eps), collision_constraints(x, allp, d_min)
+    u = cp.Variable(18)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(u)), [conn.matrix() @ u >= conn.b, coll.matrix() @ u >= coll.b])
+    prob.solve(solver=cp.SCS)
+    assert prob.status in ("infeasible", "infeasible_inaccurate")
+    res = step.result
+    assert res.status == "relaxed" and res.success and res.slack > 0
+    assert coll.residual(step.u).min() >= -1e-7  # every collision row holds (all pairs)
+    assert not np.allclose(step.u, 0.0)  # it does move to raise λ2
+
+
+def test_pair_cutoff_is_exact(rng):
+    """The controller's collision pair list gives the QP optimum over all pairs."""
+    R = 3.0
+    x = connected_layout(rng, 30, 2, R)
+    u_des = rng.normal(scale=0.3, size=x.shape)
+    p = FilterParams(eps=0.1, d_min=0.4)
+    step = SafetyController("global", R, p, initial_x=x).step(x, u_des)
+    low = low_spectrum_gradients(x, R, band=p.eig_band, k_max=p.eig_max)
+    conn = spectral_constraints(low.lambdas, low.grads, p.eps)
+    allp = np.array(np.triu_indices(30, 1)).T
+    full = solve_qp(u_des, [conn, collision_constraints(x, allp, p.d_min)])
+    assert step.n_collision_rows < len(allp)
+    assert np.allclose(step.u, full.u, atol=1e-6)
+
+
+def test_safe_radius_bound(rng):
+    """No pair beyond d*(U) can violate its collision row for any ‖u_i‖ ≤ U."""
+    for alpha in ("linear", "cubic"):
+        r = safe_radius(1.3, 0.5, alpha, 2.0)
+        x = np.array([[0.0, 0.0], [r * 1.0001, 0.0]])
+        c = collision_constraints(x, np.array([[0, 1]]), 0.5, alpha, 2.0)
+        worst = np.array([[1.3, 0.0], [-1.3, 0.0]])  # head-on at full speed
+        assert c.residual(worst)[0] >= -1e-9
+        x2 = np.array([[0.0, 0.0], [r * 0.99, 0.0]])
+        assert collision_constraints(x2, np.array([[0, 1]]), 0.5, alpha, 2.0).residual(worst)[0] < 0
+    assert len(pairs_closer_than(np.array([[0, 0], [1, 0], [5, 0.0]]), 1.5)) == 1

@@ -1,0 +1,177 @@
+"""Graph maths against independent references: networkx, finite differences, closed forms."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from conncbf.errors import ParameterError
+from conncbf.graph import (
+    default_sigma,
+    edge_weights,
+    fiedler,
+    lambda2_gradient,
+    laplacian,
+    low_spectrum_gradients,
+)
+from tests.conftest import connected_layout
+
+
+def test_weight_formula_and_normalisation():
+    R = 3.0
+    x = np.array([[0.0, 0.0], [0.0, 1e-9], [1.7, 0.0], [10.0, 0.0]])
+    A = edge_weights(x, R)
+    # a(0) = 1 with sigma = R^4/ln 2; closed form at d = 1.7; beyond R exactly 0
+    assert A[0, 1] == pytest.approx(1.0, abs=1e-12)
+    assert A[0, 2] == pytest.approx(math.exp((R**2 - 1.7**2) ** 2 / default_sigma(R)) - 1)
+    assert A[0, 3] == 0.0 and A[2, 3] == 0.0
+    assert np.all(np.diag(A) == 0) and np.allclose(A, A.T)
+    assert A.max() <= 1.0 + 1e-12
+
+
+def test_far_pairs_do_not_overflow():
+    x = np.array([[0.0, 0.0], [1.0, 0.0], [1e6, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        A = edge_weights(x, 2.0)  # exp((R² − d²)²/σ) at d = 1e6 would overflow
+    assert A[0, 2] == 0.0
+
+
+def test_laplacian_properties(rng):
+    x = connected_layout(rng, 12, 2, 2.0)
+    L = laplacian(edge_weights(x, 2.0))
+    assert np.allclose(L.sum(axis=1), 0.0)
+    assert np.allclose(L, L.T)
+    assert np.all(np.linalg.eigvalsh(L) > -1e-12)
+
+
+def _nx_lambda2(x: np.ndarray, R: float) -> float:
+    A = edge_weights(x, R)
+    G = nx.from_numpy_array(A)
+    return nx.algebraic_connectivity(G, weight="weight", method="tracemin_lu", tol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("n", [3, 5, 10, 25, 60])
+def test_lambda2_against_networkx(n, dim):
+    rng = np.random.default_rng(n * 10 + dim)
+    R = 2.5
+    x = connected_layout(rng, n, dim, R)
+    lam, v = fiedler(x, R)
+    assert lam == pytest.approx(_nx_lambda2(x, R), rel=1e-7, abs=1e-10)
+    assert np.linalg.norm(v) == pytest.approx(1.0)
+    L = laplacian(edge_weights(x, R))
+    assert np.allclose(L @ v, lam * v, atol=1e-9)
+
+
+def test_dense_and_sparse_agree():
+    rng = np.random.default_rng(7)
+    x = connected_layout(rng, 200, 2, 2.5)
+    d = lambda2_gradient(x, 2.5, method="dense")
+    s = lambda2_gradient(x, 2.5, method="sparse")
+    assert s.lambda2 == pytest.approx(d.lambda2, rel=1e-8)
+    assert np.allclose(s.grad, d.grad, atol=1e-8 * np.abs(d.grad).max())
+
+
+def _fd_gradient(x: np.ndarray, R: float, h: float = 1e-6, method: str = "auto") -> np.ndarray:
+    g = np.zeros_like(x)
+    for i in range(x.shape[0]):
+        for k in range(x.shape[1]):
+            xp, xm = x.copy(), x.copy()
+            xp[i, k] += h
+            xm[i, k] -= h
+            g[i, k] = (fiedler(xp, R, method=method).lambda2 - fiedler(xm, R, method=method).lambda2) / (2 * h)
+    return g
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("seed", range(4))
+def test_gradient_against_finite_differences(seed, dim):
+    rng = np.random.default_rng(seed)
+    R = 3.0
+    x = connected_layout(rng, 8, dim, R)
+    res = lambda2_gradient(x, R)
+    assert not res.degenerate
+    fd = _fd_gradient(x, R)
+    rel = np.linalg.norm(res.grad - fd) / np.linalg.norm(fd)
+    assert rel <= 1e-5
+
+
+def test_gradient_sparse_path_against_finite_differences():
+    rng = np.random.default_rng(3)
+    x = connected_layout(rng, 160, 2, 2.5)
+    res = lambda2_gradient(x, 2.5, method="sparse")
+    # FD on a few coordinates (the whole gradient would take 320 eigen-solves twice)
+    for i in [0, 17, 80, 159]:
+        for k in range(2):
+            xp, xm = x.copy(), x.copy()
+            xp[i, k] += 1e-6
+            xm[i, k] -= 1e-6
+            fd = (fiedler(xp, 2.5, method="dense").lambda2 - fiedler(xm, 2.5, method="dense").lambda2) / 2e-6
+            assert res.grad[i, k] == pytest.approx(fd, rel=1e-4, abs=1e-9)
+
+
+def test_far_pairs_contribute_nothing_to_the_gradient():
+    """A robot beyond R of robot 0 must not enter ∂λ2/∂x_0 (the public C++ code's bug)."""
+    R = 2.0
+    x = np.array([[0.0, 0.0], [1.5, 0.0], [3.2, 0.0], [3.2, 1.0]])  # robot 0 only sees robot 1
+    g = lambda2_gradient(x, R).grad
+    fd = _fd_gradient(x, R)
+    assert np.allclose(g, fd, atol=1e-7)
+    # the buggy all-pairs sum differs: check our value is not it
+    lam, v = fiedler(x, R)
+    sig = default_sigma(R)
+    buggy0 = np.zeros(2)
+    for j in range(1, 4):
+        s = R**2 - np.sum((x[0] - x[j]) ** 2)
+        buggy0 += -(4 / sig) * s * np.exp(s * s / sig) * (v[0] - v[j]) ** 2 * (x[0] - x[j])
+    assert not np.allclose(buggy0, g[0], atol=1e-6)
+
+
+def test_repeated_lambda2_is_flagged_not_crashing():
+    # equilateral triangle: complete graph with equal weights, λ2 = λ3
+    x = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, math.sqrt(3) / 2]])
+    res = lambda2_gradient(x, 2.0)
+    assert res.degenerate
+    assert np.all(np.isfinite(res.grad))
+    low = low_spectrum_gradients(x, 2.0, band=1e-6)
+    assert low.degenerate and len(low.lambdas) == 2
+
+
+def test_low_spectrum_gradients_each_match_finite_differences():
+    rng = np.random.default_rng(11)
+    R = 3.0
+    x = connected_layout(rng, 7, 2, R)
+    low = low_spectrum_gradients(x, R, band=10.0, k_max=3)
+    assert len(low.lambdas) == 3
+    L = lambda z: np.linalg.eigvalsh(laplacian(edge_weights(z, R)))  # noqa: E731
+    for m, k in enumerate([1, 2, 3]):
+        fd = np.zeros_like(x)
+        for i in range(x.shape[0]):
+            for c in range(2):
+                xp, xm = x.copy(), x.copy()
+                xp[i, c] += 1e-6
+                xm[i, c] -= 1e-6
+                fd[i, c] = (L(xp)[k] - L(xm)[k]) / 2e-6
+        assert low.lambdas[m] == pytest.approx(L(x)[k])
+        assert np.linalg.norm(low.grads[m] - fd) <= 1e-5 * np.linalg.norm(fd)
+
+
+@pytest.mark.parametrize(
+    "x, R, name",
+    [
+        (np.zeros((1, 2)), 1.0, "robots.n"),
+        (np.array([[0.0, np.nan], [1.0, 0.0]]), 1.0, "x"),
+        (np.array([[0.0, np.inf], [1.0, 0.0]]), 1.0, "x"),
+        (np.zeros((2, 2)), 0.0, "robots.R"),
+        (np.zeros((2, 2)), -1.0, "robots.R"),
+    ],
+)
+def test_bad_input_names_the_parameter(x, R, name):
+    with pytest.raises(ParameterError) as e:
+        fiedler(x, R)
+    assert e.value.name == name
