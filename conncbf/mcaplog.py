@@ -26,9 +26,11 @@ fully inlined document.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
+import string
 import struct
 from pathlib import Path
 from typing import Any
@@ -413,7 +415,7 @@ def scene_update_schema() -> Schema:
 
 
 SCENE_UPDATE_SCHEMA: Schema = scene_update_schema()
-SCENE_UPDATE_SCHEMA_BYTES: bytes = json.dumps(SCENE_UPDATE_SCHEMA, indent=2).encode()
+SCENE_UPDATE_SCHEMA_BYTES: bytes = json.dumps(SCENE_UPDATE_SCHEMA).encode()
 
 
 # --------------------------------------------------------------------------- small schemas
@@ -496,12 +498,20 @@ def _xyz(x: np.ndarray) -> np.ndarray:
     return out
 
 
+@functools.lru_cache(maxsize=8)
+def _triu(N: int) -> tuple[np.ndarray, np.ndarray]:
+    i, j = np.triu_indices(N, k=1)
+    i.flags.writeable = False
+    j.flags.writeable = False
+    return i, j
+
+
 def edges_within(x: np.ndarray, R: float) -> np.ndarray:
     """Unordered pairs ``(i, j)``, ``i < j``, with ``||x_i - x_j||² <= R²``, as an (E, 2) array."""
     x = np.asarray(x, dtype=float)
     N = x.shape[0]
     if N <= 400:
-        i, j = np.triu_indices(N, k=1)
+        i, j = _triu(N)
         d = x[i] - x[j]
         keep = np.einsum("pk,pk->p", d, d) <= R * R
         return np.stack([i[keep], j[keep]], axis=1)
@@ -516,50 +526,90 @@ def edges_within(x: np.ndarray, R: float) -> np.ndarray:
     return pairs.reshape(-1, 2)
 
 
-def _stamp(t_ns: int) -> dict[str, int]:
+def _template(obj: dict, slots: dict[str, str]) -> str:
+    """``json.dumps(obj)`` with each string value ``"@NAME@"`` replaced by ``slots[NAME]``."""
+    text = json.dumps(obj, separators=(",", ":"))
+    for name, repl in slots.items():
+        text = text.replace(f'"@{name}@"', repl)
+    return text
+
+
+_POS = {"x": "@X@", "y": "@Y@", "z": "@Z@"}
+_XYZ_SLOTS = {"X": "%s", "Y": "%s", "Z": "%s"}  # filled with repr(float)
+_SPHERE_TPL = _template(
+    {
+        "pose": {"position": _POS, "orientation": _IDENTITY},
+        "size": {"x": ROBOT_SIZE, "y": ROBOT_SIZE, "z": ROBOT_SIZE},
+        "color": ROBOT_COLOR,
+    },
+    _XYZ_SLOTS,
+)
+_POINT_TPL = _template(_POS, _XYZ_SLOTS)
+_SCENE_TPL = string.Template(_template(
+    {
+        "deletions": [],
+        "entities": [
+            {
+                "timestamp": {"sec": "@SEC@", "nsec": "@NSEC@"},
+                "frame_id": "world",
+                "id": "swarm",
+                "lifetime": {"sec": 0, "nsec": 0},
+                "frame_locked": False,
+                "metadata": [{"key": "R", "value": "@RVAL@"}, {"key": "n_edges", "value": "@NEDGES@"}],
+                "arrows": [],
+                "cubes": [],
+                "spheres": "@SPHERES@",
+                "cylinders": [],
+                "lines": [
+                    {
+                        "type": 2,  # LINE_LIST: segments indices[0]-indices[1], indices[2]-indices[3], ...
+                        "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY},
+                        "thickness": EDGE_THICKNESS,
+                        "scale_invariant": False,
+                        "points": "@POINTS@",
+                        "color": EDGE_COLOR,
+                        "colors": [],
+                        "indices": "@INDICES@",
+                    }
+                ],
+                "triangles": [],
+                "texts": [],
+                "models": [],
+            }
+        ],
+    },
+    {k: "$" + k.lower() for k in ("SEC", "NSEC", "SPHERES", "POINTS", "INDICES")}
+    | {"RVAL": '"$rval"', "NEDGES": '"$nedges"'},
+))
+
+
+def scene_update_json(x: np.ndarray, R: float, t_ns: int, edges: np.ndarray | None = None) -> bytes:
+    """The ``foxglove.SceneUpdate`` message for positions ``x`` (N, n) at log time ``t_ns``, as JSON.
+
+    Filled into a pre-serialised template (the generic ``json.dumps`` of the nested dicts costs
+    ~5x more). ``edges`` defaults to :func:`edges_within` ``(x, R)``.
+    """
+    p = _xyz(x)
+    if not np.all(np.isfinite(p)):
+        raise ValueError("non-finite robot position: cannot be written as JSON")
+    E = edges_within(x, R) if edges is None else np.asarray(edges, dtype=int).reshape(-1, 2)
+    pts = [(repr(a), repr(b), repr(c)) for a, b, c in p.tolist()]  # repr(float) is JSON's float text
     sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
+    text = _SCENE_TPL.substitute(
+        sec=sec,
+        nsec=nsec,
+        rval=repr(float(R)),
+        nedges=len(E),
+        spheres="[" + ",".join([_SPHERE_TPL % q for q in pts]) + "]",
+        points="[" + ",".join([_POINT_TPL % q for q in pts]) + "]",
+        indices="[" + ",".join(map(str, E.reshape(-1).tolist())) + "]",
+    )
+    return text.encode()
 
 
 def scene_update(x: np.ndarray, R: float, t_ns: int) -> dict:
-    """The ``foxglove.SceneUpdate`` message for positions ``x`` (N, n) at log time ``t_ns``."""
-    p = _xyz(x)
-    pts = [{"x": a, "y": b, "z": c} for a, b, c in p.tolist()]
-    size = {"x": ROBOT_SIZE, "y": ROBOT_SIZE, "z": ROBOT_SIZE}
-    spheres = [
-        {"pose": {"position": q, "orientation": _IDENTITY}, "size": size, "color": ROBOT_COLOR} for q in pts
-    ]
-    E = edges_within(x, R)
-    lines = [
-        {
-            "type": 2,  # LINE_LIST: segments indices[0]-indices[1], indices[2]-indices[3], ...
-            "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY},
-            "thickness": EDGE_THICKNESS,
-            "scale_invariant": False,
-            "points": pts,
-            "color": EDGE_COLOR,
-            "colors": [],
-            "indices": E.reshape(-1).tolist(),
-        }
-    ]
-    stamp = _stamp(t_ns)
-    entity = {
-        "timestamp": stamp,
-        "frame_id": "world",
-        "id": "swarm",
-        "lifetime": {"sec": 0, "nsec": 0},
-        "frame_locked": False,
-        "metadata": [{"key": "R", "value": repr(float(R))}, {"key": "n_edges", "value": str(len(E))}],
-        "arrows": [],
-        "cubes": [],
-        "spheres": spheres,
-        "cylinders": [],
-        "lines": lines,
-        "triangles": [],
-        "texts": [],
-        "models": [],
-    }
-    return {"deletions": [], "entities": [entity]}
+    """:func:`scene_update_json` decoded: the message as a dict."""
+    return json.loads(scene_update_json(x, R, t_ns))
 
 
 def scene_edges(msg: dict) -> np.ndarray:
@@ -639,7 +689,8 @@ class McapLogger:
         t = float(row["t"])
         t_ns = int(round(t * 1e9))
         x = np.asarray(row["x"], dtype=float)
-        scene = scene_update(x, self.R, t_ns)
+        E = edges_within(x, self.R)
+        scene = scene_update_json(x, self.R, t_ns, E)
         metrics = {
             "t": t,
             "step": int(k),
@@ -649,7 +700,7 @@ class McapLogger:
             "locational_cost": _jnum(row.get("locational_cost")),
             "qp_status": str(row.get("qp_status", "")),
             "slack": _jnum(row.get("slack")),
-            "n_edges": len(scene["entities"][0]["lines"][0]["indices"]) // 2,
+            "n_edges": int(len(E)),
         }
         for key in ("n_constraints", "n_active", "qp_iterations", "edges_kept"):
             if key in row:
@@ -659,7 +710,7 @@ class McapLogger:
         if "degenerate" in row:
             metrics["degenerate"] = bool(row["degenerate"])
         inputs = {"t": t, "step": int(k), "u": _rows(row["u"]), "u_des": _rows(row["u_des"])}
-        self._add("/scene", t_ns, scene, k)
+        self._writer.add_message(self._ch["/scene"], log_time=t_ns, data=scene, publish_time=t_ns, sequence=k)
         self._add("/metrics", t_ns, metrics, k)
         self._add("/inputs", t_ns, inputs, k)
         self.n_steps += 1
@@ -741,5 +792,6 @@ __all__ = [
     "scene_edges",
     "scene_positions",
     "scene_update",
+    "scene_update_json",
     "scene_update_schema",
 ]

@@ -6,8 +6,10 @@ eq. (locational_cost) ``H(x) = Σ_i ∫_{V_i} ‖q − x_i‖² φ(q) dq``.
 
 Υ is a rectangle. The integrals use a midpoint raster of ``resolution`` cells along the longer
 side (cells assigned to their nearest robot with scipy's kd-tree, i.e. the Voronoi partition
-bounded by the domain). The midpoint rule's error is O(h²) in the cell size h; it is tested
-against closed forms and finer rasters.
+bounded by the domain). The midpoint rule's error is O(h²) in the cell size h inside a cell; raster
+cells cut by a Voronoi edge are given whole to one robot, an O(h) error on centroids (measured:
+≈ 0.13 h at resolution 50 and 0.05 h at 400 on a Gaussian density, H within 2e-4 relative at 50).
+Both are tested against closed forms and finer rasters.
 """
 
 from __future__ import annotations

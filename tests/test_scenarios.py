@@ -1,0 +1,60 @@
+"""The paper's scenarios (Sec. VI), run from the shipped experiment configs (experiments/paper/)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from conncbf import simulate
+from conncbf.config import build, compose
+
+pytestmark = pytest.mark.slow
+EPS, TOL = 0.1, 1e-3
+
+
+@functools.cache
+def run(name: str):
+    spec = build(compose([f"paper={name}"]))
+    return spec, simulate(spec.x0, spec.task, spec.controller, spec.R, spec.params, spec.dt, spec.T)
+
+
+def test_consensus_disconnects_without_h():
+    spec, r = run("consensus_none")
+    assert r.lambda2[0] >= EPS  # starts in C ...
+    hit = np.flatnonzero(r.lambda2 <= 1e-9)
+    assert hit.size and r.t[hit[0]] < 5.0  # ... and consensus alone breaks the graph
+    assert r.min_distance.min() >= spec.params.d_min - TOL
+
+
+def test_consensus_global_keeps_connectivity_and_distance():
+    spec, r = run("consensus_global")
+    assert spec.params.d_min == 1.5 and spec.x0.shape == (9, 2)
+    assert r.lambda2.min() >= EPS - TOL
+    assert r.min_distance.min() >= 1.5 - TOL
+    assert r.n_steps == 2001 and not r.stopped
+
+
+def test_disgregative_4_enters_C_then_stays():
+    _, r = run("disgregative_4")
+    assert 0 < r.lambda2[0] < EPS
+    entered = np.flatnonzero(r.lambda2 >= EPS - TOL)
+    assert entered.size
+    assert np.all(r.lambda2[entered[0] :] >= EPS - TOL)
+    assert np.all(np.diff(r.lambda2[: entered[0] + 1]) > -1e-9)  # the CLF of Theorem 2: λ2 rises
+
+
+def test_disgregative_40_stays_in_C():
+    _, r = run("disgregative_40")
+    assert r.x.shape[1] == 40 and r.lambda2[0] > EPS
+    assert r.lambda2.min() >= EPS - TOL
+
+
+def test_coverage_global_beats_local():
+    _, g = run("coverage_global")
+    _, loc = run("coverage_local")
+    assert g.lambda2.min() >= EPS - TOL
+    assert np.all(loc.edge_kept)  # h_local keeps every initial edge within R
+    assert g.locational_cost[-1] < loc.locational_cost[-1]
+    assert g.locational_cost[-1] < g.locational_cost[0]
