@@ -219,8 +219,13 @@ def config_hash(cfg: DictConfig) -> str:
 
 def compose(overrides: list[str] | None = None) -> DictConfig:
     """Compose the packaged config with Hydra's Compose API (no output dirs, no launcher)."""
+    return compose_many([list(overrides or [])])[0]
+
+
+def compose_many(override_sets: list[list[str]]) -> list[DictConfig]:
+    """Compose one config per override list, inside a single Hydra initialisation."""
     from hydra import compose as _compose
     from hydra import initialize_config_module
 
     with initialize_config_module(config_module="conncbf.conf", version_base="1.3"):
-        return _compose(config_name="config", overrides=list(overrides or []))
+        return [_compose(config_name="config", overrides=list(o)) for o in override_sets]

@@ -1,0 +1,335 @@
+"""The ``conncbf`` command line (Typer). It parses and delegates; the work lives in ``conncbf``."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from conncbf.errors import ConnCBFError
+
+from .errors import USER_ERRORS, one_line
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    help="Connectivity maintenance with Control Barrier Functions: run, sweep, catalog and report experiments.",
+)
+runs_app = typer.Typer(no_args_is_help=True, help="The run catalog: list, show and compare stored runs.")
+app.add_typer(runs_app, name="runs")
+console = Console(stderr=True)
+out = Console()
+PASS = {"allow_extra_args": True, "ignore_unknown_options": True}
+
+
+def fail(msg: str, code: int = 1) -> None:
+    console.print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def _root_of(overrides: list[str]) -> Path:
+    for o in overrides:
+        if o.startswith("output.root="):
+            return Path(o.split("=", 1)[1])
+    return Path("results")
+
+
+def _validate(combos: list[list[str]]) -> None:
+    """Compose and range-check every job's config before anything runs (one line on error)."""
+    from conncbf.config import build, compose_many
+
+    plain = [[o for o in c if not o.lstrip("+~").startswith("hydra")] for c in combos]
+    for combo, cfg in zip(combos, compose_many(plain)):
+        try:
+            build(cfg)
+        except ConnCBFError as e:
+            extra = f" (job: {' '.join(combo)})" if len(combos) > 1 else ""
+            raise ConnCBFError(f"{e}{extra}") from None
+
+
+def _call_hydra(argv: list[str]) -> None:
+    from conncbf.hydra_app import hydra_main
+
+    old = sys.argv
+    sys.argv = ["conncbf", *argv]
+    try:
+        hydra_main()
+    except SystemExit as e:
+        if e.code not in (0, None):
+            raise ConnCBFError("Hydra stopped with an error (see above)") from None
+    finally:
+        sys.argv = old
+
+
+@app.command(context_settings=PASS)
+def run(ctx: typer.Context) -> None:
+    """Run one simulation. Arguments are Hydra overrides, e.g.
+
+    conncbf run task=coverage controller=local robots.n=4 seed=3
+    """
+    from conncbf.manifest import new_id, read_manifest
+
+    overrides = list(ctx.args)
+    if any(o in ("-m", "--multirun") for o in overrides):
+        fail("use `conncbf sweep` for multirun", 2)
+    try:
+        _validate([overrides])
+        run_id = new_id()
+        _call_hydra([*overrides, f"output.run_id={run_id}"])
+        run_dir = _root_of(overrides) / run_id
+        m = read_manifest(run_dir)
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+    if m is None:
+        fail(f"{run_dir}: the run left no manifest")
+    _print_run_line(m, run_dir)
+    if m["status"] != "completed":
+        raise typer.Exit(1)
+
+
+def _print_run_line(m: dict, run_dir: Path) -> None:
+    s = m.get("summary") or {}
+    if m["status"] == "completed":
+        H = s.get("final_H")
+        out.print(
+            f"[green]completed[/] {run_dir}  steps={m['steps']}  min λ2={s['min_lambda2']:.4g}  "
+            f"min d={s['min_distance']:.4g}" + (f"  final H={H:.4g}" if H is not None else "")
+            + f"  wall={m['wall_s']:.2f}s",
+            highlight=False,
+        )
+    else:
+        out.print(f"[red]{m['status']}[/] {run_dir}: {m.get('error')}", highlight=False)
+
+
+def _count(sweep_dir: Path) -> tuple[int, int]:
+    done = failed = 0
+    for p in sweep_dir.rglob("manifest.json"):
+        if any(part.startswith(".") for part in p.relative_to(sweep_dir).parts[:-1]):
+            continue
+        try:
+            st = json.loads(p.read_text()).get("status")
+        except (OSError, json.JSONDecodeError):
+            continue
+        done += st == "completed"
+        failed += st == "failed"
+    return done, failed
+
+
+def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> threading.Thread:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    def loop() -> None:
+        with Progress(
+            TextColumn("[bold]sweep[/]"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.description}"),
+            TimeRemainingColumn(),
+            console=console,
+            transient=False,
+        ) as prog:
+            t = prog.add_task("", total=total)
+            while True:
+                d, f = _count(sweep_dir)
+                prog.update(t, completed=d + f, description=f"done {d} · failed {f}")
+                if stop.wait(0.5):
+                    d, f = _count(sweep_dir)
+                    prog.update(t, completed=d + f, description=f"done {d} · failed {f}")
+                    return
+
+    th = threading.Thread(target=loop, daemon=True)
+    th.start()
+    return th
+
+
+@app.command(context_settings=PASS)
+def sweep(
+    ctx: typer.Context,
+    jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs (joblib launcher)."),
+    resume: Optional[str] = typer.Option(None, "--resume", help="Sweep id under the results root, or its path."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Live progress bar."),
+) -> None:
+    """Hydra multirun over the overrides' cartesian product, e.g.
+
+    conncbf sweep task=consensus,coverage controller=global,local seed=1,2,3 -j 2
+    """
+    from conncbf.catalog import catalog
+    from conncbf.hydra_app import expand_sweep
+    from conncbf.manifest import new_id, now_iso
+    from conncbf.store import atomic_write_bytes
+
+    overrides = [o for o in ctx.args if o not in ("-m", "--multirun")]
+    try:
+        if resume:
+            sweep_dir = Path(resume) if (Path(resume) / "sweep.json").exists() else _root_of(overrides) / resume
+            meta_p = sweep_dir / "sweep.json"
+            if not meta_p.exists():
+                raise ConnCBFError(f"--resume {resume}: no sweep.json in {sweep_dir}")
+            meta = json.loads(meta_p.read_text())
+            if overrides and overrides != meta["overrides"]:
+                raise ConnCBFError("--resume reruns the sweep's own overrides; do not pass new ones")
+            overrides = list(meta["overrides"])
+            sweep_id, root = sweep_dir.name, sweep_dir.parent
+        else:
+            sweep_id, root = new_id("sweep-"), _root_of(overrides)
+            sweep_dir = root / sweep_id
+        combos = expand_sweep(overrides)
+        _validate(combos)
+        own_launcher = any(o.startswith(("hydra/launcher=", "hydra.launcher.n_jobs")) for o in overrides)
+        sweep_dir.mkdir(parents=True, exist_ok=True)
+        meta = {"sweep_id": sweep_id, "overrides": overrides, "jobs": jobs, "n_runs": len(combos), "started": now_iso()}
+        atomic_write_bytes(sweep_dir / "sweep.json", json.dumps(meta, indent=2).encode())
+        argv = ["--multirun", *overrides, f"output.root={root}", f"output.sweep_id={sweep_id}"]
+        if not own_launcher:
+            argv.append(f"hydra.launcher.n_jobs={jobs}")
+        console.print(f"sweep [bold]{sweep_id}[/]: {len(combos)} runs, {jobs} jobs → {sweep_dir}", highlight=False)
+        stop = threading.Event()
+        th = _progress_thread(sweep_dir, len(combos), stop) if progress else None
+        t0 = time.perf_counter()
+        try:
+            _call_hydra(argv)
+        finally:
+            stop.set()
+            if th:
+                th.join(timeout=5)
+        wall = time.perf_counter() - t0
+        cat = catalog(sweep_dir)
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+    _print_catalog(cat, title=f"sweep {sweep_id} ({wall:.1f} s)")
+    bad = cat.filter(cat["status"] != "completed")
+    if len(bad) or len(cat) < len(combos):
+        names = ", ".join(bad["run"].to_list()) or "missing runs"
+        fail(f"{len(bad)} of {len(combos)} runs did not complete: {names}")
+
+
+def _fmt(v: object) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+SHOWN = ("run", "task", "controller", "n", "seed", "status", "min_lambda2", "min_distance", "final_H", "wall_s")
+
+
+def _print_catalog(df, title: str = "runs") -> None:
+    t = Table(title=title, show_lines=False)
+    for c in SHOWN:
+        t.add_column(c, justify="right" if c not in ("run", "task", "controller", "status") else "left")
+    for row in df.iter_rows(named=True):
+        style = {"completed": "", "failed": "red", "interrupted": "yellow", "running": "cyan"}.get(row["status"], "red")
+        t.add_row(*[_fmt(row[c]) for c in SHOWN], style=style)
+    out.print(t)
+
+
+@runs_app.command("list")
+def runs_list(
+    root: Path = typer.Argument(Path("results"), help="Results root or sweep directory."),
+    where: List[str] = typer.Option([], "--where", "-w", help="KEY=VALUE filter (column or dotted config key)."),
+    as_json: bool = typer.Option(False, "--json", help="JSON lines."),
+    as_csv: bool = typer.Option(False, "--csv", help="CSV."),
+) -> None:
+    """List runs: task, controller, N, seed, status, min λ2, min distance, final H, wall time."""
+    from conncbf.catalog import catalog
+
+    try:
+        df = catalog(root, where)
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+    if as_json:
+        for row in df.drop("path").iter_rows(named=True):
+            print(json.dumps(row, default=str))
+    elif as_csv:
+        sys.stdout.write(df.drop("path").write_csv())
+    else:
+        _print_catalog(df, title=f"runs in {root} ({len(df)})")
+
+
+@runs_app.command("show")
+def runs_show(
+    run: str = typer.Argument(..., help="Run directory, or its id relative to --root."),
+    root: Path = typer.Option(Path("results"), "--root", "-r"),
+) -> None:
+    """Show one run's manifest: status, config, versions, metrics and files."""
+    from conncbf.catalog import resolve_run
+    from conncbf.manifest import effective_status, read_manifest
+
+    try:
+        d = resolve_run(run, root)
+        m = read_manifest(d)
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+    assert m is not None
+    m["status"] = effective_status(m)
+    m.pop("traceback", None)
+    out.print_json(json.dumps(m))
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    o: dict = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            o.update(_flat(v, f"{prefix}{k}."))
+        else:
+            o[f"{prefix}{k}"] = v
+    return o
+
+
+@runs_app.command("compare")
+def runs_compare(
+    run_a: str = typer.Argument(...),
+    run_b: str = typer.Argument(...),
+    root: Path = typer.Option(Path("results"), "--root", "-r"),
+) -> None:
+    """Compare two runs: the config keys that differ, then their metrics side by side."""
+    from conncbf.catalog import resolve_run
+    from conncbf.manifest import read_manifest
+
+    try:
+        ma = read_manifest(resolve_run(run_a, root))
+        mb = read_manifest(resolve_run(run_b, root))
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+    assert ma and mb
+    fa, fb = _flat({k: v for k, v in ma["config"].items() if k != "output"}), _flat(
+        {k: v for k, v in mb["config"].items() if k != "output"}
+    )
+    t = Table(title="config differences")
+    for c in ("key", "A", "B"):
+        t.add_column(c)
+    for k in sorted(set(fa) | set(fb)):
+        if fa.get(k) != fb.get(k):
+            t.add_row(k, _fmt(fa.get(k)), _fmt(fb.get(k)))
+    out.print(t)
+    s = Table(title="metrics")
+    for c in ("metric", "A", "B"):
+        s.add_column(c)
+    sa, sb = ma.get("summary") or {}, mb.get("summary") or {}
+    for k in ("status", "wall_s", "steps"):
+        s.add_row(k, _fmt(ma.get(k)), _fmt(mb.get(k)))
+    for k in sorted(set(sa) | set(sb)):
+        if not isinstance(sa.get(k, sb.get(k)), (dict, list)):
+            s.add_row(k, _fmt(sa.get(k)), _fmt(sb.get(k)))
+    out.print(s)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        console.print("[yellow]interrupted[/]")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

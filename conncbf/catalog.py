@@ -1,0 +1,184 @@
+"""The run catalog: every run under a results root, read from its files with Polars.
+
+* :func:`find_runs` -- run directories (those holding a ``manifest.json``), skipping dot-dirs.
+* :func:`catalog`   -- one row per run: task, controller, N, seed, status, metrics, wall time.
+* :func:`load`      -- a LazyFrame of every completed run's steps with its parameters as columns.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Iterable
+
+import polars as pl
+
+from .errors import ConnCBFError
+from .manifest import MANIFEST, effective_status, read_manifest
+
+#: catalog column -> path in the manifest
+COLUMNS: dict[str, tuple[str, ...]] = {
+    "experiment": ("config", "experiment"),
+    "task": ("config", "task", "name"),
+    "controller": ("config", "controller", "name"),
+    "n": ("config", "robots", "n"),
+    "dim": ("config", "robots", "dim"),
+    "R": ("config", "robots", "R"),
+    "seed": ("config", "seed"),
+    "eps": ("config", "filter", "eps"),
+    "d_min": ("config", "filter", "d_min"),
+    "alpha": ("config", "filter", "alpha"),
+    "gain": ("config", "filter", "gain"),
+    "dt": ("config", "sim", "dt"),
+    "T": ("config", "sim", "T"),
+    "steps": ("steps",),
+    "min_lambda2": ("summary", "min_lambda2"),
+    "min_distance": ("summary", "min_distance"),
+    "final_H": ("summary", "final_H"),
+    "disconnect_time": ("summary", "disconnect_time"),
+    "time_to_enter_C": ("summary", "time_to_enter_C"),
+    "max_slack": ("summary", "max_slack"),
+    "wall_s": ("wall_s",),
+    "config_hash": ("config_hash",),
+    "error": ("error",),
+}
+SCHEMA: dict[str, Any] = {
+    "run": pl.String,
+    "status": pl.String,
+    "experiment": pl.String,
+    "task": pl.String,
+    "controller": pl.String,
+    "n": pl.Int64,
+    "dim": pl.Int64,
+    "R": pl.Float64,
+    "seed": pl.Int64,
+    "eps": pl.Float64,
+    "d_min": pl.Float64,
+    "alpha": pl.String,
+    "gain": pl.Float64,
+    "dt": pl.Float64,
+    "T": pl.Float64,
+    "steps": pl.Int64,
+    "min_lambda2": pl.Float64,
+    "min_distance": pl.Float64,
+    "final_H": pl.Float64,
+    "disconnect_time": pl.Float64,
+    "time_to_enter_C": pl.Float64,
+    "max_slack": pl.Float64,
+    "wall_s": pl.Float64,
+    "config_hash": pl.String,
+    "error": pl.String,
+    "path": pl.String,
+}
+#: parameters attached to every step row by :func:`load`
+PARAMS = ("experiment", "task", "controller", "n", "dim", "R", "seed", "eps", "d_min", "alpha", "gain", "dt", "T")
+
+
+def _get(d: Any, path: tuple[str, ...]) -> Any:
+    for k in path:
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
+
+
+def find_runs(root: Path | str) -> list[Path]:
+    """Directories under ``root`` (or ``root`` itself) holding a manifest, sorted."""
+    root = Path(root)
+    if not root.exists():
+        raise ConnCBFError(f"{root}: no such directory")
+    if (root / MANIFEST).exists():
+        return [root]
+    out = []
+    for p in root.rglob(MANIFEST):
+        rel = p.relative_to(root).parts
+        if any(part.startswith(".") for part in rel[:-1]):
+            continue
+        out.append(p.parent)
+    return sorted(out)
+
+
+def run_row(run_dir: Path, root: Path) -> dict[str, Any]:
+    try:
+        m = read_manifest(run_dir)
+    except ConnCBFError as e:
+        return {"run": str(run_dir.relative_to(root)), "status": "corrupt", "error": str(e), "path": str(run_dir)}
+    assert m is not None
+    row: dict[str, Any] = {"run": str(run_dir.relative_to(root)) if run_dir != root else run_dir.name}
+    row["status"] = effective_status(m)
+    for col, path in COLUMNS.items():
+        row[col] = _get(m, path)
+    row["path"] = str(run_dir)
+    return row
+
+
+def catalog(root: Path | str, where: Iterable[str] = ()) -> pl.DataFrame:
+    """One row per run under ``root``; ``where`` filters ``KEY=VALUE`` (catalog column or dotted config key)."""
+    root = Path(root)
+    rows = []
+    filters = [_parse_where(w) for w in where]
+    for d in find_runs(root):
+        row = run_row(d, root)
+        if filters and not all(_match(d, row, k, v) for k, v in filters):
+            continue
+        rows.append(row)
+    data = {c: [r.get(c) for r in rows] for c in SCHEMA}
+    return pl.DataFrame(data, schema=SCHEMA, strict=False)
+
+
+def _parse_where(w: str) -> tuple[str, str]:
+    if "=" not in w:
+        raise ConnCBFError(f"--where {w!r}: expected KEY=VALUE, e.g. controller=global or robots.n=9")
+    k, v = w.split("=", 1)
+    return k.strip(), v.strip()
+
+
+def _norm(v: Any) -> str:
+    if isinstance(v, bool) or v is None:
+        return json.dumps(v)
+    if isinstance(v, float) and v.is_integer():
+        return str(int(v))
+    return str(v)
+
+
+def _match(run_dir: Path, row: dict, key: str, value: str) -> bool:
+    if key in row:
+        got = row[key]
+    else:
+        m = read_manifest(run_dir) or {}
+        got = _get(m.get("config", {}), tuple(key.split(".")))
+        if isinstance(got, dict) and "name" in got:
+            got = got["name"]
+    try:
+        value_n = _norm(float(value)) if value.replace(".", "", 1).lstrip("-").isdigit() else value
+    except ValueError:
+        value_n = value
+    return _norm(got) == value_n
+
+
+def resolve_run(ref: str, root: Path | str) -> Path:
+    """A run given as a path, or as its id/path relative to ``root``."""
+    for cand in (Path(ref), Path(root) / ref):
+        if (cand / MANIFEST).exists():
+            return cand
+    raise ConnCBFError(f"{ref}: no run there (looked for {MANIFEST} in {ref} and {Path(root) / ref})")
+
+
+def load(root: Path | str = "results", where: Iterable[str] = ()) -> pl.LazyFrame:
+    """Every completed run's ``steps.parquet`` under ``root``, with the run's parameters as columns.
+
+    >>> import conncbf
+    >>> df = conncbf.load("results").filter(pl.col("controller") == "global").collect()
+    """
+    cat = catalog(root, where).filter(pl.col("status") == "completed")
+    frames = []
+    for row in cat.iter_rows(named=True):
+        p = Path(row["path"]) / "steps.parquet"
+        if not p.exists():
+            continue
+        lits = [pl.lit(row["run"], dtype=pl.String).alias("run")]
+        lits += [pl.lit(row[c], dtype=SCHEMA[c]).alias(c) for c in PARAMS]
+        frames.append(pl.scan_parquet(p).with_columns(lits))
+    if not frames:
+        raise ConnCBFError(f"{root}: no completed run")
+    return pl.concat(frames, how="diagonal_relaxed")

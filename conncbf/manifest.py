@@ -1,0 +1,143 @@
+"""Run manifests: what a run was (config, hash, versions, host) and how it ended.
+
+``manifest.json`` is rewritten atomically at each status change: ``running`` when the run starts,
+then ``completed`` (after every data file is in place) or ``failed`` (with the error). A reader
+trusts a run's tables only when its status is ``completed``; a ``running`` manifest whose process
+is gone is reported as ``interrupted``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import secrets
+import socket
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from .errors import ConnCBFError
+from .store import atomic_write_bytes
+
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+STATUSES = ("running", "completed", "failed")
+_PACKAGES = ("conncbf", "numpy", "scipy", "clarabel", "hydra-core", "omegaconf", "polars", "pyarrow", "mcap")
+
+
+def new_id(prefix: str = "") -> str:
+    """Timestamp + random suffix: sortable and collision-free across parallel starts."""
+    now = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return f"{prefix}{now}-{secrets.token_hex(3)}"
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def versions() -> dict[str, str | None]:
+    out: dict[str, str | None] = {"python": platform.python_version()}
+    for p in _PACKAGES:
+        try:
+            out[p] = metadata.version(p)
+        except metadata.PackageNotFoundError:
+            out[p] = None
+    return out
+
+
+def git_state() -> dict[str, Any]:
+    """Commit and dirty flag of the source tree conncbf is imported from (None outside git)."""
+    here = Path(__file__).resolve().parent
+    try:
+        sha = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        )
+        if sha.returncode != 0:
+            return {"sha": None, "dirty": None}
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        return {"sha": sha.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return {"sha": None, "dirty": None}
+
+
+def host_info() -> dict[str, Any]:
+    return {"host": socket.gethostname(), "pid": os.getpid(), "platform": platform.platform()}
+
+
+def write_manifest(run_dir: Path, manifest: dict) -> None:
+    blob = json.dumps(manifest, indent=2, sort_keys=False, default=_json_default).encode()
+    atomic_write_bytes(Path(run_dir) / MANIFEST, blob + b"\n")
+
+
+def _json_default(o: Any) -> Any:
+    try:
+        import numpy as np
+
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:  # pragma: no cover
+        pass
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def read_manifest(run_dir: Path) -> dict | None:
+    """The manifest of ``run_dir``, or None if absent; a corrupt one raises ConnCBFError."""
+    p = Path(run_dir) / MANIFEST
+    if not p.exists():
+        return None
+    try:
+        m = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ConnCBFError(f"{p}: unreadable manifest ({e})") from None
+    if not isinstance(m, dict) or "status" not in m:
+        raise ConnCBFError(f"{p}: not a conncbf manifest")
+    return m
+
+
+def effective_status(m: dict) -> str:
+    """``interrupted`` for a ``running`` manifest whose process no longer exists on this host."""
+    if m.get("status") != "running":
+        return str(m.get("status"))
+    h = m.get("host") or {}
+    if h.get("host") == socket.gethostname() and isinstance(h.get("pid"), int):
+        try:
+            os.kill(h["pid"], 0)
+        except ProcessLookupError:
+            return "interrupted"
+        except PermissionError:
+            pass
+    return "running"
+
+
+def base_manifest(run_id: str, config: dict, config_hash: str, overrides: list[str]) -> dict:
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "run_id": run_id,
+        "status": "running",
+        "config_hash": config_hash,
+        "config": config,
+        "overrides": list(overrides),
+        "git": git_state(),
+        "versions": versions(),
+        "host": host_info(),
+        "argv": sys.argv,
+        "started": now_iso(),
+        "ended": None,
+        "wall_s": None,
+        "steps": None,
+        "error": None,
+        "summary": None,
+        "files": [],
+    }

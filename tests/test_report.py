@@ -1,0 +1,402 @@
+"""Tests for conncbf.report on synthetic stored runs (written here with polars/json, never simulated)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+from conncbf.report import (
+    MAX_POINTS,
+    align_on_t,
+    build_report,
+    claims_from_runs,
+    compile_latex,
+    latex_toolchain,
+    thin_indices,
+)
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+EPS, D_MIN = 0.1, 1.5
+
+
+# ------------------------------------------------------------------------------------ fixtures
+def _positions(n: int, t: np.ndarray, seed: int) -> np.ndarray:
+    """(steps, n, 2) trajectories: jittered grid contracting towards its centroid, pairs stay >= ~1.7 m."""
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(np.sqrt(n)))
+    grid = np.array([(3.5 * (k % side), 3.5 * (k // side)) for k in range(n)], dtype=float)
+    p0 = grid + rng.uniform(-0.3, 0.3, size=(n, 2))
+    c = p0.mean(axis=0)
+    scale = 0.6 + 0.4 * np.exp(-0.3 * t)
+    return c + (p0 - c)[None, :, :] * scale[:, None, None]
+
+
+def write_run(
+    root: Path,
+    name: str,
+    experiment: str,
+    *,
+    n: int = 4,
+    dt: float = 0.01,
+    T: float = 20.0,
+    lam=None,
+    H=None,
+    status: str = "completed",
+    d_min: float = 0.0,
+    eps: float = EPS,
+    edges_kept=None,
+    seed: int = 0,
+    controller: str = "global",
+    task: str = "consensus",
+) -> tuple[Path, np.ndarray, np.ndarray]:
+    """Write manifest.json, steps.parquet, distances.parquet; returns (dir, t, positions)."""
+    d = root / name
+    d.mkdir(parents=True)
+    steps = int(round(T / dt)) + 1
+    t = np.arange(steps) * dt
+    pos = _positions(n, t, seed)
+    iu, ju = np.triu_indices(n, k=1)
+    dist = np.linalg.norm(pos[:, iu, :] - pos[:, ju, :], axis=-1)  # (steps, pairs)
+    lam_v = np.asarray(lam(t) if lam is not None else 0.5 + 0.3 * np.exp(-t), dtype=float)
+    H_v = np.asarray(H(t) if H is not None else np.full(steps, np.nan), dtype=float)
+    ek = np.asarray(edges_kept(t) if edges_kept is not None else np.full(steps, 3), dtype=np.int32)
+    pl.DataFrame(
+        {
+            "step": pl.Series(np.arange(steps, dtype=np.int32)),
+            "t": t,
+            "lambda2": lam_v,
+            "h": lam_v - eps,
+            "min_distance": dist.min(axis=1),
+            "locational_cost": H_v,
+            "n_constraints": np.full(steps, 1 + len(iu), dtype=np.int32),
+            "n_active": np.zeros(steps, dtype=np.int32),
+            "qp_status": ["solved"] * steps,
+            "qp_iterations": np.full(steps, 7, dtype=np.int32),
+            "qp_solve_s": np.full(steps, 1e-4),
+            "slack": np.zeros(steps),
+            "edges_kept": pl.Series(ek, dtype=pl.Int32),
+            "degenerate": np.zeros(steps, dtype=bool),
+        }
+    ).write_parquet(d / "steps.parquet")
+    k = np.repeat(np.arange(steps), len(iu))
+    pl.DataFrame(
+        {
+            "step": pl.Series(k.astype(np.int32)),
+            "t": t[k],
+            "i": pl.Series(np.tile(iu, steps).astype(np.int32)),
+            "j": pl.Series(np.tile(ju, steps).astype(np.int32)),
+            "distance": dist.ravel(),
+            "within_range": dist.ravel() <= 4.0,
+        }
+    ).write_parquet(d / "distances.parquet")
+    manifest = {
+        "schema_version": 1,
+        "run_id": name,
+        "status": status,
+        "config": {
+            "experiment": experiment,
+            "task": {"name": task},
+            "controller": {"name": controller},
+            "robots": {"n": n, "dim": 2, "R": 4.0},
+            "sim": {"dt": dt, "T": T},
+            "filter": {"eps": eps, "d_min": d_min},
+            "seed": seed,
+        },
+        "summary": {},
+    }
+    (d / "manifest.json").write_text(json.dumps(manifest))
+    return d, t, pos
+
+
+def lam_consensus_global(t):
+    return 0.1 + 0.6 * np.exp(-0.8 * t) + 0.05 * (1 - np.exp(-0.2 * t))
+
+
+def lam_consensus_none(t):
+    return np.clip(0.7 - 1.2 * t, 0.0, None)  # disconnects at t = 0.583 s
+
+
+def lam_disgregative_4(t):
+    return 0.1 - 0.07 * np.exp(-1.5 * t)  # starts at 0.03 < eps, approaches eps from below
+
+
+def make_paper_set(root: Path, *, dt: float = 0.01, T: float = 20.0) -> dict[str, Path]:
+    runs = {}
+    runs["consensus_global"] = write_run(root, "cg", "consensus_global", n=9, dt=dt, T=T, d_min=D_MIN,
+                                         lam=lam_consensus_global, seed=1)[0]
+    runs["consensus_none"] = write_run(root, "cn", "consensus_none", n=9, dt=dt, T=T, d_min=D_MIN,
+                                       lam=lam_consensus_none, controller="none", seed=1)[0]
+    runs["disgregative_4"] = write_run(root, "d4", "disgregative_4", n=4, dt=dt, T=T,
+                                       lam=lambda t: np.maximum(lam_disgregative_4(t), 0.1 - 0.5e-3),
+                                       task="disgregative")[0]
+    runs["disgregative_40"] = write_run(root, "d40", "disgregative_40", n=40, dt=dt, T=T,
+                                        lam=lambda t: 0.1 + 3.5 * np.exp(-0.5 * t), task="disgregative")[0]
+    runs["coverage_global"] = write_run(root, "covg", "coverage_global", n=4, dt=dt, T=T, task="coverage",
+                                        lam=lambda t: 0.1 + 2.9 * np.exp(-t), H=lambda t: 2 + 6 * np.exp(-t))[0]
+    runs["coverage_local"] = write_run(root, "covl", "coverage_local", n=4, dt=dt, T=T, task="coverage",
+                                       controller="local", lam=lambda t: 0.03 + 2.97 * np.exp(-t),
+                                       H=lambda t: 3 + 5 * np.exp(-t))[0]
+    return runs
+
+
+def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+    with path.open() as f:
+        rows = list(csv.reader(f))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+@pytest.fixture
+def paper_set(tmp_path):
+    return make_paper_set(tmp_path / "sweep")
+
+
+# --------------------------------------------------------------------------------------- tests
+def test_csv_layouts(paper_set, tmp_path):
+    res = build_report(tmp_path / "sweep", tmp_path / "out", png=False)
+    data = tmp_path / "out" / "data"
+    expected = {
+        "consensus_lambda_2_all.csv": ["lambda2_h", "lambda2_no_h", "t"],
+        "disgregative_4_lambda_2.csv": ["lambda2", "t"],
+        "disgregative_40_lambda_2.csv": ["lambda2", "t"],
+        "coverage_all.csv": ["lambda2_h", "H_h", "lambda2_h_local", "H_h_local", "t"],
+    }
+    for name, header in expected.items():
+        h, a = read_csv(data / name)
+        assert h == header, name
+        assert a.shape[1] == len(header)
+        assert a[0, -1] == 0.0 and a[-1, -1] == pytest.approx(20.0)
+    _, a = read_csv(data / "consensus_lambda_2_all.csv")
+    np.testing.assert_allclose(a[:, 0], lam_consensus_global(a[:, 2]), rtol=1e-8)
+    np.testing.assert_allclose(a[:, 1], lam_consensus_none(a[:, 2]), rtol=1e-8, atol=1e-12)
+    _, a = read_csv(data / "coverage_all.csv")
+    np.testing.assert_allclose(a[:, 1], 2 + 6 * np.exp(-a[:, 4]), rtol=1e-8)
+    np.testing.assert_allclose(a[:, 3], 3 + 5 * np.exp(-a[:, 4]), rtol=1e-8)
+    assert res.runs_used.keys() == set(paper_set)
+
+
+def test_distance_csv_ordered_pairs_match_numpy(tmp_path):
+    n = 9
+    _, t, pos = write_run(tmp_path / "runs", "cg", "consensus_global", n=n, dt=0.05, T=20.0, d_min=D_MIN,
+                          seed=7)
+    build_report(tmp_path / "runs", tmp_path / "out", png=False)
+    header, a = read_csv(tmp_path / "out" / "data" / "consensus_distance.csv")
+    assert len(header) == n * (n - 1) + 1 == 73
+    assert header[-1] == "t"
+    assert header[:3] == ["d_0_1", "d_0_2", "d_0_3"] and header[8] == "d_1_0"
+    k = np.array([int(np.argmin(np.abs(t - tt))) for tt in a[:, 72]])
+    np.testing.assert_allclose(t[k], a[:, 72], atol=1e-9)
+    col = 0
+    for i in range(n):
+        for j in range(n):
+            if i == j:
+                continue
+            expect = np.sqrt(((pos[k, i, :] - pos[k, j, :]) ** 2).sum(axis=1))
+            np.testing.assert_allclose(a[:, col], expect, rtol=1e-9, err_msg=f"d_{i}_{j}")
+            col += 1
+    # d_ij == d_ji
+    assert np.array_equal(a[:, header.index("d_2_5")], a[:, header.index("d_5_2")])
+
+
+def test_tex_uses_paper_indices(paper_set, tmp_path):
+    build_report(tmp_path / "sweep", tmp_path / "out", png=False)
+    tex = (tmp_path / "out" / "figures.tex").read_text()
+    for f in ("consensus_lambda_2", "consensus_distance", "disgregative_4_lambda_2",
+              "disgregative_40_lambda_2", "coverage_lambda_2", "coverage_HC"):
+        assert f"\\input{{fig_{f}.tex}}" in tex
+    ours = "".join((tmp_path / "out" / f"fig_{f}.tex").read_text() for f in ("consensus", "disgregative", "coverage"))
+    pat = re.compile(r"table \[x index=(\w+),\s*y index=(\\?\w+),col sep=comma\] \{(data/[\w.]+)\}")
+    got = set(pat.findall(ours))
+    expected = {
+        ("2", "0", "data/consensus_lambda_2_all.csv"), ("2", "1", "data/consensus_lambda_2_all.csv"),
+        ("72", "\\i", "data/consensus_distance.csv"),
+        ("1", "0", "data/disgregative_4_lambda_2.csv"), ("1", "0", "data/disgregative_40_lambda_2.csv"),
+        ("4", "0", "data/coverage_all.csv"), ("4", "2", "data/coverage_all.csv"),
+        ("4", "1", "data/coverage_all.csv"), ("4", "3", "data/coverage_all.csv"),
+    }
+    assert got == expected
+    assert "\\foreach \\i in {0,1,...,71}" in ours
+    assert "$d_{min} = 1.5$" in ours and "$\\epsilon = 0.1$" in ours
+    paper = Path(__file__).resolve().parents[2] / "shared" / "paper" / "connectivity_cbf_capelli_sabattini.tex"
+    if paper.is_file():  # same (x index, y index, file) triples as the paper itself
+        assert set(pat.findall(paper.read_text().replace("x index=2,y index=0", "x index=2,y index=0"))) == expected
+
+
+def test_axis_limits_widen_to_data(tmp_path):
+    write_run(tmp_path / "runs", "covg", "coverage_global", task="coverage", lam=lambda t: 0.1 + 2 * np.exp(-t),
+              H=lambda t: 40 + 60 * np.exp(-t))
+    build_report(tmp_path / "runs", tmp_path / "out", png=False)
+    hc = (tmp_path / "out" / "fig_coverage_HC.tex").read_text()
+    ymax = float(re.search(r"ymax=([-\d.e]+)", hc).group(1))
+    assert ymax >= 100
+    lam = (tmp_path / "out" / "fig_coverage_lambda_2.tex").read_text()
+    assert "ymin=-0.5, ymax=3.5" in lam and "xmin=0, xmax=20" in lam  # paper limits kept when data fit
+
+
+def test_thinning_keeps_first_and_last(tmp_path):
+    write_run(tmp_path / "runs", "d4", "disgregative_4", dt=0.001, T=20.0, lam=lam_disgregative_4)
+    build_report(tmp_path / "runs", tmp_path / "out", png=False)
+    _, a = read_csv(tmp_path / "out" / "data" / "disgregative_4_lambda_2.csv")
+    assert a.shape[0] <= MAX_POINTS
+    assert a[0, 1] == 0.0 and a[-1, 1] == pytest.approx(20.0)
+    assert np.all(np.diff(a[:, 1]) > 0)
+    np.testing.assert_allclose(a[:, 0], lam_disgregative_4(a[:, 1]), rtol=1e-9)
+    idx = thin_indices(20001, 5000)
+    assert idx.size == 5000 and idx[0] == 0 and idx[-1] == 20000
+    assert np.array_equal(thin_indices(10, 5000), np.arange(10))
+
+
+def test_alignment_of_runs_with_different_dt(tmp_path):
+    write_run(tmp_path / "runs", "cg", "consensus_global", n=9, dt=0.01, T=20.0, d_min=D_MIN,
+              lam=lambda t: 0.1 + 0.02 * t)
+    write_run(tmp_path / "runs", "cn", "consensus_none", n=9, dt=0.04, T=10.0, d_min=D_MIN,
+              lam=lambda t: 1.0 - 0.05 * t)
+    build_report(tmp_path / "runs", tmp_path / "out", png=False)
+    _, a = read_csv(tmp_path / "out" / "data" / "consensus_lambda_2_all.csv")
+    t = a[:, 2]
+    assert t[0] == 0.0 and t[-1] == pytest.approx(20.0)
+    assert a.shape[0] == 2001  # finest dt (0.01) over the common span
+    np.testing.assert_allclose(np.diff(t), 0.01, atol=1e-9)
+    np.testing.assert_allclose(a[:, 0], 0.1 + 0.02 * t, rtol=1e-9)
+    inside = t <= 10.0 + 1e-9
+    np.testing.assert_allclose(a[inside, 1], 1.0 - 0.05 * t[inside], rtol=1e-9)
+    assert np.all(np.isnan(a[~inside, 1]))  # no extrapolation past the shorter run
+    # the helper on its own
+    grid, (y1, y2) = align_on_t([(np.arange(0, 1.01, 0.1), [np.arange(11.0)]),
+                                 (np.arange(0, 1.01, 0.5), [np.array([0.0, 5.0, 10.0])])])
+    assert grid.size == 11
+    np.testing.assert_allclose(y1, y2, atol=1e-9)
+
+
+def test_claims_all_pass_on_paper_like_runs(paper_set, tmp_path):
+    res = build_report(tmp_path / "sweep", tmp_path / "out", png=False)
+    by = {(c["claim"], c["experiment"]): c for c in res.claims}
+    assert res.all_passed, [c for c in res.claims if not c["pass"]]
+    assert len(res.claims) == 9  # 7 per-experiment claims + min distance on consensus_global and _none
+    t0 = by[("lambda2 reaches 0 without h(x) (disconnection)", "consensus_none")]["value"]
+    assert t0 == pytest.approx(0.59, abs=0.011)
+    for c in res.claims:
+        assert set(c) >= {"claim", "experiment", "value", "threshold", "pass"}
+    with (tmp_path / "out" / "summary.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["claim", "experiment", "value", "threshold", "pass"]
+    assert len(rows) == 9 and all(r["pass"] == "true" for r in rows)
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert "9/9 claims pass" in md
+
+
+def test_failing_claims_reported_as_fail(tmp_path):
+    root = tmp_path / "runs"
+    write_run(root, "cg", "consensus_global", n=9, d_min=D_MIN, lam=lambda t: 0.1 - 0.05 * np.exp(-(t - 5) ** 2))
+    write_run(root, "cn", "consensus_none", n=9, d_min=D_MIN, lam=lambda t: 0.3 + 0 * t)  # never disconnects
+    write_run(root, "d4", "disgregative_4", lam=lambda t: np.where((t > 2) & (t < 3), 0.15, 0.05))
+    write_run(root, "covg", "coverage_global", task="coverage", lam=lambda t: 0.5 + 0 * t, H=lambda t: 5 + 0 * t)
+    write_run(root, "covl", "coverage_local", task="coverage", controller="local", lam=lambda t: 0.5 + 0 * t,
+              H=lambda t: 4 + 0 * t, edges_kept=lambda t: np.where(t < 10, 3, 2))
+    write_run(root, "col", "consensus_tight", n=9, d_min=50.0)  # d_min far above any distance
+    claims = claims_from_runs(root)
+    fails = {(c["claim"], c["experiment"]) for c in claims if not c["pass"]}
+    assert fails == {
+        ("min lambda2 with h(x) stays >= eps", "consensus_global"),
+        ("lambda2 reaches 0 without h(x) (disconnection)", "consensus_none"),
+        ("N=4 starting below eps enters C and stays", "disgregative_4"),
+        ("coverage with h_local keeps every initial edge", "coverage_local"),
+        ("final locational cost H: h(x) < h_local", "coverage_global vs coverage_local"),
+        ("min inter-robot distance stays >= d_min", "consensus_tight"),
+    }
+    c = next(c for c in claims if c["experiment"] == "consensus_global" and "lambda2" in c["claim"])
+    assert c["value"] == pytest.approx(0.05, abs=1e-3) and c["threshold"] == pytest.approx(0.099)
+    res = build_report(root, tmp_path / "out", png=False)
+    assert not res.all_passed
+    assert "**FAIL**" in (tmp_path / "out" / "summary.md").read_text()
+
+
+def test_missing_experiments_are_notes_not_crashes(tmp_path):
+    write_run(tmp_path / "runs", "d40", "disgregative_40", n=40, lam=lambda t: 0.1 + 3 * np.exp(-t))
+    write_run(tmp_path / "runs", "covl", "coverage_local", task="coverage", controller="local",
+              H=lambda t: 3 + 0 * t)
+    res = build_report(tmp_path / "runs", tmp_path / "out", png=True)
+    data = tmp_path / "out" / "data"
+    assert sorted(p.name for p in data.iterdir()) == ["coverage_all.csv", "disgregative_40_lambda_2.csv"]
+    notes = "\n".join(res.notes)
+    assert "consensus_lambda_2 skipped" in notes and "consensus_distance skipped" in notes
+    assert "disgregative_4_lambda_2 skipped" in notes
+    assert "no completed run of coverage_global" in notes
+    assert {"consensus_lambda_2", "consensus_distance", "disgregative_4_lambda_2"} <= set(res.skipped_figures)
+    h, a = read_csv(data / "coverage_all.csv")  # layout kept, missing run's columns are nan
+    assert len(h) == 5 and np.all(np.isnan(a[:, 0])) and np.all(np.isnan(a[:, 1]))
+    assert not (tmp_path / "out" / "fig_consensus.tex").exists()
+    cov = (tmp_path / "out" / "fig_coverage.tex").read_text()
+    assert "y index=0" not in cov.replace("% series y index=0", "")  # missing series not plotted
+    assert (tmp_path / "out" / "fig_disgregative.png").read_bytes()[:8] == PNG_SIGNATURE
+    assert {c["experiment"] for c in res.claims} == {"disgregative_40", "coverage_local"}
+    # nothing at all
+    empty = build_report(tmp_path / "nothing", tmp_path / "out2", png=True)
+    assert empty.claims == [] and not empty.all_passed and empty.notes
+
+
+def test_non_completed_runs_ignored(tmp_path):
+    root = tmp_path / "runs"
+    write_run(root, "good", "disgregative_40", n=40, lam=lambda t: 0.1 + 3 * np.exp(-t))
+    write_run(root, "bad1", "disgregative_40", n=40, lam=lambda t: 0.0 * t, status="failed")
+    write_run(root, "bad2", "disgregative_4", lam=lambda t: 0.0 * t, status="running")
+    res = build_report(root, tmp_path / "out", png=False)
+    assert res.runs_used == {"disgregative_40": str((root / "good").resolve())}
+    assert res.all_passed
+    assert sum("ignored" in n for n in res.notes) == 2
+    assert not (tmp_path / "out" / "data" / "disgregative_4_lambda_2.csv").exists()
+    # a list of run dirs works too, and duplicates of one experiment are noted
+    write_run(root, "good2", "disgregative_40", n=40, seed=3, lam=lambda t: 0.0 * t)
+    res = build_report([root / "good2", root / "good", root / "bad1"], tmp_path / "out3", png=False)
+    assert res.runs_used["disgregative_40"].endswith("good")
+    assert any("2 completed runs of disgregative_40" in n for n in res.notes)
+
+
+def test_pngs_written(paper_set, tmp_path):
+    res = build_report(tmp_path / "sweep", tmp_path / "out", png=True)
+    pngs = sorted((tmp_path / "out").glob("*.png"))
+    assert [p.name for p in pngs] == ["fig_consensus.png", "fig_coverage.png", "fig_disgregative.png"]
+    for p in pngs:
+        assert p.read_bytes()[:8] == PNG_SIGNATURE
+        assert p in res.files
+    for f in res.files:
+        assert f.is_file()
+
+
+def test_pdf_without_toolchain_is_a_note(paper_set, tmp_path, monkeypatch):
+    monkeypatch.setattr(shutil, "which", lambda name, *a, **k: None)
+    res = build_report(tmp_path / "sweep", tmp_path / "out", png=False, pdf=True)
+    assert res.pdf is None
+    assert sum("no LaTeX toolchain" in n for n in res.notes) == 1
+
+
+def _need_latex():
+    if latex_toolchain() is None:
+        pytest.skip("neither latexmk nor pdflatex on PATH (apt-get install texlive-latex-base texlive-pictures "
+                    "texlive-latex-recommended texlive-latex-extra texlive-science latexmk)")
+
+
+@pytest.mark.latex
+def test_figures_tex_compiles(tmp_path):
+    _need_latex()
+    make_paper_set(tmp_path / "sweep", dt=0.002)  # 10001 steps: thinned to 5000 rows per series
+    res = build_report(tmp_path / "sweep", tmp_path / "out", png=False, pdf=True)
+    assert res.pdf is not None, "\n".join(res.notes)
+    assert res.pdf.read_bytes()[:5] == b"%PDF-"
+    assert res.pdf.parent == tmp_path / "out"
+
+
+@pytest.mark.latex
+def test_latex_failure_reports_log(tmp_path):
+    _need_latex()
+    tex = tmp_path / "broken.tex"
+    tex.write_text("\\documentclass{article}\n\\begin{document}\n\\undefinedmacro\n\\end{document}\n")
+    pdf, msg = compile_latex(tex, timeout=120)
+    assert pdf is None
+    assert "failed" in msg and "Undefined control sequence" in msg
