@@ -26,7 +26,8 @@ app = typer.Typer(
 runs_app = typer.Typer(no_args_is_help=True, help="The run catalog: list, show and compare stored runs.")
 app.add_typer(runs_app, name="runs")
 console = Console(stderr=True)
-out = Console()
+# tables are data: do not squeeze them to 80 columns when stdout is a pipe or a file
+out = Console() if sys.stdout.isatty() else Console(width=200)
 PASS = {"allow_extra_args": True, "ignore_unknown_options": True}
 
 

@@ -19,6 +19,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 from . import layouts
 from .controllers import CONTROLLERS, FilterParams
 from .errors import ParameterError
+from .sim import validate_setup
 from .tasks import TASKS, Task, make_task
 
 
@@ -186,6 +187,8 @@ def build(cfg: DictConfig | Config) -> RunSpec:
     )
     if not float(r.R) > 0:
         raise ParameterError("robots.R", r.R, "must be > 0")
+    if params.d_min >= float(r.R):
+        raise ParameterError("filter.d_min", params.d_min, f"must be < robots.R = {r.R}")
     x0 = initial_positions(r, int(cfg.seed), float(f.d_min))
     task_params: dict[str, Any] = {"gain": t.gain}
     if t.name == "consensus":
@@ -199,6 +202,7 @@ def build(cfg: DictConfig | Config) -> RunSpec:
             density=OmegaConf.to_container(t.density) if OmegaConf.is_config(t.density) else t.density,
         )
     task = make_task(t.name, float(r.R), **task_params)
+    validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
     return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T))
 
 

@@ -545,42 +545,46 @@ _SPHERE_TPL = _template(
     _XYZ_SLOTS,
 )
 _POINT_TPL = _template(_POS, _XYZ_SLOTS)
-_SCENE_TPL = string.Template(_template(
-    {
-        "deletions": [],
-        "entities": [
-            {
-                "timestamp": {"sec": "@SEC@", "nsec": "@NSEC@"},
-                "frame_id": "world",
-                "id": "swarm",
-                "lifetime": {"sec": 0, "nsec": 0},
-                "frame_locked": False,
-                "metadata": [{"key": "R", "value": "@RVAL@"}, {"key": "n_edges", "value": "@NEDGES@"}],
-                "arrows": [],
-                "cubes": [],
-                "spheres": "@SPHERES@",
-                "cylinders": [],
-                "lines": [
-                    {
-                        "type": 2,  # LINE_LIST: segments indices[0]-indices[1], indices[2]-indices[3], ...
-                        "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY},
-                        "thickness": EDGE_THICKNESS,
-                        "scale_invariant": False,
-                        "points": "@POINTS@",
-                        "color": EDGE_COLOR,
-                        "colors": [],
-                        "indices": "@INDICES@",
-                    }
-                ],
-                "triangles": [],
-                "texts": [],
-                "models": [],
-            }
-        ],
-    },
-    {k: "$" + k.lower() for k in ("SEC", "NSEC", "SPHERES", "POINTS", "INDICES")}
-    | {"RVAL": '"$rval"', "NEDGES": '"$nedges"'},
-))
+_SCENE_SKELETON = {
+    "deletions": [],
+    "entities": [
+        {
+            "timestamp": {"sec": "@SEC@", "nsec": "@NSEC@"},
+            "frame_id": "world",
+            "id": "swarm",
+            "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": False,
+            "metadata": [{"key": "R", "value": "@RVAL@"}, {"key": "n_edges", "value": "@NEDGES@"}],
+            "arrows": [],
+            "cubes": [],
+            "spheres": "@SPHERES@",
+            "cylinders": [],
+            "lines": [
+                {
+                    "type": 2,  # LINE_LIST: segments indices[0]-indices[1], indices[2]-indices[3], ...
+                    "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY},
+                    "thickness": EDGE_THICKNESS,
+                    "scale_invariant": False,
+                    "points": "@POINTS@",
+                    "color": EDGE_COLOR,
+                    "colors": [],
+                    "indices": "@INDICES@",
+                }
+            ],
+            "triangles": [],
+            "texts": [],
+            "models": [],
+        }
+    ],
+}
+
+_SCENE_TPL = string.Template(
+    _template(
+        _SCENE_SKELETON,
+        {k: "$" + k.lower() for k in ("SEC", "NSEC", "SPHERES", "POINTS", "INDICES")}
+        | {"RVAL": '"$rval"', "NEDGES": '"$nedges"'},
+    )
+)
 
 
 def scene_update_json(x: np.ndarray, R: float, t_ns: int, edges: np.ndarray | None = None) -> bytes:
@@ -663,9 +667,9 @@ class McapLogger:
         try:
             self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
             self._writer.start(profile="", library="conncbf")
-            self._writer.add_metadata(
-                "conncbf", {"R": repr(self.R), "dim": str(self.dim), **{str(k): str(v) for k, v in (metadata or {}).items()}}
-            )
+            info = {"R": repr(self.R), "dim": str(self.dim)}
+            info.update({str(k): str(v) for k, v in (metadata or {}).items()})
+            self._writer.add_metadata("conncbf", info)
             enc = "jsonschema"
             s_scene = self._writer.register_schema("foxglove.SceneUpdate", enc, SCENE_UPDATE_SCHEMA_BYTES)
             s_metrics = self._writer.register_schema("conncbf.Metrics", enc, json.dumps(METRICS_SCHEMA).encode())

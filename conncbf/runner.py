@@ -100,7 +100,9 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
             logger.close(ok=True)
             logger = None
         t_io = time.perf_counter()
-        write_run_tables(run_dir, result, {"run_id": run_id, "config_hash": h})
+        write_run_tables(
+            run_dir, result, {"run_id": run_id, "config_hash": h}, distances=bool(cfg.output.distances)
+        )
         io_s = time.perf_counter() - t_io
         summary = summary_metrics(result, spec.params.eps, spec.params.d_min)
         summary["io_s"] = io_s

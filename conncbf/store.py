@@ -232,7 +232,11 @@ def _write_parquet(path: Path, cols: dict[str, pa.Array], table: str, metadata, 
 
 
 def write_run_tables(
-    run_dir: str | os.PathLike, result: SimResult, metadata: Mapping[str, str] | None = None
+    run_dir: str | os.PathLike,
+    result: SimResult,
+    metadata: Mapping[str, str] | None = None,
+    *,
+    distances: bool = True,
 ) -> dict[str, Path]:
     """Write ``steps.parquet``, ``robots.parquet`` and ``distances.parquet`` into ``run_dir``.
 
@@ -249,8 +253,9 @@ def write_run_tables(
     builders = {
         "steps": (steps_table(result), {}),
         "robots": (robots_table(result), {}),
-        "distances": (distances_table(result, R), {"conncbf.R": repr(R)}),
     }
+    if distances:  # optional: N(N-1)/2 rows per step dominate the I/O at large N
+        builders["distances"] = (distances_table(result, R), {"conncbf.R": repr(R)})
     out: dict[str, Path] = {}
     for name, (cols, extra) in builders.items():
         path = run_dir / f"{name}.parquet"

@@ -1,0 +1,109 @@
+"""The CLI in-process (Typer's CliRunner): run, bad input, catalog."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import polars as pl
+import pytest
+from typer.testing import CliRunner
+
+from conncbf.catalog import catalog, load
+from conncbf.cli.app import app
+
+runner = CliRunner()
+FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]
+
+
+@pytest.fixture
+def in_tmp(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def _only_run(root: Path) -> Path:
+    (m,) = list(root.rglob("manifest.json"))
+    return m.parent
+
+
+def test_help_on_every_command():
+    for cmd in ([], ["run"], ["sweep"], ["runs"], ["runs", "list"], ["runs", "show"], ["runs", "compare"]):
+        r = runner.invoke(app, [*cmd, "--help"])
+        assert r.exit_code == 0 and "Usage" in r.output
+
+
+def test_run_writes_a_complete_run(in_tmp):
+    r = runner.invoke(app, ["run", *FAST, "seed=3"])
+    assert r.exit_code == 0, r.output
+    d = _only_run(in_tmp / "results")
+    m = json.loads((d / "manifest.json").read_text())
+    assert m["status"] == "completed" and m["steps"] == 7
+    assert m["config"]["seed"] == 3 and m["config"]["task"]["name"] == "disgregative"
+    assert m["overrides"][:4] == FAST and len(m["config_hash"]) == 16
+    assert m["versions"]["numpy"] and m["versions"]["python"] and m["host"]["host"]
+    for f in ("steps.parquet", "robots.parquet", "distances.parquet", "run.mcap"):
+        assert (d / f).exists()
+    steps = pl.read_parquet(d / "steps.parquet")
+    assert steps.height == 7 and steps["lambda2"].min() == pytest.approx(m["summary"]["min_lambda2"])
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["robots.n=abc"], "robots.n"),
+        (["task=nope"], "task=nope: unknown option"),
+        (["controller=centralised"], "controller=centralised"),
+        (["filter.eps=-1"], "filter.eps"),
+        (["filter.d_min=9", "robots.R=4"], "filter.d_min"),
+        (["sim.dt=0"], "sim.dt"),
+        (["robots.n=1"], "robots.n"),
+        (["filter.infeasible=ignore"], "filter.infeasible"),
+        (["robots.bogus=1"], "robots.bogus"),
+        (["robots.layout=consensus_9"], "robots.n"),
+        (["robots.dynamics=unicycle"], "robots.dynamics"),
+        (["task=coverage", "robots.dim=3"], "robots.dim"),
+        (["==="], ""),
+    ],
+)
+def test_bad_input_is_one_line_and_nonzero(in_tmp, args, needle):
+    r = runner.invoke(app, ["run", *args])
+    assert r.exit_code == 2
+    text = r.output.strip()
+    assert text.startswith("error:") and needle in text
+    assert "Traceback" not in text and len(text.splitlines()) <= 2  # may wrap once
+    assert not (in_tmp / "results").exists()  # nothing ran, nothing written
+
+
+def test_catalog_list_filters_and_formats(in_tmp):
+    for seed in (1, 2):
+        assert runner.invoke(app, ["run", *FAST, f"seed={seed}"]).exit_code == 0
+    assert runner.invoke(app, ["run", *FAST, "seed=1", "controller=none"]).exit_code == 0
+    r = runner.invoke(app, ["runs", "list", "--where", "controller=global", "--csv"])
+    assert r.exit_code == 0
+    df = pl.read_csv(r.output.encode())
+    assert sorted(df["seed"].to_list()) == [1, 2] and set(df["controller"]) == {"global"}
+    r = runner.invoke(app, ["runs", "list", "--where", "filter.eps=0.1", "--where", "seed=1", "--json"])
+    rows = [json.loads(line) for line in r.output.splitlines()]
+    assert len(rows) == 2 and {x["controller"] for x in rows} == {"global", "none"}
+    assert runner.invoke(app, ["runs", "list"]).exit_code == 0
+    lf = load(in_tmp / "results")
+    assert isinstance(lf, pl.LazyFrame)
+    df = lf.collect()
+    assert df.height == 3 * 7 and {"lambda2", "controller", "seed", "run"} <= set(df.columns)
+    cat = catalog("results")
+    a = cat.filter(pl.col("controller") == "none")["run"][0]
+    b = cat.filter((pl.col("controller") == "global") & (pl.col("seed") == 1))["run"][0]
+    r = runner.invoke(app, ["runs", "compare", a, b])
+    assert r.exit_code == 0 and "controller.name" in r.output
+    r = runner.invoke(app, ["runs", "show", a])
+    assert r.exit_code == 0 and json.loads(r.output)["run_id"]
+
+
+def test_catalog_bad_inputs(in_tmp):
+    assert runner.invoke(app, ["runs", "list", "nowhere"]).exit_code == 2
+    assert runner.invoke(app, ["runs", "show", "nowhere"]).exit_code == 2
+    (in_tmp / "results" / "junk").mkdir(parents=True)
+    (in_tmp / "results" / "junk" / "manifest.json").write_text("{not json")
+    r = runner.invoke(app, ["runs", "list", "--csv"])
+    assert r.exit_code == 0 and "corrupt" in r.output
