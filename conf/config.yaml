@@ -32,5 +32,3 @@ hydra:
         kv_sep: "="
         item_sep: "/"
         exclude_keys: [output.root, output.sweep_id, output.run_id, hydra.launcher.n_jobs]
-  launcher:
-    n_jobs: 1

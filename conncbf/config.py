@@ -62,7 +62,7 @@ class RobotsConf:
     radius: float = 2.0
     box: Optional[float] = None
     jitter: float = 0.0
-    positions: Optional[List[List[float]]] = None
+    positions: Optional[List[Any]] = None  # N points; checked for shape and finiteness in build()
 
 
 @dataclass

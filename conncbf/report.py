@@ -716,11 +716,7 @@ class ReportResult:
     pdf: Path | None = None
     runs_used: dict[str, str] = field(default_factory=dict)  # experiment -> run dir
     skipped_figures: list[str] = field(default_factory=list)
-
-    @property
-    def all_passed(self) -> bool:
-        """True when at least one claim was checked and every checked claim passed."""
-        return bool(self.claims) and all(c["pass"] for c in self.claims)
+    all_passed: bool = False  # at least one claim was checked and every checked claim passed
 
 
 def _eps_of(rs: RunSet, *exps: str) -> float:
@@ -816,8 +812,10 @@ def build_report(
             ylim=(-0.1, 1.05), xlim=xlim, yticks=(0, 0.5, 1), x_index=2, legend_pos="north west",
             ref_line=eps_line(_eps_of(rs, *exps)),
             series=[
-                _Series("consensus_lambda_2_all.csv", 0, "h(x) enabled", "color1", 1.4, "consensus_global" in ex),
-                _Series("consensus_lambda_2_all.csv", 1, "h(x) disabled", "color6", 1.4, "consensus_none" in ex),
+                _Series("consensus_lambda_2_all.csv", 0, "h(x) enabled", "color1", 1.4,
+                        "consensus_global" in ex),
+                _Series("consensus_lambda_2_all.csv", 1, "h(x) disabled", "color6", 1.4,
+                        "consensus_none" in ex),
             ],
         )
         p.t, p.ys = t, [y for y, s in zip(ys, p.series, strict=True) if s.present]
@@ -937,6 +935,7 @@ def build_report(
 
     # --- claims
     res.claims = claims_from_runs(rs, res.notes)
+    res.all_passed = bool(res.claims) and all(c["pass"] for c in res.claims)
     _write_summary(out, res, rs)
     wrote(out / "summary.csv")
     wrote(out / "summary.md")

@@ -76,6 +76,8 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
     for f in DATA_FILES:  # stale files of an interrupted or failed attempt
         (run_dir / f).unlink(missing_ok=True)
         (run_dir / (f + ".partial")).unlink(missing_ok=True)
+    for tmp in run_dir.glob(".*.tmp-*"):  # temp files of an atomic write cut short
+        tmp.unlink(missing_ok=True)
     config = science_dict(cfg)
     config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
     m = base_manifest(run_id, config, h, overrides)

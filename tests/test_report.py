@@ -134,12 +134,12 @@ def make_paper_set(root: Path, *, dt: float = 0.01, T: float = 20.0) -> dict[str
     runs["consensus_none"] = write_run(root, "cn", "consensus_none", n=9, dt=dt, T=T, d_min=D_MIN,
                                        lam=lam_consensus_none, controller="none", seed=1)[0]
     runs["disgregative_4"] = write_run(root, "d4", "disgregative_4", n=4, dt=dt, T=T,
-                                       lam=lambda t: np.maximum(lam_disgregative_4(t), 0.1 - 0.5e-3),
-                                       task="disgregative")[0]
+                                       lam=lam_disgregative_4, task="disgregative")[0]
     runs["disgregative_40"] = write_run(root, "d40", "disgregative_40", n=40, dt=dt, T=T,
                                         lam=lambda t: 0.1 + 3.5 * np.exp(-0.5 * t), task="disgregative")[0]
     runs["coverage_global"] = write_run(root, "covg", "coverage_global", n=4, dt=dt, T=T, task="coverage",
-                                        lam=lambda t: 0.1 + 2.9 * np.exp(-t), H=lambda t: 2 + 6 * np.exp(-t))[0]
+                                        lam=lambda t: 0.1 + 2.9 * np.exp(-t),
+                                        H=lambda t: 2 + 6 * np.exp(-t))[0]
     runs["coverage_local"] = write_run(root, "covl", "coverage_local", n=4, dt=dt, T=T, task="coverage",
                                        controller="local", lam=lambda t: 0.03 + 2.97 * np.exp(-t),
                                        H=lambda t: 3 + 5 * np.exp(-t))[0]
@@ -210,7 +210,8 @@ def test_tex_uses_paper_indices(paper_set, tmp_path):
     for f in ("consensus_lambda_2", "consensus_distance", "disgregative_4_lambda_2",
               "disgregative_40_lambda_2", "coverage_lambda_2", "coverage_HC"):
         assert f"\\input{{fig_{f}.tex}}" in tex
-    ours = "".join((tmp_path / "out" / f"fig_{f}.tex").read_text() for f in ("consensus", "disgregative", "coverage"))
+    ours = "".join((tmp_path / "out" / f"fig_{f}.tex").read_text()
+                   for f in ("consensus", "disgregative", "coverage"))
     pat = re.compile(r"table \[x index=(\w+),\s*y index=(\\?\w+),col sep=comma\] \{(data/[\w.]+)\}")
     got = set(pat.findall(ours))
     expected = {
@@ -223,13 +224,15 @@ def test_tex_uses_paper_indices(paper_set, tmp_path):
     assert got == expected
     assert "\\foreach \\i in {0,1,...,71}" in ours
     assert "$d_{min} = 1.5$" in ours and "$\\epsilon = 0.1$" in ours
-    paper = Path(__file__).resolve().parents[2] / "shared" / "paper" / "connectivity_cbf_capelli_sabattini.tex"
+    paper = (Path(__file__).resolve().parents[2] / "shared" / "paper"
+             / "connectivity_cbf_capelli_sabattini.tex")
     if paper.is_file():  # same (x index, y index, file) triples as the paper itself
-        assert set(pat.findall(paper.read_text().replace("x index=2,y index=0", "x index=2,y index=0"))) == expected
+        assert set(pat.findall(paper.read_text())) == expected
 
 
 def test_axis_limits_widen_to_data(tmp_path):
-    write_run(tmp_path / "runs", "covg", "coverage_global", task="coverage", lam=lambda t: 0.1 + 2 * np.exp(-t),
+    write_run(tmp_path / "runs", "covg", "coverage_global", task="coverage",
+              lam=lambda t: 0.1 + 2 * np.exp(-t),
               H=lambda t: 40 + 60 * np.exp(-t))
     build_report(tmp_path / "runs", tmp_path / "out", png=False)
     hc = (tmp_path / "out" / "fig_coverage_HC.tex").read_text()
@@ -278,9 +281,12 @@ def test_claims_all_pass_on_paper_like_runs(paper_set, tmp_path):
     res = build_report(tmp_path / "sweep", tmp_path / "out", png=False)
     by = {(c["claim"], c["experiment"]): c for c in res.claims}
     assert res.all_passed, [c for c in res.claims if not c["pass"]]
+    assert res.pdf is None  # pdf=False: nothing compiled
     assert len(res.claims) == 9  # 7 per-experiment claims + min distance on consensus_global and _none
     t0 = by[("lambda2 reaches 0 without h(x) (disconnection)", "consensus_none")]["value"]
     assert t0 == pytest.approx(0.59, abs=0.011)
+    t_enter = by[("N=4 starting below eps enters C and stays", "disgregative_4")]["value"]
+    assert t_enter == pytest.approx(np.log(70) / 1.5, abs=0.011)  # 0.1 - 0.07 exp(-1.5 t) >= 0.099
     for c in res.claims:
         assert set(c) >= {"claim", "experiment", "value", "threshold", "pass"}
     with (tmp_path / "out" / "summary.csv").open() as f:
@@ -293,10 +299,12 @@ def test_claims_all_pass_on_paper_like_runs(paper_set, tmp_path):
 
 def test_failing_claims_reported_as_fail(tmp_path):
     root = tmp_path / "runs"
-    write_run(root, "cg", "consensus_global", n=9, d_min=D_MIN, lam=lambda t: 0.1 - 0.05 * np.exp(-(t - 5) ** 2))
+    write_run(root, "cg", "consensus_global", n=9, d_min=D_MIN,
+              lam=lambda t: 0.1 - 0.05 * np.exp(-((t - 5) ** 2)))
     write_run(root, "cn", "consensus_none", n=9, d_min=D_MIN, lam=lambda t: 0.3 + 0 * t)  # never disconnects
     write_run(root, "d4", "disgregative_4", lam=lambda t: np.where((t > 2) & (t < 3), 0.15, 0.05))
-    write_run(root, "covg", "coverage_global", task="coverage", lam=lambda t: 0.5 + 0 * t, H=lambda t: 5 + 0 * t)
+    write_run(root, "covg", "coverage_global", task="coverage", lam=lambda t: 0.5 + 0 * t,
+              H=lambda t: 5 + 0 * t)
     write_run(root, "covl", "coverage_local", task="coverage", controller="local", lam=lambda t: 0.5 + 0 * t,
               H=lambda t: 4 + 0 * t, edges_kept=lambda t: np.where(t < 10, 3, 2))
     write_run(root, "col", "consensus_tight", n=9, d_min=50.0)  # d_min far above any distance
@@ -378,7 +386,8 @@ def test_pdf_without_toolchain_is_a_note(paper_set, tmp_path, monkeypatch):
 
 def _need_latex():
     if latex_toolchain() is None:
-        pytest.skip("neither latexmk nor pdflatex on PATH (apt-get install texlive-latex-base texlive-pictures "
+        pytest.skip("neither latexmk nor pdflatex on PATH (apt-get install texlive-latex-base "
+                    "texlive-pictures "
                     "texlive-latex-recommended texlive-latex-extra texlive-science latexmk)")
 
 
