@@ -63,7 +63,8 @@ class Constraints:
 
     def residual(self, u: np.ndarray) -> np.ndarray:
         """``G u − b`` (≥ 0 where satisfied) for a stacked or (N, n) input."""
-        return self.matrix() @ np.ravel(u) - self.b
+        u = np.ravel(u)
+        return np.bincount(self.rows, weights=self.vals * u[self.cols], minlength=self.m) - self.b
 
 
 def empty(kind: str, n_vars: int) -> Constraints:

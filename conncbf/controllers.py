@@ -5,14 +5,14 @@
 * ``none``   -- collision CBFs only (the paper's "h(x) disabled")
 * ``off``    -- the raw desired input, no filter at all
 
-Collision rows are only built for pairs that can be active. For a pair at distance d, whatever
-u with ``max_i ‖u_i‖ ≤ U``, ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −4dU``; so the row holds for every pair with
-``α(d² − d_min²) ≥ 4dU``. ``α(d² − d_min²)/d`` is increasing in d for d > d_min (linear and cubic
-α), hence beyond the root ``d*(U)`` no pair can be violated. The filter solves with the pairs
-closer than ``d*(U)``, ``U`` a guess (``u_max`` if set, else ``max ‖u_des,i‖``), and re-solves with a
-larger radius whenever the solution's own ``max ‖u_i‖`` exceeds the guess: the returned ``u``
-satisfies every pair's row, so it is the optimum of the QP with all pairs (it solves a
-relaxation and is feasible for the full problem).
+Collision rows are only built for pairs that bind (constraint generation). For a pair at
+distance d and any u with ``max_i ‖u_i‖ ≤ U``, ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −4dU``; so its row holds
+whenever ``α(d² − d_min²) ≥ 4dU``. ``α(d² − d_min²)/d`` is increasing in d for d > d_min (linear
+and cubic α), hence no pair beyond the root ``d*(U)`` can be violated. The filter solves with the
+pairs ``u_des`` violates, checks every pair closer than ``d*(max ‖u_i‖)`` against the solution, adds
+the violated ones and solves again until none is. The returned ``u`` is then optimal for a
+relaxation of the full QP (fewer rows) and feasible for the full QP (every pair's row holds), so
+it is the optimum of the QP with all N(N−1)/2 pairs.
 """
 
 from __future__ import annotations
@@ -141,6 +141,7 @@ class SafetyController:
         self.initial_edges = (
             edges(initial_x, R) if initial_x is not None else np.zeros((0, 2), dtype=np.intp)
         )
+        self._last_active = np.zeros((0, 2), dtype=np.intp)
         if kind == "local" and initial_x is None:
             raise ParameterError("initial_x", None, "the local controller needs the initial positions")
 
@@ -162,17 +163,57 @@ class SafetyController:
         if p.d_min <= 0:
             res = self._solve(u_des, blocks)
             return ControlStep(res.u, lam, h, degenerate, res, 0)
-        U = p.u_max if p.u_max is not None else float(np.linalg.norm(u_des, axis=1).max())
-        for _ in range(8):
-            r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
-            pairs = pairs_closer_than(x, r)
-            coll = collision_constraints(x, pairs, p.d_min, p.alpha, p.k_collision)
+        res, n_rows = self._solve_with_collisions(x, u_des, blocks)
+        return ControlStep(res.u, lam, h, degenerate, res, n_rows)
+
+    def _solve_with_collisions(
+        self, x: np.ndarray, u_des: np.ndarray, blocks: list[Constraints]
+    ) -> tuple[FilterResult, int]:
+        """Constraint generation over collision pairs (exact, see the module docstring).
+
+        Start with the pairs ``u_des`` itself would violate; after each solve, check every pair
+        closer than ``d*(max ‖u_i‖)`` against the solution and add the violated ones. Stops when
+        none is violated: the solution then satisfies every pair's row.
+        """
+        p = self.params
+        kc = p.k_collision
+
+        def violated(u: np.ndarray, U: float) -> np.ndarray:
+            cand = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc))
+            if cand.size == 0:
+                return cand
+            c = collision_constraints(x, cand, p.d_min, p.alpha, kc)
+            r = c.residual(u)
+            return cand[r < -1e-9 * (1.0 + np.abs(c.b))]
+
+        speed = lambda u: float(np.linalg.norm(u, axis=1).max())  # noqa: E731
+        # warm start: the pairs u_des violates and the pairs that were active last step
+        active = violated(u_des, speed(u_des))
+        if self._last_active.size:
+            active = np.unique(np.vstack([active.reshape(-1, 2), self._last_active]), axis=0)
+        seen: set[tuple[int, int]] = {tuple(q) for q in active.tolist()}
+        res = None
+        for _ in range(12):
+            coll = collision_constraints(x, active, p.d_min, p.alpha, kc)
             res = self._solve(u_des, blocks + [coll])
-            U_sol = float(np.linalg.norm(res.u, axis=1).max())
-            if p.u_max is not None or U_sol <= U * (1 + 1e-9) or not res.success:
+            if not res.success:
                 break
-            U = 1.25 * U_sol  # the solution moves faster than assumed: widen the pair list
-        return ControlStep(res.u, lam, h, degenerate, res, coll.m)
+            U = p.u_max if p.u_max is not None else speed(res.u)
+            new = [q for q in violated(res.u, U).tolist() if tuple(q) not in seen]
+            if not new:
+                break
+            seen.update(tuple(q) for q in new)
+            active = np.vstack([active.reshape(-1, 2), np.asarray(new)])
+        else:  # pragma: no cover - safety net: all pairs that could ever bind
+            U = p.u_max if p.u_max is not None else 2.0 * speed(res.u)
+            active = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc))
+            coll = collision_constraints(x, active, p.d_min, p.alpha, kc)
+            res = self._solve(u_des, blocks + [coll])
+        assert res is not None
+        act = res.active.get("collision", np.zeros(0, dtype=np.intp))
+        offset = res.kinds.index("collision") if "collision" in res.kinds else 0
+        self._last_active = active[act - offset] if act.size else np.zeros((0, 2), dtype=np.intp)
+        return res, int(coll.m)
 
     def _solve(self, u_des: np.ndarray, blocks: list[Constraints]) -> FilterResult:
         p = self.params

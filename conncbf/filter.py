@@ -63,22 +63,38 @@ class FilterResult:
         return int(sum(len(v) for v in self.active.values()))
 
 
-def _stack(blocks: list[Constraints], n_vars: int) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
-    rows, cols, vals, bs, kinds = [], [], [], [], []
-    off = 0
+@dataclass(frozen=True)
+class _Rows:
+    """All CBF rows stacked, as COO triplets (``m`` rows over ``n_vars`` inputs)."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    b: np.ndarray
+    kinds: np.ndarray
+    m: int
+    n_vars: int
+
+    def times(self, u: np.ndarray) -> np.ndarray:
+        """``G u`` without building a sparse matrix (hot path)."""
+        return np.bincount(self.rows, weights=self.vals * u[self.cols], minlength=self.m)
+
+
+def _stack(blocks: list[Constraints], n_vars: int) -> _Rows:
+    rows, off = [], 0
     for blk in blocks:
         rows.append(blk.rows + off)
-        cols.append(blk.cols)
-        vals.append(blk.vals)
-        bs.append(blk.b)
-        kinds.append(np.full(blk.m, blk.kind, dtype=object))
         off += blk.m
-    if off == 0:
-        return sp.csr_matrix((0, n_vars)), np.zeros(0), np.zeros(0, dtype=object)
-    G = sp.csr_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(off, n_vars)
+    cat = lambda xs, dt=float: np.concatenate(xs) if xs else np.zeros(0, dtype=dt)  # noqa: E731
+    return _Rows(
+        cat(rows, np.intp),
+        cat([blk.cols for blk in blocks], np.intp),
+        cat([blk.vals for blk in blocks]),
+        cat([blk.b for blk in blocks]),
+        cat([np.full(blk.m, blk.kind, dtype=object) for blk in blocks], object),
+        off,
+        n_vars,
     )
-    return G, np.concatenate(bs), np.concatenate(kinds)
 
 
 _SETTINGS_CACHE: dict[tuple, clarabel.DefaultSettings] = {}
@@ -98,10 +114,13 @@ def _settings(tol: float, max_iter: int) -> clarabel.DefaultSettings:
     return s
 
 
+def _csc(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape: tuple[int, int]) -> sp.csc_matrix:
+    return sp.csc_matrix((vals, (rows, cols)), shape=shape)
+
+
 def _clarabel(
     u_des: np.ndarray,
-    G: sp.csr_matrix,
-    b: np.ndarray,
+    G: _Rows,
     soft_rows: np.ndarray,
     n_robots: int,
     dim: int,
@@ -110,39 +129,47 @@ def _clarabel(
     tol: float,
     max_iter: int,
 ):
-    """Build and solve one Clarabel problem; returns (u, slack, z_nonneg, status, iters, time)."""
+    """Build and solve one Clarabel problem; returns (u, slack, z_nonneg, status, iters, time).
+
+    The matrices are assembled once from COO triplets (no sparse stacking): this is on the
+    per-step hot path.
+    """
     nu = u_des.size
     ns = soft_rows.size
     nz = nu + ns
-    P = sp.diags(np.concatenate([np.ones(nu), np.full(ns, penalty)]), format="csc")
-    q = np.concatenate([-u_des, np.full(ns, penalty)])
-    m = G.shape[0]
-    blocks = [sp.hstack([-G, sp.csr_matrix((m, ns))]) if ns else -G]
-    rhs = [-b]
+    m = G.m
+    rows, cols, vals = [G.rows], [G.cols], [-G.vals]
+    rhs = [-G.b]
     cones: list = []
     if ns:
         # G_r u + s_r ≥ b_r for the soft rows, and s ≥ 0
-        E = sp.csr_matrix((-np.ones(ns), (soft_rows, np.arange(ns))), shape=(m, ns))
-        blocks[0] = sp.hstack([-G, E])
-        blocks.append(sp.hstack([sp.csr_matrix((ns, nu)), -sp.eye(ns)]))
+        k = np.arange(ns)
+        rows += [soft_rows, m + k]
+        cols += [nu + k, nu + k]
+        vals += [-np.ones(ns), -np.ones(ns)]
         rhs.append(np.zeros(ns))
     n_nonneg = m + ns
     if n_nonneg:
         cones.append(clarabel.NonnegativeConeT(n_nonneg))
     if u_max is not None:
         # per robot: s = (u_max, u_i) ∈ SOC(dim+1)  ⇔  rows [0; −I] z + s = [u_max; 0]
-        r = np.concatenate([np.arange(dim) + 1 + k * (dim + 1) for k in range(n_robots)])
-        S = sp.csr_matrix((-np.ones(nu), (r, np.arange(nu))), shape=(n_robots * (dim + 1), nz))
-        blocks.append(S)
+        r = n_nonneg + (np.arange(nu) // dim) * (dim + 1) + 1 + np.arange(nu) % dim
+        rows.append(r)
+        cols.append(np.arange(nu))
+        vals.append(-np.ones(nu))
         c = np.zeros(n_robots * (dim + 1))
         c[:: dim + 1] = u_max
         rhs.append(c)
         cones.extend(clarabel.SecondOrderConeT(dim + 1) for _ in range(n_robots))
-    A = sp.vstack(blocks, format="csc") if blocks else sp.csc_matrix((0, nz))
-    bc = np.concatenate(rhs) if rhs else np.zeros(0)
-    if A.shape[0] == 0:  # unconstrained: the minimiser is u_des itself
+    bc = np.concatenate(rhs)
+    if bc.size == 0:  # unconstrained: the minimiser is u_des itself
         return u_des.copy(), np.zeros(0), np.zeros(0), "Solved", 0, 0.0
-    solver = clarabel.DefaultSolver(sp.triu(P, format="csc"), q, A, bc, cones, _settings(tol, max_iter))
+    A = _csc(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals), (bc.size, nz))
+    pdiag = np.ones(nz)
+    pdiag[nu:] = penalty
+    P = sp.csc_matrix((pdiag, np.arange(nz), np.arange(nz + 1)), shape=(nz, nz))
+    q = np.concatenate([-u_des, np.full(ns, penalty)])
+    solver = clarabel.DefaultSolver(P, q, A, bc, cones, _settings(tol, max_iter))
     sol = solver.solve()
     x = np.asarray(sol.x)
     z = np.asarray(sol.z)
@@ -181,12 +208,13 @@ def solve_qp(
     u_des = np.asarray(u_des, dtype=float)
     N, n = u_des.shape
     ud = u_des.ravel()
-    G, b, kinds = _stack(blocks, ud.size)
-    m = G.shape[0]
+    G = _stack(blocks, ud.size)
+    b, kinds, m = G.b, G.kinds, G.m
     t0 = time.perf_counter()
     slack = np.zeros(0)
     if closed_form and m == 1 and u_max is None:
-        g = G.toarray().ravel()
+        g = np.zeros(ud.size)
+        np.add.at(g, G.cols, G.vals)
         gg = float(g @ g)
         viol = float(b[0] - g @ ud)
         if viol <= 0:
@@ -199,7 +227,7 @@ def solve_qp(
         status, iters, stime = ("closed_form" if sstat == "Solved" else "infeasible"), 0, time.perf_counter() - t0
     else:
         u, _, duals, sstat, iters, stime = _clarabel(
-            ud, G, b, np.zeros(0, dtype=np.intp), N, n, u_max, penalty, tol, max_iter
+            ud, G, np.zeros(0, dtype=np.intp), N, n, u_max, penalty, tol, max_iter
         )
         status = {"ok": "solved", "infeasible": "infeasible", "failed": "failed"}[_status_class(sstat)]
     message = ""
@@ -207,7 +235,7 @@ def solve_qp(
         soft = np.flatnonzero(np.isin(kinds, SOFT_KINDS))
         if soft.size:
             u, slack, duals, sstat2, it2, st2 = _clarabel(
-                ud, G, b, soft, N, n, u_max, penalty, tol, max_iter
+                ud, G, soft, N, n, u_max, penalty, tol, max_iter
             )
             iters += it2
             stime += st2
@@ -224,7 +252,7 @@ def solve_qp(
             raise InfeasibleError(f"safety filter: {msg}")
         u = np.zeros_like(ud)  # never hand back u_des as if it were safe
         message = msg
-    residual = G @ u - b if m else np.zeros(0)
+    residual = G.times(u) - b if m else np.zeros(0)
     scale = active_tol * (1.0 + np.abs(b))
     act = np.abs(residual) <= scale
     active = {k: np.flatnonzero(act & (kinds == k)) for k in dict.fromkeys(kinds)}

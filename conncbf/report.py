@@ -157,8 +157,8 @@ class RunSet:
 
 
 def _normalise_experiment(name: Any) -> str:
-    s = str(name or "")
-    return s.rsplit("/", 1)[-1]
+    # exact match only: e.g. "paper/consensus_global" is an ad-hoc run name, not the paper's experiment
+    return str(name or "").strip()
 
 
 def discover_runs(runs: Path | str | Iterable[Path | str]) -> list[Path]:
@@ -229,11 +229,6 @@ def _finite(a: np.ndarray) -> np.ndarray:
 def _nanmin(a: np.ndarray) -> float:
     f = _finite(a)
     return float(f.min()) if f.size else math.nan
-
-
-def _nanmax(a: np.ndarray) -> float:
-    f = _finite(a)
-    return float(f.max()) if f.size else math.nan
 
 
 def _last_finite(a: np.ndarray) -> float:

@@ -90,7 +90,13 @@ class CellIntegrals:
 def voronoi_integrals(x: np.ndarray, raster: Raster) -> CellIntegrals:
     """Mass, centre of mass and locational cost of every robot's domain-bounded Voronoi cell."""
     N = x.shape[0]
-    d, owner = cKDTree(x).query(raster.points, k=1)
+    if N <= 32:  # a few robots: a dense (M, N) argmin beats building and querying a kd-tree
+        q = raster.points
+        d2 = (q[:, None, 0] - x[None, :, 0]) ** 2 + (q[:, None, 1] - x[None, :, 1]) ** 2
+        owner = np.argmin(d2, axis=1)
+        d = np.sqrt(d2[np.arange(len(q)), owner])
+    else:
+        d, owner = cKDTree(x).query(raster.points, k=1)
     w = raster.weights
     mass = np.bincount(owner, weights=w, minlength=N)
     first = np.stack(
