@@ -162,12 +162,16 @@ def sweep(
 
     conncbf sweep task=consensus,coverage controller=global,local seed=1,2,3 -j 2
     """
+    _sweep_impl(list(ctx.args), jobs, resume, progress)
+
+
+def _sweep_impl(args: list[str], jobs: int, resume: Optional[str], progress: bool) -> None:
     from conncbf.catalog import catalog
     from conncbf.hydra_app import expand_sweep
     from conncbf.manifest import new_id, now_iso
     from conncbf.store import atomic_write_bytes
 
-    overrides = [o for o in ctx.args if o not in ("-m", "--multirun")]
+    overrides = [o for o in args if o not in ("-m", "--multirun")]
     try:
         if resume:
             sweep_dir = Path(resume) if (Path(resume) / "sweep.json").exists() else _root_of(overrides) / resume
@@ -322,6 +326,109 @@ def runs_compare(
         if not isinstance(sa.get(k, sb.get(k)), (dict, list)):
             s.add_row(k, _fmt(sa.get(k)), _fmt(sb.get(k)))
     out.print(s)
+
+
+def _resolve_sources(sources: list[str], root: Path) -> list[Path]:
+    out_paths = []
+    for src in sources:
+        p = Path(src)
+        if not p.exists() and (root / src).exists():
+            p = root / src
+        if not p.exists():
+            raise ConnCBFError(f"{src}: no such sweep, run or directory (also looked in {root})")
+        out_paths.append(p)
+    return out_paths
+
+
+def _print_report(res, md: bool = True) -> None:
+    for n in res.notes:
+        console.print(f"[yellow]note:[/] {n}", highlight=False)
+    if md and (res.out / "summary.md").exists():
+        out.print((res.out / "summary.md").read_text(), highlight=False, markup=False)
+    out.print(f"report → {res.out}" + (f"  (PDF: {res.pdf})" if res.pdf else ""), highlight=False)
+
+
+@app.command()
+def report(
+    sources: List[str] = typer.Argument(..., help="Sweep id/dir, results root or run dirs."),
+    output: Path = typer.Option(Path("report"), "-o", "--output", help="Report directory."),
+    pdf: bool = typer.Option(False, "--pdf", help="Compile figures.tex (needs latexmk or pdflatex)."),
+    png: bool = typer.Option(True, "--png/--no-png", help="PNG previews (matplotlib)."),
+    root: Path = typer.Option(Path("results"), "--root", "-r", help="Results root for sweep ids."),
+) -> None:
+    """The paper's figures from stored runs: data/*.csv (paper layout), figures.tex, PNGs, summary.md."""
+    from conncbf.report import build_report
+
+    try:
+        paths = _resolve_sources(sources, root)
+        res = build_report(paths if len(paths) > 1 else paths[0], output, pdf=pdf, png=png)
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+    _print_report(res)
+    if not res.all_passed:
+        raise typer.Exit(1)
+
+
+@app.command()
+def reproduce(
+    output: Path = typer.Option(Path("paper_report"), "-o", "--output", help="Report directory."),
+    jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs."),
+    root: Path = typer.Option(Path("results"), "--root", "-r", help="Results root."),
+    pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Compile figures.pdf when LaTeX is present."),
+) -> None:
+    """Run the paper's experiment set as one sweep, then `report` on it (about a minute on 2 cores)."""
+    from conncbf.paper import EXPERIMENTS
+    from conncbf.report import build_report
+
+    t0 = time.perf_counter()
+    ctx_args = [f"paper={','.join(EXPERIMENTS)}", f"output.root={root}"]
+    before = set(root.iterdir()) if root.exists() else set()
+    try:
+        _sweep_impl(ctx_args, jobs, None, True)
+    except typer.Exit as e:
+        if e.exit_code:
+            raise
+    new = sorted(set(root.iterdir()) - before, key=lambda p: p.stat().st_mtime)
+    if not new:
+        fail(f"no sweep directory appeared under {root}")
+    try:
+        res = build_report(new[-1], output, pdf=pdf, png=True)
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+    _print_report(res)
+    out.print(f"reproduce: {time.perf_counter() - t0:.1f} s wall, sweep {new[-1]}", highlight=False)
+    if not res.all_passed:
+        fail("some claims of the paper did not hold (see summary.md)")
+
+
+@app.command()
+def regress(
+    update: bool = typer.Option(False, "--update", help="Rewrite experiments/paper/metrics.csv from this run."),
+    only: List[str] = typer.Option([], "--only", help="Experiment names (default: the whole paper set)."),
+) -> None:
+    """Rerun the paper set and compare with the stored metrics of record (or update them)."""
+    from conncbf import paper
+
+    names = tuple(only) or paper.EXPERIMENTS
+    bad = [n for n in names if n not in paper.EXPERIMENTS]
+    if bad:
+        fail(f"--only {bad[0]}: unknown experiment; available: {', '.join(paper.EXPERIMENTS)}", 2)
+    measured = paper.compute_metrics(names)
+    if update:
+        if only:
+            fail("--update rewrites the whole table: run it without --only", 2)
+        path = paper.update(measured)
+        out.print(f"wrote {path}", highlight=False)
+        return
+    cmp = paper.compare(measured)
+    t = Table(title="regression vs experiments/paper/metrics.csv")
+    for c in cmp.columns:
+        t.add_column(c)
+    for row in cmp.iter_rows(named=True):
+        t.add_row(*[_fmt(v) for v in row.values()], style="" if row["pass"] else "red")
+    out.print(t)
+    if not cmp["pass"].all():
+        fail(f"{(~cmp['pass']).sum()} metrics off their stored values")
 
 
 def main() -> None:

@@ -16,6 +16,16 @@ from .tasks import make_task
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str):
+    # the catalog pulls in Polars: import it only when asked for
+    if name in ("load", "catalog"):
+        from . import catalog as _catalog
+
+        return getattr(_catalog, name)
+    raise AttributeError(f"module 'conncbf' has no attribute {name!r}")
+
+
 __all__ = [
     "CONTROLLERS",
     "ConnCBFError",
@@ -32,6 +42,8 @@ __all__ = [
     "fiedler",
     "lambda2_gradient",
     "laplacian",
+    "load",
+    "catalog",
     "local_constraints",
     "make_task",
     "simulate",

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -22,3 +24,11 @@ def connected_layout(rng: np.random.Generator, n: int, dim: int, R: float) -> np
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@functools.cache
+def paper_run(name: str):
+    """(cfg, spec, SimResult) of a named paper experiment, simulated once per test process."""
+    from conncbf.paper import run_experiment
+
+    return run_experiment(name)

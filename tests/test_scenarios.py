@@ -2,22 +2,18 @@
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pytest
 
-from conncbf import simulate
-from conncbf.config import build, compose
+from tests.conftest import paper_run
 
 pytestmark = pytest.mark.slow
 EPS, TOL = 0.1, 1e-3
 
 
-@functools.cache
 def run(name: str):
-    spec = build(compose([f"paper={name}"]))
-    return spec, simulate(spec.x0, spec.task, spec.controller, spec.R, spec.params, spec.dt, spec.T)
+    _, spec, r = paper_run(name)
+    return spec, r
 
 
 def test_consensus_disconnects_without_h():
