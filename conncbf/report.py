@@ -656,6 +656,43 @@ def _png(path: Path, panels: list[_Panel], title: str) -> None:
 
 
 # ------------------------------------------------------------------------------------ LaTeX
+def _snapshots_png(path: Path, snaps: list[tuple[RunData, float, str]]) -> None:
+    """Robot positions and communication edges at given times (the paper's Fig. snapshot)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(snaps), figsize=(3.2 * len(snaps), 3.4), squeeze=False)
+    for ax, (run, t, cap) in zip(axes[0], snaps):
+        robots = pl.read_parquet(run.path / "robots.parquet", columns=["step", "t", "robot", "x", "y"])
+        steps = robots["step"].unique().sort().to_numpy()
+        times = robots.filter(pl.col("robot") == 0).sort("step")["t"].to_numpy()
+        if t < 0:  # the first step with λ2 = 0 (the paper's disconnection snapshot)
+            lam = run.col("lambda2")
+            hit = np.flatnonzero(lam <= ZERO_TOL)
+            t = float(run.t[hit[0]]) if hit.size else float(run.t[-1])
+        k = int(steps[int(np.argmin(np.abs(times - t)))])
+        xy = robots.filter(pl.col("step") == k).sort("robot").select("x", "y").to_numpy()
+        trail = robots.filter(pl.col("step") <= k).sort("step")
+        R = float((run.config.get("robots") or {}).get("R", np.inf))
+        d = np.linalg.norm(xy[:, None] - xy[None, :], axis=-1)
+        for i, j in zip(*np.nonzero(np.triu(d <= R, 1))):
+            ax.plot(xy[[i, j], 0], xy[[i, j], 1], color="0.6", lw=0.8, zorder=1)
+        for rid, g in trail.group_by("robot"):
+            ax.plot(g["x"].to_numpy(), g["y"].to_numpy(), lw=0.5, color="tab:blue", alpha=0.4)
+        ax.scatter(xy[:, 0], xy[:, 1], s=25, color="tab:blue", zorder=2)
+        dom = (run.config.get("task") or {}).get("domain") if run.experiment.startswith("coverage") else None
+        if dom:
+            ax.add_patch(plt.Rectangle((dom[0], dom[2]), dom[1] - dom[0], dom[3] - dom[2], fill=False, lw=0.8))
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(f"{cap}\n(t = {times[int(np.argmin(np.abs(times - t)))]:.2f} s, R = {R:g})", fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
 def latex_toolchain() -> list[str] | None:
     """Command to compile a .tex to PDF (latexmk preferred), or None when none is on PATH."""
     if shutil.which("latexmk"):
@@ -927,6 +964,19 @@ def build_report(
                   "(fig:disgregative)", "coverage": "Coverage (fig:coverage)"}
         for fig, ps in groups.items():
             _png(wrote(out / f"fig_{fig}.png"), ps, titles[fig])
+        snaps = [
+            (e, t, cap)
+            for e, t, cap in (
+                ("consensus_global", 0.0, "consensus, t = 0 s"),
+                ("consensus_none", -1.0, "h(x) disabled: first disconnection"),
+                ("consensus_global", 20.0, "t = 20 s, h(x) enabled"),
+                ("coverage_global", 20.0, "coverage, h(x), t = 20 s"),
+                ("coverage_local", 20.0, "coverage, h_local, t = 20 s"),
+            )
+            if e in ex and (ex[e].path / "robots.parquet").exists()
+        ]
+        if snaps:
+            _snapshots_png(wrote(out / "fig_snapshots.png"), [(ex[e], t, c) for e, t, c in snaps])
 
     # --- claims
     res.claims = claims_from_runs(rs, res.notes)

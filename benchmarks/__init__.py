@@ -1,0 +1,1 @@
+"""Benchmarks of the conncbf safety filter against typical hand-written baselines."""

@@ -1,0 +1,38 @@
+"""The main job end to end, as the README runs it: `conncbf reproduce` in a fresh directory."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+import polars as pl
+import pytest
+
+pytestmark = pytest.mark.slow
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def test_reproduce_writes_the_paper_figures(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "conncbf.cli.app", "reproduce", "-j", "2", "--pdf"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=900,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    rep = tmp_path / "paper_report"
+    summary = pl.read_csv(rep / "summary.csv")
+    assert summary.height >= 10 and summary["pass"].all()
+    # the paper's pgfplots layouts
+    assert pl.read_csv(rep / "data" / "consensus_distance.csv").width == 73
+    assert pl.read_csv(rep / "data" / "consensus_lambda_2_all.csv").width == 3
+    assert pl.read_csv(rep / "data" / "coverage_all.csv").width == 5
+    for f in ("disgregative_4_lambda_2.csv", "disgregative_40_lambda_2.csv"):
+        assert pl.read_csv(rep / "data" / f).width == 2
+    for f in ("fig_consensus.png", "fig_disgregative.png", "fig_coverage.png", "fig_snapshots.png"):
+        assert (rep / f).read_bytes()[:8] == PNG
+    assert (rep / "figures.tex").exists()
+    if shutil.which("latexmk") or shutil.which("pdflatex"):
+        assert (rep / "figures.pdf").read_bytes()[:4] == b"%PDF"
+    # six completed runs, every one with its manifest and tables
+    runs = list((tmp_path / "results").rglob("manifest.json"))
+    assert len(runs) == 6
