@@ -27,9 +27,10 @@ Methods (each a function ``(x, u_des, ctx) -> u``, shape (N, 2)):
                        test checks every pair (rows left out are strictly satisfied, so the
                        result is the optimum of the all-pairs QP).
 
-Every method's answer is checked against the reference (max |u − u_ref|) and against every row
-of the problem, all N(N−1)/2 collision pairs included (max(0, b − G u)), whatever rows the
-method itself looked at.
+Every method's answer is checked against the exact optimum u* (the reference's tight
+interior-point solution polished by an active-set KKT solve) as max |u − u*|, and against every
+row of the problem, all N(N−1)/2 collision pairs included, as max(0, b − G u), whatever rows the
+method itself looked at. A method is "WRONG" when either exceeds its stated tolerance.
 
 Timing: for each N the states come from one recorded conncbf run (jittered grid, disgregative
 task, controller ``global``, dt = 0.01, every ``stride``-th state). Within each recorded state the
@@ -51,11 +52,13 @@ import math
 import os
 import subprocess
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 
 import conncbf
@@ -288,7 +291,13 @@ def polish(
             u = ud.copy()
         else:
             GA = G[act].toarray()
-            lam = np.linalg.lstsq(GA @ GA.T, b[act] - GA @ ud, rcond=None)[0]
+            M, rhs = GA @ GA.T, b[act] - GA @ ud
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("error", scipy.linalg.LinAlgWarning)
+                    lam = scipy.linalg.solve(M, rhs, assume_a="pos")
+            except (np.linalg.LinAlgError, scipy.linalg.LinAlgWarning):
+                lam = np.linalg.lstsq(M, rhs, rcond=None)[0]  # dependent active rows
             u = ud + GA.T @ lam
         r = G @ u - b
         add = np.setdiff1d(np.flatnonzero(r < -1e-12 * scale), act)
@@ -823,7 +832,7 @@ def print_table(summary: list[dict], title: str = "Full filter step (λ2 + gradi
         ("median ms", "right"),
         ("p90 ms", "right"),
         ("× conncbf", "right"),
-        ("max|u−u_ref|", "right"),
+        ("max|u−u*|", "right"),
         ("max viol", "right"),
         ("verdict", "left"),
         ("rows used/all", "right"),

@@ -50,6 +50,8 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from .paper import EXPERIMENTS
+
 __all__ = [
     "AXIS_POINT_BUDGET",
     "MAX_POINTS",
@@ -72,14 +74,7 @@ AXIS_POINT_BUDGET = 15000
 CLAIM_TOL = 1e-3
 ZERO_TOL = 1e-9
 LATEX_TIMEOUT_S = 600.0
-PAPER_EXPERIMENTS = (
-    "consensus_global",
-    "consensus_none",
-    "disgregative_4",
-    "disgregative_40",
-    "coverage_global",
-    "coverage_local",
-)
+PAPER_EXPERIMENTS = EXPERIMENTS  # experiments/paper/*.yaml
 SUMMARY_COLUMNS = ("claim", "experiment", "value", "threshold", "pass")
 
 # paper preamble colours (MATLAB palette) and the distance plot cycle list

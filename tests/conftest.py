@@ -32,3 +32,14 @@ def paper_run(name: str):
     from conncbf.paper import run_experiment
 
     return run_experiment(name)
+
+
+def disgregative4_positions(dim: int) -> np.ndarray:
+    """The N = 4 circle start (radius 2.7, robot i at 2πi/5); off-plane offsets in 3-D."""
+    i = np.arange(1, 5)
+    x = np.zeros((4, dim))
+    x[:, 0] = 2.7 * np.cos(2 * np.pi * i / 5)
+    x[:, 1] = 2.7 * np.sin(2 * np.pi * i / 5)
+    if dim == 3:
+        x[:, 2] = [0.3, -0.2, 0.1, -0.4]
+    return x

@@ -28,19 +28,10 @@ from conncbf.mcaplog import (
     scene_update,
 )
 from conncbf.sim import SimResult
+from tests.conftest import disgregative4_positions as initial_positions
 
 R = 4.0
 REPO = Path(__file__).resolve().parents[1]
-
-
-def initial_positions(dim: int) -> np.ndarray:
-    i = np.arange(1, 5)
-    x = np.zeros((4, dim))
-    x[:, 0] = 2.7 * np.cos(2 * np.pi * i / 5)
-    x[:, 1] = 2.7 * np.sin(2 * np.pi * i / 5)
-    if dim == 3:
-        x[:, 2] = [0.3, -0.2, 0.1, -0.4]
-    return x
 
 
 def logged_run(path: Path, dim: int, flush_every: int = 5) -> SimResult:

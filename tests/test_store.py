@@ -13,6 +13,7 @@ import pytest
 
 from conncbf import FilterParams, make_task, simulate
 from conncbf.sim import SimResult
+from tests.conftest import disgregative4_positions as initial_positions
 from conncbf.store import (
     COLUMNS,
     SCHEMA_VERSION,
@@ -26,16 +27,6 @@ from conncbf.store import (
 
 R = 4.0
 META = {"run_id": "run-0001", "config_hash": "deadbeef"}
-
-
-def initial_positions(dim: int) -> np.ndarray:
-    i = np.arange(1, 5)
-    x = np.zeros((4, dim))
-    x[:, 0] = 2.7 * np.cos(2 * np.pi * i / 5)
-    x[:, 1] = 2.7 * np.sin(2 * np.pi * i / 5)
-    if dim == 3:
-        x[:, 2] = [0.3, -0.2, 0.1, -0.4]
-    return x
 
 
 def run_sim(dim: int) -> SimResult:
