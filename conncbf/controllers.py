@@ -32,8 +32,8 @@ from .cbf import (
     local_constraints,
 )
 from .errors import ParameterError, check_positive
-from .filter import POLICIES, FilterResult, solve_qp
-from .graph import DENSE_MAX_N, default_sigma, edges, fiedler, low_spectrum_gradients
+from .filter import POLICIES, SOLVERS, FilterResult, solve_qp
+from .graph import DENSE_MAX_N, default_sigma, edges, fiedler, low_spectrum_gradients, upper_pairs
 
 CONTROLLERS = ("global", "local", "none", "off")
 
@@ -53,8 +53,11 @@ class FilterParams:
     tol: float = 1e-9
     eig_band: float = 0.05
     eig_max: int = 4
+    solver: str = "clarabel"
 
     def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ParameterError("filter.solver", self.solver, "must be one of " + "|".join(SOLVERS))
         check_positive("filter.eig_band", self.eig_band, strict=False)
         if not (isinstance(self.eig_max, int) and self.eig_max >= 1):
             raise ParameterError("filter.eig_max", self.eig_max, "must be an integer >= 1")
@@ -110,7 +113,7 @@ def pairs_closer_than(x: np.ndarray, r: float) -> np.ndarray:
     """Pairs ``i < j`` with ``d_ij ≤ r``, shape (P, 2), sorted."""
     N = x.shape[0]
     if N <= DENSE_MAX_N:
-        i, j = np.triu_indices(N, k=1)
+        i, j = upper_pairs(N)
         d = x[i] - x[j]
         keep = np.einsum("pk,pk->p", d, d) <= r * r
         return np.stack([i[keep], j[keep]], axis=1)
@@ -142,6 +145,8 @@ class SafetyController:
             edges(initial_x, R) if initial_x is not None else np.zeros((0, 2), dtype=np.intp)
         )
         self._last_active = np.zeros((0, 2), dtype=np.intp)
+        self._last_fixed_active = np.zeros(0, dtype=np.intp)  # active connectivity/local rows
+        self._last_speed = 0.0
         if kind == "local" and initial_x is None:
             raise ParameterError("initial_x", None, "the local controller needs the initial positions")
 
@@ -162,9 +167,47 @@ class SafetyController:
             blocks.append(local_constraints(x, self.initial_edges, self.R, p.alpha, p.gain))
         if p.d_min <= 0:
             res = self._solve(u_des, blocks)
+            self._remember_fixed(res)
             return ControlStep(res.u, lam, h, degenerate, res, 0)
-        res, n_rows = self._solve_with_collisions(x, u_des, blocks)
+        if p.solver == "active_set" and p.u_max is None:
+            res, n_rows = self._solve_with_candidates(x, u_des, blocks)
+        else:
+            res, n_rows = self._solve_with_collisions(x, u_des, blocks)
         return ControlStep(res.u, lam, h, degenerate, res, n_rows)
+
+    def _solve_with_candidates(
+        self, x: np.ndarray, u_des: np.ndarray, blocks: list[Constraints]
+    ) -> tuple[FilterResult, int]:
+        """``filter.solver=active_set``: every pair closer than ``d*(U)`` is a row, in one QP.
+
+        Extra rows cost the active-set method one matrix-vector product, not a factorisation,
+        so instead of constraint generation it gets all candidate pairs for a guessed bound
+        ``U`` on the speeds (1.25 × the larger of ``max ‖u_des,i‖`` and last step's
+        ``max ‖u_i‖``). If the solution is faster than ``U`` the guess grows and the QP is solved
+        again; otherwise every pair left out is beyond ``d*(U)`` and cannot be violated (module
+        docstring), so ``u`` is the optimum of the QP with all N(N−1)/2 pairs.
+        """
+        p = self.params
+        kc = p.k_collision
+        N = x.shape[0]
+        speed = lambda u: float(np.linalg.norm(u, axis=1).max())  # noqa: E731
+        U = 1.25 * max(speed(u_des), self._last_speed)
+        n_fixed = sum(blk.m for blk in blocks)
+        last = self._last_active[:, 0] * N + self._last_active[:, 1]
+        fixed_warm = self._last_fixed_active[self._last_fixed_active < n_fixed]
+        for _ in range(8):
+            cand = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc))
+            coll = collision_constraints(x, cand, p.d_min, p.alpha, kc)
+            was_active = np.flatnonzero(np.isin(cand[:, 0] * N + cand[:, 1], last))
+            res = self._solve(u_des, blocks + [coll], np.concatenate([fixed_warm, n_fixed + was_active]))
+            if not res.success or speed(res.u) <= U:
+                break
+            U = 1.25 * speed(res.u)
+        self._last_speed = speed(res.u) if res.success else 0.0
+        act = res.active.get("collision", np.zeros(0, dtype=np.intp))
+        self._last_active = cand[act - n_fixed] if act.size else np.zeros((0, 2), dtype=np.intp)
+        self._remember_fixed(res)
+        return res, int(coll.m)
 
     def _solve_with_collisions(
         self, x: np.ndarray, u_des: np.ndarray, blocks: list[Constraints]
@@ -187,15 +230,21 @@ class SafetyController:
             return cand[r < -1e-9 * (1.0 + np.abs(c.b))]
 
         speed = lambda u: float(np.linalg.norm(u, axis=1).max())  # noqa: E731
-        # warm start: the pairs u_des violates and the pairs that were active last step
-        active = violated(u_des, speed(u_des))
+        # warm start: the pairs that were active last step, or on the first step (and after an
+        # unconstrained one) the pairs u_des itself violates
         if self._last_active.size:
-            active = np.unique(np.vstack([active.reshape(-1, 2), self._last_active]), axis=0)
+            active = self._last_active
+        else:
+            active = violated(u_des, speed(u_des))
+        n_fixed = sum(blk.m for blk in blocks)
         seen: set[tuple[int, int]] = {tuple(q) for q in active.tolist()}
         res = None
         for _ in range(12):
             coll = collision_constraints(x, active, p.d_min, p.alpha, kc)
-            res = self._solve(u_des, blocks + [coll])
+            warm = np.concatenate(
+                [self._last_fixed_active[self._last_fixed_active < n_fixed], n_fixed + np.arange(coll.m)]
+            )
+            res = self._solve(u_des, blocks + [coll], warm)
             if not res.success:
                 break
             U = p.u_max if p.u_max is not None else speed(res.u)
@@ -213,10 +262,29 @@ class SafetyController:
         act = res.active.get("collision", np.zeros(0, dtype=np.intp))
         offset = res.kinds.index("collision") if "collision" in res.kinds else 0
         self._last_active = active[act - offset] if act.size else np.zeros((0, 2), dtype=np.intp)
+        self._remember_fixed(res)
         return res, int(coll.m)
 
-    def _solve(self, u_des: np.ndarray, blocks: list[Constraints]) -> FilterResult:
-        p = self.params
-        return solve_qp(
-            u_des, blocks, u_max=p.u_max, policy=p.infeasible, penalty=p.slack_penalty, tol=p.tol
+    def _remember_fixed(self, res: FilterResult) -> None:
+        """Keep the active connectivity/local rows (row indices) to warm-start the next step."""
+        self._last_fixed_active = np.concatenate(
+            [v for k, v in res.active.items() if k != "collision"] or [np.zeros(0, dtype=np.intp)]
         )
+
+    def _solve(
+        self, u_des: np.ndarray, blocks: list[Constraints], warm: np.ndarray | None = None
+    ) -> FilterResult:
+        p = self.params
+        if warm is None:
+            warm = self._last_fixed_active
+        res = solve_qp(
+            u_des,
+            blocks,
+            u_max=p.u_max,
+            policy=p.infeasible,
+            penalty=p.slack_penalty,
+            tol=p.tol,
+            solver=p.solver,
+            warm=warm,
+        )
+        return res

@@ -26,12 +26,16 @@ from dataclasses import dataclass, field
 
 import clarabel
 import numpy as np
+import scipy.linalg
+import scipy.linalg.lapack
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from .cbf import Constraints
 from .errors import InfeasibleError, ParameterError
 
 POLICIES = ("relax", "stop", "raise")
+SOLVERS = ("clarabel", "active_set")
 SOFT_KINDS = ("connectivity", "local")
 
 
@@ -71,9 +75,21 @@ class _Rows:
     cols: np.ndarray
     vals: np.ndarray
     b: np.ndarray
-    kinds: np.ndarray
+    spans: tuple[tuple[str, int, int], ...]  # (kind, first row, end row) of each block
     m: int
     n_vars: int
+
+    def kinds(self) -> list[str]:
+        """The kind of every row."""
+        out: list[str] = []
+        for kind, lo, hi in self.spans:
+            out += [kind] * (hi - lo)
+        return out
+
+    def rows_of(self, kinds: tuple[str, ...]) -> np.ndarray:
+        """Indices of the rows whose kind is in ``kinds``."""
+        idx = [np.arange(lo, hi) for kind, lo, hi in self.spans if kind in kinds]
+        return np.concatenate(idx) if idx else np.zeros(0, dtype=np.intp)
 
     def times(self, u: np.ndarray) -> np.ndarray:
         """``G u`` without building a sparse matrix (hot path)."""
@@ -81,9 +97,10 @@ class _Rows:
 
 
 def _stack(blocks: list[Constraints], n_vars: int) -> _Rows:
-    rows, off = [], 0
+    rows, spans, off = [], [], 0
     for blk in blocks:
         rows.append(blk.rows + off)
+        spans.append((blk.kind, off, off + blk.m))
         off += blk.m
     cat = lambda xs, dt=float: np.concatenate(xs) if xs else np.zeros(0, dtype=dt)  # noqa: E731
     return _Rows(
@@ -91,7 +108,7 @@ def _stack(blocks: list[Constraints], n_vars: int) -> _Rows:
         cat([blk.cols for blk in blocks], np.intp),
         cat([blk.vals for blk in blocks]),
         cat([blk.b for blk in blocks]),
-        cat([np.full(blk.m, blk.kind, dtype=object) for blk in blocks], object),
+        tuple(spans),
         off,
         n_vars,
     )
@@ -176,6 +193,93 @@ def _clarabel(
     return x[:nu], x[nu:], z[:m], str(sol.status), int(sol.iterations), float(sol.solve_time)
 
 
+def _row_matrix(G: _Rows) -> sp.csr_matrix:
+    """``G`` as CSR; the blocks are stacked row by row, so the COO rows are already sorted."""
+    if G.rows.size and np.any(np.diff(G.rows) < 0):
+        return sp.csr_matrix((G.vals, (G.rows, G.cols)), shape=(G.m, G.n_vars))
+    indptr = np.searchsorted(G.rows, np.arange(G.m + 1))
+    return sp.csr_matrix((G.vals, G.cols, indptr), shape=(G.m, G.n_vars))
+
+
+#: problems with at most this many matrix entries (rows × inputs) run the active-set method on a
+#: dense matrix; larger ones on CSR with sparse LU
+DENSE_ENTRIES_MAX = 4_000_000
+
+
+def _dense_rows(G: _Rows) -> np.ndarray:
+    flat = np.bincount(G.rows * G.n_vars + G.cols, weights=G.vals, minlength=G.m * G.n_vars)
+    return flat.reshape(G.m, G.n_vars)
+
+
+def _kkt_multipliers(GW, rhs: np.ndarray) -> np.ndarray | None:
+    """``λ`` of ``(G_W G_Wᵀ) λ = rhs``, or None when the working rows are (nearly) dependent."""
+    if isinstance(GW, np.ndarray):
+        M = GW @ GW.T
+        c, info = scipy.linalg.lapack.dpotrf(M, lower=0, clean=0, overwrite_a=1)
+        if info != 0 or np.min(np.abs(np.diag(c))) ** 2 < 1e-12 * np.max(np.abs(np.diag(c))) ** 2:
+            return None
+        lam, info = scipy.linalg.lapack.dpotrs(c, rhs, lower=0)
+        return lam if info == 0 else None
+    try:
+        lam = spla.splu((GW @ GW.T).tocsc(), permc_spec="MMD_AT_PLUS_A").solve(rhs)
+    except RuntimeError:  # exactly singular
+        return None
+    return lam if np.all(np.isfinite(lam)) else None
+
+
+def active_set_qp(
+    u_des: np.ndarray, G: _Rows, warm: np.ndarray | None = None, tol: float = 1e-9, max_rounds: int = 30
+) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Exact solution of eq. (qp) without speed limit by a primal-dual active-set method.
+
+    For a working set W of rows held with equality, the KKT conditions of
+    ``min ½‖u − u_des‖² s.t. G u ≥ b`` give ``u = u_des + G_Wᵀλ`` with
+    ``(G_W G_Wᵀ) λ = b_W − G_W u_des``. Each round drops the rows with ``λ_i < 0`` and adds the
+    rows the current ``u`` violates (the semismooth-Newton step of Hintermüller, Ito & Kunisch,
+    2002). When a round changes nothing, ``u`` is primal feasible (to ``tol·(1+|b|)``), ``λ ≥ 0``
+    and complementary: the KKT point of a strictly convex QP, hence its unique minimiser. The
+    method is not guaranteed to converge from every start, so a revisited working set, dependent
+    working rows or ``max_rounds`` return None and the caller falls back to Clarabel. Warm-started
+    from the previous step's active rows it typically stops after one or two rounds.
+
+    Returns ``(u, λ over all rows, rounds)`` or None.
+    """
+    A = _dense_rows(G) if G.m * G.n_vars <= DENSE_ENTRIES_MAX else _row_matrix(G)
+    b = G.b
+    feas = tol * (1.0 + np.abs(b))
+    W = np.zeros(G.m, dtype=bool)
+    if warm is not None and len(warm):
+        warm = np.asarray(warm)
+        W[warm[warm < G.m]] = True
+    seen: set[bytes] = set()
+    for rounds in range(1, max_rounds + 1):
+        idx = np.flatnonzero(W)
+        lam = np.zeros(0)
+        if idx.size:
+            GW = A[idx]
+            lam = _kkt_multipliers(GW, b[idx] - GW @ u_des)
+            if lam is None:
+                return None
+            u = u_des + GW.T @ lam
+        else:
+            u = u_des.copy()
+        r = A @ u - b
+        add = (r < -feas) & ~W
+        drop = lam < -1e-12 * (1.0 + (np.abs(lam).max() if lam.size else 0.0))
+        if not add.any() and not drop.any():
+            if idx.size and np.any(np.abs(r[idx]) > feas[idx]):
+                return None  # inconsistent working rows: not a KKT point
+            full = np.zeros(G.m)
+            full[idx] = np.maximum(lam, 0.0)
+            return u, full, rounds
+        seen.add(W.tobytes())
+        W[idx[drop]] = False
+        W |= add
+        if W.tobytes() in seen:
+            return None
+    return None
+
+
 def _status_class(status: str) -> str:
     if status in ("Solved", "AlmostSolved"):
         return "ok"
@@ -195,12 +299,19 @@ def solve_qp(
     max_iter: int = 200,
     active_tol: float = 1e-6,
     closed_form: bool = True,
+    solver: str = "clarabel",
+    warm: np.ndarray | None = None,
 ) -> FilterResult:
     """Solve eq. (qp) for the stacked CBF rows of ``blocks``; ``u_des`` has shape (N, n).
 
     With a single row and no speed limit the solution is the closed-form projection onto the
     half-space ``{u : g·u ≥ b}``: ``u = u_des + max(0, b − g·u_des)/‖g‖² g``.
+
+    ``solver="active_set"`` (no speed limit only) first tries :func:`active_set_qp`, warm-started
+    from the row indices ``warm``; when it does not certify the optimum, Clarabel solves the step.
     """
+    if solver not in SOLVERS:
+        raise ParameterError("filter.solver", solver, "must be one of " + "|".join(SOLVERS))
     if policy not in POLICIES:
         raise ParameterError("filter.infeasible", policy, "must be one of relax|stop|raise")
     if u_max is not None and not (u_max > 0):
@@ -209,7 +320,7 @@ def solve_qp(
     N, n = u_des.shape
     ud = u_des.ravel()
     G = _stack(blocks, ud.size)
-    b, kinds, m = G.b, G.kinds, G.m
+    b, m = G.b, G.m
     t0 = time.perf_counter()
     slack = np.zeros(0)
     if closed_form and m == 1 and u_max is None:
@@ -225,6 +336,11 @@ def solve_qp(
         else:
             u, duals, sstat = ud.copy(), np.zeros(1), "PrimalInfeasible"
         status, iters, stime = ("closed_form" if sstat == "Solved" else "infeasible"), 0, time.perf_counter() - t0
+    elif solver == "active_set" and u_max is None and (
+        sol := active_set_qp(ud, G, warm, tol=tol)
+    ) is not None:
+        u, duals, iters = sol
+        status, sstat, stime = "solved", "ActiveSetSolved", time.perf_counter() - t0
     else:
         u, _, duals, sstat, iters, stime = _clarabel(
             ud, G, np.zeros(0, dtype=np.intp), N, n, u_max, penalty, tol, max_iter
@@ -232,7 +348,7 @@ def solve_qp(
         status = {"ok": "solved", "infeasible": "infeasible", "failed": "failed"}[_status_class(sstat)]
     message = ""
     if status == "infeasible" and policy == "relax":
-        soft = np.flatnonzero(np.isin(kinds, SOFT_KINDS))
+        soft = G.rows_of(SOFT_KINDS)
         if soft.size:
             u, slack, duals, sstat2, it2, st2 = _clarabel(
                 ud, G, soft, N, n, u_max, penalty, tol, max_iter
@@ -255,7 +371,10 @@ def solve_qp(
     residual = G.times(u) - b if m else np.zeros(0)
     scale = active_tol * (1.0 + np.abs(b))
     act = np.abs(residual) <= scale
-    active = {k: np.flatnonzero(act & (kinds == k)) for k in dict.fromkeys(kinds)}
+    active: dict[str, np.ndarray] = {}
+    for kind, lo, hi in G.spans:
+        hit = lo + np.flatnonzero(act[lo:hi])
+        active[kind] = np.concatenate([active[kind], hit]) if kind in active else hit
     slack_max = float(slack.max()) if slack.size else 0.0
     return FilterResult(
         u=u.reshape(N, n),
@@ -270,5 +389,5 @@ def solve_qp(
         duals=np.asarray(duals),
         residual=residual,
         message=message,
-        kinds=list(kinds),
+        kinds=G.kinds(),
     )

@@ -16,6 +16,7 @@ evaluated inside range (evaluating it for far pairs overflows).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Iterator
@@ -70,11 +71,20 @@ class Pairs:
     n_robots: int
 
 
+@functools.lru_cache(maxsize=16)
+def upper_pairs(N: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(N, k=1)``, cached (read-only arrays): every pair ``i < j``, row-major."""
+    i, j = np.triu_indices(N, k=1)
+    i.flags.writeable = False
+    j.flags.writeable = False
+    return i, j
+
+
 def pairs_within(x: np.ndarray, R: float) -> Pairs:
     """All pairs ``i < j`` with ``d_ij ≤ R`` (dense below :data:`DENSE_MAX_N`, else kd-tree)."""
     N = x.shape[0]
     if N <= DENSE_MAX_N:
-        i, j = np.triu_indices(N, k=1)
+        i, j = upper_pairs(N)
         diff = x[i] - x[j]
         d2 = np.einsum("pk,pk->p", diff, diff)
         keep = d2 <= R * R
@@ -201,17 +211,27 @@ class FiedlerGradient:
 def gradient_from_pairs(
     x: np.ndarray, p: Pairs, v2: np.ndarray, R: float, sigma: float
 ) -> np.ndarray:
-    """eq. (der_conn) summed over the in-range pairs ``p`` only."""
+    """eq. (der_conn) summed over the in-range pairs ``p`` only.
+
+    ``v2`` may also be a matrix of eigenvectors (N, K): the result is then (K, N, n).
+    """
+    v = np.asarray(v2)
+    V = v[:, None] if v.ndim == 1 else v
     s = R * R - p.d2
-    dv2 = (v2[p.i] - v2[p.j]) ** 2
     # ∂a_ij/∂x_i = c_ij (x_i − x_j), c_ij = −(4/σ)(R² − d²) exp((R² − d²)²/σ)
-    c = -(4.0 / sigma) * s * np.exp(s * s / sigma) * dv2
-    diff = x[p.i] - x[p.j]
-    contrib = c[:, None] * diff
-    grad = np.zeros_like(x)
-    np.add.at(grad, p.i, contrib)
-    np.add.at(grad, p.j, -contrib)
-    return grad
+    c = (-(4.0 / sigma) * s * np.exp(s * s / sigma))[:, None] * (V[p.i] - V[p.j]) ** 2  # (P, K)
+    diff = x[p.i] - x[p.j]  # (P, n)
+    N, n = x.shape
+    K = V.shape[1]
+    contrib = (c[:, :, None] * diff[:, None, :]).reshape(-1, K * n)  # (P, K·n)
+    # scatter-add over robots: contributions of pair (i, j) go to i with + and to j with −
+    idx = np.concatenate([p.i, p.j])
+    w = np.concatenate([contrib, -contrib])
+    grad = np.empty((K * n, N))
+    for col in range(K * n):
+        grad[col] = np.bincount(idx, weights=w[:, col], minlength=N)
+    grad = grad.reshape(K, n, N).transpose(0, 2, 1)
+    return grad[0].copy() if v.ndim == 1 else np.ascontiguousarray(grad)
 
 
 def lambda2_gradient(
@@ -263,7 +283,7 @@ def low_spectrum_gradients(
     lam2 = max(float(vals[1]), 0.0)
     ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
     lambdas = np.maximum(vals[ks], 0.0)
-    grads = np.stack([gradient_from_pairs(x, p, vecs[:, k], R, sig) for k in ks])
+    grads = gradient_from_pairs(x, p, vecs[:, ks], R, sig)
     nxt = float(vals[2]) if len(vals) > 2 else math.inf
     return LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
 

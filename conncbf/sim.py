@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from .controllers import CONTROLLERS, FilterParams, SafetyController
 from .errors import ConnCBFError, ParameterError, check_positive
@@ -110,32 +111,18 @@ def validate_setup(
     return x0
 
 
-def simulate(
-    x0: np.ndarray,
+def _run_loop(
+    x: np.ndarray,
     task: Task,
-    controller: str,
+    ctrl: SafetyController,
+    E: np.ndarray,
+    K: int,
+    dt: float,
     R: float,
-    params: FilterParams | None = None,
-    dt: float = 0.01,
-    T: float = 20.0,
-    sigma: float | None = None,
-    on_step: Callable[[int, dict], None] | None = None,
-) -> SimResult:
-    """Run ``task`` under ``controller`` from ``x0`` (N, n) for ``T`` seconds with Euler step ``dt``.
-
-    ``on_step(k, row)`` (optional) receives each step's record as it is produced, e.g. to stream
-    it to a log. With the ``stop`` policy an infeasible step ends the run (``stopped=True``).
-    """
-    params = params or FilterParams()
-    x = validate_setup(x0, R, params, dt, T, controller).copy()
-    ctrl = SafetyController(controller, R, params, initial_x=x, sigma=sigma)
-    E = ctrl.initial_edges
-    K = int(round(T / dt))
-    N, n = x.shape
-    rec: dict[str, list] = {k: [] for k in ("x", "u", "u_des", *STEP_FIELDS)}
-    rec["edge_kept"] = []
-    stopped, message = False, ""
-    wall0 = time.perf_counter()
+    rec: dict[str, list],
+    on_step: Callable[[int, dict], None] | None,
+) -> tuple[bool, str]:
+    """Steps 0..K of :func:`simulate`, appending each step's record to ``rec``."""
     for k in range(K + 1):
         t = k * dt
         u_des = np.asarray(task.desired(x, t), dtype=float)
@@ -170,12 +157,46 @@ def simulate(
         if on_step is not None:
             on_step(k, row)
         if res is not None and not res.success:
-            stopped, message = True, f"step {k} (t={t:.3f}s): {res.message}"
-            break
+            return True, f"step {k} (t={t:.3f}s): {res.message}"
         if k < K:
             x = x + dt * step.u
             if not np.all(np.isfinite(x)):
                 raise ConnCBFError(f"state became non-finite at step {k + 1}")
+    return False, ""
+
+
+def simulate(
+    x0: np.ndarray,
+    task: Task,
+    controller: str,
+    R: float,
+    params: FilterParams | None = None,
+    dt: float = 0.01,
+    T: float = 20.0,
+    sigma: float | None = None,
+    on_step: Callable[[int, dict], None] | None = None,
+) -> SimResult:
+    """Run ``task`` under ``controller`` from ``x0`` (N, n) for ``T`` seconds with Euler step ``dt``.
+
+    ``on_step(k, row)`` (optional) receives each step's record as it is produced, e.g. to stream
+    it to a log. With the ``stop`` policy an infeasible step ends the run (``stopped=True``).
+    """
+    params = params or FilterParams()
+    x = validate_setup(x0, R, params, dt, T, controller).copy()
+    ctrl = SafetyController(controller, R, params, initial_x=x, sigma=sigma)
+    E = ctrl.initial_edges
+    K = int(round(T / dt))
+    N, n = x.shape
+    rec: dict[str, list] = {k: [] for k in ("x", "u", "u_des", *STEP_FIELDS)}
+    rec["edge_kept"] = []
+    wall0 = time.perf_counter()
+    # The per-step matrices are small (tens to a few thousand rows): OpenBLAS' thread pool costs
+    # more than it gains there, and parallel sweep workers would oversubscribe the cores.
+    blas = threadpool_limits(limits=1, user_api="blas")
+    try:
+        stopped, message = _run_loop(x, task, ctrl, E, K, dt, R, rec, on_step)
+    finally:
+        blas.restore_original_limits()
     wall = time.perf_counter() - wall0
     return SimResult(
         t=np.asarray(rec["t"]),
