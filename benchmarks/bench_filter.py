@@ -14,7 +14,10 @@ assembly of the CBF rows and the QP. The problem every exact method solves is
 
 Methods (each a function ``(x, u_des, ctx) -> u``, shape (N, 2)):
 
-``conncbf``            ``SafetyController(scenario, ...).step(x, u_des).u``, default settings.
+``conncbf``            ``SafetyController(scenario, ...).step(x, u_des).u``, default settings
+                       (Clarabel, constraint generation over collision pairs).
+``conncbf_active_set`` the same with ``filter.solver=active_set`` (warm-started primal-dual
+                       active-set QP over every candidate pair; Clarabel fallback).
 ``cvxpy_typical``      dense numpy ``eigh`` + one cvxpy constraint per pair in a Python loop,
                        ``prob.solve(solver=cp.CLARABEL)``, rebuilt every step.
 ``rps_style``          Robotarium ``rps`` barrier certificate re-created: dense constraint matrix
@@ -67,7 +70,7 @@ from conncbf.graph import default_sigma, edges, lambda2_gradient
 
 SIZES = (4, 10, 40, 100, 200, 1000)
 SCENARIOS = ("global", "local")
-METHOD_ORDER = ("conncbf", "cvxpy_typical", "rps_style", "bound_closed_form", "reference")
+METHOD_ORDER = ("conncbf", "conncbf_active_set", "cvxpy_typical", "rps_style", "bound_closed_form", "reference")
 
 #: Columns of the summary table (printed and saved).
 TABLE_COLUMNS = (
@@ -94,6 +97,7 @@ TABLE_COLUMNS = (
 #: reltol = feastol = 1e-2, so it is judged against a looser bound.
 TOLERANCES: dict[str, tuple[float, float]] = {
     "conncbf": (1e-4, 1e-6),
+    "conncbf_active_set": (1e-4, 1e-6),
     "cvxpy_typical": (1e-4, 1e-6),
     "rps_style": (5e-2, 5e-2),
     "bound_closed_form": (1e-4, 1e-6),
@@ -132,8 +136,8 @@ class Setup:
     def sigma(self) -> float:
         return default_sigma(self.R)
 
-    def params(self) -> FilterParams:
-        return FilterParams(eps=self.eps, d_min=self.d_min)
+    def params(self, solver: str = "clarabel") -> FilterParams:
+        return FilterParams(eps=self.eps, d_min=self.d_min, solver=solver)
 
 
 def layout(N: int, setup: Setup) -> np.ndarray:
@@ -356,8 +360,8 @@ def violation(
 # --------------------------------------------------------------------------------------------
 
 
-def conncbf_prepare(ctx: Ctx) -> None:
-    ctx.state["ctrl"] = SafetyController(ctx.scenario, ctx.setup.R, ctx.setup.params(), initial_x=ctx.x0)
+def conncbf_prepare(ctx: Ctx, solver: str = "clarabel") -> None:
+    ctx.state["ctrl"] = SafetyController(ctx.scenario, ctx.setup.R, ctx.setup.params(solver), initial_x=ctx.x0)
 
 
 def conncbf_method(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
@@ -366,8 +370,13 @@ def conncbf_method(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
     step = ctx.state["ctrl"].step(x, u_des)
     res = step.result
     ctx.state["rows"] = res.n_constraints if res is not None else 0
-    ctx.state["status"] = res.status if res is not None else "off"
+    # the solver status tells an active-set answer from a Clarabel fallback
+    ctx.state["status"] = res.solver_status if res is not None else "off"
     return step.u
+
+
+def conncbf_active_set_prepare(ctx: Ctx) -> None:
+    conncbf_prepare(ctx, "active_set")
 
 
 def cvxpy_typical(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
@@ -466,7 +475,7 @@ def bound_closed_form(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
 REF_TOL = 1e-10
 
 #: Solver statuses not worth a note in the table.
-NORMAL_STATUS = ("None", "solved", "closed_form", "Solved", "optimal")
+NORMAL_STATUS = ("None", "solved", "closed_form", "Solved", "optimal", "ActiveSetSolved")
 
 
 def _clarabel(ud: np.ndarray, G: sp.spmatrix, b: np.ndarray) -> tuple[np.ndarray, str]:
@@ -551,6 +560,7 @@ class Method:
 
 METHODS: dict[str, Method] = {
     "conncbf": Method("conncbf", conncbf_method, conncbf_prepare, 1.5),
+    "conncbf_active_set": Method("conncbf_active_set", conncbf_method, conncbf_active_set_prepare, 1.5),
     "cvxpy_typical": Method("cvxpy_typical", cvxpy_typical, None, 2.0),
     # dense rows x vars matrix; cvxopt forms Gᵀ W G: ~ rows·vars² ∝ N⁴ flops
     "rps_style": Method(
@@ -733,6 +743,9 @@ def run_size(
             good = row["max_abs_err"] <= tol_e and row["max_violation"] <= tol_v
             row["verdict"] = "ok" if good else "WRONG"
             extra = [f"status {','.join(stats)}"] if stats else []
+            if name == "conncbf_active_set":
+                fb = sum(r["status"] != "ActiveSetSolved" for r in mine)
+                extra.append(f"Clarabel fallback {fb}/{len(mine)} steps")
             row["note"] = "; ".join([n for n in [notes[name], *extra] if n])
         else:
             row["verdict"] = "not run"
@@ -944,6 +957,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="reference uses all pairs as rows up to this N, verified constraint generation above")
     ap.add_argument("--stride", type=int, default=5, help="keep every stride-th simulated state")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--blas-threads", type=int, default=1, help="BLAS threads for every method (default 1)")
     ap.add_argument("--profile", type=_ints, default=None, help="only profile conncbf's step at these N")
     a = ap.parse_args(argv)
     setup = Setup(stride=a.stride, seed=a.seed)
@@ -964,7 +978,12 @@ def main(argv: list[str] | None = None) -> int:
 
     con = Console(stderr=True)
     t0 = time.perf_counter()
-    summary, steps_rows = run(sizes, steps, a.steps_large, opts, setup, progress=lambda s: con.log(s))
+    from threadpoolctl import threadpool_limits
+
+    # Every method runs with the same BLAS thread count (default 1, as in a conncbf sweep
+    # worker; the per-step matrices are too small for OpenBLAS threads to pay off).
+    with threadpool_limits(limits=a.blas_threads, user_api="blas"):
+        summary, steps_rows = run(sizes, steps, a.steps_large, opts, setup, progress=lambda s: con.log(s))
     print_table(summary)
     meta = {
         "conncbf_version": conncbf.__version__,
@@ -976,6 +995,7 @@ def main(argv: list[str] | None = None) -> int:
         "stride": setup.stride,
         "seed": setup.seed,
         "cpu_count": os.cpu_count(),
+        "blas_threads": a.blas_threads,
     }
     out, sp_path = save(summary, steps_rows, a.out, meta)
     con.log(f"wrote {out} and {sp_path} ({time.perf_counter() - t0:.0f} s total)")

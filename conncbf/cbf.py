@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import ParameterError, check_positive
+from .graph import pair_differences
 
 CLASS_K = ("linear", "cubic")
 
@@ -65,6 +66,76 @@ class Constraints:
         """``G u − b`` (≥ 0 where satisfied) for a stacked or (N, n) input."""
         u = np.ravel(u)
         return np.bincount(self.rows, weights=self.vals * u[self.cols], minlength=self.m) - self.b
+
+    def select(self, idx: np.ndarray) -> "Constraints":
+        """The rows ``idx`` (ascending) as a new block."""
+        idx = np.asarray(idx, dtype=np.intp)
+        keep = np.isin(self.rows, idx)
+        new_row = np.searchsorted(idx, self.rows[keep])
+        pairs = self.pairs[idx] if self.pairs is not None else None
+        return Constraints(
+            self.kind, new_row, self.cols[keep], self.vals[keep], self.b[idx], self.h[idx], self.n_vars, pairs
+        )
+
+
+@dataclass(frozen=True)
+class PairRows:
+    """Pairwise rows ``cᵢⱼᵀ(u_i − u_j) ≥ b_ij`` kept implicit: one coefficient vector per pair.
+
+    Same rows as :class:`Constraints` of the same kind (``c = ±2(x_i − x_j)``), without the
+    COO triplets: residuals cost one pass over the pairs, and only the rows a solver works on
+    are ever materialised (:meth:`select`). Used for the tens of thousands of candidate collision
+    pairs of large teams. ``coef`` is component-major (n, m).
+    """
+
+    kind: str
+    i: np.ndarray
+    j: np.ndarray
+    coef: np.ndarray
+    b: np.ndarray
+    h: np.ndarray
+    n_vars: int
+
+    @property
+    def m(self) -> int:
+        return int(self.b.shape[0])
+
+    @property
+    def pairs(self) -> np.ndarray:
+        return np.stack([self.i, self.j], axis=1)
+
+    def residual(self, u: np.ndarray) -> np.ndarray:
+        n = self.coef.shape[0]
+        du = pair_differences(np.reshape(u, (-1, n)), self.i, self.j)
+        return np.einsum("kp,kp->p", self.coef, du) - self.b
+
+    def select(self, idx: np.ndarray) -> Constraints:
+        idx = np.asarray(idx, dtype=np.intp)
+        i, j, coef = self.i[idx], self.j[idx], self.coef[:, idx].T
+        m, n = coef.shape
+        k = np.arange(n)
+        rows = np.repeat(np.arange(m), 2 * n)
+        cols = np.concatenate([i[:, None] * n + k, j[:, None] * n + k], axis=1).ravel()
+        vals = np.concatenate([coef, -coef], axis=1).ravel()
+        return Constraints(
+            self.kind, rows, cols, vals, self.b[idx], self.h[idx], self.n_vars, np.stack([i, j], axis=1)
+        )
+
+    def explicit(self) -> Constraints:
+        return self.select(np.arange(self.m))
+
+
+def collision_pair_rows(
+    x: np.ndarray, pairs: np.ndarray, d_min: float, alpha: str = "linear", gain: float = 1.0
+) -> PairRows:
+    """eq. (cbf_collision) for each pair, as :class:`PairRows` (same rows as
+    :func:`collision_constraints`)."""
+    N, n = x.shape
+    pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    d = pair_differences(x, i, j)
+    h = np.einsum("kp,kp->p", d, d) - d_min**2
+    return PairRows("collision", i, j, 2.0 * d, -class_k(h, alpha, gain), h, N * n)
 
 
 def empty(kind: str, n_vars: int) -> Constraints:

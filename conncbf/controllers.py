@@ -28,6 +28,7 @@ from .cbf import (
     Constraints,
     class_k,
     collision_constraints,
+    collision_pair_rows,
     spectral_constraints,
     local_constraints,
 )
@@ -109,8 +110,8 @@ def safe_radius(U: float, d_min: float, alpha: str, gain: float) -> float:
     return hi
 
 
-def pairs_closer_than(x: np.ndarray, r: float) -> np.ndarray:
-    """Pairs ``i < j`` with ``d_ij ≤ r``, shape (P, 2), sorted."""
+def pairs_closer_than(x: np.ndarray, r: float, sort: bool = True) -> np.ndarray:
+    """Pairs ``i < j`` with ``d_ij ≤ r``, shape (P, 2) (lexicographically sorted if ``sort``)."""
     N = x.shape[0]
     if N <= DENSE_MAX_N:
         i, j = upper_pairs(N)
@@ -118,7 +119,9 @@ def pairs_closer_than(x: np.ndarray, r: float) -> np.ndarray:
         keep = np.einsum("pk,pk->p", d, d) <= r * r
         return np.stack([i[keep], j[keep]], axis=1)
     ij = cKDTree(x).query_pairs(r, output_type="ndarray")
-    return ij[np.lexsort((ij[:, 1], ij[:, 0]))] if len(ij) else np.zeros((0, 2), dtype=np.intp)
+    if len(ij) == 0:
+        return np.zeros((0, 2), dtype=np.intp)
+    return ij[np.lexsort((ij[:, 1], ij[:, 0]))] if sort else ij
 
 
 class SafetyController:
@@ -147,6 +150,7 @@ class SafetyController:
         self._last_active = np.zeros((0, 2), dtype=np.intp)
         self._last_fixed_active = np.zeros(0, dtype=np.intp)  # active connectivity/local rows
         self._last_speed = 0.0
+        self._warm = False  # a solved step exists to warm-start from
         if kind == "local" and initial_x is None:
             raise ParameterError("initial_x", None, "the local controller needs the initial positions")
 
@@ -180,31 +184,39 @@ class SafetyController:
     ) -> tuple[FilterResult, int]:
         """``filter.solver=active_set``: every pair closer than ``d*(U)`` is a row, in one QP.
 
-        Extra rows cost the active-set method one matrix-vector product, not a factorisation,
-        so instead of constraint generation it gets all candidate pairs for a guessed bound
-        ``U`` on the speeds (1.25 × the larger of ``max ‖u_des,i‖`` and last step's
-        ``max ‖u_i‖``). If the solution is faster than ``U`` the guess grows and the QP is solved
-        again; otherwise every pair left out is beyond ``d*(U)`` and cannot be violated (module
-        docstring), so ``u`` is the optimum of the QP with all N(N−1)/2 pairs.
+        Rows outside the working set cost the active-set method one residual evaluation, not a
+        factorisation, so instead of constraint generation it gets all candidate pairs (kept
+        implicit, :class:`~conncbf.cbf.PairRows`) for a guessed bound ``U`` on the speeds
+        (1.25 × the larger of ``max ‖u_des,i‖`` and last step's ``max ‖u_i‖``). If the solution
+        is faster than ``U`` the guess grows and the QP is solved again; otherwise every pair
+        left out is beyond ``d*(U)`` and cannot be violated (module docstring), so ``u`` is the
+        optimum of the QP with all N(N−1)/2 pairs. Without a warm start (first step) or when the
+        active-set method does not certify its answer, the step falls back to Clarabel with
+        constraint generation.
         """
+        if not self._warm:
+            return self._solve_with_collisions(x, u_des, blocks)
         p = self.params
         kc = p.k_collision
         N = x.shape[0]
-        speed = lambda u: float(np.linalg.norm(u, axis=1).max())  # noqa: E731
+        speed = lambda u: float(np.linalg.norm(u.reshape(N, -1), axis=1).max())  # noqa: E731
         U = 1.25 * max(speed(u_des), self._last_speed)
         n_fixed = sum(blk.m for blk in blocks)
         last = self._last_active[:, 0] * N + self._last_active[:, 1]
         fixed_warm = self._last_fixed_active[self._last_fixed_active < n_fixed]
+        res = None
         for _ in range(8):
-            cand = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc))
-            coll = collision_constraints(x, cand, p.d_min, p.alpha, kc)
-            was_active = np.flatnonzero(np.isin(cand[:, 0] * N + cand[:, 1], last))
-            res = self._solve(u_des, blocks + [coll], np.concatenate([fixed_warm, n_fixed + was_active]))
-            if not res.success or speed(res.u) <= U:
+            cand = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc), sort=False)
+            coll = collision_pair_rows(x, cand, p.d_min, p.alpha, kc)
+            was = np.flatnonzero(np.isin(cand[:, 0] * N + cand[:, 1], last, kind="table")) if last.size else last
+            res = self._solve(u_des, blocks + [coll], np.concatenate([fixed_warm, n_fixed + was]), fallback=False)
+            if res is None or not res.success or speed(res.u) <= U:
                 break
             U = 1.25 * speed(res.u)
-        self._last_speed = speed(res.u) if res.success else 0.0
-        act = res.active.get("collision", np.zeros(0, dtype=np.intp))
+        if res is None or not res.success:
+            return self._solve_with_collisions(x, u_des, blocks)
+        self._last_speed = speed(res.u)
+        act = res.binding("collision")
         self._last_active = cand[act - n_fixed] if act.size else np.zeros((0, 2), dtype=np.intp)
         self._remember_fixed(res)
         return res, int(coll.m)
@@ -244,7 +256,7 @@ class SafetyController:
             warm = np.concatenate(
                 [self._last_fixed_active[self._last_fixed_active < n_fixed], n_fixed + np.arange(coll.m)]
             )
-            res = self._solve(u_des, blocks + [coll], warm)
+            res = self._solve(u_des, blocks + [coll], warm, solver="clarabel")
             if not res.success:
                 break
             U = p.u_max if p.u_max is not None else speed(res.u)
@@ -259,8 +271,8 @@ class SafetyController:
             coll = collision_constraints(x, active, p.d_min, p.alpha, kc)
             res = self._solve(u_des, blocks + [coll])
         assert res is not None
-        act = res.active.get("collision", np.zeros(0, dtype=np.intp))
-        offset = res.kinds.index("collision") if "collision" in res.kinds else 0
+        act = res.binding("collision")
+        offset = next((lo for kind, lo, _ in res.spans if kind == "collision"), 0)
         self._last_active = active[act - offset] if act.size else np.zeros((0, 2), dtype=np.intp)
         self._remember_fixed(res)
         return res, int(coll.m)
@@ -268,12 +280,17 @@ class SafetyController:
     def _remember_fixed(self, res: FilterResult) -> None:
         """Keep the active connectivity/local rows (row indices) to warm-start the next step."""
         self._last_fixed_active = np.concatenate(
-            [v for k, v in res.active.items() if k != "collision"] or [np.zeros(0, dtype=np.intp)]
+            [res.binding(k) for k in ("connectivity", "local")]
         )
 
     def _solve(
-        self, u_des: np.ndarray, blocks: list[Constraints], warm: np.ndarray | None = None
-    ) -> FilterResult:
+        self,
+        u_des: np.ndarray,
+        blocks: list,
+        warm: np.ndarray | None = None,
+        fallback: bool = True,
+        solver: str | None = None,
+    ) -> FilterResult | None:
         p = self.params
         if warm is None:
             warm = self._last_fixed_active
@@ -284,7 +301,11 @@ class SafetyController:
             policy=p.infeasible,
             penalty=p.slack_penalty,
             tol=p.tol,
-            solver=p.solver,
+            solver=solver or p.solver,
             warm=warm,
+            fallback=fallback,
         )
+        if res is not None and res.success:
+            self._warm = True
+            self._last_speed = float(np.linalg.norm(res.u, axis=1).max()) if res.u.size else 0.0
         return res

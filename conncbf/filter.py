@@ -22,7 +22,7 @@ interaction with collision rows). Policies, for the rows of kind ``connectivity`
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import clarabel
 import numpy as np
@@ -31,7 +31,7 @@ import scipy.linalg.lapack
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .cbf import Constraints
+from .cbf import Constraints, PairRows
 from .errors import InfeasibleError, ParameterError
 
 POLICIES = ("relax", "stop", "raise")
@@ -60,7 +60,23 @@ class FilterResult:
     duals: np.ndarray
     residual: np.ndarray
     message: str = ""
-    kinds: list[str] = field(default_factory=list)
+    spans: tuple[tuple[str, int, int], ...] = ()  # (kind, first row, end row) per block
+
+    @property
+    def kinds(self) -> list[str]:
+        """The kind of every row."""
+        return [kind for kind, lo, hi in self.spans for _ in range(hi - lo)]
+
+    def binding(self, kind: str, rtol: float = 1e-7) -> np.ndarray:
+        """Rows of ``kind`` with a positive multiplier (``> rtol·max(1, max λ)``): the rows that
+        shape ``u``, unlike weakly active ones (zero residual, zero multiplier) of degenerate
+        steps. Used to warm-start the next step."""
+        d = self.duals
+        if d.size == 0:
+            return np.zeros(0, dtype=np.intp)
+        thr = rtol * max(1.0, float(d.max()))
+        out = [lo + np.flatnonzero(d[lo:hi] > thr) for k, lo, hi in self.spans if k == kind and hi <= d.size]
+        return np.concatenate(out) if out else np.zeros(0, dtype=np.intp)
 
     @property
     def n_active(self) -> int:
@@ -193,22 +209,26 @@ def _clarabel(
     return x[:nu], x[nu:], z[:m], str(sol.status), int(sol.iterations), float(sol.solve_time)
 
 
-def _row_matrix(G: _Rows) -> sp.csr_matrix:
-    """``G`` as CSR; the blocks are stacked row by row, so the COO rows are already sorted."""
-    if G.rows.size and np.any(np.diff(G.rows) < 0):
-        return sp.csr_matrix((G.vals, (G.rows, G.cols)), shape=(G.m, G.n_vars))
-    indptr = np.searchsorted(G.rows, np.arange(G.m + 1))
-    return sp.csr_matrix((G.vals, G.cols, indptr), shape=(G.m, G.n_vars))
+Block = Constraints | PairRows
+
+#: working sets up to this many rows use a dense Cholesky factorisation of ``G_W G_Wᵀ``; larger
+#: ones a sparse LU (SuperLU, minimum-degree ordering of ``M + Mᵀ``)
+DENSE_KKT_MAX = 300
 
 
-#: problems with at most this many matrix entries (rows × inputs) run the active-set method on a
-#: dense matrix; larger ones on CSR with sparse LU
-DENSE_ENTRIES_MAX = 4_000_000
-
-
-def _dense_rows(G: _Rows) -> np.ndarray:
-    flat = np.bincount(G.rows * G.n_vars + G.cols, weights=G.vals, minlength=G.m * G.n_vars)
-    return flat.reshape(G.m, G.n_vars)
+def _working_rows(blocks: list[Block], spans: list[tuple[int, int]], idx: np.ndarray, n_vars: int):
+    """The rows ``idx`` (global, ascending) of ``blocks`` as one matrix (dense when small)."""
+    parts, off = [], 0
+    for blk, (lo, hi) in zip(blocks, spans):
+        a, z = np.searchsorted(idx, [lo, hi])
+        if z > a:
+            c = blk.select(idx[a:z] - lo)
+            parts.append((c.rows + off, c.cols, c.vals))
+            off += z - a
+    rows, cols, vals = (np.concatenate(v) for v in zip(*parts))
+    if off <= DENSE_KKT_MAX:
+        return np.bincount(rows * n_vars + cols, weights=vals, minlength=off * n_vars).reshape(off, n_vars)
+    return sp.csr_matrix((vals, (rows, cols)), shape=(off, n_vars))
 
 
 def _kkt_multipliers(GW, rhs: np.ndarray) -> np.ndarray | None:
@@ -216,20 +236,41 @@ def _kkt_multipliers(GW, rhs: np.ndarray) -> np.ndarray | None:
     if isinstance(GW, np.ndarray):
         M = GW @ GW.T
         c, info = scipy.linalg.lapack.dpotrf(M, lower=0, clean=0, overwrite_a=1)
-        if info != 0 or np.min(np.abs(np.diag(c))) ** 2 < 1e-12 * np.max(np.abs(np.diag(c))) ** 2:
+        d = np.abs(np.diag(c))
+        if info != 0 or d.min() < 1e-5 * d.max():  # cond(G_W G_Wᵀ) beyond ~1e10
             return None
         lam, info = scipy.linalg.lapack.dpotrs(c, rhs, lower=0)
         return lam if info == 0 else None
     try:
-        lam = spla.splu((GW @ GW.T).tocsc(), permc_spec="MMD_AT_PLUS_A").solve(rhs)
+        lu = spla.splu((GW @ GW.T).tocsc(), permc_spec="MMD_AT_PLUS_A")
     except RuntimeError:  # exactly singular
         return None
+    d = np.abs(lu.U.diagonal())
+    if d.min() < 1e-10 * d.max():  # pivots of G_W G_Wᵀ: cond beyond ~1e10
+        return None
+    lam = lu.solve(rhs)
     return lam if np.all(np.isfinite(lam)) else None
 
 
+#: rows added per round once the active-set method has switched to careful steps
+CAREFUL_ADD = 8
+
+
+@dataclass(frozen=True)
+class ActiveSetSolution:
+    u: np.ndarray
+    duals: np.ndarray  # one multiplier per row of all blocks (0 off the working set)
+    residual: np.ndarray  # G u − b over all rows
+    rounds: int
+
+
 def active_set_qp(
-    u_des: np.ndarray, G: _Rows, warm: np.ndarray | None = None, tol: float = 1e-9, max_rounds: int = 30
-) -> tuple[np.ndarray, np.ndarray, int] | None:
+    u_des: np.ndarray,
+    blocks: list[Block],
+    warm: np.ndarray | None = None,
+    tol: float = 1e-9,
+    max_rounds: int = 60,
+) -> ActiveSetSolution | None:
     """Exact solution of eq. (qp) without speed limit by a primal-dual active-set method.
 
     For a working set W of rows held with equality, the KKT conditions of
@@ -238,45 +279,71 @@ def active_set_qp(
     rows the current ``u`` violates (the semismooth-Newton step of Hintermüller, Ito & Kunisch,
     2002). When a round changes nothing, ``u`` is primal feasible (to ``tol·(1+|b|)``), ``λ ≥ 0``
     and complementary: the KKT point of a strictly convex QP, hence its unique minimiser. The
-    method is not guaranteed to converge from every start, so a revisited working set, dependent
-    working rows or ``max_rounds`` return None and the caller falls back to Clarabel. Warm-started
-    from the previous step's active rows it typically stops after one or two rounds.
+    full step can cycle at degenerate vertices (more rows tight than inputs); on the first
+    revisited working set, or when the step leads to dependent working rows, it goes back one
+    round and continues carefully: the negative multipliers out and only the
+    :data:`CAREFUL_ADD` most violated rows in. A revisit in that mode, dependent working rows
+    (more rows than inputs, or a singular ``G_W G_Wᵀ``) or ``max_rounds`` return None and the
+    caller falls back to Clarabel. Warm-started from the previous step's active rows it
+    typically stops after one to three rounds.
 
-    Returns ``(u, λ over all rows, rounds)`` or None.
+    Only the working rows are ever built as a matrix; all other rows are only evaluated
+    (``blocks`` may hold implicit :class:`~conncbf.cbf.PairRows`). ``u_des`` is stacked (N·n,).
     """
-    A = _dense_rows(G) if G.m * G.n_vars <= DENSE_ENTRIES_MAX else _row_matrix(G)
-    b = G.b
+    nv = u_des.size
+    spans, off = [], 0
+    for blk in blocks:
+        spans.append((off, off + blk.m))
+        off += blk.m
+    m = off
+    b = np.concatenate([blk.b for blk in blocks]) if blocks else np.zeros(0)
     feas = tol * (1.0 + np.abs(b))
-    W = np.zeros(G.m, dtype=bool)
+    W = np.zeros(m, dtype=bool)
     if warm is not None and len(warm):
-        warm = np.asarray(warm)
-        W[warm[warm < G.m]] = True
+        warm = np.asarray(warm, dtype=np.intp)
+        W[warm[(warm >= 0) & (warm < m)]] = True
     seen: set[bytes] = set()
+    careful = False
+    residual = lambda u: np.concatenate([blk.residual(u) for blk in blocks]) if blocks else b  # noqa: E731
+    prev: np.ndarray | None = None
     for rounds in range(1, max_rounds + 1):
         idx = np.flatnonzero(W)
-        lam = np.zeros(0)
-        if idx.size:
-            GW = A[idx]
+        lam = np.zeros(0) if idx.size == 0 or idx.size > nv else None
+        if lam is None:
+            GW = _working_rows(blocks, spans, idx, nv)
             lam = _kkt_multipliers(GW, b[idx] - GW @ u_des)
-            if lam is None:
+        if lam is None or idx.size > nv:
+            # dependent working rows: the full step overshot; go back and take careful steps
+            if careful or prev is None:
                 return None
-            u = u_des + GW.T @ lam
-        else:
-            u = u_des.copy()
-        r = A @ u - b
+            careful, W = True, prev
+            continue
+        u = u_des + GW.T @ lam if idx.size else u_des.copy()
+        r = residual(u)
         add = (r < -feas) & ~W
         drop = lam < -1e-12 * (1.0 + (np.abs(lam).max() if lam.size else 0.0))
         if not add.any() and not drop.any():
             if idx.size and np.any(np.abs(r[idx]) > feas[idx]):
                 return None  # inconsistent working rows: not a KKT point
-            full = np.zeros(G.m)
-            full[idx] = np.maximum(lam, 0.0)
-            return u, full, rounds
+            duals = np.zeros(m)
+            duals[idx] = np.maximum(lam, 0.0)
+            return ActiveSetSolution(u, duals, r, rounds)
         seen.add(W.tobytes())
-        W[idx[drop]] = False
-        W |= add
+        prev = W.copy()
+        if careful:  # few rows in per round: slower, but does not oscillate
+            W[idx[drop]] = False
+            if add.any():
+                cand = np.flatnonzero(add)
+                worst = cand[np.argsort(r[cand] / (1.0 + np.abs(b[cand])))[:CAREFUL_ADD]]
+                W[worst] = True
+        else:
+            W[idx[drop]] = False
+            W |= add
         if W.tobytes() in seen:
-            return None
+            if careful:
+                return None
+            careful = True  # the full Newton step cycles (degenerate vertex)
+            W = prev
     return None
 
 
@@ -290,7 +357,7 @@ def _status_class(status: str) -> str:
 
 def solve_qp(
     u_des: np.ndarray,
-    blocks: list[Constraints],
+    blocks: list[Block],
     *,
     u_max: float | None = None,
     policy: str = "relax",
@@ -301,14 +368,17 @@ def solve_qp(
     closed_form: bool = True,
     solver: str = "clarabel",
     warm: np.ndarray | None = None,
-) -> FilterResult:
+    fallback: bool = True,
+) -> FilterResult | None:
     """Solve eq. (qp) for the stacked CBF rows of ``blocks``; ``u_des`` has shape (N, n).
 
     With a single row and no speed limit the solution is the closed-form projection onto the
     half-space ``{u : g·u ≥ b}``: ``u = u_des + max(0, b − g·u_des)/‖g‖² g``.
 
     ``solver="active_set"`` (no speed limit only) first tries :func:`active_set_qp`, warm-started
-    from the row indices ``warm``; when it does not certify the optimum, Clarabel solves the step.
+    from the row indices ``warm``; when it does not certify the optimum, Clarabel solves the step
+    (or, with ``fallback=False``, None is returned so the caller can choose its own fallback).
+    Blocks may be implicit :class:`~conncbf.cbf.PairRows`; Clarabel gets them made explicit.
     """
     if solver not in SOLVERS:
         raise ParameterError("filter.solver", solver, "must be one of " + "|".join(SOLVERS))
@@ -319,6 +389,18 @@ def solve_qp(
     u_des = np.asarray(u_des, dtype=float)
     N, n = u_des.shape
     ud = u_des.ravel()
+    m_all = sum(blk.m for blk in blocks)
+    if solver == "active_set" and u_max is None and m_all > 1:
+        t0 = time.perf_counter()
+        sol = active_set_qp(ud, blocks, warm, tol=tol)
+        if sol is not None:
+            return _result(
+                sol.u.reshape(N, n), "solved", "ActiveSetSolved", sol.rounds, time.perf_counter() - t0,
+                blocks, sol.residual, sol.duals, 0.0, "", active_tol,
+            )
+        if not fallback:
+            return None
+    blocks = [blk.explicit() if isinstance(blk, PairRows) else blk for blk in blocks]
     G = _stack(blocks, ud.size)
     b, m = G.b, G.m
     t0 = time.perf_counter()
@@ -336,11 +418,6 @@ def solve_qp(
         else:
             u, duals, sstat = ud.copy(), np.zeros(1), "PrimalInfeasible"
         status, iters, stime = ("closed_form" if sstat == "Solved" else "infeasible"), 0, time.perf_counter() - t0
-    elif solver == "active_set" and u_max is None and (
-        sol := active_set_qp(ud, G, warm, tol=tol)
-    ) is not None:
-        u, duals, iters = sol
-        status, sstat, stime = "solved", "ActiveSetSolved", time.perf_counter() - t0
     else:
         u, _, duals, sstat, iters, stime = _clarabel(
             ud, G, np.zeros(0, dtype=np.intp), N, n, u_max, penalty, tol, max_iter
@@ -369,25 +446,44 @@ def solve_qp(
         u = np.zeros_like(ud)  # never hand back u_des as if it were safe
         message = msg
     residual = G.times(u) - b if m else np.zeros(0)
-    scale = active_tol * (1.0 + np.abs(b))
-    act = np.abs(residual) <= scale
-    active: dict[str, np.ndarray] = {}
-    for kind, lo, hi in G.spans:
-        hit = lo + np.flatnonzero(act[lo:hi])
-        active[kind] = np.concatenate([active[kind], hit]) if kind in active else hit
     slack_max = float(slack.max()) if slack.size else 0.0
+    return _result(
+        u.reshape(N, n), status, sstat, iters, stime, blocks, residual, duals, slack_max, message, active_tol
+    )
+
+
+def _result(
+    u: np.ndarray,
+    status: str,
+    sstat: str,
+    iters: int,
+    stime: float,
+    blocks: list[Block],
+    residual: np.ndarray,
+    duals: np.ndarray,
+    slack: float,
+    message: str,
+    active_tol: float,
+) -> FilterResult:
+    spans, active, off = [], {}, 0
+    for blk in blocks:
+        lo, hi = off, off + blk.m
+        spans.append((blk.kind, lo, hi))
+        hit = lo + np.flatnonzero(np.abs(residual[lo:hi]) <= active_tol * (1.0 + np.abs(blk.b)))
+        active[blk.kind] = np.concatenate([active[blk.kind], hit]) if blk.kind in active else hit
+        off = hi
     return FilterResult(
-        u=u.reshape(N, n),
+        u=u,
         status=status,
-        success=success,
+        success=status in ("solved", "closed_form", "relaxed"),
         solver_status=sstat,
         iterations=iters,
         solve_time=stime,
-        n_constraints=m,
+        n_constraints=off,
         active=active,
-        slack=slack_max,
+        slack=slack,
         duals=np.asarray(duals),
         residual=residual,
         message=message,
-        kinds=G.kinds(),
+        spans=tuple(spans),
     )

@@ -23,6 +23,7 @@ from typing import Iterator
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
@@ -80,8 +81,19 @@ def upper_pairs(N: int) -> tuple[np.ndarray, np.ndarray]:
     return i, j
 
 
-def pairs_within(x: np.ndarray, R: float) -> Pairs:
-    """All pairs ``i < j`` with ``d_ij ≤ R`` (dense below :data:`DENSE_MAX_N`, else kd-tree)."""
+def pair_differences(x: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``x_i − x_j`` for every pair, component-major (n, P).
+
+    Gathering one contiguous coordinate at a time is ~5× faster than ``x[i] − x[j]`` on rows
+    for the 10⁵ candidate pairs of large teams.
+    """
+    return np.stack([np.take(c, i) - np.take(c, j) for c in np.ascontiguousarray(np.asarray(x).T)])
+
+
+def pairs_within(x: np.ndarray, R: float, sort: bool = True) -> Pairs:
+    """All pairs ``i < j`` with ``d_ij ≤ R`` (dense below :data:`DENSE_MAX_N`, else kd-tree).
+
+    Lexicographically sorted unless ``sort=False`` (the kd-tree order is deterministic too)."""
     N = x.shape[0]
     if N <= DENSE_MAX_N:
         i, j = upper_pairs(N)
@@ -93,11 +105,15 @@ def pairs_within(x: np.ndarray, R: float) -> Pairs:
     if len(ij) == 0:
         e = np.zeros(0, dtype=np.intp)
         return Pairs(e, e, np.zeros(0), N)
-    ij = ij[np.lexsort((ij[:, 1], ij[:, 0]))]
-    diff = x[ij[:, 0]] - x[ij[:, 1]]
-    d2 = np.einsum("pk,pk->p", diff, diff)
+    if sort:
+        ij = ij[np.lexsort((ij[:, 1], ij[:, 0]))]
+    i, j = np.ascontiguousarray(ij[:, 0]), np.ascontiguousarray(ij[:, 1])
+    diff = pair_differences(x, i, j)
+    d2 = np.einsum("kp,kp->p", diff, diff)
     keep = d2 <= R * R  # kd-tree uses <= too; guards rounding differences
-    return Pairs(ij[keep, 0], ij[keep, 1], d2[keep], N)
+    if keep.all():
+        return Pairs(i, j, d2, N)
+    return Pairs(i[keep], j[keep], d2[keep], N)
 
 
 def pair_weights(d2: np.ndarray, R: float, sigma: float) -> np.ndarray:
@@ -149,8 +165,12 @@ class Spectrum:
         return iter((self.lambda2, self.v2))
 
 
-def _eigs(p: Pairs, w: np.ndarray, method: str, k_max: int) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues ``λ1..λ_{k_max+1}`` (ascending) and eigenvectors of the weighted Laplacian."""
+def _eigs(
+    p: Pairs, w: np.ndarray, method: str, k_max: int, x: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues ``λ1..λ_{k_max+1}`` (ascending) and eigenvectors of the weighted Laplacian.
+
+    ``x`` (positions) only helps the sparse path order the robots for a narrow band."""
     N = p.n_robots
     if method not in ("auto", "dense", "sparse"):
         raise ParameterError("method", method, "must be one of auto|dense|sparse")
@@ -162,17 +182,70 @@ def _eigs(p: Pairs, w: np.ndarray, method: str, k_max: int) -> tuple[np.ndarray,
         L[p.j, p.i] = -w
         L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
         return scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")
-    L = _sparse_laplacian(p, w)
     # Shift-invert just below 0 finds the smallest eigenvalues; a fixed start vector keeps the
     # result deterministic (ARPACK's default start is random).
     v0 = np.linspace(1.0, 2.0, N)
-    vals, vecs = spla.eigsh(L, k=k_hi + 1, sigma=-1e-3, which="LM", v0=v0, tol=1e-12)
+    OPinv = _shifted_inverse(p, w, x)
+    L = _laplacian_operator(p, w) if OPinv is not None else _sparse_laplacian(p, w)
+    vals, vecs = spla.eigsh(L, k=k_hi + 1, sigma=-SHIFT, which="LM", v0=v0, tol=1e-12, OPinv=OPinv)
     order = np.argsort(vals)
     return vals[order], vecs[:, order]
 
 
-def _spectrum(p: Pairs, w: np.ndarray, method: str) -> Spectrum:
-    vals, vecs = _eigs(p, w, method, 2)
+def _laplacian_operator(p: Pairs, w: np.ndarray) -> spla.LinearOperator:
+    """``v ↦ L v`` straight from the pair list (no sparse matrix to assemble)."""
+    N = p.n_robots
+    deg = np.bincount(p.i, weights=w, minlength=N) + np.bincount(p.j, weights=w, minlength=N)
+
+    def mv(v: np.ndarray) -> np.ndarray:
+        v = np.ravel(v)
+        a = np.bincount(p.i, weights=w * np.take(v, p.j), minlength=N)
+        return deg * v - a - np.bincount(p.j, weights=w * np.take(v, p.i), minlength=N)
+
+    return spla.LinearOperator((N, N), matvec=mv, dtype=float)
+
+
+#: shift-invert point: the factorised matrix is L + SHIFT·I, symmetric positive definite
+SHIFT = 1e-3
+
+
+def _shifted_inverse(p: Pairs, w: np.ndarray, x: np.ndarray | None) -> spla.LinearOperator | None:
+    """``(L + SHIFT·I)⁻¹`` as an operator, by a banded Cholesky factorisation (LAPACK ``dpbtrf``).
+
+    Robots interact only within R, so sorted along the axis of largest spread the Laplacian is
+    banded (band ≈ robots in a strip of width R): ~3 ms at N = 1000, where SuperLU with its
+    default ordering takes ~50 ms. None when the positions are unknown, the band is too wide to
+    pay off or the factorisation fails (ARPACK then factorises with SuperLU itself).
+    """
+    if x is None:
+        return None
+    N = p.n_robots
+    axis = int(np.argmax(np.ptp(x, axis=0)))
+    perm = np.argsort(x[:, axis], kind="stable")
+    pos = np.empty(N, dtype=np.intp)
+    pos[perm] = np.arange(N)
+    a, c = np.take(pos, p.i), np.take(pos, p.j)
+    lo, hi = np.minimum(a, c), np.maximum(a, c)
+    bw = int((hi - lo).max(initial=0))
+    if (bw + 1) ** 2 * N > 2e8:  # band Cholesky flops; beyond this SuperLU wins
+        return None
+    ab = np.zeros((bw + 1, N))
+    ab[bw + lo - hi, hi] = -w
+    deg = np.bincount(p.i, weights=w, minlength=N) + np.bincount(p.j, weights=w, minlength=N)
+    ab[bw, pos] = deg + SHIFT
+    fac, info = scipy.linalg.lapack.dpbtrf(ab, lower=0)
+    if info != 0:
+        return None
+
+    def solve(b: np.ndarray) -> np.ndarray:
+        B = np.asarray(b).reshape(N, -1)
+        return scipy.linalg.lapack.dpbtrs(fac, B[perm], lower=0)[0][pos].reshape(np.shape(b))
+
+    return spla.LinearOperator((N, N), matvec=solve, matmat=solve, dtype=float)
+
+
+def _spectrum(p: Pairs, w: np.ndarray, method: str, x: np.ndarray | None = None) -> Spectrum:
+    vals, vecs = _eigs(p, w, method, 2, x)
     lam2 = float(max(vals[1], 0.0)) + 0.0
     lam3 = float(vals[2]) if len(vals) > 2 else math.inf
     v2 = vecs[:, 1] / np.linalg.norm(vecs[:, 1])
@@ -188,8 +261,8 @@ def fiedler(x: np.ndarray, R: float, sigma: float | None = None, method: str = "
     """
     x = check_positions(x)
     sig = _sigma(R, sigma)
-    p = pairs_within(x, R)
-    return _spectrum(p, pair_weights(p.d2, R, sig), method)
+    p = pairs_within(x, R, sort=False)
+    return _spectrum(p, pair_weights(p.d2, R, sig), method, x)
 
 
 @dataclass(frozen=True)
@@ -219,18 +292,18 @@ def gradient_from_pairs(
     V = v[:, None] if v.ndim == 1 else v
     s = R * R - p.d2
     # ∂a_ij/∂x_i = c_ij (x_i − x_j), c_ij = −(4/σ)(R² − d²) exp((R² − d²)²/σ)
-    c = (-(4.0 / sigma) * s * np.exp(s * s / sigma))[:, None] * (V[p.i] - V[p.j]) ** 2  # (P, K)
-    diff = x[p.i] - x[p.j]  # (P, n)
+    dv = np.stack([np.take(V[:, k], p.i) - np.take(V[:, k], p.j) for k in range(V.shape[1])])  # (K, P)
+    c = (-(4.0 / sigma) * s * np.exp(s * s / sigma)) * dv * dv  # (K, P)
+    diff = pair_differences(x, p.i, p.j)  # (n, P)
     N, n = x.shape
     K = V.shape[1]
-    contrib = (c[:, :, None] * diff[:, None, :]).reshape(-1, K * n)  # (P, K·n)
-    # scatter-add over robots: contributions of pair (i, j) go to i with + and to j with −
-    idx = np.concatenate([p.i, p.j])
-    w = np.concatenate([contrib, -contrib])
-    grad = np.empty((K * n, N))
-    for col in range(K * n):
-        grad[col] = np.bincount(idx, weights=w[:, col], minlength=N)
-    grad = grad.reshape(K, n, N).transpose(0, 2, 1)
+    grad = np.empty((K, n, N))
+    # scatter-add over robots: pair (i, j) adds c (x_i − x_j) to robot i and subtracts it from j
+    for k in range(K):
+        for a in range(n):
+            w = c[k] * diff[a]
+            grad[k, a] = np.bincount(p.i, weights=w, minlength=N) - np.bincount(p.j, weights=w, minlength=N)
+    grad = grad.transpose(0, 2, 1)
     return grad[0].copy() if v.ndim == 1 else np.ascontiguousarray(grad)
 
 
@@ -244,9 +317,9 @@ def lambda2_gradient(
     """
     x = check_positions(x)
     sig = _sigma(R, sigma)
-    p = pairs_within(x, R)
+    p = pairs_within(x, R, sort=False)
     w = pair_weights(p.d2, R, sig)
-    spec = _spectrum(p, w, method)
+    spec = _spectrum(p, w, method, x)
     grad = gradient_from_pairs(x, p, spec.v2, R, sig)
     return FiedlerGradient(spec.lambda2, grad, spec.v2, spec.lambda3, spec.degenerate, p, w)
 
@@ -277,9 +350,9 @@ def low_spectrum_gradients(
     """
     x = check_positions(x)
     sig = _sigma(R, sigma)
-    p = pairs_within(x, R)
+    p = pairs_within(x, R, sort=False)
     w = pair_weights(p.d2, R, sig)
-    vals, vecs = _eigs(p, w, method, k_max + 1)
+    vals, vecs = _eigs(p, w, method, k_max + 1, x)
     lam2 = max(float(vals[1]), 0.0)
     ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
     lambdas = np.maximum(vals[ks], 0.0)
