@@ -84,6 +84,7 @@ class FilterConf:
     eig_band: float = 0.05
     eig_max: int = 4
     tol: float = 1e-9
+    solver: str = "clarabel"
 
 
 @dataclass
@@ -184,6 +185,7 @@ def build(cfg: DictConfig | Config) -> RunSpec:
         eig_band=f.eig_band,
         eig_max=f.eig_max,
         tol=f.tol,
+        solver=f.solver,
     )
     if not float(r.R) > 0:
         raise ParameterError("robots.R", r.R, "must be > 0")

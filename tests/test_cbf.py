@@ -63,3 +63,26 @@ def test_class_k():
         class_k(h, "quadratic")
     with pytest.raises(ParameterError, match="filter.gain"):
         class_k(h, "linear", 0.0)
+
+
+def test_pair_rows_are_the_collision_rows():
+    """The implicit rows of large teams are exactly eq. (cbf_collision)'s explicit rows."""
+    from conncbf.cbf import all_pairs, collision_pair_rows
+
+    rng = np.random.default_rng(5)
+    for dim in (2, 3):
+        x = rng.uniform(0, 4, size=(12, dim))
+        pairs = all_pairs(12)
+        c = collision_constraints(x, pairs, 0.3, "cubic", 2.0)
+        pr = collision_pair_rows(x, pairs, 0.3, "cubic", 2.0)
+        np.testing.assert_allclose(pr.explicit().dense(), c.dense())
+        np.testing.assert_allclose(pr.b, c.b)
+        u = rng.normal(size=x.shape)
+        np.testing.assert_allclose(pr.residual(u), c.residual(u), atol=1e-12)
+        idx = np.array([1, 5, 7, 60])
+        np.testing.assert_allclose(pr.select(idx).dense(), c.dense()[idx])
+        np.testing.assert_allclose(c.select(idx).dense(), c.dense()[idx])
+        np.testing.assert_array_equal(pr.select(idx).pairs, pairs[idx])
+        # a row by hand: 2 (x_i − x_j)ᵀ(u_i − u_j) + 2 (d² − d_min²)³ for pair (0, 1)
+        d = x[0] - x[1]
+        assert pr.residual(u)[0] == pytest.approx(2 * d @ (u[0] - u[1]) + 2.0 * (d @ d - 0.09) ** 3)

@@ -9,7 +9,7 @@ import pytest
 from conncbf.cbf import Constraints, collision_constraints, spectral_constraints
 from conncbf.controllers import FilterParams, SafetyController, pairs_closer_than, safe_radius
 from conncbf.errors import InfeasibleError, ParameterError
-from conncbf.filter import solve_qp
+from conncbf.filter import active_set_qp, solve_qp
 from conncbf.graph import low_spectrum_gradients
 from tests.conftest import connected_layout
 
@@ -171,3 +171,98 @@ def test_safe_radius_bound(rng):
         x2 = np.array([[0.0, 0.0], [r * 0.99, 0.0]])
         assert collision_constraints(x2, np.array([[0, 1]]), 0.5, alpha, 2.0).residual(worst)[0] < 0
     assert len(pairs_closer_than(np.array([[0, 0], [1, 0], [5, 0.0]]), 1.5)) == 1
+
+
+# ---------------------------------------------------------------- the active-set mode
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_active_set_matches_independent_solver(seed):
+    """``active_set_qp`` from a cold start against cvxpy/SCS, and its KKT conditions exactly."""
+    rng = np.random.default_rng(300 + seed)
+    G, b, u_des = random_feasible(rng, N=6, m=10)
+    sol = active_set_qp(u_des.ravel(), [dense_block(G, b)])
+    assert sol is not None
+    assert np.allclose(sol.u.reshape(u_des.shape), cvxpy_reference(G, b, u_des), atol=1e-5)
+    u, lam = sol.u, sol.duals
+    assert np.linalg.norm(u - u_des.ravel() - G.T @ lam) <= 1e-10 * (1 + np.linalg.norm(u_des))
+    assert lam.min() >= 0.0
+    assert (G @ u - b).min() >= -1e-9 * (1 + np.abs(b).max())
+    assert np.abs(lam * (G @ u - b)).max() <= 1e-9
+    np.testing.assert_allclose(sol.residual, G @ u - b, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_active_set_warm_start_gives_the_same_optimum(seed):
+    rng = np.random.default_rng(400 + seed)
+    G, b, u_des = random_feasible(rng, N=6, m=10)
+    cold = active_set_qp(u_des.ravel(), [dense_block(G, b)])
+    warm = rng.choice(10, size=4, replace=False)  # an arbitrary, partly wrong guess
+    again = active_set_qp(u_des.ravel(), [dense_block(G, b)], warm=warm)
+    assert cold is not None and again is not None
+    np.testing.assert_allclose(again.u, cold.u, atol=1e-10)
+    exact = active_set_qp(u_des.ravel(), [dense_block(G, b)], warm=np.flatnonzero(cold.duals > 0))
+    assert exact.rounds == 1  # the right working set is certified in one round
+
+
+def test_solve_qp_active_set_and_clarabel_agree(rng):
+    G, b, u_des = random_feasible(rng, N=5, m=9)
+    a = solve_qp(u_des, [dense_block(G, b)], solver="active_set")
+    c = solve_qp(u_des, [dense_block(G, b)], solver="clarabel")
+    assert a.solver_status == "ActiveSetSolved" and c.solver_status == "Solved"
+    assert np.allclose(a.u, c.u, atol=1e-6)
+    np.testing.assert_array_equal(a.binding("collision"), np.flatnonzero(a.duals > 0))
+
+
+def test_active_set_infeasible_falls_back_to_clarabel_and_relaxes(rng):
+    g = rng.normal(size=6)
+    conn = dense_block(np.array([g, -g]), np.array([1.0, 1.0]), kind="connectivity")  # g·u ≥ 1, −g·u ≥ 1
+    u_des = rng.normal(size=(3, 2))
+    assert active_set_qp(u_des.ravel(), [conn]) is None
+    assert solve_qp(u_des, [conn], solver="active_set", fallback=False) is None
+    res = solve_qp(u_des, [conn], solver="active_set")
+    assert res.status == "relaxed" and res.solver_status != "ActiveSetSolved" and res.slack > 0
+
+
+def test_active_set_speed_limit_goes_to_clarabel(rng):
+    G = rng.normal(size=(5, 8))
+    b = -rng.uniform(0.1, 1.0, size=5)  # u = 0 strictly feasible
+    u_des = rng.normal(scale=3.0, size=(4, 2))
+    res = solve_qp(u_des, [dense_block(G, b)], solver="active_set", u_max=0.5)
+    assert res.success and res.solver_status == "Solved"
+    assert np.all(np.linalg.norm(res.u, axis=1) <= 0.5 + 1e-7)
+
+
+def test_unknown_solver_is_rejected(rng):
+    G, b, u_des = random_feasible(rng)
+    with pytest.raises(ParameterError, match="filter.solver"):
+        solve_qp(u_des, [dense_block(G, b)], solver="osqp")
+    with pytest.raises(ParameterError, match="filter.solver"):
+        FilterParams(solver="osqp")
+
+
+def test_active_set_controller_is_exact_over_a_packed_trajectory():
+    """Packed grid, robots pushed in all directions (many binding collision rows): at every step
+    the active-set controller returns the all-pairs optimum (Clarabel controller as reference)
+    and violates no pair's row."""
+    from conncbf.cbf import all_pairs
+    from conncbf.tasks import make_task
+
+    R, N = 2.5, 25
+    k = np.arange(N)
+    x = np.stack([k % 5, k // 5], axis=1) * 0.6 + np.random.default_rng(0).uniform(-0.04, 0.04, (N, 2))
+    task = make_task("disgregative", R=R)
+    p = FilterParams(eps=0.1, d_min=0.5)
+    fast = SafetyController("global", R, FilterParams(eps=0.1, d_min=0.5, solver="active_set"), initial_x=x)
+    ref = SafetyController("global", R, p, initial_x=x)
+    pairs = all_pairs(N)
+    statuses = []
+    for _ in range(25):
+        u_des = task.desired(x, 0.0)
+        a, c = fast.step(x, u_des), ref.step(x, u_des)
+        statuses.append(a.result.solver_status)
+        assert np.allclose(a.u, c.u, atol=1e-5)
+        assert collision_constraints(x, pairs, p.d_min).residual(a.u).min() >= -1e-8
+        x = x + 0.02 * a.u
+    assert statuses[0] == "Solved"  # cold start: Clarabel with constraint generation
+    assert statuses.count("ActiveSetSolved") >= 20

@@ -175,3 +175,32 @@ def test_bad_input_names_the_parameter(x, R, name):
     with pytest.raises(ParameterError) as e:
         fiedler(x, R)
     assert e.value.name == name
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_banded_shifted_inverse_solves_the_shifted_laplacian(dim):
+    """The sparse path's banded Cholesky operator against a direct solve of (L + shift·I)."""
+    from conncbf.graph import SHIFT, _shifted_inverse, pair_weights, pairs_within
+
+    rng = np.random.default_rng(11 + dim)
+    R = 2.5
+    x = connected_layout(rng, 180, dim, R)
+    p = pairs_within(x, R, sort=False)
+    w = pair_weights(p.d2, R, default_sigma(R))
+    op = _shifted_inverse(p, w, x)
+    assert op is not None
+    L = laplacian(edge_weights(x, R)) + SHIFT * np.eye(len(x))
+    B = rng.normal(size=(len(x), 3))
+    np.testing.assert_allclose(L @ op.matmat(B), B, atol=1e-9 * np.abs(B).max())
+    np.testing.assert_allclose(L @ op.matvec(B[:, 0]), B[:, 0], atol=1e-9)
+    assert _shifted_inverse(p, w, None) is None  # no positions: ARPACK factorises itself
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_low_spectrum_sparse_path_against_dense(dim):
+    rng = np.random.default_rng(40 + dim)
+    x = connected_layout(rng, 220, dim, 2.5)
+    d = low_spectrum_gradients(x, 2.5, band=0.05, k_max=4, method="dense")
+    s = low_spectrum_gradients(x, 2.5, band=0.05, k_max=4, method="sparse")
+    np.testing.assert_allclose(s.lambdas, d.lambdas, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(s.grads, d.grads, atol=1e-7 * np.abs(d.grads).max())

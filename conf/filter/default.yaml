@@ -8,4 +8,5 @@ infeasible: relax     # relax | stop | raise
 slack_penalty: 1.0e6  # rho of the relaxed connectivity rows
 eig_band: 0.05        # also constrain every eigenvalue within this band of lambda2
 eig_max: 4            # at most this many eigenvalue rows
-tol: 1.0e-9           # Clarabel tolerances
+tol: 1.0e-9           # Clarabel tolerances (active set: feasibility tolerance)
+solver: clarabel      # clarabel | active_set (warm-started exact active-set QP, Clarabel fallback; no u_max)
