@@ -95,6 +95,7 @@ class OutputConf:
     mcap: bool = True
     distances: bool = True
     flush_every: int = 50
+    mcap_hz: float = 20.0
 
 
 @dataclass
@@ -167,6 +168,8 @@ def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
 def build(cfg: DictConfig | Config) -> RunSpec:
     """Turn a composed config into a :class:`RunSpec`, checking every range first."""
     r, f, s, t = cfg.robots, cfg.filter, cfg.sim, cfg.task
+    if "output" in cfg and not float(cfg.output.get("mcap_hz", 0.0)) >= 0:
+        raise ParameterError("output.mcap_hz", cfg.output.mcap_hz, "must be >= 0 (0: every step)")
     if r.dynamics not in DYNAMICS:
         raise ParameterError("robots.dynamics", r.dynamics, "must be one of " + "|".join(DYNAMICS))
     if cfg.controller.name not in CONTROLLERS:

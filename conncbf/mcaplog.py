@@ -512,8 +512,11 @@ def edges_within(x: np.ndarray, R: float) -> np.ndarray:
     N = x.shape[0]
     if N <= 400:
         i, j = _triu(N)
-        d = x[i] - x[j]
-        keep = np.einsum("pk,pk->p", d, d) <= R * R
+        d2 = np.zeros(i.shape[0])
+        for c in np.ascontiguousarray(x.T):  # one coordinate at a time: ~4x faster than x[i] - x[j]
+            d = np.take(c, i) - np.take(c, j)
+            d2 += d * d
+        keep = d2 <= R * R
         return np.stack([i[keep], j[keep]], axis=1)
     from scipy.spatial import cKDTree
 
@@ -652,9 +655,17 @@ class McapLogger:
         *,
         chunk_size: int = 64 * 1024,
         metadata: dict[str, str] | None = None,
+        scene_hz: float = 0.0,
     ) -> None:
         if flush_every < 1:
             raise ValueError("flush_every must be >= 1")
+        if not scene_hz >= 0:
+            raise ValueError("scene_hz must be >= 0 (0: every step)")
+        # /scene and /inputs at most scene_hz per simulated second (0: every step); /metrics
+        # always every step. The Parquet tables hold every step in full either way.
+        self.scene_period = 1.0 / scene_hz if scene_hz > 0 else 0.0
+        self._next_scene_t = -math.inf
+        self._pending: tuple[int, dict] | None = None
         self.path = Path(path)
         self.partial_path = self.path.with_name(self.path.name + ".partial")
         self.R = float(R)
@@ -667,7 +678,7 @@ class McapLogger:
         try:
             self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
             self._writer.start(profile="", library="conncbf")
-            info = {"R": repr(self.R), "dim": str(self.dim)}
+            info = {"R": repr(self.R), "dim": str(self.dim), "scene_hz": repr(float(scene_hz))}
             info.update({str(k): str(v) for k, v in (metadata or {}).items()})
             self._writer.add_metadata("conncbf", info)
             enc = "jsonschema"
@@ -694,7 +705,6 @@ class McapLogger:
         t_ns = int(round(t * 1e9))
         x = np.asarray(row["x"], dtype=float)
         E = edges_within(x, self.R)
-        scene = scene_update_json(x, self.R, t_ns, E)
         metrics = {
             "t": t,
             "step": int(k),
@@ -713,13 +723,24 @@ class McapLogger:
             metrics["qp_solve_s"] = _jnum(row["qp_solve_s"])
         if "degenerate" in row:
             metrics["degenerate"] = bool(row["degenerate"])
-        inputs = {"t": t, "step": int(k), "u": _rows(row["u"]), "u_des": _rows(row["u_des"])}
-        self._writer.add_message(self._ch["/scene"], log_time=t_ns, data=scene, publish_time=t_ns, sequence=k)
         self._add("/metrics", t_ns, metrics, k)
-        self._add("/inputs", t_ns, inputs, k)
+        if t >= self._next_scene_t - 1e-9 * max(1.0, abs(t)):
+            self._scene(k, t_ns, x, E, row)
+            self._next_scene_t = t + self.scene_period if self._next_scene_t == -math.inf else (
+                self._next_scene_t + self.scene_period
+            )
+            self._pending = None
+        else:
+            self._pending = (k, {"t": t, "x": x.copy(), "u": np.array(row["u"]), "u_des": np.array(row["u_des"])})
         self.n_steps += 1
         if self.n_steps % self.flush_every == 0:
             self._writer.flush()
+
+    def _scene(self, k: int, t_ns: int, x: np.ndarray, E: np.ndarray, row: dict) -> None:
+        scene = scene_update_json(x, self.R, t_ns, E)
+        inputs = {"t": float(row["t"]), "step": int(k), "u": _rows(row["u"]), "u_des": _rows(row["u_des"])}
+        self._writer.add_message(self._ch["/scene"], log_time=t_ns, data=scene, publish_time=t_ns, sequence=k)
+        self._add("/inputs", t_ns, inputs, k)
 
     def close(self, ok: bool = True) -> Path:
         """Finish the file (summary, footer), fsync, and rename it to ``path`` if ``ok``.
@@ -730,6 +751,10 @@ class McapLogger:
             return self.path if self._ok else self.partial_path
         self.closed, self._ok = True, bool(ok)
         try:
+            if self._pending is not None:  # the last step always gets its scene
+                k, row = self._pending
+                t_ns = int(round(row["t"] * 1e9))
+                self._scene(k, t_ns, row["x"], edges_within(row["x"], self.R), row)
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())

@@ -87,7 +87,20 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
     try:
         spec = build(cfg)
         if cfg.output.mcap:
-            logger = McapLogger(run_dir / "run.mcap", spec.R, spec.x0.shape[1], int(cfg.output.flush_every))
+            logger = McapLogger(
+                run_dir / "run.mcap",
+                spec.R,
+                spec.x0.shape[1],
+                int(cfg.output.flush_every),
+                scene_hz=float(cfg.output.mcap_hz),
+            )
+        mcap_s = [0.0]
+
+        def log_step(k: int, row: dict) -> None:
+            t = time.perf_counter()
+            logger.on_step(k, row)  # type: ignore[union-attr]
+            mcap_s[0] += time.perf_counter() - t
+
         result = simulate(
             spec.x0,
             spec.task,
@@ -96,10 +109,12 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
             spec.params,
             spec.dt,
             spec.T,
-            on_step=logger.on_step if logger else None,
+            on_step=log_step if logger else None,
         )
         if logger:
+            t = time.perf_counter()
             logger.close(ok=True)
+            mcap_s[0] += time.perf_counter() - t
             logger = None
         t_io = time.perf_counter()
         write_run_tables(
@@ -107,7 +122,8 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
         )
         io_s = time.perf_counter() - t_io
         summary = summary_metrics(result, spec.params.eps, spec.params.d_min)
-        summary["io_s"] = io_s
+        summary["io_s"] = io_s  # Parquet tables
+        summary["mcap_s"] = mcap_s[0]  # MCAP log (inside the simulation loop, included in sim_wall_s)
         m.update(status="completed", steps=result.n_steps, summary=summary, files=expected_files(cfg))
     except Exception as e:  # recorded, not raised: the sweep goes on
         if logger:
