@@ -101,7 +101,7 @@ TOLERANCES: dict[str, tuple[float, float]] = {
     "cvxpy_typical": (1e-4, 1e-6),
     "rps_style": (5e-2, 5e-2),
     "bound_closed_form": (1e-4, 1e-6),
-    "reference": (1e-6, 1e-8),
+    "reference": (1e-4, 1e-6),
 }
 
 
@@ -630,6 +630,11 @@ def _plan(
     t0 = time.perf_counter()
     m.fn(traj.xs[0], traj.uds[0], ctx)  # warm-up, untimed; also measures the cost
     t_warm = time.perf_counter() - t0
+    if m.prepare is not None and K > 1:
+        # stateful (warm-started) methods: the first step is a cold start, the second is typical
+        t0 = time.perf_counter()
+        m.fn(traj.xs[1], traj.uds[1], ctx)
+        t_warm = time.perf_counter() - t0
     if m.name == "reference":
         return np.arange(K), ""
     if t_warm > opts.max_step_s:
