@@ -377,11 +377,11 @@ def reproduce(
     pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Compile figures.pdf when LaTeX is present."),
 ) -> None:
     """Run the paper's experiment set as one sweep, then `report` on it (about a minute on 2 cores)."""
-    from conncbf.paper import EXPERIMENTS
+    from conncbf.paper import LAUNCH_ORDER
     from conncbf.report import build_report
 
     t0 = time.perf_counter()
-    ctx_args = [f"paper={','.join(EXPERIMENTS)}", f"output.root={root}"]
+    ctx_args = [f"paper={','.join(LAUNCH_ORDER)}", f"output.root={root}"]
     before = set(root.iterdir()) if root.exists() else set()
     try:
         _sweep_impl(ctx_args, jobs, None, True)

@@ -26,7 +26,6 @@ fully inlined document.
 
 from __future__ import annotations
 
-import functools
 import json
 import math
 import os
@@ -498,26 +497,14 @@ def _xyz(x: np.ndarray) -> np.ndarray:
     return out
 
 
-@functools.lru_cache(maxsize=8)
-def _triu(N: int) -> tuple[np.ndarray, np.ndarray]:
-    i, j = np.triu_indices(N, k=1)
-    i.flags.writeable = False
-    j.flags.writeable = False
-    return i, j
-
-
 def edges_within(x: np.ndarray, R: float) -> np.ndarray:
     """Unordered pairs ``(i, j)``, ``i < j``, with ``||x_i - x_j||² <= R²``, as an (E, 2) array."""
     x = np.asarray(x, dtype=float)
     N = x.shape[0]
     if N <= 400:
-        i, j = _triu(N)
-        d2 = np.zeros(i.shape[0])
-        for c in np.ascontiguousarray(x.T):  # one coordinate at a time: ~4x faster than x[i] - x[j]
-            d = np.take(c, i) - np.take(c, j)
-            d2 += d * d
-        keep = d2 <= R * R
-        return np.stack([i[keep], j[keep]], axis=1)
+        diff = x[:, None, :] - x[None, :, :]
+        near = np.einsum("ijk,ijk->ij", diff, diff) <= R * R
+        return np.argwhere(np.triu(near, 1))  # row-major: sorted (i, j), i < j
     from scipy.spatial import cKDTree
 
     pairs = cKDTree(x).query_pairs(R, output_type="ndarray")
@@ -655,16 +642,16 @@ class McapLogger:
         *,
         chunk_size: int = 64 * 1024,
         metadata: dict[str, str] | None = None,
-        scene_hz: float = 0.0,
+        hz: float = 0.0,
     ) -> None:
         if flush_every < 1:
             raise ValueError("flush_every must be >= 1")
-        if not scene_hz >= 0:
-            raise ValueError("scene_hz must be >= 0 (0: every step)")
-        # /scene and /inputs at most scene_hz per simulated second (0: every step); /metrics
-        # always every step. The Parquet tables hold every step in full either way.
-        self.scene_period = 1.0 / scene_hz if scene_hz > 0 else 0.0
-        self._next_scene_t = -math.inf
+        if not hz >= 0:
+            raise ValueError("hz must be >= 0 (0: every step)")
+        # Steps are logged at most hz times per simulated second (0: every step), the last step
+        # always; the Parquet tables hold every step in full either way.
+        self.period = 1.0 / hz if hz > 0 else 0.0
+        self._next_t = -math.inf
         self._pending: tuple[int, dict] | None = None
         self.path = Path(path)
         self.partial_path = self.path.with_name(self.path.name + ".partial")
@@ -678,7 +665,7 @@ class McapLogger:
         try:
             self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
             self._writer.start(profile="", library="conncbf")
-            info = {"R": repr(self.R), "dim": str(self.dim), "scene_hz": repr(float(scene_hz))}
+            info = {"R": repr(self.R), "dim": str(self.dim), "hz": repr(float(hz))}
             info.update({str(k): str(v) for k, v in (metadata or {}).items()})
             self._writer.add_metadata("conncbf", info)
             enc = "jsonschema"
@@ -702,6 +689,19 @@ class McapLogger:
         if self.closed:
             raise RuntimeError("McapLogger is closed")
         t = float(row["t"])
+        if t >= self._next_t - 1e-9 * max(1.0, abs(t)):
+            self._log(k, row)
+            self._next_t = t + self.period if self._next_t == -math.inf else self._next_t + self.period
+            self._pending = None
+        else:
+            self._pending = (k, row)  # written at close if it turns out to be the last step
+        self.n_steps += 1
+        if self.n_steps % self.flush_every == 0:
+            self._writer.flush()
+
+    def _log(self, k: int, row: dict) -> None:
+        """The three messages of step ``k``."""
+        t = float(row["t"])
         t_ns = int(round(t * 1e9))
         x = np.asarray(row["x"], dtype=float)
         E = edges_within(x, self.R)
@@ -723,23 +723,10 @@ class McapLogger:
             metrics["qp_solve_s"] = _jnum(row["qp_solve_s"])
         if "degenerate" in row:
             metrics["degenerate"] = bool(row["degenerate"])
-        self._add("/metrics", t_ns, metrics, k)
-        if t >= self._next_scene_t - 1e-9 * max(1.0, abs(t)):
-            self._scene(k, t_ns, x, E, row)
-            self._next_scene_t = t + self.scene_period if self._next_scene_t == -math.inf else (
-                self._next_scene_t + self.scene_period
-            )
-            self._pending = None
-        else:
-            self._pending = (k, {"t": t, "x": x.copy(), "u": np.array(row["u"]), "u_des": np.array(row["u_des"])})
-        self.n_steps += 1
-        if self.n_steps % self.flush_every == 0:
-            self._writer.flush()
-
-    def _scene(self, k: int, t_ns: int, x: np.ndarray, E: np.ndarray, row: dict) -> None:
+        inputs = {"t": t, "step": int(k), "u": _rows(row["u"]), "u_des": _rows(row["u_des"])}
         scene = scene_update_json(x, self.R, t_ns, E)
-        inputs = {"t": float(row["t"]), "step": int(k), "u": _rows(row["u"]), "u_des": _rows(row["u_des"])}
         self._writer.add_message(self._ch["/scene"], log_time=t_ns, data=scene, publish_time=t_ns, sequence=k)
+        self._add("/metrics", t_ns, metrics, k)
         self._add("/inputs", t_ns, inputs, k)
 
     def close(self, ok: bool = True) -> Path:
@@ -751,10 +738,8 @@ class McapLogger:
             return self.path if self._ok else self.partial_path
         self.closed, self._ok = True, bool(ok)
         try:
-            if self._pending is not None:  # the last step always gets its scene
-                k, row = self._pending
-                t_ns = int(round(row["t"] * 1e9))
-                self._scene(k, t_ns, row["x"], edges_within(row["x"], self.R), row)
+            if self._pending is not None:  # the last step is always written
+                self._log(*self._pending)
             self._writer.finish()
             self._file.flush()
             os.fsync(self._file.fileno())

@@ -34,6 +34,18 @@ EXPERIMENTS = (
     "coverage_local",
 )
 
+#: The same set, longest runs first (wall seconds on this machine class, one worker: 6.1, 5.2,
+#: 5.0, 3.5, 3.1, 2.0): handing the longest jobs out first balances parallel workers.
+LAUNCH_ORDER = (
+    "disgregative_40",
+    "coverage_global",
+    "coverage_local",
+    "consensus_global",
+    "consensus_none",
+    "disgregative_4",
+)
+assert sorted(LAUNCH_ORDER) == sorted(EXPERIMENTS)
+
 #: metric -> (absolute tolerance, relative tolerance). Runs are deterministic on one machine;
 #: the tolerances absorb BLAS/eigensolver rounding across machines, amplified over 2000 steps.
 TOLERANCES: dict[str, tuple[float, float]] = {

@@ -92,7 +92,7 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
                 spec.R,
                 spec.x0.shape[1],
                 int(cfg.output.flush_every),
-                scene_hz=float(cfg.output.mcap_hz),
+                hz=float(cfg.output.mcap_hz),
             )
         mcap_s = [0.0]
 

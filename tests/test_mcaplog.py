@@ -319,21 +319,23 @@ def test_edges_within_kdtree_branch_matches_dense():
 
 
 @pytest.mark.parametrize("K", [23, 25])
-def test_scene_decimation_keeps_metrics_every_step(tmp_path, K):
-    """scene_hz=20 with dt = 0.01: /scene and /inputs every 5th step plus the last one; /metrics
-    at every step; positions of the written scenes are those of their steps."""
+def test_decimation_keeps_every_fifth_step_and_the_last(tmp_path, K):
+    """hz=20 with dt = 0.01: every topic at steps 0, 5, 10, ... plus the last one, each message
+    with its own step's data."""
     path = tmp_path / "dec.mcap"
     rows = [fake_row(k) for k in range(K)]
-    with McapLogger(path, R=R, dim=2, scene_hz=20.0) as log:
+    with McapLogger(path, R=R, dim=2, hz=20.0) as log:
         for k, row in enumerate(rows):
             log.on_step(k, row)
     msgs = read_mcap(path)
     want = sorted(set(range(0, K, 5)) | {K - 1})
-    assert [m["step"] for m in msgs["/metrics"]] == list(range(K))
+    assert [m["step"] for m in msgs["/metrics"]] == want
     assert [m["step"] for m in msgs["/inputs"]] == want
     assert len(msgs["/scene"]) == len(want)
     for msg, k in zip(msgs["/scene"], want):
         np.testing.assert_allclose(scene_positions(msg)[:, :2], rows[k]["x"])
         assert msg["entities"][0]["timestamp"]["nsec"] == int(round(rows[k]["t"] * 1e9)) % 1_000_000_000
-    with pytest.raises(ValueError, match="scene_hz"):
-        McapLogger(tmp_path / "bad.mcap", R=R, dim=2, scene_hz=-1.0)
+    for msg, k in zip(msgs["/inputs"], want):
+        np.testing.assert_allclose(msg["u"], rows[k]["u"])
+    with pytest.raises(ValueError, match="hz"):
+        McapLogger(tmp_path / "bad.mcap", R=R, dim=2, hz=-1.0)
