@@ -248,15 +248,11 @@ class SafetyController:
             active = self._last_active
         else:
             active = violated(u_des, speed(u_des))
-        n_fixed = sum(blk.m for blk in blocks)
         seen: set[tuple[int, int]] = {tuple(q) for q in active.tolist()}
         res = None
         for _ in range(12):
             coll = collision_constraints(x, active, p.d_min, p.alpha, kc)
-            warm = np.concatenate(
-                [self._last_fixed_active[self._last_fixed_active < n_fixed], n_fixed + np.arange(coll.m)]
-            )
-            res = self._solve(u_des, blocks + [coll], warm, solver="clarabel")
+            res = self._solve(u_des, blocks + [coll], solver="clarabel")
             if not res.success:
                 break
             U = p.u_max if p.u_max is not None else speed(res.u)

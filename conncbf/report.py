@@ -822,7 +822,7 @@ def build_report(
     # --- consensus lambda2 (fig:consensus_lambda_2)
     exps = ("consensus_global", "consensus_none")
     if any(e in ex for e in exps):
-        series, ys_in = [], []
+        series = []
         for e in exps:
             r = ex.get(e)
             if r is None:
