@@ -125,17 +125,32 @@ class PairRows:
         return self.select(np.arange(self.m))
 
 
+def _implicit_pairs(
+    kind: str, x: np.ndarray, pairs: np.ndarray, const: float, sign: float, alpha: str, gain: float
+) -> PairRows:
+    """``h = sign·(d² − const)`` per pair, row ``sign·2(x_i − x_j)ᵀ(u_i − u_j) ≥ −α(h)``."""
+    N, n = x.shape
+    pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    d = pair_differences(x, i, j)
+    h = sign * (np.einsum("kp,kp->p", d, d) - const)
+    return PairRows(kind, i, j, sign * 2.0 * d, -class_k(h, alpha, gain), h, N * n)
+
+
 def collision_pair_rows(
     x: np.ndarray, pairs: np.ndarray, d_min: float, alpha: str = "linear", gain: float = 1.0
 ) -> PairRows:
     """eq. (cbf_collision) for each pair, as :class:`PairRows` (same rows as
     :func:`collision_constraints`)."""
-    N, n = x.shape
-    pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
-    i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
-    d = pair_differences(x, i, j)
-    h = np.einsum("kp,kp->p", d, d) - d_min**2
-    return PairRows("collision", i, j, 2.0 * d, -class_k(h, alpha, gain), h, N * n)
+    return _implicit_pairs("collision", x, pairs, d_min**2, 1.0, alpha, gain)
+
+
+def local_pair_rows(
+    x: np.ndarray, pairs: np.ndarray, R: float, alpha: str = "linear", gain: float = 1.0
+) -> PairRows:
+    """``h_local = R² − d_ij²`` for each initial edge, as :class:`PairRows` (same rows as
+    :func:`local_constraints`)."""
+    return _implicit_pairs("local", x, pairs, R**2, -1.0, alpha, gain)
 
 
 def empty(kind: str, n_vars: int) -> Constraints:

@@ -12,7 +12,9 @@ and cubic α), hence no pair beyond the root ``d*(U)`` can be violated. The filt
 pairs ``u_des`` violates, checks every pair closer than ``d*(max ‖u_i‖)`` against the solution, adds
 the violated ones and solves again until none is. The returned ``u`` is then optimal for a
 relaxation of the full QP (fewer rows) and feasible for the full QP (every pair's row holds), so
-it is the optimum of the QP with all N(N−1)/2 pairs.
+it is the optimum of the QP with all N(N−1)/2 pairs. The local CBF rows of the initial edges are
+generated the same way (every edge's row is checked on the solution: they are known and cheap to
+evaluate, so no radius is needed).
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ from .cbf import (
     Constraints,
     class_k,
     collision_constraints,
+    PairRows,
     collision_pair_rows,
+    local_pair_rows,
     spectral_constraints,
-    local_constraints,
 )
 from .errors import ParameterError, check_positive
 from .filter import POLICIES, SOLVERS, FilterResult, solve_qp
@@ -148,7 +151,8 @@ class SafetyController:
             edges(initial_x, R) if initial_x is not None else np.zeros((0, 2), dtype=np.intp)
         )
         self._last_active = np.zeros((0, 2), dtype=np.intp)
-        self._last_fixed_active = np.zeros(0, dtype=np.intp)  # active connectivity/local rows
+        self._last_fixed_active = np.zeros(0, dtype=np.intp)  # binding connectivity rows
+        self._last_local = np.zeros(0, dtype=np.intp)  # binding local edges (indices)
         self._last_speed = 0.0
         self._warm = False  # a solved step exists to warm-start from
         if kind == "local" and initial_x is None:
@@ -167,117 +171,139 @@ class SafetyController:
         h = lam - p.eps
         if self.kind == "off":
             return ControlStep(np.array(u_des, dtype=float), lam, h, degenerate, None, 0)
-        if self.kind == "local":
-            blocks.append(local_constraints(x, self.initial_edges, self.R, p.alpha, p.gain))
-        if p.d_min <= 0:
-            res = self._solve(u_des, blocks)
-            self._remember_fixed(res)
-            return ControlStep(res.u, lam, h, degenerate, res, 0)
-        if p.solver == "active_set" and p.u_max is None:
-            res, n_rows = self._solve_with_candidates(x, u_des, blocks)
+        local = (
+            local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
+        )
+        if p.solver == "active_set" and p.u_max is None and self._warm:
+            res, n_rows = self._solve_with_candidates(x, u_des, blocks, local)
         else:
-            res, n_rows = self._solve_with_collisions(x, u_des, blocks)
+            res, n_rows = self._solve_lazily(x, u_des, blocks, local)
         return ControlStep(res.u, lam, h, degenerate, res, n_rows)
 
     def _solve_with_candidates(
-        self, x: np.ndarray, u_des: np.ndarray, blocks: list[Constraints]
+        self, x: np.ndarray, u_des: np.ndarray, blocks: list[Constraints], local: PairRows | None
     ) -> tuple[FilterResult, int]:
         """``filter.solver=active_set``: every pair closer than ``d*(U)`` is a row, in one QP.
 
         Rows outside the working set cost the active-set method one residual evaluation, not a
-        factorisation, so instead of constraint generation it gets all candidate pairs (kept
-        implicit, :class:`~conncbf.cbf.PairRows`) for a guessed bound ``U`` on the speeds
-        (1.25 × the larger of ``max ‖u_des,i‖`` and last step's ``max ‖u_i‖``). If the solution
-        is faster than ``U`` the guess grows and the QP is solved again; otherwise every pair
-        left out is beyond ``d*(U)`` and cannot be violated (module docstring), so ``u`` is the
-        optimum of the QP with all N(N−1)/2 pairs. Without a warm start (first step) or when the
-        active-set method does not certify its answer, the step falls back to Clarabel with
-        constraint generation.
+        factorisation, so instead of constraint generation it gets all local rows and all
+        candidate pairs (kept implicit, :class:`~conncbf.cbf.PairRows`) for a guessed bound ``U``
+        on the speeds (1.25 × the larger of ``max ‖u_des,i‖`` and last step's ``max ‖u_i‖``). If
+        the solution is faster than ``U`` the guess grows and the QP is solved again; otherwise
+        every pair left out is beyond ``d*(U)`` and cannot be violated (module docstring), so
+        ``u`` is the optimum of the QP with all N(N−1)/2 pairs. When the active-set method does
+        not certify its answer, the step falls back to Clarabel with constraint generation.
         """
-        if not self._warm:
-            return self._solve_with_collisions(x, u_des, blocks)
         p = self.params
         kc = p.k_collision
         N = x.shape[0]
         speed = lambda u: float(np.linalg.norm(u.reshape(N, -1), axis=1).max())  # noqa: E731
         U = 1.25 * max(speed(u_des), self._last_speed)
-        n_fixed = sum(blk.m for blk in blocks)
+        fixed = blocks + ([local] if local is not None else [])
+        n_conn = sum(blk.m for blk in blocks)
+        n_fixed = sum(blk.m for blk in fixed)
+        warm_fixed = np.concatenate(
+            [self._last_fixed_active[self._last_fixed_active < n_conn], n_conn + self._last_local]
+        )
         last = self._last_active[:, 0] * N + self._last_active[:, 1]
-        fixed_warm = self._last_fixed_active[self._last_fixed_active < n_fixed]
-        res = None
+        res, cand = None, np.zeros((0, 2), dtype=np.intp)
         for _ in range(8):
-            cand = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc), sort=False)
-            coll = collision_pair_rows(x, cand, p.d_min, p.alpha, kc)
-            was = np.flatnonzero(np.isin(cand[:, 0] * N + cand[:, 1], last, kind="table")) if last.size else last
-            res = self._solve(u_des, blocks + [coll], np.concatenate([fixed_warm, n_fixed + was]), fallback=False)
-            if res is None or not res.success or speed(res.u) <= U:
+            extra: list = []
+            was = np.zeros(0, dtype=np.intp)
+            if p.d_min > 0:
+                cand = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc), sort=False)
+                extra = [collision_pair_rows(x, cand, p.d_min, p.alpha, kc)]
+                if last.size:
+                    was = np.flatnonzero(np.isin(cand[:, 0] * N + cand[:, 1], last, kind="table"))
+            res = self._solve(u_des, fixed + extra, np.concatenate([warm_fixed, n_fixed + was]), fallback=False)
+            if res is None or not res.success or p.d_min <= 0 or speed(res.u) <= U:
                 break
             U = 1.25 * speed(res.u)
         if res is None or not res.success:
-            return self._solve_with_collisions(x, u_des, blocks)
-        self._last_speed = speed(res.u)
+            return self._solve_lazily(x, u_des, blocks, local)
         act = res.binding("collision")
         self._last_active = cand[act - n_fixed] if act.size else np.zeros((0, 2), dtype=np.intp)
+        self._last_local = res.binding("local") - n_conn
         self._remember_fixed(res)
-        return res, int(coll.m)
+        return res, int(res.n_constraints - n_fixed)
 
-    def _solve_with_collisions(
-        self, x: np.ndarray, u_des: np.ndarray, blocks: list[Constraints]
+    def _solve_lazily(
+        self, x: np.ndarray, u_des: np.ndarray, blocks: list[Constraints], local: PairRows | None
     ) -> tuple[FilterResult, int]:
-        """Constraint generation over collision pairs (exact, see the module docstring).
+        """Constraint generation over collision pairs and local edges (exact, module docstring).
 
-        Start with the pairs ``u_des`` itself would violate; after each solve, check every pair
-        closer than ``d*(max ‖u_i‖)`` against the solution and add the violated ones. Stops when
-        none is violated: the solution then satisfies every pair's row.
+        Start with the rows that were binding last step (on the first step: those ``u_des``
+        itself violates); after each solve, check every local edge and every pair closer than
+        ``d*(max ‖u_i‖)`` against the solution and add the violated ones. Stops when none is
+        violated: the solution of the smaller QP then satisfies every row of the full one, so
+        it is the full QP's optimum.
         """
         p = self.params
         kc = p.k_collision
+        with_coll = p.d_min > 0
 
         def violated(u: np.ndarray, U: float) -> np.ndarray:
             cand = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc))
             if cand.size == 0:
                 return cand
-            c = collision_constraints(x, cand, p.d_min, p.alpha, kc)
-            r = c.residual(u)
-            return cand[r < -1e-9 * (1.0 + np.abs(c.b))]
+            c = collision_pair_rows(x, cand, p.d_min, p.alpha, kc)
+            return cand[c.residual(u) < -1e-9 * (1.0 + np.abs(c.b))]
+
+        def violated_local(u: np.ndarray) -> np.ndarray:
+            assert local is not None
+            return np.flatnonzero(local.residual(u) < -1e-9 * (1.0 + np.abs(local.b)))
 
         speed = lambda u: float(np.linalg.norm(u, axis=1).max())  # noqa: E731
-        # warm start: the pairs that were active last step, or on the first step (and after an
-        # unconstrained one) the pairs u_des itself violates
-        if self._last_active.size:
-            active = self._last_active
-        else:
-            active = violated(u_des, speed(u_des))
+        cold = not self._warm
+        active = np.zeros((0, 2), dtype=np.intp)
+        if with_coll:
+            active = violated(u_des, speed(u_des)) if cold else self._last_active
+        loc = np.zeros(0, dtype=np.intp)
+        if local is not None:
+            loc = violated_local(u_des) if cold else self._last_local
         seen: set[tuple[int, int]] = {tuple(q) for q in active.tolist()}
+        n_conn = sum(blk.m for blk in blocks)
         res = None
         for _ in range(12):
-            coll = collision_constraints(x, active, p.d_min, p.alpha, kc)
-            res = self._solve(u_des, blocks + [coll], solver="clarabel")
+            extra: list = []
+            if local is not None:
+                extra.append(local.select(loc))
+            if with_coll:
+                extra.append(collision_constraints(x, active, p.d_min, p.alpha, kc))
+            res = self._solve(u_des, blocks + extra, solver="clarabel")
             if not res.success:
                 break
-            U = p.u_max if p.u_max is not None else speed(res.u)
-            new = [q for q in violated(res.u, U).tolist() if tuple(q) not in seen]
-            if not new:
+            new_loc = np.setdiff1d(violated_local(res.u), loc) if local is not None else loc[:0]
+            new: list = []
+            if with_coll:
+                U = p.u_max if p.u_max is not None else speed(res.u)
+                new = [q for q in violated(res.u, U).tolist() if tuple(q) not in seen]
+            if not new and not new_loc.size:
                 break
             seen.update(tuple(q) for q in new)
-            active = np.vstack([active.reshape(-1, 2), np.asarray(new)])
-        else:  # pragma: no cover - safety net: all pairs that could ever bind
+            if new:
+                active = np.vstack([active.reshape(-1, 2), np.asarray(new)])
+            loc = np.union1d(loc, new_loc)
+        else:  # pragma: no cover - safety net: every row that could ever bind
             U = p.u_max if p.u_max is not None else 2.0 * speed(res.u)
-            active = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc))
-            coll = collision_constraints(x, active, p.d_min, p.alpha, kc)
-            res = self._solve(u_des, blocks + [coll])
+            active = pairs_closer_than(x, safe_radius(U, p.d_min, p.alpha, kc)) if with_coll else active
+            loc = np.arange(local.m) if local is not None else loc
+            extra = ([local.select(loc)] if local is not None else []) + (
+                [collision_constraints(x, active, p.d_min, p.alpha, kc)] if with_coll else []
+            )
+            res = self._solve(u_des, blocks + extra, solver="clarabel")
         assert res is not None
+        off = dict((kind, lo) for kind, lo, _ in res.spans)
         act = res.binding("collision")
-        offset = next((lo for kind, lo, _ in res.spans if kind == "collision"), 0)
-        self._last_active = active[act - offset] if act.size else np.zeros((0, 2), dtype=np.intp)
+        self._last_active = active[act - off["collision"]] if act.size else np.zeros((0, 2), dtype=np.intp)
+        b_loc = res.binding("local")
+        self._last_local = loc[b_loc - off["local"]] if b_loc.size else np.zeros(0, dtype=np.intp)
         self._remember_fixed(res)
-        return res, int(coll.m)
+        return res, int(res.n_constraints - n_conn)
 
     def _remember_fixed(self, res: FilterResult) -> None:
-        """Keep the active connectivity/local rows (row indices) to warm-start the next step."""
-        self._last_fixed_active = np.concatenate(
-            [res.binding(k) for k in ("connectivity", "local")]
-        )
+        """Keep the binding connectivity rows (row indices) to warm-start the next step."""
+        self._last_fixed_active = res.binding("connectivity")
 
     def _solve(
         self,

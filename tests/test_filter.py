@@ -266,3 +266,32 @@ def test_active_set_controller_is_exact_over_a_packed_trajectory():
         x = x + 0.02 * a.u
     assert statuses[0] == "Solved"  # cold start: Clarabel with constraint generation
     assert statuses.count("ActiveSetSolved") >= 20
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "active_set"])
+def test_local_rows_by_constraint_generation_are_exact(solver):
+    """The local controller adds initial-edge rows lazily: over a trajectory that stretches the
+    graph, each step equals the QP with every initial edge and every pair as explicit rows."""
+    from conncbf.cbf import all_pairs, local_constraints
+    from conncbf.graph import edges
+    from conncbf.tasks import make_task
+
+    rng = np.random.default_rng(8)
+    R, N = 2.5, 16
+    x = connected_layout(rng, N, 2, R)
+    E = edges(x, R)
+    task = make_task("disgregative", R=R)
+    p = FilterParams(eps=0.1, d_min=0.3, solver=solver)
+    ctl = SafetyController("local", R, p, initial_x=x)
+    pairs = all_pairs(N)
+    lazy_rows = []
+    for _ in range(15):
+        u_des = task.desired(x, 0.0)
+        step = ctl.step(x, u_des)
+        full = solve_qp(u_des, [local_constraints(x, E, R), collision_constraints(x, pairs, p.d_min)])
+        assert np.allclose(step.u, full.u, atol=1e-5)
+        assert local_constraints(x, E, R).residual(step.u).min() >= -1e-8
+        lazy_rows.append(step.result.n_constraints)
+        x = x + 0.05 * step.u
+    if solver == "clarabel":
+        assert max(lazy_rows) < len(E) + len(pairs)  # rows were left out, and it still matched
