@@ -127,6 +127,10 @@ def pairs_closer_than(x: np.ndarray, r: float, sort: bool = True) -> np.ndarray:
     return ij[np.lexsort((ij[:, 1], ij[:, 0]))] if sort else ij
 
 
+def _rows_of(res: FilterResult, kind: str) -> int:
+    return int(sum(hi - lo for k, lo, hi in res.spans if k == kind))
+
+
 class SafetyController:
     """Composes the graph maths, the CBF rows and the QP for one of :data:`CONTROLLERS`.
 
@@ -225,7 +229,7 @@ class SafetyController:
         self._last_active = cand[act - n_fixed] if act.size else np.zeros((0, 2), dtype=np.intp)
         self._last_local = res.binding("local") - n_conn
         self._remember_fixed(res)
-        return res, int(res.n_constraints - n_fixed)
+        return res, _rows_of(res, "collision")
 
     def _solve_lazily(
         self, x: np.ndarray, u_des: np.ndarray, blocks: list[Constraints], local: PairRows | None
@@ -262,7 +266,6 @@ class SafetyController:
         if local is not None:
             loc = violated_local(u_des) if cold else self._last_local
         seen: set[tuple[int, int]] = {tuple(q) for q in active.tolist()}
-        n_conn = sum(blk.m for blk in blocks)
         res = None
         for _ in range(12):
             extra: list = []
@@ -299,7 +302,7 @@ class SafetyController:
         b_loc = res.binding("local")
         self._last_local = loc[b_loc - off["local"]] if b_loc.size else np.zeros(0, dtype=np.intp)
         self._remember_fixed(res)
-        return res, int(res.n_constraints - n_conn)
+        return res, _rows_of(res, "collision")
 
     def _remember_fixed(self, res: FilterResult) -> None:
         """Keep the binding connectivity rows (row indices) to warm-start the next step."""
