@@ -159,6 +159,8 @@ class SafetyController:
         self._last_local = np.zeros(0, dtype=np.intp)  # binding local edges (indices)
         self._last_speed = 0.0
         self._warm = False  # a solved step exists to warm-start from
+        self._skip_active_set = 0  # steps left before the active-set method is tried again
+        self._backoff = 1
         if kind == "local" and initial_x is None:
             raise ParameterError("initial_x", None, "the local controller needs the initial positions")
 
@@ -178,9 +180,10 @@ class SafetyController:
         local = (
             local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
         )
-        if p.solver == "active_set" and p.u_max is None and self._warm:
+        if p.solver == "active_set" and p.u_max is None and self._warm and self._skip_active_set == 0:
             res, n_rows = self._solve_with_candidates(x, u_des, blocks, local)
         else:
+            self._skip_active_set = max(0, self._skip_active_set - 1)
             res, n_rows = self._solve_lazily(x, u_des, blocks, local)
         return ControlStep(res.u, lam, h, degenerate, res, n_rows)
 
@@ -196,7 +199,8 @@ class SafetyController:
         the solution is faster than ``U`` the guess grows and the QP is solved again; otherwise
         every pair left out is beyond ``d*(U)`` and cannot be violated (module docstring), so
         ``u`` is the optimum of the QP with all N(N−1)/2 pairs. When the active-set method does
-        not certify its answer, the step falls back to Clarabel with constraint generation.
+        not certify its answer, the step falls back to Clarabel with constraint generation, and
+        the next 1, 2, 4, … 64 steps (doubling while failures repeat) go straight to Clarabel.
         """
         p = self.params
         kc = p.k_collision
@@ -224,7 +228,12 @@ class SafetyController:
                 break
             U = 1.25 * speed(res.u)
         if res is None or not res.success:
+            # back off: a failed attempt costs about a Clarabel step, and degenerate stretches
+            # (many more tight rows than inputs) tend to last; skip 1, 2, 4, ... 64 steps
+            self._skip_active_set = self._backoff
+            self._backoff = min(64, 2 * self._backoff)
             return self._solve_lazily(x, u_des, blocks, local)
+        self._backoff = 1
         act = res.binding("collision")
         self._last_active = cand[act - n_fixed] if act.size else np.zeros((0, 2), dtype=np.intp)
         self._last_local = res.binding("local") - n_conn

@@ -295,3 +295,22 @@ def test_local_rows_by_constraint_generation_are_exact(solver):
         x = x + 0.05 * step.u
     if solver == "clarabel":
         assert max(lazy_rows) < len(E) + len(pairs)  # rows were left out, and it still matched
+
+
+def test_active_set_backs_off_after_failures(monkeypatch):
+    """A failed active-set attempt sends the next 1, 2, 4, ... steps straight to Clarabel."""
+    import conncbf.filter as filter_mod
+
+    calls = []
+    monkeypatch.setattr(filter_mod, "active_set_qp", lambda *a, **k: calls.append(1))  # always fails
+    rng = np.random.default_rng(2)
+    x = connected_layout(rng, 8, 2, 3.0)
+    ctl = SafetyController("global", 3.0, FilterParams(d_min=0.3, solver="active_set"), initial_x=x)
+    attempts = []
+    for k in range(13):
+        before = len(calls)
+        step = ctl.step(x, rng.normal(scale=0.2, size=x.shape))
+        assert step.result.success and step.result.solver_status == "Solved"  # Clarabel answered
+        if len(calls) > before:
+            attempts.append(k)
+    assert attempts == [1, 3, 6, 11]  # step 0 is a cold start; then skips of 1, 2, 4 steps
