@@ -750,7 +750,7 @@ def run_size(
             extra = [f"status {','.join(stats)}"] if stats else []
             if name == "conncbf_active_set":
                 fb = sum(r["status"] != "ActiveSetSolved" for r in mine)
-                extra.append(f"Clarabel fallback {fb}/{len(mine)} steps")
+                extra.append(f"answered by Clarabel {fb}/{len(mine)} steps (fallback or back-off)")
             row["note"] = "; ".join([n for n in [notes[name], *extra] if n])
         else:
             row["verdict"] = "not run"
