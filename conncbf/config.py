@@ -7,9 +7,10 @@ checks ranges by constructing the library objects, which raise
 
 from __future__ import annotations
 
+
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, List, Optional
 
 import numpy as np
@@ -176,20 +177,8 @@ def build(cfg: DictConfig | Config) -> RunSpec:
         raise ParameterError("controller", cfg.controller.name, "must be one of " + "|".join(CONTROLLERS))
     if t.name not in TASKS:
         raise ParameterError("task", t.name, "must be one of " + "|".join(TASKS))
-    params = FilterParams(
-        eps=f.eps,
-        gain=f.gain,
-        alpha=f.alpha,
-        d_min=f.d_min,
-        collision_gain=f.collision_gain,
-        u_max=f.u_max,
-        infeasible=f.infeasible,
-        slack_penalty=f.slack_penalty,
-        eig_band=f.eig_band,
-        eig_max=f.eig_max,
-        tol=f.tol,
-        solver=f.solver,
-    )
+    # the `filter` group and FilterParams hold the same keys (one place to add a new one)
+    params = FilterParams(**{fld.name: f[fld.name] for fld in fields(FilterParams)})
     if not float(r.R) > 0:
         raise ParameterError("robots.R", r.R, "must be > 0")
     if params.d_min >= float(r.R):
