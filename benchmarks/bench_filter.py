@@ -66,7 +66,7 @@ import scipy.sparse as sp
 
 import conncbf
 from conncbf import FilterParams, SafetyController, make_task, simulate
-from conncbf.graph import default_sigma, edges, lambda2_gradient
+from conncbf.core.graph import default_sigma, edges, lambda2_gradient
 
 SIZES = (4, 10, 40, 100, 200, 1000)
 SCENARIOS = ("global", "local")
@@ -460,7 +460,7 @@ def rps_style(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
 
 
 def bound_closed_form(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
-    """Cost lower bound: λ2 + gradient (conncbf.graph) and the projection onto one half-space."""
+    """Cost lower bound: λ2 + gradient (conncbf.core.graph) and the projection onto one half-space."""
     s = ctx.setup
     fg = lambda2_gradient(x, s.R, s.sigma)
     g = fg.grad.ravel()

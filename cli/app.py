@@ -45,7 +45,7 @@ def _root_of(overrides: list[str]) -> Path:
 
 def _validate(combos: list[list[str]]) -> None:
     """Compose and range-check every job's config before anything runs (one line on error)."""
-    from conncbf.config import build, compose_many
+    from conncbf.pipeline.config import build, compose_many
 
     plain = [[o for o in c if not o.lstrip("+~").startswith("hydra")] for c in combos]
     for combo, cfg in zip(combos, compose_many(plain)):
@@ -57,7 +57,7 @@ def _validate(combos: list[list[str]]) -> None:
 
 
 def _call_hydra(argv: list[str]) -> None:
-    from conncbf.hydra_app import hydra_main
+    from conncbf.pipeline.hydra_app import hydra_main
 
     old = sys.argv
     sys.argv = ["conncbf", *argv]
@@ -76,7 +76,7 @@ def run(ctx: typer.Context) -> None:
 
     conncbf run task=coverage controller=local robots.n=4 seed=3
     """
-    from conncbf.manifest import new_id, read_manifest
+    from conncbf.pipeline.manifest import new_id, read_manifest
 
     overrides = list(ctx.args)
     if any(o in ("-m", "--multirun") for o in overrides):
@@ -166,10 +166,10 @@ def sweep(
 
 
 def _sweep_impl(args: list[str], jobs: int, resume: Optional[str], progress: bool) -> None:
-    from conncbf.catalog import catalog
-    from conncbf.hydra_app import expand_sweep
-    from conncbf.manifest import new_id, now_iso
-    from conncbf.store import atomic_write_bytes
+    from conncbf.pipeline.catalog import catalog
+    from conncbf.pipeline.hydra_app import expand_sweep
+    from conncbf.pipeline.manifest import new_id, now_iso
+    from conncbf.pipeline.store import atomic_write_bytes
 
     overrides = [o for o in args if o not in ("-m", "--multirun")]
     try:
@@ -245,7 +245,7 @@ def runs_list(
     as_csv: bool = typer.Option(False, "--csv", help="CSV."),
 ) -> None:
     """List runs: task, controller, N, seed, status, min λ2, min distance, final H, wall time."""
-    from conncbf.catalog import catalog
+    from conncbf.pipeline.catalog import catalog
 
     try:
         df = catalog(root, where)
@@ -266,8 +266,8 @@ def runs_show(
     root: Path = typer.Option(Path("results"), "--root", "-r"),
 ) -> None:
     """Show one run's manifest: status, config, versions, metrics and files."""
-    from conncbf.catalog import resolve_run
-    from conncbf.manifest import effective_status, read_manifest
+    from conncbf.pipeline.catalog import resolve_run
+    from conncbf.pipeline.manifest import effective_status, read_manifest
 
     try:
         d = resolve_run(run, root)
@@ -297,8 +297,8 @@ def runs_compare(
     root: Path = typer.Option(Path("results"), "--root", "-r"),
 ) -> None:
     """Compare two runs: the config keys that differ, then their metrics side by side."""
-    from conncbf.catalog import resolve_run
-    from conncbf.manifest import read_manifest
+    from conncbf.pipeline.catalog import resolve_run
+    from conncbf.pipeline.manifest import read_manifest
 
     try:
         ma = read_manifest(resolve_run(run_a, root))

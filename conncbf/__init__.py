@@ -6,13 +6,13 @@ approach through Control Barrier Functions" (ICRA 2020).
 
 from __future__ import annotations
 
-from .cbf import class_k, collision_constraints, connectivity_constraint, local_constraints
-from .controllers import CONTROLLERS, FilterParams, SafetyController
-from .errors import ConnCBFError, InfeasibleError, ParameterError
-from .filter import FilterResult, solve_qp
-from .graph import edge_weights, fiedler, lambda2_gradient, laplacian
-from .sim import SimResult, simulate
-from .tasks import make_task
+from conncbf.core.cbf import class_k, collision_constraints, connectivity_constraint, local_constraints
+from conncbf.core.controllers import CONTROLLERS, FilterParams, SafetyController
+from conncbf.errors import ConnCBFError, InfeasibleError, ParameterError
+from conncbf.core.filter import FilterResult, solve_qp
+from conncbf.core.graph import edge_weights, fiedler, lambda2_gradient, laplacian
+from conncbf.core.sim import SimResult, simulate
+from conncbf.core.tasks import make_task
 
 __version__ = "0.1.0"
 
@@ -20,7 +20,7 @@ __version__ = "0.1.0"
 def __getattr__(name: str):
     # the catalog pulls in Polars: import it only when asked for
     if name in ("load", "catalog"):
-        from . import catalog as _catalog
+        from conncbf.pipeline import catalog as _catalog
 
         return getattr(_catalog, name)
     raise AttributeError(f"module 'conncbf' has no attribute {name!r}")

@@ -5,7 +5,7 @@ import functools
 import numpy as np
 import pytest
 
-from conncbf.graph import fiedler
+from conncbf.core.graph import fiedler
 
 
 def connected_layout(rng: np.random.Generator, n: int, dim: int, R: float) -> np.ndarray:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_filter as bf
-from conncbf.cbf import collision_constraints, local_constraints, spectral_constraints
-from conncbf.graph import low_spectrum_gradients
+from conncbf.core.cbf import collision_constraints, local_constraints, spectral_constraints
+from conncbf.core.graph import low_spectrum_gradients
 
 SETUP = bf.Setup()
 STEPS = 3

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conncbf.cbf import (
+from conncbf.core.cbf import (
     all_pairs,
     class_k,
     collision_constraints,
@@ -13,7 +13,7 @@ from conncbf.cbf import (
     spectral_constraints,
 )
 from conncbf.errors import ParameterError
-from conncbf.graph import fiedler, low_spectrum_gradients
+from conncbf.core.graph import fiedler, low_spectrum_gradients
 from tests.conftest import connected_layout
 
 
@@ -67,7 +67,7 @@ def test_class_k():
 
 def test_pair_rows_are_the_collision_rows():
     """The implicit rows of large teams are exactly eq. (cbf_collision)'s explicit rows."""
-    from conncbf.cbf import all_pairs, collision_pair_rows
+    from conncbf.core.cbf import all_pairs, collision_pair_rows
 
     rng = np.random.default_rng(5)
     for dim in (2, 3):

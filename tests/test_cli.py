@@ -9,7 +9,7 @@ import polars as pl
 import pytest
 from typer.testing import CliRunner
 
-from conncbf.catalog import catalog, load
+from conncbf.pipeline.catalog import catalog, load
 from conncbf.cli.app import app
 
 runner = CliRunner()

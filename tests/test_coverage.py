@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from conncbf.errors import ParameterError
-from conncbf.tasks import Coverage, Density, GaussianBump, make_task
-from conncbf.tasks.coverage import make_raster, voronoi_integrals
+from conncbf.core.tasks import Coverage, Density, GaussianBump, make_task
+from conncbf.core.tasks.coverage import make_raster, voronoi_integrals
 
 
 @pytest.mark.parametrize("res", [50, 200])

@@ -6,11 +6,11 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from conncbf.cbf import Constraints, collision_constraints, spectral_constraints
-from conncbf.controllers import FilterParams, SafetyController, pairs_closer_than, safe_radius
+from conncbf.core.cbf import Constraints, collision_constraints, spectral_constraints
+from conncbf.core.controllers import FilterParams, SafetyController, pairs_closer_than, safe_radius
 from conncbf.errors import InfeasibleError, ParameterError
-from conncbf.filter import active_set_qp, solve_qp
-from conncbf.graph import low_spectrum_gradients
+from conncbf.core.filter import active_set_qp, solve_qp
+from conncbf.core.graph import low_spectrum_gradients
 from tests.conftest import connected_layout
 
 
@@ -245,8 +245,8 @@ def test_active_set_controller_is_exact_over_a_packed_trajectory():
     """Packed grid, robots pushed in all directions (many binding collision rows): at every step
     the active-set controller returns the all-pairs optimum (Clarabel controller as reference)
     and violates no pair's row."""
-    from conncbf.cbf import all_pairs
-    from conncbf.tasks import make_task
+    from conncbf.core.cbf import all_pairs
+    from conncbf.core.tasks import make_task
 
     R, N = 2.5, 25
     k = np.arange(N)
@@ -272,9 +272,9 @@ def test_active_set_controller_is_exact_over_a_packed_trajectory():
 def test_local_rows_by_constraint_generation_are_exact(solver):
     """The local controller adds initial-edge rows lazily: over a trajectory that stretches the
     graph, each step equals the QP with every initial edge and every pair as explicit rows."""
-    from conncbf.cbf import all_pairs, local_constraints
-    from conncbf.graph import edges
-    from conncbf.tasks import make_task
+    from conncbf.core.cbf import all_pairs, local_constraints
+    from conncbf.core.graph import edges
+    from conncbf.core.tasks import make_task
 
     rng = np.random.default_rng(8)
     R, N = 2.5, 16
@@ -299,7 +299,7 @@ def test_local_rows_by_constraint_generation_are_exact(solver):
 
 def test_active_set_backs_off_after_failures(monkeypatch):
     """A failed active-set attempt sends the next 1, 2, 4, ... steps straight to Clarabel."""
-    import conncbf.filter as filter_mod
+    import conncbf.core.filter as filter_mod
 
     calls = []
     monkeypatch.setattr(filter_mod, "active_set_qp", lambda *a, **k: calls.append(1))  # always fails

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from conncbf.errors import ParameterError
-from conncbf.graph import (
+from conncbf.core.graph import (
     default_sigma,
     edge_weights,
     fiedler,
@@ -180,7 +180,7 @@ def test_bad_input_names_the_parameter(x, R, name):
 @pytest.mark.parametrize("dim", [2, 3])
 def test_banded_shifted_inverse_solves_the_shifted_laplacian(dim):
     """The sparse path's banded Cholesky operator against a direct solve of (L + shift·I)."""
-    from conncbf.graph import SHIFT, _shifted_inverse, pair_weights, pairs_within
+    from conncbf.core.graph import SHIFT, _shifted_inverse, pair_weights, pairs_within
 
     rng = np.random.default_rng(11 + dim)
     R = 2.5

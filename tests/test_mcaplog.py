@@ -16,7 +16,7 @@ import pytest
 from mcap.reader import make_reader
 
 from conncbf import FilterParams, make_task, simulate
-from conncbf.mcaplog import (
+from conncbf.pipeline.mcaplog import (
     INPUTS_SCHEMA,
     METRICS_SCHEMA,
     SCENE_UPDATE_SCHEMA,
@@ -27,7 +27,7 @@ from conncbf.mcaplog import (
     scene_positions,
     scene_update,
 )
-from conncbf.sim import SimResult
+from conncbf.core.sim import SimResult
 from tests.conftest import disgregative4_positions as initial_positions
 
 R = 4.0
@@ -259,7 +259,7 @@ def test_truncated_file_gives_prefix(run, tmp_path, frac):
 CHILD = r"""
 import sys, time
 import numpy as np
-from conncbf.mcaplog import McapLogger
+from conncbf.pipeline.mcaplog import McapLogger
 path, n_steps = sys.argv[1], int(sys.argv[2])
 log = McapLogger(path, R=4.0, dim=2, flush_every=5)
 for k in range(n_steps):
@@ -309,7 +309,7 @@ def test_sigkill_leaves_readable_prefix(tmp_path):
 
 
 def test_edges_within_kdtree_branch_matches_dense():
-    from conncbf.mcaplog import edges_within
+    from conncbf.pipeline.mcaplog import edges_within
 
     rng = np.random.default_rng(3)
     x = rng.uniform(0, 40, (450, 2))  # > 400 robots: kd-tree path

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from conncbf import FilterParams, InfeasibleError, ParameterError, make_task, simulate
-from conncbf.graph import fiedler, pairwise_distances
-from conncbf.layouts import circle
+from conncbf.core.graph import fiedler, pairwise_distances
+from conncbf.core.layouts import circle
 
 X4 = circle(4, 2.7)
 

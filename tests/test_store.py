@@ -12,9 +12,9 @@ import polars as pl
 import pytest
 
 from conncbf import FilterParams, make_task, simulate
-from conncbf.sim import SimResult
+from conncbf.core.sim import SimResult
 from tests.conftest import disgregative4_positions as initial_positions
-from conncbf.store import (
+from conncbf.pipeline.store import (
     COLUMNS,
     SCHEMA_VERSION,
     TABLES,

@@ -13,8 +13,8 @@ from pathlib import Path
 import polars as pl
 import pytest
 
-from conncbf.catalog import catalog
-from conncbf.mcaplog import read_mcap
+from conncbf.pipeline.catalog import catalog
+from conncbf.pipeline.mcaplog import read_mcap
 
 CONNCBF = [sys.executable, "-m", "conncbf.cli.app"]
 FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.05"]

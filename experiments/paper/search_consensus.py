@@ -17,7 +17,7 @@ import argparse
 import numpy as np
 
 from conncbf import FilterParams, fiedler, make_task, simulate
-from conncbf.graph import min_pairwise_distance
+from conncbf.core.graph import min_pairwise_distance
 
 
 def main() -> None:

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import ParameterError, check_positive
-from .graph import pair_differences
+from conncbf.errors import ParameterError, check_positive
+from conncbf.core.graph import pair_differences
 
 CLASS_K = ("linear", "cubic")
 
@@ -182,7 +182,7 @@ def spectral_constraints(
     lambdas: np.ndarray, grads: np.ndarray, eps: float, alpha: str = "linear", gain: float = 1.0
 ) -> Constraints:
     """One row ``∂λ_k/∂x · u ≥ −α(λ_k − ε)`` per almost-minimal eigenvalue (see
-    :func:`conncbf.graph.low_spectrum_gradients`); with the single λ2 this is eq. (full_constraint)."""
+    :func:`conncbf.core.graph.low_spectrum_gradients`); with the single λ2 this is eq. (full_constraint)."""
     check_positive("filter.eps", eps)
     m = len(lambdas)
     G = np.asarray(grads).reshape(m, -1)

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from .paper import EXPERIMENTS
+from conncbf.paper import EXPERIMENTS
 
 __all__ = [
     "AXIS_POINT_BUDGET",

@@ -20,8 +20,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from .errors import ConnCBFError
-from .store import atomic_write_bytes
+from conncbf.errors import ConnCBFError
+from conncbf.pipeline.store import atomic_write_bytes
 
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"

@@ -2,7 +2,7 @@
 
 The Typer CLI sets ``sys.argv`` and calls :func:`hydra_main`; Hydra composes the config, applies
 the overrides and, for sweeps, hands each job to the launcher (joblib locally, submitit/SLURM
-or Ray beyond one machine). Each job runs :func:`conncbf.runner.execute`.
+or Ray beyond one machine). Each job runs :func:`conncbf.pipeline.runner.execute`.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from . import config as _config  # noqa: F401  (registers the structured schema)
-from .runner import execute
+from conncbf.pipeline import config as _config  # noqa: F401  (registers the structured schema)
+from conncbf.pipeline.runner import execute
 
 
 @hydra.main(config_path="pkg://conncbf.conf", config_name="config", version_base="1.3")

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from ..errors import ParameterError
-from .base import Task
-from .consensus import Consensus
-from .coverage import Coverage, Density, GaussianBump
-from .disgregative import Disgregative
+from conncbf.errors import ParameterError
+from conncbf.core.tasks.base import Task
+from conncbf.core.tasks.consensus import Consensus
+from conncbf.core.tasks.coverage import Coverage, Density, GaussianBump
+from conncbf.core.tasks.disgregative import Disgregative
 
 TASKS = ("consensus", "disgregative", "coverage")
 

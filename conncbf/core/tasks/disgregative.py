@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ParameterError, check_positive
+from conncbf.errors import ParameterError, check_positive
 
 
 @dataclass

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .cbf import (
+from conncbf.core.cbf import (
     CLASS_K,
     Constraints,
     class_k,
@@ -35,9 +35,9 @@ from .cbf import (
     local_pair_rows,
     spectral_constraints,
 )
-from .errors import ParameterError, check_positive
-from .filter import POLICIES, SOLVERS, FilterResult, solve_qp
-from .graph import DENSE_MAX_N, default_sigma, edges, fiedler, low_spectrum_gradients, upper_pairs
+from conncbf.errors import ParameterError, check_positive
+from conncbf.core.filter import POLICIES, SOLVERS, FilterResult, solve_qp
+from conncbf.core.graph import DENSE_MAX_N, default_sigma, edges, fiedler, low_spectrum_gradients, upper_pairs
 
 CONTROLLERS = ("global", "local", "none", "off")
 
@@ -194,7 +194,7 @@ class SafetyController:
 
         Rows outside the working set cost the active-set method one residual evaluation, not a
         factorisation, so instead of constraint generation it gets all local rows and all
-        candidate pairs (kept implicit, :class:`~conncbf.cbf.PairRows`) for a guessed bound ``U``
+        candidate pairs (kept implicit, :class:`~conncbf.core.cbf.PairRows`) for a guessed bound ``U``
         on the speeds (1.25 × the larger of ``max ‖u_des,i‖`` and last step's ``max ‖u_i‖``). If
         the solution is faster than ``U`` the guess grows and the QP is solved again; otherwise
         every pair left out is beyond ``d*(U)`` and cannot be violated (module docstring), so

@@ -1,6 +1,6 @@
 """Simulator: single integrator ``ẋ = u`` (eq. sinint), forward Euler ``x⁺ = x + dt·u``.
 
-:func:`simulate` composes a task (desired input), a :class:`~conncbf.controllers.SafetyController`
+:func:`simulate` composes a task (desired input), a :class:`~conncbf.core.controllers.SafetyController`
 and the integrator, and returns a :class:`SimResult` with one entry per step ``k = 0..K``
 (``K = round(T/dt)``): the state at ``t_k = k·dt``, the input computed there, and the figures of
 the filter. The input of the last row is computed (so every row is complete) but not applied.
@@ -15,10 +15,10 @@ from typing import Callable
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from .controllers import CONTROLLERS, FilterParams, SafetyController
-from .errors import ConnCBFError, ParameterError, check_positive
-from .graph import check_positions, fiedler, min_pairwise_distance, pairwise_distances
-from .tasks.base import Task
+from conncbf.core.controllers import CONTROLLERS, FilterParams, SafetyController
+from conncbf.errors import ConnCBFError, ParameterError, check_positive
+from conncbf.core.graph import check_positions, fiedler, min_pairwise_distance, pairwise_distances
+from conncbf.core.tasks.base import Task
 
 STEP_FIELDS = (
     "t",

@@ -13,8 +13,8 @@ from typing import Any, Iterable
 
 import polars as pl
 
-from .errors import ConnCBFError
-from .manifest import MANIFEST, effective_status, read_manifest
+from conncbf.errors import ConnCBFError
+from conncbf.pipeline.manifest import MANIFEST, effective_status, read_manifest
 
 #: catalog column -> path in the manifest
 COLUMNS: dict[str, tuple[str, ...]] = {

@@ -10,7 +10,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import ParameterError, check_positive
+from conncbf.errors import ParameterError, check_positive
 
 #: 9-robot consensus start, found by ``experiments/paper/search_consensus.py --seed 1`` (a leaf,
 #: a bridge robot 0.74 R away, a cluster of 7 behind it): weighted consensus ``u = −L x``
@@ -57,7 +57,7 @@ def random_connected(
     n: int, R: float, dim: int = 2, box: float | None = None, d_min: float = 0.0, seed: int = 0
 ) -> np.ndarray:
     """Random layout in a box, redrawn (seeded) until connected with all distances > d_min."""
-    from .graph import fiedler, min_pairwise_distance
+    from conncbf.core.graph import fiedler, min_pairwise_distance
 
     rng = np.random.default_rng(seed)
     box = box if box is not None else R * max(1.0, (n ** (1.0 / dim)) * 0.6)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import ParameterError, check_positive
+from conncbf.errors import ParameterError, check_positive
 
 
 @dataclass(frozen=True)

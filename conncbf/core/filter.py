@@ -1,6 +1,6 @@
 """The safety filter: the QP of eq. (qp), solved with Clarabel.
 
-    u* = argmin_u ½‖u − u_des‖²   s.t.   G u ≥ b   (CBF rows, :mod:`conncbf.cbf`)
+    u* = argmin_u ½‖u − u_des‖²   s.t.   G u ≥ b   (CBF rows, :mod:`conncbf.core.cbf`)
                                          ‖u_i‖ ≤ u_max  (optional, a second-order cone per robot)
 
 Clarabel's form is ``min ½zᵀPz + qᵀz  s.t.  A z + s = b_c, s ∈ K``: a row ``G u ≥ b`` becomes
@@ -31,8 +31,8 @@ import scipy.linalg.lapack
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .cbf import Constraints, PairRows
-from .errors import InfeasibleError, ParameterError
+from conncbf.core.cbf import Constraints, PairRows
+from conncbf.errors import InfeasibleError, ParameterError
 
 POLICIES = ("relax", "stop", "raise")
 SOLVERS = ("clarabel", "active_set")
@@ -288,7 +288,7 @@ def active_set_qp(
     typically stops after one to three rounds.
 
     Only the working rows are ever built as a matrix; all other rows are only evaluated
-    (``blocks`` may hold implicit :class:`~conncbf.cbf.PairRows`). ``u_des`` is stacked (N·n,).
+    (``blocks`` may hold implicit :class:`~conncbf.core.cbf.PairRows`). ``u_des`` is stacked (N·n,).
     """
     nv = u_des.size
     spans, off = [], 0
@@ -378,7 +378,7 @@ def solve_qp(
     ``solver="active_set"`` (no speed limit only) first tries :func:`active_set_qp`, warm-started
     from the row indices ``warm``; when it does not certify the optimum, Clarabel solves the step
     (or, with ``fallback=False``, None is returned so the caller can choose its own fallback).
-    Blocks may be implicit :class:`~conncbf.cbf.PairRows`; Clarabel gets them made explicit.
+    Blocks may be implicit :class:`~conncbf.core.cbf.PairRows`; Clarabel gets them made explicit.
     """
     if solver not in SOLVERS:
         raise ParameterError("filter.solver", solver, "must be one of " + "|".join(SOLVERS))

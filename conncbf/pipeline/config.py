@@ -17,11 +17,11 @@ import numpy as np
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from . import layouts
-from .controllers import CONTROLLERS, FilterParams
-from .errors import ParameterError
-from .sim import validate_setup
-from .tasks import TASKS, Task, make_task
+from conncbf.core import layouts
+from conncbf.core.controllers import CONTROLLERS, FilterParams
+from conncbf.errors import ParameterError
+from conncbf.core.sim import validate_setup
+from conncbf.core.tasks import TASKS, Task, make_task
 
 
 @dataclass

@@ -19,11 +19,11 @@ import polars as pl
 
 from omegaconf import DictConfig
 
-from .config import RunSpec, build, compose_many, config_hash
-from .manifest import versions
-from .runner import summary_metrics
-from .sim import SimResult, simulate
-from .store import atomic_write_bytes
+from conncbf.pipeline.config import RunSpec, build, compose_many, config_hash
+from conncbf.pipeline.manifest import versions
+from conncbf.pipeline.runner import summary_metrics
+from conncbf.core.sim import SimResult, simulate
+from conncbf.pipeline.store import atomic_write_bytes
 
 EXPERIMENTS = (
     "consensus_global",

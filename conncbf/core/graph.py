@@ -28,7 +28,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
-from .errors import ParameterError, check_positive
+from conncbf.errors import ParameterError, check_positive
 
 #: Above this many robots :func:`fiedler` switches (``method="auto"``) from dense ``eigh`` to a
 #: sparse Laplacian with shift-invert ``eigsh`` (measured crossover, see ``conncbf bench``).

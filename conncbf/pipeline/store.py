@@ -1,6 +1,6 @@
 """Run tables as Parquet files, written atomically.
 
-:func:`write_run_tables` turns a :class:`~conncbf.sim.SimResult` into three long-format tables
+:func:`write_run_tables` turns a :class:`~conncbf.core.sim.SimResult` into three long-format tables
 (``steps``, ``robots``, ``distances``), built with vectorised NumPy and written with pyarrow
 (zstd). Every file carries Parquet key-value metadata: ``conncbf.schema_version``,
 ``conncbf.table``, ``conncbf.columns`` (JSON ``{column: {"unit", "description"}}``, from
@@ -25,7 +25,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .sim import SimResult
+from conncbf.core.sim import SimResult
 
 SCHEMA_VERSION = "1"
 TABLES = ("steps", "robots", "distances")
@@ -143,7 +143,7 @@ def _input_names(dim: int, suffix: str) -> list[str]:
 def _kv_metadata(table: str, columns: list[str], metadata: Mapping[str, str], extra: dict[str, str]) -> dict:
     bad = [k for k in metadata if k in RESERVED_KEYS]
     if bad:
-        raise ValueError(f"metadata keys {bad} are reserved by conncbf.store")
+        raise ValueError(f"metadata keys {bad} are reserved by conncbf.pipeline.store")
     spec = COLUMNS[table]
     cols = {}
     for c in columns:
