@@ -1,0 +1,98 @@
+"""The per-step record: one definition of what every simulation step produces.
+
+:data:`STEP_FIELDS` is the single source of the per-step scalar schema. The simulator's
+:class:`~conncbf.core.sim.SimResult` arrays, the ``steps`` Parquet table and its key-value
+metadata, the MCAP ``/metrics`` schema, the catalog's per-step columns and the README's column
+table are all derived from it (or checked against it by a test). Adding a metric is one entry here
+plus the line of the simulation loop that computes it.
+
+:class:`StepRecord` is what ``simulate(..., on_step=...)`` hands to a listener for step ``k``: typed
+attributes, not a dict, so a misspelt key fails loudly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Field:
+    """One per-step scalar column.
+
+    ``dtype`` is a NumPy dtype name (``float64``, ``int32``, ``bool``, ``str``); ``unit`` is ``""``
+    for an index, count, flag or label and ``"1"`` for a dimensionless number.
+    """
+
+    name: str
+    dtype: str
+    unit: str
+    description: str
+    nullable: bool = False  # NaN / missing allowed (e.g. H outside coverage)
+
+
+#: The per-step scalars, in table order (``step`` is the row index k, written by the store).
+STEP_FIELDS: tuple[Field, ...] = (
+    Field("t", "float64", "s", "time t_k = k*dt"),
+    Field("lambda2", "float64", "1", "algebraic connectivity (Fiedler value) of the weighted graph at t_k"),
+    Field("h", "float64", "1", "connectivity CBF h = lambda2 - eps"),
+    Field("min_distance", "float64", "m", "smallest pairwise robot distance"),
+    Field(
+        "locational_cost",
+        "float64",
+        "m^2",
+        "coverage cost H(x) (density-weighted); NaN unless the task is coverage",
+        nullable=True,
+    ),
+    Field("n_constraints", "int32", "", "CBF rows in the QP (0 without a filter)"),
+    Field("n_active", "int32", "", "active QP rows at the solution"),
+    Field("qp_status", "str", "", "solved | closed_form | relaxed | infeasible | failed | off"),
+    Field("qp_iterations", "int32", "", "solver iterations"),
+    Field("qp_solve_s", "float64", "s", "QP solve time (wall clock)"),
+    Field("slack", "float64", "row units", "largest slack of the relaxed connectivity/local rows (0 unless relaxed)"),
+    Field("edges_kept", "int32", "", "initial edges still within R"),
+    Field("degenerate", "bool", "", "lambda2 (nearly) repeated: its gradient is not unique"),
+)
+
+STEP_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in STEP_FIELDS)
+FIELDS_BY_NAME: dict[str, Field] = {f.name: f for f in STEP_FIELDS}
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """Everything step ``k`` produced: the state at ``t_k``, the inputs computed there and the
+    per-step scalars of :data:`STEP_FIELDS` (same names, same order)."""
+
+    x: np.ndarray  # (N, n) state at t_k
+    u: np.ndarray  # (N, n) applied (filtered) input
+    u_des: np.ndarray  # (N, n) desired (task) input
+    edge_kept: np.ndarray  # (E,) bool: initial edge still within R
+    t: float
+    lambda2: float
+    h: float
+    min_distance: float
+    locational_cost: float
+    n_constraints: int
+    n_active: int
+    qp_status: str
+    qp_iterations: int
+    qp_solve_s: float
+    slack: float
+    edges_kept: int
+    degenerate: bool
+
+    def scalars(self) -> dict[str, object]:
+        """The per-step scalars as ``{name: value}`` in :data:`STEP_FIELDS` order."""
+        return {name: getattr(self, name) for name in STEP_FIELD_NAMES}
+
+
+def _check_record_matches_fields() -> None:
+    names = [f for f in StepRecord.__dataclass_fields__ if f not in ("x", "u", "u_des", "edge_kept")]
+    if tuple(names) != STEP_FIELD_NAMES:  # pragma: no cover - import-time guard
+        raise AssertionError(f"StepRecord fields {names} != STEP_FIELDS {STEP_FIELD_NAMES}")
+
+
+_check_record_matches_fields()
+
+__all__ = ["FIELDS_BY_NAME", "Field", "STEP_FIELDS", "STEP_FIELD_NAMES", "StepRecord"]
