@@ -56,9 +56,9 @@ import os
 import subprocess
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import scipy.linalg
@@ -248,7 +248,7 @@ class Ctx:
     state: dict = field(default_factory=dict)
 
     @classmethod
-    def make(cls, setup: Setup, scenario: str, x0: np.ndarray) -> "Ctx":
+    def make(cls, setup: Setup, scenario: str, x0: np.ndarray) -> Ctx:
         if scenario not in SCENARIOS:
             raise ValueError(f"scenario must be one of {SCENARIOS}")
         return cls(setup, scenario, x0, edges(x0, setup.R))
@@ -417,7 +417,7 @@ def rps_style(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
     Same rows as the other methods (linear α with the scenario's gain instead of rps' cubic α, no
     pre-QP magnitude limit) so that the answers are comparable.
     """
-    from cvxopt import matrix, sparse, solvers
+    from cvxopt import matrix, solvers, sparse
 
     s = ctx.setup
     N = x.shape[0]
@@ -520,7 +520,7 @@ def reference(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
     pairs = all_pairs(N)
     full_max_n = ctx.state.get("full_max_n", 100)
     statuses = []
-    if N <= full_max_n:
+    if full_max_n >= N:
         Gp, bp = pair_matrix(x, pairs, "collision", s)
         u, st = _clarabel(ud, sp.vstack(blocks_G + [Gp]), np.concatenate(blocks_b + [bp]))
         statuses.append(st)
@@ -768,7 +768,7 @@ def _git_state() -> str:
             ["git", "status", "--porcelain", "conncbf"], cwd=root, capture_output=True, text=True
         ).stdout.strip()
         return sha + ("+dirty" if dirty else "")
-    except Exception:  # noqa: BLE001 - informative only
+    except Exception:
         return "unknown"
 
 

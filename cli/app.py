@@ -8,7 +8,6 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 from rich.console import Console
@@ -155,7 +154,7 @@ def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> thre
 def sweep(
     ctx: typer.Context,
     jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs (joblib launcher)."),
-    resume: Optional[str] = typer.Option(None, "--resume", help="Sweep id under the results root, or its path."),
+    resume: str | None = typer.Option(None, "--resume", help="Sweep id under the results root, or its path."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Live progress bar."),
 ) -> None:
     """Hydra multirun over the overrides' cartesian product, e.g.
@@ -165,7 +164,7 @@ def sweep(
     _sweep_impl(list(ctx.args), jobs, resume, progress)
 
 
-def _sweep_impl(args: list[str], jobs: int, resume: Optional[str], progress: bool) -> None:
+def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) -> None:
     from conncbf.pipeline.catalog import catalog
     from conncbf.pipeline.hydra_app import expand_sweep
     from conncbf.pipeline.manifest import new_id, now_iso
@@ -240,7 +239,7 @@ def _print_catalog(df, title: str = "runs") -> None:
 @runs_app.command("list")
 def runs_list(
     root: Path = typer.Argument(Path("results"), help="Results root or sweep directory."),
-    where: List[str] = typer.Option([], "--where", "-w", help="KEY=VALUE filter (column or dotted config key)."),
+    where: list[str] = typer.Option([], "--where", "-w", help="KEY=VALUE filter (column or dotted config key)."),
     as_json: bool = typer.Option(False, "--json", help="JSON lines."),
     as_csv: bool = typer.Option(False, "--csv", help="CSV."),
 ) -> None:
@@ -350,7 +349,7 @@ def _print_report(res, md: bool = True) -> None:
 
 @app.command()
 def report(
-    sources: List[str] = typer.Argument(..., help="Sweep id/dir, results root or run dirs."),
+    sources: list[str] = typer.Argument(..., help="Sweep id/dir, results root or run dirs."),
     output: Path = typer.Option(Path("report"), "-o", "--output", help="Report directory."),
     pdf: bool = typer.Option(False, "--pdf", help="Compile figures.tex (needs latexmk or pdflatex)."),
     png: bool = typer.Option(True, "--png/--no-png", help="PNG previews (matplotlib)."),
@@ -404,7 +403,7 @@ def reproduce(
 @app.command()
 def regress(
     update: bool = typer.Option(False, "--update", help="Rewrite experiments/paper/metrics.csv from this run."),
-    only: List[str] = typer.Option([], "--only", help="Experiment names (default: the whole paper set)."),
+    only: list[str] = typer.Option([], "--only", help="Experiment names (default: the whole paper set)."),
 ) -> None:
     """Rerun the paper set and compare with the stored metrics of record (or update them)."""
     from conncbf import paper

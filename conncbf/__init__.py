@@ -8,11 +8,11 @@ from __future__ import annotations
 
 from conncbf.core.cbf import class_k, collision_constraints, connectivity_constraint, local_constraints
 from conncbf.core.controllers import CONTROLLERS, FilterParams, SafetyController
-from conncbf.errors import ConnCBFError, InfeasibleError, ParameterError
 from conncbf.core.filter import FilterResult, solve_qp
 from conncbf.core.graph import edge_weights, fiedler, lambda2_gradient, laplacian
 from conncbf.core.sim import SimResult, simulate
 from conncbf.core.tasks import make_task
+from conncbf.errors import ConnCBFError, InfeasibleError, ParameterError
 
 __version__ = "0.1.0"
 
@@ -35,6 +35,7 @@ __all__ = [
     "ParameterError",
     "SafetyController",
     "SimResult",
+    "catalog",
     "class_k",
     "collision_constraints",
     "connectivity_constraint",
@@ -43,7 +44,6 @@ __all__ = [
     "lambda2_gradient",
     "laplacian",
     "load",
-    "catalog",
     "local_constraints",
     "make_task",
     "simulate",

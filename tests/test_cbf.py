@@ -12,8 +12,8 @@ from conncbf.core.cbf import (
     local_constraints,
     spectral_constraints,
 )
-from conncbf.errors import ParameterError
 from conncbf.core.graph import fiedler, low_spectrum_gradients
+from conncbf.errors import ParameterError
 from tests.conftest import connected_layout
 
 

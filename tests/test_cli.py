@@ -7,10 +7,10 @@ from pathlib import Path
 
 import polars as pl
 import pytest
+from conncbf.cli.app import app
 from typer.testing import CliRunner
 
 from conncbf.pipeline.catalog import catalog, load
-from conncbf.cli.app import app
 
 runner = CliRunner()
 FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conncbf.errors import ParameterError
 from conncbf.core.tasks import Coverage, Density, GaussianBump, make_task
 from conncbf.core.tasks.coverage import make_raster, voronoi_integrals
+from conncbf.errors import ParameterError
 
 
 @pytest.mark.parametrize("res", [50, 200])

@@ -8,9 +8,9 @@ import pytest
 
 from conncbf.core.cbf import Constraints, collision_constraints, spectral_constraints
 from conncbf.core.controllers import FilterParams, SafetyController, pairs_closer_than, safe_radius
-from conncbf.errors import InfeasibleError, ParameterError
 from conncbf.core.filter import active_set_qp, solve_qp
 from conncbf.core.graph import low_spectrum_gradients
+from conncbf.errors import InfeasibleError, ParameterError
 from tests.conftest import connected_layout
 
 

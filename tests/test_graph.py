@@ -9,7 +9,6 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from conncbf.errors import ParameterError
 from conncbf.core.graph import (
     default_sigma,
     edge_weights,
@@ -18,6 +17,7 @@ from conncbf.core.graph import (
     laplacian,
     low_spectrum_gradients,
 )
+from conncbf.errors import ParameterError
 from tests.conftest import connected_layout
 
 

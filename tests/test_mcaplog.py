@@ -16,6 +16,7 @@ import pytest
 from mcap.reader import make_reader
 
 from conncbf import FilterParams, make_task, simulate
+from conncbf.core.sim import SimResult
 from conncbf.pipeline.mcaplog import (
     INPUTS_SCHEMA,
     METRICS_SCHEMA,
@@ -27,7 +28,6 @@ from conncbf.pipeline.mcaplog import (
     scene_positions,
     scene_update,
 )
-from conncbf.core.sim import SimResult
 from tests.conftest import disgregative4_positions as initial_positions
 
 R = 4.0
@@ -219,11 +219,10 @@ def test_failed_run_keeps_partial_name(tmp_path, how):
             log.on_step(k, fake_row(k))
         assert log.close(ok=False) == partial
     else:
-        with pytest.raises(RuntimeError):
-            with McapLogger(path, R=R, dim=2) as log:
-                for k in range(3):
-                    log.on_step(k, fake_row(k))
-                raise RuntimeError("simulation failed")
+        with pytest.raises(RuntimeError), McapLogger(path, R=R, dim=2) as log:
+            for k in range(3):
+                log.on_step(k, fake_row(k))
+            raise RuntimeError("simulation failed")
     assert partial.exists() and not path.exists()
     with open(partial, "rb") as f:
         assert make_reader(f).get_summary() is not None  # finished properly, only not renamed

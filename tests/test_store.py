@@ -13,7 +13,6 @@ import pytest
 
 from conncbf import FilterParams, make_task, simulate
 from conncbf.core.sim import SimResult
-from tests.conftest import disgregative4_positions as initial_positions
 from conncbf.pipeline.store import (
     COLUMNS,
     SCHEMA_VERSION,
@@ -24,6 +23,7 @@ from conncbf.pipeline.store import (
     table_metadata,
     write_run_tables,
 )
+from tests.conftest import disgregative4_positions as initial_positions
 
 R = 4.0
 META = {"run_id": "run-0001", "config_hash": "deadbeef"}
@@ -170,10 +170,9 @@ def test_atomic_path_exception_leaves_nothing(tmp_path, existing):
     target = tmp_path / "steps.parquet"
     if existing:
         target.write_bytes(b"old")
-    with pytest.raises(RuntimeError, match="boom"):
-        with atomic_path(target) as tmp:
-            tmp.write_bytes(b"half-written")
-            raise RuntimeError("boom")
+    with pytest.raises(RuntimeError, match="boom"), atomic_path(target) as tmp:
+        tmp.write_bytes(b"half-written")
+        raise RuntimeError("boom")
     names = [p.name for p in tmp_path.iterdir()]
     if existing:
         assert names == ["steps.parquet"] and target.read_bytes() == b"old"

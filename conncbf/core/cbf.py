@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from conncbf.errors import ParameterError, check_positive
 from conncbf.core.graph import pair_differences
+from conncbf.errors import ParameterError, check_positive
 
 CLASS_K = ("linear", "cubic")
 
@@ -67,7 +67,7 @@ class Constraints:
         u = np.ravel(u)
         return np.bincount(self.rows, weights=self.vals * u[self.cols], minlength=self.m) - self.b
 
-    def select(self, idx: np.ndarray) -> "Constraints":
+    def select(self, idx: np.ndarray) -> Constraints:
         """The rows ``idx`` (ascending) as a new block."""
         idx = np.asarray(idx, dtype=np.intp)
         keep = np.isin(self.rows, idx)

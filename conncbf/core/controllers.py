@@ -28,16 +28,16 @@ from scipy.spatial import cKDTree
 from conncbf.core.cbf import (
     CLASS_K,
     Constraints,
+    PairRows,
     class_k,
     collision_constraints,
-    PairRows,
     collision_pair_rows,
     local_pair_rows,
     spectral_constraints,
 )
-from conncbf.errors import ParameterError, check_positive
 from conncbf.core.filter import POLICIES, SOLVERS, FilterResult, solve_qp
 from conncbf.core.graph import DENSE_MAX_N, default_sigma, edges, fiedler, low_spectrum_gradients, upper_pairs
+from conncbf.errors import ParameterError, check_positive
 
 CONTROLLERS = ("global", "local", "none", "off")
 

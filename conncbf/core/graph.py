@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 import numpy as np
 import scipy.linalg
@@ -176,7 +176,7 @@ def _eigs(
         raise ParameterError("method", method, "must be one of auto|dense|sparse")
     use_dense = method == "dense" or (method == "auto" and N <= DENSE_MAX_N)
     k_hi = min(k_max, N - 1)
-    if use_dense or N < k_hi + 3:
+    if use_dense or k_hi + 3 > N:
         L = np.zeros((N, N))
         L[p.i, p.j] = -w
         L[p.j, p.i] = -w

@@ -5,8 +5,8 @@ Every parameter of a named start is data with a one-line reason (``PAPER_LAYOUTS
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

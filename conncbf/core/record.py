@@ -95,4 +95,4 @@ def _check_record_matches_fields() -> None:
 
 _check_record_matches_fields()
 
-__all__ = ["FIELDS_BY_NAME", "Field", "STEP_FIELDS", "STEP_FIELD_NAMES", "StepRecord"]
+__all__ = ["FIELDS_BY_NAME", "STEP_FIELDS", "STEP_FIELD_NAMES", "Field", "StepRecord"]

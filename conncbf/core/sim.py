@@ -9,16 +9,16 @@ the filter. The input of the last row is computed (so every row is complete) but
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from conncbf.core.controllers import CONTROLLERS, FilterParams, SafetyController
-from conncbf.errors import ConnCBFError, ParameterError, check_positive
 from conncbf.core.graph import check_positions, fiedler, min_pairwise_distance, pairwise_distances
 from conncbf.core.tasks.base import Task
+from conncbf.errors import ConnCBFError, ParameterError, check_positive
 
 STEP_FIELDS = (
     "t",
@@ -223,4 +223,4 @@ def simulate(
     )
 
 
-__all__ = ["SimResult", "simulate", "validate_setup", "pairwise_distances"]
+__all__ = ["SimResult", "pairwise_distances", "simulate", "validate_setup"]

@@ -16,13 +16,12 @@ from importlib import resources
 from pathlib import Path
 
 import polars as pl
-
 from omegaconf import DictConfig
 
+from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.config import RunSpec, build, compose_many, config_hash
 from conncbf.pipeline.manifest import versions
 from conncbf.pipeline.runner import summary_metrics
-from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.store import atomic_write_bytes
 
 EXPERIMENTS = (
@@ -91,7 +90,7 @@ def compute_metrics(names: tuple[str, ...] = EXPERIMENTS) -> list[Measured]:
 
 def to_frame(measured: list[Measured]) -> pl.DataFrame:
     v = versions()
-    now = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
     rows = []
     for m in measured:
         for k in METRICS:

@@ -7,7 +7,6 @@ checks ranges by constructing the library objects, which raise
 
 from __future__ import annotations
 
-
 import hashlib
 import json
 from dataclasses import dataclass, field, fields
@@ -19,9 +18,9 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from conncbf.core import layouts
 from conncbf.core.controllers import CONTROLLERS, FilterParams
-from conncbf.errors import ParameterError
 from conncbf.core.sim import validate_setup
 from conncbf.core.tasks import TASKS, Task, make_task
+from conncbf.errors import ParameterError
 
 
 @dataclass

@@ -36,7 +36,7 @@ def new_id(prefix: str = "") -> str:
 
 
 def now_iso() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
 
 
 def versions() -> dict[str, str | None]:

@@ -714,7 +714,7 @@ class McapLogger:
             "locational_cost": _jnum(row.get("locational_cost")),
             "qp_status": str(row.get("qp_status", "")),
             "slack": _jnum(row.get("slack")),
-            "n_edges": int(len(E)),
+            "n_edges": len(E),
         }
         for key in ("n_constraints", "n_active", "qp_iterations", "edges_kept"):
             if key in row:
@@ -750,7 +750,7 @@ class McapLogger:
             return self.path
         return self.partial_path
 
-    def __enter__(self) -> "McapLogger":
+    def __enter__(self) -> McapLogger:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -797,10 +797,10 @@ def read_mcap(path: str | os.PathLike) -> dict[str, list[dict]]:
 __all__ = [
     "INPUTS_SCHEMA",
     "METRICS_SCHEMA",
-    "McapLogger",
     "SCENE_UPDATE_SCHEMA",
     "SCENE_UPDATE_SCHEMA_BYTES",
     "TOPICS",
+    "McapLogger",
     "edges_within",
     "read_mcap",
     "scene_edges",

@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
 from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
 from conncbf.pipeline.mcaplog import McapLogger
-from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.store import write_run_tables
 
 DATA_FILES = ("steps.parquet", "robots.parquet", "distances.parquet", "run.mcap")

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from conncbf.errors import ParameterError
 from conncbf.core.tasks.base import Task
 from conncbf.core.tasks.consensus import Consensus
 from conncbf.core.tasks.coverage import Coverage, Density, GaussianBump
 from conncbf.core.tasks.disgregative import Disgregative
+from conncbf.errors import ParameterError
 
 TASKS = ("consensus", "disgregative", "coverage")
 
@@ -30,4 +30,4 @@ def make_task(name: str, R: float, **params: Any) -> Task:
     raise ParameterError("task", name, "must be one of " + "|".join(TASKS))
 
 
-__all__ = ["TASKS", "Task", "Consensus", "Coverage", "Density", "GaussianBump", "Disgregative", "make_task"]
+__all__ = ["TASKS", "Consensus", "Coverage", "Density", "Disgregative", "GaussianBump", "Task", "make_task"]

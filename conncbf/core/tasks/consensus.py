@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from conncbf.errors import ParameterError, check_positive
 from conncbf.core.graph import edge_weights
+from conncbf.errors import ParameterError, check_positive
 
 
 @dataclass
