@@ -17,24 +17,11 @@ from threadpoolctl import threadpool_limits
 
 from conncbf.core.controllers import CONTROLLERS, FilterParams, SafetyController
 from conncbf.core.graph import check_positions, fiedler, min_pairwise_distance, pairwise_distances
+from conncbf.core.record import STEP_FIELD_NAMES, StepRecord
 from conncbf.core.tasks.base import Task
 from conncbf.errors import ConnCBFError, ParameterError, check_positive
 
-STEP_FIELDS = (
-    "t",
-    "lambda2",
-    "h",
-    "degenerate",
-    "min_distance",
-    "locational_cost",
-    "n_constraints",
-    "n_active",
-    "qp_status",
-    "qp_iterations",
-    "qp_solve_s",
-    "slack",
-    "edges_kept",
-)
+_REC_KEYS = ("x", "u", "u_des", "edge_kept", *STEP_FIELD_NAMES)
 
 
 @dataclass
@@ -119,10 +106,10 @@ def _run_loop(
     K: int,
     dt: float,
     R: float,
-    rec: dict[str, list],
-    on_step: Callable[[int, dict], None] | None,
+    out: dict[str, list],
+    on_step: Callable[[int, StepRecord], None] | None,
 ) -> tuple[bool, str]:
-    """Steps 0..K of :func:`simulate`, appending each step's record to ``rec``."""
+    """Steps 0..K of :func:`simulate`, appending each step's record to ``out``."""
     for k in range(K + 1):
         t = k * dt
         u_des = np.asarray(task.desired(x, t), dtype=float)
@@ -133,29 +120,29 @@ def _run_loop(
             kept = np.einsum("pk,pk->p", d, d) <= R * R
         else:
             kept = np.zeros(0, dtype=bool)
-        row = {
-            "t": t,
-            "x": x.copy(),
-            "u": step.u,
-            "u_des": u_des,
-            "lambda2": step.lambda2,
-            "h": step.h,
-            "degenerate": step.degenerate,
-            "min_distance": min_pairwise_distance(x),
-            "locational_cost": task.locational_cost(x),
-            "n_constraints": res.n_constraints if res else 0,
-            "n_active": res.n_active if res else 0,
-            "qp_status": res.status if res else "off",
-            "qp_iterations": res.iterations if res else 0,
-            "qp_solve_s": res.solve_time if res else 0.0,
-            "slack": res.slack if res else 0.0,
-            "edges_kept": int(kept.sum()),
-        }
-        for key, val in row.items():
-            rec[key].append(val)
-        rec["edge_kept"].append(kept)
+        rec = StepRecord(
+            x=x.copy(),
+            u=step.u,
+            u_des=u_des,
+            edge_kept=kept,
+            t=t,
+            lambda2=step.lambda2,
+            h=step.h,
+            min_distance=min_pairwise_distance(x),
+            locational_cost=task.locational_cost(x),
+            n_constraints=res.n_constraints if res else 0,
+            n_active=res.n_active if res else 0,
+            qp_status=res.status if res else "off",
+            qp_iterations=res.iterations if res else 0,
+            qp_solve_s=res.solve_time if res else 0.0,
+            slack=res.slack if res else 0.0,
+            edges_kept=int(kept.sum()),
+            degenerate=step.degenerate,
+        )
+        for key in _REC_KEYS:
+            out[key].append(getattr(rec, key))
         if on_step is not None:
-            on_step(k, row)
+            on_step(k, rec)
         if res is not None and not res.success:
             return True, f"step {k} (t={t:.3f}s): {res.message}"
         if k < K:
@@ -174,7 +161,7 @@ def simulate(
     dt: float = 0.01,
     T: float = 20.0,
     sigma: float | None = None,
-    on_step: Callable[[int, dict], None] | None = None,
+    on_step: Callable[[int, StepRecord], None] | None = None,
 ) -> SimResult:
     """Run ``task`` under ``controller`` from ``x0`` (N, n) for ``T`` seconds with Euler step ``dt``.
 
@@ -187,8 +174,7 @@ def simulate(
     E = ctrl.initial_edges
     K = int(round(T / dt))
     N, n = x.shape
-    rec: dict[str, list] = {k: [] for k in ("x", "u", "u_des", *STEP_FIELDS)}
-    rec["edge_kept"] = []
+    rec: dict[str, list] = {k: [] for k in _REC_KEYS}
     wall0 = time.perf_counter()
     # The per-step matrices are small (tens to a few thousand rows): OpenBLAS' thread pool costs
     # more than it gains there, and parallel sweep workers would oversubscribe the cores.

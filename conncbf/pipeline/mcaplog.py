@@ -39,6 +39,8 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import CompressionType, Writer
 
+from conncbf.core.record import StepRecord
+
 # --------------------------------------------------------------------------- foxglove.SceneUpdate
 
 Schema = dict[str, Any]
@@ -685,9 +687,10 @@ class McapLogger:
     def _add(self, topic: str, t_ns: int, obj: dict, seq: int) -> None:
         self._writer.add_message(self._ch[topic], log_time=t_ns, data=_dumps(obj), publish_time=t_ns, sequence=seq)
 
-    def on_step(self, k: int, row: dict) -> None:
+    def on_step(self, k: int, rec: StepRecord | dict) -> None:
         if self.closed:
             raise RuntimeError("McapLogger is closed")
+        row = rec if isinstance(rec, dict) else {**rec.scalars(), "x": rec.x, "u": rec.u, "u_des": rec.u_des}
         t = float(row["t"])
         if t >= self._next_t - 1e-9 * max(1.0, abs(t)):
             self._log(k, row)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
+from conncbf.core.record import StepRecord
 from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
 from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
@@ -96,9 +97,9 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
             )
         mcap_s = [0.0]
 
-        def log_step(k: int, row: dict) -> None:
+        def log_step(k: int, rec: StepRecord) -> None:
             t = time.perf_counter()
-            logger.on_step(k, row)  # type: ignore[union-attr]
+            logger.on_step(k, rec)  # type: ignore[union-attr]
             mcap_s[0] += time.perf_counter() - t
 
         result = simulate(

@@ -193,7 +193,7 @@ def load_runs(runs: Path | str | Iterable[Path | str] | RunSet) -> RunSet:
             notes.append(f"{d.name}: schema_version {manifest.get('schema_version')!r} != 1, reading anyway")
         try:
             steps = pl.read_parquet(d / "steps.parquet").sort("step")
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is a note, not a crash
+        except Exception as exc:
             notes.append(f"ignored {d.name}: unreadable steps.parquet ({exc})")
             continue
         if steps.height == 0 or "t" not in steps.columns:
@@ -307,7 +307,7 @@ def _min_distance(run: RunData) -> float:
     try:
         d = run.distances().select(pl.col("distance").min()).collect()
         return float(d.item()) if d.height and d.item() is not None else math.nan
-    except Exception:  # noqa: BLE001
+    except Exception:
         return math.nan
 
 
@@ -856,7 +856,7 @@ def build_report(
         r = ex["consensus_global"]
         try:
             t, D, n = _pairs_table(r, max_points)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             res.notes.append(f"figure consensus_distance skipped: cannot read distances.parquet of "
                              f"{r.run_id} ({exc})")
             res.skipped_figures.append("consensus_distance")
