@@ -168,7 +168,7 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
     from conncbf.pipeline.catalog import catalog
     from conncbf.pipeline.hydra_app import expand_sweep
     from conncbf.pipeline.manifest import new_id, now_iso
-    from conncbf.pipeline.store import atomic_write_bytes
+    from conncbf.pipeline.atomic import atomic_write_bytes
 
     overrides = [o for o in args if o not in ("-m", "--multirun")]
     try:

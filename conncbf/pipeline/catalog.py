@@ -1,8 +1,11 @@
 """The run catalog: every run under a results root, read from its files with Polars.
 
-* :func:`find_runs` -- run directories (those holding a ``manifest.json``), skipping dot-dirs.
+* :func:`find_runs` -- run directories (those holding a ``manifest.json``), skipping dot-dirs:
+  the one run discovery of the package (CLI, catalog, report).
 * :func:`catalog`   -- one row per run: task, controller, N, seed, status, metrics, wall time.
-* :func:`load`      -- a LazyFrame of every completed run's steps with its parameters as columns.
+* :func:`load`      -- a LazyFrame of every completed run's steps with its parameters as columns;
+  the step columns and their types are :data:`STEPS_SCHEMA` (from
+  :data:`conncbf.core.record.STEP_FIELDS`).
 """
 
 from __future__ import annotations
@@ -16,6 +19,14 @@ import polars as pl
 
 from conncbf.errors import ConnCBFError
 from conncbf.pipeline.manifest import MANIFEST, effective_status, read_manifest
+from conncbf.pipeline.schema import STEPS_COLUMNS
+
+#: Field.dtype -> Polars type
+POLARS_TYPES: dict[str, Any] = {"float64": pl.Float64, "int32": pl.Int32, "bool": pl.Boolean, "str": pl.String}
+#: The per-step columns :func:`load` returns (besides ``run`` and :data:`PARAMS`), in file order.
+STEPS_SCHEMA: dict[str, Any] = {f.name: POLARS_TYPES[f.dtype] for f in STEPS_COLUMNS}
+#: Default results root: where a bare sweep or run id is looked up.
+RESULTS = Path("results")
 
 #: catalog column -> path in the manifest
 COLUMNS: dict[str, tuple[str, ...]] = {
@@ -83,17 +94,33 @@ def _get(d: Any, path: tuple[str, ...]) -> Any:
     return d
 
 
-def find_runs(root: Path | str) -> list[Path]:
-    """Directories under ``root`` (or ``root`` itself) holding a manifest, sorted."""
-    root = Path(root)
-    if not root.exists():
-        raise ConnCBFError(f"{root}: no such directory")
-    if (root / MANIFEST).exists():
+def resolve_root(path: Path | str, results: Path | str = RESULTS) -> Path:
+    """``path`` itself if it exists, else ``results / path`` (a bare sweep or run id, as the CLI
+    accepts them); raises :class:`ConnCBFError` naming both places when neither exists."""
+    p = Path(path)
+    if p.exists():
+        return p
+    alt = Path(results) / p
+    if not p.is_absolute() and alt.exists():
+        return alt
+    raise ConnCBFError(f"{p}: no such run, sweep or results directory (also looked in {Path(results)})")
+
+
+def find_runs(path: Path | str, results: Path | str = RESULTS) -> list[Path]:
+    """The run directories (holding a ``manifest.json``) at or below ``path``, sorted.
+
+    ``path`` is a results root, a sweep folder, a run folder (then ``[path]``) or a bare sweep /
+    run id looked up under ``results`` (default ``results``). Folders whose name starts with ``.``
+    (temporary or hidden) are skipped. A missing path raises :class:`ConnCBFError`; a path with
+    no run gives ``[]``. The returned paths are ``path``-relative as given (not resolved).
+    """
+    root = resolve_root(path, results)
+    if (root / MANIFEST).is_file():
         return [root]
     out = []
     for p in root.rglob(MANIFEST):
         rel = p.relative_to(root).parts
-        if any(part.startswith(".") for part in rel[:-1]):
+        if any(part.startswith(".") for part in rel[:-1]) or not p.is_file():
             continue
         out.append(p.parent)
     return sorted(out)
@@ -115,7 +142,7 @@ def run_row(run_dir: Path, root: Path) -> dict[str, Any]:
 
 def catalog(root: Path | str, where: Iterable[str] = ()) -> pl.DataFrame:
     """One row per run under ``root``; ``where`` filters ``KEY=VALUE`` (catalog column or dotted config key)."""
-    root = Path(root)
+    root = resolve_root(root)
     rows = []
     filters = [_parse_where(w) for w in where]
     for d in find_runs(root):
@@ -179,7 +206,9 @@ def load(root: Path | str = "results", where: Iterable[str] = ()) -> pl.LazyFram
             continue
         lits = [pl.lit(row["run"], dtype=pl.String).alias("run")]
         lits += [pl.lit(row[c], dtype=SCHEMA[c]).alias(c) for c in PARAMS]
-        frames.append(pl.scan_parquet(p).with_columns(lits))
+        present = pl.read_parquet_schema(p)
+        typed = {c: t for c, t in STEPS_SCHEMA.items() if c in present and present[c] != t}
+        frames.append(pl.scan_parquet(p).cast(typed).with_columns(lits))
     if not frames:
         raise ConnCBFError(f"{root}: no completed run")
     return pl.concat(frames, how="diagonal_relaxed")

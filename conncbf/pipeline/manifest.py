@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from conncbf.errors import ConnCBFError
-from conncbf.pipeline.store import atomic_write_bytes
+from conncbf.pipeline.atomic import atomic_write_bytes
 
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"

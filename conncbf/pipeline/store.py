@@ -6,18 +6,23 @@
 ``conncbf.table``, ``conncbf.columns`` (JSON ``{column: {"unit", "description"}}``, from
 :data:`COLUMNS`) and the caller's keys (run id, config hash, ...).
 
+The ``steps`` table is :data:`conncbf.core.record.STEP_FIELDS` (names, order, dtypes, units,
+descriptions) after the ``step`` index column; nothing here lists its columns again.
+
 Each file is written to a dot-named temporary file in the same directory, fsynced and
-``os.replace``-d into place (:func:`atomic_path`), so a glob such as ``runs/*/steps.parquet`` never
-sees a truncated file (Polars' ``scan_parquet`` over a glob fails entirely on one bad file).
+``os.replace``-d into place (:func:`~conncbf.pipeline.atomic.atomic_path`), so a glob such as
+``runs/*/steps.parquet`` never sees a truncated file (Polars' ``scan_parquet`` over a glob fails
+entirely on one bad file).
+
+``python -m conncbf.pipeline.store --markdown`` prints the data dictionary as the README's tables.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
-import secrets
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -25,104 +30,26 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from conncbf.core.record import STEP_FIELDS, Field
 from conncbf.core.sim import SimResult
+from conncbf.pipeline.atomic import atomic_path, atomic_write_bytes
+from conncbf.pipeline.schema import COLUMNS, STEP_INDEX, STEPS_COLUMNS, TABLES, markdown_tables
 
 SCHEMA_VERSION = "1"
-TABLES = ("steps", "robots", "distances")
 #: Keys this module writes itself; caller metadata may not override them.
 RESERVED_KEYS = ("conncbf.schema_version", "conncbf.table", "conncbf.columns", "conncbf.R")
 COMPRESSION = "zstd"
 
 _AXES = ("x", "y", "z")
 
-#: The data dictionary: table -> {column: (unit, description)}. ``""`` = no unit (index, count,
-#: flag, label); ``"1"`` = dimensionless. Columns marked "3-D only" exist when ``dim == 3``.
-COLUMNS: dict[str, dict[str, tuple[str, str]]] = {
-    "steps": {
-        "step": ("", "step index k = 0..K (k = 0 is the initial state)"),
-        "t": ("s", "time t_k = k*dt"),
-        "lambda2": ("1", "algebraic connectivity (Fiedler value) of the weighted graph at t_k"),
-        "h": ("1", "connectivity CBF h = lambda2 - eps"),
-        "min_distance": ("m", "smallest pairwise robot distance"),
-        "locational_cost": ("m^2", "coverage cost H(x) (density-weighted); NaN unless the task is coverage"),
-        "n_constraints": ("", "CBF rows in the QP (0 without a filter)"),
-        "n_active": ("", "active QP rows at the solution"),
-        "qp_status": ("", "solved | closed_form | relaxed | infeasible | failed | off"),
-        "qp_iterations": ("", "solver iterations"),
-        "qp_solve_s": ("s", "QP solve time (wall clock)"),
-        "slack": ("row units", "largest slack of the relaxed connectivity/local rows (0 unless relaxed)"),
-        "edges_kept": ("", "initial edges still within R"),
-        "degenerate": ("", "lambda2 (nearly) repeated: its gradient is not unique"),
-    },
-    "robots": {
-        "step": ("", "step index k"),
-        "t": ("s", "time t_k"),
-        "robot": ("", "robot index i = 0..N-1"),
-        "x": ("m", "position, x component"),
-        "y": ("m", "position, y component"),
-        "z": ("m", "position, z component (3-D only)"),
-        "ux": ("m/s", "applied (filtered) input, x component"),
-        "uy": ("m/s", "applied (filtered) input, y component"),
-        "uz": ("m/s", "applied (filtered) input, z component (3-D only)"),
-        "ux_des": ("m/s", "desired (task) input, x component"),
-        "uy_des": ("m/s", "desired (task) input, y component"),
-        "uz_des": ("m/s", "desired (task) input, z component (3-D only)"),
-    },
-    "distances": {
-        "step": ("", "step index k"),
-        "t": ("s", "time t_k"),
-        "i": ("", "first robot of the unordered pair (i < j)"),
-        "j": ("", "second robot of the unordered pair"),
-        "distance": ("m", "Euclidean distance ||x_i - x_j||"),
-        "within_range": ("", "communication edge: distance <= R (tested as d^2 <= R^2, like the simulator)"),
-    },
+
+#: Field.dtype -> Arrow type of the stored column
+ARROW_TYPES: dict[str, pa.DataType] = {
+    "float64": pa.float64(),
+    "int32": pa.int32(),
+    "bool": pa.bool_(),
+    "str": pa.string(),
 }
-
-
-# --------------------------------------------------------------------------- atomic writes
-
-
-def _fsync_dir(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
-@contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success fsync it and ``os.replace`` it onto ``path``.
-
-    The temporary name starts with ``.`` (``.<name>.tmp-<hex>``) so globs skip it. If the body
-    raises, the temporary file is deleted and ``path`` is left untouched. The body must create
-    the file.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{secrets.token_hex(6)}")
-    try:
-        yield tmp
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`)."""
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        f.write(data)
 
 
 # --------------------------------------------------------------------------- tables
@@ -160,24 +87,20 @@ def _kv_metadata(table: str, columns: list[str], metadata: Mapping[str, str], ex
     return {k.encode(): v.encode() for k, v in kv.items()}
 
 
+def _column(f: Field, values: object, K: int) -> pa.Array:
+    if f.dtype == "str":
+        return pa.array([str(v) for v in np.asarray(values).reshape(K)], type=pa.string())
+    return pa.array(np.asarray(values, dtype=np.dtype(f.dtype)).reshape(K), type=ARROW_TYPES[f.dtype])
+
+
 def steps_table(result: SimResult) -> dict[str, pa.Array]:
+    """The ``steps`` columns: ``step`` then one column per :data:`STEP_FIELDS` entry, read from
+    the :class:`SimResult` attribute of the same name."""
     K = result.n_steps
-    return {
-        "step": pa.array(np.arange(K, dtype=np.int32)),
-        "t": pa.array(np.asarray(result.t, dtype=np.float64)),
-        "lambda2": pa.array(np.asarray(result.lambda2, dtype=np.float64)),
-        "h": pa.array(np.asarray(result.h, dtype=np.float64)),
-        "min_distance": pa.array(np.asarray(result.min_distance, dtype=np.float64)),
-        "locational_cost": pa.array(np.asarray(result.locational_cost, dtype=np.float64)),
-        "n_constraints": pa.array(np.asarray(result.n_constraints, dtype=np.int32)),
-        "n_active": pa.array(np.asarray(result.n_active, dtype=np.int32)),
-        "qp_status": pa.array([str(s) for s in result.qp_status], type=pa.string()),
-        "qp_iterations": pa.array(np.asarray(result.qp_iterations, dtype=np.int32)),
-        "qp_solve_s": pa.array(np.asarray(result.qp_solve_s, dtype=np.float64)),
-        "slack": pa.array(np.asarray(result.slack, dtype=np.float64)),
-        "edges_kept": pa.array(np.asarray(result.edges_kept, dtype=np.int32).reshape(K)),
-        "degenerate": pa.array(np.asarray(result.degenerate, dtype=bool)),
-    }
+    cols = {STEP_INDEX.name: _column(STEP_INDEX, np.arange(K), K)}
+    for f in STEP_FIELDS:
+        cols[f.name] = _column(f, getattr(result, f.name), K)
+    return cols
 
 
 def robots_table(result: SimResult) -> dict[str, pa.Array]:
@@ -283,15 +206,34 @@ def table_metadata(path: str | os.PathLike) -> dict[str, str]:
     return {k.decode(): v.decode() for k, v in kv.items() if k != b"ARROW:schema"}
 
 
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m conncbf.pipeline.store", description="The run tables' data dictionary.")
+    ap.add_argument("--markdown", action="store_true", help="print the README's column tables")
+    args = ap.parse_args(argv)
+    if args.markdown:
+        print(markdown_tables(), end="")
+    else:
+        print(json.dumps(COLUMNS, indent=2, ensure_ascii=False))
+    return 0
+
+
 __all__ = [
+    "ARROW_TYPES",
     "COLUMNS",
     "SCHEMA_VERSION",
+    "STEPS_COLUMNS",
+    "STEP_INDEX",
     "TABLES",
     "atomic_path",
     "atomic_write_bytes",
     "axis_names",
+    "markdown_tables",
     "read_table",
     "table_metadata",
     "table_path",
     "write_run_tables",
 ]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
