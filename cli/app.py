@@ -110,13 +110,15 @@ def _print_run_line(m: dict, run_dir: Path) -> None:
 
 
 def _count(sweep_dir: Path) -> tuple[int, int]:
+    """Completed and failed runs in ``sweep_dir`` so far (unreadable manifests: not yet)."""
+    from conncbf.pipeline.catalog import find_runs
+    from conncbf.pipeline.manifest import read_manifest
+
     done = failed = 0
-    for p in sweep_dir.rglob("manifest.json"):
-        if any(part.startswith(".") for part in p.relative_to(sweep_dir).parts[:-1]):
-            continue
+    for d in find_runs(sweep_dir):
         try:
-            st = json.loads(p.read_text()).get("status")
-        except (OSError, json.JSONDecodeError):
+            st = (read_manifest(d) or {}).get("status")
+        except ConnCBFError:
             continue
         done += st == "completed"
         failed += st == "failed"
@@ -165,10 +167,10 @@ def sweep(
 
 
 def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) -> None:
+    from conncbf.pipeline.atomic import atomic_write_bytes
     from conncbf.pipeline.catalog import catalog
     from conncbf.pipeline.hydra_app import expand_sweep
     from conncbf.pipeline.manifest import new_id, now_iso
-    from conncbf.pipeline.atomic import atomic_write_bytes
 
     overrides = [o for o in args if o not in ("-m", "--multirun")]
     try:
@@ -238,7 +240,7 @@ def _print_catalog(df, title: str = "runs") -> None:
 
 @runs_app.command("list")
 def runs_list(
-    root: Path = typer.Argument(Path("results"), help="Results root or sweep directory."),
+    root: Path = typer.Argument(Path("results"), help="Results root, sweep directory or sweep id (under results/)."),
     where: list[str] = typer.Option([], "--where", "-w", help="KEY=VALUE filter (column or dotted config key)."),
     as_json: bool = typer.Option(False, "--json", help="JSON lines."),
     as_csv: bool = typer.Option(False, "--csv", help="CSV."),

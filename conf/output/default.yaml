@@ -1,7 +1,9 @@
-root: results       # results root
-run_id: ???         # set by the CLI (timestamp + random suffix)
-sweep_id: ???       # set by the CLI for sweeps
-mcap: true          # write run.mcap
-distances: true     # write distances.parquet
-flush_every: 50     # MCAP chunk flush period [steps]
-mcap_hz: 20.0       # run.mcap logs at most this many steps per simulated second, plus the last (0: every step)
+# Output (conncbf/pipeline/store.py, mcaplog.py). Defaults: OutputConf in conncbf/pipeline/config.py.
+#   root         results root (default: results)
+#   run_id       set by the CLI (timestamp + random suffix)
+#   sweep_id     set by the CLI for sweeps
+#   mcap         write run.mcap (default: true)
+#   distances    write distances.parquet (default: true)
+#   flush_every  MCAP chunk flush period [steps] (default: 50)
+#   mcap_hz      run.mcap logs at most this many steps per simulated second, plus the last
+#                (default: 20; 0: every step)

@@ -1,10 +1,11 @@
-n: 4
-dim: 2
-R: 4.0                        # communication range [m]
-dynamics: single_integrator   # eq. (sinint); the only dynamics of the paper
-layout: random                # random | grid | circle | explicit | a named paper layout
-spacing: 1.0                  # grid spacing [m]
-radius: 2.0                   # circle radius [m]
-box: null                     # random: side of the box [m] (null: from N and R)
-jitter: 0.0                   # grid: uniform jitter [m], seeded by `seed`
-positions: null               # explicit: list of N points
+# The team and its start (conncbf/core/layouts.py). Defaults: RobotsConf in conncbf/pipeline/config.py.
+#   n          number of robots (default: 4)
+#   dim        2 or 3 (default: 2)
+#   R          communication range [m] (default: 4.0)
+#   dynamics   single_integrator: eq. (sinint), the only dynamics of the paper
+#   layout     random | grid | circle | explicit | a named paper layout (default: random)
+#   spacing    grid spacing [m] (default: 1.0)
+#   radius     circle radius [m] (default: 2.0)
+#   box        random: side of the box [m] (null: from N and R)
+#   jitter     grid: uniform jitter [m], seeded by `seed` (default: 0)
+#   positions  explicit: list of N points

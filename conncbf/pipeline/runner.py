@@ -6,8 +6,10 @@ failure: the error goes into the manifest (``status: failed``) so one bad run ca
 
 from __future__ import annotations
 
+import contextlib
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +67,17 @@ def is_complete(run_dir: Path, h: str) -> bool:
     )
 
 
+def _timed(logger: McapLogger, acc: list[float]) -> Callable[[int, StepRecord], None]:
+    """``logger.on_step`` with its wall time added to ``acc[0]`` (the MCAP share of the run)."""
+
+    def log_step(k: int, rec: StepRecord) -> None:
+        t = time.perf_counter()
+        logger.on_step(k, rec)
+        acc[0] += time.perf_counter() - t
+
+    return log_step
+
+
 def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -> dict:
     """Run ``cfg`` into ``run_dir``; return the final manifest (status completed/failed/skipped)."""
     run_dir = Path(run_dir)
@@ -96,11 +109,7 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
                 hz=float(cfg.output.mcap_hz),
             )
         mcap_s = [0.0]
-
-        def log_step(k: int, rec: StepRecord) -> None:
-            t = time.perf_counter()
-            logger.on_step(k, rec)  # type: ignore[union-attr]
-            mcap_s[0] += time.perf_counter() - t
+        log_step = _timed(logger, mcap_s) if logger else None
 
         result = simulate(
             spec.x0,
@@ -128,10 +137,8 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
         m.update(status="completed", steps=result.n_steps, summary=summary, files=expected_files(cfg))
     except Exception as e:  # recorded, not raised: the sweep goes on
         if logger:
-            try:
+            with contextlib.suppress(Exception):  # the run's own error is the one to record
                 logger.close(ok=False)
-            except Exception:
-                pass
         m.update(
             status="failed",
             error=f"{type(e).__name__}: {e}",
