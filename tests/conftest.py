@@ -1,45 +1,11 @@
-from __future__ import annotations
+"""Fixtures only; shared helper functions live in tests/helpers/."""
 
-import functools
+from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from conncbf.core.graph import fiedler
-
-
-def connected_layout(rng: np.random.Generator, n: int, dim: int, R: float) -> np.ndarray:
-    """Random connected layout: each robot placed within 0.8 R of an earlier one."""
-    x = np.zeros((n, dim))
-    for k in range(1, n):
-        while True:
-            p = x[rng.integers(k)] + rng.uniform(-0.8 * R, 0.8 * R, size=dim) / np.sqrt(dim)
-            if np.min(np.linalg.norm(x[:k] - p, axis=1)) > 0.2 * R:
-                x[k] = p
-                break
-    assert fiedler(x, R).lambda2 > 0
-    return x
 
 
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
-
-
-@functools.cache
-def paper_run(name: str):
-    """(cfg, spec, SimResult) of a named paper experiment, simulated once per test process."""
-    from conncbf.paper import run_experiment
-
-    return run_experiment(name)
-
-
-def disgregative4_positions(dim: int) -> np.ndarray:
-    """The N = 4 circle start (radius 2.7, robot i at 2πi/5); off-plane offsets in 3-D."""
-    i = np.arange(1, 5)
-    x = np.zeros((4, dim))
-    x[:, 0] = 2.7 * np.cos(2 * np.pi * i / 5)
-    x[:, 1] = 2.7 * np.sin(2 * np.pi * i / 5)
-    if dim == 3:
-        x[:, 2] = [0.3, -0.2, 0.1, -0.4]
-    return x

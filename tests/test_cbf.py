@@ -14,7 +14,7 @@ from conncbf.core.cbf import (
 )
 from conncbf.core.graph import fiedler, low_spectrum_gradients
 from conncbf.errors import ParameterError
-from tests.conftest import connected_layout
+from tests.helpers import connected_layout
 
 
 def _hdot_fd(h, x, u, tau=1e-6):

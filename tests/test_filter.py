@@ -11,7 +11,7 @@ from conncbf.core.controllers import FilterParams, SafetyController, pairs_close
 from conncbf.core.filter import active_set_qp, solve_qp
 from conncbf.core.graph import low_spectrum_gradients
 from conncbf.errors import InfeasibleError, ParameterError
-from tests.conftest import connected_layout
+from tests.helpers import connected_layout
 
 
 def dense_block(G: np.ndarray, b: np.ndarray, kind: str = "collision") -> Constraints:

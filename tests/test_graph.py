@@ -18,7 +18,7 @@ from conncbf.core.graph import (
     low_spectrum_gradients,
 )
 from conncbf.errors import ParameterError
-from tests.conftest import connected_layout
+from tests.helpers import connected_layout
 
 
 def test_weight_formula_and_normalisation():

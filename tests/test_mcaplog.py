@@ -28,7 +28,7 @@ from conncbf.pipeline.mcaplog import (
     scene_positions,
     scene_update,
 )
-from tests.conftest import disgregative4_positions as initial_positions
+from tests.helpers import disgregative4_positions as initial_positions
 
 R = 4.0
 REPO = Path(__file__).resolve().parents[1]

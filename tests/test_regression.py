@@ -11,7 +11,7 @@ import polars as pl
 import pytest
 
 from conncbf import paper
-from tests.conftest import paper_run
+from tests.helpers import paper_run
 
 pytestmark = pytest.mark.slow
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import paper_run
+from tests.helpers import paper_run
 
 pytestmark = pytest.mark.slow
 EPS, TOL = 0.1, 1e-3

@@ -29,8 +29,10 @@ def manifests(root: Path) -> list[dict]:
 
 
 def test_parallel_sweep_writes_every_run_once(tmp_path):
-    r = conncbf("sweep", *FAST, "sim.T=0.5", "controller=global,none", "seed=1,2", "-j", "2", "--no-progress", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
+    args = ["sweep", *FAST, "sim.T=0.5", "controller=global,none", "seed=1,2", "-j", "2", "--no-progress"]
+    p = subprocess.Popen([*CONNCBF, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err
     (sweep,) = [p for p in (tmp_path / "results").iterdir()]
     assert sweep.name.startswith("sweep-")
     ms = manifests(sweep)
@@ -38,7 +40,9 @@ def test_parallel_sweep_writes_every_run_once(tmp_path):
     dirs = sorted(str(p.parent.relative_to(sweep)) for p in sweep.rglob("manifest.json"))
     # hive layout: every swept key in the path
     assert dirs[0].startswith("controller=global/") and all("seed=" in d for d in dirs)
-    assert len({m["host"]["pid"] for m in ms}) >= 1
+    # -j 2: the runs happen in launcher worker processes, not in the CLI's own process
+    assert p.pid not in {m["host"]["pid"] for m in ms}
+    assert len({m["run_id"] for m in ms}) == 4
     run = sweep / dirs[0]
     scene = read_mcap(run / "run.mcap")["/scene"]
     assert len(scene) == pl.read_parquet(run / "steps.parquet").height == 11
@@ -80,12 +84,12 @@ def test_kill_midway_then_resume(tmp_path):
     before = {m["run_id"]: m for m in ms if m["status"] == "completed"}
     assert 2 <= len(before) < 6, "the kill must land midway"
     (sweep,) = list(root.iterdir())
-    # a reader never mistakes the interrupted run for a complete one
+    # a reader never mistakes the interrupted run for a complete one: the catalog's completed runs
+    # are exactly those whose manifest (read above with json) says so, the others "interrupted"
     cat = catalog(sweep)
-    assert set(cat.filter(pl.col("status") == "completed")["run_id" if "run_id" in cat.columns else "run"].to_list()) <= {
-        r.split("/", 1)[1] for r in before
-    } | set(cat["run"].to_list())
-    assert (cat["status"] != "completed").sum() + cat.height >= len(before)
+    assert cat.height == len(ms)
+    assert set(cat.filter(pl.col("status") == "completed")["run"].to_list()) == {r.split("/", 1)[1] for r in before}
+    assert set(cat.filter(pl.col("status") != "completed")["status"].to_list()) <= {"interrupted"}
     r = conncbf("sweep", "--resume", sweep.name, "--no-progress", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     after = manifests(root)
