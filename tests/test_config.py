@@ -1,0 +1,138 @@
+"""The structured config: one source of defaults, one-line range errors, hash, build()."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from importlib import resources
+
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+from conncbf import FilterParams
+from conncbf.errors import ConnCBFError, ParameterError
+from conncbf.pipeline.config import build, compose, compose_many, config_hash, science_dict
+
+#: Today's CLI defaults of the filter group (conf/filter/default.yaml at 0c2711e), written out.
+CLI_FILTER_DEFAULTS = {
+    "eps": 0.1, "gain": 1.0, "alpha": "linear", "d_min": 0.5, "collision_gain": None, "u_max": None,
+    "infeasible": "relax", "slack_penalty": 1e6, "eig_band": 0.05, "eig_max": 4, "tol": 1e-9,
+    "solver": "clarabel",
+}  # fmt: skip
+
+
+def conf_file(*parts: str):
+    return resources.files("conncbf.conf").joinpath(*parts)
+
+
+def test_filter_group_is_filter_params():
+    """The composed `filter` group has FilterParams' keys, and its defaults are FilterParams()."""
+    cfg = compose()
+    assert list(cfg.filter) == [f.name for f in dataclasses.fields(FilterParams)]
+    assert OmegaConf.to_container(cfg.filter) == dataclasses.asdict(FilterParams())
+
+
+def test_filter_defaults_are_the_documented_cli_defaults():
+    """FilterParams() (the library default) is what the CLI used to default to."""
+    assert OmegaConf.to_container(compose().filter) == CLI_FILTER_DEFAULTS
+    assert dataclasses.asdict(FilterParams()) == CLI_FILTER_DEFAULTS
+
+
+@pytest.mark.parametrize("group", ["filter/default.yaml", "sim/default.yaml", "robots/default.yaml", "output/default.yaml"])
+def test_group_yaml_restates_no_default(group):
+    """The defaults live in the dataclasses; the YAML files only document the keys."""
+    loaded = OmegaConf.load(str(conf_file(*group.split("/"))))
+    assert OmegaConf.to_container(loaded) in ({}, None)
+
+
+@pytest.mark.parametrize("task", ["consensus", "coverage", "disgregative"])
+def test_task_yaml_sets_only_its_name(task):
+    assert OmegaConf.to_container(OmegaConf.load(str(conf_file("task", f"{task}.yaml")))) == {"name": task}
+
+
+def test_other_defaults():
+    cfg = compose()
+    assert (cfg.sim.dt, cfg.sim.T) == (0.01, 20.0)
+    assert (cfg.robots.n, cfg.robots.dim, cfg.robots.R, cfg.robots.layout) == (4, 2, 4.0, "random")
+    assert cfg.task.name == "consensus" and cfg.task.gain == 1.0 and cfg.task.weighting == "weighted"
+    cov = compose(["task=coverage"]).task
+    assert list(cov.domain) == [0.0, 10.0, 0.0, 10.0] and cov.resolution == 100 and cov.density.base == 1.0
+    assert (cfg.output.mcap, cfg.output.distances, cfg.output.flush_every, cfg.output.mcap_hz) == (True, True, 50, 20.0)
+
+
+def test_overrides_reach_the_library_objects():
+    spec = build(compose(["filter.eps=0.2", "filter.u_max=1.5", "filter.alpha=cubic", "sim.dt=0.02", "sim.T=3"]))
+    assert isinstance(spec.params, FilterParams)
+    assert (spec.params.eps, spec.params.u_max, spec.params.alpha) == (0.2, 1.5, "cubic")
+    assert (spec.dt, spec.T) == (0.02, 3.0)
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("filter.eps=-1", "filter.eps"),
+        ("filter.gain=0", "filter.gain"),
+        ("filter.alpha=quadratic", "filter.alpha"),
+        ("filter.solver=osqp", "filter.solver"),
+        ("filter.eig_max=0", "filter.eig_max"),
+        ("filter.u_max=-2", "filter.u_max"),
+        ("filter.infeasible=ignore", "filter.infeasible"),
+        ("filter.d_min=5", "filter.d_min"),
+        ("robots.R=-1", "robots.R"),
+        ("robots.n=1", "robots.n"),
+        ("robots.dim=4", "robots.dim"),
+        ("robots.dynamics=unicycle", "robots.dynamics"),
+        ("sim.dt=0", "sim.dt"),
+        ("sim.T=-1", "sim.T"),
+        ("output.mcap_hz=-1", "output.mcap_hz"),
+        ("controller.name=centralised", "controller"),
+        ("task.name=flocking", "task"),
+    ],
+)
+def test_bad_value_is_one_line_naming_the_key(override, key):
+    with pytest.raises(ParameterError) as e:
+        build(compose([override]))
+    msg = str(e.value)
+    assert msg.startswith(f"{key}=") and "\n" not in msg, msg
+
+
+def test_type_errors_are_caught_at_compose():
+    with pytest.raises(Exception, match="eig_max"):
+        compose(["filter.eig_max=many"])
+
+
+def test_config_hash_is_sha256_of_the_science_keys():
+    cfg = compose(["seed=3", "robots.n=5"])
+    d = OmegaConf.to_container(cfg, resolve=True)
+    d.pop("output")
+    blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
+    assert config_hash(cfg) == hashlib.sha256(blob).hexdigest()[:16]
+    assert "output" not in science_dict(cfg)
+
+
+def test_config_hash_ignores_output_only():
+    a, b, c = compose_many([["seed=1"], ["seed=1", "output.mcap=false", "output.root=elsewhere"], ["seed=2"]])
+    assert config_hash(a) == config_hash(b) != config_hash(c)
+
+
+def test_explicit_layout_is_used_verbatim():
+    pts = [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0]]
+    spec = build(compose(["robots.n=3", "robots.layout=explicit", f"robots.positions={pts}"]))
+    np.testing.assert_array_equal(spec.x0, np.array(pts))
+
+
+def test_explicit_layout_of_the_wrong_shape():
+    with pytest.raises(ConnCBFError, match=r"robots\.positions"):
+        build(compose(["robots.n=4", "robots.layout=explicit", "robots.positions=[[0,0],[1,0]]"]))
+
+
+def test_circle_layout_radius():
+    spec = build(compose(["robots.layout=circle", "robots.radius=1.5", "robots.n=5"]))
+    np.testing.assert_allclose(np.linalg.norm(spec.x0, axis=1), 1.5)
+
+
+def test_coverage_needs_2d():
+    with pytest.raises(ParameterError, match=r"robots\.dim"):
+        build(compose(["task=coverage", "robots.dim=3"]))
