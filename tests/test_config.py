@@ -136,3 +136,11 @@ def test_circle_layout_radius():
 def test_coverage_needs_2d():
     with pytest.raises(ParameterError, match=r"robots\.dim"):
         build(compose(["task=coverage", "robots.dim=3"]))
+
+
+@pytest.mark.parametrize("name", ["global", "local", "none", "off"])
+def test_every_controller_option_composes_to_its_name(name):
+    """`controller=off` once composed to the string 'False' (a bare `off` is a YAML 1.1 boolean)."""
+    cfg = compose([f"controller={name}"])
+    assert cfg.controller.name == name
+    assert build(cfg).controller == name

@@ -1,0 +1,97 @@
+"""runner.execute: one run end to end, checked against its own files read back independently."""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from conncbf.pipeline.config import compose
+from conncbf.pipeline.runner import execute, expected_files
+
+FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.05", "filter.d_min=1.0"]
+
+
+def run(tmp_path, overrides, name="run"):
+    d = tmp_path / name
+    return d, execute(compose(overrides), d, name, overrides)
+
+
+def manifest(d):
+    return json.loads((d / "manifest.json").read_text())
+
+
+def test_completed_run_summary_matches_its_tables(tmp_path):
+    d, m = run(tmp_path, [*FAST, "sim.T=0.3"])
+    assert m["status"] == "completed" and m == manifest(d)
+    steps = pq.read_table(d / "steps.parquet").to_pydict()
+    assert m["steps"] == len(steps["t"]) == 7  # T/dt + 1
+    s = m["summary"]
+    assert s["min_lambda2"] == min(steps["lambda2"])
+    robots = pq.read_table(d / "robots.parquet").to_pydict()
+    x = np.stack([robots["x"], robots["y"]], axis=1).reshape(7, 4, 2)
+    dmin = min(np.linalg.norm(x[k, i] - x[k, j]) for k in range(7) for i, j in itertools.combinations(range(4), 2))
+    assert s["min_distance"] == pytest.approx(dmin, rel=1e-12)
+    assert s["min_distance_margin"] == pytest.approx(dmin - 1.0, rel=1e-12)
+    assert s["disconnect_time"] is None and min(steps["lambda2"]) > 0
+    assert sorted(m["files"]) == sorted(["steps.parquet", "robots.parquet", "distances.parquet", "run.mcap"])
+    assert all((d / f).is_file() for f in m["files"])
+    assert m["ended"] and m["wall_s"] > 0 and m["error"] is None
+
+
+def test_manifest_hash_is_recomputed_from_the_saved_config(tmp_path):
+    d, m = run(tmp_path, [*FAST, "sim.T=0.1", "seed=4"])
+    saved = manifest(d)["config"]
+    science = {k: v for k, v in saved.items() if k != "output"}
+    blob = json.dumps(science, sort_keys=True, separators=(",", ":")).encode()
+    assert m["config_hash"] == hashlib.sha256(blob).hexdigest()[:16]
+    assert saved["seed"] == 4 and saved["output"]["mcap"] is True
+
+
+def test_unfiltered_disgregative_disconnects_at_the_first_zero(tmp_path):
+    d, m = run(tmp_path, [*FAST, "controller=off", "sim.T=3"])
+    assert m["status"] == "completed"
+    tbl = pq.read_table(d / "steps.parquet").to_pydict()
+    t, lam = np.array(tbl["t"]), np.array(tbl["lambda2"])
+    assert lam[-1] <= 1e-9  # the team did come apart
+    assert m["summary"]["disconnect_time"] == t[np.argmax(lam <= 1e-9)]
+    assert set(tbl["qp_status"]) == {"off"}
+
+
+def test_second_execute_is_skipped_and_a_new_config_reruns(tmp_path):
+    d, m1 = run(tmp_path, [*FAST, "sim.T=0.1"])
+    stamp = (d / "steps.parquet").stat().st_mtime_ns
+    _, m2 = run(tmp_path, [*FAST, "sim.T=0.1"])
+    assert m2["status"] == "skipped" and m2["started"] == m1["started"]
+    assert (d / "steps.parquet").stat().st_mtime_ns == stamp
+    (d / ".steps.parquet.tmp-abc123").write_bytes(b"junk")  # left by a write cut short
+    _, m3 = run(tmp_path, [*FAST, "sim.T=0.2"])
+    assert m3["status"] == "completed" and m3["config_hash"] != m1["config_hash"]
+    assert pq.read_metadata(d / "steps.parquet").num_rows == 5
+    assert not list(d.glob(".*.tmp-*"))
+
+
+def test_optional_outputs(tmp_path):
+    overrides = [*FAST, "sim.T=0.1", "output.mcap=false", "output.distances=false"]
+    d, m = run(tmp_path, overrides)
+    assert m["files"] == expected_files(compose(overrides)) == ["steps.parquet", "robots.parquet"]
+    assert sorted(p.name for p in d.iterdir()) == ["manifest.json", "robots.parquet", "steps.parquet"]
+
+
+def test_a_failing_run_is_recorded_not_raised(tmp_path):
+    two = ["task=disgregative", "task.gain=5", "robots.n=2", "robots.layout=explicit",
+           "robots.positions=[[0,0],[3.99,0]]", "filter.d_min=0", "filter.u_max=0.001",
+           "filter.infeasible=raise", "sim.T=0.2"]  # fmt: skip
+    d, m = run(tmp_path, two)
+    assert m["status"] == "failed" == manifest(d)["status"]
+    assert m["error"].startswith("InfeasibleError") and "Traceback" in m["traceback"]
+    assert not (d / "steps.parquet").exists() and not (d / "run.mcap").exists()
+
+
+def test_a_bad_parameter_inside_a_job_is_recorded(tmp_path):
+    _, m = run(tmp_path, [*FAST, "filter.eps=-1"])
+    assert m["status"] == "failed" and m["error"].startswith("ParameterError: filter.eps=")
