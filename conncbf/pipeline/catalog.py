@@ -173,7 +173,10 @@ def _match(run_dir: Path, row: dict, key: str, value: str) -> bool:
     if key in row:
         got = row[key]
     else:
-        m = read_manifest(run_dir) or {}
+        try:
+            m = read_manifest(run_dir) or {}
+        except ConnCBFError:  # a corrupt manifest has no config: it matches no config key
+            return False
         got = _get(m.get("config", {}), tuple(key.split(".")))
         if isinstance(got, dict) and "name" in got:
             got = got["name"]

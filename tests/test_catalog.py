@@ -1,0 +1,127 @@
+"""The catalog: run discovery, one row per run checked against the manifests read with json,
+--where filters, and load() against the Parquet files read with pyarrow."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pyarrow.parquet as pq
+import pytest
+
+from conncbf.core.record import STEP_FIELDS
+from conncbf.errors import ConnCBFError
+from conncbf.pipeline.catalog import catalog, find_runs, load, resolve_run
+from conncbf.pipeline.config import compose
+from conncbf.pipeline.runner import execute
+
+FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.05", "sim.T=0.2", "filter.d_min=1.0"]
+
+
+def fake_run(d: Path, **m) -> Path:
+    d.mkdir(parents=True)
+    (d / "manifest.json").write_text(json.dumps({"status": "completed", **m}))
+    return d
+
+
+@pytest.fixture
+def tree(tmp_path) -> Path:
+    """results/{sweep-a/{seed=1,seed=2}, sweep-a/.hidden/x, lone, broken} (manifests only)."""
+    root = tmp_path / "results"
+    fake_run(root / "sweep-a" / "seed=1", config={"seed": 1, "controller": {"name": "global"}})
+    fake_run(root / "sweep-a" / "seed=2", config={"seed": 2, "controller": {"name": "local"}})
+    fake_run(root / "sweep-a" / ".hidden" / "x")
+    fake_run(root / "lone", status="failed", error="boom")
+    (root / "broken").mkdir()
+    (root / "broken" / "manifest.json").write_text("{not json")
+    (root / "empty").mkdir()
+    return root
+
+
+def test_find_runs_root_sweep_run_and_bare_id(tree, monkeypatch):
+    expect = [tree / "broken", tree / "lone", tree / "sweep-a" / "seed=1", tree / "sweep-a" / "seed=2"]
+    assert find_runs(tree) == expect  # sorted; the dot-dir is skipped
+    assert find_runs(tree / "sweep-a") == expect[2:]
+    assert find_runs(tree / "lone") == [tree / "lone"]
+    assert find_runs("sweep-a", results=tree) == expect[2:]  # a bare sweep id, as the CLI takes it
+    monkeypatch.chdir(tree.parent)
+    assert find_runs("sweep-a") == [Path("results/sweep-a/seed=1"), Path("results/sweep-a/seed=2")]
+    assert find_runs(tree / "empty") == []
+
+
+def test_find_runs_missing_is_one_line(tree):
+    with pytest.raises(ConnCBFError) as e:
+        find_runs("sweep-zzz", results=tree)
+    assert "sweep-zzz" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_resolve_run(tree):
+    assert resolve_run("sweep-a/seed=1", tree) == tree / "sweep-a" / "seed=1"
+    with pytest.raises(ConnCBFError, match="no run there"):
+        resolve_run("sweep-a", tree)
+
+
+def test_catalog_rows_are_the_manifests(tree):
+    cat = catalog(tree)
+    assert cat["run"].to_list() == ["broken", "lone", "sweep-a/seed=1", "sweep-a/seed=2"]
+    rows = {r["run"]: r for r in cat.iter_rows(named=True)}
+    assert rows["broken"]["status"] == "corrupt" and "unreadable" in rows["broken"]["error"]
+    assert rows["lone"]["status"] == "failed" and rows["lone"]["error"] == "boom"
+    for name in ("sweep-a/seed=1", "sweep-a/seed=2"):
+        m = json.loads((tree / name / "manifest.json").read_text())
+        assert rows[name]["seed"] == m["config"]["seed"]
+        assert rows[name]["controller"] == m["config"]["controller"]["name"]
+        assert rows[name]["task"] is None  # absent in the manifest: null, not an error
+    got = catalog(tree, ["controller=local"])
+    assert got["run"].to_list() == ["sweep-a/seed=2"]
+    assert catalog(tree, ["seed=1"])["run"].to_list() == ["sweep-a/seed=1"]
+
+
+def test_bad_where_is_one_line(tree):
+    with pytest.raises(ConnCBFError, match="KEY=VALUE"):
+        catalog(tree, ["controller"])
+
+
+@pytest.fixture(scope="module")
+def real_runs(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("results")
+    for seed, ctrl in ((1, "global"), (2, "none")):
+        o = [*FAST, f"seed={seed}", f"controller={ctrl}", "output.mcap=false"]
+        execute(compose(o), root / f"s{seed}", f"s{seed}", o)
+    return root
+
+
+def test_catalog_of_real_runs_matches_their_manifests(real_runs):
+    cat = catalog(real_runs)
+    assert cat.height == 2
+    for row in cat.iter_rows(named=True):
+        m = json.loads((Path(row["path"]) / "manifest.json").read_text())
+        assert row["status"] == m["status"] == "completed"
+        assert row["config_hash"] == m["config_hash"] and row["steps"] == m["steps"]
+        assert row["min_lambda2"] == m["summary"]["min_lambda2"]
+        assert (row["n"], row["R"], row["eps"], row["d_min"]) == (4, 4.0, 0.1, 1.0)
+
+
+def test_load_is_every_step_with_its_parameters(real_runs):
+    df = load(real_runs).collect()
+    files = sorted(real_runs.glob("*/steps.parquet"))
+    assert df.height == sum(pq.read_metadata(p).num_rows for p in files)
+    # the step columns and their types are those of the files (read with pyarrow), i.e. STEP_FIELDS
+    arrow_to_polars = {"double": pl.Float64, "int32": pl.Int32, "bool": pl.Boolean, "string": pl.String}
+    schema = pq.read_schema(files[0])
+    for f in STEP_FIELDS:
+        assert df.schema[f.name] == arrow_to_polars[str(schema.field(f.name).type)], f.name
+    for p in files:
+        part = df.filter(pl.col("run") == p.parent.name).sort("step")
+        m = json.loads((p.parent / "manifest.json").read_text())
+        assert part["controller"].unique().to_list() == [m["config"]["controller"]["name"]]
+        assert part["seed"].unique().to_list() == [m["config"]["seed"]]
+        np.testing.assert_array_equal(part["lambda2"].to_numpy(), pq.read_table(p).column("lambda2").to_numpy())
+    assert load(real_runs, ["controller=none"]).collect()["run"].unique().to_list() == ["s2"]
+
+
+def test_load_without_completed_runs_is_one_line(tree):
+    with pytest.raises(ConnCBFError, match="no completed run"):
+        load(tree / "empty")
