@@ -107,3 +107,14 @@ def test_catalog_bad_inputs(in_tmp):
     (in_tmp / "results" / "junk" / "manifest.json").write_text("{not json")
     r = runner.invoke(app, ["runs", "list", "--csv"])
     assert r.exit_code == 0 and "corrupt" in r.output
+
+
+def test_runs_list_takes_a_bare_sweep_id(in_tmp):
+    """`runs list ID` finds results/ID, as `sweep --resume ID` does (catalog.find_runs)."""
+    assert runner.invoke(app, ["run", *FAST, "output.root=results/sweep-x"]).exit_code == 0
+    assert runner.invoke(app, ["run", *FAST, "output.root=results/other"]).exit_code == 0
+    r = runner.invoke(app, ["runs", "list", "sweep-x", "--csv"])
+    assert r.exit_code == 0, r.output
+    df = pl.read_csv(r.output.encode())
+    (run_dir,) = [p.parent for p in (in_tmp / "results" / "sweep-x").rglob("manifest.json")]
+    assert df["run"].to_list() == [run_dir.name]
