@@ -59,8 +59,10 @@ def structured_from(cls: type, name: str) -> type:
 
 
 def _default(cls: type, name: str) -> Any:
+    """The default of field ``name`` of dataclass ``cls`` (calling its default factory if any)."""
     f = {f.name: f for f in fields(cls)}[name]
-    return f.default_factory() if f.default is dataclasses.MISSING else f.default  # type: ignore[misc]
+    factory = f.default_factory
+    return factory() if callable(factory) else f.default
 
 
 _SIM = inspect.signature(simulate).parameters
