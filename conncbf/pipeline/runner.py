@@ -10,7 +10,6 @@ import time
 import traceback
 from pathlib import Path
 
-import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from conncbf.core.record import StepRecord
@@ -18,28 +17,10 @@ from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
 from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
 from conncbf.pipeline.mcaplog import McapLogger
+from conncbf.pipeline.metrics import summary_metrics
 from conncbf.pipeline.store import write_run_tables
 
 DATA_FILES = ("steps.parquet", "robots.parquet", "distances.parquet", "run.mcap")
-
-
-def summary_metrics(r: SimResult, eps: float, d_min: float) -> dict:
-    """Per-run figures of the paper's claims (also the catalog's columns)."""
-    s = r.summary()
-    lam = r.lambda2
-    hit0 = np.flatnonzero(lam <= 1e-9)
-    inC = np.flatnonzero(lam >= eps - 1e-3)
-    s.update(
-        disconnect_time=float(r.t[hit0[0]]) if hit0.size else None,
-        time_to_enter_C=float(r.t[inC[0]]) if inC.size else None,
-        stays_in_C_after_entry=bool(inC.size and np.all(lam[inC[0] :] >= eps - 1e-3)),
-        min_distance_margin=float(r.min_distance.min() - d_min),
-        edges_kept_min=int(r.edges_kept.min()) if r.edge_kept.size else 0,
-        initial_edges=int(r.initial_edges.shape[0]),
-        qp_solve_s_median=float(np.median(r.qp_solve_s)),
-        sim_wall_s=r.wall_s,
-    )
-    return s
 
 
 def expected_files(cfg: DictConfig) -> list[str]:
