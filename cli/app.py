@@ -405,29 +405,46 @@ def regress(
     update: bool = typer.Option(False, "--update", help="Rewrite experiments/paper/metrics.csv from this run."),
     only: list[str] = typer.Option([], "--only", help="Experiment names (default: the whole paper set)."),
 ) -> None:
-    """Rerun the paper set and compare with the stored metrics of record (or update them)."""
-    from conncbf import paper
+    """Rerun the paper set; compare with the stored metrics of record and check the paper's claims."""
+    from conncbf.paper import EXPERIMENTS, record
 
-    names = tuple(only) or paper.EXPERIMENTS
-    bad = [n for n in names if n not in paper.EXPERIMENTS]
+    names = tuple(only) or EXPERIMENTS
+    bad = [n for n in names if n not in EXPERIMENTS]
     if bad:
-        fail(f"--only {bad[0]}: unknown experiment; available: {', '.join(paper.EXPERIMENTS)}", 2)
-    measured = paper.compute_metrics(names)
+        fail(f"--only {bad[0]}: unknown experiment; available: {', '.join(EXPERIMENTS)}", 2)
     if update:
         if only:
             fail("--update rewrites the whole table: run it without --only", 2)
-        path = paper.update(measured)
-        out.print(f"wrote {path}", highlight=False)
+        try:
+            path = record.checkout_metrics_path()  # refuse before simulating anything
+        except USER_ERRORS as e:
+            fail(one_line(e), 2)
+    measured = record.compute_metrics(names)
+    if update:
+        out.print(f"wrote {record.update(measured, path)}", highlight=False)
         return
-    cmp = paper.compare(measured)
+    cmp = record.compare(measured)
     t = Table(title="regression vs experiments/paper/metrics.csv")
     for c in cmp.columns:
         t.add_column(c)
     for row in cmp.iter_rows(named=True):
         t.add_row(*[_fmt(v) for v in row.values()], style="" if row["pass"] else "red")
     out.print(t)
-    if not cmp["pass"].all():
-        fail(f"{(~cmp['pass']).sum()} metrics off their stored values")
+    notes: list[str] = []
+    claims = record.claims_of(measured, notes)
+    ct = Table(title="claims of the paper (conncbf.paper.claims)")
+    for c in ("claim", "experiment", "value", "threshold", "pass"):
+        ct.add_column(c)
+    for c in claims:
+        ct.add_row(c["claim"], c["experiment"], _fmt(c["value"]), _fmt(c["threshold"]), _fmt(c["pass"]),
+                   style="" if c["pass"] else "red")
+    out.print(ct)
+    for n in notes if only else []:
+        console.print(f"[yellow]note:[/] {n}", highlight=False)
+    n_bad = int((~cmp["pass"]).sum())
+    n_claims = sum(not c["pass"] for c in claims)
+    if n_bad or n_claims:
+        fail(f"{n_bad} metrics off their stored values, {n_claims} claims of the paper failed")
 
 
 def main() -> None:

@@ -1,0 +1,223 @@
+"""The paper's claims (Capelli & Sabattini, ICRA 2020, Sec. VI) and the metrics of record: ONE table.
+
+Every consumer reads this module: ``conncbf report`` (claims on stored runs), ``conncbf regress``
+(claims on in-process runs, plus the metrics of record against ``experiments/paper/metrics.csv``)
+and the tests. A claim is evaluated on the per-run metrics of :mod:`conncbf.pipeline.metrics`,
+which are computed the same way from a ``SimResult`` and from a stored ``steps.parquet``, so
+report and regress cannot disagree on "pass".
+
+numpy-free and Polars-free: importing this module is cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from conncbf.pipeline.metrics import IN_C_TOL, ZERO_TOL
+
+#: every run with d_min > 0 (the collision-avoidance CBFs, Eq. 15, are active)
+ALL_WITH_D_MIN = "*"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """One claim of the paper, checked on one experiment's metrics (or on every run).
+
+    * ``value`` -- the metric shown (:func:`conncbf.pipeline.metrics.step_metrics` key).
+    * ``op`` -- ``">="``: value >= threshold; ``"<"``: value < threshold; ``"exists"``: the value is
+      defined (e.g. the graph did disconnect); ``"holds"``: the boolean metric ``decides`` is true.
+    * ``threshold`` -- ``"eps"`` / ``"d_min"`` (of that run's config) minus ``tol``, ``"zero"``
+      (:data:`ZERO_TOL`), or ``"<metric>"`` / ``"<metric>@<experiment>"``: a metric of this run / of
+      another experiment's run.
+    * ``statement`` -- the claim with its tolerance, in words (documentation and summary detail).
+    """
+
+    name: str
+    experiments: tuple[str, ...]
+    value: str
+    op: str
+    threshold: str
+    tol: float
+    statement: str
+    decides: str | None = None
+    detail: str = ""
+
+
+TOL = IN_C_TOL
+
+CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "min lambda2 with h(x) stays >= eps", ("consensus_global",), "min_lambda2", ">=", "eps", TOL,
+        f"Fig. consensus (a): with h(x) (Eq. 7), lambda2(t) >= eps - {TOL:g} for all t",
+        detail="eps = {eps:g}",
+    ),
+    Claim(
+        "lambda2 reaches 0 without h(x) (disconnection)", ("consensus_none",), "disconnect_time",
+        "exists", "zero", 0.0,
+        f"Fig. consensus (a): without h(x) consensus disconnects: lambda2(t) <= {ZERO_TOL:g} at some t",
+        detail="value = first t [s] with lambda2 <= threshold; min lambda2 = {min_lambda2:.4g}",
+    ),
+    Claim(
+        "min inter-robot distance stays >= d_min", ("consensus_global", ALL_WITH_D_MIN), "min_distance",
+        ">=", "d_min", TOL,
+        f"Fig. consensus (b), Eq. 15: every pair keeps d_ij(t) >= d_min - {TOL:g} (every run with d_min > 0)",
+        detail="d_min = {d_min:g}",
+    ),
+    Claim(
+        "N=4 starting below eps enters C and stays", ("disgregative_4",), "time_to_enter_C", "holds",
+        "eps", TOL,
+        f"Fig. disgregative (a), Theorem 2: from lambda2(0) < eps, lambda2 reaches eps - {TOL:g} and "
+        "never leaves again",
+        decides="stays_in_C_after_entry",
+        detail="value = first t [s] with lambda2 >= threshold; lambda2(0) = {lambda2_initial:.4g}",
+    ),
+    Claim(
+        "min lambda2 (N=40, starts in C) stays >= eps", ("disgregative_40",), "min_lambda2", ">=", "eps",
+        TOL, f"Fig. disgregative (b): N = 40 from inside C, lambda2(t) >= eps - {TOL:g} for all t",
+        detail="eps = {eps:g}",
+    ),
+    Claim(
+        "coverage with h(x): min lambda2 stays >= eps", ("coverage_global",), "min_lambda2", ">=", "eps",
+        TOL, f"Fig. coverage (a): with h(x), lambda2(t) >= eps - {TOL:g} for all t",
+        detail="eps = {eps:g}",
+    ),
+    Claim(
+        "coverage with h_local keeps every initial edge", ("coverage_local",), "edges_kept_min", "holds",
+        "edges_kept_initial", 0.0,
+        "Sec. VI, h_local (Eq. 16): no initial edge is ever lost (count of kept edges never changes; exact)",
+        decides="edges_kept_unchanged",
+        detail="value = min edges_kept, threshold = edges_kept at step 0; {edges_kept_changes} step(s) differ",
+    ),
+    Claim(
+        "final locational cost H: h(x) < h_local", ("coverage_global", "coverage_local"), "final_H", "<",
+        "final_H@coverage_local", 0.0,
+        "Fig. coverage (b): the global h(x) ends with a lower locational cost H(x) than h_local (strict)",
+        detail="value = final H with h(x), threshold = final H with h_local",
+    ),
+)
+
+#: The metrics of record (``experiments/paper/metrics.csv``): metric -> (absolute tolerance, relative
+#: tolerance). Runs are deterministic on one machine; the tolerances absorb BLAS/eigensolver rounding
+#: across machines, amplified over 2000 steps.
+RECORD_TOLERANCES: dict[str, tuple[float, float]] = {
+    "min_lambda2": (1e-4, 1e-4),
+    "min_distance": (1e-4, 1e-4),
+    "final_H": (1e-2, 1e-3),
+    "time_to_enter_C": (0.021, 0.0),  # two steps of dt = 0.01
+    "disconnect_time": (0.021, 0.0),
+    "steps": (0.0, 0.0),
+}
+RECORD_METRICS = tuple(RECORD_TOLERANCES)
+
+
+@dataclass
+class RunMetrics:
+    """What a claim needs of one run: its experiment, id, parameters and :func:`step_metrics`."""
+
+    experiment: str
+    run_id: str
+    eps: float
+    d_min: float
+    metrics: Mapping[str, Any]
+    label: str = ""  # experiment column of the verdict (default: the experiment)
+
+
+def within(got: float | None, want: float | None, abs_tol: float, rel_tol: float) -> bool:
+    """|got - want| <= abs_tol + rel_tol |want|; an undefined stored value matches only undefined."""
+    if want is None or (isinstance(want, float) and math.isnan(want)):
+        return got is None or (isinstance(got, float) and math.isnan(got))
+    if got is None or (isinstance(got, float) and math.isnan(got)):
+        return False
+    return abs(got - want) <= abs_tol + rel_tol * abs(want)
+
+
+def _num(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
+def _metric(run: RunMetrics, key: str) -> Any:
+    if key == "edges_kept_unchanged":
+        ch = run.metrics.get("edges_kept_changes")
+        return ch is not None and ch == 0
+    return run.metrics.get(key)
+
+
+def _threshold(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> float:
+    if c.threshold == "eps":
+        return run.eps - c.tol
+    if c.threshold == "d_min":
+        return run.d_min - c.tol
+    if c.threshold == "zero":
+        return ZERO_TOL
+    key, _, exp = c.threshold.partition("@")
+    return _num(_metric(by_exp[exp] if exp else run, key))
+
+
+def _verdict(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> dict[str, Any]:
+    v = _num(_metric(run, c.value))
+    thr = _threshold(c, run, by_exp)
+    if c.op == ">=":
+        ok = math.isfinite(v) and v >= thr
+    elif c.op == "<":
+        ok = math.isfinite(v) and math.isfinite(thr) and v < thr
+    elif c.op == "exists":
+        ok = math.isfinite(v)
+    elif c.op == "holds":
+        ok = bool(_metric(run, c.decides or c.value))
+    else:
+        raise ValueError(f"claim {c.name!r}: unknown comparison {c.op!r}")
+    fields = {"eps": run.eps, "d_min": run.d_min, **{k: _fmtv(x) for k, x in run.metrics.items()}}
+    detail = c.detail.format(**fields)
+    if c.decides == "stays_in_C_after_entry" and not ok and math.isfinite(v):
+        detail += "; left C again afterwards"
+    label = run.label or run.experiment
+    if len(c.experiments) > 1 and c.threshold.partition("@")[2]:
+        label = " vs ".join(c.experiments)
+    return {"claim": c.name, "experiment": label, "value": v, "threshold": float(thr), "pass": bool(ok),
+            "run_id": run.run_id, "detail": detail}
+
+
+def _fmtv(x: Any) -> Any:
+    if x is None:
+        return math.nan
+    return x
+
+
+def evaluate(
+    runs: Sequence[RunMetrics],
+    notes: list[str] | None = None,
+    claims: Iterable[Claim] = CLAIMS,
+    *,
+    all_runs: Sequence[RunMetrics] | None = None,
+) -> list[dict[str, Any]]:
+    """One verdict dict per checked claim: claim, experiment, value, threshold, pass, run_id, detail.
+
+    ``runs`` holds one run per experiment; ``all_runs`` (default ``runs``) every run, for the claims
+    that apply to every run with d_min > 0. A claim whose experiment is missing is not listed; a
+    line saying so goes to ``notes``."""
+    notes = [] if notes is None else notes
+    everyone = list(runs if all_runs is None else all_runs)
+    by_exp = {r.experiment: r for r in runs}
+    out: list[dict[str, Any]] = []
+    for c in claims:
+        named = [e for e in c.experiments if e != ALL_WITH_D_MIN]
+        if ALL_WITH_D_MIN in c.experiments:
+            targets: list[RunMetrics] = []
+            for e in named:
+                if e in by_exp:
+                    targets.append(by_exp[e])
+                else:
+                    notes.append(f"claim '{c.name}' for {e} skipped: no completed run of {e}")
+            seen = {id(r) for r in targets}
+            targets += [r for r in everyone if r.d_min > 0 and id(r) not in seen]
+            out += [_verdict(c, r, by_exp) for r in targets]
+            continue
+        absent = [e for e in named if e not in by_exp]
+        if absent:
+            notes.append(f"claim '{c.name}' skipped: no completed run of {', '.join(absent)}")
+            continue
+        out.append(_verdict(c, by_exp[named[0]], by_exp))
+    return out
