@@ -10,29 +10,46 @@ from __future__ import annotations
 import polars as pl
 import pytest
 
-from conncbf import paper
+from conncbf.paper import EXPERIMENTS, record
+from conncbf.paper.claims import RECORD_METRICS, RECORD_TOLERANCES
 from tests.conftest import paper_run
 
 pytestmark = pytest.mark.slow
 
 
 def test_stored_table_covers_the_paper_set():
-    t = paper.stored()
-    assert set(t["experiment"]) == set(paper.EXPERIMENTS)
-    assert set(t["metric"]) == set(paper.METRICS)
-    assert t.height == len(paper.EXPERIMENTS) * len(paper.METRICS)
+    t = record.stored()
+    assert set(t["experiment"]) == set(EXPERIMENTS)
+    assert set(t["metric"]) == set(RECORD_METRICS)
+    assert t.height == len(EXPERIMENTS) * len(RECORD_METRICS)
+    for row in t.iter_rows(named=True):  # the tolerances stored beside each number are the table's
+        assert (row["abs_tol"], row["rel_tol"]) == RECORD_TOLERANCES[row["metric"]]
 
 
-@pytest.mark.parametrize("name", paper.EXPERIMENTS)
+@pytest.mark.parametrize("name", EXPERIMENTS)
 def test_metrics_match_stored(name):
-    cmp = paper.compare([paper.measured_of(name, *paper_run(name))])
-    assert cmp.height == len(paper.METRICS)
+    cmp = record.compare([record.measured_of(name, *paper_run(name))])
+    assert cmp.height == len(RECORD_METRICS)
     assert cmp["hash_matches"].all(), "config changed: rerun `conncbf regress --update` if deliberate"
     bad = cmp.filter(~pl.col("pass"))
     assert bad.height == 0, bad.to_dicts()
 
 
 def test_compare_flags_a_drift():
-    m = paper.Measured("disgregative_4", "x", {k: 0.0 for k in paper.METRICS})
-    cmp = paper.compare([m])
+    m = record.Measured("disgregative_4", "x", {k: 0.0 for k in RECORD_METRICS})
+    cmp = record.compare([m])
     assert not cmp["pass"].all() and not cmp["hash_matches"].any()
+    by = {r["metric"]: r["pass"] for r in cmp.iter_rows(named=True)}
+    assert by["disconnect_time"] is False  # stored: never disconnects (empty); measured 0.0
+    assert by["min_lambda2"] is False and by["steps"] is False
+
+
+def test_compare_within_tolerance():
+    t = record.stored()
+    row = t.filter((pl.col("experiment") == "disgregative_4") & (pl.col("metric") == "time_to_enter_C"))
+    v = row["value"].item()
+    vals = {r["metric"]: r["value"] for r in t.filter(pl.col("experiment") == "disgregative_4").iter_rows(named=True)}
+    ok = record.compare([record.Measured("disgregative_4", "x", {**vals, "time_to_enter_C": v + 0.02})])
+    off = record.compare([record.Measured("disgregative_4", "x", {**vals, "time_to_enter_C": v + 0.03})])
+    pick = pl.col("metric") == "time_to_enter_C"
+    assert ok.filter(pick)["pass"].item() and not off.filter(pick)["pass"].item()  # atol 0.021 s

@@ -1,10 +1,16 @@
-"""The paper's scenarios (Sec. VI), run from the shipped experiment configs (experiments/paper/)."""
+"""The paper's scenarios (Sec. VI), run from the shipped experiment configs (experiments/paper/).
+
+Two views of the same runs: the paper's claims table (conncbf.paper.claims, what `report` and
+`regress` check) must pass, and each claim is also re-derived here with numpy from the raw series.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from conncbf.paper import EXPERIMENTS, record
+from conncbf.paper.claims import CLAIMS, evaluate
 from tests.conftest import paper_run
 
 pytestmark = pytest.mark.slow
@@ -14,6 +20,14 @@ EPS, TOL = 0.1, 1e-3
 def run(name: str):
     _, spec, r = paper_run(name)
     return spec, r
+
+
+def test_claims_table_passes_on_the_paper_set():
+    notes: list[str] = []
+    v = evaluate([record.measured_of(n, *paper_run(n)).run for n in EXPERIMENTS], notes)
+    assert notes == []
+    assert {x["claim"] for x in v} == {c.name for c in CLAIMS}
+    assert all(x["pass"] for x in v), [x for x in v if not x["pass"]]
 
 
 def test_consensus_disconnects_without_h():
@@ -28,7 +42,9 @@ def test_consensus_global_keeps_connectivity_and_distance():
     spec, r = run("consensus_global")
     assert spec.params.d_min == 1.5 and spec.x0.shape == (9, 2)
     assert r.lambda2.min() >= EPS - TOL
-    assert r.min_distance.min() >= 1.5 - TOL
+    d = np.linalg.norm(r.x[:, :, None, :] - r.x[:, None, :, :], axis=-1)  # every pair, every step
+    d[:, np.arange(9), np.arange(9)] = np.inf
+    assert d.min() >= 1.5 - TOL
     assert r.n_steps == 2001 and not r.stopped
 
 

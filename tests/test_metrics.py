@@ -1,0 +1,70 @@
+"""conncbf.pipeline.metrics on hand-made series (expected values worked out by hand)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conncbf.pipeline.metrics import IN_C_TOL, ZERO_TOL, step_metrics
+
+EPS = 0.1
+
+
+def test_entry_and_stay_in_C():
+    t = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
+    lam = np.array([0.03, 0.07, 0.0995, 0.12, 0.2])  # 0.0995 >= eps - 1e-3 = 0.099: enters at t = 1.0
+    m = step_metrics(t, lam, np.array([3.0, 2.0, 2.5, 1.2, 4.0]), np.full(5, np.nan), None, EPS)
+    assert m["time_to_enter_C"] == 1.0 and m["stays_in_C_after_entry"] is True
+    assert m["min_lambda2"] == 0.03 and m["lambda2_initial"] == 0.03
+    assert m["min_distance"] == 1.2 and m["steps"] == 5
+    assert m["final_H"] is None and m["disconnect_time"] is None
+    assert m["edges_kept_min"] is None and m["edges_kept_changes"] is None
+
+
+def test_leaving_C_again_and_disconnection():
+    t = np.arange(6) * 0.25
+    lam = np.array([0.2, 0.15, 0.05, ZERO_TOL / 2, 0.0, 0.3])
+    m = step_metrics(t, lam, np.ones(6), np.array([9.0, 8.0, 7.0, 6.0, 5.0, 4.5]), None, EPS)
+    assert m["time_to_enter_C"] == 0.0 and m["stays_in_C_after_entry"] is False
+    assert m["disconnect_time"] == 0.75  # first lambda2 <= 1e-9
+    assert m["final_H"] == 4.5
+
+
+def test_tolerance_boundary_is_inclusive():
+    lam = np.array([EPS - IN_C_TOL, EPS - IN_C_TOL - 1e-6])
+    m = step_metrics(np.array([0.0, 1.0]), lam, np.ones(2), np.ones(2), None, EPS)
+    assert m["time_to_enter_C"] == 0.0 and m["stays_in_C_after_entry"] is False
+
+
+def test_edges_kept():
+    ek = np.array([6, 6, 5, 6, 4])
+    m = step_metrics(np.arange(5.0), np.ones(5), np.ones(5), np.ones(5), ek, EPS)
+    assert (m["edges_kept_min"], m["edges_kept_initial"], m["edges_kept_changes"]) == (4.0, 6.0, 2)
+
+
+def test_never_enters_C():
+    m = step_metrics(np.arange(3.0), np.array([0.01, 0.02, 0.05]), np.ones(3), np.ones(3), None, EPS)
+    assert m["time_to_enter_C"] is None and m["stays_in_C_after_entry"] is False
+
+
+@pytest.mark.slow
+def test_summary_metrics_keys_and_values_of_a_real_run():
+    from conncbf.pipeline.metrics import result_metrics, summary_metrics
+    from tests.conftest import paper_run
+
+    _, spec, r = paper_run("disgregative_4")
+    s = summary_metrics(r, spec.params.eps, spec.params.d_min)
+    assert set(s) == {  # the manifest summary's keys (catalog columns read them)
+        "steps", "min_lambda2", "final_lambda2", "min_distance", "final_H", "max_slack", "n_relaxed",
+        "n_degenerate", "stopped", "message", "disconnect_time", "time_to_enter_C",
+        "stays_in_C_after_entry", "min_distance_margin", "edges_kept_min", "initial_edges",
+        "qp_solve_s_median", "sim_wall_s",
+    }
+    m = result_metrics(r, spec.params.eps)
+    for k in ("steps", "min_lambda2", "min_distance", "final_H", "disconnect_time", "time_to_enter_C",
+              "stays_in_C_after_entry"):
+        assert s[k] == m[k], k
+    lam = np.asarray(r.lambda2)  # independently: first index with lambda2 >= eps - 1e-3
+    k0 = int(np.argmax(lam >= spec.params.eps - 1e-3))
+    assert m["time_to_enter_C"] == pytest.approx(float(r.t[k0]), abs=0)
+    assert s["min_distance_margin"] == pytest.approx(float(np.min(r.min_distance)) - spec.params.d_min)
