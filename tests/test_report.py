@@ -6,10 +6,13 @@ import csv
 import json
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import polars as pl
+import pyarrow.parquet as pq
 import pytest
 
 from conncbf.report import (
@@ -59,7 +62,7 @@ def write_run(
     """Write manifest.json, steps.parquet, distances.parquet; returns (dir, t, positions)."""
     d = root / name
     d.mkdir(parents=True)
-    steps = int(round(T / dt)) + 1
+    steps = round(T / dt) + 1
     t = np.arange(steps) * dt
     pos = _positions(n, t, seed)
     iu, ju = np.triu_indices(n, k=1)
@@ -409,3 +412,84 @@ def test_latex_failure_reports_log(tmp_path):
     pdf, msg = compile_latex(tex, timeout=120)
     assert pdf is None
     assert "failed" in msg and "Undefined control sequence" in msg
+
+
+# ------------------------------------------------------------------ module structure and hygiene
+def test_import_is_light():
+    code = (
+        "import sys, conncbf; before = set(sys.modules)\n"
+        "import conncbf.report\n"
+        "from conncbf.report import build_report, claims_from_runs, FIGURES, thin_indices\n"
+        "new = set(sys.modules) - before\n"
+        "heavy = {'polars', 'pyarrow', 'hydra', 'omegaconf', 'matplotlib', 'clarabel', 'mcap'}\n"
+        "print(sorted(m for m in new if m.split('.')[0] in heavy))\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in {'hydra', 'omegaconf', 'polars', 'matplotlib'}))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.splitlines() == ["[]", "[]"]
+
+
+def test_pngs_without_pyplot_or_backend_switch(paper_set, tmp_path):
+    code = (
+        "import sys, matplotlib; b = dict.__getitem__(matplotlib.rcParams, 'backend')\n"
+        "from conncbf.report import build_report\n"
+        f"build_report({str(tmp_path / 'sweep')!r}, {str(tmp_path / 'out')!r}, png=True)\n"
+        "print('matplotlib.pyplot' in sys.modules, dict.__getitem__(matplotlib.rcParams, 'backend') == b)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "True"]
+    assert (tmp_path / "out" / "fig_coverage.png").read_bytes()[:8] == PNG_SIGNATURE
+
+
+def test_specs_cover_the_paper_set():
+    from conncbf.paper import EXPERIMENTS
+    from conncbf.report.specs import FIGURES, data_files
+
+    used = set()
+    for f in FIGURES:
+        for p in f.panels:
+            used |= set(p.experiments)
+            for ln in p.lines:
+                assert 0 <= ln.y_index < len(p.data.columns), p.name
+    assert used == set(EXPERIMENTS)
+    names = [d.name for d in data_files()]
+    assert len(names) == len(set(names)) == 5
+
+
+def test_csv_rows_are_rows_of_the_parquet(tmp_path):
+    """Every figure CSV row is a stored step: t and the y columns equal that step's Parquet values."""
+    root = tmp_path / "runs"
+    write_run(root, "covg", "coverage_global", task="coverage", dt=0.002, lam=lambda t: 0.1 + 2 * np.exp(-t),
+              H=lambda t: 2 + 6 * np.exp(-t))
+    write_run(root, "covl", "coverage_local", task="coverage", dt=0.002, controller="local",
+              lam=lambda t: 0.2 + np.exp(-2 * t), H=lambda t: 3 + 5 * np.exp(-t))
+    build_report(root, tmp_path / "out", png=False)
+    header, a = read_csv(tmp_path / "out" / "data" / "coverage_all.csv")
+    g = pq.read_table(root / "covg" / "steps.parquet").to_pydict()
+    loc = pq.read_table(root / "covl" / "steps.parquet").to_pydict()
+    t_all = np.asarray(g["t"])
+    assert t_all.size == 10001 and a.shape[0] <= MAX_POINTS
+    k = np.array([int(np.argmin(np.abs(t_all - tt))) for tt in a[:, 4]])
+    np.testing.assert_allclose(a[:, 4], t_all[k], rtol=1e-9, atol=1e-12)  # stored times (%.10g)
+    assert k[0] == 0 and k[-1] == t_all.size - 1
+    gaps = np.diff(k)
+    assert gaps.min() >= 1 and gaps.max() - gaps.min() <= 1  # evenly spaced indices
+    np.testing.assert_allclose(a[:, 0], np.asarray(g["lambda2"])[k], rtol=1e-9)
+    np.testing.assert_allclose(a[:, 1], np.asarray(g["locational_cost"])[k], rtol=1e-9)
+    np.testing.assert_allclose(a[:, 2], np.asarray(loc["lambda2"])[k], rtol=1e-9)
+    np.testing.assert_allclose(a[:, 3], np.asarray(loc["locational_cost"])[k], rtol=1e-9)
+    assert header == ["lambda2_h", "H_h", "lambda2_h_local", "H_h_local", "t"]
+
+
+def test_claims_use_the_same_metrics_as_regress(paper_set):
+    """The report's claim values are conncbf.pipeline.metrics.step_metrics of the stored steps."""
+    from conncbf.pipeline.metrics import step_metrics
+
+    steps = pq.read_table(paper_set["disgregative_4"] / "steps.parquet").to_pydict()
+    m = step_metrics(np.asarray(steps["t"]), np.asarray(steps["lambda2"]), np.asarray(steps["min_distance"]),
+                     np.asarray(steps["locational_cost"]), np.asarray(steps["edges_kept"]), EPS)
+    c = next(c for c in claims_from_runs(paper_set["disgregative_4"].parent)
+             if c["claim"] == "N=4 starting below eps enters C and stays")
+    assert c["value"] == m["time_to_enter_C"]
+    lam = np.asarray(steps["lambda2"])  # and independently: first t with lambda2 >= 0.099
+    assert c["value"] == np.asarray(steps["t"])[np.argmax(lam >= EPS - 1e-3)]

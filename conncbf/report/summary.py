@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from conncbf.paper.claims import CLAIMS, Claim, evaluate
-from conncbf.report.loading import Runs, RunSet, load_runs
 from conncbf.report.series import MAX_POINTS
 from conncbf.report.specs import AXIS_POINT_BUDGET
 
@@ -20,6 +19,7 @@ if TYPE_CHECKING:
     from collections.abc import Iterable
 
     from conncbf.report.build import ReportResult
+    from conncbf.report.loading import Runs, RunSet
 
 SUMMARY_COLUMNS = ("claim", "experiment", "value", "threshold", "pass")
 
@@ -30,6 +30,8 @@ def claims_from_runs(
     """One dict per paper claim: claim, experiment, value, threshold, pass (+ run_id, detail).
 
     Claims whose experiment is missing are not listed; a line saying so goes to ``notes``."""
+    from conncbf.report.loading import load_runs
+
     rs = load_runs(runs)
     count: dict[str, int] = {}
     for r in rs.completed:
