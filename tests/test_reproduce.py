@@ -36,3 +36,20 @@ def test_reproduce_writes_the_paper_figures(tmp_path):
     # six completed runs, every one with its manifest and tables
     runs = list((tmp_path / "results").rglob("manifest.json"))
     assert len(runs) == 6
+    # `report` (stored runs of the sweep) and `regress` (in-process runs) agree claim by claim
+    from conncbf.paper import EXPERIMENTS, record
+    from tests.conftest import paper_run
+
+    regress = record.claims_of([record.measured_of(n, *paper_run(n)) for n in EXPERIMENTS])
+    rows = summary.to_dicts()
+    assert [(r["claim"], r["experiment"], r["pass"]) for r in rows] == [
+        (c["claim"], c["experiment"], c["pass"]) for c in sorted(regress, key=_order(rows))
+    ]
+    for r, c in zip(rows, sorted(regress, key=_order(rows)), strict=True):
+        assert r["value"] == pytest.approx(c["value"], rel=1e-6, nan_ok=True), r
+        assert r["threshold"] == pytest.approx(c["threshold"], rel=1e-6, nan_ok=True), r
+
+
+def _order(rows):
+    pos = {(r["claim"], r["experiment"]): k for k, r in enumerate(rows)}
+    return lambda c: pos.get((c["claim"], c["experiment"]), len(pos))
