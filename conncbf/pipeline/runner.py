@@ -17,7 +17,7 @@ from conncbf.core.record import StepRecord
 from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
 from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
-from conncbf.pipeline.mcaplog import McapLogger
+from conncbf.pipeline.mcaplog import McapLogger, ns_from_iso
 from conncbf.pipeline.store import write_run_tables
 
 DATA_FILES = ("steps.parquet", "robots.parquet", "distances.parquet", "run.mcap")
@@ -94,6 +94,7 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
                 spec.x0.shape[1],
                 int(cfg.output.flush_every),
                 hz=float(cfg.output.mcap_hz),
+                start_ns=ns_from_iso(m["started"]),
             )
         mcap_s = [0.0]
 
