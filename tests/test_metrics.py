@@ -50,7 +50,7 @@ def test_never_enters_C():
 @pytest.mark.slow
 def test_summary_metrics_keys_and_values_of_a_real_run():
     from conncbf.pipeline.metrics import result_metrics, summary_metrics
-    from tests.conftest import paper_run
+    from tests.helpers import paper_run
 
     _, spec, r = paper_run("disgregative_4")
     s = summary_metrics(r, spec.params.eps, spec.params.d_min)

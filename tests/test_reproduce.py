@@ -38,7 +38,7 @@ def test_reproduce_writes_the_paper_figures(tmp_path):
     assert len(runs) == 6
     # `report` (stored runs of the sweep) and `regress` (in-process runs) agree claim by claim
     from conncbf.paper import EXPERIMENTS, record
-    from tests.conftest import paper_run
+    from tests.helpers import paper_run
 
     regress = record.claims_of([record.measured_of(n, *paper_run(n)) for n in EXPERIMENTS])
     rows = summary.to_dicts()
