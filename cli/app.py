@@ -208,7 +208,7 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
         cat = catalog(sweep_dir)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
-    _print_catalog(cat, title=f"sweep {sweep_id} ({wall:.1f} s)")
+    _print_catalog(cat, title=f"sweep {sweep_id} ({wall:.1f} s)", jobs=_slurm_jobs(cat))
     bad = cat.filter(cat["status"] != "completed")
     if len(bad) or len(cat) < len(combos):
         names = ", ".join(bad["run"].to_list()) or "missing runs"
@@ -226,13 +226,30 @@ def _fmt(v: object) -> str:
 SHOWN = ("run", "task", "controller", "n", "seed", "status", "min_lambda2", "min_distance", "final_H", "wall_s")
 
 
-def _print_catalog(df, title: str = "runs") -> None:
+def _slurm_jobs(df) -> dict[str, str]:
+    """run → SLURM job id (``<array>_<task>``) from each manifest's ``scheduler`` entry."""
+    from conncbf.pipeline.manifest import read_manifest
+
+    jobs = {}
+    for run, path in zip(df["run"].to_list(), df["path"].to_list()):
+        try:
+            sched = (read_manifest(Path(path)) or {}).get("scheduler") or {}
+        except ConnCBFError:
+            continue
+        if sched.get("job_id"):
+            jobs[run] = str(sched["job_id"])
+    return jobs
+
+
+def _print_catalog(df, title: str = "runs", jobs: dict[str, str] | None = None) -> None:
     t = Table(title=title, show_lines=False)
     for c in SHOWN:
         t.add_column(c, justify="right" if c not in ("run", "task", "controller", "status") else "left")
+    if jobs:
+        t.add_column("slurm_job", justify="left")
     for row in df.iter_rows(named=True):
         style = {"completed": "", "failed": "red", "interrupted": "yellow", "running": "cyan"}.get(row["status"], "red")
-        t.add_row(*[_fmt(row[c]) for c in SHOWN], style=style)
+        t.add_row(*[_fmt(row[c]) for c in SHOWN], *([jobs.get(row["run"], "–")] if jobs else []), style=style)
     out.print(t)
 
 

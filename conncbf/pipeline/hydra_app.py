@@ -17,6 +17,9 @@ from omegaconf import DictConfig
 
 from conncbf.pipeline import config as _config  # noqa: F401  (registers the structured schema)
 from conncbf.pipeline.runner import execute
+from conncbf.pipeline.slurm import register_launcher
+
+register_launcher()  # hydra/launcher=slurm (conncbf.pipeline.slurm)
 
 
 @hydra.main(config_path="pkg://conncbf.conf", config_name="config", version_base="1.3")

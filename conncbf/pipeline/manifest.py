@@ -74,6 +74,17 @@ def host_info() -> dict[str, Any]:
     return {"host": socket.gethostname(), "pid": os.getpid(), "platform": platform.platform()}
 
 
+def scheduler_info() -> dict[str, Any] | None:
+    """The batch job this run is part of (SLURM's environment in the worker), or None."""
+    env = os.environ
+    if "SLURM_JOB_ID" not in env:
+        return None
+    array, task = env.get("SLURM_ARRAY_JOB_ID"), env.get("SLURM_ARRAY_TASK_ID")
+    return {"kind": "slurm", "job_id": f"{array}_{task}" if array and task else env["SLURM_JOB_ID"],
+            "slurm_job_id": env["SLURM_JOB_ID"], "array_job_id": array, "array_task_id": task,
+            "node": env.get("SLURMD_NODENAME"), "partition": env.get("SLURM_JOB_PARTITION")}
+
+
 def write_manifest(run_dir: Path, manifest: dict) -> None:
     blob = json.dumps(manifest, indent=2, sort_keys=False, default=_json_default).encode()
     atomic_write_bytes(Path(run_dir) / MANIFEST, blob + b"\n")
@@ -132,6 +143,7 @@ def base_manifest(run_id: str, config: dict, config_hash: str, overrides: list[s
         "git": git_state(),
         "versions": versions(),
         "host": host_info(),
+        "scheduler": scheduler_info(),
         "argv": sys.argv,
         "started": now_iso(),
         "ended": None,

@@ -1,0 +1,1 @@
+"""Hydra discovers launchers only in the ``hydra_plugins`` namespace: conncbf's SLURM launcher."""
