@@ -194,7 +194,8 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
         argv = ["--multirun", *overrides, f"output.root={root}", f"output.sweep_id={sweep_id}"]
         if not own_launcher:
             argv.append(f"hydra.launcher.n_jobs={jobs}")
-        console.print(f"sweep [bold]{sweep_id}[/]: {len(combos)} runs, {jobs} jobs → {sweep_dir}", highlight=False)
+        jobs_txt = "" if own_launcher else f", {jobs} jobs"
+        console.print(f"sweep [bold]{sweep_id}[/]: {len(combos)} runs{jobs_txt} → {sweep_dir}", highlight=False)
         stop = threading.Event()
         th = _progress_thread(sweep_dir, len(combos), stop) if progress else None
         t0 = time.perf_counter()

@@ -170,16 +170,19 @@ def launch(launcher: Any, job_overrides: Sequence[Sequence[str]], initial_job_id
         for i, j in enumerate(jobs):
             if i in results or not j.done():
                 continue
-            try:
-                results[i] = j.results()[0]
-            except Exception as e:  # cancelled, timed out, node lost: no result pickle
-                state = j.state
-                where = _mark_lost(sweep_dir, j.job_id, state)
-                log.warning(f"SLURM job {j.job_id} ended {state} without a result ({where or 'no run started'})")
-                log.debug(f"{type(e).__name__}: {e}")
-                results[i] = JobReturn(
-                    overrides=list(job_overrides[i]), status=JobStatus.COMPLETED, _return_value=f"slurm {state}"
-                )
+            state = j.state
+            if j.paths.result_pickle.exists() or state in ("COMPLETED", "ENDED"):
+                try:  # (submitit waits a little for the result file of a completed job: slow shared FS)
+                    results[i] = j.results()[0]
+                    continue
+                except Exception as e:  # no result pickle after all
+                    log.debug(f"{type(e).__name__}: {e}")
+            # cancelled, timed out, node lost: no result will come
+            where = _mark_lost(sweep_dir, j.job_id, state)
+            log.warning(f"SLURM job {j.job_id} ended {state} without a result ({where or 'no run had started'})")
+            results[i] = JobReturn(
+                overrides=list(job_overrides[i]), status=JobStatus.COMPLETED, _return_value=f"slurm {state}"
+            )
         if len(results) < len(jobs):
             time.sleep(1.0)
     return [results[i] for i in range(len(jobs))]
