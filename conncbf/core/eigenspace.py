@@ -237,7 +237,7 @@ def solve_eigenspace_qp(
     gain: float = 1.0,
     extra_rows: Any = None,
     cone: str = "auto",
-    tol: float = 1e-9,
+    tol: float = 1e-10,
     max_iter: int = 200,
 ) -> EigenspaceSolution:
     """eq. (qp) with the connectivity row replaced by (LMI): ``min ½‖u − u_des‖²`` s.t.
@@ -245,7 +245,9 @@ def solve_eigenspace_qp(
 
     ``cone``: ``psd`` (``PSDTriangleConeT(m)``), ``soc`` (exact for m = 2, see :func:`soc_rows`) or
     ``auto`` (m = 1: one nonnegative row, which is eq. (full_constraint); m = 2: soc; else psd).
-    With m = 1 every choice is the single row ``C_11 u ≥ −α(λ2 − ε)``.
+    With m = 1 every choice is the single row ``C_11 u ≥ −α(λ2 − ε)``. ``tol`` is Clarabel's gap and
+    feasibility tolerance; near a degenerate optimum u converges roughly like √tol (measured: 1e-9
+    gives u to ~1e-6, 1e-12 to ~1e-7).
     """
     ud = np.ravel(np.asarray(u_des, dtype=float))
     C = np.asarray(C, dtype=float)
