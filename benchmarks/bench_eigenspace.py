@@ -1,0 +1,141 @@
+"""Per-call cost of the eigenspace (crossing) LMI versus today's diagonal band rows (issue 9 §1).
+
+Both methods start from the same eigen-decomposition (``V``, ``Λ_V``; its cost is printed
+separately, it is common to both) and solve ``min ½‖u − u_des‖²`` with Clarabel:
+
+``band_rows``  one row per eigenvector, ``∂λ_k/∂x · u ≥ −α(λ_k − ε)`` (``graph.gradient_from_pairs``
+               + a NonnegativeConeT(m) problem, as ``filter.eig_band`` builds them today);
+``lmi_soc``    ``eigenspace_coefficients`` + ``solve_eigenspace_qp(cone="soc")`` (m = 2 only);
+``lmi_psd``    ``eigenspace_coefficients`` + ``solve_eigenspace_qp(cone="psd")``.
+
+Scenarios: ``conn`` (connectivity only) and ``conn+coll`` (plus the collision row of every in-range pair,
+``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −(d_ij² − d_min²)``, as a dense block: the shape of the full QP).
+States: N = 4 the square of issue 9 (R = 4, side 3, λ2 = λ3), N = 40 a jittered grid; u_des
+alternates between a push that makes the connectivity condition bind and plain noise.
+
+Run: ``.venv/bin/python -m benchmarks.bench_eigenspace [--reps 300]``. Prints median and p90 µs
+per call and the ratio of each method to ``band_rows``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from conncbf.core.eigenspace import eigenspace_basis, eigenspace_coefficients, solve_eigenspace_qp
+from conncbf.core.graph import default_sigma, gradient_from_pairs, pairs_within
+from conncbf.core.layouts import grid
+
+R = 4.0
+EPS = 0.1
+D_MIN = 1.0
+
+
+def _settings() -> clarabel.DefaultSettings:
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = 1e-10
+    return s
+
+
+def band_rows(x, u_des, lams, V, extra, sig):
+    p = pairs_within(x, R, sort=False)
+    G = gradient_from_pairs(x, p, V, R, sig).reshape(V.shape[1], -1)
+    b = -(lams - EPS)
+    A, rhs = [sp.csc_matrix(-G)], [-b]
+    if extra is not None:
+        A.insert(0, sp.csc_matrix(-extra[0]))
+        rhs.insert(0, -extra[1])
+    A_ = sp.vstack(A, format="csc")
+    rhs_ = np.concatenate(rhs)
+    P = sp.identity(u_des.size, format="csc")
+    sol = clarabel.DefaultSolver(P, -u_des, A_, rhs_, [clarabel.NonnegativeConeT(rhs_.size)], _settings()).solve()
+    return np.asarray(sol.x)
+
+
+def lmi(x, u_des, lams, V, extra, sig, cone):
+    C = eigenspace_coefficients(x, R, sig, V)
+    return solve_eigenspace_qp(u_des, C, lams, EPS, extra_rows=extra, cone=cone).u
+
+
+def collision_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Collision rows of every in-range pair (d ≤ R), dense, as the filter's candidate set."""
+    N, n = x.shape
+    p = pairs_within(x, R)
+    i, j = p.i, p.j
+    G = np.zeros((i.size, N * n))
+    diff = x[i] - x[j]
+    for c in range(n):
+        G[np.arange(i.size), i * n + c] = 2 * diff[:, c]
+        G[np.arange(i.size), j * n + c] = -2 * diff[:, c]
+    return G, -(np.einsum("pc,pc->p", diff, diff) - D_MIN**2)
+
+
+def state(N: int) -> np.ndarray:
+    if N == 4:
+        return np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]])
+    return grid(N, spacing=2.0, jitter=0.3, seed=0)
+
+
+METHODS = {
+    "band_rows": lambda x, ud, lams, V, e, sig: band_rows(x, ud, lams, V, e, sig),
+    "lmi_soc": lambda x, ud, lams, V, e, sig: lmi(x, ud, lams, V, e, sig, "soc"),
+    "lmi_psd": lambda x, ud, lams, V, e, sig: lmi(x, ud, lams, V, e, sig, "psd"),
+}
+
+
+def run_case(x, lams, V, extra, sig, inputs, names) -> dict[str, np.ndarray]:
+    """Per-call wall time (µs) of each method; the order rotates from input to input so that
+    machine noise hits every method alike."""
+    for k in names:  # warm-up
+        METHODS[k](x, inputs[0], lams, V, extra, sig)
+    out: dict[str, list[float]] = {k: [] for k in names}
+    for r, ud in enumerate(inputs):
+        for k in names[r % len(names):] + names[: r % len(names)]:
+            t = time.perf_counter()
+            METHODS[k](x, ud, lams, V, extra, sig)
+            out[k].append(time.perf_counter() - t)
+    return {k: np.array(v) * 1e6 for k, v in out.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_eigenspace", description=__doc__.split("\n")[0])
+    ap.add_argument("--reps", type=int, default=300, help="calls per method and case")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[4, 40])
+    a = ap.parse_args(argv)
+    if a.reps < 1 or any(n < 4 for n in a.sizes):
+        print("error: --reps must be >= 1 and every size >= 4")
+        return 2
+    sig = default_sigma(R)
+    print(f"{'N':>3} {'m':>2} {'scenario':<10} {'method':<10} {'median_us':>10} {'p90_us':>9} {'ratio':>6}")
+    for N in a.sizes:
+        x = state(N)
+        t = time.perf_counter()
+        for _ in range(50):
+            E = eigenspace_basis(x, R, sig, band=np.inf, k_max=4)
+        t_eig = (time.perf_counter() - t) / 50 * 1e6
+        print(f"{N:>3}  eigen-decomposition (common to all methods): {t_eig:.0f} us")
+        rng = np.random.default_rng(N)
+        for m in (2, 3) if N > 4 else (2,):
+            lams, V = E.lambdas[:m], E.V[:, :m]
+            C = eigenspace_coefficients(x, R, sig, V)
+            push = -np.einsum("jjk->k", C)
+            push /= np.linalg.norm(push)
+            inputs = [(3.0 * push if k % 2 == 0 else 0.0) + rng.normal(size=x.size) for k in range(a.reps)]
+            names = ["band_rows", "lmi_soc", "lmi_psd"] if m == 2 else ["band_rows", "lmi_psd"]
+            for scen in ("conn", "conn+coll"):
+                extra = collision_rows(x) if scen == "conn+coll" else None
+                times = run_case(x, lams, V, extra, sig, inputs, names)
+                base = np.median(times["band_rows"])
+                for k, tt in times.items():
+                    med = np.median(tt)
+                    print(f"{N:>3} {m:>2} {scen:<10} {k:<10} {med:>10.0f} {np.percentile(tt, 90):>9.0f} {med / base:>6.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
