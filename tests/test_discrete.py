@@ -1,0 +1,186 @@
+"""Sampled-data CBF check (issue 9 §2) on problems whose answer is known by hand."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from conncbf.core import discrete as dc
+from conncbf.core.graph import fiedler
+from conncbf.errors import ParameterError
+
+R = 4.0
+SIG = R**4 / math.log(2.0)
+
+
+def lam2_pair(d: float) -> float:
+    """λ2 of two robots: L = a [[1, −1], [−1, 1]] has eigenvalues 0 and 2a (eq. weight)."""
+    return 2.0 * (math.exp((R * R - d * d) ** 2 / SIG) - 1.0) if d <= R else 0.0
+
+
+def dlam2_pair(d: float) -> float:
+    s = R * R - d * d
+    return 2.0 * math.exp(s * s / SIG) * 2.0 * s * (-2.0 * d) / SIG
+
+
+# ---------------------------------------------------------------- the conditions by hand
+def test_linear_condition_hand_numbers():
+    # h = 0.2, k = 2, dt = 0.1: target (1 − 0.2)·0.2 = 0.16
+    assert math.isclose(float(dc.discrete_target(0.2, 0.1, "linear", 2.0)), 0.16)
+    assert dc.discrete_cbf_ok(0.16, 0.2, 0.1, "linear", 2.0)
+    assert not dc.discrete_cbf_ok(0.159, 0.2, 0.1, "linear", 2.0)
+    assert math.isclose(float(dc.discrete_cbf_margin(0.17, 0.2, 0.1, "linear", 2.0)), 0.01)
+
+
+def test_cubic_condition_hand_numbers():
+    # h = 0.5, k = 2, dt = 0.1: target 0.5 − 0.2·0.125 = 0.475
+    assert math.isclose(float(dc.discrete_target(0.5, 0.1, "cubic", 2.0)), 0.475)
+    assert dc.discrete_cbf_ok(0.475, 0.5, 0.1, "cubic", 2.0)
+    assert not dc.discrete_cbf_ok(0.474, 0.5, 0.1, "cubic", 2.0)
+
+
+@pytest.mark.parametrize("h0,k,dt", [(0.3, 1.0, 0.5), (1.2, 2.0, 0.1), (0.05, 5.0, 0.01)])
+def test_exact_boundary_trajectories_satisfy_the_discrete_conditions(h0, k, dt):
+    """ḣ = −α(h) solved exactly is convex and decreasing, so it lies above its Euler step."""
+    assert dc.discrete_cbf_ok(h0 * math.exp(-k * dt), h0, dt, "linear", k)
+    exact_cubic = h0 / math.sqrt(1.0 + 2.0 * k * h0 * h0 * dt)  # solves ḣ = −k h³
+    assert dc.discrete_cbf_ok(exact_cubic, h0, dt, "cubic", k)
+    # and the first-order Euler target is tight: the exact value exceeds it by O(dt²) only
+    assert exact_cubic - float(dc.discrete_target(h0, dt, "cubic", k)) < 3 * k * k * h0**5 * dt * dt
+
+
+def test_invariance_when_k_dt_at_most_one():
+    h = np.linspace(0.0, 1.0, 11)
+    assert np.all(dc.discrete_target(h, 0.5, "linear", 2.0) >= 0)  # k·dt = 1
+    assert np.all(dc.discrete_target(h, 0.5, "cubic", 2.0) >= 0)  # k·dt·h² ≤ 1 for h ≤ 1
+
+
+def test_collision_margin_hand_numbers():
+    x = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, 1.2]])
+    pairs = np.array([[0, 1], [0, 2], [1, 2]])
+    assert math.isclose(dc.collision_margin(x, pairs, 1.0), 1.44 - 1.0)
+    assert dc.collision_ok(x, pairs, 1.2)
+    assert not dc.collision_ok(x, pairs, 1.2001)
+    assert dc.collision_ok(x, np.zeros((0, 2), dtype=int), 5.0)
+    with pytest.raises(ParameterError):
+        dc.collision_margin(x, np.array([[0, 3]]), 1.0)
+
+
+def test_collision_barrier_euler_remainder_is_nonnegative():
+    """h = d² − d_min² is quadratic: h(x + dt u) = h + dt ∇h·u + dt²‖u_i − u_j‖² exactly."""
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        xi, xj, ui, uj = rng.normal(size=(4, 2))
+        dt = rng.uniform(0.01, 1.0)
+        h = lambda a, b: float(np.sum((a - b) ** 2)) - 1.0  # noqa: E731
+        lin = h(xi, xj) + dt * 2.0 * float((xi - xj) @ (ui - uj))
+        assert math.isclose(h(xi + dt * ui, xj + dt * uj), lin + dt * dt * float(np.sum((ui - uj) ** 2)))
+
+
+def test_tighten_and_schedule():
+    b = np.array([1.0, -2.0, 0.5])
+    assert np.allclose(dc.tighten(b, 0.25), [1.25, -1.75, 0.75])
+    assert np.allclose(dc.tighten(b, 0.25, rows=np.array([1])), [1.0, -1.75, 0.5])
+    assert np.allclose(b, [1.0, -2.0, 0.5])  # not modified in place
+    assert [dc.margin_schedule(0.1, r) for r in (1, 2, 3)] == [0.1, 0.2, 0.4]
+    u = np.array([3.0, 4.0])  # ‖u‖² = 25
+    M = dc.secant_curvature(0.5, u, 0.1)  # 2·0.5/(0.01·25) = 4
+    assert math.isclose(M, 4.0)
+    assert math.isclose(dc.initial_margin(M, u, 0.1), 0.5 * 4.0 * 0.1 * 25)  # = deficit/dt = 5
+
+
+# ---------------------------------------------------------------- two robots separating
+D0, EPS, K, DT = 1.0, 1.5, 1.0, 0.5
+X0 = np.array([[0.0, 0.0], [D0, 0.0]])
+U_DES = np.array([-5.0, 0.0, 5.0, 0.0])  # pull apart at 10 m/s relative
+
+
+def _beta(x: np.ndarray) -> np.ndarray:
+    """∂λ2/∂x for two robots on the x axis (robot 1 to the right of robot 0)."""
+    g = dlam2_pair(float(x[1, 0] - x[0, 0]))
+    return np.array([-g, 0.0, g, 0.0])
+
+
+def _resolve(mu: float) -> np.ndarray:
+    """Closed-form projection onto the tightened row β u ≥ −k·h + mu (eq. full_constraint)."""
+    beta = _beta(X0)
+    b = -K * (lam2_pair(D0) - EPS) + mu
+    viol = b - beta @ U_DES
+    return (U_DES + max(0.0, viol) / (beta @ beta) * beta).reshape(2, 2)
+
+
+def _check(x: np.ndarray, x_next: np.ndarray) -> float:
+    h0 = lam2_pair(float(np.linalg.norm(x[1] - x[0]))) - EPS
+    h1 = lam2_pair(float(np.linalg.norm(x_next[1] - x_next[0]))) - EPS
+    return float(dc.discrete_cbf_margin(h1, h0, DT, "linear", K))
+
+
+def test_pair_lambda2_closed_form_matches_fiedler():
+    for d in (0.5, 1.0, 2.5, 3.9):
+        x = np.array([[0.0, 0.0], [d, 0.0]])
+        assert abs(fiedler(x, R, SIG).lambda2 - lam2_pair(d)) < 1e-12
+
+
+def test_continuous_row_lets_an_euler_violation_through_and_the_retry_fixes_it():
+    u0 = _resolve(0.0)
+    beta = _beta(X0)
+    h0 = lam2_pair(D0) - EPS
+    assert h0 > 0
+    assert math.isclose(beta @ u0.ravel(), -K * h0, rel_tol=1e-12)  # the row is active
+    # λ2(d) is concave near d = 1, so the Euler step ends below the linear target
+    x1 = X0 + DT * u0
+    h1 = lam2_pair(float(x1[1, 0] - x1[0, 0])) - EPS
+    assert h1 < (1 - K * DT) * h0 - 1e-3  # hand check: 0.0846 < 0.0890
+    calls: list[float] = []
+
+    def resolve(mu: float) -> np.ndarray:
+        calls.append(mu)
+        return _resolve(mu)
+
+    res = dc.verify_step(X0, u0, DT, _check, resolve, max_retries=4)
+    assert res.ok and 1 <= res.retries <= 4
+    assert res.margin >= 0.0
+    assert calls[0] == pytest.approx(((1 - K * DT) * h0 - h1) / DT)  # deficit/dt = ½ M dt ‖u‖²
+    d1 = float(res.x_next[1, 0] - res.x_next[0, 0])
+    assert lam2_pair(d1) - EPS >= (1 - K * DT) * h0  # by the closed form, not by the code
+    assert np.allclose(res.x_next, X0 + DT * res.u)
+    print(f"pair: deficit {(1 - K * DT) * h0 - h1:.4g}, retries {res.retries}, margin {res.margin:.3g}")
+
+
+def test_verify_step_accepts_a_good_step_without_resolving():
+    def resolve(mu: float) -> np.ndarray:
+        raise AssertionError("must not re-solve")
+
+    u = _resolve(0.0) * 0.1  # a slow step: the concavity loss is second order in dt·u
+    res = dc.verify_step(X0, u, 0.01, lambda x, y: 1.0, resolve)
+    assert res.ok and res.retries == 0 and res.margin == 1.0 and res.tightening == 0.0
+
+
+def test_verify_step_doubles_the_margin_until_the_check_passes():
+    """Synthetic check: satisfied once the tightening reaches 5× the first margin (needs 4 tries)."""
+    u0 = np.array([[0.0, 0.0], [1.0, 0.0]])  # ‖u‖² = 1, dt = 0.5, deficit 0.1 → first margin 0.2
+    state = {"mu": 0.0}
+
+    def check(x: np.ndarray, x_next: np.ndarray) -> float:
+        return -0.1 if state["mu"] < 5 * 0.2 - 1e-12 else 0.01
+
+    def resolve(mu: float) -> np.ndarray:
+        state["mu"] = mu
+        return u0
+
+    res = dc.verify_step(X0, u0, 0.5, check, resolve, max_retries=4)
+    assert res.ok and res.retries == 4 and res.tightening == pytest.approx(1.6)  # 0.2·2³
+    state["mu"] = 0.0
+    res = dc.verify_step(X0, u0, 0.5, check, resolve, max_retries=3)  # 0.8 < 1.0: not enough
+    assert not res.ok and res.retries == 3
+
+
+def test_verify_step_gives_up_after_max_retries_or_infeasible():
+    res = dc.verify_step(X0, _resolve(0.0), DT, lambda x, y: -1.0, _resolve, max_retries=3)
+    assert not res.ok and res.retries == 3 and res.margin == -1.0
+    res = dc.verify_step(X0, _resolve(0.0), DT, lambda x, y: -1.0, lambda mu: None, max_retries=3)
+    assert not res.ok and res.retries == 1
+    with pytest.raises(ParameterError):
+        dc.verify_step(X0, _resolve(0.0), -1.0, _check, _resolve)
