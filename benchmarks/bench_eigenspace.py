@@ -13,8 +13,9 @@ Scenarios: ``conn`` (connectivity only) and ``conn+coll`` (plus the collision ro
 States: N = 4 the square of issue 9 (R = 4, side 3, λ2 = λ3), N = 40 a jittered grid; u_des
 alternates between a push that makes the connectivity condition bind and plain noise.
 
-Run: ``.venv/bin/python -m benchmarks.bench_eigenspace [--reps 300]``. Prints median and p90 µs
-per call and the ratio of each method to ``band_rows``.
+Run: ``.venv/bin/python -m benchmarks.bench_eigenspace [--reps 300]``. Prints min, median and p90
+µs per call, the ratios of min and median to ``band_rows`` and the mean Clarabel iterations. On a
+shared machine the minimum is the robust statistic (other processes only ever add time).
 """
 
 from __future__ import annotations
@@ -54,12 +55,12 @@ def band_rows(x, u_des, lams, V, extra, sig):
     rhs_ = np.concatenate(rhs)
     P = sp.identity(u_des.size, format="csc")
     sol = clarabel.DefaultSolver(P, -u_des, A_, rhs_, [clarabel.NonnegativeConeT(rhs_.size)], _settings()).solve()
-    return np.asarray(sol.x)
+    return int(sol.iterations)
 
 
 def lmi(x, u_des, lams, V, extra, sig, cone):
     C = eigenspace_coefficients(x, R, sig, V)
-    return solve_eigenspace_qp(u_des, C, lams, EPS, extra_rows=extra, cone=cone).u
+    return solve_eigenspace_qp(u_des, C, lams, EPS, extra_rows=extra, cone=cone).iterations
 
 
 def collision_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -88,18 +89,19 @@ METHODS = {
 }
 
 
-def run_case(x, lams, V, extra, sig, inputs, names) -> dict[str, np.ndarray]:
-    """Per-call wall time (µs) of each method; the order rotates from input to input so that
-    machine noise hits every method alike."""
+def run_case(x, lams, V, extra, sig, inputs, names) -> dict[str, tuple[np.ndarray, float]]:
+    """Per-call wall time (µs) and mean Clarabel iterations of each method; the order rotates
+    from input to input so that machine noise hits every method alike."""
     for k in names:  # warm-up
         METHODS[k](x, inputs[0], lams, V, extra, sig)
     out: dict[str, list[float]] = {k: [] for k in names}
+    its: dict[str, list[int]] = {k: [] for k in names}
     for r, ud in enumerate(inputs):
         for k in names[r % len(names):] + names[: r % len(names)]:
             t = time.perf_counter()
-            METHODS[k](x, ud, lams, V, extra, sig)
+            its[k].append(METHODS[k](x, ud, lams, V, extra, sig))
             out[k].append(time.perf_counter() - t)
-    return {k: np.array(v) * 1e6 for k, v in out.items()}
+    return {k: (np.array(v) * 1e6, float(np.mean(its[k]))) for k, v in out.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,7 +113,8 @@ def main(argv: list[str] | None = None) -> int:
         print("error: --reps must be >= 1 and every size >= 4")
         return 2
     sig = default_sigma(R)
-    print(f"{'N':>3} {'m':>2} {'scenario':<10} {'method':<10} {'median_us':>10} {'p90_us':>9} {'ratio':>6}")
+    print(f"{'N':>3} {'m':>2} {'scenario':<10} {'method':<10} {'min_us':>7} {'median_us':>10} {'p90_us':>8} "
+          f"{'ratio_min':>9} {'ratio_med':>9} {'iters':>6}")
     for N in a.sizes:
         x = state(N)
         t = time.perf_counter()
@@ -130,10 +133,11 @@ def main(argv: list[str] | None = None) -> int:
             for scen in ("conn", "conn+coll"):
                 extra = collision_rows(x) if scen == "conn+coll" else None
                 times = run_case(x, lams, V, extra, sig, inputs, names)
-                base = np.median(times["band_rows"])
-                for k, tt in times.items():
+                base = times["band_rows"][0]
+                for k, (tt, it) in times.items():
                     med = np.median(tt)
-                    print(f"{N:>3} {m:>2} {scen:<10} {k:<10} {med:>10.0f} {np.percentile(tt, 90):>9.0f} {med / base:>6.2f}")
+                    print(f"{N:>3} {m:>2} {scen:<10} {k:<10} {tt.min():>7.0f} {med:>10.0f} {np.percentile(tt, 90):>8.0f} "
+                          f"{tt.min() / base.min():>9.2f} {med / np.median(base):>9.2f} {it:>6.1f}")
     return 0
 
 

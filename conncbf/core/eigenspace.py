@@ -35,6 +35,7 @@ filter's QP.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -45,7 +46,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from conncbf.core.cbf import class_k
-from conncbf.core.graph import check_positions, default_sigma, fiedler, pair_weights, pairs_within
+from conncbf.core.graph import Pairs, check_positions, default_sigma, fiedler, pair_weights, pairs_within
 from conncbf.errors import ParameterError, check_positive
 
 SQRT2 = math.sqrt(2.0)
@@ -94,14 +95,15 @@ def eigenspace_basis(
 
 
 def eigenspace_coefficients(
-    x: np.ndarray, R: float, sigma: float | None, V: np.ndarray
+    x: np.ndarray, R: float, sigma: float | None, V: np.ndarray, pairs: Pairs | None = None
 ) -> np.ndarray:
     """``C[j, k, i*n + c] = v_jᵀ (∂L/∂x_{i,c}) v_k`` (the LMI's linear part), shape (m, m, N·n).
 
     One pass over the in-range pairs ``(a, b)``: pair p adds
     ``c_p (x_a − x_b) (v_j,a − v_j,b)(v_k,a − v_k,b)`` to robot a and subtracts it from robot b,
     with ``c_p = −(4/σ)(R² − d²) exp((R² − d²)²/σ)`` (eq. der_conn). Symmetric in (j, k). Holds for
-    any fixed ``V`` (N, m) or a single vector (N,), which gives shape (1, 1, N·n).
+    any fixed ``V`` (N, m) or a single vector (N,), which gives shape (1, 1, N·n). ``pairs``
+    (from :func:`conncbf.core.graph.pairs_within` at the same x and R) saves recomputing them.
     """
     x = check_positions(x)
     sig = _sig(R, sigma)
@@ -112,7 +114,7 @@ def eigenspace_coefficients(
     if Vm.ndim != 2 or Vm.shape[0] != N:
         raise ParameterError("V", f"array of shape {Vm.shape}", f"must have shape ({N}, m)")
     m = Vm.shape[1]
-    p = pairs_within(x, R, sort=False)
+    p = pairs_within(x, R, sort=False) if pairs is None else pairs
     if p.i.size == 0:
         return np.zeros((m, m, N * n))
     s = R * R - p.d2
@@ -218,6 +220,21 @@ class EigenspaceSolution:
     cone: str
 
 
+def _dense_csc(A: np.ndarray) -> sp.csc_matrix:
+    """CSC of a dense block without scipy's conversion (column-major data, every entry stored)."""
+    r, c = A.shape
+    return sp.csc_matrix(
+        (np.ascontiguousarray(A.T).ravel(), np.tile(np.arange(r, dtype=np.int64), c), np.arange(0, r * c + 1, r, dtype=np.int64)),
+        shape=(r, c),
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def _identity(n: int) -> sp.csc_matrix:
+    return sp.identity(n, format="csc")
+
+
+@functools.lru_cache(maxsize=8)
 def _settings(tol: float, max_iter: int) -> clarabel.DefaultSettings:
     s = clarabel.DefaultSettings()
     s.verbose = False
@@ -282,12 +299,11 @@ def solve_eigenspace_qp(
     else:
         A, b = psd_triangle_rows(C, lambdas, eps, alpha, gain)
         cones.append(clarabel.PSDTriangleConeT(m))
-    blocks_A.append(sp.csc_matrix(A))
+    blocks_A.append(_dense_csc(A))
     blocks_b.append(b)
-    Aall = sp.vstack(blocks_A, format="csc")
+    Aall = blocks_A[0] if len(blocks_A) == 1 else sp.vstack(blocks_A, format="csc")
     ball = np.concatenate(blocks_b)
-    P = sp.identity(nu, format="csc")
-    solver = clarabel.DefaultSolver(P, -ud, Aall, ball, cones, _settings(tol, max_iter))
+    solver = clarabel.DefaultSolver(_identity(nu), -ud, Aall, ball, cones, _settings(tol, max_iter))
     sol = solver.solve()
     u = np.asarray(sol.x, dtype=float)
     Mu = eigenspace_matrix(C, lambdas, eps, u, alpha, gain)
