@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from conncbf.core import eigenspace as es
+from conncbf.core.graph import low_spectrum_gradients
 
 R = 4.0
 SIG = R**4 / math.log(2.0)
@@ -242,6 +243,28 @@ def test_one_sided_derivative_is_min_eig_at_the_repeated_square():
         own = (np.linalg.eigvalsh(dense_L(SQUARE + tau * u.reshape(4, 2)))[1] - lam[1]) / tau
         assert abs(own - lmin) < 1e-5
         assert abs(es.one_sided_derivative(SQUARE, u, R, SIG) - lmin) < 1e-5
+        # hence M(u) = Vᵀ L̇(u) V + α(h) I ⪰ 0  ⇔  D⁺λ2(u) ≥ −α(h) (λ2 = λ3 exactly here)
+        h = lam[1] - EPS_SQ
+        for scale in (0.1, 1.0, 3.0):
+            Mmin = np.linalg.eigvalsh(es.eigenspace_matrix(C, lam[1:3], EPS_SQ, scale * u))[0]
+            dd = es.one_sided_derivative(SQUARE, scale * u, R, SIG) + h
+            if abs(Mmin) > 1e-4:
+                assert (Mmin >= 0) == (dd >= 0)
+
+
+def test_eigenspace_basis_dense_and_sparse_paths_agree_with_numpy():
+    rng = np.random.default_rng(5)
+    x = np.vstack([SQUARE + 3.5 * np.array([i % 14, i // 14]) for i in range(0, 50)])  # 200 robots
+    x = x + 1e-3 * rng.normal(size=x.shape)
+    assert len(x) > es.DENSE_MAX_N  # exercises the sparse path
+    lam = np.linalg.eigvalsh(dense_L(x))
+    E = es.eigenspace_basis(x, R, SIG, band=np.inf, k_max=3)
+    assert np.allclose(E.lambdas, lam[1:4], atol=1e-9)
+    assert np.abs(E.V.T @ E.V - np.eye(3)).max() < 1e-9
+    Lx = dense_L(x)
+    assert np.abs(Lx @ E.V - E.V * E.lambdas).max() < 1e-7
+    Es = es.eigenspace_basis(SQUARE, R, SIG, band=1e-9, k_max=4)  # dense path: λ2 = λ3 only
+    assert len(Es.lambdas) == 2 and Es.next_gap > 0.1
 
 
 # ---------------------------------------------------------------- basis invariance
@@ -269,7 +292,10 @@ def test_basis_invariance_rotating_V(seed):
 # ---------------------------------------------------------------- the square of issue 9
 def _diag_rows_qp(u_des, C, lams, eps, gain=1.0):
     """Today's eig_band rows: v_kᵀ L̇(u) v_k ≥ −α(λ_k − ε), one per eigenvector (cvxpy)."""
-    G = np.einsum("jjk->jk", C)
+    return _rows_qp(u_des, np.einsum("jjk->jk", C), lams, eps, gain)
+
+
+def _rows_qp(u_des, G, lams, eps, gain=1.0):
     u = cp.Variable(u_des.size)
     cp.Problem(cp.Minimize(0.5 * cp.sum_squares(u - u_des)), [G @ u >= -gain * (lams - eps)]).solve(
         solver=cp.CLARABEL, **TIGHT
@@ -286,8 +312,11 @@ def test_square_200_random_inputs_zero_violations():
     bound = -h - 1e-5  # −α(h) with α(h) = h
     C = es.eigenspace_coefficients(SQUARE, R, SIG, E.V)
     Cd = es.eigenspace_coefficients(SQUARE, R, SIG, V)  # the basis numpy's eigh returns
+    low = low_spectrum_gradients(SQUARE, R, SIG, band=1e-6)  # today's filter.eig_band rows
+    assert len(low.lambdas) == 2
+    G_today = low.grads.reshape(2, -1)
     rng = np.random.default_rng(2024)
-    bad_lmi = bad_diag = 0
+    bad_lmi = bad_diag = bad_today = 0
     worst_diag = 0.0
     for _ in range(200):
         u_des = rng.normal(size=8)
@@ -298,7 +327,10 @@ def test_square_200_random_inputs_zero_violations():
         dd = es.one_sided_derivative(SQUARE, ud, R, SIG)
         bad_diag += dd < bound
         worst_diag = max(worst_diag, bound - dd)
-    print(f"square, 200 inputs: eigenspace LMI violations {bad_lmi}, diagonal rows {bad_diag} "
-          f"(worst {worst_diag:.3f} /s below −α(h))")
+        ut = _rows_qp(u_des, G_today, low.lambdas, EPS_SQ)
+        bad_today += es.one_sided_derivative(SQUARE, ut, R, SIG) < bound
+    print(f"square, 200 inputs: eigenspace LMI violations {bad_lmi}, diagonal rows (numpy basis) "
+          f"{bad_diag} (worst {worst_diag:.3f} /s below −α(h)), today's eig_band rows {bad_today}")
     assert bad_lmi == 0
     assert bad_diag >= 20
+    assert bad_today >= 20

@@ -44,9 +44,18 @@ import clarabel
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from conncbf.core.cbf import class_k
-from conncbf.core.graph import Pairs, check_positions, default_sigma, fiedler, pair_weights, pairs_within
+from conncbf.core.graph import (
+    DENSE_MAX_N,
+    Pairs,
+    check_positions,
+    default_sigma,
+    fiedler,
+    pair_weights,
+    pairs_within,
+)
 from conncbf.errors import ParameterError, check_positive
 
 SQRT2 = math.sqrt(2.0)
@@ -71,9 +80,12 @@ class Eigenspace:
 def eigenspace_basis(
     x: np.ndarray, R: float, sigma: float | None = None, band: float = 0.0, k_max: int = 4
 ) -> Eigenspace:
-    """Nontrivial Laplacian eigenpairs with ``λ_k − λ2 ≤ band`` (at most ``k_max``), dense ``eigh``.
+    """Nontrivial Laplacian eigenpairs with ``λ_k − λ2 ≤ band`` (at most ``k_max``).
 
-    The Laplacian is that of eq. (weight) over in-range pairs (Sec. III-A)."""
+    The Laplacian is that of eq. (weight) over in-range pairs (Sec. III-A). Dense ``eigh`` up to
+    :data:`conncbf.core.graph.DENSE_MAX_N` robots; above, a sparse Laplacian with shift-invert
+    ``eigsh`` followed by a Rayleigh–Ritz step (orthonormal ``V`` even inside a repeated
+    eigenspace)."""
     x = check_positions(x)
     sig = _sig(R, sigma)
     if k_max < 1:
@@ -81,12 +93,24 @@ def eigenspace_basis(
     N = x.shape[0]
     p = pairs_within(x, R, sort=False)
     w = pair_weights(p.d2, R, sig)
-    L = np.zeros((N, N))
-    L[p.i, p.j] = -w
-    L[p.j, p.i] = -w
-    L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
     hi = min(k_max + 1, N - 1)
-    vals, vecs = scipy.linalg.eigh(L, subset_by_index=[0, hi], driver="evr")
+    if N <= DENSE_MAX_N or hi + 3 > N:
+        L = np.zeros((N, N))
+        L[p.i, p.j] = -w
+        L[p.j, p.i] = -w
+        L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
+        vals, vecs = scipy.linalg.eigh(L, subset_by_index=[0, hi], driver="evr")
+    else:
+        deg = np.bincount(p.i, weights=w, minlength=N) + np.bincount(p.j, weights=w, minlength=N)
+        Ls = sp.csc_matrix(
+            (np.concatenate([-w, -w, deg]), (np.concatenate([p.i, p.j, np.arange(N)]), np.concatenate([p.j, p.i, np.arange(N)]))),
+            shape=(N, N),
+        )
+        v0 = np.linspace(1.0, 2.0, N)  # fixed start: deterministic
+        _, Y = spla.eigsh(Ls, k=hi + 1, sigma=-1e-3, which="LM", v0=v0, tol=1e-12)
+        Q, _ = np.linalg.qr(Y)
+        vals, Z = np.linalg.eigh(Q.T @ (Ls @ Q))  # Rayleigh–Ritz
+        vecs = Q @ Z
     lam2 = float(vals[1])
     ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
     left = [k for k in range(1, len(vals)) if k not in ks]
