@@ -184,3 +184,27 @@ def test_verify_step_gives_up_after_max_retries_or_infeasible():
     assert not res.ok and res.retries == 1
     with pytest.raises(ParameterError):
         dc.verify_step(X0, _resolve(0.0), -1.0, _check, _resolve)
+
+
+def test_with_k_dt_one_the_row_alone_leaves_C_and_the_check_keeps_it():
+    """k·dt = 1: the continuous row aims at h_{k+1} = 0 to first order, so any concavity of λ2
+    lands below ε; the sampled-data check keeps λ2(x_{k+1}) ≥ ε (closed form λ2 = 2 a_12)."""
+    dt, k = 1.0, 1.0
+    beta = _beta(X0)
+    h0 = lam2_pair(D0) - EPS
+
+    def resolve(mu: float) -> np.ndarray:
+        viol = (-k * h0 + mu) - beta @ U_DES
+        return (U_DES + max(0.0, viol) / (beta @ beta) * beta).reshape(2, 2)
+
+    def check(x: np.ndarray, x_next: np.ndarray) -> float:
+        h1 = lam2_pair(float(np.linalg.norm(x_next[1] - x_next[0]))) - EPS
+        return float(dc.discrete_cbf_margin(h1, h0, dt, "linear", k))
+
+    u0 = resolve(0.0)
+    x1 = X0 + dt * u0
+    assert lam2_pair(float(x1[1, 0] - x1[0, 0])) < EPS - 1e-3  # the row alone: λ2 below ε
+    res = dc.verify_step(X0, u0, dt, check, resolve)
+    assert res.ok
+    d1 = float(res.x_next[1, 0] - res.x_next[0, 0])
+    assert lam2_pair(d1) >= EPS - 1e-9
