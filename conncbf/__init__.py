@@ -2,38 +2,57 @@
 
 Reference implementation of Capelli & Sabattini, "Connectivity Maintenance: Global and Optimized
 approach through Control Barrier Functions" (ICRA 2020).
+
+``import conncbf`` loads the maths layer only (NumPy, SciPy, Clarabel): no Hydra, Polars,
+pyarrow, matplotlib or mcap. ``conncbf.load`` / ``conncbf.catalog`` import the catalog on first use.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 from conncbf.core.cbf import class_k, collision_constraints, connectivity_constraint, local_constraints
-from conncbf.core.controllers import CONTROLLERS, FilterParams, SafetyController
-from conncbf.core.filter import FilterResult, solve_qp
+from conncbf.core.control import CONTROLLERS, Filter, FilterParams, FilterStep, SafetyController, SafetyFilter
 from conncbf.core.graph import edge_weights, fiedler, lambda2_gradient, laplacian
+from conncbf.core.qp import FilterResult, QPProblem, QPResult, QPStatus, solve_problem, solve_qp
 from conncbf.core.sim import SimResult, simulate
 from conncbf.core.tasks import make_task
 from conncbf.errors import ConnCBFError, InfeasibleError, ParameterError
 
 __version__ = "0.1.0"
 
+_LAZY = ("load", "catalog")
 
-def __getattr__(name: str):
-    # the catalog pulls in Polars: import it only when asked for
-    if name in ("load", "catalog"):
-        from conncbf.pipeline import catalog as _catalog
 
-        return getattr(_catalog, name)
+def __getattr__(name: str) -> Any:
+    # The catalog pulls in Polars: import it only when asked for. Import the module by its full
+    # name (never ``from conncbf.pipeline import catalog``, which could resolve to this package's
+    # own lazy attribute) and cache the function, so ``conncbf.catalog`` stays the function even
+    # after ``import conncbf.pipeline.catalog``.
+    if name in _LAZY:
+        import importlib
+
+        mod = importlib.import_module("conncbf.pipeline.catalog")
+        value = getattr(mod, name)
+        globals()[name] = value
+        return value
     raise AttributeError(f"module 'conncbf' has no attribute {name!r}")
 
 
 __all__ = [
     "CONTROLLERS",
     "ConnCBFError",
+    "Filter",
     "FilterParams",
     "FilterResult",
+    "FilterStep",
     "InfeasibleError",
     "ParameterError",
+    "QPProblem",
+    "QPResult",
+    "QPStatus",
     "SafetyController",
+    "SafetyFilter",
     "SimResult",
     "catalog",
     "class_k",
@@ -47,5 +66,6 @@ __all__ = [
     "local_constraints",
     "make_task",
     "simulate",
+    "solve_problem",
     "solve_qp",
 ]

@@ -34,6 +34,12 @@ from conncbf.errors import ParameterError, check_positive
 #: sparse Laplacian with shift-invert ``eigsh`` (measured crossover, see ``conncbf bench``).
 DENSE_MAX_N = 150
 
+#: Up to this many robots :func:`pairs_within` tests every pair densely; above it a kd-tree.
+#: Measured crossover (grid of spacing 1, radius 2.5 and 0.9, one core): dense and kd-tree are
+#: equal near N = 60 at radius 2.5 and near N = 40 at radius 0.9; at N = 150 the kd-tree is 2-7x
+#: faster (``benchmarks/pairs_threshold.py``).
+PAIRS_DENSE_MAX_N = 60
+
 #: Relative spectral gap ``(λ3 − λ2)/max(λ2, 1)`` below which λ2 is flagged as (nearly) repeated.
 DEGENERATE_RTOL = 1e-6
 
@@ -91,11 +97,12 @@ def pair_differences(x: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
 
 
 def pairs_within(x: np.ndarray, R: float, sort: bool = True) -> Pairs:
-    """All pairs ``i < j`` with ``d_ij ≤ R`` (dense below :data:`DENSE_MAX_N`, else kd-tree).
+    """All pairs ``i < j`` with ``d_ij ≤ R`` (dense up to :data:`PAIRS_DENSE_MAX_N`, else kd-tree).
 
-    Lexicographically sorted unless ``sort=False`` (the kd-tree order is deterministic too)."""
+    Lexicographically sorted unless ``sort=False`` (the kd-tree order is deterministic too).
+    The one implementation of "pairs within r" (graph edges, collision candidates)."""
     N = x.shape[0]
-    if N <= DENSE_MAX_N:
+    if N <= PAIRS_DENSE_MAX_N:
         i, j = upper_pairs(N)
         diff = x[i] - x[j]
         d2 = np.einsum("pk,pk->p", diff, diff)
@@ -373,7 +380,8 @@ def min_pairwise_distance(x: np.ndarray) -> float:
     return float(d[:, 1].min())
 
 
-def edges(x: np.ndarray, R: float) -> np.ndarray:
-    """Edges ``(i, j)``, ``i < j``, of the communication graph (``d_ij ≤ R``), shape (E, 2)."""
-    p = pairs_within(np.asarray(x, dtype=float), R)
+def edges(x: np.ndarray, R: float, sort: bool = True) -> np.ndarray:
+    """Pairs ``(i, j)``, ``i < j``, with ``d_ij ≤ R``, shape (E, 2): the communication graph's
+    edges for ``R`` the range (lexicographic unless ``sort=False``, see :func:`pairs_within`)."""
+    p = pairs_within(np.asarray(x, dtype=float), R, sort=sort)
     return np.stack([p.i, p.j], axis=1)

@@ -1,13 +1,16 @@
 """Simulator: single integrator ``ẋ = u`` (eq. sinint), forward Euler ``x⁺ = x + dt·u``.
 
-:func:`simulate` composes a task (desired input), a :class:`~conncbf.core.controllers.SafetyController`
-and the integrator, and returns a :class:`SimResult` with one entry per step ``k = 0..K``
+:func:`simulate` composes a task (desired input), a safety filter (the
+:class:`~conncbf.core.control.SafetyFilter` a user builds, or any object with the
+:class:`~conncbf.core.control.Filter` protocol) and the integrator, Gymnasium style
+(``filter.reset(x0)``, then ``filter.step(x, u_des)`` per step), and returns a :class:`SimResult` with one entry per step ``k = 0..K``
 (``K = round(T/dt)``): the state at ``t_k = k·dt``, the input computed there, and the figures of
 the filter. The input of the last row is computed (so every row is complete) but not applied.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,8 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from conncbf.core.controllers import CONTROLLERS, FilterParams, SafetyController
-from conncbf.core.graph import check_positions, fiedler, min_pairwise_distance, pairwise_distances
+from conncbf.core.control import Filter, FilterParams, check_filter_setup
+from conncbf.core.graph import check_positions, edges, fiedler, min_pairwise_distance, pairwise_distances
 from conncbf.core.record import STEP_FIELD_NAMES, StepRecord
 from conncbf.core.tasks.base import Task
 from conncbf.errors import ConnCBFError, ParameterError, check_positive
@@ -74,18 +77,11 @@ class SimResult:
         }
 
 
-def validate_setup(
-    x0: np.ndarray, R: float, params: FilterParams, dt: float, T: float, controller: str
-) -> np.ndarray:
-    """Check every parameter before anything runs; raise :class:`ParameterError` naming it."""
+def check_run(x0: np.ndarray, R: float, dt: float, T: float) -> np.ndarray:
+    """Check the run's own parameters (positions, step, horizon, initial connectivity)."""
     x0 = check_positions(x0, "robots.positions")
-    check_positive("robots.R", R)
     check_positive("sim.dt", dt)
     check_positive("sim.T", T)
-    if controller not in CONTROLLERS:
-        raise ParameterError("controller", controller, "must be one of " + "|".join(CONTROLLERS))
-    if params.d_min >= R:
-        raise ParameterError("filter.d_min", params.d_min, f"must be < robots.R = {R}")
     if T / dt > 10_000_000:
         raise ParameterError("sim.T", T, f"gives {T / dt:.0f} steps with sim.dt={dt}; at most 1e7")
     lam = fiedler(x0, R).lambda2
@@ -98,53 +94,65 @@ def validate_setup(
     return x0
 
 
+def validate_setup(
+    x0: np.ndarray, R: float, params: FilterParams, dt: float, T: float, controller: str
+) -> np.ndarray:
+    """Check every parameter before anything runs; raise :class:`ParameterError` naming it."""
+    x0 = check_positions(x0, "robots.positions")
+    check_filter_setup(controller, R, params)
+    return check_run(x0, R, dt, T)
+
+
+def _record(k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.ndarray, R: float, dt: float):
+    """The :class:`StepRecord` of step ``k``."""
+    res = step.result
+    if E.size:
+        d = x[E[:, 0]] - x[E[:, 1]]
+        kept = np.einsum("pk,pk->p", d, d) <= R * R
+    else:
+        kept = np.zeros(0, dtype=bool)
+    return StepRecord(
+        x=x.copy(),
+        u=step.u,
+        u_des=u_des,
+        edge_kept=kept,
+        t=k * dt,
+        lambda2=step.lambda2,
+        h=step.h,
+        min_distance=min_pairwise_distance(x),
+        locational_cost=task.locational_cost(x),
+        n_constraints=res.n_constraints if res else 0,
+        n_active=res.n_active if res else 0,
+        qp_status=str(res.status.value) if res else "off",
+        qp_iterations=res.iterations if res else 0,
+        qp_solve_s=res.solve_time if res else 0.0,
+        slack=res.slack if res else 0.0,
+        edges_kept=int(kept.sum()),
+        degenerate=step.degenerate,
+    )
+
+
 def _run_loop(
     x: np.ndarray,
     task: Task,
-    ctrl: SafetyController,
+    flt: Filter,
     E: np.ndarray,
     K: int,
     dt: float,
-    R: float,
     out: dict[str, list],
     on_step: Callable[[int, StepRecord], None] | None,
 ) -> tuple[bool, str]:
     """Steps 0..K of :func:`simulate`, appending each step's record to ``out``."""
     for k in range(K + 1):
-        t = k * dt
-        u_des = np.asarray(task.desired(x, t), dtype=float)
-        step = ctrl.step(x, u_des)
-        res = step.result
-        if E.size:
-            d = x[E[:, 0]] - x[E[:, 1]]
-            kept = np.einsum("pk,pk->p", d, d) <= R * R
-        else:
-            kept = np.zeros(0, dtype=bool)
-        rec = StepRecord(
-            x=x.copy(),
-            u=step.u,
-            u_des=u_des,
-            edge_kept=kept,
-            t=t,
-            lambda2=step.lambda2,
-            h=step.h,
-            min_distance=min_pairwise_distance(x),
-            locational_cost=task.locational_cost(x),
-            n_constraints=res.n_constraints if res else 0,
-            n_active=res.n_active if res else 0,
-            qp_status=res.status if res else "off",
-            qp_iterations=res.iterations if res else 0,
-            qp_solve_s=res.solve_time if res else 0.0,
-            slack=res.slack if res else 0.0,
-            edges_kept=int(kept.sum()),
-            degenerate=step.degenerate,
-        )
+        u_des = np.asarray(task.desired(x, k * dt), dtype=float)
+        step = flt.step(x, u_des)
+        rec = _record(k, x, u_des, step, task, E, flt.R, dt)
         for key in _REC_KEYS:
             out[key].append(getattr(rec, key))
         if on_step is not None:
             on_step(k, rec)
-        if res is not None and not res.success:
-            return True, f"step {k} (t={t:.3f}s): {res.message}"
+        if step.result is not None and not step.result.found:
+            return True, f"step {k} (t={rec.t:.3f}s): {step.result.message}"
         if k < K:
             x = x + dt * step.u
             if not np.all(np.isfinite(x)):
@@ -152,35 +160,40 @@ def _run_loop(
     return False, ""
 
 
+def _describe(flt: Filter, dt: float, T: float) -> dict:
+    params = getattr(flt, "params", None)
+    extra = dict(vars(params)) if dataclasses.is_dataclass(params) else {}
+    return {"R": flt.R, "dt": dt, "T": T, "controller": getattr(flt, "kind", type(flt).__name__), **extra}
+
+
 def simulate(
     x0: np.ndarray,
     task: Task,
-    controller: str,
-    R: float,
-    params: FilterParams | None = None,
+    filter: Filter,  # noqa: A002 - the Gymnasium-style name
     dt: float = 0.01,
     T: float = 20.0,
-    sigma: float | None = None,
     on_step: Callable[[int, StepRecord], None] | None = None,
 ) -> SimResult:
-    """Run ``task`` under ``controller`` from ``x0`` (N, n) for ``T`` seconds with Euler step ``dt``.
+    """Run ``task`` through ``filter`` from ``x0`` (N, n) for ``T`` seconds with Euler step ``dt``.
 
-    ``on_step(k, row)`` (optional) receives each step's record as it is produced, e.g. to stream
-    it to a log. With the ``stop`` policy an infeasible step ends the run (``stopped=True``).
+    ``filter`` is e.g. ``SafetyFilter("global", R, FilterParams(), initial_x=x0)``; it is
+    ``reset(x0)`` first, so a filter object can run several episodes. ``on_step(k, rec)``
+    (optional) receives each step's :class:`StepRecord` as it is produced, e.g. to stream it to a
+    log. With the ``stop`` policy an infeasible step ends the run (``stopped=True``).
     """
-    params = params or FilterParams()
-    x = validate_setup(x0, R, params, dt, T, controller).copy()
-    ctrl = SafetyController(controller, R, params, initial_x=x, sigma=sigma)
-    E = ctrl.initial_edges
+    if not isinstance(filter, Filter):
+        raise ParameterError("filter", type(filter).__name__, "must have R, reset(x0) and step(x, u_des)")
+    x = check_run(x0, filter.R, dt, T).copy()
+    filter.reset(x)
+    E = edges(x, filter.R)
     K = int(round(T / dt))
-    N, n = x.shape
     rec: dict[str, list] = {k: [] for k in _REC_KEYS}
     wall0 = time.perf_counter()
     # The per-step matrices are small (tens to a few thousand rows): OpenBLAS' thread pool costs
     # more than it gains there, and parallel sweep workers would oversubscribe the cores.
     blas = threadpool_limits(limits=1, user_api="blas")
     try:
-        stopped, message = _run_loop(x, task, ctrl, E, K, dt, R, rec, on_step)
+        stopped, message = _run_loop(x, task, filter, E, K, dt, rec, on_step)
     finally:
         blas.restore_original_limits()
     wall = time.perf_counter() - wall0
@@ -205,8 +218,8 @@ def simulate(
         stopped=stopped,
         message=message,
         wall_s=wall,
-        params={"R": R, "dt": dt, "T": T, "controller": controller, **params.__dict__},
+        params=_describe(filter, dt, T),
     )
 
 
-__all__ = ["SimResult", "pairwise_distances", "simulate", "validate_setup"]
+__all__ = ["SimResult", "check_run", "pairwise_distances", "simulate", "validate_setup"]

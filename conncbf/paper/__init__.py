@@ -18,6 +18,7 @@ from pathlib import Path
 import polars as pl
 from omegaconf import DictConfig
 
+from conncbf.core.control import SafetyFilter
 from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.config import RunSpec, build, compose_many, config_hash
 from conncbf.pipeline.manifest import versions
@@ -74,7 +75,7 @@ def run_experiment(name: str) -> tuple[DictConfig, RunSpec, SimResult]:
     """Compose, build and simulate one named experiment (in-process)."""
     (cfg,) = compose_many([[f"paper={name}"]])
     spec = build(cfg)
-    r = simulate(spec.x0, spec.task, spec.controller, spec.R, spec.params, spec.dt, spec.T)
+    r = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T)
     return cfg, spec, r
 
 

@@ -14,6 +14,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from conncbf.core.record import StepRecord
+from conncbf.core.control import SafetyFilter
 from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
 from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
@@ -102,16 +103,7 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
             logger.on_step(k, rec)  # type: ignore[union-attr]
             mcap_s[0] += time.perf_counter() - t
 
-        result = simulate(
-            spec.x0,
-            spec.task,
-            spec.controller,
-            spec.R,
-            spec.params,
-            spec.dt,
-            spec.T,
-            on_step=log_step if logger else None,
-        )
+        result = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T, on_step=log_step if logger else None)
         if logger:
             t = time.perf_counter()
             logger.close(ok=True)

@@ -1,8 +1,8 @@
 """Consensus (Sec. VI-A): ``u_i = k Σ_{j∈N_i} w_ij (x_j − x_i)``.
 
-``weighting="binary"`` (default) is the standard consensus the paper cites (Ji & Egerstedt):
-``w_ij = 1`` for every neighbour within R. ``weighting="weighted"`` uses the edge weights
-``a_ij`` of eq. (weight) instead.
+``weighting="weighted"`` (default, as the CLI's ``conf/task/consensus.yaml``) uses the edge
+weights ``a_ij`` of eq. (weight), i.e. ``u = −k L x``. ``weighting="binary"`` is the standard
+consensus the paper cites (Ji & Egerstedt): ``w_ij = 1`` for every neighbour within R.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from conncbf.errors import ParameterError, check_positive
 class Consensus:
     R: float
     gain: float = 1.0
-    weighting: str = "binary"
+    weighting: str = "weighted"
     name: str = "consensus"
 
     def __post_init__(self) -> None:

@@ -1,0 +1,57 @@
+"""Parameters of the safety filter: the one source of their defaults and range checks.
+
+The defaults equal the CLI's (``conf/filter/default.yaml``; a test compares them) and every key is
+range-checked here, in :meth:`FilterParams.__post_init__`, and nowhere else.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from conncbf.core.cbf import CLASS_K
+from conncbf.core.qp import POLICIES, SOLVERS
+from conncbf.errors import ParameterError, check_positive
+
+#: kinds of safety filter: global (λ2 CBF, eq. cbf), local (initial edges, Sec. VI-C),
+#: none (collision rows only), off (no filter: u = u_des)
+CONTROLLERS = ("global", "local", "none", "off")
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Parameters of the safety filter (config group ``filter``)."""
+
+    eps: float = 0.1  # connectivity threshold ε of h = λ2 − ε (paper: 0.1)
+    gain: float = 1.0  # class-K gain k of α(h)
+    alpha: str = "linear"  # linear: k h | cubic: k h³
+    d_min: float = 0.5  # collision distance [m] of eq. (cbf_collision); 0 disables collision CBFs
+    collision_gain: float | None = None  # gain of the collision CBFs (None: same as gain)
+    u_max: float | None = None  # per-robot speed limit ‖u_i‖ ≤ u_max [m/s] (None: none)
+    infeasible: str = "relax"  # relax | stop | raise
+    slack_penalty: float = 1e6  # ρ of the relaxed connectivity rows
+    tol: float = 1e-9  # Clarabel tolerances (active set: feasibility tolerance)
+    eig_band: float = 0.05  # also constrain every eigenvalue within this band of λ2
+    eig_max: int = 4  # at most this many eigenvalue rows
+    solver: str = "clarabel"  # clarabel | active_set
+
+    def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ParameterError("filter.solver", self.solver, "must be one of " + "|".join(SOLVERS))
+        check_positive("filter.eig_band", self.eig_band, strict=False)
+        if not (isinstance(self.eig_max, int) and self.eig_max >= 1):
+            raise ParameterError("filter.eig_max", self.eig_max, "must be an integer >= 1")
+        for key in ("eps", "gain", "slack_penalty", "tol"):
+            check_positive(f"filter.{key}", getattr(self, key))
+        check_positive("filter.d_min", self.d_min, strict=False)
+        for key in ("collision_gain", "u_max"):
+            if getattr(self, key) is not None:
+                check_positive(f"filter.{key}", getattr(self, key))
+        if self.alpha not in CLASS_K:
+            raise ParameterError("filter.alpha", self.alpha, "must be one of " + "|".join(CLASS_K))
+        if self.infeasible not in POLICIES:
+            raise ParameterError("filter.infeasible", self.infeasible, "must be one of " + "|".join(POLICIES))
+
+    @property
+    def k_collision(self) -> float:
+        """Gain of the collision CBFs."""
+        return self.gain if self.collision_gain is None else self.collision_gain

@@ -1,0 +1,152 @@
+"""Row selection: which collision pairs and local edges enter the QP.
+
+Constraint generation is exact. A pair's collision row (eq. cbf_collision, ``h = d² − d_min²``)
+reads ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −α(h)``. With ``‖u_i‖ ≤ U`` the left side is at least
+``−4 d U``, so the row cannot be violated when ``α(d² − d_min²) ≥ 4 d U``, i.e. for
+``d ≥ d*(U)`` (:func:`safe_radius`). Starting from a few rows, the filter solves, checks every pair
+closer than ``d*(max ‖u_i‖)`` (and every local edge) against the solution, adds the violated ones
+and solves again until none is: that ``u`` is optimal for a relaxation of the full QP and feasible
+for it, hence the optimum of the QP with all N(N−1)/2 pairs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from conncbf.core.cbf import Constraints, PairRows, class_k, collision_constraints, collision_pair_rows
+from conncbf.core.control.params import FilterParams
+from conncbf.core.graph import edges
+from conncbf.core.qp import QPResult
+
+#: a row counts as violated below ``−VIOLATION_RTOL·(1 + |b|)``
+VIOLATION_RTOL = 1e-9
+
+
+def safe_radius(U: float, d_min: float, alpha: str, gain: float) -> float:
+    """``d*(U)``: beyond it a collision row cannot be violated by inputs with ``‖u_i‖ ≤ U``.
+
+    Linear α: the positive root of ``k(d² − d_min²) = 4dU``; cubic: bisection on
+    ``α(d² − d_min²)/d = 4U`` (increasing in d)."""
+    if U <= 0:
+        return d_min
+    if alpha == "linear":
+        a = 4.0 * U / gain
+        return 0.5 * (a + math.sqrt(a * a + 4.0 * d_min * d_min))
+    lo, hi = d_min, max(2.0 * d_min, 1.0)
+    f = lambda d: float(class_k(d * d - d_min * d_min, alpha, gain)) / d - 4.0 * U  # noqa: E731
+    while f(hi) < 0:
+        hi *= 2.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid) < 0 else (lo, mid)
+    return hi
+
+
+def speed(u: np.ndarray) -> float:
+    """``max_i ‖u_i‖`` of an (N, n) input."""
+    return float(np.linalg.norm(u, axis=1).max())
+
+
+def _violated(residual: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return residual < -VIOLATION_RTOL * (1.0 + np.abs(b))
+
+
+@dataclass
+class WarmStart:
+    """What the last solved step leaves to the next one: its binding rows and its speed."""
+
+    pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.intp))  # collision
+    local: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # local edges
+    fixed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # connectivity rows
+    speed: float = 0.0
+    ready: bool = False  # a solved step exists
+
+    def solved(self, res: QPResult) -> None:
+        """Note a solved QP (any solve of the step): the step's speed, and that a start exists."""
+        self.ready = True
+        self.speed = float(np.linalg.norm(res.u, axis=1).max()) if res.u.size else 0.0
+
+    def remember(self, res: QPResult, pairs: np.ndarray, local_ids: np.ndarray | None) -> None:
+        """Keep the binding rows of ``res``: collision rows map to ``pairs``, local rows to
+        ``local_ids`` (None: the local block holds every edge in order)."""
+        act = res.binding("collision")
+        self.pairs = pairs[act - res.offset("collision")] if act.size else np.zeros((0, 2), dtype=np.intp)
+        b_loc = res.binding("local")
+        if local_ids is None:
+            self.local = b_loc - (res.offset("local") if b_loc.size else 0)
+        else:
+            self.local = local_ids[b_loc - res.offset("local")] if b_loc.size else np.zeros(0, dtype=np.intp)
+        self.fixed = res.binding("connectivity")
+
+    def fixed_rows(self, n_conn: int) -> np.ndarray:
+        """Warm rows among connectivity rows ``0..n_conn`` followed by the full local block."""
+        return np.concatenate([self.fixed[self.fixed < n_conn], n_conn + self.local])
+
+
+@dataclass
+class RowGenerator:
+    """Collision pairs and local edges of one state ``x``, for constraint generation."""
+
+    x: np.ndarray
+    params: FilterParams
+    local: PairRows | None = None
+
+    @property
+    def with_collision(self) -> bool:
+        return self.params.d_min > 0
+
+    def candidates(self, U: float, sort: bool = True) -> np.ndarray:
+        """Pairs closer than ``d*(U)``, shape (P, 2): the only ones inputs ``‖u_i‖ ≤ U`` can violate."""
+        p = self.params
+        return edges(self.x, safe_radius(U, p.d_min, p.alpha, p.k_collision), sort=sort)
+
+    def pair_rows(self, pairs: np.ndarray) -> PairRows:
+        p = self.params
+        return collision_pair_rows(self.x, pairs, p.d_min, p.alpha, p.k_collision)
+
+    def violated_pairs(self, u: np.ndarray, U: float) -> np.ndarray:
+        """Candidate pairs (bound ``U``) whose collision row ``u`` violates."""
+        cand = self.candidates(U)
+        if cand.size == 0:
+            return cand
+        c = self.pair_rows(cand)
+        return cand[_violated(c.residual(u), c.b)]
+
+    def violated_edges(self, u: np.ndarray) -> np.ndarray:
+        """Indices of the local edges whose row ``u`` violates."""
+        assert self.local is not None
+        return np.flatnonzero(_violated(self.local.residual(u), self.local.b))
+
+    def start(self, u_des: np.ndarray, warm: WarmStart) -> tuple[np.ndarray, np.ndarray]:
+        """First pairs and local edges: last step's binding rows, or on a cold start those
+        ``u_des`` itself violates."""
+        active = np.zeros((0, 2), dtype=np.intp)
+        if self.with_collision:
+            active = self.violated_pairs(u_des, speed(u_des)) if not warm.ready else warm.pairs
+        loc = np.zeros(0, dtype=np.intp)
+        if self.local is not None:
+            loc = self.violated_edges(u_des) if not warm.ready else warm.local
+        return active, loc
+
+    def blocks(self, pairs: np.ndarray, loc: np.ndarray) -> list[Constraints]:
+        """The rows of the local edges ``loc`` and of the collision ``pairs``."""
+        p = self.params
+        out: list[Constraints] = []
+        if self.local is not None:
+            out.append(self.local.select(loc))
+        if self.with_collision:
+            out.append(collision_constraints(self.x, pairs, p.d_min, p.alpha, p.k_collision))
+        return out
+
+    def new_rows(self, u: np.ndarray, seen: set[tuple[int, int]], loc: np.ndarray) -> tuple[list, np.ndarray]:
+        """Pairs not in ``seen`` and edges not in ``loc`` whose rows ``u`` violates."""
+        new_loc = np.setdiff1d(self.violated_edges(u), loc) if self.local is not None else loc[:0]
+        new: list = []
+        if self.with_collision:
+            p = self.params
+            U = p.u_max if p.u_max is not None else speed(u)
+            new = [q for q in self.violated_pairs(u, U).tolist() if tuple(q) not in seen]
+        return new, new_loc

@@ -1,0 +1,170 @@
+"""Backend ``active_set``: exact primal-dual active-set method for eq. (qp) without speed limit.
+
+Only the working rows are ever built as a matrix; the other rows are only evaluated, so blocks may
+be implicit :class:`~conncbf.core.cbf.PairRows` (thousands of candidate collision pairs cost one
+residual evaluation each). When the method cannot certify the optimum the backend reports
+``status=failed`` (``solver_status="ActiveSetUncertified"``) and the front-end decides the fallback.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.linalg.lapack
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from conncbf.core.qp.problem import Block, QPProblem, QPStatus, Solution
+
+#: working sets up to this many rows use a dense Cholesky factorisation of ``G_W G_Wᵀ``; larger
+#: ones a sparse LU (SuperLU, minimum-degree ordering of ``M + Mᵀ``)
+DENSE_KKT_MAX = 300
+
+
+def _working_rows(blocks: list[Block], spans: list[tuple[int, int]], idx: np.ndarray, n_vars: int):
+    """The rows ``idx`` (global, ascending) of ``blocks`` as one matrix (dense when small)."""
+    parts, off = [], 0
+    for blk, (lo, hi) in zip(blocks, spans):
+        a, z = np.searchsorted(idx, [lo, hi])
+        if z > a:
+            c = blk.select(idx[a:z] - lo)
+            parts.append((c.rows + off, c.cols, c.vals))
+            off += z - a
+    rows, cols, vals = (np.concatenate(v) for v in zip(*parts))
+    if off <= DENSE_KKT_MAX:
+        return np.bincount(rows * n_vars + cols, weights=vals, minlength=off * n_vars).reshape(off, n_vars)
+    return sp.csr_matrix((vals, (rows, cols)), shape=(off, n_vars))
+
+
+def _kkt_multipliers(GW, rhs: np.ndarray) -> np.ndarray | None:
+    """``λ`` of ``(G_W G_Wᵀ) λ = rhs``, or None when the working rows are (nearly) dependent."""
+    if isinstance(GW, np.ndarray):
+        M = GW @ GW.T
+        c, info = scipy.linalg.lapack.dpotrf(M, lower=0, clean=0, overwrite_a=1)
+        d = np.abs(np.diag(c))
+        if info != 0 or d.min() < 1e-5 * d.max():  # cond(G_W G_Wᵀ) beyond ~1e10
+            return None
+        lam, info = scipy.linalg.lapack.dpotrs(c, rhs, lower=0)
+        return lam if info == 0 else None
+    try:
+        lu = spla.splu((GW @ GW.T).tocsc(), permc_spec="MMD_AT_PLUS_A")
+    except RuntimeError:  # exactly singular
+        return None
+    d = np.abs(lu.U.diagonal())
+    if d.min() < 1e-10 * d.max():  # pivots of G_W G_Wᵀ: cond beyond ~1e10
+        return None
+    lam = lu.solve(rhs)
+    return lam if np.all(np.isfinite(lam)) else None
+
+
+#: rows added per round once the active-set method has switched to careful steps
+CAREFUL_ADD = 8
+
+
+@dataclass(frozen=True)
+class ActiveSetSolution:
+    u: np.ndarray
+    duals: np.ndarray  # one multiplier per row of all blocks (0 off the working set)
+    residual: np.ndarray  # G u − b over all rows
+    rounds: int
+
+
+def active_set_qp(
+    u_des: np.ndarray,
+    blocks: list[Block],
+    warm: np.ndarray | None = None,
+    tol: float = 1e-9,
+    max_rounds: int = 60,
+) -> ActiveSetSolution | None:
+    """Exact solution of eq. (qp) without speed limit by a primal-dual active-set method.
+
+    For a working set W of rows held with equality, the KKT conditions of
+    ``min ½‖u − u_des‖² s.t. G u ≥ b`` give ``u = u_des + G_Wᵀλ`` with
+    ``(G_W G_Wᵀ) λ = b_W − G_W u_des``. Each round drops the rows with ``λ_i < 0`` and adds the
+    rows the current ``u`` violates (the semismooth-Newton step of Hintermüller, Ito & Kunisch,
+    2002). When a round changes nothing, ``u`` is primal feasible (to ``tol·(1+|b|)``), ``λ ≥ 0``
+    and complementary: the KKT point of a strictly convex QP, hence its unique minimiser. The
+    full step can cycle at degenerate vertices (more rows tight than inputs); on the first
+    revisited working set, or when the step leads to dependent working rows, it goes back one
+    round and continues carefully: the negative multipliers out and only the
+    :data:`CAREFUL_ADD` most violated rows in. A revisit in that mode, dependent working rows
+    (more rows than inputs, or a singular ``G_W G_Wᵀ``) or ``max_rounds`` return None and the
+    caller falls back to Clarabel. Warm-started from the previous step's active rows it
+    typically stops after one to three rounds.
+
+    Only the working rows are ever built as a matrix; all other rows are only evaluated
+    (``blocks`` may hold implicit :class:`~conncbf.core.cbf.PairRows`). ``u_des`` is stacked (N·n,).
+    """
+    nv = u_des.size
+    spans, off = [], 0
+    for blk in blocks:
+        spans.append((off, off + blk.m))
+        off += blk.m
+    m = off
+    b = np.concatenate([blk.b for blk in blocks]) if blocks else np.zeros(0)
+    feas = tol * (1.0 + np.abs(b))
+    W = np.zeros(m, dtype=bool)
+    if warm is not None and len(warm):
+        warm = np.asarray(warm, dtype=np.intp)
+        W[warm[(warm >= 0) & (warm < m)]] = True
+    seen: set[bytes] = set()
+    careful = False
+    residual = lambda u: np.concatenate([blk.residual(u) for blk in blocks]) if blocks else b  # noqa: E731
+    prev: np.ndarray | None = None
+    for rounds in range(1, max_rounds + 1):
+        idx = np.flatnonzero(W)
+        lam = np.zeros(0) if idx.size == 0 or idx.size > nv else None
+        if lam is None:
+            GW = _working_rows(blocks, spans, idx, nv)
+            lam = _kkt_multipliers(GW, b[idx] - GW @ u_des)
+        if lam is None or idx.size > nv:
+            # dependent working rows: the full step overshot; go back and take careful steps
+            if careful or prev is None:
+                return None
+            careful, W = True, prev
+            continue
+        u = u_des + GW.T @ lam if idx.size else u_des.copy()
+        r = residual(u)
+        add = (r < -feas) & ~W
+        drop = lam < -1e-12 * (1.0 + (np.abs(lam).max() if lam.size else 0.0))
+        if not add.any() and not drop.any():
+            if idx.size and np.any(np.abs(r[idx]) > feas[idx]):
+                return None  # inconsistent working rows: not a KKT point
+            duals = np.zeros(m)
+            duals[idx] = np.maximum(lam, 0.0)
+            return ActiveSetSolution(u, duals, r, rounds)
+        seen.add(W.tobytes())
+        prev = W.copy()
+        if careful:  # few rows in per round: slower, but does not oscillate
+            W[idx[drop]] = False
+            if add.any():
+                cand = np.flatnonzero(add)
+                worst = cand[np.argsort(r[cand] / (1.0 + np.abs(b[cand])))[:CAREFUL_ADD]]
+                W[worst] = True
+        else:
+            W[idx[drop]] = False
+            W |= add
+        if W.tobytes() in seen:
+            if careful:
+                return None
+            careful = True  # the full Newton step cycles (degenerate vertex)
+            W = prev
+    return None
+
+
+def applies(problem: QPProblem) -> bool:
+    """No speed limit and more than one row (one row is the closed form's)."""
+    return problem.u_max is None and problem.m > 1
+
+
+def solve(problem: QPProblem) -> Solution:
+    t0 = time.perf_counter()
+    sol = active_set_qp(problem.ud, list(problem.blocks), problem.warm, tol=problem.tol)
+    dt = time.perf_counter() - t0
+    if sol is None:
+        return Solution(problem.ud.copy(), np.zeros(problem.m), QPStatus.FAILED, "ActiveSetUncertified",
+                        0, dt)
+    return Solution(sol.u, sol.duals, QPStatus.SOLVED, "ActiveSetSolved", sol.rounds, dt, residual=sol.residual)

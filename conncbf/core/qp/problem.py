@@ -1,0 +1,248 @@
+"""The QP of eq. (qp) as data: :class:`QPProblem` in, :class:`QPResult` out (never ``None``).
+
+    u* = argmin_u ½‖u − u_des‖²   s.t.   G u ≥ b   (stacked CBF row blocks, :mod:`conncbf.core.cbf`)
+                                         ‖u_i‖ ≤ u_max  (optional speed limit)
+
+In the mould of ``qpsolvers``: a problem type, a solution type with ``found`` and a status, and
+one module per backend behind :mod:`conncbf.core.qp.registry`.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+
+from conncbf.core.cbf import Constraints, PairRows
+from conncbf.errors import ParameterError
+
+POLICIES = ("relax", "stop", "raise")
+#: values of ``filter.solver``: the strategy of the front-end (not backend names)
+SOLVERS = ("clarabel", "active_set")
+#: row kinds the ``relax`` policy may soften (connectivity and local-connectivity rows)
+SOFT_KINDS = ("connectivity", "local")
+
+Block = Constraints | PairRows
+
+
+class QPStatus(StrEnum):
+    """Outcome of one QP; the per-step ``qp_status`` column holds these values."""
+
+    SOLVED = "solved"  # hard QP optimal
+    CLOSED_FORM = "closed_form"  # single half-space, projected analytically
+    RELAXED = "relaxed"  # hard QP infeasible, slack QP optimal
+    INFEASIBLE = "infeasible"
+    FAILED = "failed"  # numerical trouble, or a backend that could not certify its answer
+    OFF = "off"  # no filter ran
+
+
+FOUND = frozenset({QPStatus.SOLVED, QPStatus.CLOSED_FORM, QPStatus.RELAXED})
+
+
+@dataclass(frozen=True)
+class StackedRows:
+    """All CBF rows stacked, as COO triplets (``m`` rows over ``n_vars`` inputs)."""
+
+    rows: np.ndarray
+    cols: np.ndarray
+    vals: np.ndarray
+    b: np.ndarray
+    spans: tuple[tuple[str, int, int], ...]  # (kind, first row, end row) of each block
+    m: int
+    n_vars: int
+
+    def rows_of(self, kinds: tuple[str, ...]) -> np.ndarray:
+        """Indices of the rows whose kind is in ``kinds``."""
+        idx = [np.arange(lo, hi) for kind, lo, hi in self.spans if kind in kinds]
+        return np.concatenate(idx) if idx else np.zeros(0, dtype=np.intp)
+
+    def times(self, u: np.ndarray) -> np.ndarray:
+        """``G u`` without building a sparse matrix (hot path)."""
+        return np.bincount(self.rows, weights=self.vals * u[self.cols], minlength=self.m)
+
+
+def _cat(xs: list[np.ndarray], dtype: type = float) -> np.ndarray:
+    return np.concatenate(xs) if xs else np.zeros(0, dtype=dtype)
+
+
+def stack(blocks: list[Constraints], n_vars: int) -> StackedRows:
+    """Stack explicit row blocks into one COO matrix."""
+    rows, spans, off = [], [], 0
+    for blk in blocks:
+        rows.append(blk.rows + off)
+        spans.append((blk.kind, off, off + blk.m))
+        off += blk.m
+    return StackedRows(
+        _cat(rows, np.intp),
+        _cat([blk.cols for blk in blocks], np.intp),
+        _cat([blk.vals for blk in blocks]),
+        _cat([blk.b for blk in blocks]),
+        tuple(spans),
+        off,
+        n_vars,
+    )
+
+
+@dataclass(frozen=True)
+class QPProblem:
+    """One instance of eq. (qp). ``u_des`` has shape (N, n); ``blocks`` are the CBF row blocks
+    (explicit :class:`~conncbf.core.cbf.Constraints` or implicit :class:`~conncbf.core.cbf.PairRows`).
+
+    ``policy`` says what to do when the hard QP is infeasible (``relax``: soften the rows of
+    ``soft_kinds`` with a slack penalised by ``penalty·(s + ½s²)``; ``stop``; ``raise``).
+    ``warm`` are row indices to warm-start the active-set backend from.
+    """
+
+    u_des: np.ndarray
+    blocks: tuple[Block, ...]
+    u_max: float | None = None
+    policy: str = "relax"
+    soft_kinds: tuple[str, ...] = SOFT_KINDS
+    penalty: float = 1e6
+    tol: float = 1e-9
+    max_iter: int = 200
+    active_tol: float = 1e-6
+    warm: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ParameterError("filter.infeasible", self.policy, "must be one of relax|stop|raise")
+        if self.u_max is not None and not (self.u_max > 0):
+            raise ParameterError("filter.u_max", self.u_max, "must be > 0 or null")
+        u = np.asarray(self.u_des, dtype=float)
+        if u.ndim != 2:
+            raise ParameterError("u_des", f"array of shape {u.shape}", "must have shape (N, n)")
+        object.__setattr__(self, "u_des", u)
+        object.__setattr__(self, "blocks", tuple(self.blocks))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        N, n = self.u_des.shape
+        return int(N), int(n)
+
+    @functools.cached_property
+    def ud(self) -> np.ndarray:
+        """``u_des`` stacked robot-major, shape (N·n,)."""
+        return self.u_des.ravel()
+
+    @property
+    def m(self) -> int:
+        """Number of CBF rows over all blocks."""
+        return int(sum(blk.m for blk in self.blocks))
+
+    @functools.cached_property
+    def explicit_blocks(self) -> tuple[Constraints, ...]:
+        """Every block as explicit COO rows (implicit pair rows made explicit)."""
+        return tuple(blk.explicit() if isinstance(blk, PairRows) else blk for blk in self.blocks)
+
+    @functools.cached_property
+    def rows(self) -> StackedRows:
+        """The explicit rows stacked into one matrix (built once, shared by the backends)."""
+        return stack(list(self.explicit_blocks), self.ud.size)
+
+
+@dataclass(frozen=True)
+class Solution:
+    """What a backend returns (flat ``u``); the front-end turns it into a :class:`QPResult`."""
+
+    u: np.ndarray
+    duals: np.ndarray
+    status: QPStatus
+    solver_status: str
+    iterations: int = 0
+    solve_time: float = 0.0
+    slack: np.ndarray | None = None
+    residual: np.ndarray | None = None  # G u − b over all rows, when the backend has it
+
+
+@dataclass
+class QPResult:
+    """Outcome of one filter step, in the spirit of ``scipy.optimize.OptimizeResult`` and
+    ``qpsolvers.Solution``: ``found`` is True exactly for the statuses solved, closed_form and
+    relaxed. ``u`` is zeros when nothing was found (``u_des`` is never handed back as safe)."""
+
+    u: np.ndarray
+    status: QPStatus
+    found: bool
+    solver_status: str
+    iterations: int
+    solve_time: float
+    n_constraints: int
+    active: dict[str, np.ndarray]
+    slack: float
+    duals: np.ndarray
+    residual: np.ndarray
+    message: str = ""
+    spans: tuple[tuple[str, int, int], ...] = ()  # (kind, first row, end row) per block
+
+    @property
+    def success(self) -> bool:
+        """Alias of :attr:`found` (the name of ``scipy.optimize.OptimizeResult``)."""
+        return self.found
+
+    @property
+    def kinds(self) -> list[str]:
+        """The kind of every row."""
+        return [kind for kind, lo, hi in self.spans for _ in range(hi - lo)]
+
+    def rows_of_kind(self, kind: str) -> int:
+        """How many rows of ``kind`` the QP had."""
+        return int(sum(hi - lo for k, lo, hi in self.spans if k == kind))
+
+    def offset(self, kind: str) -> int:
+        """First row of the (first) block of ``kind``."""
+        return next(lo for k, lo, _ in self.spans if k == kind)
+
+    def binding(self, kind: str, rtol: float = 1e-7) -> np.ndarray:
+        """Rows of ``kind`` with a positive multiplier (``> rtol·max(1, max λ)``): the rows that
+        shape ``u``, unlike weakly active ones (zero residual, zero multiplier) of degenerate
+        steps. Used to warm-start the next step."""
+        d = self.duals
+        if d.size == 0:
+            return np.zeros(0, dtype=np.intp)
+        thr = rtol * max(1.0, float(d.max()))
+        out = [lo + np.flatnonzero(d[lo:hi] > thr) for k, lo, hi in self.spans if k == kind and hi <= d.size]
+        return np.concatenate(out) if out else np.zeros(0, dtype=np.intp)
+
+    @property
+    def n_active(self) -> int:
+        return int(sum(len(v) for v in self.active.values()))
+
+
+def make_result(
+    problem: QPProblem, sol: Solution, residual: np.ndarray, message: str = ""
+) -> QPResult:
+    """Assemble the :class:`QPResult` of ``sol`` (active rows: ``|G u − b| ≤ active_tol·(1+|b|)``)."""
+    spans: list[tuple[str, int, int]] = []
+    active: dict[str, np.ndarray] = {}
+    off = 0
+    for blk in problem.blocks:
+        lo, hi = off, off + blk.m
+        spans.append((blk.kind, lo, hi))
+        hit = lo + np.flatnonzero(np.abs(residual[lo:hi]) <= problem.active_tol * (1.0 + np.abs(blk.b)))
+        active[blk.kind] = np.concatenate([active[blk.kind], hit]) if blk.kind in active else hit
+        off = hi
+    slack = sol.slack if sol.slack is not None else np.zeros(0)
+    return QPResult(
+        u=sol.u.reshape(problem.shape),
+        status=sol.status,
+        found=sol.status in FOUND,
+        solver_status=sol.solver_status,
+        iterations=sol.iterations,
+        solve_time=sol.solve_time,
+        n_constraints=off,
+        active=active,
+        slack=float(slack.max()) if slack.size else 0.0,
+        duals=np.asarray(sol.duals),
+        residual=residual,
+        message=message,
+        spans=tuple(spans),
+    )
+
+
+def not_found(problem: QPProblem, solver_status: str, message: str) -> QPResult:
+    """A :class:`QPResult` with ``found=False`` (status failed, ``u`` zeros)."""
+    sol = Solution(np.zeros(problem.ud.size), np.zeros(problem.m), QPStatus.FAILED, solver_status)
+    return make_result(problem, sol, np.full(problem.m, np.nan), message)  # residual unknown: no active row
