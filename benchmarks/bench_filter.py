@@ -14,7 +14,7 @@ assembly of the CBF rows and the QP. The problem every exact method solves is
 
 Methods (each a function ``(x, u_des, ctx) -> u``, shape (N, 2)):
 
-``conncbf``            ``SafetyController(scenario, ...).step(x, u_des).u``, default settings
+``conncbf``            ``SafetyFilter(scenario, ...).step(x, u_des).u``, default settings
                        (Clarabel, constraint generation over collision pairs).
 ``conncbf_active_set`` the same with ``filter.solver=active_set`` (warm-started primal-dual
                        active-set QP over every candidate pair; Clarabel fallback).
@@ -65,7 +65,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 import conncbf
-from conncbf import FilterParams, SafetyController, make_task, simulate
+from conncbf import FilterParams, SafetyFilter, make_task, simulate
 from conncbf.core.graph import default_sigma, edges, lambda2_gradient
 
 SIZES = (4, 10, 40, 100, 200, 1000)
@@ -361,7 +361,7 @@ def violation(
 
 
 def conncbf_prepare(ctx: Ctx, solver: str = "clarabel") -> None:
-    ctx.state["ctrl"] = SafetyController(ctx.scenario, ctx.setup.R, ctx.setup.params(solver), initial_x=ctx.x0)
+    ctx.state["ctrl"] = SafetyFilter(ctx.scenario, ctx.setup.R, ctx.setup.params(solver), initial_x=ctx.x0)
 
 
 def conncbf_method(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
@@ -591,9 +591,7 @@ def record_trajectory(N: int, steps: int, setup: Setup) -> Trajectory:
     x0 = layout(N, setup)
     K = max(1, (steps - 1) * setup.stride)
     t0 = time.perf_counter()
-    sim = simulate(
-        x0, make_task("disgregative", R=setup.R), "global", setup.R, setup.params(), dt=setup.dt, T=K * setup.dt
-    )
+    sim = simulate(x0, make_task("disgregative", R=setup.R), SafetyFilter("global", setup.R, setup.params()), dt=setup.dt, T=K * setup.dt)
     idx = np.arange(0, sim.n_steps, setup.stride)[:steps]
     return Trajectory(
         N, x0, sim.x[idx], sim.u_des[idx], [str(v) for v in sim.qp_status[idx]], time.perf_counter() - t0

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from conncbf.core.cbf import Constraints, collision_constraints, spectral_constraints
-from conncbf.core.controllers import FilterParams, SafetyController, pairs_closer_than, safe_radius
-from conncbf.core.filter import active_set_qp, solve_qp
+from conncbf.core.control import FilterParams, SafetyController, safe_radius
+from conncbf.core.graph import edges
+from conncbf.core.qp import active_set_qp, solve_qp
 from conncbf.core.graph import low_spectrum_gradients
 from conncbf.errors import InfeasibleError, ParameterError
 from tests.conftest import connected_layout
@@ -170,7 +171,7 @@ def test_safe_radius_bound(rng):
         assert c.residual(worst)[0] >= -1e-9
         x2 = np.array([[0.0, 0.0], [r * 0.99, 0.0]])
         assert collision_constraints(x2, np.array([[0, 1]]), 0.5, alpha, 2.0).residual(worst)[0] < 0
-    assert len(pairs_closer_than(np.array([[0, 0], [1, 0], [5, 0.0]]), 1.5)) == 1
+    assert len(edges(np.array([[0, 0], [1, 0], [5, 0.0]]), 1.5)) == 1
 
 
 # ---------------------------------------------------------------- the active-set mode
@@ -219,7 +220,8 @@ def test_active_set_infeasible_falls_back_to_clarabel_and_relaxes(rng):
     conn = dense_block(np.array([g, -g]), np.array([1.0, 1.0]), kind="connectivity")  # g·u ≥ 1, −g·u ≥ 1
     u_des = rng.normal(size=(3, 2))
     assert active_set_qp(u_des.ravel(), [conn]) is None
-    assert solve_qp(u_des, [conn], solver="active_set", fallback=False) is None
+    miss = solve_qp(u_des, [conn], solver="active_set", fallback=False)
+    assert not miss.found and miss.status == "failed" and np.all(miss.u == 0)
     res = solve_qp(u_des, [conn], solver="active_set")
     assert res.status == "relaxed" and res.solver_status != "ActiveSetSolved" and res.slack > 0
 
@@ -299,10 +301,10 @@ def test_local_rows_by_constraint_generation_are_exact(solver):
 
 def test_active_set_backs_off_after_failures(monkeypatch):
     """A failed active-set attempt sends the next 1, 2, 4, ... steps straight to Clarabel."""
-    import conncbf.core.filter as filter_mod
+    import conncbf.core.qp.active_set as active_set_mod
 
     calls = []
-    monkeypatch.setattr(filter_mod, "active_set_qp", lambda *a, **k: calls.append(1))  # always fails
+    monkeypatch.setattr(active_set_mod, "active_set_qp", lambda *a, **k: calls.append(1))  # always fails
     rng = np.random.default_rng(2)
     x = connected_layout(rng, 8, 2, 3.0)
     ctl = SafetyController("global", 3.0, FilterParams(d_min=0.3, solver="active_set"), initial_x=x)

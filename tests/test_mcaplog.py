@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from conncbf import FilterParams, make_task, simulate
+from conncbf import FilterParams, SafetyFilter, make_task, simulate
 from conncbf.core.sim import SimResult
 from conncbf.pipeline.mcaplog import (
     INPUTS_SCHEMA,
@@ -38,7 +38,7 @@ def logged_run(path: Path, dim: int, flush_every: int = 5) -> SimResult:
     logger = McapLogger(path, R=R, dim=dim, flush_every=flush_every)
     task = make_task("disgregative", R=R)
     result = simulate(
-        initial_positions(dim), task, "global", R, FilterParams(d_min=1.0), dt=0.05, T=1.0, on_step=logger.on_step
+        initial_positions(dim), task, SafetyFilter("global", R, FilterParams(d_min=1.0)), dt=0.05, T=1.0, on_step=logger.on_step
     )
     assert logger.close(ok=True) == path
     return result

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conncbf import FilterParams, InfeasibleError, ParameterError, make_task, simulate
+from conncbf import FilterParams, InfeasibleError, ParameterError, SafetyFilter, make_task, simulate
 from conncbf.core.graph import fiedler, pairwise_distances
 from conncbf.core.layouts import circle
 
@@ -14,7 +14,7 @@ X4 = circle(4, 2.7)
 
 def test_euler_and_records():
     task = make_task("disgregative", R=4.0)
-    r = simulate(X4, task, "global", 4.0, FilterParams(d_min=1.0), dt=0.05, T=1.0)
+    r = simulate(X4, task, SafetyFilter("global", 4.0, FilterParams(d_min=1.0), initial_x=X4), dt=0.05, T=1.0)
     assert r.n_steps == 21 and np.allclose(r.t, 0.05 * np.arange(21))
     assert np.allclose(r.x[1:], r.x[:-1] + 0.05 * r.u[:-1])  # forward Euler, eq. (sinint)
     assert np.allclose(r.u_des[0], task.desired(X4, 0.0))
@@ -31,18 +31,18 @@ def test_euler_and_records():
 def test_off_applies_u_des_and_none_keeps_distance():
     task = make_task("consensus", R=4.0)
     x0 = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.9]])
-    off = simulate(x0, task, "off", 4.0, FilterParams(d_min=0.8), dt=0.01, T=3.0)
+    off = simulate(x0, task, SafetyFilter("off", 4.0, FilterParams(d_min=0.8), initial_x=x0), dt=0.01, T=3.0)
     assert np.allclose(off.u, off.u_des) and set(off.qp_status) == {"off"}
     assert off.min_distance.min() < 0.8  # consensus collapses the group
-    none = simulate(x0, task, "none", 4.0, FilterParams(d_min=0.8), dt=0.01, T=3.0)
+    none = simulate(x0, task, SafetyFilter("none", 4.0, FilterParams(d_min=0.8), initial_x=x0), dt=0.01, T=3.0)
     assert none.min_distance.min() >= 0.8 - 1e-3
 
 
 def test_deterministic():
     task = make_task("coverage", R=4.0)
     x0 = np.array([[1.0, 1.0], [2.0, 1.0], [1.0, 2.0], [2.0, 2.0]])
-    a = simulate(x0, task, "global", 4.0, FilterParams(), dt=0.05, T=1.0)
-    b = simulate(x0, make_task("coverage", R=4.0), "global", 4.0, FilterParams(), dt=0.05, T=1.0)
+    a = simulate(x0, task, SafetyFilter("global", 4.0, FilterParams(), initial_x=x0), dt=0.05, T=1.0)
+    b = simulate(x0, make_task("coverage", R=4.0), SafetyFilter("global", 4.0, FilterParams(), initial_x=x0), dt=0.05, T=1.0)
     assert np.array_equal(a.x, b.x) and np.array_equal(a.lambda2, b.lambda2)
     assert np.array_equal(a.locational_cost, b.locational_cost)
 
@@ -52,12 +52,12 @@ def test_stop_and_raise_policies_on_disconnection():
     x0 = np.array([[0.0, 0.0], [3.99, 0.0]])
     task = make_task("disgregative", R=4.0, gain=5.0)
     p = dict(eps=0.1, d_min=0.0, u_max=1e-3)
-    r = simulate(x0, task, "global", 4.0, FilterParams(infeasible="stop", **p), dt=0.01, T=1.0)
+    r = simulate(x0, task, SafetyFilter("global", 4.0, FilterParams(infeasible="stop", **p), initial_x=x0), dt=0.01, T=1.0)
     assert r.stopped and r.n_steps == 1 and "infeasible" in r.message.lower()
     assert np.array_equal(r.u[-1], np.zeros((2, 2)))
     with pytest.raises(InfeasibleError):
-        simulate(x0, task, "global", 4.0, FilterParams(infeasible="raise", **p), dt=0.01, T=1.0)
-    relaxed = simulate(x0, task, "global", 4.0, FilterParams(**p), dt=0.01, T=0.1)
+        simulate(x0, task, SafetyFilter("global", 4.0, FilterParams(infeasible="raise", **p), initial_x=x0), dt=0.01, T=1.0)
+    relaxed = simulate(x0, task, SafetyFilter("global", 4.0, FilterParams(**p), initial_x=x0), dt=0.01, T=0.1)
     assert not relaxed.stopped and relaxed.slack.max() > 0 and "relaxed" in set(relaxed.qp_status)
 
 
@@ -84,6 +84,6 @@ def test_stop_and_raise_policies_on_disconnection():
 )
 def test_bad_setup_names_parameter_and_range(x0, R, fp, dt, T, controller, name):
     with pytest.raises(ParameterError) as e:
-        simulate(x0, make_task("disgregative", R=4.0), controller, R, FilterParams(**fp), dt=dt, T=T)
+        simulate(x0, make_task("disgregative", R=4.0), SafetyFilter(controller, R, FilterParams(**fp), initial_x=x0), dt=dt, T=T)
     assert e.value.name == name
     assert name in str(e.value) and ("must" in str(e.value) or "requires" in str(e.value))

@@ -11,7 +11,7 @@ import numpy as np
 import polars as pl
 import pytest
 
-from conncbf import FilterParams, make_task, simulate
+from conncbf import FilterParams, SafetyFilter, make_task, simulate
 from conncbf.core.sim import SimResult
 from conncbf.pipeline.store import (
     COLUMNS,
@@ -31,7 +31,7 @@ META = {"run_id": "run-0001", "config_hash": "deadbeef"}
 
 def run_sim(dim: int) -> SimResult:
     task = make_task("disgregative", R=R)
-    return simulate(initial_positions(dim), task, "global", R, FilterParams(d_min=1.0), dt=0.05, T=1.0)
+    return simulate(initial_positions(dim), task, SafetyFilter("global", R, FilterParams(d_min=1.0)), dt=0.05, T=1.0)
 
 
 @pytest.fixture(scope="module", params=[2, 3], ids=["2d", "3d"])

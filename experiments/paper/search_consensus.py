@@ -16,7 +16,7 @@ import argparse
 
 import numpy as np
 
-from conncbf import FilterParams, fiedler, make_task, simulate
+from conncbf import FilterParams, SafetyFilter, fiedler, make_task, simulate
 from conncbf.core.graph import min_pairwise_distance
 
 
@@ -37,10 +37,10 @@ def main() -> None:
         lam = fiedler(x, a.R).lambda2
         if lam < 0.15 or min_pairwise_distance(x) < a.d_min + 0.3:
             continue
-        off = simulate(x, task, "off", a.R, fp, dt=0.02, T=4.0)
+        off = simulate(x, task, SafetyFilter("off", a.R, fp), dt=0.02, T=4.0)
         if off.lambda2.min() > 1e-9:
             continue
-        none = simulate(x, task, "none", a.R, fp, dt=0.01, T=4.0)
+        none = simulate(x, task, SafetyFilter("none", a.R, fp), dt=0.01, T=4.0)
         hit = np.flatnonzero(none.lambda2 <= 1e-9)
         if hit.size == 0:
             continue
