@@ -149,7 +149,7 @@ def layout(N: int, setup: Setup) -> np.ndarray:
     starts at ≥ 0.52 > d_min.
     """
     rng = np.random.default_rng([setup.seed, N])
-    c = int(math.ceil(math.sqrt(N)))
+    c = math.ceil(math.sqrt(N))
     k = np.arange(N)
     grid = np.stack([k % c, k // c], axis=1).astype(float) * setup.spacing
     return grid + rng.uniform(-setup.jitter, setup.jitter, size=grid.shape)
@@ -522,7 +522,7 @@ def reference(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
     statuses = []
     if full_max_n >= N:
         Gp, bp = pair_matrix(x, pairs, "collision", s)
-        u, st = _clarabel(ud, sp.vstack(blocks_G + [Gp]), np.concatenate(blocks_b + [bp]))
+        u, st = _clarabel(ud, sp.vstack([*blocks_G, Gp]), np.concatenate([*blocks_b, bp]))
         statuses.append(st)
         rows = len(pairs)
     else:
@@ -531,7 +531,7 @@ def reference(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
         keep = r < 1.0  # violated by u_des or close to it
         for _ in range(100):
             Gp, bp = pair_matrix(x, pairs[keep], "collision", s)
-            u, st = _clarabel(ud, sp.vstack(blocks_G + [Gp]), np.concatenate(blocks_b + [bp]))
+            u, st = _clarabel(ud, sp.vstack([*blocks_G, Gp]), np.concatenate([*blocks_b, bp]))
             statuses.append(st)
             r = pair_residual(x, u.reshape(N, 2), pairs, "collision", s)
             add = (r < margin) & ~keep

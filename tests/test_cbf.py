@@ -59,9 +59,9 @@ def test_class_k():
     h = np.array([-2.0, 0.0, 0.5])
     assert np.allclose(class_k(h, "linear", 3.0), 3 * h)
     assert np.allclose(class_k(h, "cubic", 3.0), 3 * h**3)
-    with pytest.raises(ParameterError, match="filter.alpha"):
+    with pytest.raises(ParameterError, match=r"filter\.alpha"):
         class_k(h, "quadratic")
-    with pytest.raises(ParameterError, match="filter.gain"):
+    with pytest.raises(ParameterError, match=r"filter\.gain"):
         class_k(h, "linear", 0.0)
 
 

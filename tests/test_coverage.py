@@ -70,5 +70,5 @@ def test_bad_coverage_parameters(kwargs, name):
 
 
 def test_coverage_needs_2d():
-    with pytest.raises(ParameterError, match="robots.dim"):
+    with pytest.raises(ParameterError, match=r"robots\.dim"):
         Coverage().desired(np.zeros((3, 3)), 0.0)

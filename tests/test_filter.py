@@ -8,9 +8,8 @@ import pytest
 
 from conncbf.core.cbf import Constraints, collision_constraints, spectral_constraints
 from conncbf.core.control import FilterParams, SafetyController, safe_radius
-from conncbf.core.graph import edges
+from conncbf.core.graph import edges, low_spectrum_gradients
 from conncbf.core.qp import active_set_qp, solve_qp
-from conncbf.core.graph import low_spectrum_gradients
 from conncbf.errors import InfeasibleError, ParameterError
 from tests.conftest import connected_layout
 
@@ -115,14 +114,14 @@ def test_stop_policy_never_returns_u_des():
 def test_raise_policy():
     with pytest.raises(InfeasibleError, match="Infeasible"):
         solve_qp(np.ones((2, 2)), _infeasible_blocks(), policy="raise")
-    with pytest.raises(ParameterError, match="filter.infeasible"):
+    with pytest.raises(ParameterError, match=r"filter\.infeasible"):
         solve_qp(np.ones((2, 2)), _infeasible_blocks(), policy="ignore")
 
 
 def barbell(s: float) -> np.ndarray:
     """Two 4-robot squares (side 1.6) joined by one bridge robot ``s`` to the right of the first."""
     left = np.array([[0, 0], [1.6, 0], [0, 1.6], [1.6, 1.6]], float)
-    return np.vstack([left, [[1.6 + s, 0.8]], left + [1.6 + 2 * s, 0]])
+    return np.vstack([left, [[1.6 + s, 0.8]], left + [1.6 + 2 * s, 0]])  # noqa: RUF005 - array shift
 
 
 def test_barbell_below_eps_with_collisions_is_relaxed_not_unsafe():
@@ -237,9 +236,9 @@ def test_active_set_speed_limit_goes_to_clarabel(rng):
 
 def test_unknown_solver_is_rejected(rng):
     G, b, u_des = random_feasible(rng)
-    with pytest.raises(ParameterError, match="filter.solver"):
+    with pytest.raises(ParameterError, match=r"filter\.solver"):
         solve_qp(u_des, [dense_block(G, b)], solver="osqp")
-    with pytest.raises(ParameterError, match="filter.solver"):
+    with pytest.raises(ParameterError, match=r"filter\.solver"):
         FilterParams(solver="osqp")
 
 

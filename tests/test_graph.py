@@ -123,7 +123,7 @@ def test_far_pairs_contribute_nothing_to_the_gradient():
     fd = _fd_gradient(x, R)
     assert np.allclose(g, fd, atol=1e-7)
     # the buggy all-pairs sum differs: check our value is not it
-    lam, v = fiedler(x, R)
+    _, v = fiedler(x, R)
     sig = default_sigma(R)
     buggy0 = np.zeros(2)
     for j in range(1, 4):

@@ -169,7 +169,7 @@ def _describe(flt: Filter, dt: float, T: float) -> dict:
 def simulate(
     x0: np.ndarray,
     task: Task,
-    filter: Filter,  # noqa: A002 - the Gymnasium-style name
+    filter: Filter,
     dt: float = 0.01,
     T: float = 20.0,
     on_step: Callable[[int, StepRecord], None] | None = None,
@@ -186,7 +186,7 @@ def simulate(
     x = check_run(x0, filter.R, dt, T).copy()
     filter.reset(x)
     E = edges(x, filter.R)
-    K = int(round(T / dt))
+    K = round(T / dt)
     rec: dict[str, list] = {k: [] for k in _REC_KEYS}
     wall0 = time.perf_counter()
     # The per-step matrices are small (tens to a few thousand rows): OpenBLAS' thread pool costs
