@@ -204,3 +204,21 @@ def test_low_spectrum_sparse_path_against_dense(dim):
     s = low_spectrum_gradients(x, 2.5, band=0.05, k_max=4, method="sparse")
     np.testing.assert_allclose(s.lambdas, d.lambdas, rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(s.grads, d.grads, atol=1e-7 * np.abs(d.grads).max())
+
+
+@pytest.mark.parametrize("N, r", [(30, 1.3), (200, 2.5), (200, 0.0)])
+def test_pairs_within_dense_and_kdtree_agree_with_brute_force(N, r, monkeypatch):
+    """Both branches of the one "pairs within r" give the brute-force pair set, sorted."""
+    import conncbf.core.graph as graph
+
+    x = np.random.default_rng(N).uniform(0, 10, size=(N, 2))
+    d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+    i, j = np.triu_indices(N, 1)
+    brute = np.stack([i, j], 1)[d[i, j] <= r]
+    for threshold in (0, 10_000):  # force kd-tree, force dense
+        monkeypatch.setattr(graph, "PAIRS_DENSE_MAX_N", threshold)
+        assert np.array_equal(graph.edges(x, r), brute)
+        unsorted = graph.edges(x, r, sort=False)
+        assert np.array_equal(unsorted[np.lexsort((unsorted[:, 1], unsorted[:, 0]))], brute)
+        p = graph.pairs_within(x, r)
+        assert np.allclose(np.sqrt(p.d2), d[p.i, p.j])
