@@ -123,7 +123,7 @@ def _record(k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.nd
         locational_cost=task.locational_cost(x),
         n_constraints=res.n_constraints if res else 0,
         n_active=res.n_active if res else 0,
-        qp_status=str(res.status.value) if res else "off",
+        qp_status=str(res.status) if res else "off",  # the plain str value
         qp_iterations=res.iterations if res else 0,
         qp_solve_s=res.solve_time if res else 0.0,
         slack=res.slack if res else 0.0,

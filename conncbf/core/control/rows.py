@@ -18,7 +18,7 @@ import numpy as np
 
 from conncbf.core.cbf import Constraints, PairRows, class_k, collision_constraints, collision_pair_rows
 from conncbf.core.control.params import FilterParams
-from conncbf.core.graph import edges
+from conncbf.core.graph import pairs_within
 from conncbf.core.qp import QPResult
 
 #: a row counts as violated below ``−VIOLATION_RTOL·(1 + |b|)``
@@ -93,15 +93,16 @@ class RowGenerator:
     x: np.ndarray
     params: FilterParams
     local: PairRows | None = None
+    with_collision: bool = field(init=False)  # d_min > 0: collision rows exist
 
-    @property
-    def with_collision(self) -> bool:
-        return self.params.d_min > 0
+    def __post_init__(self) -> None:
+        self.with_collision = self.params.d_min > 0
 
     def candidates(self, U: float, sort: bool = True) -> np.ndarray:
         """Pairs closer than ``d*(U)``, shape (P, 2): the only ones inputs ``‖u_i‖ ≤ U`` can violate."""
         p = self.params
-        return edges(self.x, safe_radius(U, p.d_min, p.alpha, p.k_collision), sort=sort)
+        pairs = pairs_within(self.x, safe_radius(U, p.d_min, p.alpha, p.k_collision), sort=sort)
+        return np.stack([pairs.i, pairs.j], axis=1)
 
     def pair_rows(self, pairs: np.ndarray) -> PairRows:
         p = self.params

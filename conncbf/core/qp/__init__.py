@@ -68,8 +68,7 @@ def _finish(problem: QPProblem, sol: Solution, message: str) -> QPResult:
         u = np.zeros_like(problem.ud)  # never hand back u_des as if it were safe
     G = problem.rows
     residual = G.times(u) - G.b if G.m else np.zeros(0)
-    out = Solution(u, sol.duals, sol.status, sol.solver_status, sol.iterations, sol.solve_time, sol.slack)
-    return make_result(problem, out, residual, message)
+    return make_result(problem, sol, residual, message, u=u)
 
 
 def solve_problem(

@@ -9,8 +9,7 @@ one module per backend behind :mod:`conncbf.core.qp.registry`.
 
 from __future__ import annotations
 
-import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
@@ -38,7 +37,8 @@ class QPStatus(StrEnum):
     OFF = "off"  # no filter ran
 
 
-FOUND = frozenset({QPStatus.SOLVED, QPStatus.CLOSED_FORM, QPStatus.RELAXED})
+#: the statuses with ``found=True`` (a tuple: membership by identity, no Python-level hashing)
+FOUND: tuple[QPStatus, ...] = (QPStatus.SOLVED, QPStatus.CLOSED_FORM, QPStatus.RELAXED)
 
 
 @dataclass(frozen=True)
@@ -97,6 +97,7 @@ class QPProblem:
 
     u_des: np.ndarray
     blocks: tuple[Block, ...]
+    ud: np.ndarray = field(init=False, repr=False, compare=False)  # u_des stacked robot-major (N·n,)
     u_max: float | None = None
     policy: str = "relax"
     soft_kinds: tuple[str, ...] = SOFT_KINDS
@@ -114,33 +115,41 @@ class QPProblem:
         u = np.asarray(self.u_des, dtype=float)
         if u.ndim != 2:
             raise ParameterError("u_des", f"array of shape {u.shape}", "must have shape (N, n)")
-        object.__setattr__(self, "u_des", u)
-        object.__setattr__(self, "blocks", tuple(self.blocks))
+        # frozen: set the normalised fields and the lazy caches through __dict__
+        d = self.__dict__
+        d["u_des"] = u
+        d["blocks"] = tuple(self.blocks)
+        d["ud"] = u.ravel()  # u_des stacked robot-major, shape (N·n,)
+        d["_explicit"] = None
+        d["_rows"] = None
 
     @property
     def shape(self) -> tuple[int, int]:
         N, n = self.u_des.shape
         return int(N), int(n)
 
-    @functools.cached_property
-    def ud(self) -> np.ndarray:
-        """``u_des`` stacked robot-major, shape (N·n,)."""
-        return self.u_des.ravel()
-
     @property
     def m(self) -> int:
         """Number of CBF rows over all blocks."""
         return int(sum(blk.m for blk in self.blocks))
 
-    @functools.cached_property
+    @property
     def explicit_blocks(self) -> tuple[Constraints, ...]:
-        """Every block as explicit COO rows (implicit pair rows made explicit)."""
-        return tuple(blk.explicit() if isinstance(blk, PairRows) else blk for blk in self.blocks)
+        """Every block as explicit COO rows (implicit pair rows made explicit; built on first use)."""
+        out = self.__dict__["_explicit"]
+        if out is None:
+            out = tuple(blk.explicit() if isinstance(blk, PairRows) else blk for blk in self.blocks)
+            self.__dict__["_explicit"] = out
+        return out
 
-    @functools.cached_property
+    @property
     def rows(self) -> StackedRows:
-        """The explicit rows stacked into one matrix (built once, shared by the backends)."""
-        return stack(list(self.explicit_blocks), self.ud.size)
+        """The explicit rows stacked into one matrix (built on first use, shared by the backends)."""
+        out = self.__dict__["_rows"]
+        if out is None:
+            out = stack(list(self.explicit_blocks), self.ud.size)
+            self.__dict__["_rows"] = out
+        return out
 
 
 @dataclass(frozen=True)
@@ -212,7 +221,7 @@ class QPResult:
 
 
 def make_result(
-    problem: QPProblem, sol: Solution, residual: np.ndarray, message: str = ""
+    problem: QPProblem, sol: Solution, residual: np.ndarray, message: str = "", u: np.ndarray | None = None
 ) -> QPResult:
     """Assemble the :class:`QPResult` of ``sol`` (active rows: ``|G u − b| ≤ active_tol·(1+|b|)``)."""
     spans: list[tuple[str, int, int]] = []
@@ -226,7 +235,7 @@ def make_result(
         off = hi
     slack = sol.slack if sol.slack is not None else np.zeros(0)
     return QPResult(
-        u=sol.u.reshape(problem.shape),
+        u=(sol.u if u is None else u).reshape(problem.shape),
         status=sol.status,
         found=sol.status in FOUND,
         solver_status=sol.solver_status,
