@@ -101,7 +101,7 @@ def test_relaxed_matches_the_slack_qp_by_cvxpy():
     u, s = cp.Variable(6), cp.Variable(2)
     cost = 0.5 * cp.sum_squares(u - u_des.ravel()) + rho * cp.sum(s + 0.5 * cp.square(s))
     cons = [G[:2] @ u + s >= b[:2], s >= 0, G[2:] @ u >= b[2:]]
-    cp.Problem(cp.Minimize(cost), cons).solve(solver=cp.OSQP, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polish=True)
+    cp.Problem(cp.Minimize(cost), cons).solve(solver=cp.OSQP, eps_abs=1e-10, eps_rel=1e-10, max_iter=200000, polishing=True)
     assert sol.status == QPStatus.RELAXED
     assert np.allclose(sol.u, u.value, atol=1e-5) and np.allclose(sol.slack, s.value, atol=1e-5)
 
