@@ -14,7 +14,7 @@ assembly of the CBF rows and the QP. The problem every exact method solves is
 
 Methods (each a function ``(x, u_des, ctx) -> u``, shape (N, 2)):
 
-``conncbf``            ``SafetyController(scenario, ...).step(x, u_des).u``, default settings
+``conncbf``            ``SafetyFilter(scenario, ...).step(x, u_des).u``, default settings
                        (Clarabel, constraint generation over collision pairs).
 ``conncbf_active_set`` the same with ``filter.solver=active_set`` (warm-started primal-dual
                        active-set QP over every candidate pair; Clarabel fallback).
@@ -65,7 +65,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 import conncbf
-from conncbf import FilterParams, SafetyController, make_task, simulate
+from conncbf import FilterParams, SafetyFilter, make_task, simulate
 from conncbf.core.graph import default_sigma, edges, lambda2_gradient
 
 SIZES = (4, 10, 40, 100, 200, 1000)
@@ -149,7 +149,7 @@ def layout(N: int, setup: Setup) -> np.ndarray:
     starts at ≥ 0.52 > d_min.
     """
     rng = np.random.default_rng([setup.seed, N])
-    c = int(math.ceil(math.sqrt(N)))
+    c = math.ceil(math.sqrt(N))
     k = np.arange(N)
     grid = np.stack([k % c, k // c], axis=1).astype(float) * setup.spacing
     return grid + rng.uniform(-setup.jitter, setup.jitter, size=grid.shape)
@@ -361,7 +361,7 @@ def violation(
 
 
 def conncbf_prepare(ctx: Ctx, solver: str = "clarabel") -> None:
-    ctx.state["ctrl"] = SafetyController(ctx.scenario, ctx.setup.R, ctx.setup.params(solver), initial_x=ctx.x0)
+    ctx.state["ctrl"] = SafetyFilter(ctx.scenario, ctx.setup.R, ctx.setup.params(solver), initial_x=ctx.x0)
 
 
 def conncbf_method(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
@@ -522,7 +522,7 @@ def reference(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
     statuses = []
     if full_max_n >= N:
         Gp, bp = pair_matrix(x, pairs, "collision", s)
-        u, st = _clarabel(ud, sp.vstack(blocks_G + [Gp]), np.concatenate(blocks_b + [bp]))
+        u, st = _clarabel(ud, sp.vstack([*blocks_G, Gp]), np.concatenate([*blocks_b, bp]))
         statuses.append(st)
         rows = len(pairs)
     else:
@@ -531,7 +531,7 @@ def reference(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
         keep = r < 1.0  # violated by u_des or close to it
         for _ in range(100):
             Gp, bp = pair_matrix(x, pairs[keep], "collision", s)
-            u, st = _clarabel(ud, sp.vstack(blocks_G + [Gp]), np.concatenate(blocks_b + [bp]))
+            u, st = _clarabel(ud, sp.vstack([*blocks_G, Gp]), np.concatenate([*blocks_b, bp]))
             statuses.append(st)
             r = pair_residual(x, u.reshape(N, 2), pairs, "collision", s)
             add = (r < margin) & ~keep
@@ -591,9 +591,7 @@ def record_trajectory(N: int, steps: int, setup: Setup) -> Trajectory:
     x0 = layout(N, setup)
     K = max(1, (steps - 1) * setup.stride)
     t0 = time.perf_counter()
-    sim = simulate(
-        x0, make_task("disgregative", R=setup.R), "global", setup.R, setup.params(), dt=setup.dt, T=K * setup.dt
-    )
+    sim = simulate(x0, make_task("disgregative", R=setup.R), SafetyFilter("global", setup.R, setup.params()), dt=setup.dt, T=K * setup.dt)
     idx = np.arange(0, sim.n_steps, setup.stride)[:steps]
     return Trajectory(
         N, x0, sim.x[idx], sim.u_des[idx], [str(v) for v in sim.qp_status[idx]], time.perf_counter() - t0

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from conncbf.core.cbf import Constraints, collision_constraints, spectral_constraints
-from conncbf.core.controllers import FilterParams, SafetyController, pairs_closer_than, safe_radius
-from conncbf.core.filter import active_set_qp, solve_qp
-from conncbf.core.graph import low_spectrum_gradients
+from conncbf.core.control import FilterParams, SafetyController, safe_radius
+from conncbf.core.graph import edges, low_spectrum_gradients
+from conncbf.core.qp import active_set_qp, solve_qp
 from conncbf.errors import InfeasibleError, ParameterError
 from tests.helpers import connected_layout
 
@@ -114,14 +114,14 @@ def test_stop_policy_never_returns_u_des():
 def test_raise_policy():
     with pytest.raises(InfeasibleError, match="Infeasible"):
         solve_qp(np.ones((2, 2)), _infeasible_blocks(), policy="raise")
-    with pytest.raises(ParameterError, match="filter.infeasible"):
+    with pytest.raises(ParameterError, match=r"filter\.infeasible"):
         solve_qp(np.ones((2, 2)), _infeasible_blocks(), policy="ignore")
 
 
 def barbell(s: float) -> np.ndarray:
     """Two 4-robot squares (side 1.6) joined by one bridge robot ``s`` to the right of the first."""
     left = np.array([[0, 0], [1.6, 0], [0, 1.6], [1.6, 1.6]], float)
-    return np.vstack([left, [[1.6 + s, 0.8]], left + [1.6 + 2 * s, 0]])
+    return np.vstack([left, [[1.6 + s, 0.8]], left + [1.6 + 2 * s, 0]])  # noqa: RUF005 - array shift
 
 
 def test_barbell_below_eps_with_collisions_is_relaxed_not_unsafe():
@@ -170,7 +170,7 @@ def test_safe_radius_bound(rng):
         assert c.residual(worst)[0] >= -1e-9
         x2 = np.array([[0.0, 0.0], [r * 0.99, 0.0]])
         assert collision_constraints(x2, np.array([[0, 1]]), 0.5, alpha, 2.0).residual(worst)[0] < 0
-    assert len(pairs_closer_than(np.array([[0, 0], [1, 0], [5, 0.0]]), 1.5)) == 1
+    assert len(edges(np.array([[0, 0], [1, 0], [5, 0.0]]), 1.5)) == 1
 
 
 # ---------------------------------------------------------------- the active-set mode
@@ -219,7 +219,8 @@ def test_active_set_infeasible_falls_back_to_clarabel_and_relaxes(rng):
     conn = dense_block(np.array([g, -g]), np.array([1.0, 1.0]), kind="connectivity")  # g·u ≥ 1, −g·u ≥ 1
     u_des = rng.normal(size=(3, 2))
     assert active_set_qp(u_des.ravel(), [conn]) is None
-    assert solve_qp(u_des, [conn], solver="active_set", fallback=False) is None
+    miss = solve_qp(u_des, [conn], solver="active_set", fallback=False)
+    assert not miss.found and miss.status == "failed" and np.all(miss.u == 0)
     res = solve_qp(u_des, [conn], solver="active_set")
     assert res.status == "relaxed" and res.solver_status != "ActiveSetSolved" and res.slack > 0
 
@@ -235,9 +236,9 @@ def test_active_set_speed_limit_goes_to_clarabel(rng):
 
 def test_unknown_solver_is_rejected(rng):
     G, b, u_des = random_feasible(rng)
-    with pytest.raises(ParameterError, match="filter.solver"):
+    with pytest.raises(ParameterError, match=r"filter\.solver"):
         solve_qp(u_des, [dense_block(G, b)], solver="osqp")
-    with pytest.raises(ParameterError, match="filter.solver"):
+    with pytest.raises(ParameterError, match=r"filter\.solver"):
         FilterParams(solver="osqp")
 
 
@@ -299,10 +300,10 @@ def test_local_rows_by_constraint_generation_are_exact(solver):
 
 def test_active_set_backs_off_after_failures(monkeypatch):
     """A failed active-set attempt sends the next 1, 2, 4, ... steps straight to Clarabel."""
-    import conncbf.core.filter as filter_mod
+    import conncbf.core.qp.active_set as active_set_mod
 
     calls = []
-    monkeypatch.setattr(filter_mod, "active_set_qp", lambda *a, **k: calls.append(1))  # always fails
+    monkeypatch.setattr(active_set_mod, "active_set_qp", lambda *a, **k: calls.append(1))  # always fails
     rng = np.random.default_rng(2)
     x = connected_layout(rng, 8, 2, 3.0)
     ctl = SafetyController("global", 3.0, FilterParams(d_min=0.3, solver="active_set"), initial_x=x)

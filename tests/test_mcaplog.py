@@ -25,7 +25,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from conncbf import FilterParams, make_task, simulate
+from conncbf import FilterParams, SafetyFilter, make_task, simulate
 from conncbf.core.record import STEP_FIELDS, StepRecord
 from conncbf.core.sim import SimResult
 from conncbf.pipeline.mcaplog import TOPICS, McapLogger, ns_from_iso, read_mcap, scene_update
@@ -48,7 +48,7 @@ def circle4(dim: int) -> np.ndarray:
 def logged_run(path: Path, dim: int) -> SimResult:
     logger = McapLogger(path, R=R, dim=dim, flush_every=5, start_ns=START)
     x0, task = circle4(dim), make_task("disgregative", R=R)
-    result = simulate(x0, task, "global", R, FilterParams(d_min=1.0), dt=0.05, T=1.0, on_step=logger.on_step)
+    result = simulate(x0, task, SafetyFilter("global", R, FilterParams(d_min=1.0)), dt=0.05, T=1.0, on_step=logger.on_step)
     assert logger.close(ok=True) == path
     return result
 

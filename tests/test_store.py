@@ -12,7 +12,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from conncbf import FilterParams, make_task, simulate
+from conncbf import FilterParams, SafetyFilter, make_task, simulate
 from conncbf.core.record import STEP_FIELDS
 from conncbf.core.sim import SimResult
 from conncbf.pipeline.store import (
@@ -33,7 +33,7 @@ META = {"run_id": "run-0001", "config_hash": "deadbeef"}
 
 def run_sim(dim: int) -> SimResult:
     task = make_task("disgregative", R=R)
-    return simulate(initial_positions(dim), task, "global", R, FilterParams(d_min=1.0), dt=0.05, T=1.0)
+    return simulate(initial_positions(dim), task, SafetyFilter("global", R, FilterParams(d_min=1.0)), dt=0.05, T=1.0)
 
 
 @pytest.fixture(scope="module", params=[2, 3], ids=["2d", "3d"])

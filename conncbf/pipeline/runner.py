@@ -15,6 +15,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from conncbf.core.record import StepRecord
+from conncbf.core.control import SafetyFilter
 from conncbf.core.sim import SimResult, simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
 from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
@@ -93,16 +94,7 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
         mcap_s = [0.0]
         log_step = _timed(logger, mcap_s) if logger else None
 
-        result = simulate(
-            spec.x0,
-            spec.task,
-            spec.controller,
-            spec.R,
-            spec.params,
-            spec.dt,
-            spec.T,
-            on_step=log_step if logger else None,
-        )
+        result = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T, on_step=log_step if logger else None)
         if logger:
             t = time.perf_counter()
             logger.close(ok=True)
