@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from importlib import resources
 
 import numpy as np
 import pytest
@@ -36,9 +35,11 @@ def grid(N: int, spacing: float, seed: int = 0) -> np.ndarray:
 
 
 def conf(group: str, name: str) -> dict:
-    # OmegaConf reads the YAML as the CLI does (PyYAML alone reads 1.0e6 as a string)
-    text = (resources.files("conncbf.conf") / group / f"{name}.yaml").read_text()
-    return OmegaConf.to_container(OmegaConf.create(text))  # type: ignore[return-value]
+    """The group's defaults as the CLI composes them (Hydra, the structured schema)."""
+    from conncbf.pipeline.config import compose_many
+
+    (cfg,) = compose_many([[f"{group}={name}"]])
+    return OmegaConf.to_container(cfg[group])  # type: ignore[return-value]
 
 
 # --- one source of defaults ---------------------------------------------------------------------

@@ -107,7 +107,7 @@ def _wait_for(pred, timeout: float, what: str):
 
 def test_scancel_midway_then_resume_reruns_exactly_it(tmp_path):
     # long enough (thousands of steps) that the cancel lands while the run is simulating
-    args = ["sweep", *FAST, "seed=1,2", "sim.T=300", *SLURM, "--no-progress"]
+    args = ["sweep", *FAST, "seed=1,2", "sim.T=1200", *SLURM, "--no-progress"]
     p = subprocess.Popen([*CONNCBF, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         def one_running():
@@ -151,7 +151,7 @@ def test_scancel_midway_then_resume_reruns_exactly_it(tmp_path):
     rerun = after[cut]
     assert rerun["scheduler"]["job_id"] != victim and rerun["started"] > before[cut]["started"]
     a, b = science(sweep / cut / "steps.parquet"), science(sweep / other / "steps.parquet")
-    assert a.height == b.height == 6001
+    assert a.height == b.height == 24001
 
 
 def test_a_raising_run_is_isolated(tmp_path):

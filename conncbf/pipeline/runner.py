@@ -14,9 +14,9 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from conncbf.core.record import StepRecord
 from conncbf.core.control import SafetyFilter
-from conncbf.core.sim import SimResult, simulate
+from conncbf.core.record import StepRecord
+from conncbf.core.sim import simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
 from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
 from conncbf.pipeline.mcaplog import McapLogger, ns_from_iso
