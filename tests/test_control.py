@@ -203,7 +203,7 @@ class Scaled:
     def __init__(self) -> None:
         self.resets = 0
 
-    def reset(self, x0: np.ndarray) -> None:
+    def reset(self, x0: np.ndarray, dt: float | None = None) -> None:
         self.resets += 1
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:

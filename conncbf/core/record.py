@@ -53,6 +53,17 @@ STEP_FIELDS: tuple[Field, ...] = (
     Field("slack", "float64", "row units", "largest slack of the relaxed connectivity/local rows (0 unless relaxed)"),
     Field("edges_kept", "int32", "", "initial edges still within R"),
     Field("degenerate", "bool", "", "lambda2 (nearly) repeated: its gradient is not unique"),
+    Field("eig_dim", "int32", "", "eigenvalues in the connectivity condition (>1: eigenspace LMI or rows; 0: none)"),
+    Field("n_collision_rows", "int32", "", "collision CBF rows in the QP"),
+    Field("collision_binding", "int32", "", "collision rows with a positive multiplier at the solution"),
+    Field(
+        "discrete_margin",
+        "float64",
+        "barrier units",
+        "smallest discrete CBF margin at x + dt*u (h(x+) - (h - dt*alpha(h)); d^2 - d_min^2); NaN unless verified",
+        nullable=True,
+    ),
+    Field("discrete_retries", "int32", "", "re-solves of the sampled-data check at this step"),
 )
 
 STEP_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in STEP_FIELDS)
@@ -81,6 +92,11 @@ class StepRecord:
     slack: float
     edges_kept: int
     degenerate: bool
+    eig_dim: int = 0
+    n_collision_rows: int = 0
+    collision_binding: int = 0
+    discrete_margin: float = float("nan")
+    discrete_retries: int = 0
 
     def scalars(self) -> dict[str, object]:
         """The per-step scalars as ``{name: value}`` in :data:`STEP_FIELDS` order."""

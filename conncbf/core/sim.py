@@ -25,6 +25,8 @@ from conncbf.core.tasks.base import Task
 from conncbf.errors import ConnCBFError, ParameterError, check_positive
 
 _REC_KEYS = ("x", "u", "u_des", "edge_kept", *STEP_FIELD_NAMES)
+#: per-step figures the filter itself reports (FilterStep attributes of the same name)
+_FILTER_STEP_KEYS = ("eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries")
 
 
 @dataclass
@@ -48,6 +50,11 @@ class SimResult:
     n_active: np.ndarray
     initial_edges: np.ndarray  # (E, 2)
     edge_kept: np.ndarray  # (K+1, E) bool: initial edge still within R
+    eig_dim: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    n_collision_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    collision_binding: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    discrete_margin: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    discrete_retries: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     stopped: bool = False
     message: str = ""
     wall_s: float = 0.0
@@ -129,6 +136,7 @@ def _record(k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.nd
         slack=res.slack if res else 0.0,
         edges_kept=int(kept.sum()),
         degenerate=step.degenerate,
+        **{k: getattr(step, k) for k in _FILTER_STEP_KEYS if hasattr(step, k)},
     )
 
 
@@ -184,7 +192,7 @@ def simulate(
     if not isinstance(filter, Filter):
         raise ParameterError("filter", type(filter).__name__, "must have R, reset(x0) and step(x, u_des)")
     x = check_run(x0, filter.R, dt, T).copy()
-    filter.reset(x)
+    filter.reset(x, dt=dt)
     E = edges(x, filter.R)
     K = round(T / dt)
     rec: dict[str, list] = {k: [] for k in _REC_KEYS}
@@ -215,6 +223,7 @@ def simulate(
         n_active=np.asarray(rec["n_active"], dtype=int),
         initial_edges=E,
         edge_kept=np.asarray(rec["edge_kept"], dtype=bool).reshape(len(rec["t"]), E.shape[0]),
+        **{k: np.asarray(rec[k]) for k in _FILTER_STEP_KEYS},
         stopped=stopped,
         message=message,
         wall_s=wall,

@@ -15,6 +15,14 @@ from conncbf.errors import ParameterError, check_positive
 #: kinds of safety filter: global (λ2 CBF, eq. cbf), local (initial edges, Sec. VI-C),
 #: none (collision rows only), off (no filter: u = u_des)
 CONTROLLERS = ("global", "local", "none", "off")
+#: how the global filter treats eigenvalues within ``eig_band`` of λ2 (issue 9 §1):
+#: lmi -- the eigenspace condition Vᵀ L̇(u) V + α(Λ_V − εI) ⪰ 0 (one PSD/SOC cone; with only λ2 in
+#: the band it is the paper's single row); rows -- one row per eigenvalue (its diagonal);
+#: none -- the paper's QP as written, the λ2 row only
+CROSSINGS = ("lmi", "rows", "none")
+#: sampled-data check of each Euler step (issue 9 §2): verify -- check x + dt·u, tighten and
+#: re-solve on failure; off -- the continuous-time rows only
+DISCRETE = ("verify", "off")
 
 
 @dataclass(frozen=True)
@@ -33,6 +41,8 @@ class FilterParams:
     eig_band: float = 0.05  # also constrain every eigenvalue within this band of λ2
     eig_max: int = 4  # at most this many eigenvalue rows
     solver: str = "clarabel"  # clarabel | active_set
+    crossing: str = "lmi"  # lmi: eigenspace LMI | rows: one row per eigenvalue | none: λ2 row only
+    discrete: str = "verify"  # verify: check x + dt·u and tighten on failure | off
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
@@ -48,6 +58,10 @@ class FilterParams:
                 check_positive(f"filter.{key}", getattr(self, key))
         if self.alpha not in CLASS_K:
             raise ParameterError("filter.alpha", self.alpha, "must be one of " + "|".join(CLASS_K))
+        if self.crossing not in CROSSINGS:
+            raise ParameterError("filter.crossing", self.crossing, "must be one of " + "|".join(CROSSINGS))
+        if self.discrete not in DISCRETE:
+            raise ParameterError("filter.discrete", self.discrete, "must be one of " + "|".join(DISCRETE))
         if self.infeasible not in POLICIES:
             raise ParameterError("filter.infeasible", self.infeasible, "must be one of " + "|".join(POLICIES))
 

@@ -12,7 +12,7 @@ for it, hence the optimum of the QP with all N(N−1)/2 pairs.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -93,6 +93,8 @@ class RowGenerator:
     x: np.ndarray
     params: FilterParams
     local: PairRows | None = None
+    #: sampled-data tightening (issue 9 §2): the row of pair (i, j) reads ``… ≥ b + pair_mu[(i, j)]``
+    pair_mu: dict[tuple[int, int], float] = field(default_factory=dict)
     with_collision: bool = field(init=False)  # d_min > 0: collision rows exist
 
     def __post_init__(self) -> None:
@@ -106,7 +108,13 @@ class RowGenerator:
 
     def pair_rows(self, pairs: np.ndarray) -> PairRows:
         p = self.params
-        return collision_pair_rows(self.x, pairs, p.d_min, p.alpha, p.k_collision)
+        rows = collision_pair_rows(self.x, pairs, p.d_min, p.alpha, p.k_collision)
+        return replace(rows, b=self._tight(pairs, rows.b)) if self.pair_mu else rows
+
+    def _tight(self, pairs: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``b`` plus the tightening of each listed pair."""
+        mu = np.array([self.pair_mu.get((int(a), int(c)), 0.0) for a, c in np.asarray(pairs).reshape(-1, 2)])
+        return b + mu if mu.size else b
 
     def violated_pairs(self, u: np.ndarray, U: float) -> np.ndarray:
         """Candidate pairs (bound ``U``) whose collision row ``u`` violates."""
@@ -139,7 +147,8 @@ class RowGenerator:
         if self.local is not None:
             out.append(self.local.select(loc))
         if self.with_collision:
-            out.append(collision_constraints(self.x, pairs, p.d_min, p.alpha, p.k_collision))
+            c = collision_constraints(self.x, pairs, p.d_min, p.alpha, p.k_collision)
+            out.append(replace(c, b=self._tight(pairs, c.b)) if self.pair_mu else c)
         return out
 
     def new_rows(self, u: np.ndarray, seen: set[tuple[int, int]], loc: np.ndarray) -> tuple[list, np.ndarray]:

@@ -7,23 +7,44 @@ Any object with the :class:`Filter` protocol can be run instead.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from conncbf.core.cbf import Constraints, PairRows, local_pair_rows, spectral_constraints
+from conncbf.core.cbf import Constraints, PairRows, class_k, local_pair_rows, spectral_constraints
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.rows import RowGenerator, WarmStart, speed
-from conncbf.core.graph import check_positions, default_sigma, edges, fiedler, low_spectrum_gradients
-from conncbf.core.qp import QPResult, solve_qp
+from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
+from conncbf.core.eigenspace import (
+    eigenspace_basis,
+    eigenspace_coefficients,
+    psd_triangle_rows,
+    soc_rows,
+    svec_index,
+)
+from conncbf.core.graph import (
+    check_positions,
+    default_sigma,
+    edges,
+    fiedler,
+    low_spectrum_gradients,
+    pairs_within,
+)
+from conncbf.core.qp import ConeBlock, QPResult, solve_qp
 from conncbf.errors import ParameterError, check_positive
 
 #: constraint-generation rounds before the safety net (every row that could bind)
 MAX_GENERATION_ROUNDS = 12
 #: speed-bound guesses of the active-set path before giving up the step to Clarabel
 MAX_SPEED_GUESSES = 8
+#: re-solves of the sampled-data check (``filter.discrete=verify``) per step
+MAX_DISCRETE_RETRIES = 4
+#: a discrete CBF margin ≥ −DISCRETE_TOL (barrier units) counts as satisfied: round-off of λ2 and
+#: of d² at the next state, three orders below the 1e-9 of the guarantee
+DISCRETE_TOL = 1e-12
 
 
 @dataclass
@@ -36,6 +57,10 @@ class FilterStep:
     degenerate: bool
     result: QPResult | None  # None: no QP ran (kind "off")
     n_collision_rows: int
+    discrete_margin: float = math.nan  # smallest discrete CBF margin at x + dt·u (NaN: not checked)
+    discrete_retries: int = 0  # re-solves of the sampled-data check
+    eig_dim: int = 0  # dimension m of the eigenspace condition (0: no connectivity condition)
+    collision_binding: int = 0  # collision rows with a positive multiplier at the solution
 
 
 @runtime_checkable
@@ -44,8 +69,9 @@ class Filter(Protocol):
 
     R: float  # communication range: the simulator records which initial edges stay within it
 
-    def reset(self, x0: np.ndarray) -> None:
-        """Start an episode at ``x0`` (N, n): forget warm starts, fix initial edges."""
+    def reset(self, x0: np.ndarray, dt: float | None = None) -> None:
+        """Start an episode at ``x0`` (N, n) with Euler step ``dt`` (None: unknown, no sampled-data
+        check): forget warm starts, fix initial edges. :func:`~conncbf.core.sim.simulate` passes dt."""
         ...
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
@@ -69,6 +95,12 @@ class SafetyFilter:
     fixes it anew. Rows: global kind, every eigenvalue row of eq. (cbf) within ``eig_band`` of λ2;
     local kind, one row per initial edge (Sec. VI-C); collision rows of eq. (cbf_collision) for
     ``d_min > 0``, by constraint generation (:mod:`conncbf.core.control.rows`).
+
+    ``crossing`` (issue 9 §1): with ``lmi`` the eigenvalues within the band enter as one cone
+    ``Vᵀ L̇(u) V + α(Λ_V − εI) ⪰ 0`` (:func:`eigenspace_condition`); with one eigenvalue in the band
+    it is the paper's row itself, so such steps are bit for bit those of ``rows``.
+    ``discrete`` (issue 9 §2): with ``verify`` and a known ``dt`` (``reset(x0, dt=...)``) each
+    solution is checked at ``x + dt·u`` (:meth:`_verify`) and the failing rows tightened.
     """
 
     def __init__(
@@ -90,40 +122,56 @@ class SafetyFilter:
         self.initial_edges = np.zeros((0, 2), dtype=np.intp)
         self.warm = WarmStart()
         self.backoff = Backoff()
+        self.dt: float | None = None
         if initial_x is not None:
             self.reset(initial_x)
 
-    def reset(self, x0: np.ndarray) -> None:
-        """Start an episode at ``x0``: initial edges from ``x0``, no warm start, no back-off."""
+    def reset(self, x0: np.ndarray, dt: float | None = None) -> None:
+        """Start an episode at ``x0`` with Euler step ``dt``: initial edges from ``x0``, no warm
+        start, no back-off. ``dt`` enables the sampled-data check (``filter.discrete=verify``);
+        None (e.g. a filter stepped by hand) leaves it off."""
         x0 = check_positions(x0, "robots.positions")
         self.initial_edges = edges(x0, self.R)
         self.warm = WarmStart()
         self.backoff.reset()
+        self.dt = None if dt is None else check_positive("sim.dt", dt)
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
-        lam, degenerate, blocks = self._connectivity(x)
+        lam, degenerate, blocks, cones = self._connectivity(x)
         h = lam - self.params.eps
+        eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
         if self.kind == "off":
             return FilterStep(np.array(u_des, dtype=float), lam, h, degenerate, None, 0)
         local = None
         if self.kind == "local":
             local = local_pair_rows(x, self.initial_edges, self.R, self.params.alpha, self.params.gain)
         gen = RowGenerator(x, self.params, local)
-        if self._attempt_active_set():
+        if not cones and self._attempt_active_set():
             res = self._solve_with_candidates(gen, u_des, blocks)
         else:
-            res = self._solve_lazily(gen, u_des, blocks)
-        return FilterStep(res.u, lam, h, degenerate, res, res.rows_of_kind("collision"))
+            res = self._solve_lazily(gen, u_des, blocks, cones)
+        margin, retries = math.nan, 0
+        if self.params.discrete == "verify" and self.dt is not None and res.found:
+            res, margin, retries = self._verify(x, u_des, h, gen, blocks, cones, res)
+        return FilterStep(
+            res.u, lam, h, degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
+            int(res.binding("collision").size),
+        )
 
-    def _connectivity(self, x: np.ndarray) -> tuple[float, bool, list[Constraints]]:
-        """λ2, its degeneracy flag and the connectivity rows of the global kind."""
+    def _connectivity(self, x: np.ndarray) -> tuple[float, bool, list[Constraints], list[ConeBlock]]:
+        """λ2, its degeneracy flag and the connectivity rows / cone of the global kind."""
         p = self.params
         if self.kind == "global":
             low = low_spectrum_gradients(x, self.R, self.sigma, p.eig_band, p.eig_max)
-            rows = spectral_constraints(low.lambdas, low.grads, p.eps, p.alpha, p.gain)
-            return float(low.lambdas[0]), low.degenerate, [rows]
+            lambdas, grads = (low.lambdas[:1], low.grads[:1]) if p.crossing == "none" else (low.lambdas, low.grads)
+            if p.crossing == "lmi" and len(lambdas) > 1:
+                cone = eigenspace_condition(x, self.R, self.sigma, p)
+                if cone is not None:
+                    return float(low.lambdas[0]), low.degenerate, [], [cone]
+            rows = spectral_constraints(lambdas, grads, p.eps, p.alpha, p.gain)
+            return float(low.lambdas[0]), low.degenerate, [rows], []
         spec = fiedler(x, self.R, self.sigma)
-        return spec.lambda2, spec.degenerate, []
+        return spec.lambda2, spec.degenerate, [], []
 
     def _attempt_active_set(self) -> bool:
         p = self.params
@@ -179,14 +227,18 @@ class SafetyFilter:
             U = 1.25 * speed(res.u)
         return res, cand
 
-    def _solve_lazily(self, gen: RowGenerator, u_des: np.ndarray, blocks: list[Constraints]) -> QPResult:
+    def _solve_lazily(
+        self, gen: RowGenerator, u_des: np.ndarray, blocks: list[Constraints], cones: list[ConeBlock] | None = None
+    ) -> QPResult:
         """Constraint generation over collision pairs and local edges (exact, see
         :mod:`conncbf.core.control.rows`): start from last step's binding rows, add the violated
-        ones after each solve, stop when none is violated."""
+        ones after each solve, stop when none is violated. The cone blocks (eigenspace LMI) are in
+        every solve; the residual checks use each solve's u."""
+        cones = cones or []
         active, loc = gen.start(u_des, self.warm)
         seen: set[tuple[int, int]] = {(int(a), int(b)) for a, b in active.tolist()}
         for _ in range(MAX_GENERATION_ROUNDS):
-            res = self._solve(u_des, blocks + gen.blocks(active, loc), solver="clarabel")
+            res = self._solve(u_des, blocks + gen.blocks(active, loc), solver="clarabel", cones=cones)
             if not res.found:
                 break
             new, new_loc = gen.new_rows(res.u, seen, loc)
@@ -201,9 +253,95 @@ class SafetyFilter:
             U = p.u_max if p.u_max is not None else 2.0 * speed(res.u)
             active = gen.candidates(U) if gen.with_collision else active
             loc = np.arange(gen.local.m) if gen.local is not None else loc
-            res = self._solve(u_des, blocks + gen.blocks(active, loc), solver="clarabel")
+            res = self._solve(u_des, blocks + gen.blocks(active, loc), solver="clarabel", cones=cones)
         self.warm.remember(res, active, loc)
         return res
+
+    def _discrete_check(
+        self, x: np.ndarray, u: np.ndarray, h0: float, gen: RowGenerator
+    ) -> tuple[float, float, np.ndarray, dict[tuple[int, int], float]]:
+        """The discrete CBF conditions of the Euler step ``x⁺ = x + dt·u`` (:mod:`conncbf.core.discrete`).
+
+        Returns the smallest margin (barrier units) and the failing parts: the connectivity
+        deficit (``(h − dt·α(h)) − h(x⁺)`` of ``h = λ2 − ε``, global kind; 0 if satisfied), the
+        local edges' deficits (``h = R² − d²``, same discrete condition) and the collision
+        pairs with ``d(x⁺)² < d_min²`` with their deficits."""
+        p = self.params
+        dt = self.dt
+        assert dt is not None
+        x1 = x + dt * u
+        margins = [math.inf]
+        conn_def = 0.0
+        if self.kind == "global":
+            m = float(discrete_cbf_margin(fiedler(x1, self.R, self.sigma).lambda2 - p.eps, h0, dt, p.alpha, p.gain))
+            margins.append(m)
+            conn_def = -m if m < -DISCRETE_TOL else 0.0
+        loc_def = np.zeros(0)
+        if gen.local is not None and gen.local.m:
+            i, j = gen.local.i, gen.local.j
+            h1 = self.R**2 - np.einsum("pk,pk->p", x1[i] - x1[j], x1[i] - x1[j])
+            m_loc = discrete_cbf_margin(h1, gen.local.h, dt, p.alpha, p.gain)
+            margins.append(float(m_loc.min()))
+            loc_def = np.where(m_loc < -DISCRETE_TOL, -m_loc, 0.0)
+        pair_def: dict[tuple[int, int], float] = {}
+        if gen.with_collision:
+            close = pairs_within(x1, p.d_min, sort=True)
+            if close.i.size:
+                g = close.d2 - p.d_min**2
+                margins.append(float(g.min()))
+                pair_def = {(int(a), int(b)): float(-v) for a, b, v in zip(close.i, close.j, g) if v < -DISCRETE_TOL}
+        return min(margins), conn_def, loc_def, pair_def
+
+    def _verify(
+        self,
+        x: np.ndarray,
+        u_des: np.ndarray,
+        h0: float,
+        gen: RowGenerator,
+        blocks: list[Constraints],
+        cones: list[ConeBlock],
+        res: QPResult,
+    ) -> tuple[QPResult, float, int]:
+        """Sampled-data check (issue 9 §2) of ``res``: evaluate the discrete CBF conditions at
+        ``x + dt·u``; while one fails, raise the failing rows' right-hand sides and solve again
+        (at most :data:`MAX_DISCRETE_RETRIES` times).
+
+        A failing row's first margin (row units) is ``½·M·dt·‖u‖²`` with ``M`` the secant
+        curvature of the failed step (:func:`~conncbf.core.discrete.initial_margin`; = deficit/dt),
+        after a further failure ``max(2μ, μ + deficit/dt)``. The connectivity row / LMI
+        (``M(u) ⪰ μI``), local edges and collision pairs are tightened independently. A re-solve
+        that finds nothing keeps the last solution; the margin recorded is that of the applied u.
+        Returns the result, the discrete margin and the retries."""
+        dt = self.dt
+        assert dt is not None
+        margin, conn_def, loc_def, pair_def = self._discrete_check(x, res.u, h0, gen)
+        mu_conn = 0.0
+        mu_loc = np.zeros(loc_def.size)
+        retries = 0
+
+        def grow(mu: float, deficit: float) -> float:
+            first = initial_margin(secant_curvature(deficit, res.u, dt), res.u, dt) if np.any(res.u) else deficit / dt
+            return first if mu == 0.0 else max(2.0 * mu, mu + first)
+
+        base_local = gen.local
+        while margin < -DISCRETE_TOL and retries < MAX_DISCRETE_RETRIES:
+            if conn_def > 0:
+                mu_conn = grow(mu_conn, conn_def)
+            for k in np.flatnonzero(loc_def > 0):
+                mu_loc[k] = grow(float(mu_loc[k]), float(loc_def[k]))
+            for q, dfc in pair_def.items():
+                gen.pair_mu[q] = grow(gen.pair_mu.get(q, 0.0), dfc)
+            if base_local is not None and mu_loc.any():
+                gen.local = replace(base_local, b=base_local.b + mu_loc)
+            t_blocks = [replace(b, b=b.b + mu_conn) for b in blocks] if mu_conn else blocks
+            t_cones = [c.tightened(mu_conn) for c in cones] if mu_conn else cones
+            new = self._solve_lazily(gen, u_des, t_blocks, t_cones)
+            retries += 1
+            if not new.found:
+                break
+            res = new
+            margin, conn_def, loc_def, pair_def = self._discrete_check(x, res.u, h0, gen)
+        return res, margin, retries
 
     def _solve(
         self,
@@ -212,6 +350,7 @@ class SafetyFilter:
         warm: np.ndarray | None = None,
         fallback: bool = True,
         solver: str | None = None,
+        cones: list[ConeBlock] | None = None,
     ) -> QPResult:
         p = self.params
         res = solve_qp(
@@ -224,10 +363,31 @@ class SafetyFilter:
             solver=solver or p.solver,
             warm=self.warm.fixed if warm is None else warm,
             fallback=fallback,
+            cones=tuple(cones or ()),
         )
         if res.found:
             self.warm.solved(res)
         return res
+
+
+def eigenspace_condition(x: np.ndarray, R: float, sigma: float, p: FilterParams) -> ConeBlock | None:
+    """The eigenspace condition ``M(u) = Vᵀ L̇(u) V + α(Λ_V − εI) ⪰ 0`` (issue 9 §1,
+    :mod:`conncbf.core.eigenspace`) over the eigenvalues within ``eig_band`` of λ2 (at most
+    ``eig_max``), as a cone block: m = 2 the exact second-order cone
+    ``(M11 + M22, M11 − M22, 2 M12) ∈ SOC(3)``, m ≥ 3 Clarabel's PSD triangle. None when only
+    λ2 is in the band (then the paper's row applies, eq. full_constraint)."""
+    es = eigenspace_basis(x, R, sigma, p.eig_band, p.eig_max)
+    m = es.lambdas.size
+    if m < 2:
+        return None
+    C = eigenspace_coefficients(x, R, sigma, es.V)
+    d = np.atleast_1d(np.asarray(class_k(es.lambdas - p.eps, p.alpha, p.gain), dtype=float))
+    if m == 2:
+        A, b = soc_rows(C, es.lambdas, p.eps, p.alpha, p.gain)
+        return ConeBlock("connectivity", -A, b, "soc", 3, np.array([2.0, 0.0, 0.0]), C, d)
+    A, b = psd_triangle_rows(C, es.lambdas, p.eps, p.alpha, p.gain)
+    r, c = svec_index(m)
+    return ConeBlock("connectivity", -A, b, "psd", m, (r == c).astype(float), C, d)
 
 
 #: the previous names

@@ -28,6 +28,7 @@ from conncbf.core.qp.problem import (
     SOFT_KINDS,
     SOLVERS,
     Block,
+    ConeBlock,
     QPProblem,
     QPResult,
     QPStatus,
@@ -48,7 +49,7 @@ def _relax(problem: QPProblem, hard: Solution) -> tuple[Solution, str]:
     """With the ``relax`` policy, re-solve an infeasible hard QP with soft connectivity rows."""
     if hard.status != QPStatus.INFEASIBLE or problem.policy != "relax":
         return hard, ""
-    if relaxed.soft_rows(problem).size == 0:
+    if relaxed.soft_rows(problem).size == 0 and not any(relaxed.soft_cones(problem)):
         return hard, f"hard QP {hard.solver_status}; no connectivity row to relax"
     soft = get("relaxed_clarabel")(problem)
     merged = Solution(
@@ -79,8 +80,8 @@ def solve_problem(
     ``active_set`` (no speed limit, more than one row) tries the active-set backend first; when it
     does not certify the optimum, the Clarabel path solves the step, or with ``fallback=False`` a
     result with ``found=False`` (status failed) comes back so the caller can choose its fallback.
-    The Clarabel path is the closed form for a single row without speed limit, else Clarabel,
-    then the relaxation if the policy says so.
+    The Clarabel path is the closed form for a single row without speed limit or cone, else Clarabel,
+    then the relaxation if the policy says so. A problem with a cone block always takes it.
     """
     if solver not in SOLVERS:
         raise ParameterError("filter.solver", solver, "must be one of " + "|".join(SOLVERS))
@@ -110,15 +111,17 @@ def solve_qp(
     solver: str = "clarabel",
     warm: np.ndarray | None = None,
     fallback: bool = True,
+    cones: tuple[ConeBlock, ...] = (),
 ) -> QPResult:
-    """Solve eq. (qp) for the stacked CBF rows of ``blocks``; ``u_des`` has shape (N, n).
+    """Solve eq. (qp) for the stacked CBF rows of ``blocks`` and the cone blocks ``cones``;
+    ``u_des`` has shape (N, n).
 
     Convenience wrapper: builds a :class:`QPProblem` and calls :func:`solve_problem`."""
     if solver not in SOLVERS:
         raise ParameterError("filter.solver", solver, "must be one of " + "|".join(SOLVERS))
     problem = QPProblem(
         np.asarray(u_des, dtype=float), tuple(blocks), u_max=u_max, policy=policy, penalty=penalty,
-        tol=tol, max_iter=max_iter, active_tol=active_tol, warm=warm,
+        tol=tol, max_iter=max_iter, active_tol=active_tol, warm=warm, cones=tuple(cones),
     )
     return solve_problem(problem, solver, closed_form_ok=closed_form, fallback=fallback)
 
@@ -133,6 +136,7 @@ __all__ = [
     "SOLVERS",
     "ActiveSetSolution",
     "Block",
+    "ConeBlock",
     "FilterResult",
     "QPProblem",
     "QPResult",

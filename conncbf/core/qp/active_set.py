@@ -156,8 +156,9 @@ def active_set_qp(
 
 
 def applies(problem: QPProblem) -> bool:
-    """No speed limit and more than one row (one row is the closed form's)."""
-    return problem.u_max is None and problem.m > 1
+    """No speed limit, no cone block (those go to Clarabel) and more than one row (one row is the
+    closed form's)."""
+    return problem.u_max is None and not problem.cones and problem.m > 1
 
 
 def solve(problem: QPProblem) -> Solution:

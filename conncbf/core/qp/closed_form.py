@@ -14,8 +14,8 @@ from conncbf.core.qp.problem import QPProblem, QPStatus, Solution
 
 
 def applies(problem: QPProblem) -> bool:
-    """Exactly one row and no speed limit."""
-    return problem.u_max is None and problem.rows.m == 1
+    """Exactly one row, no cone block and no speed limit."""
+    return problem.u_max is None and not problem.cones and problem.rows.m == 1
 
 
 def solve(problem: QPProblem) -> Solution:

@@ -1,6 +1,7 @@
 """The QP of eq. (qp) as data: :class:`QPProblem` in, :class:`QPResult` out (never ``None``).
 
     u* = argmin_u ½‖u − u_des‖²   s.t.   G u ≥ b   (stacked CBF row blocks, :mod:`conncbf.core.cbf`)
+                                         F u + f ∈ K   (cone blocks: the eigenspace LMI, issue 9)
                                          ‖u_i‖ ≤ u_max  (optional speed limit)
 
 In the mould of ``qpsolvers``: a problem type, a solution type with ``found`` and a status, and
@@ -24,6 +25,55 @@ SOLVERS = ("clarabel", "active_set")
 SOFT_KINDS = ("connectivity", "local")
 
 Block = Constraints | PairRows
+
+#: cones a :class:`ConeBlock` may live in (Clarabel's ``PSDTriangleConeT`` / ``SecondOrderConeT``)
+CONES = ("psd", "soc")
+
+
+@dataclass(frozen=True)
+class ConeBlock:
+    """A conic constraint ``F u + f ∈ K`` of the QP (dense ``F``, shape (k, N·n)).
+
+    ``cone="psd"``: ``K`` is Clarabel's ``PSDTriangleConeT(size)`` (``F u + f`` is the scaled upper
+    triangle of a symmetric ``size × size`` matrix, see :func:`conncbf.core.eigenspace.svec`);
+    ``cone="soc"``: ``SecondOrderConeT(k)``. ``relax_dir`` is the direction ``e`` of the relaxed
+    form ``F u + f + t·e ∈ K``, ``t ≥ 0`` (for the LMI ``M(u) + t I ⪰ 0``: ``e = svec(I)``, or
+    ``(2, 0, 0)`` in the m = 2 second-order-cone form); a tightening ``M(u) ⪰ μ I`` is
+    ``F u + f − μ·e ∈ K`` (the same ``e``). ``matrix(u)`` returns ``M(u)``
+    (for residual checks: ``λ_min(M(u)) ≥ 0`` where satisfied). ``m`` is the matrix dimension
+    (counted as that many constraints)."""
+
+    kind: str
+    F: np.ndarray
+    f: np.ndarray
+    cone: str
+    size: int
+    relax_dir: np.ndarray
+    C: np.ndarray  # (m, m, N·n) coefficients of M(u) = Σ C u + diag(d)
+    d: np.ndarray  # (m,) diagonal offset α(λ_j − ε) (minus any tightening)
+
+    def __post_init__(self) -> None:
+        if self.cone not in CONES:
+            raise ParameterError("cone", self.cone, "must be one of " + "|".join(CONES))
+
+    @property
+    def m(self) -> int:
+        return int(self.C.shape[0])
+
+    def matrix(self, u: np.ndarray) -> np.ndarray:
+        """``M(u)`` (m, m)."""
+        M = np.tensordot(self.C, np.ravel(u), axes=([2], [0]))
+        return 0.5 * (M + M.T) + np.diag(self.d)
+
+    def min_eig(self, u: np.ndarray) -> float:
+        """``λ_min(M(u))``: ≥ 0 where the cone constraint holds."""
+        return float(np.linalg.eigvalsh(self.matrix(u))[0])
+
+    def tightened(self, mu: float) -> ConeBlock:
+        """The block of ``M(u) ⪰ μ I`` (``μ ≥ 0``)."""
+        # psd: f = svec(diag d), e = svec(I); soc: f = (d1 + d2, d1 − d2, 0), e = (2, 0, 0): both f − μe
+        return ConeBlock(self.kind, self.F, self.f - mu * self.relax_dir, self.cone, self.size,
+                         self.relax_dir, self.C, self.d - mu)
 
 
 class QPStatus(StrEnum):
@@ -92,7 +142,10 @@ class QPProblem:
 
     ``policy`` says what to do when the hard QP is infeasible (``relax``: soften the rows of
     ``soft_kinds`` with a slack penalised by ``penalty·(s + ½s²)``; ``stop``; ``raise``).
-    ``warm`` are row indices to warm-start the active-set backend from.
+    ``warm`` are row indices to warm-start the active-set backend from. ``cones`` are conic
+    blocks (:class:`ConeBlock`, the eigenspace LMI); a problem with one goes to Clarabel (the
+    closed form and the active-set backend do not apply), and ``relax`` softens those of
+    ``soft_kinds`` by ``M(u) + tI ⪰ 0``, ``t ≥ 0``, with the rows' penalty ``ρ(t + ½t²)``.
     """
 
     u_des: np.ndarray
@@ -106,6 +159,7 @@ class QPProblem:
     max_iter: int = 200
     active_tol: float = 1e-6
     warm: np.ndarray | None = None
+    cones: tuple[ConeBlock, ...] = ()
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
@@ -119,6 +173,7 @@ class QPProblem:
         d = self.__dict__
         d["u_des"] = u
         d["blocks"] = tuple(self.blocks)
+        d["cones"] = tuple(self.cones)
         d["ud"] = u.ravel()  # u_des stacked robot-major, shape (N·n,)
         d["_explicit"] = None
         d["_rows"] = None
@@ -130,8 +185,13 @@ class QPProblem:
 
     @property
     def m(self) -> int:
-        """Number of CBF rows over all blocks."""
+        """Number of CBF rows over all (linear) blocks."""
         return int(sum(blk.m for blk in self.blocks))
+
+    @property
+    def m_cones(self) -> int:
+        """Matrix dimensions of the cone blocks, summed (each counted as that many constraints)."""
+        return int(sum(c.m for c in self.cones))
 
     @property
     def explicit_blocks(self) -> tuple[Constraints, ...]:
@@ -185,6 +245,9 @@ class QPResult:
     residual: np.ndarray
     message: str = ""
     spans: tuple[tuple[str, int, int], ...] = ()  # (kind, first row, end row) per block
+    cone_min_eig: float = float("nan")  # smallest λ_min(M(u)) over the cone blocks (NaN: none)
+    cone_dim: int = 0  # matrix dimension of the cone blocks (0: none)
+    cone_active: int = 0  # cone blocks with λ_min(M(u)) at the boundary
 
     @property
     def success(self) -> bool:
@@ -217,7 +280,7 @@ class QPResult:
 
     @property
     def n_active(self) -> int:
-        return int(sum(len(v) for v in self.active.values()))
+        return int(sum(len(v) for v in self.active.values())) + self.cone_active
 
 
 def make_result(
@@ -234,6 +297,12 @@ def make_result(
         active[blk.kind] = np.concatenate([active[blk.kind], hit]) if blk.kind in active else hit
         off = hi
     slack = sol.slack if sol.slack is not None else np.zeros(0)
+    uu = sol.u if u is None else u
+    cmin, cact = float("nan"), 0
+    for cb in problem.cones:
+        e = cb.min_eig(uu)
+        cmin = float(np.fmin(cmin, e))  # fmin: NaN (no block yet) loses
+        cact += int(abs(e) <= problem.active_tol * (1.0 + float(np.abs(cb.d).max())))
     return QPResult(
         u=(sol.u if u is None else u).reshape(problem.shape),
         status=sol.status,
@@ -241,13 +310,16 @@ def make_result(
         solver_status=sol.solver_status,
         iterations=sol.iterations,
         solve_time=sol.solve_time,
-        n_constraints=off,
+        n_constraints=off + problem.m_cones,
         active=active,
         slack=float(slack.max()) if slack.size else 0.0,
         duals=np.asarray(sol.duals),
         residual=residual,
         message=message,
         spans=tuple(spans),
+        cone_min_eig=cmin,
+        cone_dim=problem.m_cones,
+        cone_active=cact,
     )
 
 
