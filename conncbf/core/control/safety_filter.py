@@ -373,19 +373,26 @@ class SafetyFilter:
 def eigenspace_condition(x: np.ndarray, R: float, sigma: float, p: FilterParams) -> ConeBlock | None:
     """The eigenspace condition ``M(u) = Vᵀ L̇(u) V + α(Λ_V − εI) ⪰ 0`` (issue 9 §1,
     :mod:`conncbf.core.eigenspace`) over the eigenvalues within ``eig_band`` of λ2 (at most
-    ``eig_max``), as a cone block: m = 2 the exact second-order cone
-    ``(M11 + M22, M11 − M22, 2 M12) ∈ SOC(3)``, m ≥ 3 Clarabel's PSD triangle. None when only
-    λ2 is in the band (then the paper's row applies, eq. full_constraint)."""
+    ``eig_max``), as a cone block (:func:`lmi_block`). None when only λ2 is in the band (then the
+    paper's row applies, eq. full_constraint)."""
     es = eigenspace_basis(x, R, sigma, p.eig_band, p.eig_max)
-    m = es.lambdas.size
-    if m < 2:
+    if es.lambdas.size < 2:
         return None
-    C = eigenspace_coefficients(x, R, sigma, es.V)
-    d = np.atleast_1d(np.asarray(class_k(es.lambdas - p.eps, p.alpha, p.gain), dtype=float))
+    return lmi_block(eigenspace_coefficients(x, R, sigma, es.V), es.lambdas, p)
+
+
+def lmi_block(C: np.ndarray, lambdas: np.ndarray, p: FilterParams) -> ConeBlock:
+    """``M(u) = Σ C u + diag(α(λ_j − ε)) ⪰ 0`` (C of shape (m, m, N·n), m ≥ 2) as a cone block:
+    m = 2 the exact second-order cone ``(M11 + M22, M11 − M22, 2 M12) ∈ SOC(3)``
+    (:func:`~conncbf.core.eigenspace.soc_rows`), m ≥ 3 Clarabel's PSD triangle
+    (:func:`~conncbf.core.eigenspace.psd_triangle_rows`)."""
+    lambdas = np.asarray(lambdas, dtype=float)
+    m = lambdas.size
+    d = np.atleast_1d(np.asarray(class_k(lambdas - p.eps, p.alpha, p.gain), dtype=float))
     if m == 2:
-        A, b = soc_rows(C, es.lambdas, p.eps, p.alpha, p.gain)
+        A, b = soc_rows(C, lambdas, p.eps, p.alpha, p.gain)
         return ConeBlock("connectivity", -A, b, "soc", 3, np.array([2.0, 0.0, 0.0]), C, d)
-    A, b = psd_triangle_rows(C, es.lambdas, p.eps, p.alpha, p.gain)
+    A, b = psd_triangle_rows(C, lambdas, p.eps, p.alpha, p.gain)
     r, c = svec_index(m)
     return ConeBlock("connectivity", -A, b, "psd", m, (r == c).astype(float), C, d)
 
