@@ -60,6 +60,14 @@ class SimResult:
     wall_s: float = 0.0
     params: dict = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        # the filter's own per-step figures (issue 9) default to "not reported" for results built
+        # without them: 0 counts, NaN margins, one per step
+        K = int(np.asarray(self.t).shape[0])
+        for name in _FILTER_STEP_KEYS:
+            if np.asarray(getattr(self, name)).size != K:
+                setattr(self, name, np.full(K, np.nan) if name == "discrete_margin" else np.zeros(K, dtype=int))
+
     @property
     def n_steps(self) -> int:
         return int(self.t.shape[0])
