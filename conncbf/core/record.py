@@ -16,6 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: an initial edge counts as kept while ``d_ij ≤ R + EDGE_TOL`` [m] (issue 9 §3): the QP holds the
+#: local rows to Clarabel's tolerance 1e-9 and the sampled-data check holds ``R² − d²`` at the
+#: next state to 1e-12, so an edge at ``d − R = +1e-9`` is solver noise, not a lost edge
+EDGE_TOL = 1e-6
+
 
 @dataclass(frozen=True)
 class Field:
@@ -51,7 +56,7 @@ STEP_FIELDS: tuple[Field, ...] = (
     Field("qp_iterations", "int32", "", "solver iterations"),
     Field("qp_solve_s", "float64", "s", "QP solve time (wall clock)"),
     Field("slack", "float64", "row units", "largest slack of the relaxed connectivity/local rows (0 unless relaxed)"),
-    Field("edges_kept", "int32", "", "initial edges still within R"),
+    Field("edges_kept", "int32", "", "initial edges still within R (d <= R + 1e-6 m, EDGE_TOL)"),
     Field("degenerate", "bool", "", "lambda2 (nearly) repeated: its gradient is not unique"),
     Field("eig_dim", "int32", "", "eigenvalues in the connectivity condition (>1: eigenspace LMI or rows; 0: none)"),
     Field("n_collision_rows", "int32", "", "collision CBF rows in the QP"),
@@ -111,4 +116,4 @@ def _check_record_matches_fields() -> None:
 
 _check_record_matches_fields()
 
-__all__ = ["FIELDS_BY_NAME", "STEP_FIELDS", "STEP_FIELD_NAMES", "Field", "StepRecord"]
+__all__ = ["EDGE_TOL", "FIELDS_BY_NAME", "STEP_FIELDS", "STEP_FIELD_NAMES", "Field", "StepRecord"]

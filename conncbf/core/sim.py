@@ -20,7 +20,7 @@ from threadpoolctl import threadpool_limits
 
 from conncbf.core.control import Filter, FilterParams, check_filter_setup
 from conncbf.core.graph import check_positions, edges, fiedler, min_pairwise_distance, pairwise_distances
-from conncbf.core.record import STEP_FIELD_NAMES, StepRecord
+from conncbf.core.record import EDGE_TOL, STEP_FIELD_NAMES, StepRecord
 from conncbf.core.tasks.base import Task
 from conncbf.errors import ConnCBFError, ParameterError, check_positive
 
@@ -123,7 +123,7 @@ def _record(k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.nd
     res = step.result
     if E.size:
         d = x[E[:, 0]] - x[E[:, 1]]
-        kept = np.einsum("pk,pk->p", d, d) <= R * R
+        kept = np.einsum("pk,pk->p", d, d) <= (R + EDGE_TOL) ** 2
     else:
         kept = np.zeros(0, dtype=bool)
     return StepRecord(

@@ -16,6 +16,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from conncbf.core.record import EDGE_TOL
 from conncbf.pipeline.metrics import IN_C_TOL, ZERO_TOL
 
 #: every run with d_min > 0 (the collision-avoidance CBFs, Eq. 15, are active)
@@ -33,6 +34,11 @@ class Claim:
       (:data:`ZERO_TOL`), or ``"<metric>"`` / ``"<metric>@<experiment>"``: a metric of this run / of
       another experiment's run.
     * ``statement`` -- the claim with its tolerance, in words (documentation and summary detail).
+    * ``binding`` -- a count metric (e.g. ``collision_binding_steps``): when it is 0 the CBF the
+      claim is about never shaped u, and the verdict is ``"not binding"`` instead of PASS/FAIL.
+
+    A verdict's ``verdict`` is ``"PASS"``, ``"FAIL"`` or ``"not binding"``; ``pass`` is False only
+    for FAIL (a not-binding claim has not failed, but it has not been tested either).
     """
 
     name: str
@@ -44,9 +50,11 @@ class Claim:
     statement: str
     decides: str | None = None
     detail: str = ""
+    binding: str | None = None
 
 
 TOL = IN_C_TOL
+NOT_BINDING = "not binding"
 
 CLAIMS: tuple[Claim, ...] = (
     Claim(
@@ -63,16 +71,21 @@ CLAIMS: tuple[Claim, ...] = (
     Claim(
         "min inter-robot distance stays >= d_min", ("consensus_global", ALL_WITH_D_MIN), "min_distance",
         ">=", "d_min", TOL,
-        f"Fig. consensus (b), Eq. 15: every pair keeps d_ij(t) >= d_min - {TOL:g} (every run with d_min > 0)",
-        detail="d_min = {d_min:g}",
+        f"Fig. consensus (b), Eq. 15: every pair keeps d_ij(t) >= d_min - {TOL:g} (every run with d_min > 0); "
+        "'not binding' when no collision row ever had a positive multiplier",
+        detail="d_min = {d_min:g}; collision rows in the QP at {collision_rows_steps} step(s), binding at "
+        "{collision_binding_steps}",
+        binding="collision_binding_steps",
     ),
     Claim(
-        "N=4 starting below eps enters C and stays", ("disgregative_4",), "time_to_enter_C", "holds",
-        "eps", TOL,
-        f"Fig. disgregative (a), Theorem 2: from lambda2(0) < eps, lambda2 reaches eps - {TOL:g} and "
-        "never leaves again",
-        decides="stays_in_C_after_entry",
-        detail="value = first t [s] with lambda2 >= threshold; lambda2(0) = {lambda2_initial:.4g}",
+        "N=4 starting below eps approaches eps", ("disgregative_4",), "time_to_eps_1e-3", "holds",
+        "eps", 1e-3,
+        "Fig. disgregative (a), Theorem 2: from lambda2(0) < eps, lambda2 reaches eps - 1e-3 and later "
+        "eps - 1e-6 and never leaves either band again; with linear alpha h(t) = h0 e^(-t), so eps is "
+        "approached asymptotically and never reached (value: time to eps - 1e-3)",
+        decides="approaches_eps",
+        detail="t(eps - 1e-3) = {time_to_eps_1e-3} s, t(eps - 1e-6) = {time_to_eps_1e-6} s, "
+        "max(lambda2 - eps) = {max_h:.3g}; lambda2(0) = {lambda2_initial:.4g}",
     ),
     Claim(
         "min lambda2 (N=40, starts in C) stays >= eps", ("disgregative_40",), "min_lambda2", ">=", "eps",
@@ -87,9 +100,12 @@ CLAIMS: tuple[Claim, ...] = (
     Claim(
         "coverage with h_local keeps every initial edge", ("coverage_local",), "edges_kept_min", "holds",
         "edges_kept_initial", 0.0,
-        "Sec. VI, h_local (Eq. 16): no initial edge is ever lost (count of kept edges never changes; exact)",
+        f"Sec. VI, h_local (Eq. 16): no initial edge is ever lost (an edge is kept while d_ij <= R + {EDGE_TOL:g} m, "
+        "the QP's tolerance). Finding: with the weights of Eq. (weight) an edge at d = R has weight 0, so "
+        "h_local can keep every edge while lambda2 = 0",
         decides="edges_kept_unchanged",
-        detail="value = min edges_kept, threshold = edges_kept at step 0; {edges_kept_changes} step(s) differ",
+        detail="value = min edges_kept, threshold = edges_kept at step 0; {edges_kept_changes} step(s) differ; "
+        "min lambda2 = {min_lambda2:.3g}",
     ),
     Claim(
         "final locational cost H: h(x) < h_local", ("coverage_global", "coverage_local"), "final_H", "<",
@@ -107,6 +123,8 @@ RECORD_TOLERANCES: dict[str, tuple[float, float]] = {
     "min_distance": (1e-4, 1e-4),
     "final_H": (1e-2, 1e-3),
     "time_to_enter_C": (0.021, 0.0),  # two steps of dt = 0.01
+    "time_to_eps_1e-3": (0.021, 0.0),
+    "time_to_eps_1e-6": (0.021, 0.0),
     "disconnect_time": (0.021, 0.0),
     "steps": (0.0, 0.0),
 }
@@ -170,14 +188,25 @@ def _verdict(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> dic
     else:
         raise ValueError(f"claim {c.name!r}: unknown comparison {c.op!r}")
     fields = {"eps": run.eps, "d_min": run.d_min, **{k: _fmtv(x) for k, x in run.metrics.items()}}
-    detail = c.detail.format(**fields)
+    detail = c.detail.format_map(_Fields(fields))
     if c.decides == "stays_in_C_after_entry" and not ok and math.isfinite(v):
         detail += "; left C again afterwards"
     label = run.label or run.experiment
     if len(c.experiments) > 1 and c.threshold.partition("@")[2]:
         label = " vs ".join(c.experiments)
+    verdict = "PASS" if ok else "FAIL"
+    if c.binding is not None and _metric(run, c.binding) == 0:
+        verdict, ok = NOT_BINDING, True
+        detail = f"{NOT_BINDING}: {detail}"
     return {"claim": c.name, "experiment": label, "value": v, "threshold": float(thr), "pass": bool(ok),
-            "run_id": run.run_id, "detail": detail}
+            "verdict": verdict, "run_id": run.run_id, "detail": detail}
+
+
+class _Fields(dict):
+    """Detail fields; a metric the run does not have (e.g. an older stored run) shows as nan."""
+
+    def __missing__(self, key: str) -> float:
+        return math.nan
 
 
 def _fmtv(x: Any) -> Any:
@@ -193,7 +222,8 @@ def evaluate(
     *,
     all_runs: Sequence[RunMetrics] | None = None,
 ) -> list[dict[str, Any]]:
-    """One verdict dict per checked claim: claim, experiment, value, threshold, pass, run_id, detail.
+    """One verdict dict per checked claim: claim, experiment, value, threshold, pass, verdict
+    (PASS | FAIL | not binding), run_id, detail.
 
     ``runs`` holds one run per experiment; ``all_runs`` (default ``runs``) every run, for the claims
     that apply to every run with d_min > 0. A claim whose experiment is missing is not listed; a

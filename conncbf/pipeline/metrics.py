@@ -7,8 +7,10 @@ claims of :mod:`conncbf.paper.claims` on the same numbers. :func:`summary_metric
 summary written into each manifest (and read by the catalog).
 
 Set membership (Sec. III): the safe set is C = {x : lambda2(x) >= eps} (Eq. 7, h(x) = lambda2 - eps);
-"inside C" is tested with the tolerance ``IN_C_TOL`` (the QP's accuracy over a step), "disconnected"
-as lambda2 <= ``ZERO_TOL`` (an eigenvalue at round-off level).
+"inside C" is lambda2 >= eps - ``IN_C_TOL`` with IN_C_TOL = 1e-9 (the QP's tolerance; issue 9 §3:
+no hidden 1e-3), "disconnected" as lambda2 <= ``ZERO_TOL`` (an eigenvalue at round-off level).
+:func:`approach_metrics` (time to reach eps - delta) and :func:`filter_metrics` (collision rows in
+the QP / binding, sampled-data retries) are the issue-9 metrics, kept in separate functions.
 
 numpy only: importing this module loads no solver, Hydra or Polars.
 """
@@ -23,8 +25,11 @@ import numpy as np
 if TYPE_CHECKING:
     from conncbf.core.sim import SimResult
 
-#: lambda2 >= eps - IN_C_TOL counts as inside C (Eq. 7)
-IN_C_TOL = 1e-3
+#: lambda2 >= eps - IN_C_TOL counts as inside C (Eq. 7): the solver's tolerance, nothing hidden
+IN_C_TOL = 1e-9
+#: the N = 4 run starting below eps approaches eps asymptotically (linear alpha: h = h0 e^(-t));
+#: it is reported by the time to reach eps - delta for these delta
+APPROACH_DELTAS = (1e-3, 1e-6)
 #: lambda2 <= ZERO_TOL counts as disconnected (lambda2 = 0 iff the graph is disconnected)
 ZERO_TOL = 1e-9
 
@@ -75,6 +80,61 @@ def step_metrics(
     return out
 
 
+def approach_key(delta: float) -> str:
+    """Metric name of the time to reach eps - delta: ``time_to_eps_1e-03`` style, e.g. ``time_to_eps_1e-3``."""
+    mant, _, ex = f"{delta:.0e}".partition("e")
+    return f"time_to_eps_{mant}e{int(ex)}"
+
+
+def approach_metrics(t: np.ndarray, lambda2: np.ndarray, eps: float) -> dict[str, Any]:
+    """How a run starting below eps approaches it (issue 9 §3).
+
+    Keys: ``time_to_eps_1e-3`` / ``time_to_eps_1e-6`` (first t with lambda2 >= eps - delta, None if
+    never), ``approaches_eps`` (lambda2(0) < eps, each band reached, later reached for the smaller
+    delta, and never left after reaching it), ``max_h`` (max lambda2 - eps: < 0 means eps itself
+    is never reached, as for h = h0 e^(-t))."""
+    t, lam = _f(t), _f(lambda2)
+    out: dict[str, Any] = {"max_h": float(np.max(lam) - eps) if lam.size else math.nan}
+    ok = bool(lam.size and lam[0] < eps)
+    last = -math.inf
+    for delta in APPROACH_DELTAS:
+        inside = lam >= eps - delta
+        first = np.flatnonzero(inside)
+        tt = float(t[first[0]]) if first.size else None
+        out[approach_key(delta)] = tt
+        ok = ok and tt is not None and tt >= last and bool(np.all(inside[first[0] :]))
+        last = tt if tt is not None else math.inf
+    out["approaches_eps"] = ok
+    return out
+
+
+def filter_metrics(
+    n_collision_rows: np.ndarray | None,
+    collision_binding: np.ndarray | None,
+    discrete_retries: np.ndarray | None = None,
+    discrete_margin: np.ndarray | None = None,
+) -> dict[str, Any]:
+    """What the filter did (issue 9 §2–§3), from the per-step record; None where a column is absent.
+
+    Keys: ``collision_rows_steps`` (steps with a collision row in the QP), ``collision_binding_steps``
+    (steps where one had a positive multiplier: the collision CBF shaped u), ``discrete_retries``
+    (total re-solves of the sampled-data check), ``discrete_margin_min`` (smallest recorded margin,
+    None if never checked)."""
+
+    def count(a: np.ndarray | None) -> int | None:
+        return None if a is None or not len(a) else int(np.sum(_f(a) > 0))
+
+    out: dict[str, Any] = {
+        "collision_rows_steps": count(n_collision_rows),
+        "collision_binding_steps": count(collision_binding),
+        "discrete_retries": None if discrete_retries is None or not len(discrete_retries) else int(np.sum(_f(discrete_retries))),
+        "discrete_margin_min": None,
+    }
+    if discrete_margin is not None and np.isfinite(_f(discrete_margin)).any():
+        out["discrete_margin_min"] = float(np.nanmin(_f(discrete_margin)))
+    return out
+
+
 def summary_metrics(r: SimResult, eps: float, d_min: float) -> dict:
     """Per-run figures of the paper's claims (the manifest's ``summary``, the catalog's columns)."""
     s = r.summary()
@@ -93,5 +153,23 @@ def summary_metrics(r: SimResult, eps: float, d_min: float) -> dict:
 
 
 def result_metrics(r: SimResult, eps: float) -> dict[str, Any]:
-    """:func:`step_metrics` of an in-process result (what the steps table of that run holds)."""
-    return step_metrics(r.t, r.lambda2, r.min_distance, r.locational_cost, r.edges_kept, eps)
+    """:func:`step_metrics`, :func:`approach_metrics` and :func:`filter_metrics` of an in-process
+    result (what the steps table of that run holds)."""
+    out = step_metrics(r.t, r.lambda2, r.min_distance, r.locational_cost, r.edges_kept, eps)
+    out.update(approach_metrics(r.t, r.lambda2, eps))
+    out.update(filter_metrics(r.n_collision_rows, r.collision_binding, r.discrete_retries, r.discrete_margin))
+    return out
+
+
+def steps_metrics(columns: Any, eps: float) -> dict[str, Any]:
+    """The same metrics from a stored ``steps`` table (anything with ``columns`` and ``[name]``,
+    e.g. a Polars DataFrame); the issue-9 columns are optional (older runs lack them)."""
+
+    def col(name: str) -> np.ndarray | None:
+        return np.asarray(columns[name], dtype=float) if name in columns.columns else None
+
+    t, lam = col("t"), col("lambda2")
+    out = step_metrics(t, lam, col("min_distance"), col("locational_cost"), col("edges_kept"), eps)  # type: ignore[arg-type]
+    out.update(approach_metrics(t, lam, eps))  # type: ignore[arg-type]
+    out.update(filter_metrics(col("n_collision_rows"), col("collision_binding"), col("discrete_retries"), col("discrete_margin")))
+    return out
