@@ -456,7 +456,7 @@ def regress(
     for c in ("claim", "experiment", "value", "threshold", "pass"):
         ct.add_column(c)
     for c in claims:
-        ct.add_row(c["claim"], c["experiment"], _fmt(c["value"]), _fmt(c["threshold"]), _fmt(c["pass"]),
+        ct.add_row(c["claim"], c["experiment"], _fmt(c["value"]), _fmt(c["threshold"]), c.get("verdict", _fmt(c["pass"])),
                    style="" if c["pass"] else "red")
     out.print(ct)
     for n in notes if only else []:
