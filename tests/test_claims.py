@@ -12,9 +12,10 @@ from conncbf.paper.claims import ALL_WITH_D_MIN, CLAIMS, RECORD_TOLERANCES, RunM
 GOOD = {
     "consensus_global": dict(min_lambda2=0.1069, min_distance=1.5, lambda2_initial=0.8),
     "consensus_none": dict(min_lambda2=0.0, disconnect_time=2.32, min_distance=1.5),
-    "disgregative_4": dict(time_to_enter_C=3.73, stays_in_C_after_entry=True, lambda2_initial=0.058,
-                           min_distance=2.8),
-    "disgregative_40": dict(min_lambda2=0.0998, min_distance=0.5),
+    "disgregative_4": dict(time_to_enter_C=17.44, stays_in_C_after_entry=True, lambda2_initial=0.058,
+                           min_distance=2.8, approaches_eps=True, max_h=-7.6e-11,
+                           **{"time_to_eps_1e-3": 3.7, "time_to_eps_1e-6": 10.56}),
+    "disgregative_40": dict(min_lambda2=0.1000012, min_distance=0.5),
     "coverage_global": dict(min_lambda2=0.1, min_distance=1.0, final_H=540.5),
     "coverage_local": dict(min_lambda2=0.37, min_distance=1.0, final_H=652.8, edges_kept_min=6.0,
                            edges_kept_initial=6.0, edges_kept_changes=0),
@@ -40,7 +41,7 @@ def test_table_names_only_paper_experiments():
         assert c.op in {">=", "<", "exists", "holds"}
         assert c.statement
     assert set(RECORD_TOLERANCES) == {"min_lambda2", "min_distance", "final_H", "time_to_enter_C",
-                                      "disconnect_time", "steps"}
+                                      "disconnect_time", "steps", "time_to_eps_1e-3", "time_to_eps_1e-6"}
 
 
 def test_all_pass_with_thresholds_as_stated():
@@ -48,8 +49,12 @@ def test_all_pass_with_thresholds_as_stated():
     assert all(x["pass"] for x in v), [x for x in v if not x["pass"]]
     assert len(v) == 7 + 6  # seven single claims + min distance on each of the six runs
     b = by(v)
-    assert b[("min lambda2 with h(x) stays >= eps", "consensus_global")]["threshold"] == pytest.approx(0.099)
-    assert b[("min inter-robot distance stays >= d_min", "disgregative_4")]["threshold"] == pytest.approx(0.999)
+    # "≥ eps" means ≥ eps − 1e-9 (issue 9 §3: no hidden 1e-3)
+    assert b[("min lambda2 with h(x) stays >= eps", "consensus_global")]["threshold"] == pytest.approx(0.1 - 1e-9, abs=1e-15)
+    assert b[("min inter-robot distance stays >= d_min", "disgregative_4")]["threshold"] == pytest.approx(1 - 1e-9, abs=1e-15)
+    n4 = b[("N=4 starting below eps approaches eps", "disgregative_4")]
+    assert n4["value"] == 3.7 and "t(eps - 1e-6) = 10.56 s" in n4["detail"]
+    assert all(x["verdict"] == "PASS" for x in v)
     assert b[("lambda2 reaches 0 without h(x) (disconnection)", "consensus_none")]["value"] == 2.32
     h = b[("final locational cost H: h(x) < h_local", "coverage_global vs coverage_local")]
     assert (h["value"], h["threshold"]) == (540.5, 652.8)
@@ -57,10 +62,10 @@ def test_all_pass_with_thresholds_as_stated():
 
 
 @pytest.mark.parametrize(("exp", "change", "claim"), [
-    ("consensus_global", {"min_lambda2": 0.0989}, "min lambda2 with h(x) stays >= eps"),
+    ("consensus_global", {"min_lambda2": 0.1 - 2e-9}, "min lambda2 with h(x) stays >= eps"),
     ("consensus_none", {"disconnect_time": None}, "lambda2 reaches 0 without h(x) (disconnection)"),
-    ("disgregative_4", {"stays_in_C_after_entry": False}, "N=4 starting below eps enters C and stays"),
-    ("disgregative_40", {"min_lambda2": 0.05}, "min lambda2 (N=40, starts in C) stays >= eps"),
+    ("disgregative_4", {"approaches_eps": False}, "N=4 starting below eps approaches eps"),
+    ("disgregative_40", {"min_lambda2": 0.0999}, "min lambda2 (N=40, starts in C) stays >= eps"),
     ("coverage_local", {"edges_kept_changes": 3}, "coverage with h_local keeps every initial edge"),
     ("coverage_local", {"final_H": 540.5}, "final locational cost H: h(x) < h_local"),  # equal: not <
     ("disgregative_40", {"min_distance": 0.4989}, "min inter-robot distance stays >= d_min"),
@@ -72,8 +77,22 @@ def test_each_claim_can_fail(exp, change, claim):
 
 
 def test_boundary_is_inclusive():
-    v = by(evaluate(runs(consensus_global={"min_lambda2": 0.099})))
+    v = by(evaluate(runs(consensus_global={"min_lambda2": 0.1 - 1e-9})))
     assert v[("min lambda2 with h(x) stays >= eps", "consensus_global")]["pass"]
+
+
+def test_collision_claim_reads_not_binding_when_no_collision_row_bound():
+    """A min-distance claim whose collision rows never had a positive multiplier is 'not binding'
+    (not PASS, not failed); one step binding makes it an ordinary PASS/FAIL."""
+    key = ("min inter-robot distance stays >= d_min", "coverage_global")
+    v = by(evaluate(runs(coverage_global={"collision_binding_steps": 0, "collision_rows_steps": 0})))[key]
+    assert v["verdict"] == "not binding" and v["pass"] and v["detail"].startswith("not binding")
+    v = by(evaluate(runs(coverage_global={"collision_binding_steps": 1, "collision_rows_steps": 4})))[key]
+    assert v["verdict"] == "PASS" and "binding at 1" in v["detail"]
+    v = by(evaluate(runs(coverage_global={"collision_binding_steps": 3, "min_distance": 0.4})))[key]
+    assert v["verdict"] == "FAIL" and not v["pass"]
+    v = by(evaluate(runs()))[key]  # an older stored run without the column: an ordinary verdict
+    assert v["verdict"] == "PASS" and "nan" in v["detail"]
 
 
 def test_missing_experiment_is_a_note():

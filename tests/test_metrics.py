@@ -5,16 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conncbf.pipeline.metrics import IN_C_TOL, ZERO_TOL, step_metrics
+from conncbf.pipeline.metrics import IN_C_TOL, ZERO_TOL, approach_metrics, filter_metrics, step_metrics
 
 EPS = 0.1
 
 
 def test_entry_and_stay_in_C():
     t = np.array([0.0, 0.5, 1.0, 1.5, 2.0])
-    lam = np.array([0.03, 0.07, 0.0995, 0.12, 0.2])  # 0.0995 >= eps - 1e-3 = 0.099: enters at t = 1.0
+    lam = np.array([0.03, 0.07, 0.0995, 0.12, 0.2])  # 0.0995 < eps - 1e-9: enters at t = 1.5
     m = step_metrics(t, lam, np.array([3.0, 2.0, 2.5, 1.2, 4.0]), np.full(5, np.nan), None, EPS)
-    assert m["time_to_enter_C"] == 1.0 and m["stays_in_C_after_entry"] is True
+    assert IN_C_TOL == 1e-9
+    assert m["time_to_enter_C"] == 1.5 and m["stays_in_C_after_entry"] is True
     assert m["min_lambda2"] == 0.03 and m["lambda2_initial"] == 0.03
     assert m["min_distance"] == 1.2 and m["steps"] == 5
     assert m["final_H"] is None and m["disconnect_time"] is None
@@ -64,7 +65,32 @@ def test_summary_metrics_keys_and_values_of_a_real_run():
     for k in ("steps", "min_lambda2", "min_distance", "final_H", "disconnect_time", "time_to_enter_C",
               "stays_in_C_after_entry"):
         assert s[k] == m[k], k
-    lam = np.asarray(r.lambda2)  # independently: first index with lambda2 >= eps - 1e-3
-    k0 = int(np.argmax(lam >= spec.params.eps - 1e-3))
+    lam = np.asarray(r.lambda2)  # independently: first index with lambda2 >= eps - 1e-9
+    k0 = int(np.argmax(lam >= spec.params.eps - 1e-9))
     assert m["time_to_enter_C"] == pytest.approx(float(r.t[k0]), abs=0)
+    for delta, key in ((1e-3, "time_to_eps_1e-3"), (1e-6, "time_to_eps_1e-6")):
+        assert m[key] == float(r.t[int(np.argmax(lam >= spec.params.eps - delta))])
+    assert m["approaches_eps"] and m["max_h"] < 0  # h = h0 e^(-t): eps itself is never reached
     assert s["min_distance_margin"] == pytest.approx(float(np.min(r.min_distance)) - spec.params.d_min)
+
+
+def test_approach_to_eps_of_an_exponential():
+    """h = h0·e^(−t) with h0 = −0.04, dt = 0.01: λ2 ≥ ε − δ from t = ln(0.04/δ) on (3.69 s for
+    1e-3, 10.60 s for 1e-6, rounded up to the grid); ε itself never."""
+    t = np.arange(0, 2001) * 0.01
+    lam = EPS - 0.04 * np.exp(-t)
+    m = approach_metrics(t, lam, EPS)
+    assert m["time_to_eps_1e-3"] == pytest.approx(np.ceil(100 * np.log(40.0)) / 100)
+    assert m["time_to_eps_1e-6"] == pytest.approx(np.ceil(100 * np.log(4e4)) / 100)
+    assert m["approaches_eps"] is True and m["max_h"] < 0
+    lam[-5] = EPS - 0.5  # leaves the band again
+    assert approach_metrics(t, lam, EPS)["approaches_eps"] is False
+    assert approach_metrics(t, np.full(t.size, 0.2), EPS)["approaches_eps"] is False  # starts in C
+
+
+def test_filter_metrics_count_steps():
+    m = filter_metrics(np.array([0, 2, 3, 0]), np.array([0, 0, 1, 0]), np.array([0, 1, 2, 0]),
+                       np.array([np.nan, 1e-3, -2e-13, 5.0]))
+    assert m == {"collision_rows_steps": 2, "collision_binding_steps": 1, "discrete_retries": 3,
+                 "discrete_margin_min": -2e-13}
+    assert filter_metrics(None, None)["collision_binding_steps"] is None

@@ -86,5 +86,5 @@ def test_regress_update_writes_the_checkout_table(tmp_path, monkeypatch):
     assert r.exit_code == 0, r.output
     t = pl.read_csv(tmp_path / "src" / "experiments" / "paper" / "metrics.csv")
     assert t.height == len(paper.EXPERIMENTS) * len(record.RECORD_METRICS)
-    assert t.filter(pl.col("experiment") == paper.EXPERIMENTS[2])["value"].to_list() == [2.0] * 6
+    assert t.filter(pl.col("experiment") == paper.EXPERIMENTS[2])["value"].to_list() == [2.0] * len(record.RECORD_METRICS)
     assert record.metrics_path().read_bytes() == before  # the installed table is untouched
