@@ -288,7 +288,7 @@ def test_claims_all_pass_on_paper_like_runs(paper_set, tmp_path):
     assert len(res.claims) == 9  # 7 per-experiment claims + min distance on consensus_global and _none
     t0 = by[("lambda2 reaches 0 without h(x) (disconnection)", "consensus_none")]["value"]
     assert t0 == pytest.approx(0.59, abs=0.011)
-    t_enter = by[("N=4 starting below eps enters C and stays", "disgregative_4")]["value"]
+    t_enter = by[("N=4 starting below eps approaches eps", "disgregative_4")]["value"]
     assert t_enter == pytest.approx(np.log(70) / 1.5, abs=0.011)  # 0.1 - 0.07 exp(-1.5 t) >= 0.099
     for c in res.claims:
         assert set(c) >= {"claim", "experiment", "value", "threshold", "pass"}
@@ -316,13 +316,13 @@ def test_failing_claims_reported_as_fail(tmp_path):
     assert fails == {
         ("min lambda2 with h(x) stays >= eps", "consensus_global"),
         ("lambda2 reaches 0 without h(x) (disconnection)", "consensus_none"),
-        ("N=4 starting below eps enters C and stays", "disgregative_4"),
+        ("N=4 starting below eps approaches eps", "disgregative_4"),
         ("coverage with h_local keeps every initial edge", "coverage_local"),
         ("final locational cost H: h(x) < h_local", "coverage_global vs coverage_local"),
         ("min inter-robot distance stays >= d_min", "consensus_tight"),
     }
     c = next(c for c in claims if c["experiment"] == "consensus_global" and "lambda2" in c["claim"])
-    assert c["value"] == pytest.approx(0.05, abs=1e-3) and c["threshold"] == pytest.approx(0.099)
+    assert c["value"] == pytest.approx(0.05, abs=1e-3) and c["threshold"] == pytest.approx(0.1 - 1e-9, abs=1e-15)
     res = build_report(root, tmp_path / "out", png=False)
     assert not res.all_passed
     assert "**FAIL**" in (tmp_path / "out" / "summary.md").read_text()
@@ -482,14 +482,13 @@ def test_csv_rows_are_rows_of_the_parquet(tmp_path):
 
 
 def test_claims_use_the_same_metrics_as_regress(paper_set):
-    """The report's claim values are conncbf.pipeline.metrics.step_metrics of the stored steps."""
-    from conncbf.pipeline.metrics import step_metrics
+    """The report's claim values are conncbf.pipeline.metrics.approach_metrics of the stored steps."""
+    from conncbf.pipeline.metrics import approach_metrics
 
     steps = pq.read_table(paper_set["disgregative_4"] / "steps.parquet").to_pydict()
-    m = step_metrics(np.asarray(steps["t"]), np.asarray(steps["lambda2"]), np.asarray(steps["min_distance"]),
-                     np.asarray(steps["locational_cost"]), np.asarray(steps["edges_kept"]), EPS)
+    m = approach_metrics(np.asarray(steps["t"]), np.asarray(steps["lambda2"]), EPS)
     c = next(c for c in claims_from_runs(paper_set["disgregative_4"].parent)
-             if c["claim"] == "N=4 starting below eps enters C and stays")
-    assert c["value"] == m["time_to_enter_C"]
+             if c["claim"] == "N=4 starting below eps approaches eps")
+    assert c["value"] == m["time_to_eps_1e-3"]
     lam = np.asarray(steps["lambda2"])  # and independently: first t with lambda2 >= 0.099
     assert c["value"] == np.asarray(steps["t"])[np.argmax(lam >= EPS - 1e-3)]

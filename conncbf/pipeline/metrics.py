@@ -166,7 +166,10 @@ def steps_metrics(columns: Any, eps: float) -> dict[str, Any]:
     e.g. a Polars DataFrame); the issue-9 columns are optional (older runs lack them)."""
 
     def col(name: str) -> np.ndarray | None:
-        return np.asarray(columns[name], dtype=float) if name in columns.columns else None
+        if name not in columns.columns:
+            return None
+        c = columns[name]
+        return np.asarray(c.to_numpy() if hasattr(c, "to_numpy") else c, dtype=float)  # nulls -> NaN
 
     t, lam = col("t"), col("lambda2")
     out = step_metrics(t, lam, col("min_distance"), col("locational_cost"), col("edges_kept"), eps)  # type: ignore[arg-type]

@@ -20,7 +20,7 @@ import numpy as np
 import polars as pl
 
 from conncbf.paper.claims import RunMetrics
-from conncbf.pipeline.metrics import step_metrics
+from conncbf.pipeline.metrics import steps_metrics
 
 Runs = Path | str | Iterable[Path | str]
 
@@ -89,9 +89,7 @@ class RunData:
     @cached_property
     def metrics(self) -> dict[str, Any]:
         """:func:`conncbf.pipeline.metrics.step_metrics` of the stored series (as regress computes them)."""
-        ek = self.col("edges_kept") if "edges_kept" in self.steps.columns else None
-        return step_metrics(self.t, self.col("lambda2"), self.col("min_distance"),
-                            self.col("locational_cost"), ek, self.eps)
+        return steps_metrics(self.steps, self.eps)
 
     def run_metrics(self, label: str = "") -> RunMetrics:
         return RunMetrics(self.experiment, self.run_id, self.eps, self.d_min, self.metrics, label)
