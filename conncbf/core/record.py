@@ -16,6 +16,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: an initial edge counts as kept while ``d_ij ≤ R + EDGE_TOL`` [m] (issue 9 §3): the QP holds the
+#: local rows to Clarabel's tolerance 1e-9 and the sampled-data check holds ``R² − d²`` at the
+#: next state to 1e-12, so an edge at ``d − R = +1e-9`` is solver noise, not a lost edge
+EDGE_TOL = 1e-6
+
 
 @dataclass(frozen=True)
 class Field:
@@ -51,8 +56,19 @@ STEP_FIELDS: tuple[Field, ...] = (
     Field("qp_iterations", "int32", "", "solver iterations"),
     Field("qp_solve_s", "float64", "s", "QP solve time (wall clock)"),
     Field("slack", "float64", "row units", "largest slack of the relaxed connectivity/local rows (0 unless relaxed)"),
-    Field("edges_kept", "int32", "", "initial edges still within R"),
+    Field("edges_kept", "int32", "", "initial edges still within R (d <= R + 1e-6 m, EDGE_TOL)"),
     Field("degenerate", "bool", "", "lambda2 (nearly) repeated: its gradient is not unique"),
+    Field("eig_dim", "int32", "", "eigenvalues in the connectivity condition (>1: eigenspace LMI or rows; 0: none)"),
+    Field("n_collision_rows", "int32", "", "collision CBF rows in the QP"),
+    Field("collision_binding", "int32", "", "collision rows with a positive multiplier at the solution"),
+    Field(
+        "discrete_margin",
+        "float64",
+        "barrier units",
+        "smallest discrete CBF margin at x + dt*u (h(x+) - (h - dt*alpha(h)); d^2 - d_min^2); NaN unless verified",
+        nullable=True,
+    ),
+    Field("discrete_retries", "int32", "", "re-solves of the sampled-data check at this step"),
 )
 
 STEP_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in STEP_FIELDS)
@@ -81,6 +97,11 @@ class StepRecord:
     slack: float
     edges_kept: int
     degenerate: bool
+    eig_dim: int = 0
+    n_collision_rows: int = 0
+    collision_binding: int = 0
+    discrete_margin: float = float("nan")
+    discrete_retries: int = 0
 
     def scalars(self) -> dict[str, object]:
         """The per-step scalars as ``{name: value}`` in :data:`STEP_FIELDS` order."""
@@ -95,4 +116,4 @@ def _check_record_matches_fields() -> None:
 
 _check_record_matches_fields()
 
-__all__ = ["FIELDS_BY_NAME", "STEP_FIELDS", "STEP_FIELD_NAMES", "Field", "StepRecord"]
+__all__ = ["EDGE_TOL", "FIELDS_BY_NAME", "STEP_FIELDS", "STEP_FIELD_NAMES", "Field", "StepRecord"]

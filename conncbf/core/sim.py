@@ -20,11 +20,13 @@ from threadpoolctl import threadpool_limits
 
 from conncbf.core.control import Filter, FilterParams, check_filter_setup
 from conncbf.core.graph import check_positions, edges, fiedler, min_pairwise_distance, pairwise_distances
-from conncbf.core.record import STEP_FIELD_NAMES, StepRecord
+from conncbf.core.record import EDGE_TOL, STEP_FIELD_NAMES, StepRecord
 from conncbf.core.tasks.base import Task
 from conncbf.errors import ConnCBFError, ParameterError, check_positive
 
 _REC_KEYS = ("x", "u", "u_des", "edge_kept", *STEP_FIELD_NAMES)
+#: per-step figures the filter itself reports (FilterStep attributes of the same name)
+_FILTER_STEP_KEYS = ("eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries")
 
 
 @dataclass
@@ -48,10 +50,23 @@ class SimResult:
     n_active: np.ndarray
     initial_edges: np.ndarray  # (E, 2)
     edge_kept: np.ndarray  # (K+1, E) bool: initial edge still within R
+    eig_dim: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    n_collision_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    collision_binding: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    discrete_margin: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    discrete_retries: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     stopped: bool = False
     message: str = ""
     wall_s: float = 0.0
     params: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        # the filter's own per-step figures (issue 9) default to "not reported" for results built
+        # without them: 0 counts, NaN margins, one per step
+        K = int(np.asarray(self.t).shape[0])
+        for name in _FILTER_STEP_KEYS:
+            if np.asarray(getattr(self, name)).size != K:
+                setattr(self, name, np.full(K, np.nan) if name == "discrete_margin" else np.zeros(K, dtype=int))
 
     @property
     def n_steps(self) -> int:
@@ -108,7 +123,7 @@ def _record(k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.nd
     res = step.result
     if E.size:
         d = x[E[:, 0]] - x[E[:, 1]]
-        kept = np.einsum("pk,pk->p", d, d) <= R * R
+        kept = np.einsum("pk,pk->p", d, d) <= (R + EDGE_TOL) ** 2
     else:
         kept = np.zeros(0, dtype=bool)
     return StepRecord(
@@ -129,6 +144,7 @@ def _record(k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.nd
         slack=res.slack if res else 0.0,
         edges_kept=int(kept.sum()),
         degenerate=step.degenerate,
+        **{k: getattr(step, k) for k in _FILTER_STEP_KEYS if hasattr(step, k)},
     )
 
 
@@ -184,7 +200,7 @@ def simulate(
     if not isinstance(filter, Filter):
         raise ParameterError("filter", type(filter).__name__, "must have R, reset(x0) and step(x, u_des)")
     x = check_run(x0, filter.R, dt, T).copy()
-    filter.reset(x)
+    filter.reset(x, dt=dt)
     E = edges(x, filter.R)
     K = round(T / dt)
     rec: dict[str, list] = {k: [] for k in _REC_KEYS}
@@ -215,6 +231,7 @@ def simulate(
         n_active=np.asarray(rec["n_active"], dtype=int),
         initial_edges=E,
         edge_kept=np.asarray(rec["edge_kept"], dtype=bool).reshape(len(rec["t"]), E.shape[0]),
+        **{k: np.asarray(rec[k]) for k in _FILTER_STEP_KEYS},
         stopped=stopped,
         message=message,
         wall_s=wall,
