@@ -95,3 +95,119 @@ def summary_metrics(r: SimResult, eps: float, d_min: float) -> dict:
 def result_metrics(r: SimResult, eps: float) -> dict[str, Any]:
     """:func:`step_metrics` of an in-process result (what the steps table of that run holds)."""
     return step_metrics(r.t, r.lambda2, r.min_distance, r.locational_cost, r.edges_kept, eps)
+
+
+# --- study scalars, deadlock and the safety verdict (issue 10) ------------------------------------
+
+#: a team input ||u|| below this [m/s] counts as "not moving" (deadlock metric)
+DEADLOCK_U = 1e-3
+#: ... while the desired input ||u_des|| exceeds this [m/s]
+DEADLOCK_U_DES = 0.1
+#: "time to reach eps - delta": delta = DELTA_FRAC * eps
+DELTA_FRAC = 0.1
+#: min distance >= d_min - D_MIN_TOL [m] counts as the collision constraints held
+D_MIN_TOL = 1e-3
+#: qp_status values that are solver failures (no input satisfying the constraints was found)
+FAILED_STATUSES = ("infeasible", "failed")
+
+
+def deadlock_time(t: np.ndarray, u: np.ndarray, u_des: np.ndarray) -> float:
+    """Total time [s] the team is stuck: ``||u|| < DEADLOCK_U`` while ``||u_des|| > DEADLOCK_U_DES``.
+
+    Team-wide: ``u`` and ``u_des`` are ``(K+1, N, n)`` (or ``(K+1, N*n)``) and the norm is that of
+    the stacked team vector, so the team counts as stuck when the filter stops it as a whole while
+    the task still asks it to move (a CBF deadlock: the QP of Eq. 9 returns u = 0 with u_des != 0).
+    Step k's input acts for ``t[k+1] - t[k]``; the last sample (never applied) is not counted.
+    """
+    t = _f(t)
+    if t.size < 2:
+        return 0.0
+    K = t.size
+    un = np.linalg.norm(_f(u).reshape(K, -1), axis=1)
+    dn = np.linalg.norm(_f(u_des).reshape(K, -1), axis=1)
+    stuck = (un < DEADLOCK_U) & (dn > DEADLOCK_U_DES)
+    return float(np.sum(np.diff(t)[stuck[:-1]]))
+
+
+def study_metrics(
+    t: np.ndarray,
+    lambda2: np.ndarray,
+    min_distance: np.ndarray,
+    locational_cost: np.ndarray,
+    edges_kept: np.ndarray | None,
+    qp_status: np.ndarray,
+    slack: np.ndarray,
+    qp_solve_s: np.ndarray,
+    eps: float,
+    d_min: float,
+    deadlock_s: float | None = None,
+) -> dict[str, Any]:
+    """The per-run scalars of a study (``conncbf report`` on any sweep), from the per-step series.
+
+    Keys (units): ``min_lambda2``, ``final_lambda2`` (1); ``time_below_eps`` [s] (time with
+    lambda2 < eps - IN_C_TOL, i.e. outside C of Eq. 7); ``time_to_eps_minus_delta`` [s] (first t
+    with lambda2 >= eps - DELTA_FRAC*eps; None if never); ``min_distance``, ``min_distance_margin``
+    (min distance - d_min) [m]; ``final_H`` [m^2] (None unless coverage); ``edges_lost`` (initial
+    minus final kept initial edges); ``disconnect_time`` [s] (None if never); ``n_relaxed``,
+    ``n_infeasible`` (steps with status relaxed / infeasible or failed); ``max_slack``;
+    ``deadlock_time`` [s] (:func:`deadlock_time`, given); ``ms_per_step`` (median QP solve time
+    [ms]).
+    """
+    base = step_metrics(t, lambda2, min_distance, locational_cost, edges_kept, eps)
+    t, lam = _f(t), _f(lambda2)
+    status = np.asarray(qp_status).astype(str)
+    dt = np.diff(t, append=t[-1]) if t.size else t
+    below = lam < eps - IN_C_TOL
+    reach = np.flatnonzero(lam >= eps - DELTA_FRAC * eps)
+    ek = None if edges_kept is None or not len(edges_kept) else _f(edges_kept)
+    sl = _f(slack)
+    qs = _f(qp_solve_s)
+    return {
+        "min_lambda2": base["min_lambda2"],
+        "final_lambda2": float(lam[-1]) if lam.size else math.nan,
+        "time_below_eps": float(np.sum(dt[below])),
+        "time_to_eps_minus_delta": float(t[reach[0]]) if reach.size else None,
+        "min_distance": base["min_distance"],
+        "min_distance_margin": base["min_distance"] - float(d_min),
+        "final_H": base["final_H"],
+        "edges_lost": float(ek[0] - ek[-1]) if ek is not None else None,
+        "disconnect_time": base["disconnect_time"],
+        "n_relaxed": int(np.sum(status == "relaxed")),
+        "n_infeasible": int(np.sum(np.isin(status, FAILED_STATUSES))),
+        "max_slack": float(np.max(sl)) if sl.size else 0.0,
+        "deadlock_time": deadlock_s,
+        "ms_per_step": float(np.median(qs) * 1e3) if qs.size else math.nan,
+        "stays_in_C_after_entry": base["stays_in_C_after_entry"],
+        "time_to_enter_C": base["time_to_enter_C"],
+    }
+
+
+def safety_verdict(m: dict[str, Any], d_min: float) -> dict[str, Any]:
+    """The safety verdict of one run from its :func:`study_metrics`.
+
+    * ``h_held``: the connectivity guarantee of Eq. 7-9 held -- never disconnected, and once
+      lambda2 >= eps - IN_C_TOL (inside C) it stayed there (forward invariance of C; a run starting
+      in D \\ C may approach C from below).
+    * ``d_min_held``: min distance >= d_min - D_MIN_TOL (collision CBFs), True when d_min = 0.
+    * ``relaxed_steps``, ``solver_failures``: steps whose QP was relaxed / infeasible or failed.
+    * ``ok``: all of the above held with no relaxed step and no failure.
+    """
+    h_held = bool(m.get("disconnect_time") is None and m.get("stays_in_C_after_entry", False))
+    dmin_held = bool(d_min <= 0 or m["min_distance"] >= d_min - D_MIN_TOL)
+    relaxed, failures = int(m.get("n_relaxed") or 0), int(m.get("n_infeasible") or 0)
+    return {
+        "h_held": h_held,
+        "d_min_held": dmin_held,
+        "relaxed_steps": relaxed,
+        "solver_failures": failures,
+        "ok": h_held and dmin_held and relaxed == 0 and failures == 0,
+    }
+
+
+def result_study_summary(r: SimResult, eps: float, d_min: float) -> dict[str, Any]:
+    """``deadlock_time`` and ``verdict`` of an in-process run, for the manifest's ``summary``
+    (the runner's summary step calls this once)."""
+    m = study_metrics(r.t, r.lambda2, r.min_distance, r.locational_cost, r.edges_kept, r.qp_status,
+                      r.slack, r.qp_solve_s, eps, d_min, deadlock_time(r.t, r.u, r.u_des))
+    return {"deadlock_time": m["deadlock_time"], "time_below_eps": m["time_below_eps"],
+            "verdict": safety_verdict(m, d_min)}

@@ -20,7 +20,7 @@ from conncbf.core.sim import simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
 from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
 from conncbf.pipeline.mcaplog import McapLogger, ns_from_iso
-from conncbf.pipeline.metrics import summary_metrics
+from conncbf.pipeline.metrics import result_study_summary, summary_metrics
 from conncbf.pipeline.store import write_run_tables
 
 DATA_FILES = ("steps.parquet", "robots.parquet", "distances.parquet", "run.mcap")
@@ -106,6 +106,7 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
         )
         io_s = time.perf_counter() - t_io
         summary = summary_metrics(result, spec.params.eps, spec.params.d_min)
+        summary.update(result_study_summary(result, spec.params.eps, spec.params.d_min))  # deadlock + verdict
         summary["io_s"] = io_s  # Parquet tables
         summary["mcap_s"] = mcap_s[0]  # MCAP log (inside the simulation loop, included in sim_wall_s)
         m.update(status="completed", steps=result.n_steps, summary=summary, files=expected_files(cfg))

@@ -38,6 +38,11 @@ def build_report(
     from conncbf.report.loading import load_runs
     from conncbf.report.specs import SNAPSHOTS
 
+    from conncbf.report.study import route_study  # study hook (issue 10): any non-paper run set
+
+    study = route_study(runs, out, pdf=pdf, png=png)
+    if study is not None:
+        return study  # type: ignore[return-value]
     out = Path(out)
     (out / "data").mkdir(parents=True, exist_ok=True)
     rs = load_runs(runs)
