@@ -258,16 +258,22 @@ def _print_catalog(df, title: str = "runs", jobs: dict[str, str] | None = None) 
 
 @runs_app.command("list")
 def runs_list(
-    root: Path = typer.Argument(Path("results"), help="Results root, sweep directory or sweep id (under results/)."),
-    where: list[str] = typer.Option([], "--where", "-w", help="KEY=VALUE filter (column or dotted config key)."),
+    root: Path = typer.Argument(Path("results"), help="Results root, sweep directory or SWEEP_ID (under --root)."),
+    where: list[str] = typer.Option(
+        [], "--where", "-w", help="KEY OP VALUE, OP one of = != > < >= <= (catalog column or dotted config key)."
+    ),
     as_json: bool = typer.Option(False, "--json", help="JSON lines."),
     as_csv: bool = typer.Option(False, "--csv", help="CSV."),
+    results: Path = typer.Option(Path("results"), "--root", "-r", help="Results root where a bare SWEEP_ID is looked up."),
 ) -> None:
-    """List runs: task, controller, N, seed, status, min λ2, min distance, final H, wall time."""
+    """List runs: task, controller, N, seed, status, min λ2, min distance, final H, wall time.
+
+    conncbf runs list sweep-20261214-031508-fd8a02 --where "robots.n>=8" --where controller!=none
+    """
     from conncbf.pipeline.catalog import catalog
 
     try:
-        df = catalog(root, where)
+        df = catalog(root, where, results=results)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     if as_json:
@@ -309,42 +315,99 @@ def _flat(d: dict, prefix: str = "") -> dict:
     return o
 
 
+#: summary metrics of ``runs compare`` (numbers; Δ and ratio against the first run / group A)
+COMPARED = ("steps", "wall_s", "min_lambda2", "final_lambda2", "min_distance", "min_distance_margin", "final_H",
+            "time_to_enter_C", "disconnect_time", "time_below_eps", "max_slack", "n_relaxed", "deadlock_time",
+            "qp_solve_s_median")
+
+
+def _metric_values(m: dict) -> dict:
+    s = m.get("summary") or {}
+    v = {k: s.get(k) for k in COMPARED}
+    v["steps"], v["wall_s"] = m.get("steps"), m.get("wall_s")
+    return v
+
+
+def _delta_ratio(a: object, b: object) -> tuple[str, str]:
+    if isinstance(a, bool) or isinstance(b, bool) or not isinstance(a, (int, float)) or not isinstance(b, (int, float)):
+        return "–", "–"
+    return _fmt(float(b) - float(a)), (_fmt(float(b) / float(a)) if a != 0 else "–")
+
+
 @runs_app.command("compare")
 def runs_compare(
-    run_a: str = typer.Argument(...),
-    run_b: str = typer.Argument(...),
-    root: Path = typer.Option(Path("results"), "--root", "-r"),
+    runs: list[str] = typer.Argument(None, help="Two or more runs (dirs or ids under --root)."),
+    where_a: list[str] = typer.Option([], "--a", help="Group A: KEY OP VALUE filters (repeatable)."),
+    where_b: list[str] = typer.Option([], "--b", help="Group B: KEY OP VALUE filters (repeatable)."),
+    root: Path = typer.Option(Path("results"), "--root", "-r", help="Results root (or sweep) for ids and groups."),
 ) -> None:
-    """Compare two runs: the config keys that differ, then their metrics side by side."""
-    from conncbf.pipeline.catalog import resolve_run
+    """Compare runs: the config keys that differ, then metrics side by side with Δ and ratio
+    columns against the first run; or two groups (``--a controller=global --b controller=local``)
+    by their mean metrics (Δ = B − A, ratio = B / A).
+    """
+    from conncbf.pipeline.catalog import catalog, resolve_run
     from conncbf.pipeline.manifest import read_manifest
 
+    runs = list(runs or [])
     try:
-        ma = read_manifest(resolve_run(run_a, root))
-        mb = read_manifest(resolve_run(run_b, root))
+        if where_a or where_b:
+            if runs or not (where_a and where_b):
+                raise ConnCBFError("compare groups with both --a and --b (and no run arguments), or give two or more runs")
+            _compare_groups(catalog(root, where_a), catalog(root, where_b), where_a, where_b)
+            return
+        if len(runs) < 2:
+            raise ConnCBFError("runs compare needs two or more runs, or two groups --a ... --b ...")
+        ms = [read_manifest(resolve_run(r, root)) for r in runs]
     except USER_ERRORS as e:
         fail(one_line(e), 2)
-    assert ma and mb
-    fa, fb = _flat({k: v for k, v in ma["config"].items() if k != "output"}), _flat(
-        {k: v for k, v in mb["config"].items() if k != "output"}
-    )
+    names = [chr(ord("A") + i) if i < 26 else f"R{i}" for i in range(len(ms))]
+    for n, r in zip(names, runs):
+        out.print(f"{n}: {r}", highlight=False)
+    flats = [_flat({k: v for k, v in (m or {}).get("config", {}).items() if k != "output"}) for m in ms]
     t = Table(title="config differences")
-    for c in ("key", "A", "B"):
+    for c in ("key", *names):
         t.add_column(c)
-    for k in sorted(set(fa) | set(fb)):
-        if fa.get(k) != fb.get(k):
-            t.add_row(k, _fmt(fa.get(k)), _fmt(fb.get(k)))
+    for k in sorted(set().union(*flats)):
+        vals = [f.get(k) for f in flats]
+        if any(v != vals[0] for v in vals[1:]):
+            t.add_row(k, *[_fmt(v) for v in vals])
     out.print(t)
-    s = Table(title="metrics")
-    for c in ("metric", "A", "B"):
-        s.add_column(c)
-    sa, sb = ma.get("summary") or {}, mb.get("summary") or {}
-    for k in ("status", "wall_s", "steps"):
-        s.add_row(k, _fmt(ma.get(k)), _fmt(mb.get(k)))
-    for k in sorted(set(sa) | set(sb)):
-        if not isinstance(sa.get(k, sb.get(k)), (dict, list)):
-            s.add_row(k, _fmt(sa.get(k)), _fmt(sb.get(k)))
+    s = Table(title="metrics (Δ = X − A, ratio = X / A)")
+    s.add_column("metric")
+    for n in names:
+        s.add_column(n, justify="right")
+    for n in names[1:]:
+        s.add_column(f"Δ {n}", justify="right")
+        s.add_column(f"ratio {n}", justify="right")
+    s.add_row("status", *[_fmt((m or {}).get("status")) for m in ms], *["", ""] * (len(ms) - 1))
+    vals = [_metric_values(m or {}) for m in ms]
+    for k in COMPARED:
+        row = [v.get(k) for v in vals]
+        if all(x is None for x in row):
+            continue
+        extra = [x for v in row[1:] for x in _delta_ratio(row[0], v)]
+        s.add_row(k, *[_fmt(x) for x in row], *extra)
     out.print(s)
+
+
+def _compare_groups(a, b, wa: list[str], wb: list[str]) -> None:
+    import polars as pl
+
+    a, b = a.filter(pl.col("status") == "completed"), b.filter(pl.col("status") == "completed")
+    if a.is_empty() or b.is_empty():
+        raise ConnCBFError(f"no completed run in group {'A' if a.is_empty() else 'B'} "
+                           f"({' '.join(wa if a.is_empty() else wb)})")
+    t = Table(title=f"A: {' '.join(wa)} (n={len(a)})   B: {' '.join(wb)} (n={len(b)})   mean per group; Δ = B − A")
+    for c in ("metric", "A", "B", "Δ", "ratio"):
+        t.add_column(c, justify="left" if c == "metric" else "right")
+    for c, dtype in a.schema.items():
+        if c in ("n", "seed", "dim") or not dtype.is_numeric():
+            continue
+        ma, mb = a[c].mean(), b[c].mean()
+        if ma is None and mb is None:
+            continue
+        t.add_row(c, _fmt(ma), _fmt(mb), *_delta_ratio(ma, mb))
+    out.print(t)
 
 
 def _resolve_sources(sources: list[str], root: Path) -> list[Path]:
@@ -418,6 +481,71 @@ def reproduce(
     out.print(f"reproduce: {time.perf_counter() - t0:.1f} s wall, sweep {new[-1]}", highlight=False)
     if not res.all_passed:
         fail("some claims of the paper did not hold (see summary.md)")
+
+
+def _study_overrides(name: str, extra: list[str]) -> list[str]:
+    """``+studies=NAME`` plus the preset's ``hydra.sweeper.params`` as sweep overrides; ``extra``
+    overrides (``key=value``) replace the preset's axis of the same key or add one."""
+    from importlib import resources
+
+    from omegaconf import OmegaConf
+
+    f = resources.files("conncbf.experiments") / "studies" / f"{name}.yaml"
+    if not f.is_file():
+        avail = sorted(p.name[:-5] for p in (resources.files("conncbf.experiments") / "studies").iterdir()
+                       if p.name.endswith(".yaml"))
+        raise ConnCBFError(f"study {name!r}: no experiments/studies/{name}.yaml; available: {', '.join(avail)}")
+    params = OmegaConf.select(OmegaConf.load(str(f)), "hydra.sweeper.params") or {}
+    axes = {str(k): str(v) for k, v in params.items()}
+    rest = []
+    for o in extra:
+        k = o.split("=", 1)[0]
+        if k in axes:
+            axes[k] = o.split("=", 1)[1]
+        else:
+            rest.append(o)
+    return [f"+studies={name}", *[f"{k}={v}" for k, v in axes.items()], *rest]
+
+
+@app.command(context_settings=PASS)
+def study(
+    ctx: typer.Context,
+    name: str = typer.Argument(..., help="A shipped study: experiments/studies/NAME.yaml, e.g. global_vs_local."),
+    jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs."),
+    output: Path | None = typer.Option(None, "-o", "--output", help="Report directory (default report/NAME)."),
+    root: Path = typer.Option(Path("results"), "--root", "-r", help="Results root."),
+    pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Compile figures.pdf when LaTeX is present."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Live progress bar."),
+) -> None:
+    """Run a shipped study as one sweep, then report it (grouped statistics, figures), e.g.
+
+    conncbf study global_vs_local -j 2          (extra overrides replace an axis: seed=1,2)
+    """
+    from conncbf.report.study import build_study
+
+    t0 = time.perf_counter()
+    try:
+        overrides = _study_overrides(name, list(ctx.args))
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+    overrides.append(f"output.root={root}")
+    before = set(root.iterdir()) if root.exists() else set()
+    try:
+        _sweep_impl(overrides, jobs, None, progress)
+    except typer.Exit as e:
+        if e.exit_code:
+            console.print("[yellow]note:[/] some runs did not complete; reporting the completed ones", highlight=False)
+    new = sorted(set(root.iterdir()) - before, key=lambda p: p.stat().st_mtime)
+    if not new:
+        fail(f"no sweep directory appeared under {root}")
+    sim_wall = time.perf_counter() - t0
+    try:
+        res = build_study(new[-1], output or Path("report") / name, pdf=pdf, png=True)
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+    _print_report(res)
+    out.print(f"study {name}: sweep {sim_wall:.1f} s, total {time.perf_counter() - t0:.1f} s wall, sweep {new[-1]}",
+              highlight=False)
 
 
 @app.command()

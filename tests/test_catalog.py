@@ -80,8 +80,88 @@ def test_catalog_rows_are_the_manifests(tree):
 
 
 def test_bad_where_is_one_line(tree):
-    with pytest.raises(ConnCBFError, match="KEY=VALUE"):
+    with pytest.raises(ConnCBFError, match="KEY OP VALUE"):
         catalog(tree, ["controller"])
+    with pytest.raises(ConnCBFError, match="bogus: unknown key") as e:
+        catalog(tree, ["bogus=1"])  # a key no run has: an error, never a silent empty result
+    assert "\n" not in str(e.value)
+    with pytest.raises(ConnCBFError, match="needs numbers"):
+        catalog(tree, ["controller>global"])
+
+
+@pytest.fixture
+def numbered(tmp_path) -> Path:
+    root = tmp_path / "results"
+    for n, c in ((4, "global"), (8, "local"), (16, "none")):
+        fake_run(root / "sw" / f"n={n}", config={"seed": 1, "robots": {"n": n}, "controller": {"name": c}},
+                 summary={"min_lambda2": n / 100})
+    return root
+
+
+@pytest.mark.parametrize("where,expect", [
+    (["robots.n>4"], [8, 16]), (["robots.n<8"], [4]), (["robots.n>=8"], [8, 16]), (["robots.n<=8"], [4, 8]),
+    (["robots.n!=8"], [4, 16]), (["robots.n=16"], [16]), (["n>=8", "controller!=none"], [8]),
+    (["min_lambda2<0.1"], [4, 8]), (["controller=local"], [8]),
+])
+def test_where_operators(numbered, where, expect):
+    assert sorted(catalog(numbered, where)["n"].to_list()) == expect
+
+
+def test_runs_cli_where_operators_errors_and_bare_sweep_id(numbered, monkeypatch):
+    from conncbf.cli.app import app
+    from typer.testing import CliRunner
+
+    monkeypatch.chdir(numbered.parent)
+    r = CliRunner().invoke(app, ["runs", "list", "sw", "--where", "robots.n>=8", "--csv"])
+    assert r.exit_code == 0, r.output
+    assert sorted(pl.read_csv(r.stdout.encode())["n"].to_list()) == [8, 16]
+    r = CliRunner().invoke(app, ["runs", "list", "sw", "--root", str(numbered), "--csv"])
+    assert r.exit_code == 0 and len(r.stdout.strip().splitlines()) == 4
+    r = CliRunner().invoke(app, ["runs", "list", "sw", "--where", "bogus=1"])
+    assert r.exit_code == 2 and "unknown key" in r.output and "Traceback" not in r.output
+    assert len([ln for ln in r.output.splitlines() if ln.strip()]) == 1
+
+
+def test_runs_compare_n_runs_and_two_groups(numbered, monkeypatch):
+    from conncbf.cli.app import app
+    from typer.testing import CliRunner
+
+    monkeypatch.chdir(numbered.parent)
+    for m in numbered.rglob("manifest.json"):
+        d = json.loads(m.read_text())
+        d["steps"] = 10
+        m.write_text(json.dumps(d))
+    r = CliRunner().invoke(app, ["runs", "compare", "sw/n=4", "sw/n=8", "sw/n=16"])
+    assert r.exit_code == 0, r.output
+    assert "Δ B" in r.output and "ratio C" in r.output and "robots.n" in r.output
+    row = next(ln for ln in r.output.splitlines() if "min_lambda2" in ln)
+    # A = 0.04, B = 0.08, C = 0.16: Δ B = 0.04, ratio B = 2, Δ C = 0.12, ratio C = 4
+    assert [c.strip() for c in row.split("│")[2:-1]] == ["0.04", "0.08", "0.16", "0.04", "2", "0.12", "4"]
+    r = CliRunner().invoke(app, ["runs", "compare", "--a", "robots.n<=8", "--b", "robots.n=16"])
+    assert r.exit_code == 0, r.output
+    row = next(ln for ln in r.output.splitlines() if "min_lambda2" in ln)
+    assert [c.strip() for c in row.split("│")[2:-1]] == ["0.06", "0.16", "0.1", "2.667"]
+    r = CliRunner().invoke(app, ["runs", "compare", "sw/n=4"])
+    assert r.exit_code == 2 and "two or more" in r.output
+
+
+def test_notebook_api_as_the_readme_writes_it(real_runs):
+    import conncbf
+    import conncbf.pipeline.catalog  # the function must not become the module
+
+    assert callable(conncbf.catalog) and callable(conncbf.load)
+    assert conncbf.catalog(real_runs).height == 2
+    steps = conncbf.load(real_runs)
+    # the README's example: per-run finals first, then the group statistics
+    finals = (steps.sort("t").group_by("run", "controller")
+              .agg(pl.col("lambda2").last().alias("final_lambda2"), pl.col("lambda2").min().alias("min_lambda2"))
+              .group_by("controller").agg(pl.col("final_lambda2").mean(), pl.col("min_lambda2").min(), pl.len())
+              .sort("controller").collect())
+    for row in finals.iter_rows(named=True):
+        (run,) = [p for p in real_runs.iterdir() if json.loads((p / "manifest.json").read_text())
+                  ["config"]["controller"]["name"] == row["controller"]]
+        lam = pq.read_table(run / "steps.parquet").column("lambda2").to_numpy()
+        assert row["final_lambda2"] == lam[-1] and row["min_lambda2"] == lam.min() and row["len"] == 1
 
 
 @pytest.fixture(scope="module")

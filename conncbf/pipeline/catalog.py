@@ -50,6 +50,12 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     "disconnect_time": ("summary", "disconnect_time"),
     "time_to_enter_C": ("summary", "time_to_enter_C"),
     "max_slack": ("summary", "max_slack"),
+    "deadlock_time": ("summary", "deadlock_time"),
+    "verdict_ok": ("summary", "verdict", "ok"),
+    "h_held": ("summary", "verdict", "h_held"),
+    "d_min_held": ("summary", "verdict", "d_min_held"),
+    "relaxed_steps": ("summary", "verdict", "relaxed_steps"),
+    "solver_failures": ("summary", "verdict", "solver_failures"),
     "wall_s": ("wall_s",),
     "config_hash": ("config_hash",),
     "error": ("error",),
@@ -77,6 +83,12 @@ SCHEMA: dict[str, Any] = {
     "disconnect_time": pl.Float64,
     "time_to_enter_C": pl.Float64,
     "max_slack": pl.Float64,
+    "deadlock_time": pl.Float64,
+    "verdict_ok": pl.Boolean,
+    "h_held": pl.Boolean,
+    "d_min_held": pl.Boolean,
+    "relaxed_steps": pl.Int64,
+    "solver_failures": pl.Int64,
     "wall_s": pl.Float64,
     "config_hash": pl.String,
     "error": pl.String,
@@ -140,25 +152,73 @@ def run_row(run_dir: Path, root: Path) -> dict[str, Any]:
     return row
 
 
-def catalog(root: Path | str, where: Iterable[str] = ()) -> pl.DataFrame:
-    """One row per run under ``root``; ``where`` filters ``KEY=VALUE`` (catalog column or dotted config key)."""
-    root = resolve_root(root)
-    rows = []
+def catalog(root: Path | str, where: Iterable[str] = (), results: Path | str = RESULTS) -> pl.DataFrame:
+    """One row per run under ``root`` (a results root, sweep folder, run folder, or a bare sweep /
+    run id under ``results``).
+
+    ``where`` filters ``KEY OP VALUE`` with OP one of ``= != > < >= <=`` and KEY a catalog column
+    (:data:`SCHEMA`) or a dotted config key (``robots.n``; a group such as ``controller`` compares
+    its ``name``). Numbers compare as numbers; ``> < >= <=`` need a number. A KEY that is neither a
+    column nor a config key of any run raises :class:`ConnCBFError` naming it (never a silent
+    empty result); a run without the value matches nothing but ``KEY=null``.
+    """
+    root = resolve_root(root, results)
     filters = [_parse_where(w) for w in where]
+    rows = []
+    configs = []
     for d in find_runs(root):
         row = run_row(d, root)
-        if filters and not all(_match(d, row, k, v) for k, v in filters):
-            continue
+        try:
+            cfg = (read_manifest(d) or {}).get("config") or {}
+        except ConnCBFError:  # a corrupt manifest has no config: it matches no config key
+            cfg = {}
+        configs.append(cfg)
         rows.append(row)
+    if filters:
+        known = set(SCHEMA) | set().union(*(_config_keys(c) for c in configs)) if configs else set(SCHEMA)
+        for k, _, _ in filters:
+            if k not in known:
+                raise ConnCBFError(
+                    f"--where {k}: unknown key (not a catalog column nor a config key of any run here; "
+                    f"columns: {', '.join(c for c in SCHEMA if c != 'path')})"
+                )
+        rows = [r for r, c in zip(rows, configs) if all(_match(r, c, k, op, v) for k, op, v in filters)]
     data = {c: [r.get(c) for r in rows] for c in SCHEMA}
     return pl.DataFrame(data, schema=SCHEMA, strict=False)
 
 
-def _parse_where(w: str) -> tuple[str, str]:
-    if "=" not in w:
-        raise ConnCBFError(f"--where {w!r}: expected KEY=VALUE, e.g. controller=global or robots.n=9")
-    k, v = w.split("=", 1)
-    return k.strip(), v.strip()
+#: the comparison operators of ``--where``, longest first (so ``>=`` is not read as ``>``)
+OPERATORS = (">=", "<=", "!=", "=", ">", "<")
+
+
+def _parse_where(w: str) -> tuple[str, str, str]:
+    """``KEY OP VALUE`` -> (key, op, value); the first operator in the string splits it."""
+    best: tuple[int, str] | None = None
+    for op in OPERATORS:
+        i = w.find(op)
+        if i > 0 and (best is None or i < best[0] or (i == best[0] and len(op) > len(best[1]))):
+            best = (i, op)
+    if best is None:
+        raise ConnCBFError(
+            f"--where {w!r}: expected KEY OP VALUE with OP one of {' '.join(OPERATORS)}, "
+            "e.g. controller=global, robots.n>=8 or min_lambda2<0.1"
+        )
+    i, op = best
+    k, v = w[:i].strip(), w[i + len(op):].strip()
+    if not k:
+        raise ConnCBFError(f"--where {w!r}: missing KEY before {op}")
+    return k, op, v
+
+
+def _config_keys(cfg: dict, prefix: str = "") -> set[str]:
+    out: set[str] = set()
+    for k, v in cfg.items():
+        if prefix == "" and k == "output":
+            continue
+        out.add(prefix + k)
+        if isinstance(v, dict):
+            out |= _config_keys(v, f"{prefix}{k}.")
+    return out
 
 
 def _norm(v: Any) -> str:
@@ -169,22 +229,33 @@ def _norm(v: Any) -> str:
     return str(v)
 
 
-def _match(run_dir: Path, row: dict, key: str, value: str) -> bool:
-    if key in row:
+def _num(v: Any) -> float | None:
+    if isinstance(v, bool) or v is None:
+        return None
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def _match(row: dict, cfg: dict, key: str, op: str, value: str) -> bool:
+    if key in row and key in SCHEMA:
         got = row[key]
     else:
-        try:
-            m = read_manifest(run_dir) or {}
-        except ConnCBFError:  # a corrupt manifest has no config: it matches no config key
-            return False
-        got = _get(m.get("config", {}), tuple(key.split(".")))
+        got = _get(cfg, tuple(key.split(".")))
         if isinstance(got, dict) and "name" in got:
             got = got["name"]
-    try:
-        value_n = _norm(float(value)) if value.replace(".", "", 1).lstrip("-").isdigit() else value
-    except ValueError:
-        value_n = value
-    return _norm(got) == value_n
+    if value in ("null", "None") and op in ("=", "!="):
+        return (got is None) == (op == "=")
+    if got is None:  # the run has no such value: it matches no comparison
+        return False
+    a, b = _num(got), _num(value)
+    if op in ("=", "!="):
+        eq = (a == b) if a is not None and b is not None else _norm(got) == value or str(got) == value
+        return eq if op == "=" else not eq
+    if a is None or b is None:
+        raise ConnCBFError(f"--where {key}{op}{value}: {op} needs numbers ({key} is {got!r})")
+    return {">": a > b, "<": a < b, ">=": a >= b, "<=": a <= b}[op]
 
 
 def resolve_run(ref: str, root: Path | str) -> Path:

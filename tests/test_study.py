@@ -1,0 +1,134 @@
+"""The study report on a tiny real sweep (2 controllers x 2 seeds, short T), the deadlock metric
+and the safety verdict on fabricated series, and the paper/study routing of build_report."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from conncbf.pipeline.config import compose
+from conncbf.pipeline.metrics import deadlock_time, safety_verdict, study_metrics
+from conncbf.pipeline.runner import execute
+from conncbf.report.build import build_report
+from conncbf.report.study import build_study, is_paper_set, swept_keys
+
+FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.05", "sim.T=0.5", "filter.d_min=1.0",
+        "output.mcap=false", "output.distances=false"]
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory) -> Path:
+    """results/sweep-t/controller=C/seed=S, as `conncbf sweep controller=global,local seed=1,2` lays it out."""
+    d = tmp_path_factory.mktemp("results") / "sweep-t"
+    d.mkdir()
+    (d / "sweep.json").write_text(json.dumps({"overrides": [*FAST, "controller=global,local", "seed=1,2"]}))
+    for c in ("global", "local"):
+        for s in (1, 2):
+            o = [*FAST, f"controller={c}", f"seed={s}"]
+            m = execute(compose(o), d / f"controller={c}" / f"seed={s}", f"sweep-t/controller={c}/seed={s}", o)
+            assert m["status"] == "completed"
+    return d
+
+
+def test_deadlock_time_counts_stuck_steps_team_wide():
+    t = np.arange(6) * 0.1
+    u = np.zeros((6, 2, 2))
+    u[3:, 0, 0] = 0.5  # moving from step 3
+    ud = np.full((6, 2, 2), 0.2)
+    ud[1] = 0.0  # step 1: nothing asked
+    # stuck: steps 0, 2 (u = 0, ||u_des|| = 0.4 > 0.1); step 5 is the last sample (never applied)
+    assert deadlock_time(t, u, ud) == pytest.approx(0.2)
+    assert deadlock_time(t[:1], u[:1], ud[:1]) == 0.0
+
+
+def test_study_metrics_and_verdict_on_a_fabricated_run():
+    t = np.arange(5) * 0.5
+    lam = np.array([0.05, 0.12, 0.2, 0.15, 0.11])  # starts below eps = 0.1, enters C at t = 0.5, stays
+    m = study_metrics(t, lam, np.array([2.0, 1.5, 1.2, 1.1, 1.3]), np.full(5, np.nan), np.array([4, 4, 4, 3, 3]),
+                      np.array(["solved", "relaxed", "solved", "solved", "infeasible"]), np.array([0, 0.3, 0, 0, 0]),
+                      np.array([1e-4, 2e-4, 3e-4, 4e-4, 5e-4]), eps=0.1, d_min=1.0, deadlock_s=0.0)
+    assert m["time_below_eps"] == pytest.approx(0.5) and m["time_to_eps_minus_delta"] == 0.5
+    assert m["min_distance_margin"] == pytest.approx(0.1) and m["edges_lost"] == 1.0
+    assert (m["n_relaxed"], m["n_infeasible"], m["max_slack"]) == (1, 1, 0.3)
+    assert m["ms_per_step"] == pytest.approx(0.3) and m["final_H"] is None and m["disconnect_time"] is None
+    v = safety_verdict(m, d_min=1.0)
+    assert v == {"h_held": True, "d_min_held": True, "relaxed_steps": 1, "solver_failures": 1, "ok": False}
+    lam2 = np.array([0.2, 0.15, 0.05, 0.0, 0.0])  # leaves C and disconnects
+    m2 = study_metrics(t, lam2, np.full(5, 0.9), np.full(5, np.nan), None, np.array(["solved"] * 5),
+                       np.zeros(5), np.zeros(5), eps=0.1, d_min=1.0)
+    v2 = safety_verdict(m2, d_min=1.0)
+    assert not v2["h_held"] and not v2["d_min_held"] and m2["disconnect_time"] == 1.5
+
+
+def test_manifest_carries_deadlock_and_verdict(sweep):
+    for mf in sweep.rglob("manifest.json"):
+        s = json.loads(mf.read_text())["summary"]
+        assert set(s["verdict"]) == {"h_held", "d_min_held", "relaxed_steps", "solver_failures", "ok"}
+        # the deadlock time recomputed from robots.parquet (read with pyarrow)
+        rb = pq.read_table(mf.parent / "robots.parquet").sort_by([("step", "ascending"), ("robot", "ascending")])
+        col = {c: rb.column(c).to_numpy() for c in ("step", "t", "ux", "uy", "ux_des", "uy_des")}
+        K = len(np.unique(col["step"]))
+        u = np.stack([col["ux"], col["uy"]], axis=1).reshape(K, -1)
+        ud = np.stack([col["ux_des"], col["uy_des"]], axis=1).reshape(K, -1)
+        tt = col["t"].reshape(K, -1)[:, 0]
+        stuck = (np.linalg.norm(u, axis=1) < 1e-3) & (np.linalg.norm(ud, axis=1) > 0.1)
+        assert s["deadlock_time"] == pytest.approx(float(np.sum(np.diff(tt)[stuck[:-1]])))
+
+
+def test_swept_keys_come_from_the_sweep_record_and_hive_path(sweep):
+    runs = [(p.parent, json.loads(p.read_text())) for p in sweep.rglob("manifest.json")]
+    assert set(swept_keys(runs)) == {"controller", "seed"}
+
+
+def test_study_report_groups_by_controller_with_seed_statistics(sweep, tmp_path):
+    res = build_report(sweep, tmp_path / "rep", png=True)
+    assert getattr(res, "study", False) and res.group_keys == ["controller"]
+    assert [len(v) for v in res.groups.values()] == [2, 2]
+    rows = list(csv.DictReader((tmp_path / "rep" / "summary.csv").open()))
+    # min lambda2 per run, read independently from steps.parquet with pyarrow
+    per = {c: [float(np.min(pq.read_table(sweep / f"controller={c}" / f"seed={s}" / "steps.parquet")
+                            .column("lambda2").to_numpy())) for s in (1, 2)] for c in ("global", "local")}
+    for c in ("global", "local"):
+        (r,) = [r for r in rows if r["controller"] == c and r["metric"] == "min_lambda2"]
+        assert int(r["n"]) == 2
+        assert float(r["mean"]) == pytest.approx(np.mean(per[c]))
+        assert float(r["min"]) == pytest.approx(min(per[c])) and float(r["max"]) == pytest.approx(max(per[c]))
+        assert r["ci_method"] in ("BCa", "percentile", "exact")
+    pairs = list(csv.DictReader((tmp_path / "rep" / "pairs.csv").open()))
+    (p,) = [p for p in pairs if p["metric"] == "min_lambda2"]
+    assert (p["A"], p["B"], p["n"]) == ("global", "local", "2")
+    assert float(p["mean_diff"]) == pytest.approx(np.mean(np.array(per["global"]) - np.array(per["local"])))
+    rates = list(csv.DictReader((tmp_path / "rep" / "rates.csv").open()))
+    assert {r["event"] for r in rates} >= {"violation", "relaxed", "disconnected", "verdict_ok"}
+    assert all(r["n"] == "2" for r in rates)
+    md = (tmp_path / "rep" / "summary.md").read_text()
+    assert "Safety verdict per group" in md and "Paired by seed" in md and "bootstrap" in md
+    tex = (tmp_path / "rep" / "figures.tex").read_text()
+    for stem in ("lambda2", "min_distance", "strip"):
+        assert f"\\input{{fig_study_{stem}.tex}}" in tex
+        assert (tmp_path / "rep" / f"fig_study_{stem}.png").stat().st_size > 0
+    with (tmp_path / "rep" / "data" / "study_lambda2_0.csv").open() as fh:
+        header = next(csv.reader(fh))
+    assert header[0] == "t" and {"global_mean", "global_lo", "global_hi", "local_mean"} <= set(header)
+
+
+def test_a_changed_paper_experiment_is_flagged_and_reported_as_a_study(tmp_path):
+    o = ["paper=disgregative_4", "sim.T=0.3", "output.mcap=false", "output.distances=false"]
+    execute(compose(o), tmp_path / "changed", "changed", o)
+    only_paper, notes = is_paper_set(tmp_path)
+    assert not only_paper and len(notes) == 1 and "sim.T" in notes[0] and "study" in notes[0]
+    res = build_study(tmp_path, tmp_path / "rep", png=False, notes=notes)
+    assert any("sim.T" in n for n in res.notes)
+
+
+def test_an_unmodified_paper_experiment_keeps_the_paper_report(tmp_path):
+    o = ["paper=disgregative_4", "output.mcap=false"]
+    execute(compose(o), tmp_path / "same", "same", o)
+    assert is_paper_set(tmp_path) == (True, [])
+    res = build_report(tmp_path, tmp_path / "rep", png=False)
+    assert not getattr(res, "study", False) and "disgregative_4" in res.runs_used
