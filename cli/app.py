@@ -438,7 +438,12 @@ def report(
     png: bool = typer.Option(True, "--png/--no-png", help="PNG previews (matplotlib)."),
     root: Path = typer.Option(Path("results"), "--root", "-r", help="Results root for sweep ids."),
 ) -> None:
-    """The paper's figures from stored runs: data/*.csv (paper layout), figures.tex, PNGs, summary.md."""
+    """The paper's figures from stored runs: data/*.csv (paper layout), figures.tex, PNGs, summary.md.
+
+    Runs that are not the paper's experiments as stored (any other sweep, or a named experiment
+    with changed keys) get the study report: grouped seed statistics, paired comparisons, verdicts
+    and band figures (in -o, or in -o/study next to the paper's figures for a mixed set).
+    """
     from conncbf.report import build_report
 
     try:
@@ -447,6 +452,9 @@ def report(
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     _print_report(res)
+    if not getattr(res, "study", False) and (output / "study" / "summary.md").exists():
+        out.print(f"runs outside the paper set (or changed paper experiments): study report → {output / 'study'}",
+                  highlight=False)
     if not res.all_passed:
         raise typer.Exit(1)
 

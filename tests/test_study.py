@@ -132,3 +132,15 @@ def test_an_unmodified_paper_experiment_keeps_the_paper_report(tmp_path):
     assert is_paper_set(tmp_path) == (True, [])
     res = build_report(tmp_path, tmp_path / "rep", png=False)
     assert not getattr(res, "study", False) and "disgregative_4" in res.runs_used
+
+
+def test_a_mixed_set_keeps_the_paper_figure_for_unchanged_runs_only(tmp_path):
+    same = ["paper=disgregative_4", "output.mcap=false"]
+    changed = ["paper=disgregative_4", "sim.T=0.3", "output.mcap=false"]
+    execute(compose(same), tmp_path / "runs" / "same", "same", same)
+    execute(compose(changed), tmp_path / "runs" / "changed", "changed", changed)
+    res = build_report(tmp_path / "runs", tmp_path / "rep", png=False)
+    assert not getattr(res, "study", False)
+    assert res.runs_used == {"disgregative_4": str((tmp_path / "runs" / "same").resolve())}
+    md = (tmp_path / "rep" / "study" / "summary.md").read_text()
+    assert "1 completed runs" in md and "sim.T" in md

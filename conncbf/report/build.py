@@ -40,8 +40,8 @@ def build_report(
 
     from conncbf.report.study import route_study  # study hook (issue 10): any non-paper run set
 
-    study = route_study(runs, out, pdf=pdf, png=png)
-    if study is not None:
+    study, runs = route_study(runs, out, pdf=pdf, png=png)  # runs: the unmodified paper runs
+    if runs is None:
         return study  # type: ignore[return-value]
     out = Path(out)
     (out / "data").mkdir(parents=True, exist_ok=True)

@@ -211,7 +211,10 @@ def paper_differences(paths: Path | str | Iterable[Path | str]) -> dict[str, lis
     from conncbf.pipeline.config import compose_many, science_dict
     from conncbf.report.loading import _read, discover
 
-    runs = [r for r in (_read(d, []) for d in discover(paths)) if r is not None and r.experiment in EXPERIMENTS]
+    # a run written by the runner records its overrides; manifests without them (fabricated or
+    # hand-written) carry no composed config to compare against and are taken as named
+    runs = [r for r in (_read(d, []) for d in discover(paths))
+            if r is not None and r.experiment in EXPERIMENTS and "overrides" in r.manifest]
     names = sorted({r.experiment for r in runs})
     if not names:
         return {}
@@ -639,14 +642,29 @@ __all__ = ["METRICS", "StudyResult", "StudyRun", "build_study", "is_paper_set", 
            "paper_differences", "swept_keys"]
 
 
-def route_study(runs: Any, out: Path, *, pdf: bool = False, png: bool = True) -> StudyResult | None:
-    """The study report when ``runs`` are not (only) unmodified paper experiments, else None
-    (then :func:`conncbf.report.build.build_report` draws the paper's figures)."""
-    from conncbf.report.loading import RunSet
+def route_study(runs: Any, out: Path, *, pdf: bool = False, png: bool = True) -> tuple[StudyResult | None, Any]:
+    """Split ``runs`` for :func:`conncbf.report.build.build_report`: ``(study, paper_runs)``.
+
+    * only unmodified paper experiments: ``(None, runs)`` -- the paper's figures, as before;
+    * none: ``(study report in out, None)``;
+    * a mix: the study report of the other runs (modified paper experiments flagged) in
+      ``out/study`` and ``paper_runs`` = the unmodified paper runs' directories, so a changed
+      experiment is never drawn as the paper's figure.
+    """
+    from conncbf.paper import EXPERIMENTS
+    from conncbf.report.loading import RunSet, _read, discover
 
     if isinstance(runs, RunSet):
-        return None
+        return None, runs
     only_paper, notes = is_paper_set(runs)
     if only_paper:
-        return None
-    return build_study(runs, out, pdf=pdf, png=png, notes=notes)
+        return None, runs
+    changed = set(paper_differences(runs))
+    read = [r for r in (_read(d, []) for d in discover(runs)) if r is not None]
+    dirs = [r.path for r in read]
+    paper = [r.path for r in read if str(r.path) not in changed and r.experiment in EXPERIMENTS]
+    if not paper:
+        return build_study(runs, out, pdf=pdf, png=png, notes=notes), None
+    others = [d for d in dirs if d not in paper]
+    study = build_study(others, Path(out) / "study", pdf=pdf, png=png, notes=notes)
+    return study, paper

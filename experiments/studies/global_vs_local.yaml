@@ -15,7 +15,7 @@
 experiment: global_vs_local
 robots: {R: 4.0, layout: random}
 filter: {eps: 0.1, d_min: 0.8}
-sim: {dt: 0.01, T: 8.0}
+sim: {dt: 0.01, T: 6.0}       # 600 steps: coverage and consensus settle well within 6 s
 task:
   density:
     base: 0.2
@@ -28,4 +28,4 @@ hydra:
       task: consensus,disgregative,coverage
       controller: global,local,none
       robots.n: 4,8,16
-      seed: range(1,21)
+      seed: range(1,11)      # 10 seeds: 20 (540 runs) took ~20 min here, over the 15-min budget
