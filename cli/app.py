@@ -538,10 +538,12 @@ def study(
         fail(one_line(e), 2)
     overrides.append(f"output.root={root}")
     before = set(root.iterdir()) if root.exists() else set()
+    incomplete = False
     try:
         _sweep_impl(overrides, jobs, None, progress)
     except typer.Exit as e:
-        if e.exit_code:
+        incomplete = bool(e.exit_code)
+        if incomplete:
             console.print("[yellow]note:[/] some runs did not complete; reporting the completed ones", highlight=False)
     new = sorted(set(root.iterdir()) - before, key=lambda p: p.stat().st_mtime)
     if not new:
@@ -554,6 +556,8 @@ def study(
     _print_report(res)
     out.print(f"study {name}: sweep {sim_wall:.1f} s, total {time.perf_counter() - t0:.1f} s wall, sweep {new[-1]}",
               highlight=False)
+    if incomplete:
+        raise typer.Exit(1)  # reported, but not every run completed (named above)
 
 
 @app.command()

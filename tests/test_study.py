@@ -144,3 +144,15 @@ def test_a_mixed_set_keeps_the_paper_figure_for_unchanged_runs_only(tmp_path):
     assert res.runs_used == {"disgregative_4": str((tmp_path / "runs" / "same").resolve())}
     md = (tmp_path / "rep" / "study" / "summary.md").read_text()
     assert "1 completed runs" in md and "sim.T" in md
+
+
+def test_study_command_overrides_and_unknown_study():
+    from conncbf.cli.app import _study_overrides, app
+    from typer.testing import CliRunner
+
+    ov = _study_overrides("global_vs_local", ["seed=1,2", "sim.T=1"])
+    assert ov[0] == "+studies=global_vs_local"
+    assert "seed=1,2" in ov and "sim.T=1" in ov and not any(o.startswith("seed=range") for o in ov)
+    assert {"task=consensus,disgregative,coverage", "controller=global,local,none", "robots.n=4,8,16"} <= set(ov)
+    r = CliRunner().invoke(app, ["study", "nope"])
+    assert r.exit_code == 2 and "global_vs_local" in r.output and "Traceback" not in r.output

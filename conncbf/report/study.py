@@ -252,7 +252,18 @@ def group_runs(runs: list[StudyRun], keys: list[str]) -> dict[tuple[str, ...], l
     g: dict[tuple[str, ...], list[StudyRun]] = {}
     for r in runs:
         g.setdefault(tuple(r.keys[k] for k in keys), []).append(r)
-    return dict(sorted(g.items()))
+    return dict(sorted(g.items(), key=lambda kv: _natural(kv[0])))
+
+
+def _natural(vals: tuple[str, ...]) -> tuple:
+    """Sort key: numbers as numbers (N = 4 < 8 < 16), text as text."""
+    out = []
+    for v in vals:
+        try:
+            out.append((0, float(v), ""))
+        except ValueError:
+            out.append((1, 0.0, v))
+    return tuple(out)
 
 
 def group_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) -> list[dict[str, Any]]:
