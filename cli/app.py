@@ -169,7 +169,7 @@ def sweep(
 def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) -> None:
     from conncbf.pipeline.atomic import atomic_write_bytes
     from conncbf.pipeline.catalog import catalog
-    from conncbf.pipeline.hydra_app import expand_sweep
+    from conncbf.pipeline.hydra_app import check_folder_names, expand_sweep
     from conncbf.pipeline.manifest import new_id, now_iso
 
     overrides = [o for o in args if o not in ("-m", "--multirun")]
@@ -188,6 +188,7 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
             sweep_id, root = new_id("sweep-"), _root_of(overrides)
             sweep_dir = root / sweep_id
         combos = expand_sweep(overrides)
+        check_folder_names(combos)
         _validate(combos)
         own_launcher = any(o.startswith(("hydra/launcher=", "hydra.launcher.n_jobs")) for o in overrides)
         sweep_dir.mkdir(parents=True, exist_ok=True)

@@ -8,6 +8,7 @@ or Ray beyond one machine). Each job runs :func:`conncbf.pipeline.runner.execute
 from __future__ import annotations
 
 import itertools
+import logging
 from pathlib import Path
 
 import hydra
@@ -15,10 +16,12 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from conncbf.errors import ConnCBFError
 from conncbf.pipeline import config as _config  # noqa: F401  (registers the structured schema)
 from conncbf.pipeline.runner import execute
 from conncbf.pipeline.slurm import register_launcher
 
+log = logging.getLogger(__name__)
 register_launcher()  # hydra/launcher=slurm (conncbf.pipeline.slurm)
 
 
@@ -30,6 +33,11 @@ def hydra_main(cfg: DictConfig) -> str:
         run_id = f"{cfg.output.sweep_id}/{hc.sweep.subdir}".rstrip("/")
     else:
         run_id = str(cfg.output.run_id)
+    try:  # never write outside the results root (check_folder_names refused such sweeps already)
+        check_inside(run_dir, Path(str(cfg.output.root)))
+    except ConnCBFError as e:
+        log.error(str(e))
+        return "rejected"
     return execute(cfg, run_dir, run_id, list(hc.overrides.task))["status"]
 
 
@@ -49,3 +57,45 @@ def expand_sweep(overrides: list[str]) -> list[list[str]]:
         else:
             axes.append([o.input_line])
     return [list(c) for c in itertools.product(*axes)] if axes else [[]]
+
+
+#: Keys Hydra leaves out of a job's folder name (``hydra.job.config.override_dirname.exclude_keys``)
+_EXCLUDED = ("output.root", "output.sweep_id", "output.run_id", "hydra.launcher.n_jobs")
+#: The longest file or folder name most file systems allow (bytes)
+NAME_MAX = 255
+
+
+def check_folder_names(combos: list[list[str]]) -> None:
+    """Refuse, before anything is launched, a job whose ``key=value`` folder name is unsafe.
+
+    Hydra puts each job's overrides into its folder name (``${hydra:job.override_dirname}``,
+    joined with ``/``) unchanged: a value holding ``/`` (``../../tmp/x``) would write outside the
+    sweep folder, a NUL byte or a name over 255 bytes makes the write fail mid-sweep.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parser = OverridesParser.create()
+    for combo in combos:
+        for o in parser.parse_overrides(overrides=combo):
+            key = o.get_key_element().lstrip("+~")
+            if key.startswith("hydra") or key in _EXCLUDED:
+                continue
+            value = o.get_value_element_as_str() if o.value() is not None else ""
+            name = f"{key}={value}"
+            if "/" in value or "\\" in value or "\0" in value:
+                raise ConnCBFError(
+                    f"{key}={value!r}: a swept value becomes a folder name and may not contain '/', '\\' or NUL"
+                )
+            if len(name.encode()) > NAME_MAX:
+                raise ConnCBFError(
+                    f"{key}=…: the folder name '{key}=<value>' would be {len(name.encode())} bytes "
+                    f"(file systems allow {NAME_MAX}); use a shorter value or a named config"
+                )
+
+
+def check_inside(path: Path, root: Path) -> None:
+    """Raise :class:`~conncbf.errors.ConnCBFError` unless ``path`` resolves inside ``root``."""
+
+    p, r = Path(path).resolve(), Path(root).resolve()
+    if p != r and not p.is_relative_to(r):
+        raise ConnCBFError(f"{path}: resolves to {p}, outside the results root {r}; nothing written")
