@@ -167,10 +167,10 @@ def sweep(
 
 
 def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) -> None:
-    from conncbf.pipeline.atomic import atomic_write_bytes
     from conncbf.pipeline.catalog import catalog
     from conncbf.pipeline.hydra_app import check_folder_names, expand_sweep
-    from conncbf.pipeline.manifest import new_id, now_iso
+    from conncbf.pipeline.locks import locked
+    from conncbf.pipeline.manifest import new_id
 
     overrides = [o for o in args if o not in ("-m", "--multirun")]
     try:
@@ -192,23 +192,8 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
         _validate(combos)
         own_launcher = any(o.startswith(("hydra/launcher=", "hydra.launcher.n_jobs")) for o in overrides)
         sweep_dir.mkdir(parents=True, exist_ok=True)
-        meta = {"sweep_id": sweep_id, "overrides": overrides, "jobs": jobs, "n_runs": len(combos), "started": now_iso()}
-        atomic_write_bytes(sweep_dir / "sweep.json", json.dumps(meta, indent=2).encode())
-        argv = ["--multirun", *overrides, f"output.root={root}", f"output.sweep_id={sweep_id}"]
-        if not own_launcher:
-            argv.append(f"hydra.launcher.n_jobs={jobs}")
-        jobs_txt = "" if own_launcher else f", {jobs} jobs"
-        console.print(f"sweep [bold]{sweep_id}[/]: {len(combos)} runs{jobs_txt} → {sweep_dir}", highlight=False)
-        stop = threading.Event()
-        th = _progress_thread(sweep_dir, len(combos), stop) if progress else None
-        t0 = time.perf_counter()
-        try:
-            _call_hydra(argv)
-        finally:
-            stop.set()
-            if th:
-                th.join(timeout=5)
-        wall = time.perf_counter() - t0
+        with locked(sweep_dir, "sweep"):
+            wall = _launch(sweep_dir, sweep_id, root, overrides, combos, jobs, own_launcher, progress)
         cat = catalog(sweep_dir)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
@@ -217,6 +202,33 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
     if len(bad) or len(cat) < len(combos):
         names = ", ".join(bad["run"].to_list()) or "missing runs"
         fail(f"{len(bad)} of {len(combos)} runs did not complete: {names}")
+
+
+def _launch(sweep_dir: Path, sweep_id: str, root: Path, overrides: list[str], combos: list[list[str]],
+            jobs: int, own_launcher: bool, progress: bool) -> float:
+    """Write ``sweep.json`` and run the sweep through Hydra (the caller holds the sweep lock)."""
+    from conncbf.pipeline.atomic import atomic_write_bytes
+    from conncbf.pipeline.hydra_app import PARENT_ENV
+    from conncbf.pipeline.manifest import now_iso
+
+    meta = {"sweep_id": sweep_id, "overrides": overrides, "jobs": jobs, "n_runs": len(combos), "started": now_iso()}
+    atomic_write_bytes(sweep_dir / "sweep.json", json.dumps(meta, indent=2).encode())
+    argv = ["--multirun", *overrides, f"output.root={root}", f"output.sweep_id={sweep_id}"]
+    if not own_launcher:
+        argv.append(f"hydra.launcher.n_jobs={jobs}")
+    jobs_txt = "" if own_launcher else f", {jobs} jobs"
+    console.print(f"sweep [bold]{sweep_id}[/]: {len(combos)} runs{jobs_txt} → {sweep_dir}", highlight=False)
+    stop = threading.Event()
+    th = _progress_thread(sweep_dir, len(combos), stop) if progress else None
+    t0 = time.perf_counter()
+    os.environ[PARENT_ENV] = str(os.getpid())  # launcher workers exit when this process is gone
+    try:
+        _call_hydra(argv)
+    finally:
+        stop.set()
+        if th:
+            th.join(timeout=5)
+    return time.perf_counter() - t0
 
 
 def _fmt(v: object) -> str:

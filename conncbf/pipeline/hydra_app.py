@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import itertools
 import logging
+import os
+import threading
+import time
 from pathlib import Path
 
 import hydra
@@ -25,8 +28,44 @@ log = logging.getLogger(__name__)
 register_launcher()  # hydra/launcher=slurm (conncbf.pipeline.slurm)
 
 
+#: set by ``conncbf sweep`` to its own pid; a launcher worker that is its direct child watches it
+PARENT_ENV = "CONNCBF_SWEEP_PID"
+_watching = False
+
+
+def watch_parent(interval_s: float = 0.5) -> bool:
+    """In a launcher worker (a direct child of the ``conncbf sweep`` process), exit as soon as that
+    process is gone, so that no worker outlives a ``kill -9`` of the sweep.
+
+    The orphaned worker is re-parented, so ``os.getppid()`` changes: it then exits at once
+    (``os._exit``, exit code 137 as for SIGKILL), leaving its run's manifest ``running``, which
+    readers show as ``interrupted`` and ``--resume`` reruns. Processes that are not direct children
+    (the sweep's own process with ``-j 1``, SLURM jobs under ``slurmstepd``) watch nothing.
+    Returns True when a watcher is (already) running in this process.
+    """
+    global _watching
+    if _watching:
+        return True
+    try:
+        parent = int(os.environ.get(PARENT_ENV, ""))
+    except ValueError:
+        return False
+    if os.getppid() != parent or parent == os.getpid():
+        return False
+
+    def loop() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval_s)
+        os._exit(137)
+
+    threading.Thread(target=loop, name="conncbf-watch-parent", daemon=True).start()
+    _watching = True
+    return True
+
+
 @hydra.main(config_path="pkg://conncbf.conf", config_name="config", version_base="1.3")
 def hydra_main(cfg: DictConfig) -> str:
+    watch_parent()
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
     if hc.mode == RunMode.MULTIRUN:

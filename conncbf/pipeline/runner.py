@@ -18,6 +18,7 @@ from conncbf.core.control import SafetyFilter
 from conncbf.core.record import StepRecord
 from conncbf.core.sim import simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
+from conncbf.pipeline.locks import LockedError, locked
 from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
 from conncbf.pipeline.mcaplog import McapLogger, ns_from_iso
 from conncbf.pipeline.metrics import summary_metrics
@@ -61,9 +62,21 @@ def _timed(logger: McapLogger, acc: list[float]) -> Callable[[int, StepRecord], 
 
 
 def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -> dict:
-    """Run ``cfg`` into ``run_dir``; return the final manifest (status completed/failed/skipped)."""
+    """Run ``cfg`` into ``run_dir``; return the final manifest (status completed/failed/stopped/skipped).
+
+    The run folder is locked while the run executes (:mod:`conncbf.pipeline.locks`): a second
+    process given the same folder returns ``{"status": "locked", "error": ...}`` and touches nothing.
+    """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        with locked(run_dir, "run"):
+            return _execute(cfg, run_dir, run_id, overrides)
+    except LockedError as e:
+        return {"run_id": run_id, "status": "locked", "error": str(e)}
+
+
+def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -> dict:
     h = config_hash(cfg)
     if is_complete(run_dir, h):
         m = read_manifest(run_dir)
