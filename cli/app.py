@@ -307,7 +307,7 @@ def runs_show(
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     assert m is not None
-    m["status"] = effective_status(m)
+    m["status"] = effective_status(m, d)
     m.pop("traceback", None)
     out.print_json(json.dumps(m))
 

@@ -62,3 +62,55 @@ def test_check_inside(tmp_path):
     (tmp_path / "link").symlink_to("/tmp")
     with pytest.raises(ConnCBFError):
         check_inside(tmp_path / "link" / "x", tmp_path)
+
+
+# ----------------------------------------------------------------- 4. checksums, corrupt runs
+
+
+def _sweep_two(in_tmp) -> Path:
+    r = runner.invoke(app, ["sweep", *FAST, "seed=1,2", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (sweep,) = list((in_tmp / "results").iterdir())
+    return sweep
+
+
+def test_manifest_records_size_and_sha256_of_each_file(in_tmp):
+    import hashlib
+
+    sweep = _sweep_two(in_tmp)
+    for mp in sweep.rglob("manifest.json"):
+        m = json.loads(mp.read_text())
+        assert sorted(m["checksums"]) == sorted(m["files"]) and len(m["files"]) == 4
+        for name, rec in m["checksums"].items():
+            blob = (mp.parent / name).read_bytes()
+            assert rec == {"size": len(blob), "sha256": hashlib.sha256(blob).hexdigest()}
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip"])
+def test_damaged_run_is_corrupt_skipped_by_load_and_rerun_on_resume(in_tmp, damage):
+    import polars as pl
+
+    from conncbf.pipeline.catalog import catalog, load
+
+    sweep = _sweep_two(in_tmp)
+    bad_dir = sorted(p.parent for p in sweep.rglob("manifest.json"))[0]
+    f = bad_dir / "steps.parquet"
+    blob = bytearray(f.read_bytes())
+    if damage == "truncate":
+        f.write_bytes(bytes(blob[: len(blob) // 2]))
+    else:  # same size, one byte changed in the middle
+        blob[len(blob) // 2] ^= 0xFF
+        f.write_bytes(bytes(blob))
+    cat = catalog(sweep)
+    row = cat.filter(pl.col("path") == str(bad_dir)).row(0, named=True)
+    assert row["status"] == "corrupt" and str(f) in row["error"]
+    assert cat.filter(pl.col("status") == "completed").height == 1
+    with pytest.warns(UserWarning, match="skipping corrupt run .*steps.parquet"):
+        df = load(sweep).collect()
+    assert df["run"].n_unique() == 1 and df.height == 7
+    r = runner.invoke(app, ["runs", "list", str(sweep)])
+    assert "corrupt" in r.output
+    r = runner.invoke(app, ["sweep", "--resume", str(sweep), "--no-progress", "-j", "1"])
+    assert r.exit_code == 0, r.output
+    assert set(catalog(sweep)["status"].to_list()) == {"completed"}
+    assert pl.read_parquet(f).height == 7

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ from typing import Any
 import polars as pl
 
 from conncbf.errors import ConnCBFError
-from conncbf.pipeline.manifest import MANIFEST, effective_status, read_manifest
+from conncbf.pipeline.manifest import MANIFEST, read_manifest, run_status
 from conncbf.pipeline.schema import STEPS_COLUMNS
 
 #: Field.dtype -> Polars type
@@ -133,9 +134,11 @@ def run_row(run_dir: Path, root: Path) -> dict[str, Any]:
         return {"run": str(run_dir.relative_to(root)), "status": "corrupt", "error": str(e), "path": str(run_dir)}
     assert m is not None
     row: dict[str, Any] = {"run": str(run_dir.relative_to(root)) if run_dir != root else run_dir.name}
-    row["status"] = effective_status(m)
+    row["status"], problem = run_status(m, run_dir)
     for col, path in COLUMNS.items():
         row[col] = _get(m, path)
+    if problem:
+        row["error"] = problem
     row["path"] = str(run_dir)
     return row
 
@@ -201,7 +204,10 @@ def load(root: Path | str = "results", where: Iterable[str] = ()) -> pl.LazyFram
     >>> import conncbf
     >>> df = conncbf.load("results").filter(pl.col("controller") == "global").collect()
     """
-    cat = catalog(root, where).filter(pl.col("status") == "completed")
+    cat = catalog(root, where)
+    for bad in cat.filter(pl.col("status") == "corrupt").iter_rows(named=True):
+        warnings.warn(f"skipping corrupt run {bad['run']}: {bad['error']}", stacklevel=2)
+    cat = cat.filter(pl.col("status") == "completed")
     frames = []
     for row in cat.iter_rows(named=True):
         p = Path(row["path"]) / "steps.parquet"

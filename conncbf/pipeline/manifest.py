@@ -1,14 +1,18 @@
 """Run manifests: what a run was (config, hash, versions, host) and how it ended.
 
 ``manifest.json`` is rewritten atomically at each status change: ``running`` when the run starts,
-then ``completed`` (after every data file is in place) or ``failed`` (with the error). A reader
-trusts a run's tables only when its status is ``completed``; a ``running`` manifest whose process
-is gone is reported as ``interrupted``.
+then ``completed`` (after every data file is in place, each with its size and SHA-256 in
+``checksums``), ``stopped`` (the simulation ended early at an infeasible QP, ``filter.infeasible=stop``;
+its tables hold the steps up to there) or ``failed`` (with the error). Two more statuses are
+derived when reading (:func:`run_status`): ``interrupted`` for a ``running`` manifest whose process
+is gone, and ``corrupt`` for a completed run whose files are missing or differ from their recorded
+size or checksum. A reader trusts a run's tables only when its status is ``completed``.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import json
 import os
 import platform
@@ -25,7 +29,11 @@ from conncbf.pipeline.atomic import atomic_write_bytes
 
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
-STATUSES = ("running", "completed", "failed")
+#: statuses written into manifests
+STATUSES = ("running", "completed", "stopped", "failed")
+#: statuses derived when reading (never written)
+DERIVED = ("interrupted", "corrupt")
+_CHUNK = 1 << 20
 _PACKAGES = ("conncbf", "numpy", "scipy", "clarabel", "hydra-core", "omegaconf", "polars", "pyarrow", "mcap")
 
 
@@ -117,8 +125,64 @@ def read_manifest(run_dir: Path) -> dict | None:
     return m
 
 
-def effective_status(m: dict) -> str:
-    """``interrupted`` for a ``running`` manifest whose process no longer exists on this host."""
+def file_record(path: Path) -> dict[str, Any]:
+    """``{"size": bytes, "sha256": hex}`` of one file (read in 1 MiB chunks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(_CHUNK):
+            h.update(chunk)
+    return {"size": Path(path).stat().st_size, "sha256": h.hexdigest()}
+
+
+def record_files(run_dir: Path, names: list[str]) -> dict[str, dict[str, Any]]:
+    """The ``checksums`` entry of a manifest: :func:`file_record` of each data file."""
+    return {n: file_record(Path(run_dir) / n) for n in names}
+
+
+def verify_files(run_dir: Path, m: dict, *, deep: bool = True) -> str | None:
+    """The first problem with a run's data files, or None when they are as recorded.
+
+    Every file in ``m["files"]`` must exist; where ``m["checksums"]`` records it (manifests
+    written since schema 1.1), its size must match and, with ``deep``, its SHA-256 too.
+    """
+    sums = m.get("checksums") or {}
+    for name in m.get("files") or []:
+        p = Path(run_dir) / name
+        try:
+            size = p.stat().st_size
+        except OSError:
+            return f"{p}: missing"
+        rec = sums.get(name)
+        if not rec:
+            continue
+        if size != rec.get("size"):
+            return f"{p}: {size} bytes, {rec.get('size')} recorded (truncated or overwritten)"
+        if deep:
+            try:
+                got = file_record(p)["sha256"]
+            except OSError as e:
+                return f"{p}: unreadable ({e.strerror or e})"
+            if got != rec.get("sha256"):
+                return f"{p}: SHA-256 differs from the one recorded (damaged)"
+    return None
+
+
+def run_status(m: dict, run_dir: Path | None = None, *, deep: bool = True) -> tuple[str, str | None]:
+    """``(status, problem)``: :func:`effective_status`, plus ``corrupt`` (with the problem, naming
+    the file) for a ``completed`` run whose files fail :func:`verify_files` when ``run_dir`` is given."""
+    st = effective_status(m)
+    if st == "completed" and run_dir is not None:
+        problem = verify_files(run_dir, m, deep=deep)
+        if problem:
+            return "corrupt", problem
+    return st, None
+
+
+def effective_status(m: dict, run_dir: Path | None = None) -> str:
+    """``interrupted`` for a ``running`` manifest whose process no longer exists on this host;
+    with ``run_dir``, ``corrupt`` for a completed run whose files are damaged (:func:`run_status`)."""
+    if run_dir is not None:
+        return run_status(m, run_dir)[0]
     if m.get("status") != "running":
         return str(m.get("status"))
     h = m.get("host") or {}
@@ -152,4 +216,5 @@ def base_manifest(run_id: str, config: dict, config_hash: str, overrides: list[s
         "error": None,
         "summary": None,
         "files": [],
+        "checksums": {},
     }

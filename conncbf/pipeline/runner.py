@@ -19,7 +19,14 @@ from conncbf.core.record import StepRecord
 from conncbf.core.sim import simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
 from conncbf.pipeline.locks import LockedError, locked
-from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
+from conncbf.pipeline.manifest import (
+    base_manifest,
+    now_iso,
+    read_manifest,
+    record_files,
+    run_status,
+    write_manifest,
+)
 from conncbf.pipeline.mcaplog import McapLogger, ns_from_iso
 from conncbf.pipeline.metrics import summary_metrics
 from conncbf.pipeline.store import write_run_tables
@@ -37,17 +44,13 @@ def expected_files(cfg: DictConfig) -> list[str]:
 
 
 def is_complete(run_dir: Path, h: str) -> bool:
-    """True when ``run_dir`` holds a completed run of the same config hash with all its files."""
+    """True when ``run_dir`` holds a completed run of the same config hash whose files are all there
+    with their recorded sizes and checksums (a damaged run is rerun)."""
     try:
         m = read_manifest(run_dir)
     except Exception:
         return False
-    return bool(
-        m
-        and m.get("status") == "completed"
-        and m.get("config_hash") == h
-        and all((run_dir / f).exists() for f in m.get("files", []))
-    )
+    return bool(m and m.get("config_hash") == h and run_status(m, run_dir)[0] == "completed")
 
 
 def _timed(logger: McapLogger, acc: list[float]) -> Callable[[int, StepRecord], None]:
@@ -121,7 +124,9 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
         summary = summary_metrics(result, spec.params.eps, spec.params.d_min)
         summary["io_s"] = io_s  # Parquet tables
         summary["mcap_s"] = mcap_s[0]  # MCAP log (inside the simulation loop, included in sim_wall_s)
-        m.update(status="completed", steps=result.n_steps, summary=summary, files=expected_files(cfg))
+        files = expected_files(cfg)
+        m.update(status="completed", steps=result.n_steps, summary=summary, files=files,
+                 checksums=record_files(run_dir, files))
     except Exception as e:  # recorded, not raised: the sweep goes on
         if logger:
             with contextlib.suppress(Exception):  # the run's own error is the one to record
