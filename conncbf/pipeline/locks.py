@@ -7,7 +7,8 @@ same sweep, or a worker left over from a killed sweep still writing a run, is re
 line naming the holder (pid and host, written into the lock file).
 
 ``flock`` locks belong to the open file: the kernel drops them when the holder exits, however it
-exits (``kill -9`` included), so a stale lock file never blocks anybody. The file descriptor is
+exits (``kill -9`` included), so a stale lock file never blocks anybody. The holder removes the
+file when it is done (a killed holder leaves it, harmless). The file descriptor is
 not inherited by child processes (PEP 446), so a worker does not keep its parent's lock alive.
 """
 
@@ -46,20 +47,25 @@ def locked(folder: str | os.PathLike, what: str) -> Iterator[Path]:
     from conncbf.pipeline.manifest import now_iso
 
     path = Path(folder) / LOCK
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
+            os.close(fd)
             raise LockedError(f"{what} {folder} is in use by {holder(path)}; wait for it to end") from None
-        os.ftruncate(fd, 0)
+        try:  # the holder we waited on may have removed the file meanwhile: lock the file at `path`
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
         os.pwrite(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "since": now_iso()}).encode(), 0)
-        try:
-            yield path
-        finally:
-            os.ftruncate(fd, 0)
-            fcntl.flock(fd, fcntl.LOCK_UN)
+        yield path
     finally:
+        path.unlink(missing_ok=True)  # while still holding it (see the inode check above)
         os.close(fd)
 
 
