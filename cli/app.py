@@ -110,7 +110,8 @@ def _print_run_line(m: dict, run_dir: Path) -> None:
 
 
 def _count(sweep_dir: Path) -> tuple[int, int]:
-    """Completed and failed runs in ``sweep_dir`` so far (unreadable manifests: not yet)."""
+    """Completed and ended-otherwise (failed, stopped) runs in ``sweep_dir`` so far (unreadable
+    manifests: not yet)."""
     from conncbf.pipeline.catalog import find_runs
     from conncbf.pipeline.manifest import read_manifest
 
@@ -121,7 +122,7 @@ def _count(sweep_dir: Path) -> tuple[int, int]:
         except ConnCBFError:
             continue
         done += st == "completed"
-        failed += st == "failed"
+        failed += st in ("failed", "stopped")
     return done, failed
 
 
@@ -141,10 +142,10 @@ def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> thre
             t = prog.add_task("", total=total)
             while True:
                 d, f = _count(sweep_dir)
-                prog.update(t, completed=d + f, description=f"done {d} · failed {f}")
+                prog.update(t, completed=d + f, description=f"done {d} · failed/stopped {f}")
                 if stop.wait(0.5):
                     d, f = _count(sweep_dir)
-                    prog.update(t, completed=d + f, description=f"done {d} · failed {f}")
+                    prog.update(t, completed=d + f, description=f"done {d} · failed/stopped {f}")
                     return
 
     th = threading.Thread(target=loop, daemon=True)
@@ -264,7 +265,8 @@ def _print_catalog(df, title: str = "runs", jobs: dict[str, str] | None = None) 
     if jobs:
         t.add_column("slurm_job", justify="left")
     for row in df.iter_rows(named=True):
-        style = {"completed": "", "failed": "red", "interrupted": "yellow", "running": "cyan"}.get(row["status"], "red")
+        style = {"completed": "", "failed": "red", "stopped": "magenta", "interrupted": "yellow",
+                 "running": "cyan"}.get(row["status"], "red")
         t.add_row(*[_fmt(row[c]) for c in SHOWN], *([jobs.get(row["run"], "–")] if jobs else []), style=style)
     out.print(t)
 

@@ -114,3 +114,27 @@ def test_damaged_run_is_corrupt_skipped_by_load_and_rerun_on_resume(in_tmp, dama
     assert r.exit_code == 0, r.output
     assert set(catalog(sweep)["status"].to_list()) == {"completed"}
     assert pl.read_parquet(f).height == 7
+
+
+# ----------------------------------------------------------------- 7. stopped runs
+
+
+INFEASIBLE = ["task=disgregative", "task.gain=5", "robots.n=2", "robots.layout=explicit",
+              "robots.positions=[[0,0],[3.99,0]]", "filter.d_min=0", "filter.u_max=0.001", "sim.T=0.2"]
+
+
+def test_run_stopped_by_an_infeasible_qp_has_its_own_status(in_tmp):
+    r = runner.invoke(app, ["run", *INFEASIBLE, "filter.infeasible=stop"])
+    assert r.exit_code == 1 and r.output.startswith("stopped"), r.output
+    (mp,) = list((in_tmp / "results").rglob("manifest.json"))
+    m = json.loads(mp.read_text())
+    assert m["status"] == "stopped" and "infeasible" in m["error"] and m["steps"] < 5
+    r = runner.invoke(app, ["runs", "list"])
+    assert "stopped" in r.output and "completed" not in r.output
+
+
+def test_sweep_summary_counts_stopped_runs_as_not_done(in_tmp):
+    r = runner.invoke(app, ["sweep", *INFEASIBLE, "filter.infeasible=stop,relax", "-j", "1", "--no-progress"])
+    assert r.exit_code == 1
+    assert "stopped" in r.output and "1 of 2 runs did not complete" in r.output
+    assert "filter.infeasible=stop" in r.output

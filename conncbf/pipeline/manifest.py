@@ -169,9 +169,9 @@ def verify_files(run_dir: Path, m: dict, *, deep: bool = True) -> str | None:
 
 def run_status(m: dict, run_dir: Path | None = None, *, deep: bool = True) -> tuple[str, str | None]:
     """``(status, problem)``: :func:`effective_status`, plus ``corrupt`` (with the problem, naming
-    the file) for a ``completed`` run whose files fail :func:`verify_files` when ``run_dir`` is given."""
+    the file) for a ``completed`` or ``stopped`` run whose files fail :func:`verify_files` when ``run_dir`` is given."""
     st = effective_status(m)
-    if st == "completed" and run_dir is not None:
+    if st in ("completed", "stopped") and run_dir is not None:
         problem = verify_files(run_dir, m, deep=deep)
         if problem:
             return "corrupt", problem

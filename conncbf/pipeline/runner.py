@@ -50,7 +50,8 @@ def is_complete(run_dir: Path, h: str) -> bool:
         m = read_manifest(run_dir)
     except Exception:
         return False
-    return bool(m and m.get("config_hash") == h and run_status(m, run_dir)[0] == "completed")
+    # a stopped run is final too: the same config stops at the same step again
+    return bool(m and m.get("config_hash") == h and run_status(m, run_dir)[0] in ("completed", "stopped"))
 
 
 def _timed(logger: McapLogger, acc: list[float]) -> Callable[[int, StepRecord], None]:
@@ -125,8 +126,10 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
         summary["io_s"] = io_s  # Parquet tables
         summary["mcap_s"] = mcap_s[0]  # MCAP log (inside the simulation loop, included in sim_wall_s)
         files = expected_files(cfg)
-        m.update(status="completed", steps=result.n_steps, summary=summary, files=files,
-                 checksums=record_files(run_dir, files))
+        m.update(status="stopped" if result.stopped else "completed", steps=result.n_steps, summary=summary,
+                 files=files, checksums=record_files(run_dir, files))
+        if result.stopped:  # an infeasible QP under filter.infeasible=stop: the tables end there
+            m["error"] = f"stopped at an infeasible QP: {result.message}"
     except Exception as e:  # recorded, not raised: the sweep goes on
         if logger:
             with contextlib.suppress(Exception):  # the run's own error is the one to record
