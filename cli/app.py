@@ -44,9 +44,11 @@ def _root_of(overrides: list[str]) -> Path:
 
 def _validate(combos: list[list[str]]) -> None:
     """Compose and range-check every job's config before anything runs (one line on error)."""
-    from conncbf.pipeline.config import build, compose_many
+    from conncbf.pipeline.config import build, check_overrides, compose_many
 
     plain = [[o for o in c if not o.lstrip("+~").startswith("hydra")] for c in combos]
+    for c in plain:
+        check_overrides(c)
     for combo, cfg in zip(combos, compose_many(plain)):
         try:
             build(cfg)

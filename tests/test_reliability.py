@@ -138,3 +138,34 @@ def test_sweep_summary_counts_stopped_runs_as_not_done(in_tmp):
     assert r.exit_code == 1
     assert "stopped" in r.output and "1 of 2 runs did not complete" in r.output
     assert "filter.infeasible=stop" in r.output
+
+
+# ----------------------------------------------------------------- 8, 10. typos Hydra would accept
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["paper=consensus_globl"], "paper=consensus_globl: unknown experiment; available: consensus_global"),
+        (["+filter.esp=0.2"], "filter.esp: no such key in the config (did you mean filter.eps?)"),
+        (["+robots.N=40"], "robots.N: no such key"),
+        (["++robots.bogus=1"], "robots.bogus: no such key"),
+        (["+nothing=1"], "nothing: no such key"),
+        (["robots.positions=[[0,0],[1,0],[0,1],[1,1]]"], "robots.positions"),
+    ],
+)
+def test_silently_ignored_inputs_are_errors(in_tmp, args, needle):
+    text = one_line_error(runner.invoke(app, ["run", *args]))
+    assert needle in text
+    assert not (in_tmp / "results").exists()
+
+
+def test_paper_typo_in_a_sweep_is_an_error(in_tmp):
+    r = runner.invoke(app, ["sweep", "paper=coverage_global,consensus_globl", "--no-progress"])
+    assert "paper=consensus_globl: unknown experiment" in one_line_error(r)
+
+
+def test_explicit_positions_still_run(in_tmp):
+    r = runner.invoke(app, ["run", *FAST[2:], "task=disgregative", "robots.n=2", "robots.layout=explicit",
+                            "robots.positions=[[0,0],[2,0]]"])
+    assert r.exit_code == 0, r.output

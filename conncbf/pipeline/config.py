@@ -183,6 +183,8 @@ def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
         raise ParameterError("robots.dim", dim, "must be 2 or 3")
     if r.layout not in LAYOUTS:
         raise ParameterError("robots.layout", r.layout, "must be one of " + "|".join(LAYOUTS))
+    if r.positions is not None and r.layout != "explicit":
+        raise ParameterError("robots.positions", "[...]", f"is used only with robots.layout=explicit (not {r.layout})")
     if r.layout == "random":
         return layouts.random_connected(n, float(r.R), dim, r.box, d_min, seed)
     if r.layout == "grid":
@@ -262,3 +264,56 @@ def compose_many(override_sets: list[list[str]]) -> list[DictConfig]:
 
     with initialize_config_module(config_module="conncbf.conf", version_base="1.3"):
         return [_compose(config_name="config", overrides=list(o)) for o in override_sets]
+
+
+#: Config groups (``key=option`` selects a file): conf/<group>/ and the experiments' ``paper`` group
+GROUPS = ("task", "controller", "robots", "sim", "filter", "output", "paper")
+
+
+def paper_configs() -> list[str]:
+    """The experiment configs of the optional ``paper`` group (``experiments/paper/*.yaml``)."""
+    from importlib.resources import files
+
+    return sorted(p.name[: -len(".yaml")] for p in (files("conncbf.experiments") / "paper").iterdir()
+                  if p.name.endswith(".yaml"))
+
+
+def check_overrides(overrides: list[str]) -> None:
+    """Refuse what Hydra would accept silently (one line, :class:`~conncbf.errors.ConnCBFError`):
+
+    * ``paper=<name>`` naming no experiment (the group is optional, so Hydra ignores a typo);
+    * ``+key=value`` / ``++key=value`` adding a key the structured schema does not have
+      (``+`` opens the closed schema: the run would go on, with a changed hash, doing nothing).
+    """
+    import difflib
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from conncbf.errors import ConnCBFError
+
+    schema = OmegaConf.structured(Config)
+    for o in OverridesParser.create().parse_overrides(overrides=list(overrides)):
+        key = o.get_key_element().lstrip("+~")
+        if key.startswith("hydra"):
+            continue
+        if key == "paper" and o.value() is not None and not o.is_delete():
+            names = paper_configs()
+            vals = list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.get_value_element_as_str()]
+            for v in vals:
+                if v not in names and v != "null":
+                    raise ConnCBFError(f"paper={v}: unknown experiment; available: {', '.join(names)}")
+        if not (o.is_add() or o.is_force_add()) or key in GROUPS:
+            continue
+        node: Any = schema
+        for i, part in enumerate(key.split(".")):
+            if not OmegaConf.is_dict(node):
+                break  # below a list or a leaf: Hydra itself reports it
+            typ = OmegaConf.get_type(node)
+            if part not in node:
+                if typ is dict:  # an open mapping (none in the schema today)
+                    break
+                where = ".".join(key.split(".")[:i])
+                close = difflib.get_close_matches(part, [str(k) for k in node], n=1)
+                hint = f" (did you mean {where + '.' if where else ''}{close[0]}?)" if close else ""
+                raise ConnCBFError(f"{key}: no such key in the config{hint}; `+` cannot add keys to its schema")
+            node = node[part]
