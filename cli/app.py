@@ -45,11 +45,16 @@ def _root_of(overrides: list[str]) -> Path:
 def _validate(combos: list[list[str]]) -> None:
     """Compose and range-check every job's config before anything runs (one line on error)."""
     from conncbf.pipeline.config import build, check_overrides, compose_many
+    from conncbf.pipeline.hydra_app import check_output_root
 
     plain = [[o for o in c if not o.lstrip("+~").startswith("hydra")] for c in combos]
     for c in plain:
         check_overrides(c)
+    roots: set[str] = set()
     for combo, cfg in zip(combos, compose_many(plain)):
+        if str(cfg.output.root) not in roots:
+            roots.add(str(cfg.output.root))
+            check_output_root(Path(str(cfg.output.root)))
         try:
             build(cfg)
         except ConnCBFError as e:

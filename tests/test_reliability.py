@@ -169,3 +169,75 @@ def test_explicit_positions_still_run(in_tmp):
     r = runner.invoke(app, ["run", *FAST[2:], "task=disgregative", "robots.n=2", "robots.layout=explicit",
                             "robots.positions=[[0,0],[2,0]]"])
     assert r.exit_code == 0, r.output
+
+
+# ----------------------------------------------------------------- 12. pre-run checks
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["robots.R=inf"], "robots.R=inf is invalid: must be finite"),
+        (["sim.dt=0.5", "sim.T=0.3"], "sim.dt=0.5 is invalid: must be <= sim.T"),
+        (["sim.dt=0.1", "sim.T=0.35"], "sim.T=0.35 is invalid: must be a multiple of sim.dt"),
+        (["output.flush_every=0"], "output.flush_every"),
+        (["output.flush_every=-3"], "output.flush_every"),
+        (["robots.n=2", "robots.layout=explicit", "robots.positions=[[0,0],[0.5,0]]", "filter.d_min=1"],
+         "inside the collision distance"),
+        (["robots.n=2", "robots.layout=explicit", "robots.positions=[[1,1],[1,1]]", "filter.d_min=0"],
+         "inside the collision distance"),
+        (["robots.n=100000"], "estimated memory"),
+        (["robots.n=3000", "output.distances=false", "sim.T=2"], "estimated wall time"),
+    ],
+)
+def test_pre_run_checks(in_tmp, args, needle):
+    text = one_line_error(runner.invoke(app, ["run", "task=disgregative", *args]))
+    assert needle in text
+    assert not (in_tmp / "results").exists()
+
+
+def test_collision_start_runs_when_allowed(in_tmp):
+    two = ["task=disgregative", "robots.n=2", "robots.layout=explicit", "robots.positions=[[0,0],[0.5,0]]",
+           "filter.d_min=1", "sim.T=0.1", "sim.dt=0.05", "checks.allow_collision_start=true"]
+    r = runner.invoke(app, ["run", *two])
+    assert "inside the collision distance" not in r.output
+    m = json.loads(next((in_tmp / "results").rglob("manifest.json")).read_text())
+    assert m["status"] in ("completed", "stopped", "failed") and "checks" not in m["config"]
+
+
+def test_size_check_is_forced_past(in_tmp):
+    from conncbf.pipeline.config import build, compose, estimate
+
+    mem, secs = estimate(1000, 2, 0.01, 2.0, "global", True)
+    assert mem > 2.9e9 and secs > 3600  # N = 1000, T = 2: ~3 GB of distances alone, minutes per step
+    cfg = compose(["robots.n=3000", "output.distances=false", "sim.T=20", "checks.force=true",
+                   "robots.layout=grid"])
+    build(cfg)  # no size error (grid layout: instant)
+
+
+def test_output_root_that_is_a_file(in_tmp):
+    (in_tmp / "afile").write_text("x")
+    text = one_line_error(runner.invoke(app, ["run", *FAST, "output.root=afile"]))
+    assert "output.root=afile: exists and is not a directory" in text
+    text = one_line_error(runner.invoke(app, ["sweep", *FAST, "seed=1,2", "output.root=afile/sub", "--no-progress"]))
+    assert "afile is not a directory" in text
+
+
+def test_output_root_read_only(in_tmp):
+    import os
+    import subprocess
+
+    ro = in_tmp / "ro"
+    ro.mkdir()
+    if os.geteuid() == 0:  # root writes through permission bits: use a read-only file system
+        assert subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(ro)]).returncode == 0
+    else:
+        ro.chmod(0o555)
+    try:
+        text = one_line_error(runner.invoke(app, ["run", *FAST, f"output.root={ro}/results"]))
+        assert "cannot write in" in text and str(ro) in text
+    finally:
+        if os.geteuid() == 0:
+            subprocess.run(["umount", str(ro)])
+        else:
+            ro.chmod(0o755)

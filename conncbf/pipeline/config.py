@@ -19,8 +19,10 @@ import dataclasses
 import hashlib
 import inspect
 import json
+import math
 import typing
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any, List, Optional
 
 import numpy as np
@@ -136,6 +138,14 @@ class OutputConf:
 
 
 @dataclass
+class ChecksConf:
+    """Pre-run checks that can be overridden on purpose (not part of the config hash)."""
+
+    allow_collision_start: bool = False  # accept a start with two robots closer than filter.d_min
+    force: bool = False  # run although the estimated memory or time is beyond this machine
+
+
+@dataclass
 class Config:
     task: TaskConf = field(default_factory=TaskConf)
     controller: ControllerConf = field(default_factory=ControllerConf)
@@ -143,6 +153,7 @@ class Config:
     sim: SimConf = field(default_factory=SimConf)
     filter: FilterConf = field(default_factory=FilterConf)  # type: ignore[valid-type]
     output: OutputConf = field(default_factory=OutputConf)
+    checks: ChecksConf = field(default_factory=ChecksConf)
     experiment: str = "adhoc"
     seed: int = 0
 
@@ -157,7 +168,7 @@ DYNAMICS = ("single_integrator",)
 LAYOUTS = ("random", "grid", "circle", "explicit", *layouts.PAPER_LAYOUTS)
 
 #: Keys that do not change a run's results (excluded from the config hash).
-NON_SCIENCE_KEYS = ("output",)
+NON_SCIENCE_KEYS = ("output", "checks")
 
 
 @dataclass
@@ -204,11 +215,99 @@ def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
     return x
 
 
+#: measured on this machine class (2 cores): filtered step ≈ 2.5e-7·N³ s (N = 100: 0.25 s,
+#: N = 1000: ~290 s for step 0), λ2 alone ≈ 1e-8·N³ s
+_STEP_S_FILTER, _STEP_S_LAMBDA = 2.5e-7, 1e-8
+#: refuse (unless checks.force) above this estimated wall time
+MAX_HOURS = 24.0
+
+
+def mem_available() -> int | None:
+    """``MemAvailable`` of /proc/meminfo in bytes (None where there is no /proc)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def estimate(n: int, dim: int, dt: float, T: float, controller: str, distances: bool) -> tuple[float, float]:
+    """Rough ``(bytes, seconds)`` of one run: the per-step arrays held for the tables (x, u, u_des,
+    initial edges kept), the ``robots`` and ``distances`` tables built from them, N×N work arrays,
+    and the measured per-step cost of the filtered QP (∝ N³)."""
+    K = round(T / dt) + 1
+    pairs = n * (n - 1) / 2
+    mem = 3 * K * n * dim * 8 + K * n * (3 * dim + 3) * 8 + K * pairs + 20 * n * n * 8
+    if distances:
+        mem += K * pairs * 29
+    per_step = _STEP_S_LAMBDA * n**3 + (0 if controller in ("none", "off") else _STEP_S_FILTER * n**3)
+    return mem, K * per_step
+
+
+def _gb(b: float) -> str:
+    return f"{b / 1e9:.3g} GB"
+
+
+def check_sizes(cfg: DictConfig | Config) -> None:
+    """Refuse a run whose estimated memory or time is far beyond this machine (one line with the
+    estimate), unless ``checks.force=true``."""
+    if "checks" in cfg and bool(cfg.checks.force):
+        return
+    r, s = cfg.robots, cfg.sim
+    distances = bool(cfg.output.distances) if "output" in cfg else True
+    mem, secs = estimate(int(r.n), int(r.dim), float(s.dt), float(s.T), str(cfg.controller.name), distances)
+    avail = mem_available()
+    if avail is not None and mem > avail:
+        raise ParameterError(
+            "robots.n", int(r.n),
+            f"estimated memory {_gb(mem)} for {round(float(s.T) / float(s.dt))} steps is more than the "
+            f"{_gb(avail)} available (output.distances=false, a shorter sim.T or checks.force=true)",
+        )
+    if secs > MAX_HOURS * 3600:
+        raise ParameterError(
+            "robots.n", int(r.n),
+            f"estimated wall time {secs / 3600:.3g} h for {round(float(s.T) / float(s.dt))} steps is over "
+            f"{MAX_HOURS:g} h (fewer robots or steps, or checks.force=true)",
+        )
+
+
+def check_steps(dt: float, T: float) -> None:
+    """``sim.dt <= sim.T`` and ``sim.T`` a whole number of steps (the loop runs round(T/dt) steps)."""
+    if not (math.isfinite(dt) and math.isfinite(T)) or dt <= 0 or T <= 0:
+        return  # the range checks of check_run name it
+    if dt > T:
+        raise ParameterError("sim.dt", dt, f"must be <= sim.T = {T}")
+    k = T / dt
+    if abs(k - round(k)) > 1e-6:
+        raise ParameterError("sim.T", T, f"must be a multiple of sim.dt = {dt} (T/dt = {k:.6g})")
+
+
+def check_start(x0: np.ndarray, d_min: float, allow: bool) -> None:
+    """No two robots start closer than ``filter.d_min`` (the collision distance), nor on top of each
+    other, unless ``checks.allow_collision_start=true``."""
+    if allow or x0.shape[0] < 2:
+        return
+    d = float(np.sqrt(min(((x0[i + 1:] - x0[i]) ** 2).sum(axis=1).min() for i in range(x0.shape[0] - 1))))
+    if d <= 0 or d < d_min:
+        raise ParameterError(
+            "robots.positions", f"min distance {d:.4g}",
+            f"two robots start inside the collision distance filter.d_min = {d_min:g} "
+            "(checks.allow_collision_start=true to run anyway)",
+        )
+
+
 def build(cfg: DictConfig | Config) -> RunSpec:
     """Turn a composed config into a :class:`RunSpec`, checking every range first."""
     r, f, s, t = cfg.robots, cfg.filter, cfg.sim, cfg.task
     if "output" in cfg and not float(cfg.output.get("mcap_hz", 0.0)) >= 0:
         raise ParameterError("output.mcap_hz", cfg.output.mcap_hz, "must be >= 0 (0: every step)")
+    if "output" in cfg and not int(cfg.output.get("flush_every", 1)) > 0:
+        raise ParameterError("output.flush_every", cfg.output.flush_every, "must be >= 1 (steps)")
+    if not math.isfinite(float(r.R)):
+        raise ParameterError("robots.R", r.R, "must be finite")
+    check_steps(float(s.dt), float(s.T))
     if r.dynamics not in DYNAMICS:
         raise ParameterError("robots.dynamics", r.dynamics, "must be one of " + "|".join(DYNAMICS))
     # the `filter` group's schema is FilterParams' (structured_from): its __post_init__ checks
@@ -220,6 +319,8 @@ def build(cfg: DictConfig | Config) -> RunSpec:
         raise ParameterError("robots.R", r.R, "must be > 0")
     if params.d_min >= float(r.R):
         raise ParameterError("filter.d_min", params.d_min, f"must be < robots.R = {r.R}")
+    if int(r.n) >= 2:
+        check_sizes(cfg)  # before drawing a layout: that alone can take minutes at huge N
     x0 = initial_positions(r, int(cfg.seed), float(f.d_min))
     task_params: dict[str, Any] = {"gain": t.gain}
     if t.name == "consensus":
@@ -234,6 +335,8 @@ def build(cfg: DictConfig | Config) -> RunSpec:
         )
     task = make_task(t.name, float(r.R), **task_params)
     validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
+    check_start(np.asarray(x0, dtype=float), params.d_min,
+                bool(cfg.checks.allow_collision_start) if "checks" in cfg else False)
     return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T))
 
 

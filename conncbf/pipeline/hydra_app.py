@@ -138,3 +138,25 @@ def check_inside(path: Path, root: Path) -> None:
     p, r = Path(path).resolve(), Path(root).resolve()
     if p != r and not p.is_relative_to(r):
         raise ConnCBFError(f"{path}: resolves to {p}, outside the results root {r}; nothing written")
+
+
+def check_output_root(root: Path) -> None:
+    """Refuse an ``output.root`` that is not a directory or cannot be written (probed with a
+    temporary file in the nearest existing folder, which is removed: nothing is left behind)."""
+    import tempfile
+
+    root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise ConnCBFError(f"output.root={root}: exists and is not a directory")
+    probe = root
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConnCBFError(f"output.root={root}: {probe} is not a directory")
+    try:
+        with tempfile.TemporaryFile(dir=probe, prefix=".conncbf-probe-"):
+            pass
+    except OSError as e:
+        raise ConnCBFError(f"output.root={root}: cannot write in {probe} ({e.strerror or e})") from None
