@@ -107,9 +107,10 @@ def test_config_hash_is_sha256_of_the_science_keys():
     cfg = compose(["seed=3", "robots.n=5"])
     d = OmegaConf.to_container(cfg, resolve=True)
     d.pop("output")
+    d.pop("checks")  # pre-run check overrides (checks.force, ...) do not change the results
     blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
     assert config_hash(cfg) == hashlib.sha256(blob).hexdigest()[:16]
-    assert "output" not in science_dict(cfg)
+    assert "output" not in science_dict(cfg) and "checks" not in science_dict(cfg)
 
 
 def test_config_hash_ignores_output_only():

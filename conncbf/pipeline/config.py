@@ -33,7 +33,7 @@ from conncbf import FilterParams
 from conncbf.core import layouts
 from conncbf.core.sim import simulate, validate_setup
 from conncbf.core.tasks import Consensus, Coverage, Density, Task, make_task
-from conncbf.errors import ParameterError
+from conncbf.errors import ParameterError, check_positive
 
 
 def structured_from(cls: type, name: str) -> type:
@@ -308,6 +308,8 @@ def build(cfg: DictConfig | Config) -> RunSpec:
     if not math.isfinite(float(r.R)):
         raise ParameterError("robots.R", r.R, "must be finite")
     check_steps(float(s.dt), float(s.T))
+    check_positive("sim.dt", s.dt)
+    check_positive("sim.T", s.T)
     if r.dynamics not in DYNAMICS:
         raise ParameterError("robots.dynamics", r.dynamics, "must be one of " + "|".join(DYNAMICS))
     # the `filter` group's schema is FilterParams' (structured_from): its __post_init__ checks
