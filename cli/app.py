@@ -76,17 +76,63 @@ def _call_hydra(argv: list[str]) -> None:
         sys.argv = old
 
 
-@app.command(context_settings=PASS)
-def run(ctx: typer.Context) -> None:
-    """Run one simulation. Arguments are Hydra overrides, e.g.
+#: Hydra's own flags that print something instead of running (``--cfg job``, ``--info``, ...)
+HYDRA_INFO_FLAGS = ("--cfg", "-c", "--info", "-i", "--hydra-help", "--shell-completion", "-sc")
 
-    conncbf run task=coverage controller=local robots.n=4 seed=3
-    """
+
+def _hydra_info(args: list[str]) -> bool:
+    return any(a in HYDRA_INFO_FLAGS or a.startswith(("--cfg=", "--info=", "--shell-completion=")) for a in args)
+
+
+def _pass_to_hydra(args: list[str]) -> None:
+    """Hand Hydra's own flags to Hydra unchanged (it prints and exits; nothing runs)."""
+    try:
+        _call_hydra(args)
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+
+
+def _groups_help() -> str:
+    """The config groups and their options, read from the packaged ``conf/`` (and experiments)."""
+    from importlib.resources import files
+
+    lines = []
+    for pkg, groups in (("conncbf.conf", ("task", "controller", "robots", "sim", "filter", "output")),
+                        ("conncbf.experiments", ("paper",))):
+        for g in groups:
+            try:
+                opts = sorted(p.name[:-5] for p in (files(pkg) / g).iterdir() if p.name.endswith(".yaml"))
+            except (FileNotFoundError, NotADirectoryError, ModuleNotFoundError):
+                continue
+            lines.append(f"{g}: {', '.join(opts)}")
+    return "\n\n".join(lines)
+
+
+RUN_HELP = f"""Run one simulation. Arguments are Hydra overrides (group=option, key=value), e.g.
+
+conncbf run task=coverage controller=local robots.n=4 seed=3
+
+conncbf run paper=disgregative_4 sim.T=5 filter.eps=0.2
+
+Config groups and their options:
+
+{_groups_help()}
+
+Keys: conncbf run --cfg job prints the composed config (Hydra's --cfg job|hydra|all, --resolve,
+--info, --hydra-help work as in any Hydra app); checks.force=true and
+checks.allow_collision_start=true override the pre-run checks.
+"""
+
+
+@app.command(context_settings=PASS, help=RUN_HELP, short_help="Run one simulation (arguments: Hydra overrides).")
+def run(ctx: typer.Context) -> None:
     from conncbf.pipeline.manifest import new_id, read_manifest
 
     overrides = list(ctx.args)
     if any(o in ("-m", "--multirun") for o in overrides):
         fail("use `conncbf sweep` for multirun", 2)
+    if _hydra_info(overrides):
+        return _pass_to_hydra(overrides)
     try:
         _validate([overrides])
         run_id = new_id()
@@ -160,7 +206,7 @@ def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> thre
     return th
 
 
-@app.command(context_settings=PASS)
+@app.command(context_settings=PASS, short_help="Hydra multirun over the overrides' cartesian product.")
 def sweep(
     ctx: typer.Context,
     jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs (joblib launcher)."),
@@ -170,8 +216,33 @@ def sweep(
     """Hydra multirun over the overrides' cartesian product, e.g.
 
     conncbf sweep task=consensus,coverage controller=global,local seed=1,2,3 -j 2
+
+    The sweep folder is locked while the sweep runs; --resume reruns only the runs that are not
+    complete (failed, interrupted, corrupt, never started) and says which it skipped.
     """
-    _sweep_impl(list(ctx.args), jobs, resume, progress)
+    args = [a for a in ctx.args if a not in ("-m", "--multirun")]
+    if _hydra_info(args):  # Hydra takes --cfg/--info without --multirun: show the first job's
+        from conncbf.pipeline.hydra_app import expand_sweep
+
+        flags, i = [], 0
+        while i < len(args):
+            a = args[i]
+            if a.startswith("-"):
+                flags.append(a)
+                if (a in ("--cfg", "-c", "-sc", "--shell-completion", "-p", "--package", "--info", "-i") \
+                        and i + 1 < len(args) and "=" not in args[i + 1] and not args[i + 1].startswith("-")) or (a in ("-sc", "--shell-completion") and i + 1 < len(args)):
+                    flags.append(args[i + 1])
+                    i += 1
+            i += 1
+        rest = [a for a in args if a not in flags]
+        try:
+            combos = expand_sweep(rest)
+        except USER_ERRORS as e:
+            fail(one_line(e), 2)
+        if len(combos) > 1:
+            console.print(f"sweep of {len(combos)} jobs; the first: {' '.join(combos[0])}", highlight=False)
+        return _pass_to_hydra([*flags, *combos[0]])
+    _sweep_impl(args, jobs, resume, progress)
 
 
 def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) -> None:
@@ -489,7 +560,55 @@ def regress(
         fail(f"{n_bad} metrics off their stored values, {n_claims} claims of the paper failed")
 
 
+def _version(value: bool) -> None:
+    if value:
+        from conncbf.pipeline.manifest import git_state, versions
+
+        g = git_state()
+        sha = f" (git {g['sha'][:12]}{', dirty' if g.get('dirty') else ''})" if g.get("sha") else ""
+        print(f"conncbf {versions()['conncbf']}{sha}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", help="Print the version and exit.", is_eager=True,
+                                 callback=_version),
+) -> None:
+    """Connectivity maintenance with Control Barrier Functions: run, sweep, catalog and report experiments.
+
+    Shell completion (commands, config groups and keys): eval "$(conncbf -sc install=bash)".
+    """
+
+
+COMMANDS = ("run", "sweep", "runs", "report", "reproduce", "regress", "study")
+
+
+def _completion(argv: list[str]) -> int:
+    """``conncbf -sc install=bash|query=bash|uninstall=bash``: Hydra's completion, which knows the
+    config groups and keys, with the subcommand word taken out of the line (and command names
+    completed when the line has none yet)."""
+    if any("query=" in a for a in argv):
+        line = os.environ.get("COMP_LINE", "")
+        words = line.split()
+        if len(words) < 2 or (len(words) == 2 and not line.endswith(" ")):
+            print(" ".join(c for c in COMMANDS if c.startswith(words[1] if len(words) == 2 else "")))
+            return 0
+        if words[1] not in ("run", "sweep"):
+            return 0
+        os.environ["COMP_LINE"] = " ".join([words[0], *words[2:]]) + (" " if line.endswith(" ") else "")
+    try:
+        _call_hydra(argv)
+    except USER_ERRORS as e:
+        console.print(f"[bold red]error:[/] {one_line(e)}", highlight=False)
+        return 2
+    return 0
+
+
 def main() -> None:
+    argv = sys.argv[1:]
+    if argv and (argv[0] in ("-sc", "--shell-completion") or argv[0].startswith("--shell-completion=")):
+        sys.exit(_completion(argv))
     try:
         app()
     except KeyboardInterrupt:

@@ -241,3 +241,71 @@ def test_output_root_read_only(in_tmp):
             subprocess.run(["umount", str(ro)])
         else:
             ro.chmod(0o755)
+
+
+# ----------------------------------------------------------------- 9, 11. Hydra's flags, --version, help
+
+
+def _cli(*args: str, cwd: Path, env: dict | None = None):
+    import os
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "conncbf.cli.app", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=300, env={**os.environ, **(env or {})})
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["run", "--cfg", "job", "robots.n=7"], "'n': 7"),
+        (["run", "-c", "job", "--resolve", "-p", "sim"], "# @package sim"),
+        (["run", "--cfg", "all"], "hydra:"),
+        (["run", "--cfg", "hydra"], "sweep:"),
+        (["run", "--info"], "Hydra"),
+        (["run", "--hydra-help"], "Hydra"),
+        (["run", "-sc", "install=bash"], "complete -o nospace -o default -F hydra_bash_completion conncbf"),
+        (["-sc", "install=bash"], "hydra_bash_completion"),
+        (["sweep", "--cfg", "job", "seed=1,2", "-p", "controller"], "name: global"),
+    ],
+)
+def test_hydra_own_flags_print_without_running(tmp_path, args, needle):
+    r = _cli(*args, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert needle in r.stdout and "Traceback" not in r.stderr
+    assert not (tmp_path / "results").exists()  # nothing ran
+
+
+def test_shell_completion_query_knows_commands_and_keys(tmp_path):
+    r = _cli("-sc", "query=bash", cwd=tmp_path, env={"COMP_LINE": "conncbf ru"})
+    assert r.stdout.split() == ["run", "runs"]
+    r = _cli("-sc", "query=bash", cwd=tmp_path, env={"COMP_LINE": "conncbf run robots."})
+    assert "robots.n=" in r.stdout.split() and "robots.layout=" in r.stdout.split()
+    r = _cli("-sc", "query=bash", cwd=tmp_path, env={"COMP_LINE": "conncbf sweep task="})
+    assert {"task=coverage", "task=consensus"} <= set(r.stdout.split())
+
+
+def test_version(tmp_path):
+    from importlib.metadata import version
+
+    r = _cli("--version", cwd=tmp_path)
+    assert r.returncode == 0 and r.stdout.startswith(f"conncbf {version('conncbf')}")
+
+
+def test_run_help_lists_groups_and_an_example():
+    r = runner.invoke(app, ["run", "--help"], terminal_width=100)
+    assert r.exit_code == 0
+    for g in ("task: consensus, coverage, disgregative", "controller: global, local, none", "paper: "):
+        assert g in r.output
+    assert "conncbf run task=coverage controller=local" in r.output
+
+
+def test_command_summaries_are_whole_sentences():
+    import typer
+
+    group = typer.main.get_command(app)
+    for name in ("run", "sweep", "reproduce"):
+        cmd = group.commands[name]
+        summary = cmd.short_help or (cmd.help or "").split("\n\n")[0]
+        summary = " ".join(summary.split())
+        assert summary.endswith(".") and not summary.endswith("e.g."), (name, summary)

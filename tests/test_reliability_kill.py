@@ -129,9 +129,8 @@ def test_a_run_folder_in_use_is_not_touched(tmp_path):
         m = execute(cfg, tmp_path, "x", [])
         assert m["status"] == "locked" and f"pid {q.pid}" in m["error"]
         assert not (tmp_path / "manifest.json").exists()
-        with pytest.raises(LockedError):
-            with locked(tmp_path, "run"):
-                pass
+        with pytest.raises(LockedError), locked(tmp_path, "run"):
+            pass
     finally:
         q.kill()
         q.wait()
