@@ -245,7 +245,9 @@ def sweep(
     _sweep_impl(args, jobs, resume, progress)
 
 
-def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) -> None:
+def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool, sweep_id: str | None = None) -> Path:
+    """Run (or resume) a sweep; return its folder. Exits 1 (after the summary) when runs did not
+    complete, 2 on bad input. ``sweep_id`` names a new sweep (default: a fresh id)."""
     from conncbf.pipeline.catalog import catalog
     from conncbf.pipeline.hydra_app import check_folder_names, expand_sweep
     from conncbf.pipeline.locks import locked
@@ -264,7 +266,7 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
             overrides = list(meta["overrides"])
             sweep_id, root = sweep_dir.name, sweep_dir.parent
         else:
-            sweep_id, root = new_id("sweep-"), _root_of(overrides)
+            sweep_id, root = sweep_id or new_id("sweep-"), _root_of(overrides)
             sweep_dir = root / sweep_id
         combos = expand_sweep(overrides)
         check_folder_names(combos)
@@ -281,6 +283,7 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
     if len(bad) or len(cat) < len(combos):
         names = ", ".join(bad["run"].to_list()) or "missing runs"
         fail(f"{len(bad)} of {len(combos)} runs did not complete: {names}")
+    return sweep_dir
 
 
 def _launch(sweep_dir: Path, sweep_id: str, root: Path, overrides: list[str], combos: list[list[str]],
@@ -477,6 +480,10 @@ def report(
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     _print_report(res)
+    if not res.claims:
+        fail("no claim of the paper could be checked on these runs (see the notes above)")
+    if pdf and res.pdf is None:
+        fail("--pdf: figures.pdf was not built (" + (res.notes[-1] if res.notes else "no LaTeX") + ")")
     if not res.all_passed:
         raise typer.Exit(1)
 
@@ -492,23 +499,19 @@ def reproduce(
     from conncbf.paper import LAUNCH_ORDER
     from conncbf.report import build_report
 
+    from conncbf.pipeline.manifest import new_id
+
     t0 = time.perf_counter()
     ctx_args = [f"paper={','.join(LAUNCH_ORDER)}", f"output.root={root}"]
-    before = set(root.iterdir()) if root.exists() else set()
+    # the report is on the sweep launched here, by its own id (never "the newest folder" of root,
+    # which another job may be writing)
+    sweep_dir = _sweep_impl(ctx_args, jobs, None, True, sweep_id=new_id("sweep-"))
     try:
-        _sweep_impl(ctx_args, jobs, None, True)
-    except typer.Exit as e:
-        if e.exit_code:
-            raise
-    new = sorted(set(root.iterdir()) - before, key=lambda p: p.stat().st_mtime)
-    if not new:
-        fail(f"no sweep directory appeared under {root}")
-    try:
-        res = build_report(new[-1], output, pdf=pdf, png=True)
+        res = build_report(sweep_dir, output, pdf=pdf, png=True)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     _print_report(res)
-    out.print(f"reproduce: {time.perf_counter() - t0:.1f} s wall, sweep {new[-1]}", highlight=False)
+    out.print(f"reproduce: {time.perf_counter() - t0:.1f} s wall, sweep {sweep_dir}", highlight=False)
     if not res.all_passed:
         fail("some claims of the paper did not hold (see summary.md)")
 

@@ -309,3 +309,54 @@ def test_command_summaries_are_whole_sentences():
         summary = cmd.short_help or (cmd.help or "").split("\n\n")[0]
         summary = " ".join(summary.split())
         assert summary.endswith(".") and not summary.endswith("e.g."), (name, summary)
+
+
+# ----------------------------------------------------------------- 3. reproduce reports its own sweep
+
+
+def test_reproduce_reports_the_sweep_it_launched(in_tmp, monkeypatch):
+    import types
+
+    import conncbf.cli.app as cli
+    import conncbf.report as report
+
+    seen: dict = {}
+    mine = in_tmp / "results" / "mine"
+
+    def fake_sweep(args, jobs, resume, progress, sweep_id=None):
+        seen["sweep_id"] = sweep_id
+        mine.mkdir(parents=True)
+        (in_tmp / "results" / "someone-else").mkdir()  # written later: the newest folder of the root
+        return mine
+
+    def fake_report(src, output, pdf, png):
+        seen["src"] = Path(src)
+        return types.SimpleNamespace(notes=[], out=in_tmp / "r", pdf=None, all_passed=True)
+
+    monkeypatch.setattr(cli, "_sweep_impl", fake_sweep)
+    monkeypatch.setattr(report, "build_report", fake_report)
+    r = runner.invoke(app, ["reproduce", "--no-pdf"])
+    assert r.exit_code == 0, r.output
+    assert seen["src"] == mine and seen["sweep_id"].startswith("sweep-")
+    assert f"sweep {mine}" in r.output
+
+
+def test_report_with_no_checkable_claim_exits_nonzero(in_tmp):
+    r = runner.invoke(app, ["sweep", *INFEASIBLE, "filter.infeasible=stop", "--no-progress"])
+    assert r.exit_code == 1, r.output  # the only run is stopped: nothing to check claims on
+    (sweep,) = list((in_tmp / "results").iterdir())
+    r = runner.invoke(app, ["report", str(sweep), "--no-png", "-o", str(in_tmp / "rep")])
+    assert r.exit_code == 1
+    assert "error: no claim of the paper could be checked" in r.output
+
+
+def test_report_pdf_without_latex_is_an_error(in_tmp, monkeypatch):
+    import shutil
+
+    r = runner.invoke(app, ["sweep", *FAST, "seed=1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (sweep,) = list((in_tmp / "results").iterdir())
+    real_which = shutil.which
+    monkeypatch.setattr(shutil, "which", lambda c, *a, **k: None if "tex" in c or "latexmk" in c else real_which(c))
+    r = runner.invoke(app, ["report", str(sweep), "--no-png", "--pdf", "-o", str(in_tmp / "rep")])
+    assert r.exit_code == 1 and "error: --pdf: figures.pdf was not built" in r.output
