@@ -295,7 +295,8 @@ def _launch(sweep_dir: Path, sweep_id: str, root: Path, overrides: list[str], co
 
     meta = {"sweep_id": sweep_id, "overrides": overrides, "jobs": jobs, "n_runs": len(combos), "started": now_iso()}
     atomic_write_bytes(sweep_dir / "sweep.json", json.dumps(meta, indent=2).encode())
-    argv = ["--multirun", *overrides, f"output.root={root}", f"output.sweep_id={sweep_id}"]
+    # absolute: a reused launcher worker may sit in another working directory
+    argv = ["--multirun", *overrides, f"output.root={root.resolve()}", f"output.sweep_id={sweep_id}"]
     if not own_launcher:
         argv.append(f"hydra.launcher.n_jobs={jobs}")
     jobs_txt = "" if own_launcher else f", {jobs} jobs"
@@ -609,7 +610,11 @@ def _completion(argv: list[str]) -> int:
 
 
 def main() -> None:
+    from conncbf.pipeline.manifest import ARGV_ENV
+
     argv = sys.argv[1:]
+    # the command as the user typed it, for the manifests (workers see Hydra's argv, or none)
+    os.environ[ARGV_ENV] = json.dumps(["conncbf", *argv])
     if argv and (argv[0] in ("-sc", "--shell-completion") or argv[0].startswith("--shell-completion=")):
         sys.exit(_completion(argv))
     try:

@@ -37,6 +37,21 @@ _CHUNK = 1 << 20
 _PACKAGES = ("conncbf", "numpy", "scipy", "clarabel", "hydra-core", "omegaconf", "polars", "pyarrow", "mcap")
 
 
+#: set by the ``conncbf`` entry point to the user's command line (JSON list), read in every worker
+ARGV_ENV = "CONNCBF_ARGV"
+
+
+def command_line() -> list[str]:
+    """The command that started the run as the user typed it (``conncbf sweep ...``), else ``sys.argv``."""
+    try:
+        argv = json.loads(os.environ.get(ARGV_ENV, ""))
+        if isinstance(argv, list) and all(isinstance(a, str) for a in argv):
+            return argv
+    except ValueError:
+        pass
+    return list(sys.argv)
+
+
 def new_id(prefix: str = "") -> str:
     """Timestamp + random suffix: sortable and collision-free across parallel starts."""
     now = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -208,7 +223,7 @@ def base_manifest(run_id: str, config: dict, config_hash: str, overrides: list[s
         "versions": versions(),
         "host": host_info(),
         "scheduler": scheduler_info(),
-        "argv": sys.argv,
+        "argv": command_line(),
         "started": now_iso(),
         "ended": None,
         "wall_s": None,
