@@ -274,6 +274,8 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool, 
         own_launcher = any(o.startswith(("hydra/launcher=", "hydra.launcher.n_jobs")) for o in overrides)
         sweep_dir.mkdir(parents=True, exist_ok=True)
         with locked(sweep_dir, "sweep"):
+            if resume:
+                _say_resume(sweep_dir, len(combos))
             wall = _launch(sweep_dir, sweep_id, root, overrides, combos, jobs, own_launcher, progress)
         cat = catalog(sweep_dir)
     except USER_ERRORS as e:
@@ -284,6 +286,20 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool, 
         names = ", ".join(bad["run"].to_list()) or "missing runs"
         fail(f"{len(bad)} of {len(combos)} runs did not complete: {names}")
     return sweep_dir
+
+
+def _say_resume(sweep_dir: Path, n_runs: int) -> None:
+    """One line: which runs ``--resume`` skips (complete, or stopped: final) and which it reruns."""
+    from collections import Counter
+
+    from conncbf.pipeline.catalog import catalog
+
+    st = Counter(catalog(sweep_dir)["status"].to_list())
+    done = st.pop("completed", 0) + st.pop("stopped", 0)
+    missing = max(n_runs - done - sum(st.values()), 0)
+    again = [f"{k} {v}" for k, v in sorted(st.items())] + ([f"not started {missing}"] if missing else [])
+    console.print(f"resume: skipping {done} of {n_runs} runs (complete or stopped); rerunning "
+                  f"{n_runs - done}" + (f" ({', '.join(again)})" if again else ""), highlight=False)
 
 
 def _launch(sweep_dir: Path, sweep_id: str, root: Path, overrides: list[str], combos: list[list[str]],
@@ -343,7 +359,9 @@ def _slurm_jobs(df) -> dict[str, str]:
 def _print_catalog(df, title: str = "runs", jobs: dict[str, str] | None = None) -> None:
     t = Table(title=title, show_lines=False)
     for c in SHOWN:
-        t.add_column(c, justify="right" if c not in ("run", "task", "controller", "status") else "left")
+        # run names are hive paths: fold them over lines rather than cut them to "contr…"
+        t.add_column(c, justify="right" if c not in ("run", "task", "controller", "status") else "left",
+                     overflow="fold", min_width=12 if c == "run" else None)
     if jobs:
         t.add_column("slurm_job", justify="left")
     for row in df.iter_rows(named=True):

@@ -12,6 +12,10 @@ defaults:
   - _self_
   - optional paper: null   # experiments/paper/*.yaml: the paper's figures
   - override hydra/launcher: joblib
+  # no per-run hydra_app.log (the manifest records the run) and no Hydra INFO lines scrolling
+  # above the sweep's progress bar; warnings and errors still reach stderr
+  - override hydra/job_logging: none
+  - override hydra/hydra_logging: none
 
 # run name recorded in the manifest (experiment configs set it)
 experiment: adhoc

@@ -360,3 +360,85 @@ def test_report_pdf_without_latex_is_an_error(in_tmp, monkeypatch):
     monkeypatch.setattr(shutil, "which", lambda c, *a, **k: None if "tex" in c or "latexmk" in c else real_which(c))
     r = runner.invoke(app, ["report", str(sweep), "--no-png", "--pdf", "-o", str(in_tmp / "rep")])
     assert r.exit_code == 1 and "error: --pdf: figures.pdf was not built" in r.output
+
+
+# ----------------------------------------------------------------- 13, 14. provenance, terminal
+
+
+def test_build_hook_records_the_commit(tmp_path):
+    import importlib.util
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("conncbf_setup", repo / "setup.py")
+    src = spec.loader.get_source("conncbf_setup")
+    ns: dict = {}
+    exec(compile(src.replace("setup(cmdclass=", "dict(cmdclass="), "setup.py", "exec"), ns)
+    info: dict = {}
+    exec(ns["build_info"](repo), info)
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True).stdout.strip()
+    assert info["GIT_SHA"] == head and isinstance(info["GIT_DIRTY"], bool)
+    info2: dict = {}
+    exec(ns["build_info"](tmp_path), info2)  # not a checkout
+    assert info2["GIT_SHA"] is None
+
+
+def test_installed_package_reads_the_build_info(tmp_path, monkeypatch):
+    import sys
+    import types
+
+    from conncbf.pipeline import manifest
+
+    monkeypatch.setitem(sys.modules, "conncbf._build_info",
+                        types.SimpleNamespace(GIT_SHA="a" * 40, GIT_DIRTY=False))
+    assert manifest.git_state(tmp_path) == {"sha": "a" * 40, "dirty": False, "source": "build"}
+    assert manifest.git_state()["source"] == "checkout"  # this test runs from the source tree
+
+
+def test_run_folder_provenance(in_tmp):
+    r = runner.invoke(app, ["sweep", *FAST, "seed=1,2", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    for mp in (in_tmp / "results").rglob("manifest.json"):
+        d = mp.parent
+        assert not list(d.glob("*.log"))  # no empty hydra_app.log
+        m = json.loads(mp.read_text())
+        assert "???" not in json.dumps(m["config"])
+        assert "???" not in (d / ".hydra" / "config.yaml").read_text()
+        assert sum(a.startswith("output.root=") for a in m["argv"]) <= 1
+        assert m["git"]["sha"] and m["git"]["source"] == "checkout"
+
+
+def test_sweep_stderr_has_no_hydra_log_lines(tmp_path):
+    r = _cli("sweep", *FAST, "seed=1,2", "-j", "2", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "[HYDRA]" not in r.stderr and "Launching jobs" not in r.stderr
+
+
+def test_summary_at_80_columns_keeps_run_names(in_tmp, monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    import conncbf.cli.app as cli
+    from conncbf.pipeline.catalog import catalog
+
+    r = runner.invoke(app, ["sweep", *FAST, "controller=global,local", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    buf = io.StringIO()
+    monkeypatch.setattr(cli, "out", Console(width=80, file=buf, color_system=None))
+    (sweep,) = list((in_tmp / "results").iterdir())
+    cli._print_catalog(catalog(sweep))
+    text = buf.getvalue()
+    assert "…" not in text
+    assert max(len(line) for line in text.splitlines()) <= 80
+    flat = "".join(line.split("│")[1].strip() for line in text.splitlines() if line.startswith("│"))
+    assert "controller=global" in flat and "controller=local" in flat
+
+
+def test_resume_says_what_it_skipped(in_tmp):
+    sweep = _sweep_two(in_tmp)
+    victim = sorted(p.parent for p in sweep.rglob("manifest.json"))[0]
+    (victim / "robots.parquet").write_bytes(b"PAR1")
+    r = runner.invoke(app, ["sweep", "--resume", str(sweep), "--no-progress", "-j", "1"])
+    assert r.exit_code == 0, r.output
+    assert "resume: skipping 1 of 2 runs (complete or stopped); rerunning 1 (corrupt 1)" in r.output

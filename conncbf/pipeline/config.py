@@ -129,8 +129,8 @@ FilterConf = structured_from(FilterParams, "FilterConf")
 @dataclass
 class OutputConf:
     root: str = "results"
-    run_id: str = MISSING
-    sweep_id: str = MISSING
+    run_id: Optional[str] = None  # set by the CLI (conncbf run); None in sweeps
+    sweep_id: Optional[str] = None  # set by the CLI (conncbf sweep); None for single runs
     mcap: bool = True
     distances: bool = True
     flush_every: int = 50

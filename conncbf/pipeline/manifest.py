@@ -72,15 +72,13 @@ def versions() -> dict[str, str | None]:
     return out
 
 
-def git_state() -> dict[str, Any]:
-    """Commit and dirty flag of the source tree conncbf is imported from (None outside git)."""
-    here = Path(__file__).resolve().parent
+def _checkout_state(here: Path) -> dict[str, Any] | None:
     try:
         sha = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
         )
         if sha.returncode != 0:
-            return {"sha": None, "dirty": None}
+            return None
         dirty = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no"],
             cwd=here,
@@ -88,9 +86,30 @@ def git_state() -> dict[str, Any]:
             text=True,
             timeout=5,
         )
-        return {"sha": sha.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+        return {"sha": sha.stdout.strip(), "dirty": bool(dirty.stdout.strip()), "source": "checkout"}
     except (OSError, subprocess.SubprocessError):
-        return {"sha": None, "dirty": None}
+        return None
+
+
+def _build_state() -> dict[str, Any] | None:
+    try:
+        from conncbf import _build_info  # type: ignore[attr-defined]  # written by setup.py's build_py
+    except ImportError:
+        return None
+    sha = getattr(_build_info, "GIT_SHA", None)
+    return {"sha": sha, "dirty": getattr(_build_info, "GIT_DIRTY", None), "source": "build"} if sha else None
+
+
+def git_state(here: Path | None = None) -> dict[str, Any]:
+    """Commit and dirty flag of the conncbf source that is running.
+
+    Inside a git checkout (editable install, or run from the source tree): the working tree's
+    commit (``source: checkout``). Otherwise (``pip install .``): the commit recorded at build time
+    in ``conncbf/_build_info.py`` by ``setup.py`` (``source: build``). ``sha: None`` only when
+    neither is known (e.g. built from an sdist outside git).
+    """
+    here = Path(__file__).resolve().parent if here is None else Path(here)
+    return _checkout_state(here) or _build_state() or {"sha": None, "dirty": None, "source": None}
 
 
 def host_info() -> dict[str, Any]:
