@@ -516,9 +516,8 @@ def reproduce(
 ) -> None:
     """Run the paper's experiment set as one sweep, then `report` on it (about a minute on 2 cores)."""
     from conncbf.paper import LAUNCH_ORDER
-    from conncbf.report import build_report
-
     from conncbf.pipeline.manifest import new_id
+    from conncbf.report import build_report
 
     t0 = time.perf_counter()
     ctx_args = [f"paper={','.join(LAUNCH_ORDER)}", f"output.root={root}"]

@@ -318,6 +318,7 @@ def test_reproduce_reports_the_sweep_it_launched(in_tmp, monkeypatch):
     import types
 
     import conncbf.cli.app as cli
+
     import conncbf.report as report
 
     seen: dict = {}
@@ -417,9 +418,9 @@ def test_sweep_stderr_has_no_hydra_log_lines(tmp_path):
 def test_summary_at_80_columns_keeps_run_names(in_tmp, monkeypatch):
     import io
 
+    import conncbf.cli.app as cli
     from rich.console import Console
 
-    import conncbf.cli.app as cli
     from conncbf.pipeline.catalog import catalog
 
     r = runner.invoke(app, ["sweep", *FAST, "controller=global,local", "-j", "1", "--no-progress"])
