@@ -443,3 +443,72 @@ def test_resume_says_what_it_skipped(in_tmp):
     r = runner.invoke(app, ["sweep", "--resume", str(sweep), "--no-progress", "-j", "1"])
     assert r.exit_code == 0, r.output
     assert "resume: skipping 1 of 2 runs (complete or stopped); rerunning 1 (corrupt 1)" in r.output
+
+
+# ----------------------------------------------------------------- 5. full disk
+
+
+def test_enospc_in_one_run_is_recorded_and_the_sweep_goes_on(in_tmp, monkeypatch):
+    import errno
+
+    from conncbf.pipeline import runner as run_mod
+
+    real = run_mod.write_run_tables
+
+    def full_disk(run_dir, *a, **k):
+        if "seed=1" in str(run_dir):
+            (Path(run_dir) / "steps.parquet").write_bytes(b"half a file")
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(run_dir, *a, **k)
+
+    monkeypatch.setattr(run_mod, "write_run_tables", full_disk)
+    r = runner.invoke(app, ["sweep", *FAST, "seed=1,2", "-j", "1", "--no-progress"])  # -j 1: in this process
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    assert "1 of 2 runs did not complete" in r.output
+    ms = {json.loads(p.read_text())["config"]["seed"]: (p.parent, json.loads(p.read_text()))
+          for p in (in_tmp / "results").rglob("manifest.json")}
+    d1, m1 = ms[1]
+    assert m1["status"] == "failed" and m1["error"] == "OSError: [Errno 28] No space left on device"
+    assert not (d1 / "steps.parquet").exists()  # the partial file is gone, its space freed
+    assert ms[2][1]["status"] == "completed"
+
+
+def test_enospc_writing_the_final_manifest(in_tmp, monkeypatch):
+    import errno
+
+    from conncbf.pipeline import runner as run_mod
+
+    real, calls = run_mod.write_manifest, []
+
+    def once_full(run_dir, m):
+        calls.append(m["status"])
+        if m["status"] == "completed" and calls.count("completed") == 1:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(run_dir, m)
+
+    monkeypatch.setattr(run_mod, "write_manifest", once_full)
+    r = runner.invoke(app, ["run", *FAST])
+    assert r.exit_code == 1 and "No space left on device" in r.output and "Traceback" not in r.output
+    (mp,) = list((in_tmp / "results").rglob("manifest.json"))
+    m = json.loads(mp.read_text())
+    assert m["status"] == "failed" and "writing the manifest: OSError: [Errno 28]" in m["error"]
+    assert m["files"] == [] and not (mp.parent / "steps.parquet").exists()
+
+
+@pytest.mark.skipif(__import__("os").geteuid() != 0, reason="mounts a 80 kB tmpfs (root); the tests above cover it")
+def test_enospc_on_a_real_small_file_system(in_tmp):
+    import subprocess
+
+    tiny = in_tmp / "tiny"
+    tiny.mkdir()
+    assert subprocess.run(["mount", "-t", "tmpfs", "-o", "size=80k", "tmpfs", str(tiny)]).returncode == 0
+    try:
+        r = _cli("run", "task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.01", "sim.T=20",
+                 f"output.root={tiny}/res", cwd=in_tmp)
+        assert r.returncode == 1 and "No space left on device" in r.stdout + r.stderr
+        assert "Traceback" not in r.stdout + r.stderr
+        (mp,) = list((tiny / "res").rglob("manifest.json"))
+        m = json.loads(mp.read_text())
+        assert m["status"] == "failed" and "[Errno 28] No space left on device" in m["error"]
+    finally:
+        subprocess.run(["umount", str(tiny)])

@@ -7,6 +7,7 @@ failure: the error goes into the manifest (``status: failed``) so one bad run ca
 from __future__ import annotations
 
 import contextlib
+import logging
 import time
 import traceback
 from collections.abc import Callable
@@ -31,6 +32,7 @@ from conncbf.pipeline.mcaplog import McapLogger, ns_from_iso
 from conncbf.pipeline.metrics import summary_metrics
 from conncbf.pipeline.store import write_run_tables
 
+log = logging.getLogger(__name__)
 DATA_FILES = ("steps.parquet", "robots.parquet", "distances.parquet", "run.mcap")
 
 
@@ -94,7 +96,11 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
     config = science_dict(cfg)
     config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
     m = base_manifest(run_id, config, h, overrides)
-    write_manifest(run_dir, m)
+    try:
+        write_manifest(run_dir, m)
+    except OSError as e:  # e.g. ENOSPC before anything ran: report it, do not stop the sweep
+        log.error(f"{run_dir}: cannot write the manifest: {_oserror(e)}")
+        return {**m, "status": "failed", "error": _oserror(e)}
     t0 = time.perf_counter()
     logger: McapLogger | None = None
     try:
@@ -134,11 +140,46 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
         if logger:
             with contextlib.suppress(Exception):  # the run's own error is the one to record
                 logger.close(ok=False)
+        if isinstance(e, OSError):  # the data files of a failed write are garbage: free their space
+            _remove_data_files(run_dir)
         m.update(
             status="failed",
-            error=f"{type(e).__name__}: {e}",
+            error=_oserror(e) if isinstance(e, OSError) else f"{type(e).__name__}: {e}",
             traceback=traceback.format_exc(limit=8),
         )
     m.update(ended=now_iso(), wall_s=time.perf_counter() - t0)
-    write_manifest(run_dir, m)
+    _write_final(run_dir, m)
     return m
+
+
+def _oserror(e: OSError) -> str:
+    """``OSError: [Errno 28] No space left on device: 'path'`` on one line."""
+    return " ".join(f"{type(e).__name__}: {e}".split())
+
+
+def _remove_data_files(run_dir: Path) -> None:
+    for f in DATA_FILES:
+        for p in (run_dir / f, run_dir / (f + ".partial")):
+            with contextlib.suppress(OSError):
+                p.unlink(missing_ok=True)
+    for tmp in run_dir.glob(".*.tmp-*"):
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+
+
+def _write_final(run_dir: Path, m: dict) -> None:
+    """Write the final manifest; when the disk is full, record the failure in place of the run
+    (its data files removed to make room) and, failing that too, say so on one line. Never raises:
+    the other jobs of a sweep go on."""
+    try:
+        write_manifest(run_dir, m)
+        return
+    except OSError as e:
+        first = _oserror(e)
+    _remove_data_files(run_dir)
+    if m.get("status") != "failed":
+        m.update(status="failed", error=f"writing the manifest: {first}", files=[], checksums={})
+    try:
+        write_manifest(run_dir, m)
+    except OSError as e:
+        log.error(f"{run_dir}: run {m.get('status')} ({m.get('error')}); the manifest could not be written: {_oserror(e)}")
