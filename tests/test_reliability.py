@@ -208,7 +208,7 @@ def test_collision_start_runs_when_allowed(in_tmp):
 def test_size_check_is_forced_past(in_tmp):
     from conncbf.pipeline.config import build, compose, estimate
 
-    mem, secs = estimate(1000, 2, 0.01, 2.0, "global", True)
+    mem, secs = estimate(1000, 2, 0.01, 2.0, "global", True, 0)
     assert mem > 2.9e9 and secs > 3600  # N = 1000, T = 2: ~3 GB of distances alone, minutes per step
     cfg = compose(["robots.n=3000", "output.distances=false", "sim.T=20", "checks.force=true",
                    "robots.layout=grid"])
@@ -512,3 +512,38 @@ def test_enospc_on_a_real_small_file_system(in_tmp):
         assert m["status"] == "failed" and "[Errno 28] No space left on device" in m["error"]
     finally:
         subprocess.run(["umount", str(tiny)])
+
+
+# ----------------------------------------------------------------- 6. distances bounded by default
+
+
+def test_distances_every():
+    from conncbf.pipeline.store import distances_every
+
+    assert distances_every(2001, 40, 5_000_000) == 1  # the paper's N = 40: full table
+    assert distances_every(101, 1000, 5_000_000) == 11  # N = 1000, T = 1: 101 x 499500 rows -> /11
+    assert distances_every(101, 1000, 0) == 1  # full on request
+
+
+def test_decimated_distances_are_the_true_distances_of_the_stored_steps(in_tmp):
+    import numpy as np
+    import polars as pl
+
+    from conncbf.pipeline.store import table_metadata
+
+    r = runner.invoke(app, ["run", *FAST, "output.distances_max_rows=30"])  # 7 steps x 6 pairs = 42 > 30
+    assert r.exit_code == 0, r.output
+    (mp,) = list((in_tmp / "results").rglob("manifest.json"))
+    d = pl.read_parquet(mp.parent / "distances.parquet")
+    assert sorted(set(d["step"].to_list())) == [0, 2, 4, 6]
+    assert table_metadata(mp.parent / "distances.parquet")["conncbf.distances_every"] == "2"
+    rob = pl.read_parquet(mp.parent / "robots.parquet")
+    for row in d.iter_rows(named=True):
+        a = rob.filter((pl.col("step") == row["step"]) & (pl.col("robot") == row["i"]))
+        b = rob.filter((pl.col("step") == row["step"]) & (pl.col("robot") == row["j"]))
+        want = np.hypot(a["x"][0] - b["x"][0], a["y"][0] - b["y"][0])
+        assert row["distance"] == pytest.approx(want, rel=1e-12)
+    r = runner.invoke(app, ["run", *FAST])  # default: the full table at this size
+    assert r.exit_code == 0
+    full = next(p for p in (in_tmp / "results").rglob("manifest.json") if p != mp).parent
+    assert pl.read_parquet(full / "distances.parquet").height == 42

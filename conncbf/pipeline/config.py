@@ -133,6 +133,9 @@ class OutputConf:
     sweep_id: Optional[str] = None  # set by the CLI (conncbf sweep); None for single runs
     mcap: bool = True
     distances: bool = True
+    # cap on distances.parquet rows (steps x N(N-1)/2): above it, every k-th step (and the last) is
+    # stored; 0: every step (the full table)
+    distances_max_rows: int = 5_000_000
     flush_every: int = 50
     mcap_hz: float = 20.0
 
@@ -233,7 +236,8 @@ def mem_available() -> int | None:
     return None
 
 
-def estimate(n: int, dim: int, dt: float, T: float, controller: str, distances: bool) -> tuple[float, float]:
+def estimate(n: int, dim: int, dt: float, T: float, controller: str, distances: bool,
+             distances_max_rows: int = 5_000_000) -> tuple[float, float]:
     """Rough ``(bytes, seconds)`` of one run: the per-step arrays held for the tables (x, u, u_des,
     initial edges kept), the ``robots`` and ``distances`` tables built from them, N×N work arrays,
     and the measured per-step cost of the filtered QP (∝ N³)."""
@@ -241,7 +245,8 @@ def estimate(n: int, dim: int, dt: float, T: float, controller: str, distances: 
     pairs = n * (n - 1) / 2
     mem = 3 * K * n * dim * 8 + K * n * (3 * dim + 3) * 8 + K * pairs + 20 * n * n * 8
     if distances:
-        mem += K * pairs * 29
+        rows = K * pairs if distances_max_rows <= 0 else min(K * pairs, distances_max_rows + pairs)
+        mem += rows * 29
     per_step = _STEP_S_LAMBDA * n**3 + (0 if controller in ("none", "off") else _STEP_S_FILTER * n**3)
     return mem, K * per_step
 
@@ -257,7 +262,8 @@ def check_sizes(cfg: DictConfig | Config) -> None:
         return
     r, s = cfg.robots, cfg.sim
     distances = bool(cfg.output.distances) if "output" in cfg else True
-    mem, secs = estimate(int(r.n), int(r.dim), float(s.dt), float(s.T), str(cfg.controller.name), distances)
+    cap = int(cfg.output.get("distances_max_rows", 5_000_000)) if "output" in cfg else 5_000_000
+    mem, secs = estimate(int(r.n), int(r.dim), float(s.dt), float(s.T), str(cfg.controller.name), distances, cap)
     avail = mem_available()
     if avail is not None and mem > avail:
         raise ParameterError(

@@ -125,7 +125,8 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
             logger = None
         t_io = time.perf_counter()
         write_run_tables(
-            run_dir, result, {"run_id": run_id, "config_hash": h}, distances=bool(cfg.output.distances)
+            run_dir, result, {"run_id": run_id, "config_hash": h}, distances=bool(cfg.output.distances),
+            distances_max_rows=int(cfg.output.distances_max_rows),
         )
         io_s = time.perf_counter() - t_io
         summary = summary_metrics(result, spec.params.eps, spec.params.d_min)

@@ -37,7 +37,8 @@ from conncbf.pipeline.schema import COLUMNS, STEP_INDEX, STEPS_COLUMNS, TABLES, 
 
 SCHEMA_VERSION = "1"
 #: Keys this module writes itself; caller metadata may not override them.
-RESERVED_KEYS = ("conncbf.schema_version", "conncbf.table", "conncbf.columns", "conncbf.R")
+RESERVED_KEYS = ("conncbf.schema_version", "conncbf.table", "conncbf.columns", "conncbf.R",
+                 "conncbf.distances_every")
 COMPRESSION = "zstd"
 
 _AXES = ("x", "y", "z")
@@ -122,8 +123,29 @@ def robots_table(result: SimResult) -> dict[str, pa.Array]:
     return cols
 
 
-def distances_table(result: SimResult, R: float) -> dict[str, pa.Array]:
-    x = np.asarray(result.x, dtype=np.float64)
+#: default cap on ``distances.parquet`` rows (``output.distances_max_rows``; 0: every step)
+DISTANCES_MAX_ROWS = 5_000_000
+
+
+def distances_every(K: int, N: int, max_rows: int = DISTANCES_MAX_ROWS) -> int:
+    """The step stride that keeps ``K`` steps × N(N-1)/2 pairs within ``max_rows`` (1: every step;
+    ``max_rows <= 0``: no cap). The last step is always stored too."""
+    P = N * (N - 1) // 2
+    if max_rows <= 0 or max_rows >= K * P or P == 0:
+        return 1
+    return max(1, -(-K * P // max_rows))
+
+
+def distances_table(result: SimResult, R: float, every: int = 1) -> dict[str, pa.Array]:
+    """All pairwise distances at every ``every``-th step (and the last): the table is N(N-1)/2 rows
+    per stored step, so at large N it is decimated in time (:func:`distances_every`)."""
+    x_all = np.asarray(result.x, dtype=np.float64)
+    ks = np.arange(x_all.shape[0])
+    if every > 1:
+        ks = np.unique(np.append(ks[::every], ks[-1]))
+        x = x_all[ks]
+    else:
+        x = x_all
     K, N, _ = x.shape
     i, j = np.triu_indices(N, k=1)
     P = i.size
@@ -134,8 +156,8 @@ def distances_table(result: SimResult, R: float) -> dict[str, pa.Array]:
         d2 += diff * diff
     d2 = d2.reshape(-1)
     return {
-        "step": pa.array(np.repeat(np.arange(K, dtype=np.int32), P)),
-        "t": pa.array(np.repeat(np.asarray(result.t, dtype=np.float64), P)),
+        "step": pa.array(np.repeat(ks.astype(np.int32), P)),
+        "t": pa.array(np.repeat(np.asarray(result.t, dtype=np.float64)[ks], P)),
         "i": pa.array(np.tile(i.astype(np.int32), K)),
         "j": pa.array(np.tile(j.astype(np.int32), K)),
         "distance": pa.array(np.sqrt(d2)),
@@ -159,11 +181,14 @@ def write_run_tables(
     metadata: Mapping[str, str] | None = None,
     *,
     distances: bool = True,
+    distances_max_rows: int = DISTANCES_MAX_ROWS,
 ) -> dict[str, Path]:
     """Write ``steps.parquet``, ``robots.parquet`` and ``distances.parquet`` into ``run_dir``.
 
     Returns ``{table: path}``. ``metadata`` (e.g. ``run_id``, ``config_hash``) is copied into the
     Parquet key-value metadata of each file. ``R`` is taken from ``result.params["R"]``.
+    ``distances.parquet`` holds every step while steps × pairs stays within ``distances_max_rows``
+    (0: no cap), else every k-th step and the last (``conncbf.distances_every`` in its metadata).
     """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -177,7 +202,10 @@ def write_run_tables(
         "robots": (robots_table(result), {}),
     }
     if distances:  # optional: N(N-1)/2 rows per step dominate the I/O at large N
-        builders["distances"] = (distances_table(result, R), {"conncbf.R": repr(R)})
+        x = np.asarray(result.x)
+        every = distances_every(x.shape[0], x.shape[1], int(distances_max_rows))
+        builders["distances"] = (distances_table(result, R, every),
+                                 {"conncbf.R": repr(R), "conncbf.distances_every": str(every)})
     out: dict[str, Path] = {}
     for name, (cols, extra) in builders.items():
         path = run_dir / f"{name}.parquet"
