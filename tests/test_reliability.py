@@ -453,15 +453,14 @@ def test_enospc_in_one_run_is_recorded_and_the_sweep_goes_on(in_tmp, monkeypatch
 
     from conncbf.pipeline import runner as run_mod
 
-    real = run_mod.write_run_tables
+    class FullDisk(run_mod.TableStream):
+        def close(self):
+            if "seed=1" in str(self.run_dir):
+                (self.run_dir / "steps.parquet").write_bytes(b"half a file")
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return super().close()
 
-    def full_disk(run_dir, *a, **k):
-        if "seed=1" in str(run_dir):
-            (Path(run_dir) / "steps.parquet").write_bytes(b"half a file")
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real(run_dir, *a, **k)
-
-    monkeypatch.setattr(run_mod, "write_run_tables", full_disk)
+    monkeypatch.setattr(run_mod, "TableStream", FullDisk)
     r = runner.invoke(app, ["sweep", *FAST, "seed=1,2", "-j", "1", "--no-progress"])  # -j 1: in this process
     assert r.exit_code == 1 and "Traceback" not in r.output
     assert "1 of 2 runs did not complete" in r.output
@@ -470,6 +469,7 @@ def test_enospc_in_one_run_is_recorded_and_the_sweep_goes_on(in_tmp, monkeypatch
     d1, m1 = ms[1]
     assert m1["status"] == "failed" and m1["error"] == "OSError: [Errno 28] No space left on device"
     assert not (d1 / "steps.parquet").exists()  # the partial file is gone, its space freed
+    assert not (d1 / "steps.parquet.partial").exists()  # and the streamed parts
     assert ms[2][1]["status"] == "completed"
 
 
@@ -509,7 +509,7 @@ def test_enospc_on_a_real_small_file_system(in_tmp):
         assert "Traceback" not in r.stdout + r.stderr
         (mp,) = list((tiny / "res").rglob("manifest.json"))
         m = json.loads(mp.read_text())
-        assert m["status"] == "failed" and "[Errno 28] No space left on device" in m["error"]
+        assert m["status"] == "failed" and "[Errno 28]" in m["error"] and "No space left on device" in m["error"]
     finally:
         subprocess.run(["umount", str(tiny)])
 

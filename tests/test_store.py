@@ -262,3 +262,59 @@ def test_large_run_round_trips(tmp_path):
     last = lf.filter(pl.col("step") == 2000).collect().sort("i", "j")
     iu, ju = np.triu_indices(40, 1)
     np.testing.assert_allclose(last["distance"].to_numpy(), np.linalg.norm(result.x[-1, iu] - result.x[-1, ju], axis=1))
+
+
+# ----------------------------------------------------------------- streamed tables (issue 11, item 6)
+
+
+@pytest.mark.parametrize("chunk, cap", [(7, 5_000_000), (67, 300), (10, 0)])
+def test_streamed_tables_equal_the_tables_written_after_the_run(tmp_path, chunk, cap):
+    """TableStream (chunks written while the run goes, then merged) gives the same rows and values
+    as write_run_tables on the finished SimResult; 201 steps with chunk 67 ends on a chunk boundary
+    (the last step's distances come after the last part)."""
+    from conncbf.core.control import SafetyFilter
+    from conncbf.core.sim import simulate
+    from conncbf.pipeline.config import build, compose
+    from conncbf.pipeline.store import TableStream
+
+    spec = build(compose(["paper=disgregative_4", "sim.T=2"]))
+    K = round(spec.T / spec.dt) + 1
+    st = TableStream(tmp_path / "a", spec.R, spec.x0.shape[0], K, {"run_id": "x"}, distances_max_rows=cap,
+                     chunk_steps=chunk)
+    r = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0),
+                 spec.dt, spec.T, on_step=st.on_step)
+    st.close()
+    write_run_tables(tmp_path / "b", r, {"run_id": "x"}, distances_max_rows=cap)
+    for t in ("steps", "robots", "distances"):
+        a, b = pl.read_parquet(tmp_path / "a" / f"{t}.parquet"), pl.read_parquet(tmp_path / "b" / f"{t}.parquet")
+        assert a.equals(b), t
+        assert table_metadata(tmp_path / "a" / f"{t}.parquet") == table_metadata(tmp_path / "b" / f"{t}.parquet")
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["distances.parquet", "robots.parquet", "steps.parquet"]
+    d = pl.read_parquet(tmp_path / "a" / "distances.parquet")
+    assert d["step"].max() == K - 1  # the last step is stored whatever the stride
+
+
+def test_killed_stream_leaves_a_readable_prefix(tmp_path):
+    from conncbf.core.control import SafetyFilter
+    from conncbf.core.sim import simulate
+    from conncbf.pipeline.config import build, compose
+    from conncbf.pipeline.store import TableStream
+
+    spec = build(compose(["paper=disgregative_4", "sim.T=2"]))
+    st = TableStream(tmp_path, spec.R, 4, 201, {}, chunk_steps=50)
+
+    class Killed(Exception):
+        pass
+
+    def on_step(k, rec):
+        st.on_step(k, rec)
+        if k == 120:
+            raise Killed  # as if the process died here: close() never runs
+
+    with pytest.raises(Killed):
+        simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0),
+                 spec.dt, spec.T, on_step=on_step)
+    steps = pl.read_parquet(tmp_path / "steps.parquet.partial" / "*.parquet")
+    assert steps["step"].to_list() == list(range(100))  # two complete chunks of 50 steps
+    assert pl.read_parquet(tmp_path / "robots.parquet.partial" / "*.parquet").height == 400
+    assert not (tmp_path / "steps.parquet").exists()

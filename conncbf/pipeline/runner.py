@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import shutil
 import time
 import traceback
 from collections.abc import Callable
@@ -30,9 +31,11 @@ from conncbf.pipeline.manifest import (
 )
 from conncbf.pipeline.mcaplog import McapLogger, ns_from_iso
 from conncbf.pipeline.metrics import summary_metrics
-from conncbf.pipeline.store import write_run_tables
+from conncbf.pipeline.store import TableStream
 
 log = logging.getLogger(__name__)
+#: steps per streamed chunk of the Parquet tables (fewer when a chunk would exceed store.CHUNK_ROWS)
+TABLE_CHUNK_STEPS = 500
 DATA_FILES = ("steps.parquet", "robots.parquet", "distances.parquet", "run.mcap")
 
 
@@ -56,12 +59,12 @@ def is_complete(run_dir: Path, h: str) -> bool:
     return bool(m and m.get("config_hash") == h and run_status(m, run_dir)[0] in ("completed", "stopped"))
 
 
-def _timed(logger: McapLogger, acc: list[float]) -> Callable[[int, StepRecord], None]:
-    """``logger.on_step`` with its wall time added to ``acc[0]`` (the MCAP share of the run)."""
+def _timed(listener: Callable[[int, StepRecord], None], acc: list[float]) -> Callable[[int, StepRecord], None]:
+    """``listener`` (an ``on_step``) with its wall time added to ``acc[0]`` (its share of the run)."""
 
     def log_step(k: int, rec: StepRecord) -> None:
         t = time.perf_counter()
-        logger.on_step(k, rec)
+        listener(k, rec)
         acc[0] += time.perf_counter() - t
 
     return log_step
@@ -88,11 +91,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
         m = read_manifest(run_dir)
         assert m is not None
         return {**m, "status": "skipped"}
-    for f in DATA_FILES:  # stale files of an interrupted or failed attempt
-        (run_dir / f).unlink(missing_ok=True)
-        (run_dir / (f + ".partial")).unlink(missing_ok=True)
-    for tmp in run_dir.glob(".*.tmp-*"):  # temp files of an atomic write cut short
-        tmp.unlink(missing_ok=True)
+    _remove_data_files(run_dir)  # stale files (and stream parts) of an interrupted or failed attempt
     config = science_dict(cfg)
     config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
     m = base_manifest(run_id, config, h, overrides)
@@ -114,21 +113,30 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
                 hz=float(cfg.output.mcap_hz),
                 start_ns=ns_from_iso(m["started"]),
             )
-        mcap_s = [0.0]
-        log_step = _timed(logger, mcap_s) if logger else None
+        mcap_s, io_acc = [0.0], [0.0]
+        log_step = _timed(logger.on_step, mcap_s) if logger else None
+        # the Parquet tables are streamed in chunks while the run goes (store.TableStream)
+        stream = TableStream(
+            run_dir, spec.R, spec.x0.shape[0], round(spec.T / spec.dt) + 1, {"run_id": run_id, "config_hash": h},
+            distances=bool(cfg.output.distances), distances_max_rows=int(cfg.output.distances_max_rows),
+            chunk_steps=TABLE_CHUNK_STEPS,
+        )
+        store_step = _timed(stream.on_step, io_acc)
 
-        result = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T, on_step=log_step if logger else None)
+        def on_step(k: int, rec: StepRecord) -> None:
+            store_step(k, rec)
+            if log_step:
+                log_step(k, rec)
+
+        result = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T, on_step=on_step)
         if logger:
             t = time.perf_counter()
             logger.close(ok=True)
             mcap_s[0] += time.perf_counter() - t
             logger = None
         t_io = time.perf_counter()
-        write_run_tables(
-            run_dir, result, {"run_id": run_id, "config_hash": h}, distances=bool(cfg.output.distances),
-            distances_max_rows=int(cfg.output.distances_max_rows),
-        )
-        io_s = time.perf_counter() - t_io
+        stream.close()
+        io_s = io_acc[0] + time.perf_counter() - t_io
         summary = summary_metrics(result, spec.params.eps, spec.params.d_min)
         summary["io_s"] = io_s  # Parquet tables
         summary["mcap_s"] = mcap_s[0]  # MCAP log (inside the simulation loop, included in sim_wall_s)
@@ -162,7 +170,10 @@ def _remove_data_files(run_dir: Path) -> None:
     for f in DATA_FILES:
         for p in (run_dir / f, run_dir / (f + ".partial")):
             with contextlib.suppress(OSError):
-                p.unlink(missing_ok=True)
+                if p.is_dir():
+                    shutil.rmtree(p)
+                else:
+                    p.unlink(missing_ok=True)
     for tmp in run_dir.glob(".*.tmp-*"):
         with contextlib.suppress(OSError):
             tmp.unlink(missing_ok=True)

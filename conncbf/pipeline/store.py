@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -94,21 +95,21 @@ def _column(f: Field, values: object, K: int) -> pa.Array:
     return pa.array(np.asarray(values, dtype=np.dtype(f.dtype)).reshape(K), type=ARROW_TYPES[f.dtype])
 
 
-def steps_table(result: SimResult) -> dict[str, pa.Array]:
+def steps_table(result: SimResult, k0: int = 0) -> dict[str, pa.Array]:
     """The ``steps`` columns: ``step`` then one column per :data:`STEP_FIELDS` entry, read from
-    the :class:`SimResult` attribute of the same name."""
+    the :class:`SimResult` attribute of the same name (``k0``: index of its first step)."""
     K = result.n_steps
-    cols = {STEP_INDEX.name: _column(STEP_INDEX, np.arange(K), K)}
+    cols = {STEP_INDEX.name: _column(STEP_INDEX, np.arange(k0, k0 + K), K)}
     for f in STEP_FIELDS:
         cols[f.name] = _column(f, getattr(result, f.name), K)
     return cols
 
 
-def robots_table(result: SimResult) -> dict[str, pa.Array]:
+def robots_table(result: SimResult, k0: int = 0) -> dict[str, pa.Array]:
     x = np.asarray(result.x, dtype=np.float64)
     K, N, n = x.shape
     cols: dict[str, pa.Array] = {
-        "step": pa.array(np.repeat(np.arange(K, dtype=np.int32), N)),
+        "step": pa.array(np.repeat(np.arange(k0, k0 + K, dtype=np.int32), N)),
         "t": pa.array(np.repeat(np.asarray(result.t, dtype=np.float64), N)),
         "robot": pa.array(np.tile(np.arange(N, dtype=np.int32), K)),
     }
@@ -136,12 +137,17 @@ def distances_every(K: int, N: int, max_rows: int = DISTANCES_MAX_ROWS) -> int:
     return max(1, -(-K * P // max_rows))
 
 
-def distances_table(result: SimResult, R: float, every: int = 1) -> dict[str, pa.Array]:
+def distances_table(result: SimResult, R: float, every: int = 1, k0: int = 0,
+                    local: np.ndarray | None = None) -> dict[str, pa.Array]:
     """All pairwise distances at every ``every``-th step (and the last): the table is N(N-1)/2 rows
-    per stored step, so at large N it is decimated in time (:func:`distances_every`)."""
+    per stored step, so at large N it is decimated in time (:func:`distances_every`). ``local``
+    (indices into ``result``'s steps) overrides the selection; ``k0`` is the first step's index."""
     x_all = np.asarray(result.x, dtype=np.float64)
     ks = np.arange(x_all.shape[0])
-    if every > 1:
+    if local is not None:
+        ks = np.asarray(local, dtype=np.int64)
+        x = x_all[ks]
+    elif every > 1:
         ks = np.unique(np.append(ks[::every], ks[-1]))
         x = x_all[ks]
     else:
@@ -156,7 +162,7 @@ def distances_table(result: SimResult, R: float, every: int = 1) -> dict[str, pa
         d2 += diff * diff
     d2 = d2.reshape(-1)
     return {
-        "step": pa.array(np.repeat(ks.astype(np.int32), P)),
+        "step": pa.array(np.repeat((ks + k0).astype(np.int32), P)),
         "t": pa.array(np.repeat(np.asarray(result.t, dtype=np.float64)[ks], P)),
         "i": pa.array(np.tile(i.astype(np.int32), K)),
         "j": pa.array(np.tile(j.astype(np.int32), K)),
@@ -214,6 +220,130 @@ def write_run_tables(
     return out
 
 
+#: rows per row group of the final files (small stream chunks are coalesced up to this)
+ROW_GROUP_ROWS = 1_000_000
+#: stream chunks are at most this many rows per table (bounds the memory held for the tables)
+CHUNK_ROWS = 1_000_000
+
+
+class _Chunk:
+    """The steps ``k0 .. k0 + n - 1`` of a run, shaped like the parts of a :class:`SimResult` the
+    table builders read (``t, x, u, u_des`` and one array per STEP_FIELDS name)."""
+
+    def __init__(self, recs: list) -> None:
+        self.t = np.asarray([r.t for r in recs], dtype=np.float64)
+        self.x = np.asarray([r.x for r in recs])
+        self.u = np.asarray([r.u for r in recs])
+        self.u_des = np.asarray([r.u_des for r in recs])
+        for f in STEP_FIELDS:
+            setattr(self, f.name, [getattr(r, f.name) for r in recs])
+        self.n_steps = len(recs)
+
+
+class TableStream:
+    """The run tables written while the run goes: ``on_step(k, rec)`` buffers each
+    :class:`~conncbf.core.record.StepRecord`; every ``chunk_steps`` steps (fewer when a chunk would
+    exceed :data:`CHUNK_ROWS` rows) the chunk is written as one complete Parquet file
+    ``<table>.parquet.partial/part-NNNNN.parquet``, so memory for the tables stays bounded and a
+    killed run keeps a readable prefix (``pl.read_parquet("run/steps.parquet.partial/*.parquet")``).
+    :meth:`close` merges the parts, in order, into ``<table>.parquet`` (atomically, row groups of up
+    to :data:`ROW_GROUP_ROWS` rows) and removes them. The tables hold exactly the rows and values
+    :func:`write_run_tables` writes from the finished :class:`SimResult`.
+    """
+
+    def __init__(self, run_dir: str | os.PathLike, R: float, n_robots: int, n_steps: int,
+                 metadata: Mapping[str, str] | None = None, *, distances: bool = True,
+                 distances_max_rows: int = DISTANCES_MAX_ROWS, chunk_steps: int = 500) -> None:
+        self.run_dir = Path(run_dir)
+        self.R = float(R)
+        self.metadata = dict(metadata or {})
+        self.tables = ["steps", "robots"] + (["distances"] if distances else [])
+        self.every = distances_every(n_steps, n_robots, int(distances_max_rows)) if distances else 1
+        P = n_robots * (n_robots - 1) // 2
+        per_step = max(n_robots, P if distances else 1, 1)
+        self.chunk_steps = max(1, min(int(chunk_steps), CHUNK_ROWS // per_step))
+        self.extra = {"steps": {}, "robots": {},
+                      "distances": {"conncbf.R": repr(self.R), "conncbf.distances_every": str(self.every)}}
+        self._buf: list = []
+        self._k0 = 0
+        self._last = None  # (k, rec) of the last step seen
+        self._stored_last = False
+        self._parts = 0
+        for name in self.tables:
+            d = self.partial_dir(name)
+            if d.exists():
+                shutil.rmtree(d)
+            d.mkdir(parents=True)
+
+    def partial_dir(self, name: str) -> Path:
+        return self.run_dir / f"{name}.parquet.partial"
+
+    def on_step(self, k: int, rec) -> None:
+        self._buf.append(rec)
+        self._last = (k, rec)
+        if len(self._buf) >= self.chunk_steps:
+            self._flush()
+
+    def _write_part(self, name: str, cols: dict[str, pa.Array]) -> None:
+        kv = _kv_metadata(name, list(cols), self.metadata, self.extra[name])
+        tbl = pa.table(cols).replace_schema_metadata(kv)
+        dictionary = [c for c in cols if pa.types.is_string(tbl.schema.field(c).type)]
+        with atomic_path(self.partial_dir(name) / f"part-{self._parts:05d}.parquet") as tmp:
+            pq.write_table(tbl, tmp, compression=COMPRESSION, use_dictionary=dictionary)
+
+    def _flush(self, final: bool = False) -> None:
+        if not self._buf:
+            return
+        chunk, k0 = _Chunk(self._buf), self._k0
+        self._write_part("steps", steps_table(chunk, k0))
+        self._write_part("robots", robots_table(chunk, k0))
+        if "distances" in self.tables:
+            local = [i for i in range(chunk.n_steps) if (k0 + i) % self.every == 0]
+            if final and (k0 + chunk.n_steps - 1) % self.every != 0:
+                local.append(chunk.n_steps - 1)  # the last step is always stored
+            if local:
+                self._write_part("distances", distances_table(chunk, self.R, 1, k0, np.asarray(local)))
+        self._parts += 1
+        self._k0 += chunk.n_steps
+        self._buf = []
+
+    def close(self) -> dict[str, Path]:
+        """Write the last chunk, merge the parts into the final files; return ``{table: path}``."""
+        if self._buf:
+            self._flush(final=True)
+        elif self._last is not None and "distances" in self.tables and self._last[0] % self.every != 0:
+            self._buf = [self._last[1]]  # the last step, already in a part: only its distances
+            self._k0 -= 1
+            chunk, k0 = _Chunk(self._buf), self._k0
+            self._write_part("distances", distances_table(chunk, self.R, 1, k0, np.asarray([0])))
+            self._buf = []
+        out = {}
+        for name in self.tables:
+            out[name] = self._merge(name)
+        return out
+
+    def _merge(self, name: str) -> Path:
+        parts = sorted(self.partial_dir(name).glob("part-*.parquet"))
+        path = self.run_dir / f"{name}.parquet"
+        first = pq.read_schema(parts[0])
+        dictionary = [f.name for f in first if pa.types.is_string(f.type)]
+        with atomic_path(path) as tmp, pq.ParquetWriter(tmp, first, compression=COMPRESSION,
+                                                         use_dictionary=dictionary) as w:
+            pending: list[pa.Table] = []
+            rows = 0
+            for p in parts:
+                t = pq.read_table(p, schema=first)
+                pending.append(t)
+                rows += t.num_rows
+                if rows >= ROW_GROUP_ROWS:
+                    w.write_table(pa.concat_tables(pending), row_group_size=ROW_GROUP_ROWS)
+                    pending, rows = [], 0
+            if pending:
+                w.write_table(pa.concat_tables(pending), row_group_size=ROW_GROUP_ROWS)
+        shutil.rmtree(self.partial_dir(name))
+        return path
+
+
 def table_path(run_dir: str | os.PathLike, name: str) -> Path:
     if name not in TABLES:
         raise ValueError(f"unknown table {name!r}; expected one of {', '.join(TABLES)}")
@@ -252,6 +382,7 @@ __all__ = [
     "STEPS_COLUMNS",
     "STEP_INDEX",
     "TABLES",
+    "TableStream",
     "atomic_path",
     "atomic_write_bytes",
     "axis_names",
