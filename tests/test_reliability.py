@@ -208,8 +208,11 @@ def test_collision_start_runs_when_allowed(in_tmp):
 def test_size_check_is_forced_past(in_tmp):
     from conncbf.pipeline.config import build, compose, estimate
 
-    mem, secs = estimate(1000, 2, 0.01, 2.0, "global", True, 0)
-    assert mem > 2.9e9 and secs > 3600  # N = 1000, T = 2: ~3 GB of distances alone, minutes per step
+    mem, secs = estimate(1000, 2, 0.01, 2.0, "global", True)
+    # N = 1000, T = 2: the tables are streamed, so memory is the simulation's own (~0.5 GB here:
+    # 201 steps x 499500 edge flags + N x N work arrays); minutes per filtered step
+    assert 1e8 < mem < 1e9 and secs > 3600
+    assert estimate(100_000, 2, 0.01, 1.0, "none", False)[0] > 1e12  # N x N work arrays alone
     cfg = compose(["robots.n=3000", "output.distances=false", "sim.T=20", "checks.force=true",
                    "robots.layout=grid"])
     build(cfg)  # no size error (grid layout: instant)

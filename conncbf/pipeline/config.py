@@ -238,15 +238,15 @@ def mem_available() -> int | None:
 
 def estimate(n: int, dim: int, dt: float, T: float, controller: str, distances: bool,
              distances_max_rows: int = 5_000_000) -> tuple[float, float]:
-    """Rough ``(bytes, seconds)`` of one run: the per-step arrays held for the tables (x, u, u_des,
-    initial edges kept), the ``robots`` and ``distances`` tables built from them, N×N work arrays,
-    and the measured per-step cost of the filtered QP (∝ N³)."""
+    """Rough ``(bytes, seconds)`` of one run. Memory: the per-step arrays the simulation keeps
+    (x, u, u_des as lists and then arrays, the initial edges kept, at most N(N-1)/2 per step),
+    N×N work arrays, and the Parquet chunks in flight (the tables are streamed,
+    :class:`~conncbf.pipeline.store.TableStream`: at most ~1e6 rows per table at a time).
+    Time: the measured per-step cost of λ2 and of the filtered QP (∝ N³)."""
     K = round(T / dt) + 1
     pairs = n * (n - 1) / 2
-    mem = 3 * K * n * dim * 8 + K * n * (3 * dim + 3) * 8 + K * pairs + 20 * n * n * 8
-    if distances:
-        rows = K * pairs if distances_max_rows <= 0 else min(K * pairs, distances_max_rows + pairs)
-        mem += rows * 29
+    mem = 2 * 3 * K * n * dim * 8 + K * pairs + 20 * n * n * 8
+    mem += 2 * 1_000_000 * (60 + (29 if distances else 0))
     per_step = _STEP_S_LAMBDA * n**3 + (0 if controller in ("none", "off") else _STEP_S_FILTER * n**3)
     return mem, K * per_step
 
