@@ -162,21 +162,25 @@ def _print_run_line(m: dict, run_dir: Path) -> None:
         out.print(f"[red]{m['status']}[/] {run_dir}: {m.get('error')}", highlight=False)
 
 
-def _count(sweep_dir: Path) -> tuple[int, int]:
-    """Completed and ended-otherwise (failed, stopped) runs in ``sweep_dir`` so far (unreadable
-    manifests: not yet)."""
+def _count(sweep_dir: Path) -> tuple[int, int, int]:
+    """Completed, failed and stopped runs in ``sweep_dir`` so far (unreadable manifests: not yet)."""
     from conncbf.pipeline.catalog import find_runs
     from conncbf.pipeline.manifest import read_manifest
 
-    done = failed = 0
+    done = failed = stopped = 0
     for d in find_runs(sweep_dir):
         try:
             st = (read_manifest(d) or {}).get("status")
         except ConnCBFError:
             continue
         done += st == "completed"
-        failed += st in ("failed", "stopped")
-    return done, failed
+        failed += st == "failed"
+        stopped += st == "stopped"
+    return done, failed, stopped
+
+
+def _describe(d: int, f: int, s: int) -> str:
+    return f"done {d} · failed {f}" + (f" · stopped {s}" if s else "")
 
 
 def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> threading.Thread:
@@ -194,11 +198,11 @@ def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> thre
         ) as prog:
             t = prog.add_task("", total=total)
             while True:
-                d, f = _count(sweep_dir)
-                prog.update(t, completed=d + f, description=f"done {d} · failed/stopped {f}")
+                d, f, s = _count(sweep_dir)
+                prog.update(t, completed=d + f + s, description=_describe(d, f, s))
                 if stop.wait(0.5):
-                    d, f = _count(sweep_dir)
-                    prog.update(t, completed=d + f, description=f"done {d} · failed/stopped {f}")
+                    d, f, s = _count(sweep_dir)
+                    prog.update(t, completed=d + f + s, description=_describe(d, f, s))
                     return
 
     th = threading.Thread(target=loop, daemon=True)
