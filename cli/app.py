@@ -44,10 +44,17 @@ def _root_of(overrides: list[str]) -> Path:
 
 def _validate(combos: list[list[str]]) -> None:
     """Compose and range-check every job's config before anything runs (one line on error)."""
-    from conncbf.pipeline.config import build, compose_many
+    from conncbf.pipeline.config import build, check_overrides, compose_many
+    from conncbf.pipeline.hydra_app import check_output_root
 
     plain = [[o for o in c if not o.lstrip("+~").startswith("hydra")] for c in combos]
+    for c in plain:
+        check_overrides(c)
+    roots: set[str] = set()
     for combo, cfg in zip(combos, compose_many(plain)):
+        if str(cfg.output.root) not in roots:
+            roots.add(str(cfg.output.root))
+            check_output_root(Path(str(cfg.output.root)))
         try:
             build(cfg)
         except ConnCBFError as e:
@@ -69,17 +76,63 @@ def _call_hydra(argv: list[str]) -> None:
         sys.argv = old
 
 
-@app.command(context_settings=PASS)
-def run(ctx: typer.Context) -> None:
-    """Run one simulation. Arguments are Hydra overrides, e.g.
+#: Hydra's own flags that print something instead of running (``--cfg job``, ``--info``, ...)
+HYDRA_INFO_FLAGS = ("--cfg", "-c", "--info", "-i", "--hydra-help", "--shell-completion", "-sc")
 
-    conncbf run task=coverage controller=local robots.n=4 seed=3
-    """
+
+def _hydra_info(args: list[str]) -> bool:
+    return any(a in HYDRA_INFO_FLAGS or a.startswith(("--cfg=", "--info=", "--shell-completion=")) for a in args)
+
+
+def _pass_to_hydra(args: list[str]) -> None:
+    """Hand Hydra's own flags to Hydra unchanged (it prints and exits; nothing runs)."""
+    try:
+        _call_hydra(args)
+    except USER_ERRORS as e:
+        fail(one_line(e), 2)
+
+
+def _groups_help() -> str:
+    """The config groups and their options, read from the packaged ``conf/`` (and experiments)."""
+    from importlib.resources import files
+
+    lines = []
+    for pkg, groups in (("conncbf.conf", ("task", "controller", "robots", "sim", "filter", "output")),
+                        ("conncbf.experiments", ("paper",))):
+        for g in groups:
+            try:
+                opts = sorted(p.name[:-5] for p in (files(pkg) / g).iterdir() if p.name.endswith(".yaml"))
+            except (FileNotFoundError, NotADirectoryError, ModuleNotFoundError):
+                continue
+            lines.append(f"{g}: {', '.join(opts)}")
+    return "\n\n".join(lines)
+
+
+RUN_HELP = f"""Run one simulation. Arguments are Hydra overrides (group=option, key=value), e.g.
+
+conncbf run task=coverage controller=local robots.n=4 seed=3
+
+conncbf run paper=disgregative_4 sim.T=5 filter.eps=0.2
+
+Config groups and their options:
+
+{_groups_help()}
+
+Keys: conncbf run --cfg job prints the composed config (Hydra's --cfg job|hydra|all, --resolve,
+--info, --hydra-help work as in any Hydra app); checks.force=true and
+checks.allow_collision_start=true override the pre-run checks.
+"""
+
+
+@app.command(context_settings=PASS, help=RUN_HELP, short_help="Run one simulation (arguments: Hydra overrides).")
+def run(ctx: typer.Context) -> None:
     from conncbf.pipeline.manifest import new_id, read_manifest
 
     overrides = list(ctx.args)
     if any(o in ("-m", "--multirun") for o in overrides):
         fail("use `conncbf sweep` for multirun", 2)
+    if _hydra_info(overrides):
+        return _pass_to_hydra(overrides)
     try:
         _validate([overrides])
         run_id = new_id()
@@ -109,12 +162,12 @@ def _print_run_line(m: dict, run_dir: Path) -> None:
         out.print(f"[red]{m['status']}[/] {run_dir}: {m.get('error')}", highlight=False)
 
 
-def _count(sweep_dir: Path) -> tuple[int, int]:
-    """Completed and failed runs in ``sweep_dir`` so far (unreadable manifests: not yet)."""
+def _count(sweep_dir: Path) -> tuple[int, int, int]:
+    """Completed, failed and stopped runs in ``sweep_dir`` so far (unreadable manifests: not yet)."""
     from conncbf.pipeline.catalog import find_runs
     from conncbf.pipeline.manifest import read_manifest
 
-    done = failed = 0
+    done = failed = stopped = 0
     for d in find_runs(sweep_dir):
         try:
             st = (read_manifest(d) or {}).get("status")
@@ -122,7 +175,12 @@ def _count(sweep_dir: Path) -> tuple[int, int]:
             continue
         done += st == "completed"
         failed += st == "failed"
-    return done, failed
+        stopped += st == "stopped"
+    return done, failed, stopped
+
+
+def _describe(d: int, f: int, s: int) -> str:
+    return f"done {d} · failed {f}" + (f" · stopped {s}" if s else "")
 
 
 def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> threading.Thread:
@@ -140,11 +198,11 @@ def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> thre
         ) as prog:
             t = prog.add_task("", total=total)
             while True:
-                d, f = _count(sweep_dir)
-                prog.update(t, completed=d + f, description=f"done {d} · failed {f}")
+                d, f, s = _count(sweep_dir)
+                prog.update(t, completed=d + f + s, description=_describe(d, f, s))
                 if stop.wait(0.5):
-                    d, f = _count(sweep_dir)
-                    prog.update(t, completed=d + f, description=f"done {d} · failed {f}")
+                    d, f, s = _count(sweep_dir)
+                    prog.update(t, completed=d + f + s, description=_describe(d, f, s))
                     return
 
     th = threading.Thread(target=loop, daemon=True)
@@ -152,7 +210,7 @@ def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> thre
     return th
 
 
-@app.command(context_settings=PASS)
+@app.command(context_settings=PASS, short_help="Hydra multirun over the overrides' cartesian product.")
 def sweep(
     ctx: typer.Context,
     jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs (joblib launcher)."),
@@ -162,15 +220,42 @@ def sweep(
     """Hydra multirun over the overrides' cartesian product, e.g.
 
     conncbf sweep task=consensus,coverage controller=global,local seed=1,2,3 -j 2
+
+    The sweep folder is locked while the sweep runs; --resume reruns only the runs that are not
+    complete (failed, interrupted, corrupt, never started) and says which it skipped.
     """
-    _sweep_impl(list(ctx.args), jobs, resume, progress)
+    args = [a for a in ctx.args if a not in ("-m", "--multirun")]
+    if _hydra_info(args):  # Hydra takes --cfg/--info without --multirun: show the first job's
+        from conncbf.pipeline.hydra_app import expand_sweep
+
+        flags, i = [], 0
+        while i < len(args):
+            a = args[i]
+            if a.startswith("-"):
+                flags.append(a)
+                if (a in ("--cfg", "-c", "-sc", "--shell-completion", "-p", "--package", "--info", "-i") \
+                        and i + 1 < len(args) and "=" not in args[i + 1] and not args[i + 1].startswith("-")) or (a in ("-sc", "--shell-completion") and i + 1 < len(args)):
+                    flags.append(args[i + 1])
+                    i += 1
+            i += 1
+        rest = [a for a in args if a not in flags]
+        try:
+            combos = expand_sweep(rest)
+        except USER_ERRORS as e:
+            fail(one_line(e), 2)
+        if len(combos) > 1:
+            console.print(f"sweep of {len(combos)} jobs; the first: {' '.join(combos[0])}", highlight=False)
+        return _pass_to_hydra([*flags, *combos[0]])
+    _sweep_impl(args, jobs, resume, progress)
 
 
-def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) -> None:
-    from conncbf.pipeline.atomic import atomic_write_bytes
+def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool, sweep_id: str | None = None) -> Path:
+    """Run (or resume) a sweep; return its folder. Exits 1 (after the summary) when runs did not
+    complete, 2 on bad input. ``sweep_id`` names a new sweep (default: a fresh id)."""
     from conncbf.pipeline.catalog import catalog
-    from conncbf.pipeline.hydra_app import expand_sweep
-    from conncbf.pipeline.manifest import new_id, now_iso
+    from conncbf.pipeline.hydra_app import check_folder_names, expand_sweep
+    from conncbf.pipeline.locks import locked
+    from conncbf.pipeline.manifest import new_id
 
     overrides = [o for o in args if o not in ("-m", "--multirun")]
     try:
@@ -185,29 +270,17 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
             overrides = list(meta["overrides"])
             sweep_id, root = sweep_dir.name, sweep_dir.parent
         else:
-            sweep_id, root = new_id("sweep-"), _root_of(overrides)
+            sweep_id, root = sweep_id or new_id("sweep-"), _root_of(overrides)
             sweep_dir = root / sweep_id
         combos = expand_sweep(overrides)
+        check_folder_names(combos)
         _validate(combos)
         own_launcher = any(o.startswith(("hydra/launcher=", "hydra.launcher.n_jobs")) for o in overrides)
         sweep_dir.mkdir(parents=True, exist_ok=True)
-        meta = {"sweep_id": sweep_id, "overrides": overrides, "jobs": jobs, "n_runs": len(combos), "started": now_iso()}
-        atomic_write_bytes(sweep_dir / "sweep.json", json.dumps(meta, indent=2).encode())
-        argv = ["--multirun", *overrides, f"output.root={root}", f"output.sweep_id={sweep_id}"]
-        if not own_launcher:
-            argv.append(f"hydra.launcher.n_jobs={jobs}")
-        jobs_txt = "" if own_launcher else f", {jobs} jobs"
-        console.print(f"sweep [bold]{sweep_id}[/]: {len(combos)} runs{jobs_txt} → {sweep_dir}", highlight=False)
-        stop = threading.Event()
-        th = _progress_thread(sweep_dir, len(combos), stop) if progress else None
-        t0 = time.perf_counter()
-        try:
-            _call_hydra(argv)
-        finally:
-            stop.set()
-            if th:
-                th.join(timeout=5)
-        wall = time.perf_counter() - t0
+        with locked(sweep_dir, "sweep"):
+            if resume:
+                _say_resume(sweep_dir, len(combos))
+            wall = _launch(sweep_dir, sweep_id, root, overrides, combos, jobs, own_launcher, progress)
         cat = catalog(sweep_dir)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
@@ -216,6 +289,49 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool) 
     if len(bad) or len(cat) < len(combos):
         names = ", ".join(bad["run"].to_list()) or "missing runs"
         fail(f"{len(bad)} of {len(combos)} runs did not complete: {names}")
+    return sweep_dir
+
+
+def _say_resume(sweep_dir: Path, n_runs: int) -> None:
+    """One line: which runs ``--resume`` skips (complete, or stopped: final) and which it reruns."""
+    from collections import Counter
+
+    from conncbf.pipeline.catalog import catalog
+
+    st = Counter(catalog(sweep_dir)["status"].to_list())
+    done = st.pop("completed", 0) + st.pop("stopped", 0)
+    missing = max(n_runs - done - sum(st.values()), 0)
+    again = [f"{k} {v}" for k, v in sorted(st.items())] + ([f"not started {missing}"] if missing else [])
+    console.print(f"resume: skipping {done} of {n_runs} runs (complete or stopped); rerunning "
+                  f"{n_runs - done}" + (f" ({', '.join(again)})" if again else ""), highlight=False)
+
+
+def _launch(sweep_dir: Path, sweep_id: str, root: Path, overrides: list[str], combos: list[list[str]],
+            jobs: int, own_launcher: bool, progress: bool) -> float:
+    """Write ``sweep.json`` and run the sweep through Hydra (the caller holds the sweep lock)."""
+    from conncbf.pipeline.atomic import atomic_write_bytes
+    from conncbf.pipeline.hydra_app import PARENT_ENV
+    from conncbf.pipeline.manifest import now_iso
+
+    meta = {"sweep_id": sweep_id, "overrides": overrides, "jobs": jobs, "n_runs": len(combos), "started": now_iso()}
+    atomic_write_bytes(sweep_dir / "sweep.json", json.dumps(meta, indent=2).encode())
+    # absolute: a reused launcher worker may sit in another working directory
+    argv = ["--multirun", *overrides, f"output.root={root.resolve()}", f"output.sweep_id={sweep_id}"]
+    if not own_launcher:
+        argv.append(f"hydra.launcher.n_jobs={jobs}")
+    jobs_txt = "" if own_launcher else f", {jobs} jobs"
+    console.print(f"sweep [bold]{sweep_id}[/]: {len(combos)} runs{jobs_txt} → {sweep_dir}", highlight=False)
+    stop = threading.Event()
+    th = _progress_thread(sweep_dir, len(combos), stop) if progress else None
+    t0 = time.perf_counter()
+    os.environ[PARENT_ENV] = str(os.getpid())  # launcher workers exit when this process is gone
+    try:
+        _call_hydra(argv)
+    finally:
+        stop.set()
+        if th:
+            th.join(timeout=5)
+    return time.perf_counter() - t0
 
 
 def _fmt(v: object) -> str:
@@ -247,11 +363,14 @@ def _slurm_jobs(df) -> dict[str, str]:
 def _print_catalog(df, title: str = "runs", jobs: dict[str, str] | None = None) -> None:
     t = Table(title=title, show_lines=False)
     for c in SHOWN:
-        t.add_column(c, justify="right" if c not in ("run", "task", "controller", "status") else "left")
+        # run names are hive paths: fold them over lines rather than cut them to "contr…"
+        t.add_column(c, justify="right" if c not in ("run", "task", "controller", "status") else "left",
+                     overflow="fold", min_width=12 if c == "run" else None)
     if jobs:
         t.add_column("slurm_job", justify="left")
     for row in df.iter_rows(named=True):
-        style = {"completed": "", "failed": "red", "interrupted": "yellow", "running": "cyan"}.get(row["status"], "red")
+        style = {"completed": "", "failed": "red", "stopped": "magenta", "interrupted": "yellow",
+                 "running": "cyan"}.get(row["status"], "red")
         t.add_row(*[_fmt(row[c]) for c in SHOWN], *([jobs.get(row["run"], "–")] if jobs else []), style=style)
     out.print(t)
 
@@ -300,7 +419,7 @@ def runs_show(
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     assert m is not None
-    m["status"] = effective_status(m)
+    m["status"] = effective_status(m, d)
     m.pop("traceback", None)
     out.print_json(json.dumps(m))
 
@@ -455,6 +574,10 @@ def report(
     if not getattr(res, "study", False) and (output / "study" / "summary.md").exists():
         out.print(f"runs outside the paper set (or changed paper experiments): study report → {output / 'study'}",
                   highlight=False)
+    if not getattr(res, "study", False) and not res.claims:
+        fail("no claim of the paper could be checked on these runs (see the notes above)")
+    if pdf and res.pdf is None:
+        fail("--pdf: figures.pdf was not built (" + (res.notes[-1] if res.notes else "no LaTeX") + ")")
     if not res.all_passed:
         raise typer.Exit(1)
 
@@ -468,25 +591,20 @@ def reproduce(
 ) -> None:
     """Run the paper's experiment set as one sweep, then `report` on it (about a minute on 2 cores)."""
     from conncbf.paper import LAUNCH_ORDER
+    from conncbf.pipeline.manifest import new_id
     from conncbf.report import build_report
 
     t0 = time.perf_counter()
     ctx_args = [f"paper={','.join(LAUNCH_ORDER)}", f"output.root={root}"]
-    before = set(root.iterdir()) if root.exists() else set()
+    # the report is on the sweep launched here, by its own id (never "the newest folder" of root,
+    # which another job may be writing)
+    sweep_dir = _sweep_impl(ctx_args, jobs, None, True, sweep_id=new_id("sweep-"))
     try:
-        _sweep_impl(ctx_args, jobs, None, True)
-    except typer.Exit as e:
-        if e.exit_code:
-            raise
-    new = sorted(set(root.iterdir()) - before, key=lambda p: p.stat().st_mtime)
-    if not new:
-        fail(f"no sweep directory appeared under {root}")
-    try:
-        res = build_report(new[-1], output, pdf=pdf, png=True)
+        res = build_report(sweep_dir, output, pdf=pdf, png=True)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     _print_report(res)
-    out.print(f"reproduce: {time.perf_counter() - t0:.1f} s wall, sweep {new[-1]}", highlight=False)
+    out.print(f"reproduce: {time.perf_counter() - t0:.1f} s wall, sweep {sweep_dir}", highlight=False)
     if not res.all_passed:
         fail("some claims of the paper did not hold (see summary.md)")
 
@@ -607,7 +725,59 @@ def regress(
         fail(f"{n_bad} metrics off their stored values, {n_claims} claims of the paper failed")
 
 
+def _version(value: bool) -> None:
+    if value:
+        from conncbf.pipeline.manifest import git_state, versions
+
+        g = git_state()
+        sha = f" (git {g['sha'][:12]}{', dirty' if g.get('dirty') else ''})" if g.get("sha") else ""
+        print(f"conncbf {versions()['conncbf']}{sha}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", help="Print the version and exit.", is_eager=True,
+                                 callback=_version),
+) -> None:
+    """Connectivity maintenance with Control Barrier Functions: run, sweep, catalog and report experiments.
+
+    Shell completion (commands, config groups and keys): eval "$(conncbf -sc install=bash)".
+    """
+
+
+COMMANDS = ("run", "sweep", "runs", "report", "reproduce", "regress", "study")
+
+
+def _completion(argv: list[str]) -> int:
+    """``conncbf -sc install=bash|query=bash|uninstall=bash``: Hydra's completion, which knows the
+    config groups and keys, with the subcommand word taken out of the line (and command names
+    completed when the line has none yet)."""
+    if any("query=" in a for a in argv):
+        line = os.environ.get("COMP_LINE", "")
+        words = line.split()
+        if len(words) < 2 or (len(words) == 2 and not line.endswith(" ")):
+            print(" ".join(c for c in COMMANDS if c.startswith(words[1] if len(words) == 2 else "")))
+            return 0
+        if words[1] not in ("run", "sweep"):
+            return 0
+        os.environ["COMP_LINE"] = " ".join([words[0], *words[2:]]) + (" " if line.endswith(" ") else "")
+    try:
+        _call_hydra(argv)
+    except USER_ERRORS as e:
+        console.print(f"[bold red]error:[/] {one_line(e)}", highlight=False)
+        return 2
+    return 0
+
+
 def main() -> None:
+    from conncbf.pipeline.manifest import ARGV_ENV
+
+    argv = sys.argv[1:]
+    # the command as the user typed it, for the manifests (workers see Hydra's argv, or none)
+    os.environ[ARGV_ENV] = json.dumps(["conncbf", *argv])
+    if argv and (argv[0] in ("-sc", "--shell-completion") or argv[0].startswith("--shell-completion=")):
+        sys.exit(_completion(argv))
     try:
         app()
     except KeyboardInterrupt:

@@ -19,8 +19,10 @@ import dataclasses
 import hashlib
 import inspect
 import json
+import math
 import typing
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any, List, Optional
 
 import numpy as np
@@ -31,7 +33,7 @@ from conncbf import FilterParams
 from conncbf.core import layouts
 from conncbf.core.sim import simulate, validate_setup
 from conncbf.core.tasks import Consensus, Coverage, Density, Task, make_task
-from conncbf.errors import ParameterError
+from conncbf.errors import ParameterError, check_positive
 
 
 def structured_from(cls: type, name: str) -> type:
@@ -127,12 +129,23 @@ FilterConf = structured_from(FilterParams, "FilterConf")
 @dataclass
 class OutputConf:
     root: str = "results"
-    run_id: str = MISSING
-    sweep_id: str = MISSING
+    run_id: Optional[str] = None  # set by the CLI (conncbf run); None in sweeps
+    sweep_id: Optional[str] = None  # set by the CLI (conncbf sweep); None for single runs
     mcap: bool = True
     distances: bool = True
+    # cap on distances.parquet rows (steps x N(N-1)/2): above it, every k-th step (and the last) is
+    # stored; 0: every step (the full table)
+    distances_max_rows: int = 5_000_000
     flush_every: int = 50
     mcap_hz: float = 20.0
+
+
+@dataclass
+class ChecksConf:
+    """Pre-run checks that can be overridden on purpose (not part of the config hash)."""
+
+    allow_collision_start: bool = False  # accept a start with two robots closer than filter.d_min
+    force: bool = False  # run although the estimated memory or time is beyond this machine
 
 
 @dataclass
@@ -143,6 +156,7 @@ class Config:
     sim: SimConf = field(default_factory=SimConf)
     filter: FilterConf = field(default_factory=FilterConf)  # type: ignore[valid-type]
     output: OutputConf = field(default_factory=OutputConf)
+    checks: ChecksConf = field(default_factory=ChecksConf)
     experiment: str = "adhoc"
     seed: int = 0
 
@@ -157,7 +171,7 @@ DYNAMICS = ("single_integrator",)
 LAYOUTS = ("random", "grid", "circle", "explicit", *layouts.PAPER_LAYOUTS)
 
 #: Keys that do not change a run's results (excluded from the config hash).
-NON_SCIENCE_KEYS = ("output",)
+NON_SCIENCE_KEYS = ("output", "checks")
 
 
 @dataclass
@@ -183,6 +197,8 @@ def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
         raise ParameterError("robots.dim", dim, "must be 2 or 3")
     if r.layout not in LAYOUTS:
         raise ParameterError("robots.layout", r.layout, "must be one of " + "|".join(LAYOUTS))
+    if r.positions is not None and r.layout != "explicit":
+        raise ParameterError("robots.positions", "[...]", f"is used only with robots.layout=explicit (not {r.layout})")
     if r.layout == "random":
         return layouts.random_connected(n, float(r.R), dim, r.box, d_min, seed)
     if r.layout == "grid":
@@ -202,11 +218,104 @@ def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
     return x
 
 
+#: measured on this machine class (2 cores): filtered step ≈ 2.5e-7·N³ s (N = 100: 0.25 s,
+#: N = 1000: ~290 s for step 0), λ2 alone ≈ 1e-8·N³ s
+_STEP_S_FILTER, _STEP_S_LAMBDA = 2.5e-7, 1e-8
+#: refuse (unless checks.force) above this estimated wall time
+MAX_HOURS = 24.0
+
+
+def mem_available() -> int | None:
+    """``MemAvailable`` of /proc/meminfo in bytes (None where there is no /proc)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def estimate(n: int, dim: int, dt: float, T: float, controller: str, distances: bool,
+             distances_max_rows: int = 5_000_000) -> tuple[float, float]:
+    """Rough ``(bytes, seconds)`` of one run. Memory: the per-step arrays the simulation keeps
+    (x, u, u_des as lists and then arrays, the initial edges kept, at most N(N-1)/2 per step),
+    N×N work arrays, and the Parquet chunks in flight (the tables are streamed,
+    :class:`~conncbf.pipeline.store.TableStream`: at most ~1e6 rows per table at a time).
+    Time: the measured per-step cost of λ2 and of the filtered QP (∝ N³)."""
+    K = round(T / dt) + 1
+    pairs = n * (n - 1) / 2
+    mem = 2 * 3 * K * n * dim * 8 + K * pairs + 20 * n * n * 8
+    mem += 2 * 1_000_000 * (60 + (29 if distances else 0))
+    per_step = _STEP_S_LAMBDA * n**3 + (0 if controller in ("none", "off") else _STEP_S_FILTER * n**3)
+    return mem, K * per_step
+
+
+def _gb(b: float) -> str:
+    return f"{b / 1e9:.3g} GB"
+
+
+def check_sizes(cfg: DictConfig | Config) -> None:
+    """Refuse a run whose estimated memory or time is far beyond this machine (one line with the
+    estimate), unless ``checks.force=true``."""
+    if "checks" in cfg and bool(cfg.checks.force):
+        return
+    r, s = cfg.robots, cfg.sim
+    distances = bool(cfg.output.distances) if "output" in cfg else True
+    cap = int(cfg.output.get("distances_max_rows", 5_000_000)) if "output" in cfg else 5_000_000
+    mem, secs = estimate(int(r.n), int(r.dim), float(s.dt), float(s.T), str(cfg.controller.name), distances, cap)
+    avail = mem_available()
+    if avail is not None and mem > avail:
+        raise ParameterError(
+            "robots.n", int(r.n),
+            f"estimated memory {_gb(mem)} for {round(float(s.T) / float(s.dt))} steps is more than the "
+            f"{_gb(avail)} available (output.distances=false, a shorter sim.T or checks.force=true)",
+        )
+    if secs > MAX_HOURS * 3600:
+        raise ParameterError(
+            "robots.n", int(r.n),
+            f"estimated wall time {secs / 3600:.3g} h for {round(float(s.T) / float(s.dt))} steps is over "
+            f"{MAX_HOURS:g} h (fewer robots or steps, or checks.force=true)",
+        )
+
+
+def check_steps(dt: float, T: float) -> None:
+    """``sim.dt <= sim.T`` and ``sim.T`` a whole number of steps (the loop runs round(T/dt) steps)."""
+    if not (math.isfinite(dt) and math.isfinite(T)) or dt <= 0 or T <= 0:
+        return  # the range checks of check_run name it
+    if dt > T:
+        raise ParameterError("sim.dt", dt, f"must be <= sim.T = {T}")
+    k = T / dt
+    if abs(k - round(k)) > 1e-6:
+        raise ParameterError("sim.T", T, f"must be a multiple of sim.dt = {dt} (T/dt = {k:.6g})")
+
+
+def check_start(x0: np.ndarray, d_min: float, allow: bool) -> None:
+    """No two robots start closer than ``filter.d_min`` (the collision distance), nor on top of each
+    other, unless ``checks.allow_collision_start=true``."""
+    if allow or x0.shape[0] < 2:
+        return
+    d = float(np.sqrt(min(((x0[i + 1:] - x0[i]) ** 2).sum(axis=1).min() for i in range(x0.shape[0] - 1))))
+    if d <= 0 or d < d_min:
+        raise ParameterError(
+            "robots.positions", f"min distance {d:.4g}",
+            f"two robots start inside the collision distance filter.d_min = {d_min:g} "
+            "(checks.allow_collision_start=true to run anyway)",
+        )
+
+
 def build(cfg: DictConfig | Config) -> RunSpec:
     """Turn a composed config into a :class:`RunSpec`, checking every range first."""
     r, f, s, t = cfg.robots, cfg.filter, cfg.sim, cfg.task
     if "output" in cfg and not float(cfg.output.get("mcap_hz", 0.0)) >= 0:
         raise ParameterError("output.mcap_hz", cfg.output.mcap_hz, "must be >= 0 (0: every step)")
+    if "output" in cfg and not int(cfg.output.get("flush_every", 1)) > 0:
+        raise ParameterError("output.flush_every", cfg.output.flush_every, "must be >= 1 (steps)")
+    if not math.isfinite(float(r.R)):
+        raise ParameterError("robots.R", r.R, "must be finite")
+    check_steps(float(s.dt), float(s.T))
+    check_positive("sim.dt", s.dt)
+    check_positive("sim.T", s.T)
     if r.dynamics not in DYNAMICS:
         raise ParameterError("robots.dynamics", r.dynamics, "must be one of " + "|".join(DYNAMICS))
     # the `filter` group's schema is FilterParams' (structured_from): its __post_init__ checks
@@ -218,6 +327,8 @@ def build(cfg: DictConfig | Config) -> RunSpec:
         raise ParameterError("robots.R", r.R, "must be > 0")
     if params.d_min >= float(r.R):
         raise ParameterError("filter.d_min", params.d_min, f"must be < robots.R = {r.R}")
+    if int(r.n) >= 2:
+        check_sizes(cfg)  # before drawing a layout: that alone can take minutes at huge N
     x0 = initial_positions(r, int(cfg.seed), float(f.d_min))
     task_params: dict[str, Any] = {"gain": t.gain}
     if t.name == "consensus":
@@ -232,6 +343,8 @@ def build(cfg: DictConfig | Config) -> RunSpec:
         )
     task = make_task(t.name, float(r.R), **task_params)
     validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
+    check_start(np.asarray(x0, dtype=float), params.d_min,
+                bool(cfg.checks.allow_collision_start) if "checks" in cfg else False)
     return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T))
 
 
@@ -262,3 +375,56 @@ def compose_many(override_sets: list[list[str]]) -> list[DictConfig]:
 
     with initialize_config_module(config_module="conncbf.conf", version_base="1.3"):
         return [_compose(config_name="config", overrides=list(o)) for o in override_sets]
+
+
+#: Config groups (``key=option`` selects a file): conf/<group>/ and the experiments' ``paper`` group
+GROUPS = ("task", "controller", "robots", "sim", "filter", "output", "paper")
+
+
+def paper_configs() -> list[str]:
+    """The experiment configs of the optional ``paper`` group (``experiments/paper/*.yaml``)."""
+    from importlib.resources import files
+
+    return sorted(p.name[: -len(".yaml")] for p in (files("conncbf.experiments") / "paper").iterdir()
+                  if p.name.endswith(".yaml"))
+
+
+def check_overrides(overrides: list[str]) -> None:
+    """Refuse what Hydra would accept silently (one line, :class:`~conncbf.errors.ConnCBFError`):
+
+    * ``paper=<name>`` naming no experiment (the group is optional, so Hydra ignores a typo);
+    * ``+key=value`` / ``++key=value`` adding a key the structured schema does not have
+      (``+`` opens the closed schema: the run would go on, with a changed hash, doing nothing).
+    """
+    import difflib
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from conncbf.errors import ConnCBFError
+
+    schema = OmegaConf.structured(Config)
+    for o in OverridesParser.create().parse_overrides(overrides=list(overrides)):
+        key = o.get_key_element().lstrip("+~")
+        if key.startswith("hydra"):
+            continue
+        if key == "paper" and o.value() is not None and not o.is_delete():
+            names = paper_configs()
+            vals = list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.get_value_element_as_str()]
+            for v in vals:
+                if v not in names and v != "null":
+                    raise ConnCBFError(f"paper={v}: unknown experiment; available: {', '.join(names)}")
+        if not (o.is_add() or o.is_force_add()) or key in GROUPS:
+            continue
+        node: Any = schema
+        for i, part in enumerate(key.split(".")):
+            if not OmegaConf.is_dict(node):
+                break  # below a list or a leaf: Hydra itself reports it
+            typ = OmegaConf.get_type(node)
+            if part not in node:
+                if typ is dict:  # an open mapping (none in the schema today)
+                    break
+                where = ".".join(key.split(".")[:i])
+                close = difflib.get_close_matches(part, [str(k) for k in node], n=1)
+                hint = f" (did you mean {where + '.' if where else ''}{close[0]}?)" if close else ""
+                raise ConnCBFError(f"{key}: no such key in the config{hint}; `+` cannot add keys to its schema")
+            node = node[part]

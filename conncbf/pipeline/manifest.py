@@ -1,14 +1,18 @@
 """Run manifests: what a run was (config, hash, versions, host) and how it ended.
 
 ``manifest.json`` is rewritten atomically at each status change: ``running`` when the run starts,
-then ``completed`` (after every data file is in place) or ``failed`` (with the error). A reader
-trusts a run's tables only when its status is ``completed``; a ``running`` manifest whose process
-is gone is reported as ``interrupted``.
+then ``completed`` (after every data file is in place, each with its size and SHA-256 in
+``checksums``), ``stopped`` (the simulation ended early at an infeasible QP, ``filter.infeasible=stop``;
+its tables hold the steps up to there) or ``failed`` (with the error). Two more statuses are
+derived when reading (:func:`run_status`): ``interrupted`` for a ``running`` manifest whose process
+is gone, and ``corrupt`` for a completed run whose files are missing or differ from their recorded
+size or checksum. A reader trusts a run's tables only when its status is ``completed``.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import json
 import os
 import platform
@@ -25,8 +29,27 @@ from conncbf.pipeline.atomic import atomic_write_bytes
 
 SCHEMA_VERSION = 1
 MANIFEST = "manifest.json"
-STATUSES = ("running", "completed", "failed")
+#: statuses written into manifests
+STATUSES = ("running", "completed", "stopped", "failed")
+#: statuses derived when reading (never written)
+DERIVED = ("interrupted", "corrupt")
+_CHUNK = 1 << 20
 _PACKAGES = ("conncbf", "numpy", "scipy", "clarabel", "hydra-core", "omegaconf", "polars", "pyarrow", "mcap")
+
+
+#: set by the ``conncbf`` entry point to the user's command line (JSON list), read in every worker
+ARGV_ENV = "CONNCBF_ARGV"
+
+
+def command_line() -> list[str]:
+    """The command that started the run as the user typed it (``conncbf sweep ...``), else ``sys.argv``."""
+    try:
+        argv = json.loads(os.environ.get(ARGV_ENV, ""))
+        if isinstance(argv, list) and all(isinstance(a, str) for a in argv):
+            return argv
+    except ValueError:
+        pass
+    return list(sys.argv)
 
 
 def new_id(prefix: str = "") -> str:
@@ -49,15 +72,13 @@ def versions() -> dict[str, str | None]:
     return out
 
 
-def git_state() -> dict[str, Any]:
-    """Commit and dirty flag of the source tree conncbf is imported from (None outside git)."""
-    here = Path(__file__).resolve().parent
+def _checkout_state(here: Path) -> dict[str, Any] | None:
     try:
         sha = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
         )
         if sha.returncode != 0:
-            return {"sha": None, "dirty": None}
+            return None
         dirty = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no"],
             cwd=here,
@@ -65,9 +86,30 @@ def git_state() -> dict[str, Any]:
             text=True,
             timeout=5,
         )
-        return {"sha": sha.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+        return {"sha": sha.stdout.strip(), "dirty": bool(dirty.stdout.strip()), "source": "checkout"}
     except (OSError, subprocess.SubprocessError):
-        return {"sha": None, "dirty": None}
+        return None
+
+
+def _build_state() -> dict[str, Any] | None:
+    try:
+        from conncbf import _build_info  # type: ignore[attr-defined]  # written by setup.py's build_py
+    except ImportError:
+        return None
+    sha = getattr(_build_info, "GIT_SHA", None)
+    return {"sha": sha, "dirty": getattr(_build_info, "GIT_DIRTY", None), "source": "build"} if sha else None
+
+
+def git_state(here: Path | None = None) -> dict[str, Any]:
+    """Commit and dirty flag of the conncbf source that is running.
+
+    Inside a git checkout (editable install, or run from the source tree): the working tree's
+    commit (``source: checkout``). Otherwise (``pip install .``): the commit recorded at build time
+    in ``conncbf/_build_info.py`` by ``setup.py`` (``source: build``). ``sha: None`` only when
+    neither is known (e.g. built from an sdist outside git).
+    """
+    here = Path(__file__).resolve().parent if here is None else Path(here)
+    return _checkout_state(here) or _build_state() or {"sha": None, "dirty": None, "source": None}
 
 
 def host_info() -> dict[str, Any]:
@@ -117,8 +159,64 @@ def read_manifest(run_dir: Path) -> dict | None:
     return m
 
 
-def effective_status(m: dict) -> str:
-    """``interrupted`` for a ``running`` manifest whose process no longer exists on this host."""
+def file_record(path: Path) -> dict[str, Any]:
+    """``{"size": bytes, "sha256": hex}`` of one file (read in 1 MiB chunks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(_CHUNK):
+            h.update(chunk)
+    return {"size": Path(path).stat().st_size, "sha256": h.hexdigest()}
+
+
+def record_files(run_dir: Path, names: list[str]) -> dict[str, dict[str, Any]]:
+    """The ``checksums`` entry of a manifest: :func:`file_record` of each data file."""
+    return {n: file_record(Path(run_dir) / n) for n in names}
+
+
+def verify_files(run_dir: Path, m: dict, *, deep: bool = True) -> str | None:
+    """The first problem with a run's data files, or None when they are as recorded.
+
+    Every file in ``m["files"]`` must exist; where ``m["checksums"]`` records it (manifests
+    written since schema 1.1), its size must match and, with ``deep``, its SHA-256 too.
+    """
+    sums = m.get("checksums") or {}
+    for name in m.get("files") or []:
+        p = Path(run_dir) / name
+        try:
+            size = p.stat().st_size
+        except OSError:
+            return f"{p}: missing"
+        rec = sums.get(name)
+        if not rec:
+            continue
+        if size != rec.get("size"):
+            return f"{p}: {size} bytes, {rec.get('size')} recorded (truncated or overwritten)"
+        if deep:
+            try:
+                got = file_record(p)["sha256"]
+            except OSError as e:
+                return f"{p}: unreadable ({e.strerror or e})"
+            if got != rec.get("sha256"):
+                return f"{p}: SHA-256 differs from the one recorded (damaged)"
+    return None
+
+
+def run_status(m: dict, run_dir: Path | None = None, *, deep: bool = True) -> tuple[str, str | None]:
+    """``(status, problem)``: :func:`effective_status`, plus ``corrupt`` (with the problem, naming
+    the file) for a ``completed`` or ``stopped`` run whose files fail :func:`verify_files` when ``run_dir`` is given."""
+    st = effective_status(m)
+    if st in ("completed", "stopped") and run_dir is not None:
+        problem = verify_files(run_dir, m, deep=deep)
+        if problem:
+            return "corrupt", problem
+    return st, None
+
+
+def effective_status(m: dict, run_dir: Path | None = None) -> str:
+    """``interrupted`` for a ``running`` manifest whose process no longer exists on this host;
+    with ``run_dir``, ``corrupt`` for a completed run whose files are damaged (:func:`run_status`)."""
+    if run_dir is not None:
+        return run_status(m, run_dir)[0]
     if m.get("status") != "running":
         return str(m.get("status"))
     h = m.get("host") or {}
@@ -144,7 +242,7 @@ def base_manifest(run_id: str, config: dict, config_hash: str, overrides: list[s
         "versions": versions(),
         "host": host_info(),
         "scheduler": scheduler_info(),
-        "argv": sys.argv,
+        "argv": command_line(),
         "started": now_iso(),
         "ended": None,
         "wall_s": None,
@@ -152,4 +250,5 @@ def base_manifest(run_id: str, config: dict, config_hash: str, overrides: list[s
         "error": None,
         "summary": None,
         "files": [],
+        "checksums": {},
     }

@@ -7,6 +7,8 @@ failure: the error goes into the manifest (``status: failed``) so one bad run ca
 from __future__ import annotations
 
 import contextlib
+import logging
+import shutil
 import time
 import traceback
 from collections.abc import Callable
@@ -18,11 +20,22 @@ from conncbf.core.control import SafetyFilter
 from conncbf.core.record import StepRecord
 from conncbf.core.sim import simulate
 from conncbf.pipeline.config import build, config_hash, science_dict
-from conncbf.pipeline.manifest import base_manifest, now_iso, read_manifest, write_manifest
+from conncbf.pipeline.locks import LockedError, locked
+from conncbf.pipeline.manifest import (
+    base_manifest,
+    now_iso,
+    read_manifest,
+    record_files,
+    run_status,
+    write_manifest,
+)
 from conncbf.pipeline.mcaplog import McapLogger, ns_from_iso
 from conncbf.pipeline.metrics import result_study_summary, summary_metrics
-from conncbf.pipeline.store import write_run_tables
+from conncbf.pipeline.store import TableStream
 
+log = logging.getLogger(__name__)
+#: steps per streamed chunk of the Parquet tables (fewer when a chunk would exceed store.CHUNK_ROWS)
+TABLE_CHUNK_STEPS = 500
 DATA_FILES = ("steps.parquet", "robots.parquet", "distances.parquet", "run.mcap")
 
 
@@ -36,48 +49,57 @@ def expected_files(cfg: DictConfig) -> list[str]:
 
 
 def is_complete(run_dir: Path, h: str) -> bool:
-    """True when ``run_dir`` holds a completed run of the same config hash with all its files."""
+    """True when ``run_dir`` holds a completed run of the same config hash whose files are all there
+    with their recorded sizes and checksums (a damaged run is rerun)."""
     try:
         m = read_manifest(run_dir)
     except Exception:
         return False
-    return bool(
-        m
-        and m.get("status") == "completed"
-        and m.get("config_hash") == h
-        and all((run_dir / f).exists() for f in m.get("files", []))
-    )
+    # a stopped run is final too: the same config stops at the same step again
+    return bool(m and m.get("config_hash") == h and run_status(m, run_dir)[0] in ("completed", "stopped"))
 
 
-def _timed(logger: McapLogger, acc: list[float]) -> Callable[[int, StepRecord], None]:
-    """``logger.on_step`` with its wall time added to ``acc[0]`` (the MCAP share of the run)."""
+def _timed(listener: Callable[[int, StepRecord], None], acc: list[float]) -> Callable[[int, StepRecord], None]:
+    """``listener`` (an ``on_step``) with its wall time added to ``acc[0]`` (its share of the run)."""
 
     def log_step(k: int, rec: StepRecord) -> None:
         t = time.perf_counter()
-        logger.on_step(k, rec)
+        listener(k, rec)
         acc[0] += time.perf_counter() - t
 
     return log_step
 
 
 def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -> dict:
-    """Run ``cfg`` into ``run_dir``; return the final manifest (status completed/failed/skipped)."""
+    """Run ``cfg`` into ``run_dir``; return the final manifest (status completed/failed/stopped/skipped).
+
+    The run folder is locked while the run executes (:mod:`conncbf.pipeline.locks`): a second
+    process given the same folder returns ``{"status": "locked", "error": ...}`` and touches nothing.
+    """
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        with locked(run_dir, "run"):
+            return _execute(cfg, run_dir, run_id, overrides)
+    except LockedError as e:
+        return {"run_id": run_id, "status": "locked", "error": str(e)}
+
+
+def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -> dict:
     h = config_hash(cfg)
     if is_complete(run_dir, h):
         m = read_manifest(run_dir)
         assert m is not None
         return {**m, "status": "skipped"}
-    for f in DATA_FILES:  # stale files of an interrupted or failed attempt
-        (run_dir / f).unlink(missing_ok=True)
-        (run_dir / (f + ".partial")).unlink(missing_ok=True)
-    for tmp in run_dir.glob(".*.tmp-*"):  # temp files of an atomic write cut short
-        tmp.unlink(missing_ok=True)
+    _remove_data_files(run_dir)  # stale files (and stream parts) of an interrupted or failed attempt
     config = science_dict(cfg)
     config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
     m = base_manifest(run_id, config, h, overrides)
-    write_manifest(run_dir, m)
+    try:
+        write_manifest(run_dir, m)
+    except OSError as e:  # e.g. ENOSPC before anything ran: report it, do not stop the sweep
+        log.error(f"{run_dir}: cannot write the manifest: {_oserror(e)}")
+        return {**m, "status": "failed", "error": _oserror(e)}
     t0 = time.perf_counter()
     logger: McapLogger | None = None
     try:
@@ -91,34 +113,86 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -
                 hz=float(cfg.output.mcap_hz),
                 start_ns=ns_from_iso(m["started"]),
             )
-        mcap_s = [0.0]
-        log_step = _timed(logger, mcap_s) if logger else None
+        mcap_s, io_acc = [0.0], [0.0]
+        log_step = _timed(logger.on_step, mcap_s) if logger else None
+        # the Parquet tables are streamed in chunks while the run goes (store.TableStream)
+        stream = TableStream(
+            run_dir, spec.R, spec.x0.shape[0], round(spec.T / spec.dt) + 1, {"run_id": run_id, "config_hash": h},
+            distances=bool(cfg.output.distances), distances_max_rows=int(cfg.output.distances_max_rows),
+            chunk_steps=TABLE_CHUNK_STEPS,
+        )
+        store_step = _timed(stream.on_step, io_acc)
 
-        result = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T, on_step=log_step if logger else None)
+        def on_step(k: int, rec: StepRecord) -> None:
+            store_step(k, rec)
+            if log_step:
+                log_step(k, rec)
+
+        result = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T, on_step=on_step)
         if logger:
             t = time.perf_counter()
             logger.close(ok=True)
             mcap_s[0] += time.perf_counter() - t
             logger = None
         t_io = time.perf_counter()
-        write_run_tables(
-            run_dir, result, {"run_id": run_id, "config_hash": h}, distances=bool(cfg.output.distances)
-        )
-        io_s = time.perf_counter() - t_io
+        stream.close()
+        io_s = io_acc[0] + time.perf_counter() - t_io
         summary = summary_metrics(result, spec.params.eps, spec.params.d_min)
         summary.update(result_study_summary(result, spec.params.eps, spec.params.d_min))  # deadlock + verdict
         summary["io_s"] = io_s  # Parquet tables
         summary["mcap_s"] = mcap_s[0]  # MCAP log (inside the simulation loop, included in sim_wall_s)
-        m.update(status="completed", steps=result.n_steps, summary=summary, files=expected_files(cfg))
+        files = expected_files(cfg)
+        m.update(status="stopped" if result.stopped else "completed", steps=result.n_steps, summary=summary,
+                 files=files, checksums=record_files(run_dir, files))
+        if result.stopped:  # an infeasible QP under filter.infeasible=stop: the tables end there
+            m["error"] = f"stopped at an infeasible QP: {result.message}"
     except Exception as e:  # recorded, not raised: the sweep goes on
         if logger:
             with contextlib.suppress(Exception):  # the run's own error is the one to record
                 logger.close(ok=False)
+        if isinstance(e, OSError):  # the data files of a failed write are garbage: free their space
+            _remove_data_files(run_dir)
         m.update(
             status="failed",
-            error=f"{type(e).__name__}: {e}",
+            error=_oserror(e) if isinstance(e, OSError) else f"{type(e).__name__}: {e}",
             traceback=traceback.format_exc(limit=8),
         )
     m.update(ended=now_iso(), wall_s=time.perf_counter() - t0)
-    write_manifest(run_dir, m)
+    _write_final(run_dir, m)
     return m
+
+
+def _oserror(e: OSError) -> str:
+    """``OSError: [Errno 28] No space left on device: 'path'`` on one line."""
+    return " ".join(f"{type(e).__name__}: {e}".split())
+
+
+def _remove_data_files(run_dir: Path) -> None:
+    for f in DATA_FILES:
+        for p in (run_dir / f, run_dir / (f + ".partial")):
+            with contextlib.suppress(OSError):
+                if p.is_dir():
+                    shutil.rmtree(p)
+                else:
+                    p.unlink(missing_ok=True)
+    for tmp in run_dir.glob(".*.tmp-*"):
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+
+
+def _write_final(run_dir: Path, m: dict) -> None:
+    """Write the final manifest; when the disk is full, record the failure in place of the run
+    (its data files removed to make room) and, failing that too, say so on one line. Never raises:
+    the other jobs of a sweep go on."""
+    try:
+        write_manifest(run_dir, m)
+        return
+    except OSError as e:
+        first = _oserror(e)
+    _remove_data_files(run_dir)
+    if m.get("status") != "failed":
+        m.update(status="failed", error=f"writing the manifest: {first}", files=[], checksums={})
+    try:
+        write_manifest(run_dir, m)
+    except OSError as e:
+        log.error(f"{run_dir}: run {m.get('status')} ({m.get('error')}); the manifest could not be written: {_oserror(e)}")
