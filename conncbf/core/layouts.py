@@ -12,21 +12,22 @@ import numpy as np
 
 from conncbf.errors import ParameterError, check_positive
 
-#: 9-robot consensus start, found by ``experiments/paper/search_consensus.py --seed 1`` (a leaf,
-#: a bridge robot 0.74 R away, a cluster of 7 behind it): weighted consensus ``u = −L x``
-#: pulls the bridge into the cluster faster than the leaf follows, so with collision CBFs only
-#: ("h(x) disabled") λ2 hits 0 at t ≈ 2.3 s, while λ2(0) = 0.147 > ε.
+#: 9-robot consensus start (Sec. VI-A), the first hit of the seeded search
+#:     python experiments/paper/search_consensus.py --seed 0
+#: (R = 7, weighted consensus u = −5 L x, collision gain 10; see that script for why): λ2(0) = 0.1583,
+#: "h(x) disabled" disconnects at t = 0.22 s, "h(x) enabled" keeps λ2 ≥ 0.1467 with min d = d_min.
+#: tests/test_search_scripts.py reruns the command and compares bit for bit.
 CONSENSUS_9 = np.array(
     [
-        [0.0, 0.0],
-        [5.153, 0.0],
-        [14.043, 2.07],
-        [9.356, -0.691],
-        [12.893, -2.881],
-        [7.541, 2.578],
-        [10.236, 1.857],
-        [12.391, 2.628],
-        [14.688, -1.774],
+        [5.543, 6.098],
+        [12.036, 4.116],
+        [7.276, 13.512],
+        [0.137, 13.119],
+        [8.013, 7.387],
+        [3.91, 9.709],
+        [11.237, 5.894],
+        [10.451, 7.927],
+        [9.017, 9.831],
     ]
 )
 
@@ -77,7 +78,7 @@ class NamedLayout:
 PAPER_LAYOUTS: dict[str, NamedLayout] = {
     "consensus_9": NamedLayout(
         lambda: CONSENSUS_9.copy(),
-        "searched start (R=7, d_min=1.5) where consensus disconnects without h(x)",
+        "search_consensus.py --seed 0 (R=7, d_min=1.5): consensus disconnects without h(x) by 0.5 s",
     ),
     "disgregative_4": NamedLayout(
         lambda: circle(4, 2.7),

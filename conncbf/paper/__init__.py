@@ -35,6 +35,9 @@ PAPER_SET: tuple[Experiment, ...] = (
     Experiment("disgregative_40", "fig:disgregative", 6.1),
     Experiment("coverage_global", "fig:coverage", 5.2),
     Experiment("coverage_local", "fig:coverage", 5.0),
+    # the paper's QP as written (lambda2's row only), a finding compared in the reproduce summary
+    Experiment("disgregative_40_l2only", "finding:l2only", 6.1),
+    Experiment("coverage_global_l2only", "finding:l2only", 5.2),
 )
 EXPERIMENTS: tuple[str, ...] = tuple(e.name for e in PAPER_SET)
 #: The same set, longest runs first: handing the longest jobs out first balances parallel workers.

@@ -26,6 +26,7 @@ class ReportResult:
     runs_used: dict[str, str] = field(default_factory=dict)  # experiment -> run dir
     skipped_figures: list[str] = field(default_factory=list)
     all_passed: bool = False  # at least one claim was checked and every checked claim passed
+    l2only: list[dict[str, Any]] = field(default_factory=list)  # conncbf.report.variants rows
 
 
 def build_report(
@@ -36,7 +37,7 @@ def build_report(
     from conncbf.paper import EXPERIMENTS
     from conncbf.report import latex, pgfplots, summary, tables
     from conncbf.report.loading import load_runs
-    from conncbf.report.specs import SNAPSHOTS
+    from conncbf.report.specs import CONSENSUS_SNAPSHOTS, SNAPSHOT_CAPTION, SNAPSHOTS
 
     out = Path(out)
     (out / "data").mkdir(parents=True, exist_ok=True)
@@ -55,20 +56,38 @@ def build_report(
     for spec, panels in fig.figures:
         for p in panels:
             res.files.append(_write(out / f"fig_{p.spec.name}.tex", pgfplots.panel_tex(p)))
+            note = pgfplots.outside_note(p)
+            if note is not None:
+                res.notes.append(note)
         res.files.append(_write(out / f"fig_{spec.name}.tex", pgfplots.figure_tex(panels)))
-    res.files.append(_write(out / "figures.tex", latex.figures_tex(fig.figures, fig.missing)))
+    ex = rs.by_experiment
+    snap_tex: list[tuple[str, str]] = []
+    for k, (e, t, sub) in enumerate(CONSENSUS_SNAPSHOTS):
+        if e in ex and (ex[e].path / "robots.parquet").exists():
+            name = f"fig_snapshot_{'abc'[k]}.tex"
+            res.files.append(_write(out / name, pgfplots.snapshot_tex(tables.snapshot(ex[e], t, sub))))
+            snap_tex.append((name, sub))
+    if len(snap_tex) < len(CONSENSUS_SNAPSHOTS):
+        res.notes.append("snapshot figure not in figures.tex: needs robots.parquet of consensus_global and "
+                         "consensus_none")
+        snap_tex = []
+    res.files.append(_write(out / "figures.tex", latex.figures_tex(fig.figures, fig.missing, snap_tex,
+                                                                   SNAPSHOT_CAPTION)))
 
     if png:
         from conncbf.report import mpl
 
         for spec, panels in fig.figures:
             res.files.append(mpl.figure_png(out / f"fig_{spec.name}.png", panels, spec.title_png))
-        ex = rs.by_experiment
         snaps = [tables.snapshot(ex[e], t, cap) for e, t, cap in SNAPSHOTS
                  if e in ex and (ex[e].path / "robots.parquet").exists()]
         if snaps:
             res.files.append(mpl.snapshots_png(out / "fig_snapshots.png", snaps))
 
+    from conncbf.report import variants
+
+    res.l2only, vnotes = variants.comparison(rs)
+    res.notes += vnotes
     res.claims = summary.claims_from_runs(rs, res.notes)
     res.all_passed = bool(res.claims) and all(c["pass"] for c in res.claims)
     res.files += summary.write_summary(out, res, rs)

@@ -55,9 +55,19 @@ def tex_escape(s: str) -> str:
     return "".join(special.get(ch, ch) for ch in s)
 
 
-def figures_tex(figures: list[tuple[FigureSpec, list[Panel]]], missing: dict[str, list[str]]) -> str:
-    """The standalone document: one ``figure`` per paper figure, ``\\input``-ing ``fig_<panel>.tex``."""
+def figures_tex(
+    figures: list[tuple[FigureSpec, list[Panel]]], missing: dict[str, list[str]],
+    snapshots: list[tuple[str, str]] | None = None, snapshot_caption: str = "",
+) -> str:
+    """The standalone document: one ``figure`` per paper figure, ``\\input``-ing ``fig_<panel>.tex``;
+    first the snapshot figure (``snapshots``: (tex file, subcaption) each) when given."""
     parts = [PREAMBLE]
+    if snapshots:
+        parts += [r"\begin{figure}[tbp]", r"\renewcommand\thesubfigure{(\alph{subfigure})}", r"\centering"]
+        for k, (name, sub) in enumerate(snapshots):
+            parts += [r"\begin{subfigure}{0.32\textwidth}", r"\centering", f"\\input{{{name}}}",
+                      f"\\subcaption{{{sub}}}", f"\\label{{fig:consensus_{k + 1}}}", r"\end{subfigure}"]
+        parts += [f"\\caption{{{snapshot_caption}}}", r"\label{fig:consensus_snapshots}", r"\end{figure}"]
     for fig, panels in figures:
         parts.append(r"\begin{figure}[tbp]")
         parts.append(r"\renewcommand\thesubfigure{(\alph{subfigure})}")

@@ -40,7 +40,7 @@ def figure_png(path: Path, panels: list[Panel], title: str) -> Path:
     fig = _figure(w * len(panels), h)
     axes = fig.subplots(1, len(panels), squeeze=False)[0]
     for ax, p in zip(axes, panels, strict=True):
-        (x0, x1), (y0, y1), widened = limits(p)
+        (x0, x1), (y0, y1), outside = limits(p)
         if p.ref is not None:
             ax.plot([x0, x1], [p.ref[0], p.ref[0]], color=STYLE["ref_color"], lw=STYLE["ref_width"],
                     label=p.ref[2], zorder=3)
@@ -53,11 +53,14 @@ def figure_png(path: Path, panels: list[Panel], title: str) -> Path:
                 ax.plot(p.t, y, color=COLORS[ln.color], lw=ln.width, label=ln.label)
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
-        if p.spec.yticks is not None and not widened:
+        if p.spec.yticks is not None:
             ax.set_yticks(list(p.spec.yticks))
         ax.set_xlabel("t [s]")
         ax.set_ylabel(p.spec.ylabel_mpl)
-        ax.set_title(p.title or p.spec.name, fontsize=STYLE["title_size"])
+        title = p.title or p.spec.name
+        if outside is not None:
+            title += f"\n(data span [{outside[0]:.3g}, {outside[1]:.3g}]: outside the paper's axis)"
+        ax.set_title(title, fontsize=STYLE["title_size"])
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=STYLE["legend_size"], loc="upper left" if p.spec.legend_pos == "north west" else "best")
     fig.suptitle(title, fontsize=STYLE["suptitle_size"])

@@ -182,11 +182,53 @@ FIGURES: tuple[FigureSpec, ...] = (
     ),
 )
 
-#: robot snapshots (PNG only): (experiment, t [s] or -1 for the first disconnection, caption)
+#: Not a paper figure: the paper's QP as written (lambda2's row only, Eq. 12) against the QP with a
+#: row per eigenvalue near lambda2, on the paper's two global scenarios with crossings (Sec. VI-B/C);
+#: on the paper's axes. Compared in summary.md (:mod:`conncbf.report.variants`).
+L2ONLY = DataFile("l2only_lambda_2.csv", (
+    Column("lambda2_coverage", "coverage_global", "lambda2"),
+    Column("lambda2_coverage_l2only", "coverage_global_l2only", "lambda2"),
+    Column("lambda2_n40", "disgregative_40", "lambda2"),
+    Column("lambda2_n40_l2only", "disgregative_40_l2only", "lambda2"),
+))
+L2ONLY_FIGURE = FigureSpec(
+    "l2only",
+    r"Finding (not in the paper): $\conn$ with the QP of the paper as written (\color{color2}\ding{110}"
+    r"\color{black} the $\conn$ row only) and with rows for the eigenvalues near $\conn$ "
+    r"(\color{color1}\ding{110}\color{black}).",
+    "fig:l2only", "lambda2 row only vs eigenvalue rows (finding)",
+    (
+        PanelSpec(
+            "l2only_coverage", L2ONLY, r"Coverage, $h(x)$.", "fig:l2only_coverage", LAMBDA2_TEX, LAMBDA2_MPL,
+            (-0.5, 3.5), (0, 1, 2, 3),
+            (Line(0, "eigenvalue rows", "color1", 1.4), Line(1, "lambda2 row only", "color2", 1.0)),
+            ref="eps", title_mpl="coverage: eigenvalue rows (blue), lambda2 row only (orange)",
+        ),
+        PanelSpec(
+            "l2only_disgregative_40", L2ONLY, r"$N = 40$, disconnecting $u_{des}$.", "fig:l2only_n40",
+            LAMBDA2_TEX, LAMBDA2_MPL, (-0.5, 4.5), (0, 2, 4),
+            (Line(2, "eigenvalue rows", "color1", 1.4), Line(3, "lambda2 row only", "color2", 1.0)),
+            ref="eps", title_mpl="N = 40: eigenvalue rows (blue), lambda2 row only (orange)",
+        ),
+    ),
+)
+FIGURES = (*FIGURES, L2ONLY_FIGURE)
+
+#: the paper's snapshot figure (fig:consensus_snapshots, in figures.tex and the PNG):
+#: (experiment, t [s], subcaption as in the paper)
+CONSENSUS_SNAPSHOTS: tuple[tuple[str, float, str], ...] = (
+    ("consensus_global", 0.0, r"$t = 0 \si{\second}$."),
+    ("consensus_none", 0.5, r"$t = 0.5 \si{\second}$, $h(x)$ disabled."),
+    ("consensus_global", 20.0, r"$t = 20 \si{\second}$, $h(x)$ enabled."),
+)
+SNAPSHOT_CAPTION = "Some snapshots of the consensus simulation."
+
+#: robot snapshots (PNG): (experiment, t [s] or -1 for the first disconnection, caption)
 SNAPSHOTS: tuple[tuple[str, float, str], ...] = (
     ("consensus_global", 0.0, "consensus, t = 0 s"),
-    ("consensus_none", -1.0, "h(x) disabled: first disconnection"),
+    ("consensus_none", 0.5, "t = 0.5 s, h(x) disabled"),
     ("consensus_global", 20.0, "t = 20 s, h(x) enabled"),
+    ("consensus_none", -1.0, "h(x) disabled: first disconnection"),
     ("coverage_global", 20.0, "coverage, h(x), t = 20 s"),
     ("coverage_local", 20.0, "coverage, h_local, t = 20 s"),
 )

@@ -68,6 +68,9 @@ def write_summary(out: Path, res: ReportResult, rs: RunSet) -> list[Path]:
     for c in res.claims:
         md.append(f"| {c['claim']} | {c['experiment']} | {_fmt_val(c['value'])} | {_fmt_val(c['threshold'])} "
                   f"| {'PASS' if c['pass'] else '**FAIL**'} | {c.get('detail', '')} |")
+    from conncbf.report.variants import markdown
+
+    md += markdown(res.l2only)
     md += ["", "## Runs used", ""]
     md += [f"- `{e}`: {r.run_id} (`{r.path}`)" for e, r in sorted(rs.by_experiment.items())] or ["- none"]
     md += ["", "## Notes", ""]

@@ -1,13 +1,42 @@
-"""Reproducible search for a consensus start that disconnects without h(x) (Sec. VI-A).
+"""Reproducible search for the consensus start of Sec. VI-A (Fig. consensus, snapshots (a)-(c)).
 
-The paper shows a 9-robot start where plain consensus disconnects the group (after Ji &
-Egerstedt). Its coordinates are not published, so we search: random layouts (seeded), kept when
-λ2(0) ≥ ε + margin and every distance ≥ d_min + margin, then simulated with the ``none`` controller
-(collision CBFs only) until λ2 hits 0. Usage::
+The paper shows a 9-robot start where consensus disconnects the group (after Ji & Egerstedt). Its
+coordinates are not published, so we search, seeded: candidate k is 9 positions uniform in
+``[0, box]²`` (one ``rng.uniform`` call per try, rounded to 1 mm; the stored start IS the rounded
+one). It is a hit when, with the paper's ε = 0.1 and ``d_min = 1.5``:
 
-    python experiments/paper/search_consensus.py --seed 0 --tries 400
+1. every distance ``≥ d_min + 0.3`` and ``λ2(0) ≥ ε + 0.05`` (x(0) ∈ C, no collision at t = 0);
+2. "h(x) disabled" (collision CBFs only) disconnects (λ2 ≤ 1e-9) by ``--t-disc`` = 0.5 s
+   (the paper's snapshot (b) shows it disconnected at 0.5 s);
+3. "h(x) enabled" over 20 s keeps ``λ2 ≥ ε − 1e-3``, every distance ``≤ 15.5`` (the paper's
+   distance axis ends at 16), the collision distance binds (``min d ≤ d_min + 1e-3``) and
+   ``λ2 ≤ --lam-max``.
 
-prints the first hit as a YAML list of positions (the one stored in conf/robots/paper_consensus.yaml).
+The stored start ``conncbf.core.layouts.CONSENSUS_9`` is the first hit of::
+
+    python experiments/paper/search_consensus.py --seed 0
+
+(defaults: R = 7, box 14, weighted law, task gain 5, collision gain 10, lam-max inf; try 8943;
+``--start 8940`` gets there in a second: the tries before it are drawn but not tested).
+``tests/test_search_scripts.py`` runs that command and compares with the stored start exactly.
+
+Measured (why these settings; all with d_min = 1.5, ε = 0.1, dt = 0.01):
+
+* The standard (binary) law of Ji & Egerstedt never disconnected a start in C within the time
+  budget: ``--weighting binary --R 4 --box 8 --gain 3`` and ``--R 3.5 --box 7 --gain 5``: no start
+  in C among 5000 tries each; hand-built barbells at R = 4 (9 of them with λ2(0) ≥ 0.11,
+  collision gain 10): λ2 never decreased in 1 s. With the collision CBFs off the same barbells
+  disconnect in 0.1-0.15 s: the collision rows (α = k_c h_safety) stop the bridge robots from
+  running into their clusters. So the weighted law ``u = −k L x`` (``task.weighting=weighted``)
+  is used, where the bridge's weak edge barely pulls on it.
+* Collision gain 1 (same settings otherwise): 444 starts in C, none disconnects by 0.5 s. The
+  paper does not give α of h_safety; the Robotarium barrier certificates it cites use 100; we use
+  10 (k_c·dt = 0.1).
+* λ2 with h(x): the jammed 9-robot cluster at R = 7 ends at λ2 ≈ 4.7, above the paper's axis
+  (1.05); with R ≤ 4 no random start in C was found at all (weights fall fast with d/R and
+  ``d_min + 0.3 = 1.8``). The report says so (summary.md note, comment in the .tex).
+
+Prints the hit as a Python array after a comment line with its numbers, or "no hit (...)".
 """
 
 from __future__ import annotations
@@ -19,37 +48,84 @@ import numpy as np
 from conncbf import FilterParams, SafetyFilter, fiedler, make_task, simulate
 from conncbf.core.graph import min_pairwise_distance
 
+N = 9
+EPS = 0.1
+#: candidates passing criterion 1 / criteria 1-2 (printed with "no hit")
+STAGES = {"in C": 0, "disconnects": 0}
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+
+def candidate(rng: np.random.Generator, box: float) -> np.ndarray:
+    """9 positions uniform in ``[0, box]²`` (one ``rng.uniform`` call), rounded to 1 mm."""
+    return np.round(rng.uniform(0.0, box, size=(N, 2)), 3)
+
+
+def check(x: np.ndarray, a: argparse.Namespace) -> str | None:
+    """The hit's description, or None (criteria 1-3 of the module docstring)."""
+    if min_pairwise_distance(x) < a.d_min + 0.3 - 1e-9:
+        return None
+    try:
+        lam0 = fiedler(x, a.R).lambda2
+    except np.linalg.LinAlgError:  # LAPACK evr "Internal Error" seen on a few far-apart layouts: skip
+        return None
+    if lam0 < EPS + 0.05:
+        return None
+    STAGES["in C"] += 1
+    task = make_task("consensus", R=a.R, weighting=a.weighting, gain=a.gain)
+    fp = FilterParams(eps=EPS, d_min=a.d_min, collision_gain=a.collision_gain)
+    none = simulate(x, task, SafetyFilter("none", a.R, fp, initial_x=x), dt=0.01, T=a.t_disc)
+    hit = np.flatnonzero(none.lambda2 <= 1e-9)
+    if hit.size == 0:
+        return None
+    STAGES["disconnects"] += 1
+    glob = simulate(x, task, SafetyFilter("global", a.R, fp, initial_x=x), dt=0.01, T=20.0)
+    diff = glob.x[:, :, None, :] - glob.x[:, None, :, :]
+    dmax = float(np.sqrt((diff**2).sum(-1)).max())
+    if glob.lambda2.min() < EPS - 1e-3 or glob.lambda2.max() > a.lam_max or dmax > 15.5:
+        return None
+    if glob.min_distance.min() > a.d_min + 1e-3:
+        return None
+    return (f"lambda2(0)={lam0:.4f}; h(x) disabled disconnects at t={none.t[hit[0]]:.2f}s; "
+            f"h(x) enabled: lambda2 in [{glob.lambda2.min():.4f}, {glob.lambda2.max():.4f}], "
+            f"min d={glob.min_distance.min():.4f}, max d={dmax:.2f}")
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--tries", type=int, default=400)
-    ap.add_argument("--R", type=float, default=5.0)
+    ap.add_argument("--tries", type=int, default=20000)
+    ap.add_argument("--box", type=float, default=14.0)
+    ap.add_argument("--R", type=float, default=7.0)
     ap.add_argument("--d-min", type=float, default=1.5)
-    ap.add_argument("--box", type=float, default=12.0)
-    ap.add_argument("--weighting", default="binary")
-    a = ap.parse_args()
+    ap.add_argument("--weighting", default="weighted", choices=("binary", "weighted"))
+    ap.add_argument("--gain", type=float, default=5.0, help="task.gain (consensus k)")
+    ap.add_argument("--collision-gain", type=float, default=10.0, help="filter.collision_gain")
+    ap.add_argument("--t-disc", type=float, default=0.5, help="h(x) disabled must disconnect by this t [s]")
+    ap.add_argument("--lam-max", type=float, default=float("inf"),
+                    help="h(x) enabled: max lambda2 (the paper's axis ends at 1.05; see the module docstring)")
+    ap.add_argument("--start", type=int, default=0,
+                    help="draw but do not test the tries before this one (same stream: a shortcut to a known hit)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parser().parse_args(argv)
     rng = np.random.default_rng(a.seed)
-    task = make_task("consensus", R=a.R, weighting=a.weighting)
-    fp = FilterParams(eps=0.1, d_min=a.d_min)
     for k in range(a.tries):
-        x = rng.uniform(0, a.box, size=(9, 2))
-        lam = fiedler(x, a.R).lambda2
-        if lam < 0.15 or min_pairwise_distance(x) < a.d_min + 0.3:
+        x = candidate(rng, a.box)
+        if k < a.start:
             continue
-        off = simulate(x, task, SafetyFilter("off", a.R, fp), dt=0.02, T=4.0)
-        if off.lambda2.min() > 1e-9:
+        msg = check(x, a)
+        if msg is None:
             continue
-        none = simulate(x, task, SafetyFilter("none", a.R, fp), dt=0.01, T=4.0)
-        hit = np.flatnonzero(none.lambda2 <= 1e-9)
-        if hit.size == 0:
-            continue
-        print(f"# try {k}: lambda2(0)={lam:.4f}, none disconnects at t={none.t[hit[0]]:.2f}s")
-        for p in np.round(x, 3):
-            print(f"- [{p[0]}, {p[1]}]")
-        return
-    print("no hit")
+        print(f"# seed {a.seed}, try {k}: {msg}")
+        print("np.array([")
+        for p in x:
+            print(f"    [{float(p[0])!r}, {float(p[1])!r}],")
+        print("])")
+        return 0
+    print(f"no hit ({STAGES['in C']} in C, {STAGES['disconnects']} of them disconnect by t_disc)")
+    return 1
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
