@@ -38,8 +38,9 @@ def disk_graph_connected(x: np.ndarray, R: float) -> bool:
     "name, R, stated",
     [
         ("disgregative_4", 4.0, 0.058),  # reason: "λ2(0)=0.058 in (0, ε)"
-        ("disgregative_40", 2.5, 0.36),  # reason: "λ2(0)=0.36 > ε"
-        ("consensus_9", 7.0, 0.147),  # CONSENSUS_9 comment: "λ2(0) = 0.147 > ε"
+        ("disgregative_40", 4.5, 2.934),  # reason: "λ2(0)=2.934 > ε"
+        ("consensus_9", 7.0, 0.1583),  # CONSENSUS_9 comment: "λ2(0) = 0.1583"
+        ("coverage_4", 3.0, 2.5),  # reason: "λ2(0)=2.5"
     ],
 )
 def test_named_layouts_have_the_stated_lambda2(name, R, stated):
@@ -51,11 +52,12 @@ def test_named_layouts_have_the_stated_lambda2(name, R, stated):
 def test_named_layout_reasons_hold():
     eps = 0.1
     assert 0 < nx_lambda2(layouts.named("disgregative_4"), 4.0) < eps  # x(0) in D \ C
-    assert nx_lambda2(layouts.named("disgregative_40"), 2.5) > eps  # x(0) in C
+    assert nx_lambda2(layouts.named("disgregative_40"), 4.5) > eps  # x(0) in C
     cov = layouts.named("coverage_4")
-    assert cov.shape == (4, 2) and np.all(cov >= 0) and np.all(cov <= 10)
+    assert cov.shape == (4, 2) and np.all(cov[:, 0] >= 0) and np.all(cov[:, 0] <= 10)
+    assert np.all(cov[:, 1] >= 0) and np.all(cov[:, 1] <= 5)  # inside the 10 x 5 domain
     dists = [np.linalg.norm(a - b) for a, b in itertools.combinations(cov, 2)]
-    assert max(dists) <= 4.0  # complete initial graph at R = 4
+    assert max(dists) <= 3.0  # complete initial graph at R = 3
     x9 = layouts.named("consensus_9")
     assert min(np.linalg.norm(a - b) for a, b in itertools.combinations(x9, 2)) > 1.5  # d_min = 1.5
 
@@ -63,7 +65,7 @@ def test_named_layout_reasons_hold():
 def test_named_returns_a_copy():
     a = layouts.named("consensus_9")
     a[0, 0] = 99.0
-    assert layouts.named("consensus_9")[0, 0] == 0.0
+    assert layouts.named("consensus_9")[0, 0] == 5.543
 
 
 @pytest.mark.parametrize("n, dim", [(4, 2), (7, 3)])

@@ -233,16 +233,33 @@ def test_tex_uses_paper_indices(paper_set, tmp_path):
         assert set(pat.findall(paper.read_text())) == expected
 
 
-def test_axis_limits_widen_to_data(tmp_path):
-    write_run(tmp_path / "runs", "covg", "coverage_global", task="coverage",
+def _outside_run(root):
+    write_run(root, "covg", "coverage_global", task="coverage",
               lam=lambda t: 0.1 + 2 * np.exp(-t),
               H=lambda t: 40 + 60 * np.exp(-t))
-    build_report(tmp_path / "runs", tmp_path / "out", png=False)
+
+
+def test_axis_limits_are_the_papers_and_say_when_data_leave_them(tmp_path):
+    _outside_run(tmp_path / "runs")
+    res = build_report(tmp_path / "runs", tmp_path / "out", png=False)
     hc = (tmp_path / "out" / "fig_coverage_HC.tex").read_text()
-    ymax = float(re.search(r"ymax=([-\d.e]+)", hc).group(1))
-    assert ymax >= 100
+    assert "ymin=0, ymax=9" in hc and "xmin=0, xmax=20" in hc  # the paper's axis, not the data's
+    assert "% DATA OUTSIDE THE PAPER'S AXIS: y data span [40, 100]" in hc
+    assert "restrict y to domain*=-9:18" in hc  # clamped one axis height beyond: no "Dimension too large"
     lam = (tmp_path / "out" / "fig_coverage_lambda_2.tex").read_text()
-    assert "ymin=-0.5, ymax=3.5" in lam and "xmin=0, xmax=20" in lam  # paper limits kept when data fit
+    assert "ymin=-0.5, ymax=3.5" in lam and "OUTSIDE" not in lam and "restrict" not in lam
+    notes = [n for n in res.notes if "outside the paper's axis" in n]
+    assert notes == ["fig_coverage_HC: data span [40, 100], outside the paper's axis [0, 9] "
+                     "(kept; values clamped at the axis margin)"]
+    assert notes[0] in (tmp_path / "out" / "summary.md").read_text()
+
+
+@pytest.mark.latex
+def test_data_outside_the_axis_still_compiles(tmp_path):
+    _need_latex()
+    _outside_run(tmp_path / "runs")
+    res = build_report(tmp_path / "runs", tmp_path / "out", png=False, pdf=True)
+    assert res.pdf is not None, "\n".join(res.notes)
 
 
 def test_thinning_keeps_first_and_last(tmp_path):
@@ -334,7 +351,9 @@ def test_missing_experiments_are_notes_not_crashes(tmp_path):
               H=lambda t: 3 + 0 * t)
     res = build_report(tmp_path / "runs", tmp_path / "out", png=True)
     data = tmp_path / "out" / "data"
-    assert sorted(p.name for p in data.iterdir()) == ["coverage_all.csv", "disgregative_40_lambda_2.csv"]
+    assert sorted(p.name for p in data.iterdir()) == ["coverage_all.csv", "disgregative_40_lambda_2.csv",
+                                                      "l2only_lambda_2.csv"]  # l2only: disgregative_40 only
+    assert "lambda2-row-only comparison for disgregative_40 skipped" in "\n".join(res.notes)
     notes = "\n".join(res.notes)
     assert "consensus_lambda_2 skipped" in notes and "consensus_distance skipped" in notes
     assert "disgregative_4_lambda_2 skipped" in notes
@@ -372,7 +391,8 @@ def test_non_completed_runs_ignored(tmp_path):
 def test_pngs_written(paper_set, tmp_path):
     res = build_report(tmp_path / "sweep", tmp_path / "out", png=True)
     pngs = sorted((tmp_path / "out").glob("*.png"))
-    assert [p.name for p in pngs] == ["fig_consensus.png", "fig_coverage.png", "fig_disgregative.png"]
+    assert [p.name for p in pngs] == ["fig_consensus.png", "fig_coverage.png", "fig_disgregative.png",
+                                      "fig_l2only.png"]  # l2only: the base runs' lines only
     for p in pngs:
         assert p.read_bytes()[:8] == PNG_SIGNATURE
         assert p in res.files
@@ -453,7 +473,7 @@ def test_specs_cover_the_paper_set():
                 assert 0 <= ln.y_index < len(p.data.columns), p.name
     assert used == set(EXPERIMENTS)
     names = [d.name for d in data_files()]
-    assert len(names) == len(set(names)) == 5
+    assert len(names) == len(set(names)) == 6  # the paper's five + l2only_lambda_2.csv
 
 
 def test_csv_rows_are_rows_of_the_parquet(tmp_path):
@@ -493,3 +513,33 @@ def test_claims_use_the_same_metrics_as_regress(paper_set):
     assert c["value"] == m["time_to_enter_C"]
     lam = np.asarray(steps["lambda2"])  # and independently: first t with lambda2 >= 0.099
     assert c["value"] == np.asarray(steps["t"])[np.argmax(lam >= EPS - 1e-3)]
+
+
+# ------------------------------------------------------------------ lambda2-row-only comparison
+def test_sign_reversals_and_time_below_by_hand():
+    from conncbf.report.variants import sign_reversals, time_below
+
+    # two robots in 1-D; steps: +, +, -, -, + (stacked inner products: >0, <0, >0, <0)
+    u = np.array([[[1.0], [0.5]], [[2.0], [1.0]], [[-1.0], [-0.1]], [[-1.0], [-3.0]], [[0.2], [0.1]]])
+    assert sign_reversals(u) == 2
+    assert sign_reversals(u[:1]) == 0
+    assert sign_reversals(np.zeros((4, 3, 2))) == 0  # a zero input is not a reversal
+    t = np.array([0.0, 0.1, 0.2, 0.3, 0.4])
+    lam = np.array([0.2, 0.1, 0.1 - 2e-9, 0.05, 0.2])  # below eps - 1e-9 at steps 2 and 3 only
+    assert time_below(t, lam, 0.1) == pytest.approx(0.2, abs=1e-15)
+    assert time_below(t, lam + 1.0, 0.1) == 0.0
+
+
+def test_l2only_section_in_summary(tmp_path):
+    for name in ("coverage_global", "coverage_global_l2only"):
+        write_run(tmp_path / "runs", name, name, task="coverage",
+                  lam=(lambda t: 0.1 + np.exp(-t)) if name == "coverage_global" else (lambda t: 0.05 + 0 * t))
+    res = build_report(tmp_path / "runs", tmp_path / "out", png=False)
+    assert [r["experiment"] for r in res.l2only] == ["coverage_global", "coverage_global_l2only"]
+    base, only = res.l2only
+    assert base["time_below_eps_s"] == 0.0 and only["min_lambda2"] == pytest.approx(0.05)
+    assert only["time_below_eps_s"] == pytest.approx(base["steps"] * 0.01, rel=1e-9)  # every step below
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert "## Finding: the paper's QP as written" in md
+    assert "| coverage_global_l2only | lambda2 row only (paper's Eq. 12) | 0.05 |" in md
+    assert "lambda2-row-only comparison for disgregative_40 skipped" in md

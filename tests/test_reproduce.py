@@ -30,12 +30,21 @@ def test_reproduce_writes_the_paper_figures(tmp_path):
         assert pl.read_csv(rep / "data" / f).width == 2
     for f in ("fig_consensus.png", "fig_disgregative.png", "fig_coverage.png", "fig_snapshots.png"):
         assert (rep / f).read_bytes()[:8] == PNG
-    assert (rep / "figures.tex").exists()
+    tex = (rep / "figures.tex").read_text()
+    for k in "abc":  # the paper's snapshot figure: t = 0; 0.5 s without h(x); 20 s with h(x)
+        assert f"\\input{{fig_snapshot_{k}.tex}}" in tex and (rep / f"fig_snapshot_{k}.tex").is_file()
+    assert "0.5 \\si{\\second}$, $h(x)$ disabled" in tex
+    md = (rep / "summary.md").read_text()
+    assert "## Finding: the paper's QP as written" in md
+    for e in ("coverage_global_l2only", "disgregative_40_l2only"):
+        assert f"| {e} | lambda2 row only" in md
     if shutil.which("latexmk") or shutil.which("pdflatex"):
         assert (rep / "figures.pdf").read_bytes()[:4] == b"%PDF"
     # six completed runs, every one with its manifest and tables
     runs = list((tmp_path / "results").rglob("manifest.json"))
-    assert len(runs) == 6
+    from conncbf.paper import EXPERIMENTS as _ALL
+
+    assert len(runs) == len(_ALL)  # the paper set (incl. the lambda2-row-only variants)
     # `report` (stored runs of the sweep) and `regress` (in-process runs) agree claim by claim
     from conncbf.paper import EXPERIMENTS, record
     from tests.helpers import paper_run

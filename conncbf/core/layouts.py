@@ -86,11 +86,11 @@ PAPER_LAYOUTS: dict[str, NamedLayout] = {
     ),
     "disgregative_40": NamedLayout(
         lambda: grid(40, 1.0),
-        "7-column grid, spacing 1 with R=2.5 gives λ2(0)=0.36 > ε: x(0) ∈ C",
+        "7-column grid, spacing 1 with R=4.5 gives λ2(0)=2.934 > ε: x(0) ∈ C, on the paper's axis (to 4.5)",
     ),
     "coverage_4": NamedLayout(
-        lambda: np.array([[1.0, 1.0], [2.0, 1.0], [1.0, 2.0], [2.0, 2.0]]),
-        "unit square in a corner of the 10x10 domain: complete initial graph, far from the optimum",
+        lambda: np.array([[3.5, 2.0], [4.5, 2.0], [3.5, 3.0], [4.5, 3.0]]),
+        "unit square left of the centre of the 10x5 domain: complete initial graph (R=3), λ2(0)=2.5, H(0)=8.1",
     ),
 }
 

@@ -88,9 +88,9 @@ def markdown(rows: list[dict[str, Any]]) -> list[str]:
         return []
     md = ["", "## Finding: the paper's QP as written (lambda2's row only)", "",
           "The paper's QP (Eq. 12) constrains lambda2's derivative only. Where lambda2 and lambda3 cross "
-          "(every step of the coverage square; N = 40 down to lambda3 - lambda2 = 2e-4) the row follows "
-          "whichever eigenvector `eigh` returns, so the input turns back and forth and lambda2 leaves C. "
-          "Same scenarios, same start; `fig_l2only.png` / `fig_l2only.tex` show lambda2(t) of both.", "",
+          "or nearly cross, that row follows whichever eigenvector `eigh` returns: the input can turn back "
+          "and forth and lambda2 can leave C. Where they stay apart the two QPs coincide. Same scenarios, "
+          "same starts; `fig_l2only.png` / `fig_l2only.tex` show lambda2(t) of both.", "",
           "| experiment | QP | min lambda2 | time below eps [s] | input sign reversals (steps) |",
           "|---|---|---|---|---|"]
     for r in rows:
