@@ -16,7 +16,7 @@ GOOD = {
                            min_distance=2.8),
     "disgregative_40": dict(min_lambda2=0.0998, min_distance=0.5),
     "coverage_global": dict(min_lambda2=0.1, min_distance=1.0, final_H=540.5),
-    "coverage_local": dict(min_lambda2=0.37, min_distance=1.0, final_H=652.8, edges_kept_min=6.0,
+    "coverage_local": dict(min_lambda2=0.056, min_distance=1.0, final_H=652.8, edges_kept_min=6.0,
                            edges_kept_initial=6.0, edges_kept_changes=0),
 }
 D_MIN = {"consensus_global": 1.5, "consensus_none": 1.5, "disgregative_4": 1.0, "disgregative_40": 0.5,
@@ -46,7 +46,7 @@ def test_table_names_only_paper_experiments():
 def test_all_pass_with_thresholds_as_stated():
     v = evaluate(runs())
     assert all(x["pass"] for x in v), [x for x in v if not x["pass"]]
-    assert len(v) == 7 + 6  # seven single claims + min distance on each of the six runs
+    assert len(v) == 9 + 6  # nine single claims + min distance on each of the six runs
     b = by(v)
     assert b[("min lambda2 with h(x) stays >= eps", "consensus_global")]["threshold"] == pytest.approx(0.099)
     assert b[("min inter-robot distance stays >= d_min", "disgregative_4")]["threshold"] == pytest.approx(0.999)
@@ -81,7 +81,7 @@ def test_missing_experiment_is_a_note():
     v = evaluate([r for r in runs() if r.experiment != "coverage_local"], notes)
     assert not any("coverage_local" in x["experiment"] for x in v)
     assert any("no completed run of coverage_local" in n for n in notes)
-    assert sum("skipped" in n for n in notes) == 2  # edges claim and the final-H comparison
+    assert sum("skipped" in n for n in notes) == 4  # edges, final-H, and the two h_local lambda2 claims
 
 
 def test_within():

@@ -302,7 +302,7 @@ def test_claims_all_pass_on_paper_like_runs(paper_set, tmp_path):
     by = {(c["claim"], c["experiment"]): c for c in res.claims}
     assert res.all_passed, [c for c in res.claims if not c["pass"]]
     assert res.pdf is None  # pdf=False: nothing compiled
-    assert len(res.claims) == 9  # 7 per-experiment claims + min distance on consensus_global and _none
+    assert len(res.claims) == 11  # 9 per-experiment claims + min distance on consensus_global and _none
     t0 = by[("lambda2 reaches 0 without h(x) (disconnection)", "consensus_none")]["value"]
     assert t0 == pytest.approx(0.59, abs=0.011)
     t_enter = by[("N=4 starting below eps enters C and stays", "disgregative_4")]["value"]
@@ -312,9 +312,9 @@ def test_claims_all_pass_on_paper_like_runs(paper_set, tmp_path):
     with (tmp_path / "out" / "summary.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["claim", "experiment", "value", "threshold", "pass"]
-    assert len(rows) == 9 and all(r["pass"] == "true" for r in rows)
+    assert len(rows) == 11 and all(r["pass"] == "true" for r in rows)
     md = (tmp_path / "out" / "summary.md").read_text()
-    assert "9/9 claims pass" in md
+    assert "11/11 claims pass" in md
 
 
 def test_failing_claims_reported_as_fail(tmp_path):
@@ -336,6 +336,7 @@ def test_failing_claims_reported_as_fail(tmp_path):
         ("N=4 starting below eps enters C and stays", "disgregative_4"),
         ("coverage with h_local keeps every initial edge", "coverage_local"),
         ("final locational cost H: h(x) < h_local", "coverage_global vs coverage_local"),
+        ("coverage: h_local at a lower lambda2 than h(x)", "coverage_local vs coverage_global"),  # equal
         ("min inter-robot distance stays >= d_min", "consensus_tight"),
     }
     c = next(c for c in claims if c["experiment"] == "consensus_global" and "lambda2" in c["claim"])
@@ -543,3 +544,20 @@ def test_l2only_section_in_summary(tmp_path):
     assert "## Finding: the paper's QP as written" in md
     assert "| coverage_global_l2only | lambda2 row only (paper's Eq. 12) | 0.05 |" in md
     assert "lambda2-row-only comparison for disgregative_40 skipped" in md
+
+
+@pytest.mark.parametrize(("local_min", "passes"), [(0.056, True), (0.1, False), (0.0, False)])
+def test_coverage_lower_lambda2_claims(local_min, passes):
+    """h_local 'keeps the group connected, but with a lower value of lambda2' (Sec. VI-C): both claims."""
+    from conncbf.paper.claims import RunMetrics, evaluate
+
+    common = {"min_distance": 1.0, "final_H": 4.0, "edges_kept_min": 6.0, "edges_kept_initial": 6.0,
+              "edges_kept_changes": 0}
+    runs = [RunMetrics("coverage_global", "g", 0.1, 0.5, {**common, "min_lambda2": 0.1}),
+            RunMetrics("coverage_local", "l", 0.1, 0.5, {**common, "final_H": 4.2, "min_lambda2": local_min})]
+    v = {c["claim"]: c for c in evaluate(runs) if c["claim"].startswith("coverage")}
+    lower = v["coverage: h_local at a lower lambda2 than h(x)"]
+    assert (lower["value"], lower["threshold"]) == (local_min, 0.1)
+    connected = v["coverage with h_local stays connected"]["pass"]
+    assert (lower["pass"] and connected) is passes
+    assert connected is (local_min > 0)

@@ -97,6 +97,20 @@ CLAIMS: tuple[Claim, ...] = (
         "Fig. coverage (b): the global h(x) ends with a lower locational cost H(x) than h_local (strict)",
         detail="value = final H with h(x), threshold = final H with h_local",
     ),
+    # --- added by the paperfig helper (scenarios on the paper's axes, issue 9 sec. 4) -----------
+    Claim(
+        "coverage with h_local stays connected", ("coverage_local",), "min_lambda2", ">=", "zero", 0.0,
+        f"Fig. coverage (a): with h_local the group stays connected, lambda2(t) > {ZERO_TOL:g} for all t",
+        detail="value = min lambda2 with h_local",
+    ),
+    Claim(
+        "coverage: h_local at a lower lambda2 than h(x)", ("coverage_local", "coverage_global"),
+        "min_lambda2", "<", "min_lambda2@coverage_global", 0.0,
+        "Fig. coverage (a): h_local keeps the group connected 'but with a lower value of lambda2' "
+        "(min over the run, strict)",
+        detail="value = min lambda2 with h_local, threshold = min lambda2 with h(x)",
+    ),
+    # --- end of the paperfig helper's claims ------------------------------------------------------
 )
 
 #: The metrics of record (``experiments/paper/metrics.csv``): metric -> (absolute tolerance, relative
