@@ -188,7 +188,7 @@ def _eigs(
         L[p.i, p.j] = -w
         L[p.j, p.i] = -w
         L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
-        return scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")
+        return eigh_lowest(L, k_hi)
     # Shift-invert just below 0 finds the smallest eigenvalues; a fixed start vector keeps the
     # result deterministic (ARPACK's default start is random).
     v0 = np.linspace(1.0, 2.0, N)
@@ -197,6 +197,34 @@ def _eigs(
     vals, vecs = spla.eigsh(L, k=k_hi + 1, sigma=-SHIFT, which="LM", v0=v0, tol=1e-12, OPinv=OPinv)
     order = np.argsort(vals)
     return vals[order], vecs[:, order]
+
+
+@functools.lru_cache(maxsize=64)
+def _syevr_lwork(N: int) -> tuple[int, int]:
+    """Workspace sizes of LAPACK ``dsyevr`` for order N, as :func:`scipy.linalg.eigh` computes them."""
+    lwork_fn = scipy.linalg.get_lapack_funcs("syevr_lwork", (np.zeros((1, 1)),))
+    lw = scipy.linalg.lapack._compute_lwork(lwork_fn, n=N, lower=True)
+    return int(lw[0]), int(lw[1])
+
+
+def eigh_lowest(L: np.ndarray, k_hi: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k_hi + 1`` smallest eigenpairs of the symmetric ``L`` by LAPACK ``dsyevr``.
+
+    The very call ``scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")`` makes (same
+    routine, arguments and workspace, so bit-identical results) without its ~50 µs of argument
+    checking per call; falls back to ``eigh`` for anything but a finite float64 square matrix."""
+    N = L.shape[0]
+    if L.dtype != np.float64 or L.ndim != 2 or L.shape[1] != N or not 0 <= k_hi < N:
+        return scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")
+    if not np.isfinite(L).all():
+        raise ValueError("array must not contain infs or NaNs")
+    lwork, liwork = _syevr_lwork(N)
+    w, v, m, _, info = scipy.linalg.lapack.dsyevr(
+        L, compute_v=1, range="I", lower=1, il=1, iu=k_hi + 1, lwork=lwork, liwork=liwork
+    )
+    if info != 0:
+        return scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")
+    return w[:m], v[:, :m]
 
 
 def _laplacian_operator(p: Pairs, w: np.ndarray) -> spla.LinearOperator:
@@ -304,13 +332,16 @@ def gradient_from_pairs(
     diff = pair_differences(x, p.i, p.j)  # (n, P)
     N, n = x.shape
     K = V.shape[1]
-    grad = np.empty((K, n, N))
-    # scatter-add over robots: pair (i, j) adds c (x_i − x_j) to robot i and subtracts it from j
-    for k in range(K):
-        for a in range(n):
-            w = c[k] * diff[a]
-            grad[k, a] = np.bincount(p.i, weights=w, minlength=N) - np.bincount(p.j, weights=w, minlength=N)
-    grad = grad.transpose(0, 2, 1)
+    # scatter-add over robots: pair (i, j) adds c (x_i − x_j) to robot i and subtracts it from j.
+    # One bincount over the K·n disjoint blocks of N bins: each bin still sums its pairs in pair
+    # order, so this equals K·n separate bincounts bit for bit.
+    P = p.i.shape[0]
+    w = (c[:, None, :] * diff[None, :, :]).reshape(K * n * P)
+    off = (np.arange(K * n) * N)[:, None]
+    bi = (off + p.i[None, :]).reshape(-1)
+    bj = (off + p.j[None, :]).reshape(-1)
+    grad = np.bincount(bi, weights=w, minlength=K * n * N) - np.bincount(bj, weights=w, minlength=K * n * N)
+    grad = grad.reshape(K, n, N).transpose(0, 2, 1)
     return grad[0].copy() if v.ndim == 1 else np.ascontiguousarray(grad)
 
 

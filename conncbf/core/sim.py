@@ -19,12 +19,17 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from conncbf.core.control import Filter, FilterParams, check_filter_setup
-from conncbf.core.graph import check_positions, edges, fiedler, min_pairwise_distance, pairwise_distances
+from conncbf.core.graph import (
+    check_positions,
+    edges,
+    fiedler,
+    min_pairwise_distance,
+    pairwise_distances,
+    upper_pairs,
+)
 from conncbf.core.record import STEP_FIELD_NAMES, StepRecord
 from conncbf.core.tasks.base import Task
 from conncbf.errors import ConnCBFError, ParameterError, check_positive
-
-_REC_KEYS = ("x", "u", "u_des", "edge_kept", *STEP_FIELD_NAMES)
 
 
 @dataclass
@@ -103,8 +108,96 @@ def validate_setup(
     return check_run(x0, R, dt, T)
 
 
-def _record(k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.ndarray, R: float, dt: float):
-    """The :class:`StepRecord` of step ``k``."""
+def _min_distance(x: np.ndarray) -> float:
+    """:func:`min_pairwise_distance` with a dense path for small teams (same value: ``√`` of the
+    smallest component-ordered sum of squares, as the kd-tree computes it)."""
+    N, n = x.shape
+    if N > _DENSE_MIN_DISTANCE_N:
+        return min_pairwise_distance(x)
+    i, j = upper_pairs(N)
+    c = x[:, 0]
+    d = np.take(c, i) - np.take(c, j)
+    d2 = d * d
+    for a in range(1, n):
+        c = x[:, a]
+        d = np.take(c, i) - np.take(c, j)
+        d2 += d * d
+    return float(np.sqrt(d2.min()))
+
+
+#: up to this many robots the smallest distance is computed over all pairs (faster than a kd-tree)
+_DENSE_MIN_DISTANCE_N = 60
+
+
+class _Columns:
+    """Preallocated per-step columns of one run (rows ``0..K``): no per-step object churn."""
+
+    def __init__(self, K: int, N: int, n: int, E: int) -> None:
+        rows = K + 1
+        self.x = np.empty((rows, N, n))
+        self.u = np.empty((rows, N, n))
+        self.u_des = np.empty((rows, N, n))
+        self.edge_kept = np.empty((rows, E), dtype=bool)
+        self.scalars: dict[str, np.ndarray] = {
+            name: np.empty(rows, dtype=_COLUMN_DTYPES.get(name, float)) for name in STEP_FIELD_NAMES
+        }
+        self.rows = 0  # rows written
+
+    def put(self, k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.ndarray, R: float, dt: float) -> None:
+        """Write step ``k``'s row (the values :class:`StepRecord` of that step holds)."""
+        res = step.result
+        self.x[k] = x
+        self.u[k] = step.u
+        self.u_des[k] = u_des
+        kept = self.edge_kept[k]
+        if E.size:
+            d = x[E[:, 0]] - x[E[:, 1]]
+            np.less_equal(np.einsum("pk,pk->p", d, d), R * R, out=kept)
+        c = self.scalars
+        c["t"][k] = k * dt
+        c["lambda2"][k] = step.lambda2
+        c["h"][k] = step.h
+        c["min_distance"][k] = _min_distance(x)
+        c["locational_cost"][k] = task.locational_cost(x)
+        if res is not None:
+            c["n_constraints"][k] = res.n_constraints
+            c["n_active"][k] = res.n_active
+            c["qp_status"][k] = str(res.status)  # the plain str value
+            c["qp_iterations"][k] = res.iterations
+            c["qp_solve_s"][k] = res.solve_time
+            c["slack"][k] = res.slack
+        else:
+            c["n_constraints"][k] = 0
+            c["n_active"][k] = 0
+            c["qp_status"][k] = "off"
+            c["qp_iterations"][k] = 0
+            c["qp_solve_s"][k] = 0.0
+            c["slack"][k] = 0.0
+        c["edges_kept"][k] = int(np.count_nonzero(kept))
+        c["degenerate"][k] = step.degenerate
+        self.rows = k + 1
+
+    def record(self, k: int) -> StepRecord:
+        """The :class:`StepRecord` of row ``k`` (built only for a listener; arrays are copies)."""
+        sc = {name: self.scalars[name][k].item() for name in STEP_FIELD_NAMES}
+        return StepRecord(
+            x=self.x[k].copy(), u=self.u[k].copy(), u_des=self.u_des[k].copy(), edge_kept=self.edge_kept[k].copy(), **sc
+        )
+
+
+#: column dtypes of :class:`_Columns` (the rest float64); the SimResult dtypes
+_COLUMN_DTYPES: dict[str, type] = {
+    "n_constraints": int,
+    "n_active": int,
+    "qp_status": object,
+    "qp_iterations": int,
+    "edges_kept": int,
+    "degenerate": bool,
+}
+
+
+def _record(k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.ndarray, R: float, dt: float) -> StepRecord:
+    """The :class:`StepRecord` of step ``k`` (reference for :class:`_Columns`)."""
     res = step.result
     if E.size:
         d = x[E[:, 0]] - x[E[:, 1]]
@@ -139,20 +232,19 @@ def _run_loop(
     E: np.ndarray,
     K: int,
     dt: float,
-    out: dict[str, list],
+    out: _Columns,
     on_step: Callable[[int, StepRecord], None] | None,
 ) -> tuple[bool, str]:
-    """Steps 0..K of :func:`simulate`, appending each step's record to ``out``."""
+    """Steps 0..K of :func:`simulate`, writing each step's row into ``out``."""
+    R = flt.R
     for k in range(K + 1):
         u_des = np.asarray(task.desired(x, k * dt), dtype=float)
         step = flt.step(x, u_des)
-        rec = _record(k, x, u_des, step, task, E, flt.R, dt)
-        for key in _REC_KEYS:
-            out[key].append(getattr(rec, key))
+        out.put(k, x, u_des, step, task, E, R, dt)
         if on_step is not None:
-            on_step(k, rec)
+            on_step(k, out.record(k))
         if step.result is not None and not step.result.found:
-            return True, f"step {k} (t={rec.t:.3f}s): {step.result.message}"
+            return True, f"step {k} (t={k * dt:.3f}s): {step.result.message}"
         if k < K:
             x = x + dt * step.u
             if not np.all(np.isfinite(x)):
@@ -187,34 +279,36 @@ def simulate(
     filter.reset(x)
     E = edges(x, filter.R)
     K = round(T / dt)
-    rec: dict[str, list] = {k: [] for k in _REC_KEYS}
+    cols = _Columns(K, x.shape[0], x.shape[1], E.shape[0])
     wall0 = time.perf_counter()
     # The per-step matrices are small (tens to a few thousand rows): OpenBLAS' thread pool costs
     # more than it gains there, and parallel sweep workers would oversubscribe the cores.
     blas = threadpool_limits(limits=1, user_api="blas")
     try:
-        stopped, message = _run_loop(x, task, filter, E, K, dt, rec, on_step)
+        stopped, message = _run_loop(x, task, filter, E, K, dt, cols, on_step)
     finally:
         blas.restore_original_limits()
     wall = time.perf_counter() - wall0
+    n = cols.rows
+    c = {name: col[:n] for name, col in cols.scalars.items()}
     return SimResult(
-        t=np.asarray(rec["t"]),
-        x=np.asarray(rec["x"]),
-        u=np.asarray(rec["u"]),
-        u_des=np.asarray(rec["u_des"]),
-        lambda2=np.asarray(rec["lambda2"]),
-        h=np.asarray(rec["h"]),
-        degenerate=np.asarray(rec["degenerate"], dtype=bool),
-        min_distance=np.asarray(rec["min_distance"]),
-        locational_cost=np.asarray(rec["locational_cost"], dtype=float),
-        qp_status=np.asarray(rec["qp_status"], dtype=object),
-        qp_iterations=np.asarray(rec["qp_iterations"], dtype=int),
-        qp_solve_s=np.asarray(rec["qp_solve_s"]),
-        slack=np.asarray(rec["slack"]),
-        n_constraints=np.asarray(rec["n_constraints"], dtype=int),
-        n_active=np.asarray(rec["n_active"], dtype=int),
+        t=c["t"],
+        x=cols.x[:n],
+        u=cols.u[:n],
+        u_des=cols.u_des[:n],
+        lambda2=c["lambda2"],
+        h=c["h"],
+        degenerate=c["degenerate"],
+        min_distance=c["min_distance"],
+        locational_cost=c["locational_cost"],
+        qp_status=c["qp_status"],
+        qp_iterations=c["qp_iterations"],
+        qp_solve_s=c["qp_solve_s"],
+        slack=c["slack"],
+        n_constraints=c["n_constraints"],
+        n_active=c["n_active"],
         initial_edges=E,
-        edge_kept=np.asarray(rec["edge_kept"], dtype=bool).reshape(len(rec["t"]), E.shape[0]),
+        edge_kept=cols.edge_kept[:n],
         stopped=stopped,
         message=message,
         wall_s=wall,
