@@ -14,6 +14,7 @@ import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -129,6 +130,11 @@ def _min_distance(x: np.ndarray) -> float:
 _DENSE_MIN_DISTANCE_N = 60
 
 
+def _py(v: Any) -> Any:
+    """A column entry as the plain Python value a :class:`StepRecord` holds."""
+    return v.item() if isinstance(v, np.generic) else v
+
+
 class _Columns:
     """Preallocated per-step columns of one run (rows ``0..K``): no per-step object churn."""
 
@@ -179,7 +185,7 @@ class _Columns:
 
     def record(self, k: int) -> StepRecord:
         """The :class:`StepRecord` of row ``k`` (built only for a listener; arrays are copies)."""
-        sc = {name: self.scalars[name][k].item() for name in STEP_FIELD_NAMES}
+        sc = {name: _py(self.scalars[name][k]) for name in STEP_FIELD_NAMES}
         return StepRecord(
             x=self.x[k].copy(), u=self.u[k].copy(), u_des=self.u_des[k].copy(), edge_kept=self.edge_kept[k].copy(), **sc
         )

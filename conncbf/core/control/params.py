@@ -35,7 +35,7 @@ class FilterParams:
     solver: str = "clarabel"  # clarabel | active_set
 
     def __post_init__(self) -> None:
-        if self.solver not in SOLVERS:
+        if self.solver not in (*SOLVERS, "daqp"):  # daqp: conncbf.core.qp.daqp_backend (opt-in)
             raise ParameterError("filter.solver", self.solver, "must be one of " + "|".join(SOLVERS))
         check_positive("filter.eig_band", self.eig_band, strict=False)
         if not (isinstance(self.eig_max, int) and self.eig_max >= 1):

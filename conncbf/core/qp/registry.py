@@ -10,7 +10,7 @@ from conncbf.errors import ParameterError
 
 Backend = Callable[[QPProblem], Solution]
 
-_BACKENDS: dict[str, Backend] = {}
+_BACKENDS: dict[str, Backend] = {"daqp": __import__("conncbf.core.qp.daqp_backend", fromlist=["solve"]).solve}
 
 
 def register(name: str, backend: Backend) -> None:

@@ -56,11 +56,21 @@ class Density:
 
 @dataclass
 class Raster:
-    """Midpoint sample points of the domain with their weights ``φ(q) dA``."""
+    """Midpoint sample points of the domain with their weights ``φ(q) dA``.
+
+    ``axes = (gx, gy)`` (set by :func:`make_raster`) says the points are the grid
+    ``meshgrid(gx, gy, indexing="xy")`` in row-major order; :func:`voronoi_integrals` then uses the
+    fused grid path."""
 
     points: np.ndarray
     weights: np.ndarray
     cell_area: float
+    axes: tuple[np.ndarray, np.ndarray] | None = None
+    moments: np.ndarray = field(init=False, repr=False)  # (3, M): w, w·q_x, w·q_y
+
+    def __post_init__(self) -> None:
+        w = self.weights
+        self.moments = np.stack([w, w * self.points[:, 0], w * self.points[:, 1]]) if self.points.shape[1] == 2 else w[None]
 
 
 def make_raster(domain: tuple[float, float, float, float], density: Density, resolution: int) -> Raster:
@@ -77,7 +87,7 @@ def make_raster(domain: tuple[float, float, float, float], density: Density, res
     gy = y0 + dy * (np.arange(ny) + 0.5)
     X, Y = np.meshgrid(gx, gy, indexing="xy")
     pts = np.stack([X.ravel(), Y.ravel()], axis=1)
-    return Raster(pts, density(pts) * dx * dy, dx * dy)
+    return Raster(pts, density(pts) * dx * dy, dx * dy, axes=(gx, gy))
 
 
 @dataclass
@@ -87,10 +97,56 @@ class CellIntegrals:
     cost: np.ndarray  # ∫_{V_i} ‖q − x_i‖² φ
 
 
+#: Up to this many robots the cells are found by a dense nearest-robot search (above: kd-tree).
+DENSE_MAX_N = 32
+
+
 def voronoi_integrals(x: np.ndarray, raster: Raster) -> CellIntegrals:
-    """Mass, centre of mass and locational cost of every robot's domain-bounded Voronoi cell."""
+    """Mass, centre of mass and locational cost of every robot's domain-bounded Voronoi cell.
+
+    On a grid raster with at most :data:`DENSE_MAX_N` robots, :func:`grid_voronoi_integrals`
+    (bit-identical to :func:`voronoi_integrals_reference`, tested); else the reference."""
+    if raster.axes is not None and x.shape[0] <= DENSE_MAX_N and raster.moments.shape[0] == 3:
+        return grid_voronoi_integrals(x, raster)
+    return voronoi_integrals_reference(x, raster)
+
+
+def grid_voronoi_integrals(x: np.ndarray, raster: Raster) -> CellIntegrals:
+    """:func:`voronoi_integrals_reference` on a grid raster, fused.
+
+    The squared distance from grid point (a, b) to robot i is ``(g_x,a − x_i)² + (g_y,b − y_i)²``,
+    the same two rounded squares and one addition as the reference; a running minimum with strict
+    ``<`` keeps the first robot of a tie (``argmin``'s rule). The moments ``w, w·q`` are
+    precomputed and every cell sum is one ``bincount`` over disjoint bin blocks, summing each
+    cell's points in point order as the reference does: the result is the same bit for bit.
+    """
+    assert raster.axes is not None
+    gx, gy = raster.axes
     N = x.shape[0]
-    if N <= 32:  # a few robots: a dense (M, N) argmin beats building and querying a kd-tree
+    best = (np.square(gx - x[0, 0])[None, :] + np.square(gy - x[0, 1])[:, None]).reshape(-1)
+    owner = np.zeros(best.shape[0], dtype=np.intp)
+    for i in range(1, N):
+        d2 = (np.square(gx - x[i, 0])[None, :] + np.square(gy - x[i, 1])[:, None]).reshape(-1)
+        closer = d2 < best
+        owner[closer] = i
+        np.minimum(best, d2, out=best)
+    d = np.sqrt(best)
+    M = owner.shape[0]
+    idx = (owner[None, :] + (N * np.arange(3))[:, None]).reshape(3 * M)
+    mom = np.bincount(idx, weights=raster.moments.reshape(3 * M), minlength=3 * N).reshape(3, N)
+    mass = mom[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = mom[1:].T / mass[:, None]
+    c = np.where(mass[:, None] > 0, c, x)
+    cost = np.bincount(owner, weights=raster.weights * d * d, minlength=N)
+    return CellIntegrals(mass, c, cost)
+
+
+def voronoi_integrals_reference(x: np.ndarray, raster: Raster) -> CellIntegrals:
+    """Mass, centre of mass and locational cost of every robot's domain-bounded Voronoi cell
+    (the reference implementation: any raster, dense argmin or kd-tree)."""
+    N = x.shape[0]
+    if N <= DENSE_MAX_N:  # a few robots: a dense (M, N) argmin beats building and querying a kd-tree
         q = raster.points
         d2 = (q[:, None, 0] - x[None, :, 0]) ** 2 + (q[:, None, 1] - x[None, :, 1]) ** 2
         owner = np.argmin(d2, axis=1)

@@ -1,0 +1,219 @@
+"""Each fast path against the reference path it replaces (issue 12): same numbers, every entry.
+
+The kernels that keep the floating-point order are checked bit for bit (``array_equal``); the DAQP
+backend, a different algorithm, against the exact active-set backend and an exact KKT check to
+1e-9 on every row.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+from scipy.spatial import cKDTree
+
+from conncbf import FilterParams, SafetyFilter, make_task, simulate
+from conncbf.core import sim as sim_mod
+from conncbf.core.cbf import Constraints
+from conncbf.core.graph import (
+    default_sigma,
+    eigh_lowest,
+    gradient_from_pairs,
+    pair_differences,
+    pairs_within,
+)
+from conncbf.core.layouts import circle
+from conncbf.core.qp import QPProblem, QPStatus, daqp_backend, get, solve_problem
+from conncbf.core.tasks.coverage import (
+    Coverage,
+    Density,
+    GaussianBump,
+    grid_voronoi_integrals,
+    voronoi_integrals,
+    voronoi_integrals_reference,
+)
+
+
+def random_laplacian(rng: np.random.Generator, N: int) -> np.ndarray:
+    A = np.triu(rng.uniform(0, 1, (N, N)) * (rng.uniform(0, 1, (N, N)) < 0.5), 1)
+    A = A + A.T
+    return np.diag(A.sum(axis=1)) - A
+
+
+@pytest.mark.parametrize("N", [2, 3, 4, 9, 40, 61])
+def test_eigh_lowest_is_scipy_eigh_bit_for_bit(N):
+    rng = np.random.default_rng(N)
+    for _ in range(5):
+        L = random_laplacian(rng, N)
+        for k in range(min(4, N - 1) + 1):
+            w0, v0 = scipy.linalg.eigh(L, subset_by_index=[0, k], driver="evr")
+            w1, v1 = eigh_lowest(L, k)
+            assert np.array_equal(w0, w1) and np.array_equal(v0, v1)
+
+
+def test_eigh_lowest_rejects_nonfinite_like_eigh():
+    L = np.eye(3)
+    L[0, 1] = np.nan
+    with pytest.raises(ValueError):
+        eigh_lowest(L, 1)
+
+
+def gradient_reference(x, p, V, R, sigma):
+    """The per-(eigenvector, coordinate) loop of bincounts the fused kernel replaces."""
+    s = R * R - p.d2
+    dv = np.stack([np.take(V[:, k], p.i) - np.take(V[:, k], p.j) for k in range(V.shape[1])])
+    c = (-(4.0 / sigma) * s * np.exp(s * s / sigma)) * dv * dv
+    diff = pair_differences(x, p.i, p.j)
+    N, n = x.shape
+    K = V.shape[1]
+    grad = np.empty((K, n, N))
+    for k in range(K):
+        for a in range(n):
+            w = c[k] * diff[a]
+            grad[k, a] = np.bincount(p.i, weights=w, minlength=N) - np.bincount(p.j, weights=w, minlength=N)
+    return grad.transpose(0, 2, 1)
+
+
+@pytest.mark.parametrize(("N", "n", "K"), [(4, 2, 1), (4, 2, 3), (40, 2, 4), (12, 3, 2), (200, 2, 3)])
+def test_fused_gradient_equals_per_coordinate_bincounts(N, n, K):
+    rng = np.random.default_rng(N * 10 + K)
+    R = 2.5
+    x = rng.uniform(0, np.sqrt(N), (N, n))
+    p = pairs_within(x, R, sort=False)
+    V = rng.normal(size=(N, K))
+    sig = default_sigma(R)
+    ref = gradient_reference(x, p, V, R, sig)
+    assert np.array_equal(gradient_from_pairs(x, p, V, R, sig), ref)
+    assert np.array_equal(gradient_from_pairs(x, p, V[:, 0], R, sig), ref[0])
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_dense_min_distance_equals_kd_tree(n):
+    rng = np.random.default_rng(n)
+    for N in (2, 3, 4, 17, 40, 60):
+        for scale in (1e-3, 1.0, 1e4):
+            x = rng.normal(scale=scale, size=(N, n))
+            d, _ = cKDTree(x).query(x, k=2)
+            assert sim_mod._min_distance(x) == float(d[:, 1].min())
+
+
+def coverage_cases():
+    rng = np.random.default_rng(7)
+    dens = Density(0.5, [GaussianBump((2.0, 2.0), 1.0, 2.0)])
+    for cov in (Coverage(), Coverage(domain=(-1.0, 3.0, 0.0, 7.0), resolution=37, density=dens)):
+        for t in range(60):
+            N = int(rng.integers(1, 33))
+            # half of the states on a half-grid: many exact ties between robots
+            x = rng.uniform(-2, 12, (N, 2)) if t % 2 else np.round(rng.uniform(0, 10, (N, 2)) * 2) / 2
+            yield cov, x
+
+
+def test_grid_voronoi_integrals_equal_the_reference_bit_for_bit():
+    n = 0
+    for cov, x in coverage_cases():
+        a = voronoi_integrals_reference(x, cov.raster)
+        b = grid_voronoi_integrals(x, cov.raster)
+        for f in ("mass", "centroid", "cost"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), (f, x)
+        n += 1
+    assert n == 120
+
+
+def test_voronoi_integrals_dispatch():
+    cov = Coverage()
+    x = np.random.default_rng(3).uniform(0, 10, (40, 2))  # above DENSE_MAX_N: the kd-tree reference
+    a, b = voronoi_integrals(x, cov.raster), voronoi_integrals_reference(x, cov.raster)
+    assert np.array_equal(a.cost, b.cost) and np.array_equal(a.centroid, b.centroid)
+    # H stays the definition: Σ_i Σ_{q ∈ V_i} w(q) ‖q − x_i‖², recomputed here by brute force
+    x = np.array([[1.0, 1.0], [2.0, 1.5], [1.5, 3.0], [3.0, 3.0]])
+    q, w = cov.raster.points, cov.raster.weights
+    d2 = ((q[:, None, :] - x[None]) ** 2).sum(-1)
+    H = float(np.sum(w * d2.min(axis=1)))
+    assert cov.locational_cost(x) == pytest.approx(H, rel=1e-13)
+
+
+def test_columns_equal_step_records_and_listener_sees_them():
+    x0 = circle(4, 2.7)
+    recs: list = []
+    flt = SafetyFilter("global", 4.0, FilterParams(eps=0.1, d_min=1.0), initial_x=x0)
+    task = make_task("disgregative", 4.0)
+    r = simulate(x0, task, flt, dt=0.01, T=0.3, on_step=lambda k, rec: recs.append((k, rec)))
+    r2 = simulate(x0, task, flt, dt=0.01, T=0.3)
+    assert [k for k, _ in recs] == list(range(r.n_steps))
+    for name in ("x", "u", "u_des", "lambda2", "h", "min_distance", "slack", "n_constraints", "qp_status"):
+        assert np.array_equal(getattr(r, name), getattr(r2, name))
+    for k, rec in recs:
+        assert np.array_equal(rec.x, r.x[k]) and np.array_equal(rec.u, r.u[k]) and np.array_equal(rec.u_des, r.u_des[k])
+        assert np.array_equal(rec.edge_kept, r.edge_kept[k]) and rec.edges_kept == int(r.edge_kept[k].sum())
+        assert rec.t == r.t[k] and rec.lambda2 == r.lambda2[k] and rec.min_distance == r.min_distance[k]
+        assert rec.qp_status == r.qp_status[k] and isinstance(rec.qp_status, str)
+        assert isinstance(rec.n_constraints, int) and isinstance(rec.degenerate, bool)
+    # and against the reference per-step record builder
+    flt.reset(x0)
+    E = r.initial_edges
+    step = flt.step(r.x[0], r.u_des[0])
+    ref = sim_mod._record(0, r.x[0], r.u_des[0], step, task, E, flt.R, 0.01)
+    got = recs[0][1].scalars()
+    for name, v in ref.scalars().items():
+        if name == "qp_solve_s":  # wall clock
+            continue
+        assert type(got[name]) is type(v) and (got[name] == v or (np.isnan(v) and np.isnan(got[name]))), name
+
+
+# ---------------------------------------------------------------------------------------- DAQP
+
+
+def block(G: np.ndarray, b: np.ndarray, kind: str = "collision") -> Constraints:
+    r, c = np.nonzero(G)
+    return Constraints(kind, r, c, G[r, c], b, b.copy(), G.shape[1])
+
+
+def kkt_residual(G, b, u_des, u, lam) -> float:
+    r = G @ u - b
+    return max(
+        float(np.abs(u - u_des.ravel() - G.T @ lam).max()),
+        float(max(0.0, -r.min())),
+        float(max(0.0, -lam.min())),
+        float(np.abs(lam * r).max()),
+    )
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_daqp_equals_active_set_and_satisfies_kkt(seed):
+    rng = np.random.default_rng(seed)
+    N, n, m = 6, 2, 10 + seed
+    u0 = rng.normal(size=N * n)
+    G = rng.normal(size=(m, N * n))
+    b = G @ u0 - rng.uniform(0, 1, size=m)
+    u_des = rng.normal(scale=3.0, size=(N, n))
+    prob = QPProblem(u_des, (block(G[:3], b[:3], "connectivity"), block(G[3:], b[3:])), tol=1e-12)
+    d = get("daqp")(prob)
+    a = get("active_set")(prob)
+    assert d.status == QPStatus.SOLVED and a.status == QPStatus.SOLVED
+    assert np.abs(d.u - a.u).max() <= 1e-9  # every coordinate
+    assert kkt_residual(G, b, u_des, d.u, d.duals) <= 1e-9
+    assert d.residual is not None and np.abs(d.residual - (G @ d.u - b)).max() <= 1e-12  # every row
+    res = daqp_backend.solve_problem(prob)
+    assert res.found and np.array_equal(res.u.ravel(), d.u)
+    assert daqp_backend._identity(N * n).tolist() == np.eye(N * n).tolist()  # DAQP only reads H
+
+
+def test_daqp_strategy_falls_back_to_clarabel_and_relaxes():
+    u_des = np.array([[1.0, 0.0], [0.0, 0.0]])
+    # u_0x ≥ 1 (connectivity) and u_0x ≤ −1 (collision): infeasible, the relax policy softens row 0
+    conn = block(np.array([[1.0, 0.0, 0.0, 0.0]]), np.array([1.0]), "connectivity")
+    col = block(np.array([[-1.0, 0.0, 0.0, 0.0]]), np.array([1.0]))
+    prob = QPProblem(u_des, (conn, col))
+    assert get("daqp")(prob).status == QPStatus.INFEASIBLE
+    res = daqp_backend.solve_problem(prob)
+    ref = solve_problem(prob, "clarabel")
+    assert res.status == ref.status == QPStatus.RELAXED and np.array_equal(res.u, ref.u)
+    assert not daqp_backend.solve_problem(prob, fallback=False).found
+    # a speed limit is Clarabel's (second-order cones)
+    lim = QPProblem(u_des, (col,), u_max=0.5)
+    assert not daqp_backend.applies(lim)
+    assert np.array_equal(daqp_backend.solve_problem(lim).u, solve_problem(lim, "clarabel").u)
+
+
+def test_daqp_is_a_valid_filter_solver():
+    assert FilterParams(solver="daqp").solver == "daqp"
