@@ -217,3 +217,26 @@ def test_daqp_strategy_falls_back_to_clarabel_and_relaxes():
 
 def test_daqp_is_a_valid_filter_solver():
     assert FilterParams(solver="daqp").solver == "daqp"
+
+
+@pytest.mark.parametrize(("N", "n"), [(2, 2), (4, 2), (9, 2), (40, 2), (60, 2), (7, 3)])
+def test_small_low_spectrum_equals_the_general_path(N, n):
+    from conncbf.core import graph
+
+    rng = np.random.default_rng(N + n)
+    R = 2.5
+    for _ in range(6):
+        x = rng.uniform(0, 0.6 * np.sqrt(N), (N, n))
+        for band, k_max in ((0.0, 4), (0.05, 4), (10.0, 3), (10.0, 1)):
+            sig = default_sigma(R)
+            fast = graph._low_spectrum_small(x, R, sig, band, k_max)
+            # the general path, written out
+            p = pairs_within(x, R, sort=False)
+            w = graph.pair_weights(p.d2, R, sig)
+            vals, vecs = graph._eigs(p, w, "dense", k_max + 1, x)
+            lam2 = max(float(vals[1]), 0.0)
+            ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
+            assert np.array_equal(fast.lambdas, np.maximum(vals[ks], 0.0))
+            assert np.array_equal(fast.grads, gradient_from_pairs(x, p, vecs[:, ks], R, sig))
+            nxt = float(vals[2]) if len(vals) > 2 else np.inf
+            assert fast.degenerate == bool(nxt - lam2 <= graph.DEGENERATE_RTOL * max(lam2, 1.0))

@@ -388,6 +388,8 @@ def low_spectrum_gradients(
     """
     x = check_positions(x)
     sig = _sigma(R, sigma)
+    if x.shape[0] <= PAIRS_DENSE_MAX_N and method in ("auto", "dense"):
+        return _low_spectrum_small(x, R, sig, band, k_max)
     p = pairs_within(x, R, sort=False)
     w = pair_weights(p.d2, R, sig)
     vals, vecs = _eigs(p, w, method, k_max + 1, x)
@@ -395,6 +397,48 @@ def low_spectrum_gradients(
     ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
     lambdas = np.maximum(vals[ks], 0.0)
     grads = gradient_from_pairs(x, p, vecs[:, ks], R, sig)
+    nxt = float(vals[2]) if len(vals) > 2 else math.inf
+    return LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
+
+
+def _low_spectrum_small(x: np.ndarray, R: float, sig: float, band: float, k_max: int) -> LowSpectrum:
+    """:func:`low_spectrum_gradients` for a small team (dense pairs and ``eigh``), fused.
+
+    The same floating-point operations in the same order as the general path (dense
+    :func:`pairs_within`, :func:`pair_weights`, the dense branch of ``_eigs``,
+    :func:`gradient_from_pairs`), without the intermediate objects and repeated gathers: the
+    result is the same bit for bit (tested)."""
+    N, n = x.shape
+    iu, ju = upper_pairs(N)
+    diff = x[iu] - x[ju]  # (P, n)
+    d2 = np.einsum("pk,pk->p", diff, diff)
+    keep = d2 <= R * R
+    i, j, d2, diff = iu[keep], ju[keep], d2[keep], diff[keep]
+    s = R * R - d2
+    q = s * s / sig
+    w = np.expm1(q)  # eq. (weight)
+    k_hi = min(k_max + 1, N - 1)
+    L = np.zeros((N, N))
+    L[i, j] = -w
+    L[j, i] = -w
+    ar = np.arange(N)
+    L[ar, ar] = -L.sum(axis=1)
+    vals, vecs = eigh_lowest(L, k_hi)
+    lam2 = max(float(vals[1]), 0.0)
+    ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
+    lambdas = np.maximum(vals[ks], 0.0)
+    # eq. (der_conn) for every kept eigenvector, as gradient_from_pairs computes it
+    V = vecs[:, ks]
+    K = V.shape[1]
+    dv = (V[i] - V[j]).T  # (K, P)
+    c = (-(4.0 / sig) * s * np.exp(q)) * dv * dv
+    P = i.shape[0]
+    wk = (c[:, None, :] * diff.T[None, :, :]).reshape(K * n * P)
+    off = (np.arange(K * n) * N)[:, None]
+    bi = (off + i[None, :]).reshape(-1)
+    bj = (off + j[None, :]).reshape(-1)
+    g = np.bincount(bi, weights=wk, minlength=K * n * N) - np.bincount(bj, weights=wk, minlength=K * n * N)
+    grads = np.ascontiguousarray(g.reshape(K, n, N).transpose(0, 2, 1))
     nxt = float(vals[2]) if len(vals) > 2 else math.inf
     return LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
 

@@ -20,9 +20,16 @@ class Disgregative:
 
     def __post_init__(self) -> None:
         check_positive("task.gain", self.gain)
+        self._cache: tuple[tuple[int, int, float], np.ndarray] | None = None
 
     def desired(self, x: np.ndarray, t: float) -> np.ndarray:
         N, n = x.shape
+        key = (N, n, self.gain)
+        if self._cache is None or self._cache[0] != key:
+            self._cache = (key, self._input(N, n))
+        return self._cache[1].copy()  # constant in x and t: computed once per shape
+
+    def _input(self, N: int, n: int) -> np.ndarray:
         if n < 2:
             raise ParameterError("robots.dim", n, "the disconnecting input needs dim >= 2")
         i = np.arange(1, N + 1)
