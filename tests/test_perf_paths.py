@@ -240,3 +240,18 @@ def test_small_low_spectrum_equals_the_general_path(N, n):
             assert np.array_equal(fast.grads, gradient_from_pairs(x, p, vecs[:, ks], R, sig))
             nxt = float(vals[2]) if len(vals) > 2 else np.inf
             assert fast.degenerate == bool(nxt - lam2 <= graph.DEGENERATE_RTOL * max(lam2, 1.0))
+
+
+def test_listener_arrays_are_read_only_and_results_intact():
+    x0 = circle(4, 2.7)
+    flt = SafetyFilter("global", 4.0, FilterParams(eps=0.1, d_min=1.0), initial_x=x0)
+    seen: list = []
+
+    def listener(k, rec):
+        with pytest.raises(ValueError):
+            rec.x[0, 0] = 1e9
+        seen.append(rec.x)
+
+    r = simulate(x0, make_task("disgregative", 4.0), flt, dt=0.01, T=0.05, on_step=listener)
+    assert np.array_equal(r.x[0], x0) and len(seen) == r.n_steps
+    assert all(np.array_equal(s, r.x[k]) for k, s in enumerate(seen))

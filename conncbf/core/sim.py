@@ -130,6 +130,11 @@ def _min_distance(x: np.ndarray) -> float:
 _DENSE_MIN_DISTANCE_N = 60
 
 
+def _frozen(view: np.ndarray) -> np.ndarray:
+    view.flags.writeable = False  # the view only: the column itself stays writeable
+    return view
+
+
 def _py(v: Any) -> Any:
     """A column entry as the plain Python value a :class:`StepRecord` holds."""
     return v.item() if isinstance(v, np.generic) else v
@@ -184,11 +189,10 @@ class _Columns:
         self.rows = k + 1
 
     def record(self, k: int) -> StepRecord:
-        """The :class:`StepRecord` of row ``k`` (built only for a listener; arrays are copies)."""
+        """The :class:`StepRecord` of row ``k``, built only for a listener. Its arrays are
+        read-only views of the columns (row ``k`` is final once written: nothing to copy)."""
         sc = {name: _py(self.scalars[name][k]) for name in STEP_FIELD_NAMES}
-        return StepRecord(
-            x=self.x[k].copy(), u=self.u[k].copy(), u_des=self.u_des[k].copy(), edge_kept=self.edge_kept[k].copy(), **sc
-        )
+        return StepRecord(x=_frozen(self.x[k]), u=_frozen(self.u[k]), u_des=_frozen(self.u_des[k]), edge_kept=_frozen(self.edge_kept[k]), **sc)
 
 
 #: column dtypes of :class:`_Columns` (the rest float64); the SimResult dtypes
