@@ -117,11 +117,11 @@ def _min_distance(x: np.ndarray) -> float:
         return min_pairwise_distance(x)
     i, j = upper_pairs(N)
     c = x[:, 0]
-    d = np.take(c, i) - np.take(c, j)
+    d = c[i] - c[j]
     d2 = d * d
     for a in range(1, n):
         c = x[:, a]
-        d = np.take(c, i) - np.take(c, j)
+        d = c[i] - c[j]
         d2 += d * d
     return float(np.sqrt(d2.min()))
 

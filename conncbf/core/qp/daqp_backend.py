@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 #: DAQP's exit flags: 1 optimal, 2 soft optimal, -1 primal infeasible (the rest: failed)
 _OPTIMAL = (1,)
 _INFEASIBLE = (-1,)
+_DUAL_UNBOUNDED = -3
 _INF = 1e30  # DAQP's "no bound"
 
 
@@ -48,8 +49,17 @@ def dense_rows(problem: QPProblem) -> np.ndarray:
     return A
 
 
+#: Above this many variables the dual form is solved (m multipliers instead of N·n inputs).
+PRIMAL_MAX_VARS = 200
+
+
 def solve(problem: QPProblem) -> Solution:
-    """The hard QP (every row hard) by DAQP; ``residual`` is ``G u − b``."""
+    """The hard QP (every row hard) by DAQP; ``residual`` is ``G u − b``.
+
+    Up to :data:`PRIMAL_MAX_VARS` inputs the primal QP (``H = I``). Above, its dual
+    ``min_{λ ≥ 0} ½λᵀ(GGᵀ)λ − (b − G u_des)ᵀλ`` with ``u = u_des + Gᵀλ`` (KKT of eq. (qp):
+    stationarity holds by construction, feasibility ``Gu − b = GGᵀλ − (b − Gu_des) ≥ 0`` is the
+    dual's optimality): an m × m problem instead of a (N·n)² Hessian for large teams."""
     import daqp  # optional dependency, loaded on first use
 
     ud = problem.ud
@@ -58,10 +68,23 @@ def solve(problem: QPProblem) -> Solution:
         return Solution(ud.copy(), np.zeros(0), QPStatus.SOLVED, "Solved", residual=np.zeros(0))
     A = dense_rows(problem)
     b = np.ascontiguousarray(G.b, dtype=float)
-    x, _, flag, info = daqp.solve(
-        _identity(ud.size), -ud, A, np.full(G.m, _INF), b,
-        primal_tol=problem.tol, iter_limit=max(1000, 50 * problem.max_iter),
-    )
+    iters = max(1000, 50 * problem.max_iter)
+    if ud.size <= PRIMAL_MAX_VARS:
+        x, _, flag, info = daqp.solve(
+            _identity(ud.size), -ud, A, np.full(G.m, _INF), b, primal_tol=problem.tol, iter_limit=iters
+        )
+        u = np.asarray(x, dtype=float)
+        duals = np.maximum(-np.asarray(info["lam"], dtype=float)[: G.m], 0.0)
+    else:
+        # simple bounds 0 ≤ λ ≤ ∞ (more bounds than rows of an empty A: all are simple bounds)
+        lam, _, flag, info = daqp.solve(
+            A @ A.T, A @ ud - b, np.zeros((0, G.m)), np.full(G.m, _INF), np.zeros(G.m),
+            primal_tol=problem.tol, iter_limit=iters,
+        )
+        duals = np.maximum(np.asarray(lam, dtype=float), 0.0)
+        u = ud + A.T @ duals
+        if int(flag) == _DUAL_UNBOUNDED:  # an unbounded dual is an infeasible primal
+            flag = _INFEASIBLE[0]
     flag = int(flag)
     if flag in _OPTIMAL:
         status, sstat = QPStatus.SOLVED, "Solved"
@@ -69,10 +92,8 @@ def solve(problem: QPProblem) -> Solution:
         status, sstat = QPStatus.INFEASIBLE, "PrimalInfeasible"
     else:
         status, sstat = QPStatus.FAILED, f"DAQP exitflag {flag}"
-    u = np.asarray(x, dtype=float)
-    lam = np.asarray(info["lam"], dtype=float)[: G.m]
     return Solution(
-        u, np.maximum(-lam, 0.0), status, sstat, int(info["iterations"]), float(info["solve_time"]),
+        u, duals, status, sstat, int(info["iterations"]), float(info["solve_time"]),
         slack=np.zeros(0), residual=A @ u - b,
     )
 
