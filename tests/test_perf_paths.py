@@ -262,3 +262,21 @@ def test_listener_arrays_are_read_only_and_results_intact():
     r = simulate(x0, make_task("disgregative", 4.0), flt, dt=0.01, T=0.05, on_step=listener)
     assert np.array_equal(r.x[0], x0) and len(seen) == r.n_steps
     assert all(np.array_equal(s, r.x[k]) for k, s in enumerate(seen))
+
+
+def test_dense_rows_sum_duplicates_like_the_sparse_matrix():
+    rows, cols = np.array([0, 0, 1, 1, 1]), np.array([2, 2, 0, 3, 0])
+    vals = np.array([1.0, 2.5, -1.0, 4.0, 0.25])
+    blk = Constraints("collision", rows, cols, vals, np.zeros(2), np.zeros(2), 4)
+    prob = QPProblem(np.zeros((2, 2)), (blk,))
+    assert np.array_equal(daqp_backend.dense_rows(prob), blk.dense())
+
+
+def test_daqp_strategy_leaves_large_many_row_problems_to_clarabel():
+    rng = np.random.default_rng(5)
+    N, m = 120, daqp_backend.DUAL_MAX_ROWS + 1
+    u0 = rng.normal(size=2 * N)
+    G = rng.normal(size=(m, 2 * N))
+    prob = QPProblem(rng.normal(size=(N, 2)), (block(G, G @ u0 - 0.5),))
+    assert not daqp_backend.applies(prob)
+    assert np.array_equal(daqp_backend.solve_problem(prob).u, solve_problem(prob, "clarabel").u)

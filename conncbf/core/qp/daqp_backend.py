@@ -36,21 +36,26 @@ def _identity(nu: int) -> np.ndarray:
     return np.eye(nu)
 
 
+#: Above this many variables the dual form is solved (m multipliers instead of N·n inputs).
+PRIMAL_MAX_VARS = 200
+
+#: The dual form is used up to this many rows; beyond it (large teams with hundreds of binding
+#: collision rows) the dense m × m active-set solve loses to Clarabel: measured at N = 1000,
+#: ≈ 1000 rows, 3 s per step against 0.3 s (``benchmarks/bench_filter.py --sizes 1000``).
+DUAL_MAX_ROWS = 64
+
+
 def applies(problem: QPProblem) -> bool:
-    """No speed limit (DAQP has no second-order cones)."""
-    return problem.u_max is None
+    """No speed limit (DAQP has no second-order cones), and a small problem: at most
+    :data:`PRIMAL_MAX_VARS` inputs, or at most :data:`DUAL_MAX_ROWS` rows."""
+    return problem.u_max is None and (problem.ud.size <= PRIMAL_MAX_VARS or problem.m <= DUAL_MAX_ROWS)
 
 
 def dense_rows(problem: QPProblem) -> np.ndarray:
     """``G`` as a dense (m, N·n) matrix (duplicate COO entries summed)."""
     G = problem.rows
-    A = np.zeros((G.m, G.n_vars))
-    np.add.at(A, (G.rows, G.cols), G.vals)
-    return A
-
-
-#: Above this many variables the dual form is solved (m multipliers instead of N·n inputs).
-PRIMAL_MAX_VARS = 200
+    flat = G.rows * G.n_vars + G.cols
+    return np.bincount(flat, weights=G.vals, minlength=G.m * G.n_vars).reshape(G.m, G.n_vars)
 
 
 def solve(problem: QPProblem) -> Solution:
