@@ -17,7 +17,7 @@ from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.rows import RowGenerator, WarmStart, speed
 from conncbf.core.graph import check_positions, default_sigma, edges, fiedler, low_spectrum_gradients
-from conncbf.core.qp import QPResult, solve_qp
+from conncbf.core.qp import QPProblem, QPResult, daqp_backend, solve_qp
 from conncbf.errors import ParameterError, check_positive
 
 #: constraint-generation rounds before the safety net (every row that could bind)
@@ -125,6 +125,11 @@ class SafetyFilter:
         spec = fiedler(x, self.R, self.sigma)
         return spec.lambda2, spec.degenerate, []
 
+    @property
+    def _lazy_solver(self) -> str:
+        """Strategy of the constraint-generation solves: DAQP when chosen, else Clarabel."""
+        return "daqp" if self.params.solver == "daqp" else "clarabel"
+
     def _attempt_active_set(self) -> bool:
         p = self.params
         if p.solver == "active_set" and p.u_max is None and self.warm.ready and self.backoff.ready():
@@ -186,7 +191,7 @@ class SafetyFilter:
         active, loc = gen.start(u_des, self.warm)
         seen: set[tuple[int, int]] = {(int(a), int(b)) for a, b in active.tolist()}
         for _ in range(MAX_GENERATION_ROUNDS):
-            res = self._solve(u_des, blocks + gen.blocks(active, loc), solver="clarabel")
+            res = self._solve(u_des, blocks + gen.blocks(active, loc), solver=self._lazy_solver)
             if not res.found:
                 break
             new, new_loc = gen.new_rows(res.u, seen, loc)
@@ -201,7 +206,7 @@ class SafetyFilter:
             U = p.u_max if p.u_max is not None else 2.0 * speed(res.u)
             active = gen.candidates(U) if gen.with_collision else active
             loc = np.arange(gen.local.m) if gen.local is not None else loc
-            res = self._solve(u_des, blocks + gen.blocks(active, loc), solver="clarabel")
+            res = self._solve(u_des, blocks + gen.blocks(active, loc), solver=self._lazy_solver)
         self.warm.remember(res, active, loc)
         return res
 
@@ -214,6 +219,15 @@ class SafetyFilter:
         solver: str | None = None,
     ) -> QPResult:
         p = self.params
+        if (solver or p.solver) == "daqp":
+            problem = QPProblem(
+                np.asarray(u_des, dtype=float), tuple(blocks), u_max=p.u_max, policy=p.infeasible,
+                penalty=p.slack_penalty, tol=p.tol, warm=self.warm.fixed if warm is None else warm,
+            )
+            res = daqp_backend.solve_problem(problem, fallback=fallback)
+            if res.found:
+                self.warm.solved(res)
+            return res
         res = solve_qp(
             u_des,
             blocks,
