@@ -222,3 +222,32 @@ def test_pairs_within_dense_and_kdtree_agree_with_brute_force(N, r, monkeypatch)
         assert np.array_equal(unsorted[np.lexsort((unsorted[:, 1], unsorted[:, 0]))], brute)
         p = graph.pairs_within(x, r)
         assert np.allclose(np.sqrt(p.d2), d[p.i, p.j])
+
+
+def test_eigh_subset_falls_back_when_mrrr_fails(monkeypatch):
+    """LAPACK's MRRR (driver evr) can fail with "Internal Error" (seen on disconnected teams):
+    the low eigenpairs then come from evx / evd and equal numpy's."""
+    import scipy.linalg
+
+    from conncbf.core import graph
+
+    rng = np.random.default_rng(3)
+    A = rng.uniform(0, 1, (7, 7))
+    A = np.triu(A, 1) + np.triu(A, 1).T
+    L = np.diag(A.sum(axis=1)) - A
+    real = scipy.linalg.eigh
+
+    def failing(a, *args, driver=None, **kw):
+        if driver == "evr":
+            raise np.linalg.LinAlgError("Internal Error.")
+        return real(a, *args, driver=driver, **kw)
+
+    monkeypatch.setattr(scipy.linalg, "eigh", failing)
+    ref = np.linalg.eigvalsh(L)[:3]
+    vals, vecs = graph.eigh_subset(L, 2)
+    assert np.allclose(vals, ref, atol=1e-12)
+    assert np.allclose(L @ vecs, vecs * vals, atol=1e-10)
+    # and the fast path's own fallback (LAPACK info != 0) goes the same way
+    monkeypatch.setattr(scipy.linalg.lapack, "dsyevr", lambda *a, **k: (None, None, 0, None, 1))
+    vals2, _ = graph.eigh_lowest(L, 2)
+    assert np.allclose(vals2, ref, atol=1e-12)

@@ -42,7 +42,6 @@ from typing import Any
 
 import clarabel
 import numpy as np
-import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
@@ -52,6 +51,7 @@ from conncbf.core.graph import (
     Pairs,
     check_positions,
     default_sigma,
+    eigh_subset,
     fiedler,
     pair_weights,
     pairs_within,
@@ -99,7 +99,7 @@ def eigenspace_basis(
         L[p.i, p.j] = -w
         L[p.j, p.i] = -w
         L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
-        vals, vecs = scipy.linalg.eigh(L, subset_by_index=[0, hi], driver="evr")
+        vals, vecs = eigh_subset(L, hi)
     else:
         deg = np.bincount(p.i, weights=w, minlength=N) + np.bincount(p.j, weights=w, minlength=N)
         Ls = sp.csc_matrix(

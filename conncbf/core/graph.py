@@ -188,7 +188,7 @@ def _eigs(
         L[p.i, p.j] = -w
         L[p.j, p.i] = -w
         L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
-        return scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")
+        return eigh_lowest(L, k_hi)
     # Shift-invert just below 0 finds the smallest eigenvalues; a fixed start vector keeps the
     # result deterministic (ARPACK's default start is random).
     v0 = np.linspace(1.0, 2.0, N)
@@ -197,6 +197,50 @@ def _eigs(
     vals, vecs = spla.eigsh(L, k=k_hi + 1, sigma=-SHIFT, which="LM", v0=v0, tol=1e-12, OPinv=OPinv)
     order = np.argsort(vals)
     return vals[order], vecs[:, order]
+
+
+@functools.lru_cache(maxsize=64)
+def _syevr_lwork(N: int) -> tuple[int, int]:
+    """Workspace sizes of LAPACK ``dsyevr`` for order N, as :func:`scipy.linalg.eigh` computes them."""
+    lwork_fn = scipy.linalg.get_lapack_funcs("syevr_lwork", (np.zeros((1, 1)),))
+    lw = scipy.linalg.lapack._compute_lwork(lwork_fn, n=N, lower=True)
+    return int(lw[0]), int(lw[1])
+
+
+def eigh_lowest(L: np.ndarray, k_hi: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k_hi + 1`` smallest eigenpairs of the symmetric ``L`` by LAPACK ``dsyevr``.
+
+    The very call ``scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")`` makes (same
+    routine, arguments and workspace, so bit-identical results) without its ~50 µs of argument
+    checking per call; falls back to ``eigh`` for anything but a finite float64 square matrix."""
+    N = L.shape[0]
+    if L.dtype != np.float64 or L.ndim != 2 or L.shape[1] != N or not 0 <= k_hi < N:
+        return eigh_subset(L, k_hi)
+    if not np.isfinite(L).all():
+        raise ValueError("array must not contain infs or NaNs")
+    lwork, liwork = _syevr_lwork(N)
+    w, v, m, _, info = scipy.linalg.lapack.dsyevr(
+        L, compute_v=1, range="I", lower=1, il=1, iu=k_hi + 1, lwork=lwork, liwork=liwork
+    )
+    if info != 0:
+        return eigh_subset(L, k_hi)
+    return w[:m], v[:, :m]
+
+
+def eigh_subset(L: np.ndarray, k_hi: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k_hi + 1`` smallest eigenpairs by ``scipy.linalg.eigh``: the MRRR driver ``evr``
+    first; LAPACK's MRRR can fail to converge ("Internal Error", seen on Laplacians of
+    disconnected teams), then bisection + inverse iteration (``evx``) and, last, the full
+    divide-and-conquer decomposition, sliced."""
+    try:
+        return scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")
+    except np.linalg.LinAlgError:
+        pass
+    try:
+        return scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evx")
+    except np.linalg.LinAlgError:
+        vals, vecs = scipy.linalg.eigh(L, driver="evd")
+        return vals[: k_hi + 1], vecs[:, : k_hi + 1]
 
 
 def _laplacian_operator(p: Pairs, w: np.ndarray) -> spla.LinearOperator:
@@ -304,13 +348,16 @@ def gradient_from_pairs(
     diff = pair_differences(x, p.i, p.j)  # (n, P)
     N, n = x.shape
     K = V.shape[1]
-    grad = np.empty((K, n, N))
-    # scatter-add over robots: pair (i, j) adds c (x_i − x_j) to robot i and subtracts it from j
-    for k in range(K):
-        for a in range(n):
-            w = c[k] * diff[a]
-            grad[k, a] = np.bincount(p.i, weights=w, minlength=N) - np.bincount(p.j, weights=w, minlength=N)
-    grad = grad.transpose(0, 2, 1)
+    # scatter-add over robots: pair (i, j) adds c (x_i − x_j) to robot i and subtracts it from j.
+    # One bincount over the K·n disjoint blocks of N bins: each bin still sums its pairs in pair
+    # order, so this equals K·n separate bincounts bit for bit.
+    P = p.i.shape[0]
+    w = (c[:, None, :] * diff[None, :, :]).reshape(K * n * P)
+    off = (np.arange(K * n) * N)[:, None]
+    bi = (off + p.i[None, :]).reshape(-1)
+    bj = (off + p.j[None, :]).reshape(-1)
+    grad = np.bincount(bi, weights=w, minlength=K * n * N) - np.bincount(bj, weights=w, minlength=K * n * N)
+    grad = grad.reshape(K, n, N).transpose(0, 2, 1)
     return grad[0].copy() if v.ndim == 1 else np.ascontiguousarray(grad)
 
 
@@ -357,6 +404,8 @@ def low_spectrum_gradients(
     """
     x = check_positions(x)
     sig = _sigma(R, sigma)
+    if x.shape[0] <= PAIRS_DENSE_MAX_N and method in ("auto", "dense"):
+        return _low_spectrum_small(x, R, sig, band, k_max)
     p = pairs_within(x, R, sort=False)
     w = pair_weights(p.d2, R, sig)
     vals, vecs = _eigs(p, w, method, k_max + 1, x)
@@ -364,6 +413,48 @@ def low_spectrum_gradients(
     ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
     lambdas = np.maximum(vals[ks], 0.0)
     grads = gradient_from_pairs(x, p, vecs[:, ks], R, sig)
+    nxt = float(vals[2]) if len(vals) > 2 else math.inf
+    return LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
+
+
+def _low_spectrum_small(x: np.ndarray, R: float, sig: float, band: float, k_max: int) -> LowSpectrum:
+    """:func:`low_spectrum_gradients` for a small team (dense pairs and ``eigh``), fused.
+
+    The same floating-point operations in the same order as the general path (dense
+    :func:`pairs_within`, :func:`pair_weights`, the dense branch of ``_eigs``,
+    :func:`gradient_from_pairs`), without the intermediate objects and repeated gathers: the
+    result is the same bit for bit (tested)."""
+    N, n = x.shape
+    iu, ju = upper_pairs(N)
+    diff = x[iu] - x[ju]  # (P, n)
+    d2 = np.einsum("pk,pk->p", diff, diff)
+    keep = d2 <= R * R
+    i, j, d2, diff = iu[keep], ju[keep], d2[keep], diff[keep]
+    s = R * R - d2
+    q = s * s / sig
+    w = np.expm1(q)  # eq. (weight)
+    k_hi = min(k_max + 1, N - 1)
+    L = np.zeros((N, N))
+    L[i, j] = -w
+    L[j, i] = -w
+    ar = np.arange(N)
+    L[ar, ar] = -L.sum(axis=1)
+    vals, vecs = eigh_lowest(L, k_hi)
+    lam2 = max(float(vals[1]), 0.0)
+    ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
+    lambdas = np.maximum(vals[ks], 0.0)
+    # eq. (der_conn) for every kept eigenvector, as gradient_from_pairs computes it
+    V = vecs[:, ks]
+    K = V.shape[1]
+    dv = (V[i] - V[j]).T  # (K, P)
+    c = (-(4.0 / sig) * s * np.exp(q)) * dv * dv
+    P = i.shape[0]
+    wk = (c[:, None, :] * diff.T[None, :, :]).reshape(K * n * P)
+    off = (np.arange(K * n) * N)[:, None]
+    bi = (off + i[None, :]).reshape(-1)
+    bj = (off + j[None, :]).reshape(-1)
+    g = np.bincount(bi, weights=wk, minlength=K * n * N) - np.bincount(bj, weights=wk, minlength=K * n * N)
+    grads = np.ascontiguousarray(g.reshape(K, n, N).transpose(0, 2, 1))
     nxt = float(vals[2]) if len(vals) > 2 else math.inf
     return LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
 

@@ -38,7 +38,6 @@ def build_report(
     from conncbf.report import latex, pgfplots, summary, tables
     from conncbf.report.loading import load_runs
     from conncbf.report.specs import CONSENSUS_SNAPSHOTS, SNAPSHOT_CAPTION, SNAPSHOTS
-
     from conncbf.report.study import route_study  # study hook (issue 10): any non-paper run set
 
     study, runs = route_study(runs, out, pdf=pdf, png=png)  # runs: the unmodified paper runs

@@ -45,8 +45,9 @@ class FilterParams:
     discrete: str = "verify"  # verify: check x + dt·u and tighten on failure | off
 
     def __post_init__(self) -> None:
-        if self.solver not in SOLVERS:
-            raise ParameterError("filter.solver", self.solver, "must be one of " + "|".join(SOLVERS))
+        solvers = (*SOLVERS, "daqp")  # daqp: conncbf.core.qp.daqp_backend (opt-in)
+        if self.solver not in solvers:
+            raise ParameterError("filter.solver", self.solver, "must be one of " + "|".join(solvers))
         check_positive("filter.eig_band", self.eig_band, strict=False)
         if not (isinstance(self.eig_max, int) and self.eig_max >= 1):
             raise ParameterError("filter.eig_max", self.eig_max, "must be an integer >= 1")
