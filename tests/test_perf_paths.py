@@ -149,7 +149,7 @@ def test_columns_equal_step_records_and_listener_sees_them():
         assert rec.qp_status == r.qp_status[k] and isinstance(rec.qp_status, str)
         assert isinstance(rec.n_constraints, int) and isinstance(rec.degenerate, bool)
     # and against the reference per-step record builder
-    flt.reset(x0)
+    flt.reset(x0, dt=0.01)  # as simulate does (the sampled-data check needs dt)
     E = r.initial_edges
     step = flt.step(r.x[0], r.u_des[0])
     ref = sim_mod._record(0, r.x[0], r.u_des[0], step, task, E, flt.R, 0.01)

@@ -541,7 +541,7 @@ def test_l2only_section_in_summary(tmp_path):
     assert only["time_below_eps_s"] == pytest.approx(base["steps"] * 0.01, rel=1e-9)  # every step below
     md = (tmp_path / "out" / "summary.md").read_text()
     assert "## Finding: the paper's QP as written" in md
-    assert "| coverage_global_l2only | lambda2 row only (paper's Eq. 12) | 0.05 |" in md
+    assert "| coverage_global_l2only | lambda2 row only, no sampled-data check (crossing=none, discrete=off) | 0.05 |" in md
     assert "lambda2-row-only comparison for disgregative_40 skipped" in md
 
 

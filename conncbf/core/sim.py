@@ -35,7 +35,9 @@ from conncbf.errors import ConnCBFError, ParameterError, check_positive
 #: per-step figures the filter itself reports (FilterStep attributes of the same name)
 _FILTER_STEP_KEYS = ("eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries")
 #: their value for a filter that does not report them
-_FILTER_STEP_DEFAULTS = {"eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0}
+_FILTER_STEP_DEFAULTS: dict[str, Any] = {
+    "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
+}
 
 
 @dataclass
