@@ -1,4 +1,4 @@
-# Safety filter (conncbf/core/filter.py + cbf.py). The keys, types and defaults are those of
+# Safety filter (conncbf/core/control/ + qp/ + cbf.py). The keys, types and defaults are those of
 # conncbf.FilterParams (the schema is generated from it; `FilterParams()` is this group's default),
 # so nothing is restated here. Override on the command line, e.g. `filter.eps=0.2`.
 #   eps             connectivity threshold epsilon (paper: 0.1)
