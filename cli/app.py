@@ -660,10 +660,12 @@ def study(
     try:
         _sweep_impl(overrides, jobs, None, progress)
     except typer.Exit as e:
+        if e.exit_code == 2:  # a bad override or config: nothing ran (the one-line error is printed)
+            raise
         incomplete = bool(e.exit_code)
         if incomplete:
             console.print("[yellow]note:[/] some runs did not complete; reporting the completed ones", highlight=False)
-    new = sorted(set(root.iterdir()) - before, key=lambda p: p.stat().st_mtime)
+    new = sorted(set(root.iterdir()) - before, key=lambda p: p.stat().st_mtime) if root.exists() else []
     if not new:
         fail(f"no sweep directory appeared under {root}")
     sim_wall = time.perf_counter() - t0

@@ -160,6 +160,24 @@ def test_silently_ignored_inputs_are_errors(in_tmp, args, needle):
     assert not (in_tmp / "results").exists()
 
 
+def test_plus_a_config_group_is_not_a_key():
+    """`+studies=<preset>` adds a defaults entry of the experiments' `studies` group (how
+    `conncbf study` launches its preset): the unknown-key check must let it through, and the
+    preset's sweep axes must compose."""
+    from conncbf.pipeline.config import check_overrides, compose, config_groups
+
+    assert "studies" in config_groups() and "paper" in config_groups()
+    check_overrides(["+studies=global_vs_local"])  # raises ConnCBFError if taken for a key
+    cfg = compose(["+studies=global_vs_local"])
+    assert cfg.experiment == "global_vs_local" and cfg.filter.d_min == 0.8
+
+
+def test_study_with_a_bad_override_is_one_line(in_tmp):
+    r = runner.invoke(app, ["study", "global_vs_local", "filter.eps=-1"])
+    assert r.exit_code == 2 and "filter.eps" in one_line_error(r)
+    assert not (in_tmp / "results").exists()
+
+
 def test_paper_typo_in_a_sweep_is_an_error(in_tmp):
     r = runner.invoke(app, ["sweep", "paper=coverage_global,consensus_globl", "--no-progress"])
     assert "paper=consensus_globl: unknown experiment" in one_line_error(r)

@@ -381,6 +381,17 @@ def compose_many(override_sets: list[list[str]]) -> list[DictConfig]:
 GROUPS = ("task", "controller", "robots", "sim", "filter", "output", "paper")
 
 
+def config_groups() -> tuple[str, ...]:
+    """Every config group an override may name: :data:`GROUPS` and the folders of the
+    ``conncbf.experiments`` search path (``paper``, ``studies``, ...)."""
+    from importlib import resources
+
+    extra = sorted(
+        d.name for d in resources.files("conncbf.experiments").iterdir() if d.is_dir() and not d.name.startswith("_")
+    )
+    return tuple(dict.fromkeys((*GROUPS, *extra)))
+
+
 def paper_configs() -> list[str]:
     """The experiment configs of the optional ``paper`` group (``experiments/paper/*.yaml``)."""
     from importlib.resources import files
@@ -413,7 +424,7 @@ def check_overrides(overrides: list[str]) -> None:
             for v in vals:
                 if v not in names and v != "null":
                     raise ConnCBFError(f"paper={v}: unknown experiment; available: {', '.join(names)}")
-        if not (o.is_add() or o.is_force_add()) or key in GROUPS:
+        if not (o.is_add() or o.is_force_add()) or key in config_groups():
             continue
         node: Any = schema
         for i, part in enumerate(key.split(".")):
