@@ -560,3 +560,16 @@ def test_coverage_lower_lambda2_claims(local_min, passes):
     connected = v["coverage with h_local stays connected"]["pass"]
     assert (lower["pass"] and connected) is passes
     assert connected is (local_min > 0)
+
+
+def test_summary_shows_not_binding_verdicts():
+    """A claim whose constraint never shaped u reads "not binding" in summary.md, not PASS."""
+    from conncbf.report import summary as summary_mod
+
+    claims = [
+        {"claim": "min d", "experiment": "a", "value": 1.0, "threshold": 0.5, "pass": True, "verdict": "not binding"},
+        {"claim": "min d", "experiment": "b", "value": 0.5, "threshold": 0.5, "pass": True, "verdict": "PASS"},
+        {"claim": "min l2", "experiment": "c", "value": 0.0, "threshold": 0.1, "pass": False, "verdict": "FAIL"},
+    ]
+    lines = summary_mod.claim_lines(claims)
+    assert "| not binding |" in lines[0] and "| PASS |" in lines[1] and "| **FAIL** |" in lines[2]

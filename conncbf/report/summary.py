@@ -62,12 +62,12 @@ def write_summary(out: Path, res: ReportResult, rs: RunSet) -> list[Path]:
     df.write_csv(out / "summary.csv", float_precision=None)
     md = ["# conncbf report: paper claims", ""]
     n_pass = sum(c["pass"] for c in res.claims)
+    n_nb = sum(c.get("verdict") == "not binding" for c in res.claims)
     md.append(f"**{n_pass}/{len(res.claims)} claims pass** "
-              f"({'all passed' if res.all_passed else 'NOT all passed'}).")
-    md += ["", "| claim | experiment | value | threshold | pass | detail |", "|---|---|---|---|---|---|"]
-    for c in res.claims:
-        md.append(f"| {c['claim']} | {c['experiment']} | {_fmt_val(c['value'])} | {_fmt_val(c['threshold'])} "
-                  f"| {'PASS' if c['pass'] else '**FAIL**'} | {c.get('detail', '')} |")
+              f"({'all passed' if res.all_passed else 'NOT all passed'}"
+              + (f"; {n_nb} of them not binding: the constraint never shaped u" if n_nb else "") + ").")
+    md += ["", "| claim | experiment | value | threshold | verdict | detail |", "|---|---|---|---|---|---|"]
+    md += claim_lines(res.claims)
     from conncbf.report.variants import markdown
 
     md += markdown(res.l2only)
@@ -87,3 +87,15 @@ def write_summary(out: Path, res: ReportResult, rs: RunSet) -> list[Path]:
            f"{AXIS_POINT_BUDGET} coordinates per axis in total). Claims use the full series.", ""]
     (out / "summary.md").write_text("\n".join(md))
     return [out / "summary.csv", out / "summary.md"]
+
+
+def claim_lines(claims: list[dict]) -> list[str]:
+    """One summary.md table row per claim; the verdict column reads PASS, **FAIL** or
+    ``not binding`` (a constraint that never shaped u is not reported as a pass)."""
+    out = []
+    for c in claims:
+        verdict = c.get("verdict") or ("PASS" if c["pass"] else "FAIL")
+        shown = "**FAIL**" if verdict == "FAIL" else verdict
+        out.append(f"| {c['claim']} | {c['experiment']} | {_fmt_val(c['value'])} | {_fmt_val(c['threshold'])} "
+                   f"| {shown} | {c.get('detail', '')} |")
+    return out
