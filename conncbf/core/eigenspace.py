@@ -56,6 +56,7 @@ from conncbf.core.graph import (
     pair_weights,
     pairs_within,
 )
+from conncbf.core.qp.clarabel_backend import settings as clarabel_settings
 from conncbf.errors import ParameterError, check_positive
 
 SQRT2 = math.sqrt(2.0)
@@ -258,16 +259,6 @@ def _identity(n: int) -> sp.csc_matrix:
     return sp.identity(n, format="csc")
 
 
-@functools.lru_cache(maxsize=8)
-def _settings(tol: float, max_iter: int) -> clarabel.DefaultSettings:
-    s = clarabel.DefaultSettings()
-    s.verbose = False
-    s.tol_gap_abs = tol
-    s.tol_gap_rel = tol
-    s.tol_feas = tol
-    s.max_iter = max_iter
-    return s
-
 
 def solve_eigenspace_qp(
     u_des: np.ndarray,
@@ -327,7 +318,7 @@ def solve_eigenspace_qp(
     blocks_b.append(b)
     Aall = blocks_A[0] if len(blocks_A) == 1 else sp.vstack(blocks_A, format="csc")
     ball = np.concatenate(blocks_b)
-    solver = clarabel.DefaultSolver(_identity(nu), -ud, Aall, ball, cones, _settings(tol, max_iter))
+    solver = clarabel.DefaultSolver(_identity(nu), -ud, Aall, ball, cones, clarabel_settings(tol, max_iter))
     sol = solver.solve()
     u = np.asarray(sol.x, dtype=float)
     Mu = eigenspace_matrix(C, lambdas, eps, u, alpha, gain)
