@@ -11,15 +11,9 @@ from conncbf.cli.app import app
 from typer.testing import CliRunner
 
 from conncbf.pipeline.catalog import catalog, load
+from tests.helpers import FAST
 
 runner = CliRunner()
-FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]
-
-
-@pytest.fixture
-def in_tmp(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    return tmp_path
 
 
 def _only_run(root: Path) -> Path:

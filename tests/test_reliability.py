@@ -11,15 +11,9 @@ from typer.testing import CliRunner
 
 from conncbf.errors import ConnCBFError
 from conncbf.pipeline.hydra_app import check_folder_names, check_inside
+from tests.helpers import FAST
 
 runner = CliRunner()
-FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]
-
-
-@pytest.fixture
-def in_tmp(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
-    return tmp_path
 
 
 def one_line_error(r, code: int = 2) -> str:

@@ -42,3 +42,6 @@ def disgregative4_positions(dim: int) -> np.ndarray:
 
 
 __all__ = ["connected_layout", "disgregative4_positions", "paper_run"]
+
+#: a short run (N = 4 disgregative, 7 steps) for CLI tests
+FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]
