@@ -120,3 +120,17 @@ def test_bad_parameters_name_the_key(call, key):
     with pytest.raises(ParameterError) as e:
         call()
     assert str(e.value).startswith(f"{key}=")
+
+
+@pytest.mark.parametrize("n, seed", [(4, 7), (8, 5), (16, 2)])  # seeds whose connected draw had λ2(0) < 0.1
+def test_random_start_inside_C(n, seed):
+    R, eps = 4.0, 0.1
+    loose = layouts.random_connected(n, R, 2, None, 0.8, seed)
+    x = layouts.random_connected(n, R, 2, None, 0.8, seed, min_lambda2=eps)
+    assert nx_lambda2(loose, R) < eps < nx_lambda2(x, R)  # the threshold changed the draw, checked by networkx
+    assert min(np.linalg.norm(a - b) for a, b in itertools.combinations(x, 2)) > 0.8
+
+
+def test_min_lambda2_must_be_positive():
+    with pytest.raises(ParameterError, match=r"robots\.min_lambda2"):
+        layouts.random_connected(4, 4.0, 2, min_lambda2=0.0)

@@ -94,3 +94,36 @@ def test_filter_metrics_count_steps():
     assert m == {"collision_rows_steps": 2, "collision_binding_steps": 1, "discrete_retries": 3,
                  "discrete_margin_min": -2e-13}
     assert filter_metrics(None, None)["collision_binding_steps"] is None
+
+
+@pytest.mark.parametrize(
+    ("lam", "expected"),
+    [
+        ([0.2, 0.15, 0.1, 0.1 - IN_C_TOL, 0.3], 0),  # inside C down to eps - 1e-9 (inclusive): none
+        ([0.2, 0.1 - 2e-9, 0.2], 1),  # one step below eps - 1e-9
+        ([0.03, 0.05, 0.07, 0.0999], 0),  # from D \ C rising towards eps, never reaching it: none
+        ([0.03, 0.05, 0.049, 0.06], 1),  # falls back by 1e-3 while below eps
+        ([0.03, 0.05, 0.05 - IN_C_TOL / 2, 0.06], 0),  # within the tolerance
+        ([0.05, 0.12, 0.099, 0.2], 1),  # enters C, then leaves it: 0.099 < min(0.12, eps) - 1e-9
+    ],
+)
+def test_c_violations_by_hand(lam, expected):
+    from conncbf.pipeline.metrics import c_violations
+
+    assert c_violations(np.array(lam), EPS) == expected
+    m = step_metrics(np.arange(len(lam)) * 0.1, np.array(lam), np.ones(len(lam)), np.ones(len(lam)), None, EPS)
+    assert m["c_violations"] == expected and m["starts_in_C"] == (lam[0] >= EPS - IN_C_TOL)
+
+
+def test_approach_from_below_is_not_a_violation():
+    # linear alpha with the lambda2 row active: h = h0 e^(-t) never reaches 0 (field notes), yet the
+    # guarantee held at every step; the verdict must say so (it said "left C" before)
+    from conncbf.pipeline.metrics import safety_verdict, study_metrics
+
+    t = np.arange(601) * 0.01
+    lam = EPS - 0.09 * np.exp(-t)
+    m = study_metrics(t, lam, np.full(601, 2.0), np.full(601, np.nan), None, np.array(["solved"] * 601),
+                      np.zeros(601), np.zeros(601), eps=EPS, d_min=1.0)
+    v = safety_verdict(m, d_min=1.0)
+    assert m["time_to_enter_C"] is None and m["c_violations"] == 0
+    assert v["h_held"] and not v["starts_in_C"] and v["ok"]

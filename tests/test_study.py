@@ -57,7 +57,8 @@ def test_study_metrics_and_verdict_on_a_fabricated_run():
     assert (m["n_relaxed"], m["n_infeasible"], m["max_slack"]) == (1, 1, 0.3)
     assert m["ms_per_step"] == pytest.approx(0.3) and m["final_H"] is None and m["disconnect_time"] is None
     v = safety_verdict(m, d_min=1.0)
-    assert v == {"h_held": True, "d_min_held": True, "relaxed_steps": 1, "solver_failures": 1, "ok": False}
+    assert v == {"h_held": True, "starts_in_C": False, "d_min_held": True, "relaxed_steps": 1, "solver_failures": 1,
+                 "ok": False}
     lam2 = np.array([0.2, 0.15, 0.05, 0.0, 0.0])  # leaves C and disconnects
     m2 = study_metrics(t, lam2, np.full(5, 0.9), np.full(5, np.nan), None, np.array(["solved"] * 5),
                        np.zeros(5), np.zeros(5), eps=0.1, d_min=1.0)
@@ -68,7 +69,7 @@ def test_study_metrics_and_verdict_on_a_fabricated_run():
 def test_manifest_carries_deadlock_and_verdict(sweep):
     for mf in sweep.rglob("manifest.json"):
         s = json.loads(mf.read_text())["summary"]
-        assert set(s["verdict"]) == {"h_held", "d_min_held", "relaxed_steps", "solver_failures", "ok"}
+        assert set(s["verdict"]) == {"h_held", "starts_in_C", "d_min_held", "relaxed_steps", "solver_failures", "ok"}
         # the deadlock time recomputed from robots.parquet (read with pyarrow)
         rb = pq.read_table(mf.parent / "robots.parquet").sort_by([("step", "ascending"), ("robot", "ascending")])
         col = {c: rb.column(c).to_numpy() for c in ("step", "t", "ux", "uy", "ux_des", "uy_des")}

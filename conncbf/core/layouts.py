@@ -55,18 +55,29 @@ def grid(n: int, spacing: float, dim: int = 2, jitter: float = 0.0, seed: int = 
 
 
 def random_connected(
-    n: int, R: float, dim: int = 2, box: float | None = None, d_min: float = 0.0, seed: int = 0
+    n: int,
+    R: float,
+    dim: int = 2,
+    box: float | None = None,
+    d_min: float = 0.0,
+    seed: int = 0,
+    min_lambda2: float = 1e-6,
 ) -> np.ndarray:
-    """Random layout in a box, redrawn (seeded) until connected with all distances > d_min."""
+    """Random layout in a box, redrawn (seeded) until λ2(x) > ``min_lambda2`` (connected for the
+    default 1e-6; ``min_lambda2 = ε`` draws starts inside C, Eq. 7) with all distances > d_min."""
     from conncbf.core.graph import fiedler, min_pairwise_distance
 
+    if not min_lambda2 > 0:
+        raise ParameterError("robots.min_lambda2", min_lambda2, "must be > 0 (λ2 > 0 iff the graph is connected)")
     rng = np.random.default_rng(seed)
     box = box if box is not None else R * max(1.0, (n ** (1.0 / dim)) * 0.6)
     for _ in range(10_000):
         x = rng.uniform(0.0, box, size=(n, dim))
-        if min_pairwise_distance(x) > d_min and fiedler(x, R).lambda2 > 1e-6:
+        if min_pairwise_distance(x) > d_min and fiedler(x, R).lambda2 > min_lambda2:
             return x
-    raise ParameterError("robots.layout", "random", f"no connected layout found in a box of {box:g}")
+    raise ParameterError(
+        "robots.layout", "random", f"no layout with λ2 > {min_lambda2:g} found in a box of {box:g} (10000 draws)"
+    )
 
 
 @dataclass(frozen=True)

@@ -113,6 +113,7 @@ class RobotsConf:
     radius: float = 2.0
     box: Optional[float] = None
     jitter: float = 0.0
+    min_lambda2: float = 1e-6  # layout=random: redraw until λ2(0) > this (set it to filter.eps for starts in C)
     positions: Optional[List[Any]] = None  # N points; checked for shape and finiteness in build()
 
 
@@ -200,7 +201,7 @@ def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
     if r.positions is not None and r.layout != "explicit":
         raise ParameterError("robots.positions", "[...]", f"is used only with robots.layout=explicit (not {r.layout})")
     if r.layout == "random":
-        return layouts.random_connected(n, float(r.R), dim, r.box, d_min, seed)
+        return layouts.random_connected(n, float(r.R), dim, r.box, d_min, seed, float(r.min_lambda2))
     if r.layout == "grid":
         return layouts.grid(n, float(r.spacing), dim, float(r.jitter), seed)
     if r.layout == "circle":

@@ -38,6 +38,21 @@ def _f(a: Any) -> np.ndarray:
     return np.asarray(a, dtype=float)
 
 
+def c_violations(lambda2: np.ndarray, eps: float) -> int:
+    """Steps k >= 1 with lambda2(t_k) < min(lambda2(t_{k-1}), eps) - IN_C_TOL.
+
+    What the CBF guarantees at the sampling instants, for any start: the discrete condition
+    h(x_{k+1}) >= (1 - alpha dt) h(x_k) (linear alpha, alpha dt <= 1; likewise for the cubic alpha)
+    keeps h >= 0 once h >= 0 (forward invariance of C, Eq. 7-9) and makes h increase while h < 0
+    (a start in D \\ C approaches C from below, e.g. h = h0 e^(-t), without ever reaching eps). Both
+    are "lambda2 never falls below min(its previous value, eps)"; this counts the steps where it does.
+    """
+    lam = _f(lambda2)
+    if lam.size < 2:
+        return 0
+    return int(np.sum(lam[1:] < np.minimum(lam[:-1], eps) - IN_C_TOL))
+
+
 def step_metrics(
     t: np.ndarray,
     lambda2: np.ndarray,
@@ -51,7 +66,8 @@ def step_metrics(
     Keys: ``steps``, ``min_lambda2``, ``lambda2_initial``, ``min_distance``, ``final_H`` (None
     when H(x) is undefined, e.g. not a coverage run), ``disconnect_time`` (first t with
     lambda2 <= ZERO_TOL, None if never), ``time_to_enter_C`` (first t with lambda2 >= eps - IN_C_TOL,
-    None if never), ``stays_in_C_after_entry``, ``edges_kept_min``, ``edges_kept_initial`` and
+    None if never), ``stays_in_C_after_entry``, ``starts_in_C`` (lambda2(0) >= eps - IN_C_TOL),
+    ``c_violations`` (:func:`c_violations`), ``edges_kept_min``, ``edges_kept_initial`` and
     ``edges_kept_changes`` (steps whose kept-edge count differs from step 0's; None without the
     column).
     """
@@ -68,6 +84,8 @@ def step_metrics(
         "disconnect_time": float(t[hit0[0]]) if hit0.size else None,
         "time_to_enter_C": float(t[first[0]]) if first.size else None,
         "stays_in_C_after_entry": bool(first.size and np.all(in_c[first[0] :])),
+        "starts_in_C": bool(lam.size and in_c[0]),
+        "c_violations": c_violations(lam, eps),
         "edges_kept_min": None,
         "edges_kept_initial": None,
         "edges_kept_changes": None,
@@ -260,6 +278,8 @@ def study_metrics(
         "deadlock_time": deadlock_s,
         "ms_per_step": float(np.median(qs) * 1e3) if qs.size else math.nan,
         "stays_in_C_after_entry": base["stays_in_C_after_entry"],
+        "starts_in_C": base["starts_in_C"],
+        "c_violations": base["c_violations"],
         "time_to_enter_C": base["time_to_enter_C"],
     }
 
@@ -267,18 +287,21 @@ def study_metrics(
 def safety_verdict(m: dict[str, Any], d_min: float) -> dict[str, Any]:
     """The safety verdict of one run from its :func:`study_metrics`.
 
-    * ``h_held``: the connectivity guarantee of Eq. 7-9 held -- never disconnected, and once
-      lambda2 >= eps - IN_C_TOL (inside C) it stayed there (forward invariance of C; a run starting
-      in D \\ C may approach C from below).
+    * ``h_held``: the connectivity guarantee of Eq. 7-9 held at every step -- never disconnected
+      and no :func:`c_violations` step: inside C (lambda2 >= eps - IN_C_TOL) it stayed there
+      (forward invariance of C), and a run starting in D \\ C approached C from below without
+      falling back (it need not reach eps within T: with linear alpha h = h0 e^(-t)).
+    * ``starts_in_C``: lambda2(0) >= eps - IN_C_TOL (the forward-invariance claim proper).
     * ``d_min_held``: min distance >= d_min - D_MIN_TOL (collision CBFs), True when d_min = 0.
     * ``relaxed_steps``, ``solver_failures``: steps whose QP was relaxed / infeasible or failed.
     * ``ok``: all of the above held with no relaxed step and no failure.
     """
-    h_held = bool(m.get("disconnect_time") is None and m.get("stays_in_C_after_entry", False))
+    h_held = bool(m.get("disconnect_time") is None and m["c_violations"] == 0)
     dmin_held = bool(d_min <= 0 or m["min_distance"] >= d_min - D_MIN_TOL)
     relaxed, failures = int(m.get("n_relaxed") or 0), int(m.get("n_infeasible") or 0)
     return {
         "h_held": h_held,
+        "starts_in_C": bool(m["starts_in_C"]),
         "d_min_held": dmin_held,
         "relaxed_steps": relaxed,
         "solver_failures": failures,

@@ -307,11 +307,13 @@ def paired_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str])
 
 
 def rate_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) -> list[dict[str, Any]]:
-    """Per group: any violation (h or d_min), any relaxed step, disconnection, solver failure,
-    verdict ok -- each as k/n with its Wilson interval."""
+    """Per group: any violation (h or d_min), a start outside C (lambda2(0) < eps: the guarantee
+    there is the approach from below), any relaxed step, disconnection, solver failure, verdict ok
+    -- each as k/n with its Wilson interval."""
     rows = []
     tests = {
         "violation": lambda r: not (r.verdict["h_held"] and r.verdict["d_min_held"]),
+        "starts_outside_C": lambda r: not r.verdict.get("starts_in_C", True),
         "relaxed": lambda r: r.verdict["relaxed_steps"] > 0,
         "disconnected": lambda r: r.scalars.get("disconnect_time") is not None,
         "solver_failure": lambda r: r.verdict["solver_failures"] > 0,
@@ -570,9 +572,11 @@ def summary_md(res: StudyResult, n_runs: int) -> str:
             cells.append("–" if r is None else f"{_g(r['mean'])} [{_g(r['ci_low'])}, {_g(r['ci_high'])}] ({r['n']})")
         L.append("| " + " | ".join([*gk, *cells]) + " |")
     L += ["", "## Safety verdict per group", "",
-          "h held: never disconnected and, once inside C = {λ2 ≥ ε}, never left it; d_min held: min distance ≥ d_min.",
+          "h held: never disconnected and at no step λ2(t_k) < min(λ2(t_k−1), ε) − 1e-9 — inside C = {λ2 ≥ ε} it "
+          "stayed there, from a start below ε it rose towards C without falling back (it need not reach ε within T); "
+          "d_min held: min distance ≥ d_min − 1e-9; outside C at start: λ2(0) < ε − 1e-9.",
           "Rates k/n with 95 % Wilson intervals (scipy.stats.binomtest(...).proportion_ci(method='wilson')).", ""]
-    rnames = ("verdict_ok", "violation", "relaxed", "disconnected", "solver_failure")
+    rnames = ("verdict_ok", "violation", "starts_outside_C", "relaxed", "disconnected", "solver_failure")
     L.append("| " + " | ".join([*keys, *rnames]) + " |")
     L.append("|" + "---|" * (len(keys) + len(rnames)))
     ridx = {(tuple(r[k] for k in keys), r["event"]): r for r in res.rates}

@@ -59,6 +59,29 @@ def candidate(rng: np.random.Generator, box: float) -> np.ndarray:
     return np.round(rng.uniform(0.0, box, size=(N, 2)), 3)
 
 
+def grown(rng: np.random.Generator, box: float, R: float, gap: float) -> np.ndarray:
+    """9 positions grown one by one (``--sampler grow``), rounded to 1 mm: robot 0 uniform in
+    ``[0, box]²``; robot k at distance ``uniform(gap, R)`` and a uniform angle from a uniformly
+    chosen earlier robot, redrawn (at most 200 times, then the try starts over) until inside the
+    box and at least ``gap`` from every earlier robot -- connected by construction, which uniform
+    draws almost never are once the disks of radius ``gap/2`` fill a sixth of the box."""
+    while True:
+        x = np.empty((N, 2))
+        x[0] = rng.uniform(0.0, box, size=2)
+        for k in range(1, N):
+            for _ in range(200):
+                j = int(rng.integers(k))
+                r, th = rng.uniform(gap, R), rng.uniform(0.0, 2.0 * np.pi)
+                p = x[j] + r * np.array([np.cos(th), np.sin(th)])
+                if np.all((p >= 0.0) & (p <= box)) and np.min(np.hypot(*(x[:k] - p).T)) >= gap:
+                    x[k] = p
+                    break
+            else:
+                break
+        else:
+            return np.round(x, 3)
+
+
 def check(x: np.ndarray, a: argparse.Namespace) -> str | None:
     """The hit's description, or None (criteria 1-3 of the module docstring)."""
     if min_pairwise_distance(x) < a.d_min + 0.3 - 1e-9:
@@ -102,6 +125,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--t-disc", type=float, default=0.5, help="h(x) disabled must disconnect by this t [s]")
     ap.add_argument("--lam-max", type=float, default=float("inf"),
                     help="h(x) enabled: max lambda2 (the paper's axis ends at 1.05; see the module docstring)")
+    ap.add_argument("--sampler", default="uniform", choices=("uniform", "grow"),
+                    help="candidate starts: uniform in the box, or grown connected (see grown())")
     ap.add_argument("--start", type=int, default=0,
                     help="draw but do not test the tries before this one (same stream: a shortcut to a known hit)")
     return ap
@@ -111,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     a = parser().parse_args(argv)
     rng = np.random.default_rng(a.seed)
     for k in range(a.tries):
-        x = candidate(rng, a.box)
+        x = candidate(rng, a.box) if a.sampler == "uniform" else grown(rng, a.box, a.R, a.d_min + 0.3)
         if k < a.start:
             continue
         msg = check(x, a)

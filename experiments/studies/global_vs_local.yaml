@@ -9,11 +9,12 @@
 # with the sweep axes below, then conncbf report <sweep>).
 # Tasks: consensus from random connected starts; the disconnecting input (Eq. disgregative);
 # coverage with a non-uniform density (a heavy bump far from the start box's centre).
-# Starts: random connected layouts (seeded), box side R*max(1, 0.6*sqrt(N)), all distances > d_min;
+# Starts: random layouts (seeded) inside C (lambda2(0) > eps: the forward-invariance claim is about
+# starts in C), box side R*max(1, 0.6*sqrt(N)), all distances > d_min;
 # d_min = 0.8 m makes the collision CBFs bind in the contracting runs (consensus, some coverage)
 # and not in the spreading ones (disgregative).
 experiment: global_vs_local
-robots: {R: 4.0, layout: random}
+robots: {R: 4.0, layout: random, min_lambda2: "${filter.eps}"}   # starts inside C: lambda2(0) > eps
 filter: {eps: 0.1, d_min: 0.8}
 sim: {dt: 0.01, T: 6.0}       # 600 steps: coverage and consensus settle well within 6 s
 task:
