@@ -11,6 +11,7 @@ import pytest
 
 from conncbf.core import layouts
 from conncbf.errors import ParameterError
+from tests.helpers import disk_graph_connected
 
 
 def nx_lambda2(x: np.ndarray, R: float) -> float:
@@ -25,13 +26,6 @@ def nx_lambda2(x: np.ndarray, R: float) -> float:
             G.add_edge(i, j, weight=math.exp((R * R - d2) ** 2 / sigma) - 1.0)
     L = nx.laplacian_matrix(G, nodelist=range(len(x)), weight="weight").toarray()
     return float(np.sort(np.linalg.eigvalsh(L))[1])
-
-
-def disk_graph_connected(x: np.ndarray, R: float) -> bool:
-    G = nx.Graph()
-    G.add_nodes_from(range(len(x)))
-    G.add_edges_from((i, j) for i, j in itertools.combinations(range(len(x)), 2) if np.linalg.norm(x[i] - x[j]) <= R)
-    return nx.is_connected(G)
 
 
 @pytest.mark.parametrize(

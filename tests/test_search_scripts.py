@@ -52,3 +52,22 @@ def test_search_reports_no_hit_with_exit_1():
     r = subprocess.run([sys.executable, str(SCRIPT), "--seed", "0", "--tries", "3"],
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 1 and r.stdout.startswith("no hit")
+
+
+def test_grown_candidates_are_connected_and_spaced():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("search_consensus", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rng = np.random.default_rng(0)
+    from tests.helpers import disk_graph_connected
+
+    for _ in range(20):
+        x = mod.grown(rng, 9.0, 4.0, 1.8)
+        assert x.shape == (9, 2) and np.all((x >= 0) & (x <= 9.0))
+        assert disk_graph_connected(x, 4.0 + 1e-3)  # rounded to 1 mm
+        d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))[np.triu_indices(9, 1)]
+        assert d.min() >= 1.8 - 2e-3
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    assert np.array_equal(mod.grown(a, 9.0, 4.0, 1.8), mod.grown(b, 9.0, 4.0, 1.8))  # seeded

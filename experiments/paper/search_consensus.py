@@ -33,8 +33,14 @@ Measured (why these settings; all with d_min = 1.5, ε = 0.1, dt = 0.01):
   paper does not give α of h_safety; the Robotarium barrier certificates it cites use 100; we use
   10 (k_c·dt = 0.1).
 * λ2 with h(x): the jammed 9-robot cluster at R = 7 ends at λ2 ≈ 4.7, above the paper's axis
-  (1.05); with R ≤ 4 no random start in C was found at all (weights fall fast with d/R and
-  ``d_min + 0.3 = 1.8``). The report says so (summary.md note, comment in the .tex).
+  (1.05). A hexagonal 3 × 3 cluster at 1.5 m has λ2 = 0.98, 1.08, 1.19, 1.74, 3.0, 5.1 at
+  R = 3.3, 3.4, 3.5, 4, 5, 7, so only R ≤ 3.3 can end on the axis. Uniform draws almost never
+  give a start in C at small R (no start in C among 5000 tries at R = 4, box 8), hence
+  ``--sampler grow``; with it and ``--lam-max 1.05 --tries 20000`` (``--R/--box`` 3.2/8, 3.3/8,
+  3.5/9, 4/9, 4.5/10): 176, 367, 610, 4402, 7628 starts in C, of which 0, 0, 0, 0, 1 disconnect by
+  0.5 s, none also on the axis; uniform at R = 7 with ``--lam-max 1.05 --tries 40000``: 886 in C,
+  5 disconnect, none on the axis. The stored start keeps λ2 off the axis and the report says so
+  (summary.md note, comment in the .tex).
 
 Prints the hit as a Python array after a comment line with its numbers, or "no hit (...)".
 """

@@ -22,6 +22,18 @@ def connected_layout(rng: np.random.Generator, n: int, dim: int, R: float) -> np
     return x
 
 
+def disk_graph_connected(x: np.ndarray, R: float) -> bool:
+    """The disk graph (edge iff d_ij <= R) is connected, by networkx."""
+    import itertools
+
+    import networkx as nx
+
+    G = nx.Graph()
+    G.add_nodes_from(range(len(x)))
+    G.add_edges_from((i, j) for i, j in itertools.combinations(range(len(x)), 2) if np.linalg.norm(x[i] - x[j]) <= R)
+    return nx.is_connected(G)
+
+
 @functools.cache
 def paper_run(name: str):
     """(cfg, spec, SimResult) of a named paper experiment, simulated once per test process."""
