@@ -39,7 +39,8 @@ Measured (why these settings; all with d_min = 1.5, ε = 0.1, dt = 0.01):
   ``--sampler grow``; with it and ``--lam-max 1.05 --tries 20000`` (``--R/--box`` 3.2/8, 3.3/8,
   3.5/9, 4/9, 4.5/10): 176, 367, 610, 4402, 7628 starts in C, of which 0, 0, 0, 0, 1 disconnect by
   0.5 s, none also on the axis; uniform at R = 7 with ``--lam-max 1.05 --tries 40000``: 886 in C,
-  5 disconnect, none on the axis. The stored start keeps λ2 off the axis and the report says so
+  5 disconnect, none on the axis (with ``--gain 2 --t-disc 0.6``: 8 disconnect by 0.6 s, none on the
+  axis; ``--R 6 --box 12``: 403 in C, 2 disconnect, none on the axis). The stored start keeps λ2 off the axis and the report says so
   (summary.md note, comment in the .tex).
 
 Prints the hit as a Python array after a comment line with its numbers, or "no hit (...)".
