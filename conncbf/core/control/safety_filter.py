@@ -175,8 +175,8 @@ class SafetyFilter:
 
     @property
     def _lazy_solver(self) -> str:
-        """Strategy of the constraint-generation solves: DAQP when chosen, else Clarabel."""
-        return "daqp" if self.params.solver == "daqp" else "clarabel"
+        """Strategy of the constraint-generation solves: daqp or dense when chosen, else Clarabel."""
+        return self.params.solver if self.params.solver in ("daqp", "dense") else "clarabel"
 
     def _attempt_active_set(self) -> bool:
         p = self.params

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from conncbf.core.qp import active_set, clarabel_backend, closed_form, relaxed
+from conncbf.core.qp import active_set, clarabel_backend, closed_form, dense, relaxed
 from conncbf.core.qp.active_set import ActiveSetSolution, active_set_qp
 from conncbf.core.qp.problem import (
     FOUND,
@@ -43,6 +43,7 @@ register("closed_form", closed_form.solve)
 register("clarabel", clarabel_backend.solve)
 register("relaxed_clarabel", relaxed.solve)
 register("active_set", active_set.solve)
+register("dense", dense.solve)
 
 
 def _relax(problem: QPProblem, hard: Solution) -> tuple[Solution, str]:
@@ -73,15 +74,22 @@ def _finish(problem: QPProblem, sol: Solution, message: str) -> QPResult:
 
 
 def solve_problem(
-    problem: QPProblem, solver: str = "clarabel", *, closed_form_ok: bool = True, fallback: bool = True
+    problem: QPProblem,
+    solver: str = "clarabel",
+    *,
+    closed_form_ok: bool = True,
+    fallback: bool = True,
 ) -> QPResult:
-    """Solve ``problem`` with the strategy ``solver`` (``filter.solver``: clarabel|active_set).
+    """Solve ``problem`` with the strategy ``solver`` (``filter.solver``: clarabel|active_set|dense).
 
     ``active_set`` (no speed limit, more than one row) tries the active-set backend first; when it
     does not certify the optimum, the Clarabel path solves the step, or with ``fallback=False`` a
     result with ``found=False`` (status failed) comes back so the caller can choose its fallback.
     The Clarabel path is the closed form for a single row without speed limit or cone, else Clarabel,
-    then the relaxation if the policy says so. A problem with a cone block always takes it.
+    then the relaxation if the policy says so. ``dense`` is the Clarabel path with the exact dense
+    dual backend (:mod:`conncbf.core.qp.dense`) tried first on a small problem (one SOC(3) cone at
+    most): when it certifies the optimum that is the answer, else (e.g. an infeasible QP, which it
+    never certifies) the Clarabel path solves the step.
     """
     if solver not in SOLVERS:
         raise ParameterError("filter.solver", solver, "must be one of " + "|".join(SOLVERS))
@@ -92,7 +100,15 @@ def solve_problem(
             return make_result(problem, sol, sol.residual)
         if not fallback:
             return not_found(problem, sol.solver_status, "active set did not certify the optimum")
-    hard = get("closed_form" if closed_form_ok and closed_form.applies(problem) else "clarabel")(problem)
+    if closed_form_ok and closed_form.applies(problem):
+        hard = get("closed_form")(problem)
+    else:
+        if solver == "dense" and dense.applies(problem):
+            sol = get("dense")(problem)
+            if sol.status == QPStatus.SOLVED:
+                assert sol.residual is not None
+                return make_result(problem, sol, sol.residual)
+        hard = get("clarabel")(problem)
     sol, message = _relax(problem, hard)
     return _finish(problem, sol, message)
 

@@ -20,7 +20,7 @@ from conncbf.errors import ParameterError
 
 POLICIES = ("relax", "stop", "raise")
 #: values of ``filter.solver``: the strategy of the front-end (not backend names)
-SOLVERS = ("clarabel", "active_set")
+SOLVERS = ("clarabel", "active_set", "dense")
 #: row kinds the ``relax`` policy may soften (connectivity and local-connectivity rows)
 SOFT_KINDS = ("connectivity", "local")
 
