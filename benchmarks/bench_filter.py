@@ -931,7 +931,7 @@ def profile_conncbf(N: int, scenario: str = "global", steps: int = 5, top: int =
     per = (time.perf_counter() - t0) / max(1, len(traj.xs) - 1)
     buf = io.StringIO()
     buf.write(f"conncbf {scenario} N={N}: {1e3 * per:.2f} ms/step (profiled, {len(traj.xs) - 1} steps)\n")
-    pstats.Stats(pr, stream=buf).sort_stats("tottime").print_stats(top)
+    pstats.Stats(pr, stream=buf).sort_stats(os.environ.get("BENCH_SORT", "tottime")).print_stats(top)
     return buf.getvalue()
 
 

@@ -48,7 +48,9 @@ import scipy.sparse.linalg as spla
 from conncbf.core.cbf import class_k
 from conncbf.core.graph import (
     DENSE_MAX_N,
+    SHIFT,
     Pairs,
+    _shifted_inverse,
     check_positions,
     default_sigma,
     eigh_subset,
@@ -108,7 +110,8 @@ def eigenspace_basis(
             shape=(N, N),
         )
         v0 = np.linspace(1.0, 2.0, N)  # fixed start: deterministic
-        _, Y = spla.eigsh(Ls, k=hi + 1, sigma=-1e-3, which="LM", v0=v0, tol=1e-12)
+        OPinv = _shifted_inverse(p, w, x)  # banded Cholesky of L + 1e-3·I (None: ARPACK's SuperLU)
+        _, Y = spla.eigsh(Ls, k=hi + 1, sigma=-SHIFT, which="LM", v0=v0, tol=1e-12, OPinv=OPinv)
         Q, _ = np.linalg.qr(Y)
         vals, Z = np.linalg.eigh(Q.T @ (Ls @ Q))  # Rayleigh–Ritz
         vecs = Q @ Z
