@@ -196,16 +196,43 @@ def test_infeasible_goes_to_clarabel_and_relaxes_like_the_clarabel_strategy():
     assert a.status == QPStatus.RELAXED and np.array_equal(a.u, c.u)
 
 
-def test_outside_its_scope_the_dense_strategy_is_the_clarabel_path():
+def test_with_a_speed_limit_the_dense_strategy_is_the_clarabel_path():
     rng = np.random.default_rng(7)
-    G = rng.normal(size=(dense.MAX_ROWS + 1, 10))
+    G = rng.normal(size=(5, 10))
     b = G @ rng.normal(size=10) - 1.0
-    u_des = rng.normal(size=(5, 2))
-    big = QPProblem(u_des, (block(G, b),))
-    limited = QPProblem(u_des, (block(G[:5], b[:5]),), u_max=1.0)
-    for prob in (big, limited):
-        assert not dense.applies(prob)
-        assert np.array_equal(solve_problem(prob, "dense").u, solve_problem(prob, "clarabel").u)
+    prob = QPProblem(rng.normal(size=(5, 2)), (block(G, b),), u_max=1.0)
+    assert not dense.applies(prob)
+    assert np.array_equal(solve_problem(prob, "dense").u, solve_problem(prob, "clarabel").u)
+
+
+@pytest.mark.parametrize("with_cone", [False, True])
+def test_large_problems_by_the_sparse_active_set_equal_the_references(with_cone):
+    """Above MAX_ROWS rows the rows solver is the sparse active-set method: hundreds of binding
+    collision rows of a squeezed team of 300, alone and with a SOC cone that binds."""
+    x = grid(300, spacing=0.7, jitter=0.03, seed=4)
+    pairs = pairs_within(x, 0.9)
+    rows = collision_constraints(x, np.stack([pairs.i, pairs.j], axis=1), 0.5)
+    u_des = -2.0 * (x - x.mean(axis=0)) + np.random.default_rng(0).normal(size=x.shape)
+    cones = ()
+    G, b = rows.dense(), rows.b
+    if with_cone:
+        rng = np.random.default_rng(5)
+        F = rng.normal(size=(3, x.size)) * 0.05
+        f = np.array([0.2, 0.05, 0.0])
+        u_des = u_des - 20.0 * F[0].reshape(x.shape)
+        cones = (soc_block(F, f),)
+    prob = QPProblem(u_des, (rows,), cones=cones)
+    assert not dense.small(prob) and dense.applies(prob)
+    sol = dense.solve(prob)
+    assert sol.status == QPStatus.SOLVED
+    assert int((sol.duals > 0).sum()) >= 50  # binding collision rows
+    if with_cone:
+        cone_kkt(G, b, F, f, u_des, sol.u, sol.duals, 1e-9)
+        close_to_tight_clarabel(prob, sol.u)
+        assert sol.iterations >= 2  # the cone binds
+    else:
+        assert np.abs(sol.u - reference(prob)).max() <= 1e-9
+        kkt_rows(G, b, u_des, sol.u, sol.duals, 1e-9)
 
 
 def test_filter_steps_with_the_dense_strategy_match_clarabel():

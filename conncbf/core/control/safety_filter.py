@@ -146,8 +146,8 @@ class SafetyFilter:
         if self.kind == "local":
             local = local_pair_rows(x, self.initial_edges, self.R, self.params.alpha, self.params.gain)
         gen = RowGenerator(x, self.params, local)
-        if not cones and self._attempt_active_set():
-            res = self._solve_with_candidates(gen, u_des, blocks)
+        if all(c.cone == "soc" for c in cones) and self._attempt_active_set():
+            res = self._solve_with_candidates(gen, u_des, blocks, cones)
         else:
             res = self._solve_lazily(gen, u_des, blocks, cones)
         margin, retries = math.nan, 0
@@ -185,7 +185,9 @@ class SafetyFilter:
         self.backoff.tick()
         return False
 
-    def _solve_with_candidates(self, gen: RowGenerator, u_des: np.ndarray, blocks: list[Constraints]) -> QPResult:
+    def _solve_with_candidates(
+        self, gen: RowGenerator, u_des: np.ndarray, blocks: list[Constraints], cones: list[ConeBlock]
+    ) -> QPResult:
         """``filter.solver=active_set``: every pair closer than ``d*(U)`` is a row, in one QP.
 
         Rows outside the working set cost the active-set method one residual evaluation, not a
@@ -201,16 +203,16 @@ class SafetyFilter:
         fixed: list[Constraints | PairRows] = [*blocks, *([gen.local] if gen.local is not None else [])]
         n_conn = sum(blk.m for blk in blocks)
         warm_rows = self.warm.fixed_rows(n_conn)
-        res, cand = self._guess_speed_bound(gen, u_des, fixed, warm_rows)
+        res, cand = self._guess_speed_bound(gen, u_des, fixed, warm_rows, cones)
         if not res.found:
             self.backoff.failure()
-            return self._solve_lazily(gen, u_des, blocks)
+            return self._solve_lazily(gen, u_des, blocks, cones)
         self.backoff.success()
         self.warm.remember(res, cand, None)
         return res
 
     def _guess_speed_bound(
-        self, gen: RowGenerator, u_des: np.ndarray, fixed: list, warm_rows: np.ndarray
+        self, gen: RowGenerator, u_des: np.ndarray, fixed: list, warm_rows: np.ndarray, cones: list[ConeBlock]
     ) -> tuple[QPResult, np.ndarray]:
         """Solve with the candidate pairs of a growing speed bound until the solution respects it."""
         N = u_des.shape[0]
@@ -226,7 +228,7 @@ class SafetyFilter:
                 extra = [gen.pair_rows(cand)]
                 if last.size:
                     was = np.flatnonzero(np.isin(cand[:, 0] * N + cand[:, 1], last, kind="table"))
-            res = self._solve(u_des, fixed + extra, np.concatenate([warm_rows, n_fixed + was]), fallback=False)
+            res = self._solve(u_des, fixed + extra, np.concatenate([warm_rows, n_fixed + was]), fallback=False, cones=cones)
             if not res.found or not gen.with_collision or speed(res.u) <= U:
                 break
             U = 1.25 * speed(res.u)

@@ -78,6 +78,7 @@ def active_set_qp(
     warm: np.ndarray | None = None,
     tol: float = 1e-9,
     max_rounds: int = 60,
+    n_eq: int = 0,
 ) -> ActiveSetSolution | None:
     """Exact solution of eq. (qp) without speed limit by a primal-dual active-set method.
 
@@ -97,6 +98,8 @@ def active_set_qp(
 
     Only the working rows are ever built as a matrix; all other rows are only evaluated
     (``blocks`` may hold implicit :class:`~conncbf.core.cbf.PairRows`). ``u_des`` is stacked (N·n,).
+    The first ``n_eq`` rows are equalities ``g u = b``: always in the working set, multipliers of
+    either sign (``duals`` keeps their sign).
     """
     nv = u_des.size
     spans, off = [], 0
@@ -107,6 +110,7 @@ def active_set_qp(
     b = np.concatenate([blk.b for blk in blocks]) if blocks else np.zeros(0)
     feas = tol * (1.0 + np.abs(b))
     W = np.zeros(m, dtype=bool)
+    W[:n_eq] = True
     if warm is not None and len(warm):
         warm = np.asarray(warm, dtype=np.intp)
         W[warm[(warm >= 0) & (warm < m)]] = True
@@ -130,11 +134,13 @@ def active_set_qp(
         r = residual(u)
         add = (r < -feas) & ~W
         drop = lam < -1e-12 * (1.0 + (np.abs(lam).max() if lam.size else 0.0))
+        drop[: np.searchsorted(idx, n_eq)] = False  # equality rows stay
         if not add.any() and not drop.any():
             if idx.size and np.any(np.abs(r[idx]) > feas[idx]):
                 return None  # inconsistent working rows: not a KKT point
             duals = np.zeros(m)
             duals[idx] = np.maximum(lam, 0.0)
+            duals[:n_eq] = lam[:n_eq]
             return ActiveSetSolution(u, duals, r, rounds)
         seen.add(W.tobytes())
         prev = W.copy()
@@ -156,13 +162,28 @@ def active_set_qp(
 
 
 def applies(problem: QPProblem) -> bool:
-    """No speed limit, no cone block (those go to Clarabel) and more than one row (one row is the
-    closed form's)."""
-    return problem.u_max is None and not problem.cones and problem.m > 1
+    """No speed limit, and either more than one row and no cone block (one row is the closed
+    form's) or one SOC(3) cone block (the m = 2 eigenspace LMI, by :func:`conncbf.core.qp.dense.cone_qp`);
+    other cones go to Clarabel."""
+    if problem.u_max is not None:
+        return False
+    if problem.cones:
+        from conncbf.core.qp import dense
+
+        return dense.applies(problem)
+    return problem.m > 1
 
 
 def solve(problem: QPProblem) -> Solution:
     t0 = time.perf_counter()
+    if problem.cones:  # rows + SOC(3): apex, boundary or not binding, each solve by the active set
+        from conncbf.core.qp import dense
+
+        out = dense.cone_qp(problem, dense.active_set_rows(problem))
+        dt = time.perf_counter() - t0
+        if out is None:
+            return Solution(problem.ud.copy(), np.zeros(problem.m), QPStatus.FAILED, "ActiveSetUncertified", 0, dt)
+        return Solution(out[0], out[1], QPStatus.SOLVED, "ActiveSetSolved", out[3], dt, residual=out[2])
     sol = active_set_qp(problem.ud, list(problem.blocks), problem.warm, tol=problem.tol)
     dt = time.perf_counter() - t0
     if sol is None:

@@ -1,28 +1,30 @@
-"""Backend ``dense``: exact solution of small instances of eq. (qp) through their dual, in NumPy.
+"""Backend ``dense``: exact solution of eq. (qp) without speed limit, by its dual or an active set.
 
-The QP ``min ½‖u − u_des‖²  s.t.  A u ≥ b`` (A: the m stacked CBF rows, dense) has the dual
+The QP ``min ½‖u − u_des‖²  s.t.  A u ≥ b`` (A: the m stacked CBF rows) has the dual
 
     min_{λ ≥ 0}  ½ λᵀ(A Aᵀ)λ − (b − A u_des)ᵀλ,        u = u_des + Aᵀλ              (dual)
 
 (KKT of eq. (qp): stationarity holds by construction, ``A u − b = (AAᵀ)λ − (b − Au_des)`` is the
-dual's gradient). (dual) is a bound-constrained convex QP on an m × m Gram matrix, solved exactly
-by the Lawson–Hanson active-set method (Lawson & Hanson 1974, ch. 23; in the normal-equation form
-of Bro & de Jong 1997): the passive rows are held with equality, the most violated row enters,
-a row whose multiplier would turn negative leaves on the segment back to a feasible λ. It
-terminates finitely with linearly independent passive rows; dependent rows, an ill-conditioned
-Gram block or the iteration limit return None (the caller falls back to Clarabel, which also
-detects infeasibility and relaxes).
+dual's gradient). Small problems (:func:`small`) solve (dual), a bound-constrained QP on the
+m × m Gram matrix, with DAQP (a dual active-set method, exact up to round-off; the primal form
+``H = I`` when there are more rows than inputs or the dual is not certified). Large ones (the
+hundreds of binding collision rows of N = 1000) use the sparse primal-dual active-set method of
+:mod:`conncbf.core.qp.active_set`, warm-started from solve to solve.
 
 A second-order cone block ``s(u) = F u + f ∈ SOC(3)`` (the m = 2 eigenspace LMI of
-:func:`conncbf.core.control.safety_filter.lmi_block`: ``s0 ≥ ‖(s1, s2)‖``) is the intersection of
-the half-spaces ``s0 − w·(s1, s2) ≥ 0`` over unit ``w = (cos θ, sin θ)``. For one ``θ`` that cut is a
-relaxation; its exact solution ``u_θ`` is feasible, hence optimal, when the cone holds at
-``u_θ``. At the optimum the binding cut is the one along ``(s1, s2)(u*)``, so θ solves
-``g(θ) = angle((s1, s2)(u_θ)) − θ = 0``, found by the secant method (fixed-point first step).
+:func:`conncbf.core.control.safety_filter.lmi_block`: ``s0 ≥ ‖(s1, s2)‖``) ends in one of three
+ways, tried in turn (:func:`cone_qp`): the cone does not bind (the rows alone); the apex
+``s(u*) = 0`` (three equality rows, optimal when their multiplier lies in the cone); or the
+boundary. The cone is the intersection of the half-spaces ``s0 − w·(s1, s2) ≥ 0`` over unit
+``w = (cos θ, sin θ)``: one cut is a relaxation, and its exact solution ``u_θ`` is optimal when
+the cone holds there; the binding cut is the one along ``(s1, s2)(u*)``, so θ is the root of
+``g(θ) = angle((s1, s2)(u_θ)) − θ`` (bracketing secant, :func:`_boundary`).
 
-Every answer is certified on every row before it is returned: ``λ ≥ 0``, ``A u − b ≥ −tol(1+|b|)``,
-passive rows tight to that tolerance, and for a cone ``s0 − ‖(s1, s2)‖ ≥ −tol(1 + ‖f‖∞)`` with the
-angle converged to :data:`ANGLE_TOL`; ``residual`` is ``A u − b`` over all rows.
+Every answer is certified on every row before it is returned (``λ ≥ 0``,
+``A u − b ≥ −tol(1+|b|)``, rows with ``λ > 0`` tight to that tolerance; equality rows held; the
+cone ``s0 − ‖(s1, s2)‖ ≥ −tol(1 + ‖f‖∞)``); anything else is reported as not certified
+(``DenseUncertified``) and the front-end solves the step by the Clarabel path, which also decides
+infeasibility and relaxes. ``residual`` is ``A u − b`` over all rows.
 """
 
 from __future__ import annotations
@@ -30,19 +32,21 @@ from __future__ import annotations
 import functools
 import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 
-from conncbf.core.qp.problem import QPProblem, QPStatus, Solution
+from conncbf.core.qp.problem import Block, QPProblem, QPStatus, Solution
 
 _INF = 1e30  # DAQP's "no bound"
 
 #: a certified answer: ``u``, the rows' multipliers, ``A u − b``, and the solves it took
 Answer = tuple[np.ndarray, np.ndarray, np.ndarray, int]
 
-#: most rows (plus one cut) the dense path takes; larger problems go to Clarabel
+#: most rows (plus the cone's) solved by DAQP on the dense Gram matrix; larger problems by the
+#: sparse primal-dual active-set method
 MAX_ROWS = 48
-#: most inputs (N·n) of the dense path
+#: most inputs (N·n) of the DAQP path
 MAX_VARS = 400
 #: Lawson–Hanson rounds (entering rows) before giving up
 MAX_ROUNDS = 200
@@ -53,9 +57,8 @@ ANGLE_TOL = 1e-13
 
 
 def applies(problem: QPProblem) -> bool:
-    """No speed limit, at most :data:`MAX_ROWS` rows and :data:`MAX_VARS` inputs, and no cone
-    block other than one second-order cone of dimension 3."""
-    if problem.u_max is not None or problem.m > MAX_ROWS or problem.ud.size > MAX_VARS:
+    """No speed limit, and no cone block other than one second-order cone of dimension 3."""
+    if problem.u_max is not None:
         return False
     cones = problem.cones
     return not cones or (len(cones) == 1 and cones[0].cone == "soc" and cones[0].F.shape[0] == 3)
@@ -153,18 +156,69 @@ def _dense_rows(problem: QPProblem) -> np.ndarray:
     return np.bincount(flat, weights=G.vals, minlength=G.m * G.n_vars).reshape(G.m, G.n_vars)
 
 
-def _solve_linear(
-    ud: np.ndarray, A: np.ndarray, b: np.ndarray, feas: np.ndarray, H: np.ndarray, c: np.ndarray
-) -> Answer | None:
-    """The rows alone: ``H = AAᵀ``, ``c = b − A u_des`` (dual)."""
-    if A.shape[0] == 0:
-        return ud.copy(), np.zeros(0), np.zeros(0), 0
-    lam = _multipliers(ud, A, b, H, c, feas)
-    if lam is None:
-        return None
-    u = ud + A.T @ lam
-    r = _certified_rows(A, b, u, lam, feas)
-    return None if r is None else (u, lam, r, 1)
+#: ``solve_rows(E, e, n_eq)``: the QP with the extra rows ``E u ≥ e`` (the first ``n_eq`` of them
+#: equalities) before the problem's rows; ``u``, the multipliers of all rows (extra first) and the
+#: residual of the problem's rows, every row certified, or None
+RowsSolver = Callable[[np.ndarray, np.ndarray, int], "tuple[np.ndarray, np.ndarray, np.ndarray] | None"]
+
+
+def _daqp_rows(problem: QPProblem) -> RowsSolver:
+    """Rows solver of small problems: (dual) by DAQP, ``AAᵀ`` formed once."""
+    ud = problem.ud
+    A = _dense_rows(problem)
+    b = problem.rows.b
+    feas = problem.tol * (1.0 + np.abs(b))
+    AAt = A @ A.T
+    c_rows = b - A @ ud
+
+    def solve_rows(E: np.ndarray, e: np.ndarray, n_eq: int):
+        q = E.shape[0]
+        if q == 0:
+            if A.shape[0] == 0:
+                return ud.copy(), np.zeros(0), np.zeros(0)
+            Ab, bb, H, c, fb = A, b, AAt, c_rows, feas
+        else:
+            EAt = E @ A.T
+            H = np.block([[E @ E.T, EAt], [EAt.T, AAt]])
+            Ab, bb = np.concatenate([E, A]), np.concatenate([e, b])
+            c = np.concatenate([e - E @ ud, c_rows])
+            fb = np.concatenate([problem.tol * (1.0 + np.abs(e)), feas])
+        lam = _multipliers(ud, Ab, bb, H, c, fb, n_eq)
+        if lam is None:
+            return None
+        u = ud + Ab.T @ lam
+        rb = _certified_rows(Ab[n_eq:], bb[n_eq:], u, lam[n_eq:], fb[n_eq:])
+        if rb is None or (n_eq and float(np.abs(Ab[:n_eq] @ u - bb[:n_eq]).max()) > float(fb[:n_eq].max())):
+            return None
+        return u, lam, rb[q - n_eq:]
+
+    return solve_rows
+
+
+def active_set_rows(problem: QPProblem) -> RowsSolver:
+    """Rows solver of large problems: the primal-dual active-set method
+    (:func:`conncbf.core.qp.active_set.active_set_qp`, sparse KKT), each call warm-started from
+    the binding rows of the previous one (and at first from ``problem.warm``)."""
+    from conncbf.core.cbf import Constraints
+    from conncbf.core.qp.active_set import active_set_qp
+
+    ud = problem.ud
+    blocks = list(problem.blocks)
+    state = {"warm": problem.warm if problem.warm is not None else np.zeros(0, dtype=np.intp)}
+
+    def solve_rows(E: np.ndarray, e: np.ndarray, n_eq: int):
+        q = E.shape[0]
+        extra: list[Block] = []
+        if q:
+            r, cc = np.nonzero(E)
+            extra = [Constraints("cone", r, cc, E[r, cc], e, e.copy(), ud.size)]
+        sol = active_set_qp(ud, extra + blocks, q + state["warm"], tol=problem.tol, n_eq=n_eq)
+        if sol is None:
+            return None
+        state["warm"] = np.flatnonzero(sol.duals[q:] > 0)
+        return sol.u, sol.duals, sol.residual[q:]
+
+    return solve_rows
 
 
 def _soc_margin(s: np.ndarray) -> float:
@@ -172,105 +226,68 @@ def _soc_margin(s: np.ndarray) -> float:
     return float(s[0]) - math.hypot(float(s[1]), float(s[2]))
 
 
-def _solve_soc(problem: QPProblem, A: np.ndarray, b: np.ndarray, feas: np.ndarray) -> Answer | None:
-    """Linear rows plus ``s(u) = F u + f ∈ SOC(3)``: the rows alone; else the apex ``s(u) = 0``
-    (three equality rows with free multipliers ``y``, optimal when ``y ∈ SOC``: then ``s = 0 ∈ K``,
-    ``y ∈ K* = K``, ``yᵀs = 0``); else the boundary by the cut angle (module docstring)."""
+def cone_qp(problem: QPProblem, solve_rows: RowsSolver) -> Answer | None:
+    """Rows plus ``s(u) = F u + f ∈ SOC(3)``: the rows alone when ``s(u)`` lies in the cone; else
+    the apex ``s(u) = 0`` (three equality rows ``F u = −f`` with free multipliers ``y``, optimal
+    when ``y ∈ SOC``: then ``s = 0 ∈ K``, ``y ∈ K* = K``, ``yᵀs = 0``); else the boundary by the
+    cut angle (module docstring). Each solve is certified by ``solve_rows``."""
     cone = problem.cones[0]
-    ud = problem.ud
+    nv = problem.ud.size
     F, f = cone.F, np.asarray(cone.f, dtype=float)
     cfeas = problem.tol * (1.0 + float(np.abs(f).max()))
-    m = A.shape[0]
-    Ab = np.concatenate([F, A]) if m else F
-    Hb = Ab @ Ab.T  # [[FFᵀ, FAᵀ], [AFᵀ, AAᵀ]]
-    s_ud = F @ ud + f
-    cb = np.concatenate([-s_ud, b - A @ ud]) if m else -s_ud
-    first = _solve_linear(ud, A, b, feas, np.ascontiguousarray(Hb[3:, 3:]), cb[3:])
+    first = solve_rows(np.zeros((0, nv)), np.zeros(0), 0)
     if first is None:
         return None
     if _soc_margin(F @ first[0] + f) >= -cfeas:  # the cone does not bind
-        return first
-    fb = np.concatenate([np.full(3, cfeas), feas])
-    lam = _multipliers(ud, Ab, np.concatenate([-f, b]), Hb, cb, fb, free=3)
-    if lam is not None:
+        return first[0], first[1], first[2], 1
+    apex = solve_rows(F, -f, 3)
+    if apex is not None:
+        u, lam, r = apex
         y = lam[:3]
-        if _soc_margin(y) >= -cfeas * (1.0 + abs(float(y[0]))):
-            u = ud + Ab.T @ lam
-            r = _certified_rows(A, b, u, lam[3:], feas)
-            if r is not None and float(np.abs(F @ u + f).max()) <= cfeas:
-                return u, lam[3:], r, 2
-    return _boundary(problem, A, b, feas, F, f, Hb, cb, cfeas, first[0])
+        if _soc_margin(y) >= -cfeas * (1.0 + abs(float(y[0]))) and float(np.abs(F @ u + f).max()) <= cfeas:
+            return u, lam[3:], r, 2
+    return _boundary(F, f, cfeas, first[0], solve_rows)
 
 
-def _boundary(
-    problem: QPProblem,
-    A: np.ndarray,
-    b: np.ndarray,
-    feas: np.ndarray,
-    F: np.ndarray,
-    f: np.ndarray,
-    Hb: np.ndarray,
-    cb: np.ndarray,
-    cfeas: float,
-    u0: np.ndarray,
-) -> Answer | None:
+def _boundary(F: np.ndarray, f: np.ndarray, cfeas: float, u0: np.ndarray, solve_rows: RowsSolver) -> Answer | None:
     """``s(u*)`` on the cone's boundary: the cut ``eᵀs(u) ≥ 0``, ``e = (1, −cos θ, −sin θ)``, with θ
-    the root of ``g(θ) = angle((s1, s2)(u_θ)) − θ`` (secant; fixed-point first step)."""
-    ud = problem.ud
-    m = A.shape[0]
-    FFt, FAt = Hb[:3, :3], Hb[:3, 3:]
-    s_ud = -cb[:3]
-    H = np.empty((m + 1, m + 1))
-    H[:m, :m] = Hb[3:, 3:]
-    c = np.empty(m + 1)
-    c[:m] = cb[3:]
-    fe = np.append(feas, cfeas)
-    s0 = F @ u0 + f
+    the root of ``g(θ) = angle((s1, s2)(u_θ)) − θ``: fixed-point steps ``θ ← θ + g`` until g
+    changes sign, then a bracketing secant (Illinois) that cannot leave the bracket."""
 
-    def at(theta: float) -> tuple[float, np.ndarray, np.ndarray, bool] | None:
-        """Cut θ: its solution's ``(g, e, λ)`` and whether ``u_θ`` is already certified optimal."""
+    def at(theta: float) -> tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray], bool] | None:
         e = np.array([1.0, -math.cos(theta), -math.sin(theta)])
-        col = e @ FAt
-        H[:m, m] = col
-        H[m, :m] = col
-        H[m, m] = e @ FFt @ e
-        c[m] = -(e @ s_ud)
-        lam = _multipliers(ud, np.vstack([A, e @ F]), np.append(b, -(e @ f)), H, c, fe)
-        if lam is None:
+        out = solve_rows((e @ F)[None, :], np.array([-(e @ f)]), 0)
+        if out is None:
             return None
-        su = s_ud + FAt @ lam[:m] + lam[m] * (FFt @ e)
+        su = F @ out[0] + f
         rho = math.hypot(su[1], su[2])
         if rho <= 1e-9 * (1.0 + float(np.abs(su).max())):
             return None  # near the apex the angle is undefined: leave it to Clarabel
         g = math.remainder(math.atan2(su[2], su[1]) - theta, 2.0 * math.pi)
-        done = abs(g) <= ANGLE_TOL or (lam[m] == 0.0 and su[0] - rho >= -cfeas)
-        return g, e, lam, done
+        done = abs(g) <= ANGLE_TOL or (out[1][0] == 0.0 and su[0] - rho >= -cfeas)
+        return g, out, done
 
-    def finish(e: np.ndarray, lam: np.ndarray, steps: int) -> Answer | None:
-        u = ud + A.T @ lam[:m] + lam[m] * (e @ F)
-        r = _certified_rows(A, b, u, lam[:m], feas)
-        if r is None or _soc_margin(F @ u + f) < -cfeas:
-            return None
-        return u, lam[:m], r, steps + 2
+    def finish(out: tuple[np.ndarray, np.ndarray, np.ndarray], steps: int) -> Answer | None:
+        u, lam, r = out
+        return None if _soc_margin(F @ u + f) < -cfeas else (u, lam[1:], r, steps + 2)
 
-    # root of g: fixed-point steps θ ← θ + g until g changes sign, then a bracketing secant
-    # (Illinois) that cannot leave the bracket
+    s0 = F @ u0 + f
     ta = math.atan2(s0[2], s0[1])  # the cut separating u0
-    out = at(ta)
-    if out is None:
+    res = at(ta)
+    if res is None:
         return None
-    ga = out[0]
-    if out[3]:
-        return finish(out[1], out[2], 1)
+    ga = res[0]
+    if res[2]:
+        return finish(res[1], 1)
     tb = ta + ga
     bracket: tuple[float, float] | None = None  # the end (θ, g) opposite the latest point
     for step in range(2, MAX_ANGLE_STEPS + 1):
-        out = at(tb)
-        if out is None:
+        res = at(tb)
+        if res is None:
             return None
-        gb, e, lam, done = out
+        gb, out, done = res
         if done:
-            return finish(e, lam, step)
+            return finish(out, step)
         if bracket is None:
             if (ga > 0) == (gb > 0):  # no sign change yet: another fixed-point step
                 ta, ga, tb = tb, gb, tb + gb
@@ -288,17 +305,22 @@ def _boundary(
     return None
 
 
+def small(problem: QPProblem) -> bool:
+    """At most :data:`MAX_ROWS` rows and :data:`MAX_VARS` inputs: DAQP on the Gram matrix."""
+    return problem.m <= MAX_ROWS and problem.ud.size <= MAX_VARS
+
+
 def solve(problem: QPProblem) -> Solution:
-    """The hard QP by the dense dual (and the SOC cone's apex or cut angle); status failed
-    (``solver_status="DenseUncertified"``) when it cannot certify the optimum."""
+    """The hard QP exactly: small problems by (dual) with DAQP, large ones by the sparse
+    primal-dual active-set method, a SOC(3) cone by its apex or cut angle (:func:`cone_qp`);
+    status failed (``solver_status="DenseUncertified"``) when the optimum is not certified."""
     t0 = time.perf_counter()
-    A = _dense_rows(problem)
-    b = problem.rows.b
-    feas = problem.tol * (1.0 + np.abs(b))
+    solve_rows = _daqp_rows(problem) if small(problem) else active_set_rows(problem)
     if problem.cones:
-        out = _solve_soc(problem, A, b, feas)
+        out = cone_qp(problem, solve_rows)
     else:
-        out = _solve_linear(problem.ud, A, b, feas, A @ A.T, b - A @ problem.ud)
+        rows = solve_rows(np.zeros((0, problem.ud.size)), np.zeros(0), 0)
+        out = None if rows is None else (*rows, 1)
     dt = time.perf_counter() - t0
     if out is None:
         return Solution(problem.ud.copy(), np.zeros(problem.m), QPStatus.FAILED, "DenseUncertified", 0, dt)
