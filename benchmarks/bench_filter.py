@@ -105,6 +105,7 @@ TOLERANCES: dict[str, tuple[float, float]] = {
     "conncbf": (1e-4, 1e-6),
     "conncbf_active_set": (1e-4, 1e-6),
     "conncbf_daqp": (1e-4, 1e-6),
+    "conncbf_dense": (1e-4, 1e-6),
     "cvxpy_typical": (1e-4, 1e-6),
     "rps_style": (5e-2, 5e-2),
     "bound_closed_form": (1e-4, 1e-6),

@@ -44,15 +44,17 @@ def kkt_rows(G, b, u_des, u, lam, tol):
 
 
 def reference(problem: QPProblem) -> np.ndarray:
-    """The exact active-set backend where it certifies, else Clarabel at tol 1e-12."""
+    """The exact active-set backend where it certifies, else Clarabel at tol 1e-12 (1e-10 where
+    it cannot reach 1e-12, seen with a PSD cone)."""
     if not problem.cones:
         a = get("active_set")(problem)
         if a.status == QPStatus.SOLVED:
             return a.u
-    tight = QPProblem(problem.u_des, problem.blocks, tol=1e-12, cones=problem.cones)
-    c = get("clarabel")(tight)
-    assert c.status == QPStatus.SOLVED
-    return c.u
+    for tol in (1e-12, 1e-10):
+        c = get("clarabel")(QPProblem(problem.u_des, problem.blocks, tol=tol, cones=problem.cones))
+        if c.status == QPStatus.SOLVED:
+            return c.u
+    raise AssertionError("no tight Clarabel reference")
 
 
 @pytest.mark.parametrize("seed", range(10))
@@ -257,3 +259,58 @@ def test_filter_steps_with_the_dense_strategy_match_clarabel():
         dense_steps += b.result.solver_status == "DenseSolved"
         x = x + 0.01 * a.u
     assert dense_steps >= 10
+
+
+def smat(s: np.ndarray, m: int) -> np.ndarray:
+    """The symmetric matrix of a scaled triangle (Clarabel's PSDTriangleConeT order), built here
+    from the column-by-column order independently of the backend."""
+    S = np.zeros((m, m))
+    k = 0
+    for c in range(m):
+        for r in range(c + 1):
+            S[r, c] = S[c, r] = s[k] if r == c else s[k] / math.sqrt(2.0)
+            k += 1
+    return S
+
+
+def test_psd_lmi_at_its_apex_is_exact_and_off_it_falls_back_to_clarabel():
+    """m = 3 eigenspace LMI (PSD triangle) of a crossing state with collision rows: where the
+    optimum is the apex M(u) = 0 the dense answer satisfies the KKT conditions (Y = smat(y) ⪰ 0
+    recovered by least squares, every row); elsewhere it is not certified and the dense strategy
+    returns the Clarabel path's answer. Both occur over the pushes below."""
+    x = grid(40, spacing=2.0, jitter=0.3, seed=0)
+    R = 4.0
+    sig = default_sigma(R)
+    es = eigenspace_basis(x, R, sig, band=np.inf, k_max=3)
+    C = eigenspace_coefficients(x, R, sig, es.V)
+    cone = lmi_block(C, es.lambdas, FilterParams())
+    assert cone.cone == "psd" and cone.size == 3
+    pairs = pairs_within(x, 2.1)
+    rows = collision_constraints(x, np.stack([pairs.i, pairs.j], axis=1), 2.0)
+    G, b = rows.dense(), rows.b
+    push = -np.einsum("jjk->k", C)
+    push /= np.linalg.norm(push)
+    rng = np.random.default_rng(9)
+    seen = set()
+    for scale in (0.05, 0.2, 1.0, 5.0, 20.0):
+        u_des = (scale * push + 0.02 * rng.normal(size=push.size)).reshape(x.shape)
+        prob = QPProblem(u_des, (rows,), cones=(cone,))
+        assert dense.applies(prob)
+        sol = dense.solve(prob)
+        if sol.status == QPStatus.SOLVED:
+            u = sol.u
+            g = u - u_des.ravel() - G.T @ sol.duals
+            y, *_ = np.linalg.lstsq(cone.F.T, g, rcond=None)
+            assert np.abs(cone.F.T @ y - g).max() <= 1e-9
+            assert np.linalg.eigvalsh(smat(y, 3))[0] >= -1e-9  # Y ⪰ 0
+            assert np.linalg.eigvalsh(cone.matrix(u))[0] >= -1e-9  # M(u) ⪰ 0
+            assert abs(float(y @ (cone.F @ u + cone.f))) <= 1e-9  # complementarity
+            r = G @ u - b
+            assert sol.duals.min() >= 0 and r.min() >= -1e-9 and np.abs(sol.duals * r).max() <= 1e-9
+            close_to_tight_clarabel(prob, u)
+            seen.add("apex" if np.abs(cone.matrix(u)).max() <= 1e-8 else "inactive")
+        else:
+            assert sol.solver_status == "DenseUncertified"
+            assert np.array_equal(solve_problem(prob, "dense").u, solve_problem(prob, "clarabel").u)
+            seen.add("clarabel")
+    assert "apex" in seen and "clarabel" in seen

@@ -57,11 +57,14 @@ ANGLE_TOL = 1e-13
 
 
 def applies(problem: QPProblem) -> bool:
-    """No speed limit, and no cone block other than one second-order cone of dimension 3."""
+    """No speed limit, and at most one cone block: SOC(3) or a PSD triangle (the eigenspace LMI;
+    a PSD cone is certified when it does not bind or binds at its apex ``M(u) = 0``)."""
     if problem.u_max is not None:
         return False
     cones = problem.cones
-    return not cones or (len(cones) == 1 and cones[0].cone == "soc" and cones[0].F.shape[0] == 3)
+    if not cones:
+        return True
+    return len(cones) == 1 and (cones[0].cone == "psd" or cones[0].F.shape[0] == 3)
 
 
 @functools.lru_cache(maxsize=64)
@@ -226,26 +229,43 @@ def _soc_margin(s: np.ndarray) -> float:
     return float(s[0]) - math.hypot(float(s[1]), float(s[2]))
 
 
+def _psd_margin(s: np.ndarray, size: int) -> float:
+    """``λ_min`` of the symmetric matrix whose scaled triangle (Clarabel's ``PSDTriangleConeT``:
+    upper triangle by columns, off-diagonal × √2) is ``s``."""
+    r, c = np.triu_indices(size)
+    order = np.lexsort((r, c))  # column by column, as svec
+    r, c = r[order], c[order]
+    S = np.zeros((size, size))
+    S[r, c] = np.where(r == c, s, s / math.sqrt(2.0))
+    S[c, r] = S[r, c]
+    return float(np.linalg.eigvalsh(S)[0])
+
+
 def cone_qp(problem: QPProblem, solve_rows: RowsSolver) -> Answer | None:
-    """Rows plus ``s(u) = F u + f ∈ SOC(3)``: the rows alone when ``s(u)`` lies in the cone; else
-    the apex ``s(u) = 0`` (three equality rows ``F u = −f`` with free multipliers ``y``, optimal
-    when ``y ∈ SOC``: then ``s = 0 ∈ K``, ``y ∈ K* = K``, ``yᵀs = 0``); else the boundary by the
-    cut angle (module docstring). Each solve is certified by ``solve_rows``."""
+    """Rows plus the cone block ``s(u) = F u + f ∈ K`` (SOC(3) or PSD triangle): the rows alone
+    when ``s(u)`` lies in the cone; else the apex ``s(u) = 0`` (equality rows ``F u = −f`` with
+    free multipliers ``y``, optimal when ``y ∈ K``: then ``s = 0 ∈ K``, ``y ∈ K* = K`` (both
+    self-dual in the scaled triangle's inner product), ``yᵀs = 0``); else, for SOC(3), the
+    boundary by the cut angle (module docstring). Each solve is certified by ``solve_rows``."""
     cone = problem.cones[0]
     nv = problem.ud.size
     F, f = cone.F, np.asarray(cone.f, dtype=float)
+    k = F.shape[0]
+    margin = _soc_margin if cone.cone == "soc" else lambda v: _psd_margin(v, cone.size)
     cfeas = problem.tol * (1.0 + float(np.abs(f).max()))
     first = solve_rows(np.zeros((0, nv)), np.zeros(0), 0)
     if first is None:
         return None
-    if _soc_margin(F @ first[0] + f) >= -cfeas:  # the cone does not bind
+    if margin(F @ first[0] + f) >= -cfeas:  # the cone does not bind
         return first[0], first[1], first[2], 1
-    apex = solve_rows(F, -f, 3)
+    apex = solve_rows(F, -f, k)
     if apex is not None:
         u, lam, r = apex
-        y = lam[:3]
-        if _soc_margin(y) >= -cfeas * (1.0 + abs(float(y[0]))) and float(np.abs(F @ u + f).max()) <= cfeas:
-            return u, lam[3:], r, 2
+        y = lam[:k]
+        if margin(y) >= -cfeas * (1.0 + float(np.abs(y).max())) and float(np.abs(F @ u + f).max()) <= cfeas:
+            return u, lam[k:], r, 2
+    if cone.cone != "soc":
+        return None  # a PSD cone binding off its apex: Clarabel
     return _boundary(F, f, cfeas, first[0], solve_rows)
 
 
