@@ -6,7 +6,11 @@ separately, it is common to both) and solve ``min ½‖u − u_des‖²`` with C
 ``band_rows``  one row per eigenvector, ``∂λ_k/∂x · u ≥ −α(λ_k − ε)`` (``graph.gradient_from_pairs``
                + a NonnegativeConeT(m) problem, as ``filter.eig_band`` builds them today);
 ``lmi_soc``    ``eigenspace_coefficients`` + ``solve_eigenspace_qp(cone="soc")`` (m = 2 only);
-``lmi_psd``    ``eigenspace_coefficients`` + ``solve_eigenspace_qp(cone="psd")``.
+``lmi_psd``    ``eigenspace_coefficients`` + ``solve_eigenspace_qp(cone="psd")``;
+``band_dense`` / ``lmi_dense``  the same two problems as the filter's ``filter.solver=dense``
+               strategy solves them (``QPProblem`` + ``solve_problem(..., "dense")``: the exact
+               dense backend, Clarabel when it does not certify; the LMI as
+               ``safety_filter.lmi_block`` builds it, SOC for m = 2, PSD triangle for m ≥ 3).
 
 Scenarios: ``conn`` (connectivity only) and ``conn+coll`` (plus the collision row of every in-range pair,
 ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −(d_ij² − d_min²)``, as a dense block: the shape of the full QP).
@@ -27,9 +31,13 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
+from conncbf.core.cbf import Constraints
+from conncbf.core.control import FilterParams
+from conncbf.core.control.safety_filter import lmi_block
 from conncbf.core.eigenspace import eigenspace_basis, eigenspace_coefficients, solve_eigenspace_qp
 from conncbf.core.graph import default_sigma, gradient_from_pairs, pairs_within
 from conncbf.core.layouts import grid
+from conncbf.core.qp import QPProblem, solve_problem
 
 R = 4.0
 EPS = 0.1
@@ -63,6 +71,31 @@ def lmi(x, u_des, lams, V, extra, sig, cone):
     return solve_eigenspace_qp(u_des, C, lams, EPS, extra_rows=extra, cone=cone).iterations
 
 
+def _block(G: np.ndarray, b: np.ndarray, kind: str) -> Constraints:
+    r, c = np.nonzero(G)
+    return Constraints(kind, r, c, G[r, c], b, b.copy(), G.shape[1])
+
+
+def _shape(ud: np.ndarray) -> np.ndarray:
+    return ud.reshape(-1, 2)
+
+
+def band_dense(x, u_des, lams, V, extra, sig):
+    p = pairs_within(x, R, sort=False)
+    G = gradient_from_pairs(x, p, V, R, sig).reshape(V.shape[1], -1)
+    blocks = [_block(G, -(lams - EPS), "connectivity")]
+    if extra is not None:
+        blocks.append(_block(extra[0], extra[1], "collision"))
+    return solve_problem(QPProblem(_shape(u_des), tuple(blocks)), "dense", closed_form_ok=False).iterations
+
+
+def lmi_dense(x, u_des, lams, V, extra, sig):
+    C = eigenspace_coefficients(x, R, sig, V)
+    cone = lmi_block(C, lams, FilterParams(eps=EPS))
+    blocks = (_block(extra[0], extra[1], "collision"),) if extra is not None else ()
+    return solve_problem(QPProblem(_shape(u_des), blocks, cones=(cone,)), "dense").iterations
+
+
 def collision_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Collision rows of every in-range pair (d ≤ R), dense, as the filter's candidate set."""
     N, n = x.shape
@@ -86,11 +119,14 @@ METHODS = {
     "band_rows": lambda x, ud, lams, V, e, sig: band_rows(x, ud, lams, V, e, sig),
     "lmi_soc": lambda x, ud, lams, V, e, sig: lmi(x, ud, lams, V, e, sig, "soc"),
     "lmi_psd": lambda x, ud, lams, V, e, sig: lmi(x, ud, lams, V, e, sig, "psd"),
+    "band_dense": band_dense,
+    "lmi_dense": lmi_dense,
 }
 
 
 def run_case(x, lams, V, extra, sig, inputs, names) -> dict[str, tuple[np.ndarray, float]]:
-    """Per-call wall time (µs) and mean Clarabel iterations of each method; the order rotates
+    """Per-call wall time (µs) and mean iterations of each method (Clarabel's; for the dense
+    strategy its solves); the ``*_dense`` ratios are to ``band_dense``. The order rotates
     from input to input so that machine noise hits every method alike."""
     for k in names:  # warm-up
         METHODS[k](x, inputs[0], lams, V, extra, sig)
@@ -130,11 +166,12 @@ def main(argv: list[str] | None = None) -> int:
             push /= np.linalg.norm(push)
             inputs = [(3.0 * push if k % 2 == 0 else 0.0) + rng.normal(size=x.size) for k in range(a.reps)]
             names = ["band_rows", "lmi_soc", "lmi_psd"] if m == 2 else ["band_rows", "lmi_psd"]
+            names += ["band_dense", "lmi_dense"]
             for scen in ("conn", "conn+coll"):
                 extra = collision_rows(x) if scen == "conn+coll" else None
                 times = run_case(x, lams, V, extra, sig, inputs, names)
-                base = times["band_rows"][0]
                 for k, (tt, it) in times.items():
+                    base = times["band_dense" if k.endswith("_dense") else "band_rows"][0]
                     med = np.median(tt)
                     print(f"{N:>3} {m:>2} {scen:<10} {k:<10} {tt.min():>7.0f} {med:>10.0f} {np.percentile(tt, 90):>8.0f} "
                           f"{tt.min() / base.min():>9.2f} {med / np.median(base):>9.2f} {it:>6.1f}")
