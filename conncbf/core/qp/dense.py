@@ -182,7 +182,11 @@ def _daqp_rows(problem: QPProblem) -> RowsSolver:
             Ab, bb, H, c, fb = A, b, AAt, c_rows, feas
         else:
             EAt = E @ A.T
-            H = np.block([[E @ E.T, EAt], [EAt.T, AAt]])
+            H = np.empty((q + A.shape[0], q + A.shape[0]))
+            H[:q, :q] = E @ E.T
+            H[:q, q:] = EAt
+            H[q:, :q] = EAt.T
+            H[q:, q:] = AAt
             Ab, bb = np.concatenate([E, A]), np.concatenate([e, b])
             c = np.concatenate([e - E @ ud, c_rows])
             fb = np.concatenate([problem.tol * (1.0 + np.abs(e)), feas])
