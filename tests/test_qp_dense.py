@@ -231,7 +231,8 @@ def test_large_problems_by_the_sparse_active_set_equal_the_references(with_cone)
     if with_cone:
         cone_kkt(G, b, F, f, u_des, sol.u, sol.duals, 1e-9)
         close_to_tight_clarabel(prob, sol.u)
-        assert sol.iterations >= 2  # the cone binds
+        s = cone_kkt(G, b, F, f, u_des, sol.u, sol.duals, 1e-9)[1]
+        assert np.abs(s).max() <= 1e-9 or sol.iterations >= 3  # binds: apex, or boundary after rows
     else:
         assert np.abs(sol.u - reference(prob)).max() <= 1e-9
         kkt_rows(G, b, u_des, sol.u, sol.duals, 1e-9)

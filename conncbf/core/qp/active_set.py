@@ -179,7 +179,7 @@ def solve(problem: QPProblem) -> Solution:
     if problem.cones:  # rows + SOC(3): apex, boundary or not binding, each solve by the active set
         from conncbf.core.qp import dense
 
-        out = dense.cone_qp(problem, dense.active_set_rows(problem))
+        out = dense.cone_qp(problem, dense.active_set_rows(problem), apex_first=False)
         dt = time.perf_counter() - t0
         if out is None:
             return Solution(problem.ud.copy(), np.zeros(problem.m), QPStatus.FAILED, "ActiveSetUncertified", 0, dt)

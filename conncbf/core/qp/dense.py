@@ -245,29 +245,40 @@ def _psd_margin(s: np.ndarray, size: int) -> float:
     return float(np.linalg.eigvalsh(S)[0])
 
 
-def cone_qp(problem: QPProblem, solve_rows: RowsSolver) -> Answer | None:
-    """Rows plus the cone block ``s(u) = F u + f ∈ K`` (SOC(3) or PSD triangle): the rows alone
-    when ``s(u)`` lies in the cone; else the apex ``s(u) = 0`` (equality rows ``F u = −f`` with
-    free multipliers ``y``, optimal when ``y ∈ K``: then ``s = 0 ∈ K``, ``y ∈ K* = K`` (both
-    self-dual in the scaled triangle's inner product), ``yᵀs = 0``); else, for SOC(3), the
-    boundary by the cut angle (module docstring). Each solve is certified by ``solve_rows``."""
+def cone_qp(problem: QPProblem, solve_rows: RowsSolver, apex_first: bool = True) -> Answer | None:
+    """Rows plus the cone block ``s(u) = F u + f ∈ K`` (SOC(3) or PSD triangle): the apex
+    ``s(u) = 0`` (equality rows ``F u = −f`` with free multipliers ``y``) when ``y ∈ K`` (then
+    ``s = 0 ∈ K``, ``y ∈ K* = K`` (both self-dual in the scaled triangle's inner product),
+    ``yᵀs = 0``: the KKT conditions); else the rows alone when ``s(u)`` lies in the cone; else, for
+    SOC(3), the boundary by the cut angle (module docstring). Each solve is certified by
+    ``solve_rows``. ``apex_first=False`` tries the rows alone first (large problems, where a solve
+    costs milliseconds and the cone is often slack: the benchmark's N = 1000 crossing states)."""
     cone = problem.cones[0]
     nv = problem.ud.size
     F, f = cone.F, np.asarray(cone.f, dtype=float)
     k = F.shape[0]
     margin = _soc_margin if cone.cone == "soc" else lambda v: _psd_margin(v, cone.size)
     cfeas = problem.tol * (1.0 + float(np.abs(f).max()))
+
+    def at_apex(solves: int) -> Answer | None:
+        apex = solve_rows(F, -f, k)
+        if apex is None:
+            return None
+        u, lam, r = apex
+        y = lam[:k]
+        if margin(y) >= -cfeas * (1.0 + float(np.abs(y).max())) and float(np.abs(F @ u + f).max()) <= cfeas:
+            return u, lam[k:], r, solves
+        return None
+
+    if apex_first and (out := at_apex(1)) is not None:
+        return out
     first = solve_rows(np.zeros((0, nv)), np.zeros(0), 0)
     if first is None:
         return None
     if margin(F @ first[0] + f) >= -cfeas:  # the cone does not bind
-        return first[0], first[1], first[2], 1
-    apex = solve_rows(F, -f, k)
-    if apex is not None:
-        u, lam, r = apex
-        y = lam[:k]
-        if margin(y) >= -cfeas * (1.0 + float(np.abs(y).max())) and float(np.abs(F @ u + f).max()) <= cfeas:
-            return u, lam[k:], r, 2
+        return first[0], first[1], first[2], 2
+    if not apex_first and (out := at_apex(2)) is not None:
+        return out
     if cone.cone != "soc":
         return None  # a PSD cone binding off its apex: Clarabel
     return _boundary(F, f, cfeas, first[0], solve_rows)
@@ -293,7 +304,7 @@ def _boundary(F: np.ndarray, f: np.ndarray, cfeas: float, u0: np.ndarray, solve_
 
     def finish(out: tuple[np.ndarray, np.ndarray, np.ndarray], steps: int) -> Answer | None:
         u, lam, r = out
-        return None if _soc_margin(F @ u + f) < -cfeas else (u, lam[1:], r, steps + 2)
+        return None if _soc_margin(F @ u + f) < -cfeas else (u, lam[1:], r, steps + 2)  # + apex, rows
 
     s0 = F @ u0 + f
     ta = math.atan2(s0[2], s0[1])  # the cut separating u0
@@ -341,7 +352,7 @@ def solve(problem: QPProblem) -> Solution:
     t0 = time.perf_counter()
     solve_rows = _daqp_rows(problem) if small(problem) else active_set_rows(problem)
     if problem.cones:
-        out = cone_qp(problem, solve_rows)
+        out = cone_qp(problem, solve_rows, apex_first=small(problem))
     else:
         rows = solve_rows(np.zeros((0, problem.ud.size)), np.zeros(0), 0)
         out = None if rows is None else (*rows, 1)

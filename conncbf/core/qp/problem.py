@@ -62,7 +62,8 @@ class ConeBlock:
 
     def matrix(self, u: np.ndarray) -> np.ndarray:
         """``M(u)`` (m, m)."""
-        M = np.tensordot(self.C, np.ravel(u), axes=([2], [0]))
+        m = self.C.shape[0]
+        M = (self.C.reshape(m * m, -1) @ np.ravel(u)).reshape(m, m)  # = tensordot over the inputs
         return 0.5 * (M + M.T) + np.diag(self.d)
 
     def min_eig(self, u: np.ndarray) -> float:
