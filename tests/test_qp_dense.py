@@ -315,3 +315,36 @@ def test_psd_lmi_at_its_apex_is_exact_and_off_it_falls_back_to_clarabel():
             assert np.array_equal(solve_problem(prob, "dense").u, solve_problem(prob, "clarabel").u)
             seen.add("clarabel")
     assert "apex" in seen and "clarabel" in seen
+
+
+def test_active_set_backend_takes_the_soc_cone_and_equals_the_dense_one():
+    """The active-set backend with an SOC(3) eigenspace cone (cone_qp over the sparse active
+    set) and the dense backend (DAQP) are two rows solvers of one method: same u, and both
+    satisfy the cone's KKT conditions."""
+    for seed in range(8):
+        G, b, F, f, u_des = cone_instance(np.random.default_rng(200 + seed), push=[0.5, 3.0, 30.0, -1.0][seed % 4])
+        prob = QPProblem(u_des, (block(G, b),), cones=(soc_block(F, f),))
+        assert get("active_set") is not None and dense.applies(prob)
+        a, d = get("active_set")(prob), dense.solve(prob)
+        assert a.status == d.status == QPStatus.SOLVED and a.solver_status == "ActiveSetSolved"
+        assert np.abs(a.u - d.u).max() <= 1e-9
+        cone_kkt(G, b, F, f, u_des, a.u, a.duals, 1e-9)
+
+
+def test_active_set_filter_takes_the_candidate_path_with_the_eigenspace_cone():
+    """filter.solver=active_set on crossing states (the eigenspace LMI as SOC): the candidate-pair
+    path answers steps with the cone (no Clarabel), and u matches the Clarabel filter within
+    Clarabel's accuracy on every step."""
+    x = grid(40, spacing=2.0, jitter=0.1, seed=0)
+    rng = np.random.default_rng(3)
+    ref = SafetyFilter("global", 4.0, FilterParams(), initial_x=x)
+    fast = SafetyFilter("global", 4.0, FilterParams(solver="active_set"), initial_x=x)
+    by_active_set = 0
+    for _ in range(12):
+        u_des = 1.0 * (x - x.mean(axis=0)) + 0.3 * rng.normal(size=x.shape)
+        a, b = ref.step(x, u_des), fast.step(x, u_des)
+        assert a.result is not None and b.result is not None and b.result.found
+        assert np.abs(a.u - b.u).max() <= 1e-4
+        by_active_set += b.result.cone_dim > 0 and b.result.solver_status == "ActiveSetSolved"
+        x = x + 0.01 * a.u
+    assert by_active_set >= 2
