@@ -87,9 +87,12 @@ def solve_problem(
     result with ``found=False`` (status failed) comes back so the caller can choose its fallback.
     The Clarabel path is the closed form for a single row without speed limit or cone, else Clarabel,
     then the relaxation if the policy says so. ``dense`` is the Clarabel path with the exact dense
-    dual backend (:mod:`conncbf.core.qp.dense`) tried first on a small problem (one SOC(3) cone at
+    dual backend (:mod:`conncbf.core.qp.dense`) tried first on a small problem
+    (:func:`~conncbf.core.qp.dense.small`: DAQP on the Gram matrix; one SOC(3) or PSD cone at
     most): when it certifies the optimum that is the answer, else (e.g. an infeasible QP, which it
-    never certifies) the Clarabel path solves the step.
+    never certifies) the Clarabel path solves the step. Larger problems go to Clarabel: within
+    constraint generation each one is a cold solve, where the sparse active set loses to Clarabel
+    (measured at N = 200: 27 against 17 ms per step).
     """
     if solver not in SOLVERS:
         raise ParameterError("filter.solver", solver, "must be one of " + "|".join(SOLVERS))
@@ -103,7 +106,7 @@ def solve_problem(
     if closed_form_ok and closed_form.applies(problem):
         hard = get("closed_form")(problem)
     else:
-        if solver == "dense" and dense.applies(problem):
+        if solver == "dense" and dense.applies(problem) and dense.small(problem):
             sol = get("dense")(problem)
             if sol.status == QPStatus.SOLVED:
                 assert sol.residual is not None
