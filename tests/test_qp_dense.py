@@ -348,3 +348,15 @@ def test_active_set_filter_takes_the_candidate_path_with_the_eigenspace_cone():
         by_active_set += b.result.cone_dim > 0 and b.result.solver_status == "ActiveSetSolved"
         x = x + 0.01 * a.u
     assert by_active_set >= 2
+
+
+def test_dense_strategy_runs_are_deterministic():
+    """Same inputs, same numbers: two runs of the dense strategy agree bit for bit."""
+    from conncbf import make_task, simulate
+
+    x0 = grid(12, spacing=1.0, jitter=0.05, seed=2)
+    runs = [
+        simulate(x0, make_task("disgregative", R=2.5), SafetyFilter("global", 2.5, FilterParams(solver="dense")), dt=0.01, T=0.3)
+        for _ in range(2)
+    ]
+    assert np.array_equal(runs[0].u, runs[1].u) and np.array_equal(runs[0].x, runs[1].x)
