@@ -1,0 +1,363 @@
+"""Backend ``dense``: exact solution of eq. (qp) without speed limit, by its dual or an active set.
+
+The QP ``min ½‖u − u_des‖²  s.t.  A u ≥ b`` (A: the m stacked CBF rows) has the dual
+
+    min_{λ ≥ 0}  ½ λᵀ(A Aᵀ)λ − (b − A u_des)ᵀλ,        u = u_des + Aᵀλ              (dual)
+
+(KKT of eq. (qp): stationarity holds by construction, ``A u − b = (AAᵀ)λ − (b − Au_des)`` is the
+dual's gradient). Small problems (:func:`small`) solve (dual), a bound-constrained QP on the
+m × m Gram matrix, with DAQP (a dual active-set method, exact up to round-off; the primal form
+``H = I`` when there are more rows than inputs or the dual is not certified). Large ones (the
+hundreds of binding collision rows of N = 1000) use the sparse primal-dual active-set method of
+:mod:`conncbf.core.qp.active_set`, warm-started from solve to solve.
+
+A second-order cone block ``s(u) = F u + f ∈ SOC(3)`` (the m = 2 eigenspace LMI of
+:func:`conncbf.core.control.safety_filter.lmi_block`: ``s0 ≥ ‖(s1, s2)‖``) ends in one of three
+ways, tried in turn (:func:`cone_qp`): the cone does not bind (the rows alone); the apex
+``s(u*) = 0`` (three equality rows, optimal when their multiplier lies in the cone); or the
+boundary. The cone is the intersection of the half-spaces ``s0 − w·(s1, s2) ≥ 0`` over unit
+``w = (cos θ, sin θ)``: one cut is a relaxation, and its exact solution ``u_θ`` is optimal when
+the cone holds there; the binding cut is the one along ``(s1, s2)(u*)``, so θ is the root of
+``g(θ) = angle((s1, s2)(u_θ)) − θ`` (bracketing secant, :func:`_boundary`).
+
+Every answer is certified on every row before it is returned (``λ ≥ 0``,
+``A u − b ≥ −tol(1+|b|)``, rows with ``λ > 0`` tight to that tolerance; equality rows held; the
+cone ``s0 − ‖(s1, s2)‖ ≥ −tol(1 + ‖f‖∞)``); anything else is reported as not certified
+(``DenseUncertified``) and the front-end solves the step by the Clarabel path, which also decides
+infeasibility and relaxes. ``residual`` is ``A u − b`` over all rows.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from conncbf.core.qp.problem import Block, QPProblem, QPStatus, Solution
+
+_INF = 1e30  # DAQP's "no bound"
+
+#: a certified answer: ``u``, the rows' multipliers, ``A u − b``, and the solves it took
+Answer = tuple[np.ndarray, np.ndarray, np.ndarray, int]
+
+#: most rows (plus the cone's) solved by DAQP on the dense Gram matrix; larger problems by the
+#: sparse primal-dual active-set method
+MAX_ROWS = 48
+#: most inputs (N·n) of the DAQP path
+MAX_VARS = 400
+#: Lawson–Hanson rounds (entering rows) before giving up
+MAX_ROUNDS = 200
+#: secant steps on the cut angle before giving up
+MAX_ANGLE_STEPS = 40
+#: the cut angle counts as converged when |g(θ)| ≤ ANGLE_TOL (radians)
+ANGLE_TOL = 1e-13
+
+
+def applies(problem: QPProblem) -> bool:
+    """No speed limit, and at most one cone block: SOC(3) or a PSD triangle (the eigenspace LMI;
+    a PSD cone is certified when it does not bind or binds at its apex ``M(u) = 0``)."""
+    if problem.u_max is not None:
+        return False
+    cones = problem.cones
+    if not cones:
+        return True
+    return len(cones) == 1 and (cones[0].cone == "psd" or cones[0].F.shape[0] == 3)
+
+
+@functools.lru_cache(maxsize=64)
+def _bounds(k: int, free: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """DAQP's empty general-constraint matrix and the bounds ``λ_i ≥ 0`` (``i ≥ free``; cached,
+    DAQP only reads them)."""
+    lo = np.zeros(k)
+    lo[:free] = -_INF
+    return np.zeros((0, k)), np.full(k, _INF), lo
+
+
+def nonnegative_qp(H: np.ndarray, c: np.ndarray, feas: np.ndarray, free: int = 0) -> np.ndarray | None:
+    """``argmin ½λᵀHλ − cᵀλ`` over ``λ_i ≥ 0`` for ``i ≥ free`` (the first ``free`` entries are the
+    multipliers of equality rows, unconstrained), or None.
+
+    Solved by DAQP (a dual active-set method, exact up to round-off) with simple bounds only.
+    ``w = c − Hλ`` is minus the primal residual of each row (``feas``: its tolerance). Round-off
+    multipliers DAQP leaves on rows satisfied strictly (``w < −feas``; 1e-31 seen) are cleared,
+    larger ones are not accepted; the caller certifies the KKT conditions on the primal rows."""
+    import daqp  # loaded on first use
+
+    k = c.size
+    A0, hi, lo = _bounds(k, free)
+    lam, _, flag, _ = daqp.solve(H, -c, A0, hi, lo, primal_tol=1e-14, iter_limit=50 * (k + 10))
+    if int(flag) != 1:
+        return None
+    lam = np.asarray(lam, dtype=float)
+    if free:
+        lb = lam[free:]
+        np.maximum(lb, 0.0, out=lb)
+        slack = (c[free:] - H[free:] @ lam) < -feas[free:]
+    else:
+        np.maximum(lam, 0.0, out=lam)
+        lb = lam
+        slack = (c - H @ lam) < -feas
+    if slack.any():
+        if lb[slack].max() > 1e-12 * (1.0 + float(lb.max())):
+            return None
+        lb[slack] = 0.0
+    return lam
+
+
+@functools.lru_cache(maxsize=16)
+def _identity(n: int) -> np.ndarray:
+    """The primal Hessian ``I`` (cached; DAQP only reads it)."""
+    return np.eye(n)
+
+
+def _multipliers(
+    ud: np.ndarray, Ab: np.ndarray, b: np.ndarray, H: np.ndarray, c: np.ndarray, feas: np.ndarray, free: int = 0
+) -> np.ndarray | None:
+    """The multipliers ``λ`` of the rows ``Ab u ≥ b`` (the first ``free`` ones equalities) at the
+    optimum, ``u = u_des + Abᵀλ``: from (dual) when the Gram matrix can be positive definite
+    (no more rows than inputs), else, or when that is not certified, from the primal QP
+    (``H = I``; DAQP's multipliers of lower bounds are ``−λ``), or None."""
+    import daqp  # loaded on first use
+
+    k, nv = Ab.shape
+    if k <= nv:
+        lam = nonnegative_qp(H, c, feas, free)
+        if lam is not None:
+            return lam
+    sense = np.zeros(k, dtype=np.int32)
+    sense[:free] = 5  # DAQP: equality
+    _, _, flag, info = daqp.solve(
+        _identity(nv), -ud, Ab, np.where(sense == 5, b, _INF), b, sense, primal_tol=1e-14, iter_limit=50 * (k + nv)
+    )
+    if int(flag) != 1:
+        return None
+    lam = -np.asarray(info["lam"], dtype=float)
+    lam[free:] = np.maximum(lam[free:], 0.0)
+    return lam
+
+
+def _certified_rows(A: np.ndarray, b: np.ndarray, u: np.ndarray, lam: np.ndarray, feas: np.ndarray) -> np.ndarray | None:
+    """``A u − b`` when ``λ ≥ 0``, every row holds to ``feas`` and rows with ``λ > 0`` are tight
+    (the KKT conditions of eq. (qp) at ``u = u_des + Aᵀλ``), else None."""
+    r = A @ u - b
+    if not r.size:
+        return r
+    if (r + feas).min() < 0.0 or lam.min() < 0.0:
+        return None
+    on = lam > 0
+    if on.any() and (np.abs(r[on]) - feas[on]).max() > 0.0:
+        return None
+    return r
+
+
+def _dense_rows(problem: QPProblem) -> np.ndarray:
+    G = problem.rows
+    flat = G.rows * G.n_vars + G.cols
+    return np.bincount(flat, weights=G.vals, minlength=G.m * G.n_vars).reshape(G.m, G.n_vars)
+
+
+#: ``solve_rows(E, e, n_eq)``: the QP with the extra rows ``E u ≥ e`` (the first ``n_eq`` of them
+#: equalities) before the problem's rows; ``u``, the multipliers of all rows (extra first) and the
+#: residual of the problem's rows, every row certified, or None
+RowsSolver = Callable[[np.ndarray, np.ndarray, int], "tuple[np.ndarray, np.ndarray, np.ndarray] | None"]
+
+
+def _daqp_rows(problem: QPProblem) -> RowsSolver:
+    """Rows solver of small problems: (dual) by DAQP, ``AAᵀ`` formed once."""
+    ud = problem.ud
+    A = _dense_rows(problem)
+    b = problem.rows.b
+    feas = problem.tol * (1.0 + np.abs(b))
+    AAt = A @ A.T
+    c_rows = b - A @ ud
+
+    def solve_rows(E: np.ndarray, e: np.ndarray, n_eq: int):
+        q = E.shape[0]
+        if q == 0:
+            if A.shape[0] == 0:
+                return ud.copy(), np.zeros(0), np.zeros(0)
+            Ab, bb, H, c, fb = A, b, AAt, c_rows, feas
+        else:
+            EAt = E @ A.T
+            H = np.empty((q + A.shape[0], q + A.shape[0]))
+            H[:q, :q] = E @ E.T
+            H[:q, q:] = EAt
+            H[q:, :q] = EAt.T
+            H[q:, q:] = AAt
+            Ab, bb = np.concatenate([E, A]), np.concatenate([e, b])
+            c = np.concatenate([e - E @ ud, c_rows])
+            fb = np.concatenate([problem.tol * (1.0 + np.abs(e)), feas])
+        lam = _multipliers(ud, Ab, bb, H, c, fb, n_eq)
+        if lam is None:
+            return None
+        u = ud + Ab.T @ lam
+        rb = _certified_rows(Ab[n_eq:], bb[n_eq:], u, lam[n_eq:], fb[n_eq:])
+        if rb is None or (n_eq and float(np.abs(Ab[:n_eq] @ u - bb[:n_eq]).max()) > float(fb[:n_eq].max())):
+            return None
+        return u, lam, rb[q - n_eq:]
+
+    return solve_rows
+
+
+def active_set_rows(problem: QPProblem) -> RowsSolver:
+    """Rows solver of large problems: the primal-dual active-set method
+    (:func:`conncbf.core.qp.active_set.active_set_qp`, sparse KKT), each call warm-started from
+    the binding rows of the previous one (and at first from ``problem.warm``)."""
+    from conncbf.core.cbf import Constraints
+    from conncbf.core.qp.active_set import active_set_qp
+
+    ud = problem.ud
+    blocks = list(problem.blocks)
+    state = {"warm": problem.warm if problem.warm is not None else np.zeros(0, dtype=np.intp)}
+
+    def solve_rows(E: np.ndarray, e: np.ndarray, n_eq: int):
+        q = E.shape[0]
+        extra: list[Block] = []
+        if q:
+            r, cc = np.nonzero(E)
+            extra = [Constraints("cone", r, cc, E[r, cc], e, e.copy(), ud.size)]
+        sol = active_set_qp(ud, extra + blocks, q + state["warm"], tol=problem.tol, n_eq=n_eq)
+        if sol is None:
+            return None
+        state["warm"] = np.flatnonzero(sol.duals[q:] > 0)
+        return sol.u, sol.duals, sol.residual[q:]
+
+    return solve_rows
+
+
+def _soc_margin(s: np.ndarray) -> float:
+    """``s0 − ‖(s1, s2)‖`` (≥ 0 inside SOC(3))."""
+    return float(s[0]) - math.hypot(float(s[1]), float(s[2]))
+
+
+def _psd_margin(s: np.ndarray, size: int) -> float:
+    """``λ_min`` of the symmetric matrix whose scaled triangle (Clarabel's ``PSDTriangleConeT``:
+    upper triangle by columns, off-diagonal × √2) is ``s``."""
+    r, c = np.triu_indices(size)
+    order = np.lexsort((r, c))  # column by column, as svec
+    r, c = r[order], c[order]
+    S = np.zeros((size, size))
+    S[r, c] = np.where(r == c, s, s / math.sqrt(2.0))
+    S[c, r] = S[r, c]
+    return float(np.linalg.eigvalsh(S)[0])
+
+
+def cone_qp(problem: QPProblem, solve_rows: RowsSolver, apex_first: bool = True) -> Answer | None:
+    """Rows plus the cone block ``s(u) = F u + f ∈ K`` (SOC(3) or PSD triangle): the apex
+    ``s(u) = 0`` (equality rows ``F u = −f`` with free multipliers ``y``) when ``y ∈ K`` (then
+    ``s = 0 ∈ K``, ``y ∈ K* = K`` (both self-dual in the scaled triangle's inner product),
+    ``yᵀs = 0``: the KKT conditions); else the rows alone when ``s(u)`` lies in the cone; else, for
+    SOC(3), the boundary by the cut angle (module docstring). Each solve is certified by
+    ``solve_rows``. ``apex_first=False`` tries the rows alone first (large problems, where a solve
+    costs milliseconds and the cone is often slack: the benchmark's N = 1000 crossing states)."""
+    cone = problem.cones[0]
+    nv = problem.ud.size
+    F, f = cone.F, np.asarray(cone.f, dtype=float)
+    k = F.shape[0]
+    margin = _soc_margin if cone.cone == "soc" else lambda v: _psd_margin(v, cone.size)
+    cfeas = problem.tol * (1.0 + float(np.abs(f).max()))
+
+    def at_apex(solves: int) -> Answer | None:
+        apex = solve_rows(F, -f, k)
+        if apex is None:
+            return None
+        u, lam, r = apex
+        y = lam[:k]
+        if margin(y) >= -cfeas * (1.0 + float(np.abs(y).max())) and float(np.abs(F @ u + f).max()) <= cfeas:
+            return u, lam[k:], r, solves
+        return None
+
+    if apex_first and (out := at_apex(1)) is not None:
+        return out
+    first = solve_rows(np.zeros((0, nv)), np.zeros(0), 0)
+    if first is None:
+        return None
+    if margin(F @ first[0] + f) >= -cfeas:  # the cone does not bind
+        return first[0], first[1], first[2], 2
+    if not apex_first and (out := at_apex(2)) is not None:
+        return out
+    if cone.cone != "soc":
+        return None  # a PSD cone binding off its apex: Clarabel
+    return _boundary(F, f, cfeas, first[0], solve_rows)
+
+
+def _boundary(F: np.ndarray, f: np.ndarray, cfeas: float, u0: np.ndarray, solve_rows: RowsSolver) -> Answer | None:
+    """``s(u*)`` on the cone's boundary: the cut ``eᵀs(u) ≥ 0``, ``e = (1, −cos θ, −sin θ)``, with θ
+    the root of ``g(θ) = angle((s1, s2)(u_θ)) − θ``: fixed-point steps ``θ ← θ + g`` until g
+    changes sign, then a bracketing secant (Illinois) that cannot leave the bracket."""
+
+    def at(theta: float) -> tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray], bool] | None:
+        e = np.array([1.0, -math.cos(theta), -math.sin(theta)])
+        out = solve_rows((e @ F)[None, :], np.array([-(e @ f)]), 0)
+        if out is None:
+            return None
+        su = F @ out[0] + f
+        rho = math.hypot(su[1], su[2])
+        if rho <= 1e-9 * (1.0 + float(np.abs(su).max())):
+            return None  # near the apex the angle is undefined: leave it to Clarabel
+        g = math.remainder(math.atan2(su[2], su[1]) - theta, 2.0 * math.pi)
+        done = abs(g) <= ANGLE_TOL or (out[1][0] == 0.0 and su[0] - rho >= -cfeas)
+        return g, out, done
+
+    def finish(out: tuple[np.ndarray, np.ndarray, np.ndarray], steps: int) -> Answer | None:
+        u, lam, r = out
+        return None if _soc_margin(F @ u + f) < -cfeas else (u, lam[1:], r, steps + 2)  # + apex, rows
+
+    s0 = F @ u0 + f
+    ta = math.atan2(s0[2], s0[1])  # the cut separating u0
+    res = at(ta)
+    if res is None:
+        return None
+    ga = res[0]
+    if res[2]:
+        return finish(res[1], 1)
+    tb = ta + ga
+    bracket: tuple[float, float] | None = None  # the end (θ, g) opposite the latest point
+    for step in range(2, MAX_ANGLE_STEPS + 1):
+        res = at(tb)
+        if res is None:
+            return None
+        gb, out, done = res
+        if done:
+            return finish(out, step)
+        if bracket is None:
+            if (ga > 0) == (gb > 0):  # no sign change yet: another fixed-point step
+                ta, ga, tb = tb, gb, tb + gb
+                continue
+            bracket = (ta, ga)
+        elif (gb > 0) != (ga > 0):
+            bracket = (ta, ga)  # the root lies between the last two points
+        else:
+            bracket = (bracket[0], 0.5 * bracket[1])  # Illinois: the kept end's value halved
+        t0, g0 = bracket
+        if abs(tb - t0) <= 1e-15 * (1.0 + abs(tb)):
+            return None
+        ta, ga = tb, gb
+        tb = tb - gb * (tb - t0) / (gb - g0)  # secant between the bracket ends
+    return None
+
+
+def small(problem: QPProblem) -> bool:
+    """At most :data:`MAX_ROWS` rows and :data:`MAX_VARS` inputs: DAQP on the Gram matrix."""
+    return problem.m <= MAX_ROWS and problem.ud.size <= MAX_VARS
+
+
+def solve(problem: QPProblem) -> Solution:
+    """The hard QP exactly: small problems by (dual) with DAQP, large ones by the sparse
+    primal-dual active-set method, a SOC(3) cone by its apex or cut angle (:func:`cone_qp`);
+    status failed (``solver_status="DenseUncertified"``) when the optimum is not certified."""
+    t0 = time.perf_counter()
+    solve_rows = _daqp_rows(problem) if small(problem) else active_set_rows(problem)
+    if problem.cones:
+        out = cone_qp(problem, solve_rows, apex_first=small(problem))
+    else:
+        rows = solve_rows(np.zeros((0, problem.ud.size)), np.zeros(0), 0)
+        out = None if rows is None else (*rows, 1)
+    dt = time.perf_counter() - t0
+    if out is None:
+        return Solution(problem.ud.copy(), np.zeros(problem.m), QPStatus.FAILED, "DenseUncertified", 0, dt)
+    u, lam, r, it = out
+    return Solution(u, lam, QPStatus.SOLVED, "DenseSolved", it, dt, slack=np.zeros(0), residual=r)
