@@ -17,6 +17,7 @@ from conncbf.core.cbf import Constraints, PairRows, class_k, local_pair_rows, sp
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.rows import RowGenerator, WarmStart, speed
+from conncbf.core.control.small_n import SmallN
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import (
     eigenspace_basis,
@@ -110,6 +111,7 @@ class SafetyFilter:
         params: FilterParams | None = None,
         initial_x: np.ndarray | None = None,
         sigma: float | None = None,
+        fast: bool = True,
     ) -> None:
         params = FilterParams() if params is None else params
         check_filter_setup(kind, R, params)
@@ -123,6 +125,10 @@ class SafetyFilter:
         self.warm = WarmStart()
         self.backoff = Backoff()
         self.dt: float | None = None
+        #: the lean small-team path (:mod:`conncbf.core.control.small_n`, same numbers bit for bit);
+        #: ``fast=False`` runs every step on the reference path
+        self.fast = bool(fast)
+        self._small = SmallN(self) if self.fast and SmallN.applies(self) else None
         if initial_x is not None:
             self.reset(initial_x)
 
@@ -137,6 +143,14 @@ class SafetyFilter:
         self.dt = None if dt is None else check_positive("sim.dt", dt)
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
+        if self._small is not None:
+            out = self._small.step(x, u_des)
+            if out is not None:
+                return out
+        return self.reference_step(x, u_des)
+
+    def reference_step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
+        """The step on the reference path (what the lean path reproduces, and runs otherwise)."""
         lam, degenerate, blocks, cones = self._connectivity(x)
         h = lam - self.params.eps
         eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
