@@ -27,16 +27,20 @@ from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
+import clarabel
 import numpy as np
 import scipy.linalg.lapack
+import scipy.sparse as sp
 
 from conncbf.core.cbf import class_k
 from conncbf.core.control.rows import VIOLATION_RTOL
 from conncbf.core.discrete import initial_margin, secant_curvature
 from conncbf.core.graph import DEGENERATE_RTOL, _syevr_lwork, eigh_subset, upper_pairs
-from conncbf.core.qp import QPResult, QPStatus
+from conncbf.core.qp import ConeBlock, QPResult, QPStatus
+from conncbf.core.qp.clarabel_backend import settings as clarabel_settings
+from conncbf.core.qp.clarabel_backend import status_of
 
 if TYPE_CHECKING:  # pragma: no cover
     from conncbf.core.control.safety_filter import FilterStep, SafetyFilter
@@ -63,6 +67,39 @@ class Geometry:
         self.thr: np.ndarray | None = None
 
 
+class _Csc:
+    """A canonical CSC matrix as Clarabel's Python interface reads it (``data``, ``indices``,
+    ``indptr``, ``shape``, ``nnz``, ``has_canonical_format``), without scipy's checks."""
+
+    __slots__ = ("data", "has_canonical_format", "has_sorted_indices", "indices", "indptr", "nnz", "shape")
+
+    def __init__(self, data: np.ndarray, indices: np.ndarray, indptr: np.ndarray, shape: tuple[int, int]) -> None:
+        self.data, self.indices, self.indptr, self.shape = data, indices, indptr, shape
+        self.nnz = int(data.size)
+        self.has_canonical_format = True
+        self.has_sorted_indices = True
+
+
+def _csc(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray, shape: tuple[int, int]) -> Any:
+    return _Csc(data, indices, indptr, shape) if _DUCK_CSC[0] else sp.csc_matrix((data, indices, indptr), shape=shape)
+
+
+#: whether Clarabel accepts :class:`_Csc` (checked on first use; else scipy matrices, same numbers)
+_DUCK_CSC = [True]
+
+
+def _solve_clarabel(P: Any, q: np.ndarray, A: Any, b: np.ndarray, cones: list, settings: Any) -> Any:
+    try:
+        return clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+    except (AttributeError, TypeError):
+        if not isinstance(A, _Csc):
+            raise
+        _DUCK_CSC[0] = False
+        P = sp.csc_matrix((P.data, P.indices, P.indptr), shape=P.shape)
+        A = sp.csc_matrix((A.data, A.indices, A.indptr), shape=A.shape)
+        return clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
+
+
 def _eigh(L: np.ndarray, k_hi: int) -> tuple[np.ndarray, np.ndarray]:
     """:func:`~conncbf.core.graph.eigh_lowest` for a finite float64 Laplacian (the same LAPACK call)."""
     lwork, liwork = _syevr_lwork(L.shape[0])
@@ -80,8 +117,12 @@ class SmallN:
     def __init__(self, flt: SafetyFilter) -> None:
         from conncbf.core.control import safety_filter as sf
 
+        self.lmi_block = sf.lmi_block
+
         self.f = flt
         self.FilterStep = sf.FilterStep
+        self._A: dict[int, tuple[Any, np.ndarray]] = {}
+        self._P: dict[int, Any] = {}
         self.tol = sf.DISCRETE_TOL
         self.max_retries = sf.MAX_DISCRETE_RETRIES
         p = flt.params
@@ -175,9 +216,8 @@ class SmallN:
         return bool((r - 1e-12 * np.abs(r) < thr).any())
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep | None:
-        """The reference :meth:`SafetyFilter.step` for a step it solves in closed form, or None
-        (nothing changed: run the reference)."""
-        DISCRETE_TOL, MAX_DISCRETE_RETRIES = self.tol, self.max_retries
+        """The reference :meth:`SafetyFilter.step` for a step whose QP has no collision row, or
+        None (nothing changed: run the reference)."""
         flt = self.f
         p = flt.params
         if not (type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 2 and type(u_des) is np.ndarray):
@@ -194,20 +234,107 @@ class SmallN:
         warm = flt.warm
         with_collision = p.d_min > 0
         if with_collision and warm.ready and warm.pairs.size:
-            return None  # last step's binding collision rows start the QP: Clarabel
+            return None  # last step's binding collision rows start the QP: Clarabel with rows
         geo = self.geometry(x, x.tobytes())
-        # λ2 and the rows of the eigenvalues within the band (low_spectrum_gradients)
+        # λ2 and the eigenvalues within the band (low_spectrum_gradients, eigenspace_basis)
         k_hi = min(p.eig_max + 1, N - 1)
         vals, vecs = _eigh(geo.L, k_hi)
         lam2 = max(float(vals[1]), 0.0)
-        ks = [k for k in range(1, min(len(vals), p.eig_max + 1)) if k == 1 or vals[k] - lam2 <= p.eig_band]
-        if len(ks) > 1 and p.crossing != "none":
-            return None  # eigenspace cone (lmi) or several rows (rows): Clarabel
+        top = min(len(vals), p.eig_max + 1)
+        ks = [k for k in range(1, top) if k == 1 or vals[k] - lam2 <= p.eig_band]
         nxt = float(vals[2]) if len(vals) > 2 else math.inf
         degenerate = bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0))
-        lam = float(np.maximum(vals[1], 0.0))
-        # eq. (der_conn) for v2, as the reference's fused kernel sums it
-        v = vecs[:, 1]
+        lam = lam2  # float(np.maximum(vals[ks], 0.0)[0])
+        h = lam - p.eps
+        ud = u_des.reshape(-1)
+        cone: ConeBlock | None = None
+        if len(ks) > 1 and p.crossing != "none":
+            if p.crossing != "lmi":
+                return None  # one row per eigenvalue: Clarabel with rows
+            raw = float(vals[1])  # eigenspace_basis compares with λ2 unclipped
+            ks_es = [k for k in range(1, top) if k == 1 or vals[k] - raw <= p.eig_band]
+            if len(ks_es) < 2:
+                return None  # the reference falls back to several rows
+            cone = self._cone(geo, vals, vecs, ks_es, N, n)
+        else:
+            g, gg, gud, b0f, cols, vals_row = self._row(geo, vecs[:, 1], h, ud, N, n)
+        # cold start: the rows u_des itself violates would start the QP
+        if with_collision and not warm.ready and self._violated(geo, ud, {}):
+            return None
+        pair_mu: dict[tuple[int, int], float] = {}
+
+        def solve(mu: float) -> tuple | None:
+            """One solve of the QP with the connectivity condition tightened by ``mu``; None
+            when it is not solved (or its collision rows would enter): the reference."""
+            if cone is None:
+                t0 = time.perf_counter()
+                bval = b0f + mu if mu else b0f
+                viol = bval - gud
+                if viol <= 0:
+                    u, dual = ud.copy(), 0.0
+                elif gg > 0:
+                    dual = viol / gg
+                    u = ud + dual * g
+                else:
+                    return None  # 0·u ≥ b > 0: infeasible, the relax policy (reference)
+                out: tuple = (u, dual, time.perf_counter() - t0, bval, None)
+            else:
+                blk = cone.tightened(mu) if mu else cone
+                out_c = self._clarabel(ud, blk)
+                if out_c is None:
+                    return None
+                out = (*out_c, blk)
+            if with_collision and self._violated(geo, out[0], pair_mu):
+                return None
+            return out
+
+        sol = solve(0.0)
+        if sol is None:
+            return None
+        margin, retries = math.nan, 0
+        dt = flt.dt
+        if p.discrete == "verify" and dt is not None:
+            target = h - dt * float(class_k(h, p.alpha, p.gain))
+            margin, conn_def, pair_def = self._check(x, sol[0].reshape(N, n), dt, target)
+            mu_conn = 0.0
+            while margin < -self.tol and retries < self.max_retries:
+                u_cur = sol[0].reshape(N, n)
+                any_u = bool(u_cur.any())
+
+                def grow(mu: float, deficit: float, u_cur: np.ndarray = u_cur, any_u: bool = any_u) -> float:
+                    first = initial_margin(secant_curvature(deficit, u_cur, dt), u_cur, dt) if any_u else deficit / dt
+                    return first if mu == 0.0 else max(2.0 * mu, mu + first)
+
+                if conn_def > 0:
+                    mu_conn = grow(mu_conn, conn_def)
+                for qq, dfc in pair_def.items():
+                    pair_mu[qq] = grow(pair_mu.get(qq, 0.0), dfc)
+                new = solve(mu_conn)
+                retries += 1
+                if new is None:
+                    return None
+                sol = new
+                margin, conn_def, pair_def = self._check(x, sol[0].reshape(N, n), dt, target)
+        u = sol[0]
+        U = u.reshape(N, n)
+        if cone is None:
+            res = self._row_result(sol, cols, vals_row, U, with_collision)
+            flt.backoff.tick()  # the reference's _attempt_active_set (not reached with a cone)
+        else:
+            res = self._cone_result(sol, U, with_collision, p.tol)
+        # WarmStart.solved (speed: np.linalg.norm(u, axis=1).max(), the same reduction) + remember
+        warm.ready = True
+        warm.speed = float(np.sqrt(np.add.reduce(U * U, axis=1)).max())
+        warm.pairs = np.zeros((0, 2), dtype=np.intp)
+        warm.local = np.zeros(0, dtype=np.intp)
+        warm.fixed = np.zeros(0, dtype=np.intp) if cone is not None or not sol[1] > 1e-7 * max(1.0, sol[1]) else np.zeros(1, dtype=np.intp)
+        eig_dim = 1 if cone is None else cone.m
+        return self.FilterStep(U, lam, h, degenerate, res, 0, margin, retries, eig_dim, 0)
+
+    def _row(self, geo: Geometry, v: np.ndarray, h: float, ud: np.ndarray, N: int, n: int) -> tuple:
+        """The connectivity row β u ≥ −α(λ2 − ε) (eq. full_constraint), β by eq. (der_conn) for
+        v2 as the reference's fused kernel sums it, and the closed form's quantities."""
+        p = self.f.params
         i, j = geo.i, geo.j
         dv = v[i] - v[j]
         c = (self.c4 * geo.s * np.exp(geo.q)) * dv * dv
@@ -216,91 +343,103 @@ class SmallN:
         bi = (self.off + i[None, :]).reshape(-1)
         bj = (self.off + j[None, :]).reshape(-1)
         gk = np.bincount(bi, weights=wk, minlength=n * N) - np.bincount(bj, weights=wk, minlength=n * N)
-        G = np.ascontiguousarray(gk.reshape(n, N).T).reshape(-1)  # robot-major row β
-        cols = np.flatnonzero(G)
-        vals_row = G[cols]
-        h = lam - p.eps
-        b0 = -class_k(np.array([h]), p.alpha, p.gain)
+        G = gk.reshape(n, N).T.ravel()  # robot-major row β
+        cols = G.nonzero()[0]
+        b0f = float(-class_k(np.array([h]), p.alpha, p.gain)[0])
         g = G + 0.0  # the closed form's scatter of the row: -0.0 entries become +0.0
-        gg = float(g @ g)
-        ud = u_des.reshape(-1)
-        # cold start: the rows u_des itself violates would start the QP
-        if with_collision and not warm.ready and self._violated(geo, u_des.reshape(-1), {}):
-            return None
+        return g, float(g @ g), float(g @ ud), b0f, cols, G[cols]
+
+    def _row_result(self, sol: tuple, cols: np.ndarray, vals_row: np.ndarray, U: np.ndarray, with_collision: bool) -> QPResult:
+        """The QP result as make_result assembles it (the row, then an empty collision block)."""
+        u, dual, solve_time, bval, _ = sol
+        b = np.array([bval])
         rows0 = self.zeros_nnz.get(cols.size)
         if rows0 is None:
             rows0 = self.zeros_nnz[cols.size] = np.zeros(cols.size, dtype=np.intp)
-
-        def solve(b: np.ndarray) -> tuple[np.ndarray, float, float, float] | None:
-            t0 = time.perf_counter()
-            viol = float(b[0] - g @ ud)
-            if viol <= 0:
-                u, dual = ud.copy(), 0.0
-            elif gg > 0:
-                dual = viol / gg
-                u = ud + dual * g
-            else:
-                return None  # 0·u ≥ b > 0: infeasible, the relax policy (reference)
-            return u, dual, time.perf_counter() - t0, viol
-
-        pair_mu: dict[tuple[int, int], float] = {}
-        b = b0
-        sol = solve(b)
-        if sol is None or (with_collision and self._violated(geo, sol[0], pair_mu)):
-            return None
-        margin, retries = math.nan, 0
-        dt = flt.dt
-        if p.discrete == "verify" and dt is not None:
-            target = h - dt * float(class_k(h, p.alpha, p.gain))
-            margin, conn_def, pair_def = self._check(x, sol[0].reshape(N, n), dt, target)
-            mu_conn = 0.0
-            while margin < -DISCRETE_TOL and retries < MAX_DISCRETE_RETRIES:
-                u_cur = sol[0].reshape(N, n)
-
-                def grow(mu: float, deficit: float, u_cur: np.ndarray = u_cur) -> float:
-                    first = (
-                        initial_margin(secant_curvature(deficit, u_cur, dt), u_cur, dt)
-                        if np.any(u_cur) else deficit / dt
-                    )
-                    return first if mu == 0.0 else max(2.0 * mu, mu + first)
-
-                if conn_def > 0:
-                    mu_conn = grow(mu_conn, conn_def)
-                for qq, dfc in pair_def.items():
-                    pair_mu[qq] = grow(pair_mu.get(qq, 0.0), dfc)
-                b = b0 + mu_conn if mu_conn else b0
-                new = solve(b)
-                retries += 1
-                if new is None or (with_collision and self._violated(geo, new[0], pair_mu)):
-                    return None
-                sol = new
-                margin, conn_def, pair_def = self._check(x, sol[0].reshape(N, n), dt, target)
-        u, dual, solve_time, _ = sol
-        # the QP result as make_result assembles it (rows: connectivity, then an empty collision block)
         residual = np.bincount(rows0, weights=vals_row * u[cols], minlength=1) - b
-        act = np.flatnonzero(np.abs(residual[0:1]) <= 1e-6 * (1.0 + np.abs(b)))
+        act = np.zeros(1, dtype=np.intp) if abs(float(residual[0])) <= 1e-6 * (1.0 + abs(bval)) else np.zeros(0, dtype=np.intp)
         active = {"connectivity": act}
         spans: tuple[tuple[str, int, int], ...] = (("connectivity", 0, 1),)
         if with_collision:
-            active["collision"] = 1 + np.flatnonzero(np.zeros(0, dtype=bool))
+            active["collision"] = np.zeros(0, dtype=np.intp)
             spans = (("connectivity", 0, 1), ("collision", 1, 1))
-        duals = np.array([dual])
-        res = QPResult(
-            u=u.reshape(N, n), status=QPStatus.CLOSED_FORM, found=True, solver_status="Solved",
-            iterations=0, solve_time=solve_time, n_constraints=1, active=active, slack=0.0,
-            duals=duals, residual=residual, message="", spans=spans,
+        return QPResult(
+            u=U, status=QPStatus.CLOSED_FORM, found=True, solver_status="Solved", iterations=0,
+            solve_time=solve_time, n_constraints=1, active=active, slack=0.0, duals=np.array([dual]),
+            residual=residual, message="", spans=spans,
         )
-        # the state the reference leaves: Backoff.tick (no active-set attempt), WarmStart.solved
-        # (speed: np.linalg.norm(u, axis=1).max(), the same reduction) and WarmStart.remember
-        flt.backoff.tick()
-        warm.ready = True
-        u2 = res.u
-        warm.speed = float(np.sqrt(np.add.reduce(u2 * u2, axis=1)).max())
-        warm.pairs = np.zeros((0, 2), dtype=np.intp)
-        warm.local = np.zeros(0, dtype=np.intp)
-        thr = 1e-7 * max(1.0, dual)
-        warm.fixed = np.flatnonzero(duals > thr)
-        return self.FilterStep(res.u, lam, h, degenerate, res, 0, margin, retries, 1, 0)
+
+    def _cone(self, geo: Geometry, vals: np.ndarray, vecs: np.ndarray, ks: list[int], N: int, n: int) -> ConeBlock:
+        """The eigenspace condition as :func:`~conncbf.core.control.safety_filter.eigenspace_condition`
+        builds it (eigenspace_coefficients + lmi_block), from this step's eigenpairs."""
+        p = self.f.params
+        lambdas = np.maximum(vals[ks], 0.0)
+        V = np.ascontiguousarray(vecs[:, ks])
+        m = V.shape[1]
+        i, j = geo.i, geo.j
+        if i.size == 0:
+            C = np.zeros((m, m, N * n))
+        else:
+            cp = self.c4 * geo.s * np.exp(geo.q)
+            D = V[i] - V[j]
+            T = (cp[:, None, None] * D[:, :, None] * D[:, None, :])[..., None] * geo.diff[:, None, None, :]
+            K = m * m * n
+            T = T.reshape(-1, K)
+            colk = np.arange(K)
+            idx = np.concatenate([(i[:, None] * K + colk).ravel(), (j[:, None] * K + colk).ravel()])
+            wts = np.concatenate([T.ravel(), -T.ravel()])
+            acc = np.bincount(idx, weights=wts, minlength=N * K).reshape(N, m, m, n)
+            C = np.ascontiguousarray(acc.transpose(1, 2, 0, 3).reshape(m, m, N * n))
+        return self.lmi_block(C, lambdas, p)
+
+    def _clarabel(self, ud: np.ndarray, blk: ConeBlock) -> tuple | None:
+        """The cone-only QP as :func:`~conncbf.core.qp.clarabel_backend.solve_rows` poses it
+        (``P = I``, ``q = −u_des``, ``A = −F`` in canonical CSC, ``b = f``, one cone), solved by
+        Clarabel with the backend's settings; None unless solved."""
+        p = self.f.params
+        nu = ud.size
+        F = blk.F
+        key = id(F)
+        A = self._A.get(key)
+        if A is None:
+            cc, rr = np.nonzero(F.T)  # column-major: the canonical order of COO → CSC
+            data = -F[rr, cc]
+            indptr = np.zeros(nu + 1, dtype=np.int64)
+            np.cumsum(np.bincount(cc, minlength=nu), out=indptr[1:])
+            A = _csc(data, rr.astype(np.int64), indptr, (F.shape[0], nu))
+            self._A = {key: (A, F)}  # F kept alive: its id stays valid
+        else:
+            A = A[0]
+        P = self._P.get(nu)
+        if P is None:
+            P = self._P[nu] = _csc(np.ones(nu), np.arange(nu, dtype=np.int64), np.arange(nu + 1, dtype=np.int64), (nu, nu))
+        k = F.shape[0]
+        cones = [clarabel.PSDTriangleConeT(blk.size) if blk.cone == "psd" else clarabel.SecondOrderConeT(k)]
+        f = np.asarray(blk.f, dtype=float)
+        sol = _solve_clarabel(P, -ud, A, f, cones, clarabel_settings(p.tol, 200))
+        sstat = str(sol.status)
+        if status_of(sstat) != QPStatus.SOLVED:
+            return None  # infeasible (relax policy) or failed: the reference
+        x = np.asarray(sol.x)
+        return x[:nu], sstat, int(sol.iterations), float(sol.solve_time)
+
+    def _cone_result(self, sol: tuple, U: np.ndarray, with_collision: bool, tol: float) -> QPResult:
+        """The QP result as make_result assembles it (an empty collision block and the cone)."""
+        u, sstat, iters, solve_time, blk = sol
+        e = blk.min_eig(u)
+        cmin = float(np.fmin(math.nan, e))
+        cact = int(abs(e) <= 1e-6 * (1.0 + float(np.abs(blk.d).max())))
+        active: dict[str, np.ndarray] = {}
+        spans: tuple[tuple[str, int, int], ...] = ()
+        if with_collision:
+            active["collision"] = np.zeros(0, dtype=np.intp)
+            spans = (("collision", 0, 0),)
+        return QPResult(
+            u=U, status=QPStatus.SOLVED, found=True, solver_status=sstat, iterations=iters,
+            solve_time=solve_time, n_constraints=blk.m, active=active, slack=0.0,
+            duals=u[:0].copy(), residual=np.zeros(0), message="", spans=spans,
+            cone_min_eig=cmin, cone_dim=blk.m, cone_active=cact,
+        )
 
     def _check(
         self, x: np.ndarray, u: np.ndarray, dt: float, target: float
