@@ -7,6 +7,8 @@ backend, a different algorithm, against the exact active-set backend and an exac
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -280,3 +282,172 @@ def test_daqp_strategy_leaves_large_many_row_problems_to_clarabel():
     prob = QPProblem(rng.normal(size=(N, 2)), (block(G, G @ u0 - 0.5),))
     assert not daqp_backend.applies(prob)
     assert np.array_equal(daqp_backend.solve_problem(prob).u, solve_problem(prob, "clarabel").u)
+
+
+# ------------------------------------------------------------------- lean small-N filter step
+
+
+def _lean_and_reference(kind, R, params, x0, dt=0.01):
+    """Two filters on the same setup: the lean path (with a counter of the steps it hands to the
+    reference) and the reference path itself (``fast=False``)."""
+    fast = SafetyFilter(kind, R, params, initial_x=x0)
+    ref = SafetyFilter(kind, R, params, initial_x=x0, fast=False)
+    assert ref._small is None
+    handed = [0]
+    inner = fast.reference_step
+
+    def counted(x, u):
+        handed[0] += 1
+        return inner(x, u)
+
+    fast.reference_step = counted
+    for f in (fast, ref):
+        f.reset(x0, dt=dt)
+    return fast, ref, handed
+
+
+def _same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+
+
+def assert_same_step(s1, s2, f1, f2):
+    """Every figure of two FilterSteps, their QP results and the filters' warm starts, bit for bit."""
+    assert _same(s1.u, s2.u)
+    for name in ("lambda2", "h", "degenerate", "n_collision_rows", "discrete_retries", "eig_dim", "collision_binding"):
+        assert getattr(s1, name) == getattr(s2, name), name
+    assert _same(s1.discrete_margin, s2.discrete_margin)
+    r1, r2 = s1.result, s2.result
+    for name in ("status", "found", "solver_status", "iterations", "n_constraints", "slack", "message", "spans",
+                 "cone_dim", "cone_active", "n_active"):
+        assert getattr(r1, name) == getattr(r2, name), name
+    for name in ("u", "duals", "residual"):
+        assert _same(getattr(r1, name), getattr(r2, name)), name
+    assert _same(r1.cone_min_eig, r2.cone_min_eig)
+    assert r1.active.keys() == r2.active.keys() and all(_same(r1.active[k], r2.active[k]) for k in r1.active)
+    for name in ("pairs", "local", "fixed"):
+        assert _same(getattr(f1.warm, name), getattr(f2.warm, name)), name
+    assert (f1.warm.speed, f1.warm.ready) == (f2.warm.speed, f2.warm.ready)
+    assert (f1.backoff.skip, f1.backoff.next_skip) == (f2.backoff.skip, f2.backoff.next_skip)
+
+
+#: the paper runs the lean path takes (global kind, N ≤ 16): (steps it must run itself, at least)
+LEAN_RUNS = {"disgregative_4": 2001, "coverage_global": 2001, "coverage_global_l2only": 2001, "consensus_global": 0}
+
+
+@pytest.mark.parametrize("name", sorted(LEAN_RUNS))
+def test_lean_step_equals_the_reference_over_whole_paper_runs(name):
+    """Whole paper runs, lean path against the reference path: every per-step column bit for bit
+    (consensus_global: collision rows bind on every step, so the reference runs them all)."""
+    from conncbf.pipeline.config import build, compose_many
+
+    (cfg,) = compose_many([[f"paper={name}"]])
+    spec = build(cfg)
+    fast, ref, handed = _lean_and_reference(spec.controller, spec.R, spec.params, spec.x0)
+    a = simulate(spec.x0, spec.task, fast, spec.dt, spec.T)
+    b = simulate(spec.x0, spec.task, ref, spec.dt, spec.T)
+    assert a.n_steps == b.n_steps == 2001
+    for f in dataclasses.fields(a):
+        if f.name in ("qp_solve_s", "wall_s", "params"):
+            continue
+        assert _same(getattr(a, f.name), getattr(b, f.name)) if isinstance(getattr(a, f.name), np.ndarray) \
+            else getattr(a, f.name) == getattr(b, f.name), f.name
+    assert a.n_steps - handed[0] >= LEAN_RUNS[name]
+    if name == "coverage_global":  # both branches: the eigenspace cone and the closed form
+        assert (a.eig_dim == 2).sum() > 1000 and (a.qp_status == "closed_form").sum() > 100
+    if name == "disgregative_4":  # the sampled-data check retries on most steps
+        assert (a.discrete_retries > 0).sum() > 1000
+
+
+def _states(rng, N, kind):
+    """Random states of the cases the lean path must get right or hand over."""
+    if kind == "random":  # a jittered grid of spacing 1.1
+        c = int(np.ceil(np.sqrt(N)))
+        g = 1.1 * np.array([(k % c, k // c) for k in range(N)], dtype=float)
+        return g + rng.uniform(-0.2, 0.2, (N, 2))
+    if kind == "polygon":  # regular polygon: λ2 = λ3 exactly in exact arithmetic (crossing)
+        a = 2 * np.pi * np.arange(N) / N + rng.uniform(0, 1)
+        return 1.2 * np.c_[np.cos(a), np.sin(a)] * rng.uniform(0.8, 1.2) + rng.normal(scale=1e-9, size=(N, 2))
+    if kind == "close":  # two robots just outside d_min: collision rows bind
+        x = _states(rng, N, "random")
+        x[1] = x[0] + 0.52 * np.array([1.0, 0.0])
+        return x
+    if kind == "stretched":  # λ2 near ε: the connectivity row binds and the check retries
+        return np.c_[np.linspace(0, 2.2 * (N - 1), N), rng.normal(scale=0.05, size=N)]
+    raise AssertionError(kind)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        FilterParams(d_min=0.5),
+        FilterParams(d_min=0.5, crossing="rows"),
+        FilterParams(d_min=0.5, crossing="none"),
+        FilterParams(d_min=0.0, alpha="cubic", gain=3.0),
+        FilterParams(d_min=0.5, discrete="off", eig_band=0.3, eig_max=2),
+        FilterParams(d_min=0.5, gain=20.0),  # k·dt = 0.2: large discrete deficits, several retries
+    ],
+    ids=["lmi", "rows", "none", "cubic-nocollision", "off-band", "high-gain"],
+)
+def test_lean_step_equals_the_reference_on_random_states(params):
+    """Random states and inputs, stepped in lockstep: both filters carry their warm starts from
+    state to state, so every branch (closed form, eigenspace cone, hand-over to the reference
+    with collision rows, cold and warm starts, retries) is met and compared field by field."""
+    rng = np.random.default_rng(12)
+    ran: dict[str, int] = {}
+    for N in (2, 3, 4, 5, 9, 16):
+        R = 2.5
+        for kind in ("random", "polygon", "close", "stretched"):
+            x0 = _states(rng, N, kind)
+            fast, ref, handed = _lean_and_reference("global", R, params, x0)
+            for t in range(6):
+                x = x0 + rng.normal(scale=0.02 * t, size=x0.shape)
+                u_des = rng.normal(scale=[0.1, 0.3, 1.0][t % 3], size=x.shape)
+                before = handed[0]
+                s1, s2 = fast.step(x, u_des), ref.step(x, u_des)
+                assert_same_step(s1, s2, fast, ref)
+                path = "reference" if handed[0] > before else ("cone" if s1.eig_dim > 1 else "row")
+                ran[path] = ran.get(path, 0) + 1
+                ran["retry"] = ran.get("retry", 0) + int(s1.discrete_retries > 0 and path != "reference")
+    assert ran.get("row", 0) >= 20 and ran.get("reference", 0) >= (10 if params.d_min > 0 else 1), ran
+    if params.crossing == "lmi":
+        assert ran.get("cone", 0) >= 5, ran
+    if params.discrete == "verify" and params.d_min > 0:
+        assert ran["retry"] >= 3, ran
+
+
+def test_lean_step_leaves_other_filters_to_the_reference():
+    x0 = circle(4, 1.0)
+    for kind, params in (("local", FilterParams()), ("none", FilterParams()), ("off", FilterParams()),
+                         ("global", FilterParams(solver="active_set")), ("global", FilterParams(u_max=1.0))):
+        assert SafetyFilter(kind, 2.5, params, initial_x=x0)._small is None, (kind, params)
+    fast, ref, handed = _lean_and_reference("global", 2.5, FilterParams(), x0)
+    for x in (x0.astype(np.float32), x0.tolist(), np.vstack([x0] * 5)):  # not float64 / a list / N = 20
+        fast.reset(np.asarray(x, dtype=float), dt=0.01)
+        ref.reset(np.asarray(x, dtype=float), dt=0.01)
+        before = handed[0]
+        u = np.ones(np.shape(x))
+        assert_same_step(fast.step(x, u), ref.step(x, u), fast, ref)
+        assert handed[0] == before + 1
+    bad = x0.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(Exception) as e1:
+        ref.step(bad, np.ones_like(bad))
+    with pytest.raises(type(e1.value)):
+        fast.step(bad, np.ones_like(bad))
+
+
+def test_lean_cone_step_with_scipy_matrices_is_the_same(monkeypatch):
+    """The Clarabel problem handed over without scipy's constructor equals the one with it."""
+    from conncbf.core.control import small_n
+
+    x0 = _states(np.random.default_rng(3), 4, "polygon")
+    outs = []
+    for duck in (True, False):
+        monkeypatch.setattr(small_n, "_DUCK_CSC", [duck])
+        fast, ref, handed = _lean_and_reference("global", 2.5, FilterParams(), x0)
+        s = fast.step(x0, np.ones_like(x0))
+        assert handed[0] == 0 and s.eig_dim == 2
+        assert_same_step(s, ref.step(x0, np.ones_like(x0)), fast, ref)
+        outs.append(s.u)
+    assert np.array_equal(*outs)
