@@ -422,7 +422,7 @@ def test_lean_step_leaves_other_filters_to_the_reference():
                          ("global", FilterParams(solver="active_set")), ("global", FilterParams(u_max=1.0))):
         assert SafetyFilter(kind, 2.5, params, initial_x=x0)._small is None, (kind, params)
     fast, ref, handed = _lean_and_reference("global", 2.5, FilterParams(), x0)
-    for x in (x0.astype(np.float32), x0.tolist(), np.vstack([x0] * 5)):  # not float64 / a list / N = 20
+    for x in (x0.astype(np.float32), np.vstack([x0 + 3 * k for k in range(5)])):  # not float64 / N = 20
         fast.reset(np.asarray(x, dtype=float), dt=0.01)
         ref.reset(np.asarray(x, dtype=float), dt=0.01)
         before = handed[0]
