@@ -36,7 +36,6 @@ import scipy.sparse as sp
 
 from conncbf.core.cbf import class_k
 from conncbf.core.control.rows import VIOLATION_RTOL
-from conncbf.core.discrete import initial_margin, secant_curvature
 from conncbf.core.graph import DEGENERATE_RTOL, _syevr_lwork, eigh_subset, upper_pairs
 from conncbf.core.qp import ConeBlock, QPResult, QPStatus
 from conncbf.core.qp.clarabel_backend import settings as clarabel_settings
@@ -57,14 +56,19 @@ class Geometry:
     (:func:`~conncbf.core.graph._low_spectrum_small`, ``fiedler``); the collision rows of every
     pair for the violation screen are built on first use."""
 
-    __slots__ = ("A", "L", "d2_all", "diff", "diff_all", "i", "j", "q", "s", "thr")
+    __slots__ = ("A", "L", "d2_all", "diff", "diff_all", "i", "j", "keep", "q", "s", "thr")
 
-    def __init__(self, diff_all, d2_all, i, j, diff, s, q, L) -> None:
-        self.diff_all, self.d2_all, self.i, self.j, self.diff, self.s, self.q, self.L = (
-            diff_all, d2_all, i, j, diff, s, q, L
-        )
+    def __init__(self, diff_all, d2_all, keep, s, q, L) -> None:
+        self.diff_all, self.d2_all, self.keep, self.s, self.q, self.L = diff_all, d2_all, keep, s, q, L
+        self.i: np.ndarray | None = None  # pairs within R and their differences (on first use)
+        self.j: np.ndarray | None = None
+        self.diff: np.ndarray | None = None
         self.A: np.ndarray | None = None  # (P, N·n) collision rows 2(x_i − x_j)ᵀ(u_i − u_j)
         self.thr: np.ndarray | None = None
+
+
+class _HandOver(Exception):
+    """A step the lean path leaves to the reference (raised before any state changed)."""
 
 
 class _Csc:
@@ -100,9 +104,9 @@ def _solve_clarabel(P: Any, q: np.ndarray, A: Any, b: np.ndarray, cones: list, s
         return clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
 
 
-def _eigh(L: np.ndarray, k_hi: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`~conncbf.core.graph.eigh_lowest` for a finite float64 Laplacian (the same LAPACK call)."""
-    lwork, liwork = _syevr_lwork(L.shape[0])
+def _eigh(L: np.ndarray, k_hi: int, lwork: int, liwork: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`~conncbf.core.graph.eigh_lowest` for a finite float64 Laplacian (the same LAPACK
+    call; ``lwork, liwork`` from ``_syevr_lwork``)."""
     w, v, m, _, info = scipy.linalg.lapack.dsyevr(
         L, compute_v=1, range="I", lower=1, il=1, iu=k_hi + 1, lwork=lwork, liwork=liwork
     )
@@ -160,6 +164,7 @@ class SmallN:
         self.A_ci = (self.iu[:, None] * n + k).ravel()
         self.A_cj = (self.ju[:, None] * n + k).ravel()
         self.zeros_nnz: dict[int, np.ndarray] = {}
+        self.lwork = _syevr_lwork(N)
         self.cache.clear()
 
     def geometry(self, x: np.ndarray, key: bytes) -> Geometry:
@@ -170,7 +175,6 @@ class SmallN:
         diff_all = self.D @ x  # x[iu] − x[ju], bit for bit
         d2_all = np.einsum("pk,pk->p", diff_all, diff_all) if self.einsum_d2 else (diff_all * diff_all).sum(axis=1)
         keep = d2_all <= self.R2
-        i, j, diff = self.iu[keep], self.ju[keep], diff_all[keep]
         s = self.R2 - d2_all[keep]
         q = s * s / self.sig
         nw = -np.expm1(q)  # −a_ij, eq. (weight)
@@ -179,11 +183,19 @@ class SmallN:
         Lf[self.fji[keep]] = nw
         L = Lf.reshape(N, N)
         Lf[:: N + 1] = -L.sum(axis=1)
-        g = Geometry(diff_all, d2_all, i, j, diff, s, q, L)
+        g = Geometry(diff_all, d2_all, keep, s, q, L)
         if len(self.cache) >= _CACHE_SIZE:
             self.cache.clear()
         self.cache[key] = g
         return g
+
+    def pairs(self, geo: Geometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pairs within R of ``geo`` and their differences (the reference's masked arrays)."""
+        if geo.i is None:
+            keep = geo.keep
+            geo.i, geo.j, geo.diff = self.iu[keep], self.ju[keep], geo.diff_all[keep]
+        assert geo.j is not None and geo.diff is not None
+        return geo.i, geo.j, geo.diff
 
     # -- pieces of the reference step ----------------------------------------------------------
     def _violated(self, geo: Geometry, u: np.ndarray, mu: dict[tuple[int, int], float]) -> bool:
@@ -218,6 +230,12 @@ class SmallN:
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep | None:
         """The reference :meth:`SafetyFilter.step` for a step whose QP has no collision row, or
         None (nothing changed: run the reference)."""
+        try:
+            return self._step(x, u_des)
+        except _HandOver:
+            return None
+
+    def _step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep | None:
         flt = self.f
         p = flt.params
         if not (type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 2 and type(u_des) is np.ndarray):
@@ -238,7 +256,7 @@ class SmallN:
         geo = self.geometry(x, x.tobytes())
         # λ2 and the eigenvalues within the band (low_spectrum_gradients, eigenspace_basis)
         k_hi = min(p.eig_max + 1, N - 1)
-        vals, vecs = _eigh(geo.L, k_hi)
+        vals, vecs = _eigh(geo.L, k_hi, *self.lwork)
         lam2 = max(float(vals[1]), 0.0)
         top = min(len(vals), p.eig_max + 1)
         ks = [k for k in range(1, top) if k == 1 or vals[k] - lam2 <= p.eig_band]
@@ -298,11 +316,17 @@ class SmallN:
             margin, conn_def, pair_def = self._check(x, sol[0].reshape(N, n), dt, target)
             mu_conn = 0.0
             while margin < -self.tol and retries < self.max_retries:
-                u_cur = sol[0].reshape(N, n)
-                any_u = bool(u_cur.any())
+                uf = sol[0]
+                any_u = bool(uf.any())
+                uu = float(np.dot(uf, uf))  # as secant_curvature / initial_margin compute it
 
-                def grow(mu: float, deficit: float, u_cur: np.ndarray = u_cur, any_u: bool = any_u) -> float:
-                    first = initial_margin(secant_curvature(deficit, u_cur, dt), u_cur, dt) if any_u else deficit / dt
+                def grow(mu: float, deficit: float, uu: float = uu, any_u: bool = any_u) -> float:
+                    # initial_margin(secant_curvature(deficit, u, dt), u, dt), written out
+                    if any_u:
+                        M = 0.0 if uu == 0.0 else 2.0 * max(float(deficit), 0.0) / (dt * dt * uu)
+                        first = 0.5 * float(M) * dt * uu
+                    else:
+                        first = deficit / dt
                     return first if mu == 0.0 else max(2.0 * mu, mu + first)
 
                 if conn_def > 0:
@@ -335,11 +359,11 @@ class SmallN:
         """The connectivity row β u ≥ −α(λ2 − ε) (eq. full_constraint), β by eq. (der_conn) for
         v2 as the reference's fused kernel sums it, and the closed form's quantities."""
         p = self.f.params
-        i, j = geo.i, geo.j
+        i, j, diff = self.pairs(geo)
         dv = v[i] - v[j]
         c = (self.c4 * geo.s * np.exp(geo.q)) * dv * dv
         P = i.shape[0]
-        wk = (c[None, :] * geo.diff.T).reshape(n * P)
+        wk = (c[None, :] * diff.T).reshape(n * P)
         bi = (self.off + i[None, :]).reshape(-1)
         bj = (self.off + j[None, :]).reshape(-1)
         gk = np.bincount(bi, weights=wk, minlength=n * N) - np.bincount(bj, weights=wk, minlength=n * N)
@@ -376,13 +400,13 @@ class SmallN:
         lambdas = np.maximum(vals[ks], 0.0)
         V = np.ascontiguousarray(vecs[:, ks])
         m = V.shape[1]
-        i, j = geo.i, geo.j
+        i, j, diff = self.pairs(geo)
         if i.size == 0:
             C = np.zeros((m, m, N * n))
         else:
             cp = self.c4 * geo.s * np.exp(geo.q)
             D = V[i] - V[j]
-            T = (cp[:, None, None] * D[:, :, None] * D[:, None, :])[..., None] * geo.diff[:, None, None, :]
+            T = (cp[:, None, None] * D[:, :, None] * D[:, None, :])[..., None] * diff[:, None, None, :]
             K = m * m * n
             T = T.reshape(-1, K)
             colk = np.arange(K)
@@ -450,8 +474,10 @@ class SmallN:
         p = self.f.params
         x1 = x + dt * u
         geo = self.geometry(x1, x1.tobytes())
-        vals, _ = _eigh(geo.L, min(2, x.shape[0] - 1))
+        vals, _ = _eigh(geo.L, min(2, x.shape[0] - 1), *self.lwork)
         lam2 = float(max(vals[1], 0.0)) + 0.0
+        if not math.isfinite(lam2):
+            raise _HandOver  # e.g. an overflowing x + dt·u: the reference reports it
         m = float((lam2 - p.eps) - target)
         margin = min(math.inf, m)
         conn_def = -m if m < -DISCRETE_TOL else 0.0
