@@ -451,3 +451,27 @@ def test_lean_cone_step_with_scipy_matrices_is_the_same(monkeypatch):
         assert_same_step(s, ref.step(x0, np.ones_like(x0)), fast, ref)
         outs.append(s.u)
     assert np.array_equal(*outs)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_dense_recording_equals_the_reference_distances(n):
+    """The recorder's difference-matrix path: min distance and kept edges as _min_distance and
+    the einsum of the reference record, bit for bit (scales 1e-3..1e4, ties on a half grid)."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(40 + n)
+    step = SimpleNamespace(u=None, result=None, lambda2=0.0, h=0.0, degenerate=False)
+    for N in (2, 3, 4, 17, 60):
+        for scale in (1e-3, 1.0, 1e4):
+            x = rng.normal(scale=scale, size=(N, n))
+            if scale == 1.0:
+                x = np.round(x * 2) / 2
+            R = float(np.median(np.abs(x))) + 1e-12
+            E = np.stack(np.triu_indices(N, 1), axis=1)[:: max(1, N // 3)]
+            cols = sim_mod._Columns(1, N, n, E.shape[0])
+            assert cols.dense
+            step.u = np.zeros((N, n))
+            cols.put(0, x, np.zeros((N, n)), step, make_task("disgregative", 1.0), E, R, 0.01)
+            assert cols.scalars["min_distance"][0] == sim_mod._min_distance(x)
+            d = x[E[:, 0]] - x[E[:, 1]]
+            assert np.array_equal(cols.edge_kept[0], np.einsum("pk,pk->p", d, d) <= (R + sim_mod.EDGE_TOL) ** 2)

@@ -150,6 +150,16 @@ def _min_distance(x: np.ndarray) -> float:
 _DENSE_MIN_DISTANCE_N = 60
 
 
+def _difference_matrix(i: np.ndarray, j: np.ndarray, N: int) -> np.ndarray:
+    """``D`` (P, N) with ``(D x)_p = x_{i_p} − x_{j_p}``: one ±1 entry each, the rest 0, so every
+    entry of ``D x`` is the rounded difference itself."""
+    D = np.zeros((len(i), N))
+    r = np.arange(len(i))
+    D[r, i] = 1.0
+    D[r, j] = -1.0
+    return D
+
+
 def _frozen(view: np.ndarray) -> np.ndarray:
     view.flags.writeable = False  # the view only: the column itself stays writeable
     return view
@@ -173,6 +183,13 @@ class _Columns:
             name: np.empty(rows, dtype=_COLUMN_DTYPES.get(name, float)) for name in STEP_FIELD_NAMES
         }
         self.rows = 0  # rows written
+        # small teams: pair differences as one product with a ±1 difference matrix ((D x)_p is
+        # x_i − x_j exactly) and squared norms by add.reduce (in order, as einsum sums, for n < 8)
+        self.dense = N <= _DENSE_MIN_DISTANCE_N and n < 8
+        if self.dense:
+            i, j = upper_pairs(N)
+            self.D_all = _difference_matrix(i, j, N)
+            self.D_E: np.ndarray | None = None
 
     def put(self, k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.ndarray, R: float, dt: float) -> None:
         """Write step ``k``'s row (the values :class:`StepRecord` of that step holds)."""
@@ -181,14 +198,24 @@ class _Columns:
         self.u[k] = step.u
         self.u_des[k] = u_des
         kept = self.edge_kept[k]
-        if E.size:
-            d = x[E[:, 0]] - x[E[:, 1]]
-            np.less_equal(np.einsum("pk,pk->p", d, d), (R + EDGE_TOL) ** 2, out=kept)
+        if self.dense:
+            if E.size:
+                if self.D_E is None:
+                    self.D_E = _difference_matrix(E[:, 0], E[:, 1], x.shape[0])
+                d = self.D_E @ x
+                np.less_equal((d * d).sum(axis=1), (R + EDGE_TOL) ** 2, out=kept)
+            d = self.D_all @ x
+            min_d = float(np.sqrt((d * d).sum(axis=1).min()))  # = _min_distance(x), bit for bit
+        else:
+            if E.size:
+                d = x[E[:, 0]] - x[E[:, 1]]
+                np.less_equal(np.einsum("pk,pk->p", d, d), (R + EDGE_TOL) ** 2, out=kept)
+            min_d = _min_distance(x)
         c = self.scalars
         c["t"][k] = k * dt
         c["lambda2"][k] = step.lambda2
         c["h"][k] = step.h
-        c["min_distance"][k] = _min_distance(x)
+        c["min_distance"][k] = min_d
         c["locational_cost"][k] = task.locational_cost(x)
         if res is not None:
             c["n_constraints"][k] = res.n_constraints
