@@ -475,3 +475,18 @@ def test_dense_recording_equals_the_reference_distances(n):
             assert cols.scalars["min_distance"][0] == sim_mod._min_distance(x)
             d = x[E[:, 0]] - x[E[:, 1]]
             assert np.array_equal(cols.edge_kept[0], np.einsum("pk,pk->p", d, d) <= (R + sim_mod.EDGE_TOL) ** 2)
+
+
+@pytest.mark.parametrize("m", [2, 3, 4])
+def test_lean_min_eig_equals_cone_block_min_eig(m):
+    from conncbf.core.control import small_n
+    from conncbf.core.qp import ConeBlock
+
+    rng = np.random.default_rng(m)
+    for _ in range(200):
+        Nn = int(rng.integers(2, 33))
+        C = rng.normal(size=(m, m, Nn))
+        C = C + C.transpose(1, 0, 2)
+        blk = ConeBlock("connectivity", np.zeros((1, Nn)), np.zeros(1), "psd", m, np.zeros(1), C, rng.normal(size=m))
+        u = rng.normal(scale=10.0 ** rng.integers(-3, 4), size=Nn)
+        assert small_n._min_eig(blk, u) == blk.min_eig(u)

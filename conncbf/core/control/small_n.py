@@ -33,6 +33,7 @@ import clarabel
 import numpy as np
 import scipy.linalg.lapack
 import scipy.sparse as sp
+from numpy.linalg import _umath_linalg
 
 from conncbf.core.cbf import class_k
 from conncbf.core.control.rows import VIOLATION_RTOL
@@ -65,6 +66,18 @@ class Geometry:
         self.diff: np.ndarray | None = None
         self.A: np.ndarray | None = None  # (P, N·n) collision rows 2(x_i − x_j)ᵀ(u_i − u_j)
         self.thr: np.ndarray | None = None
+
+
+def _min_eig(blk: ConeBlock, u: np.ndarray) -> float:
+    """:meth:`ConeBlock.min_eig` by the same operations without the wrappers: ``tensordot`` is
+    ``dot(C.reshape(m², N·n), u.reshape(N·n, 1))``, ``eigvalsh`` the gufunc it calls (its
+    non-convergence check: a NaN sends the call to ``min_eig`` itself)."""
+    C = blk.C
+    m = C.shape[0]
+    M = np.dot(C.reshape(m * m, -1), u.reshape(-1, 1)).reshape(m, m)
+    w = _umath_linalg.eigvalsh_lo(0.5 * (M + M.T) + np.diag(blk.d), signature="d->d")
+    e = float(w[0])
+    return blk.min_eig(u) if math.isnan(e) else e
 
 
 class _HandOver(Exception):
@@ -450,7 +463,7 @@ class SmallN:
     def _cone_result(self, sol: tuple, U: np.ndarray, with_collision: bool, tol: float) -> QPResult:
         """The QP result as make_result assembles it (an empty collision block and the cone)."""
         u, sstat, iters, solve_time, blk = sol
-        e = blk.min_eig(u)
+        e = _min_eig(blk, u)
         cmin = float(np.fmin(math.nan, e))
         cact = int(abs(e) <= 1e-6 * (1.0 + float(np.abs(blk.d).max())))
         active: dict[str, np.ndarray] = {}
