@@ -57,7 +57,7 @@ class Geometry:
     (:func:`~conncbf.core.graph._low_spectrum_small`, ``fiedler``); the collision rows of every
     pair for the violation screen are built on first use."""
 
-    __slots__ = ("A", "L", "d2_all", "diff", "diff_all", "i", "j", "keep", "q", "s", "thr")
+    __slots__ = ("A", "L", "d2_all", "diff", "diff_all", "i", "j", "keep", "q", "rowabs", "s", "thr")
 
     def __init__(self, diff_all, d2_all, keep, s, q, L) -> None:
         self.diff_all, self.d2_all, self.keep, self.s, self.q, self.L = diff_all, d2_all, keep, s, q, L
@@ -66,6 +66,7 @@ class Geometry:
         self.diff: np.ndarray | None = None
         self.A: np.ndarray | None = None  # (P, N·n) collision rows 2(x_i − x_j)ᵀ(u_i − u_j)
         self.thr: np.ndarray | None = None
+        self.rowabs: np.ndarray | None = None
 
 
 def _min_eig(blk: ConeBlock, u: np.ndarray) -> float:
@@ -217,9 +218,10 @@ class SmallN:
 
         The reference checks the pairs closer than ``d*(max ‖u_i‖)`` (no other can be violated,
         :mod:`conncbf.core.control.rows`) at ``residual < −1e-9·(1 + |b|)``; this checks every
-        pair, with the threshold widened by ``1e-12·(1 + |b| + |residual|)`` (far above the
-        rounding of a residual), so it never misses a row the reference adds: a "no" here is the
-        reference's "no"; a "yes" sends the step to the reference."""
+        pair, with the threshold widened by ``1e-12·(1 + |b|)`` and by ``1e-13·Σ|a_p|·max|u|``,
+        two orders above the rounding of either residual (≤ 4·2n·2⁻⁵³·Σ|a_p||u|), so it never
+        misses a row the reference adds: a "no" here is the reference's "no"; a "yes" sends the
+        step to the reference."""
         if geo.thr is None:
             p = self.f.params
             N, n = self.shape  # type: ignore[misc]
@@ -228,9 +230,10 @@ class SmallN:
             A[self.A_rows, self.A_ci] = c2.ravel()
             A[self.A_rows, self.A_cj] = -c2.ravel()
             geo.A = A
+            geo.rowabs = 1e-13 * np.abs(c2).sum(axis=1) * 2.0  # 1e-13·Σ_k |a_pk|
             b = -class_k(geo.d2_all - self.dmin2p, p.alpha, p.k_collision)
             geo.thr = b - (VIOLATION_RTOL - 1e-12) * (1.0 + np.abs(b))
-        assert geo.A is not None
+        assert geo.A is not None and geo.rowabs is not None
         r = geo.A @ u
         thr = geo.thr
         if mu:
@@ -238,7 +241,7 @@ class SmallN:
             b = -class_k(geo.d2_all - self.dmin2p, p.alpha, p.k_collision)
             b = b + np.array([mu.get((int(a), int(c)), 0.0) for a, c in zip(self.iu, self.ju)])
             thr = b - (VIOLATION_RTOL - 1e-12) * (1.0 + np.abs(b))
-        return bool((r - 1e-12 * np.abs(r) < thr).any())
+        return bool((r - thr < geo.rowabs * float(np.abs(u).max())).any())
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep | None:
         """The reference :meth:`SafetyFilter.step` for a step whose QP has no collision row, or
@@ -260,13 +263,15 @@ class SmallN:
             self._setup(N, n)
         if u_des.shape != (N, n) or u_des.dtype != np.float64:
             return None
-        if not (np.isfinite(x).all() and np.isfinite(u_des).all()):
+        key = x.tobytes()
+        hit = key in self.cache  # cached states are finite (see _check)
+        if not ((hit or np.isfinite(x).all()) and np.isfinite(u_des).all()):
             return None  # the reference raises its own error
         warm = flt.warm
         with_collision = p.d_min > 0
         if with_collision and warm.ready and warm.pairs.size:
             return None  # last step's binding collision rows start the QP: Clarabel with rows
-        geo = self.geometry(x, x.tobytes())
+        geo = self.geometry(x, key)
         # λ2 and the eigenvalues within the band (low_spectrum_gradients, eigenspace_basis)
         k_hi = min(p.eig_max + 1, N - 1)
         vals, vecs = _eigh(geo.L, k_hi, *self.lwork)
@@ -486,11 +491,11 @@ class SmallN:
         DISCRETE_TOL = self.tol
         p = self.f.params
         x1 = x + dt * u
+        if not math.isfinite(x1.sum()):
+            raise _HandOver  # an overflowing x + dt·u: the reference reports it (only finite states are cached)
         geo = self.geometry(x1, x1.tobytes())
         vals, _ = _eigh(geo.L, min(2, x.shape[0] - 1), *self.lwork)
         lam2 = float(max(vals[1], 0.0)) + 0.0
-        if not math.isfinite(lam2):
-            raise _HandOver  # e.g. an overflowing x + dt·u: the reference reports it
         m = float((lam2 - p.eps) - target)
         margin = min(math.inf, m)
         conn_def = -m if m < -DISCRETE_TOL else 0.0
