@@ -37,20 +37,22 @@ from conncbf.pipeline.config import build, compose_many
 exps, solvers, calls, cvx = json.loads(sys.argv[1])
 out = []
 for name in exps:
-    for solver in solvers:
+    for solver_path in solvers:
+        solver, _, path = solver_path.partition("/")
         over = [f"paper={name}"] + ([f"filter.solver={solver}"] if solver != "clarabel" else [])
         (cfg,) = compose_many([over])
         spec = build(cfg)
-        mk = lambda: SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0)
+        kw = {"fast": False} if path == "reference" else {}
+        mk = lambda: SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0, **kw)
         r = simulate(spec.x0, spec.task, mk(), spec.dt, spec.T)
-        row = {"experiment": name, "solver": solver, "ms": 1e3 * r.wall_s / r.n_steps, "steps": r.n_steps}
+        row = {"experiment": name, "solver": solver, "path": path or "lean", "ms": 1e3 * r.wall_s / r.n_steps, "steps": r.n_steps}
         if calls:
             pr = cProfile.Profile()
             pr.enable()
             simulate(spec.x0, spec.task, mk(), spec.dt, spec.T)
             pr.disable()
             row["calls_per_step"] = pstats.Stats(pr).total_calls / r.n_steps
-        if cvx and name == "disgregative_40" and solver == "clarabel":
+        if cvx and name == "disgregative_40" and solver_path == "clarabel":
             import time, numpy as np
             from benchmarks.bench_filter import Ctx, Setup, cvxpy_typical
             setup = Setup(R=spec.R, d_min=spec.params.d_min, eps=spec.params.eps)
@@ -94,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--experiments", default=",".join(EXPERIMENTS))
     ap.add_argument("--solvers", default="clarabel,daqp", help="filter.solver values for the new code")
+    ap.add_argument("--paths", default="lean,reference", help="new code: lean (default filter) and/or reference (fast=False)")
     ap.add_argument("--calls", action="store_true", help="also count Python calls per step (cProfile)")
     ap.add_argument("--cvxpy-states", type=int, default=15, help="disgregative_40 states for cvxpy (0: off)")
     a = ap.parse_args(argv)
@@ -101,8 +104,12 @@ def main(argv: list[str] | None = None) -> int:
         print("bench_steps: --repeats must be >= 1", file=sys.stderr)
         return 2
     exps = [e for e in a.experiments.split(",") if e]
-    solvers = [s for s in a.solvers.split(",") if s]
-    samples: dict[tuple[str, str, str], list[dict]] = {}
+    paths = [p for p in a.paths.split(",") if p]
+    if not paths or any(p not in ("lean", "reference") for p in paths):
+        print("bench_steps: --paths must list lean and/or reference", file=sys.stderr)
+        return 2
+    solvers = [s + ("/reference" if p == "reference" else "") for s in a.solvers.split(",") if s for p in paths]
+    samples: dict[tuple[str, str, str, str], list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         trees = [("new", ROOT, solvers)]
         if a.baseline:
@@ -111,10 +118,11 @@ def main(argv: list[str] | None = None) -> int:
             for label, tree, solv in trees:
                 first = rep == 0
                 for row in _sample(tree, exps, solv, a.calls and first, a.cvxpy_states if label == "new" else 0):
-                    samples.setdefault((label, row["experiment"], row["solver"]), []).append(row)
-    print("| code | experiment | filter.solver | min ms/step | median ms/step | Python calls/step | cvxpy typical ms (ratio) |")
-    print("|---|---|---|---|---|---|---|")
-    for (label, exp, solver), rows in samples.items():
+                    path = row.get("path", "lean") if label == "new" else "–"
+                    samples.setdefault((label, row["experiment"], row["solver"], path), []).append(row)
+    print("| code | experiment | filter.solver | path | min ms/step | median ms/step | Python calls/step | cvxpy typical ms (ratio) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for (label, exp, solver, path), rows in samples.items():
         ms = [r["ms"] for r in rows]
         calls = next((f"{r['calls_per_step']:.0f}" for r in rows if "calls_per_step" in r), "")
         cv = [r["cvxpy_ms"] for r in rows if "cvxpy_ms" in r]
@@ -122,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         if cv:
             c = statistics.median(cv)
             ratio = f"{c:.0f} ({c / statistics.median(ms):.0f}×)"
-        print(f"| {label} | {exp} | {solver} | {min(ms):.3f} | {statistics.median(ms):.3f} | {calls} | {ratio} |")
+        print(f"| {label} | {exp} | {solver} | {path} | {min(ms):.3f} | {statistics.median(ms):.3f} | {calls} | {ratio} |")
     return 0
 
 
