@@ -67,10 +67,16 @@ class Raster:
     cell_area: float
     axes: tuple[np.ndarray, np.ndarray] | None = None
     moments: np.ndarray = field(init=False, repr=False)  # (3, M): w, w·q_x, w·q_y
+    #: (M, 4) point-major: the moments, and a column for w·d² written per call
+    #: (:func:`grid_voronoi_integrals`)
+    point_major: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         w = self.weights
         self.moments = np.stack([w, w * self.points[:, 0], w * self.points[:, 1]]) if self.points.shape[1] == 2 else w[None]
+        self.point_major = np.zeros((w.shape[0], 4))
+        if self.moments.shape[0] == 3:
+            self.point_major[:, :3] = self.moments.T
 
 
 def make_raster(domain: tuple[float, float, float, float], density: Density, resolution: int) -> Raster:
@@ -118,28 +124,35 @@ def grid_voronoi_integrals(x: np.ndarray, raster: Raster) -> CellIntegrals:
     the same two rounded squares and one addition as the reference; a running minimum with strict
     ``<`` keeps the first robot of a tie (``argmin``'s rule). The moments ``w, w·q`` are
     precomputed and every cell sum is one ``bincount`` over disjoint bin blocks, summing each
-    cell's points in point order as the reference does: the result is the same bit for bit.
+    cell's points in point order as the reference does: the result is the same bit for bit. The
+    four sums (mass, two first moments, H) are interleaved point by point, so consecutive
+    additions go to different bins (cells are contiguous: in raster order one bin's additions
+    would form one long dependency chain).
     """
     assert raster.axes is not None
     gx, gy = raster.axes
     N = x.shape[0]
     best = (np.square(gx - x[0, 0])[None, :] + np.square(gy - x[0, 1])[:, None]).reshape(-1)
-    owner = np.zeros(best.shape[0], dtype=np.intp)
+    M = best.shape[0]
+    owner = np.zeros(M, dtype=np.intp)
     for i in range(1, N):
         d2 = (np.square(gx - x[i, 0])[None, :] + np.square(gy - x[i, 1])[:, None]).reshape(-1)
         closer = d2 < best
-        owner[closer] = i
+        np.copyto(owner, i, where=closer)
         np.minimum(best, d2, out=best)
     d = np.sqrt(best)
-    M = owner.shape[0]
-    idx = (owner[None, :] + (N * np.arange(3))[:, None]).reshape(3 * M)
-    mom = np.bincount(idx, weights=raster.moments.reshape(3 * M), minlength=3 * N).reshape(3, N)
+    W = raster.point_major
+    np.multiply(raster.weights * d, d, out=W[:, 3])  # w·d·d, as the reference's weights
+    idx = np.empty((M, 4), dtype=np.intp)
+    idx[:, 0] = owner
+    for k in range(1, 4):
+        np.add(owner, k * N, out=idx[:, k])
+    mom = np.bincount(idx.reshape(4 * M), weights=W.reshape(4 * M), minlength=4 * N).reshape(4, N)
     mass = mom[0]
     with np.errstate(invalid="ignore", divide="ignore"):
-        c = mom[1:].T / mass[:, None]
+        c = mom[1:3].T / mass[:, None]
     c = np.where(mass[:, None] > 0, c, x)
-    cost = np.bincount(owner, weights=raster.weights * d * d, minlength=N)
-    return CellIntegrals(mass, c, cost)
+    return CellIntegrals(mass, c, mom[3].copy())
 
 
 def voronoi_integrals_reference(x: np.ndarray, raster: Raster) -> CellIntegrals:
