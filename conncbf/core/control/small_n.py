@@ -51,22 +51,44 @@ SMALL_MAX_N = 16
 _CACHE_SIZE = 8
 
 
+class Pattern:
+    """Index arrays of one set of pairs within R (a boolean mask over all pairs ``i < j``):
+    changes rarely from step to step, so they are kept by the mask's bytes."""
+
+    __slots__ = ("Dk", "bi", "bj", "fij", "fji", "i", "idx", "j")
+
+    def __init__(self, sn: SmallN, keep: np.ndarray) -> None:
+        n = sn.shape[1]  # type: ignore[index]
+        self.i, self.j = sn.iu[keep], sn.ju[keep]
+        self.fij, self.fji = sn.fij[keep], sn.fji[keep]  # flat Laplacian entries (i, j), (j, i)
+        self.Dk = np.ascontiguousarray(sn.D[keep])  # (Dk v)_p = v_i − v_j exactly
+        # bins of the gradient's scatter-add, robot-major (i·n + k) over weights laid out
+        # component-major (k, p): each bin sums its pairs in pair order, as the reference's
+        # k·N + i bins do, so the sums are the same bit for bit
+        k = np.arange(n)[:, None]
+        self.bi = (self.i[None, :] * n + k).reshape(-1)
+        self.bj = (self.j[None, :] * n + k).reshape(-1)
+        self.idx: dict[int, np.ndarray] = {}  # eigenspace_coefficients' bins, per m
+
+
 class Geometry:
     """Pair geometry of one state: all pairs ``i < j`` (dense), those within R with their
     weights, and the Laplacian, by the same operations as the reference
     (:func:`~conncbf.core.graph._low_spectrum_small`, ``fiedler``); the collision rows of every
     pair for the violation screen are built on first use."""
 
-    __slots__ = ("A", "L", "d2_all", "diff", "diff_all", "i", "j", "keep", "q", "rowabs", "s", "thr")
+    __slots__ = ("A", "L", "d2_all", "diff_all", "keep", "pat", "q", "s", "thr")
 
-    def __init__(self, diff_all, d2_all, keep, s, q, L) -> None:
-        self.diff_all, self.d2_all, self.keep, self.s, self.q, self.L = diff_all, d2_all, keep, s, q, L
-        self.i: np.ndarray | None = None  # pairs within R and their differences (on first use)
-        self.j: np.ndarray | None = None
-        self.diff: np.ndarray | None = None
-        self.A: np.ndarray | None = None  # (P, N·n) collision rows 2(x_i − x_j)ᵀ(u_i − u_j)
-        self.thr: np.ndarray | None = None
-        self.rowabs: np.ndarray | None = None
+    def __init__(self, diff_all, d2_all, keep, pat, s, q, L) -> None:
+        self.diff_all, self.d2_all, self.keep, self.pat, self.s, self.q, self.L = diff_all, d2_all, keep, pat, s, q, L
+        self.A: np.ndarray | None = None  # (P, N·n) collision rows, each scaled to Σ|a_p| = 1
+        self.thr: np.ndarray | None = None  # their thresholds, scaled alike
+
+
+def _row_scale(c2: np.ndarray) -> np.ndarray:
+    """``1/Σ|a_p|`` of the collision rows with coefficients ``±c2_p`` (1 for a zero row)."""
+    norm = 2.0 * np.abs(c2).sum(axis=1)
+    return np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 1.0)
 
 
 def _min_eig(blk: ConeBlock, u: np.ndarray) -> float:
@@ -170,7 +192,6 @@ class SmallN:
         self.D[np.arange(P), self.ju] = -1.0
         self.fij = self.iu * N + self.ju
         self.fji = self.ju * N + self.iu
-        self.off = (np.arange(n) * N)[:, None]
         self.einsum_d2 = n >= 8  # below 8 terms add.reduce sums in order, as einsum does
         # the collision rows of all pairs over the stacked input (robot-major)
         k = np.arange(n)
@@ -180,6 +201,7 @@ class SmallN:
         self.zeros_nnz: dict[int, np.ndarray] = {}
         self.lwork = _syevr_lwork(N)
         self.cache.clear()
+        self.patterns: dict[bytes, Pattern] = {}
 
     def geometry(self, x: np.ndarray, key: bytes) -> Geometry:
         g = self.cache.get(key)
@@ -189,59 +211,57 @@ class SmallN:
         diff_all = self.D @ x  # x[iu] − x[ju], bit for bit
         d2_all = np.einsum("pk,pk->p", diff_all, diff_all) if self.einsum_d2 else (diff_all * diff_all).sum(axis=1)
         keep = d2_all <= self.R2
+        kb = keep.tobytes()
+        pat = self.patterns.get(kb)
+        if pat is None:
+            if len(self.patterns) >= _CACHE_SIZE * 8:
+                self.patterns.clear()
+            pat = self.patterns[kb] = Pattern(self, keep)
         s = self.R2 - d2_all[keep]
         q = s * s / self.sig
         nw = -np.expm1(q)  # −a_ij, eq. (weight)
         Lf = np.zeros(N * N)
-        Lf[self.fij[keep]] = nw
-        Lf[self.fji[keep]] = nw
+        Lf[pat.fij] = nw
+        Lf[pat.fji] = nw
         L = Lf.reshape(N, N)
         Lf[:: N + 1] = -L.sum(axis=1)
-        g = Geometry(diff_all, d2_all, keep, s, q, L)
+        g = Geometry(diff_all, d2_all, keep, pat, s, q, L)
         if len(self.cache) >= _CACHE_SIZE:
             self.cache.clear()
         self.cache[key] = g
         return g
 
-    def pairs(self, geo: Geometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The pairs within R of ``geo`` and their differences (the reference's masked arrays)."""
-        if geo.i is None:
-            keep = geo.keep
-            geo.i, geo.j, geo.diff = self.iu[keep], self.ju[keep], geo.diff_all[keep]
-        assert geo.j is not None and geo.diff is not None
-        return geo.i, geo.j, geo.diff
-
     # -- pieces of the reference step ----------------------------------------------------------
-    def _violated(self, geo: Geometry, u: np.ndarray, mu: dict[tuple[int, int], float]) -> bool:
+    def _violated(self, geo: Geometry, u: np.ndarray, umax: float, mu: dict[tuple[int, int], float]) -> bool:
         """Whether some collision row (eq. cbf_collision, tightened by ``mu``) may be violated by
-        ``u`` (stacked): then the reference adds it to the QP and solves it by Clarabel.
+        ``u`` (stacked; ``umax`` ≥ max|u_k|): then the reference adds it to the QP and solves it
+        by Clarabel.
 
         The reference checks the pairs closer than ``d*(max ‖u_i‖)`` (no other can be violated,
         :mod:`conncbf.core.control.rows`) at ``residual < −1e-9·(1 + |b|)``; this checks every
         pair, with the threshold widened by ``1e-12·(1 + |b|)`` and by ``1e-13·Σ|a_p|·max|u|``,
         two orders above the rounding of either residual (≤ 4·2n·2⁻⁵³·Σ|a_p||u|), so it never
         misses a row the reference adds: a "no" here is the reference's "no"; a "yes" sends the
-        step to the reference."""
+        step to the reference. Rows and thresholds are scaled by ``1/Σ|a_p|`` (one matrix
+        product and one minimum per check)."""
         if geo.thr is None:
-            p = self.f.params
             N, n = self.shape  # type: ignore[misc]
             A = np.zeros((self.iu.size, N * n))
             c2 = 2.0 * geo.diff_all
             A[self.A_rows, self.A_ci] = c2.ravel()
             A[self.A_rows, self.A_cj] = -c2.ravel()
-            geo.A = A
-            geo.rowabs = 1e-13 * np.abs(c2).sum(axis=1) * 2.0  # 1e-13·Σ_k |a_pk|
-            b = -class_k(geo.d2_all - self.dmin2p, p.alpha, p.k_collision)
-            geo.thr = b - (VIOLATION_RTOL - 1e-12) * (1.0 + np.abs(b))
-        assert geo.A is not None and geo.rowabs is not None
-        r = geo.A @ u
-        thr = geo.thr
+            geo.A = A * _row_scale(c2)[:, None]
+            geo.thr = self._thr(geo, {})
+        assert geo.A is not None and geo.thr is not None
+        thr = self._thr(geo, mu) if mu else geo.thr
+        return float((geo.A @ u - thr).min()) < 1e-13 * umax
+
+    def _thr(self, geo: Geometry, mu: dict[tuple[int, int], float]) -> np.ndarray:
+        p = self.f.params
+        b = -class_k(geo.d2_all - self.dmin2p, p.alpha, p.k_collision)
         if mu:
-            p = self.f.params
-            b = -class_k(geo.d2_all - self.dmin2p, p.alpha, p.k_collision)
             b = b + np.array([mu.get((int(a), int(c)), 0.0) for a, c in zip(self.iu, self.ju)])
-            thr = b - (VIOLATION_RTOL - 1e-12) * (1.0 + np.abs(b))
-        return bool((r - thr < geo.rowabs * float(np.abs(u).max())).any())
+        return (b - (VIOLATION_RTOL - 1e-12) * (1.0 + np.abs(b))) * _row_scale(2.0 * geo.diff_all)
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep | None:
         """The reference :meth:`SafetyFilter.step` for a step whose QP has no collision row, or
@@ -263,22 +283,23 @@ class SmallN:
             self._setup(N, n)
         if u_des.shape != (N, n) or u_des.dtype != np.float64:
             return None
-        key = x.tobytes()
-        hit = key in self.cache  # cached states are finite (see _check)
-        if not ((hit or np.isfinite(x).all()) and np.isfinite(u_des).all()):
-            return None  # the reference raises its own error
         warm = flt.warm
         with_collision = p.d_min > 0
         if with_collision and warm.ready and warm.pairs.size:
             return None  # last step's binding collision rows start the QP: Clarabel with rows
+        key = x.tobytes()
+        hit = key in self.cache  # cached states are finite (see _check)
+        if not ((hit or np.isfinite(x).all()) and np.isfinite(u_des).all()):
+            return None  # the reference raises its own error
         geo = self.geometry(x, key)
         # λ2 and the eigenvalues within the band (low_spectrum_gradients, eigenspace_basis)
         k_hi = min(p.eig_max + 1, N - 1)
         vals, vecs = _eigh(geo.L, k_hi, *self.lwork)
-        lam2 = max(float(vals[1]), 0.0)
-        top = min(len(vals), p.eig_max + 1)
-        ks = [k for k in range(1, top) if k == 1 or vals[k] - lam2 <= p.eig_band]
-        nxt = float(vals[2]) if len(vals) > 2 else math.inf
+        vl = vals.tolist()  # the same doubles: comparisons below as on numpy scalars
+        lam2 = max(vl[1], 0.0)
+        top = min(len(vl), p.eig_max + 1)
+        ks = [k for k in range(1, top) if k == 1 or vl[k] - lam2 <= p.eig_band]
+        nxt = vl[2] if len(vl) > 2 else math.inf
         degenerate = bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0))
         lam = lam2  # float(np.maximum(vals[ks], 0.0)[0])
         h = lam - p.eps
@@ -287,15 +308,17 @@ class SmallN:
         if len(ks) > 1 and p.crossing != "none":
             if p.crossing != "lmi":
                 return None  # one row per eigenvalue: Clarabel with rows
-            raw = float(vals[1])  # eigenspace_basis compares with λ2 unclipped
-            ks_es = [k for k in range(1, top) if k == 1 or vals[k] - raw <= p.eig_band]
+            raw = vl[1]  # eigenspace_basis compares with λ2 unclipped
+            ks_es = [k for k in range(1, top) if k == 1 or vl[k] - raw <= p.eig_band]
             if len(ks_es) < 2:
                 return None  # the reference falls back to several rows
             cone = self._cone(geo, vals, vecs, ks_es, N, n)
         else:
-            g, gg, gud, b0f, cols, vals_row = self._row(geo, vecs[:, 1], h, ud, N, n)
+            g, gg, gud, b0f, cols, vals_row = self._row(geo, vecs[:, 1], h, ud, x, n)
+        udmax = float(np.abs(ud).max()) if with_collision else 0.0
+        gmax = float(np.abs(g).max()) if with_collision and cone is None else 0.0
         # cold start: the rows u_des itself violates would start the QP
-        if with_collision and not warm.ready and self._violated(geo, ud, {}):
+        if with_collision and not warm.ready and self._violated(geo, ud, udmax, {}):
             return None
         pair_mu: dict[tuple[int, int], float] = {}
 
@@ -314,13 +337,15 @@ class SmallN:
                 else:
                     return None  # 0·u ≥ b > 0: infeasible, the relax policy (reference)
                 out: tuple = (u, dual, time.perf_counter() - t0, bval, None)
+                umax = (udmax + dual * gmax) * (1.0 + 1e-12)  # ≥ max|u_k|
             else:
                 blk = cone.tightened(mu) if mu else cone
                 out_c = self._clarabel(ud, blk)
                 if out_c is None:
                     return None
                 out = (*out_c, blk)
-            if with_collision and self._violated(geo, out[0], pair_mu):
+                umax = float(np.abs(out[0]).max()) if with_collision else 0.0
+            if with_collision and self._violated(geo, out[0], umax, pair_mu):
                 return None
             return out
 
@@ -330,7 +355,7 @@ class SmallN:
         margin, retries = math.nan, 0
         dt = flt.dt
         if p.discrete == "verify" and dt is not None:
-            target = h - dt * float(class_k(h, p.alpha, p.gain))
+            target = h - dt * (p.gain * h if p.alpha == "linear" else float(class_k(h, p.alpha, p.gain)))
             margin, conn_def, pair_def = self._check(x, sol[0].reshape(N, n), dt, target)
             mu_conn = 0.0
             while margin < -self.tol and retries < self.max_retries:
@@ -366,28 +391,25 @@ class SmallN:
             res = self._cone_result(sol, U, with_collision, p.tol)
         # WarmStart.solved (speed: np.linalg.norm(u, axis=1).max(), the same reduction) + remember
         warm.ready = True
-        warm.speed = float(np.sqrt(np.add.reduce(U * U, axis=1)).max())
+        warm.speed = math.sqrt(float(np.add.reduce(U * U, axis=1).max()))  # √ is monotone: √max = max √
         warm.pairs = np.zeros((0, 2), dtype=np.intp)
         warm.local = np.zeros(0, dtype=np.intp)
         warm.fixed = np.zeros(0, dtype=np.intp) if cone is not None or not sol[1] > 1e-7 * max(1.0, sol[1]) else np.zeros(1, dtype=np.intp)
         eig_dim = 1 if cone is None else cone.m
         return self.FilterStep(U, lam, h, degenerate, res, 0, margin, retries, eig_dim, 0)
 
-    def _row(self, geo: Geometry, v: np.ndarray, h: float, ud: np.ndarray, N: int, n: int) -> tuple:
+    def _row(self, geo: Geometry, v: np.ndarray, h: float, ud: np.ndarray, x: np.ndarray, n: int) -> tuple:
         """The connectivity row β u ≥ −α(λ2 − ε) (eq. full_constraint), β by eq. (der_conn) for
         v2 as the reference's fused kernel sums it, and the closed form's quantities."""
         p = self.f.params
-        i, j, diff = self.pairs(geo)
-        dv = v[i] - v[j]
+        pat = geo.pat
+        dv = pat.Dk @ v  # v[i] − v[j]
         c = (self.c4 * geo.s * np.exp(geo.q)) * dv * dv
-        P = i.shape[0]
-        wk = (c[None, :] * diff.T).reshape(n * P)
-        bi = (self.off + i[None, :]).reshape(-1)
-        bj = (self.off + j[None, :]).reshape(-1)
-        gk = np.bincount(bi, weights=wk, minlength=n * N) - np.bincount(bj, weights=wk, minlength=n * N)
-        G = gk.reshape(n, N).T.ravel()  # robot-major row β
+        wk = ((pat.Dk @ x).T * c).ravel()  # c_p (x_i − x_j)_k, component-major
+        nN = ud.size
+        G = np.bincount(pat.bi, weights=wk, minlength=nN) - np.bincount(pat.bj, weights=wk, minlength=nN)
         cols = G.nonzero()[0]
-        b0f = float(-class_k(np.array([h]), p.alpha, p.gain)[0])
+        b0f = -(p.gain * h) if p.alpha == "linear" else float(-class_k(np.array([h]), p.alpha, p.gain)[0])
         g = G + 0.0  # the closed form's scatter of the row: -0.0 entries become +0.0
         return g, float(g @ g), float(g @ ud), b0f, cols, G[cols]
 
@@ -418,7 +440,9 @@ class SmallN:
         lambdas = np.maximum(vals[ks], 0.0)
         V = np.ascontiguousarray(vecs[:, ks])
         m = V.shape[1]
-        i, j, diff = self.pairs(geo)
+        pat = geo.pat
+        i, j = pat.i, pat.j
+        diff = geo.diff_all[geo.keep]
         if i.size == 0:
             C = np.zeros((m, m, N * n))
         else:
@@ -500,12 +524,11 @@ class SmallN:
         margin = min(math.inf, m)
         conn_def = -m if m < -DISCRETE_TOL else 0.0
         pair_def: dict[tuple[int, int], float] = {}
-        if p.d_min > 0:
+        if p.d_min > 0 and float(geo.d2_all.min()) <= self.dmin2:
             close = geo.d2_all <= self.dmin2
-            if close.any():
-                gvals = geo.d2_all[close] - self.dmin2p
-                margin = min(margin, float(gvals.min()))
-                for a, c, gv in zip(self.iu[close], self.ju[close], gvals):
-                    if gv < -DISCRETE_TOL:
-                        pair_def[(int(a), int(c))] = float(-gv)
+            gvals = geo.d2_all[close] - self.dmin2p
+            margin = min(margin, float(gvals.min()))
+            for a, c, gv in zip(self.iu[close], self.ju[close], gvals):
+                if gv < -DISCRETE_TOL:
+                    pair_def[(int(a), int(c))] = float(-gv)
         return margin, conn_def, pair_def
