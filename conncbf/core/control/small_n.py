@@ -36,7 +36,6 @@ import scipy.sparse as sp
 from numpy.linalg import _umath_linalg
 
 from conncbf.core.cbf import class_k
-from conncbf.core.control.rows import VIOLATION_RTOL
 from conncbf.core.graph import DEGENERATE_RTOL, _syevr_lwork, eigh_subset, upper_pairs
 from conncbf.core.qp import ConeBlock, QPResult, QPStatus
 from conncbf.core.qp.clarabel_backend import settings as clarabel_settings
@@ -77,18 +76,13 @@ class Geometry:
     (:func:`~conncbf.core.graph._low_spectrum_small`, ``fiedler``); the collision rows of every
     pair for the violation screen are built on first use."""
 
-    __slots__ = ("A", "L", "d2_all", "diff_all", "keep", "pat", "q", "s", "thr")
+    __slots__ = ("A", "L", "S", "b", "d2_all", "diff_all", "keep", "pat", "q", "s")
 
     def __init__(self, diff_all, d2_all, keep, pat, s, q, L) -> None:
         self.diff_all, self.d2_all, self.keep, self.pat, self.s, self.q, self.L = diff_all, d2_all, keep, pat, s, q, L
-        self.A: np.ndarray | None = None  # (P, N·n) collision rows, each scaled to Σ|a_p| = 1
-        self.thr: np.ndarray | None = None  # their thresholds, scaled alike
-
-
-def _row_scale(c2: np.ndarray) -> np.ndarray:
-    """``1/Σ|a_p|`` of the collision rows with coefficients ``±c2_p`` (1 for a zero row)."""
-    norm = 2.0 * np.abs(c2).sum(axis=1)
-    return np.where(norm > 0, 1.0 / np.where(norm > 0, norm, 1.0), 1.0)
+        self.A: np.ndarray | None = None  # (P, N·n) collision rows of all pairs (on first use)
+        self.b: np.ndarray | None = None  # their right-hand sides −α(d² − d_min²)
+        self.S = 0.0  # ≥ max_p Σ|a_p|
 
 
 def _min_eig(blk: ConeBlock, u: np.ndarray) -> float:
@@ -193,11 +187,10 @@ class SmallN:
         self.fij = self.iu * N + self.ju
         self.fji = self.ju * N + self.iu
         self.einsum_d2 = n >= 8  # below 8 terms add.reduce sums in order, as einsum does
-        # the collision rows of all pairs over the stacked input (robot-major)
-        k = np.arange(n)
-        self.A_rows = np.repeat(np.arange(P), n)
-        self.A_ci = (self.iu[:, None] * n + k).ravel()
-        self.A_cj = (self.ju[:, None] * n + k).ravel()
+        # the collision rows of all pairs over the stacked input (robot-major):
+        # A[p, i·n + k] = 2·diff_pk, A[p, j·n + k] = −2·diff_pk, i.e. D2 ∘ diff[:, rep]
+        self.D2 = 2.0 * np.repeat(self.D, n, axis=1)
+        self.rep = np.tile(np.arange(n), N)
         self.zeros_nnz: dict[int, np.ndarray] = {}
         self.lwork = _syevr_lwork(N)
         self.cache.clear()
@@ -238,30 +231,22 @@ class SmallN:
         by Clarabel.
 
         The reference checks the pairs closer than ``d*(max ‖u_i‖)`` (no other can be violated,
-        :mod:`conncbf.core.control.rows`) at ``residual < −1e-9·(1 + |b|)``; this checks every
-        pair, with the threshold widened by ``1e-12·(1 + |b|)`` and by ``1e-13·Σ|a_p|·max|u|``,
-        two orders above the rounding of either residual (≤ 4·2n·2⁻⁵³·Σ|a_p||u|), so it never
-        misses a row the reference adds: a "no" here is the reference's "no"; a "yes" sends the
-        step to the reference. Rows and thresholds are scaled by ``1/Σ|a_p|`` (one matrix
-        product and one minimum per check)."""
-        if geo.thr is None:
-            N, n = self.shape  # type: ignore[misc]
-            A = np.zeros((self.iu.size, N * n))
-            c2 = 2.0 * geo.diff_all
-            A[self.A_rows, self.A_ci] = c2.ravel()
-            A[self.A_rows, self.A_cj] = -c2.ravel()
-            geo.A = A * _row_scale(c2)[:, None]
-            geo.thr = self._thr(geo, {})
-        assert geo.A is not None and geo.thr is not None
-        thr = self._thr(geo, mu) if mu else geo.thr
-        return float((geo.A @ u - thr).min()) < 1e-13 * umax
-
-    def _thr(self, geo: Geometry, mu: dict[tuple[int, int], float]) -> np.ndarray:
-        p = self.f.params
-        b = -class_k(geo.d2_all - self.dmin2p, p.alpha, p.k_collision)
+        :mod:`conncbf.core.control.rows`) for ``residual < −1e-9·(1 + |b|)``; this flags every
+        pair with ``residual < 1e-12 + 1e-13·S·umax``, ``S = 4√(n·max d²) ≥ Σ|a_p|``: above any
+        rounding of either residual (≤ 4·2n·2⁻⁵³·Σ|a_p||u|), so it never misses a row the
+        reference adds — a "no" here is the reference's "no"; a "yes" (a violated or an active
+        collision row) sends the step to the reference."""
+        if geo.A is None:
+            p = self.f.params
+            geo.A = self.D2 * geo.diff_all[:, self.rep]  # rows 2(x_i − x_j)ᵀ(u_i − u_j)
+            geo.b = -(p.k_collision * (geo.d2_all - self.dmin2p)) if p.alpha == "linear" else \
+                -class_k(geo.d2_all - self.dmin2p, p.alpha, p.k_collision)
+            geo.S = 4.0 * math.sqrt(self.shape[1] * float(geo.d2_all.max()))  # type: ignore[index]
+        assert geo.b is not None
+        b = geo.b
         if mu:
             b = b + np.array([mu.get((int(a), int(c)), 0.0) for a, c in zip(self.iu, self.ju)])
-        return (b - (VIOLATION_RTOL - 1e-12) * (1.0 + np.abs(b))) * _row_scale(2.0 * geo.diff_all)
+        return float((geo.A @ u - b).min()) < 1e-12 + 1e-13 * geo.S * umax
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep | None:
         """The reference :meth:`SafetyFilter.step` for a step whose QP has no collision row, or
