@@ -157,6 +157,7 @@ class SmallN:
         self.FilterStep = sf.FilterStep
         self._A: dict[int, tuple[Any, np.ndarray]] = {}
         self._P: dict[int, Any] = {}
+        self._dense_pattern: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self.tol = sf.DISCRETE_TOL
         self.max_retries = sf.MAX_DISCRETE_RETRIES
         p = flt.params
@@ -453,11 +454,19 @@ class SmallN:
         key = id(F)
         A = self._A.get(key)
         if A is None:
-            cc, rr = np.nonzero(F.T)  # column-major: the canonical order of COO → CSC
-            data = -F[rr, cc]
-            indptr = np.zeros(nu + 1, dtype=np.int64)
-            np.cumsum(np.bincount(cc, minlength=nu), out=indptr[1:])
-            A = _csc(data, rr.astype(np.int64), indptr, (F.shape[0], nu))
+            k = F.shape[0]
+            if F.all():  # every entry stored: the canonical column-major pattern is fixed
+                dense = self._dense_pattern.get((k, nu))
+                if dense is None:
+                    dense = self._dense_pattern[(k, nu)] = (
+                        np.tile(np.arange(k, dtype=np.int64), nu), np.arange(0, k * nu + 1, k, dtype=np.int64)
+                    )
+                A = _csc(-F.T.ravel(), dense[0], dense[1], (k, nu))
+            else:
+                cc, rr = np.nonzero(F.T)  # column-major: the canonical order of COO → CSC
+                indptr = np.zeros(nu + 1, dtype=np.int64)
+                np.cumsum(np.bincount(cc, minlength=nu), out=indptr[1:])
+                A = _csc(-F[rr, cc], rr.astype(np.int64), indptr, (k, nu))
             self._A = {key: (A, F)}  # F kept alive: its id stays valid
         else:
             A = A[0]
@@ -466,7 +475,7 @@ class SmallN:
             P = self._P[nu] = _csc(np.ones(nu), np.arange(nu, dtype=np.int64), np.arange(nu + 1, dtype=np.int64), (nu, nu))
         k = F.shape[0]
         cones = [clarabel.PSDTriangleConeT(blk.size) if blk.cone == "psd" else clarabel.SecondOrderConeT(k)]
-        f = np.asarray(blk.f, dtype=float)
+        f = blk.f if blk.f.dtype == np.float64 else np.asarray(blk.f, dtype=float)
         sol = _solve_clarabel(P, -ud, A, f, cones, clarabel_settings(p.tol, 200))
         sstat = str(sol.status)
         if status_of(sstat) != QPStatus.SOLVED:
