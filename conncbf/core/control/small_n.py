@@ -114,8 +114,13 @@ class _Csc:
         self.has_sorted_indices = True
 
 
-def _csc(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray, shape: tuple[int, int]) -> Any:
-    return _Csc(data, indices, indptr, shape) if _DUCK_CSC[0] else sp.csc_matrix((data, indices, indptr), shape=shape)
+def _csc(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray, shape: tuple[int, int], lists: bool = False) -> Any:
+    if not _DUCK_CSC[0]:
+        return sp.csc_matrix((data, indices, indptr), shape=shape)
+    m = _Csc(data, indices, indptr, shape)
+    if lists:  # the same numbers as Python lists, which Clarabel's interface reads fastest
+        m.data, m.indices, m.indptr = data.tolist(), indices.tolist(), indptr.tolist()
+    return m
 
 
 #: whether Clarabel accepts :class:`_Csc` (checked on first use; else scipy matrices, same numbers)
@@ -129,8 +134,8 @@ def _solve_clarabel(P: Any, q: np.ndarray, A: Any, b: np.ndarray, cones: list, s
         if not isinstance(A, _Csc):
             raise
         _DUCK_CSC[0] = False
-        P = sp.csc_matrix((P.data, P.indices, P.indptr), shape=P.shape)
-        A = sp.csc_matrix((A.data, A.indices, A.indptr), shape=A.shape)
+        P = sp.csc_matrix((np.asarray(P.data), np.asarray(P.indices), np.asarray(P.indptr)), shape=P.shape)
+        A = sp.csc_matrix((np.asarray(A.data), np.asarray(A.indices), np.asarray(A.indptr)), shape=A.shape)
         return clarabel.DefaultSolver(P, q, A, b, cones, settings).solve()
 
 
@@ -428,21 +433,32 @@ class SmallN:
         m = V.shape[1]
         pat = geo.pat
         i, j = pat.i, pat.j
-        diff = geo.diff_all[geo.keep]
+        K = m * m * n
         if i.size == 0:
             C = np.zeros((m, m, N * n))
         else:
             cp = self.c4 * geo.s * np.exp(geo.q)
-            D = V[i] - V[j]
+            D = pat.Dk @ V  # V[i] − V[j]
+            diff = geo.diff_all[geo.keep]
             T = (cp[:, None, None] * D[:, :, None] * D[:, None, :])[..., None] * diff[:, None, None, :]
-            K = m * m * n
-            T = T.reshape(-1, K)
-            colk = np.arange(K)
-            idx = np.concatenate([(i[:, None] * K + colk).ravel(), (j[:, None] * K + colk).ravel()])
-            wts = np.concatenate([T.ravel(), -T.ravel()])
-            acc = np.bincount(idx, weights=wts, minlength=N * K).reshape(N, m, m, n)
+            idx = pat.idx.get(m)
+            if idx is None:
+                colk = np.arange(K)
+                idx = pat.idx[m] = np.concatenate([(i[:, None] * K + colk).ravel(), (j[:, None] * K + colk).ravel()])
+            Tf = T.reshape(-1)
+            acc = np.bincount(idx, weights=np.concatenate([Tf, -Tf]), minlength=N * K).reshape(N, m, m, n)
             C = np.ascontiguousarray(acc.transpose(1, 2, 0, 3).reshape(m, m, N * n))
-        return self.lmi_block(C, lambdas, p)
+        if m != 2:
+            return self.lmi_block(C, lambdas, p)
+        # lmi_block → soc_rows for m = 2, written out: d = α(λ − ε); F = −A = the stacked rows
+        # (A = −stack, negated back exactly); f = (d1 + d2, d1 − d2, 0)
+        d = np.atleast_1d(np.asarray(class_k(lambdas - p.eps, p.alpha, p.gain), dtype=float))
+        F = np.empty((3, N * n))
+        np.add(C[0, 0], C[1, 1], out=F[0])
+        np.subtract(C[0, 0], C[1, 1], out=F[1])
+        np.multiply(2.0, C[0, 1], out=F[2])
+        d0, d1 = d.tolist()
+        return ConeBlock("connectivity", F, np.array([d0 + d1, d0 - d1, 0.0]), "soc", 3, np.array([2.0, 0.0, 0.0]), C, d)
 
     def _clarabel(self, ud: np.ndarray, blk: ConeBlock) -> tuple | None:
         """The cone-only QP as :func:`~conncbf.core.qp.clarabel_backend.solve_rows` poses it
@@ -461,7 +477,7 @@ class SmallN:
                     dense = self._dense_pattern[(k, nu)] = (
                         np.tile(np.arange(k, dtype=np.int64), nu), np.arange(0, k * nu + 1, k, dtype=np.int64)
                     )
-                A = _csc(-F.T.ravel(), dense[0], dense[1], (k, nu))
+                A = _csc(-F.T.ravel(), dense[0], dense[1], (k, nu), lists=True)
             else:
                 cc, rr = np.nonzero(F.T)  # column-major: the canonical order of COO → CSC
                 indptr = np.zeros(nu + 1, dtype=np.int64)
@@ -472,11 +488,12 @@ class SmallN:
             A = A[0]
         P = self._P.get(nu)
         if P is None:
-            P = self._P[nu] = _csc(np.ones(nu), np.arange(nu, dtype=np.int64), np.arange(nu + 1, dtype=np.int64), (nu, nu))
+            P = self._P[nu] = _csc(np.ones(nu), np.arange(nu, dtype=np.int64), np.arange(nu + 1, dtype=np.int64), (nu, nu), lists=True)
         k = F.shape[0]
         cones = [clarabel.PSDTriangleConeT(blk.size) if blk.cone == "psd" else clarabel.SecondOrderConeT(k)]
         f = blk.f if blk.f.dtype == np.float64 else np.asarray(blk.f, dtype=float)
-        sol = _solve_clarabel(P, -ud, A, f, cones, clarabel_settings(p.tol, 200))
+        # Clarabel reads plain lists faster than arrays (the same doubles)
+        sol = _solve_clarabel(P, (-ud).tolist(), A, f.tolist(), cones, clarabel_settings(p.tol, 200))
         sstat = str(sol.status)
         if status_of(sstat) != QPStatus.SOLVED:
             return None  # infeasible (relax policy) or failed: the reference
