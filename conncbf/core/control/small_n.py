@@ -1,26 +1,30 @@
 """Lean step of :class:`~conncbf.core.control.SafetyFilter` for small teams (issue 12).
 
-At N = 4 the reference step costs ≈ 0.4 ms of which the arithmetic (two or three 4×4 LAPACK
-``dsyevr`` calls and a projection) is ≈ 20 µs: the rest is Python-level object churn (the QP
-problem/result objects, the row generator, argument checks) repeated for every solve of the
-constraint-generation loop and of the sampled-data check (``filter.discrete=verify``). This module
-computes the same step with the same floating-point operations in the same order on plain arrays,
-for the steps the reference solves in closed form (eq. qp with the single connectivity row of
-eq. full_constraint and no binding collision row); any other step — an eigenspace (crossing) cone,
-a collision row in the QP, an infeasible projection, the ``local``/``none`` kinds, a speed limit,
-solver ``active_set``/``daqp`` — is handed, before any state changes, to the reference path.
+At N = 4 the reference step costs ≈ 0.45 ms of which the arithmetic (two or three 4×4 LAPACK
+``dsyevr`` calls, a projection or a tiny Clarabel solve) is a small part: the rest is Python-level
+object churn (the QP problem/result objects, the row generator, argument checks, scipy sparse
+constructors) repeated for every solve of the constraint-generation loop and of the sampled-data
+check (``filter.discrete=verify``). This module computes the same step with the same
+floating-point operations in the same order on plain arrays, for the global kind (``crossing``
+lmi, rows or none; ``discrete`` verify or off) whenever the QP has no collision row: the single
+connectivity row of eq. (full_constraint) solved in closed form, or the eigenspace cone (issue 9
+§1) solved by Clarabel with exactly the problem :mod:`~conncbf.core.qp.clarabel_backend` poses.
+Any other step — a collision row entering the QP (cold start, warm start or a violated row), an
+infeasible or unsolved QP, several eigenvalue rows, a non-finite state — and the other filters
+(``local``/``none``/``off`` kinds, a speed limit, solver ``active_set``/``daqp``, N > 16) are
+handed, before any state changes, to the reference path (:meth:`SafetyFilter.reference_step`).
 
 Next-state cache: the sampled-data check evaluates the pair geometry, weights and Laplacian at
 ``x⁺ = x + dt·u`` (eq. sinint); :func:`~conncbf.core.sim.simulate` then steps to exactly that array
 (``x + dt * step.u``, the same operation), so the next step finds them by the state's bytes instead
-of recomputing them. The eigendecomposition itself is not shared: the check needs λ2 (LAPACK
-``dsyevr`` for eigenpairs 1..3) and the step λ2..λ_{k_max+1} (eigenpairs 1..k_max+2), which take
-different LAPACK code paths (MRRR ``dstemr`` when all eigenpairs are asked for, bisection and
-inverse iteration otherwise) and can differ in the last bit.
+of recomputing them. The eigendecomposition itself is not shared: the check asks LAPACK
+``dsyevr`` for eigenpairs 1..3 (λ2, as ``fiedler``), the step for 1..k_max+2 (at N = 4 all four:
+MRRR ``dstemr``; three: bisection and inverse iteration), and the two can differ in the last bit.
 
-Exactness: every value the reference computes (u, λ2, h, the discrete margin, the retries, the
-QP result's residual, duals, active rows and status, the warm start) is reproduced bit for bit
-(``tests/test_perf_paths.py`` runs both paths side by side on whole runs and random states).
+Exactness: every value the reference computes (u, λ2, h, the discrete margin and retries, the QP
+result's status, residual, duals, active rows and cone figures, the warm start and back-off) is
+reproduced bit for bit; ``tests/test_perf_paths.py`` runs both paths side by side over whole
+paper runs and on random states in lockstep.
 """
 
 from __future__ import annotations
