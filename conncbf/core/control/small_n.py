@@ -48,6 +48,12 @@ from conncbf.core.qp.clarabel_backend import status_of
 if TYPE_CHECKING:  # pragma: no cover
     from conncbf.core.control.safety_filter import FilterStep, SafetyFilter
 
+#: the warm start's empty index arrays (read-only: shared from step to step)
+_NO_PAIRS = np.zeros((0, 2), dtype=np.intp)
+_NO_PAIRS.flags.writeable = False
+_NO_ROWS = np.zeros(0, dtype=np.intp)
+_NO_ROWS.flags.writeable = False
+
 #: teams up to this size take the lean path (the dense pair and eigen kernels of the reference)
 SMALL_MAX_N = 16
 #: states whose geometry is kept (the checked next states of one step: first try + retries)
@@ -310,7 +316,8 @@ class SmallN:
             cone = self._cone(geo, vals, vecs, ks_es, N, n)
         else:
             g, gg, gud, b0f, cols, vals_row = self._row(geo, vecs[:, 1], h, ud, x, n)
-        udmax = float(np.abs(ud).max()) if with_collision else 0.0
+        # bounds of max|u_k| for the collision screen: u = u_des + dual·g on the row path
+        udmax = float(np.abs(ud).max()) if with_collision and (cone is None or not warm.ready) else 0.0
         gmax = float(np.abs(g).max()) if with_collision and cone is None else 0.0
         # cold start: the rows u_des itself violates would start the QP
         if with_collision and not warm.ready and self._violated(geo, ud, udmax, {}):
@@ -387,9 +394,9 @@ class SmallN:
         # WarmStart.solved (speed: np.linalg.norm(u, axis=1).max(), the same reduction) + remember
         warm.ready = True
         warm.speed = math.sqrt(float(np.add.reduce(U * U, axis=1).max()))  # √ is monotone: √max = max √
-        warm.pairs = np.zeros((0, 2), dtype=np.intp)
-        warm.local = np.zeros(0, dtype=np.intp)
-        warm.fixed = np.zeros(0, dtype=np.intp) if cone is not None or not sol[1] > 1e-7 * max(1.0, sol[1]) else np.zeros(1, dtype=np.intp)
+        warm.pairs = _NO_PAIRS  # no collision row bound (empty, read-only)
+        warm.local = _NO_ROWS
+        warm.fixed = _NO_ROWS if cone is not None or not sol[1] > 1e-7 * max(1.0, sol[1]) else np.zeros(1, dtype=np.intp)
         eig_dim = 1 if cone is None else cone.m
         return self.FilterStep(U, lam, h, degenerate, res, 0, margin, retries, eig_dim, 0)
 
@@ -508,8 +515,8 @@ class SmallN:
         """The QP result as make_result assembles it (an empty collision block and the cone)."""
         u, sstat, iters, solve_time, blk = sol
         e = _min_eig(blk, u)
-        cmin = float(np.fmin(math.nan, e))
-        cact = int(abs(e) <= 1e-6 * (1.0 + float(np.abs(blk.d).max())))
+        cmin = e  # np.fmin(nan, e) of make_result: e itself
+        cact = int(abs(e) <= 1e-6 * (1.0 + max(abs(v) for v in blk.d.tolist())))
         active: dict[str, np.ndarray] = {}
         spans: tuple[tuple[str, int, int], ...] = ()
         if with_collision:
