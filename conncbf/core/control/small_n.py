@@ -48,6 +48,8 @@ from conncbf.core.qp.clarabel_backend import status_of
 if TYPE_CHECKING:  # pragma: no cover
     from conncbf.core.control.safety_filter import FilterStep, SafetyFilter
 
+_dsyevr = scipy.linalg.lapack.dsyevr
+
 #: the warm start's empty index arrays (read-only: shared from step to step)
 _NO_PAIRS = np.zeros((0, 2), dtype=np.intp)
 _NO_PAIRS.flags.writeable = False
@@ -152,9 +154,9 @@ def _solve_clarabel(P: Any, q: np.ndarray, A: Any, b: np.ndarray, cones: list, s
 def _eigh(L: np.ndarray, k_hi: int, lwork: int, liwork: int) -> tuple[np.ndarray, np.ndarray]:
     """:func:`~conncbf.core.graph.eigh_lowest` for a finite float64 Laplacian (the same LAPACK
     call; ``lwork, liwork`` from ``_syevr_lwork``)."""
-    w, v, m, _, info = scipy.linalg.lapack.dsyevr(
-        L, compute_v=1, range="I", lower=1, il=1, iu=k_hi + 1, lwork=lwork, liwork=liwork
-    )
+    # positional: (a, compute_v, range, lower, vl, vu, il, iu, abstol, lwork, liwork) with the
+    # defaults vl = 0, vu = 1, abstol = 0 that eigh_lowest's keyword call leaves
+    w, v, m, _, info = _dsyevr(L, 1, "I", 1, 0.0, 1.0, 1, k_hi + 1, 0.0, lwork, liwork)
     if info != 0:
         return eigh_subset(L, k_hi)
     return w[:m], v[:, :m]
@@ -316,9 +318,9 @@ class SmallN:
             cone = self._cone(geo, vals, vecs, ks_es, N, n)
         else:
             g, gg, gud, b0f, cols, vals_row = self._row(geo, vecs[:, 1], h, ud, x, n)
-        # bounds of max|u_k| for the collision screen: u = u_des + dual·g on the row path
-        udmax = float(np.abs(ud).max()) if with_collision and (cone is None or not warm.ready) else 0.0
-        gmax = float(np.abs(g).max()) if with_collision and cone is None else 0.0
+        # bounds of max|u_k| for the collision screen: ‖u‖₂ ≤ ‖u_des‖₂ + dual·‖g‖₂ on the row path
+        udmax = math.sqrt(float(np.dot(ud, ud))) if with_collision and (cone is None or not warm.ready) else 0.0
+        gmax = math.sqrt(gg) if with_collision and cone is None else 0.0
         # cold start: the rows u_des itself violates would start the QP
         if with_collision and not warm.ready and self._violated(geo, ud, udmax, {}):
             return None
