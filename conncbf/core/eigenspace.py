@@ -23,7 +23,8 @@ matrix-CBF ``L − εI + 11ᵀ/N ⪰ 0`` (arXiv 2508.11795).
 Functions here are pure (numpy, scipy, clarabel): a later integration step plugs them into the
 filter's QP.
 
-* :func:`eigenspace_basis` -- ``Λ_V`` and ``V`` within a band of λ2.
+* :func:`eigenspace_basis` -- ``Λ_V`` and ``V`` within a band of λ2 (:func:`eigenspace_from_eigs`
+  from eigenpairs already computed).
 * :func:`eigenspace_coefficients` -- ``C`` of shape (m, m, N·n), one sparse edge sum.
 * :func:`eigenspace_matrix` -- ``M(u)``.
 * :func:`psd_triangle_rows` -- ``A u + s = b`` with ``s ∈ PSDTriangleConeT(m)`` (Clarabel).
@@ -115,6 +116,15 @@ def eigenspace_basis(
         Q, _ = np.linalg.qr(Y)
         vals, Z = np.linalg.eigh(Q.T @ (Ls @ Q))  # Rayleigh–Ritz
         vecs = Q @ Z
+    return eigenspace_from_eigs(vals, vecs, band, k_max)
+
+
+def eigenspace_from_eigs(vals: np.ndarray, vecs: np.ndarray, band: float = 0.0, k_max: int = 4) -> Eigenspace:
+    """The :class:`Eigenspace` within ``band`` of λ2 (at most ``k_max`` eigenvalues) from the
+    Laplacian's lowest eigenpairs ``λ1..λ_{hi+1}`` (ascending, ``hi = min(k_max + 1, N − 1)``), as
+    :func:`eigenspace_basis` selects them (λ2 not clipped at 0 for the band)."""
+    if k_max < 1:
+        raise ParameterError("k_max", k_max, "must be >= 1")
     lam2 = float(vals[1])
     ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
     left = [k for k in range(1, len(vals)) if k not in ks]

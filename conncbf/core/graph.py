@@ -297,6 +297,11 @@ def _shifted_inverse(p: Pairs, w: np.ndarray, x: np.ndarray | None) -> spla.Line
 
 def _spectrum(p: Pairs, w: np.ndarray, method: str, x: np.ndarray | None = None) -> Spectrum:
     vals, vecs = _eigs(p, w, method, 2, x)
+    return _spectrum_of(vals, vecs)
+
+
+def _spectrum_of(vals: np.ndarray, vecs: np.ndarray) -> Spectrum:
+    """:class:`Spectrum` from the eigenpairs ``λ1..λ3`` (ascending) of ``_eigs(..., 2)``."""
     lam2 = float(max(vals[1], 0.0)) + 0.0
     lam3 = float(vals[2]) if len(vals) > 2 else math.inf
     v2 = vecs[:, 1] / np.linalg.norm(vecs[:, 1])
@@ -418,28 +423,108 @@ def low_spectrum_gradients(
 
 
 def _low_spectrum_small(x: np.ndarray, R: float, sig: float, band: float, k_max: int) -> LowSpectrum:
-    """:func:`low_spectrum_gradients` for a small team (dense pairs and ``eigh``), fused.
+    """:func:`low_spectrum_gradients` for a small team (dense pairs and ``eigh``), fused
+    (:func:`low_spectrum_eigs` on the state's :class:`DenseGeometry`).
 
     The same floating-point operations in the same order as the general path (dense
     :func:`pairs_within`, :func:`pair_weights`, the dense branch of ``_eigs``,
     :func:`gradient_from_pairs`), without the intermediate objects and repeated gathers: the
     result is the same bit for bit (tested)."""
-    N, n = x.shape
-    iu, ju = upper_pairs(N)
-    diff = x[iu] - x[ju]  # (P, n)
-    d2 = np.einsum("pk,pk->p", diff, diff)
-    keep = d2 <= R * R
-    i, j, d2, diff = iu[keep], ju[keep], d2[keep], diff[keep]
-    s = R * R - d2
-    q = s * s / sig
-    w = np.expm1(q)  # eq. (weight)
+    return low_spectrum_eigs(DenseGeometry(x).laplacian(R, sig), band, k_max)[0]
+
+
+class DenseLaplacian:
+    """The in-range pairs of one state at range R (dense :func:`pairs_within`), their weights of
+    eq. (weight) and the weighted Laplacian ``L = D − A`` (Sec. III-A), as ``_eigs`` builds it.
+
+    Read-only: shared by every function of the step that needs them at the same x and R."""
+
+    __slots__ = ("L", "R", "diff", "pairs", "q", "s", "shape", "sig", "w")
+
+    def __init__(self, geo: DenseGeometry, R: float, sig: float) -> None:
+        N = geo.N
+        keep = geo.d2 <= R * R
+        i, j, d2 = geo.iu[keep], geo.ju[keep], geo.d2[keep]
+        self.R, self.sig, self.shape = R, sig, geo.shape
+        self.pairs = Pairs(i, j, d2, N)
+        self.diff = geo.diff[keep]  # (P, n): x_i − x_j
+        self.s = R * R - d2
+        self.q = self.s * self.s / sig
+        self.w = np.expm1(self.q)  # eq. (weight), = pair_weights(d2, R, sig)
+        L = np.zeros((N, N))
+        L[i, j] = -self.w
+        L[j, i] = -self.w
+        ar = np.arange(N)
+        L[ar, ar] = -L.sum(axis=1)
+        L.flags.writeable = False
+        self.L = L
+
+
+class DenseGeometry:
+    """Every pair's difference ``x_i − x_j`` and squared distance of one state of a small team
+    (N ≤ :data:`PAIRS_DENSE_MAX_N`, where :func:`pairs_within` is dense), computed once.
+
+    :meth:`pairs` is ``pairs_within(x, r)`` for any radius and :meth:`laplacian` the
+    :class:`DenseLaplacian` at range R (kept for the last R): the same values bit for bit, as they
+    are the same operations on the same numbers. A filter step asks for them several times at
+    the same x (λ2 and the eigenspace, the collision candidates of every constraint-generation
+    round, the sampled-data check at ``x + dt·u`` and then the next step at that very state)."""
+
+    __slots__ = ("N", "_lap", "d2", "diff", "iu", "ju", "shape")
+
+    def __init__(self, x: np.ndarray) -> None:
+        N = x.shape[0]
+        self.N, self.shape = N, x.shape
+        self.iu, self.ju = upper_pairs(N)
+        self.diff = x[self.iu] - x[self.ju]
+        self.d2 = np.einsum("pk,pk->p", self.diff, self.diff)
+        self.diff.flags.writeable = False
+        self.d2.flags.writeable = False
+        self._lap: DenseLaplacian | None = None
+
+    @staticmethod
+    def applies(x: object) -> bool:
+        """``x`` is a finite float64 (N, n) array with 2 ≤ N ≤ :data:`PAIRS_DENSE_MAX_N`."""
+        return (
+            type(x) is np.ndarray
+            and x.dtype == np.float64
+            and x.ndim == 2
+            and 2 <= x.shape[0] <= PAIRS_DENSE_MAX_N
+            and x.shape[1] >= 1
+            and bool(np.isfinite(x).all())
+        )
+
+    def pairs(self, r: float) -> Pairs:
+        """``pairs_within(x, r)`` (lexicographic)."""
+        keep = self.d2 <= r * r
+        return Pairs(self.iu[keep], self.ju[keep], self.d2[keep], self.N)
+
+    def laplacian(self, R: float, sig: float) -> DenseLaplacian:
+        lap = self._lap
+        if lap is None or lap.R != R or lap.sig != sig:
+            lap = self._lap = DenseLaplacian(self, R, sig)
+        return lap
+
+
+def fiedler_of(lap: DenseLaplacian) -> Spectrum:
+    """:func:`fiedler` at the state and range of ``lap`` (the dense path, same numbers)."""
+    N = lap.shape[0]
+    vals, vecs = eigh_lowest(lap.L, min(2, N - 1))
+    return _spectrum_of(vals, vecs)
+
+
+def low_spectrum_eigs(
+    lap: DenseLaplacian, band: float, k_max: int
+) -> tuple[LowSpectrum, np.ndarray, np.ndarray]:
+    """:func:`low_spectrum_gradients` at the state and range of ``lap`` (dense path), with the
+    eigenpairs ``λ1..λ_{k_hi+1}`` it computed (``k_hi = min(k_max + 1, N − 1)``) for the
+    eigenspace condition of the same state (:func:`conncbf.core.eigenspace.eigenspace_from_eigs`),
+    which asks LAPACK for the same eigenpairs."""
+    N, n = lap.shape
+    p, sig = lap.pairs, lap.sig
+    i, j, s, q, diff = p.i, p.j, lap.s, lap.q, lap.diff
     k_hi = min(k_max + 1, N - 1)
-    L = np.zeros((N, N))
-    L[i, j] = -w
-    L[j, i] = -w
-    ar = np.arange(N)
-    L[ar, ar] = -L.sum(axis=1)
-    vals, vecs = eigh_lowest(L, k_hi)
+    vals, vecs = eigh_lowest(lap.L, k_hi)
     lam2 = max(float(vals[1]), 0.0)
     ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
     lambdas = np.maximum(vals[ks], 0.0)
@@ -456,7 +541,8 @@ def _low_spectrum_small(x: np.ndarray, R: float, sig: float, band: float, k_max:
     g = np.bincount(bi, weights=wk, minlength=K * n * N) - np.bincount(bj, weights=wk, minlength=K * n * N)
     grads = np.ascontiguousarray(g.reshape(K, n, N).transpose(0, 2, 1))
     nxt = float(vals[2]) if len(vals) > 2 else math.inf
-    return LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
+    low = LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
+    return low, vals, vecs
 
 
 def pairwise_distances(x: np.ndarray) -> np.ndarray:
