@@ -490,3 +490,161 @@ def test_lean_min_eig_equals_cone_block_min_eig(m):
         blk = ConeBlock("connectivity", np.zeros((1, Nn)), np.zeros(1), "psd", m, np.zeros(1), C, rng.normal(size=m))
         u = rng.normal(scale=10.0 ** rng.integers(-3, 4), size=Nn)
         assert small_n._min_eig(blk, u) == blk.min_eig(u)
+
+
+# ------------------------------------------- reference path: one geometry and one eigh per state
+
+
+def _geometry_states(rng, N, n=2):
+    """States for the shared-geometry tests: jittered grids, regular polygons (λ2 = λ3 up to
+    round-off: a crossing), a team split in two (λ2 ≈ 0, LAPACK may return it slightly negative)."""
+    out = []
+    if n == 2:
+        out += [_states(rng, N, "random"), _states(rng, N, "polygon"), _states(rng, N, "stretched")]
+        a = 2 * np.pi * np.arange(N) / N
+        out.append(1.5 * np.c_[np.cos(a), np.sin(a)])  # exact polygon, no jitter
+    x = rng.uniform(0, 0.6 * np.sqrt(N), (N, n))
+    split = x.copy()
+    split[: N // 2] += 50.0  # two components: λ2 = 0
+    return [*out, x, split]
+
+
+@pytest.mark.parametrize(("N", "n"), [(2, 2), (3, 2), (5, 2), (12, 2), (40, 2), (60, 2), (9, 3)])
+def test_dense_geometry_equals_the_independent_functions(N, n):
+    """DenseGeometry and what is derived from it (pair searches at any radius, weights, λ2 of
+    ``fiedler``, the eigenvalue rows and the eigenspace from one eigendecomposition) against the
+    public functions that recompute everything from x, bit for bit."""
+    from conncbf.core import graph
+    from conncbf.core.eigenspace import eigenspace_basis, eigenspace_from_eigs
+
+    rng = np.random.default_rng(100 + N + n)
+    R = 2.5
+    sig = default_sigma(R)
+    crossings = 0
+    for x in _geometry_states(rng, N, n):
+        geo = graph.DenseGeometry(x)
+        assert graph.DenseGeometry.applies(x)
+        for r in (0.0, 0.5, 1.1, 1.7, R, 100.0):
+            a, b = geo.pairs(r), pairs_within(x, r, sort=True)
+            assert all(_same(getattr(a, k), getattr(b, k)) for k in ("i", "j", "d2")) and a.n_robots == b.n_robots
+        lap = geo.laplacian(R, sig)
+        assert geo.laplacian(R, sig) is lap and geo.laplacian(R + 0.5, sig) is not lap
+        lap = geo.laplacian(R, sig)
+        p = pairs_within(x, R, sort=False)
+        assert all(_same(getattr(lap.pairs, k), getattr(p, k)) for k in ("i", "j", "d2"))
+        assert _same(lap.w, graph.pair_weights(p.d2, R, sig))
+        s1, s2 = graph.fiedler_of(lap), graph.fiedler(x, R, sig)
+        assert (s1.lambda2, s1.lambda3, s1.degenerate) == (s2.lambda2, s2.lambda3, s2.degenerate)
+        assert _same(s1.v2, s2.v2)
+        for band, k_max in ((0.0, 4), (0.05, 4), (1e-6, 4), (10.0, 3), (10.0, 1)):
+            low, vals, vecs = graph.low_spectrum_eigs(lap, band, k_max)
+            ref = graph.low_spectrum_gradients(x, R, sig, band, k_max)
+            assert _same(low.lambdas, ref.lambdas) and _same(low.grads, ref.grads) and low.degenerate == ref.degenerate
+            es, es_ref = eigenspace_from_eigs(vals, vecs, band, k_max), eigenspace_basis(x, R, sig, band, k_max)
+            assert _same(es.lambdas, es_ref.lambdas) and _same(es.V, es_ref.V) and es.next_gap == es_ref.next_gap
+            crossings += int(es.lambdas.size > 1 and band <= 1e-6)
+    if N >= 5 and n == 2:
+        assert crossings >= 1  # the polygon's λ2 = λ3 is within 1e-6
+
+
+def _same_blocks(c1, c2):
+    assert len(c1) == len(c2)
+    for a, b in zip(c1, c2):
+        for f in dataclasses.fields(a):
+            va, vb = getattr(a, f.name), getattr(b, f.name)
+            assert _same(va, vb) if isinstance(va, np.ndarray) else va == vb, f.name
+
+
+@pytest.mark.parametrize("crossing", ["lmi", "rows", "none"])
+def test_reference_connectivity_with_one_eigh_equals_recomputing(crossing):
+    """``_connectivity`` from the state's geometry (one eigendecomposition for the eigenvalue rows
+    and the eigenspace cone) against the same method recomputing everything per call."""
+    rng = np.random.default_rng(7)
+    cones = 0
+    for N in (5, 12, 40):
+        for x in _geometry_states(rng, N):
+            for band in (0.05, 0.5):
+                p = FilterParams(d_min=0.5, crossing=crossing, eig_band=band)
+                flt = SafetyFilter("global", 2.5, p, fast=False)
+                from conncbf.core.graph import DenseGeometry
+
+                a = flt._connectivity(x, DenseGeometry(x))
+                b = flt._connectivity(x, None)
+                assert a[:2] == b[:2]
+                _same_blocks(a[2], b[2])
+                _same_blocks(a[3], b[3])
+                cones += len(a[3])
+    assert cones >= (5 if crossing == "lmi" else 0)
+
+
+def _no_geometry(monkeypatch):
+    """The reference path without any shared geometry (every function recomputes from x)."""
+    from conncbf.core.control import safety_filter as sf
+
+    monkeypatch.setattr(sf.DenseGeometry, "applies", staticmethod(lambda x: False))
+
+
+def test_reference_run_with_next_state_geometry_equals_recomputing(monkeypatch):
+    """The N = 40 paper run on the reference path (lmi cones from step ≈ 927, retries, collisions):
+    with the geometry shared within the step and carried from the sampled-data check to the next
+    step, against the same run recomputing it in every call; every column bit for bit, and the
+    carried geometry is met on every step."""
+    from conncbf.pipeline.config import build, compose_many
+
+    (cfg,) = compose_many([["paper=disgregative_40"]])
+    spec = build(cfg)
+    T = spec.T
+    flt = SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0)
+    hits = [0]
+
+    def count(k, rec):  # the next state, as simulate computes it, among the kept geometries
+        hits[0] += int((rec.x + spec.dt * rec.u).tobytes() in flt._next_geo)
+
+    a = simulate(spec.x0, spec.task, flt, spec.dt, T, on_step=count)
+    with monkeypatch.context() as m:
+        _no_geometry(m)
+        b = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, T)
+    assert a.n_steps == b.n_steps == 2001 and hits[0] >= a.n_steps - 1
+    assert (a.eig_dim > 1).any() and (a.discrete_retries > 0).any() and (a.n_collision_rows > 0).any()
+    for f in dataclasses.fields(a):
+        if f.name in ("qp_solve_s", "wall_s", "params"):
+            continue
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        assert _same(va, vb) if isinstance(va, np.ndarray) else va == vb, f.name
+
+
+@pytest.mark.parametrize("kind", ["global", "local", "none"])
+def test_reference_steps_with_shared_geometry_equal_recomputing_on_random_states(kind, monkeypatch):
+    """Random states stepped by hand on the reference path, some exactly at the last checked
+    next state (the carried geometry is used) and some not (it must not be): every figure of
+    each step equal to the path that recomputes everything."""
+    def run(rng):
+        out = []
+        for N in (5, 24, 40):
+            for sk in ("random", "polygon", "close", "stretched"):
+                x0 = _states(rng, N, sk)
+                flt = SafetyFilter(kind, 2.5, FilterParams(d_min=0.5, gain=5.0), initial_x=x0, fast=False)
+                flt.reset(x0, dt=0.05)
+                x = x0
+                for t in range(5):
+                    u_des = rng.normal(scale=[0.1, 0.3, 1.0][t % 3], size=x.shape)
+                    s = flt.step(x, u_des)
+                    out.append((s, dataclasses.replace(flt.warm), len(flt._next_geo)))
+                    x = x + 0.05 * s.u if t % 2 == 0 else x + rng.normal(scale=1e-3, size=x.shape)
+        return out
+
+    a = run(np.random.default_rng(3))
+    with monkeypatch.context() as m:
+        _no_geometry(m)
+        b = run(np.random.default_rng(3))
+    assert len(a) == len(b)
+    for (s1, w1, n1), (s2, w2, n2) in zip(a, b):
+        assert n1 >= 1 and n2 == 0
+        assert _same(s1.u, s2.u) and _same(s1.discrete_margin, s2.discrete_margin)
+        for name in ("lambda2", "h", "degenerate", "n_collision_rows", "discrete_retries", "eig_dim", "collision_binding"):
+            assert getattr(s1, name) == getattr(s2, name), name
+        r1, r2 = s1.result, s2.result
+        for name in ("status", "iterations", "n_constraints", "spans", "cone_dim"):
+            assert getattr(r1, name) == getattr(r2, name), name
+        assert _same(r1.duals, r2.duals) and _same(r1.residual, r2.residual)
+        assert _same(w1.pairs, w2.pairs) and _same(w1.local, w2.local) and w1.speed == w2.speed

@@ -18,7 +18,7 @@ import numpy as np
 
 from conncbf.core.cbf import Constraints, PairRows, class_k, collision_constraints, collision_pair_rows
 from conncbf.core.control.params import FilterParams
-from conncbf.core.graph import pairs_within
+from conncbf.core.graph import DenseGeometry, pairs_within
 from conncbf.core.qp import QPResult
 
 #: a row counts as violated below ``−VIOLATION_RTOL·(1 + |b|)``
@@ -95,6 +95,9 @@ class RowGenerator:
     local: PairRows | None = None
     #: sampled-data tightening (issue 9 §2): the row of pair (i, j) reads ``… ≥ b + pair_mu[(i, j)]``
     pair_mu: dict[tuple[int, int], float] = field(default_factory=dict)
+    #: the pair geometry of ``x`` (:class:`~conncbf.core.graph.DenseGeometry`, small teams): the
+    #: candidate searches of every round read its distances instead of recomputing them
+    geometry: DenseGeometry | None = None
     with_collision: bool = field(init=False)  # d_min > 0: collision rows exist
 
     def __post_init__(self) -> None:
@@ -103,7 +106,8 @@ class RowGenerator:
     def candidates(self, U: float, sort: bool = True) -> np.ndarray:
         """Pairs closer than ``d*(U)``, shape (P, 2): the only ones inputs ``‖u_i‖ ≤ U`` can violate."""
         p = self.params
-        pairs = pairs_within(self.x, safe_radius(U, p.d_min, p.alpha, p.k_collision), sort=sort)
+        r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
+        pairs = self.geometry.pairs(r) if self.geometry is not None else pairs_within(self.x, r, sort=sort)
         return np.stack([pairs.i, pairs.j], axis=1)
 
     def pair_rows(self, pairs: np.ndarray) -> PairRows:

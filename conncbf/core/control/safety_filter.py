@@ -20,17 +20,23 @@ from conncbf.core.control.rows import RowGenerator, WarmStart, speed
 from conncbf.core.control.small_n import SmallN
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import (
+    Eigenspace,
     eigenspace_basis,
     eigenspace_coefficients,
+    eigenspace_from_eigs,
     psd_triangle_rows,
     soc_rows,
     svec_index,
 )
 from conncbf.core.graph import (
+    DenseGeometry,
+    Pairs,
     check_positions,
     default_sigma,
     edges,
     fiedler,
+    fiedler_of,
+    low_spectrum_eigs,
     low_spectrum_gradients,
     pairs_within,
 )
@@ -129,6 +135,9 @@ class SafetyFilter:
         #: ``fast=False`` runs every step on the reference path
         self.fast = bool(fast)
         self._small = SmallN(self) if self.fast and SmallN.applies(self) else None
+        #: pair geometry of the states checked by the last step's sampled-data check, by the
+        #: state's bytes (:meth:`_geometry`)
+        self._next_geo: dict[bytes, DenseGeometry] = {}
         if initial_x is not None:
             self.reset(initial_x)
 
@@ -140,6 +149,7 @@ class SafetyFilter:
         self.initial_edges = edges(x0, self.R)
         self.warm = WarmStart()
         self.backoff.reset()
+        self._next_geo.clear()
         self.dt = None if dt is None else check_positive("sim.dt", dt)
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
@@ -151,7 +161,8 @@ class SafetyFilter:
 
     def reference_step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
         """The step on the reference path (what the lean path reproduces, and runs otherwise)."""
-        lam, degenerate, blocks, cones = self._connectivity(x)
+        geo = self._geometry(x)
+        lam, degenerate, blocks, cones = self._connectivity(x, geo)
         h = lam - self.params.eps
         eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
         if self.kind == "off":
@@ -159,7 +170,7 @@ class SafetyFilter:
         local = None
         if self.kind == "local":
             local = local_pair_rows(x, self.initial_edges, self.R, self.params.alpha, self.params.gain)
-        gen = RowGenerator(x, self.params, local)
+        gen = RowGenerator(x, self.params, local, geometry=geo)
         if all(c.cone == "soc" for c in cones) and self._attempt_active_set():
             res = self._solve_with_candidates(gen, u_des, blocks, cones)
         else:
@@ -172,19 +183,50 @@ class SafetyFilter:
             int(res.binding("collision").size),
         )
 
-    def _connectivity(self, x: np.ndarray) -> tuple[float, bool, list[Constraints], list[ConeBlock]]:
-        """λ2, its degeneracy flag and the connectivity rows / cone of the global kind."""
+    def _geometry(self, x: np.ndarray) -> DenseGeometry | None:
+        """The pair geometry of ``x`` for a small team (:class:`~conncbf.core.graph.DenseGeometry`,
+        None otherwise): that of last step's sampled-data check when ``x`` is one of its checked
+        states — :func:`~conncbf.core.sim.simulate` steps to exactly ``x + dt·u`` — else computed.
+        The other checked states are forgotten."""
+        cache = self._next_geo
+        geo = None
+        if cache:
+            if type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 2:
+                geo = cache.get(x.tobytes())
+                if geo is not None and geo.shape != x.shape:
+                    geo = None
+            cache.clear()
+        if geo is None and DenseGeometry.applies(x):
+            geo = DenseGeometry(x)
+        return geo
+
+    def _connectivity(
+        self, x: np.ndarray, geo: DenseGeometry | None = None
+    ) -> tuple[float, bool, list[Constraints], list[ConeBlock]]:
+        """λ2, its degeneracy flag and the connectivity rows / cone of the global kind.
+
+        With the geometry of ``x`` one eigendecomposition serves the eigenvalue rows and the
+        eigenspace condition (both ask LAPACK for eigenpairs 1..min(eig_max + 2, N))."""
         p = self.params
         if self.kind == "global":
-            low = low_spectrum_gradients(x, self.R, self.sigma, p.eig_band, p.eig_max)
+            es: Eigenspace | None = None
+            pairs: Pairs | None = None
+            if geo is not None:
+                lap = geo.laplacian(self.R, self.sigma)
+                low, vals, vecs = low_spectrum_eigs(lap, p.eig_band, p.eig_max)
+                pairs = lap.pairs
+            else:
+                low = low_spectrum_gradients(x, self.R, self.sigma, p.eig_band, p.eig_max)
             lambdas, grads = (low.lambdas[:1], low.grads[:1]) if p.crossing == "none" else (low.lambdas, low.grads)
             if p.crossing == "lmi" and len(lambdas) > 1:
-                cone = eigenspace_condition(x, self.R, self.sigma, p)
+                if geo is not None:
+                    es = eigenspace_from_eigs(vals, vecs, p.eig_band, p.eig_max)
+                cone = eigenspace_condition(x, self.R, self.sigma, p, es, pairs)
                 if cone is not None:
                     return float(low.lambdas[0]), low.degenerate, [], [cone]
             rows = spectral_constraints(lambdas, grads, p.eps, p.alpha, p.gain)
             return float(low.lambdas[0]), low.degenerate, [rows], []
-        spec = fiedler(x, self.R, self.sigma)
+        spec = fiedler_of(geo.laplacian(self.R, self.sigma)) if geo is not None else fiedler(x, self.R, self.sigma)
         return spec.lambda2, spec.degenerate, [], []
 
     @property
@@ -291,10 +333,14 @@ class SafetyFilter:
         dt = self.dt
         assert dt is not None
         x1 = x + dt * u
+        geo = None
+        if DenseGeometry.applies(x1):  # kept for the next step, which starts at x1 if u is applied
+            geo = self._next_geo[x1.tobytes()] = DenseGeometry(x1)
         margins = [math.inf]
         conn_def = 0.0
         if self.kind == "global":
-            m = float(discrete_cbf_margin(fiedler(x1, self.R, self.sigma).lambda2 - p.eps, h0, dt, p.alpha, p.gain))
+            spec = fiedler_of(geo.laplacian(self.R, self.sigma)) if geo is not None else fiedler(x1, self.R, self.sigma)
+            m = float(discrete_cbf_margin(spec.lambda2 - p.eps, h0, dt, p.alpha, p.gain))
             margins.append(m)
             conn_def = -m if m < -DISCRETE_TOL else 0.0
         loc_def = np.zeros(0)
@@ -306,7 +352,7 @@ class SafetyFilter:
             loc_def = np.where(m_loc < -DISCRETE_TOL, -m_loc, 0.0)
         pair_def: dict[tuple[int, int], float] = {}
         if gen.with_collision:
-            close = pairs_within(x1, p.d_min, sort=True)
+            close = geo.pairs(p.d_min) if geo is not None else pairs_within(x1, p.d_min, sort=True)
             if close.i.size:
                 g = close.d2 - p.d_min**2
                 margins.append(float(g.min()))
@@ -403,15 +449,25 @@ class SafetyFilter:
         return res
 
 
-def eigenspace_condition(x: np.ndarray, R: float, sigma: float, p: FilterParams) -> ConeBlock | None:
+def eigenspace_condition(
+    x: np.ndarray,
+    R: float,
+    sigma: float,
+    p: FilterParams,
+    es: Eigenspace | None = None,
+    pairs: Pairs | None = None,
+) -> ConeBlock | None:
     """The eigenspace condition ``M(u) = Vᵀ L̇(u) V + α(Λ_V − εI) ⪰ 0`` (issue 9 §1,
     :mod:`conncbf.core.eigenspace`) over the eigenvalues within ``eig_band`` of λ2 (at most
     ``eig_max``), as a cone block (:func:`lmi_block`). None when only λ2 is in the band (then the
-    paper's row applies, eq. full_constraint)."""
-    es = eigenspace_basis(x, R, sigma, p.eig_band, p.eig_max)
+    paper's row applies, eq. full_constraint). ``es`` (the eigenspace of ``x``, e.g. from
+    :func:`~conncbf.core.eigenspace.eigenspace_from_eigs`) and ``pairs`` (``pairs_within(x, R)``)
+    are computed when not given."""
+    if es is None:
+        es = eigenspace_basis(x, R, sigma, p.eig_band, p.eig_max)
     if es.lambdas.size < 2:
         return None
-    return lmi_block(eigenspace_coefficients(x, R, sigma, es.V), es.lambdas, p)
+    return lmi_block(eigenspace_coefficients(x, R, sigma, es.V, pairs), es.lambdas, p)
 
 
 def lmi_block(C: np.ndarray, lambdas: np.ndarray, p: FilterParams) -> ConeBlock:
