@@ -559,6 +559,8 @@ def _same_blocks(c1, c2):
 def test_reference_connectivity_with_one_eigh_equals_recomputing(crossing):
     """``_connectivity`` from the state's geometry (one eigendecomposition for the eigenvalue rows
     and the eigenspace cone) against the same method recomputing everything per call."""
+    from conncbf.core.graph import DenseGeometry
+
     rng = np.random.default_rng(7)
     cones = 0
     for N in (5, 12, 40):
@@ -566,8 +568,6 @@ def test_reference_connectivity_with_one_eigh_equals_recomputing(crossing):
             for band in (0.05, 0.5):
                 p = FilterParams(d_min=0.5, crossing=crossing, eig_band=band)
                 flt = SafetyFilter("global", 2.5, p, fast=False)
-                from conncbf.core.graph import DenseGeometry
-
                 a = flt._connectivity(x, DenseGeometry(x))
                 b = flt._connectivity(x, None)
                 assert a[:2] == b[:2]
