@@ -648,3 +648,40 @@ def test_reference_steps_with_shared_geometry_equal_recomputing_on_random_states
             assert getattr(r1, name) == getattr(r2, name), name
         assert _same(r1.duals, r2.duals) and _same(r1.residual, r2.residual)
         assert _same(w1.pairs, w2.pairs) and _same(w1.local, w2.local) and w1.speed == w2.speed
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_candidate_rows_from_the_geometry_equal_collision_pair_rows(n):
+    """The collision candidates and their implicit rows from the state's geometry against
+    ``pairs_within`` + ``collision_pair_rows`` recomputed from x (with and without tightening)."""
+    from conncbf.core.cbf import collision_pair_rows
+    from conncbf.core.control.rows import RowGenerator, safe_radius
+    from conncbf.core.graph import DenseGeometry
+
+    rng = np.random.default_rng(40 + n)
+    seen = 0
+    for N in (2, 7, 40):
+        for alpha, gain in (("linear", 1.0), ("cubic", 3.0)):
+            p = FilterParams(d_min=0.5, alpha=alpha, gain=gain)
+            x = rng.uniform(0, 0.5 * np.sqrt(N), (N, n))
+            gen = RowGenerator(x, p, geometry=DenseGeometry(x))
+            ref = RowGenerator(x, p)
+            for U in (0.0, 0.05, 0.3, 2.0):
+                cand, rows = gen.candidate_rows(U)
+                pr = pairs_within(x, safe_radius(U, p.d_min, p.alpha, p.k_collision))
+                assert _same(cand, np.stack([pr.i, pr.j], axis=1)) and _same(cand, ref.candidates(U))
+                if rows is None:
+                    assert cand.size == 0
+                    continue
+                seen += 1
+                for mu in ({}, {tuple(int(v) for v in cand[0]): 0.25}):
+                    gen.pair_mu, ref.pair_mu = dict(mu), dict(mu)
+                    rows = gen.candidate_rows(U)[1]
+                    want = ref.pair_rows(cand) if mu else collision_pair_rows(x, cand, p.d_min, p.alpha, p.k_collision)
+                    for f in dataclasses.fields(want):
+                        assert _same(getattr(rows, f.name), getattr(want, f.name)) if f.name != "kind" \
+                            else rows.kind == want.kind, f.name
+                    u = rng.normal(size=(N, n))
+                    assert _same(gen.violated_pairs(u, U), ref.violated_pairs(u, U))
+                gen.pair_mu, ref.pair_mu = {}, {}
+    assert seen >= 8

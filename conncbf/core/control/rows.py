@@ -120,12 +120,35 @@ class RowGenerator:
         mu = np.array([self.pair_mu.get((int(a), int(c)), 0.0) for a, c in np.asarray(pairs).reshape(-1, 2)])
         return b + mu if mu.size else b
 
+    def candidate_rows(self, U: float) -> tuple[np.ndarray, PairRows | None]:
+        """:meth:`candidates` (lexicographic) and their :meth:`pair_rows` (None without pairs).
+
+        With the geometry of ``x`` the rows take its differences ``x_i − x_j`` instead of
+        gathering them again: :func:`~conncbf.core.cbf.collision_pair_rows` written out on the
+        same numbers (the same operations, so the same rows bit for bit; tested)."""
+        geo = self.geometry
+        if geo is None:
+            cand = self.candidates(U)
+            return cand, (self.pair_rows(cand) if cand.size else None)
+        p = self.params
+        r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
+        keep = geo.d2 <= r * r
+        i, j = geo.iu[keep], geo.ju[keep]
+        cand = np.stack([i, j], axis=1)
+        if cand.size == 0:
+            return cand, None
+        N, n = geo.shape
+        d = np.ascontiguousarray(geo.diff[keep].T)  # (n, P), as pair_differences gives it
+        sign = 1.0
+        h = sign * (np.einsum("kp,kp->p", d, d) - p.d_min**2)
+        rows = PairRows("collision", i, j, sign * 2.0 * d, -class_k(h, p.alpha, p.k_collision), h, N * n)
+        return cand, (replace(rows, b=self._tight(cand, rows.b)) if self.pair_mu else rows)
+
     def violated_pairs(self, u: np.ndarray, U: float) -> np.ndarray:
         """Candidate pairs (bound ``U``) whose collision row ``u`` violates."""
-        cand = self.candidates(U)
-        if cand.size == 0:
+        cand, c = self.candidate_rows(U)
+        if c is None:
             return cand
-        c = self.pair_rows(cand)
         return cand[_violated(c.residual(u), c.b)]
 
     def violated_edges(self, u: np.ndarray) -> np.ndarray:
