@@ -12,6 +12,8 @@ The cone rows come after the nonnegative rows, so the first ``m`` duals stay the
 
 from __future__ import annotations
 
+from typing import Any
+
 import clarabel
 import numpy as np
 import scipy.sparse as sp
@@ -45,6 +47,86 @@ def status_of(solver_status: str) -> QPStatus:
     return QPStatus.FAILED
 
 
+class CanonicalCsc:
+    """A canonical CSC matrix (sorted row indices, no duplicates) as Clarabel's Python interface
+    reads it (``data``, ``indices``, ``indptr``, ``shape``, ``nnz``, ``has_canonical_format``),
+    without scipy's constructor and its format checks."""
+
+    __slots__ = ("data", "has_canonical_format", "has_sorted_indices", "indices", "indptr", "nnz", "shape")
+
+    def __init__(self, data: Any, indices: Any, indptr: Any, shape: tuple[int, int], nnz: int) -> None:
+        self.data, self.indices, self.indptr, self.shape, self.nnz = data, indices, indptr, shape, nnz
+        self.has_canonical_format = True
+        self.has_sorted_indices = True
+
+    def tocsc(self) -> sp.csc_matrix:
+        """The same matrix as a scipy ``csc_matrix``."""
+        return sp.csc_matrix(
+            (np.asarray(self.data, dtype=float), np.asarray(self.indices), np.asarray(self.indptr)), shape=self.shape
+        )
+
+
+def canonical_csc(
+    vals: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(data, indices, indptr)`` of the COO triplets in canonical CSC order (column-major, rows
+    ascending within a column: what scipy's COO → CSC conversion gives, explicit zeros kept), or
+    None when an entry repeats (scipy would sum the duplicates; the caller leaves that to it)."""
+    nrows, ncols = shape
+    key = cols.astype(np.int64) * nrows + rows
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    if ks.size > 1 and bool((ks[1:] == ks[:-1]).any()):
+        return None
+    indptr = np.zeros(ncols + 1, dtype=np.int64)
+    np.cumsum(np.bincount(cols, minlength=ncols), out=indptr[1:])
+    return vals[order], rows[order].astype(np.int64), indptr
+
+
+#: whether Clarabel accepts :class:`CanonicalCsc` (checked on first use; else scipy, same numbers)
+_DUCK_CSC = [True]
+
+
+def _matrix_A(vals: np.ndarray, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int], scipy_ctor: bool) -> Any:
+    built = None if scipy_ctor or not _DUCK_CSC[0] else canonical_csc(vals, rows, cols, shape)
+    if built is None:
+        return sp.csc_matrix((vals, (rows, cols)), shape=shape)
+    data, indices, indptr = built
+    # Clarabel reads plain lists faster than arrays (the same doubles and integers)
+    return CanonicalCsc(data.tolist(), indices.tolist(), indptr.tolist(), shape, int(data.size))
+
+
+_P_CACHE: dict[tuple[int, int, float], CanonicalCsc] = {}
+
+
+def _matrix_P(nz: int, nu: int, penalty: float, scipy_ctor: bool) -> Any:
+    """``diag(1, …, 1, ρ, …, ρ)`` (``nu`` ones, then the slacks' penalty), cached per key."""
+    if scipy_ctor or not _DUCK_CSC[0]:
+        pdiag = np.ones(nz)
+        pdiag[nu:] = penalty
+        return sp.csc_matrix((pdiag, np.arange(nz), np.arange(nz + 1)), shape=(nz, nz))
+    key = (nz, nu, penalty)
+    P = _P_CACHE.get(key)
+    if P is None:
+        pdiag = np.ones(nz)
+        pdiag[nu:] = penalty
+        if len(_P_CACHE) > 64:
+            _P_CACHE.clear()
+        P = _P_CACHE[key] = CanonicalCsc(pdiag.tolist(), list(range(nz)), list(range(nz + 1)), (nz, nz), nz)
+    return P
+
+
+def _solve_clarabel(P: Any, q: np.ndarray, A: Any, b: np.ndarray, cones: list, s: clarabel.DefaultSettings) -> Any:
+    try:
+        return clarabel.DefaultSolver(P, q, A, b, cones, s).solve()
+    except (AttributeError, TypeError):
+        if not (isinstance(A, CanonicalCsc) or isinstance(P, CanonicalCsc)):
+            raise
+        _DUCK_CSC[0] = False  # this Clarabel wants scipy matrices: the same numbers from now on
+        P, A = (M.tocsc() if isinstance(M, CanonicalCsc) else M for M in (P, A))
+        return clarabel.DefaultSolver(P, q, A, b, cones, s).solve()
+
+
 def _speed_limit(nu: int, dim: int, n_robots: int, first: int, u_max: float):
     """Rows, cols, vals, rhs and cones of ``(u_max, u_i) ∈ SOC(dim+1)`` for every robot."""
     r = first + (np.arange(nu) // dim) * (dim + 1) + 1 + np.arange(nu) % dim
@@ -66,12 +148,18 @@ def solve_rows(
     max_iter: int,
     cone_blocks: tuple[ConeBlock, ...] = (),
     soft_cones: tuple[bool, ...] = (),
+    *,
+    scipy_ctor: bool = False,
+    build_only: bool = False,
 ) -> Solution:
     """Build and solve one Clarabel problem from COO triplets (no sparse stacking: hot path).
 
     ``duals`` are the multipliers of the ``m`` CBF rows; ``slack`` the soft rows' slacks followed
     by the soft cones' ``t``. Row order: CBF rows, soft-row and soft-cone slacks ``≥ 0`` (one
-    nonnegative cone), speed-limit SOCs, cone blocks."""
+    nonnegative cone), speed-limit SOCs, cone blocks. ``P`` and ``A`` go to Clarabel as canonical
+    CSC arrays built with NumPy (:func:`canonical_csc`); ``scipy_ctor=True`` builds them with
+    scipy's COO → CSC constructor instead (the reference, for the tests). ``build_only=True``
+    returns ``(P, q, A, b, cones)`` instead of solving (for the tests)."""
     nu = ud.size
     ns = soft_rows.size
     soft_c = [i for i, blk in enumerate(cone_blocks) if i < len(soft_cones) and soft_cones[i]]
@@ -123,12 +211,13 @@ def solve_rows(
     bc = np.concatenate(rhs)
     if bc.size == 0:  # unconstrained: the minimiser is u_des itself
         return Solution(ud.copy(), np.zeros(0), QPStatus.SOLVED, "Solved", slack=np.zeros(0))
-    A = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(bc.size, nz))
-    pdiag = np.ones(nz)
-    pdiag[nu:] = penalty
-    P = sp.csc_matrix((pdiag, np.arange(nz), np.arange(nz + 1)), shape=(nz, nz))
+    shape = (bc.size, nz)
+    A = _matrix_A(np.concatenate(vals), np.concatenate(rows), np.concatenate(cols), shape, scipy_ctor)
+    P = _matrix_P(nz, nu, penalty, scipy_ctor)
     q = np.concatenate([-ud, np.full(ns + nt, penalty)])
-    sol = clarabel.DefaultSolver(P, q, A, bc, cones, settings(tol, max_iter)).solve()
+    if build_only:
+        return P, q, A, bc, cones  # type: ignore[return-value]
+    sol = _solve_clarabel(P, q, A, bc, cones, settings(tol, max_iter))
     x = np.asarray(sol.x)
     z = np.asarray(sol.z)
     sstat = str(sol.status)
