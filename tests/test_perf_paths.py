@@ -685,3 +685,92 @@ def test_candidate_rows_from_the_geometry_equal_collision_pair_rows(n):
                     assert _same(gen.violated_pairs(u, U), ref.violated_pairs(u, U))
                 gen.pair_mu, ref.pair_mu = {}, {}
     assert seen >= 8
+
+
+def _random_rows(rng: np.random.Generator, N: int, n: int, n_pairs: int):
+    """A global connectivity row (dense gradient, one explicit zero) and ``n_pairs`` collision
+    rows ``2(x_i − x_j)·(u_i − u_j) ≥ b`` over random robot pairs, stacked as the filter stacks them."""
+    from conncbf.core.qp.problem import stack
+
+    nu = N * n
+    g = rng.normal(size=nu)
+    g[rng.integers(nu)] = 0.0
+    blocks = [Constraints("connectivity", np.zeros(nu, dtype=np.intp), np.arange(nu), g, rng.normal(size=1),
+                          rng.normal(size=1), nu)]
+    if n_pairs:
+        ij = np.array([rng.choice(N, 2, replace=False) for _ in range(n_pairs)])
+        d = rng.normal(size=(n_pairs, n))
+        rows = np.repeat(np.arange(n_pairs), 2 * n)
+        cols = np.concatenate([np.concatenate([ij[k, 0] * n + np.arange(n), ij[k, 1] * n + np.arange(n)])
+                               for k in range(n_pairs)])
+        vals = np.concatenate([np.concatenate([2 * d[k], -2 * d[k]]) for k in range(n_pairs)])
+        blocks.append(Constraints("collision", rows, cols, vals, rng.normal(size=n_pairs), rng.normal(size=n_pairs),
+                                  nu, ij))
+    return stack(blocks, nu)
+
+
+def _random_cone(rng: np.random.Generator, nu: int, m: int):
+    """A random ``F u + f ∈ K`` block: SOC(3) for m = 2, PSD triangle of size 3 for m = 3, with
+    some structural zeros in ``F`` (the shape of the eigenspace LMI, not its values)."""
+    from conncbf.core.qp.problem import ConeBlock
+
+    cone, k = ("soc", 3) if m == 2 else ("psd", 6)
+    F = rng.normal(size=(k, nu)) * (rng.uniform(size=(k, nu)) < 0.7)
+    e = np.array([2.0, 0.0, 0.0]) if m == 2 else np.array([1.0, 0, 1.0, 0, 0, 1.0])
+    return ConeBlock("connectivity", F, rng.normal(size=k), cone, 2 if m == 2 else 3, e,
+                     np.zeros((m, m, nu)), np.zeros(m))
+
+
+def test_clarabel_csc_from_numpy_equals_scipys_constructor():
+    """The P and A that :func:`solve_rows` hands Clarabel (CSC built with NumPy) against scipy's
+    COO → CSC constructor on the same problem: same shape, data, indices and indptr, entry for
+    entry; over hard, relaxed (soft rows and soft cones), speed-limited and conic problems."""
+    from conncbf.core.qp import clarabel_backend as cb
+
+    rng = np.random.default_rng(7)
+    seen = set()
+    for trial in range(60):
+        N, n = int(rng.integers(2, 12)), int(rng.integers(2, 4))
+        nu = N * n
+        G = _random_rows(rng, N, n, int(rng.integers(0, 3 * N)))
+        soft = np.sort(rng.choice(G.m, int(rng.integers(0, G.m + 1)), replace=False)).astype(np.intp)
+        ms = [int(m) for m in rng.choice([2, 3], int(rng.integers(0, 3)))]
+        cones = tuple(_random_cone(rng, nu, m) for m in ms)
+        soft_c = tuple(bool(b) for b in rng.uniform(size=len(cones)) < 0.5)
+        u_max = None if trial % 3 == 0 else float(rng.uniform(0.1, 2.0))
+        args = (rng.normal(size=nu), G, soft, N, n, u_max, 10.0, 1e-8, 200, cones, soft_c)
+        P, q, A, b, K = cb.solve_rows(*args, build_only=True)
+        P0, q0, A0, b0, K0 = cb.solve_rows(*args, build_only=True, scipy_ctor=True)
+        assert isinstance(A, cb.CanonicalCsc) and isinstance(A0, scipy.sparse.csc_matrix)
+        for M, M0 in ((P, P0), (A, A0)):
+            assert M0.has_canonical_format and tuple(M.shape) == M0.shape and M.nnz == M0.nnz
+            for name in ("data", "indices", "indptr"):
+                assert np.array_equal(np.asarray(getattr(M, name)), getattr(M0, name)), name
+        assert _same(q, q0) and _same(b, b0) and [str(c) for c in K] == [str(c) for c in K0]
+        seen.add((soft.size > 0, any(soft_c), u_max is not None, *sorted(set(ms))))
+    assert len(seen) >= 10
+
+
+def test_clarabel_csc_repeated_entries_go_to_scipy_and_solve_bit_identical():
+    """A repeated (row, col) entry is summed as scipy sums it (the fallback); and the solution from
+    the NumPy-built matrices equals the scipy-built one bit for bit."""
+    from conncbf.core.qp import clarabel_backend as cb
+    from conncbf.core.qp.problem import stack
+
+    rng = np.random.default_rng(8)
+    assert cb.canonical_csc(np.ones(2), np.array([1, 1]), np.array([0, 0]), (2, 1)) is None
+    assert cb.canonical_csc(np.ones(2), np.array([1, 0]), np.array([0, 0]), (2, 1)) is not None
+    nu = 4
+    dup = stack([Constraints("collision", np.array([0, 0, 0]), np.array([1, 1, 2]), np.array([1.0, 2.0, 3.0]),
+                             np.zeros(1), np.zeros(1), nu)], nu)
+    _, _, A, _, _ = cb.solve_rows(np.ones(nu), dup, np.zeros(0, dtype=np.intp), 2, 2, None, 1.0, 1e-8, 200,
+                                  build_only=True)
+    assert isinstance(A, scipy.sparse.csc_matrix) and _same(A.toarray(), [[0.0, -3.0, -3.0, 0.0]])
+    for _ in range(10):
+        N, n = 6, 2
+        G = _random_rows(rng, N, n, 8)
+        soft = np.arange(0, G.m, 2, dtype=np.intp)
+        args = (rng.normal(size=N * n), G, soft, N, n, 1.0, 10.0, 1e-8, 200, (_random_cone(rng, N * n, 3),), (True,))
+        s1, s0 = cb.solve_rows(*args), cb.solve_rows(*args, scipy_ctor=True)
+        assert s1.status == s0.status and s1.iterations == s0.iterations
+        assert _same(s1.u, s0.u) and _same(s1.duals, s0.duals) and _same(s1.slack, s0.slack)
