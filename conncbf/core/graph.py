@@ -91,9 +91,11 @@ def pair_differences(x: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """``x_i − x_j`` for every pair, component-major (n, P).
 
     Gathering one contiguous coordinate at a time is ~5× faster than ``x[i] − x[j]`` on rows
-    for the 10⁵ candidate pairs of large teams.
+    for the 10⁵ candidate pairs of large teams (one ``take`` along the pairs axis of ``xᵀ`` per
+    endpoint: the same differences, C-contiguous (n, P), without a per-component list and stack).
     """
-    return np.stack([np.take(c, i) - np.take(c, j) for c in np.ascontiguousarray(np.asarray(x).T)])
+    xt = np.ascontiguousarray(np.asarray(x).T)
+    return np.take(xt, i, axis=1) - np.take(xt, j, axis=1)
 
 
 def pairs_within(x: np.ndarray, R: float, sort: bool = True) -> Pairs:

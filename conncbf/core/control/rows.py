@@ -46,8 +46,22 @@ def safe_radius(U: float, d_min: float, alpha: str, gain: float) -> float:
 
 
 def speed(u: np.ndarray) -> float:
-    """``max_i ‖u_i‖`` of an (N, n) input."""
+    """``max_i ‖u_i‖`` of an (N, n) input.
+
+    For float64 ``u``: ``√max_i Σ_k u_ik²`` with the sums of ``np.linalg.norm(u, axis=1)`` (its
+    ``add.reduce`` of ``u·u``), one square root instead of N (√ is correctly rounded and
+    monotone, so the same float)."""
+    if type(u) is np.ndarray and u.dtype == np.float64 and u.ndim == 2 and u.size:
+        return float(np.sqrt(np.add.reduce(u * u, axis=1).max()))
     return float(np.linalg.norm(u, axis=1).max())
+
+
+def _pair_array(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """``np.stack([i, j], axis=1)`` of two 1-D index arrays, without ``stack``'s checks."""
+    out = np.empty((i.shape[0], 2), dtype=np.result_type(i, j))
+    out[:, 0] = i
+    out[:, 1] = j
+    return out
 
 
 def _violated(residual: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -67,7 +81,7 @@ class WarmStart:
     def solved(self, res: QPResult) -> None:
         """Note a solved QP (any solve of the step): the step's speed, and that a start exists."""
         self.ready = True
-        self.speed = float(np.linalg.norm(res.u, axis=1).max()) if res.u.size else 0.0
+        self.speed = speed(res.u) if res.u.size else 0.0
 
     def remember(self, res: QPResult, pairs: np.ndarray, local_ids: np.ndarray | None) -> None:
         """Keep the binding rows of ``res``: collision rows map to ``pairs``, local rows to
@@ -108,7 +122,7 @@ class RowGenerator:
         p = self.params
         r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
         pairs = self.geometry.pairs(r) if self.geometry is not None else pairs_within(self.x, r, sort=sort)
-        return np.stack([pairs.i, pairs.j], axis=1)
+        return _pair_array(pairs.i, pairs.j)
 
     def pair_rows(self, pairs: np.ndarray) -> PairRows:
         p = self.params
@@ -134,7 +148,7 @@ class RowGenerator:
         r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
         keep = geo.d2 <= r * r
         i, j = geo.iu[keep], geo.ju[keep]
-        cand = np.stack([i, j], axis=1)
+        cand = _pair_array(i, j)
         if cand.size == 0:
             return cand, None
         N, n = geo.shape
