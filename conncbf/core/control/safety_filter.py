@@ -356,7 +356,10 @@ class SafetyFilter:
             if close.i.size:
                 g = close.d2 - p.d_min**2
                 margins.append(float(g.min()))
-                pair_def = {(int(a), int(b)): float(-v) for a, b, v in zip(close.i, close.j, g) if v < -DISCRETE_TOL}
+                bad = np.flatnonzero(g < -DISCRETE_TOL)
+                pair_def = dict(
+                    zip(zip(close.i[bad].tolist(), close.j[bad].tolist()), (-g[bad]).tolist())
+                )
         return min(margins), conn_def, loc_def, pair_def
 
     def _verify(

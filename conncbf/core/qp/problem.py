@@ -273,11 +273,18 @@ class QPResult:
         shape ``u``, unlike weakly active ones (zero residual, zero multiplier) of degenerate
         steps. Used to warm-start the next step."""
         d = self.duals
-        if d.size == 0:
+        spans = [(lo, hi) for k, lo, hi in self.spans if k == kind and hi <= d.size]
+        if not spans or d.size == 0:
             return np.zeros(0, dtype=np.intp)
-        thr = rtol * max(1.0, float(d.max()))
-        out = [lo + np.flatnonzero(d[lo:hi] > thr) for k, lo, hi in self.spans if k == kind and hi <= d.size]
-        return np.concatenate(out) if out else np.zeros(0, dtype=np.intp)
+        # the threshold is the same for every kind: computed once per result and rtol
+        cache = self.__dict__.setdefault("_thr", {})
+        thr = cache.get(rtol)
+        if thr is None:
+            thr = cache[rtol] = rtol * max(1.0, float(d.max()))
+        if len(spans) == 1:
+            lo, hi = spans[0]
+            return lo + np.flatnonzero(d[lo:hi] > thr)
+        return np.concatenate([lo + np.flatnonzero(d[lo:hi] > thr) for lo, hi in spans])
 
     @property
     def n_active(self) -> int:
