@@ -22,11 +22,13 @@ from conncbf.core.graph import pair_differences
 from conncbf.errors import ParameterError, check_positive
 
 CLASS_K = ("linear", "cubic")
+_INF = float("inf")
 
 
 def class_k(h: np.ndarray | float, kind: str = "linear", gain: float = 1.0) -> np.ndarray:
     """Extended class-K function ``α(h)``: ``k·h`` (linear) or ``k·h³`` (cubic)."""
-    check_positive("filter.gain", gain)
+    if not (type(gain) is float and 0.0 < gain < _INF):  # a finite positive float needs no check
+        check_positive("filter.gain", gain)
     h = np.asarray(h, dtype=float)
     if kind == "linear":
         return gain * h
@@ -192,15 +194,23 @@ def spectral_constraints(
 
 
 def _pair_rows(
-    kind: str, x: np.ndarray, pairs: np.ndarray, h: np.ndarray, sign: float, alpha: str, gain: float
+    kind: str,
+    x: np.ndarray,
+    pairs: np.ndarray,
+    h: np.ndarray,
+    sign: float,
+    alpha: str,
+    gain: float,
+    d: np.ndarray | None = None,
 ) -> Constraints:
+    """``d`` (optional): ``x[i] − x[j]`` of the pairs, already computed by the caller."""
     N, n = x.shape
     pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
     m = pairs.shape[0]
     if m == 0:
         return empty(kind, N * n)
     i, j = pairs[:, 0], pairs[:, 1]
-    diff = sign * 2.0 * (x[i] - x[j])  # (m, n): coefficient on u_i; −diff on u_j
+    diff = sign * 2.0 * (x[i] - x[j] if d is None else d)  # (m, n): coefficient on u_i; −diff on u_j
     k = np.arange(n)
     rows = np.repeat(np.arange(m), 2 * n)
     cols = np.concatenate([i[:, None] * n + k, j[:, None] * n + k], axis=1).ravel()
@@ -215,7 +225,7 @@ def collision_constraints(
     pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
     d = x[pairs[:, 0]] - x[pairs[:, 1]]
     h = np.einsum("pk,pk->p", d, d) - d_min**2
-    return _pair_rows("collision", x, pairs, h, +1.0, alpha, gain)
+    return _pair_rows("collision", x, pairs, h, +1.0, alpha, gain, d)
 
 
 def local_constraints(
@@ -225,7 +235,7 @@ def local_constraints(
     pairs = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
     d = x[pairs[:, 0]] - x[pairs[:, 1]]
     h = R**2 - np.einsum("pk,pk->p", d, d)
-    return _pair_rows("local", x, pairs, h, -1.0, alpha, gain)
+    return _pair_rows("local", x, pairs, h, -1.0, alpha, gain, d)
 
 
 def all_pairs(N: int) -> np.ndarray:

@@ -41,10 +41,13 @@ import numpy as np
 from conncbf.core.cbf import class_k
 from conncbf.errors import ParameterError, check_positive
 
+_INF = float("inf")
+
 
 def discrete_target(h_now: np.ndarray | float, dt: float, alpha: str = "linear", gain: float = 1.0) -> np.ndarray:
     """``h_k − dt·α(h_k)``: ``(1 − k·dt)·h_k`` (linear α) or ``h_k − k·dt·h_k³`` (cubic α)."""
-    check_positive("dt", dt)
+    if not (type(dt) is float and 0.0 < dt < _INF):  # a finite positive float needs no check
+        check_positive("dt", dt)
     h = np.asarray(h_now, dtype=float)
     return h - dt * class_k(h, alpha, gain)
 

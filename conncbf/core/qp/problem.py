@@ -306,19 +306,20 @@ def make_result(
         off = hi
     slack = sol.slack if sol.slack is not None else np.zeros(0)
     uu = sol.u if u is None else u
-    cmin, cact = float("nan"), 0
+    cmin, cact, m_cones = float("nan"), 0, 0
     for cb in problem.cones:
         e = cb.min_eig(uu)
         cmin = float(np.fmin(cmin, e))  # fmin: NaN (no block yet) loses
         cact += int(abs(e) <= problem.active_tol * (1.0 + float(np.abs(cb.d).max())))
+        m_cones += cb.m
     return QPResult(
-        u=(sol.u if u is None else u).reshape(problem.shape),
+        u=uu.reshape(problem.u_des.shape),
         status=sol.status,
         found=sol.status in FOUND,
         solver_status=sol.solver_status,
         iterations=sol.iterations,
         solve_time=sol.solve_time,
-        n_constraints=off + problem.m_cones,
+        n_constraints=off + m_cones,
         active=active,
         slack=float(slack.max()) if slack.size else 0.0,
         duals=np.asarray(sol.duals),
@@ -326,7 +327,7 @@ def make_result(
         message=message,
         spans=tuple(spans),
         cone_min_eig=cmin,
-        cone_dim=problem.m_cones,
+        cone_dim=m_cones,
         cone_active=cact,
     )
 
