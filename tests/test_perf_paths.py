@@ -774,3 +774,39 @@ def test_clarabel_csc_repeated_entries_go_to_scipy_and_solve_bit_identical():
         s1, s0 = cb.solve_rows(*args), cb.solve_rows(*args, scipy_ctor=True)
         assert s1.status == s0.status and s1.iterations == s0.iterations
         assert _same(s1.u, s0.u) and _same(s1.duals, s0.duals) and _same(s1.slack, s0.slack)
+
+
+def test_trimmed_helpers_match_their_references():
+    """The trimmed helpers against the code they replace, bit for bit: ``pair_differences`` (one
+    ``take`` per endpoint against the per-component stack), ``speed`` (one square root against
+    ``np.linalg.norm``), ``fiedler_value_of`` against ``fiedler_of(...).lambda2``, the pair arrays
+    against ``np.stack`` and ``QPResult.binding`` (threshold computed once) against its formula."""
+    from conncbf.core.control.rows import _pair_array, speed
+    from conncbf.core.graph import DenseGeometry, fiedler_of, fiedler_value_of, pair_differences
+    from conncbf.core.qp.problem import QPResult
+
+    rng = np.random.default_rng(11)
+    for N, n, P in [(5, 2, 0), (40, 2, 30), (40, 3, 780), (300, 2, 5000)]:
+        x = rng.normal(size=(N, n))
+        i, j = rng.integers(0, N, P), rng.integers(0, N, P)
+        ref = np.stack([np.take(c, i) - np.take(c, j) for c in np.ascontiguousarray(x.T)])
+        got = pair_differences(x, i, j)
+        assert got.shape == ref.shape and got.flags.c_contiguous and np.array_equal(got, ref)
+        u = rng.normal(size=(N, n)) * 10.0 ** rng.integers(-8, 4)
+        assert speed(u) == float(np.linalg.norm(u, axis=1).max())
+        st = _pair_array(i, j)
+        assert st.dtype == np.stack([i, j], axis=1).dtype and np.array_equal(st, np.stack([i, j], axis=1))
+    for N in (3, 12, 40):
+        x = rng.uniform(0.0, 0.4 * N, size=(N, 2))
+        lap = DenseGeometry(x).laplacian(2.0, 1.0)
+        assert fiedler_value_of(lap) == fiedler_of(lap).lambda2
+    duals = np.abs(rng.normal(size=9)) * (rng.random(9) > 0.4)
+    spans = (("connectivity", 0, 1), ("collision", 1, 5), ("local", 5, 7), ("collision", 7, 9))
+    res = QPResult(np.zeros((2, 2)), QPStatus.SOLVED, True, "Solved", 0, 0.0, 9, {}, 0.0, duals, np.zeros(9),
+                   spans=spans)
+    for kind in ("collision", "local", "connectivity", "absent", "collision"):
+        thr = 1e-7 * max(1.0, float(duals.max()))
+        out = [lo + np.flatnonzero(duals[lo:hi] > thr) for k, lo, hi in spans if k == kind]
+        ref = np.concatenate(out) if out else np.zeros(0, dtype=np.intp)
+        got = res.binding(kind)
+        assert got.dtype == ref.dtype and np.array_equal(got, ref)

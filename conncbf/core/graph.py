@@ -515,6 +515,13 @@ def fiedler_of(lap: DenseLaplacian) -> Spectrum:
     return _spectrum_of(vals, vecs)
 
 
+def fiedler_value_of(lap: DenseLaplacian) -> float:
+    """``fiedler_of(lap).lambda2`` alone (the same eigenvalues; no eigenvector normalisation)."""
+    N = lap.shape[0]
+    vals, _ = eigh_lowest(lap.L, min(2, N - 1))
+    return float(max(vals[1], 0.0)) + 0.0
+
+
 def low_spectrum_eigs(
     lap: DenseLaplacian, band: float, k_max: int
 ) -> tuple[LowSpectrum, np.ndarray, np.ndarray]:

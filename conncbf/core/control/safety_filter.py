@@ -36,6 +36,7 @@ from conncbf.core.graph import (
     edges,
     fiedler,
     fiedler_of,
+    fiedler_value_of,
     low_spectrum_eigs,
     low_spectrum_gradients,
     pairs_within,
@@ -339,8 +340,12 @@ class SafetyFilter:
         margins = [math.inf]
         conn_def = 0.0
         if self.kind == "global":
-            spec = fiedler_of(geo.laplacian(self.R, self.sigma)) if geo is not None else fiedler(x1, self.R, self.sigma)
-            m = float(discrete_cbf_margin(spec.lambda2 - p.eps, h0, dt, p.alpha, p.gain))
+            lam1 = (
+                fiedler_value_of(geo.laplacian(self.R, self.sigma))
+                if geo is not None
+                else fiedler(x1, self.R, self.sigma).lambda2
+            )
+            m = float(discrete_cbf_margin(lam1 - p.eps, h0, dt, p.alpha, p.gain))
             margins.append(m)
             conn_def = -m if m < -DISCRETE_TOL else 0.0
         loc_def = np.zeros(0)
