@@ -18,7 +18,7 @@ import numpy as np
 
 from conncbf.core.cbf import Constraints, PairRows, class_k, collision_constraints, collision_pair_rows
 from conncbf.core.control.params import FilterParams
-from conncbf.core.graph import DenseGeometry, pairs_within
+from conncbf.core.graph import DenseGeometry, pair_differences, pairs_within
 from conncbf.core.qp import QPResult
 
 #: a row counts as violated below ``−VIOLATION_RTOL·(1 + |b|)``
@@ -159,11 +159,31 @@ class RowGenerator:
         return cand, (replace(rows, b=self._tight(cand, rows.b)) if self.pair_mu else rows)
 
     def violated_pairs(self, u: np.ndarray, U: float) -> np.ndarray:
-        """Candidate pairs (bound ``U``) whose collision row ``u`` violates."""
-        cand, c = self.candidate_rows(U)
-        if c is None:
-            return cand
-        return cand[_violated(c.residual(u), c.b)]
+        """Candidate pairs (bound ``U``) whose collision row ``u`` violates.
+
+        With the geometry of ``x``: :meth:`candidate_rows` and ``PairRows.residual`` fused (the
+        same operations on the same numbers, without the row object; tested against the path
+        without geometry)."""
+        geo = self.geometry
+        if geo is None:
+            cand, c = self.candidate_rows(U)
+            if c is None:
+                return cand
+            return cand[_violated(c.residual(u), c.b)]
+        p = self.params
+        r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
+        keep = geo.d2 <= r * r
+        i, j = geo.iu[keep], geo.ju[keep]
+        if i.size == 0:
+            return _pair_array(i, j)
+        n = geo.shape[1]
+        d = np.ascontiguousarray(geo.diff[keep].T)  # (n, P), as candidate_rows takes it
+        b = -class_k(np.einsum("kp,kp->p", d, d) - p.d_min**2, p.alpha, p.k_collision)
+        if self.pair_mu:
+            b = self._tight(_pair_array(i, j), b)
+        du = pair_differences(np.reshape(u, (-1, n)), i, j)
+        bad = _violated(np.einsum("kp,kp->p", 2.0 * d, du) - b, b)
+        return _pair_array(i[bad], j[bad])
 
     def violated_edges(self, u: np.ndarray) -> np.ndarray:
         """Indices of the local edges whose row ``u`` violates."""
