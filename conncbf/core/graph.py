@@ -478,7 +478,7 @@ class DenseGeometry:
         N = x.shape[0]
         self.N, self.shape = N, x.shape
         self.iu, self.ju = upper_pairs(N)
-        self.diff = x[self.iu] - x[self.ju]
+        self.diff = np.take(x, self.iu, axis=0) - np.take(x, self.ju, axis=0)  # = x[iu] − x[ju], faster
         self.d2 = np.einsum("pk,pk->p", self.diff, self.diff)
         self.diff.flags.writeable = False
         self.d2.flags.writeable = False
