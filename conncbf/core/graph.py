@@ -445,11 +445,11 @@ class DenseLaplacian:
 
     def __init__(self, geo: DenseGeometry, R: float, sig: float) -> None:
         N = geo.N
-        keep = geo.d2 <= R * R
-        i, j, d2 = geo.iu[keep], geo.ju[keep], geo.d2[keep]
+        keep = np.flatnonzero(geo.d2 <= R * R)  # one nonzero, then takes (= boolean indexing)
+        i, j, d2 = geo.iu.take(keep), geo.ju.take(keep), geo.d2.take(keep)
         self.R, self.sig, self.shape = R, sig, geo.shape
         self.pairs = Pairs(i, j, d2, N)
-        self.diff = geo.diff[keep]  # (P, n): x_i − x_j
+        self.diff = geo.diff.take(keep, axis=0)  # (P, n): x_i − x_j
         self.s = R * R - d2
         self.q = self.s * self.s / sig
         self.w = np.expm1(self.q)  # eq. (weight), = pair_weights(d2, R, sig)
@@ -498,8 +498,8 @@ class DenseGeometry:
 
     def pairs(self, r: float) -> Pairs:
         """``pairs_within(x, r)`` (lexicographic)."""
-        keep = self.d2 <= r * r
-        return Pairs(self.iu[keep], self.ju[keep], self.d2[keep], self.N)
+        keep = np.flatnonzero(self.d2 <= r * r)
+        return Pairs(self.iu.take(keep), self.ju.take(keep), self.d2.take(keep), self.N)
 
     def laplacian(self, R: float, sig: float) -> DenseLaplacian:
         lap = self._lap

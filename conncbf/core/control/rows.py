@@ -146,13 +146,13 @@ class RowGenerator:
             return cand, (self.pair_rows(cand) if cand.size else None)
         p = self.params
         r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
-        keep = geo.d2 <= r * r
-        i, j = geo.iu[keep], geo.ju[keep]
+        keep = np.flatnonzero(geo.d2 <= r * r)  # one nonzero, then takes (= boolean indexing)
+        i, j = geo.iu.take(keep), geo.ju.take(keep)
         cand = _pair_array(i, j)
         if cand.size == 0:
             return cand, None
         N, n = geo.shape
-        d = np.ascontiguousarray(geo.diff[keep].T)  # (n, P), as pair_differences gives it
+        d = np.ascontiguousarray(geo.diff.take(keep, axis=0).T)  # (n, P), as pair_differences gives it
         sign = 1.0
         h = sign * (np.einsum("kp,kp->p", d, d) - p.d_min**2)
         rows = PairRows("collision", i, j, sign * 2.0 * d, -class_k(h, p.alpha, p.k_collision), h, N * n)
@@ -172,12 +172,12 @@ class RowGenerator:
             return cand[_violated(c.residual(u), c.b)]
         p = self.params
         r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
-        keep = geo.d2 <= r * r
-        i, j = geo.iu[keep], geo.ju[keep]
+        keep = np.flatnonzero(geo.d2 <= r * r)  # one nonzero, then takes (= boolean indexing)
+        i, j = geo.iu.take(keep), geo.ju.take(keep)
         if i.size == 0:
             return _pair_array(i, j)
         n = geo.shape[1]
-        d = np.ascontiguousarray(geo.diff[keep].T)  # (n, P), as candidate_rows takes it
+        d = np.ascontiguousarray(geo.diff.take(keep, axis=0).T)  # (n, P), as candidate_rows takes it
         b = -class_k(np.einsum("kp,kp->p", d, d) - p.d_min**2, p.alpha, p.k_collision)
         if self.pair_mu:
             b = self._tight(_pair_array(i, j), b)
