@@ -445,7 +445,7 @@ class DenseLaplacian:
 
     def __init__(self, geo: DenseGeometry, R: float, sig: float) -> None:
         N = geo.N
-        keep = np.flatnonzero(geo.d2 <= R * R)  # one nonzero, then takes (= boolean indexing)
+        keep = (geo.d2 <= R * R).nonzero()[0]  # one nonzero, then takes (= boolean masks)
         i, j, d2 = geo.iu.take(keep), geo.ju.take(keep), geo.d2.take(keep)
         self.R, self.sig, self.shape = R, sig, geo.shape
         self.pairs = Pairs(i, j, d2, N)
@@ -498,7 +498,7 @@ class DenseGeometry:
 
     def pairs(self, r: float) -> Pairs:
         """``pairs_within(x, r)`` (lexicographic)."""
-        keep = np.flatnonzero(self.d2 <= r * r)
+        keep = (self.d2 <= r * r).nonzero()[0]
         return Pairs(self.iu.take(keep), self.ju.take(keep), self.d2.take(keep), self.N)
 
     def laplacian(self, R: float, sig: float) -> DenseLaplacian:

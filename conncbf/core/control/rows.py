@@ -146,7 +146,7 @@ class RowGenerator:
             return cand, (self.pair_rows(cand) if cand.size else None)
         p = self.params
         r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
-        keep = np.flatnonzero(geo.d2 <= r * r)  # one nonzero, then takes (= boolean indexing)
+        keep = (geo.d2 <= r * r).nonzero()[0]  # one nonzero, then takes (= boolean masks)
         i, j = geo.iu.take(keep), geo.ju.take(keep)
         cand = _pair_array(i, j)
         if cand.size == 0:
@@ -172,7 +172,7 @@ class RowGenerator:
             return cand[_violated(c.residual(u), c.b)]
         p = self.params
         r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
-        keep = np.flatnonzero(geo.d2 <= r * r)  # one nonzero, then takes (= boolean indexing)
+        keep = (geo.d2 <= r * r).nonzero()[0]  # one nonzero, then takes (= boolean masks)
         i, j = geo.iu.take(keep), geo.ju.take(keep)
         if i.size == 0:
             return _pair_array(i, j)

@@ -361,7 +361,7 @@ class SafetyFilter:
             if close.i.size:
                 g = close.d2 - p.d_min**2
                 margins.append(float(g.min()))
-                bad = np.flatnonzero(g < -DISCRETE_TOL)
+                bad = (g < -DISCRETE_TOL).nonzero()[0]
                 pair_def = dict(
                     zip(zip(close.i[bad].tolist(), close.j[bad].tolist()), (-g[bad]).tolist())
                 )

@@ -283,8 +283,8 @@ class QPResult:
             thr = cache[rtol] = rtol * max(1.0, float(d.max()))
         if len(spans) == 1:
             lo, hi = spans[0]
-            return lo + np.flatnonzero(d[lo:hi] > thr)
-        return np.concatenate([lo + np.flatnonzero(d[lo:hi] > thr) for lo, hi in spans])
+            return lo + (d[lo:hi] > thr).nonzero()[0]  # 1-D: = np.flatnonzero, one C call
+        return np.concatenate([lo + (d[lo:hi] > thr).nonzero()[0] for lo, hi in spans])
 
     @property
     def n_active(self) -> int:
@@ -301,7 +301,7 @@ def make_result(
     for blk in problem.blocks:
         lo, hi = off, off + blk.m
         spans.append((blk.kind, lo, hi))
-        hit = lo + np.flatnonzero(np.abs(residual[lo:hi]) <= problem.active_tol * (1.0 + np.abs(blk.b)))
+        hit = lo + (np.abs(residual[lo:hi]) <= problem.active_tol * (1.0 + np.abs(blk.b))).nonzero()[0]
         active[blk.kind] = np.concatenate([active[blk.kind], hit]) if blk.kind in active else hit
         off = hi
     slack = sol.slack if sol.slack is not None else np.zeros(0)
