@@ -11,7 +11,7 @@ import polars as pl
 import pytest
 
 from conncbf.paper import EXPERIMENTS, record
-from conncbf.paper.claims import RECORD_METRICS, RECORD_TOLERANCES
+from conncbf.paper.claims import RECORD_METRICS, SENSITIVE_TOLERANCES, record_tolerance
 from tests.helpers import paper_run
 
 pytestmark = pytest.mark.slow
@@ -23,7 +23,7 @@ def test_stored_table_covers_the_paper_set():
     assert set(t["metric"]) == set(RECORD_METRICS)
     assert t.height == len(EXPERIMENTS) * len(RECORD_METRICS)
     for row in t.iter_rows(named=True):  # the tolerances stored beside each number are the table's
-        assert (row["abs_tol"], row["rel_tol"]) == RECORD_TOLERANCES[row["metric"]]
+        assert (row["abs_tol"], row["rel_tol"]) == record_tolerance(row["experiment"], row["metric"])
 
 
 @pytest.mark.parametrize("name", EXPERIMENTS)
@@ -33,6 +33,17 @@ def test_metrics_match_stored(name):
     assert cmp["hash_matches"].all(), "config changed: rerun `conncbf regress --update` if deliberate"
     bad = cmp.filter(~pl.col("pass"))
     assert bad.height == 0, bad.to_dicts()
+
+
+@pytest.mark.parametrize("experiment,metric", sorted(SENSITIVE_TOLERANCES))
+def test_sensitive_tolerance_covers_round_off(experiment, metric):
+    """A widened tolerance covers what it claims: the metric of the stored start and of two starts
+    perturbed by 1e-12 m (seeds 0, 1) stays within it of the stored value
+    (``experiments.paper.sensitivity``, the command of the tolerance's comment)."""
+    from experiments.paper.sensitivity import sensitivity
+
+    (row,) = [r for r in sensitivity(experiment, 2, 1e-12) if r["metric"] == metric]
+    assert row["covered"], row
 
 
 def test_compare_flags_a_drift():

@@ -143,6 +143,23 @@ RECORD_TOLERANCES: dict[str, tuple[float, float]] = {
     "steps": (0.0, 0.0),
 }
 RECORD_METRICS = tuple(RECORD_TOLERANCES)
+#: (experiment, metric) whose round-off sensitivity exceeds the metric's tolerance, with the
+#: tolerance that covers it. The minimum of λ2 of the paper's QP as written at N = 40 (the λ2 row
+#: only, whose gradient jumps at every eigenvalue crossing) is 0.04559 as recorded (AVX-512 BLAS
+#: kernels) and 0.05091 on a machine with Haswell kernels; from there, starts perturbed by 1e-12 m
+#: give 0.0481 .. 0.0514 (``python -m experiments.paper.sensitivity disgregative_40_l2only
+#: --runs 16``) and by 1e-9 m 0.0557 (``... --runs 1 --delta 1e-9``): deviations up to 0.0101
+#: from the stored value. The tolerance is twice that, still far below ε = 0.1 (the finding the
+#: run is kept for: the QP as written leaves C).
+SENSITIVE_TOLERANCES: dict[tuple[str, str], tuple[float, float]] = {
+    ("disgregative_40_l2only", "min_lambda2"): (0.02, 0.0),
+}
+
+
+def record_tolerance(experiment: str, metric: str) -> tuple[float, float]:
+    """(abs_tol, rel_tol) of a metric of record: :data:`SENSITIVE_TOLERANCES` where it lists the
+    pair, else :data:`RECORD_TOLERANCES` of the metric."""
+    return SENSITIVE_TOLERANCES.get((experiment, metric), RECORD_TOLERANCES[metric])
 
 
 @dataclass

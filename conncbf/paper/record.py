@@ -21,7 +21,7 @@ import polars as pl
 
 from conncbf.errors import ConnCBFError
 from conncbf.paper import EXPERIMENTS, run_experiment
-from conncbf.paper.claims import RECORD_METRICS, RECORD_TOLERANCES, RunMetrics, within
+from conncbf.paper.claims import RECORD_METRICS, RunMetrics, record_tolerance, within
 from conncbf.pipeline.metrics import result_metrics
 
 CHECKOUT_TABLE = Path("experiments") / "paper" / "metrics.csv"
@@ -84,7 +84,7 @@ def to_frame(measured: list[Measured]) -> pl.DataFrame:
     for m in measured:
         for k in RECORD_METRICS:
             val = m.metrics[k]
-            atol, rtol = RECORD_TOLERANCES[k]
+            atol, rtol = record_tolerance(m.experiment, k)
             rows.append(
                 {
                     "experiment": m.experiment,
