@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from conncbf.core import discrete as dc
-from conncbf.core.control import SafetyFilter
 from conncbf.core.graph import fiedler
 from conncbf.errors import ParameterError
 
@@ -210,41 +209,3 @@ def test_with_k_dt_one_the_row_alone_leaves_C_and_the_check_keeps_it():
     d1 = float(res.x_next[1, 0] - res.x_next[0, 0])
     assert lam2_pair(d1) >= EPS - 1e-9
 
-
-@pytest.mark.slow
-def test_resolves_are_the_optimum_of_the_tightened_qp(monkeypatch):
-    """Each sampled-data re-solve (``RESOLVE_SOLVER``: the exact dense backend) returns the optimum
-    of its tightened QP as an independent tight solve gives it: Clarabel at tolerance 1e-12 on the
-    same rows and cone, agreement 1e-7 per coordinate. (Clarabel at the filter's 1e-9, the
-    previous re-solve, is off by up to 2.7e-5 on these problems.) States: steps 640..1100 of the
-    N = 40 paper run (``paper=disgregative_40``), where re-solves start (step 647) and both cone
-    steps (eigenspace LMI) and row steps occur."""
-    from conncbf.core.qp import solve_qp
-    from conncbf.pipeline.config import build, compose_many
-
-    (cfg,) = compose_many([["paper=disgregative_40", "sim.T=11"]])
-    spec = build(cfg)
-    flt = SafetyFilter(spec.controller, spec.R, spec.params)
-    flt.reset(spec.x0, dt=spec.dt)
-    last: list = []
-    solve = SafetyFilter._solve
-
-    def recorded(self, u_des, blocks, warm=None, fallback=True, solver=None, cones=None):
-        res = solve(self, u_des, blocks, warm, fallback, solver, cones)
-        last[:] = [u_des, list(blocks), tuple(cones or ()), res]
-        return res
-
-    monkeypatch.setattr(SafetyFilter, "_solve", recorded)
-    x = spec.x0.copy()
-    seen = {"cone": 0, "rows": 0}
-    for k in range(round(spec.T / spec.dt)):
-        step = flt.step(x, spec.task.desired(x, k * spec.dt))
-        if k >= 640 and step.discrete_retries:
-            u_des, blocks, cones, res = last
-            assert res.found and np.array_equal(res.u, step.u)
-            tight = solve_qp(u_des, blocks, cones=cones, tol=1e-12)
-            assert np.abs(step.u - tight.u).max() <= 1e-7, k
-            assert step.discrete_margin >= -1e-12
-            seen["cone" if cones else "rows"] += 1
-        x = x + spec.dt * step.u
-    assert seen["cone"] > 0 and seen["rows"] > 0, seen

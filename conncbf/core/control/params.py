@@ -23,6 +23,12 @@ CROSSINGS = ("lmi", "rows", "none")
 #: sampled-data check of each Euler step (issue 9 §2): verify -- check x + dt·u, tighten and
 #: re-solve on failure; off -- the continuous-time rows only
 DISCRETE = ("verify", "off")
+#: strategies of the filter's QPs (``filter.solver``): auto -- the exact dense backend for QPs
+#: with collision or local rows (Clarabel where it cannot certify), Clarabel (closed form for one
+#: row) for those with connectivity rows only; clarabel -- Clarabel for every QP; active_set,
+#: dense -- the front-end strategies of :func:`conncbf.core.qp.solve_problem`; daqp --
+#: :mod:`conncbf.core.qp.daqp_backend` (opt-in)
+FILTER_SOLVERS = ("auto", *SOLVERS, "daqp")
 
 
 @dataclass(frozen=True)
@@ -40,14 +46,13 @@ class FilterParams:
     tol: float = 1e-9  # Clarabel tolerances (active set: feasibility tolerance)
     eig_band: float = 0.05  # also constrain every eigenvalue within this band of λ2
     eig_max: int = 4  # at most this many eigenvalue rows
-    solver: str = "clarabel"  # clarabel | active_set
+    solver: str = "auto"  # auto | clarabel | active_set | dense | daqp (FILTER_SOLVERS)
     crossing: str = "lmi"  # lmi: eigenspace LMI | rows: one row per eigenvalue | none: λ2 row only
     discrete: str = "verify"  # verify: check x + dt·u and tighten on failure | off
 
     def __post_init__(self) -> None:
-        solvers = (*SOLVERS, "daqp")  # daqp: conncbf.core.qp.daqp_backend (opt-in)
-        if self.solver not in solvers:
-            raise ParameterError("filter.solver", self.solver, "must be one of " + "|".join(solvers))
+        if self.solver not in FILTER_SOLVERS:
+            raise ParameterError("filter.solver", self.solver, "must be one of " + "|".join(FILTER_SOLVERS))
         check_positive("filter.eig_band", self.eig_band, strict=False)
         if not (isinstance(self.eig_max, int) and self.eig_max >= 1):
             raise ParameterError("filter.eig_max", self.eig_max, "must be an integer >= 1")

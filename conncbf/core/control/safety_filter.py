@@ -53,9 +53,9 @@ MAX_DISCRETE_RETRIES = 4
 #: a discrete CBF margin ≥ −DISCRETE_TOL (barrier units) counts as satisfied: round-off of λ2 and
 #: of d² at the next state, three orders below the 1e-9 of the guarantee
 DISCRETE_TOL = 1e-12
-#: strategy of the sampled-data re-solves with local or collision rows under the default strategy
-#: (:meth:`SafetyFilter._solve_lazily`): the exact dense backend, Clarabel where it cannot certify
-RESOLVE_SOLVER = "dense"
+#: ``filter.solver=auto`` (the default): the strategy of the QPs with local or collision rows
+#: (:meth:`SafetyFilter._solve_lazily`), the exact dense backend (Clarabel where it cannot certify)
+ROWS_SOLVER = "dense"
 
 
 @dataclass
@@ -235,7 +235,8 @@ class SafetyFilter:
 
     @property
     def _lazy_solver(self) -> str:
-        """Strategy of the constraint-generation solves: daqp or dense when chosen, else Clarabel."""
+        """Strategy of the constraint-generation solves: daqp or dense when chosen, else Clarabel
+        (``auto``: of the solves with connectivity rows only, :meth:`_solve_lazily`)."""
         return self.params.solver if self.params.solver in ("daqp", "dense") else "clarabel"
 
     def _attempt_active_set(self) -> bool:
@@ -300,28 +301,27 @@ class SafetyFilter:
         u_des: np.ndarray,
         blocks: list[Constraints],
         cones: list[ConeBlock] | None = None,
-        resolve: bool = False,
     ) -> QPResult:
         """Constraint generation over collision pairs and local edges (exact, see
         :mod:`conncbf.core.control.rows`): start from last step's binding rows, add the violated
         ones after each solve, stop when none is violated. The cone blocks (eigenspace LMI) are in
         every solve; the residual checks use each solve's u.
 
-        ``resolve`` (the re-solves of the sampled-data check, :meth:`_verify`, default strategy):
-        each solve with local or collision rows is the exact dense backend
-        (:data:`RESOLVE_SOLVER`; Clarabel where it does not apply or certify). A tightened QP is
-        the previous one with raised right-hand sides, often nearly degenerate: Clarabel at tol
-        1e-9 was off its optimum by up to 2.7e-5 there (tests/test_discrete.py). A solve with
-        connectivity rows only stays with the step's strategy: it is the step of the small-team
-        path (:mod:`~conncbf.core.control.small_n`), which it must equal."""
+        With ``filter.solver=auto`` each solve with local or collision rows is the exact dense
+        backend (:data:`ROWS_SOLVER`; Clarabel where it does not apply or certify): Clarabel at
+        tol 1e-9 is off the optimum of these QPs by up to 3.1e-5 on the N = 40 paper run
+        (tests/test_control.py). A solve with connectivity rows only is Clarabel's (the closed form
+        for one row): the step of the small-team path (:mod:`~conncbf.core.control.small_n`),
+        which it must equal.
+        """
         cones = cones or []
         active, loc = gen.start(u_des, self.warm)
         seen: set[tuple[int, int]] = {(int(a), int(b)) for a, b in active.tolist()}
-        resolve = resolve and self.params.solver == "clarabel"
+        auto = self.params.solver == "auto"
         for _ in range(MAX_GENERATION_ROUNDS):
             extra = gen.blocks(active, loc)
-            dense = resolve and any(blk.m for blk in extra)
-            res = self._solve(u_des, blocks + extra, solver=RESOLVE_SOLVER if dense else self._lazy_solver, cones=cones)
+            dense = auto and any(blk.m for blk in extra)
+            res = self._solve(u_des, blocks + extra, solver=ROWS_SOLVER if dense else self._lazy_solver, cones=cones)
             if not res.found:
                 break
             new, new_loc = gen.new_rows(res.u, seen, loc)
@@ -429,7 +429,7 @@ class SafetyFilter:
                 gen.local = replace(base_local, b=base_local.b + mu_loc)
             t_blocks = [replace(b, b=b.b + mu_conn) for b in blocks] if mu_conn else blocks
             t_cones = [c.tightened(mu_conn) for c in cones] if mu_conn else cones
-            new = self._solve_lazily(gen, u_des, t_blocks, t_cones, resolve=True)
+            new = self._solve_lazily(gen, u_des, t_blocks, t_cones)
             retries += 1
             if not new.found:
                 break
@@ -448,6 +448,8 @@ class SafetyFilter:
     ) -> QPResult:
         p = self.params
         solver = solver or p.solver
+        if solver == "auto":
+            solver = "clarabel"
         if solver == "daqp" and cones:
             solver = "clarabel"  # DAQP has no cones: a step with the eigenspace condition goes to Clarabel
         if solver == "daqp":

@@ -191,7 +191,7 @@ class SmallN:
     def applies(flt: SafetyFilter) -> bool:
         """The lean path can run this filter (its steps; each state is checked in :meth:`step`)."""
         p = flt.params
-        return flt.kind == "global" and p.solver == "clarabel" and p.u_max is None
+        return flt.kind == "global" and p.solver in ("auto", "clarabel") and p.u_max is None
 
     # -- geometry -----------------------------------------------------------------------------
     def _setup(self, N: int, n: int) -> None:
