@@ -15,8 +15,11 @@ assembly of the CBF rows and the QP. The problem every exact method solves is
 Methods (each a function ``(x, u_des, ctx) -> u``, shape (N, 2)):
 
 ``conncbf``            ``SafetyFilter(scenario, ...).step(x, u_des).u``, default settings
-                       (Clarabel, constraint generation over collision pairs) except
-                       ``filter.crossing=rows``: the band rows above, the problem of the reference.
+                       (``filter.solver=auto``: constraint generation over collision pairs, each
+                       QP with collision rows by the exact dense backend when small, else and as
+                       fallback Clarabel) except ``filter.crossing=rows``: the band rows above,
+                       the problem of the reference.
+``conncbf_clarabel``   the same with ``filter.solver=clarabel`` (every QP by Clarabel, tol 1e-9).
 ``conncbf_active_set`` the same with ``filter.solver=active_set`` (warm-started primal-dual
                        active-set QP over every candidate pair; Clarabel fallback).
 ``conncbf_daqp``       the same with ``filter.solver=daqp`` (constraint generation, each QP by the
@@ -76,7 +79,7 @@ from conncbf.core.graph import default_sigma, edges, lambda2_gradient
 
 SIZES = (4, 10, 40, 100, 200, 1000)
 SCENARIOS = ("global", "local")
-METHOD_ORDER = ("conncbf", "conncbf_active_set", "conncbf_daqp", "conncbf_dense", "cvxpy_typical", "rps_style", "bound_closed_form", "reference")
+METHOD_ORDER = ("conncbf", "conncbf_clarabel", "conncbf_active_set", "conncbf_daqp", "conncbf_dense", "cvxpy_typical", "rps_style", "bound_closed_form", "reference")
 
 #: Columns of the summary table (printed and saved).
 TABLE_COLUMNS = (
@@ -103,6 +106,7 @@ TABLE_COLUMNS = (
 #: reltol = feastol = 1e-2, so it is judged against a looser bound.
 TOLERANCES: dict[str, tuple[float, float]] = {
     "conncbf": (1e-4, 1e-6),
+    "conncbf_clarabel": (1e-4, 1e-6),
     "conncbf_active_set": (1e-4, 1e-6),
     "conncbf_daqp": (1e-4, 1e-6),
     "conncbf_dense": (1e-4, 1e-6),
@@ -144,7 +148,7 @@ class Setup:
     def sigma(self) -> float:
         return default_sigma(self.R)
 
-    def params(self, solver: str = "clarabel") -> FilterParams:
+    def params(self, solver: str = "auto") -> FilterParams:
         # crossing="rows": one row per band eigenvalue, the problem the reference below solves
         # (the eigenspace LMI default is timed by bench_steps and bench_eigenspace)
         return FilterParams(eps=self.eps, d_min=self.d_min, solver=solver, crossing="rows")
@@ -370,7 +374,7 @@ def violation(
 # --------------------------------------------------------------------------------------------
 
 
-def conncbf_prepare(ctx: Ctx, solver: str = "clarabel") -> None:
+def conncbf_prepare(ctx: Ctx, solver: str = "auto") -> None:
     ctx.state["ctrl"] = SafetyFilter(ctx.scenario, ctx.setup.R, ctx.setup.params(solver), initial_x=ctx.x0)
 
 
@@ -383,6 +387,10 @@ def conncbf_method(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
     # the solver status tells an active-set answer from a Clarabel fallback
     ctx.state["status"] = res.solver_status if res is not None else "off"
     return step.u
+
+
+def conncbf_clarabel_prepare(ctx: Ctx) -> None:
+    conncbf_prepare(ctx, "clarabel")
 
 
 def conncbf_active_set_prepare(ctx: Ctx) -> None:
@@ -578,6 +586,7 @@ class Method:
 
 METHODS: dict[str, Method] = {
     "conncbf": Method("conncbf", conncbf_method, conncbf_prepare, 1.5),
+    "conncbf_clarabel": Method("conncbf_clarabel", conncbf_method, conncbf_clarabel_prepare, 1.5),
     "conncbf_active_set": Method("conncbf_active_set", conncbf_method, conncbf_active_set_prepare, 1.5),
     "conncbf_daqp": Method("conncbf_daqp", conncbf_method, conncbf_daqp_prepare, 1.5),
     "conncbf_dense": Method("conncbf_dense", conncbf_method, conncbf_dense_prepare, 1.5),

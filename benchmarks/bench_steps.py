@@ -39,7 +39,7 @@ out = []
 for name in exps:
     for solver_path in solvers:
         solver, _, path = solver_path.partition("/")
-        over = [f"paper={name}"] + ([f"filter.solver={solver}"] if solver != "clarabel" else [])
+        over = [f"paper={name}", f"filter.solver={solver}"]
         (cfg,) = compose_many([over])
         spec = build(cfg)
         kw = {"fast": False} if path == "reference" else {}
@@ -52,7 +52,7 @@ for name in exps:
             simulate(spec.x0, spec.task, mk(), spec.dt, spec.T)
             pr.disable()
             row["calls_per_step"] = pstats.Stats(pr).total_calls / r.n_steps
-        if cvx and name == "disgregative_40" and solver_path == "clarabel":
+        if cvx and name == "disgregative_40" and solver_path == "auto":
             import time, numpy as np
             from benchmarks.bench_filter import Ctx, Setup, cvxpy_typical
             setup = Setup(R=spec.R, d_min=spec.params.d_min, eps=spec.params.eps)
@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline", help="git revision to compare against (old code)")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--experiments", default=",".join(EXPERIMENTS))
-    ap.add_argument("--solvers", default="clarabel,daqp", help="filter.solver values for the new code")
+    ap.add_argument("--solvers", default="auto,clarabel", help="filter.solver values for the new code")
     ap.add_argument("--paths", default="lean,reference", help="new code: lean (default filter) and/or reference (fast=False)")
     ap.add_argument("--calls", action="store_true", help="also count Python calls per step (cProfile)")
     ap.add_argument("--cvxpy-states", type=int, default=15, help="disgregative_40 states for cvxpy (0: off)")
