@@ -111,6 +111,12 @@ class PairRows:
         du = pair_differences(np.reshape(u, (-1, n)), self.i, self.j)
         return np.einsum("kp,kp->p", self.coef, du) - self.b
 
+    def residual_of(self, u: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """``(G u − b)[idx]``: :meth:`residual` of the rows ``idx`` only (the same operations)."""
+        n = self.coef.shape[0]
+        du = pair_differences(np.reshape(u, (-1, n)), self.i.take(idx), self.j.take(idx))
+        return np.einsum("kp,kp->p", self.coef.take(idx, axis=1), du) - self.b.take(idx)
+
     def select(self, idx: np.ndarray) -> Constraints:
         idx = np.asarray(idx, dtype=np.intp)
         i, j, coef = self.i[idx], self.j[idx], self.coef[:, idx].T

@@ -17,6 +17,7 @@ import scipy.linalg.lapack
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from conncbf.core.cbf import PairRows
 from conncbf.core.qp.problem import Block, QPProblem, QPStatus, Solution
 
 #: working sets up to this many rows use a dense Cholesky factorisation of ``G_W G_Wᵀ``; larger
@@ -72,6 +73,66 @@ class ActiveSetSolution:
     rounds: int
 
 
+def _screens(blocks: list[Block], u: np.ndarray) -> tuple[np.ndarray, list[np.ndarray | None]]:
+    """``G u − b`` over all rows, and per block how far the inputs may move from ``u`` before a
+    row can become violated: for implicit pair rows ``c_pᵀ(u_i − u_j) ≥ b_p`` the array
+    ``r_p / (2‖c_p‖)``, ``r = G u − b`` (a row with ``c_p = 0`` never changes: ``+∞`` if
+    ``r_p ≥ 0``, else ``−∞``); None for explicit rows (evaluated in full)."""
+    res: list[np.ndarray] = []
+    out: list[np.ndarray | None] = []
+    for blk in blocks:
+        r = blk.residual(u)
+        res.append(r)
+        if isinstance(blk, PairRows):
+            c = blk.coef
+            c2 = np.sqrt(np.einsum("kp,kp->p", c, c))
+            c2 *= 2.0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                reach = np.divide(r, c2, out=c2)
+            flat = np.isnan(reach).nonzero()[0]  # 0/0; r/0 is already ±∞
+            reach[flat] = np.where(r[flat] >= 0.0, np.inf, -np.inf)
+            out.append(reach)
+        else:
+            out.append(None)
+    return (np.concatenate(res) if res else np.zeros(0)), out
+
+
+def _violations(
+    blocks: list[Block],
+    spans: list[tuple[int, int]],
+    screens: list,
+    u: np.ndarray,
+    shift: float,
+    feas: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rows ``u`` violates (``G u − b < −feas``), global indices ascending, and their residuals.
+
+    ``shift`` = ``max_i ‖u_i − u_ref,i‖`` from the input the :func:`_screens` were taken at. A
+    pair row changes from ``u_ref`` to ``u`` by ``c_pᵀ(δ_i − δ_j) ≥ −2‖c_p‖·shift``, so a row of
+    reach ``≥ shift`` has ``G u − b ≥ 0`` and is not evaluated; only the others are
+    (:meth:`PairRows.residual_of`)."""
+    rows, vals = [], []
+    for blk, (lo, hi), reach in zip(blocks, spans, screens):
+        if reach is None:
+            r = blk.residual(u)
+            e = (r < -feas[lo:hi]).nonzero()[0]
+            rv = r[e]
+        else:
+            assert isinstance(blk, PairRows)
+            e = (reach < shift).nonzero()[0]
+            if e.size:
+                r = blk.residual_of(u, e)
+                bad = (r < -feas.take(lo + e)).nonzero()[0]
+                e, rv = e.take(bad), r.take(bad)
+            else:
+                rv = np.zeros(0)
+        rows.append(lo + e)
+        vals.append(rv)
+    if not rows:
+        return np.zeros(0, dtype=np.intp), np.zeros(0)
+    return np.concatenate(rows), np.concatenate(vals)
+
+
 def active_set_qp(
     u_des: np.ndarray,
     blocks: list[Block],
@@ -97,9 +158,12 @@ def active_set_qp(
     typically stops after one to three rounds.
 
     Only the working rows are ever built as a matrix; all other rows are only evaluated
-    (``blocks`` may hold implicit :class:`~conncbf.core.cbf.PairRows`). ``u_des`` is stacked (N·n,).
-    The first ``n_eq`` rows are equalities ``g u = b``: always in the working set, multipliers of
-    either sign (``duals`` keeps their sign).
+    (``blocks`` may hold implicit :class:`~conncbf.core.cbf.PairRows`), and of implicit pair rows
+    after the first round only those the step from the first round's ``u`` can violate
+    (:func:`_violations`; the rows left out hold, so each round adds the same rows as a full
+    evaluation would). ``u_des`` is stacked
+    (N·n,). The first ``n_eq`` rows are equalities ``g u = b``: always in the working set,
+    multipliers of either sign (``duals`` keeps their sign).
     """
     nv = u_des.size
     spans, off = [], 0
@@ -109,6 +173,9 @@ def active_set_qp(
     m = off
     b = np.concatenate([blk.b for blk in blocks]) if blocks else np.zeros(0)
     feas = tol * (1.0 + np.abs(b))
+    n_pair = next((blk.coef.shape[0] for blk in blocks if isinstance(blk, PairRows)), 0)
+    screens: list | None = None
+    u_ref = u_des
     W = np.zeros(m, dtype=bool)
     W[:n_eq] = True
     if warm is not None and len(warm):
@@ -131,11 +198,24 @@ def active_set_qp(
             careful, W = True, prev
             continue
         u = u_des + GW.T @ lam if idx.size else u_des.copy()
-        r = residual(u)
-        add = (r < -feas) & ~W
+        if screens is None:  # first round: every row, and the reach of each from this u
+            r, screens = _screens(blocks, u)
+            u_ref = u
+            viol = (r < -feas).nonzero()[0]
+            r_viol = r.take(viol)
+        else:
+            shift = 0.0
+            if n_pair:
+                du = (u - u_ref).reshape(-1, n_pair)
+                shift = float(np.sqrt(np.add.reduce(du * du, axis=1).max()))
+            viol, r_viol = _violations(blocks, spans, screens, u, shift, feas)
+        new = ~W[viol]
+        add, r_add = viol[new], r_viol[new]
         drop = lam < -1e-12 * (1.0 + (np.abs(lam).max() if lam.size else 0.0))
         drop[: np.searchsorted(idx, n_eq)] = False  # equality rows stay
-        if not add.any() and not drop.any():
+        if not add.size and not drop.any():
+            if u is not u_ref:
+                r = residual(u)
             if idx.size and np.any(np.abs(r[idx]) > feas[idx]):
                 return None  # inconsistent working rows: not a KKT point
             duals = np.zeros(m)
@@ -144,15 +224,12 @@ def active_set_qp(
             return ActiveSetSolution(u, duals, r, rounds)
         seen.add(W.tobytes())
         prev = W.copy()
+        W[idx[drop]] = False
         if careful:  # few rows in per round: slower, but does not oscillate
-            W[idx[drop]] = False
-            if add.any():
-                cand = np.flatnonzero(add)
-                worst = cand[np.argsort(r[cand] / (1.0 + np.abs(b[cand])))[:CAREFUL_ADD]]
-                W[worst] = True
+            if add.size:
+                W[add[np.argsort(r_add / (1.0 + np.abs(b[add])))[:CAREFUL_ADD]]] = True
         else:
-            W[idx[drop]] = False
-            W |= add
+            W[add] = True
         if W.tobytes() in seen:
             if careful:
                 return None
