@@ -15,13 +15,12 @@ import numpy as np
 import scipy.linalg
 import scipy.linalg.lapack
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from conncbf.core.cbf import PairRows
 from conncbf.core.qp.problem import Block, QPProblem, QPStatus, Solution
 
 #: working sets up to this many rows use a dense Cholesky factorisation of ``G_W G_Wᵀ``; larger
-#: ones a sparse LU (SuperLU, minimum-degree ordering of ``M + Mᵀ``)
+#: ones a sparse LDLᵀ (QDLDL, approximate-minimum-degree ordering)
 DENSE_KKT_MAX = 300
 
 
@@ -50,14 +49,17 @@ def _kkt_multipliers(GW, rhs: np.ndarray) -> np.ndarray | None:
             return None
         lam, info = scipy.linalg.lapack.dpotrs(c, rhs, lower=0)
         return lam if info == 0 else None
+    import qdldl  # loaded on first use
+
+    Gc = GW.tocsc()
     try:
-        lu = spla.splu((GW @ GW.T).tocsc(), permc_spec="MMD_AT_PLUS_A")
-    except RuntimeError:  # exactly singular
+        ldl = qdldl.Solver(sp.triu(Gc @ Gc.T, format="csc"), upper=True)
+    except RuntimeError:  # a zero pivot: exactly singular
         return None
-    d = np.abs(lu.U.diagonal())
-    if d.min() < 1e-10 * d.max():  # pivots of G_W G_Wᵀ: cond beyond ~1e10
+    d = ldl.factors()[1]
+    if d.min() < 1e-10 * d.max():  # pivots of G_W G_Wᵀ: cond beyond ~1e10 (or not positive)
         return None
-    lam = lu.solve(rhs)
+    lam = ldl.solve(rhs)
     return lam if np.all(np.isfinite(lam)) else None
 
 
