@@ -48,6 +48,9 @@ from conncbf.errors import ParameterError, check_positive
 MAX_GENERATION_ROUNDS = 12
 #: speed-bound guesses of the active-set path before giving up the step to Clarabel
 MAX_SPEED_GUESSES = 8
+#: the active-set path's speed bound: this factor times the larger of max ‖u_des,i‖ and last
+#: step's max ‖u_i‖ (times the speed of a solution that exceeded the previous guess)
+SPEED_GUESS_MARGIN = 1.1
 #: re-solves of the sampled-data check (``filter.discrete=verify``) per step
 MAX_DISCRETE_RETRIES = 4
 #: a discrete CBF margin ≥ −DISCRETE_TOL (barrier units) counts as satisfied: round-off of λ2 and
@@ -271,11 +274,16 @@ class SafetyFilter:
     def _guess_speed_bound(
         self, gen: RowGenerator, u_des: np.ndarray, fixed: list, warm_rows: np.ndarray, cones: list[ConeBlock]
     ) -> tuple[QPResult, np.ndarray]:
-        """Solve with the candidate pairs of a growing speed bound until the solution respects it."""
+        """Solve with the candidate pairs of a growing speed bound until the solution respects it.
+
+        The first guess is :data:`SPEED_GUESS_MARGIN` × the larger of ``max ‖u_des,i‖`` and last
+        step's ``max ‖u_i‖``, warm-started from last step's binding rows; a solution faster than
+        its guess sets the next guess to the margin × its speed, and the next solve starts from its
+        binding rows (the candidates of a larger bound include the previous ones)."""
         N = u_des.shape[0]
         n_fixed = sum(blk.m for blk in fixed)
         last = self.warm.pairs[:, 0] * N + self.warm.pairs[:, 1]
-        U = 1.25 * max(speed(u_des), self.warm.speed)
+        U = SPEED_GUESS_MARGIN * max(speed(u_des), self.warm.speed)
         cand = np.zeros((0, 2), dtype=np.intp)
         for _ in range(MAX_SPEED_GUESSES):
             extra: list = []
@@ -288,7 +296,12 @@ class SafetyFilter:
             res = self._solve(u_des, fixed + extra, np.concatenate([warm_rows, n_fixed + was]), fallback=False, cones=cones)
             if not res.found or not gen.with_collision or speed(res.u) <= U:
                 break
-            U = 1.25 * speed(res.u)
+            U = SPEED_GUESS_MARGIN * speed(res.u)
+            warm_rows = res.binding("connectivity")
+            if gen.local is not None:
+                warm_rows = np.concatenate([warm_rows, res.binding("local")])
+            hit = cand[res.binding("collision") - res.offset("collision")]
+            last = hit[:, 0] * N + hit[:, 1]
         return res, cand
 
     def _solve_lazily(
