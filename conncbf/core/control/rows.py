@@ -77,10 +77,12 @@ class WarmStart:
     fixed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # connectivity rows
     speed: float = 0.0
     ready: bool = False  # a solved step exists
+    u: np.ndarray | None = None  # the input of the last solved QP, (N, n)
 
     def solved(self, res: QPResult) -> None:
-        """Note a solved QP (any solve of the step): the step's speed, and that a start exists."""
+        """Note a solved QP (any solve of the step): its input and speed, and that a start exists."""
         self.ready = True
+        self.u = res.u
         self.speed = speed(res.u) if res.u.size else 0.0
 
     def remember(self, res: QPResult, pairs: np.ndarray, local_ids: np.ndarray | None) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 from conncbf.core.cbf import Constraints, PairRows, class_k, local_pair_rows, spectral_constraints
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
-from conncbf.core.control.rows import RowGenerator, WarmStart, speed
+from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, speed
 from conncbf.core.control.small_n import SmallN
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import (
@@ -277,12 +277,14 @@ class SafetyFilter:
         """Solve with the candidate pairs of a growing speed bound until the solution respects it.
 
         The first guess is :data:`SPEED_GUESS_MARGIN` × the larger of ``max ‖u_des,i‖`` and last
-        step's ``max ‖u_i‖``, warm-started from last step's binding rows; a solution faster than
-        its guess sets the next guess to the margin × its speed, and the next solve starts from its
-        binding rows (the candidates of a larger bound include the previous ones)."""
+        step's ``max ‖u_i‖``, warm-started from last step's binding rows and the candidate rows last
+        step's input violates at this state; a solution faster than its guess sets the next guess
+        to the margin × its speed, and the next solve starts from its binding rows (the
+        candidates of a larger bound include the previous ones)."""
         N = u_des.shape[0]
         n_fixed = sum(blk.m for blk in fixed)
         last = self.warm.pairs[:, 0] * N + self.warm.pairs[:, 1]
+        hint = self.warm.u if self.warm.u is not None and self.warm.u.shape == u_des.shape else None
         U = SPEED_GUESS_MARGIN * max(speed(u_des), self.warm.speed)
         cand = np.zeros((0, 2), dtype=np.intp)
         for _ in range(MAX_SPEED_GUESSES):
@@ -290,9 +292,14 @@ class SafetyFilter:
             was = np.zeros(0, dtype=np.intp)
             if gen.with_collision:
                 cand = gen.candidates(U, sort=False)
-                extra = [gen.pair_rows(cand)]
+                rows = gen.pair_rows(cand)
+                extra = [rows]
                 if last.size:
                     was = np.flatnonzero(np.isin(cand[:, 0] * N + cand[:, 1], last, kind="table"))
+                if hint is not None:
+                    bad = (rows.residual(hint) < -VIOLATION_RTOL * (1.0 + np.abs(rows.b))).nonzero()[0]
+                    was = np.union1d(was, bad)
+                    hint = None
             res = self._solve(u_des, fixed + extra, np.concatenate([warm_rows, n_fixed + was]), fallback=False, cones=cones)
             if not res.found or not gen.with_collision or speed(res.u) <= U:
                 break
