@@ -107,3 +107,14 @@ def test_speed_bound_guesses_that_fall_short_grow_and_stay_exact(monkeypatch):
         assert collision_constraints(x, pairs, 0.5).residual(a.u).min() >= -1e-8
         x = x + 0.02 * a.u
     assert by_active_set >= 8
+
+
+def test_gram_upper_triangle_is_that_of_the_dense_product():
+    import scipy.sparse as sp
+
+    from conncbf.core.qp.active_set import _gram_upper
+
+    G = sp.random(350, 120, density=0.03, format="csr", random_state=3)
+    U = _gram_upper(G)
+    assert U.format == "csc"
+    np.testing.assert_allclose(U.toarray(), np.triu((G @ G.T).toarray()), rtol=0, atol=1e-14)

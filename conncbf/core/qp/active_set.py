@@ -2,8 +2,9 @@
 
 Only the working rows are ever built as a matrix; the other rows are only evaluated, so blocks may
 be implicit :class:`~conncbf.core.cbf.PairRows` (thousands of candidate collision pairs cost one
-residual evaluation each). When the method cannot certify the optimum the backend reports
-``status=failed`` (``solver_status="ActiveSetUncertified"``) and the front-end decides the fallback.
+residual evaluation in the first round; later rounds evaluate only those the round's step can
+violate). When the method cannot certify the optimum the backend reports ``status=failed``
+(``solver_status="ActiveSetUncertified"``) and the front-end decides the fallback.
 """
 
 from __future__ import annotations
@@ -39,6 +40,20 @@ def _working_rows(blocks: list[Block], spans: list[tuple[int, int]], idx: np.nda
     return sp.csr_matrix((vals, (rows, cols)), shape=(off, n_vars))
 
 
+def _gram_upper(GW: sp.csr_matrix) -> sp.csc_matrix:
+    """The upper triangle of ``M = G_W G_Wᵀ`` in CSC form: M is symmetric, so the lower triangle
+    of its CSR arrays (column ≤ row) read as CSC is the upper triangle."""
+    M = GW @ GW.T
+    M.sort_indices()
+    n, ptr = M.shape[0], M.indptr
+    row = np.repeat(np.arange(n), np.diff(ptr))
+    keep = (M.indices <= row).nonzero()[0]
+    cnt = np.bincount(row.take(keep), minlength=n)
+    start = np.zeros(n + 1, dtype=ptr.dtype)
+    np.cumsum(cnt, out=start[1:])
+    return sp.csc_matrix((M.data.take(keep), M.indices.take(keep), start), shape=(n, n))
+
+
 def _kkt_multipliers(GW, rhs: np.ndarray) -> np.ndarray | None:
     """``λ`` of ``(G_W G_Wᵀ) λ = rhs``, or None when the working rows are (nearly) dependent."""
     if isinstance(GW, np.ndarray):
@@ -51,9 +66,8 @@ def _kkt_multipliers(GW, rhs: np.ndarray) -> np.ndarray | None:
         return lam if info == 0 else None
     import qdldl  # loaded on first use
 
-    Gc = GW.tocsc()
     try:
-        ldl = qdldl.Solver(sp.triu(Gc @ Gc.T, format="csc"), upper=True)
+        ldl = qdldl.Solver(_gram_upper(GW), upper=True)
     except RuntimeError:  # a zero pivot: exactly singular
         return None
     d = ldl.factors()[1]
@@ -163,9 +177,8 @@ def active_set_qp(
     (``blocks`` may hold implicit :class:`~conncbf.core.cbf.PairRows`), and of implicit pair rows
     after the first round only those the step from the first round's ``u`` can violate
     (:func:`_violations`; the rows left out hold, so each round adds the same rows as a full
-    evaluation would). ``u_des`` is stacked
-    (N·n,). The first ``n_eq`` rows are equalities ``g u = b``: always in the working set,
-    multipliers of either sign (``duals`` keeps their sign).
+    evaluation would). ``u_des`` is stacked (N·n,). The first ``n_eq`` rows are equalities
+    ``g u = b``: always in the working set, multipliers of either sign (``duals`` keeps their sign).
     """
     nv = u_des.size
     spans, off = [], 0
