@@ -26,7 +26,8 @@ DENSE_KKT_MAX = 300
 
 
 def _working_rows(blocks: list[Block], spans: list[tuple[int, int]], idx: np.ndarray, n_vars: int):
-    """The rows ``idx`` (global, ascending) of ``blocks`` as one matrix (dense when small)."""
+    """The rows ``idx`` (global, ascending) of ``blocks`` as one matrix (dense when small; CSR
+    straight from the triplets when they come row by row, as every block's do)."""
     parts, off = [], 0
     for blk, (lo, hi) in zip(blocks, spans):
         a, z = np.searchsorted(idx, [lo, hi])
@@ -37,6 +38,10 @@ def _working_rows(blocks: list[Block], spans: list[tuple[int, int]], idx: np.nda
     rows, cols, vals = (np.concatenate(v) for v in zip(*parts))
     if off <= DENSE_KKT_MAX:
         return np.bincount(rows * n_vars + cols, weights=vals, minlength=off * n_vars).reshape(off, n_vars)
+    if rows.size and bool((rows[1:] >= rows[:-1]).all()):
+        start = np.zeros(off + 1, dtype=np.intp)
+        np.cumsum(np.bincount(rows, minlength=off), out=start[1:])
+        return sp.csr_matrix((vals, cols, start), shape=(off, n_vars))
     return sp.csr_matrix((vals, (rows, cols)), shape=(off, n_vars))
 
 
