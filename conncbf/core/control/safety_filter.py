@@ -253,10 +253,10 @@ class SafetyFilter:
         Rows outside the working set cost the active-set method one residual evaluation, not a
         factorisation, so instead of constraint generation it gets all local rows and all
         candidate pairs (implicit :class:`~conncbf.core.cbf.PairRows`) for a guessed bound ``U`` on
-        the speeds (1.25 × the larger of ``max ‖u_des,i‖`` and last step's ``max ‖u_i‖``). If the
-        solution is faster than ``U`` the guess grows and the QP is solved again; otherwise every
-        pair left out is beyond ``d*(U)`` and cannot be violated, so ``u`` is the optimum over all
-        pairs. When the active-set method does not certify its answer, the step goes to Clarabel
+        the speeds (:data:`SPEED_GUESS_MARGIN` × the larger of ``max ‖u_des,i‖`` and last step's
+        ``max ‖u_i‖``). If the solution is faster than ``U`` the guess grows and the QP is solved
+        again; otherwise every pair left out is beyond ``d*(U)`` and cannot be violated, so ``u``
+        is the optimum over all pairs. When the active-set method does not certify its answer, the step goes to Clarabel
         with constraint generation and :class:`~conncbf.core.control.backoff.Backoff` schedules
         the next attempt.
         """
