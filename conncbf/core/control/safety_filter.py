@@ -16,7 +16,7 @@ import numpy as np
 from conncbf.core.cbf import Constraints, PairRows, class_k, local_pair_rows, spectral_constraints
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
-from conncbf.core.control.rows import RowGenerator, WarmStart, speed
+from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, speed
 from conncbf.core.control.small_n import SmallN
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import (
@@ -48,6 +48,9 @@ from conncbf.errors import ParameterError, check_positive
 MAX_GENERATION_ROUNDS = 12
 #: speed-bound guesses of the active-set path before giving up the step to Clarabel
 MAX_SPEED_GUESSES = 8
+#: the active-set path's speed bound: this factor times the larger of max ‖u_des,i‖ and last
+#: step's max ‖u_i‖ (times the speed of a solution that exceeded the previous guess)
+SPEED_GUESS_MARGIN = 1.1
 #: re-solves of the sampled-data check (``filter.discrete=verify``) per step
 MAX_DISCRETE_RETRIES = 4
 #: a discrete CBF margin ≥ −DISCRETE_TOL (barrier units) counts as satisfied: round-off of λ2 and
@@ -254,10 +257,10 @@ class SafetyFilter:
         Rows outside the working set cost the active-set method one residual evaluation, not a
         factorisation, so instead of constraint generation it gets all local rows and all
         candidate pairs (implicit :class:`~conncbf.core.cbf.PairRows`) for a guessed bound ``U`` on
-        the speeds (1.25 × the larger of ``max ‖u_des,i‖`` and last step's ``max ‖u_i‖``). If the
-        solution is faster than ``U`` the guess grows and the QP is solved again; otherwise every
-        pair left out is beyond ``d*(U)`` and cannot be violated, so ``u`` is the optimum over all
-        pairs. When the active-set method does not certify its answer, the step goes to Clarabel
+        the speeds (:data:`SPEED_GUESS_MARGIN` × the larger of ``max ‖u_des,i‖`` and last step's
+        ``max ‖u_i‖``). If the solution is faster than ``U`` the guess grows and the QP is solved
+        again; otherwise every pair left out is beyond ``d*(U)`` and cannot be violated, so ``u``
+        is the optimum over all pairs. When the active-set method does not certify its answer, the step goes to Clarabel
         with constraint generation and :class:`~conncbf.core.control.backoff.Backoff` schedules
         the next attempt.
         """
@@ -275,24 +278,41 @@ class SafetyFilter:
     def _guess_speed_bound(
         self, gen: RowGenerator, u_des: np.ndarray, fixed: list, warm_rows: np.ndarray, cones: list[ConeBlock]
     ) -> tuple[QPResult, np.ndarray]:
-        """Solve with the candidate pairs of a growing speed bound until the solution respects it."""
+        """Solve with the candidate pairs of a growing speed bound until the solution respects it.
+
+        The first guess is :data:`SPEED_GUESS_MARGIN` × the larger of ``max ‖u_des,i‖`` and last
+        step's ``max ‖u_i‖``, warm-started from last step's binding rows and the candidate rows last
+        step's input violates at this state; a solution faster than its guess sets the next guess
+        to the margin × its speed, and the next solve starts from its binding rows (the
+        candidates of a larger bound include the previous ones)."""
         N = u_des.shape[0]
         n_fixed = sum(blk.m for blk in fixed)
         last = self.warm.pairs[:, 0] * N + self.warm.pairs[:, 1]
-        U = 1.25 * max(speed(u_des), self.warm.speed)
+        hint = self.warm.u if self.warm.u is not None and self.warm.u.shape == u_des.shape else None
+        U = SPEED_GUESS_MARGIN * max(speed(u_des), self.warm.speed)
         cand = np.zeros((0, 2), dtype=np.intp)
         for _ in range(MAX_SPEED_GUESSES):
             extra: list = []
             was = np.zeros(0, dtype=np.intp)
             if gen.with_collision:
                 cand = gen.candidates(U, sort=False)
-                extra = [gen.pair_rows(cand)]
+                rows = gen.pair_rows(cand)
+                extra = [rows]
                 if last.size:
                     was = np.flatnonzero(np.isin(cand[:, 0] * N + cand[:, 1], last, kind="table"))
+                if hint is not None:
+                    bad = (rows.residual(hint) < -VIOLATION_RTOL * (1.0 + np.abs(rows.b))).nonzero()[0]
+                    was = np.union1d(was, bad)
+                    hint = None
             res = self._solve(u_des, fixed + extra, np.concatenate([warm_rows, n_fixed + was]), fallback=False, cones=cones)
             if not res.found or not gen.with_collision or speed(res.u) <= U:
                 break
-            U = 1.25 * speed(res.u)
+            U = SPEED_GUESS_MARGIN * speed(res.u)
+            warm_rows = res.binding("connectivity")
+            if gen.local is not None:
+                warm_rows = np.concatenate([warm_rows, res.binding("local")])
+            hit = cand[res.binding("collision") - res.offset("collision")]
+            last = hit[:, 0] * N + hit[:, 1]
         return res, cand
 
     def _solve_lazily(
