@@ -17,7 +17,9 @@ Measured (2026-12-18, AMD EPYC, OpenBLAS Haswell kernels): the minimum of λ2 of
 ``disgregative_40_l2only`` (the paper's QP as written at N = 40, whose λ2 row jumps at every
 eigenvalue crossing) is 0.05091 at the stored start and 0.0481 .. 0.0514 over ``--runs 16`` at
 1e-12 m; 0.0557 with ``--runs 1 --delta 1e-9``; stored 0.04559, recorded on a machine with
-AVX-512 kernels. Its other metrics stay within their tolerances (min distance within 2.2e-13).
+AVX-512 kernels. Its other metrics stay within their tolerances (min distance within 2.2e-13);
+with ``--runs 2`` (every experiment, 1 min) every other metric of every experiment moves by at
+most 4.3e-11.
 """
 
 from __future__ import annotations
