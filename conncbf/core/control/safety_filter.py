@@ -330,7 +330,7 @@ class SafetyFilter:
         With ``filter.solver=auto`` each solve with local or collision rows is the exact dense
         backend (:data:`ROWS_SOLVER`; Clarabel where it does not apply or certify): Clarabel at
         tol 1e-9 is off the optimum of these QPs by up to 3.1e-5 on the N = 40 paper run
-        (tests/test_control.py). A solve with connectivity rows only is Clarabel's (the closed form
+        (tests/test_filter.py). A solve with connectivity rows only is Clarabel's (the closed form
         for one row): the step of the small-team path (:mod:`~conncbf.core.control.small_n`),
         which it must equal.
         """
