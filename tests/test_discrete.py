@@ -208,4 +208,3 @@ def test_with_k_dt_one_the_row_alone_leaves_C_and_the_check_keeps_it():
     assert res.ok
     d1 = float(res.x_next[1, 0] - res.x_next[0, 0])
     assert lam2_pair(d1) >= EPS - 1e-9
-

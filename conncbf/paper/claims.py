@@ -149,8 +149,9 @@ RECORD_METRICS = tuple(RECORD_TOLERANCES)
 #: kernels) and 0.05091 on a machine with Haswell kernels; from there, starts perturbed by 1e-12 m
 #: give 0.0481 .. 0.0514 (``python -m experiments.paper.sensitivity disgregative_40_l2only
 #: --runs 16``) and by 1e-9 m 0.0557 (``... --runs 1 --delta 1e-9``): deviations up to 0.0101
-#: from the stored value. The tolerance is twice that, still far below ε = 0.1 (the finding the
-#: run is kept for: the QP as written leaves C).
+#: from the first recorded value; stored now 0.05121 (``filter.solver=auto``). The tolerance is
+#: twice that deviation, still far below ε = 0.1 (the finding the run is kept for: the QP as
+#: written leaves C).
 SENSITIVE_TOLERANCES: dict[tuple[str, str], tuple[float, float]] = {
     ("disgregative_40_l2only", "min_lambda2"): (0.02, 0.0),
 }
