@@ -11,10 +11,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from conncbf.core.cbf import class_k, collision_constraints, connectivity_constraint, local_constraints
-from conncbf.core.control import CONTROLLERS, Filter, FilterParams, FilterStep, SafetyController, SafetyFilter
+from conncbf.core.cbf import class_k, collision_constraints, local_constraints
+from conncbf.core.control import CONTROLLERS, Filter, FilterParams, FilterStep, SafetyFilter
 from conncbf.core.graph import edge_weights, fiedler, lambda2_gradient, laplacian
-from conncbf.core.qp import FilterResult, QPProblem, QPResult, QPStatus, solve_problem, solve_qp
+from conncbf.core.qp import QPProblem, QPResult, QPStatus, solve_problem, solve_qp
 from conncbf.core.sim import SimResult, simulate
 from conncbf.core.tasks import make_task
 from conncbf.errors import ConnCBFError, InfeasibleError, ParameterError
@@ -44,20 +44,17 @@ __all__ = [
     "ConnCBFError",
     "Filter",
     "FilterParams",
-    "FilterResult",
     "FilterStep",
     "InfeasibleError",
     "ParameterError",
     "QPProblem",
     "QPResult",
     "QPStatus",
-    "SafetyController",
     "SafetyFilter",
     "SimResult",
     "catalog",
     "class_k",
     "collision_constraints",
-    "connectivity_constraint",
     "edge_weights",
     "fiedler",
     "lambda2_gradient",

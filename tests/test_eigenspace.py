@@ -8,13 +8,45 @@ packing), the full N × N matrix-CBF, and closed-form projections onto one half-
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import cvxpy as cp
 import numpy as np
 import pytest
 
 from conncbf.core import eigenspace as es
-from conncbf.core.graph import low_spectrum_gradients
+from conncbf.core.cbf import Constraints, spectral_constraints
+from conncbf.core.control import FilterParams
+from conncbf.core.control.safety_filter import lmi_block
+from conncbf.core.graph import DENSE_MAX_N, low_spectrum_gradients
+from conncbf.core.qp import solve_qp
+
+
+def solve_lmi(u_des, C, lams, eps, alpha="linear", gain=1.0, extra_rows=None, cone="auto", tol=1e-10):
+    """eq. (qp) with the LMI (m ≥ 2) or, m = 1, the paper's row, and optional rows ``G u ≥ b``
+    (``(G, b)`` dense or ``(rows, cols, vals, b)``), by the filter's own QP front-end with Clarabel:
+    ``(u, solver status, λ_min(M(u)), cone used)``."""
+    p = FilterParams(eps=eps, alpha=alpha, gain=gain)
+    nu = C.shape[2]
+    blocks = []
+    if extra_rows is not None:
+        if len(extra_rows) == 2:
+            G, b = extra_rows
+            r, c = np.nonzero(G)
+            extra_rows = (r, c, G[r, c], b)
+        r, c, v, b = extra_rows
+        blocks.append(Constraints("collision", np.asarray(r), np.asarray(c), np.asarray(v, float), np.asarray(b, float), np.zeros(len(b)), nu))
+    cones = ()
+    if C.shape[0] == 1:
+        blocks.append(spectral_constraints(np.atleast_1d(lams), C[0, 0][None, :], eps, alpha, gain))
+        kind = "row"
+    else:
+        blk = lmi_block(C, lams, p, cone="psd" if cone == "psd" else None)
+        cones, kind = (blk,), blk.cone
+    res = solve_qp(np.reshape(u_des, (-1, 1)), blocks, cones=cones, tol=tol, solver="clarabel")
+    u = res.u.ravel()
+    min_eig = float(np.linalg.eigvalsh(es.eigenspace_matrix(C, lams, eps, u, alpha, gain))[0])
+    return SimpleNamespace(u=u, status=res.solver_status, min_eig=min_eig, cone=kind)
 
 R = 4.0
 SIG = R**4 / math.log(2.0)
@@ -118,7 +150,7 @@ def test_m1_is_the_papers_row_closed_form_projection(alpha, gain, cone):
         viol = -(beta @ u_des + a)
         u_ref = u_des + max(0.0, viol) / (beta @ beta) * beta  # eq. (full_constraint), projection
         active += viol > 0
-        sol = es.solve_eigenspace_qp(u_des, C, lam[1:2], eps, alpha, gain, cone=cone)
+        sol = solve_lmi(u_des, C, lam[1:2], eps, alpha, gain, cone=cone)
         assert sol.status == "Solved"
         assert sol.cone == "row"
         assert np.abs(sol.u - u_ref).max() < 1e-6
@@ -158,7 +190,7 @@ def test_lmi_solution_matches_cvxpy_sdp(seed, m):
     for extra in (None, (G, gb)):
         ref = cvx_lmi(u_des, C, D, *(extra or (None, None)))
         for cone in ("psd", "auto"):
-            sol = es.solve_eigenspace_qp(u_des, C, lams, eps, extra_rows=extra, cone=cone)
+            sol = solve_lmi(u_des, C, lams, eps, extra_rows=extra, cone=cone)
             assert sol.status == "Solved"
             assert np.abs(sol.u - ref).max() < 1e-5
             assert sol.min_eig > -1e-7
@@ -166,8 +198,8 @@ def test_lmi_solution_matches_cvxpy_sdp(seed, m):
                 assert (G @ sol.u - gb).min() > -1e-7
     # COO form of the extra rows gives the same answer
     r, c = np.nonzero(G)
-    s1 = es.solve_eigenspace_qp(u_des, C, lams, eps, extra_rows=(r, c, G[r, c], gb))
-    s2 = es.solve_eigenspace_qp(u_des, C, lams, eps, extra_rows=(G, gb))
+    s1 = solve_lmi(u_des, C, lams, eps, extra_rows=(r, c, G[r, c], gb))
+    s2 = solve_lmi(u_des, C, lams, eps, extra_rows=(G, gb))
     assert np.abs(s1.u - s2.u).max() < 1e-9
 
 
@@ -177,8 +209,8 @@ def test_soc_form_equals_psd_cone_for_m2(seed):
     rng = np.random.default_rng(seed)
     u_des = -3.0 * (C[0, 0] + C[1, 1]) + rng.normal(size=C.shape[2])
     # interior-point u converges like the square root of the gap: compare at a tight tolerance
-    a = es.solve_eigenspace_qp(u_des, C, lams, eps, cone="psd", tol=1e-12)
-    b = es.solve_eigenspace_qp(u_des, C, lams, eps, cone="soc", tol=1e-12)
+    a = solve_lmi(u_des, C, lams, eps, cone="psd", tol=1e-12)
+    b = solve_lmi(u_des, C, lams, eps, cone="soc", tol=1e-12)
     assert a.cone == "psd" and b.cone == "soc"
     assert np.abs(a.u - b.u).max() < 1e-6
     assert abs(a.min_eig) < 1e-6 and abs(b.min_eig) < 1e-6  # active at the optimum
@@ -189,7 +221,7 @@ def test_cubic_alpha_offsets_each_eigenvalue():
     rng = np.random.default_rng(3)
     u_des = -4.0 * np.einsum("jjk->k", C) + rng.normal(size=C.shape[2])
     ref = cvx_lmi(u_des, C, np.diag(2.0 * (lams - eps) ** 3))
-    sol = es.solve_eigenspace_qp(u_des, C, lams, eps, "cubic", 2.0)
+    sol = solve_lmi(u_des, C, lams, eps, "cubic", 2.0)
     assert np.abs(sol.u - ref).max() < 1e-5
 
 
@@ -215,7 +247,7 @@ def test_restriction_of_full_matrix_form(seed):
     Mr = V.T @ Ldot @ V + np.diag(lams - eps)
     cp.Problem(obj, [(Mr + Mr.T) / 2 >> 0]).solve(solver=cp.CLARABEL, **TIGHT)
     u_restricted = np.asarray(u.value)
-    sol = es.solve_eigenspace_qp(u_des, C, lams, eps)
+    sol = solve_lmi(u_des, C, lams, eps)
     assert np.abs(sol.u - u_restricted).max() < 1e-5
     # (b) the matrix CBF of H = L − εI + 11ᵀ (arXiv 2508.11795): Ḣ + H ⪰ 0 on all of R^N
     H = L - eps * np.eye(N) + np.ones((N, N))
@@ -256,7 +288,7 @@ def test_eigenspace_basis_dense_and_sparse_paths_agree_with_numpy():
     rng = np.random.default_rng(5)
     x = np.vstack([SQUARE + 3.5 * np.array([i % 14, i // 14]) for i in range(0, 50)])  # 200 robots
     x = x + 1e-3 * rng.normal(size=x.shape)
-    assert len(x) > es.DENSE_MAX_N  # exercises the sparse path
+    assert len(x) > DENSE_MAX_N  # exercises the sparse path
     lam = np.linalg.eigvalsh(dense_L(x))
     E = es.eigenspace_basis(x, R, SIG, band=np.inf, k_max=3)
     assert np.allclose(E.lambdas, lam[1:4], atol=1e-9)
@@ -280,8 +312,8 @@ def test_basis_invariance_rotating_V(seed):
     moved_diag = 0.0
     for _ in range(10):
         u_des = 2.0 * rng.normal(size=8)
-        a = es.solve_eigenspace_qp(u_des, Ca, lams, EPS_SQ)
-        b = es.solve_eigenspace_qp(u_des, Cb, lams, EPS_SQ)
+        a = solve_lmi(u_des, Ca, lams, EPS_SQ)
+        b = solve_lmi(u_des, Cb, lams, EPS_SQ)
         assert np.abs(a.u - b.u).max() < 1e-6
         da = _diag_rows_qp(u_des, Ca, lams, EPS_SQ)
         db = _diag_rows_qp(u_des, Cb, lams, EPS_SQ)
@@ -320,7 +352,7 @@ def test_square_200_random_inputs_zero_violations():
     worst_diag = 0.0
     for _ in range(200):
         u_des = rng.normal(size=8)
-        sol = es.solve_eigenspace_qp(u_des, C, E.lambdas, EPS_SQ)
+        sol = solve_lmi(u_des, C, E.lambdas, EPS_SQ)
         assert sol.status == "Solved"
         bad_lmi += es.one_sided_derivative(SQUARE, sol.u, R, SIG) < bound
         ud = _diag_rows_qp(u_des, Cd, lams, EPS_SQ)

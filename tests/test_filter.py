@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from conncbf.core.cbf import Constraints, collision_constraints, spectral_constraints
-from conncbf.core.control import FilterParams, SafetyController, safe_radius
+from conncbf.core.control import FilterParams, SafetyFilter, safe_radius
 from conncbf.core.graph import edges, low_spectrum_gradients
-from conncbf.core.qp import active_set_qp, solve_qp
+from conncbf.core.qp import QPProblem, active_set_qp, solve_problem, solve_qp
 from conncbf.errors import InfeasibleError, ParameterError
 from tests.helpers import connected_layout
 
@@ -129,7 +129,7 @@ def test_barbell_below_eps_with_collisions_is_relaxed_not_unsafe():
     R, d_min = 4.0, 1.5
     x = barbell(3.75)
     p = FilterParams(eps=0.1, d_min=d_min)
-    step = SafetyController("global", R, p, initial_x=x).step(x, np.zeros_like(x))
+    step = SafetyFilter("global", R, p, initial_x=x).step(x, np.zeros_like(x))
     assert 0 < step.lambda2 < 0.003
     # independent check that the hard QP is infeasible: SCS on the same rows
     low = low_spectrum_gradients(x, R, band=p.eig_band, k_max=p.eig_max)
@@ -151,7 +151,7 @@ def test_pair_cutoff_is_exact(rng):
     x = connected_layout(rng, 30, 2, R)
     u_des = rng.normal(scale=0.3, size=x.shape)
     p = FilterParams(eps=0.1, d_min=0.4)
-    step = SafetyController("global", R, p, initial_x=x).step(x, u_des)
+    step = SafetyFilter("global", R, p, initial_x=x).step(x, u_des)
     low = low_spectrum_gradients(x, R, band=p.eig_band, k_max=p.eig_max)
     conn = spectral_constraints(low.lambdas, low.grads, p.eps)
     allp = np.array(np.triu_indices(30, 1)).T
@@ -219,10 +219,10 @@ def test_active_set_infeasible_falls_back_to_clarabel_and_relaxes(rng):
     conn = dense_block(np.array([g, -g]), np.array([1.0, 1.0]), kind="connectivity")  # g·u ≥ 1, −g·u ≥ 1
     u_des = rng.normal(size=(3, 2))
     assert active_set_qp(u_des.ravel(), [conn]) is None
-    miss = solve_qp(u_des, [conn], solver="active_set", fallback=False)
-    assert not miss.found and miss.status == "failed" and np.all(miss.u == 0)
+    miss = solve_problem(QPProblem(u_des, (conn,)), ("active_set",))
+    assert not miss.found and miss.status == "failed" and np.all(miss.u == 0) and miss.backend == "active_set"
     res = solve_qp(u_des, [conn], solver="active_set")
-    assert res.status == "relaxed" and res.solver_status != "ActiveSetSolved" and res.slack > 0
+    assert res.status == "relaxed" and res.backend == "relaxed_clarabel" and res.slack > 0
 
 
 def test_active_set_speed_limit_goes_to_clarabel(rng):
@@ -254,8 +254,8 @@ def test_active_set_controller_is_exact_over_a_packed_trajectory():
     x = np.stack([k % 5, k // 5], axis=1) * 0.6 + np.random.default_rng(0).uniform(-0.04, 0.04, (N, 2))
     task = make_task("disgregative", R=R)
     p = FilterParams(eps=0.1, d_min=0.5)
-    fast = SafetyController("global", R, FilterParams(eps=0.1, d_min=0.5, solver="active_set"), initial_x=x)
-    ref = SafetyController("global", R, p, initial_x=x)
+    fast = SafetyFilter("global", R, FilterParams(eps=0.1, d_min=0.5, solver="active_set"), initial_x=x)
+    ref = SafetyFilter("global", R, p, initial_x=x)
     pairs = all_pairs(N)
     statuses = []
     for _ in range(25):
@@ -283,7 +283,7 @@ def test_local_rows_by_constraint_generation_are_exact(solver):
     E = edges(x, R)
     task = make_task("disgregative", R=R)
     p = FilterParams(eps=0.1, d_min=0.3, solver=solver)
-    ctl = SafetyController("local", R, p, initial_x=x)
+    ctl = SafetyFilter("local", R, p, initial_x=x)
     pairs = all_pairs(N)
     lazy_rows = []
     for _ in range(15):
@@ -299,21 +299,20 @@ def test_local_rows_by_constraint_generation_are_exact(solver):
 
 
 def test_active_set_backs_off_after_failures(monkeypatch):
-    """A failed active-set attempt sends the next 1, 2, 4, ... steps straight to Clarabel."""
+    """A failed all-candidates attempt sends the next 1, 2, 4, ... steps straight to constraint
+    generation."""
     import conncbf.core.qp.active_set as active_set_mod
 
-    calls = []
-    monkeypatch.setattr(active_set_mod, "active_set_qp", lambda *a, **k: calls.append(1))  # always fails
+    monkeypatch.setattr(active_set_mod, "active_set_qp", lambda *a, **k: None)  # never certifies
+    attempts: list[int] = []
+    guess = SafetyFilter._guess_speed_bound
+    monkeypatch.setattr(SafetyFilter, "_guess_speed_bound", lambda self, *a: (attempts.append(k), guess(self, *a))[1])
     rng = np.random.default_rng(2)
     x = connected_layout(rng, 8, 2, 3.0)
-    ctl = SafetyController("global", 3.0, FilterParams(d_min=0.3, solver="active_set"), initial_x=x)
-    attempts = []
-    for k in range(13):
-        before = len(calls)
+    ctl = SafetyFilter("global", 3.0, FilterParams(d_min=0.3, solver="active_set"), initial_x=x)
+    for k in range(13):  # noqa: B007 - read by the patched method
         step = ctl.step(x, rng.normal(scale=0.2, size=x.shape))
-        assert step.result.success and step.result.solver_status == "Solved"  # Clarabel answered
-        if len(calls) > before:
-            attempts.append(k)
+        assert step.result.success and step.result.backend in ("closed_form", "clarabel")
     assert attempts == [1, 3, 6, 11]  # step 0 is a cold start; then skips of 1, 2, 4 steps
 
 
@@ -331,25 +330,25 @@ def test_qps_with_collision_rows_are_solved_to_the_optimum():
     (cfg,) = compose_many([["paper=disgregative_40", "sim.T=11"]])
     spec = build(cfg)
     assert spec.params.solver == "auto"
-    flt = SafetyController(spec.controller, spec.R, spec.params)
+    flt = SafetyFilter(spec.controller, spec.R, spec.params)
     flt.reset(spec.x0, dt=spec.dt)
     solves: list = []
-    solve = SafetyController._solve
+    solve = SafetyFilter._solve
 
-    def recorded(self, u_des, blocks, warm=None, fallback=True, solver=None, cones=None):
-        res = solve(self, u_des, blocks, warm, fallback, solver, cones)
+    def recorded(self, u_des, blocks, cones, warm=None, relax=True, backends=None):
+        res = solve(self, u_des, blocks, cones, warm, relax, backends)
         solves.append((u_des, list(blocks), tuple(cones or ()), res))
         return res
 
     seen = {"cone": 0, "rows": 0, "clarabel": 0}
     x = spec.x0.copy()
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(SafetyController, "_solve", recorded)
+        mp.setattr(SafetyFilter, "_solve", recorded)
         for k in range(round(spec.T / spec.dt)):
             solves.clear()
             step = flt.step(x, spec.task.desired(x, k * spec.dt))
             for u_des, blocks, cones, res in solves if k % 4 == 0 or step.discrete_retries else ():
-                if res.solver_status != "DenseSolved":
+                if res.backend != "dense":
                     seen["clarabel"] += 1
                     continue
                 tight = solve_qp(u_des, blocks, cones=cones, tol=1e-12)

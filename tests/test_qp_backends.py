@@ -127,7 +127,7 @@ def test_active_set_reports_uncertified_and_front_end_falls_back():
     p = QPProblem(np.ones((2, 2)), (conn,))
     sol = get("active_set")(p)
     assert sol.status == QPStatus.FAILED and sol.solver_status == "ActiveSetUncertified"
-    assert not solve_problem(p, "active_set", fallback=False).found
+    assert not solve_problem(p, ("active_set",)).found
     res = solve_problem(p, "active_set")
     assert res.status == QPStatus.RELAXED and res.found
 

@@ -193,18 +193,18 @@ def test_infeasible_goes_to_clarabel_and_relaxes_like_the_clarabel_strategy():
     e0[0, 0] = 1.0
     prob = QPProblem(u_des, (block(e0, np.array([1.0]), "connectivity"), block(-e0, np.array([1.0]))))
     assert dense.solve(prob).status == QPStatus.FAILED  # never certified
-    a = solve_problem(prob, "dense")
+    a = solve_problem(prob, "auto")
     c = solve_problem(prob, "clarabel")
     assert a.status == QPStatus.RELAXED and np.array_equal(a.u, c.u)
 
 
-def test_with_a_speed_limit_the_dense_strategy_is_the_clarabel_path():
+def test_with_a_speed_limit_the_auto_strategy_is_the_clarabel_path():
     rng = np.random.default_rng(7)
     G = rng.normal(size=(5, 10))
     b = G @ rng.normal(size=10) - 1.0
     prob = QPProblem(rng.normal(size=(5, 2)), (block(G, b),), u_max=1.0)
     assert not dense.applies(prob)
-    assert np.array_equal(solve_problem(prob, "dense").u, solve_problem(prob, "clarabel").u)
+    assert np.array_equal(solve_problem(prob, "auto").u, solve_problem(prob, "clarabel").u)
 
 
 @pytest.mark.parametrize("with_cone", [False, True])
@@ -238,16 +238,16 @@ def test_large_problems_by_the_sparse_active_set_equal_the_references(with_cone)
         kkt_rows(G, b, u_des, sol.u, sol.duals, 1e-9)
 
 
-def test_filter_steps_with_the_dense_strategy_match_clarabel():
+def test_filter_steps_with_the_auto_strategy_match_clarabel():
     """Whole filter steps (eigenspace LMI, collision rows, sampled-data re-solves) on the states of
     a Clarabel run: the dense strategy agrees within Clarabel's own accuracy at tol 1e-9 (its u is
     off the exact optimum by up to ~3e-5 on degenerate steps; the QP tests above compare the
     dense backend with exact references to 1e-9), and every row of every step holds."""
     x0 = grid(40, spacing=0.9, jitter=0.1, seed=1)
     rng = np.random.default_rng(2)
-    ref = SafetyFilter("global", 2.5, FilterParams(), initial_x=x0)
+    ref = SafetyFilter("global", 2.5, FilterParams(solver="clarabel"), initial_x=x0)
     ref.reset(x0, dt=0.01)
-    fast = SafetyFilter("global", 2.5, FilterParams(solver="dense"), initial_x=x0)
+    fast = SafetyFilter("global", 2.5, FilterParams(), initial_x=x0)
     fast.reset(x0, dt=0.01)
     x = x0.copy()
     dense_steps = 0
@@ -257,7 +257,7 @@ def test_filter_steps_with_the_dense_strategy_match_clarabel():
         assert a.result is not None and b.result is not None and a.result.found and b.result.found
         assert b.result.residual.min() >= -1e-9 * (1.0 + np.abs(b.result.residual).max())
         assert np.abs(a.u - b.u).max() <= 1e-4
-        dense_steps += b.result.solver_status == "DenseSolved"
+        dense_steps += b.result.backend == "dense"
         x = x + 0.01 * a.u
     assert dense_steps >= 10
 
@@ -312,7 +312,7 @@ def test_psd_lmi_at_its_apex_is_exact_and_off_it_falls_back_to_clarabel():
             seen.add("apex" if np.abs(cone.matrix(u)).max() <= 1e-8 else "inactive")
         else:
             assert sol.solver_status == "DenseUncertified"
-            assert np.array_equal(solve_problem(prob, "dense").u, solve_problem(prob, "clarabel").u)
+            assert np.array_equal(solve_problem(prob, "auto").u, solve_problem(prob, "clarabel").u)
             seen.add("clarabel")
     assert "apex" in seen and "clarabel" in seen
 
@@ -350,13 +350,13 @@ def test_active_set_filter_takes_the_candidate_path_with_the_eigenspace_cone():
     assert by_active_set >= 2
 
 
-def test_dense_strategy_runs_are_deterministic():
+def test_auto_strategy_runs_are_deterministic():
     """Same inputs, same numbers: two runs of the dense strategy agree bit for bit."""
     from conncbf import make_task, simulate
 
     x0 = grid(12, spacing=1.0, jitter=0.05, seed=2)
     runs = [
-        simulate(x0, make_task("disgregative", R=2.5), SafetyFilter("global", 2.5, FilterParams(solver="dense")), dt=0.01, T=0.3)
+        simulate(x0, make_task("disgregative", R=2.5), SafetyFilter("global", 2.5, FilterParams()), dt=0.01, T=0.3)
         for _ in range(2)
     ]
     assert np.array_equal(runs[0].u, runs[1].u) and np.array_equal(runs[0].x, runs[1].x)

@@ -19,7 +19,7 @@ def block(G: np.ndarray, b: np.ndarray, kind: str = "collision") -> Constraints:
 def test_status_values_are_the_documented_column_values():
     documented = {v.strip() for v in FIELDS_BY_NAME["qp_status"].description.split("|")}
     assert {s.value for s in QPStatus} == documented
-    assert {s.value for s in FOUND} == {"solved", "closed_form", "relaxed"}
+    assert {s.value for s in FOUND} == {"solved", "closed_form", "relaxed", "scaled", "held"}
 
 
 @pytest.mark.parametrize(

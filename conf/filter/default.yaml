@@ -12,6 +12,6 @@
 #   eig_band        also constrain every eigenvalue within this band of lambda2
 #   eig_max         at most this many eigenvalue rows
 #   tol             Clarabel tolerances (active set: feasibility tolerance)
-#   solver          auto (exact dense dual QP for QPs with collision/local rows, Clarabel fallback; Clarabel for connectivity-only QPs) | clarabel | active_set (warm-started exact active-set QP, Clarabel fallback; no u_max) | daqp | dense (exact dense dual QP for every small QP, Clarabel fallback)
+#   solver          auto (closed form for one row, exact dense dual QP for small QPs, Clarabel otherwise) | clarabel (closed form, else Clarabel) | active_set (every candidate pair in one warm-started exact active-set QP, Clarabel fallback; no u_max); the table: conncbf.core.qp.STRATEGIES
 #   crossing        lmi: eigenspace condition V^T Ldot(u) V + alpha(Lambda_V - eps I) >= 0 (PSD) | rows | none
 #   discrete        verify: check the Euler step x + dt*u, tighten and re-solve on failure | off

@@ -167,25 +167,6 @@ def empty(kind: str, n_vars: int) -> Constraints:
     return Constraints(kind, zi, zi, z, z, z, n_vars, np.zeros((0, 2), dtype=np.intp))
 
 
-def connectivity_constraint(
-    lambda2: float, grad: np.ndarray, eps: float, alpha: str = "linear", gain: float = 1.0
-) -> Constraints:
-    """eq. (full_constraint): ``β u ≥ −α(λ2 − ε)`` with ``β = ∂λ2/∂x`` (shape (N, n))."""
-    check_positive("filter.eps", eps)
-    g = np.ravel(grad)
-    h = np.array([lambda2 - eps])
-    nz = np.flatnonzero(g)
-    return Constraints(
-        "connectivity",
-        np.zeros(nz.size, dtype=np.intp),
-        nz,
-        g[nz],
-        -class_k(h, alpha, gain),
-        h,
-        g.size,
-    )
-
-
 def spectral_constraints(
     lambdas: np.ndarray, grads: np.ndarray, eps: float, alpha: str = "linear", gain: float = 1.0
 ) -> Constraints:

@@ -174,25 +174,12 @@ class Spectrum:
         return iter((self.lambda2, self.v2))
 
 
-def _eigs(
-    p: Pairs, w: np.ndarray, method: str, k_max: int, x: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues ``λ1..λ_{k_max+1}`` (ascending) and eigenvectors of the weighted Laplacian.
-
-    ``x`` (positions) only helps the sparse path order the robots for a narrow band."""
+def _sparse_eigs(p: Pairs, w: np.ndarray, k_hi: int, x: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues ``λ1..λ_{k_hi+1}`` (ascending) and eigenvectors of the weighted Laplacian by
+    shift-invert ``eigsh`` just below 0 (large teams). ``x`` (positions) lets the factorisation
+    order the robots for a narrow band (:func:`_shifted_inverse`)."""
     N = p.n_robots
-    if method not in ("auto", "dense", "sparse"):
-        raise ParameterError("method", method, "must be one of auto|dense|sparse")
-    use_dense = method == "dense" or (method == "auto" and N <= DENSE_MAX_N)
-    k_hi = min(k_max, N - 1)
-    if use_dense or k_hi + 3 > N:
-        L = np.zeros((N, N))
-        L[p.i, p.j] = -w
-        L[p.j, p.i] = -w
-        L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
-        return eigh_lowest(L, k_hi)
-    # Shift-invert just below 0 finds the smallest eigenvalues; a fixed start vector keeps the
-    # result deterministic (ARPACK's default start is random).
+    # a fixed start vector keeps the result deterministic (ARPACK's default start is random)
     v0 = np.linspace(1.0, 2.0, N)
     OPinv = _shifted_inverse(p, w, x)
     L = _laplacian_operator(p, w) if OPinv is not None else _sparse_laplacian(p, w)
@@ -297,20 +284,6 @@ def _shifted_inverse(p: Pairs, w: np.ndarray, x: np.ndarray | None) -> spla.Line
     return spla.LinearOperator((N, N), matvec=solve, matmat=solve, dtype=float)
 
 
-def _spectrum(p: Pairs, w: np.ndarray, method: str, x: np.ndarray | None = None) -> Spectrum:
-    vals, vecs = _eigs(p, w, method, 2, x)
-    return _spectrum_of(vals, vecs)
-
-
-def _spectrum_of(vals: np.ndarray, vecs: np.ndarray) -> Spectrum:
-    """:class:`Spectrum` from the eigenpairs ``λ1..λ3`` (ascending) of ``_eigs(..., 2)``."""
-    lam2 = float(max(vals[1], 0.0)) + 0.0
-    lam3 = float(vals[2]) if len(vals) > 2 else math.inf
-    v2 = vecs[:, 1] / np.linalg.norm(vecs[:, 1])
-    degenerate = bool(lam3 - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0))
-    return Spectrum(lam2, v2, lam3, degenerate)
-
-
 def fiedler(x: np.ndarray, R: float, sigma: float | None = None, method: str = "auto") -> Spectrum:
     """Algebraic connectivity ``λ2`` of the weighted Laplacian and its unit-norm eigenvector.
 
@@ -318,9 +291,7 @@ def fiedler(x: np.ndarray, R: float, sigma: float | None = None, method: str = "
     λ2 is (numerically) repeated: then ``v2`` is not unique and eq. (der_conn) is not defined.
     """
     x = check_positions(x)
-    sig = _sigma(R, sigma)
-    p = pairs_within(x, R, sort=False)
-    return _spectrum(p, pair_weights(p.d2, R, sig), method, x)
+    return GraphState(x, R, _sigma(R, sigma), 2, method).spectrum()
 
 
 @dataclass(frozen=True)
@@ -339,6 +310,35 @@ class FiedlerGradient:
         return iter((self.lambda2, self.grad))
 
 
+def edge_sum(
+    i: np.ndarray, j: np.ndarray, c: np.ndarray, D: np.ndarray, diff: np.ndarray, N: int
+) -> np.ndarray:
+    """``C[k, l, a·n + c'] = Σ_(a,b) c_p (x_a − x_b)_c' D[p, k] D[p, l]`` over the pairs ``p = (i, j)``
+    (each pair adds to robot i and subtracts from robot j), shape (m, m, N·n).
+
+    The one kernel of eq. (der_conn) and of the eigenspace condition: with ``c_p = ∂a_p/∂d²·2 =
+    −(4/σ)(R² − d²) exp((R² − d²)²/σ)`` and ``D = V[i] − V[j]`` (eigenvectors as columns), the
+    diagonal ``C[k, k]`` is ``∂λ_k/∂x`` (eq. der_conn for v_k) and ``C`` the coefficients of
+    ``Vᵀ L̇(u) V`` (:mod:`conncbf.core.eigenspace`). ``diff`` is (P, n)."""
+    P, n = diff.shape
+    m = D.shape[1]
+    if P == 0:
+        return np.zeros((m, m, N * n))
+    K = m * m * n
+    T = ((c[:, None, None] * D[:, :, None] * D[:, None, :])[..., None] * diff[:, None, None, :]).reshape(P, K)
+    # one bincount over robot-major bins (i·K + entry): each bin sums its pairs in pair order
+    idx = np.concatenate([(i[:, None] * K + np.arange(K)).ravel(), (j[:, None] * K + np.arange(K)).ravel()])
+    Tf = T.ravel()
+    acc = np.bincount(idx, weights=np.concatenate([Tf, -Tf]), minlength=N * K).reshape(N, m, m, n)
+    return np.ascontiguousarray(acc.transpose(1, 2, 0, 3).reshape(m, m, N * n))
+
+
+def weight_slope(s: np.ndarray, sigma: float) -> np.ndarray:
+    """``c = −(4/σ)(R² − d²) exp((R² − d²)²/σ)`` of each in-range pair (``s = R² − d²``): eq.
+    (der_conn) ``∂a_ij/∂x_i = c (x_i − x_j)``."""
+    return -(4.0 / sigma) * s * np.exp(s * s / sigma)
+
+
 def gradient_from_pairs(
     x: np.ndarray, p: Pairs, v2: np.ndarray, R: float, sigma: float
 ) -> np.ndarray:
@@ -348,24 +348,13 @@ def gradient_from_pairs(
     """
     v = np.asarray(v2)
     V = v[:, None] if v.ndim == 1 else v
-    s = R * R - p.d2
-    # ∂a_ij/∂x_i = c_ij (x_i − x_j), c_ij = −(4/σ)(R² − d²) exp((R² − d²)²/σ)
-    dv = np.stack([np.take(V[:, k], p.i) - np.take(V[:, k], p.j) for k in range(V.shape[1])])  # (K, P)
-    c = (-(4.0 / sigma) * s * np.exp(s * s / sigma)) * dv * dv  # (K, P)
-    diff = pair_differences(x, p.i, p.j)  # (n, P)
     N, n = x.shape
-    K = V.shape[1]
-    # scatter-add over robots: pair (i, j) adds c (x_i − x_j) to robot i and subtracts it from j.
-    # One bincount over the K·n disjoint blocks of N bins: each bin still sums its pairs in pair
-    # order, so this equals K·n separate bincounts bit for bit.
-    P = p.i.shape[0]
-    w = (c[:, None, :] * diff[None, :, :]).reshape(K * n * P)
-    off = (np.arange(K * n) * N)[:, None]
-    bi = (off + p.i[None, :]).reshape(-1)
-    bj = (off + p.j[None, :]).reshape(-1)
-    grad = np.bincount(bi, weights=w, minlength=K * n * N) - np.bincount(bj, weights=w, minlength=K * n * N)
-    grad = grad.reshape(K, n, N).transpose(0, 2, 1)
-    return grad[0].copy() if v.ndim == 1 else np.ascontiguousarray(grad)
+    c = weight_slope(R * R - p.d2, sigma)
+    diff = pair_differences(x, p.i, p.j).T
+    D = V[p.i] - V[p.j]
+    grads = np.stack([edge_sum(p.i, p.j, c, D[:, k : k + 1], diff, N)[0, 0] for k in range(V.shape[1])])
+    grads = grads.reshape(V.shape[1], N, n)
+    return grads[0].copy() if v.ndim == 1 else grads
 
 
 def lambda2_gradient(
@@ -377,12 +366,10 @@ def lambda2_gradient(
     eigenvector the solver gives) with ``degenerate=True`` so callers can flag the step.
     """
     x = check_positions(x)
-    sig = _sigma(R, sigma)
-    p = pairs_within(x, R, sort=False)
-    w = pair_weights(p.d2, R, sig)
-    spec = _spectrum(p, w, method, x)
-    grad = gradient_from_pairs(x, p, spec.v2, R, sig)
-    return FiedlerGradient(spec.lambda2, grad, spec.v2, spec.lambda3, spec.degenerate, p, w)
+    st = GraphState(x, R, _sigma(R, sigma), 2, method)
+    spec = st.spectrum()
+    grad = edge_sum(st.pairs.i, st.pairs.j, st.c, (spec.v2[st.pairs.i] - spec.v2[st.pairs.j])[:, None], st.diff, st.N)
+    return FiedlerGradient(spec.lambda2, grad[0, 0].reshape(x.shape), spec.v2, spec.lambda3, spec.degenerate, st.pairs, st.w)
 
 
 @dataclass(frozen=True)
@@ -410,34 +397,14 @@ def low_spectrum_gradients(
     next eigenvalue from taking over from below within one step.
     """
     x = check_positions(x)
-    sig = _sigma(R, sigma)
-    if x.shape[0] <= PAIRS_DENSE_MAX_N and method in ("auto", "dense"):
-        return _low_spectrum_small(x, R, sig, band, k_max)
-    p = pairs_within(x, R, sort=False)
-    w = pair_weights(p.d2, R, sig)
-    vals, vecs = _eigs(p, w, method, k_max + 1, x)
-    lam2 = max(float(vals[1]), 0.0)
-    ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
-    lambdas = np.maximum(vals[ks], 0.0)
-    grads = gradient_from_pairs(x, p, vecs[:, ks], R, sig)
-    nxt = float(vals[2]) if len(vals) > 2 else math.inf
-    return LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
-
-
-def _low_spectrum_small(x: np.ndarray, R: float, sig: float, band: float, k_max: int) -> LowSpectrum:
-    """:func:`low_spectrum_gradients` for a small team (dense pairs and ``eigh``), fused
-    (:func:`low_spectrum_eigs` on the state's :class:`DenseGeometry`).
-
-    The same floating-point operations in the same order as the general path (dense
-    :func:`pairs_within`, :func:`pair_weights`, the dense branch of ``_eigs``,
-    :func:`gradient_from_pairs`), without the intermediate objects and repeated gathers: the
-    result is the same bit for bit (tested)."""
-    return low_spectrum_eigs(DenseGeometry(x).laplacian(R, sig), band, k_max)[0]
+    st = GraphState(x, R, _sigma(R, sigma), k_max + 1, method)
+    ks = st.band(band, k_max, clip=True)
+    return LowSpectrum(np.maximum(st.vals[ks], 0.0), st.gradients(ks), st.degenerate)
 
 
 class DenseLaplacian:
     """The in-range pairs of one state at range R (dense :func:`pairs_within`), their weights of
-    eq. (weight) and the weighted Laplacian ``L = D − A`` (Sec. III-A), as ``_eigs`` builds it.
+    eq. (weight) and the weighted Laplacian ``L = D − A`` (Sec. III-A).
 
     Read-only: shared by every function of the step that needs them at the same x and R."""
 
@@ -467,10 +434,7 @@ class DenseGeometry:
     (N ≤ :data:`PAIRS_DENSE_MAX_N`, where :func:`pairs_within` is dense), computed once.
 
     :meth:`pairs` is ``pairs_within(x, r)`` for any radius and :meth:`laplacian` the
-    :class:`DenseLaplacian` at range R (kept for the last R): the same values bit for bit, as they
-    are the same operations on the same numbers. A filter step asks for them several times at
-    the same x (λ2 and the eigenspace, the collision candidates of every constraint-generation
-    round, the sampled-data check at ``x + dt·u`` and then the next step at that very state)."""
+    :class:`DenseLaplacian` at range R (kept for the last R)."""
 
     __slots__ = ("N", "_lap", "d2", "diff", "iu", "ju", "shape")
 
@@ -508,50 +472,90 @@ class DenseGeometry:
         return lap
 
 
-def fiedler_of(lap: DenseLaplacian) -> Spectrum:
-    """:func:`fiedler` at the state and range of ``lap`` (the dense path, same numbers)."""
-    N = lap.shape[0]
-    vals, vecs = eigh_lowest(lap.L, min(2, N - 1))
-    return _spectrum_of(vals, vecs)
+class GraphState:
+    """The graph of one state, computed once and read by every consumer of that state: the pair
+    geometry (small teams: every pair, :class:`DenseGeometry`), the in-range pairs with their
+    weights (eq. weight) and slopes (eq. der_conn), the Laplacian (Sec. III-A), and its lowest
+    eigenpairs ``λ1..λ_{k_hi+1}`` (one eigen-solve: dense ``dsyevr`` up to :data:`DENSE_MAX_N`
+    robots, else shift-invert ``eigsh`` with a Rayleigh–Ritz step, so that ``V`` is orthonormal
+    even inside a repeated eigenspace).
 
+    The safety filter builds one per state: the connectivity rows or cone, the collision
+    candidates, the sampled-data check at ``x + dt·u`` and — when that state is the next one — the
+    next step all read it."""
 
-def fiedler_value_of(lap: DenseLaplacian) -> float:
-    """``fiedler_of(lap).lambda2`` alone (the same eigenvalues; no eigenvector normalisation)."""
-    N = lap.shape[0]
-    vals, _ = eigh_lowest(lap.L, min(2, N - 1))
-    return float(max(vals[1], 0.0)) + 0.0
+    __slots__ = ("N", "R", "c", "degenerate", "diff", "geo", "k_hi", "lambda2", "lambda3", "n", "pairs",
+                 "sig", "vals", "vecs", "w", "x")
 
+    def __init__(self, x: np.ndarray, R: float, sig: float, k_hi: int = 2, method: str = "auto") -> None:
+        N, n = x.shape
+        self.x, self.N, self.n, self.R, self.sig = x, N, n, R, sig
+        self.k_hi = k_hi = max(1, min(int(k_hi), N - 1))
+        if method not in ("auto", "dense", "sparse"):
+            raise ParameterError("method", method, "must be one of auto|dense|sparse")
+        if N <= PAIRS_DENSE_MAX_N and DenseGeometry.applies(x):
+            self.geo: DenseGeometry | None = DenseGeometry(x)
+            lap = self.geo.laplacian(R, sig)
+            self.pairs, self.w, self.diff, s = lap.pairs, lap.w, lap.diff, lap.s
+            L = lap.L
+        else:
+            self.geo = None
+            x = check_positions(x)
+            p = pairs_within(x, R, sort=False)
+            self.pairs, self.w = p, pair_weights(p.d2, R, sig)
+            self.diff = pair_differences(x, p.i, p.j).T
+            s = R * R - p.d2
+            L = None
+        self.c = weight_slope(s, sig)
+        if method == "dense" or (method == "auto" and N <= DENSE_MAX_N) or k_hi + 3 > N:
+            if L is None:
+                L = np.zeros((N, N))
+                p = self.pairs
+                L[p.i, p.j] = -self.w
+                L[p.j, p.i] = -self.w
+                L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
+            self.vals, self.vecs = eigh_lowest(L, k_hi)
+        else:
+            vals, Y = _sparse_eigs(self.pairs, self.w, k_hi, x)
+            Q, _ = np.linalg.qr(Y)
+            Ls = _sparse_laplacian(self.pairs, self.w)
+            vals, Z = np.linalg.eigh(Q.T @ (Ls @ Q))  # Rayleigh–Ritz
+            self.vals, self.vecs = vals, Q @ Z
+        vl = self.vals
+        self.lambda2 = float(max(vl[1], 0.0)) + 0.0
+        self.lambda3 = float(vl[2]) if len(vl) > 2 else math.inf
+        self.degenerate = bool(self.lambda3 - self.lambda2 <= DEGENERATE_RTOL * max(self.lambda2, 1.0))
 
-def low_spectrum_eigs(
-    lap: DenseLaplacian, band: float, k_max: int
-) -> tuple[LowSpectrum, np.ndarray, np.ndarray]:
-    """:func:`low_spectrum_gradients` at the state and range of ``lap`` (dense path), with the
-    eigenpairs ``λ1..λ_{k_hi+1}`` it computed (``k_hi = min(k_max + 1, N − 1)``) for the
-    eigenspace condition of the same state (:func:`conncbf.core.eigenspace.eigenspace_from_eigs`),
-    which asks LAPACK for the same eigenpairs."""
-    N, n = lap.shape
-    p, sig = lap.pairs, lap.sig
-    i, j, s, q, diff = p.i, p.j, lap.s, lap.q, lap.diff
-    k_hi = min(k_max + 1, N - 1)
-    vals, vecs = eigh_lowest(lap.L, k_hi)
-    lam2 = max(float(vals[1]), 0.0)
-    ks = [k for k in range(1, min(len(vals), k_max + 1)) if k == 1 or vals[k] - lam2 <= band]
-    lambdas = np.maximum(vals[ks], 0.0)
-    # eq. (der_conn) for every kept eigenvector, as gradient_from_pairs computes it
-    V = vecs[:, ks]
-    K = V.shape[1]
-    dv = (V[i] - V[j]).T  # (K, P)
-    c = (-(4.0 / sig) * s * np.exp(q)) * dv * dv
-    P = i.shape[0]
-    wk = (c[:, None, :] * diff.T[None, :, :]).reshape(K * n * P)
-    off = (np.arange(K * n) * N)[:, None]
-    bi = (off + i[None, :]).reshape(-1)
-    bj = (off + j[None, :]).reshape(-1)
-    g = np.bincount(bi, weights=wk, minlength=K * n * N) - np.bincount(bj, weights=wk, minlength=K * n * N)
-    grads = np.ascontiguousarray(g.reshape(K, n, N).transpose(0, 2, 1))
-    nxt = float(vals[2]) if len(vals) > 2 else math.inf
-    low = LowSpectrum(lambdas, grads, bool(nxt - lam2 <= DEGENERATE_RTOL * max(lam2, 1.0)))
-    return low, vals, vecs
+    def spectrum(self) -> Spectrum:
+        """λ2, its unit-norm eigenvector, λ3 and the degeneracy flag."""
+        v = self.vecs[:, 1]
+        return Spectrum(self.lambda2, v / np.linalg.norm(v), self.lambda3, self.degenerate)
+
+    def within(self, r: float) -> Pairs:
+        """``pairs_within(x, r)`` (lexicographic)."""
+        return self.geo.pairs(r) if self.geo is not None else pairs_within(self.x, r, sort=True)
+
+    def band(self, band: float, k_max: int, clip: bool = False) -> list[int]:
+        """Indices ``k ≥ 1`` of the eigenvalues within ``band`` of λ2 (at most ``k_max``); λ2 is
+        compared clipped at 0 (``clip``, the rows) or as computed (the eigenspace condition)."""
+        vl = self.vals.tolist()
+        lam2 = max(vl[1], 0.0) if clip else vl[1]
+        return [k for k in range(1, min(len(vl), k_max + 1)) if k == 1 or vl[k] - lam2 <= band]
+
+    def coefficients(self, ks: list[int]) -> np.ndarray:
+        """``C[a, b] = v_aᵀ (∂L/∂x) v_b`` over the eigenvectors ``ks`` (:func:`edge_sum`), (m, m, N·n)."""
+        p = self.pairs
+        V = self.vecs[:, ks]
+        return edge_sum(p.i, p.j, self.c, V[p.i] - V[p.j], self.diff, self.N)
+
+    def gradients(self, ks: list[int]) -> np.ndarray:
+        """``∂λ_k/∂x`` (eq. der_conn) for the eigenvectors ``ks``, shape (len(ks), N, n)."""
+        p = self.pairs
+        V = self.vecs[:, ks]
+        D = V[p.i] - V[p.j]
+        return np.stack([edge_sum(p.i, p.j, self.c, D[:, a : a + 1], self.diff, self.N)[0, 0] for a in range(len(ks))]).reshape(
+            len(ks), self.N, self.n
+        )
 
 
 def pairwise_distances(x: np.ndarray) -> np.ndarray:

@@ -52,7 +52,7 @@ STEP_FIELDS: tuple[Field, ...] = (
     ),
     Field("n_constraints", "int32", "", "CBF rows in the QP (0 without a filter)"),
     Field("n_active", "int32", "", "active QP rows at the solution"),
-    Field("qp_status", "str", "", "solved | closed_form | relaxed | infeasible | failed | off"),
+    Field("qp_status", "str", "", "solved | closed_form | relaxed | infeasible | failed | off | scaled | held"),
     Field("qp_iterations", "int32", "", "solver iterations"),
     Field("qp_solve_s", "float64", "s", "QP solve time (wall clock)"),
     Field("slack", "float64", "row units", "largest slack of the relaxed connectivity/local rows (0 unless relaxed)"),
@@ -69,6 +69,12 @@ STEP_FIELDS: tuple[Field, ...] = (
         nullable=True,
     ),
     Field("discrete_retries", "int32", "", "re-solves of the sampled-data check at this step"),
+    Field(
+        "fallback_scale",
+        "float64",
+        "1",
+        "s of the applied input s*u_QP: 1 the QP's input; 0 < s < 1 scaled, 0 held by the sampled-data fallback",
+    ),
 )
 
 STEP_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in STEP_FIELDS)
@@ -102,6 +108,7 @@ class StepRecord:
     collision_binding: int = 0
     discrete_margin: float = float("nan")
     discrete_retries: int = 0
+    fallback_scale: float = 1.0
 
     def scalars(self) -> dict[str, object]:
         """The per-step scalars as ``{name: value}`` in :data:`STEP_FIELDS` order."""

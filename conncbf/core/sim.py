@@ -33,10 +33,13 @@ from conncbf.core.tasks.base import Task
 from conncbf.errors import ConnCBFError, ParameterError, check_positive
 
 #: per-step figures the filter itself reports (FilterStep attributes of the same name)
-_FILTER_STEP_KEYS = ("eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries")
+_FILTER_STEP_KEYS = (
+    "eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries", "fallback_scale",
+)
 #: their value for a filter that does not report them
 _FILTER_STEP_DEFAULTS: dict[str, Any] = {
     "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
+    "fallback_scale": 1.0,
 }
 
 
@@ -66,6 +69,7 @@ class SimResult:
     collision_binding: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     discrete_margin: np.ndarray = field(default_factory=lambda: np.zeros(0))
     discrete_retries: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    fallback_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
     stopped: bool = False
     message: str = ""
     wall_s: float = 0.0
@@ -77,7 +81,8 @@ class SimResult:
         K = int(np.asarray(self.t).shape[0])
         for name in _FILTER_STEP_KEYS:
             if np.asarray(getattr(self, name)).size != K:
-                setattr(self, name, np.full(K, np.nan) if name == "discrete_margin" else np.zeros(K, dtype=int))
+                fill = _FILTER_STEP_DEFAULTS[name]
+                setattr(self, name, np.full(K, fill, dtype=float if isinstance(fill, float) else int))
 
     @property
     def n_steps(self) -> int:
@@ -97,6 +102,8 @@ class SimResult:
             "final_H": float(H[-1]) if np.isfinite(H[-1]) else None,
             "max_slack": float(np.max(self.slack)),
             "n_relaxed": int(np.sum(self.qp_status == "relaxed")),
+            "n_scaled": int(np.sum(self.qp_status == "scaled")),
+            "n_held": int(np.sum(self.qp_status == "held")),
             "n_degenerate": int(np.sum(self.degenerate)),
             "stopped": self.stopped,
             "message": self.message,
@@ -257,36 +264,6 @@ _COLUMN_DTYPES: dict[str, type] = {
     "collision_binding": int,
     "discrete_retries": int,
 }
-
-
-def _record(k: int, x: np.ndarray, u_des: np.ndarray, step, task: Task, E: np.ndarray, R: float, dt: float) -> StepRecord:
-    """The :class:`StepRecord` of step ``k`` (reference for :class:`_Columns`)."""
-    res = step.result
-    if E.size:
-        d = x[E[:, 0]] - x[E[:, 1]]
-        kept = np.einsum("pk,pk->p", d, d) <= (R + EDGE_TOL) ** 2
-    else:
-        kept = np.zeros(0, dtype=bool)
-    return StepRecord(
-        x=x.copy(),
-        u=step.u,
-        u_des=u_des,
-        edge_kept=kept,
-        t=k * dt,
-        lambda2=step.lambda2,
-        h=step.h,
-        min_distance=min_pairwise_distance(x),
-        locational_cost=task.locational_cost(x),
-        n_constraints=res.n_constraints if res else 0,
-        n_active=res.n_active if res else 0,
-        qp_status=str(res.status) if res else "off",  # the plain str value
-        qp_iterations=res.iterations if res else 0,
-        qp_solve_s=res.solve_time if res else 0.0,
-        slack=res.slack if res else 0.0,
-        edges_kept=int(kept.sum()),
-        degenerate=step.degenerate,
-        **{k: getattr(step, k, _FILTER_STEP_DEFAULTS[k]) for k in _FILTER_STEP_KEYS},
-    )
 
 
 def _run_loop(

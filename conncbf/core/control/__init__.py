@@ -6,24 +6,16 @@ from __future__ import annotations
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.rows import RowGenerator, WarmStart, safe_radius, speed
-from conncbf.core.control.safety_filter import (
-    ControlStep,
-    Filter,
-    FilterStep,
-    SafetyController,
-    SafetyFilter,
-    check_filter_setup,
-)
+from conncbf.core.control.safety_filter import FALLBACKS, Filter, FilterStep, SafetyFilter, check_filter_setup
 
 __all__ = [
     "CONTROLLERS",
+    "FALLBACKS",
     "Backoff",
-    "ControlStep",
     "Filter",
     "FilterParams",
     "FilterStep",
     "RowGenerator",
-    "SafetyController",
     "SafetyFilter",
     "WarmStart",
     "check_filter_setup",

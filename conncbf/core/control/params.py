@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from conncbf.core.cbf import CLASS_K
-from conncbf.core.qp import POLICIES, SOLVERS
+from conncbf.core.qp import POLICIES, STRATEGIES
 from conncbf.errors import ParameterError, check_positive
 
 #: kinds of safety filter: global (λ2 CBF, eq. cbf), local (initial edges, Sec. VI-C),
@@ -23,12 +23,11 @@ CROSSINGS = ("lmi", "rows", "none")
 #: sampled-data check of each Euler step (issue 9 §2): verify -- check x + dt·u, tighten and
 #: re-solve on failure; off -- the continuous-time rows only
 DISCRETE = ("verify", "off")
-#: strategies of the filter's QPs (``filter.solver``): auto -- the exact dense backend for QPs
-#: with collision or local rows (Clarabel where it cannot certify), Clarabel (closed form for one
-#: row) for those with connectivity rows only; clarabel -- Clarabel for every QP; active_set,
-#: dense -- the front-end strategies of :func:`conncbf.core.qp.solve_problem`; daqp --
-#: :mod:`conncbf.core.qp.daqp_backend` (opt-in)
-FILTER_SOLVERS = ("auto", *SOLVERS, "daqp")
+#: strategies of the filter's QPs (``filter.solver``): the keys of the one strategy table,
+#: :data:`conncbf.core.qp.STRATEGIES` (auto -- closed form, exact dense dual, Clarabel; clarabel --
+#: closed form, Clarabel; active_set -- every candidate pair as an implicit row of one QP, the
+#: sparse active-set method, Clarabel)
+FILTER_SOLVERS = tuple(STRATEGIES)
 
 
 @dataclass(frozen=True)
@@ -46,7 +45,7 @@ class FilterParams:
     tol: float = 1e-9  # Clarabel tolerances (active set: feasibility tolerance)
     eig_band: float = 0.05  # also constrain every eigenvalue within this band of λ2
     eig_max: int = 4  # at most this many eigenvalue rows
-    solver: str = "auto"  # auto | clarabel | active_set | dense | daqp (FILTER_SOLVERS)
+    solver: str = "auto"  # auto | clarabel | active_set (FILTER_SOLVERS)
     crossing: str = "lmi"  # lmi: eigenspace LMI | rows: one row per eigenvalue | none: λ2 row only
     discrete: str = "verify"  # verify: check x + dt·u and tighten on failure | off
 

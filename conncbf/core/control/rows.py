@@ -115,9 +115,12 @@ class RowGenerator:
     #: candidate searches of every round read its distances instead of recomputing them
     geometry: DenseGeometry | None = None
     with_collision: bool = field(init=False)  # d_min > 0: collision rows exist
+    #: the local rows as built, before any sampled-data tightening of ``local``
+    base_local: PairRows | None = field(init=False)
 
     def __post_init__(self) -> None:
         self.with_collision = self.params.d_min > 0
+        self.base_local = self.local
 
     def candidates(self, U: float, sort: bool = True) -> np.ndarray:
         """Pairs closer than ``d*(U)``, shape (P, 2): the only ones inputs ``‖u_i‖ ≤ U`` can violate."""

@@ -8,7 +8,7 @@ Any object with the :class:`Filter` protocol can be run instead.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -17,36 +17,15 @@ from conncbf.core.cbf import Constraints, PairRows, class_k, local_pair_rows, sp
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, speed
-from conncbf.core.control.small_n import SmallN
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
-from conncbf.core.eigenspace import (
-    Eigenspace,
-    eigenspace_basis,
-    eigenspace_coefficients,
-    eigenspace_from_eigs,
-    psd_triangle_rows,
-    soc_rows,
-    svec_index,
-)
-from conncbf.core.graph import (
-    DenseGeometry,
-    Pairs,
-    check_positions,
-    default_sigma,
-    edges,
-    fiedler,
-    fiedler_of,
-    fiedler_value_of,
-    low_spectrum_eigs,
-    low_spectrum_gradients,
-    pairs_within,
-)
-from conncbf.core.qp import ConeBlock, QPProblem, QPResult, daqp_backend, solve_qp
+from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
+from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
+from conncbf.core.qp import FOUND, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
 from conncbf.errors import ParameterError, check_positive
 
 #: constraint-generation rounds before the safety net (every row that could bind)
 MAX_GENERATION_ROUNDS = 12
-#: speed-bound guesses of the active-set path before giving up the step to Clarabel
+#: speed-bound guesses of the active-set path before giving up the step to constraint generation
 MAX_SPEED_GUESSES = 8
 #: the active-set path's speed bound: this factor times the larger of max ‖u_des,i‖ and last
 #: step's max ‖u_i‖ (times the speed of a solution that exceeded the previous guess)
@@ -56,9 +35,15 @@ MAX_DISCRETE_RETRIES = 4
 #: a discrete CBF margin ≥ −DISCRETE_TOL (barrier units) counts as satisfied: round-off of λ2 and
 #: of d² at the next state, three orders below the 1e-9 of the guarantee
 DISCRETE_TOL = 1e-12
-#: ``filter.solver=auto`` (the default): the strategy of the QPs with local or collision rows
-#: (:meth:`SafetyFilter._solve_lazily`), the exact dense backend (Clarabel where it cannot certify)
-ROWS_SOLVER = "dense"
+#: the first solve of a step carries the tightening the last step needed, times this factor
+#: (:meth:`SafetyFilter._carry`): the curvature of h changes little from step to step, so the
+#: sampled-data check's re-solves become the exception
+CARRY_FACTOR = 1.25
+#: bisection steps of the fallback's line search on ``s ∈ [0, 1]`` (s resolution 2⁻²⁰)
+FALLBACK_STEPS = 20
+#: the per-step ``fallback`` labels: the QP's input applied, the largest safe ``s·u`` (s < 1),
+#: or ``u = 0`` (x⁺ = x, which meets every discrete condition at a state of the safe set)
+FALLBACKS = ("", "scaled", "held")
 
 
 @dataclass
@@ -75,6 +60,8 @@ class FilterStep:
     discrete_retries: int = 0  # re-solves of the sampled-data check
     eig_dim: int = 0  # dimension m of the eigenspace condition (0: no connectivity condition)
     collision_binding: int = 0  # collision rows with a positive multiplier at the solution
+    fallback: str = ""  # "" | "scaled" | "held" (FALLBACKS): the sampled-data fallback of this step
+    fallback_scale: float = 1.0  # s of the applied s·u (1: the QP's input; 0: held)
 
 
 @runtime_checkable
@@ -102,19 +89,58 @@ def check_filter_setup(kind: str, R: float, params: FilterParams) -> None:
         raise ParameterError("filter.d_min", params.d_min, f"must be < robots.R = {R}")
 
 
+@dataclass
+class _Tightening:
+    """Sampled-data tightening of one step's rows (row units, ≥ 0): the connectivity row / LMI
+    (``M(u) ⪰ μI``), each local edge, each collision pair."""
+
+    conn: float = 0.0
+    local: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    pairs: dict[tuple[int, int], float] = field(default_factory=dict)
+
+    def any(self) -> bool:
+        return self.conn > 0.0 or bool(self.local.any()) or bool(self.pairs)
+
+
+@dataclass
+class _Check:
+    """The discrete CBF conditions of one Euler step ``x⁺ = x + dt·u``: the smallest margin
+    (barrier units) and each family's margins (connectivity; local edges; collision pairs closer
+    than d_min at x⁺), with the state's graph for the next step."""
+
+    margin: float
+    conn: float
+    local: np.ndarray
+    pairs: dict[tuple[int, int], float]
+    state: GraphState | None
+
+
 class SafetyFilter:
-    """The safety filter of eq. (qp) for one of :data:`CONTROLLERS`.
+    """The safety filter of eq. (qp) for one of :data:`CONTROLLERS`: one implementation of the step
+    for every kind, row family and team size.
 
     ``initial_x`` fixes the edge set of the ``local`` filter (the initial graph); ``reset(x0)``
-    fixes it anew. Rows: global kind, every eigenvalue row of eq. (cbf) within ``eig_band`` of λ2;
-    local kind, one row per initial edge (Sec. VI-C); collision rows of eq. (cbf_collision) for
-    ``d_min > 0``, by constraint generation (:mod:`conncbf.core.control.rows`).
+    fixes it anew. Rows: global kind, the connectivity condition of the eigenvalues within
+    ``eig_band`` of λ2 (``crossing``: ``lmi`` -- one cone ``Vᵀ L̇(u) V + α(Λ_V − εI) ⪰ 0``, which with
+    one eigenvalue in the band is the paper's row eq. (full_constraint); ``rows`` -- one row per
+    eigenvalue; ``none`` -- the λ2 row alone); local kind, one row per initial edge (Sec. VI-C);
+    collision rows of eq. (cbf_collision) for ``d_min > 0``; rows by constraint generation
+    (:mod:`conncbf.core.control.rows`); each QP by the strategy ``filter.solver`` of
+    :data:`conncbf.core.qp.STRATEGIES`.
 
-    ``crossing`` (issue 9 §1): with ``lmi`` the eigenvalues within the band enter as one cone
-    ``Vᵀ L̇(u) V + α(Λ_V − εI) ⪰ 0`` (:func:`eigenspace_condition`); with one eigenvalue in the band
-    it is the paper's row itself, so such steps are bit for bit those of ``rows``.
-    ``discrete`` (issue 9 §2): with ``verify`` and a known ``dt`` (``reset(x0, dt=...)``) each
-    solution is checked at ``x + dt·u`` (:meth:`_verify`) and the failing rows tightened.
+    Per state one :class:`~conncbf.core.graph.GraphState` (pairs, weights, Laplacian, eigenpairs)
+    serves the rows, the cone and the sampled-data check; the state the check evaluates at
+    ``x + dt·u`` is kept, and :func:`~conncbf.core.sim.simulate` steps to exactly that array, so
+    the next step reads it instead of recomputing it.
+
+    Sampled-data check (``discrete=verify`` and a known ``dt``): the conditions of
+    :mod:`conncbf.core.discrete` at ``x + dt·u``; a failing row is tightened and the QP solved
+    again (:meth:`_verify`); when that does not meet them — the retries run out, or a tightened
+    QP is infeasible — the fallback applies the largest ``s·u``, ``s ∈ [0, 1)``, that meets every
+    condition, or ``u = 0`` (:meth:`_fallback`). Guarantee: from a state where every barrier is
+    ≥ 0 (λ2 ≥ ε, every pair at d ≥ d_min, every initial edge within R), every applied input keeps
+    each barrier ≥ −DISCRETE_TOL at the next sampling instant (u = 0 keeps x⁺ = x). A relaxed QP
+    (``infeasible=relax``) is solved only when the nominal QP is infeasible.
     """
 
     def __init__(
@@ -124,7 +150,6 @@ class SafetyFilter:
         params: FilterParams | None = None,
         initial_x: np.ndarray | None = None,
         sigma: float | None = None,
-        fast: bool = True,
     ) -> None:
         params = FilterParams() if params is None else params
         check_filter_setup(kind, R, params)
@@ -138,109 +163,110 @@ class SafetyFilter:
         self.warm = WarmStart()
         self.backoff = Backoff()
         self.dt: float | None = None
-        #: the lean small-team path (:mod:`conncbf.core.control.small_n`, same numbers bit for bit);
-        #: ``fast=False`` runs every step on the reference path
-        self.fast = bool(fast)
-        self._small = SmallN(self) if self.fast and SmallN.applies(self) else None
-        #: pair geometry of the states checked by the last step's sampled-data check, by the
-        #: state's bytes (:meth:`_geometry`)
-        self._next_geo: dict[bytes, DenseGeometry] = {}
+        #: eigenpairs each state's graph computes: λ1..λ_{eig_max+2} for the global kind, λ1..λ3 else
+        self._k_hi = params.eig_max + 1 if kind == "global" else 2
+        #: graphs of the states the last step's sampled-data check evaluated, by the state's bytes
+        self._next: dict[bytes, GraphState] = {}
+        self._carried = _Tightening()
         if initial_x is not None:
             self.reset(initial_x)
 
     def reset(self, x0: np.ndarray, dt: float | None = None) -> None:
         """Start an episode at ``x0`` with Euler step ``dt``: initial edges from ``x0``, no warm
-        start, no back-off. ``dt`` enables the sampled-data check (``filter.discrete=verify``);
-        None (e.g. a filter stepped by hand) leaves it off."""
+        start, no back-off, no carried tightening. ``dt`` enables the sampled-data check
+        (``filter.discrete=verify``); None (e.g. a filter stepped by hand) leaves it off."""
         x0 = check_positions(x0, "robots.positions")
         self.initial_edges = edges(x0, self.R)
         self.warm = WarmStart()
         self.backoff.reset()
-        self._next_geo.clear()
+        self._next.clear()
+        self._carried = _Tightening(local=np.zeros(len(self.initial_edges)) if self.kind == "local" else np.zeros(0))
         self.dt = None if dt is None else check_positive("sim.dt", dt)
 
+    # -- the step ---------------------------------------------------------------------------------
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
-        if self._small is not None:
-            out = self._small.step(x, u_des)
-            if out is not None:
-                return out
-        return self.reference_step(x, u_des)
-
-    def reference_step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
-        """The step on the reference path (what the lean path reproduces, and runs otherwise)."""
-        geo = self._geometry(x)
-        lam, degenerate, blocks, cones = self._connectivity(x, geo)
+        if not (type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 2):
+            x = check_positions(x)
+        u_des = np.asarray(u_des, dtype=float)
+        if u_des.shape != x.shape:
+            raise ParameterError("u_des", f"array of shape {u_des.shape}", f"must have shape {x.shape}")
+        st = self._state(x)
+        lam = st.lambda2
         h = lam - self.params.eps
-        eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
         if self.kind == "off":
-            return FilterStep(np.array(u_des, dtype=float), lam, h, degenerate, None, 0)
-        local = None
-        if self.kind == "local":
-            local = local_pair_rows(x, self.initial_edges, self.R, self.params.alpha, self.params.gain)
-        gen = RowGenerator(x, self.params, local, geometry=geo)
-        if all(c.cone == "soc" for c in cones) and self._attempt_active_set():
-            res = self._solve_with_candidates(gen, u_des, blocks, cones)
-        else:
-            res = self._solve_lazily(gen, u_des, blocks, cones)
-        margin, retries = math.nan, 0
-        if self.params.discrete == "verify" and self.dt is not None and res.found:
-            res, margin, retries = self._verify(x, u_des, h, gen, blocks, cones, res)
+            return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0)
+        blocks, cones = self._connectivity(st)
+        eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
+        p = self.params
+        local = local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
+        gen = RowGenerator(x, p, local, geometry=st.geo)
+        verify = p.discrete == "verify" and self.dt is not None
+        res = None
+        mu = self._carried if verify else _Tightening()
+        if mu.any():
+            # the carried tightening first; when that QP is infeasible the nominal one below
+            res = self._rows_qp(gen, u_des, blocks, cones, mu, relax=False)
+            if not res.found:
+                res, mu = None, _Tightening(local=np.zeros_like(mu.local))
+        if res is None:
+            res = self._rows_qp(gen, u_des, blocks, cones, mu, relax=True)
+        margin, retries, fb, scale = math.nan, 0, "", 1.0
+        if verify and res.found:
+            res, margin, retries, fb, scale = self._verify(st, u_des, h, gen, blocks, cones, res, mu)
         return FilterStep(
-            res.u, lam, h, degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
-            int(res.binding("collision").size),
+            res.u, lam, h, st.degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
+            int(res.binding("collision").size), fb, scale,
         )
 
-    def _geometry(self, x: np.ndarray) -> DenseGeometry | None:
-        """The pair geometry of ``x`` for a small team (:class:`~conncbf.core.graph.DenseGeometry`,
-        None otherwise): that of last step's sampled-data check when ``x`` is one of its checked
-        states — :func:`~conncbf.core.sim.simulate` steps to exactly ``x + dt·u`` — else computed.
-        The other checked states are forgotten."""
-        cache = self._next_geo
-        geo = None
-        if cache:
-            if type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 2:
-                geo = cache.get(x.tobytes())
-                if geo is not None and geo.shape != x.shape:
-                    geo = None
-            cache.clear()
-        if geo is None and DenseGeometry.applies(x):
-            geo = DenseGeometry(x)
-        return geo
+    def _state(self, x: np.ndarray) -> GraphState:
+        """The graph of ``x``: that of last step's sampled-data check when ``x`` is its checked
+        state (:func:`~conncbf.core.sim.simulate` steps to exactly ``x + dt·u``), else computed."""
+        st = None
+        if self._next:
+            st = self._next.get(x.tobytes())
+            if st is not None and st.x.shape != x.shape:
+                st = None
+            self._next.clear()
+        return st if st is not None else GraphState(x, self.R, self.sigma, self._k_hi)
 
-    def _connectivity(
-        self, x: np.ndarray, geo: DenseGeometry | None = None
-    ) -> tuple[float, bool, list[Constraints], list[ConeBlock]]:
-        """λ2, its degeneracy flag and the connectivity rows / cone of the global kind.
-
-        With the geometry of ``x`` one eigendecomposition serves the eigenvalue rows and the
-        eigenspace condition (both ask LAPACK for eigenpairs 1..min(eig_max + 2, N))."""
+    def _connectivity(self, st: GraphState) -> tuple[list[Constraints], list[ConeBlock]]:
+        """The connectivity rows or cone of the global kind (none for the other kinds)."""
+        if self.kind != "global":
+            return [], []
         p = self.params
-        if self.kind == "global":
-            es: Eigenspace | None = None
-            pairs: Pairs | None = None
-            if geo is not None:
-                lap = geo.laplacian(self.R, self.sigma)
-                low, vals, vecs = low_spectrum_eigs(lap, p.eig_band, p.eig_max)
-                pairs = lap.pairs
-            else:
-                low = low_spectrum_gradients(x, self.R, self.sigma, p.eig_band, p.eig_max)
-            lambdas, grads = (low.lambdas[:1], low.grads[:1]) if p.crossing == "none" else (low.lambdas, low.grads)
-            if p.crossing == "lmi" and len(lambdas) > 1:
-                if geo is not None:
-                    es = eigenspace_from_eigs(vals, vecs, p.eig_band, p.eig_max)
-                cone = eigenspace_condition(x, self.R, self.sigma, p, es, pairs)
-                if cone is not None:
-                    return float(low.lambdas[0]), low.degenerate, [], [cone]
-            rows = spectral_constraints(lambdas, grads, p.eps, p.alpha, p.gain)
-            return float(low.lambdas[0]), low.degenerate, [rows], []
-        spec = fiedler_of(geo.laplacian(self.R, self.sigma)) if geo is not None else fiedler(x, self.R, self.sigma)
-        return spec.lambda2, spec.degenerate, [], []
+        if p.crossing == "lmi":
+            ks = st.band(p.eig_band, p.eig_max)
+            if len(ks) > 1:
+                return [], [lmi_block(st.coefficients(ks), np.maximum(st.vals[ks], 0.0), p)]
+        ks = [1] if p.crossing == "none" else st.band(p.eig_band, p.eig_max, clip=True)
+        rows = spectral_constraints(np.maximum(st.vals[ks], 0.0), st.gradients(ks), p.eps, p.alpha, p.gain)
+        return [rows], []
 
-    @property
-    def _lazy_solver(self) -> str:
-        """Strategy of the constraint-generation solves: daqp or dense when chosen, else Clarabel
-        (``auto``: of the solves with connectivity rows only, :meth:`_solve_lazily`)."""
-        return self.params.solver if self.params.solver in ("daqp", "dense") else "clarabel"
+    # -- the QP of one state ----------------------------------------------------------------------
+    def _rows_qp(
+        self,
+        gen: RowGenerator,
+        u_des: np.ndarray,
+        blocks: list[Constraints],
+        cones: list[ConeBlock],
+        mu: _Tightening,
+        relax: bool,
+    ) -> QPResult:
+        """eq. (qp) at this state with the tightening ``mu``: every candidate pair in one QP
+        (``filter.solver=active_set``, :meth:`_solve_with_candidates`) or constraint generation
+        (:meth:`_solve_lazily`). ``relax=False``: an infeasible QP comes back not found."""
+        if mu.any():
+            blocks = [replace(b, b=b.b + mu.conn) for b in blocks] if mu.conn else blocks
+            cones = [c.tightened(mu.conn) for c in cones] if mu.conn else cones
+            gen.pair_mu = mu.pairs
+            if gen.local is not None and mu.local.any():
+                gen.local = replace(gen.base_local, b=gen.base_local.b + mu.local)
+        else:
+            gen.local = gen.base_local
+            gen.pair_mu = {}
+        if all(c.cone == "soc" for c in cones) and self._attempt_active_set():
+            return self._solve_with_candidates(gen, u_des, blocks, cones, relax)
+        return self._solve_lazily(gen, u_des, blocks, cones, relax)
 
     def _attempt_active_set(self) -> bool:
         p = self.params
@@ -250,7 +276,7 @@ class SafetyFilter:
         return False
 
     def _solve_with_candidates(
-        self, gen: RowGenerator, u_des: np.ndarray, blocks: list[Constraints], cones: list[ConeBlock]
+        self, gen: RowGenerator, u_des: np.ndarray, blocks: list[Constraints], cones: list[ConeBlock], relax: bool
     ) -> QPResult:
         """``filter.solver=active_set``: every pair closer than ``d*(U)`` is a row, in one QP.
 
@@ -260,9 +286,9 @@ class SafetyFilter:
         the speeds (:data:`SPEED_GUESS_MARGIN` × the larger of ``max ‖u_des,i‖`` and last step's
         ``max ‖u_i‖``). If the solution is faster than ``U`` the guess grows and the QP is solved
         again; otherwise every pair left out is beyond ``d*(U)`` and cannot be violated, so ``u``
-        is the optimum over all pairs. When the active-set method does not certify its answer, the step goes to Clarabel
-        with constraint generation and :class:`~conncbf.core.control.backoff.Backoff` schedules
-        the next attempt.
+        is the optimum over all pairs. When the active-set method does not certify its answer, the
+        step goes to constraint generation and :class:`~conncbf.core.control.backoff.Backoff`
+        schedules the next attempt.
         """
         fixed: list[Constraints | PairRows] = [*blocks, *([gen.local] if gen.local is not None else [])]
         n_conn = sum(blk.m for blk in blocks)
@@ -270,7 +296,7 @@ class SafetyFilter:
         res, cand = self._guess_speed_bound(gen, u_des, fixed, warm_rows, cones)
         if not res.found:
             self.backoff.failure()
-            return self._solve_lazily(gen, u_des, blocks, cones)
+            return self._solve_lazily(gen, u_des, blocks, cones, relax)
         self.backoff.success()
         self.warm.remember(res, cand, None)
         return res
@@ -304,7 +330,9 @@ class SafetyFilter:
                     bad = (rows.residual(hint) < -VIOLATION_RTOL * (1.0 + np.abs(rows.b))).nonzero()[0]
                     was = np.union1d(was, bad)
                     hint = None
-            res = self._solve(u_des, fixed + extra, np.concatenate([warm_rows, n_fixed + was]), fallback=False, cones=cones)
+            res = self._solve(
+                u_des, fixed + extra, cones, np.concatenate([warm_rows, n_fixed + was]), backends=("active_set",)
+            )
             if not res.found or not gen.with_collision or speed(res.u) <= U:
                 break
             U = SPEED_GUESS_MARGIN * speed(res.u)
@@ -320,28 +348,17 @@ class SafetyFilter:
         gen: RowGenerator,
         u_des: np.ndarray,
         blocks: list[Constraints],
-        cones: list[ConeBlock] | None = None,
+        cones: list[ConeBlock],
+        relax: bool = True,
     ) -> QPResult:
         """Constraint generation over collision pairs and local edges (exact, see
         :mod:`conncbf.core.control.rows`): start from last step's binding rows, add the violated
         ones after each solve, stop when none is violated. The cone blocks (eigenspace LMI) are in
-        every solve; the residual checks use each solve's u.
-
-        With ``filter.solver=auto`` each solve with local or collision rows is the exact dense
-        backend (:data:`ROWS_SOLVER`; Clarabel where it does not apply or certify): Clarabel at
-        tol 1e-9 is off the optimum of these QPs by up to 3.1e-5 on the N = 40 paper run
-        (tests/test_filter.py). A solve with connectivity rows only is Clarabel's (the closed form
-        for one row): the step of the small-team path (:mod:`~conncbf.core.control.small_n`),
-        which it must equal.
-        """
-        cones = cones or []
+        every solve; the residual checks use each solve's u."""
         active, loc = gen.start(u_des, self.warm)
         seen: set[tuple[int, int]] = {(int(a), int(b)) for a, b in active.tolist()}
-        auto = self.params.solver == "auto"
         for _ in range(MAX_GENERATION_ROUNDS):
-            extra = gen.blocks(active, loc)
-            dense = auto and any(blk.m for blk in extra)
-            res = self._solve(u_des, blocks + extra, solver=ROWS_SOLVER if dense else self._lazy_solver, cones=cones)
+            res = self._solve(u_des, blocks + gen.blocks(active, loc), cones, relax=relax)
             if not res.found:
                 break
             new, new_loc = gen.new_rows(res.u, seen, loc)
@@ -356,185 +373,182 @@ class SafetyFilter:
             U = p.u_max if p.u_max is not None else 2.0 * speed(res.u)
             active = gen.candidates(U) if gen.with_collision else active
             loc = np.arange(gen.local.m) if gen.local is not None else loc
-            res = self._solve(u_des, blocks + gen.blocks(active, loc), solver=self._lazy_solver, cones=cones)
-        self.warm.remember(res, active, loc)
+            res = self._solve(u_des, blocks + gen.blocks(active, loc), cones, relax=relax)
+        if res.found:
+            self.warm.remember(res, active, loc)
         return res
 
-    def _discrete_check(
-        self, x: np.ndarray, u: np.ndarray, h0: float, gen: RowGenerator
-    ) -> tuple[float, float, np.ndarray, dict[tuple[int, int], float]]:
-        """The discrete CBF conditions of the Euler step ``x⁺ = x + dt·u`` (:mod:`conncbf.core.discrete`).
+    def _solve(
+        self,
+        u_des: np.ndarray,
+        blocks: list,
+        cones: list[ConeBlock],
+        warm: np.ndarray | None = None,
+        relax: bool = True,
+        backends: tuple[str, ...] | None = None,
+    ) -> QPResult:
+        """One QP by the strategy ``filter.solver`` (or by ``backends`` alone)."""
+        p = self.params
+        problem = QPProblem(
+            u_des, tuple(blocks), u_max=p.u_max, policy=p.infeasible, penalty=p.slack_penalty, tol=p.tol,
+            warm=self.warm.fixed if warm is None else warm, cones=tuple(cones),
+        )
+        res = solve_problem(problem, p.solver if backends is None else backends, relax=relax)
+        if res.found:
+            self.warm.solved(res)
+        return res
 
-        Returns the smallest margin (barrier units) and the failing parts: the connectivity
-        deficit (``(h − dt·α(h)) − h(x⁺)`` of ``h = λ2 − ε``, global kind; 0 if satisfied), the
-        local edges' deficits (``h = R² − d²``, same discrete condition) and the collision
-        pairs with ``d(x⁺)² < d_min²`` with their deficits."""
+    # -- the sampled-data check -------------------------------------------------------------------
+    def _check(self, st: GraphState, u: np.ndarray, h0: float, gen: RowGenerator) -> _Check:
+        """The discrete CBF conditions of ``x⁺ = x + dt·u`` (:mod:`conncbf.core.discrete`): the
+        connectivity margin ``h(x⁺) − (h − dt·α(h))`` of ``h = λ2 − ε`` (global kind), the local
+        edges' (``h = R² − d²``, same condition) and ``d(x⁺)² − d_min²`` of the pairs closer than
+        d_min at x⁺. Margins in barrier units; the smallest is the step's discrete margin."""
         p = self.params
         dt = self.dt
         assert dt is not None
-        x1 = x + dt * u
-        geo = None
-        if DenseGeometry.applies(x1):  # kept for the next step, which starts at x1 if u is applied
-            geo = self._next_geo[x1.tobytes()] = DenseGeometry(x1)
+        x = st.x
+        x1 = x + dt * u  # exactly the simulator's step (eq. sinint): the next step finds this state
         margins = [math.inf]
-        conn_def = 0.0
+        conn = math.inf
+        nxt = None
+        if np.isfinite(x1).all():
+            nxt = GraphState(x1, self.R, self.sigma, self._k_hi)
         if self.kind == "global":
-            lam1 = (
-                fiedler_value_of(geo.laplacian(self.R, self.sigma))
-                if geo is not None
-                else fiedler(x1, self.R, self.sigma).lambda2
-            )
-            m = float(discrete_cbf_margin(lam1 - p.eps, h0, dt, p.alpha, p.gain))
-            margins.append(m)
-            conn_def = -m if m < -DISCRETE_TOL else 0.0
-        loc_def = np.zeros(0)
-        if gen.local is not None and gen.local.m:
-            i, j = gen.local.i, gen.local.j
-            h1 = self.R**2 - np.einsum("pk,pk->p", x1[i] - x1[j], x1[i] - x1[j])
-            m_loc = discrete_cbf_margin(h1, gen.local.h, dt, p.alpha, p.gain)
-            margins.append(float(m_loc.min()))
-            loc_def = np.where(m_loc < -DISCRETE_TOL, -m_loc, 0.0)
-        pair_def: dict[tuple[int, int], float] = {}
+            lam1 = nxt.lambda2 if nxt is not None else -math.inf
+            conn = float(discrete_cbf_margin(lam1 - p.eps, h0, dt, p.alpha, p.gain))
+            margins.append(conn)
+        loc = np.zeros(0)
+        if gen.base_local is not None and gen.base_local.m:
+            i, j = gen.base_local.i, gen.base_local.j
+            d = x1[i] - x1[j]
+            loc = discrete_cbf_margin(self.R**2 - np.einsum("pk,pk->p", d, d), gen.base_local.h, dt, p.alpha, p.gain)
+            margins.append(float(loc.min()))
+        pairs: dict[tuple[int, int], float] = {}
         if gen.with_collision:
-            close = geo.pairs(p.d_min) if geo is not None else pairs_within(x1, p.d_min, sort=True)
-            if close.i.size:
+            close = nxt.within(p.d_min) if nxt is not None else None
+            if close is not None and close.i.size:
                 g = close.d2 - p.d_min**2
                 margins.append(float(g.min()))
-                bad = (g < -DISCRETE_TOL).nonzero()[0]
-                pair_def = dict(
-                    zip(zip(close.i[bad].tolist(), close.j[bad].tolist()), (-g[bad]).tolist())
-                )
-        return min(margins), conn_def, loc_def, pair_def
+                pairs = dict(zip(zip(close.i.tolist(), close.j.tolist()), g.tolist()))
+            elif nxt is None:
+                margins.append(-math.inf)
+        return _Check(min(margins), conn, loc, pairs, nxt)
 
     def _verify(
         self,
-        x: np.ndarray,
+        st: GraphState,
         u_des: np.ndarray,
         h0: float,
         gen: RowGenerator,
         blocks: list[Constraints],
         cones: list[ConeBlock],
         res: QPResult,
-    ) -> tuple[QPResult, float, int]:
-        """Sampled-data check (issue 9 §2) of ``res``: evaluate the discrete CBF conditions at
-        ``x + dt·u``; while one fails, raise the failing rows' right-hand sides and solve again
-        (at most :data:`MAX_DISCRETE_RETRIES` times).
+        mu: _Tightening,
+    ) -> tuple[QPResult, float, int, str, float]:
+        """Sampled-data check of ``res``: evaluate the discrete CBF conditions at ``x + dt·u``; while
+        one fails, raise the failing rows' right-hand sides and solve again (at most
+        :data:`MAX_DISCRETE_RETRIES` times, each tightened QP without relaxation).
 
         A failing row's first margin (row units) is ``½·M·dt·‖u‖²`` with ``M`` the secant
         curvature of the failed step (:func:`~conncbf.core.discrete.initial_margin`; = deficit/dt),
-        after a further failure ``max(2μ, μ + deficit/dt)``. The connectivity row / LMI
-        (``M(u) ⪰ μI``), local edges and collision pairs are tightened independently. A re-solve
-        that finds nothing keeps the last solution; the margin recorded is that of the applied u.
-        Returns the result, the discrete margin and the retries."""
+        after a further failure ``max(2μ, μ + deficit/dt)``. When no solve meets the conditions
+        the fallback (:meth:`_fallback`) scales the last input. The tightening the accepted input
+        needed is carried to the next step (:meth:`_carry`). Returns the result, the discrete
+        margin, the retries, the fallback label and scale."""
         dt = self.dt
         assert dt is not None
-        margin, conn_def, loc_def, pair_def = self._discrete_check(x, res.u, h0, gen)
-        mu_conn = 0.0
-        mu_loc = np.zeros(loc_def.size)
+        chk = self._check(st, res.u, h0, gen)
         retries = 0
+        mu = _Tightening(mu.conn, mu.local.copy(), dict(mu.pairs))
+        while chk.margin < -DISCRETE_TOL and retries < MAX_DISCRETE_RETRIES:
+            u = res.u
 
-        def grow(mu: float, deficit: float) -> float:
-            first = initial_margin(secant_curvature(deficit, res.u, dt), res.u, dt) if np.any(res.u) else deficit / dt
-            return first if mu == 0.0 else max(2.0 * mu, mu + first)
+            def grow(m: float, deficit: float, u: np.ndarray = u) -> float:
+                first = initial_margin(secant_curvature(deficit, u, dt), u, dt) if np.any(u) else deficit / dt
+                return first if m == 0.0 else max(2.0 * m, m + first)
 
-        base_local = gen.local
-        while margin < -DISCRETE_TOL and retries < MAX_DISCRETE_RETRIES:
-            if conn_def > 0:
-                mu_conn = grow(mu_conn, conn_def)
-            for k in np.flatnonzero(loc_def > 0):
-                mu_loc[k] = grow(float(mu_loc[k]), float(loc_def[k]))
-            for q, dfc in pair_def.items():
-                gen.pair_mu[q] = grow(gen.pair_mu.get(q, 0.0), dfc)
-            if base_local is not None and mu_loc.any():
-                gen.local = replace(base_local, b=base_local.b + mu_loc)
-            t_blocks = [replace(b, b=b.b + mu_conn) for b in blocks] if mu_conn else blocks
-            t_cones = [c.tightened(mu_conn) for c in cones] if mu_conn else cones
-            new = self._solve_lazily(gen, u_des, t_blocks, t_cones)
+            if chk.conn < -DISCRETE_TOL:
+                mu.conn = grow(mu.conn, -chk.conn)
+            for k in np.flatnonzero(chk.local < -DISCRETE_TOL):
+                mu.local[k] = grow(float(mu.local[k]), float(-chk.local[k]))
+            for q, g in chk.pairs.items():
+                if g < -DISCRETE_TOL:
+                    mu.pairs[q] = grow(mu.pairs.get(q, 0.0), -g)
+            new = self._rows_qp(gen, u_des, blocks, cones, mu, relax=False)
             retries += 1
             if not new.found:
-                break
+                break  # the tightened QP is infeasible: the fallback, not the slack
             res = new
-            margin, conn_def, loc_def, pair_def = self._discrete_check(x, res.u, h0, gen)
-        return res, margin, retries
+            chk = self._check(st, res.u, h0, gen)
+        fb, scale = "", 1.0
+        if chk.margin < -DISCRETE_TOL:
+            res, chk, fb, scale = self._fallback(st, h0, gen, res, chk)
+        else:
+            self._carry(res, chk, mu, dt)
+        if chk.state is not None:
+            self._next[chk.state.x.tobytes()] = chk.state
+        return res, chk.margin, retries, fb, scale
 
-    def _solve(
-        self,
-        u_des: np.ndarray,
-        blocks: list,
-        warm: np.ndarray | None = None,
-        fallback: bool = True,
-        solver: str | None = None,
-        cones: list[ConeBlock] | None = None,
-    ) -> QPResult:
-        p = self.params
-        solver = solver or p.solver
-        if solver == "auto":
-            solver = "clarabel"
-        if solver == "daqp" and cones:
-            solver = "clarabel"  # DAQP has no cones: a step with the eigenspace condition goes to Clarabel
-        if solver == "daqp":
-            problem = QPProblem(
-                np.asarray(u_des, dtype=float), tuple(blocks), u_max=p.u_max, policy=p.infeasible,
-                penalty=p.slack_penalty, tol=p.tol, warm=self.warm.fixed if warm is None else warm,
-            )
-            res = daqp_backend.solve_problem(problem, fallback=fallback)
-            if res.found:
-                self.warm.solved(res)
-            return res
-        res = solve_qp(
-            u_des,
-            blocks,
-            u_max=p.u_max,
-            policy=p.infeasible,
-            penalty=p.slack_penalty,
-            tol=p.tol,
-            solver=solver,
-            warm=self.warm.fixed if warm is None else warm,
-            fallback=fallback,
-            cones=tuple(cones or ()),
-        )
-        if res.found:
-            self.warm.solved(res)
-        return res
+    def _fallback(
+        self, st: GraphState, h0: float, gen: RowGenerator, res: QPResult, chk: _Check
+    ) -> tuple[QPResult, _Check, str, float]:
+        """The largest ``s ∈ [0, 1)`` whose step ``x + dt·s·u`` meets every discrete condition
+        (bisection keeping a satisfied lower end, :data:`FALLBACK_STEPS` steps), or ``u = 0``
+        (``x⁺ = x``: every barrier keeps its value, which meets each condition at a state of the
+        safe set). The result is relabelled ``scaled`` / ``held`` with its scale. At a state
+        outside the safe set (``u = 0`` fails too) the QP's input stays."""
+        lo, hi = 0.0, 1.0
+        u = np.zeros_like(res.u)
+        best = self._check(st, u, h0, gen)
+        if best.margin < -DISCRETE_TOL:
+            # x itself is outside the safe set (some barrier < 0): no input meets the conditions
+            # here, and holding still would not bring the team back; the QP's input (which asks
+            # every barrier to grow, e.g. λ2 from D \ C) is applied and its margin recorded
+            return res, chk, "", 1.0
+        for _ in range(FALLBACK_STEPS):
+            mid = 0.5 * (lo + hi)
+            us = mid * res.u
+            c = self._check(st, us, h0, gen)
+            if c.margin >= -DISCRETE_TOL:
+                lo, best, u = mid, c, us
+            else:
+                hi = mid
+        fb = "scaled" if lo > 0.0 else "held"
+        self._carried = _Tightening(local=np.zeros_like(self._carried.local))
+        self.warm.u = u
+        out = replace(res, u=u, status=QPStatus.SCALED if lo > 0.0 else QPStatus.HELD, found=True,
+                      message=f"sampled-data fallback: {fb} s={lo:.6g} (QP input margin {chk.margin:.3g})")
+        return out, best, fb, lo
 
-
-def eigenspace_condition(
-    x: np.ndarray,
-    R: float,
-    sigma: float,
-    p: FilterParams,
-    es: Eigenspace | None = None,
-    pairs: Pairs | None = None,
-) -> ConeBlock | None:
-    """The eigenspace condition ``M(u) = Vᵀ L̇(u) V + α(Λ_V − εI) ⪰ 0`` (issue 9 §1,
-    :mod:`conncbf.core.eigenspace`) over the eigenvalues within ``eig_band`` of λ2 (at most
-    ``eig_max``), as a cone block (:func:`lmi_block`). None when only λ2 is in the band (then the
-    paper's row applies, eq. full_constraint). ``es`` (the eigenspace of ``x``, e.g. from
-    :func:`~conncbf.core.eigenspace.eigenspace_from_eigs`) and ``pairs`` (``pairs_within(x, R)``)
-    are computed when not given."""
-    if es is None:
-        es = eigenspace_basis(x, R, sigma, p.eig_band, p.eig_max)
-    if es.lambdas.size < 2:
-        return None
-    return lmi_block(eigenspace_coefficients(x, R, sigma, es.V, pairs), es.lambdas, p)
+    def _carry(self, res: QPResult, chk: _Check, mu: _Tightening, dt: float) -> None:
+        """Carry the tightening the accepted input needed to the next step's first solve:
+        ``CARRY_FACTOR·max(0, μ − m/dt)`` per row, with ``m`` its discrete margin at the accepted
+        input (the row's rate ``μ`` minus the slack it left is what it needed)."""
+        c = CARRY_FACTOR
+        conn = c * max(0.0, mu.conn - chk.conn / dt) if mu.conn and math.isfinite(chk.conn) else 0.0
+        loc = mu.local
+        if loc.size and loc.any():
+            loc = c * np.maximum(0.0, loc - chk.local / dt)
+        pairs = {}
+        for q, m in mu.pairs.items():
+            g = chk.pairs.get(q)
+            if g is not None and (need := m - g / dt) > 0.0:
+                pairs[q] = c * need
+        self._carried = _Tightening(conn, loc, pairs)
 
 
-def lmi_block(C: np.ndarray, lambdas: np.ndarray, p: FilterParams) -> ConeBlock:
+def lmi_block(C: np.ndarray, lambdas: np.ndarray, p: FilterParams, cone: str | None = None) -> ConeBlock:
     """``M(u) = Σ C u + diag(α(λ_j − ε)) ⪰ 0`` (C of shape (m, m, N·n), m ≥ 2) as a cone block:
     m = 2 the exact second-order cone ``(M11 + M22, M11 − M22, 2 M12) ∈ SOC(3)``
-    (:func:`~conncbf.core.eigenspace.soc_rows`), m ≥ 3 Clarabel's PSD triangle
+    (:func:`~conncbf.core.eigenspace.soc_rows`), m ≥ 3 (or ``cone="psd"``) Clarabel's PSD triangle
     (:func:`~conncbf.core.eigenspace.psd_triangle_rows`)."""
     lambdas = np.asarray(lambdas, dtype=float)
     m = lambdas.size
     d = np.atleast_1d(np.asarray(class_k(lambdas - p.eps, p.alpha, p.gain), dtype=float))
-    if m == 2:
+    if m == 2 and cone != "psd":
         A, b = soc_rows(C, lambdas, p.eps, p.alpha, p.gain)
         return ConeBlock("connectivity", -A, b, "soc", 3, np.array([2.0, 0.0, 0.0]), C, d)
     A, b = psd_triangle_rows(C, lambdas, p.eps, p.alpha, p.gain)
     r, c = svec_index(m)
     return ConeBlock("connectivity", -A, b, "psd", m, (r == c).astype(float), C, d)
-
-
-#: the previous names
-SafetyController = SafetyFilter
-ControlStep = FilterStep

@@ -26,7 +26,6 @@ from conncbf.core.qp.problem import (
     FOUND,
     POLICIES,
     SOFT_KINDS,
-    SOLVERS,
     Block,
     ConeBlock,
     QPProblem,
@@ -46,6 +45,37 @@ register("active_set", active_set.solve)
 register("dense", dense.solve)
 
 
+#: ``filter.solver`` → the backends tried in order, the only place the choice is made. A backend
+#: is tried when it applies to the problem (:func:`applies`) and kept when it certifies its
+#: answer (status solved or closed form); an exact backend's certified infeasibility
+#: (the closed form's ``0·u ≥ b > 0``) ends the list. Clarabel, last in every list, always
+#: applies; when its hard QP is infeasible the ``relax`` policy solves ``relaxed_clarabel``.
+#:
+#: * ``auto`` -- the closed form (one row), the exact dense dual (DAQP on the Gram matrix,
+#:   :mod:`.dense`; every small QP, SOC(3) and PSD cones), Clarabel.
+#: * ``clarabel`` -- the closed form, Clarabel (interior point, tolerance ``filter.tol``).
+#: * ``active_set`` -- the closed form, the sparse primal-dual active-set method (:mod:`.active_set`,
+#:   implicit candidate rows of large teams), Clarabel.
+STRATEGIES: dict[str, tuple[str, ...]] = {
+    "auto": ("closed_form", "dense", "clarabel"),
+    "clarabel": ("closed_form", "clarabel"),
+    "active_set": ("closed_form", "active_set", "clarabel"),
+}
+
+#: when each backend applies to a problem (the backends' own ``applies``)
+_APPLIES = {
+    "closed_form": closed_form.applies,
+    "dense": lambda p: dense.applies(p) and dense.small(p),
+    "active_set": active_set.applies,
+    "clarabel": lambda p: True,
+}
+
+
+def applies(backend: str, problem: QPProblem) -> bool:
+    """Whether ``backend`` (a name of :data:`STRATEGIES`' lists) can solve ``problem``."""
+    return _APPLIES[backend](problem)
+
+
 def _relax(problem: QPProblem, hard: Solution) -> tuple[Solution, str]:
     """With the ``relax`` policy, re-solve an infeasible hard QP with soft connectivity rows."""
     if hard.status != QPStatus.INFEASIBLE or problem.policy != "relax":
@@ -60,60 +90,48 @@ def _relax(problem: QPProblem, hard: Solution) -> tuple[Solution, str]:
     return merged, f"hard QP {hard.solver_status}; relaxed QP {soft.solver_status}"
 
 
-def _finish(problem: QPProblem, sol: Solution, message: str) -> QPResult:
-    """Apply the policy to an unsuccessful solve and assemble the result."""
+def _finish(problem: QPProblem, sol: Solution, message: str, backend: str, policy: bool = True) -> QPResult:
+    """Apply the policy (``policy=False``: none) to an unsuccessful solve and assemble the result."""
     u = sol.u
     if sol.status not in FOUND:
         message = message or f"QP {sol.solver_status}"
-        if problem.policy == "raise":
+        if policy and problem.policy == "raise":
             raise InfeasibleError(f"safety filter: {message}")
         u = np.zeros_like(problem.ud)  # never hand back u_des as if it were safe
     G = problem.rows
     residual = G.times(u) - G.b if G.m else np.zeros(0)
-    return make_result(problem, sol, residual, message, u=u)
+    return make_result(problem, sol, residual, message, u=u, backend=backend)
 
 
-def solve_problem(
-    problem: QPProblem,
-    solver: str = "clarabel",
-    *,
-    closed_form_ok: bool = True,
-    fallback: bool = True,
-) -> QPResult:
-    """Solve ``problem`` with the strategy ``solver`` (``filter.solver``: clarabel|active_set|dense).
+def solve_problem(problem: QPProblem, solver: str | tuple[str, ...] = "auto", *, relax: bool = True) -> QPResult:
+    """Solve ``problem`` with the strategy ``solver`` (a key of :data:`STRATEGIES`, or a tuple of
+    backend names: those alone, e.g. ``("active_set",)`` to learn whether it certifies).
 
-    ``active_set`` (no speed limit, more than one row) tries the active-set backend first; when it
-    does not certify the optimum, the Clarabel path solves the step, or with ``fallback=False`` a
-    result with ``found=False`` (status failed) comes back so the caller can choose its fallback.
-    The Clarabel path is the closed form for a single row without speed limit or cone, else Clarabel,
-    then the relaxation if the policy says so. ``dense`` is the Clarabel path with the exact dense
-    dual backend (:mod:`conncbf.core.qp.dense`) tried first on a small problem
-    (:func:`~conncbf.core.qp.dense.small`: DAQP on the Gram matrix; one SOC(3) or PSD cone at
-    most): when it certifies the optimum that is the answer, else (e.g. an infeasible QP, which it
-    never certifies) the Clarabel path solves the step. Larger problems go to Clarabel: within
-    constraint generation each one is a cold solve, where the sparse active set loses to Clarabel
-    (measured at N = 200: 27 against 17 ms per step).
-    """
-    if solver not in SOLVERS:
-        raise ParameterError("filter.solver", solver, "must be one of " + "|".join(SOLVERS))
-    if solver == "active_set" and active_set.applies(problem):
-        sol = get("active_set")(problem)
-        if sol.status == QPStatus.SOLVED:
-            assert sol.residual is not None
-            return make_result(problem, sol, sol.residual)
-        if not fallback:
-            return not_found(problem, sol.solver_status, "active set did not certify the optimum")
-    if closed_form_ok and closed_form.applies(problem):
-        hard = get("closed_form")(problem)
-    else:
-        if solver == "dense" and dense.applies(problem) and dense.small(problem):
-            sol = get("dense")(problem)
-            if sol.status == QPStatus.SOLVED:
-                assert sol.residual is not None
-                return make_result(problem, sol, sol.residual)
-        hard = get("clarabel")(problem)
-    sol, message = _relax(problem, hard)
-    return _finish(problem, sol, message)
+    The result's ``backend`` names the backend that answered. ``relax=False`` reports an
+    infeasible hard QP (``found=False``, status infeasible) instead of solving the relaxed QP,
+    whatever the policy: the sampled-data re-solves use it (a tightened QP that is infeasible
+    goes to the filter's fallback, not to the slack)."""
+    try:
+        order = solver if isinstance(solver, tuple) else STRATEGIES[solver]
+    except KeyError:
+        raise ParameterError("filter.solver", solver, "must be one of " + "|".join(STRATEGIES)) from None
+    sol: Solution | None = None
+    for name in order:
+        if not _APPLIES[name](problem):
+            continue
+        sol = get(name)(problem)
+        if sol.status == QPStatus.SOLVED or sol.status == QPStatus.CLOSED_FORM:
+            if sol.residual is not None:
+                return make_result(problem, sol, sol.residual, backend=name)
+            return _finish(problem, sol, "", name)
+        if sol.status == QPStatus.INFEASIBLE and name == "closed_form":
+            break  # exact: 0·u ≥ b > 0
+    if sol is None:
+        return not_found(problem, "NotApplicable", f"no backend of {order} applies")
+    if not relax or order[-1] != "clarabel":
+        return _finish(problem, sol, f"hard QP {sol.solver_status}", name, policy=False)
+    soft, message = _relax(problem, sol)
+    return _finish(problem, soft, message, "relaxed_clarabel" if soft is not sol else name)
 
 
 def solve_qp(
@@ -126,37 +144,29 @@ def solve_qp(
     tol: float = 1e-9,
     max_iter: int = 200,
     active_tol: float = 1e-6,
-    closed_form: bool = True,
-    solver: str = "clarabel",
+    solver: str = "auto",
     warm: np.ndarray | None = None,
-    fallback: bool = True,
     cones: tuple[ConeBlock, ...] = (),
 ) -> QPResult:
     """Solve eq. (qp) for the stacked CBF rows of ``blocks`` and the cone blocks ``cones``;
     ``u_des`` has shape (N, n).
 
     Convenience wrapper: builds a :class:`QPProblem` and calls :func:`solve_problem`."""
-    if solver not in SOLVERS:
-        raise ParameterError("filter.solver", solver, "must be one of " + "|".join(SOLVERS))
     problem = QPProblem(
         np.asarray(u_des, dtype=float), tuple(blocks), u_max=u_max, policy=policy, penalty=penalty,
         tol=tol, max_iter=max_iter, active_tol=active_tol, warm=warm, cones=tuple(cones),
     )
-    return solve_problem(problem, solver, closed_form_ok=closed_form, fallback=fallback)
-
-
-#: the previous name of :class:`QPResult`
-FilterResult = QPResult
+    return solve_problem(problem, solver)
 
 __all__ = [
     "FOUND",
     "POLICIES",
     "SOFT_KINDS",
-    "SOLVERS",
+    "STRATEGIES",
+    "applies",
     "ActiveSetSolution",
     "Block",
     "ConeBlock",
-    "FilterResult",
     "QPProblem",
     "QPResult",
     "QPStatus",

@@ -19,8 +19,6 @@ from conncbf.core.cbf import Constraints, PairRows
 from conncbf.errors import ParameterError
 
 POLICIES = ("relax", "stop", "raise")
-#: values of ``filter.solver``: the strategy of the front-end (not backend names)
-SOLVERS = ("clarabel", "active_set", "dense")
 #: row kinds the ``relax`` policy may soften (connectivity and local-connectivity rows)
 SOFT_KINDS = ("connectivity", "local")
 
@@ -86,10 +84,12 @@ class QPStatus(StrEnum):
     INFEASIBLE = "infeasible"
     FAILED = "failed"  # numerical trouble, or a backend that could not certify its answer
     OFF = "off"  # no filter ran
+    SCALED = "scaled"  # sampled-data fallback: the largest safe s·u of the QP's input, 0 < s < 1
+    HELD = "held"  # sampled-data fallback: u = 0
 
 
 #: the statuses with ``found=True`` (a tuple: membership by identity, no Python-level hashing)
-FOUND: tuple[QPStatus, ...] = (QPStatus.SOLVED, QPStatus.CLOSED_FORM, QPStatus.RELAXED)
+FOUND: tuple[QPStatus, ...] = (QPStatus.SOLVED, QPStatus.CLOSED_FORM, QPStatus.RELAXED, QPStatus.SCALED, QPStatus.HELD)
 
 
 @dataclass(frozen=True)
@@ -249,6 +249,7 @@ class QPResult:
     cone_min_eig: float = float("nan")  # smallest λ_min(M(u)) over the cone blocks (NaN: none)
     cone_dim: int = 0  # matrix dimension of the cone blocks (0: none)
     cone_active: int = 0  # cone blocks with λ_min(M(u)) at the boundary
+    backend: str = ""  # the backend that answered (closed_form | dense | active_set | clarabel | relaxed_clarabel)
 
     @property
     def success(self) -> bool:
@@ -292,7 +293,12 @@ class QPResult:
 
 
 def make_result(
-    problem: QPProblem, sol: Solution, residual: np.ndarray, message: str = "", u: np.ndarray | None = None
+    problem: QPProblem,
+    sol: Solution,
+    residual: np.ndarray,
+    message: str = "",
+    u: np.ndarray | None = None,
+    backend: str = "",
 ) -> QPResult:
     """Assemble the :class:`QPResult` of ``sol`` (active rows: ``|G u − b| ≤ active_tol·(1+|b|)``)."""
     spans: list[tuple[str, int, int]] = []
@@ -329,6 +335,7 @@ def make_result(
         cone_min_eig=cmin,
         cone_dim=m_cones,
         cone_active=cact,
+        backend=backend,
     )
 
 

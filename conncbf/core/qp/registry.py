@@ -1,5 +1,5 @@
 """Backends by name, as in ``qpsolvers.available_solvers``: each maps a :class:`QPProblem` to a
-:class:`Solution`. The four built-in ones are registered on import of :mod:`conncbf.core.qp`."""
+:class:`Solution`. The built-in ones are registered on import of :mod:`conncbf.core.qp`."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from conncbf.errors import ParameterError
 
 Backend = Callable[[QPProblem], Solution]
 
-_BACKENDS: dict[str, Backend] = {"daqp": __import__("conncbf.core.qp.daqp_backend", fromlist=["solve"]).solve}
+_BACKENDS: dict[str, Backend] = {}
 
 
 def register(name: str, backend: Backend) -> None:
