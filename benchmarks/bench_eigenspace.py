@@ -7,8 +7,8 @@ separately, it is common to both) and solve ``min ½‖u − u_des‖²`` with C
                + a NonnegativeConeT(m) problem, as ``filter.eig_band`` builds them today);
 ``lmi_soc``    ``eigenspace_coefficients`` + ``solve_eigenspace_qp(cone="soc")`` (m = 2 only);
 ``lmi_psd``    ``eigenspace_coefficients`` + ``solve_eigenspace_qp(cone="psd")``;
-``band_dense`` / ``lmi_dense``  the same two problems as the filter's ``filter.solver=dense``
-               strategy solves them (``QPProblem`` + ``solve_problem(..., "dense")``: the exact
+``band_dense`` / ``lmi_dense``  the same two problems as the filter's ``filter.solver=auto``
+               strategy solves them (``QPProblem`` + ``solve_problem(..., ("dense", "clarabel"))``: the exact
                dense backend, Clarabel when it does not certify; the LMI as
                ``safety_filter.lmi_block`` builds it, SOC for m = 2, PSD triangle for m ≥ 3).
 
@@ -86,14 +86,14 @@ def band_dense(x, u_des, lams, V, extra, sig):
     blocks = [_block(G, -(lams - EPS), "connectivity")]
     if extra is not None:
         blocks.append(_block(extra[0], extra[1], "collision"))
-    return solve_problem(QPProblem(_shape(u_des), tuple(blocks)), "dense", closed_form_ok=False).iterations
+    return solve_problem(QPProblem(_shape(u_des), tuple(blocks)), ("dense", "clarabel")).iterations
 
 
 def lmi_dense(x, u_des, lams, V, extra, sig):
     C = eigenspace_coefficients(x, R, sig, V)
     cone = lmi_block(C, lams, FilterParams(eps=EPS))
     blocks = (_block(extra[0], extra[1], "collision"),) if extra is not None else ()
-    return solve_problem(QPProblem(_shape(u_des), blocks, cones=(cone,)), "dense").iterations
+    return solve_problem(QPProblem(_shape(u_des), blocks, cones=(cone,)), ("dense", "clarabel")).iterations
 
 
 def collision_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

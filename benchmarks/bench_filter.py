@@ -16,17 +16,12 @@ Methods (each a function ``(x, u_des, ctx) -> u``, shape (N, 2)):
 
 ``conncbf``            ``SafetyFilter(scenario, ...).step(x, u_des).u``, default settings
                        (``filter.solver=auto``: constraint generation over collision pairs, each
-                       QP with collision rows by the exact dense backend when small, else and as
-                       fallback Clarabel) except ``filter.crossing=rows``: the band rows above,
-                       the problem of the reference.
+                       QP by the closed form (one row), the exact dense backend when small, else
+                       Clarabel) except ``filter.crossing=rows``: the band rows above, the
+                       problem of the reference.
 ``conncbf_clarabel``   the same with ``filter.solver=clarabel`` (every QP by Clarabel, tol 1e-9).
 ``conncbf_active_set`` the same with ``filter.solver=active_set`` (warm-started primal-dual
                        active-set QP over every candidate pair; Clarabel fallback).
-``conncbf_daqp``       the same with ``filter.solver=daqp`` (constraint generation, each QP by the
-                       dense dual active-set solver DAQP; Clarabel when DAQP cannot certify).
-``conncbf_dense``      the same with ``filter.solver=dense`` (constraint generation, each QP by the
-                       exact backend ``conncbf.core.qp.dense``: DAQP on the Gram matrix when small,
-                       the sparse active set when large; Clarabel when it cannot certify).
 ``cvxpy_typical``      dense numpy ``eigh`` + one cvxpy constraint per pair in a Python loop,
                        ``prob.solve(solver=cp.CLARABEL)``, rebuilt every step.
 ``rps_style``          Robotarium ``rps`` barrier certificate re-created: dense constraint matrix
@@ -79,7 +74,7 @@ from conncbf.core.graph import default_sigma, edges, lambda2_gradient
 
 SIZES = (4, 10, 40, 100, 200, 1000)
 SCENARIOS = ("global", "local")
-METHOD_ORDER = ("conncbf", "conncbf_clarabel", "conncbf_active_set", "conncbf_daqp", "conncbf_dense", "cvxpy_typical", "rps_style", "bound_closed_form", "reference")
+METHOD_ORDER = ("conncbf", "conncbf_clarabel", "conncbf_active_set", "cvxpy_typical", "rps_style", "bound_closed_form", "reference")
 
 #: Columns of the summary table (printed and saved).
 TABLE_COLUMNS = (
@@ -108,8 +103,6 @@ TOLERANCES: dict[str, tuple[float, float]] = {
     "conncbf": (1e-4, 1e-6),
     "conncbf_clarabel": (1e-4, 1e-6),
     "conncbf_active_set": (1e-4, 1e-6),
-    "conncbf_daqp": (1e-4, 1e-6),
-    "conncbf_dense": (1e-4, 1e-6),
     "cvxpy_typical": (1e-4, 1e-6),
     "rps_style": (5e-2, 5e-2),
     "bound_closed_form": (1e-4, 1e-6),
@@ -397,14 +390,6 @@ def conncbf_active_set_prepare(ctx: Ctx) -> None:
     conncbf_prepare(ctx, "active_set")
 
 
-def conncbf_daqp_prepare(ctx: Ctx) -> None:
-    conncbf_prepare(ctx, "daqp")
-
-
-def conncbf_dense_prepare(ctx: Ctx) -> None:
-    conncbf_prepare(ctx, "dense")
-
-
 def cvxpy_typical(x: np.ndarray, u_des: np.ndarray, ctx: Ctx) -> np.ndarray:
     """What a typical user writes: dense numpy eigh, one cvxpy constraint per pair, rebuilt."""
     import cvxpy as cp
@@ -588,8 +573,6 @@ METHODS: dict[str, Method] = {
     "conncbf": Method("conncbf", conncbf_method, conncbf_prepare, 1.5),
     "conncbf_clarabel": Method("conncbf_clarabel", conncbf_method, conncbf_clarabel_prepare, 1.5),
     "conncbf_active_set": Method("conncbf_active_set", conncbf_method, conncbf_active_set_prepare, 1.5),
-    "conncbf_daqp": Method("conncbf_daqp", conncbf_method, conncbf_daqp_prepare, 1.5),
-    "conncbf_dense": Method("conncbf_dense", conncbf_method, conncbf_dense_prepare, 1.5),
     "cvxpy_typical": Method("cvxpy_typical", cvxpy_typical, None, 2.0),
     # dense rows x vars matrix; cvxopt forms Gᵀ W G: ~ rows·vars² ∝ N⁴ flops
     "rps_style": Method(

@@ -10,7 +10,7 @@ per step (cProfile, deterministic: load-independent evidence). For ``disgregativ
 cvxpy implementation (``benchmarks.bench_filter.cvxpy_typical``: numpy ``eigh`` + one cvxpy
 constraint per pair, rebuilt every step) is timed on states of the same run in the same call.
 
-    PYTHONPATH=. .venv/bin/python -m benchmarks.bench_steps --baseline 2081f5e --repeats 5 --calls
+    PYTHONPATH=. python -m benchmarks.bench_steps --baseline e0e29e3 --repeats 5 --calls
 """
 
 from __future__ import annotations
@@ -38,14 +38,14 @@ exps, solvers, calls, cvx = json.loads(sys.argv[1])
 out = []
 for name in exps:
     for solver_path in solvers:
-        solver, _, path = solver_path.partition("/")
+        solver = solver_path
         over = [f"paper={name}", f"filter.solver={solver}"]
         (cfg,) = compose_many([over])
         spec = build(cfg)
-        kw = {"fast": False} if path == "reference" else {}
-        mk = lambda: SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0, **kw)
+        mk = lambda: SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0)
         r = simulate(spec.x0, spec.task, mk(), spec.dt, spec.T)
-        row = {"experiment": name, "solver": solver, "path": path or "lean", "ms": 1e3 * r.wall_s / r.n_steps, "steps": r.n_steps}
+        row = {"experiment": name, "solver": solver, "ms": 1e3 * r.wall_s / r.n_steps, "steps": r.n_steps,
+               "retries_per_step": float(r.discrete_retries.mean())}
         if calls:
             pr = cProfile.Profile()
             pr.enable()
@@ -96,7 +96,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--experiments", default=",".join(EXPERIMENTS))
     ap.add_argument("--solvers", default="auto,clarabel", help="filter.solver values for the new code")
-    ap.add_argument("--paths", default="lean,reference", help="new code: lean (default filter) and/or reference (fast=False)")
     ap.add_argument("--calls", action="store_true", help="also count Python calls per step (cProfile)")
     ap.add_argument("--cvxpy-states", type=int, default=15, help="disgregative_40 states for cvxpy (0: off)")
     a = ap.parse_args(argv)
@@ -104,25 +103,20 @@ def main(argv: list[str] | None = None) -> int:
         print("bench_steps: --repeats must be >= 1", file=sys.stderr)
         return 2
     exps = [e for e in a.experiments.split(",") if e]
-    paths = [p for p in a.paths.split(",") if p]
-    if not paths or any(p not in ("lean", "reference") for p in paths):
-        print("bench_steps: --paths must list lean and/or reference", file=sys.stderr)
-        return 2
-    solvers = [s + ("/reference" if p == "reference" else "") for s in a.solvers.split(",") if s for p in paths]
+    solvers = [s for s in a.solvers.split(",") if s]
     samples: dict[tuple[str, str, str, str], list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         trees = [("new", ROOT, solvers)]
         if a.baseline:
-            trees.insert(0, (a.baseline, _tree(a.baseline, Path(tmp)), ["clarabel"]))
+            trees.insert(0, (a.baseline, _tree(a.baseline, Path(tmp)), ["auto"]))
         for rep in range(a.repeats):
             for label, tree, solv in trees:
                 first = rep == 0
                 for row in _sample(tree, exps, solv, a.calls and first, a.cvxpy_states if label == "new" else 0):
-                    path = row.get("path", "lean") if label == "new" else "–"
-                    samples.setdefault((label, row["experiment"], row["solver"], path), []).append(row)
-    print("| code | experiment | filter.solver | path | min ms/step | median ms/step | Python calls/step | cvxpy typical ms (ratio) |")
+                    samples.setdefault((label, row["experiment"], row["solver"]), []).append(row)
+    print("| code | experiment | filter.solver | min ms/step | median ms/step | re-solves/step | Python calls/step | cvxpy typical ms (ratio) |")
     print("|---|---|---|---|---|---|---|---|")
-    for (label, exp, solver, path), rows in samples.items():
+    for (label, exp, solver), rows in samples.items():
         ms = [r["ms"] for r in rows]
         calls = next((f"{r['calls_per_step']:.0f}" for r in rows if "calls_per_step" in r), "")
         cv = [r["cvxpy_ms"] for r in rows if "cvxpy_ms" in r]
@@ -130,7 +124,9 @@ def main(argv: list[str] | None = None) -> int:
         if cv:
             c = statistics.median(cv)
             ratio = f"{c:.0f} ({c / statistics.median(ms):.0f}×)"
-        print(f"| {label} | {exp} | {solver} | {path} | {min(ms):.3f} | {statistics.median(ms):.3f} | {calls} | {ratio} |")
+        rs = rows[0].get("retries_per_step")
+        rs = "" if rs is None else f"{rs:.3f}"
+        print(f"| {label} | {exp} | {solver} | {min(ms):.3f} | {statistics.median(ms):.3f} | {rs} | {calls} | {ratio} |")
     return 0
 
 

@@ -54,7 +54,7 @@ def test_methods_return_right_shape(traj, scenario, name):
 
 
 @pytest.mark.parametrize("scenario", bf.SCENARIOS)
-@pytest.mark.parametrize("name", ["conncbf", "conncbf_daqp", "cvxpy_typical", "rps_style", "reference"])
+@pytest.mark.parametrize("name", ["conncbf", "conncbf_active_set", "cvxpy_typical", "rps_style", "reference"])
 def test_methods_agree_with_reference(traj, scenario, name):
     tol_err, tol_viol = bf.TOLERANCES[name]
     m = bf.METHODS[name]

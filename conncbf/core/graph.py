@@ -553,6 +553,8 @@ class GraphState:
         p = self.pairs
         V = self.vecs[:, ks]
         D = V[p.i] - V[p.j]
+        if len(ks) == 1:
+            return edge_sum(p.i, p.j, self.c, D, self.diff, self.N).reshape(1, self.N, self.n)
         return np.stack([edge_sum(p.i, p.j, self.c, D[:, a : a + 1], self.diff, self.N)[0, 0] for a in range(len(ks))]).reshape(
             len(ks), self.N, self.n
         )

@@ -11,12 +11,13 @@ for it, hence the optimum of the QP with all N(N−1)/2 pairs.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from conncbf.core.cbf import Constraints, PairRows, class_k, collision_constraints, collision_pair_rows
+from conncbf.core.cbf import Constraints, PairRows, class_k, collision_constraints, collision_pair_rows, empty
 from conncbf.core.control.params import FilterParams
 from conncbf.core.graph import DenseGeometry, pair_differences, pairs_within
 from conncbf.core.qp import QPResult
@@ -62,6 +63,12 @@ def _pair_array(i: np.ndarray, j: np.ndarray) -> np.ndarray:
     out[:, 0] = i
     out[:, 1] = j
     return out
+
+
+@functools.lru_cache(maxsize=32)
+def _no_rows(kind: str, n_vars: int) -> Constraints:
+    """An empty block of ``kind`` (shared: its arrays are empty and never written)."""
+    return empty(kind, n_vars)
 
 
 def _violated(residual: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -213,6 +220,9 @@ class RowGenerator:
         if self.local is not None:
             out.append(self.local.select(loc))
         if self.with_collision:
+            if not pairs.size:
+                out.append(_no_rows("collision", self.x.size))
+                return out
             c = collision_constraints(self.x, pairs, p.d_min, p.alpha, p.k_collision)
             out.append(replace(c, b=self._tight(pairs, c.b)) if self.pair_mu else c)
         return out

@@ -256,8 +256,9 @@ class SafetyFilter:
         (``filter.solver=active_set``, :meth:`_solve_with_candidates`) or constraint generation
         (:meth:`_solve_lazily`). ``relax=False``: an infeasible QP comes back not found."""
         if mu.any():
-            blocks = [replace(b, b=b.b + mu.conn) for b in blocks] if mu.conn else blocks
-            cones = [c.tightened(mu.conn) for c in cones] if mu.conn else cones
+            if mu.conn:
+                blocks = [Constraints(b.kind, b.rows, b.cols, b.vals, b.b + mu.conn, b.h, b.n_vars, b.pairs) for b in blocks]
+                cones = [c.tightened(mu.conn) for c in cones]
             gen.pair_mu = mu.pairs
             if gen.local is not None and mu.local.any():
                 gen.local = replace(gen.base_local, b=gen.base_local.b + mu.local)
