@@ -710,21 +710,24 @@ def regress(
     for row in cmp.iter_rows(named=True):
         t.add_row(*[_fmt(v) for v in row.values()], style="" if row["pass"] else "red")
     out.print(t)
+    from conncbf.paper.claims import headline, tally
+
     notes: list[str] = []
     claims = record.claims_of(measured, notes)
     ct = Table(title="claims of the paper (conncbf.paper.claims)")
-    for c in ("claim", "experiment", "value", "threshold", "pass"):
+    for c in ("claim", "experiment", "value", "threshold (compared with)", "verdict"):
         ct.add_column(c)
     for c in claims:
-        ct.add_row(c["claim"], c["experiment"], _fmt(c["value"]), _fmt(c["threshold"]), c.get("verdict", _fmt(c["pass"])),
-                   style="" if c["pass"] else "red")
+        ct.add_row(c["claim"], c["experiment"], _fmt(c["value"]), c["compared"], c["verdict"],
+                   style="red" if c["verdict"] == "FAIL" else "")
     out.print(ct)
+    out.print(headline(claims), highlight=False)
     for n in notes if only else []:
         console.print(f"[yellow]note:[/] {n}", highlight=False)
     n_bad = int((~cmp["pass"]).sum())
-    n_claims = sum(not c["pass"] for c in claims)
+    n_claims = tally(claims).n_failed
     if n_bad or n_claims:
-        fail(f"{n_bad} metrics off their stored values, {n_claims} claims of the paper failed")
+        fail(f"{n_bad} metrics off their stored values, {n_claims} tested claims of the paper failed")
 
 
 def _version(value: bool) -> None:

@@ -27,7 +27,8 @@ def test_claims_table_passes_on_the_paper_set():
     v = evaluate([record.measured_of(n, *paper_run(n)).run for n in EXPERIMENTS], notes)
     assert notes == []
     assert {x["claim"] for x in v} == {c.name for c in CLAIMS}
-    assert all(x["pass"] for x in v), [x for x in v if not x["pass"]]
+    assert not [x for x in v if x["verdict"] == "FAIL"]  # PASS, or not binding (nothing tested)
+    assert sum(x["verdict"] == "PASS" for x in v) >= 10  # most of them tested
 
 
 def test_consensus_disconnects_without_h():

@@ -4,7 +4,8 @@ Every consumer reads this module: ``conncbf report`` (claims on stored runs), ``
 (claims on in-process runs, plus the metrics of record against ``experiments/paper/metrics.csv``)
 and the tests. A claim is evaluated on the per-run metrics of :mod:`conncbf.pipeline.metrics`,
 which are computed the same way from a ``SimResult`` and from a stored ``steps.parquet``, so
-report and regress cannot disagree on "pass".
+report and regress cannot disagree on a verdict. :func:`tally` / :func:`headline` are the one place
+verdicts are counted: out of the *tested* claims (PASS or FAIL), a not-binding claim counted apart.
 
 numpy-free and Polars-free: importing this module is cheap.
 """
@@ -12,6 +13,7 @@ numpy-free and Polars-free: importing this module is cheap.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -31,14 +33,21 @@ class Claim:
     * ``op`` -- ``">="``: value >= threshold; ``"<"``: value < threshold; ``"exists"``: the value is
       defined (e.g. the graph did disconnect); ``"holds"``: the boolean metric ``decides`` is true.
     * ``threshold`` -- ``"eps"`` / ``"d_min"`` (of that run's config) minus ``tol``, ``"zero"``
-      (:data:`ZERO_TOL`), or ``"<metric>"`` / ``"<metric>@<experiment>"``: a metric of this run / of
-      another experiment's run.
+      (:data:`ZERO_TOL`, which is then ``tol``), or ``"<metric>"`` / ``"<metric>@<experiment>"``: a
+      metric of this run / of another experiment's run (compared strictly, ``tol`` 0).
+    * ``tol`` -- the tolerance the test applies (the verdict's ``tolerance``): subtracted from eps /
+      d_min, the zero level itself, the band of a ``"holds"`` claim, or the metric's own tolerance
+      (an edge is kept while d <= R + :data:`EDGE_TOL`).
     * ``statement`` -- the claim with its tolerance, in words (documentation and summary detail).
+    * ``compared`` -- for ``"exists"`` / ``"holds"``: the test in words, a template of ``eps``,
+      ``d_min``, ``tol`` (formatted as ``1e-9``); ``">="`` / ``"<"`` claims get theirs from ``threshold`` (:func:`compared_text`).
     * ``binding`` -- a count metric (e.g. ``collision_binding_steps``): when it is 0 the CBF the
-      claim is about never shaped u, and the verdict is ``"not binding"`` instead of PASS/FAIL.
+      claim is about never shaped u, and the verdict is ``"not binding"`` instead of PASS (a value
+      on the failing side stays FAIL).
 
-    A verdict's ``verdict`` is ``"PASS"``, ``"FAIL"`` or ``"not binding"``; ``pass`` is False only
-    for FAIL (a not-binding claim has not failed, but it has not been tested either).
+    A verdict's ``verdict`` is ``"PASS"``, ``"FAIL"`` or ``"not binding"``; ``pass`` is True only
+    for PASS (a not-binding claim has not failed, but it has not been tested either: it is neither
+    counted as a pass nor as a failure, see :func:`tally`).
     """
 
     name: str
@@ -51,6 +60,7 @@ class Claim:
     decides: str | None = None
     detail: str = ""
     binding: str | None = None
+    compared: str = ""
 
 
 TOL = IN_C_TOL
@@ -64,9 +74,10 @@ CLAIMS: tuple[Claim, ...] = (
     ),
     Claim(
         "lambda2 reaches 0 without h(x) (disconnection)", ("consensus_none",), "disconnect_time",
-        "exists", "zero", 0.0,
+        "exists", "zero", ZERO_TOL,
         f"Fig. consensus (a): without h(x) consensus disconnects: lambda2(t) <= {ZERO_TOL:g} at some t",
         detail="value = first t [s] with lambda2 <= threshold; min lambda2 = {min_lambda2:.4g}",
+        compared="exists: a t with lambda2 ≤ 0 + {tol}",
     ),
     Claim(
         "min inter-robot distance stays >= d_min", ("consensus_global", ALL_WITH_D_MIN), "min_distance",
@@ -84,6 +95,7 @@ CLAIMS: tuple[Claim, ...] = (
         "eps - 1e-6 and never leaves either band again; with linear alpha h(t) = h0 e^(-t), so eps is "
         "approached asymptotically and never reached (value: time to eps - 1e-3)",
         decides="approaches_eps",
+        compared="holds: lambda2 reaches eps − {tol} = {eps} − {tol}, later eps − 1e-6, and stays",
         detail="t(eps - 1e-3) = {time_to_eps_1e-3} s, t(eps - 1e-6) = {time_to_eps_1e-6} s, "
         "max(lambda2 - eps) = {max_h:.3g}; lambda2(0) = {lambda2_initial:.4g}",
     ),
@@ -99,11 +111,12 @@ CLAIMS: tuple[Claim, ...] = (
     ),
     Claim(
         "coverage with h_local keeps every initial edge", ("coverage_local",), "edges_kept_min", "holds",
-        "edges_kept_initial", 0.0,
+        "edges_kept_initial", EDGE_TOL,
         f"Sec. VI, h_local (Eq. 16): no initial edge is ever lost (an edge is kept while d_ij <= R + {EDGE_TOL:g} m, "
         "the QP's tolerance). Finding: with the weights of Eq. (weight) an edge at d = R has weight 0, so "
         "h_local can keep every edge while lambda2 = 0",
         decides="edges_kept_unchanged",
+        compared="holds: edges_kept = edges_kept at step 0, every step (kept while d ≤ R + {tol} m)",
         detail="value = min edges_kept, threshold = edges_kept at step 0; {edges_kept_changes} step(s) differ; "
         "min lambda2 = {min_lambda2:.3g}",
     ),
@@ -115,8 +128,8 @@ CLAIMS: tuple[Claim, ...] = (
     ),
     # --- added by the paperfig helper (scenarios on the paper's axes, issue 9 sec. 4) -----------
     Claim(
-        "coverage with h_local stays connected", ("coverage_local",), "min_lambda2", ">=", "zero", 0.0,
-        f"Fig. coverage (a): with h_local the group stays connected, lambda2(t) > {ZERO_TOL:g} for all t",
+        "coverage with h_local stays connected", ("coverage_local",), "min_lambda2", ">=", "zero", ZERO_TOL,
+        f"Fig. coverage (a): with h_local the group stays connected, lambda2(t) >= {ZERO_TOL:g} for all t",
         detail="value = min lambda2 with h_local",
     ),
     Claim(
@@ -206,6 +219,39 @@ def _threshold(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> f
     return _num(_metric(by_exp[exp] if exp else run, key))
 
 
+def _nominal(c: Claim, run: RunMetrics) -> float | None:
+    """The bound the paper states (eps, d_min) where the test compares with it minus ``tol``."""
+    return {"eps": run.eps, "d_min": run.d_min}.get(c.threshold)
+
+
+def _g(x: float) -> str:
+    """``f"{x:g}"`` with the exponent as written in the claims (``1e-9``, not ``1e-09``)."""
+    return re.sub(r"e([+-])0*(\d)", lambda m: f"e{'-' if m[1] == '-' else ''}{m[2]}", f"{x:g}")
+
+
+def compared_text(c: Claim, run: RunMetrics, threshold: float) -> str:
+    """The test a verdict applies, with its tolerance, e.g. ``"≥ d_min − 1e-9 = 1.5 − 1e-9"``."""
+    if c.compared:
+        return c.compared.format(eps=_g(run.eps), d_min=_g(run.d_min), tol=_g(c.tol))
+    sym = {">=": "≥", "<": "<"}[c.op]
+    nominal = _nominal(c, run)
+    if nominal is not None:
+        return f"{sym} {c.threshold} − {_g(c.tol)} = {_g(nominal)} − {_g(c.tol)}" if c.tol else f"{sym} {_g(nominal)}"
+    if c.threshold == "zero":
+        return f"{sym} 0 + {_g(ZERO_TOL)}"
+    return f"{sym} {c.threshold} = {threshold:.6g} ({'strict, ' if sym == '<' else ''}no tolerance)"
+
+
+def _margin(c: Claim, v: float, thr: float) -> float:
+    """How far the value is on the passing side of the compared threshold (>= 0 passes for ``">="``,
+    > 0 for ``"<"``); nan for ``"exists"`` / ``"holds"``."""
+    if c.op == ">=":
+        return v - thr
+    if c.op == "<":
+        return thr - v
+    return math.nan
+
+
 def _verdict(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> dict[str, Any]:
     v = _num(_metric(run, c.value))
     thr = _threshold(c, run, by_exp)
@@ -223,15 +269,82 @@ def _verdict(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> dic
     detail = c.detail.format_map(_Fields(fields))
     if c.decides == "stays_in_C_after_entry" and not ok and math.isfinite(v):
         detail += "; left C again afterwards"
+    nominal = _nominal(c, run)
+    if ok and c.op == ">=" and nominal is not None and v < nominal:
+        detail += (f"; within tolerance: value − {c.threshold} = {_g(v - nominal)} (passes only by "
+                   f"the {_g(c.tol)} tolerance)")
     label = run.label or run.experiment
     if len(c.experiments) > 1 and c.threshold.partition("@")[2]:
         label = " vs ".join(c.experiments)
     verdict = "PASS" if ok else "FAIL"
     if c.binding is not None and _metric(run, c.binding) == 0:
-        verdict, ok = NOT_BINDING, True
-        detail = f"{NOT_BINDING}: {detail}"
-    return {"claim": c.name, "experiment": label, "value": v, "threshold": float(thr), "pass": bool(ok),
-            "verdict": verdict, "run_id": run.run_id, "detail": detail}
+        # the constraint never shaped u: a value on the passing side tested nothing; one on the
+        # failing side is still a failure of the claim
+        verdict = NOT_BINDING if ok else "FAIL"
+        detail = f"{NOT_BINDING}: {detail}" if ok else f"fails although never binding: {detail}"
+    return {"claim": c.name, "experiment": label, "value": v, "threshold": float(thr), "tolerance": c.tol,
+            "margin": _margin(c, v, float(thr)), "compared": compared_text(c, run, float(thr)),
+            "pass": verdict == "PASS", "verdict": verdict, "run_id": run.run_id, "detail": detail}
+
+
+@dataclass(frozen=True)
+class Tally:
+    """The counts of a list of verdicts (:func:`tally`): a not-binding claim was not tested, so it
+    is neither a pass nor a failure and is not in ``tested``."""
+
+    passed: int
+    failed: tuple[str, ...]  # "claim (experiment, ...)" per failing claim
+    not_binding: tuple[str, ...]  # the same, per claim whose constraint never shaped u
+    n_failed: int
+    n_not_binding: int
+
+    @property
+    def tested(self) -> int:
+        return self.passed + self.n_failed
+
+    @property
+    def all_passed(self) -> bool:
+        """At least one claim was tested and no tested claim failed."""
+        return self.tested > 0 and self.n_failed == 0
+
+
+def _grouped(verdicts: Sequence[Mapping[str, Any]]) -> tuple[str, ...]:
+    """``"claim (exp1, exp2)"`` per claim, in the order the claims first appear."""
+    by: dict[str, list[str]] = {}
+    for v in verdicts:
+        by.setdefault(v["claim"], []).append(v["experiment"])
+    return tuple(f"{c} ({', '.join(es)})" for c, es in by.items())
+
+
+def tally(verdicts: Iterable[Mapping[str, Any]]) -> Tally:
+    """Count verdicts by their ``verdict`` (PASS / FAIL / not binding): the ONE place claims are
+    counted (summary.md's headline, ``report``'s and ``reproduce``'s exit status, ``regress``)."""
+    vs = list(verdicts)
+    failed = [v for v in vs if v["verdict"] == "FAIL"]
+    nb = [v for v in vs if v["verdict"] == NOT_BINDING]
+    unknown = {v["verdict"] for v in vs} - {"PASS", "FAIL", NOT_BINDING}
+    if unknown:
+        raise ValueError(f"unknown claim verdict(s): {', '.join(map(repr, sorted(unknown)))}")
+    return Tally(passed=sum(v["verdict"] == "PASS" for v in vs), failed=_grouped(failed),
+                 not_binding=_grouped(nb), n_failed=len(failed), n_not_binding=len(nb))
+
+
+def headline(verdicts: Iterable[Mapping[str, Any]], *, bold: bool = False) -> str:
+    """One line: passes out of the *tested* claims, the failures by name, the not-binding ones by
+    name, e.g. ``"13/13 tested claims pass; 4 not binding (...): <claim> (<experiments>)."``."""
+    t = tally(verdicts)
+    count = f"{t.passed}/{t.tested} tested claims pass"
+    if t.n_failed:
+        count += f", {t.n_failed} FAIL"
+    line = f"**{count}**" if bold else count
+    if t.n_failed:
+        line += ": " + "; ".join(t.failed)
+    if t.n_not_binding:
+        line += (f"; {t.n_not_binding} not binding (the constraint never shaped u, so nothing was tested): "
+                 + "; ".join(t.not_binding))
+    if not t.tested:
+        line += " (no claim was tested)"
+    return line + "."
 
 
 class _Fields(dict):
@@ -254,8 +367,11 @@ def evaluate(
     *,
     all_runs: Sequence[RunMetrics] | None = None,
 ) -> list[dict[str, Any]]:
-    """One verdict dict per checked claim: claim, experiment, value, threshold, pass, verdict
-    (PASS | FAIL | not binding), run_id, detail.
+    """One verdict dict per checked claim: claim, experiment, value, threshold (the number compared
+    with, tolerance included), tolerance, margin (value - threshold, >= 0 passes; for ``"<"``
+    threshold - value, > 0 passes; nan for exists/holds), compared (the test in words, e.g.
+    ``"≥ eps − 1e-9 = 0.1 − 1e-9"``), verdict (PASS | FAIL | not binding), pass (verdict == PASS),
+    run_id, detail (ends ``"within tolerance: ..."`` for a pass that only the tolerance decides).
 
     ``runs`` holds one run per experiment; ``all_runs`` (default ``runs``) every run, for the claims
     that apply to every run with d_min > 0. A claim whose experiment is missing is not listed; a

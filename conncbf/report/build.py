@@ -25,7 +25,7 @@ class ReportResult:
     pdf: Path | None = None
     runs_used: dict[str, str] = field(default_factory=dict)  # experiment -> run dir
     skipped_figures: list[str] = field(default_factory=list)
-    all_passed: bool = False  # at least one claim was checked and every checked claim passed
+    all_passed: bool = False  # at least one claim was tested and none failed (conncbf.paper.claims.tally)
     l2only: list[dict[str, Any]] = field(default_factory=list)  # conncbf.report.variants rows
 
 
@@ -35,6 +35,7 @@ def build_report(
 ) -> ReportResult:
     """Write data/*.csv, fig_*.tex, figures.tex, fig_*.png, summary.md/.csv (and figures.pdf) to ``out``."""
     from conncbf.paper import EXPERIMENTS
+    from conncbf.paper.claims import tally
     from conncbf.report import latex, pgfplots, summary, tables
     from conncbf.report.loading import load_runs
     from conncbf.report.specs import CONSENSUS_SNAPSHOTS, SNAPSHOT_CAPTION, SNAPSHOTS
@@ -93,7 +94,7 @@ def build_report(
     res.l2only, vnotes = variants.comparison(rs)
     res.notes += vnotes
     res.claims = summary.claims_from_runs(rs, res.notes)
-    res.all_passed = bool(res.claims) and all(c["pass"] for c in res.claims)
+    res.all_passed = tally(res.claims).all_passed
     res.files += summary.write_summary(out, res, rs)
     if pdf:
         res.pdf, msg = latex.compile_latex(out / "figures.tex")
