@@ -168,7 +168,7 @@ def test_pass_through_the_tolerance_is_visible():
     key = (MIN_D, "consensus_global")
     v = by(evaluate(runs(consensus_global={"min_distance": 1.4999999999999967})))[key]
     assert v["verdict"] == "PASS" and 0 <= v["margin"] < v["tolerance"] == 1e-9
-    assert "within tolerance: value − d_min = -3.33067e-15 (passes only by the 1e-9 tolerance)" in v["detail"]
+    assert "within tolerance: value − d_min = -3.3e-15 (passes only by the 1e-9 tolerance)" in v["detail"]
     v = by(evaluate(runs()))[key]  # exactly d_min: not below it, no tolerance needed
     assert v["verdict"] == "PASS" and "within tolerance" not in v["detail"] and v["margin"] == pytest.approx(1e-9)
 

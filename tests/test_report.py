@@ -308,13 +308,13 @@ def test_claims_all_pass_on_paper_like_runs(paper_set, tmp_path):
     t_enter = by[("N=4 starting below eps approaches eps", "disgregative_4")]["value"]
     assert t_enter == pytest.approx(np.log(70) / 1.5, abs=0.011)  # 0.1 - 0.07 exp(-1.5 t) >= 0.099
     for c in res.claims:
-        assert set(c) >= {"claim", "experiment", "value", "threshold", "pass"}
+        assert set(c) >= {"claim", "experiment", "value", "threshold", "tolerance", "margin", "compared", "verdict"}
     with (tmp_path / "out" / "summary.csv").open() as f:
         rows = list(csv.DictReader(f))
-    assert list(rows[0]) == ["claim", "experiment", "value", "threshold", "pass"]
-    assert len(rows) == 11 and all(r["pass"] == "true" for r in rows)
+    assert list(rows[0]) == ["claim", "experiment", "value", "threshold", "tolerance", "margin", "verdict", "compared"]
+    assert len(rows) == 11 and all(r["verdict"] == "pass" for r in rows)
     md = (tmp_path / "out" / "summary.md").read_text()
-    assert "11/11 claims pass" in md
+    assert "**11/11 tested claims pass**." in md and "not binding" not in md
 
 
 def test_failing_claims_reported_as_fail(tmp_path):
@@ -566,10 +566,88 @@ def test_summary_shows_not_binding_verdicts():
     """A claim whose constraint never shaped u reads "not binding" in summary.md, not PASS."""
     from conncbf.report import summary as summary_mod
 
+    common = {"compared": "≥ x", "margin": 0.5, "tolerance": 0.0}
     claims = [
-        {"claim": "min d", "experiment": "a", "value": 1.0, "threshold": 0.5, "pass": True, "verdict": "not binding"},
-        {"claim": "min d", "experiment": "b", "value": 0.5, "threshold": 0.5, "pass": True, "verdict": "PASS"},
-        {"claim": "min l2", "experiment": "c", "value": 0.0, "threshold": 0.1, "pass": False, "verdict": "FAIL"},
+        {"claim": "min d", "experiment": "a", "value": 1.0, "threshold": 0.5, "verdict": "not binding", **common},
+        {"claim": "min d", "experiment": "b", "value": 0.5, "threshold": 0.5, "verdict": "PASS", **common},
+        {"claim": "min l2", "experiment": "c", "value": 0.0, "threshold": 0.1, "verdict": "FAIL", **common},
     ]
     lines = summary_mod.claim_lines(claims)
     assert "| not binding |" in lines[0] and "| PASS |" in lines[1] and "| **FAIL** |" in lines[2]
+
+
+def _no_collision_row_bound(run_dir: Path, binding: int = 0) -> None:
+    """Add the filter's collision-row columns to a stored run: ``binding`` rows bound at each step."""
+    f = run_dir / "steps.parquet"
+    df = pl.read_parquet(f)
+    df.with_columns(n_collision_rows=pl.lit(2, pl.Int32), collision_binding=pl.lit(binding, pl.Int32)).write_parquet(f)
+
+
+def _csv_rows(path: Path) -> dict[tuple[str, str], dict[str, str]]:
+    with path.open() as f:
+        return {(r["claim"], r["experiment"]): r for r in csv.DictReader(f)}
+
+
+MIN_D = "min inter-robot distance stays >= d_min"
+
+
+def test_not_binding_is_neither_counted_nor_written_as_a_pass(paper_set, tmp_path):
+    """consensus_none's collision rows never bound: its min-distance claim was not tested. The
+    headline counts 10 tested claims of 11 (by hand: 11 rows, 1 not binding), summary.csv says
+    'not binding' and has no pass column that could read true."""
+    _no_collision_row_bound(paper_set["consensus_none"])
+    _no_collision_row_bound(paper_set["consensus_global"], binding=1)  # bound: tested as usual
+    res = build_report(tmp_path / "sweep", tmp_path / "out", png=False)
+    assert res.all_passed and len(res.claims) == 11
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert ("**10/10 tested claims pass**; 1 not binding (the constraint never shaped u, so nothing was tested): "
+            f"{MIN_D} (consensus_none).") in md
+    assert "11/11" not in md and "claims pass**" not in md.replace("tested claims pass**", "")
+    assert f"| {MIN_D} | consensus_none | " in md and "| not binding | not binding: d_min = 1.5" in md
+    rows = _csv_rows(tmp_path / "out" / "summary.csv")
+    assert "pass" not in next(iter(rows.values()))
+    assert rows[(MIN_D, "consensus_none")]["verdict"] == "not binding"
+    assert rows[(MIN_D, "consensus_global")]["verdict"] == "pass"
+    assert sorted(r["verdict"] for r in rows.values()) == ["not binding"] + ["pass"] * 10
+    # polars reads it back without a boolean to .all() over
+    assert pl.read_csv(tmp_path / "out" / "summary.csv")["verdict"].to_list().count("pass") == 10
+
+
+def _set_d_min(run_dir: Path, d_min: float) -> None:
+    m = json.loads((run_dir / "manifest.json").read_text())
+    m["config"]["filter"]["d_min"] = d_min
+    (run_dir / "manifest.json").write_text(json.dumps(m))
+
+
+def test_fail_stays_fail_in_headline_and_csv(paper_set, tmp_path):
+    """A run whose d_min no pair keeps fails, binding or not; the headline names it."""
+    _set_d_min(paper_set["consensus_none"], 50.0)
+    _no_collision_row_bound(paper_set["consensus_none"])
+    res = build_report(tmp_path / "sweep", tmp_path / "out", png=False)
+    assert not res.all_passed and len(res.claims) == 11
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert f"**10/11 tested claims pass, 1 FAIL**: {MIN_D} (consensus_none)." in md
+    assert "| **FAIL** | fails although never binding:" in md
+    assert _csv_rows(tmp_path / "out" / "summary.csv")[(MIN_D, "consensus_none")]["verdict"] == "FAIL"
+
+
+def test_rows_state_the_tolerance_and_a_pass_by_tolerance(paper_set, tmp_path):
+    """Thresholds are printed as compared (eps − 1e-9, d_min − 1e-9); a min distance 1e-12 below
+    d_min passes by the tolerance only, and the row says so (margin < tolerance, 'within tolerance')."""
+    cg = paper_set["consensus_global"]
+    d = float(pl.read_parquet(cg / "steps.parquet")["min_distance"].min())
+    _set_d_min(cg, d + 1e-12)  # the run stays 1e-12 below d_min, within 1e-9
+    build_report(tmp_path / "sweep", tmp_path / "out", png=False)
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert "| ≥ eps − 1e-9 = 0.1 − 1e-9 |" in md and "| ≥ d_min − 1e-9 = 1.5 − 1e-9 |" in md  # consensus_none
+    row = next(r for r in md.splitlines() if r.startswith(f"| {MIN_D} | consensus_global |"))
+    assert "| PASS |" in row and "within tolerance: value − d_min = -1e-12" in row
+    csv_row = _csv_rows(tmp_path / "out" / "summary.csv")[(MIN_D, "consensus_global")]
+    assert csv_row["verdict"] == "pass" and float(csv_row["tolerance"]) == 1e-9
+    assert float(csv_row["threshold"]) == d + 1e-12 - 1e-9
+    margin = float(csv_row["margin"])
+    assert margin == pytest.approx(1e-9 - 1e-12, rel=1e-3) and 0 <= margin < float(csv_row["tolerance"])
+    assert csv_row["compared"].startswith("≥ d_min − 1e-9 = ")
+    edges = _csv_rows(tmp_path / "out" / "summary.csv")[("coverage with h_local keeps every initial edge",
+                                                         "coverage_local")]
+    assert edges["margin"] == "" and float(edges["tolerance"]) == 1e-6  # holds: no margin; d <= R + 1e-6

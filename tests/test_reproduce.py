@@ -21,7 +21,8 @@ def test_reproduce_writes_the_paper_figures(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     rep = tmp_path / "paper_report"
     summary = pl.read_csv(rep / "summary.csv")
-    assert summary.height >= 10 and summary["pass"].all()
+    assert summary.height >= 10 and "FAIL" not in summary["verdict"].to_list()
+    assert summary["verdict"].to_list().count("pass") >= 10  # tested, not only "not binding"
     # the paper's pgfplots layouts
     assert pl.read_csv(rep / "data" / "consensus_distance.csv").width == 73
     assert pl.read_csv(rep / "data" / "consensus_lambda_2_all.csv").width == 3
@@ -47,12 +48,13 @@ def test_reproduce_writes_the_paper_figures(tmp_path):
     assert len(runs) == len(_ALL)  # the paper set (incl. the lambda2-row-only variants)
     # `report` (stored runs of the sweep) and `regress` (in-process runs) agree claim by claim
     from conncbf.paper import EXPERIMENTS, record
+    from conncbf.report.summary import CSV_VERDICT
     from tests.helpers import paper_run
 
     regress = record.claims_of([record.measured_of(n, *paper_run(n)) for n in EXPERIMENTS])
     rows = summary.to_dicts()
-    assert [(r["claim"], r["experiment"], r["pass"]) for r in rows] == [
-        (c["claim"], c["experiment"], c["pass"]) for c in sorted(regress, key=_order(rows))
+    assert [(r["claim"], r["experiment"], r["verdict"]) for r in rows] == [
+        (c["claim"], c["experiment"], CSV_VERDICT[c["verdict"]]) for c in sorted(regress, key=_order(rows))
     ]
     for r, c in zip(rows, sorted(regress, key=_order(rows)), strict=True):
         assert r["value"] == pytest.approx(c["value"], rel=1e-6, nan_ok=True), r

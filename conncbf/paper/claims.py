@@ -224,9 +224,9 @@ def _nominal(c: Claim, run: RunMetrics) -> float | None:
     return {"eps": run.eps, "d_min": run.d_min}.get(c.threshold)
 
 
-def _g(x: float) -> str:
-    """``f"{x:g}"`` with the exponent as written in the claims (``1e-9``, not ``1e-09``)."""
-    return re.sub(r"e([+-])0*(\d)", lambda m: f"e{'-' if m[1] == '-' else ''}{m[2]}", f"{x:g}")
+def _g(x: float, spec: str = "g") -> str:
+    """``format(x, spec)`` with the exponent as written in the claims (``1e-9``, not ``1e-09``)."""
+    return re.sub(r"e([+-])0*(\d)", lambda m: f"e{'-' if m[1] == '-' else ''}{m[2]}", format(x, spec))
 
 
 def compared_text(c: Claim, run: RunMetrics, threshold: float) -> str:
@@ -271,7 +271,7 @@ def _verdict(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> dic
         detail += "; left C again afterwards"
     nominal = _nominal(c, run)
     if ok and c.op == ">=" and nominal is not None and v < nominal:
-        detail += (f"; within tolerance: value − {c.threshold} = {_g(v - nominal)} (passes only by "
+        detail += (f"; within tolerance: value − {c.threshold} = {_g(v - nominal, '.2g')} (passes only by "
                    f"the {_g(c.tol)} tolerance)")
     label = run.label or run.experiment
     if len(c.experiments) > 1 and c.threshold.partition("@")[2]:

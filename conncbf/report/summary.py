@@ -1,4 +1,5 @@
-"""The paper's claims on stored runs, and ``summary.md`` / ``summary.csv`` (one row per claim).
+"""The paper's claims on stored runs, and ``summary.md`` / ``summary.csv`` (one row per claim, with
+its verdict ``pass`` / ``FAIL`` / ``not binding``; columns: :func:`write_summary`).
 
 The claims are :data:`conncbf.paper.claims.CLAIMS`, evaluated on each stored run's
 :func:`conncbf.pipeline.metrics.step_metrics` (full, unthinned series) -- the same table and the same
@@ -11,7 +12,7 @@ import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from conncbf.paper.claims import CLAIMS, Claim, evaluate
+from conncbf.paper.claims import CLAIMS, Claim, evaluate, headline
 from conncbf.report.series import MAX_POINTS
 from conncbf.report.specs import AXIS_POINT_BUDGET
 
@@ -21,13 +22,17 @@ if TYPE_CHECKING:
     from conncbf.report.build import ReportResult
     from conncbf.report.loading import Runs, RunSet
 
-SUMMARY_COLUMNS = ("claim", "experiment", "value", "threshold", "pass")
+#: summary.csv's columns, in order (meaning: :func:`write_summary`)
+SUMMARY_COLUMNS = ("claim", "experiment", "value", "threshold", "tolerance", "margin", "verdict", "compared")
+#: the ``verdict`` column's words for :mod:`conncbf.paper.claims` verdicts
+CSV_VERDICT = {"PASS": "pass", "FAIL": "FAIL", "not binding": "not binding"}
 
 
 def claims_from_runs(
     runs: Runs | RunSet, notes: list[str] | None = None, claims: Iterable[Claim] = CLAIMS
 ) -> list[dict[str, Any]]:
-    """One dict per paper claim: claim, experiment, value, threshold, pass (+ run_id, detail).
+    """One verdict dict per paper claim (:func:`conncbf.paper.claims.evaluate`: claim, experiment,
+    value, threshold, tolerance, margin, compared, verdict, pass, run_id, detail).
 
     Claims whose experiment is missing are not listed; a line saying so goes to ``notes``."""
     from conncbf.report.loading import load_runs
@@ -53,20 +58,34 @@ def _fmt_val(v: Any) -> str:
 
 
 def write_summary(out: Path, res: ReportResult, rs: RunSet) -> list[Path]:
-    """``summary.csv`` (the claims, full precision) and ``summary.md`` (claims, runs used, notes)."""
+    """``summary.csv`` (the claims, full precision) and ``summary.md`` (the headline of
+    :func:`conncbf.paper.claims.headline`, the claims, runs used, notes).
+
+    summary.csv has one row per claim and the columns :data:`SUMMARY_COLUMNS`:
+
+    * ``claim``, ``experiment``, ``value`` -- the claim, where it was checked, the value measured;
+    * ``threshold`` -- the number the value is compared with, tolerance included (``0.1 - 1e-9``
+      for "lambda2 >= eps" at eps = 0.1); ``tolerance`` -- the tolerance in it (1e-9);
+    * ``margin`` -- value - threshold (>= 0 passes; threshold - value for a strict "<" claim, > 0
+      passes; empty for an exists/holds claim). A pass that only the tolerance decides has
+      0 <= margin < tolerance (summary.md's detail says "within tolerance");
+    * ``verdict`` -- ``pass``, ``FAIL`` or ``not binding`` (the constraint never shaped u: not tested);
+    * ``compared`` -- the test in words, e.g. ``≥ d_min − 1e-9 = 1.5 − 1e-9``.
+
+    There is deliberately no boolean ``pass`` column: a not-binding claim has neither passed nor
+    failed, which a boolean cannot say (true would count it as a pass; a null would be skipped by
+    ``.all()``). Test ``verdict == "pass"`` for a pass, ``verdict != "FAIL"`` for "nothing failed".
+    """
     import polars as pl
 
-    rows = [{k: c[k] for k in SUMMARY_COLUMNS} for c in res.claims]
-    df = pl.DataFrame(rows, schema={"claim": pl.String, "experiment": pl.String, "value": pl.Float64,
-                                    "threshold": pl.Float64, "pass": pl.Boolean})
+    rows = [{**{k: c[k] for k in SUMMARY_COLUMNS}, "verdict": CSV_VERDICT[c["verdict"]],
+             "margin": c["margin"] if math.isfinite(c["margin"]) else None} for c in res.claims]
+    text = ("claim", "experiment", "verdict", "compared")
+    df = pl.DataFrame(rows, schema={k: pl.String if k in text else pl.Float64 for k in SUMMARY_COLUMNS})
     df.write_csv(out / "summary.csv", float_precision=None)
-    md = ["# conncbf report: paper claims", ""]
-    n_pass = sum(c["pass"] for c in res.claims)
-    n_nb = sum(c.get("verdict") == "not binding" for c in res.claims)
-    md.append(f"**{n_pass}/{len(res.claims)} claims pass** "
-              f"({'all passed' if res.all_passed else 'NOT all passed'}"
-              + (f"; {n_nb} of them not binding: the constraint never shaped u" if n_nb else "") + ").")
-    md += ["", "| claim | experiment | value | threshold | verdict | detail |", "|---|---|---|---|---|---|"]
+    md = ["# conncbf report: paper claims", "", headline(res.claims, bold=True)]
+    md += ["", "| claim | experiment | value | threshold (compared with) | margin | verdict | detail |",
+           "|---|---|---|---|---|---|---|"]
     md += claim_lines(res.claims)
     from conncbf.report.variants import markdown
 
@@ -90,12 +109,14 @@ def write_summary(out: Path, res: ReportResult, rs: RunSet) -> list[Path]:
 
 
 def claim_lines(claims: list[dict]) -> list[str]:
-    """One summary.md table row per claim; the verdict column reads PASS, **FAIL** or
+    """One summary.md table row per claim; the threshold column is the test with its tolerance
+    (``compared``, e.g. "≥ eps − 1e-9 = 0.1 − 1e-9"), the verdict column reads PASS, **FAIL** or
     ``not binding`` (a constraint that never shaped u is not reported as a pass)."""
     out = []
     for c in claims:
-        verdict = c.get("verdict") or ("PASS" if c["pass"] else "FAIL")
+        verdict = c["verdict"]
         shown = "**FAIL**" if verdict == "FAIL" else verdict
-        out.append(f"| {c['claim']} | {c['experiment']} | {_fmt_val(c['value'])} | {_fmt_val(c['threshold'])} "
-                   f"| {shown} | {c.get('detail', '')} |")
+        margin = "" if not math.isfinite(c["margin"]) else _fmt_val(c["margin"])
+        out.append(f"| {c['claim']} | {c['experiment']} | {_fmt_val(c['value'])} | {c['compared']} "
+                   f"| {margin} | {shown} | {c.get('detail', '')} |")
     return out
