@@ -57,6 +57,62 @@ def test_invariance_when_k_dt_at_most_one():
     assert np.all(dc.discrete_target(h, 0.5, "cubic", 2.0) >= 0)  # k·dt·h² ≤ 1 for h ≤ 1
 
 
+# ---------------------------------------------------------------- the target never changes sign
+#: h values on both sides of 0 (and at it), and k·dt on both sides of 1
+H_GRID = (-3.0, -1.0, -0.5, -1e-3, 0.0, 1e-3, 0.5, 0.99, 1.0, 1.5, 3.0)
+KDT_GRID = (0.1, 0.5, 0.9, 1.0, 1.1, 1.5, 2.0, 10.0)
+
+
+def _euler_target_by_hand(h: float, kdt: float, alpha: str) -> float:
+    """The unclamped explicit-Euler target h − dt·α(h), written out (α(h) = k·h or k·h³)."""
+    return h - kdt * h if alpha == "linear" else h - kdt * h * h * h
+
+
+@pytest.mark.parametrize("alpha", ["linear", "cubic"])
+def test_discrete_target_never_changes_sign_and_is_euler_where_that_does_not(alpha):
+    dt = 0.1
+    for kdt in KDT_GRID:
+        k = kdt / dt
+        for h in H_GRID:
+            got = float(dc.discrete_target(h, dt, alpha, k))
+            euler = _euler_target_by_hand(h, kdt, alpha)
+            assert got * h >= 0.0, (alpha, kdt, h, got)  # sign(target) never opposite to sign(h)
+            assert (got >= 0.0) if h >= 0.0 else (got <= 0.0)
+            assert min(h, 0.0) <= got <= max(h, 0.0)  # between h and 0: never overshoots 0
+            if euler * h >= 0.0:  # the Euler target keeps h's sign (k·dt ≤ 1; cubic k·dt·h² ≤ 1)
+                assert got == pytest.approx(euler, rel=1e-12, abs=1e-15)
+            else:  # it would flip the sign: the target is 0
+                assert got == 0.0
+            if kdt <= 1.0 and (alpha == "linear" or kdt * h * h <= 1.0):
+                assert got == pytest.approx(euler, rel=1e-12, abs=1e-15)
+
+
+@pytest.mark.parametrize("alpha", ["linear", "cubic"])
+def test_discrete_target_array_is_the_entrywise_target(alpha):
+    h = np.array(H_GRID)
+    for kdt in KDT_GRID:
+        arr = dc.discrete_target(h, 0.1, alpha, kdt / 0.1)
+        assert arr.shape == h.shape
+        assert [float(v) for v in arr] == [float(dc.discrete_target(x, 0.1, alpha, kdt / 0.1)) for x in H_GRID]
+    assert np.isnan(dc.discrete_target(np.array([np.nan]), 0.1, alpha, 1.0)).all()
+
+
+def test_k_dt_above_one_no_longer_lets_a_step_leave_C():
+    # h = 0.5, k·dt = 2: the Euler target (1 − 2)·0.5 = −0.5 accepted h_{k+1} = −0.1 (margin 0.4)
+    h0, h1, k, dt = 0.5, -0.1, 20.0, 0.1
+    assert h1 - _euler_target_by_hand(h0, k * dt, "linear") == pytest.approx(0.4)
+    assert float(dc.discrete_target(h0, dt, "linear", k)) == 0.0
+    assert float(dc.discrete_cbf_margin(h1, h0, dt, "linear", k)) == pytest.approx(-0.1)
+    assert not dc.discrete_cbf_ok(h1, h0, dt, "linear", k)
+    assert dc.discrete_cbf_ok(0.0, h0, dt, "linear", k)  # all of h may be used up, not more
+    # cubic: h = 2, k·dt = 0.5, k·dt·h² = 2 > 1: Euler target 2 − 0.5·8 = −2
+    assert float(dc.discrete_target(2.0, dt, "cubic", 5.0)) == 0.0
+    assert not dc.discrete_cbf_ok(-0.01, 2.0, dt, "cubic", 5.0)
+    # outside C, k·dt = 2: the Euler target (1 − 2)·(−0.5) = +0.5 asked to overshoot into C; now 0
+    assert float(dc.discrete_target(-0.5, dt, "linear", k)) == 0.0
+    assert dc.discrete_cbf_ok(0.0, -0.5, dt, "linear", k) and not dc.discrete_cbf_ok(-1e-3, -0.5, dt, "linear", k)
+
+
 def test_collision_margin_hand_numbers():
     x = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, 1.2]])
     pairs = np.array([[0, 1], [0, 2], [1, 2]])
@@ -208,3 +264,27 @@ def test_with_k_dt_one_the_row_alone_leaves_C_and_the_check_keeps_it():
     assert res.ok
     d1 = float(res.x_next[1, 0] - res.x_next[0, 0])
     assert lam2_pair(d1) >= EPS - 1e-9
+
+
+@pytest.mark.parametrize("k,dt", [(2.0, 1.0), (4.0, 0.5), (3.0, 1.0)])
+def test_with_k_dt_above_one_the_checked_step_stays_in_C(k, dt):
+    """k·dt > 1: the continuous row alone aims at (1 − k·dt)·h < 0, below ε; the Euler target of
+    the same row accepted a step to (1 − k·dt)·h. With the clamped target the check keeps
+    λ2(x_{k+1}) ≥ ε (closed form λ2 = 2 a_12)."""
+    beta = _beta(X0)
+    h0 = lam2_pair(D0) - EPS
+
+    def resolve(mu: float) -> np.ndarray:
+        viol = (-k * h0 + mu) - beta @ U_DES
+        return (U_DES + max(0.0, viol) / (beta @ beta) * beta).reshape(2, 2)
+
+    def check(x: np.ndarray, x_next: np.ndarray) -> float:
+        h1 = lam2_pair(float(np.linalg.norm(x_next[1] - x_next[0]))) - EPS
+        return float(dc.discrete_cbf_margin(h1, h0, dt, "linear", k))
+
+    u0 = resolve(0.0)
+    x1 = X0 + dt * u0
+    assert lam2_pair(float(x1[1, 0] - x1[0, 0])) < EPS - 0.1  # the row alone leaves C
+    res = dc.verify_step(X0, u0, dt, check, resolve)
+    assert res.ok and res.retries >= 1
+    assert lam2_pair(float(res.x_next[1, 0] - res.x_next[0, 0])) >= EPS - 1e-9

@@ -8,9 +8,25 @@ counterpart of eq. (derivative) is the explicit-Euler discretisation of ``ḣ = 
 * cubic α (``α(h) = k·h³``):  ``h(x_{k+1}) ≥ h(x_k) − k·dt·h(x_k)³ = (1 − k·dt·h(x_k)²)·h(x_k)``,
   i.e. ``(h_{k+1} − h_k)/dt ≥ −k·h_k³``.
 
-Both read ``h_{k+1} ≥ h_k − dt·α(h_k)`` (:func:`discrete_target`). Forward invariance of
-``C = {h ≥ 0}`` at the sampling instants follows when ``h_k ≥ 0`` and ``dt·α(h_k) ≤ h_k``, i.e.
-``k·dt ≤ 1`` (linear) or ``k·dt·h_k² ≤ 1`` (cubic): then ``h_{k+1} ≥ 0``.
+Both read ``h_{k+1} ≥ h_k − dt·α(h_k)``, with the target clamped so that it never has the
+other sign than ``h_k`` (:func:`discrete_target`):
+
+* linear α:  ``h_{k+1} ≥ max(0, 1 − k·dt)·h_k``;
+* cubic α:   ``h_{k+1} ≥ max(0, 1 − k·dt·h_k²)·h_k``.
+
+Why the clamp: forward invariance of ``C = {h ≥ 0}`` at the sampling instants needs the target to
+be ≥ 0 whenever ``h_k ≥ 0``. The unclamped Euler target ``h_k − dt·α(h_k)`` is that only while
+``dt·α(h_k) ≤ h_k``, i.e. ``k·dt ≤ 1`` (linear) or ``k·dt·h_k² ≤ 1`` (cubic); beyond it the target
+is negative and a step may leave C with every margin ≥ 0. The continuous-time rate ``−α(h)``
+cannot be followed in one step there (it would overshoot 0), so the target is 0: the step may use
+all of ``h_k`` but not change its sign. Where ``k·dt ≤ 1`` (and for cubic α ``k·dt·h_k² ≤ 1``) the
+clamp changes nothing. A config with ``k·dt > 1`` and linear α is run with the clamp and a warning
+(:func:`conncbf.pipeline.config.config_warnings`).
+
+Outside C (``h_k < 0``) the target is ``max(0, ·)·h_k`` as well, in ``[h_k, 0]``: h must rise by at
+least the fraction ``k·dt`` (linear) of its distance to 0, and with ``k·dt ≥ 1`` the step must reach
+C (``h_{k+1} ≥ 0``) -- it is never asked to overshoot into C's interior, which the unclamped target
+``(1 − k·dt)·h_k > 0`` would demand.
 
 Why the continuous row is not enough: ``h(x + dt·u) = h + dt·∇h·u + ½ dt² uᵀ∇²h u + …``. The row
 ``∇h·u ≥ −α(h)`` makes the first two terms meet the target; the second-order term can be
@@ -18,17 +34,19 @@ negative. For λ2 (eq. cbf) its size grows like ``1/(λ3 − λ2)`` near crossin
 Taylor margin is safe: evaluate the next state and tighten on failure (:func:`verify_step`).
 For the collision barrier ``h_ij = d_ij² − d_min²`` (eq. cbf_collision) the Euler step is exact
 to second order, ``h(x + dt·u) = h + dt·∇h·u + dt²‖u_i − u_j‖²``, with a non-negative remainder:
-a satisfied collision row with ``k·dt ≤ 1`` always satisfies the discrete condition. For the local
+a satisfied collision row with ``k·dt ≤ 1`` always satisfies the discrete condition (with
+``k·dt > 1`` the row alone lets ``h(x + dt·u)`` go negative to first order: the check's
+``d_ij(x_{k+1}) ≥ d_min`` then does the work). For the local
 connectivity barrier ``R² − d²`` the remainder is ``−dt²‖u_i − u_j‖²``: exactly the case the
 tightening covers (with the exact curvature M = 2 for the relative input).
 
 Tightening schedule (:func:`tighten`, :func:`initial_margin`): a row ``g·u ≥ b`` is raised to
 ``g·u ≥ b + μ``. The curvature estimate M is the *secant* curvature of h along u measured by the
-failed step itself, ``M = 2·deficit/(dt²‖u‖²)`` with ``deficit = (h_k − dt·α(h_k)) − h_{k+1} > 0``
+failed step itself, ``M = 2·deficit/(dt²‖u‖²)`` with ``deficit = target − h_{k+1} > 0``
 (:func:`secant_curvature`; exact for a quadratic h). The Euler step falls short by the h-amount
 ``½·M·dt²·‖u‖²``; the row is multiplied by dt in the step, so the first margin in the row's
-(rate) units is ``μ₁ = ½·M·dt·‖u‖²`` (= deficit/dt when the row was active), doubled after each
-further failure, at most ``max_retries`` times.
+(rate) units is ``μ₁ = ½·M·dt·‖u‖²`` (= deficit/dt when the row was active and the target is
+not clamped), doubled after each further failure, at most ``max_retries`` times.
 """
 
 from __future__ import annotations
@@ -45,17 +63,26 @@ _INF = float("inf")
 
 
 def discrete_target(h_now: np.ndarray | float, dt: float, alpha: str = "linear", gain: float = 1.0) -> np.ndarray:
-    """``h_k − dt·α(h_k)``: ``(1 − k·dt)·h_k`` (linear α) or ``h_k − k·dt·h_k³`` (cubic α)."""
+    """``h_k − dt·α(h_k)`` clamped to the sign of ``h_k``: ``max(0, 1 − k·dt)·h_k`` (linear α) or
+    ``max(0, 1 − k·dt·h_k²)·h_k`` (cubic α).
+
+    For ``h_k ≥ 0`` the target is ≥ 0 (a step meeting it stays in C, whatever k·dt); for
+    ``h_k < 0`` (outside C) it is in ``[h_k, 0]``: h must rise towards 0, and must reach it in one
+    step where ``k·dt ≥ 1`` (linear). Unchanged from the plain Euler target where ``k·dt ≤ 1``
+    (cubic: ``k·dt·h_k² ≤ 1``). NaN stays NaN."""
     if not (type(dt) is float and 0.0 < dt < _INF):  # a finite positive float needs no check
         check_positive("dt", dt)
     h = np.asarray(h_now, dtype=float)
-    return h - dt * class_k(h, alpha, gain)
+    target = h - dt * class_k(h, alpha, gain)
+    # α is odd and sign-preserving, so target = h·(1 − c) with c ≥ 0: clamping the factor at 0 is
+    # clamping the target at 0 on h's side (np.minimum / np.maximum keep a NaN)
+    return np.where(h >= 0.0, np.maximum(target, 0.0), np.minimum(target, 0.0))
 
 
 def discrete_cbf_margin(
     h_next: np.ndarray | float, h_now: np.ndarray | float, dt: float, alpha: str = "linear", gain: float = 1.0
 ) -> np.ndarray:
-    """``h_{k+1} − (h_k − dt·α(h_k))``: ≥ 0 where the discrete CBF condition holds (h units)."""
+    """``h_{k+1} −`` :func:`discrete_target` ``(h_k)``: ≥ 0 where the discrete CBF condition holds (h units)."""
     return np.asarray(h_next, dtype=float) - discrete_target(h_now, dt, alpha, gain)
 
 
@@ -67,9 +94,10 @@ def discrete_cbf_ok(
     gain: float = 1.0,
     tol: float = 0.0,
 ) -> bool:
-    """The explicit-Euler CBF condition ``h(x_{k+1}) ≥ h(x_k) − dt·α(h(x_k))`` for every entry.
+    """The explicit-Euler CBF condition ``h(x_{k+1}) ≥ h(x_k) − dt·α(h(x_k))`` for every entry,
+    with the target of :func:`discrete_target` (clamped to the sign of ``h_k``).
 
-    Linear α: ``h_{k+1} ≥ (1 − k·dt)·h_k``; cubic α: ``h_{k+1} ≥ h_k − k·dt·h_k³``."""
+    Linear α: ``h_{k+1} ≥ max(0, 1 − k·dt)·h_k``; cubic α: ``h_{k+1} ≥ max(0, 1 − k·dt·h_k²)·h_k``."""
     check_positive("tol", tol, strict=False)
     return bool(np.all(discrete_cbf_margin(h_next, h_now, dt, alpha, gain) >= -tol))
 
