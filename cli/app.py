@@ -43,23 +43,30 @@ def _root_of(overrides: list[str]) -> Path:
 
 
 def _validate(combos: list[list[str]]) -> None:
-    """Compose and range-check every job's config before anything runs (one line on error)."""
-    from conncbf.pipeline.config import build, check_overrides, compose_many
+    """Compose and range-check every job's config before anything runs (one line on error); print
+    each distinct :func:`~conncbf.pipeline.config.config_warnings` line once (stderr)."""
+    from conncbf.pipeline.config import build, check_overrides, compose_many, config_warnings
     from conncbf.pipeline.hydra_app import check_output_root
 
     plain = [[o for o in c if not o.lstrip("+~").startswith("hydra")] for c in combos]
     for c in plain:
         check_overrides(c)
     roots: set[str] = set()
+    warned: dict[str, int] = {}
     for combo, cfg in zip(combos, compose_many(plain)):
         if str(cfg.output.root) not in roots:
             roots.add(str(cfg.output.root))
             check_output_root(Path(str(cfg.output.root)))
         try:
-            build(cfg)
+            spec = build(cfg)
         except ConnCBFError as e:
             extra = f" (job: {' '.join(combo)})" if len(combos) > 1 else ""
             raise ConnCBFError(f"{e}{extra}") from None
+        for w in config_warnings(spec):
+            warned[w] = warned.get(w, 0) + 1
+    for w, n in warned.items():
+        jobs = f" ({n} of {len(combos)} jobs)" if len(combos) > 1 else ""
+        console.print(f"[yellow]warning:[/] {w}{jobs}", highlight=False, soft_wrap=True)
 
 
 def _call_hydra(argv: list[str]) -> None:

@@ -112,3 +112,14 @@ def test_runs_list_takes_a_bare_sweep_id(in_tmp):
     df = pl.read_csv(r.output.encode())
     (run_dir,) = [p.parent for p in (in_tmp / "results" / "sweep-x").rglob("manifest.json")]
     assert df["run"].to_list() == [run_dir.name]
+
+
+def test_k_dt_above_one_warns_once_before_the_run_and_the_manifest_keeps_it(in_tmp):
+    r = runner.invoke(app, ["run", *FAST, "filter.gain=30"])  # k·dt = 30·0.05 = 1.5, linear α
+    assert r.exit_code == 0, r.output  # runs, with the clamped discrete target
+    warnings = [line for line in r.output.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "filter.gain × sim.dt = 1.5 > 1" in warnings[0]
+    m = json.loads((_only_run(in_tmp / "results") / "manifest.json").read_text())
+    assert m["warnings"] == [warnings[0].removeprefix("warning: ")]
+    r = runner.invoke(app, ["run", *FAST])
+    assert r.exit_code == 0 and "warning:" not in r.output

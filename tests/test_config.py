@@ -146,3 +146,32 @@ def test_every_controller_option_composes_to_its_name(name):
     cfg = compose([f"controller={name}"])
     assert cfg.controller.name == name
     assert build(cfg).controller == name
+
+
+@pytest.mark.parametrize(
+    "controller, params, dt, needle",
+    [
+        ("global", FilterParams(gain=30.0), 0.05, "filter.gain × sim.dt = 1.5 > 1"),
+        ("local", FilterParams(gain=30.0, d_min=0.0), 0.05, "filter.gain × sim.dt = 1.5 > 1"),
+        ("global", FilterParams(collision_gain=40.0), 0.05, "filter.collision_gain × sim.dt = 2 > 1"),
+        ("global", FilterParams(gain=30.0, collision_gain=40.0), 0.05,
+         "filter.gain × sim.dt = 1.5, filter.collision_gain × sim.dt = 2 > 1"),
+        ("none", FilterParams(gain=30.0), 0.05, "filter.gain × sim.dt = 1.5 > 1"),  # the collision rows' gain
+        ("global", FilterParams(gain=30.0, discrete="off"), 0.05, "filter.discrete=off"),
+        ("global", FilterParams(gain=1.0), 0.05, None),  # k·dt = 0.05
+        ("global", FilterParams(gain=20.0), 0.05, None),  # k·dt = 1: the Euler target is 0, no clamp
+        ("none", FilterParams(gain=30.0, d_min=0.0), 0.05, None),  # no row uses the gain
+        ("global", FilterParams(collision_gain=40.0, d_min=0.0), 0.05, None),  # no collision rows
+        ("off", FilterParams(gain=30.0), 0.05, None),
+        ("global", FilterParams(gain=30.0, alpha="cubic"), 0.05, None),  # state-dependent rate
+    ],
+)
+def test_config_warnings_name_each_gain_whose_k_dt_exceeds_one(controller, params, dt, needle):
+    from conncbf.pipeline.config import RunSpec, config_warnings
+
+    got = config_warnings(RunSpec(np.zeros((2, 2)), None, controller, 4.0, params, dt, 1.0))  # type: ignore[arg-type]
+    if needle is None:
+        assert got == []
+    else:
+        assert len(got) == 1 and needle in got[0] and "\n" not in got[0]
+        assert ("discrete target is clamped at 0" in got[0]) == (params.discrete == "verify")

@@ -288,3 +288,33 @@ def test_with_k_dt_above_one_the_checked_step_stays_in_C(k, dt):
     res = dc.verify_step(X0, u0, dt, check, resolve)
     assert res.ok and res.retries >= 1
     assert lam2_pair(float(res.x_next[1, 0] - res.x_next[0, 0])) >= EPS - 1e-9
+
+
+# ---------------------------------------------------------------- the filter with k·dt > 1
+def _high_gain_run(fast: bool):
+    """N = 4 disgregative (starts below ε), linear α with k·dt = 30·0.05 = 1.5, 6 steps."""
+    from conncbf import FilterParams
+    from conncbf.core import layouts
+    from conncbf.core.control import SafetyFilter
+    from conncbf.core.sim import simulate
+    from conncbf.core.tasks import make_task
+
+    x0 = layouts.named("disgregative_4")
+    flt = SafetyFilter("global", R, FilterParams(gain=30.0), initial_x=x0, fast=fast)
+    return simulate(x0, make_task("disgregative", R), flt, 0.05, 0.3)
+
+
+def test_with_k_dt_above_one_the_reference_filter_enters_C_and_stays():
+    from conncbf.pipeline.metrics import IN_C_TOL, c_violations
+
+    r = _high_gain_run(fast=False)
+    assert r.lambda2[0] < 0.1  # h(0) < 0: the clamped target 0 asks the first step to reach C
+    assert np.all(r.lambda2[1:] >= 0.1 - IN_C_TOL)
+    assert c_violations(r.lambda2, 0.1) == 0
+
+
+@pytest.mark.xfail(strict=True, reason="conncbf/core/control/small_n.py writes out the unclamped Euler target "
+                   "h − dt·α(h) instead of calling discrete_target (core/control is being rewritten)")
+def test_with_k_dt_above_one_the_small_team_path_matches_the_reference():
+    a, b = _high_gain_run(fast=True), _high_gain_run(fast=False)
+    assert np.array_equal(a.lambda2, b.lambda2)

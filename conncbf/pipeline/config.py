@@ -349,6 +349,35 @@ def build(cfg: DictConfig | Config) -> RunSpec:
     return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T))
 
 
+def config_warnings(spec: RunSpec) -> list[str]:
+    """What a valid config runs with but cannot follow exactly: at most one line (the CLI prints
+    it before anything runs, the run's manifest keeps it under ``warnings``).
+
+    With linear α and ``k·dt > 1`` for a gain the run's rows use (``filter.gain``: connectivity
+    and local rows; ``filter.collision_gain``, or ``filter.gain`` when it is null: collision rows)
+    one Euler step cannot follow the continuous-time rate ``−k·h``: it would take h past 0. The
+    sampled-data check then holds the clamped target of :func:`conncbf.core.discrete.discrete_target`
+    (h may use up its margin in one step but never changes sign); with ``filter.discrete=off``
+    nothing checks the step. Cubic α is not flagged: its rate ``k·h³`` depends on the state (the
+    clamp acts where ``k·dt·h² > 1``)."""
+    p, dt = spec.params, spec.dt
+    if p.alpha != "linear" or spec.controller == "off":
+        return []
+    gains: dict[str, float] = {}
+    if spec.controller in ("global", "local"):
+        gains["filter.gain"] = p.gain
+    if p.d_min > 0:
+        gains["filter.gain" if p.collision_gain is None else "filter.collision_gain"] = p.k_collision
+    over = [f"{key} × sim.dt = {g * dt:.4g}" for key, g in gains.items() if g * dt > 1.0]
+    if not over:
+        return []
+    if p.discrete == "verify":
+        then = "the sampled-data check holds h's sign instead (the discrete target is clamped at 0)"
+    else:
+        then = "filter.discrete=off: nothing checks the Euler step, h may change sign"
+    return [f"{', '.join(over)} > 1 with linear alpha: one Euler step cannot follow the rate -k·h; {then}"]
+
+
 def science_dict(cfg: DictConfig) -> dict:
     """The resolved config minus keys that cannot change the results (output paths...)."""
     d = OmegaConf.to_container(cfg, resolve=True)

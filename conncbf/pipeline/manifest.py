@@ -248,6 +248,7 @@ def base_manifest(run_id: str, config: dict, config_hash: str, overrides: list[s
         "wall_s": None,
         "steps": None,
         "error": None,
+        "warnings": [],  # config_warnings of the run's config (e.g. filter.gain × sim.dt > 1)
         "summary": None,
         "files": [],
         "checksums": {},

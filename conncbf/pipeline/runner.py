@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from conncbf.core.control import SafetyFilter
 from conncbf.core.record import StepRecord
 from conncbf.core.sim import simulate
-from conncbf.pipeline.config import build, config_hash, science_dict
+from conncbf.pipeline.config import build, config_hash, config_warnings, science_dict
 from conncbf.pipeline.locks import LockedError, locked
 from conncbf.pipeline.manifest import (
     base_manifest,
@@ -104,6 +104,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
     logger: McapLogger | None = None
     try:
         spec = build(cfg)
+        m["warnings"] = config_warnings(spec)  # the lines `conncbf run` printed before the run
         if cfg.output.mcap:
             logger = McapLogger(
                 run_dir / "run.mcap",
