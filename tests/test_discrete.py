@@ -242,34 +242,11 @@ def test_verify_step_gives_up_after_max_retries_or_infeasible():
         dc.verify_step(X0, _resolve(0.0), -1.0, _check, _resolve)
 
 
-def test_with_k_dt_one_the_row_alone_leaves_C_and_the_check_keeps_it():
+@pytest.mark.parametrize("k,dt,below", [(1.0, 1.0, 1e-3), (2.0, 1.0, 0.1), (4.0, 0.5, 0.1), (3.0, 1.0, 0.1)])
+def test_with_k_dt_one_or_more_the_row_alone_leaves_C_and_the_check_keeps_it(k, dt, below):
     """k·dt = 1: the continuous row aims at h_{k+1} = 0 to first order, so any concavity of λ2
-    lands below ε; the sampled-data check keeps λ2(x_{k+1}) ≥ ε (closed form λ2 = 2 a_12)."""
-    dt, k = 1.0, 1.0
-    beta = _beta(X0)
-    h0 = lam2_pair(D0) - EPS
-
-    def resolve(mu: float) -> np.ndarray:
-        viol = (-k * h0 + mu) - beta @ U_DES
-        return (U_DES + max(0.0, viol) / (beta @ beta) * beta).reshape(2, 2)
-
-    def check(x: np.ndarray, x_next: np.ndarray) -> float:
-        h1 = lam2_pair(float(np.linalg.norm(x_next[1] - x_next[0]))) - EPS
-        return float(dc.discrete_cbf_margin(h1, h0, dt, "linear", k))
-
-    u0 = resolve(0.0)
-    x1 = X0 + dt * u0
-    assert lam2_pair(float(x1[1, 0] - x1[0, 0])) < EPS - 1e-3  # the row alone: λ2 below ε
-    res = dc.verify_step(X0, u0, dt, check, resolve)
-    assert res.ok
-    d1 = float(res.x_next[1, 0] - res.x_next[0, 0])
-    assert lam2_pair(d1) >= EPS - 1e-9
-
-
-@pytest.mark.parametrize("k,dt", [(2.0, 1.0), (4.0, 0.5), (3.0, 1.0)])
-def test_with_k_dt_above_one_the_checked_step_stays_in_C(k, dt):
-    """k·dt > 1: the continuous row alone aims at (1 − k·dt)·h < 0, below ε; the Euler target of
-    the same row accepted a step to (1 − k·dt)·h. With the clamped target the check keeps
+    lands below ε. k·dt > 1: it aims at (1 − k·dt)·h < 0, and the unclamped Euler target of the
+    same row accepted such a step. The sampled-data check (target clamped at 0) keeps
     λ2(x_{k+1}) ≥ ε (closed form λ2 = 2 a_12)."""
     beta = _beta(X0)
     h0 = lam2_pair(D0) - EPS
@@ -284,10 +261,11 @@ def test_with_k_dt_above_one_the_checked_step_stays_in_C(k, dt):
 
     u0 = resolve(0.0)
     x1 = X0 + dt * u0
-    assert lam2_pair(float(x1[1, 0] - x1[0, 0])) < EPS - 0.1  # the row alone leaves C
+    assert lam2_pair(float(x1[1, 0] - x1[0, 0])) < EPS - below  # the row alone: λ2 below ε
     res = dc.verify_step(X0, u0, dt, check, resolve)
     assert res.ok and res.retries >= 1
-    assert lam2_pair(float(res.x_next[1, 0] - res.x_next[0, 0])) >= EPS - 1e-9
+    d1 = float(res.x_next[1, 0] - res.x_next[0, 0])
+    assert lam2_pair(d1) >= EPS - 1e-9
 
 
 # ---------------------------------------------------------------- the filter with k·dt > 1

@@ -372,7 +372,7 @@ def config_warnings(spec: RunSpec) -> list[str]:
     if not over:
         return []
     if p.discrete == "verify":
-        then = "the sampled-data check holds h's sign instead (the discrete target is clamped at 0)"
+        then = "the sampled-data check asks only that h keep its sign (the discrete target is clamped at 0)"
     else:
         then = "filter.discrete=off: nothing checks the Euler step, h may change sign"
     return [f"{', '.join(over)} > 1 with linear alpha: one Euler step cannot follow the rate -k·h; {then}"]
