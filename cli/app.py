@@ -157,16 +157,54 @@ def run(ctx: typer.Context) -> None:
 
 def _print_run_line(m: dict, run_dir: Path) -> None:
     s = m.get("summary") or {}
+    g = s.get("guarantee")
+    mark = f"  — [bold red]GUARANTEE LOST[/]: {_losses(g)}" if g and g["lost"] else _fallbacks_used(g)
     if m["status"] == "completed":
         H = s.get("final_H")
         out.print(
             f"[green]completed[/] {run_dir}  steps={m['steps']}  min λ2={s['min_lambda2']:.4g}  "
             f"min d={s['min_distance']:.4g}" + (f"  final H={H:.4g}" if H is not None else "")
-            + f"  wall={m['wall_s']:.2f}s",
-            highlight=False,
+            + f"  wall={m['wall_s']:.2f}s" + mark,
+            highlight=False, soft_wrap=True,
         )
     else:
-        out.print(f"[red]{m['status']}[/] {run_dir}: {m.get('error')}", highlight=False)
+        out.print(f"[red]{m['status']}[/] {run_dir}: {m.get('error')}" + mark, highlight=False, soft_wrap=True)
+
+
+def _steps(n: int, what: str) -> str:
+    return f"{n} step{'' if n == 1 else 's'} {what}"
+
+
+def _losses(g: dict) -> str:
+    """The step counts of a run's guarantee (manifest ``summary.guarantee``, computed once by
+    :func:`conncbf.pipeline.metrics.guarantee`): each claimed part, relaxed steps, and solver
+    failures and safety fallbacks where there are any (fallbacks: where the steps table has them)."""
+    parts = []
+    if g.get("steps_below_eps") is not None:  # the connectivity CBF
+        parts.append(_steps(g["steps_below_eps"], "below eps") if g.get("starts_in_C")
+                     else _steps(g["c_violations"], "with λ2 falling back below eps (start outside C)"))
+        if g.get("disconnect_time") is not None:
+            parts.append(f"disconnected at t={g['disconnect_time']:.4g} s")
+    if g.get("edge_loss_steps") is not None:
+        parts.append(_steps(g["edge_loss_steps"], "with an initial edge lost"))
+    if g.get("collision_steps") is not None:
+        parts.append(_steps(g["collision_steps"], "with a collision"))
+    parts.append(_steps(g.get("relaxed_steps") or 0, "relaxed"))
+    if g.get("solver_failures"):
+        parts.append(_steps(g["solver_failures"], "with a solver failure"))
+    fb = g.get("fallback")
+    if fb is not None:
+        n = sum(fb.values())
+        parts.append(_steps(n, "with a safety fallback") + (f" ({', '.join(f'{k} {v}' for k, v in fb.items())})" if n else ""))
+    return ", ".join(parts)
+
+
+def _fallbacks_used(g: dict | None) -> str:
+    """``  — guarantee held; N steps with a safety fallback (...)`` when a held run used any, else ""."""
+    fb = (g or {}).get("fallback") or {}
+    if not sum(fb.values()):
+        return ""
+    return f"  — guarantee held; {_steps(sum(fb.values()), 'with a safety fallback')} ({', '.join(f'{k} {v}' for k, v in fb.items())})"
 
 
 def _count(sweep_dir: Path) -> tuple[int, int, int]:
@@ -292,11 +330,41 @@ def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool, 
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     _print_catalog(cat, title=f"sweep {sweep_id} ({wall:.1f} s)", jobs=_slurm_jobs(cat))
+    _print_guarantees(cat)
     bad = cat.filter(cat["status"] != "completed")
     if len(bad) or len(cat) < len(combos):
         names = ", ".join(bad["run"].to_list()) or "missing runs"
         fail(f"{len(bad)} of {len(combos)} runs did not complete: {names}")
     return sweep_dir
+
+
+#: at most this many runs are named in the sweep's "lost the guarantee" line
+LOST_SHOWN = 5
+
+
+def _print_guarantees(cat) -> None:
+    """``k of n runs lost the guarantee: <run> (<losses>); ...`` over the runs whose filter claims
+    one (catalog ``guarantee_lost`` not null); nothing when none does. The exit code is unchanged."""
+    from conncbf.pipeline.manifest import read_manifest
+
+    rows = [r for r in cat.iter_rows(named=True) if r["guarantee_lost"] is not None]
+    claimed, lost = [], []
+    for r in rows:
+        try:
+            g = ((read_manifest(Path(r["path"])) or {}).get("summary") or {}).get("guarantee") or {}
+        except ConnCBFError:
+            continue
+        if g.get("claims"):
+            claimed.append(r)
+            if g.get("lost"):
+                lost.append(f"{r['run']} ({_losses(g)})")
+    if not claimed:
+        return
+    more = f"; … and {len(lost) - LOST_SHOWN} more (conncbf runs list --where guarantee_lost=true)" \
+        if len(lost) > LOST_SHOWN else ""
+    style = "bold red" if lost else "green"
+    out.print(f"[{style}]{len(lost)} of {len(claimed)} runs lost the guarantee[/]"
+              + (": " + "; ".join(lost[:LOST_SHOWN]) + more if lost else ""), highlight=False, soft_wrap=True)
 
 
 def _say_resume(sweep_dir: Path, n_runs: int) -> None:

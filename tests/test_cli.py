@@ -123,3 +123,60 @@ def test_k_dt_above_one_warns_once_before_the_run_and_the_manifest_keeps_it(in_t
     assert m["warnings"] == [warnings[0].removeprefix("warning: ")]
     r = runner.invoke(app, ["run", *FAST])
     assert r.exit_code == 0 and "warning:" not in r.output
+
+
+#: starts in C (random layout redrawn until λ2(0) ≥ 0.2 > ε = 0.1) and, without the sampled-data
+#: check at dt = 0.5, takes Euler steps that end below ε (7 steps, < 1 s)
+LOSES = ["task=disgregative", "robots.n=4", "robots.min_lambda2=0.2", "seed=1", "sim.dt=0.5", "sim.T=3"]
+
+
+def test_a_run_that_loses_the_guarantee_says_so_and_exits_0(in_tmp):
+    r = runner.invoke(app, ["run", *LOSES, "filter.discrete=off"])
+    assert r.exit_code == 0, r.output  # the run completed and its data are valid: exit 0, line marked
+    (line,) = [x for x in r.output.splitlines() if x.startswith("completed")]
+    d = _only_run(in_tmp / "results")
+    steps = pl.read_parquet(d / "steps.parquet")  # the counts, again from the stored table
+    assert steps["lambda2"][0] >= 0.1 and steps.height == 7  # started in C
+    below = int((steps["lambda2"] < 0.1 - 1e-9).sum())
+    collisions = int((steps["min_distance"] < 0.5 - 1e-9).sum())
+    relaxed = int((steps["qp_status"] == "relaxed").sum())
+    assert (below, collisions, relaxed) == (1, 0, 0)
+    assert line.endswith("  — GUARANTEE LOST: 1 step below eps, 0 steps with a collision, 0 steps relaxed")
+    m = json.loads((d / "manifest.json").read_text())
+    g = m["summary"]["guarantee"]
+    assert g["lost"] and g["claims"] == ["connectivity", "collision"] and g["steps_below_eps"] == below
+    assert not m["summary"]["verdict"]["h_held"]  # the same verdict, not a second one
+    assert catalog(in_tmp / "results")["guarantee_lost"].to_list() == [True]
+
+
+def test_a_run_that_keeps_the_guarantee_has_an_unmarked_closing_line(in_tmp):
+    r = runner.invoke(app, ["run", *LOSES])  # filter.discrete=verify (default): stays in C
+    assert r.exit_code == 0 and "GUARANTEE" not in r.output, r.output
+    m = json.loads((_only_run(in_tmp / "results") / "manifest.json").read_text())
+    assert m["summary"]["guarantee"]["lost"] is False and m["summary"]["guarantee"]["steps_below_eps"] == 0
+
+
+def test_sweep_summary_counts_the_runs_that_lost_the_guarantee(in_tmp):
+    r = runner.invoke(app, ["sweep", *LOSES, "filter.discrete=off,verify", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output  # every run completed
+    (line,) = [x for x in r.output.splitlines() if "lost the guarantee" in x]
+    assert line.startswith("1 of 2 runs lost the guarantee: filter.discrete=off/")
+    assert line.endswith("(1 step below eps, 0 steps with a collision, 0 steps relaxed)")
+    assert "filter.discrete=verify" not in line
+
+
+def test_closing_line_parts_of_a_guarantee_record():
+    import conncbf.cli.app as cli
+
+    g = {"claims": ["connectivity", "collision"], "lost": True, "starts_in_C": False, "disconnect_time": 1.5,
+         "steps_below_eps": 9, "c_violations": 2, "edge_loss_steps": None, "collision_steps": 1,
+         "relaxed_steps": 3, "solver_failures": 1, "fallback": {"held": 1, "scaled": 2}}
+    assert cli._losses(g) == ("2 steps with λ2 falling back below eps (start outside C), disconnected at t=1.5 s, "
+                              "1 step with a collision, 3 steps relaxed, 1 step with a solver failure, "
+                              "3 steps with a safety fallback (held 1, scaled 2)")
+    held = {**g, "lost": False}
+    assert cli._fallbacks_used(held) == "  — guarantee held; 3 steps with a safety fallback (held 1, scaled 2)"
+    assert cli._fallbacks_used({**held, "fallback": {}}) == cli._fallbacks_used({**held, "fallback": None}) == ""
+    local = {**g, "claims": ["edges"], "steps_below_eps": None, "c_violations": None, "edge_loss_steps": 4,
+             "collision_steps": None, "solver_failures": 0, "fallback": None}
+    assert cli._losses(local) == "4 steps with an initial edge lost, 3 steps relaxed"

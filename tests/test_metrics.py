@@ -127,3 +127,68 @@ def test_approach_from_below_is_not_a_violation():
     v = safety_verdict(m, d_min=1.0)
     assert m["time_to_enter_C"] is None and m["c_violations"] == 0
     assert v["h_held"] and not v["starts_in_C"] and v["ok"]
+
+
+# ---------------------------------------------------------------- the guarantee of a run's controller
+def _study(lam, dist, status=None, edges=None, fallback=None, d_min=1.0):
+    from conncbf.pipeline.metrics import study_metrics
+
+    n = len(lam)
+    st = np.array(status if status is not None else ["solved"] * n)
+    return study_metrics(np.arange(n) * 0.1, np.array(lam, float), np.array(dist, float), np.full(n, np.nan),
+                         None if edges is None else np.array(edges), st, np.zeros(n), np.zeros(n), EPS, d_min,
+                         fallback=fallback)
+
+
+def _guarantee(m, controller, d_min=1.0):
+    from conncbf.pipeline.metrics import guarantee, safety_verdict
+
+    return guarantee(m, safety_verdict(m, d_min), controller, d_min)
+
+
+def test_guarantee_counts_steps_below_eps_collisions_and_relaxed_steps_by_hand():
+    # in C at 0; steps 2, 3 below eps - 1e-9 (step 4 at eps - 1e-9 exactly is in C); step 3 at d < d_min
+    lam = [0.2, 0.15, 0.05, EPS - 2e-9, EPS - IN_C_TOL, 0.3]
+    dist = [2.0, 1.5, 1.0, 1.0 - 2e-9, 1.0 - 1e-9, 3.0]
+    m = _study(lam, dist, status=["solved", "relaxed", "solved", "relaxed", "solved", "solved"])
+    assert (m["steps_below_eps"], m["collision_steps"], m["fallback"]) == (2, 1, None)
+    g = _guarantee(m, "global")
+    assert g["claims"] == ["connectivity", "collision"] and g["lost"] and g["starts_in_C"]
+    assert (g["steps_below_eps"], g["collision_steps"], g["relaxed_steps"], g["edge_loss_steps"]) == (2, 1, 2, None)
+    none = _guarantee(m, "none")  # collision rows only: the lambda2 steps are not its guarantee
+    assert none["claims"] == ["collision"] and none["steps_below_eps"] is None and none["lost"]
+    assert _guarantee(m, "off") == {**_guarantee(m, "off"), "claims": [], "lost": False}
+
+
+def test_guarantee_held_and_what_each_controller_claims():
+    m = _study([0.2, 0.15, 0.12], [2.0, 1.5, 1.0], edges=[3, 3, 3])
+    for controller, claims in (("global", ["connectivity", "collision"]), ("local", ["edges", "collision"]),
+                               ("none", ["collision"]), ("off", [])):
+        g = _guarantee(m, controller)
+        assert g["claims"] == claims and not g["lost"]
+    assert _guarantee(m, "global", d_min=0.0)["claims"] == ["connectivity"]  # d_min = 0: no collision rows
+    lost_edge = _guarantee(_study([0.2, 0.15, 0.12], [2.0, 1.5, 1.0], edges=[3, 2, 2]), "local")
+    assert lost_edge["lost"] and lost_edge["edge_loss_steps"] == 2
+    assert not _guarantee(_study([0.2, 0.15, 0.12], [2.0, 1.5, 1.0], edges=[3, 2, 2]), "global")["lost"]
+
+
+def test_guarantee_from_below_eps_is_the_no_fall_back_condition():
+    # starts outside C and rises: every step is below eps, yet the guarantee (approach C) held
+    up = _study([0.02, 0.05, 0.08, 0.09], [2.0] * 4)
+    g = _guarantee(up, "global")
+    assert not g["starts_in_C"] and not g["lost"] and g["steps_below_eps"] == 4 and g["c_violations"] == 0
+    back = _guarantee(_study([0.02, 0.05, 0.03, 0.09], [2.0] * 4), "global")
+    assert back["lost"] and back["c_violations"] == 1
+
+
+def test_fallback_column_is_counted_when_present_and_loses_nothing_alone():
+    from conncbf.pipeline.metrics import fallback_counts
+
+    assert fallback_counts(None, 3) is None
+    assert fallback_counts(np.array(["", "scaled", "held", "scaled"]), 4) == {"held": 1, "scaled": 2}
+    assert fallback_counts(np.array(["", "", ""]), 3) == {}
+    assert fallback_counts(np.array(["", None, "held"], dtype=object), 3) == {"held": 1}  # a null is no fallback
+    assert fallback_counts(np.array(["held"]), 3) is None  # not one value per step
+    m = _study([0.2, 0.15, 0.12], [2.0, 1.5, 1.0], fallback=np.array(["", "held", "scaled"]))
+    g = _guarantee(m, "global")
+    assert g["fallback"] == {"held": 1, "scaled": 1} and not g["lost"]

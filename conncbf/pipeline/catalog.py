@@ -58,6 +58,7 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     "d_min_held": ("summary", "verdict", "d_min_held"),
     "relaxed_steps": ("summary", "verdict", "relaxed_steps"),
     "solver_failures": ("summary", "verdict", "solver_failures"),
+    "guarantee_lost": ("summary", "guarantee", "lost"),  # metrics.guarantee (None before it existed)
     "wall_s": ("wall_s",),
     "config_hash": ("config_hash",),
     "error": ("error",),
@@ -92,6 +93,7 @@ SCHEMA: dict[str, Any] = {
     "d_min_held": pl.Boolean,
     "relaxed_steps": pl.Int64,
     "solver_failures": pl.Int64,
+    "guarantee_lost": pl.Boolean,
     "wall_s": pl.Float64,
     "config_hash": pl.String,
     "error": pl.String,

@@ -42,8 +42,8 @@ def c_violations(lambda2: np.ndarray, eps: float) -> int:
     """Steps k >= 1 with lambda2(t_k) < min(lambda2(t_{k-1}), eps) - IN_C_TOL.
 
     What the CBF guarantees at the sampling instants, for any start: the discrete condition
-    h(x_{k+1}) >= (1 - alpha dt) h(x_k) (linear alpha, alpha dt <= 1; likewise for the cubic alpha)
-    keeps h >= 0 once h >= 0 (forward invariance of C, Eq. 7-9) and makes h increase while h < 0
+    h(x_{k+1}) >= max(0, 1 - k dt) h(x_k) (linear alpha; likewise for the cubic alpha, see
+    :func:`conncbf.core.discrete.discrete_target`) keeps h >= 0 once h >= 0 (forward invariance of C, Eq. 7-9) and makes h increase while h < 0
     (a start in D \\ C approaches C from below, e.g. h = h0 e^(-t), without ever reaching eps). Both
     are "lambda2 never falls below min(its previous value, eps)"; this counts the steps where it does.
     """
@@ -241,6 +241,7 @@ def study_metrics(
     eps: float,
     d_min: float,
     deadlock_s: float | None = None,
+    fallback: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """The per-run scalars of a study (``conncbf report`` on any sweep), from the per-step series.
 
@@ -251,7 +252,10 @@ def study_metrics(
     minus final kept initial edges); ``disconnect_time`` [s] (None if never); ``n_relaxed``,
     ``n_infeasible`` (steps with status relaxed / infeasible or failed); ``max_slack``;
     ``deadlock_time`` [s] (:func:`deadlock_time`, given); ``ms_per_step`` (median QP solve time
-    [ms]).
+    [ms]); the step counts of :func:`guarantee`: ``steps_below_eps`` (lambda2 < eps - IN_C_TOL),
+    ``collision_steps`` (min distance < d_min - D_MIN_TOL; 0 when d_min = 0), ``edge_loss_steps``
+    (steps with fewer initial edges kept than at step 0; None without the column) and
+    ``fallback`` (:func:`fallback_counts` of the optional per-step ``fallback`` series).
     """
     base = step_metrics(t, lambda2, min_distance, locational_cost, edges_kept, eps)
     t, lam = _f(t), _f(lambda2)
@@ -281,7 +285,28 @@ def study_metrics(
         "starts_in_C": base["starts_in_C"],
         "c_violations": base["c_violations"],
         "time_to_enter_C": base["time_to_enter_C"],
+        "steps_below_eps": int(np.sum(below)),
+        "collision_steps": int(np.sum(_f(min_distance) < d_min - D_MIN_TOL)) if d_min > 0 else 0,
+        "edge_loss_steps": base["edges_kept_changes"],
+        "fallback": fallback_counts(fallback, lam.size),
     }
+
+
+def fallback_counts(fallback: Any, steps: int) -> dict[str, int] | None:
+    """``{kind: steps}`` of a per-step ``fallback`` series (``""``: none, else the safety fallback
+    used at that step, e.g. ``{"held": 1, "scaled": 2}``); None when there is no such series (or
+    not one value per step). Missing values (None, NaN) count as no fallback."""
+    if fallback is None:
+        return None
+    vals = list(np.asarray(fallback, dtype=object).ravel())
+    if len(vals) != steps:
+        return None
+    out: dict[str, int] = {}
+    for v in vals:
+        if v is None or v == "" or (isinstance(v, float) and math.isnan(v)):
+            continue
+        out[str(v)] = out.get(str(v), 0) + 1
+    return dict(sorted(out.items()))
 
 
 def safety_verdict(m: dict[str, Any], d_min: float) -> dict[str, Any]:
@@ -309,10 +334,53 @@ def safety_verdict(m: dict[str, Any], d_min: float) -> dict[str, Any]:
     }
 
 
-def result_study_summary(r: SimResult, eps: float, d_min: float) -> dict[str, Any]:
-    """``deadlock_time`` and ``verdict`` of an in-process run, for the manifest's ``summary``
-    (the runner's summary step calls this once)."""
+#: what each controller's filter guarantees (``conf/controller``): connectivity -- the lambda2 CBF
+#: (``h_held`` of :func:`safety_verdict`); edges -- the initial edges (h_local); collision -- the
+#: collision CBFs, when d_min > 0; ``off`` guarantees nothing
+CLAIMS = {"global": ("connectivity", "collision"), "local": ("edges", "collision"), "none": ("collision",), "off": ()}
+
+
+def guarantee(m: dict[str, Any], verdict: dict[str, Any], controller: str, d_min: float) -> dict[str, Any]:
+    """Whether the guarantee the run's filter claims held, with the steps where it did not, from
+    :func:`study_metrics` and its :func:`safety_verdict` (nothing is recomputed).
+
+    ``claims``: the parts of :data:`CLAIMS` that apply (collision only with d_min > 0). ``lost``
+    (never without a claim): a claimed part failed -- connectivity: not ``h_held``; edges: a step with an initial edge
+    beyond R; collision: not ``d_min_held`` -- or a step was relaxed (the QP's rows traded for a
+    penalty) or the solver failed. Counts (None where the part is not claimed):
+    ``steps_below_eps``, ``c_violations`` (the count that applies to a start outside C: steps where
+    lambda2 fell back), ``edge_loss_steps``, ``collision_steps``; ``relaxed_steps``,
+    ``solver_failures``; ``fallback`` (steps per safety fallback, None without the per-step
+    column; a fallback alone loses nothing); ``starts_in_C`` and ``disconnect_time``."""
+    claims = [c for c in CLAIMS.get(controller, ()) if c != "collision" or d_min > 0]
+    lost = bool(claims) and (("connectivity" in claims and not verdict["h_held"])
+                             or ("edges" in claims and bool(m.get("edge_loss_steps")))
+                             or ("collision" in claims and not verdict["d_min_held"])
+                             or verdict["relaxed_steps"] > 0 or verdict["solver_failures"] > 0)
+    return {
+        "claims": claims,
+        "lost": bool(lost),
+        "starts_in_C": verdict["starts_in_C"],
+        "disconnect_time": m.get("disconnect_time"),
+        "steps_below_eps": m["steps_below_eps"] if "connectivity" in claims else None,
+        "c_violations": m["c_violations"] if "connectivity" in claims else None,
+        "edge_loss_steps": (m.get("edge_loss_steps") or 0) if "edges" in claims else None,
+        "collision_steps": m["collision_steps"] if "collision" in claims else None,
+        "relaxed_steps": verdict["relaxed_steps"],
+        "solver_failures": verdict["solver_failures"],
+        "fallback": m.get("fallback"),
+    }
+
+
+def result_study_summary(r: SimResult, eps: float, d_min: float, controller: str | None = None) -> dict[str, Any]:
+    """``deadlock_time``, ``verdict`` and (given the controller) ``guarantee`` of an in-process
+    run, for the manifest's ``summary`` (the runner's summary step calls this once). The per-step
+    ``fallback`` series is read when the result has one."""
     m = study_metrics(r.t, r.lambda2, r.min_distance, r.locational_cost, r.edges_kept, r.qp_status,
-                      r.slack, r.qp_solve_s, eps, d_min, deadlock_time(r.t, r.u, r.u_des))
-    return {"deadlock_time": m["deadlock_time"], "time_below_eps": m["time_below_eps"],
-            "verdict": safety_verdict(m, d_min)}
+                      r.slack, r.qp_solve_s, eps, d_min, deadlock_time(r.t, r.u, r.u_des),
+                      fallback=getattr(r, "fallback", None))
+    out = {"deadlock_time": m["deadlock_time"], "time_below_eps": m["time_below_eps"],
+           "verdict": safety_verdict(m, d_min)}
+    if controller is not None:
+        out["guarantee"] = guarantee(m, out["verdict"], controller, d_min)
+    return out

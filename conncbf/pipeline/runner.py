@@ -139,7 +139,8 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
         stream.close()
         io_s = io_acc[0] + time.perf_counter() - t_io
         summary = summary_metrics(result, spec.params.eps, spec.params.d_min)
-        summary.update(result_study_summary(result, spec.params.eps, spec.params.d_min))  # deadlock + verdict
+        # deadlock, verdict and the guarantee of the run's controller
+        summary.update(result_study_summary(result, spec.params.eps, spec.params.d_min, spec.controller))
         summary["io_s"] = io_s  # Parquet tables
         summary["mcap_s"] = mcap_s[0]  # MCAP log (inside the simulation loop, included in sim_wall_s)
         files = expected_files(cfg)
