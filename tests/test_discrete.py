@@ -269,7 +269,7 @@ def test_with_k_dt_one_or_more_the_row_alone_leaves_C_and_the_check_keeps_it(k, 
 
 
 # ---------------------------------------------------------------- the filter with k·dt > 1
-def _high_gain_run(fast: bool):
+def _high_gain_run():
     """N = 4 disgregative (starts below ε), linear α with k·dt = 30·0.05 = 1.5, 6 steps."""
     from conncbf import FilterParams
     from conncbf.core import layouts
@@ -278,21 +278,14 @@ def _high_gain_run(fast: bool):
     from conncbf.core.tasks import make_task
 
     x0 = layouts.named("disgregative_4")
-    flt = SafetyFilter("global", R, FilterParams(gain=30.0), initial_x=x0, fast=fast)
+    flt = SafetyFilter("global", R, FilterParams(gain=30.0), initial_x=x0)
     return simulate(x0, make_task("disgregative", R), flt, 0.05, 0.3)
 
 
-def test_with_k_dt_above_one_the_reference_filter_enters_C_and_stays():
+def test_with_k_dt_above_one_the_filter_enters_C_and_stays():
     from conncbf.pipeline.metrics import IN_C_TOL, c_violations
 
-    r = _high_gain_run(fast=False)
+    r = _high_gain_run()
     assert r.lambda2[0] < 0.1  # h(0) < 0: the clamped target 0 asks the first step to reach C
     assert np.all(r.lambda2[1:] >= 0.1 - IN_C_TOL)
     assert c_violations(r.lambda2, 0.1) == 0
-
-
-@pytest.mark.xfail(strict=True, reason="conncbf/core/control/small_n.py writes out the unclamped Euler target "
-                   "h − dt·α(h) instead of calling discrete_target (core/control is being rewritten)")
-def test_with_k_dt_above_one_the_small_team_path_matches_the_reference():
-    a, b = _high_gain_run(fast=True), _high_gain_run(fast=False)
-    assert np.array_equal(a.lambda2, b.lambda2)

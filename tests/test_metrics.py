@@ -151,7 +151,7 @@ def test_guarantee_counts_steps_below_eps_collisions_and_relaxed_steps_by_hand()
     lam = [0.2, 0.15, 0.05, EPS - 2e-9, EPS - IN_C_TOL, 0.3]
     dist = [2.0, 1.5, 1.0, 1.0 - 2e-9, 1.0 - 1e-9, 3.0]
     m = _study(lam, dist, status=["solved", "relaxed", "solved", "relaxed", "solved", "solved"])
-    assert (m["steps_below_eps"], m["collision_steps"], m["fallback"]) == (2, 1, None)
+    assert (m["steps_below_eps"], m["collision_steps"], m["fallback"]) == (2, 1, {})
     g = _guarantee(m, "global")
     assert g["claims"] == ["connectivity", "collision"] and g["lost"] and g["starts_in_C"]
     assert (g["steps_below_eps"], g["collision_steps"], g["relaxed_steps"], g["edge_loss_steps"]) == (2, 1, 2, None)
@@ -189,6 +189,6 @@ def test_fallback_column_is_counted_when_present_and_loses_nothing_alone():
     assert fallback_counts(np.array(["", "", ""]), 3) == {}
     assert fallback_counts(np.array(["", None, "held"], dtype=object), 3) == {"held": 1}  # a null is no fallback
     assert fallback_counts(np.array(["held"]), 3) is None  # not one value per step
-    m = _study([0.2, 0.15, 0.12], [2.0, 1.5, 1.0], fallback=np.array(["", "held", "scaled"]))
+    m = _study([0.2, 0.15, 0.12], [2.0, 1.5, 1.0], status=["solved", "held", "scaled"])
     g = _guarantee(m, "global")
     assert g["fallback"] == {"held": 1, "scaled": 1} and not g["lost"]

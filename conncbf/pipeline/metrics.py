@@ -255,7 +255,8 @@ def study_metrics(
     [ms]); the step counts of :func:`guarantee`: ``steps_below_eps`` (lambda2 < eps - IN_C_TOL),
     ``collision_steps`` (min distance < d_min - D_MIN_TOL; 0 when d_min = 0), ``edge_loss_steps``
     (steps with fewer initial edges kept than at step 0; None without the column) and
-    ``fallback`` (:func:`fallback_counts` of the optional per-step ``fallback`` series).
+    ``fallback`` (:func:`fallback_counts`: steps whose ``qp_status`` is a sampled-data fallback,
+    ``scaled`` or ``held``, unless a ``fallback`` series is given).
     """
     base = step_metrics(t, lambda2, min_distance, locational_cost, edges_kept, eps)
     t, lam = _f(t), _f(lambda2)
@@ -288,8 +289,14 @@ def study_metrics(
         "steps_below_eps": int(np.sum(below)),
         "collision_steps": int(np.sum(_f(min_distance) < d_min - D_MIN_TOL)) if d_min > 0 else 0,
         "edge_loss_steps": base["edges_kept_changes"],
-        "fallback": fallback_counts(fallback, lam.size),
+        "fallback": fallback_counts(
+            np.where(np.isin(status, FALLBACK_STATUSES), status, "") if fallback is None else fallback, lam.size
+        ),
     }
+
+
+#: the ``qp_status`` values of the sampled-data fallback (:mod:`conncbf.core.control.safety_filter`)
+FALLBACK_STATUSES = ("scaled", "held")
 
 
 def fallback_counts(fallback: Any, steps: int) -> dict[str, int] | None:
@@ -374,11 +381,9 @@ def guarantee(m: dict[str, Any], verdict: dict[str, Any], controller: str, d_min
 
 def result_study_summary(r: SimResult, eps: float, d_min: float, controller: str | None = None) -> dict[str, Any]:
     """``deadlock_time``, ``verdict`` and (given the controller) ``guarantee`` of an in-process
-    run, for the manifest's ``summary`` (the runner's summary step calls this once). The per-step
-    ``fallback`` series is read when the result has one."""
+    run, for the manifest's ``summary`` (the runner's summary step calls this once)."""
     m = study_metrics(r.t, r.lambda2, r.min_distance, r.locational_cost, r.edges_kept, r.qp_status,
-                      r.slack, r.qp_solve_s, eps, d_min, deadlock_time(r.t, r.u, r.u_des),
-                      fallback=getattr(r, "fallback", None))
+                      r.slack, r.qp_solve_s, eps, d_min, deadlock_time(r.t, r.u, r.u_des))
     out = {"deadlock_time": m["deadlock_time"], "time_below_eps": m["time_below_eps"],
            "verdict": safety_verdict(m, d_min)}
     if controller is not None:

@@ -193,9 +193,8 @@ def load_study(paths: Path | str | Iterable[Path | str], notes: list[str]) -> li
         if dl is None:
             dl = _deadlock(r.path, r.t)
         status = r.steps["qp_status"].to_numpy() if "qp_status" in r.steps.columns else np.array([])
-        fb = r.steps["fallback"].to_numpy() if "fallback" in r.steps.columns else None  # optional column
         sc = study_metrics(r.t, r.col("lambda2"), r.col("min_distance"), r.col("locational_cost"), ek,
-                           status, r.col("slack"), r.col("qp_solve_s"), eps, d_min, dl, fallback=fb)
+                           status, r.col("slack"), r.col("qp_solve_s"), eps, d_min, dl)
         hive = _hive(r.path)
         kv = {k: _value(r.manifest, hive, k) or "?" for k in keys}
         series = {"t": r.t, **{c: r.col(c) for c, *_ in SERIES}}
