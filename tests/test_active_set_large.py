@@ -84,7 +84,7 @@ def test_speed_bound_guesses_that_fall_short_grow_and_stay_exact(monkeypatch):
     real = sf.SafetyFilter._solve
 
     def counting(self, *a, **k):
-        solves.append(self.params.solver)
+        solves.append(k.get("backends"))  # ("active_set",): a solve of the all-candidates QP
         return real(self, *a, **k)
 
     monkeypatch.setattr(sf.SafetyFilter, "_solve", counting)
@@ -94,19 +94,19 @@ def test_speed_bound_guesses_that_fall_short_grow_and_stay_exact(monkeypatch):
     fast = SafetyFilter("global", R, FilterParams(eps=0.1, d_min=0.5, solver="active_set"), initial_x=x)
     ref = SafetyFilter("global", R, FilterParams(eps=0.1, d_min=0.5), initial_x=x)
     pairs = all_pairs(len(x))
-    by_active_set = 0
+    by_active_set = grown = 0
     for _ in range(12):
         u_des = task.desired(x, 0.0)
         solves.clear()
         a = fast.step(x, u_des)
-        by_active_set += a.result.solver_status == "ActiveSetSolved"
-        if a.result.solver_status == "ActiveSetSolved":
-            assert solves.count("active_set") >= 2  # the first guess fell short
+        tries = solves.count(("active_set",))
+        by_active_set += a.result.backend == "active_set" and tries > 0
+        grown += tries >= 2  # the first guess fell short
         c = ref.step(x, u_des)
         assert np.abs(a.u - c.u).max() <= 1e-5
         assert collision_constraints(x, pairs, 0.5).residual(a.u).min() >= -1e-8
         x = x + 0.02 * a.u
-    assert by_active_set >= 8
+    assert by_active_set >= 8 and grown >= 4
 
 
 def test_gram_upper_triangle_is_that_of_the_dense_product():

@@ -57,7 +57,7 @@ def test_summary_metrics_keys_and_values_of_a_real_run():
     s = summary_metrics(r, spec.params.eps, spec.params.d_min)
     assert set(s) == {  # the manifest summary's keys (catalog columns read them)
         "steps", "min_lambda2", "final_lambda2", "min_distance", "final_H", "max_slack", "n_relaxed",
-        "n_degenerate", "stopped", "message", "disconnect_time", "time_to_enter_C",
+        "n_scaled", "n_held", "n_degenerate", "stopped", "message", "disconnect_time", "time_to_enter_C",
         "stays_in_C_after_entry", "min_distance_margin", "edges_kept_min", "initial_edges",
         "qp_solve_s_median", "sim_wall_s",
     }
@@ -72,6 +72,8 @@ def test_summary_metrics_keys_and_values_of_a_real_run():
         assert m[key] == float(r.t[int(np.argmax(lam >= spec.params.eps - delta))])
     assert m["approaches_eps"] and m["max_h"] < 0  # h = h0 e^(-t): eps itself is never reached
     assert s["min_distance_margin"] == pytest.approx(float(np.min(r.min_distance)) - spec.params.d_min)
+    status = list(r.qp_status)
+    assert (s["n_scaled"], s["n_held"]) == (status.count("scaled"), status.count("held"))
 
 
 def test_approach_to_eps_of_an_exponential():

@@ -27,9 +27,11 @@ from conncbf.errors import ParameterError, check_positive
 MAX_GENERATION_ROUNDS = 12
 #: speed-bound guesses of the active-set path before giving up the step to constraint generation
 MAX_SPEED_GUESSES = 8
-#: the active-set path's speed bound: this factor times the larger of max ‖u_des,i‖ and last
-#: step's max ‖u_i‖ (times the speed of a solution that exceeded the previous guess)
+#: the active-set path's first speed bound: this factor times the larger of max ‖u_des,i‖ and
+#: last step's max ‖u_i‖
 SPEED_GUESS_MARGIN = 1.1
+#: the next speed bound after a solution that exceeded the guess: this factor times its speed
+SPEED_GUESS_GROWTH = 1.1
 #: re-solves of the sampled-data check (``filter.discrete=verify``) per step
 MAX_DISCRETE_RETRIES = 4
 #: a discrete CBF margin ≥ −DISCRETE_TOL (barrier units) counts as satisfied: round-off of λ2 and
@@ -310,14 +312,16 @@ class SafetyFilter:
         The first guess is :data:`SPEED_GUESS_MARGIN` × the larger of ``max ‖u_des,i‖`` and last
         step's ``max ‖u_i‖``, warm-started from last step's binding rows and the candidate rows last
         step's input violates at this state; a solution faster than its guess sets the next guess
-        to the margin × its speed, and the next solve starts from its binding rows (the
-        candidates of a larger bound include the previous ones)."""
+        to :data:`SPEED_GUESS_GROWTH` × its speed, and the next solve starts from its binding rows (the
+        candidates of a larger bound include the previous ones). When :data:`MAX_SPEED_GUESSES`
+        guesses all fall short the result is not found (the caller generates rows instead)."""
         N = u_des.shape[0]
         n_fixed = sum(blk.m for blk in fixed)
         last = self.warm.pairs[:, 0] * N + self.warm.pairs[:, 1]
         hint = self.warm.u if self.warm.u is not None and self.warm.u.shape == u_des.shape else None
         U = SPEED_GUESS_MARGIN * max(speed(u_des), self.warm.speed)
         cand = np.zeros((0, 2), dtype=np.intp)
+        res = None
         for _ in range(MAX_SPEED_GUESSES):
             extra: list = []
             was = np.zeros(0, dtype=np.intp)
@@ -335,14 +339,16 @@ class SafetyFilter:
                 u_des, fixed + extra, cones, np.concatenate([warm_rows, n_fixed + was]), backends=("active_set",)
             )
             if not res.found or not gen.with_collision or speed(res.u) <= U:
-                break
-            U = SPEED_GUESS_MARGIN * speed(res.u)
+                return res, cand
+            U = SPEED_GUESS_GROWTH * speed(res.u)
             warm_rows = res.binding("connectivity")
             if gen.local is not None:
                 warm_rows = np.concatenate([warm_rows, res.binding("local")])
             hit = cand[res.binding("collision") - res.offset("collision")]
             last = hit[:, 0] * N + hit[:, 1]
-        return res, cand
+        # every guess fell short: a pair beyond the last d*(U) may be violated, nothing certified
+        assert res is not None
+        return replace(res, found=False, status=QPStatus.FAILED, message="speed-bound guesses ran out"), cand
 
     def _solve_lazily(
         self,

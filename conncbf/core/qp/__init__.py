@@ -65,7 +65,7 @@ STRATEGIES: dict[str, tuple[str, ...]] = {
 #: when each backend applies to a problem (the backends' own ``applies``)
 _APPLIES = {
     "closed_form": closed_form.applies,
-    "dense": lambda p: dense.applies(p) and dense.small(p),
+    "dense": dense.applies,
     "active_set": active_set.applies,
     "clarabel": lambda p: True,
 }
