@@ -182,7 +182,7 @@ def test_global_step_equals_the_all_pairs_qp():
     step = SafetyFilter("global", 2.0, p, initial_x=x).step(x, u_des)
     low = low_spectrum_gradients(x, 2.0, band=p.eig_band, k_max=p.eig_max)
     conn = spectral_constraints(low.lambdas, low.grads, p.eps)
-    full = solve_qp(u_des, [conn, collision_constraints(x, np.array(np.triu_indices(16, 1)).T, p.d_min)])
+    full = solve_qp(u_des, [conn, collision_constraints(x, np.array(np.triu_indices(16, 1)).T, p.d_min)], solver="clarabel", tol=1e-12)
     assert np.allclose(step.u, full.u, atol=1e-6) and step.n_collision_rows < 120
 
 

@@ -155,7 +155,7 @@ def test_pair_cutoff_is_exact(rng):
     low = low_spectrum_gradients(x, R, band=p.eig_band, k_max=p.eig_max)
     conn = spectral_constraints(low.lambdas, low.grads, p.eps)
     allp = np.array(np.triu_indices(30, 1)).T
-    full = solve_qp(u_des, [conn, collision_constraints(x, allp, p.d_min)])
+    full = solve_qp(u_des, [conn, collision_constraints(x, allp, p.d_min)], solver="clarabel", tol=1e-12)
     assert step.n_collision_rows < len(allp)
     assert np.allclose(step.u, full.u, atol=1e-6)
 
@@ -289,7 +289,7 @@ def test_local_rows_by_constraint_generation_are_exact(solver):
     for _ in range(15):
         u_des = task.desired(x, 0.0)
         step = ctl.step(x, u_des)
-        full = solve_qp(u_des, [local_constraints(x, E, R), collision_constraints(x, pairs, p.d_min)])
+        full = solve_qp(u_des, [local_constraints(x, E, R), collision_constraints(x, pairs, p.d_min)], solver="clarabel", tol=1e-12)
         assert np.allclose(step.u, full.u, atol=1e-5)
         assert local_constraints(x, E, R).residual(step.u).min() >= -1e-8
         lazy_rows.append(step.result.n_constraints)
@@ -351,7 +351,7 @@ def test_qps_with_collision_rows_are_solved_to_the_optimum():
                 if res.backend != "dense":
                     seen["clarabel"] += 1
                     continue
-                tight = solve_qp(u_des, blocks, cones=cones, tol=1e-12)
+                tight = solve_qp(u_des, blocks, cones=cones, tol=1e-12, solver="clarabel")
                 if tight.solver_status != "Solved":
                     continue  # the tight solve itself stalled (InsufficientProgress): no reference
                 assert np.abs(res.u - tight.u).max() <= 1e-7, k

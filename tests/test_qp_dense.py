@@ -259,7 +259,9 @@ def test_filter_steps_with_the_auto_strategy_match_clarabel():
         assert np.abs(a.u - b.u).max() <= 1e-4
         dense_steps += b.result.backend == "dense"
         x = x + 0.01 * a.u
-    assert dense_steps >= 10
+    # the QPs with more collision rows than inputs (69-116 rows, 80 inputs here) are degenerate:
+    # where the sparse active set cannot certify them Clarabel answers
+    assert dense_steps >= 5
 
 
 def smat(s: np.ndarray, m: int) -> np.ndarray:
