@@ -1,0 +1,1 @@
+"""Independent reference implementations the project's code is held to (no conncbf imports)."""
