@@ -239,16 +239,15 @@ def test_large_problems_by_the_sparse_active_set_equal_the_references(with_cone)
 
 
 def test_filter_steps_with_the_auto_strategy_match_clarabel():
-    """Whole filter steps (eigenspace LMI, collision rows, sampled-data re-solves) on the states of
-    a Clarabel run: the dense strategy agrees within Clarabel's own accuracy at tol 1e-9 (its u is
-    off the exact optimum by up to ~3e-5 on degenerate steps; the QP tests above compare the
-    dense backend with exact references to 1e-9), and every row of every step holds."""
+    """Whole filter steps (eigenspace LMI, collision rows; the QP of each state, without the
+    sampled-data check, whose carried tightening depends on each filter's own history) on the
+    states of a Clarabel run: the auto strategy agrees within Clarabel's own accuracy at tol 1e-9
+    (its u is off the exact optimum by up to ~3e-5 on degenerate steps; the QP tests above compare
+    the dense backend with exact references to 1e-9), and every row of every step holds."""
     x0 = grid(40, spacing=0.9, jitter=0.1, seed=1)
     rng = np.random.default_rng(2)
-    ref = SafetyFilter("global", 2.5, FilterParams(solver="clarabel"), initial_x=x0)
-    ref.reset(x0, dt=0.01)
-    fast = SafetyFilter("global", 2.5, FilterParams(), initial_x=x0)
-    fast.reset(x0, dt=0.01)
+    ref = SafetyFilter("global", 2.5, FilterParams(solver="clarabel", discrete="off"), initial_x=x0)
+    fast = SafetyFilter("global", 2.5, FilterParams(discrete="off"), initial_x=x0)
     x = x0.copy()
     dense_steps = 0
     for _ in range(15):
@@ -259,9 +258,7 @@ def test_filter_steps_with_the_auto_strategy_match_clarabel():
         assert np.abs(a.u - b.u).max() <= 1e-4
         dense_steps += b.result.backend == "dense"
         x = x + 0.01 * a.u
-    # the QPs with more collision rows than inputs (69-116 rows, 80 inputs here) are degenerate:
-    # where the sparse active set cannot certify them Clarabel answers
-    assert dense_steps >= 5
+    assert dense_steps >= 10
 
 
 def smat(s: np.ndarray, m: int) -> np.ndarray:

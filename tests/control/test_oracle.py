@@ -264,10 +264,6 @@ def compare(case: Case, oracle_params: FilterParams | None = None) -> tuple[floa
 #: 2026-12-18; each passes with ``tol=1e-12``, see test_missed_cases_pass_at_tight_tol). Strict: a
 #: filter that meets the tolerance turns the entry into a failure, so delete it then.
 KNOWN_MISSES = {
-    "crossing-tetra-c0.3-split-rows": "1.3e-9 > 1e-9: three connectivity rows go to Clarabel (tol 1e-9)",
-    "random-local-N9-d3-linear": "2.3e-8 > 1e-9: the dense backend's dual solve on a rank-deficient Gram matrix "
-    "(a local and a collision row of one pair are ±the same row) is not certified and not retried in the "
-    "primal form, the step falls back to Clarabel (tol 1e-9)",
     "relaxed-barbell-1.4-none": "7.1e-7 > 1e-7: relaxed QP by Clarabel at tol 1e-9",
     "speed-global-N4-d2": "2.8e-7 > 1e-7: speed limit (SOC) by Clarabel at tol 1e-9",
     "speed-global-N6-d3": "1.4e-6 > 1e-7: speed limit (SOC) by Clarabel at tol 1e-9",
@@ -372,10 +368,7 @@ def test_lmi_linear_part_is_the_derivative(x):
 #: sampled states of each paper run: every k-th step, or this many states evenly spread (N = 40)
 LOCKSTEP = {"disgregative_4": ("every", 50), "coverage_global": ("every", 50), "disgregative_40": ("spread", 20)}
 #: states of the paper runs the current filter misses at tol=1e-9 (measured 2026-12-18)
-KNOWN_LOCKSTEP_MISSES = {
-    ("disgregative_40", 0): "2.2e-8 > 1e-9: 140 collision rows (> 48, not the DAQP path) at the cold start, "
-    "solved by Clarabel at tol 1e-9",
-}
+KNOWN_LOCKSTEP_MISSES: dict[tuple[str, int], str] = {}
 
 
 @functools.cache

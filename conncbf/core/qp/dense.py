@@ -43,9 +43,11 @@ _INF = 1e30  # DAQP's "no bound"
 #: a certified answer: ``u``, the rows' multipliers, ``A u − b``, and the solves it took
 Answer = tuple[np.ndarray, np.ndarray, np.ndarray, int]
 
-#: most rows (plus the cone's) solved by DAQP on the dense Gram matrix; larger problems by the
-#: sparse primal-dual active-set method
-MAX_ROWS = 48
+#: most rows (plus the cone's) solved by DAQP (the dual on the dense Gram matrix when there are
+#: fewer rows than inputs, else the primal); larger problems by the sparse primal-dual active-set
+#: method. The N = 40 paper run's cold start has 140 collision rows for 80 inputs: DAQP's primal
+#: certifies them where the active set cannot
+MAX_ROWS = 400
 #: most inputs (N·n) of the DAQP path
 MAX_VARS = 400
 #: Lawson–Hanson rounds (entering rows) before giving up
@@ -114,7 +116,14 @@ def _identity(n: int) -> np.ndarray:
 
 
 def _multipliers(
-    ud: np.ndarray, Ab: np.ndarray, b: np.ndarray, H: np.ndarray, c: np.ndarray, feas: np.ndarray, free: int = 0
+    ud: np.ndarray,
+    Ab: np.ndarray,
+    b: np.ndarray,
+    H: np.ndarray,
+    c: np.ndarray,
+    feas: np.ndarray,
+    free: int = 0,
+    primal: bool = False,
 ) -> np.ndarray | None:
     """The multipliers ``λ`` of the rows ``Ab u ≥ b`` (the first ``free`` ones equalities) at the
     optimum, ``u = u_des + Abᵀλ``: from (dual) when the Gram matrix can be positive definite
@@ -123,7 +132,7 @@ def _multipliers(
     import daqp  # loaded on first use
 
     k, nv = Ab.shape
-    if k <= nv:
+    if k <= nv and not primal:
         lam = nonnegative_qp(H, c, feas, free)
         if lam is not None:
             return lam
@@ -190,14 +199,19 @@ def _daqp_rows(problem: QPProblem) -> RowsSolver:
             Ab, bb = np.concatenate([E, A]), np.concatenate([e, b])
             c = np.concatenate([e - E @ ud, c_rows])
             fb = np.concatenate([problem.tol * (1.0 + np.abs(e)), feas])
-        lam = _multipliers(ud, Ab, bb, H, c, fb, n_eq)
-        if lam is None:
-            return None
-        u = ud + Ab.T @ lam
-        rb = _certified_rows(Ab[n_eq:], bb[n_eq:], u, lam[n_eq:], fb[n_eq:])
-        if rb is None or (n_eq and float(np.abs(Ab[:n_eq] @ u - bb[:n_eq]).max()) > float(fb[:n_eq].max())):
-            return None
-        return u, lam, rb[q - n_eq:]
+        # the dual first (when it can be definite); a rank-deficient Gram matrix (e.g. a local and a
+        # collision row of one pair: ± the same row) can leave its answer uncertified, then the
+        # primal form (H = I), which does not depend on the rows' rank
+        for primal in (False, True) if Ab.shape[0] <= Ab.shape[1] else (True,):
+            lam = _multipliers(ud, Ab, bb, H, c, fb, n_eq, primal)
+            if lam is None:
+                continue
+            u = ud + Ab.T @ lam
+            rb = _certified_rows(Ab[n_eq:], bb[n_eq:], u, lam[n_eq:], fb[n_eq:])
+            if rb is None or (n_eq and float(np.abs(Ab[:n_eq] @ u - bb[:n_eq]).max()) > float(fb[:n_eq].max())):
+                continue
+            return u, lam, rb[q - n_eq:]
+        return None
 
     return solve_rows
 
