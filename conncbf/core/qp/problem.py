@@ -227,6 +227,11 @@ class Solution:
     residual: np.ndarray | None = None  # G u − b over all rows, when the backend has it
 
 
+#: no rows (read-only: shared by every result)
+_NO_ROWS = np.zeros(0, dtype=np.intp)
+_NO_ROWS.flags.writeable = False
+
+
 @dataclass
 class QPResult:
     """Outcome of one filter step, in the spirit of ``scipy.optimize.OptimizeResult`` and
@@ -272,20 +277,20 @@ class QPResult:
     def binding(self, kind: str, rtol: float = 1e-7) -> np.ndarray:
         """Rows of ``kind`` with a positive multiplier (``> rtol·max(1, max λ)``): the rows that
         shape ``u``, unlike weakly active ones (zero residual, zero multiplier) of degenerate
-        steps. Used to warm-start the next step."""
-        d = self.duals
-        spans = [(lo, hi) for k, lo, hi in self.spans if k == kind and hi <= d.size]
-        if not spans or d.size == 0:
-            return np.zeros(0, dtype=np.intp)
-        # the threshold is the same for every kind: computed once per result and rtol
-        cache = self.__dict__.setdefault("_thr", {})
-        thr = cache.get(rtol)
-        if thr is None:
-            thr = cache[rtol] = rtol * max(1.0, float(d.max()))
-        if len(spans) == 1:
-            lo, hi = spans[0]
-            return lo + (d[lo:hi] > thr).nonzero()[0]  # 1-D: = np.flatnonzero, one C call
-        return np.concatenate([lo + (d[lo:hi] > thr).nonzero()[0] for lo, hi in spans])
+        steps. Used to warm-start the next step. Computed for every kind at once per ``rtol``."""
+        cache = self.__dict__.setdefault("_binding", {})
+        by_kind = cache.get(rtol)
+        if by_kind is None:
+            d = self.duals
+            by_kind = cache[rtol] = {}
+            if d.size:
+                thr = rtol * max(1.0, float(d.max()))
+                for k, lo, hi in self.spans:
+                    if hi > lo and hi <= d.size:
+                        hit = lo + (d[lo:hi] > thr).nonzero()[0]  # 1-D: = np.flatnonzero, one C call
+                        by_kind[k] = np.concatenate([by_kind[k], hit]) if k in by_kind else hit
+        out = by_kind.get(kind)
+        return out if out is not None else _NO_ROWS
 
     @property
     def n_active(self) -> int:
