@@ -141,7 +141,7 @@ def test_a_run_that_loses_the_guarantee_says_so_and_exits_0(in_tmp):
     collisions = int((steps["min_distance"] < 0.5 - 1e-9).sum())
     relaxed = int((steps["qp_status"] == "relaxed").sum())
     assert (below, collisions, relaxed) == (1, 0, 0)
-    assert line.endswith("  — GUARANTEE LOST: 1 step below eps, 0 steps with a collision, 0 steps relaxed")
+    assert line.endswith("  — GUARANTEE LOST: 1 step below eps, 0 steps with a collision, 0 steps relaxed, 0 steps with a safety fallback")
     m = json.loads((d / "manifest.json").read_text())
     g = m["summary"]["guarantee"]
     assert g["lost"] and g["claims"] == ["connectivity", "collision"] and g["steps_below_eps"] == below
@@ -161,7 +161,7 @@ def test_sweep_summary_counts_the_runs_that_lost_the_guarantee(in_tmp):
     assert r.exit_code == 0, r.output  # every run completed
     (line,) = [x for x in r.output.splitlines() if "lost the guarantee" in x]
     assert line.startswith("1 of 2 runs lost the guarantee: filter.discrete=off/")
-    assert line.endswith("(1 step below eps, 0 steps with a collision, 0 steps relaxed)")
+    assert line.endswith("(1 step below eps, 0 steps with a collision, 0 steps relaxed, 0 steps with a safety fallback)")
     assert "filter.discrete=verify" not in line
 
 
