@@ -46,3 +46,49 @@ def test_unknown_attribute_is_an_attribute_error():
 
     with pytest.raises(AttributeError, match="no_such_thing"):
         conncbf.no_such_thing  # noqa: B018
+
+
+def _core_imports() -> dict[str, set[str]]:
+    """Every ``conncbf.core`` module and the ``conncbf.core`` modules it imports anywhere in its
+    body (function-local imports included), read from the source with ``ast``."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "conncbf" / "core"
+    mods: dict[str, Path] = {}
+    for f in root.rglob("*.py"):
+        parts = ["conncbf", "core", *f.relative_to(root).with_suffix("").parts]
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        mods[name] = f
+    out: dict[str, set[str]] = {}
+    for name, f in mods.items():
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("conncbf.core"):
+                deps.add(node.module)
+                deps.update(f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in mods)
+            elif isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names if a.name.startswith("conncbf.core"))
+        out[name] = {d for d in deps if d in mods and d != name}
+    return out
+
+
+def test_no_import_cycle_inside_core():
+    """``conncbf.core`` imports (function-local ones included) form a DAG: no module depends on
+    itself through others."""
+    graph = _core_imports()
+    assert "conncbf.core.control.safety_filter" in graph and "conncbf.core.qp.dense" in graph
+    state: dict[str, int] = {}
+
+    def visit(m: str, path: list[str]) -> None:
+        state[m] = 1
+        for d in sorted(graph[m]):
+            if state.get(d) == 1:
+                raise AssertionError("import cycle: " + " -> ".join([*path, m, d]))
+            if d not in state:
+                visit(d, [*path, m])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [])

@@ -114,7 +114,7 @@ def eigenspace_coefficients(
     Vm = np.asarray(V, dtype=float)
     if Vm.ndim == 1:
         Vm = Vm[:, None]
-    N, n = x.shape
+    N = x.shape[0]
     if Vm.ndim != 2 or Vm.shape[0] != N:
         raise ParameterError("V", f"array of shape {Vm.shape}", f"must have shape ({N}, m)")
     p = pairs_within(x, R, sort=False) if pairs is None else pairs

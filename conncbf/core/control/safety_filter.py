@@ -20,7 +20,7 @@ from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, s
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
-from conncbf.core.qp import FOUND, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
+from conncbf.core.qp import ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
 from conncbf.errors import ParameterError, check_positive
 
 #: constraint-generation rounds before the safety net (every row that could bind)
@@ -262,8 +262,9 @@ class SafetyFilter:
                 blocks = [Constraints(b.kind, b.rows, b.cols, b.vals, b.b + mu.conn, b.h, b.n_vars, b.pairs) for b in blocks]
                 cones = [c.tightened(mu.conn) for c in cones]
             gen.pair_mu = mu.pairs
-            if gen.local is not None and mu.local.any():
-                gen.local = replace(gen.base_local, b=gen.base_local.b + mu.local)
+            base = gen.base_local
+            if base is not None and mu.local.any():
+                gen.local = replace(base, b=base.b + mu.local)
         else:
             gen.local = gen.base_local
             gen.pair_mu = {}

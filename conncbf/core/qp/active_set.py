@@ -17,7 +17,8 @@ import scipy.linalg
 import scipy.linalg.lapack
 import scipy.sparse as sp
 
-from conncbf.core.cbf import PairRows
+from conncbf.core.cbf import Constraints, PairRows
+from conncbf.core.qp.cone import RowsSolver, cone_applies, cone_qp
 from conncbf.core.qp.problem import Block, QPProblem, QPStatus, Solution
 
 #: working sets up to this many rows use a dense Cholesky factorisation of ``G_W G_Wᵀ``; larger
@@ -258,25 +259,44 @@ def active_set_qp(
     return None
 
 
+def active_set_rows(problem: QPProblem) -> RowsSolver:
+    """Rows solver of large problems: the primal-dual active-set method
+    (:func:`conncbf.core.qp.active_set.active_set_qp`, sparse KKT), each call warm-started from
+    the binding rows of the previous one (and at first from ``problem.warm``)."""
+    ud = problem.ud
+    blocks = list(problem.blocks)
+    state = {"warm": problem.warm if problem.warm is not None else np.zeros(0, dtype=np.intp)}
+
+    def solve_rows(E: np.ndarray, e: np.ndarray, n_eq: int):
+        q = E.shape[0]
+        extra: list[Block] = []
+        if q:
+            r, cc = np.nonzero(E)
+            extra = [Constraints("cone", r, cc, E[r, cc], e, e.copy(), ud.size)]
+        sol = active_set_qp(ud, extra + blocks, q + state["warm"], tol=problem.tol, n_eq=n_eq)
+        if sol is None:
+            return None
+        state["warm"] = np.flatnonzero(sol.duals[q:] > 0)
+        return sol.u, sol.duals, sol.residual[q:]
+
+    return solve_rows
+
+
 def applies(problem: QPProblem) -> bool:
     """No speed limit, and either more than one row and no cone block (one row is the closed
-    form's) or one SOC(3) cone block (the m = 2 eigenspace LMI, by :func:`conncbf.core.qp.dense.cone_qp`);
+    form's) or one SOC(3) cone block (the m = 2 eigenspace LMI, by :func:`conncbf.core.qp.cone.cone_qp`);
     other cones go to Clarabel."""
     if problem.u_max is not None:
         return False
     if problem.cones:
-        from conncbf.core.qp import dense
-
-        return dense.applies(problem)
+        return cone_applies(problem)
     return problem.m > 1
 
 
 def solve(problem: QPProblem) -> Solution:
     t0 = time.perf_counter()
     if problem.cones:  # rows + SOC(3): apex, boundary or not binding, each solve by the active set
-        from conncbf.core.qp import dense
-
-        out = dense.cone_qp(problem, dense.active_set_rows(problem), apex_first=False)
+        out = cone_qp(problem, active_set_rows(problem), apex_first=False)
         dt = time.perf_counter() - t0
         if out is None:
             return Solution(problem.ud.copy(), np.zeros(problem.m), QPStatus.FAILED, "ActiveSetUncertified", 0, dt)

@@ -13,7 +13,7 @@ hundreds of binding collision rows of N = 1000) use the sparse primal-dual activ
 
 A second-order cone block ``s(u) = F u + f ∈ SOC(3)`` (the m = 2 eigenspace LMI of
 :func:`conncbf.core.control.safety_filter.lmi_block`: ``s0 ≥ ‖(s1, s2)‖``) ends in one of three
-ways, tried in turn (:func:`cone_qp`): the cone does not bind (the rows alone); the apex
+ways, tried in turn (:func:`conncbf.core.qp.cone.cone_qp`): the cone does not bind (the rows alone); the apex
 ``s(u*) = 0`` (three equality rows, optimal when their multiplier lies in the cone); or the
 boundary. The cone is the intersection of the half-spaces ``s0 − w·(s1, s2) ≥ 0`` over unit
 ``w = (cos θ, sin θ)``: one cut is a relaxation, and its exact solution ``u_θ`` is optimal when
@@ -30,18 +30,15 @@ infeasibility and relaxes. ``residual`` is ``A u − b`` over all rows.
 from __future__ import annotations
 
 import functools
-import math
 import time
-from collections.abc import Callable
 
 import numpy as np
 
-from conncbf.core.qp.problem import Block, QPProblem, QPStatus, Solution
+from conncbf.core.qp.active_set import active_set_rows
+from conncbf.core.qp.cone import RowsSolver, cone_applies, cone_qp
+from conncbf.core.qp.problem import QPProblem, QPStatus, Solution
 
 _INF = 1e30  # DAQP's "no bound"
-
-#: a certified answer: ``u``, the rows' multipliers, ``A u − b``, and the solves it took
-Answer = tuple[np.ndarray, np.ndarray, np.ndarray, int]
 
 #: most rows (plus the cone's) solved by DAQP (the dual on the dense Gram matrix when there are
 #: fewer rows than inputs, else the primal); larger problems by the sparse primal-dual active-set
@@ -52,21 +49,10 @@ MAX_ROWS = 400
 MAX_VARS = 400
 #: Lawson–Hanson rounds (entering rows) before giving up
 MAX_ROUNDS = 200
-#: secant steps on the cut angle before giving up
-MAX_ANGLE_STEPS = 40
-#: the cut angle counts as converged when |g(θ)| ≤ ANGLE_TOL (radians)
-ANGLE_TOL = 1e-13
-
-
 def applies(problem: QPProblem) -> bool:
     """No speed limit, and at most one cone block: SOC(3) or a PSD triangle (the eigenspace LMI;
     a PSD cone is certified when it does not bind or binds at its apex ``M(u) = 0``)."""
-    if problem.u_max is not None:
-        return False
-    cones = problem.cones
-    if not cones:
-        return True
-    return len(cones) == 1 and (cones[0].cone == "psd" or cones[0].F.shape[0] == 3)
+    return problem.u_max is None and cone_applies(problem)
 
 
 @functools.lru_cache(maxsize=64)
@@ -168,12 +154,6 @@ def _dense_rows(problem: QPProblem) -> np.ndarray:
     return np.bincount(flat, weights=G.vals, minlength=G.m * G.n_vars).reshape(G.m, G.n_vars)
 
 
-#: ``solve_rows(E, e, n_eq)``: the QP with the extra rows ``E u ≥ e`` (the first ``n_eq`` of them
-#: equalities) before the problem's rows; ``u``, the multipliers of all rows (extra first) and the
-#: residual of the problem's rows, every row certified, or None
-RowsSolver = Callable[[np.ndarray, np.ndarray, int], "tuple[np.ndarray, np.ndarray, np.ndarray] | None"]
-
-
 def _daqp_rows(problem: QPProblem) -> RowsSolver:
     """Rows solver of small problems: (dual) by DAQP, ``AAᵀ`` formed once."""
     ud = problem.ud
@@ -214,144 +194,6 @@ def _daqp_rows(problem: QPProblem) -> RowsSolver:
         return None
 
     return solve_rows
-
-
-def active_set_rows(problem: QPProblem) -> RowsSolver:
-    """Rows solver of large problems: the primal-dual active-set method
-    (:func:`conncbf.core.qp.active_set.active_set_qp`, sparse KKT), each call warm-started from
-    the binding rows of the previous one (and at first from ``problem.warm``)."""
-    from conncbf.core.cbf import Constraints
-    from conncbf.core.qp.active_set import active_set_qp
-
-    ud = problem.ud
-    blocks = list(problem.blocks)
-    state = {"warm": problem.warm if problem.warm is not None else np.zeros(0, dtype=np.intp)}
-
-    def solve_rows(E: np.ndarray, e: np.ndarray, n_eq: int):
-        q = E.shape[0]
-        extra: list[Block] = []
-        if q:
-            r, cc = np.nonzero(E)
-            extra = [Constraints("cone", r, cc, E[r, cc], e, e.copy(), ud.size)]
-        sol = active_set_qp(ud, extra + blocks, q + state["warm"], tol=problem.tol, n_eq=n_eq)
-        if sol is None:
-            return None
-        state["warm"] = np.flatnonzero(sol.duals[q:] > 0)
-        return sol.u, sol.duals, sol.residual[q:]
-
-    return solve_rows
-
-
-def _soc_margin(s: np.ndarray) -> float:
-    """``s0 − ‖(s1, s2)‖`` (≥ 0 inside SOC(3))."""
-    return float(s[0]) - math.hypot(float(s[1]), float(s[2]))
-
-
-def _psd_margin(s: np.ndarray, size: int) -> float:
-    """``λ_min`` of the symmetric matrix whose scaled triangle (Clarabel's ``PSDTriangleConeT``:
-    upper triangle by columns, off-diagonal × √2) is ``s``."""
-    r, c = np.triu_indices(size)
-    order = np.lexsort((r, c))  # column by column, as svec
-    r, c = r[order], c[order]
-    S = np.zeros((size, size))
-    S[r, c] = np.where(r == c, s, s / math.sqrt(2.0))
-    S[c, r] = S[r, c]
-    return float(np.linalg.eigvalsh(S)[0])
-
-
-def cone_qp(problem: QPProblem, solve_rows: RowsSolver, apex_first: bool = True) -> Answer | None:
-    """Rows plus the cone block ``s(u) = F u + f ∈ K`` (SOC(3) or PSD triangle): the apex
-    ``s(u) = 0`` (equality rows ``F u = −f`` with free multipliers ``y``) when ``y ∈ K`` (then
-    ``s = 0 ∈ K``, ``y ∈ K* = K`` (both self-dual in the scaled triangle's inner product),
-    ``yᵀs = 0``: the KKT conditions); else the rows alone when ``s(u)`` lies in the cone; else, for
-    SOC(3), the boundary by the cut angle (module docstring). Each solve is certified by
-    ``solve_rows``. ``apex_first=False`` tries the rows alone first (large problems, where a solve
-    costs milliseconds and the cone is often slack: the benchmark's N = 1000 crossing states)."""
-    cone = problem.cones[0]
-    nv = problem.ud.size
-    F, f = cone.F, np.asarray(cone.f, dtype=float)
-    k = F.shape[0]
-    margin = _soc_margin if cone.cone == "soc" else lambda v: _psd_margin(v, cone.size)
-    cfeas = problem.tol * (1.0 + float(np.abs(f).max()))
-
-    def at_apex(solves: int) -> Answer | None:
-        apex = solve_rows(F, -f, k)
-        if apex is None:
-            return None
-        u, lam, r = apex
-        y = lam[:k]
-        if margin(y) >= -cfeas * (1.0 + float(np.abs(y).max())) and float(np.abs(F @ u + f).max()) <= cfeas:
-            return u, lam[k:], r, solves
-        return None
-
-    if apex_first and (out := at_apex(1)) is not None:
-        return out
-    first = solve_rows(np.zeros((0, nv)), np.zeros(0), 0)
-    if first is None:
-        return None
-    if margin(F @ first[0] + f) >= -cfeas:  # the cone does not bind
-        return first[0], first[1], first[2], 2
-    if not apex_first and (out := at_apex(2)) is not None:
-        return out
-    if cone.cone != "soc":
-        return None  # a PSD cone binding off its apex: Clarabel
-    return _boundary(F, f, cfeas, first[0], solve_rows)
-
-
-def _boundary(F: np.ndarray, f: np.ndarray, cfeas: float, u0: np.ndarray, solve_rows: RowsSolver) -> Answer | None:
-    """``s(u*)`` on the cone's boundary: the cut ``eᵀs(u) ≥ 0``, ``e = (1, −cos θ, −sin θ)``, with θ
-    the root of ``g(θ) = angle((s1, s2)(u_θ)) − θ``: fixed-point steps ``θ ← θ + g`` until g
-    changes sign, then a bracketing secant (Illinois) that cannot leave the bracket."""
-
-    def at(theta: float) -> tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray], bool] | None:
-        e = np.array([1.0, -math.cos(theta), -math.sin(theta)])
-        out = solve_rows((e @ F)[None, :], np.array([-(e @ f)]), 0)
-        if out is None:
-            return None
-        su = F @ out[0] + f
-        rho = math.hypot(su[1], su[2])
-        if rho <= 1e-9 * (1.0 + float(np.abs(su).max())):
-            return None  # near the apex the angle is undefined: leave it to Clarabel
-        g = math.remainder(math.atan2(su[2], su[1]) - theta, 2.0 * math.pi)
-        done = abs(g) <= ANGLE_TOL or (out[1][0] == 0.0 and su[0] - rho >= -cfeas)
-        return g, out, done
-
-    def finish(out: tuple[np.ndarray, np.ndarray, np.ndarray], steps: int) -> Answer | None:
-        u, lam, r = out
-        return None if _soc_margin(F @ u + f) < -cfeas else (u, lam[1:], r, steps + 2)  # + apex, rows
-
-    s0 = F @ u0 + f
-    ta = math.atan2(s0[2], s0[1])  # the cut separating u0
-    res = at(ta)
-    if res is None:
-        return None
-    ga = res[0]
-    if res[2]:
-        return finish(res[1], 1)
-    tb = ta + ga
-    bracket: tuple[float, float] | None = None  # the end (θ, g) opposite the latest point
-    for step in range(2, MAX_ANGLE_STEPS + 1):
-        res = at(tb)
-        if res is None:
-            return None
-        gb, out, done = res
-        if done:
-            return finish(out, step)
-        if bracket is None:
-            if (ga > 0) == (gb > 0):  # no sign change yet: another fixed-point step
-                ta, ga, tb = tb, gb, tb + gb
-                continue
-            bracket = (ta, ga)
-        elif (gb > 0) != (ga > 0):
-            bracket = (ta, ga)  # the root lies between the last two points
-        else:
-            bracket = (bracket[0], 0.5 * bracket[1])  # Illinois: the kept end's value halved
-        t0, g0 = bracket
-        if abs(tb - t0) <= 1e-15 * (1.0 + abs(tb)):
-            return None
-        ta, ga = tb, gb
-        tb = tb - gb * (tb - t0) / (gb - g0)  # secant between the bracket ends
-    return None
 
 
 def small(problem: QPProblem) -> bool:

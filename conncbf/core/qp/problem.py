@@ -278,7 +278,7 @@ class QPResult:
         """Rows of ``kind`` with a positive multiplier (``> rtol·max(1, max λ)``): the rows that
         shape ``u``, unlike weakly active ones (zero residual, zero multiplier) of degenerate
         steps. Used to warm-start the next step. Computed for every kind at once per ``rtol``."""
-        cache = self.__dict__.setdefault("_binding", {})
+        cache: dict[float, dict[str, np.ndarray]] = self.__dict__.setdefault("_binding", {})
         by_kind = cache.get(rtol)
         if by_kind is None:
             d = self.duals

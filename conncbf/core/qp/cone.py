@@ -1,0 +1,153 @@
+"""The conic part of eq. (qp) for the exact backends: one cone block ``s(u) = F u + f ∈ K`` (SOC(3)
+or a PSD triangle: the eigenspace LMI) on top of any exact rows solver.
+
+The QP ends in one of three ways, tried in turn (:func:`cone_qp`): the cone does not bind (the
+rows alone); the apex ``s(u*) = 0`` (equality rows, optimal when their multiplier lies in the
+cone); or, for SOC(3), the boundary, found by a bracketed root over the angle of the separating
+cut (:func:`_boundary`). Each solve is certified by the rows solver; None means "not certified"
+and the strategy table moves on (:data:`conncbf.core.qp.STRATEGIES`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from conncbf.core.qp.problem import QPProblem
+
+#: a certified answer: ``u``, the rows' multipliers, ``A u − b``, and the solves it took
+Answer = tuple[np.ndarray, np.ndarray, np.ndarray, int]
+
+#: ``solve_rows(E, e, n_eq)``: the QP with the extra rows ``E u ≥ e`` (the first ``n_eq`` of them
+#: equalities) before the problem's rows; ``u``, the multipliers of all rows (extra first) and the
+#: residual of the problem's rows, every row certified, or None
+RowsSolver = Callable[[np.ndarray, np.ndarray, int], "tuple[np.ndarray, np.ndarray, np.ndarray] | None"]
+
+
+#: secant steps on the cut angle before giving up
+MAX_ANGLE_STEPS = 40
+#: the cut angle counts as converged when |g(θ)| ≤ ANGLE_TOL (radians)
+ANGLE_TOL = 1e-13
+
+
+def cone_applies(problem: QPProblem) -> bool:
+    """At most one cone block: SOC(3) or a PSD triangle (a PSD cone is certified when it does not
+    bind or binds at its apex ``M(u) = 0``)."""
+    cones = problem.cones
+    return not cones or (len(cones) == 1 and (cones[0].cone == "psd" or cones[0].F.shape[0] == 3))
+
+
+def _soc_margin(s: np.ndarray) -> float:
+    """``s0 − ‖(s1, s2)‖`` (≥ 0 inside SOC(3))."""
+    return float(s[0]) - math.hypot(float(s[1]), float(s[2]))
+
+
+def _psd_margin(s: np.ndarray, size: int) -> float:
+    """``λ_min`` of the symmetric matrix whose scaled triangle (Clarabel's ``PSDTriangleConeT``:
+    upper triangle by columns, off-diagonal × √2) is ``s``."""
+    r, c = np.triu_indices(size)
+    order = np.lexsort((r, c))  # column by column, as svec
+    r, c = r[order], c[order]
+    S = np.zeros((size, size))
+    S[r, c] = np.where(r == c, s, s / math.sqrt(2.0))
+    S[c, r] = S[r, c]
+    return float(np.linalg.eigvalsh(S)[0])
+
+
+def cone_qp(problem: QPProblem, solve_rows: RowsSolver, apex_first: bool = True) -> Answer | None:
+    """Rows plus the cone block ``s(u) = F u + f ∈ K`` (SOC(3) or PSD triangle): the apex
+    ``s(u) = 0`` (equality rows ``F u = −f`` with free multipliers ``y``) when ``y ∈ K`` (then
+    ``s = 0 ∈ K``, ``y ∈ K* = K`` (both self-dual in the scaled triangle's inner product),
+    ``yᵀs = 0``: the KKT conditions); else the rows alone when ``s(u)`` lies in the cone; else, for
+    SOC(3), the boundary by the cut angle (module docstring). Each solve is certified by
+    ``solve_rows``. ``apex_first=False`` tries the rows alone first (large problems, where a solve
+    costs milliseconds and the cone is often slack: the benchmark's N = 1000 crossing states)."""
+    cone = problem.cones[0]
+    nv = problem.ud.size
+    F, f = cone.F, np.asarray(cone.f, dtype=float)
+    k = F.shape[0]
+    margin = _soc_margin if cone.cone == "soc" else lambda v: _psd_margin(v, cone.size)
+    cfeas = problem.tol * (1.0 + float(np.abs(f).max()))
+
+    def at_apex(solves: int) -> Answer | None:
+        apex = solve_rows(F, -f, k)
+        if apex is None:
+            return None
+        u, lam, r = apex
+        y = lam[:k]
+        if margin(y) >= -cfeas * (1.0 + float(np.abs(y).max())) and float(np.abs(F @ u + f).max()) <= cfeas:
+            return u, lam[k:], r, solves
+        return None
+
+    if apex_first and (out := at_apex(1)) is not None:
+        return out
+    first = solve_rows(np.zeros((0, nv)), np.zeros(0), 0)
+    if first is None:
+        return None
+    if margin(F @ first[0] + f) >= -cfeas:  # the cone does not bind
+        return first[0], first[1], first[2], 2
+    if not apex_first and (out := at_apex(2)) is not None:
+        return out
+    if cone.cone != "soc":
+        return None  # a PSD cone binding off its apex: Clarabel
+    return _boundary(F, f, cfeas, first[0], solve_rows)
+
+
+def _boundary(F: np.ndarray, f: np.ndarray, cfeas: float, u0: np.ndarray, solve_rows: RowsSolver) -> Answer | None:
+    """``s(u*)`` on the cone's boundary: the cut ``eᵀs(u) ≥ 0``, ``e = (1, −cos θ, −sin θ)``, with θ
+    the root of ``g(θ) = angle((s1, s2)(u_θ)) − θ``: fixed-point steps ``θ ← θ + g`` until g
+    changes sign, then a bracketing secant (Illinois) that cannot leave the bracket."""
+
+    def at(theta: float) -> tuple[float, tuple[np.ndarray, np.ndarray, np.ndarray], bool] | None:
+        e = np.array([1.0, -math.cos(theta), -math.sin(theta)])
+        out = solve_rows((e @ F)[None, :], np.array([-(e @ f)]), 0)
+        if out is None:
+            return None
+        su = F @ out[0] + f
+        rho = math.hypot(su[1], su[2])
+        if rho <= 1e-9 * (1.0 + float(np.abs(su).max())):
+            return None  # near the apex the angle is undefined: leave it to Clarabel
+        g = math.remainder(math.atan2(su[2], su[1]) - theta, 2.0 * math.pi)
+        done = abs(g) <= ANGLE_TOL or (out[1][0] == 0.0 and su[0] - rho >= -cfeas)
+        return g, out, done
+
+    def finish(out: tuple[np.ndarray, np.ndarray, np.ndarray], steps: int) -> Answer | None:
+        u, lam, r = out
+        return None if _soc_margin(F @ u + f) < -cfeas else (u, lam[1:], r, steps + 2)  # + apex, rows
+
+    s0 = F @ u0 + f
+    ta = math.atan2(s0[2], s0[1])  # the cut separating u0
+    res = at(ta)
+    if res is None:
+        return None
+    ga = res[0]
+    if res[2]:
+        return finish(res[1], 1)
+    tb = ta + ga
+    bracket: tuple[float, float] | None = None  # the end (θ, g) opposite the latest point
+    for step in range(2, MAX_ANGLE_STEPS + 1):
+        res = at(tb)
+        if res is None:
+            return None
+        gb, out, done = res
+        if done:
+            return finish(out, step)
+        if bracket is None:
+            if (ga > 0) == (gb > 0):  # no sign change yet: another fixed-point step
+                ta, ga, tb = tb, gb, tb + gb
+                continue
+            bracket = (ta, ga)
+        elif (gb > 0) != (ga > 0):
+            bracket = (ta, ga)  # the root lies between the last two points
+        else:
+            bracket = (bracket[0], 0.5 * bracket[1])  # Illinois: the kept end's value halved
+        t0, g0 = bracket
+        if abs(tb - t0) <= 1e-15 * (1.0 + abs(tb)):
+            return None
+        ta, ga = tb, gb
+        tb = tb - gb * (tb - t0) / (gb - g0)  # secant between the bracket ends
+    return None
+
+
