@@ -324,6 +324,12 @@ def edge_sum(
     m = D.shape[1]
     if P == 0:
         return np.zeros((m, m, N * n))
+    if m == 1:  # one vector: the gradient of eq. (der_conn), the same sums with fewer reshapes
+        w = ((c * D[:, 0] * D[:, 0])[:, None] * diff).ravel()
+        k = np.arange(n)
+        bi = (i[:, None] * n + k).ravel()
+        bj = (j[:, None] * n + k).ravel()
+        return (np.bincount(bi, weights=w, minlength=N * n) - np.bincount(bj, weights=w, minlength=N * n))[None, None, :]
     K = m * m * n
     T = ((c[:, None, None] * D[:, :, None] * D[:, None, :])[..., None] * diff[:, None, None, :]).reshape(P, K)
     # one bincount over robot-major bins (i·K + entry): each bin sums its pairs in pair order

@@ -15,22 +15,24 @@ from conncbf.core.qp.problem import QPProblem, QPStatus, Solution
 
 def applies(problem: QPProblem) -> bool:
     """Exactly one row, no cone block and no speed limit."""
-    return problem.u_max is None and not problem.cones and problem.rows.m == 1
+    return problem.u_max is None and not problem.cones and problem.m == 1
 
 
 def solve(problem: QPProblem) -> Solution:
-    G = problem.rows
     ud = problem.ud
     t0 = time.perf_counter()
-    g = np.zeros(ud.size)
-    np.add.at(g, G.cols, G.vals)
+    blk = next(b for b in problem.explicit_blocks if b.m)  # the one row (COO; repeated columns summed)
+    g = np.bincount(blk.cols, weights=blk.vals, minlength=ud.size)
+    b = float(blk.b[0])
     gg = float(g @ g)
-    viol = float(G.b[0] - g @ ud)
+    gu = float(g @ ud)
+    viol = b - gu
     if viol <= 0:
-        u, duals, status, sstat = ud.copy(), np.zeros(1), QPStatus.CLOSED_FORM, "Solved"
+        u, lam, status, sstat = ud.copy(), 0.0, QPStatus.CLOSED_FORM, "Solved"
     elif gg > 0:
         lam = viol / gg
-        u, duals, status, sstat = ud + lam * g, np.array([lam]), QPStatus.CLOSED_FORM, "Solved"
+        u, status, sstat = ud + lam * g, QPStatus.CLOSED_FORM, "Solved"
     else:  # 0·u ≥ b > 0
-        u, duals, status, sstat = ud.copy(), np.zeros(1), QPStatus.INFEASIBLE, "PrimalInfeasible"
-    return Solution(u, duals, status, sstat, 0, time.perf_counter() - t0)
+        return Solution(ud.copy(), np.zeros(1), QPStatus.INFEASIBLE, "PrimalInfeasible", 0, time.perf_counter() - t0)
+    residual = np.array([float(g @ u) - b])
+    return Solution(u, np.array([lam]), status, sstat, 0, time.perf_counter() - t0, residual=residual)

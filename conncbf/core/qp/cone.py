@@ -70,6 +70,8 @@ def cone_qp(problem: QPProblem, solve_rows: RowsSolver, apex_first: bool = True)
     k = F.shape[0]
     margin = _soc_margin if cone.cone == "soc" else lambda v: _psd_margin(v, cone.size)
     cfeas = problem.tol * (1.0 + float(np.abs(f).max()))
+    if problem.m == 0 and cone.cone == "soc" and (out := soc_projection(problem.ud, F, f, cfeas)) is not None:
+        return out
 
     def at_apex(solves: int) -> Answer | None:
         apex = solve_rows(F, -f, k)
@@ -93,6 +95,81 @@ def cone_qp(problem: QPProblem, solve_rows: RowsSolver, apex_first: bool = True)
     if cone.cone != "soc":
         return None  # a PSD cone binding off its apex: Clarabel
     return _boundary(F, f, cfeas, first[0], solve_rows)
+
+
+def soc_projection(ud: np.ndarray, F: np.ndarray, f: np.ndarray, cfeas: float) -> Answer | None:
+    """``argmin ½‖u − u_des‖²`` s.t. ``s = F u + f ∈ SOC(3)`` (the cone alone, no rows), certified,
+    or None (rank-deficient F, or an answer that fails its KKT check).
+
+    KKT: ``u = u_des + Fᵀz``, ``z ∈ K``, ``s ∈ K``, ``zᵀs = 0``. With ``s_d = F u_des + f``,
+    ``s = s_d + G z``, ``G = F Fᵀ = L Lᵀ``. Either ``s_d ∈ K`` (u = u_des); or the apex ``s = 0``,
+    ``z = −G⁻¹ s_d ∈ K``; or both on the boundary with ``z = μ J s``, ``J = diag(1, −1, −1)``,
+    ``μ > 0``: then ``s = L w``, ``w = (I − μB)⁻¹ L⁻¹ s_d`` with ``B = Lᵀ J L = Q diag(β) Qᵀ``
+    (inertia (1, 2): one ``β₊ > 0``), and ``s`` on the boundary reads
+    ``φ(μ) = sᵀ J s = Σ_k β_k c_k² / (1 − μ β_k)² = 0``, ``c = Qᵀ L⁻¹ s_d``. On ``(0, 1/β₊)`` φ
+    increases strictly (each term's derivative is ``2β_k² c_k²/(1 − μβ_k)³ > 0`` there), so with
+    ``φ(0) = s_dᵀ J s_d < 0`` it has one root there; beyond the pole it falls from +∞ towards
+    0 with the sign of ``Σ c_k²/β_k``, and a sign change is bracketed by doubling. Each root is
+    found by bisection on floats and kept only when the KKT conditions hold (``s, z ∈ K``,
+    ``zᵀs = 0``; stationarity holds by construction): the problem is convex, so a KKT point is
+    its optimum."""
+    sd = F @ ud + f
+    if _soc_margin(sd) >= -cfeas:
+        return ud.copy(), np.zeros(0), np.zeros(0), 1
+    G = F @ F.T
+    try:
+        L = np.linalg.cholesky(G)
+    except np.linalg.LinAlgError:
+        return None
+    z = -np.linalg.solve(G, sd)  # the apex: s = 0
+    if _soc_margin(z) >= -cfeas * (1.0 + float(np.abs(z).max())):
+        return ud + F.T @ z, np.zeros(0), np.zeros(0), 1
+    J = np.array([1.0, -1.0, -1.0])
+    beta, Q = np.linalg.eigh(L.T @ (J[:, None] * L))
+    c = Q.T @ np.linalg.solve(L, sd)
+    bl, cl = beta.tolist(), (c * c).tolist()
+    bp = max(bl)
+    if not bp > 0.0:
+        return None
+
+    def phi(mu: float) -> float:
+        return sum(b * cc / ((1.0 - mu * b) ** 2) for b, cc in zip(bl, cl))
+
+    def root(lo: float, hi: float) -> float:
+        """Bisection of φ < 0 at ``lo``, > 0 at ``hi`` (or the reverse), to the last float."""
+        neg_lo = phi(lo) < 0.0
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if not lo < mid < hi:
+                break
+            if (phi(mid) < 0.0) == neg_lo:
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
+    def answer(mu: float) -> Answer | None:
+        w = Q @ (c / (1.0 - mu * beta))
+        z = mu * J * (L @ w)
+        u = ud + F.T @ z
+        s_u = F @ u + f
+        zmax = 1.0 + float(np.abs(z).max())
+        if _soc_margin(s_u) < -cfeas or _soc_margin(z) < -cfeas * zmax or \
+                abs(float(z @ s_u)) > cfeas * zmax * (1.0 + float(np.abs(s_u).max())):
+            return None
+        return u, np.zeros(0), np.zeros(0), 1
+
+    pole = 1.0 / bp
+    if phi(0.0) < 0.0 and (out := answer(root(0.0, pole))) is not None:
+        return out
+    # beyond the pole φ starts at +∞; it ends with the sign of Σ c_k²/β_k as μ → ∞
+    a = pole * (1.0 + 1e-12)
+    b = 2.0 * pole
+    for _ in range(80):
+        if phi(b) < 0.0:
+            return answer(root(a, b))
+        a, b = b, 2.0 * b
+    return None
 
 
 def _boundary(F: np.ndarray, f: np.ndarray, cfeas: float, u0: np.ndarray, solve_rows: RowsSolver) -> Answer | None:

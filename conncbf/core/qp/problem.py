@@ -10,6 +10,7 @@ one module per backend behind :mod:`conncbf.core.qp.registry`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 
@@ -65,8 +66,13 @@ class ConeBlock:
         return 0.5 * (M + M.T) + np.diag(self.d)
 
     def min_eig(self, u: np.ndarray) -> float:
-        """``λ_min(M(u))``: ≥ 0 where the cone constraint holds."""
-        return float(np.linalg.eigvalsh(self.matrix(u))[0])
+        """``λ_min(M(u))``: ≥ 0 where the cone constraint holds (m = 2: ``(tr − ‖(M11 − M22,
+        2 M12)‖)/2``, the smaller root of the characteristic polynomial)."""
+        M = self.matrix(u)
+        if M.shape[0] == 2:
+            a, b, d = float(M[0, 0]), float(M[0, 1]), float(M[1, 1])
+            return 0.5 * (a + d - math.hypot(a - d, 2.0 * b))
+        return float(np.linalg.eigvalsh(M)[0])
 
     def tightened(self, mu: float) -> ConeBlock:
         """The block of ``M(u) ⪰ μ I`` (``μ ≥ 0``)."""
@@ -312,6 +318,9 @@ def make_result(
     for blk in problem.blocks:
         lo, hi = off, off + blk.m
         spans.append((blk.kind, lo, hi))
+        if hi == lo:
+            active.setdefault(blk.kind, _NO_ROWS)
+            continue
         hit = lo + (np.abs(residual[lo:hi]) <= problem.active_tol * (1.0 + np.abs(blk.b))).nonzero()[0]
         active[blk.kind] = np.concatenate([active[blk.kind], hit]) if blk.kind in active else hit
         off = hi
