@@ -14,8 +14,11 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+import scipy.linalg.lapack as lapack
 
 from conncbf.core.qp.problem import QPProblem
+
+_potrf, _potrs, _syev, _trtrs = lapack.dpotrf, lapack.dpotrs, lapack.dsyev, lapack.dtrtrs
 
 #: a certified answer: ``u``, the rows' multipliers, ``A u − b``, and the solves it took
 Answer = tuple[np.ndarray, np.ndarray, np.ndarray, int]
@@ -110,43 +113,62 @@ def soc_projection(ud: np.ndarray, F: np.ndarray, f: np.ndarray, cfeas: float) -
     increases strictly (each term's derivative is ``2β_k² c_k²/(1 − μβ_k)³ > 0`` there), so with
     ``φ(0) = s_dᵀ J s_d < 0`` it has one root there; beyond the pole it falls from +∞ towards
     0 with the sign of ``Σ c_k²/β_k``, and a sign change is bracketed by doubling. Each root is
-    found by bisection on floats and kept only when the KKT conditions hold (``s, z ∈ K``,
+    found by safeguarded Newton steps and kept only when the KKT conditions hold (``s, z ∈ K``,
     ``zᵀs = 0``; stationarity holds by construction): the problem is convex, so a KKT point is
     its optimum."""
     sd = F @ ud + f
     if _soc_margin(sd) >= -cfeas:
         return ud.copy(), np.zeros(0), np.zeros(0), 1
-    G = F @ F.T
-    try:
-        L = np.linalg.cholesky(G)
-    except np.linalg.LinAlgError:
-        return None
-    z = -np.linalg.solve(G, sd)  # the apex: s = 0
-    if _soc_margin(z) >= -cfeas * (1.0 + float(np.abs(z).max())):
+    # 3 × 3 LAPACK calls without numpy.linalg's wrappers (a few µs instead of ~10 each)
+    L, info = _potrf(F @ F.T, lower=1, clean=1)
+    if info != 0:
+        return None  # F rank-deficient
+    z, info = _potrs(L, sd, lower=1)
+    z = -z  # the apex: s = 0, z = −G⁻¹ s_d
+    if info == 0 and _soc_margin(z) >= -cfeas * (1.0 + float(np.abs(z).max())):
         return ud + F.T @ z, np.zeros(0), np.zeros(0), 1
     J = np.array([1.0, -1.0, -1.0])
-    beta, Q = np.linalg.eigh(L.T @ (J[:, None] * L))
-    c = Q.T @ np.linalg.solve(L, sd)
+    beta, Q, info = _syev(L.T @ (J[:, None] * L))
+    if info != 0:
+        return None
+    wd, info = _trtrs(L, sd, lower=1)
+    c = Q.T @ wd
     bl, cl = beta.tolist(), (c * c).tolist()
     bp = max(bl)
     if not bp > 0.0:
         return None
 
+    (b0, b1, b2), (c0, c1, c2) = bl, cl
+
     def phi(mu: float) -> float:
-        return sum(b * cc / ((1.0 - mu * b) ** 2) for b, cc in zip(bl, cl))
+        t0, t1, t2 = 1.0 - mu * b0, 1.0 - mu * b1, 1.0 - mu * b2
+        return b0 * c0 / (t0 * t0) + b1 * c1 / (t1 * t1) + b2 * c2 / (t2 * t2)
+
+    def dphi(mu: float) -> float:
+        t0, t1, t2 = 1.0 - mu * b0, 1.0 - mu * b1, 1.0 - mu * b2
+        return 2.0 * (b0 * b0 * c0 / (t0 * t0 * t0) + b1 * b1 * c1 / (t1 * t1 * t1) + b2 * b2 * c2 / (t2 * t2 * t2))
 
     def root(lo: float, hi: float) -> float:
-        """Bisection of φ < 0 at ``lo``, > 0 at ``hi`` (or the reverse), to the last float."""
+        """The root of φ in the bracket ``(lo, hi)`` (a sign change): Newton steps, a bisection
+        step whenever Newton would leave the bracket; to ``|Δμ| ≤ 1e-15·μ``."""
         neg_lo = phi(lo) < 0.0
-        for _ in range(200):
-            mid = 0.5 * (lo + hi)
-            if not lo < mid < hi:
-                break
-            if (phi(mid) < 0.0) == neg_lo:
-                lo = mid
+        mu = 0.5 * (lo + hi)
+        for _ in range(100):
+            v = phi(mu)
+            if v == 0.0:
+                return mu
+            if (v < 0.0) == neg_lo:
+                lo = mu
             else:
-                hi = mid
-        return lo
+                hi = mu
+            d = dphi(mu)
+            nxt = mu - v / d if d != 0.0 else 0.5 * (lo + hi)
+            if not lo < nxt < hi:
+                nxt = 0.5 * (lo + hi)
+            if abs(nxt - mu) <= 1e-15 * abs(mu) or not lo < 0.5 * (lo + hi) < hi:
+                return nxt
+            mu = nxt
+        return mu
 
     def answer(mu: float) -> Answer | None:
         w = Q @ (c / (1.0 - mu * beta))

@@ -35,7 +35,7 @@ import time
 import numpy as np
 
 from conncbf.core.qp.active_set import active_set_rows
-from conncbf.core.qp.cone import RowsSolver, cone_applies, cone_qp
+from conncbf.core.qp.cone import RowsSolver, cone_applies, cone_qp, soc_projection
 from conncbf.core.qp.problem import QPProblem, QPStatus, Solution
 
 _INF = 1e30  # DAQP's "no bound"
@@ -206,6 +206,13 @@ def solve(problem: QPProblem) -> Solution:
     primal-dual active-set method, a SOC(3) cone by its apex or cut angle (:func:`cone_qp`);
     status failed (``solver_status="DenseUncertified"``) when the optimum is not certified."""
     t0 = time.perf_counter()
+    if problem.cones and not problem.m:  # the cone alone: no rows solver to set up
+        c = problem.cones[0]
+        out = soc_projection(problem.ud, c.F, c.f, problem.tol * (1.0 + float(np.abs(c.f).max()))) \
+            if c.cone == "soc" else None
+        if out is not None:
+            u, lam, r, it = out
+            return Solution(u, lam, QPStatus.SOLVED, "DenseSolved", it, time.perf_counter() - t0, slack=np.zeros(0), residual=r)
     solve_rows = _daqp_rows(problem) if small(problem) else active_set_rows(problem)
     if problem.cones:
         out = cone_qp(problem, solve_rows, apex_first=small(problem))
