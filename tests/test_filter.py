@@ -207,9 +207,9 @@ def test_active_set_warm_start_gives_the_same_optimum(seed):
 
 def test_solve_qp_active_set_and_clarabel_agree(rng):
     G, b, u_des = random_feasible(rng, N=5, m=9)
-    a = solve_qp(u_des, [dense_block(G, b)], solver="active_set")
+    a = solve_problem(QPProblem(u_des, (dense_block(G, b),)), ("active_set",))
     c = solve_qp(u_des, [dense_block(G, b)], solver="clarabel")
-    assert a.solver_status == "ActiveSetSolved" and c.solver_status == "Solved"
+    assert a.backend == "active_set" and c.backend == "clarabel"
     assert np.allclose(a.u, c.u, atol=1e-6)
     np.testing.assert_array_equal(a.binding("collision"), np.flatnonzero(a.duals > 0))
 
@@ -261,12 +261,12 @@ def test_active_set_controller_is_exact_over_a_packed_trajectory():
     for _ in range(25):
         u_des = task.desired(x, 0.0)
         a, c = fast.step(x, u_des), ref.step(x, u_des)
-        statuses.append(a.result.solver_status)
+        statuses.append(a.result.backend)
         assert np.allclose(a.u, c.u, atol=1e-5)
         assert collision_constraints(x, pairs, p.d_min).residual(a.u).min() >= -1e-8
         x = x + 0.02 * a.u
-    assert statuses[0] == "Solved"  # cold start: Clarabel with constraint generation
-    assert statuses.count("ActiveSetSolved") >= 20
+    assert statuses[0] == "dense"  # cold start: constraint generation, the exact dense backend
+    assert statuses.count("active_set") >= 20
 
 
 @pytest.mark.parametrize("solver", ["clarabel", "active_set"])
@@ -312,7 +312,7 @@ def test_active_set_backs_off_after_failures(monkeypatch):
     ctl = SafetyFilter("global", 3.0, FilterParams(d_min=0.3, solver="active_set"), initial_x=x)
     for k in range(13):  # noqa: B007 - read by the patched method
         step = ctl.step(x, rng.normal(scale=0.2, size=x.shape))
-        assert step.result.success and step.result.backend in ("closed_form", "clarabel")
+        assert step.result.success and step.result.backend in ("closed_form", "dense", "clarabel")
     assert attempts == [1, 3, 6, 11]  # step 0 is a cold start; then skips of 1, 2, 4 steps
 
 

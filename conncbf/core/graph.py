@@ -196,16 +196,17 @@ def _syevr_lwork(N: int) -> tuple[int, int]:
     return int(lw[0]), int(lw[1])
 
 
-def eigh_lowest(L: np.ndarray, k_hi: int) -> tuple[np.ndarray, np.ndarray]:
+def eigh_lowest(L: np.ndarray, k_hi: int, finite: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The ``k_hi + 1`` smallest eigenpairs of the symmetric ``L`` by LAPACK ``dsyevr``.
 
     The very call ``scipy.linalg.eigh(L, subset_by_index=[0, k_hi], driver="evr")`` makes (same
     routine, arguments and workspace, so bit-identical results) without its ~50 µs of argument
-    checking per call; falls back to ``eigh`` for anything but a finite float64 square matrix."""
+    checking per call; falls back to ``eigh`` for anything but a finite float64 square matrix
+    (``finite=True``: the caller knows L is finite)."""
     N = L.shape[0]
     if L.dtype != np.float64 or L.ndim != 2 or L.shape[1] != N or not 0 <= k_hi < N:
         return eigh_subset(L, k_hi)
-    if not np.isfinite(L).all():
+    if not finite and not np.isfinite(L).all():
         raise ValueError("array must not contain infs or NaNs")
     lwork, liwork = _syevr_lwork(N)
     w, v, m, _, info = scipy.linalg.lapack.dsyevr(
@@ -408,51 +409,22 @@ def low_spectrum_gradients(
     return LowSpectrum(np.maximum(st.vals[ks], 0.0), st.gradients(ks), st.degenerate)
 
 
-class DenseLaplacian:
-    """The in-range pairs of one state at range R (dense :func:`pairs_within`), their weights of
-    eq. (weight) and the weighted Laplacian ``L = D − A`` (Sec. III-A).
-
-    Read-only: shared by every function of the step that needs them at the same x and R."""
-
-    __slots__ = ("L", "R", "diff", "pairs", "q", "s", "shape", "sig", "w")
-
-    def __init__(self, geo: DenseGeometry, R: float, sig: float) -> None:
-        N = geo.N
-        keep = (geo.d2 <= R * R).nonzero()[0]  # one nonzero, then takes (= boolean masks)
-        i, j, d2 = geo.iu.take(keep), geo.ju.take(keep), geo.d2.take(keep)
-        self.R, self.sig, self.shape = R, sig, geo.shape
-        self.pairs = Pairs(i, j, d2, N)
-        self.diff = geo.diff.take(keep, axis=0)  # (P, n): x_i − x_j
-        self.s = R * R - d2
-        self.q = self.s * self.s / sig
-        self.w = np.expm1(self.q)  # eq. (weight), = pair_weights(d2, R, sig)
-        L = np.zeros((N, N))
-        L[i, j] = -self.w
-        L[j, i] = -self.w
-        ar = np.arange(N)
-        L[ar, ar] = -L.sum(axis=1)
-        L.flags.writeable = False
-        self.L = L
-
-
 class DenseGeometry:
     """Every pair's difference ``x_i − x_j`` and squared distance of one state of a small team
     (N ≤ :data:`PAIRS_DENSE_MAX_N`, where :func:`pairs_within` is dense), computed once.
 
-    :meth:`pairs` is ``pairs_within(x, r)`` for any radius and :meth:`laplacian` the
-    :class:`DenseLaplacian` at range R (kept for the last R)."""
+    :meth:`pairs` is ``pairs_within(x, r)`` for any radius."""
 
-    __slots__ = ("N", "_lap", "d2", "diff", "iu", "ju", "shape")
+    __slots__ = ("N", "d2", "diff", "iu", "ju", "shape")
 
     def __init__(self, x: np.ndarray) -> None:
         N = x.shape[0]
         self.N, self.shape = N, x.shape
         self.iu, self.ju = upper_pairs(N)
-        self.diff = np.take(x, self.iu, axis=0) - np.take(x, self.ju, axis=0)  # = x[iu] − x[ju], faster
+        self.diff = x.take(self.iu, axis=0) - x.take(self.ju, axis=0)  # = x[iu] − x[ju], faster
         self.d2 = np.einsum("pk,pk->p", self.diff, self.diff)
         self.diff.flags.writeable = False
         self.d2.flags.writeable = False
-        self._lap: DenseLaplacian | None = None
 
     @staticmethod
     def applies(x: object) -> bool:
@@ -471,11 +443,27 @@ class DenseGeometry:
         keep = (self.d2 <= r * r).nonzero()[0]
         return Pairs(self.iu.take(keep), self.ju.take(keep), self.d2.take(keep), self.N)
 
-    def laplacian(self, R: float, sig: float) -> DenseLaplacian:
-        lap = self._lap
-        if lap is None or lap.R != R or lap.sig != sig:
-            lap = self._lap = DenseLaplacian(self, R, sig)
-        return lap
+
+_PATTERNS: dict[tuple[int, bytes], tuple[np.ndarray, ...]] = {}
+
+
+def _pattern(N: int, inside: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Index arrays of the in-range pairs ``inside`` (a mask over all pairs ``i < j``): their
+    positions, ``i``, ``j`` and the flat Laplacian entries ``(i, j)``, ``(j, i)``. The set changes
+    rarely from state to state, so they are kept by the mask's bytes (read-only)."""
+    key = (N, inside.tobytes())
+    out = _PATTERNS.get(key)
+    if out is None:
+        iu, ju = upper_pairs(N)
+        keep = inside.nonzero()[0]
+        i, j = iu.take(keep), ju.take(keep)
+        out = (keep, i, j, i * N + j, j * N + i)
+        for a in out:
+            a.flags.writeable = False
+        if len(_PATTERNS) >= 256:
+            _PATTERNS.clear()
+        _PATTERNS[key] = out
+    return out
 
 
 class GraphState:
@@ -483,8 +471,8 @@ class GraphState:
     geometry (small teams: every pair, :class:`DenseGeometry`), the in-range pairs with their
     weights (eq. weight) and slopes (eq. der_conn), the Laplacian (Sec. III-A), and its lowest
     eigenpairs ``λ1..λ_{k_hi+1}`` (one eigen-solve: dense ``dsyevr`` up to :data:`DENSE_MAX_N`
-    robots, else shift-invert ``eigsh`` with a Rayleigh–Ritz step, so that ``V`` is orthonormal
-    even inside a repeated eigenspace).
+    robots, else shift-invert ``eigsh``, followed where two of them nearly coincide by a
+    Rayleigh–Ritz step, so that ``V`` is orthonormal even inside a repeated eigenspace).
 
     The safety filter builds one per state: the connectivity rows or cone, the collision
     candidates, the sampled-data check at ``x + dt·u`` and — when that state is the next one — the
@@ -499,20 +487,31 @@ class GraphState:
         self.k_hi = k_hi = max(1, min(int(k_hi), N - 1))
         if method not in ("auto", "dense", "sparse"):
             raise ParameterError("method", method, "must be one of auto|dense|sparse")
+        L = None
+        self.geo: DenseGeometry | None = None
         if N <= PAIRS_DENSE_MAX_N and DenseGeometry.applies(x):
-            self.geo: DenseGeometry | None = DenseGeometry(x)
-            lap = self.geo.laplacian(R, sig)
-            self.pairs, self.w, self.diff, s = lap.pairs, lap.w, lap.diff, lap.s
-            L = lap.L
+            geo = self.geo = DenseGeometry(x)
+            inside = geo.d2 <= R * R
+            keep, i, j, fij, fji = _pattern(N, inside)
+            d2 = geo.d2.take(keep)
+            self.pairs = Pairs(i, j, d2, N)
+            self.diff = geo.diff.take(keep, axis=0)  # (P, n): x_i − x_j
+            s = R * R - d2
+            q = s * s / sig
+            self.w = np.expm1(q)  # eq. (weight)
+            self.c = (-4.0 / sig) * s * (self.w + 1.0)  # eq. (der_conn): weight_slope, exp(q) = w + 1
+            if N <= DENSE_MAX_N:
+                Lf = np.zeros(N * N)
+                Lf[fij] = -self.w
+                Lf[fji] = -self.w
+                L = Lf.reshape(N, N)
+                Lf[:: N + 1] = -L.sum(axis=1)
         else:
-            self.geo = None
             x = check_positions(x)
             p = pairs_within(x, R, sort=False)
             self.pairs, self.w = p, pair_weights(p.d2, R, sig)
             self.diff = pair_differences(x, p.i, p.j).T
-            s = R * R - p.d2
-            L = None
-        self.c = weight_slope(s, sig)
+            self.c = weight_slope(R * R - p.d2, sig)
         if method == "dense" or (method == "auto" and N <= DENSE_MAX_N) or k_hi + 3 > N:
             if L is None:
                 L = np.zeros((N, N))
@@ -520,16 +519,19 @@ class GraphState:
                 L[p.i, p.j] = -self.w
                 L[p.j, p.i] = -self.w
                 L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
-            self.vals, self.vecs = eigh_lowest(L, k_hi)
+            self.vals, self.vecs = eigh_lowest(L, k_hi, finite=True)
         else:
             vals, Y = _sparse_eigs(self.pairs, self.w, k_hi, x)
-            Q, _ = np.linalg.qr(Y)
-            Ls = _sparse_laplacian(self.pairs, self.w)
-            vals, Z = np.linalg.eigh(Q.T @ (Ls @ Q))  # Rayleigh–Ritz
-            self.vals, self.vecs = vals, Q @ Z
-        vl = self.vals
-        self.lambda2 = float(max(vl[1], 0.0)) + 0.0
-        self.lambda3 = float(vl[2]) if len(vl) > 2 else math.inf
+            gaps = np.diff(vals[1:])
+            if gaps.size and float(gaps.min()) <= DEGENERATE_RTOL * max(1.0, float(vals[-1])):
+                # a (nearly) repeated eigenvalue: make V orthonormal within it by Rayleigh–Ritz
+                Q, _ = np.linalg.qr(Y)
+                vals, Z = np.linalg.eigh(Q.T @ (_sparse_laplacian(self.pairs, self.w) @ Q))
+                Y = Q @ Z
+            self.vals, self.vecs = vals, Y
+        vl = self.vals[:3].tolist()
+        self.lambda2 = max(vl[1], 0.0) + 0.0
+        self.lambda3 = vl[2] if len(vl) > 2 else math.inf
         self.degenerate = bool(self.lambda3 - self.lambda2 <= DEGENERATE_RTOL * max(self.lambda2, 1.0))
 
     def spectrum(self) -> Spectrum:

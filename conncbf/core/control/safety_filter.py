@@ -20,7 +20,7 @@ from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, s
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
-from conncbf.core.qp import ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
+from conncbf.core.qp import STRATEGIES, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
 from conncbf.errors import ParameterError, check_positive
 
 #: constraint-generation rounds before the safety net (every row that could bind)
@@ -274,7 +274,7 @@ class SafetyFilter:
 
     def _attempt_active_set(self) -> bool:
         p = self.params
-        if p.solver == "active_set" and p.u_max is None and self.warm.ready and self.backoff.ready():
+        if STRATEGIES[p.solver].candidates and p.u_max is None and self.warm.ready and self.backoff.ready():
             return True
         self.backoff.tick()
         return False
@@ -337,7 +337,8 @@ class SafetyFilter:
                     was = np.union1d(was, bad)
                     hint = None
             res = self._solve(
-                u_des, fixed + extra, cones, np.concatenate([warm_rows, n_fixed + was]), backends=("active_set",)
+                u_des, fixed + extra, cones, np.concatenate([warm_rows, n_fixed + was]),
+                backends=STRATEGIES[self.params.solver].candidates,
             )
             if not res.found or not gen.with_collision or speed(res.u) <= U:
                 return res, cand
@@ -395,13 +396,13 @@ class SafetyFilter:
         relax: bool = True,
         backends: tuple[str, ...] | None = None,
     ) -> QPResult:
-        """One QP by the strategy ``filter.solver`` (or by ``backends`` alone)."""
+        """One QP by the backends of the strategy ``filter.solver``, or by ``backends`` alone."""
         p = self.params
         problem = QPProblem(
             u_des, tuple(blocks), u_max=p.u_max, policy=p.infeasible, penalty=p.slack_penalty, tol=p.tol,
             warm=self.warm.fixed if warm is None else warm, cones=tuple(cones),
         )
-        res = solve_problem(problem, p.solver if backends is None else backends, relax=relax)
+        res = solve_problem(problem, STRATEGIES[p.solver].backends if backends is None else backends, relax=relax)
         if res.found:
             self.warm.solved(res)
         return res

@@ -18,6 +18,8 @@ interaction with collision rows). Policies, for the rows of kind ``connectivity`
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from conncbf.core.qp import active_set, clarabel_backend, closed_form, dense, relaxed
@@ -45,21 +47,36 @@ register("active_set", active_set.solve)
 register("dense", dense.solve)
 
 
-#: ``filter.solver`` → the backends tried in order, the only place the choice is made. A backend
-#: is tried when it applies to the problem (:func:`applies`) and kept when it certifies its
-#: answer (status solved or closed form); an exact backend's certified infeasibility
-#: (the closed form's ``0·u ≥ b > 0``) ends the list. Clarabel, last in every list, always
-#: applies; when its hard QP is infeasible the ``relax`` policy solves ``relaxed_clarabel``.
+@dataclass(frozen=True)
+class Strategy:
+    """One value of ``filter.solver``: how the filter's QPs are solved.
+
+    ``backends`` -- the backends tried in order for a QP (:func:`solve_problem`): each is tried
+    when it applies (:func:`applies`) and kept when it certifies its answer (status solved or
+    closed form); the closed form's exact infeasibility (``0·u ≥ b > 0``) ends the list; Clarabel,
+    last, always applies, and when its hard QP is infeasible the ``relax`` policy solves
+    ``relaxed_clarabel``. ``candidates`` -- when not empty, the filter first poses every candidate
+    collision pair (within the provable radius of a guessed speed bound) as an implicit row of one
+    QP solved by these backends alone, warm-started from the last step; when they do not certify
+    it (or the back-off skips the attempt) the step generates rows, each QP by ``backends``."""
+
+    backends: tuple[str, ...]
+    candidates: tuple[str, ...] = ()
+
+
+#: ``filter.solver`` → its :class:`Strategy`: the only place the choice is made.
 #:
-#: * ``auto`` -- the closed form (one row), the exact dense dual (DAQP on the Gram matrix,
-#:   :mod:`.dense`; every small QP, SOC(3) and PSD cones), Clarabel.
+#: * ``auto`` -- the closed form (one row), the exact dense backend (:mod:`.dense`: DAQP on the dual
+#:   or primal up to 400 rows and inputs, the SOC(3) cone alone by projection, the sparse active set
+#:   above), Clarabel.
 #: * ``clarabel`` -- the closed form, Clarabel (interior point, tolerance ``filter.tol``).
-#: * ``active_set`` -- the closed form, the sparse primal-dual active-set method (:mod:`.active_set`,
-#:   implicit candidate rows of large teams), Clarabel.
-STRATEGIES: dict[str, tuple[str, ...]] = {
-    "auto": ("closed_form", "dense", "clarabel"),
-    "clarabel": ("closed_form", "clarabel"),
-    "active_set": ("closed_form", "active_set", "clarabel"),
+#: * ``active_set`` -- every candidate pair in one QP by the sparse primal-dual active-set method
+#:   (:mod:`.active_set`; large teams), warm-started from step to step; the generated QPs of a step
+#:   it does not certify as ``auto``.
+STRATEGIES: dict[str, Strategy] = {
+    "auto": Strategy(("closed_form", "dense", "clarabel")),
+    "clarabel": Strategy(("closed_form", "clarabel")),
+    "active_set": Strategy(("closed_form", "dense", "clarabel"), ("active_set",)),
 }
 
 #: when each backend applies to a problem (the backends' own ``applies``)
@@ -104,15 +121,15 @@ def _finish(problem: QPProblem, sol: Solution, message: str, backend: str, polic
 
 
 def solve_problem(problem: QPProblem, solver: str | tuple[str, ...] = "auto", *, relax: bool = True) -> QPResult:
-    """Solve ``problem`` with the strategy ``solver`` (a key of :data:`STRATEGIES`, or a tuple of
-    backend names: those alone, e.g. ``("active_set",)`` to learn whether it certifies).
+    """Solve ``problem`` with the strategy ``solver`` (a key of :data:`STRATEGIES`: its backends, or a
+    tuple of backend names: those alone, e.g. ``("active_set",)`` to learn whether it certifies).
 
     The result's ``backend`` names the backend that answered. ``relax=False`` reports an
     infeasible hard QP (``found=False``, status infeasible) instead of solving the relaxed QP,
     whatever the policy: the sampled-data re-solves use it (a tightened QP that is infeasible
     goes to the filter's fallback, not to the slack)."""
     try:
-        order = solver if isinstance(solver, tuple) else STRATEGIES[solver]
+        order = solver if isinstance(solver, tuple) else STRATEGIES[solver].backends
     except KeyError:
         raise ParameterError("filter.solver", solver, "must be one of " + "|".join(STRATEGIES)) from None
     sol: Solution | None = None
@@ -170,6 +187,7 @@ __all__ = [
     "QPResult",
     "QPStatus",
     "Solution",
+    "Strategy",
     "active_set_qp",
     "applies",
     "available",
