@@ -72,6 +72,10 @@ def discrete_target(h_now: np.ndarray | float, dt: float, alpha: str = "linear",
     (cubic: ``k·dt·h_k² ≤ 1``). NaN stays NaN."""
     if not (type(dt) is float and 0.0 < dt < _INF):  # a finite positive float needs no check
         check_positive("dt", dt)
+    if type(h_now) is float and type(gain) is float and alpha in ("linear", "cubic") and 0.0 < gain < _INF:
+        # one barrier (the connectivity one, every step): the same formula on Python floats
+        t = h_now - dt * (gain * (h_now if alpha == "linear" else h_now**3))  # class_k's operations
+        return np.asarray(max(t, 0.0) if h_now >= 0.0 else (min(t, 0.0) if t == t else t))
     h = np.asarray(h_now, dtype=float)
     target = h - dt * class_k(h, alpha, gain)
     # α is odd and sign-preserving, so target = h·(1 − c) with c ≥ 0: clamping the factor at 0 is
