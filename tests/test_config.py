@@ -19,7 +19,7 @@ from conncbf.pipeline.config import build, compose, compose_many, config_hash, s
 #: crossing and discrete and issue 12's solver), written out.
 CLI_FILTER_DEFAULTS = {
     "eps": 0.1, "gain": 1.0, "alpha": "linear", "d_min": 0.5, "collision_gain": None, "u_max": None,
-    "infeasible": "relax", "slack_penalty": 1e6, "eig_band": 0.05, "eig_max": 4, "tol": 1e-9,
+    "infeasible": "relax", "slack_penalty": 1e6, "eig_band": 0.05, "band_mode": "fixed", "eig_max": 4, "tol": 1e-9,
     "solver": "auto", "crossing": "lmi", "discrete": "verify",  # solver: issue 12; the last two: issue 9
 }  # fmt: skip
 

@@ -251,3 +251,38 @@ def test_eigh_subset_falls_back_when_mrrr_fails(monkeypatch):
     monkeypatch.setattr(scipy.linalg.lapack, "dsyevr", lambda *a, **k: (None, None, 0, None, 1))
     vals2, _ = graph.eigh_lowest(L, 2)
     assert np.allclose(vals2, ref, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_rate_bound_bounds_every_eigenvalue_rate(seed):
+    """``GraphState.rate_bound(U)`` ≥ |dλ_k/dt| for every eigenvalue and inputs with ‖u_i‖ ≤ U:
+    central differences of the eigenvalues of the dense Laplacian (numpy ``eigvalsh``, written out
+    here) along random inputs, some scaled to the bound's worst case (every robot at speed U)."""
+    from conncbf.core.graph import GraphState, default_sigma
+
+    rng = np.random.default_rng(seed)
+    N, n, R = 7, 2 + seed % 2, 2.5
+    x = rng.uniform(0.0, 2.5, size=(N, n))
+    sig = default_sigma(R)
+
+    def eigs(y):
+        A = np.zeros((N, N))
+        for a in range(N):
+            for b in range(a + 1, N):
+                d2 = float(np.sum((y[a] - y[b]) ** 2))
+                if d2 <= R * R:
+                    A[a, b] = A[b, a] = np.expm1((R * R - d2) ** 2 / sig)
+        return np.linalg.eigvalsh(np.diag(A.sum(axis=1)) - A)
+
+    U = 1.3
+    B = GraphState(x, R, sig, N - 1).rate_bound(U)
+    assert B > 0
+    worst = 0.0
+    for _ in range(40):
+        u = rng.normal(size=(N, n))
+        u = U * u / np.linalg.norm(u, axis=1, keepdims=True) * (1.0 if rng.random() < 0.5 else rng.random())
+        tau = 1e-6
+        rate = np.abs(eigs(x + tau * u) - eigs(x - tau * u)) / (2 * tau)
+        worst = max(worst, float(rate.max()))
+    assert worst <= B
+    assert worst >= 0.05 * B  # the bound is not vacuous on these states

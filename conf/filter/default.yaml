@@ -10,6 +10,7 @@
 #   infeasible      relax | stop | raise
 #   slack_penalty   rho of the relaxed connectivity rows
 #   eig_band        also constrain every eigenvalue within this band of lambda2
+#   band_mode       fixed: eig_band | step: every eigenvalue that can reach lambda2 within one step (2*dt*rate bound)
 #   eig_max         at most this many eigenvalue rows
 #   tol             Clarabel tolerances (active set: feasibility tolerance)
 #   solver          auto (closed form for one row, exact dense dual QP for small QPs, Clarabel otherwise) | clarabel (closed form, else Clarabel) | active_set (every candidate pair in one warm-started exact active-set QP, Clarabel fallback; no u_max); the table: conncbf.core.qp.STRATEGIES

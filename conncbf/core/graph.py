@@ -550,6 +550,17 @@ class GraphState:
         lam2 = max(vl[1], 0.0) if clip else vl[1]
         return [k for k in range(1, min(len(vl), k_max + 1)) if k == 1 or vl[k] - lam2 <= band]
 
+    def rate_bound(self, U: float) -> float:
+        """``B ≥ |λ̇_k|`` for every eigenvalue and every input with ``‖u_i‖ ≤ U``: by Weyl,
+        ``|λ̇_k| ≤ ‖L̇(u)‖₂``, and by Gershgorin ``‖L̇(u)‖₂ ≤ max_a 2 Σ_b |ȧ_ab|`` with
+        ``|ȧ_ab| = |c_ab (x_a − x_b)ᵀ(u_a − u_b)| ≤ 2U |c_ab| d_ab`` (eq. der_conn)."""
+        p = self.pairs
+        if p.i.size == 0:
+            return 0.0
+        t = np.abs(self.c) * np.sqrt(p.d2)
+        row = np.bincount(p.i, weights=t, minlength=self.N) + np.bincount(p.j, weights=t, minlength=self.N)
+        return 4.0 * U * float(row.max())
+
     def coefficients(self, ks: list[int]) -> np.ndarray:
         """``C[a, b] = v_aᵀ (∂L/∂x) v_b`` over the eigenvectors ``ks`` (:func:`edge_sum`), (m, m, N·n)."""
         p = self.pairs

@@ -20,6 +20,10 @@ CONTROLLERS = ("global", "local", "none", "off")
 #: the band it is the paper's single row); rows -- one row per eigenvalue (its diagonal);
 #: none -- the paper's QP as written, the λ2 row only
 CROSSINGS = ("lmi", "rows", "none")
+#: how the band of eigenvalues in the connectivity condition is chosen: fixed -- ``eig_band``;
+#: step -- every eigenvalue that can reach λ2 within one step, ``λ_k − λ2 ≤ 2·dt·B(U)`` with
+#: ``B(U) ≥ |λ̇_k|`` a Gershgorin bound on ‖L̇(u)‖ for speeds ≤ U (:func:`conncbf.core.graph.rate_bound`)
+BAND_MODES = ("fixed", "step")
 #: sampled-data check of each Euler step (issue 9 §2): verify -- check x + dt·u, tighten and
 #: re-solve on failure; off -- the continuous-time rows only
 DISCRETE = ("verify", "off")
@@ -44,6 +48,7 @@ class FilterParams:
     slack_penalty: float = 1e6  # ρ of the relaxed connectivity rows
     tol: float = 1e-9  # Clarabel tolerances (active set: feasibility tolerance)
     eig_band: float = 0.05  # also constrain every eigenvalue within this band of λ2
+    band_mode: str = "fixed"  # fixed: eig_band | step: the eigenvalues that can reach λ2 within one step
     eig_max: int = 4  # at most this many eigenvalue rows
     solver: str = "auto"  # auto | clarabel | active_set (FILTER_SOLVERS)
     crossing: str = "lmi"  # lmi: eigenspace LMI | rows: one row per eigenvalue | none: λ2 row only
@@ -65,6 +70,8 @@ class FilterParams:
             raise ParameterError("filter.alpha", self.alpha, "must be one of " + "|".join(CLASS_K))
         if self.crossing not in CROSSINGS:
             raise ParameterError("filter.crossing", self.crossing, "must be one of " + "|".join(CROSSINGS))
+        if self.band_mode not in BAND_MODES:
+            raise ParameterError("filter.band_mode", self.band_mode, "must be one of " + "|".join(BAND_MODES))
         if self.discrete not in DISCRETE:
             raise ParameterError("filter.discrete", self.discrete, "must be one of " + "|".join(DISCRETE))
         if self.infeasible not in POLICIES:

@@ -197,7 +197,7 @@ class SafetyFilter:
         h = lam - self.params.eps
         if self.kind == "off":
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0)
-        blocks, cones = self._connectivity(st)
+        blocks, cones = self._connectivity(st, u_des)
         eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
         p = self.params
         local = local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
@@ -231,16 +231,29 @@ class SafetyFilter:
             self._next.clear()
         return st if st is not None else GraphState(x, self.R, self.sigma, self._k_hi)
 
-    def _connectivity(self, st: GraphState) -> tuple[list[Constraints], list[ConeBlock]]:
+    def _band(self, st: GraphState, u_des: np.ndarray) -> float:
+        """The band of eigenvalues in the connectivity condition: ``eig_band``, or with
+        ``band_mode=step`` (and a known dt) ``2·dt·B(U)``: an eigenvalue farther than that from λ2
+        cannot reach it within one step, when both move at most at the rate bound ``B``
+        (:meth:`~conncbf.core.graph.GraphState.rate_bound`) for speeds ≤ U — ``u_max``, else
+        :data:`SPEED_GUESS_MARGIN` × the larger of ``max ‖u_des,i‖`` and last step's speed."""
+        p = self.params
+        if p.band_mode == "fixed" or self.dt is None:
+            return p.eig_band
+        U = p.u_max if p.u_max is not None else SPEED_GUESS_MARGIN * max(speed(u_des), self.warm.speed)
+        return 2.0 * self.dt * st.rate_bound(U)
+
+    def _connectivity(self, st: GraphState, u_des: np.ndarray) -> tuple[list[Constraints], list[ConeBlock]]:
         """The connectivity rows or cone of the global kind (none for the other kinds)."""
         if self.kind != "global":
             return [], []
         p = self.params
+        band = self._band(st, u_des)
         if p.crossing == "lmi":
-            ks = st.band(p.eig_band, p.eig_max)
+            ks = st.band(band, p.eig_max)
             if len(ks) > 1:
                 return [], [lmi_block(st.coefficients(ks), np.maximum(st.vals[ks], 0.0), p)]
-        ks = [1] if p.crossing == "none" else st.band(p.eig_band, p.eig_max, clip=True)
+        ks = [1] if p.crossing == "none" else st.band(band, p.eig_max, clip=True)
         rows = spectral_constraints(np.maximum(st.vals[ks], 0.0), st.gradients(ks), p.eps, p.alpha, p.gain)
         return [rows], []
 
