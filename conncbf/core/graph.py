@@ -570,15 +570,10 @@ class GraphState:
     def gradients(self, ks: list[int]) -> np.ndarray:
         """``∂λ_k/∂x`` (eq. der_conn) for the eigenvectors ``ks``, shape (len(ks), N, n)."""
         p = self.pairs
-        if len(ks) == 1:  # eq. (der_conn) for one eigenvector, written out (= edge_sum's m = 1 path)
+        if len(ks) == 1:  # eq. (der_conn) for one eigenvector: edge_sum's one-vector path
             v = self.vecs[:, ks[0]]
-            dv = v.take(p.i) - v.take(p.j)
-            w = ((self.c * dv * dv)[:, None] * self.diff).ravel()
-            n, Nn = self.n, self.N * self.n
-            k = np.arange(n)
-            g = np.bincount((p.i[:, None] * n + k).ravel(), weights=w, minlength=Nn)
-            g -= np.bincount((p.j[:, None] * n + k).ravel(), weights=w, minlength=Nn)
-            return g.reshape(1, self.N, n)
+            D = (v.take(p.i) - v.take(p.j))[:, None]
+            return edge_sum(p.i, p.j, self.c, D, self.diff, self.N).reshape(1, self.N, self.n)
         V = self.vecs[:, ks]
         D = V[p.i] - V[p.j]
         return np.stack([edge_sum(p.i, p.j, self.c, D[:, a : a + 1], self.diff, self.N)[0, 0] for a in range(len(ks))]).reshape(
