@@ -1,8 +1,8 @@
 """Packaging: the wheel that `pip install .` builds holds every module and data file of the tree.
 
-The package list in pyproject.toml is explicit (cli/, conf/, experiments/ are installed as
-conncbf.cli, conncbf.conf, conncbf.experiments), so a new sub-package that is not listed would be
-missing from a non-editable install while every editable test still passes. Building the wheel for
+Packages are discovered and package data is listed by pattern in pyproject.toml, so a data file of
+a new kind (or a folder the patterns miss) would be missing from a non-editable install while every
+editable test still passes. Building the wheel for
 real and comparing its file list with the source tree catches that.
 """
 
@@ -21,9 +21,6 @@ ROOT = Path(__file__).resolve().parents[1]
 #: source folder -> its import path inside the wheel
 LAYOUT = {
     "conncbf": "conncbf",
-    "cli": "conncbf/cli",
-    "conf": "conncbf/conf",
-    "experiments": "conncbf/experiments",
     "hydra_plugins": "hydra_plugins",
 }
 SUFFIXES = {".py", ".yaml", ".csv"}
@@ -68,3 +65,21 @@ def test_the_source_tree_is_not_empty():
     files = source_files()
     assert "conncbf/core/graph.py" in files and "conncbf/conf/config.yaml" in files
     assert "conncbf/experiments/paper/metrics.csv" in files and "conncbf/cli/app.py" in files
+
+
+def test_the_source_tree_composes_the_configs_without_the_install(tmp_path):
+    # Python started in the checkout imports ./conncbf before any installed copy (sys.path[0]);
+    # the Hydra launchers start their jobs that way. The source tree must then be the whole
+    # package: configs and experiments found, the CLI's groups listed. Editable finders removed,
+    # so only the tree on disk answers.
+    code = (
+        "import sys; sys.meta_path[:] = [f for f in sys.meta_path if 'editable' not in repr(f).lower()]\n"
+        "import conncbf; assert conncbf.__file__.startswith(sys.argv[1]), conncbf.__file__\n"
+        "from conncbf.pipeline.config import compose, paper_configs\n"
+        "cfg = compose(['task=coverage'])\n"
+        "print(cfg.task.name, len(paper_configs()))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code, str(ROOT)], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    name, n_paper = r.stdout.split()
+    assert name == "coverage" and int(n_paper) >= 8

@@ -13,7 +13,7 @@ import numpy as np
 from conncbf.errors import ParameterError, check_positive
 
 #: 9-robot consensus start (Sec. VI-A), the first hit of the seeded search
-#:     python experiments/paper/search_consensus.py --seed 0
+#:     python conncbf/experiments/paper/search_consensus.py --seed 0
 #: (R = 7, weighted consensus u = −5 L x, collision gain 10; see that script for why): λ2(0) = 0.1583,
 #: "h(x) disabled" disconnects at t = 0.22 s, "h(x) enabled" keeps λ2 ≥ 0.1467 with min d = d_min.
 #: tests/test_search_scripts.py reruns the command and compares bit for bit.

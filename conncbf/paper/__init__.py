@@ -1,10 +1,10 @@
 """The paper's experiment set (one list), its claims and its metrics of record.
 
-* :data:`EXPERIMENTS` -- the named Hydra configs ``experiments/paper/<name>.yaml`` (paper order);
+* :data:`EXPERIMENTS` -- the named Hydra configs ``conncbf/experiments/paper/<name>.yaml`` (paper order);
   :data:`LAUNCH_ORDER` is derived from it (longest runs first).
 * :func:`run_experiment` -- compose, build and simulate one of them in-process.
 * :mod:`conncbf.paper.claims` -- the ONE claims table (report, regress and tests read it).
-* :mod:`conncbf.paper.record` -- the metrics of record (``experiments/paper/metrics.csv``):
+* :mod:`conncbf.paper.record` -- the metrics of record (``conncbf/experiments/paper/metrics.csv``):
   measure, compare, ``regress --update``.
 
 Importing this package loads neither Hydra, Polars nor the solver; :func:`run_experiment` does.
@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
 
 class Experiment(NamedTuple):
-    name: str  # experiments/paper/<name>.yaml
+    name: str  # conncbf/experiments/paper/<name>.yaml
     figure: str  # the paper figure it reproduces
     wall_s: float  # one-worker wall seconds on this machine class (launch order only)
 

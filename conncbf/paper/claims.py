@@ -1,7 +1,7 @@
 """The paper's claims (Capelli & Sabattini, ICRA 2020, Sec. VI) and the metrics of record: ONE table.
 
 Every consumer reads this module: ``conncbf report`` (claims on stored runs), ``conncbf regress``
-(claims on in-process runs, plus the metrics of record against ``experiments/paper/metrics.csv``)
+(claims on in-process runs, plus the metrics of record against ``conncbf/experiments/paper/metrics.csv``)
 and the tests. A claim is evaluated on the per-run metrics of :mod:`conncbf.pipeline.metrics`,
 which are computed the same way from a ``SimResult`` and from a stored ``steps.parquet``, so
 report and regress cannot disagree on a verdict. :func:`tally` / :func:`headline` are the one place
@@ -142,7 +142,7 @@ CLAIMS: tuple[Claim, ...] = (
     # --- end of the paperfig helper's claims ------------------------------------------------------
 )
 
-#: The metrics of record (``experiments/paper/metrics.csv``): metric -> (absolute tolerance, relative
+#: The metrics of record (``conncbf/experiments/paper/metrics.csv``): metric -> (absolute tolerance, relative
 #: tolerance). Runs are deterministic on one machine; the tolerances absorb BLAS/eigensolver rounding
 #: across machines, amplified over 2000 steps.
 RECORD_TOLERANCES: dict[str, tuple[float, float]] = {

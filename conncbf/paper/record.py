@@ -1,4 +1,4 @@
-"""The metrics of record of the paper set (``experiments/paper/metrics.csv``).
+"""The metrics of record of the paper set (``conncbf/experiments/paper/metrics.csv``).
 
 * :func:`compute_metrics` -- rerun the set in-process; each run's metrics come from
   :func:`conncbf.pipeline.metrics.result_metrics` (the same function the report applies to stored
@@ -24,7 +24,7 @@ from conncbf.paper import EXPERIMENTS, run_experiment
 from conncbf.paper.claims import RECORD_METRICS, RunMetrics, record_tolerance, within
 from conncbf.pipeline.metrics import result_metrics
 
-CHECKOUT_TABLE = Path("experiments") / "paper" / "metrics.csv"
+CHECKOUT_TABLE = Path("conncbf") / "experiments" / "paper" / "metrics.csv"
 
 
 def metrics_path() -> Path:
@@ -40,7 +40,7 @@ def package_dir() -> Path:
 
 
 def checkout_metrics_path(pkg: Path | None = None) -> Path:
-    """``<checkout>/experiments/paper/metrics.csv`` when ``conncbf`` is imported from a source
+    """``<checkout>/conncbf/experiments/paper/metrics.csv`` when ``conncbf`` is imported from a source
     checkout (its parent holds ``pyproject.toml`` and that table); else :class:`ConnCBFError`."""
     pkg = package_dir() if pkg is None else Path(pkg)
     root = pkg.parent

@@ -423,7 +423,7 @@ def config_groups() -> tuple[str, ...]:
 
 
 def paper_configs() -> list[str]:
-    """The experiment configs of the optional ``paper`` group (``experiments/paper/*.yaml``)."""
+    """The experiment configs of the optional ``paper`` group (``conncbf/experiments/paper/*.yaml``)."""
     from importlib.resources import files
 
     return sorted(p.name[: -len(".yaml")] for p in (files("conncbf.experiments") / "paper").iterdir()

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 import numpy as np
 
 from conncbf.core.graph import fiedler
+
+#: the checkout's root (tests/helpers/__init__.py is two folders below it)
+REPO = Path(__file__).resolve().parents[2]
 
 
 def connected_layout(rng: np.random.Generator, n: int, dim: int, R: float) -> np.ndarray:

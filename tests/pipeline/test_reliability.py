@@ -6,12 +6,12 @@ import json
 from pathlib import Path
 
 import pytest
-from conncbf.cli.app import app
 from typer.testing import CliRunner
 
+from conncbf.cli.app import app
 from conncbf.errors import ConnCBFError
 from conncbf.pipeline.hydra_app import check_folder_names, check_inside
-from tests.helpers import FAST
+from tests.helpers import FAST, REPO
 
 runner = CliRunner()
 
@@ -333,7 +333,6 @@ def test_reproduce_reports_the_sweep_it_launched(in_tmp, monkeypatch):
     import types
 
     import conncbf.cli.app as cli
-
     import conncbf.report as report
 
     seen: dict = {}
@@ -385,7 +384,7 @@ def test_build_hook_records_the_commit(tmp_path):
     import importlib.util
     import subprocess
 
-    repo = Path(__file__).resolve().parents[1]
+    repo = REPO
     spec = importlib.util.spec_from_file_location("conncbf_setup", repo / "setup.py")
     src = spec.loader.get_source("conncbf_setup")
     ns: dict = {}
@@ -433,9 +432,9 @@ def test_sweep_stderr_has_no_hydra_log_lines(tmp_path):
 def test_summary_at_80_columns_keeps_run_names(in_tmp, monkeypatch):
     import io
 
-    import conncbf.cli.app as cli
     from rich.console import Console
 
+    import conncbf.cli.app as cli
     from conncbf.pipeline.catalog import catalog
 
     r = runner.invoke(app, ["sweep", *FAST, "controller=global,local", "-j", "1", "--no-progress"])

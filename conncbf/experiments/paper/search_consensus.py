@@ -14,7 +14,7 @@ one). It is a hit when, with the paper's ε = 0.1 and ``d_min = 1.5``:
 
 The stored start ``conncbf.core.layouts.CONSENSUS_9`` is the first hit of::
 
-    python experiments/paper/search_consensus.py --seed 0
+    python conncbf/experiments/paper/search_consensus.py --seed 0
 
 (defaults: R = 7, box 14, weighted law, task gain 5, collision gain 10, lam-max inf; try 8943;
 ``--start 8940`` gets there in a second: the tries before it are drawn but not tested).

@@ -24,6 +24,7 @@ from conncbf.report import (
     latex_toolchain,
     thin_indices,
 )
+from tests.helpers import REPO
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 EPS, D_MIN = 0.1, 1.5
@@ -227,7 +228,7 @@ def test_tex_uses_paper_indices(paper_set, tmp_path):
     assert got == expected
     assert "\\foreach \\i in {0,1,...,71}" in ours
     assert "$d_{min} = 1.5$" in ours and "$\\epsilon = 0.1$" in ours
-    paper = (Path(__file__).resolve().parents[2] / "shared" / "paper"
+    paper = (REPO.parent / "shared" / "paper"
              / "connectivity_cbf_capelli_sabattini.tex")
     if paper.is_file():  # same (x index, y index, file) triples as the paper itself
         assert set(pat.findall(paper.read_text())) == expected

@@ -1,4 +1,4 @@
-"""The paper's scenarios (Sec. VI), run from the shipped experiment configs (experiments/paper/).
+"""The paper's scenarios (Sec. VI), run from the shipped experiment configs (conncbf/experiments/paper/).
 
 Two views of the same runs: the paper's claims table (conncbf.paper.claims, what `report` and
 `regress` check) must pass, and each claim is also re-derived here with numpy from the raw series.

@@ -1,4 +1,4 @@
-"""The paper set against its metrics of record (experiments/paper/metrics.csv).
+"""The paper set against its metrics of record (conncbf/experiments/paper/metrics.csv).
 
 The stored numbers come from `conncbf regress --update`, i.e. from a previous run of this same
 code; this test guards against *unintended* change. The science itself is checked independently

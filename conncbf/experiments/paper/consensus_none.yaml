@@ -1,6 +1,6 @@
 # @package _global_
 # Fig. consensus, h(x) disabled (collision CBFs only): N = 9 weighted consensus from the searched start
-# (experiments/paper/search_consensus.py --seed 0; conncbf.core.layouts.CONSENSUS_9).
+# (conncbf/experiments/paper/search_consensus.py --seed 0; conncbf.core.layouts.CONSENSUS_9).
 defaults:
   - override /task: consensus
   - override /controller: none

@@ -8,19 +8,19 @@ from pathlib import Path
 
 import polars as pl
 import pytest
-from conncbf.cli.app import app
 from typer.testing import CliRunner
 
 from conncbf import paper
+from conncbf.cli.app import app
 from conncbf.errors import ConnCBFError
 from conncbf.paper import record
+from tests.helpers import REPO
 
-REPO = Path(__file__).resolve().parents[1]
 runner = CliRunner()
 
 
 def test_experiments_are_the_shipped_configs():
-    shipped = {p.stem for p in (REPO / "experiments" / "paper").glob("*.yaml")}
+    shipped = {p.stem for p in (REPO / "conncbf" / "experiments" / "paper").glob("*.yaml")}
     assert set(paper.EXPERIMENTS) == shipped and len(paper.EXPERIMENTS) == len(shipped)
 
 
@@ -41,20 +41,19 @@ def test_package_import_is_light():
 
 
 def _fake_checkout(root: Path) -> Path:
-    (root / "experiments" / "paper").mkdir(parents=True)
-    (root / "experiments" / "paper" / "metrics.csv").write_text("experiment,metric\n")
+    (root / "conncbf" / "experiments" / "paper").mkdir(parents=True)
+    (root / "conncbf" / "experiments" / "paper" / "metrics.csv").write_text("experiment,metric\n")
     (root / "pyproject.toml").write_text("[project]\nname = 'conncbf'\n")
-    (root / "conncbf").mkdir()
     return root / "conncbf"
 
 
 def test_checkout_path_of_this_editable_install():
-    assert record.checkout_metrics_path() == REPO / "experiments" / "paper" / "metrics.csv"
+    assert record.checkout_metrics_path() == REPO / "conncbf" / "experiments" / "paper" / "metrics.csv"
 
 
 def test_checkout_path_of_a_checkout_and_of_site_packages(tmp_path):
     pkg = _fake_checkout(tmp_path / "src")
-    assert record.checkout_metrics_path(pkg) == tmp_path / "src" / "experiments" / "paper" / "metrics.csv"
+    assert record.checkout_metrics_path(pkg) == tmp_path / "src" / "conncbf" / "experiments" / "paper" / "metrics.csv"
     site = tmp_path / "lib" / "site-packages" / "conncbf"
     (site / "experiments" / "paper").mkdir(parents=True)  # package data lives inside the package there
     (site / "experiments" / "paper" / "metrics.csv").write_text("x\n")
@@ -84,7 +83,7 @@ def test_regress_update_writes_the_checkout_table(tmp_path, monkeypatch):
     before = record.metrics_path().read_bytes()
     r = runner.invoke(app, ["regress", "--update"])
     assert r.exit_code == 0, r.output
-    t = pl.read_csv(tmp_path / "src" / "experiments" / "paper" / "metrics.csv")
+    t = pl.read_csv(tmp_path / "src" / "conncbf" / "experiments" / "paper" / "metrics.csv")
     assert t.height == len(paper.EXPERIMENTS) * len(record.RECORD_METRICS)
     assert t.filter(pl.col("experiment") == paper.EXPERIMENTS[2])["value"].to_list() == [2.0] * len(record.RECORD_METRICS)
     assert record.metrics_path().read_bytes() == before  # the installed table is untouched

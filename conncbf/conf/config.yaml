@@ -10,7 +10,7 @@ defaults:
   - filter: default
   - output: default
   - _self_
-  - optional paper: null   # experiments/paper/*.yaml: the paper's figures
+  - optional paper: null   # conncbf/experiments/paper/*.yaml: the paper's figures
   - override hydra/launcher: joblib
   # no per-run hydra_app.log (the manifest records the run) and no Hydra INFO lines scrolling
   # above the sweep's progress bar; warnings and errors still reach stderr

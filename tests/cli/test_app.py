@@ -7,9 +7,9 @@ from pathlib import Path
 
 import polars as pl
 import pytest
-from conncbf.cli.app import app
 from typer.testing import CliRunner
 
+from conncbf.cli.app import app
 from conncbf.pipeline.catalog import catalog, load
 from tests.helpers import FAST
 

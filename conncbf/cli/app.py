@@ -695,7 +695,7 @@ def _study_overrides(name: str, extra: list[str]) -> list[str]:
     if not f.is_file():
         avail = sorted(p.name[:-5] for p in (resources.files("conncbf.experiments") / "studies").iterdir()
                        if p.name.endswith(".yaml"))
-        raise ConnCBFError(f"study {name!r}: no experiments/studies/{name}.yaml; available: {', '.join(avail)}")
+        raise ConnCBFError(f"study {name!r}: no conncbf/experiments/studies/{name}.yaml; available: {', '.join(avail)}")
     params = OmegaConf.select(OmegaConf.load(str(f)), "hydra.sweeper.params") or {}
     axes = {str(k): str(v) for k, v in params.items()}
     rest = []
@@ -711,7 +711,7 @@ def _study_overrides(name: str, extra: list[str]) -> list[str]:
 @app.command(context_settings=PASS)
 def study(
     ctx: typer.Context,
-    name: str = typer.Argument(..., help="A shipped study: experiments/studies/NAME.yaml, e.g. global_vs_local."),
+    name: str = typer.Argument(..., help="A shipped study: conncbf/experiments/studies/NAME.yaml, e.g. global_vs_local."),
     jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs."),
     output: Path | None = typer.Option(None, "-o", "--output", help="Report directory (default report/NAME)."),
     root: Path = typer.Option(Path("results"), "--root", "-r", help="Results root."),
@@ -757,7 +757,7 @@ def study(
 
 @app.command()
 def regress(
-    update: bool = typer.Option(False, "--update", help="Rewrite experiments/paper/metrics.csv from this run."),
+    update: bool = typer.Option(False, "--update", help="Rewrite conncbf/experiments/paper/metrics.csv from this run."),
     only: list[str] = typer.Option([], "--only", help="Experiment names (default: the whole paper set)."),
 ) -> None:
     """Rerun the paper set; compare with the stored metrics of record and check the paper's claims."""
@@ -779,7 +779,7 @@ def regress(
         out.print(f"wrote {record.update(measured, path)}", highlight=False)
         return
     cmp = record.compare(measured)
-    t = Table(title="regression vs experiments/paper/metrics.csv")
+    t = Table(title="regression vs conncbf/experiments/paper/metrics.csv")
     for c in cmp.columns:
         t.add_column(c)
     for row in cmp.iter_rows(named=True):

@@ -108,8 +108,9 @@ def test_where_operators(numbered, where, expect):
 
 
 def test_runs_cli_where_operators_errors_and_bare_sweep_id(numbered, monkeypatch):
-    from conncbf.cli.app import app
     from typer.testing import CliRunner
+
+    from conncbf.cli.app import app
 
     monkeypatch.chdir(numbered.parent)
     r = CliRunner().invoke(app, ["runs", "list", "sw", "--where", "robots.n>=8", "--csv"])
@@ -123,8 +124,9 @@ def test_runs_cli_where_operators_errors_and_bare_sweep_id(numbered, monkeypatch
 
 
 def test_runs_compare_n_runs_and_two_groups(numbered, monkeypatch):
-    from conncbf.cli.app import app
     from typer.testing import CliRunner
+
+    from conncbf.cli.app import app
 
     monkeypatch.chdir(numbered.parent)
     for m in numbered.rglob("manifest.json"):

@@ -6,20 +6,20 @@ import ast
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from conncbf.core import layouts
+from tests.helpers import REPO
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "experiments" / "paper" / "search_consensus.py"
+ROOT = REPO
+SCRIPT = ROOT / "conncbf" / "experiments" / "paper" / "search_consensus.py"
 
 
 def _documented_command() -> list[str]:
     """The command in the CONSENSUS_9 comment of layouts.py (the one a reader would copy)."""
     src = (ROOT / "conncbf" / "core" / "layouts.py").read_text()
-    m = re.search(r"#:\s+python (experiments/paper/search_consensus\.py[^\n]*)", src)
+    m = re.search(r"#:\s+python (conncbf/experiments/paper/search_consensus\.py[^\n]*)", src)
     assert m, "layouts.py documents no search command next to CONSENSUS_9"
     return m.group(1).split()
 

@@ -148,8 +148,9 @@ def test_a_mixed_set_keeps_the_paper_figure_for_unchanged_runs_only(tmp_path):
 
 
 def test_study_command_overrides_and_unknown_study():
-    from conncbf.cli.app import _study_overrides, app
     from typer.testing import CliRunner
+
+    from conncbf.cli.app import _study_overrides, app
 
     ov = _study_overrides("global_vs_local", ["seed=1,2", "sim.T=1"])
     assert ov[0] == "+studies=global_vs_local"

@@ -29,10 +29,10 @@ from conncbf import FilterParams, SafetyFilter, make_task, simulate
 from conncbf.core.record import STEP_FIELDS, StepRecord
 from conncbf.core.sim import SimResult
 from conncbf.pipeline.mcaplog import TOPICS, McapLogger, ns_from_iso, read_mcap, scene_update
+from tests.helpers import REPO
 
 R = 4.0
 START = 1_765_000_000_123_456_789  # an epoch time in December 2025 (ns)
-REPO = Path(__file__).resolve().parents[1]
 
 
 def circle4(dim: int) -> np.ndarray:
@@ -377,6 +377,8 @@ import sys, time
 import numpy as np
 from conncbf.core.record import StepRecord
 from conncbf.pipeline.mcaplog import McapLogger
+
+from tests.helpers import REPO
 path, n_steps = sys.argv[1], int(sys.argv[2])
 log = McapLogger(path, R=4.0, dim=2, flush_every=5, start_ns=10**18)
 for k in range(n_steps):
