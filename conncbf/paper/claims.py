@@ -160,7 +160,7 @@ RECORD_METRICS = tuple(RECORD_TOLERANCES)
 #: tolerance that covers it. The minimum of λ2 of the paper's QP as written at N = 40 (the λ2 row
 #: only, whose gradient jumps at every eigenvalue crossing) is 0.04559 as recorded (AVX-512 BLAS
 #: kernels) and 0.05091 on a machine with Haswell kernels; from there, starts perturbed by 1e-12 m
-#: give 0.0481 .. 0.0514 (``python -m experiments.paper.sensitivity disgregative_40_l2only
+#: give 0.0481 .. 0.0514 (``python -m conncbf.experiments.paper.sensitivity disgregative_40_l2only
 #: --runs 16``) and by 1e-9 m 0.0557 (``... --runs 1 --delta 1e-9``): deviations up to 0.0101
 #: from the first recorded value; stored now 0.05121 (``filter.solver=auto``). The tolerance is
 #: twice that deviation, still far below ε = 0.1 (the finding the run is kept for: the QP as

@@ -39,8 +39,8 @@ def test_metrics_match_stored(name):
 def test_sensitive_tolerance_covers_round_off(experiment, metric):
     """A widened tolerance covers what it claims: the metric of the stored start and of two starts
     perturbed by 1e-12 m (seeds 0, 1) stays within it of the stored value
-    (``experiments.paper.sensitivity``, the command of the tolerance's comment)."""
-    from experiments.paper.sensitivity import sensitivity
+    (``conncbf.experiments.paper.sensitivity``, the command of the tolerance's comment)."""
+    from conncbf.experiments.paper.sensitivity import sensitivity
 
     (row,) = [r for r in sensitivity(experiment, 2, 1e-12) if r["metric"] == metric]
     assert row["covered"], row

@@ -8,8 +8,8 @@ Each experiment of the paper set is simulated as stored and with its start ``x0`
 the stored value, the range over the perturbed runs, the largest deviation from the stored value
 and whether the stored tolerance (``metrics.csv``) covers it.
 
-    PYTHONPATH=. python -m experiments.paper.sensitivity disgregative_40_l2only --runs 16
-    PYTHONPATH=. python -m experiments.paper.sensitivity --runs 2          # every experiment
+    python -m conncbf.experiments.paper.sensitivity disgregative_40_l2only --runs 16
+    python -m conncbf.experiments.paper.sensitivity --runs 2          # every experiment
 
 A perturbation of 1e-12 m is below the 1e-9 tolerances of the filter and of the guarantee: a
 metric it moves beyond its tolerance is not reproducible across machines at that tolerance.
