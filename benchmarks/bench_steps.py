@@ -33,7 +33,8 @@ _CHILD = r"""
 import json, sys, cProfile, pstats
 from conncbf.core.control import SafetyFilter, FilterParams
 from conncbf.core.sim import simulate
-from conncbf.pipeline.config import build, compose_many
+from conncbf.pipeline.build import build
+from conncbf.pipeline.config import compose_many
 exps, solvers, calls, cvx = json.loads(sys.argv[1])
 out = []
 for name in exps:

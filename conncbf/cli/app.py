@@ -44,9 +44,11 @@ def _root_of(overrides: list[str]) -> Path:
 
 def _validate(combos: list[list[str]]) -> None:
     """Compose and range-check every job's config before anything runs (one line on error); print
-    each distinct :func:`~conncbf.pipeline.config.config_warnings` line once (stderr)."""
-    from conncbf.pipeline.config import build, check_overrides, compose_many, config_warnings
+    each distinct :func:`~conncbf.pipeline.build.config_warnings` line once (stderr)."""
+    from conncbf.pipeline.build import build, config_warnings
+    from conncbf.pipeline.config import compose_many
     from conncbf.pipeline.hydra_app import check_output_root
+    from conncbf.pipeline.overrides import check_overrides
 
     plain = [[o for o in c if not o.lstrip("+~").startswith("hydra")] for c in combos]
     for c in plain:

@@ -21,7 +21,7 @@ is negative and a step may leave C with every margin ≥ 0. The continuous-time 
 cannot be followed in one step there (it would overshoot 0), so the target is 0: the step may use
 all of ``h_k`` but not change its sign. Where ``k·dt ≤ 1`` (and for cubic α ``k·dt·h_k² ≤ 1``) the
 clamp changes nothing. A config with ``k·dt > 1`` and linear α is run with the clamp and a warning
-(:func:`conncbf.pipeline.config.config_warnings`).
+(:func:`conncbf.pipeline.build.config_warnings`).
 
 Outside C (``h_k < 0``) the target is ``max(0, ·)·h_k`` as well, in ``[h_k, 0]``: h must rise by at
 least the fraction ``k·dt`` (linear) of its distance to 0, and with ``k·dt ≥ 1`` the step must reach

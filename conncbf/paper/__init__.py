@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     from omegaconf import DictConfig
 
     from conncbf.core.sim import SimResult
-    from conncbf.pipeline.config import RunSpec
+    from conncbf.pipeline.build import RunSpec
 
 
 class Experiment(NamedTuple):
@@ -48,7 +48,8 @@ def run_experiment(name: str) -> tuple[DictConfig, RunSpec, SimResult]:
     """Compose, build and simulate one named experiment (in-process, same path as ``conncbf run``)."""
     from conncbf.core.control import SafetyFilter
     from conncbf.core.sim import simulate
-    from conncbf.pipeline.config import build, compose_many
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose_many
 
     (cfg,) = compose_many([[f"paper={name}"]])
     spec = build(cfg)

@@ -1,4 +1,4 @@
-"""Structured configs (the schema of ``conf/``) and the translation of a config into library objects.
+"""The config: its structured schema (the schema of ``conf/``), its composition and its identity.
 
 One source of defaults: the ``filter`` group's schema is generated from the library's
 :class:`~conncbf.FilterParams` (:func:`structured_from`), so ``FilterParams()`` *is* the CLI
@@ -7,10 +7,13 @@ default and ``conf/filter/default.yaml`` restates no value; ``sim``'s defaults a
 dataclasses. The other groups' defaults live in the dataclasses below (their YAML files only
 document the keys).
 
-OmegaConf checks types against these dataclasses when a config is composed; :func:`build` then
-checks ranges by constructing the library objects, which raise
-:class:`~conncbf.errors.ParameterError` naming the key and the allowed range: each key is
-range-checked once, where the library defines it.
+OmegaConf checks types against these dataclasses when a config is composed;
+:func:`conncbf.pipeline.build.build` then checks ranges by constructing the library objects,
+which raise :class:`~conncbf.errors.ParameterError` naming the key and the allowed range: each
+key is range-checked once, where the library defines it. The other concerns live beside this
+module: :mod:`~conncbf.pipeline.build` (config -> :class:`~conncbf.pipeline.build.RunSpec`),
+:mod:`~conncbf.pipeline.preflight` (size and time estimates), :mod:`~conncbf.pipeline.overrides`
+(override checks).
 """
 
 from __future__ import annotations
@@ -19,21 +22,16 @@ import dataclasses
 import hashlib
 import inspect
 import json
-import math
 import typing
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import Any, List, Optional
 
-import numpy as np
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from conncbf import FilterParams
-from conncbf.core import layouts
-from conncbf.core.sim import simulate, validate_setup
-from conncbf.core.tasks import Consensus, Coverage, Density, Task, make_task
-from conncbf.errors import ParameterError, check_positive
+from conncbf.core.control import FilterParams
+from conncbf.core.sim import simulate
+from conncbf.core.tasks import Consensus, Coverage, Density
 
 
 def structured_from(cls: type, name: str) -> type:
@@ -168,214 +166,9 @@ def register() -> None:
 
 register()
 
-DYNAMICS = ("single_integrator",)
-LAYOUTS = ("random", "grid", "circle", "explicit", *layouts.PAPER_LAYOUTS)
 
 #: Keys that do not change a run's results (excluded from the config hash).
 NON_SCIENCE_KEYS = ("output", "checks")
-
-
-@dataclass
-class RunSpec:
-    """Everything :func:`conncbf.simulate` needs, built and range-checked from a config."""
-
-    x0: np.ndarray
-    task: Task
-    controller: str
-    R: float
-    params: FilterParams
-    dt: float
-    T: float
-
-
-def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
-    n, dim = int(r.n), int(r.dim)
-    if n < 2:
-        raise ParameterError("robots.n", n, "must be >= 2")
-    if dim < 2:
-        raise ParameterError("robots.dim", dim, "must be 2 or 3")
-    if dim > 3:
-        raise ParameterError("robots.dim", dim, "must be 2 or 3")
-    if r.layout not in LAYOUTS:
-        raise ParameterError("robots.layout", r.layout, "must be one of " + "|".join(LAYOUTS))
-    if r.positions is not None and r.layout != "explicit":
-        raise ParameterError("robots.positions", "[...]", f"is used only with robots.layout=explicit (not {r.layout})")
-    if r.layout == "random":
-        return layouts.random_connected(n, float(r.R), dim, r.box, d_min, seed, float(r.min_lambda2))
-    if r.layout == "grid":
-        return layouts.grid(n, float(r.spacing), dim, float(r.jitter), seed)
-    if r.layout == "circle":
-        return layouts.circle(n, float(r.radius), dim)
-    if r.layout == "explicit":
-        if r.positions is None:
-            raise ParameterError("robots.positions", None, "layout=explicit needs a list of N points")
-        x = np.asarray(OmegaConf.to_container(r.positions) if OmegaConf.is_config(r.positions) else r.positions, dtype=float)
-        if x.shape != (n, dim):
-            raise ParameterError("robots.positions", f"shape {x.shape}", f"must be robots.n x robots.dim = ({n}, {dim})")
-        return x
-    x = layouts.named(r.layout)
-    if x.shape[0] != n or x.shape[1] != dim:
-        raise ParameterError("robots.n", n, f"layout {r.layout} has {x.shape[0]} robots in {x.shape[1]}-D")
-    return x
-
-
-#: measured on this machine class (2 cores): filtered step ≈ 2.5e-7·N³ s (N = 100: 0.25 s,
-#: N = 1000: ~290 s for step 0), λ2 alone ≈ 1e-8·N³ s
-_STEP_S_FILTER, _STEP_S_LAMBDA = 2.5e-7, 1e-8
-#: refuse (unless checks.force) above this estimated wall time
-MAX_HOURS = 24.0
-
-
-def mem_available() -> int | None:
-    """``MemAvailable`` of /proc/meminfo in bytes (None where there is no /proc)."""
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
-                return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
-def estimate(n: int, dim: int, dt: float, T: float, controller: str, distances: bool,
-             distances_max_rows: int = 5_000_000) -> tuple[float, float]:
-    """Rough ``(bytes, seconds)`` of one run. Memory: the per-step arrays the simulation keeps
-    (x, u, u_des as lists and then arrays, the initial edges kept, at most N(N-1)/2 per step),
-    N×N work arrays, and the Parquet chunks in flight (the tables are streamed,
-    :class:`~conncbf.pipeline.store.TableStream`: at most ~1e6 rows per table at a time).
-    Time: the measured per-step cost of λ2 and of the filtered QP (∝ N³)."""
-    K = round(T / dt) + 1
-    pairs = n * (n - 1) / 2
-    mem = 2 * 3 * K * n * dim * 8 + K * pairs + 20 * n * n * 8
-    mem += 2 * 1_000_000 * (60 + (29 if distances else 0))
-    per_step = _STEP_S_LAMBDA * n**3 + (0 if controller in ("none", "off") else _STEP_S_FILTER * n**3)
-    return mem, K * per_step
-
-
-def _gb(b: float) -> str:
-    return f"{b / 1e9:.3g} GB"
-
-
-def check_sizes(cfg: DictConfig | Config) -> None:
-    """Refuse a run whose estimated memory or time is far beyond this machine (one line with the
-    estimate), unless ``checks.force=true``."""
-    if "checks" in cfg and bool(cfg.checks.force):
-        return
-    r, s = cfg.robots, cfg.sim
-    distances = bool(cfg.output.distances) if "output" in cfg else True
-    cap = int(cfg.output.get("distances_max_rows", 5_000_000)) if "output" in cfg else 5_000_000
-    mem, secs = estimate(int(r.n), int(r.dim), float(s.dt), float(s.T), str(cfg.controller.name), distances, cap)
-    avail = mem_available()
-    if avail is not None and mem > avail:
-        raise ParameterError(
-            "robots.n", int(r.n),
-            f"estimated memory {_gb(mem)} for {round(float(s.T) / float(s.dt))} steps is more than the "
-            f"{_gb(avail)} available (output.distances=false, a shorter sim.T or checks.force=true)",
-        )
-    if secs > MAX_HOURS * 3600:
-        raise ParameterError(
-            "robots.n", int(r.n),
-            f"estimated wall time {secs / 3600:.3g} h for {round(float(s.T) / float(s.dt))} steps is over "
-            f"{MAX_HOURS:g} h (fewer robots or steps, or checks.force=true)",
-        )
-
-
-def check_steps(dt: float, T: float) -> None:
-    """``sim.dt <= sim.T`` and ``sim.T`` a whole number of steps (the loop runs round(T/dt) steps)."""
-    if not (math.isfinite(dt) and math.isfinite(T)) or dt <= 0 or T <= 0:
-        return  # the range checks of check_run name it
-    if dt > T:
-        raise ParameterError("sim.dt", dt, f"must be <= sim.T = {T}")
-    k = T / dt
-    if abs(k - round(k)) > 1e-6:
-        raise ParameterError("sim.T", T, f"must be a multiple of sim.dt = {dt} (T/dt = {k:.6g})")
-
-
-def check_start(x0: np.ndarray, d_min: float, allow: bool) -> None:
-    """No two robots start closer than ``filter.d_min`` (the collision distance), nor on top of each
-    other, unless ``checks.allow_collision_start=true``."""
-    if allow or x0.shape[0] < 2:
-        return
-    d = float(np.sqrt(min(((x0[i + 1:] - x0[i]) ** 2).sum(axis=1).min() for i in range(x0.shape[0] - 1))))
-    if d <= 0 or d < d_min:
-        raise ParameterError(
-            "robots.positions", f"min distance {d:.4g}",
-            f"two robots start inside the collision distance filter.d_min = {d_min:g} "
-            "(checks.allow_collision_start=true to run anyway)",
-        )
-
-
-def build(cfg: DictConfig | Config) -> RunSpec:
-    """Turn a composed config into a :class:`RunSpec`, checking every range first."""
-    r, f, s, t = cfg.robots, cfg.filter, cfg.sim, cfg.task
-    if "output" in cfg and not float(cfg.output.get("mcap_hz", 0.0)) >= 0:
-        raise ParameterError("output.mcap_hz", cfg.output.mcap_hz, "must be >= 0 (0: every step)")
-    if "output" in cfg and not int(cfg.output.get("flush_every", 1)) > 0:
-        raise ParameterError("output.flush_every", cfg.output.flush_every, "must be >= 1 (steps)")
-    if not math.isfinite(float(r.R)):
-        raise ParameterError("robots.R", r.R, "must be finite")
-    check_steps(float(s.dt), float(s.T))
-    check_positive("sim.dt", s.dt)
-    check_positive("sim.T", s.T)
-    if r.dynamics not in DYNAMICS:
-        raise ParameterError("robots.dynamics", r.dynamics, "must be one of " + "|".join(DYNAMICS))
-    # the `filter` group's schema is FilterParams' (structured_from): its __post_init__ checks
-    # every filter key; the controller name is checked by validate_setup, the task by make_task
-    params = FilterParams(**{fld.name: f[fld.name] for fld in fields(FilterParams)})
-    # R and d_min < R are checked again by validate_setup (for library callers); here they guard
-    # the random layout, which needs both before the setup can be validated
-    if not float(r.R) > 0:
-        raise ParameterError("robots.R", r.R, "must be > 0")
-    if params.d_min >= float(r.R):
-        raise ParameterError("filter.d_min", params.d_min, f"must be < robots.R = {r.R}")
-    if int(r.n) >= 2:
-        check_sizes(cfg)  # before drawing a layout: that alone can take minutes at huge N
-    x0 = initial_positions(r, int(cfg.seed), float(f.d_min))
-    task_params: dict[str, Any] = {"gain": t.gain}
-    if t.name == "consensus":
-        task_params["weighting"] = t.weighting
-    if t.name == "coverage":
-        if int(r.dim) != 2:
-            raise ParameterError("robots.dim", r.dim, "task=coverage needs dim = 2")
-        task_params.update(
-            domain=tuple(t.domain),
-            resolution=int(t.resolution),
-            density=OmegaConf.to_container(t.density) if OmegaConf.is_config(t.density) else t.density,
-        )
-    task = make_task(t.name, float(r.R), **task_params)
-    validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
-    check_start(np.asarray(x0, dtype=float), params.d_min,
-                bool(cfg.checks.allow_collision_start) if "checks" in cfg else False)
-    return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T))
-
-
-def config_warnings(spec: RunSpec) -> list[str]:
-    """What a valid config runs with but cannot follow exactly: at most one line (the CLI prints
-    it before anything runs, the run's manifest keeps it under ``warnings``).
-
-    With linear α and ``k·dt > 1`` for a gain the run's rows use (``filter.gain``: connectivity
-    and local rows; ``filter.collision_gain``, or ``filter.gain`` when it is null: collision rows)
-    one Euler step cannot follow the continuous-time rate ``−k·h``: it would take h past 0. The
-    sampled-data check then holds the clamped target of :func:`conncbf.core.discrete.discrete_target`
-    (h may use up its margin in one step but never changes sign); with ``filter.discrete=off``
-    nothing checks the step. Cubic α is not flagged: its rate ``k·h³`` depends on the state (the
-    clamp acts where ``k·dt·h² > 1``)."""
-    p, dt = spec.params, spec.dt
-    if p.alpha != "linear" or spec.controller == "off":
-        return []
-    gains: dict[str, float] = {}
-    if spec.controller in ("global", "local"):
-        gains["filter.gain"] = p.gain
-    if p.d_min > 0:
-        gains["filter.gain" if p.collision_gain is None else "filter.collision_gain"] = p.k_collision
-    over = [f"{key} × sim.dt = {g * dt:.4g}" for key, g in gains.items() if g * dt > 1.0]
-    if not over:
-        return []
-    if p.discrete == "verify":
-        then = "the sampled-data check asks only that h keep its sign (the discrete target is clamped at 0)"
-    else:
-        then = "filter.discrete=off: nothing checks the Euler step, h may change sign"
-    return [f"{', '.join(over)} > 1 with linear alpha: one Euler step cannot follow the rate -k·h; {then}"]
 
 
 def science_dict(cfg: DictConfig) -> dict:
@@ -430,42 +223,3 @@ def paper_configs() -> list[str]:
                   if p.name.endswith(".yaml"))
 
 
-def check_overrides(overrides: list[str]) -> None:
-    """Refuse what Hydra would accept silently (one line, :class:`~conncbf.errors.ConnCBFError`):
-
-    * ``paper=<name>`` naming no experiment (the group is optional, so Hydra ignores a typo);
-    * ``+key=value`` / ``++key=value`` adding a key the structured schema does not have
-      (``+`` opens the closed schema: the run would go on, with a changed hash, doing nothing).
-    """
-    import difflib
-
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    from conncbf.errors import ConnCBFError
-
-    schema = OmegaConf.structured(Config)
-    for o in OverridesParser.create().parse_overrides(overrides=list(overrides)):
-        key = o.get_key_element().lstrip("+~")
-        if key.startswith("hydra"):
-            continue
-        if key == "paper" and o.value() is not None and not o.is_delete():
-            names = paper_configs()
-            vals = list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.get_value_element_as_str()]
-            for v in vals:
-                if v not in names and v != "null":
-                    raise ConnCBFError(f"paper={v}: unknown experiment; available: {', '.join(names)}")
-        if not (o.is_add() or o.is_force_add()) or key in config_groups():
-            continue
-        node: Any = schema
-        for i, part in enumerate(key.split(".")):
-            if not OmegaConf.is_dict(node):
-                break  # below a list or a leaf: Hydra itself reports it
-            typ = OmegaConf.get_type(node)
-            if part not in node:
-                if typ is dict:  # an open mapping (none in the schema today)
-                    break
-                where = ".".join(key.split(".")[:i])
-                close = difflib.get_close_matches(part, [str(k) for k in node], n=1)
-                hint = f" (did you mean {where + '.' if where else ''}{close[0]}?)" if close else ""
-                raise ConnCBFError(f"{key}: no such key in the config{hint}; `+` cannot add keys to its schema")
-            node = node[part]

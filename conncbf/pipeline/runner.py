@@ -19,7 +19,8 @@ from omegaconf import DictConfig, OmegaConf
 from conncbf.core.control import SafetyFilter
 from conncbf.core.record import StepRecord
 from conncbf.core.sim import simulate
-from conncbf.pipeline.config import build, config_hash, config_warnings, science_dict
+from conncbf.pipeline.build import build, config_warnings
+from conncbf.pipeline.config import config_hash, science_dict
 from conncbf.pipeline.locks import LockedError, locked
 from conncbf.pipeline.manifest import (
     base_manifest,

@@ -13,7 +13,8 @@ from omegaconf import OmegaConf
 
 from conncbf import FilterParams
 from conncbf.errors import ConnCBFError, ParameterError
-from conncbf.pipeline.config import build, compose, compose_many, config_hash, science_dict
+from conncbf.pipeline.build import build
+from conncbf.pipeline.config import compose, compose_many, config_hash, science_dict
 
 #: The CLI defaults of the filter group (conf/filter/default.yaml at 0c2711e, plus issue 9's
 #: crossing and discrete and issue 12's solver), written out.
@@ -167,7 +168,7 @@ def test_every_controller_option_composes_to_its_name(name):
     ],
 )
 def test_config_warnings_name_each_gain_whose_k_dt_exceeds_one(controller, params, dt, needle):
-    from conncbf.pipeline.config import RunSpec, config_warnings
+    from conncbf.pipeline.build import RunSpec, config_warnings
 
     got = config_warnings(RunSpec(np.zeros((2, 2)), None, controller, 4.0, params, dt, 1.0))  # type: ignore[arg-type]
     if needle is None:

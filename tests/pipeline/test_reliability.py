@@ -158,7 +158,8 @@ def test_plus_a_config_group_is_not_a_key():
     """`+studies=<preset>` adds a defaults entry of the experiments' `studies` group (how
     `conncbf study` launches its preset): the unknown-key check must let it through, and the
     preset's sweep axes must compose."""
-    from conncbf.pipeline.config import check_overrides, compose, config_groups
+    from conncbf.pipeline.config import compose, config_groups
+    from conncbf.pipeline.overrides import check_overrides
 
     assert "studies" in config_groups() and "paper" in config_groups()
     check_overrides(["+studies=global_vs_local"])  # raises ConnCBFError if taken for a key
@@ -218,7 +219,9 @@ def test_collision_start_runs_when_allowed(in_tmp):
 
 
 def test_size_check_is_forced_past(in_tmp):
-    from conncbf.pipeline.config import build, compose, estimate
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose
+    from conncbf.pipeline.preflight import estimate
 
     mem, secs = estimate(1000, 2, 0.01, 2.0, "global", True)
     # N = 1000, T = 2: the tables are streamed, so memory is the simulation's own (~0.5 GB here:

@@ -275,7 +275,8 @@ def test_streamed_tables_equal_the_tables_written_after_the_run(tmp_path, chunk,
     (the last step's distances come after the last part)."""
     from conncbf.core.control import SafetyFilter
     from conncbf.core.sim import simulate
-    from conncbf.pipeline.config import build, compose
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose
     from conncbf.pipeline.store import TableStream
 
     spec = build(compose(["paper=disgregative_4", "sim.T=2"]))
@@ -298,7 +299,8 @@ def test_streamed_tables_equal_the_tables_written_after_the_run(tmp_path, chunk,
 def test_killed_stream_leaves_a_readable_prefix(tmp_path):
     from conncbf.core.control import SafetyFilter
     from conncbf.core.sim import simulate
-    from conncbf.pipeline.config import build, compose
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose
     from conncbf.pipeline.store import TableStream
 
     spec = build(compose(["paper=disgregative_4", "sim.T=2"]))

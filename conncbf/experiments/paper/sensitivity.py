@@ -37,7 +37,8 @@ def perturbed_run(name: str, delta: float, seed: int | None) -> dict[str, Any]:
     from conncbf.core.control import SafetyFilter
     from conncbf.core.sim import simulate
     from conncbf.paper.claims import RECORD_METRICS
-    from conncbf.pipeline.config import build, compose_many
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose_many
     from conncbf.pipeline.metrics import result_metrics
 
     (cfg,) = compose_many([[f"paper={name}"]])

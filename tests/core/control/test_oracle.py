@@ -28,7 +28,8 @@ import pytest
 
 from conncbf.core.control import FilterParams, SafetyFilter
 from conncbf.core.sim import SimResult, simulate
-from conncbf.pipeline.config import RunSpec, build, compose_many
+from conncbf.pipeline.build import RunSpec, build
+from conncbf.pipeline.config import compose_many
 from tests.helpers import connected_layout
 from tests.oracles.filter_oracle import (
     default_sigma,

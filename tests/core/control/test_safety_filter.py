@@ -325,7 +325,8 @@ def test_qps_with_collision_rows_are_solved_to_the_optimum():
     1e-7 per coordinate. (Clarabel at the filter's 1e-9, ``filter.solver=clarabel``, is off by
     up to 3.1e-5 on these QPs.) Most QPs are certified; row and cone (eigenspace LMI) QPs occur."""
     from conncbf.core.qp import solve_qp
-    from conncbf.pipeline.config import build, compose_many
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose_many
 
     (cfg,) = compose_many([["paper=disgregative_40", "sim.T=11"]])
     spec = build(cfg)

@@ -1,0 +1,169 @@
+"""A composed config -> :class:`RunSpec` (the library objects :func:`conncbf.simulate` takes),
+range-checking every key first: the start layouts, the step count, the start's distances, and
+the warnings a valid config runs with."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from conncbf.core import layouts
+from conncbf.core.control import FilterParams
+from conncbf.core.sim import validate_setup
+from conncbf.core.tasks import Task, make_task
+from conncbf.errors import ParameterError, check_positive
+from conncbf.pipeline.config import Config
+from conncbf.pipeline.preflight import check_sizes
+
+DYNAMICS = ("single_integrator",)
+LAYOUTS = ("random", "grid", "circle", "explicit", *layouts.PAPER_LAYOUTS)
+
+
+@dataclass
+class RunSpec:
+    """Everything :func:`conncbf.simulate` needs, built and range-checked from a config."""
+
+    x0: np.ndarray
+    task: Task
+    controller: str
+    R: float
+    params: FilterParams
+    dt: float
+    T: float
+
+
+
+def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
+    n, dim = int(r.n), int(r.dim)
+    if n < 2:
+        raise ParameterError("robots.n", n, "must be >= 2")
+    if dim < 2:
+        raise ParameterError("robots.dim", dim, "must be 2 or 3")
+    if dim > 3:
+        raise ParameterError("robots.dim", dim, "must be 2 or 3")
+    if r.layout not in LAYOUTS:
+        raise ParameterError("robots.layout", r.layout, "must be one of " + "|".join(LAYOUTS))
+    if r.positions is not None and r.layout != "explicit":
+        raise ParameterError("robots.positions", "[...]", f"is used only with robots.layout=explicit (not {r.layout})")
+    if r.layout == "random":
+        return layouts.random_connected(n, float(r.R), dim, r.box, d_min, seed, float(r.min_lambda2))
+    if r.layout == "grid":
+        return layouts.grid(n, float(r.spacing), dim, float(r.jitter), seed)
+    if r.layout == "circle":
+        return layouts.circle(n, float(r.radius), dim)
+    if r.layout == "explicit":
+        if r.positions is None:
+            raise ParameterError("robots.positions", None, "layout=explicit needs a list of N points")
+        x = np.asarray(OmegaConf.to_container(r.positions) if OmegaConf.is_config(r.positions) else r.positions, dtype=float)
+        if x.shape != (n, dim):
+            raise ParameterError("robots.positions", f"shape {x.shape}", f"must be robots.n x robots.dim = ({n}, {dim})")
+        return x
+    x = layouts.named(r.layout)
+    if x.shape[0] != n or x.shape[1] != dim:
+        raise ParameterError("robots.n", n, f"layout {r.layout} has {x.shape[0]} robots in {x.shape[1]}-D")
+    return x
+
+
+
+def check_steps(dt: float, T: float) -> None:
+    """``sim.dt <= sim.T`` and ``sim.T`` a whole number of steps (the loop runs round(T/dt) steps)."""
+    if not (math.isfinite(dt) and math.isfinite(T)) or dt <= 0 or T <= 0:
+        return  # the range checks of check_run name it
+    if dt > T:
+        raise ParameterError("sim.dt", dt, f"must be <= sim.T = {T}")
+    k = T / dt
+    if abs(k - round(k)) > 1e-6:
+        raise ParameterError("sim.T", T, f"must be a multiple of sim.dt = {dt} (T/dt = {k:.6g})")
+
+
+def check_start(x0: np.ndarray, d_min: float, allow: bool) -> None:
+    """No two robots start closer than ``filter.d_min`` (the collision distance), nor on top of each
+    other, unless ``checks.allow_collision_start=true``."""
+    if allow or x0.shape[0] < 2:
+        return
+    d = float(np.sqrt(min(((x0[i + 1:] - x0[i]) ** 2).sum(axis=1).min() for i in range(x0.shape[0] - 1))))
+    if d <= 0 or d < d_min:
+        raise ParameterError(
+            "robots.positions", f"min distance {d:.4g}",
+            f"two robots start inside the collision distance filter.d_min = {d_min:g} "
+            "(checks.allow_collision_start=true to run anyway)",
+        )
+
+
+def build(cfg: DictConfig | Config) -> RunSpec:
+    """Turn a composed config into a :class:`RunSpec`, checking every range first."""
+    r, f, s, t = cfg.robots, cfg.filter, cfg.sim, cfg.task
+    if "output" in cfg and not float(cfg.output.get("mcap_hz", 0.0)) >= 0:
+        raise ParameterError("output.mcap_hz", cfg.output.mcap_hz, "must be >= 0 (0: every step)")
+    if "output" in cfg and not int(cfg.output.get("flush_every", 1)) > 0:
+        raise ParameterError("output.flush_every", cfg.output.flush_every, "must be >= 1 (steps)")
+    if not math.isfinite(float(r.R)):
+        raise ParameterError("robots.R", r.R, "must be finite")
+    check_steps(float(s.dt), float(s.T))
+    check_positive("sim.dt", s.dt)
+    check_positive("sim.T", s.T)
+    if r.dynamics not in DYNAMICS:
+        raise ParameterError("robots.dynamics", r.dynamics, "must be one of " + "|".join(DYNAMICS))
+    # the `filter` group's schema is FilterParams' (structured_from): its __post_init__ checks
+    # every filter key; the controller name is checked by validate_setup, the task by make_task
+    params = FilterParams(**{fld.name: f[fld.name] for fld in fields(FilterParams)})
+    # R and d_min < R are checked again by validate_setup (for library callers); here they guard
+    # the random layout, which needs both before the setup can be validated
+    if not float(r.R) > 0:
+        raise ParameterError("robots.R", r.R, "must be > 0")
+    if params.d_min >= float(r.R):
+        raise ParameterError("filter.d_min", params.d_min, f"must be < robots.R = {r.R}")
+    if int(r.n) >= 2:
+        check_sizes(cfg)  # before drawing a layout: that alone can take minutes at huge N
+    x0 = initial_positions(r, int(cfg.seed), float(f.d_min))
+    task_params: dict[str, Any] = {"gain": t.gain}
+    if t.name == "consensus":
+        task_params["weighting"] = t.weighting
+    if t.name == "coverage":
+        if int(r.dim) != 2:
+            raise ParameterError("robots.dim", r.dim, "task=coverage needs dim = 2")
+        task_params.update(
+            domain=tuple(t.domain),
+            resolution=int(t.resolution),
+            density=OmegaConf.to_container(t.density) if OmegaConf.is_config(t.density) else t.density,
+        )
+    task = make_task(t.name, float(r.R), **task_params)
+    validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
+    check_start(np.asarray(x0, dtype=float), params.d_min,
+                bool(cfg.checks.allow_collision_start) if "checks" in cfg else False)
+    return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T))
+
+
+def config_warnings(spec: RunSpec) -> list[str]:
+    """What a valid config runs with but cannot follow exactly: at most one line (the CLI prints
+    it before anything runs, the run's manifest keeps it under ``warnings``).
+
+    With linear α and ``k·dt > 1`` for a gain the run's rows use (``filter.gain``: connectivity
+    and local rows; ``filter.collision_gain``, or ``filter.gain`` when it is null: collision rows)
+    one Euler step cannot follow the continuous-time rate ``−k·h``: it would take h past 0. The
+    sampled-data check then holds the clamped target of :func:`conncbf.core.discrete.discrete_target`
+    (h may use up its margin in one step but never changes sign); with ``filter.discrete=off``
+    nothing checks the step. Cubic α is not flagged: its rate ``k·h³`` depends on the state (the
+    clamp acts where ``k·dt·h² > 1``)."""
+    p, dt = spec.params, spec.dt
+    if p.alpha != "linear" or spec.controller == "off":
+        return []
+    gains: dict[str, float] = {}
+    if spec.controller in ("global", "local"):
+        gains["filter.gain"] = p.gain
+    if p.d_min > 0:
+        gains["filter.gain" if p.collision_gain is None else "filter.collision_gain"] = p.k_collision
+    over = [f"{key} × sim.dt = {g * dt:.4g}" for key, g in gains.items() if g * dt > 1.0]
+    if not over:
+        return []
+    if p.discrete == "verify":
+        then = "the sampled-data check asks only that h keep its sign (the discrete target is clamped at 0)"
+    else:
+        then = "filter.discrete=off: nothing checks the Euler step, h may change sign"
+    return [f"{', '.join(over)} > 1 with linear alpha: one Euler step cannot follow the rate -k·h; {then}"]
+
+
