@@ -29,7 +29,7 @@ ALL_WITH_D_MIN = "*"
 class Claim:
     """One claim of the paper, checked on one experiment's metrics (or on every run).
 
-    * ``value`` -- the metric shown (:func:`conncbf.pipeline.metrics.step_metrics` key).
+    * ``value`` -- the metric shown (:meth:`conncbf.pipeline.metrics.RunMetrics.as_dict` key).
     * ``op`` -- ``">="``: value >= threshold; ``"<"``: value < threshold; ``"exists"``: the value is
       defined (e.g. the graph did disconnect); ``"holds"``: the boolean metric ``decides`` is true.
     * ``threshold`` -- ``"eps"`` / ``"d_min"`` (of that run's config) minus ``tol``, ``"zero"``
@@ -177,8 +177,9 @@ def record_tolerance(experiment: str, metric: str) -> tuple[float, float]:
 
 
 @dataclass
-class RunMetrics:
-    """What a claim needs of one run: its experiment, id, parameters and :func:`step_metrics`."""
+class ClaimRun:
+    """What a claim needs of one run: its experiment, id, parameters and the dict form of its
+    :class:`~conncbf.pipeline.metrics.RunMetrics`."""
 
     experiment: str
     run_id: str
@@ -201,14 +202,14 @@ def _num(v: Any) -> float:
     return math.nan if v is None else float(v)
 
 
-def _metric(run: RunMetrics, key: str) -> Any:
+def _metric(run: ClaimRun, key: str) -> Any:
     if key == "edges_kept_unchanged":
         ch = run.metrics.get("edges_kept_changes")
         return ch is not None and ch == 0
     return run.metrics.get(key)
 
 
-def _threshold(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> float:
+def _threshold(c: Claim, run: ClaimRun, by_exp: Mapping[str, ClaimRun]) -> float:
     if c.threshold == "eps":
         return run.eps - c.tol
     if c.threshold == "d_min":
@@ -219,7 +220,7 @@ def _threshold(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> f
     return _num(_metric(by_exp[exp] if exp else run, key))
 
 
-def _nominal(c: Claim, run: RunMetrics) -> float | None:
+def _nominal(c: Claim, run: ClaimRun) -> float | None:
     """The bound the paper states (eps, d_min) where the test compares with it minus ``tol``."""
     return {"eps": run.eps, "d_min": run.d_min}.get(c.threshold)
 
@@ -229,7 +230,7 @@ def _g(x: float, spec: str = "g") -> str:
     return re.sub(r"e([+-])0*(\d)", lambda m: f"e{'-' if m[1] == '-' else ''}{m[2]}", format(x, spec))
 
 
-def compared_text(c: Claim, run: RunMetrics, threshold: float) -> str:
+def compared_text(c: Claim, run: ClaimRun, threshold: float) -> str:
     """The test a verdict applies, with its tolerance, e.g. ``"≥ d_min − 1e-9 = 1.5 − 1e-9"``."""
     if c.compared:
         return c.compared.format(eps=_g(run.eps), d_min=_g(run.d_min), tol=_g(c.tol))
@@ -252,7 +253,7 @@ def _margin(c: Claim, v: float, thr: float) -> float:
     return math.nan
 
 
-def _verdict(c: Claim, run: RunMetrics, by_exp: Mapping[str, RunMetrics]) -> dict[str, Any]:
+def _verdict(c: Claim, run: ClaimRun, by_exp: Mapping[str, ClaimRun]) -> dict[str, Any]:
     v = _num(_metric(run, c.value))
     thr = _threshold(c, run, by_exp)
     if c.op == ">=":
@@ -361,11 +362,11 @@ def _fmtv(x: Any) -> Any:
 
 
 def evaluate(
-    runs: Sequence[RunMetrics],
+    runs: Sequence[ClaimRun],
     notes: list[str] | None = None,
     claims: Iterable[Claim] = CLAIMS,
     *,
-    all_runs: Sequence[RunMetrics] | None = None,
+    all_runs: Sequence[ClaimRun] | None = None,
 ) -> list[dict[str, Any]]:
     """One verdict dict per checked claim: claim, experiment, value, threshold (the number compared
     with, tolerance included), tolerance, margin (value - threshold, >= 0 passes; for ``"<"``
@@ -383,7 +384,7 @@ def evaluate(
     for c in claims:
         named = [e for e in c.experiments if e != ALL_WITH_D_MIN]
         if ALL_WITH_D_MIN in c.experiments:
-            targets: list[RunMetrics] = []
+            targets: list[ClaimRun] = []
             for e in named:
                 if e in by_exp:
                     targets.append(by_exp[e])

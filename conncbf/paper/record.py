@@ -1,7 +1,7 @@
 """The metrics of record of the paper set (``conncbf/experiments/paper/metrics.csv``).
 
 * :func:`compute_metrics` -- rerun the set in-process; each run's metrics come from
-  :func:`conncbf.pipeline.metrics.result_metrics` (the same function the report applies to stored
+  :func:`conncbf.pipeline.metrics.metrics` (the same entry point the report applies to stored
   runs), and carry what :func:`conncbf.paper.claims.evaluate` needs.
 * :func:`compare` -- measured vs stored, with the tolerances stored beside each number.
 * :func:`update` -- rewrite the checkout's table (``conncbf regress --update``), never by hand;
@@ -21,8 +21,8 @@ import polars as pl
 
 from conncbf.errors import ConnCBFError
 from conncbf.paper import EXPERIMENTS, run_experiment
-from conncbf.paper.claims import RECORD_METRICS, RunMetrics, record_tolerance, within
-from conncbf.pipeline.metrics import result_metrics
+from conncbf.paper.claims import RECORD_METRICS, ClaimRun, record_tolerance, within
+from conncbf.pipeline.metrics import metrics
 
 CHECKOUT_TABLE = Path("conncbf") / "experiments" / "paper" / "metrics.csv"
 
@@ -59,14 +59,14 @@ class Measured:
     experiment: str
     config_hash: str
     metrics: dict[str, float | None]  # the metrics of record
-    run: RunMetrics | None = None  # everything the claims need
+    run: ClaimRun | None = None  # everything the claims need
 
 
 def measured_of(name: str, cfg: Any, spec: Any, r: Any) -> Measured:
     from conncbf.pipeline.config import config_hash
 
-    m = result_metrics(r, spec.params.eps)
-    run = RunMetrics(name, name, float(spec.params.eps), float(spec.params.d_min), m)
+    m = metrics(r, spec.params.eps, spec.params.d_min).as_dict()
+    run = ClaimRun(name, name, float(spec.params.eps), float(spec.params.d_min), m)
     return Measured(name, config_hash(cfg), {k: m.get(k) for k in RECORD_METRICS}, run)
 
 

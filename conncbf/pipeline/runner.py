@@ -31,7 +31,7 @@ from conncbf.pipeline.manifest import (
     write_manifest,
 )
 from conncbf.pipeline.mcaplog import McapLogger, ns_from_iso
-from conncbf.pipeline.metrics import result_study_summary, summary_metrics
+from conncbf.pipeline.metrics import metrics
 from conncbf.pipeline.store import TableStream
 
 log = logging.getLogger(__name__)
@@ -139,9 +139,11 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
         t_io = time.perf_counter()
         stream.close()
         io_s = io_acc[0] + time.perf_counter() - t_io
-        summary = summary_metrics(result, spec.params.eps, spec.params.d_min)
-        # deadlock, verdict and the guarantee of the run's controller
-        summary.update(result_study_summary(result, spec.params.eps, spec.params.d_min, spec.controller))
+        run_metrics = metrics(result, spec.params.eps, spec.params.d_min)
+        summary = {**run_metrics.as_dict(), "verdict": run_metrics.verdict(),
+                   "guarantee": run_metrics.guarantee(spec.controller), "stopped": result.stopped,
+                   "message": result.message, "initial_edges": int(result.initial_edges.shape[0]),
+                   "sim_wall_s": result.wall_s}
         summary["io_s"] = io_s  # Parquet tables
         summary["mcap_s"] = mcap_s[0]  # MCAP log (inside the simulation loop, included in sim_wall_s)
         files = expected_files(cfg)

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from conncbf.paper.claims import RunMetrics
-from conncbf.pipeline.metrics import steps_metrics
+from conncbf.paper.claims import ClaimRun
+from conncbf.pipeline.metrics import frame_columns, metrics
 
 Runs = Path | str | Iterable[Path | str]
 
@@ -88,11 +88,11 @@ class RunData:
 
     @cached_property
     def metrics(self) -> dict[str, Any]:
-        """:func:`conncbf.pipeline.metrics.step_metrics` of the stored series (as regress computes them)."""
-        return steps_metrics(self.steps, self.eps)
+        """:func:`conncbf.pipeline.metrics.metrics` of the stored series (as regress computes them)."""
+        return metrics(frame_columns(self.steps), self.eps, self.d_min).as_dict()
 
-    def run_metrics(self, label: str = "") -> RunMetrics:
-        return RunMetrics(self.experiment, self.run_id, self.eps, self.d_min, self.metrics, label)
+    def run_metrics(self, label: str = "") -> ClaimRun:
+        return ClaimRun(self.experiment, self.run_id, self.eps, self.d_min, self.metrics, label)
 
 
 @dataclass

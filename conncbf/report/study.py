@@ -3,7 +3,7 @@
 Pipeline: completed runs (:func:`conncbf.report.loading.discover`) -> the swept keys (``sweep.json``
 overrides and the hive path ``key=value/...``; for loose runs, the config keys whose values differ)
 -> groups (every swept key except ``seed``) -> per-run scalars
-(:func:`conncbf.pipeline.metrics.study_metrics`, the one metrics module) -> per-group statistics,
+(:func:`conncbf.pipeline.metrics.metrics`, the one metrics entry point) -> per-group statistics,
 paired controller comparisons matched by seed, rates with Wilson intervals and the safety verdict
 (:mod:`conncbf.report.stats`) -> ``summary.md`` / ``summary.csv`` / ``pairs.csv`` / ``rates.csv``,
 band figures (PGF + CSV data + PNG) and ``figures.tex``.
@@ -15,7 +15,7 @@ import csv
 import json
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +23,7 @@ import numpy as np
 import polars as pl
 from scipy import stats as sps
 
-from conncbf.pipeline.metrics import deadlock_time, safety_verdict, study_metrics
+from conncbf.pipeline.metrics import deadlock_time, frame_columns, metrics
 from conncbf.report import stats
 
 #: (metric, unit, lower is better, label) -- the per-run scalars of a study, in table order
@@ -187,18 +187,15 @@ def load_study(paths: Path | str | Iterable[Path | str], notes: list[str]) -> li
         cfg = r.config
         f = cfg.get("filter") or {}
         eps, d_min = float(f.get("eps", 0.1)), float(f.get("d_min", 0.0) or 0.0)
-        ek = r.col("edges_kept") if "edges_kept" in r.steps.columns else None
         summ = r.manifest.get("summary") or {}
         dl = summ.get("deadlock_time")
         if dl is None:
             dl = _deadlock(r.path, r.t)
-        status = r.steps["qp_status"].to_numpy() if "qp_status" in r.steps.columns else np.array([])
-        sc = study_metrics(r.t, r.col("lambda2"), r.col("min_distance"), r.col("locational_cost"), ek,
-                           status, r.col("slack"), r.col("qp_solve_s"), eps, d_min, dl)
+        rm = replace(metrics(frame_columns(r.steps), eps, d_min), deadlock_time=dl)
         hive = _hive(r.path)
         kv = {k: _value(r.manifest, hive, k) or "?" for k in keys}
         series = {"t": r.t, **{c: r.col(c) for c, *_ in SERIES}}
-        out.append(StudyRun(r.path, r.manifest, kv, sc, safety_verdict(sc, d_min), series))
+        out.append(StudyRun(r.path, r.manifest, kv, rm.as_dict(), rm.verdict(), series))
     return out
 
 

@@ -2,7 +2,7 @@
 its verdict ``pass`` / ``FAIL`` / ``not binding``; columns: :func:`write_summary`).
 
 The claims are :data:`conncbf.paper.claims.CLAIMS`, evaluated on each stored run's
-:func:`conncbf.pipeline.metrics.step_metrics` (full, unthinned series) -- the same table and the same
+:func:`conncbf.pipeline.metrics.metrics` (full, unthinned series) -- the same table and the same
 metrics as ``conncbf regress``. The min-distance claim covers every completed run with d_min > 0.
 """
 

@@ -11,7 +11,7 @@ from conncbf.paper.claims import (
     ALL_WITH_D_MIN,
     CLAIMS,
     RECORD_TOLERANCES,
-    RunMetrics,
+    ClaimRun,
     evaluate,
     headline,
     tally,
@@ -36,7 +36,7 @@ D_MIN = {"consensus_global": 1.5, "consensus_none": 1.5, "disgregative_4": 1.0, 
 def runs(**changes):
     out = []
     for e, m in GOOD.items():
-        out.append(RunMetrics(e, e, 0.1, D_MIN[e], {**m, **changes.get(e, {})}))
+        out.append(ClaimRun(e, e, 0.1, D_MIN[e], {**m, **changes.get(e, {})}))
     return out
 
 

@@ -504,11 +504,11 @@ def test_csv_rows_are_rows_of_the_parquet(tmp_path):
 
 
 def test_claims_use_the_same_metrics_as_regress(paper_set):
-    """The report's claim values are conncbf.pipeline.metrics.approach_metrics of the stored steps."""
-    from conncbf.pipeline.metrics import approach_metrics
+    """The report's claim values are conncbf.pipeline.metrics.metrics of the stored steps."""
+    from conncbf.pipeline.metrics import frame_columns, metrics
 
     steps = pq.read_table(paper_set["disgregative_4"] / "steps.parquet").to_pydict()
-    m = approach_metrics(np.asarray(steps["t"]), np.asarray(steps["lambda2"]), EPS)
+    m = metrics(frame_columns(pl.read_parquet(paper_set["disgregative_4"] / "steps.parquet")), EPS, 0.0).as_dict()
     c = next(c for c in claims_from_runs(paper_set["disgregative_4"].parent)
              if c["claim"] == "N=4 starting below eps approaches eps")
     assert c["value"] == m["time_to_eps_1e-3"]
@@ -549,12 +549,12 @@ def test_l2only_section_in_summary(tmp_path):
 @pytest.mark.parametrize(("local_min", "passes"), [(0.056, True), (0.1, False), (0.0, False)])
 def test_coverage_lower_lambda2_claims(local_min, passes):
     """h_local 'keeps the group connected, but with a lower value of lambda2' (Sec. VI-C): both claims."""
-    from conncbf.paper.claims import RunMetrics, evaluate
+    from conncbf.paper.claims import ClaimRun, evaluate
 
     common = {"min_distance": 1.0, "final_H": 4.0, "edges_kept_min": 6.0, "edges_kept_initial": 6.0,
               "edges_kept_changes": 0}
-    runs = [RunMetrics("coverage_global", "g", 0.1, 0.5, {**common, "min_lambda2": 0.1}),
-            RunMetrics("coverage_local", "l", 0.1, 0.5, {**common, "final_H": 4.2, "min_lambda2": local_min})]
+    runs = [ClaimRun("coverage_global", "g", 0.1, 0.5, {**common, "min_lambda2": 0.1}),
+            ClaimRun("coverage_local", "l", 0.1, 0.5, {**common, "final_H": 4.2, "min_lambda2": local_min})]
     v = {c["claim"]: c for c in evaluate(runs) if c["claim"].startswith("coverage")}
     lower = v["coverage: h_local at a lower lambda2 than h(x)"]
     assert (lower["value"], lower["threshold"]) == (local_min, 0.1)

@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from conncbf.pipeline.config import compose
-from conncbf.pipeline.metrics import deadlock_time, safety_verdict, study_metrics
+from conncbf.pipeline.metrics import deadlock_time
 from conncbf.pipeline.runner import execute
 from conncbf.report.build import build_report
 from conncbf.report.study import build_study, is_paper_set, swept_keys
@@ -44,26 +44,6 @@ def test_deadlock_time_counts_stuck_steps_team_wide():
     # stuck: steps 0, 2 (u = 0, ||u_des|| = 0.4 > 0.1); step 5 is the last sample (never applied)
     assert deadlock_time(t, u, ud) == pytest.approx(0.2)
     assert deadlock_time(t[:1], u[:1], ud[:1]) == 0.0
-
-
-def test_study_metrics_and_verdict_on_a_fabricated_run():
-    t = np.arange(5) * 0.5
-    lam = np.array([0.05, 0.12, 0.2, 0.15, 0.11])  # starts below eps = 0.1, enters C at t = 0.5, stays
-    m = study_metrics(t, lam, np.array([2.0, 1.5, 1.2, 1.1, 1.3]), np.full(5, np.nan), np.array([4, 4, 4, 3, 3]),
-                      np.array(["solved", "relaxed", "solved", "solved", "infeasible"]), np.array([0, 0.3, 0, 0, 0]),
-                      np.array([1e-4, 2e-4, 3e-4, 4e-4, 5e-4]), eps=0.1, d_min=1.0, deadlock_s=0.0)
-    assert m["time_below_eps"] == pytest.approx(0.5) and m["time_to_eps_minus_delta"] == 0.5
-    assert m["min_distance_margin"] == pytest.approx(0.1) and m["edges_lost"] == 1.0
-    assert (m["n_relaxed"], m["n_infeasible"], m["max_slack"]) == (1, 1, 0.3)
-    assert m["ms_per_step"] == pytest.approx(0.3) and m["final_H"] is None and m["disconnect_time"] is None
-    v = safety_verdict(m, d_min=1.0)
-    assert v == {"h_held": True, "starts_in_C": False, "d_min_held": True, "relaxed_steps": 1, "solver_failures": 1,
-                 "ok": False}
-    lam2 = np.array([0.2, 0.15, 0.05, 0.0, 0.0])  # leaves C and disconnects
-    m2 = study_metrics(t, lam2, np.full(5, 0.9), np.full(5, np.nan), None, np.array(["solved"] * 5),
-                       np.zeros(5), np.zeros(5), eps=0.1, d_min=1.0)
-    v2 = safety_verdict(m2, d_min=1.0)
-    assert not v2["h_held"] and not v2["d_min_held"] and m2["disconnect_time"] == 1.5
 
 
 def test_manifest_carries_deadlock_and_verdict(sweep):

@@ -39,13 +39,13 @@ def perturbed_run(name: str, delta: float, seed: int | None) -> dict[str, Any]:
     from conncbf.paper.claims import RECORD_METRICS
     from conncbf.pipeline.build import build
     from conncbf.pipeline.config import compose_many
-    from conncbf.pipeline.metrics import result_metrics
+    from conncbf.pipeline.metrics import metrics
 
     (cfg,) = compose_many([[f"paper={name}"]])
     spec = build(cfg)
     x0 = spec.x0 if seed is None else spec.x0 + delta * np.random.default_rng(seed).standard_normal(spec.x0.shape)
     flt = SafetyFilter(spec.controller, spec.R, spec.params, initial_x=x0)
-    m = result_metrics(simulate(x0, spec.task, flt, spec.dt, spec.T), spec.params.eps)
+    m = metrics(simulate(x0, spec.task, flt, spec.dt, spec.T), spec.params.eps, spec.params.d_min).as_dict()
     return {k: m.get(k) for k in RECORD_METRICS}
 
 
