@@ -54,6 +54,10 @@ def grid(n: int, spacing: float, dim: int = 2, jitter: float = 0.0, seed: int = 
     return x
 
 
+#: draws of :func:`random_connected` before it gives up, and the draws per automatic box size
+DRAWS, SHRINK_EVERY = 10_000, 200
+
+
 def random_connected(
     n: int,
     R: float,
@@ -64,20 +68,37 @@ def random_connected(
     min_lambda2: float = 1e-6,
 ) -> np.ndarray:
     """Random layout in a box, redrawn (seeded) until λ2(x) > ``min_lambda2`` (connected for the
-    default 1e-6; ``min_lambda2 = ε`` draws starts inside C, Eq. 7) with all distances > d_min."""
+    default 1e-6; ``min_lambda2 = ε`` draws starts inside C, Eq. 7) with all distances > d_min.
+
+    ``box=None``: a side of ``R·max(1, 0.6·N^(1/dim))``, shrunk by 10 % after every
+    ``SHRINK_EVERY`` draws without a layout (a denser team has a larger λ2), but not below the side
+    where a draw expects 10 pairs within d_min; a given box is kept.
+    """
     from conncbf.core.graph import fiedler, min_pairwise_distance
 
     if not min_lambda2 > 0:
         raise ParameterError("robots.min_lambda2", min_lambda2, "must be > 0 (λ2 > 0 iff the graph is connected)")
+    if box is not None:
+        check_positive("robots.box", box)
     rng = np.random.default_rng(seed)
-    box = box if box is not None else R * max(1.0, (n ** (1.0 / dim)) * 0.6)
-    for _ in range(10_000):
-        x = rng.uniform(0.0, box, size=(n, dim))
-        if min_pairwise_distance(x) > d_min and fiedler(x, R).lambda2 > min_lambda2:
-            return x
-    raise ParameterError(
-        "robots.layout", "random", f"no layout with λ2 > {min_lambda2:g} found in a box of {box:g} (10000 draws)"
-    )
+    side = box if box is not None else R * max(1.0, (n ** (1.0 / dim)) * 0.6)
+    # below this side a uniform draw expects 10 of its N(N-1)/2 pairs within d_min (a d_min-ball's
+    # volume over the box's; no close pair: probability ~e^-10): a smaller box finds no layout
+    floor = d_min * (n * (n - 1) / 20 * (np.pi if dim == 2 else 4 * np.pi / 3)) ** (1.0 / dim)
+    spaced = 0  # draws with every distance > d_min
+    for k in range(1, DRAWS + 1):
+        x = rng.uniform(0.0, side, size=(n, dim))
+        if min_pairwise_distance(x) > d_min:
+            spaced += 1
+            if fiedler(x, R).lambda2 > min_lambda2:
+                return x
+        if box is None and k % SHRINK_EVERY == 0:
+            side = max(0.9 * side, min(side, floor))
+    if not spaced:
+        raise ParameterError("filter.d_min", d_min, f"no random layout of {n} robots with every distance above it "
+                             f"in a box of {side:g} ({DRAWS} draws): a larger robots.box or a smaller filter.d_min")
+    raise ParameterError("robots.min_lambda2", min_lambda2, f"no random layout with λ2 above it found ({DRAWS} "
+                         f"draws, last box {side:g}): a smaller robots.min_lambda2, or robots.box")
 
 
 @dataclass(frozen=True)

@@ -92,22 +92,9 @@ class SimResult:
     def edges_kept(self) -> np.ndarray:
         return self.edge_kept.sum(axis=1)
 
-    def summary(self) -> dict:
-        H = self.locational_cost
-        return {
-            "steps": self.n_steps,
-            "min_lambda2": float(np.min(self.lambda2)),
-            "final_lambda2": float(self.lambda2[-1]),
-            "min_distance": float(np.min(self.min_distance)),
-            "final_H": float(H[-1]) if np.isfinite(H[-1]) else None,
-            "max_slack": float(np.max(self.slack)),
-            "n_relaxed": int(np.sum(self.qp_status == "relaxed")),
-            "n_scaled": int(np.sum(self.qp_status == "scaled")),
-            "n_held": int(np.sum(self.qp_status == "held")),
-            "n_degenerate": int(np.sum(self.degenerate)),
-            "stopped": self.stopped,
-            "message": self.message,
-        }
+
+#: most steps round(T / dt) a run may have
+MAX_STEPS = 10_000_000
 
 
 def check_run(x0: np.ndarray, R: float, dt: float, T: float) -> np.ndarray:
@@ -115,8 +102,8 @@ def check_run(x0: np.ndarray, R: float, dt: float, T: float) -> np.ndarray:
     x0 = check_positions(x0, "robots.positions")
     check_positive("sim.dt", dt)
     check_positive("sim.T", T)
-    if T / dt > 10_000_000:
-        raise ParameterError("sim.T", T, f"gives {T / dt:.0f} steps with sim.dt={dt}; at most 1e7")
+    if not T / dt <= MAX_STEPS:
+        raise ParameterError("sim.T", T, f"gives {T / dt:.3g} steps with sim.dt={dt}; at most {MAX_STEPS:.0e}")
     lam = fiedler(x0, R).lambda2
     if not lam > 1e-12:
         raise ParameterError(

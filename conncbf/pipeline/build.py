@@ -13,7 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from conncbf.core import layouts
 from conncbf.core.control import FilterParams
-from conncbf.core.sim import validate_setup
+from conncbf.core.sim import MAX_STEPS, validate_setup
 from conncbf.core.tasks import Task, make_task
 from conncbf.errors import ParameterError, check_positive
 from conncbf.pipeline.config import Config
@@ -58,7 +58,12 @@ def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
     if r.layout == "explicit":
         if r.positions is None:
             raise ParameterError("robots.positions", None, "layout=explicit needs a list of N points")
-        x = np.asarray(OmegaConf.to_container(r.positions) if OmegaConf.is_config(r.positions) else r.positions, dtype=float)
+        try:
+            x = np.asarray(OmegaConf.to_container(r.positions) if OmegaConf.is_config(r.positions) else r.positions,
+                           dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError("robots.positions", "[...]", f"must be robots.n = {n} points of robots.dim = {dim} "
+                                 "numbers each (ragged or not numbers)") from None
         if x.shape != (n, dim):
             raise ParameterError("robots.positions", f"shape {x.shape}", f"must be robots.n x robots.dim = ({n}, {dim})")
         return x
@@ -73,6 +78,8 @@ def check_steps(dt: float, T: float) -> None:
     """``sim.dt <= sim.T`` and ``sim.T`` a whole number of steps (the loop runs round(T/dt) steps)."""
     if not (math.isfinite(dt) and math.isfinite(T)) or dt <= 0 or T <= 0:
         return  # the range checks of check_run name it
+    if not T / dt <= MAX_STEPS:  # also T / dt = inf (e.g. sim.dt=1e-300 sim.T=1e300)
+        raise ParameterError("sim.T", T, f"gives {T / dt:.3g} steps with sim.dt={dt}; at most {MAX_STEPS:.0e}")
     if dt > T:
         raise ParameterError("sim.dt", dt, f"must be <= sim.T = {T}")
     k = T / dt
@@ -97,6 +104,8 @@ def check_start(x0: np.ndarray, d_min: float, allow: bool) -> None:
 def build(cfg: DictConfig | Config) -> RunSpec:
     """Turn a composed config into a :class:`RunSpec`, checking every range first."""
     r, f, s, t = cfg.robots, cfg.filter, cfg.sim, cfg.task
+    if not int(cfg.seed) >= 0:
+        raise ParameterError("seed", int(cfg.seed), "must be >= 0 (it seeds NumPy's generator)")
     if "output" in cfg and not float(cfg.output.get("mcap_hz", 0.0)) >= 0:
         raise ParameterError("output.mcap_hz", cfg.output.mcap_hz, "must be >= 0 (0: every step)")
     if "output" in cfg and not int(cfg.output.get("flush_every", 1)) > 0:

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import II, MISSING, DictConfig, OmegaConf
 
 from conncbf.core.control import FilterParams
 from conncbf.core.sim import simulate
@@ -111,7 +111,8 @@ class RobotsConf:
     radius: float = 2.0
     box: Optional[float] = None
     jitter: float = 0.0
-    min_lambda2: float = 1e-6  # layout=random: redraw until λ2(0) > this (set it to filter.eps for starts in C)
+    # layout=random: redraw (seeded) until λ2(0) > this; by default ε, so a random start is inside C (Eq. 7)
+    min_lambda2: float = II("filter.eps")
     positions: Optional[List[Any]] = None  # N points; checked for shape and finiteness in build()
 
 

@@ -65,25 +65,35 @@ def _gb(b: float) -> str:
 
 def check_sizes(cfg: DictConfig | Config) -> None:
     """Refuse a run whose estimated memory or time is far beyond this machine (one line with the
-    estimate), unless ``checks.force=true``."""
+    estimate), unless ``checks.force=true``. The line names ``robots.n`` when one step of that
+    team alone is beyond the machine, else ``sim.T`` (the step count ``sim.T / sim.dt``)."""
     if "checks" in cfg and bool(cfg.checks.force):
         return
     r, s = cfg.robots, cfg.sim
+    n, dt, T = int(r.n), float(s.dt), float(s.T)
     distances = bool(cfg.output.distances) if "output" in cfg else True
     cap = int(cfg.output.get("distances_max_rows", 5_000_000)) if "output" in cfg else 5_000_000
-    mem, secs = estimate(int(r.n), int(r.dim), float(s.dt), float(s.T), str(cfg.controller.name), distances, cap)
+
+    def size(horizon: float) -> tuple[float, float]:
+        return estimate(n, int(r.dim), dt, horizon, str(cfg.controller.name), distances, cap)
+
+    mem, secs = size(T)
+    one_mem, one_secs = size(dt)  # the team's cost of a single step
+    steps = round(T / dt)
     avail = mem_available()
     if avail is not None and mem > avail:
+        key, value = ("robots.n", n) if one_mem > avail else ("sim.T", T)
         raise ParameterError(
-            "robots.n", int(r.n),
-            f"estimated memory {_gb(mem)} for {round(float(s.T) / float(s.dt))} steps is more than the "
-            f"{_gb(avail)} available (output.distances=false, a shorter sim.T or checks.force=true)",
+            key, value,
+            f"estimated memory {_gb(mem)} for {steps} steps (sim.T / sim.dt) of {n} robots is more than the "
+            f"{_gb(avail)} available (output.distances=false, a shorter sim.T, a larger sim.dt, fewer robots "
+            "or checks.force=true)",
         )
-    if secs > MACHINE.max_hours * 3600:
+    limit = MACHINE.max_hours * 3600
+    if secs > limit:
+        key, value = ("robots.n", n) if one_secs > limit else ("sim.T", T)
         raise ParameterError(
-            "robots.n", int(r.n),
-            f"estimated wall time {secs / 3600:.3g} h for {round(float(s.T) / float(s.dt))} steps is over "
-            f"{MACHINE.max_hours:g} h (fewer robots or steps, or checks.force=true)",
+            key, value,
+            f"estimated wall time {secs / 3600:.3g} h for {steps} steps (sim.T / sim.dt) of {n} robots is over "
+            f"{MACHINE.max_hours:g} h (fewer robots, a shorter sim.T or a larger sim.dt, or checks.force=true)",
         )
-
-

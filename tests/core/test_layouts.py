@@ -102,7 +102,7 @@ def test_random_connected_box_is_respected():
 
 
 def test_impossible_random_layout_is_one_clear_error():
-    with pytest.raises(ParameterError, match=r"robots\.layout") as e:
+    with pytest.raises(ParameterError, match=r"^filter\.d_min=") as e:
         layouts.random_connected(6, 1.0, 2, box=1.0, d_min=0.9, seed=0)  # 6 points > 0.9 apart in a unit box
     assert "\n" not in str(e.value)
 

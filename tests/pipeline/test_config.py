@@ -176,3 +176,63 @@ def test_config_warnings_name_each_gain_whose_k_dt_exceeds_one(controller, param
     else:
         assert len(got) == 1 and needle in got[0] and "\n" not in got[0]
         assert ("discrete target is clamped at 0" in got[0]) == (params.discrete == "verify")
+
+
+# ------------------------------------------------- random starts inside C, messages naming the key
+def test_random_layout_starts_inside_C_by_default():
+    """`conncbf run task=coverage seed=13` used to start at λ2(0) = 0.0082 < ε (robots.min_lambda2
+    defaulted to 1e-6): its closing "min λ2" read like a CBF failure. The default is now filter.eps."""
+    from conncbf.core.graph import fiedler
+
+    for overrides in (["task=coverage", "seed=13"], ["seed=5", "robots.n=8"], ["seed=1", "filter.eps=0.3"]):
+        cfg = compose(overrides)
+        spec = build(cfg)
+        assert cfg.robots.min_lambda2 == cfg.filter.eps
+        assert fiedler(spec.x0, spec.R).lambda2 >= spec.params.eps, overrides
+        np.testing.assert_array_equal(build(compose(overrides)).x0, spec.x0)  # the seed decides it
+    old = build(compose(["task=coverage", "seed=13", "robots.min_lambda2=1e-6"]))
+    assert 0 < fiedler(old.x0, old.R).lambda2 < old.params.eps  # what the old default drew
+
+
+def test_random_layout_that_cannot_reach_min_lambda2_names_the_key():
+    with pytest.raises(ParameterError) as e:
+        build(compose(["robots.box=400", "seed=1"]))  # R = 4 in a 400 m box (a given box is kept): no layout
+    assert str(e.value).startswith("robots.min_lambda2=") and "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize(
+    "overrides, key",
+    [
+        (["seed=-1"], "seed"),
+        (["robots.box=-5"], "robots.box"),
+        (["robots.box=0"], "robots.box"),
+        (["robots.n=2", "robots.layout=explicit", "robots.positions=[[0,0],[1]]"], "robots.positions"),
+        (["robots.n=2", "robots.layout=explicit", "robots.positions=[[0,0],[1,a]]"], "robots.positions"),
+        (["sim.dt=1e-300", "sim.T=1e300"], "sim.T"),  # T/dt = inf: an OverflowError in the step count before
+        (["sim.dt=1e-6"], "sim.T"),
+    ],
+)
+def test_bad_input_is_one_line_naming_its_key(overrides, key):
+    with pytest.raises(ParameterError) as e:
+        build(compose(overrides))
+    msg = str(e.value)
+    assert msg.startswith(f"{key}=") and "\n" not in msg, msg
+
+
+@pytest.mark.parametrize(
+    "overrides, key, avail",
+    [
+        (["sim.dt=0.0002", "sim.T=1000"], "sim.T", 1e9),  # 5e6 steps of 4 robots (~2 GB): the step count
+        (["robots.n=20000", "robots.layout=grid", "sim.T=0.01"], "robots.n", 1e9),  # one step alone > 1 GB
+        (["robots.n=3000", "robots.layout=grid", "output.distances=false", "sim.T=2"], "sim.T", 1e15),  # 200 x 2 h
+        (["robots.n=10000", "robots.layout=grid", "output.distances=false", "sim.T=0.01"], "robots.n", 1e15),  # 72 h
+    ],
+)
+def test_size_refusals_name_robots_n_or_the_step_count(monkeypatch, overrides, key, avail):
+    from conncbf.pipeline import preflight
+
+    monkeypatch.setattr(preflight, "mem_available", lambda: int(avail))  # this machine's memory, fixed
+    with pytest.raises(ParameterError) as e:
+        build(compose(overrides))
+    msg = str(e.value)
+    assert msg.startswith(f"{key}=") and "\n" not in msg and "estimated" in msg, msg

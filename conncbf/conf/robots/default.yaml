@@ -7,6 +7,6 @@
 #   spacing    grid spacing [m] (default: 1.0)
 #   radius     circle radius [m] (default: 2.0)
 #   box        random: side of the box [m] (null: from N and R)
-#   min_lambda2  random: redraw until λ2(0) > this (default: 1e-6, connected; ${filter.eps}: inside C)
+#   min_lambda2  random: redraw until λ2(0) > this (default: ${filter.eps}, a start inside C; e.g. 1e-6: any connected start)
 #   jitter     grid: uniform jitter [m], seeded by `seed` (default: 0)
 #   positions  explicit: list of N points
