@@ -1,4 +1,5 @@
-"""``import conncbf``: the maths layer only, and lazy ``load``/``catalog`` that do not recurse."""
+"""The package face: ``import conncbf`` loads nothing heavy (every public name is imported on first
+use), lazy ``load``/``catalog`` that do not recurse, and a core without import cycles."""
 
 from __future__ import annotations
 
@@ -21,6 +22,40 @@ def test_import_conncbf_loads_no_pipeline_dependency():
         f"print(','.join(m for m in {HEAVY!r} if any(k == m or k.startswith(m + '.') for k in sys.modules)))"
     )
     assert _run(code) == ""
+
+
+SOLVERS = ("clarabel", "daqp")
+
+
+def _loaded(code: str, names: tuple[str, ...]) -> str:
+    return _run(f"{code}\nimport sys\n"
+                f"print(','.join(m for m in {names!r} if any(k == m or k.startswith(m + '.') for k in sys.modules)))")
+
+
+def test_importing_a_pipeline_module_loads_no_solver():
+    """``conncbf/__init__`` imported the maths layer eagerly: ``import conncbf.pipeline.manifest``
+    loaded SciPy and Clarabel."""
+    assert _loaded("import conncbf.pipeline.manifest", (*SOLVERS, "scipy")) == ""
+    assert _loaded("import conncbf", (*SOLVERS, "scipy", "numpy", *HEAVY)) == ""
+
+
+def test_a_public_name_loads_its_module_on_first_use():
+    assert _loaded("import conncbf\nconncbf.ParameterError", SOLVERS) == ""
+    assert _loaded("import conncbf\nconncbf.SafetyFilter", SOLVERS) == "clarabel"  # daqp: on first solve
+
+
+def test_public_surface_resolves_to_its_modules():
+    import importlib
+
+    import conncbf
+
+    assert sorted(conncbf.__all__) == sorted(conncbf._PUBLIC)
+    for name, module in conncbf._PUBLIC.items():
+        assert getattr(conncbf, name) is getattr(importlib.import_module(module), name), name
+    assert set(conncbf.__all__) <= set(dir(conncbf))
+    star: dict = {}
+    exec("from conncbf import *", star)
+    assert set(conncbf.__all__) <= set(star)
 
 
 def test_lazy_catalog_is_the_function_even_after_importing_the_module():
