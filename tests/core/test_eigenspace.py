@@ -13,6 +13,8 @@ from types import SimpleNamespace
 import cvxpy as cp
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from conncbf.core import eigenspace as es
 from conncbf.core.cbf import Constraints, spectral_constraints
@@ -366,3 +368,28 @@ def test_square_200_random_inputs_zero_violations():
     assert bad_lmi == 0
     assert bad_diag >= 20
     assert bad_today >= 20
+
+
+# ------------------------------------------------------------------ properties (hypothesis)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.0, 2 * math.pi))
+def test_lmi_coefficients_follow_a_change_of_orthonormal_basis(seed, angle):
+    """A repeated λ2 has no preferred eigenvector basis: with V' = V Q (Q orthogonal) the LMI's
+    coefficients are C' = Qᵀ C Q in the (j, k) indices, so M(u) changes by a congruence and its
+    least eigenvalue -- the LMI's verdict -- not at all. At the square (λ2 = λ3) and a rotation of
+    its 2-D eigenspace by ``angle``, at a point jittered by ``seed``."""
+    R = 4.0
+    x = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    x = x + np.random.default_rng(seed).normal(scale=1e-3, size=x.shape)
+    space = es.eigenspace_basis(x, R, band=0.05, k_max=2)
+    assert space.V.shape[1] == 2  # λ2 and λ3 of the (nearly) symmetric square
+    Q = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    C = es.eigenspace_coefficients(x, R, None, space.V)
+    C2 = es.eigenspace_coefficients(x, R, None, space.V @ Q)
+    np.testing.assert_allclose(C2, np.einsum("jk,jlc,lm->kmc", Q, C, Q), atol=1e-10)
+    u = np.random.default_rng(seed + 1).normal(size=x.size)
+    lams = np.full(2, space.lambdas.mean())  # one eigenvalue: the offset diag(α(λ − ε)) is then Q-invariant
+    M, M2 = es.eigenspace_matrix(C, lams, 0.1, u), es.eigenspace_matrix(C2, lams, 0.1, u)
+    np.testing.assert_allclose(np.linalg.eigvalsh(M2), np.linalg.eigvalsh(M), atol=1e-10)

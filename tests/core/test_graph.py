@@ -8,9 +8,13 @@ import warnings
 import networkx as nx
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from conncbf.core.graph import (
     default_sigma,
+    edge_sum,
     edge_weights,
     fiedler,
     lambda2_gradient,
@@ -286,3 +290,49 @@ def test_rate_bound_bounds_every_eigenvalue_rate(seed):
         worst = max(worst, float(rate.max()))
     assert worst <= B
     assert worst >= 0.05 * B  # the bound is not vacuous on these states
+
+
+# ------------------------------------------------------------------ properties (hypothesis)
+
+
+#: layouts of 2..7 robots in a 6 m square (R = 4: connected or not, sparse or complete)
+LAYOUTS = st.integers(2, 7).flatmap(
+    lambda n: arrays(np.float64, (n, 2), elements=st.floats(0.0, 6.0, allow_nan=False, allow_infinity=False))
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(LAYOUTS)
+def test_lambda2_between_zero_and_n_times_the_largest_weight(x):
+    """0 ≤ λ2 ≤ N·max a_ij (Fiedler: λ2 ≤ N/(N−1)·min degree ≤ N·max weight), with λ2 = 0 when
+    the graph has no edge at all."""
+    R = 4.0
+    lam = fiedler(x, R).lambda2
+    A = edge_weights(x, R)
+    assert -1e-9 <= lam <= x.shape[0] * A.max() + 1e-9
+    # and against numpy's dense eigenvalues of D - A (independent of GraphState's solvers)
+    assert lam == pytest.approx(np.linalg.eigvalsh(np.diag(A.sum(1)) - A)[1], abs=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.data())
+def test_edge_sum_against_a_dense_oracle(data):
+    """edge_sum's bincount kernel (one-vector path m = 1 and the general one) equals the sum
+    written out pair by pair: pair p adds c_p diff_p D[p,k] D[p,l] to robot i_p, subtracts it from j_p."""
+    N = data.draw(st.integers(2, 6))
+    n = data.draw(st.integers(1, 3))
+    m = data.draw(st.integers(1, 3))
+    i, j = np.triu_indices(N, 1)
+    keep = np.array(data.draw(st.lists(st.booleans(), min_size=i.size, max_size=i.size)), bool)
+    i, j = i[keep], j[keep]
+    P = i.size
+    fl = st.floats(-2.0, 2.0, allow_nan=False, allow_infinity=False)
+    c = data.draw(arrays(np.float64, (P,), elements=fl))
+    D = data.draw(arrays(np.float64, (P, m), elements=fl))
+    diff = data.draw(arrays(np.float64, (P, n), elements=fl))
+    want = np.zeros((m, m, N * n))
+    for p in range(P):
+        term = c[p] * np.einsum("k,l,d->kld", D[p], D[p], diff[p])
+        want[:, :, i[p] * n:(i[p] + 1) * n] += term
+        want[:, :, j[p] * n:(j[p] + 1) * n] -= term
+    np.testing.assert_allclose(edge_sum(i, j, c, D, diff, N), want, atol=1e-12, rtol=1e-12)
