@@ -16,7 +16,6 @@ from conncbf.core.control import FilterParams
 from conncbf.core.sim import MAX_STEPS, validate_setup
 from conncbf.core.tasks import Task, make_task
 from conncbf.errors import ParameterError, check_positive
-from conncbf.pipeline.config import Config
 from conncbf.pipeline.preflight import check_sizes
 
 DYNAMICS = ("single_integrator",)
@@ -101,7 +100,7 @@ def check_start(x0: np.ndarray, d_min: float, allow: bool) -> None:
         )
 
 
-def build(cfg: DictConfig | Config) -> RunSpec:
+def build(cfg: DictConfig) -> RunSpec:
     """Turn a composed config into a :class:`RunSpec`, checking every range first."""
     r, f, s, t = cfg.robots, cfg.filter, cfg.sim, cfg.task
     if not int(cfg.seed) >= 0:

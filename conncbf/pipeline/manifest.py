@@ -93,7 +93,7 @@ def _checkout_state(here: Path) -> dict[str, Any] | None:
 
 def _build_state() -> dict[str, Any] | None:
     try:
-        from conncbf import _build_info  # type: ignore[attr-defined]  # written by setup.py's build_py
+        from conncbf import _build_info  # written by setup.py's build_py
     except ImportError:
         return None
     sha = getattr(_build_info, "GIT_SHA", None)

@@ -11,7 +11,6 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from conncbf.errors import ParameterError
-from conncbf.pipeline.config import Config
 
 
 @dataclass(frozen=True)
@@ -63,7 +62,7 @@ def _gb(b: float) -> str:
     return f"{b / 1e9:.3g} GB"
 
 
-def check_sizes(cfg: DictConfig | Config) -> None:
+def check_sizes(cfg: DictConfig) -> None:
     """Refuse a run whose estimated memory or time is far beyond this machine (one line with the
     estimate), unless ``checks.force=true``. The line names ``robots.n`` when one step of that
     team alone is beyond the machine, else ``sim.T`` (the step count ``sim.T / sim.dt``)."""
