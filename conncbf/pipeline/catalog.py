@@ -58,7 +58,7 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     "d_min_held": ("summary", "verdict", "d_min_held"),
     "relaxed_steps": ("summary", "verdict", "relaxed_steps"),
     "solver_failures": ("summary", "verdict", "solver_failures"),
-    "guarantee_lost": ("summary", "guarantee", "lost"),  # metrics.guarantee (None before it existed)
+    "guarantee_lost": ("summary", "guarantee", "lost"),  # RunMetrics.guarantee (None before it existed)
     "wall_s": ("wall_s",),
     "config_hash": ("config_hash",),
     "error": ("error",),
