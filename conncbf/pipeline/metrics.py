@@ -352,7 +352,7 @@ def metrics(columns: Columns, eps: float, d_min: float) -> RunMetrics:
     dist, H = _f(columns.min_distance), _f(columns.locational_cost)
     n = int(lam.size)
     in_c = lam >= eps - IN_C_TOL
-    below = ~in_c
+    below = lam < eps - IN_C_TOL
     entry = np.flatnonzero(in_c)
     dt = np.diff(t, append=t[-1]) if t.size else t
     status = None if columns.qp_status is None else np.asarray(columns.qp_status).astype(str)
