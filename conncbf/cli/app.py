@@ -454,7 +454,7 @@ def _print_catalog(df, title: str = "runs", jobs: dict[str, str] | None = None) 
 def runs_list(
     root: Path = typer.Argument(Path("results"), help="Results root, sweep directory or SWEEP_ID (under --root)."),
     where: list[str] = typer.Option(
-        [], "--where", "-w", help="KEY OP VALUE, OP one of = != > < >= <= (catalog column or dotted config key)."
+        [], "--where", "-w", help="KEY OP VALUE, OP one of = (or ==) != > < >= <= (catalog column or dotted config key)."
     ),
     as_json: bool = typer.Option(False, "--json", help="JSON lines."),
     as_csv: bool = typer.Option(False, "--csv", help="CSV."),
@@ -499,33 +499,8 @@ def runs_show(
     out.print_json(json.dumps(m))
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    o: dict = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            o.update(_flat(v, f"{prefix}{k}."))
-        else:
-            o[f"{prefix}{k}"] = v
-    return o
-
-
-#: summary metrics of ``runs compare`` (numbers; Δ and ratio against the first run / group A)
-COMPARED = ("steps", "wall_s", "min_lambda2", "final_lambda2", "min_distance", "min_distance_margin", "final_H",
-            "time_to_enter_C", "disconnect_time", "time_below_eps", "max_slack", "n_relaxed", "deadlock_time",
-            "qp_solve_s_median")
-
-
-def _metric_values(m: dict) -> dict:
-    s = m.get("summary") or {}
-    v = {k: s.get(k) for k in COMPARED}
-    v["steps"], v["wall_s"] = m.get("steps"), m.get("wall_s")
-    return v
-
-
-def _delta_ratio(a: object, b: object) -> tuple[str, str]:
-    if isinstance(a, bool) or isinstance(b, bool) or not isinstance(a, (int, float)) or not isinstance(b, (int, float)):
-        return "–", "–"
-    return _fmt(float(b) - float(a)), (_fmt(float(b) / float(a)) if a != 0 else "–")
+def _ratio_cells(delta: float | None, ratio: float | None) -> list[str]:
+    return [_fmt(delta), _fmt(ratio)]
 
 
 @runs_app.command("compare")
@@ -537,71 +512,58 @@ def runs_compare(
 ) -> None:
     """Compare runs: the config keys that differ, then metrics side by side with Δ and ratio
     columns against the first run; or two groups (``--a controller=global --b controller=local``)
-    by their mean metrics (Δ = B − A, ratio = B / A).
+    by their mean metrics per task (Δ = B − A, ratio = B / A; each mean with its run count).
     """
-    from conncbf.pipeline.catalog import catalog, resolve_run
-    from conncbf.pipeline.manifest import read_manifest
+    from conncbf.pipeline.compare import compare_groups, compare_runs, delta_ratio
 
     runs = list(runs or [])
     try:
         if where_a or where_b:
             if runs or not (where_a and where_b):
                 raise ConnCBFError("compare groups with both --a and --b (and no run arguments), or give two or more runs")
-            _compare_groups(catalog(root, where_a), catalog(root, where_b), where_a, where_b)
+            _print_groups(compare_groups(root, where_a, where_b))
             return
-        if len(runs) < 2:
-            raise ConnCBFError("runs compare needs two or more runs, or two groups --a ... --b ...")
-        ms = [read_manifest(resolve_run(r, root)) for r in runs]
+        cmp = compare_runs(runs, root)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
-    names = [chr(ord("A") + i) if i < 26 else f"R{i}" for i in range(len(ms))]
-    for n, r in zip(names, runs):
+    for n, r in zip(cmp.names, cmp.refs):
         out.print(f"{n}: {r}", highlight=False)
-    flats = [_flat({k: v for k, v in (m or {}).get("config", {}).items() if k != "output"}) for m in ms]
     t = Table(title="config differences")
-    for c in ("key", *names):
+    for c in ("key", *cmp.names):
         t.add_column(c)
-    for k in sorted(set().union(*flats)):
-        vals = [f.get(k) for f in flats]
-        if any(v != vals[0] for v in vals[1:]):
-            t.add_row(k, *[_fmt(v) for v in vals])
+    for k, vals in cmp.config_diff:
+        t.add_row(k, *[_fmt(v) for v in vals])
     out.print(t)
     s = Table(title="metrics (Δ = X − A, ratio = X / A)")
     s.add_column("metric")
-    for n in names:
+    for n in cmp.names:
         s.add_column(n, justify="right")
-    for n in names[1:]:
+    for n in cmp.names[1:]:
         s.add_column(f"Δ {n}", justify="right")
         s.add_column(f"ratio {n}", justify="right")
-    s.add_row("status", *[_fmt((m or {}).get("status")) for m in ms], *["", ""] * (len(ms) - 1))
-    vals = [_metric_values(m or {}) for m in ms]
-    for k in COMPARED:
-        row = [v.get(k) for v in vals]
-        if all(x is None for x in row):
-            continue
-        extra = [x for v in row[1:] for x in _delta_ratio(row[0], v)]
+    s.add_row("status", *[_fmt(x) for x in cmp.status], *["", ""] * (len(cmp.names) - 1))
+    for k, row in cmp.metrics:
+        extra = [c for v in row[1:] for c in _ratio_cells(*delta_ratio(row[0], v))]
         s.add_row(k, *[_fmt(x) for x in row], *extra)
     out.print(s)
 
 
-def _compare_groups(a, b, wa: list[str], wb: list[str]) -> None:
-    import polars as pl
-
-    a, b = a.filter(pl.col("status") == "completed"), b.filter(pl.col("status") == "completed")
-    if a.is_empty() or b.is_empty():
-        raise ConnCBFError(f"no completed run in group {'A' if a.is_empty() else 'B'} "
-                           f"({' '.join(wa if a.is_empty() else wb)})")
-    t = Table(title=f"A: {' '.join(wa)} (n={len(a)})   B: {' '.join(wb)} (n={len(b)})   mean per group; Δ = B − A")
-    for c in ("metric", "A", "B", "Δ", "ratio"):
-        t.add_column(c, justify="left" if c == "metric" else "right")
-    for c, dtype in a.schema.items():
-        if c in ("n", "seed", "dim") or not dtype.is_numeric():
-            continue
-        ma, mb = a[c].mean(), b[c].mean()
-        if ma is None and mb is None:
-            continue
-        t.add_row(c, _fmt(ma), _fmt(mb), *_delta_ratio(ma, mb))
-    out.print(t)
+def _print_groups(g) -> None:
+    """One table per task; a mean taken over fewer runs than the group holds shows "(k of n)"."""
+    for tc in g.tasks:
+        t = Table(title=f"task {tc.task}   A: {' '.join(g.where_a)} (n={tc.runs_a})   "
+                        f"B: {' '.join(g.where_b)} (n={tc.runs_b})   mean per group; Δ = B − A")
+        for c in ("metric", "A", "B", "Δ", "ratio"):
+            t.add_column(c, justify="left" if c == "metric" else "right")
+        for m in tc.metrics:
+            a = _fmt(m.a) + (f" ({m.n_a} of {tc.runs_a})" if m.n_a < tc.runs_a else "")
+            b = _fmt(m.b) + (f" ({m.n_b} of {tc.runs_b})" if m.n_b < tc.runs_b else "")
+            t.add_row(m.metric, a, b, *_ratio_cells(m.delta, m.ratio))
+        out.print(t)
+    for name, only in (("A", g.only_a), ("B", g.only_b)):
+        for task, n in only.items():
+            console.print(f"[yellow]note:[/] {n} completed run(s) of task {task} in group {name} only: not compared",
+                          highlight=False)
 
 
 def _resolve_sources(sources: list[str], root: Path) -> list[Path]:

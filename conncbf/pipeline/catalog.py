@@ -163,7 +163,7 @@ def catalog(root: Path | str, where: Iterable[str] = (), results: Path | str = R
     """One row per run under ``root`` (a results root, sweep folder, run folder, or a bare sweep /
     run id under ``results``).
 
-    ``where`` filters ``KEY OP VALUE`` with OP one of ``= != > < >= <=`` and KEY a catalog column
+    ``where`` filters ``KEY OP VALUE`` with OP one of ``= == != > < >= <=`` (``==`` is ``=``) and KEY a catalog column
     (:data:`SCHEMA`) or a dotted config key (``robots.n``; a group such as ``controller`` compares
     its ``name``). Numbers compare as numbers; ``> < >= <=`` need a number. A KEY that is neither a
     column nor a config key of any run raises :class:`ConnCBFError` naming it (never a silent
@@ -178,6 +178,8 @@ def catalog(root: Path | str, where: Iterable[str] = (), results: Path | str = R
         try:
             cfg = (read_manifest(d) or {}).get("config") or {}
         except ConnCBFError:  # a corrupt manifest has no config: it matches no config key
+            cfg = {}
+        if not isinstance(cfg, dict):  # nor has a config that is not a mapping
             cfg = {}
         configs.append(cfg)
         rows.append(row)
@@ -194,8 +196,9 @@ def catalog(root: Path | str, where: Iterable[str] = (), results: Path | str = R
     return pl.DataFrame(data, schema=SCHEMA, strict=False)
 
 
-#: the comparison operators of ``--where``, longest first (so ``>=`` is not read as ``>``)
-OPERATORS = (">=", "<=", "!=", "=", ">", "<")
+#: the comparison operators of ``--where``, longest first (so ``>=`` is not read as ``>``);
+#: ``==`` is ``=`` (what Python and Polars users type)
+OPERATORS = ("==", ">=", "<=", "!=", "=", ">", "<")
 
 
 def _parse_where(w: str) -> tuple[str, str, str]:
@@ -214,7 +217,12 @@ def _parse_where(w: str) -> tuple[str, str, str]:
     k, v = w[:i].strip(), w[i + len(op):].strip()
     if not k:
         raise ConnCBFError(f"--where {w!r}: missing KEY before {op}")
-    return k, op, v
+    if v[:1] in ("=", "<", ">", "!"):  # `n=>8`, `n=<8`, `n<>8`: an operator that is not one
+        bad = op + v[:1]
+        meant = {"=>": ">=", "=<": "<=", "<>": "!=", "><": "!="}.get(bad)
+        hint = f"; did you mean {k}{meant}{v[1:]}?" if meant else ""
+        raise ConnCBFError(f"--where {w!r}: {bad} is not an operator (OP is one of {' '.join(OPERATORS)}){hint}")
+    return k, "=" if op == "==" else op, v
 
 
 def _config_keys(cfg: dict, prefix: str = "") -> set[str]:

@@ -89,6 +89,20 @@ def test_bad_where_is_one_line(tree):
         catalog(tree, ["controller>global"])
 
 
+@pytest.mark.parametrize("where,meant", [("seed=>1", "seed>=1"), ("seed=<1", "seed<=1"), ("seed<>1", "seed!=1"),
+                                         ("seed===1", None), ("seed!==1", None)])
+def test_a_misspelt_operator_is_one_line_not_an_empty_result(tree, where, meant):
+    with pytest.raises(ConnCBFError, match="is not an operator") as e:
+        catalog(tree, [where])
+    assert "\n" not in str(e.value)
+    assert (f"did you mean {meant}?" in str(e.value)) if meant else ("did you mean" not in str(e.value))
+
+
+def test_a_config_that_is_not_a_mapping_matches_no_key(tree):
+    fake_run(tree / "odd", config=[1, 2])
+    assert catalog(tree, ["seed=1"])["run"].to_list() == ["sweep-a/seed=1"]
+
+
 @pytest.fixture
 def numbered(tmp_path) -> Path:
     root = tmp_path / "results"
@@ -101,7 +115,8 @@ def numbered(tmp_path) -> Path:
 @pytest.mark.parametrize("where,expect", [
     (["robots.n>4"], [8, 16]), (["robots.n<8"], [4]), (["robots.n>=8"], [8, 16]), (["robots.n<=8"], [4, 8]),
     (["robots.n!=8"], [4, 16]), (["robots.n=16"], [16]), (["n>=8", "controller!=none"], [8]),
-    (["min_lambda2<0.1"], [4, 8]), (["controller=local"], [8]),
+    (["min_lambda2<0.1"], [4, 8]), (["controller=local"], [8]), (["controller==local"], [8]),
+    (["robots.n==16"], [16]),
 ])
 def test_where_operators(numbered, where, expect):
     assert sorted(catalog(numbered, where)["n"].to_list()) == expect
