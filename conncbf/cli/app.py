@@ -17,12 +17,16 @@ from conncbf.errors import ConnCBFError
 
 from .errors import USER_ERRORS, one_line
 
+#: -h wherever --help works (subcommands inherit the context's help option names)
+HELP = {"help_option_names": ["-h", "--help"]}
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
+    context_settings=HELP,
     help="Connectivity maintenance with Control Barrier Functions: run, sweep, catalog and report experiments.",
 )
-runs_app = typer.Typer(no_args_is_help=True, help="The run catalog: list, show and compare stored runs.")
+runs_app = typer.Typer(no_args_is_help=True, context_settings=HELP,
+                       help="The run catalog: list, show and compare stored runs.")
 app.add_typer(runs_app, name="runs")
 console = Console(stderr=True)
 # tables are data: do not squeeze them to 80 columns when stdout is a pipe or a file
@@ -91,6 +95,28 @@ def _hydra_info(args: list[str]) -> bool:
     return any(a in HYDRA_INFO_FLAGS or a.startswith(("--cfg=", "--info=", "--shell-completion=")) for a in args)
 
 
+#: Hydra flags that only modify an info flag (``--cfg job -p filter --resolve``)
+HYDRA_MODIFIERS = ("-p", "--package", "--resolve")
+
+
+def check_flags(cmd: str, args: list[str]) -> None:
+    """Refuse, in one line, a dash argument that is neither Hydra's info flag nor its modifier
+    (Hydra would answer with an override-grammar lexer error)."""
+    info = _hydra_info(args)
+    for a in args:
+        if not a.startswith("-") or a in HYDRA_INFO_FLAGS or a in ("-m", "--multirun") \
+                or a.startswith(("--cfg=", "--info=", "--shell-completion=")):
+            continue
+        if a in HYDRA_MODIFIERS or a.startswith("--package="):
+            if not info:
+                raise ConnCBFError(f"{a} goes with --cfg: e.g. conncbf {cmd} --cfg job -p filter")
+            continue
+        if a == "--version":
+            raise ConnCBFError(f"--version is an option of conncbf, not of {cmd}: conncbf --version")
+        raise ConnCBFError(f"{cmd}: unknown option {a} (arguments are Hydra overrides such as robots.n=8 "
+                           f"or task=coverage; see conncbf {cmd} --help)")
+
+
 def _pass_to_hydra(args: list[str]) -> None:
     """Hand Hydra's own flags to Hydra unchanged (it prints and exits; nothing runs)."""
     try:
@@ -138,6 +164,10 @@ def run(ctx: typer.Context) -> None:
     overrides = list(ctx.args)
     if any(o in ("-m", "--multirun") for o in overrides):
         fail("use `conncbf sweep` for multirun", 2)
+    try:
+        check_flags("run", overrides)
+    except ConnCBFError as e:
+        fail(one_line(e), 2)
     if _hydra_info(overrides):
         return _pass_to_hydra(overrides)
     try:
@@ -270,6 +300,10 @@ def sweep(
     complete (failed, interrupted, corrupt, never started) and says which it skipped.
     """
     args = [a for a in ctx.args if a not in ("-m", "--multirun")]
+    try:
+        check_flags("sweep", args)
+    except ConnCBFError as e:
+        fail(one_line(e), 2)
     if _hydra_info(args):  # Hydra takes --cfg/--info without --multirun: show the first job's
         from conncbf.pipeline.hydra_app import expand_sweep
 
@@ -688,6 +722,7 @@ def study(
 
     t0 = time.perf_counter()
     try:
+        check_flags("study", list(ctx.args))
         overrides = _study_overrides(name, list(ctx.args))
     except USER_ERRORS as e:
         fail(one_line(e), 2)

@@ -21,10 +21,37 @@ def _only_run(root: Path) -> Path:
     return m.parent
 
 
-def test_help_on_every_command():
-    for cmd in ([], ["run"], ["sweep"], ["runs"], ["runs", "list"], ["runs", "show"], ["runs", "compare"]):
-        r = runner.invoke(app, [*cmd, "--help"])
-        assert r.exit_code == 0 and "Usage" in r.output
+COMMANDS = ([], ["run"], ["sweep"], ["runs"], ["runs", "list"], ["runs", "show"], ["runs", "compare"], ["report"],
+            ["reproduce"], ["study"], ["regress"])
+
+
+@pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "conncbf")
+def test_help_on_every_command_as_h_and_help(cmd):
+    long = runner.invoke(app, [*cmd, "--help"])
+    short = runner.invoke(app, [*cmd, "-h"])
+    assert long.exit_code == 0 and "Usage" in long.output
+    assert short.exit_code == 0 and short.output == long.output
+
+
+@pytest.mark.parametrize("args,says", [
+    (["run", "--version"], "--version is an option of conncbf, not of run: conncbf --version"),
+    (["sweep", "--version"], "--version is an option of conncbf, not of sweep"),
+    (["run", "-p", "filter"], "-p goes with --cfg"),
+    (["run", "--bogus"], "run: unknown option --bogus"),
+    (["sweep", "seed=1,2", "-x"], "sweep: unknown option -x"),
+    (["study", "global_vs_local", "--nope"], "study: unknown option --nope"),
+])
+def test_a_dash_argument_hydra_would_not_parse_is_one_line(in_tmp, args, says):
+    r = runner.invoke(app, args)
+    assert r.exit_code == 2 and says in r.output
+    assert "Lexer" not in r.output and "Traceback" not in r.output
+    assert len([ln for ln in r.output.splitlines() if ln.strip()]) == 1
+    assert not (in_tmp / "results").exists()
+
+
+def test_hydra_package_flag_still_goes_with_cfg():
+    r = runner.invoke(app, ["run", "--cfg", "job", "-p", "filter"])
+    assert r.exit_code == 0 and "eps:" in r.output
 
 
 def test_run_writes_a_complete_run(in_tmp):
