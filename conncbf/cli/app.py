@@ -469,18 +469,55 @@ def _slurm_jobs(df) -> dict[str, str]:
     return jobs
 
 
+#: columns dropped first when a table does not fit the terminal (least telling first)
+DROP_ORDER = ("wall_s", "final_H", "seed", "n", "min_distance")
+#: the narrowest the run column gets before other columns are dropped
+RUN_MIN = 24
+
+
+def catalog_layout(cells: dict[str, list[str]], width: int) -> tuple[list[str], dict[str, str], list[str]]:
+    """Which catalog columns to show at ``width`` characters: (shown, constants, dropped).
+
+    A column with one value in every row (and more than one row) is said once in the caption instead
+    (``task=coverage``); then the columns of :data:`DROP_ORDER` go until the others fit at their
+    full width with at least :data:`RUN_MIN` characters for the run path, which alone folds. No cell
+    is ever cut inside a word."""
+    rows = len(next(iter(cells.values()), []))
+    keep = ("run", "status")
+    constants = {c: v[0] for c, v in cells.items() if c not in keep and rows > 1 and len(set(v)) == 1}
+    shown = [c for c in cells if c not in constants]
+    dropped: list[str] = []
+
+    def need(cols: list[str]) -> int:  # rich: one space of padding each side, one border per column
+        return sum(max(len(c), *(len(x) for x in cells[c])) + 3 for c in cols if c != "run") + RUN_MIN + 4
+
+    for c in DROP_ORDER:
+        if need(shown) <= width:
+            break
+        if c in shown:
+            shown.remove(c)
+            dropped.append(c)
+    return shown, constants, dropped
+
+
 def _print_catalog(df, title: str = "runs", jobs: dict[str, str] | None = None) -> None:
-    t = Table(title=title, show_lines=False)
-    for c in SHOWN:
-        # run names are hive paths: fold them over lines rather than cut them to "contr…"
-        t.add_column(c, justify="right" if c not in ("run", "task", "controller", "status") else "left",
-                     overflow="fold", min_width=12 if c == "run" else None)
+    cells = {c: [_fmt(v) for v in df[c].to_list()] for c in SHOWN}
     if jobs:
-        t.add_column("slurm_job", justify="left")
-    for row in df.iter_rows(named=True):
+        cells["slurm_job"] = [jobs.get(r, "–") for r in df["run"].to_list()]
+    shown, constants, dropped = catalog_layout(cells, out.width)
+    caption = "  ".join(f"{c}={v}" for c, v in constants.items())
+    if dropped:
+        caption += ("  " if caption else "") + f"(not shown at {out.width} columns: {', '.join(dropped)}; --csv has all)"
+    t = Table(title=title, caption=caption or None, show_lines=False)
+    for c in shown:
+        # run names are hive paths: fold them over lines; every other cell at its full width
+        left = c in ("run", "task", "controller", "status", "slurm_job")
+        t.add_column(c, justify="left" if left else "right", overflow="fold" if c == "run" else "ellipsis",
+                     no_wrap=c != "run", min_width=RUN_MIN if c == "run" else max(len(c), *(len(x) for x in cells[c])))
+    for i, row in enumerate(df.iter_rows(named=True)):
         style = {"completed": "", "failed": "red", "stopped": "magenta", "interrupted": "yellow",
                  "running": "cyan"}.get(row["status"], "red")
-        t.add_row(*[_fmt(row[c]) for c in SHOWN], *([jobs.get(row["run"], "–")] if jobs else []), style=style)
+        t.add_row(*[cells[c][i] for c in shown], style=style)
     out.print(t)
 
 

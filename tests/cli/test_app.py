@@ -207,3 +207,45 @@ def test_closing_line_parts_of_a_guarantee_record():
     local = {**g, "claims": ["edges"], "steps_below_eps": None, "c_violations": None, "edge_loss_steps": 4,
              "collision_steps": None, "solver_failures": 0, "fallback": None}
     assert cli._losses(local) == "4 steps with an initial edge lost, 3 steps relaxed"
+
+
+def _catalog_frame(k: int):
+    from conncbf.pipeline.catalog import SCHEMA
+
+    rows = [{c: None for c in SCHEMA} | {
+        "run": f"sweep-20261218-101010-abcdef/task=coverage,controller={'global' if i % 2 else 'local'},seed={i}",
+        "task": "coverage", "controller": "global" if i % 2 else "local", "n": 8, "seed": i,
+        "status": ("completed", "interrupted", "failed")[i % 3], "min_lambda2": 0.1 + i / 7,
+        "min_distance": 0.5 + i / 11, "final_H": 540.0 + i, "wall_s": 12.0 + i} for i in range(k)]
+    return pl.DataFrame(rows, schema=SCHEMA, strict=False)
+
+
+@pytest.mark.parametrize("width", [80, 100, 200])
+def test_catalog_tables_never_cut_a_cell_inside_a_word(monkeypatch, width):
+    import io
+
+    from rich.console import Console
+
+    import conncbf.cli.app as cli
+
+    df = _catalog_frame(6)
+    buf = io.StringIO()
+    monkeypatch.setattr(cli, "out", Console(width=width, file=buf, color_system=None))
+    cli._print_catalog(df, title="runs")
+    text = buf.getvalue()
+    assert max(len(line) for line in text.splitlines()) <= width
+    shown, constants, dropped = cli.catalog_layout({c: [cli._fmt(v) for v in df[c].to_list()] for c in cli.SHOWN}, width)
+    assert constants == {"task": "coverage", "n": "8"}  # one value in every row: said once, in the caption
+    assert "task=coverage" in text and "n=8" in text
+    body = [ln.split("│")[1:-1] for ln in text.splitlines() if ln.startswith("│")]
+    for c in shown:
+        if c == "run":
+            continue
+        col = [cells[shown.index(c)].strip() for cells in body]
+        # every value whole, on one line (no fold, no ellipsis)
+        assert [v for v in col if v] == [cli._fmt(v) for v in df[c].to_list()], c
+    runs = "".join(cells[shown.index("run")].strip() for cells in body)
+    assert all(r in runs for r in df["run"].to_list())  # the run path folds, but all of it is there
+    if dropped:
+        assert f"not shown at {width} columns: {', '.join(dropped)}" in " ".join(text.split())
+    assert width < 200 or not dropped
