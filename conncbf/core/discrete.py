@@ -1,4 +1,4 @@
-"""Sampled-data check of the CBF conditions (issue 9 §2), as pure functions.
+"""Sampled-data check of the CBF conditions, as pure functions.
 
 The paper's guarantee, eq. (derivative) ``ḣ ≥ −α(h)``, is continuous-time; the simulator applies
 u over a step dt by explicit Euler, eq. (sinint) ``x_{k+1} = x_k + dt·u_k``. The discrete
@@ -31,7 +31,8 @@ C (``h_{k+1} ≥ 0``) -- it is never asked to overshoot into C's interior, which
 Why the continuous row is not enough: ``h(x + dt·u) = h + dt·∇h·u + ½ dt² uᵀ∇²h u + …``. The row
 ``∇h·u ≥ −α(h)`` makes the first two terms meet the target; the second-order term can be
 negative. For λ2 (eq. cbf) its size grows like ``1/(λ3 − λ2)`` near crossings, so no a-priori
-Taylor margin is safe: evaluate the next state and tighten on failure (:func:`verify_step`).
+Taylor margin is safe: evaluate the next state and tighten on failure (the filter's check,
+:meth:`conncbf.core.control.safety_filter.SafetyFilter._verify`).
 For the collision barrier ``h_ij = d_ij² − d_min²`` (eq. cbf_collision) the Euler step is exact
 to second order, ``h(x + dt·u) = h + dt·∇h·u + dt²‖u_i − u_j‖²``, with a non-negative remainder:
 a satisfied collision row with ``k·dt ≤ 1`` always satisfies the discrete condition (with
@@ -40,24 +41,21 @@ a satisfied collision row with ``k·dt ≤ 1`` always satisfies the discrete con
 connectivity barrier ``R² − d²`` the remainder is ``−dt²‖u_i − u_j‖²``: exactly the case the
 tightening covers (with the exact curvature M = 2 for the relative input).
 
-Tightening schedule (:func:`tighten`, :func:`initial_margin`): a row ``g·u ≥ b`` is raised to
+Tightening (:func:`initial_margin`): a row ``g·u ≥ b`` is raised to
 ``g·u ≥ b + μ``. The curvature estimate M is the *secant* curvature of h along u measured by the
 failed step itself, ``M = 2·deficit/(dt²‖u‖²)`` with ``deficit = target − h_{k+1} > 0``
 (:func:`secant_curvature`; exact for a quadratic h). The Euler step falls short by the h-amount
 ``½·M·dt²·‖u‖²``; the row is multiplied by dt in the step, so the first margin in the row's
 (rate) units is ``μ₁ = ½·M·dt·‖u‖²`` (= deficit/dt when the row was active and the target is
-not clamped), doubled after each further failure, at most ``max_retries`` times.
+not clamped); after a further failure the filter raises it to ``max(2μ, μ + μ₁)``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-
 import numpy as np
 
 from conncbf.core.cbf import class_k
-from conncbf.errors import ParameterError, check_positive
+from conncbf.errors import check_positive
 
 _INF = float("inf")
 
@@ -90,41 +88,6 @@ def discrete_cbf_margin(
     return np.asarray(h_next, dtype=float) - discrete_target(h_now, dt, alpha, gain)
 
 
-def discrete_cbf_ok(
-    h_next: np.ndarray | float,
-    h_now: np.ndarray | float,
-    dt: float,
-    alpha: str = "linear",
-    gain: float = 1.0,
-    tol: float = 0.0,
-) -> bool:
-    """The explicit-Euler CBF condition ``h(x_{k+1}) ≥ h(x_k) − dt·α(h(x_k))`` for every entry,
-    with the target of :func:`discrete_target` (clamped to the sign of ``h_k``).
-
-    Linear α: ``h_{k+1} ≥ max(0, 1 − k·dt)·h_k``; cubic α: ``h_{k+1} ≥ max(0, 1 − k·dt·h_k²)·h_k``."""
-    check_positive("tol", tol, strict=False)
-    return bool(np.all(discrete_cbf_margin(h_next, h_now, dt, alpha, gain) >= -tol))
-
-
-def collision_margin(x_next: np.ndarray, pairs: np.ndarray, d_min: float) -> float:
-    """``min over pairs of d_ij(x_{k+1})² − d_min²`` (eq. cbf_collision at the next state); +inf
-    without pairs."""
-    check_positive("filter.d_min", d_min)
-    x = np.asarray(x_next, dtype=float)
-    p = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
-    if p.size == 0:
-        return float("inf")
-    if p.min() < 0 or p.max() >= x.shape[0]:
-        raise ParameterError("pairs", f"indices {p.min()}..{p.max()}", f"must be in 0..{x.shape[0] - 1}")
-    diff = x[p[:, 0]] - x[p[:, 1]]
-    return float(np.einsum("pc,pc->p", diff, diff).min() - d_min * d_min)
-
-
-def collision_ok(x_next: np.ndarray, pairs: np.ndarray, d_min: float, tol: float = 0.0) -> bool:
-    """``d_ij(x_{k+1})² ≥ d_min² − tol`` for every listed pair ``(i, j)``."""
-    return collision_margin(x_next, pairs, d_min) >= -tol
-
-
 def secant_curvature(deficit: float, u: np.ndarray, dt: float) -> float:
     """``M = 2·deficit/(dt²‖u‖²)``: the curvature of h along u that explains the failed step's
     shortfall below its (linear) target. 0 when u = 0."""
@@ -138,79 +101,3 @@ def initial_margin(M: float, u: np.ndarray, dt: float) -> float:
     ``½·M·dt²·‖u‖²`` of one Euler step divided by dt."""
     check_positive("dt", dt)
     return 0.5 * float(M) * dt * float(np.dot(np.ravel(u), np.ravel(u)))
-
-
-def tighten(b: np.ndarray, margin: float | np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-    """``b + margin`` on ``rows`` (all rows when None): ``g·u ≥ b`` becomes ``g·u ≥ b + margin``.
-    Returns a new array."""
-    out = np.array(b, dtype=float, copy=True)
-    if rows is None:
-        out = out + margin
-    else:
-        out[rows] = out[rows] + margin
-    return out
-
-
-def margin_schedule(first: float, retry: int) -> float:
-    """Margin of retry ``r`` (1-based): ``first·2^(r−1)`` (doubling on failure)."""
-    if retry < 1:
-        raise ParameterError("retry", retry, "must be >= 1")
-    return float(first) * 2.0 ** (retry - 1)
-
-
-@dataclass(frozen=True)
-class StepCheck:
-    """Outcome of :func:`verify_step`: the input to apply, the retries used, the discrete margin at
-    ``x + dt·u`` (h units, ≥ 0: satisfied), whether it is satisfied, the tightening used and
-    the next state."""
-
-    u: np.ndarray
-    retries: int
-    margin: float
-    ok: bool
-    tightening: float
-    x_next: np.ndarray
-
-
-def verify_step(
-    x: np.ndarray,
-    u: np.ndarray,
-    dt: float,
-    check: Callable[[np.ndarray, np.ndarray], float],
-    resolve: Callable[[float], np.ndarray | None],
-    max_retries: int = 4,
-) -> StepCheck:
-    """Sampled-data check of one Euler step ``x_{k+1} = x + dt·u`` (eq. sinint), with retries.
-
-    ``check(x, x_next)`` returns the discrete margin (h units; the smallest over the checked
-    conditions, e.g. :func:`discrete_cbf_margin` of λ2 − ε and :func:`collision_margin`);
-    ``resolve(mu)`` re-solves the QP with the rows raised by ``mu`` (:func:`tighten`) and returns
-    the new u, or None when that QP is infeasible. On failure the first ``mu`` is
-    :func:`initial_margin` with the :func:`secant_curvature` of the failed step, doubled on each
-    further failure (:func:`margin_schedule`), at most ``max_retries`` re-solves. When no retry
-    succeeds the last u that was computed is returned with ``ok=False`` (the caller decides).
-    """
-    check_positive("dt", dt)
-    if max_retries < 0:
-        raise ParameterError("max_retries", max_retries, "must be >= 0")
-    x = np.asarray(x, dtype=float)
-    u_cur = np.asarray(u, dtype=float).reshape(x.shape)
-    x_next = x + dt * u_cur
-    margin = float(check(x, x_next))
-    if margin >= 0.0 or max_retries == 0:
-        return StepCheck(u_cur, 0, margin, margin >= 0.0, 0.0, x_next)
-    # ½·M·dt·‖u‖² with M the secant curvature of this step; identically deficit/dt, which also
-    # covers u = 0 (outside C with linear α the target asks h to grow)
-    first = initial_margin(secant_curvature(-margin, u_cur, dt), u_cur, dt) if np.any(u_cur) else -margin / dt
-    mu = 0.0
-    for r in range(1, max_retries + 1):
-        mu = margin_schedule(first, r)
-        u_new = resolve(mu)
-        if u_new is None:
-            return StepCheck(u_cur, r, margin, False, mu, x_next)
-        u_cur = np.asarray(u_new, dtype=float).reshape(x.shape)
-        x_next = x + dt * u_cur
-        margin = float(check(x, x_next))
-        if margin >= 0.0:
-            return StepCheck(u_cur, r, margin, True, mu, x_next)
-    return StepCheck(u_cur, max_retries, margin, False, mu, x_next)

@@ -1,4 +1,5 @@
-"""Sampled-data CBF check (issue 9 §2) on problems whose answer is known by hand."""
+"""Sampled-data CBF check (conncbf.core.discrete; the filter's check, SafetyFilter._verify) on problems whose
+answer is known by hand."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import pytest
 
 from conncbf.core import discrete as dc
 from conncbf.core.graph import fiedler
-from conncbf.errors import ParameterError
 
 R = 4.0
 SIG = R**4 / math.log(2.0)
@@ -25,28 +25,33 @@ def dlam2_pair(d: float) -> float:
     return 2.0 * math.exp(s * s / SIG) * 2.0 * s * (-2.0 * d) / SIG
 
 
+def _ok(h_next: float, h_now: float, dt: float, alpha: str, k: float) -> bool:
+    """The explicit-Euler condition h_{k+1} ≥ target holds (margin ≥ 0)."""
+    return bool(np.all(dc.discrete_cbf_margin(h_next, h_now, dt, alpha, k) >= 0.0))
+
+
 # ---------------------------------------------------------------- the conditions by hand
 def test_linear_condition_hand_numbers():
     # h = 0.2, k = 2, dt = 0.1: target (1 − 0.2)·0.2 = 0.16
     assert math.isclose(float(dc.discrete_target(0.2, 0.1, "linear", 2.0)), 0.16)
-    assert dc.discrete_cbf_ok(0.16, 0.2, 0.1, "linear", 2.0)
-    assert not dc.discrete_cbf_ok(0.159, 0.2, 0.1, "linear", 2.0)
+    assert _ok(0.16, 0.2, 0.1, "linear", 2.0)
+    assert not _ok(0.159, 0.2, 0.1, "linear", 2.0)
     assert math.isclose(float(dc.discrete_cbf_margin(0.17, 0.2, 0.1, "linear", 2.0)), 0.01)
 
 
 def test_cubic_condition_hand_numbers():
     # h = 0.5, k = 2, dt = 0.1: target 0.5 − 0.2·0.125 = 0.475
     assert math.isclose(float(dc.discrete_target(0.5, 0.1, "cubic", 2.0)), 0.475)
-    assert dc.discrete_cbf_ok(0.475, 0.5, 0.1, "cubic", 2.0)
-    assert not dc.discrete_cbf_ok(0.474, 0.5, 0.1, "cubic", 2.0)
+    assert _ok(0.475, 0.5, 0.1, "cubic", 2.0)
+    assert not _ok(0.474, 0.5, 0.1, "cubic", 2.0)
 
 
 @pytest.mark.parametrize("h0,k,dt", [(0.3, 1.0, 0.5), (1.2, 2.0, 0.1), (0.05, 5.0, 0.01)])
 def test_exact_boundary_trajectories_satisfy_the_discrete_conditions(h0, k, dt):
     """ḣ = −α(h) solved exactly is convex and decreasing, so it lies above its Euler step."""
-    assert dc.discrete_cbf_ok(h0 * math.exp(-k * dt), h0, dt, "linear", k)
+    assert _ok(h0 * math.exp(-k * dt), h0, dt, "linear", k)
     exact_cubic = h0 / math.sqrt(1.0 + 2.0 * k * h0 * h0 * dt)  # solves ḣ = −k h³
-    assert dc.discrete_cbf_ok(exact_cubic, h0, dt, "cubic", k)
+    assert _ok(exact_cubic, h0, dt, "cubic", k)
     # and the first-order Euler target is tight: the exact value exceeds it by O(dt²) only
     assert exact_cubic - float(dc.discrete_target(h0, dt, "cubic", k)) < 3 * k * k * h0**5 * dt * dt
 
@@ -103,25 +108,14 @@ def test_k_dt_above_one_no_longer_lets_a_step_leave_C():
     assert h1 - _euler_target_by_hand(h0, k * dt, "linear") == pytest.approx(0.4)
     assert float(dc.discrete_target(h0, dt, "linear", k)) == 0.0
     assert float(dc.discrete_cbf_margin(h1, h0, dt, "linear", k)) == pytest.approx(-0.1)
-    assert not dc.discrete_cbf_ok(h1, h0, dt, "linear", k)
-    assert dc.discrete_cbf_ok(0.0, h0, dt, "linear", k)  # all of h may be used up, not more
+    assert not _ok(h1, h0, dt, "linear", k)
+    assert _ok(0.0, h0, dt, "linear", k)  # all of h may be used up, not more
     # cubic: h = 2, k·dt = 0.5, k·dt·h² = 2 > 1: Euler target 2 − 0.5·8 = −2
     assert float(dc.discrete_target(2.0, dt, "cubic", 5.0)) == 0.0
-    assert not dc.discrete_cbf_ok(-0.01, 2.0, dt, "cubic", 5.0)
+    assert not _ok(-0.01, 2.0, dt, "cubic", 5.0)
     # outside C, k·dt = 2: the Euler target (1 − 2)·(−0.5) = +0.5 asked to overshoot into C; now 0
     assert float(dc.discrete_target(-0.5, dt, "linear", k)) == 0.0
-    assert dc.discrete_cbf_ok(0.0, -0.5, dt, "linear", k) and not dc.discrete_cbf_ok(-1e-3, -0.5, dt, "linear", k)
-
-
-def test_collision_margin_hand_numbers():
-    x = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, 1.2]])
-    pairs = np.array([[0, 1], [0, 2], [1, 2]])
-    assert math.isclose(dc.collision_margin(x, pairs, 1.0), 1.44 - 1.0)
-    assert dc.collision_ok(x, pairs, 1.2)
-    assert not dc.collision_ok(x, pairs, 1.2001)
-    assert dc.collision_ok(x, np.zeros((0, 2), dtype=int), 5.0)
-    with pytest.raises(ParameterError):
-        dc.collision_margin(x, np.array([[0, 3]]), 1.0)
+    assert _ok(0.0, -0.5, dt, "linear", k) and not _ok(-1e-3, -0.5, dt, "linear", k)
 
 
 def test_collision_barrier_euler_remainder_is_nonnegative():
@@ -135,12 +129,7 @@ def test_collision_barrier_euler_remainder_is_nonnegative():
         assert math.isclose(h(xi + dt * ui, xj + dt * uj), lin + dt * dt * float(np.sum((ui - uj) ** 2)))
 
 
-def test_tighten_and_schedule():
-    b = np.array([1.0, -2.0, 0.5])
-    assert np.allclose(dc.tighten(b, 0.25), [1.25, -1.75, 0.75])
-    assert np.allclose(dc.tighten(b, 0.25, rows=np.array([1])), [1.0, -1.75, 0.5])
-    assert np.allclose(b, [1.0, -2.0, 0.5])  # not modified in place
-    assert [dc.margin_schedule(0.1, r) for r in (1, 2, 3)] == [0.1, 0.2, 0.4]
+def test_secant_curvature_and_first_margin():
     u = np.array([3.0, 4.0])  # ‖u‖² = 25
     M = dc.secant_curvature(0.5, u, 0.1)  # 2·0.5/(0.01·25) = 4
     assert math.isclose(M, 4.0)
@@ -150,7 +139,7 @@ def test_tighten_and_schedule():
 # ---------------------------------------------------------------- two robots separating
 D0, EPS, K, DT = 1.0, 1.5, 1.0, 0.5
 X0 = np.array([[0.0, 0.0], [D0, 0.0]])
-U_DES = np.array([-5.0, 0.0, 5.0, 0.0])  # pull apart at 10 m/s relative
+U_DES = np.array([[-5.0, 0.0], [5.0, 0.0]])  # pull apart at 10 m/s relative
 
 
 def _beta(x: np.ndarray) -> np.ndarray:
@@ -159,18 +148,19 @@ def _beta(x: np.ndarray) -> np.ndarray:
     return np.array([-g, 0.0, g, 0.0])
 
 
-def _resolve(mu: float) -> np.ndarray:
-    """Closed-form projection onto the tightened row β u ≥ −k·h + mu (eq. full_constraint)."""
+def _projection(k: float) -> np.ndarray:
+    """Closed-form projection of U_DES onto the row β u ≥ −k·h (eq. full_constraint)."""
     beta = _beta(X0)
-    b = -K * (lam2_pair(D0) - EPS) + mu
-    viol = b - beta @ U_DES
-    return (U_DES + max(0.0, viol) / (beta @ beta) * beta).reshape(2, 2)
+    viol = -k * (lam2_pair(D0) - EPS) - beta @ U_DES.ravel()
+    return (U_DES.ravel() + max(0.0, viol) / (beta @ beta) * beta).reshape(2, 2)
 
 
-def _check(x: np.ndarray, x_next: np.ndarray) -> float:
-    h0 = lam2_pair(float(np.linalg.norm(x[1] - x[0]))) - EPS
-    h1 = lam2_pair(float(np.linalg.norm(x_next[1] - x_next[0]))) - EPS
-    return float(dc.discrete_cbf_margin(h1, h0, DT, "linear", K))
+def _pair_filter(k: float, dt: float):
+    from conncbf.core.control import FilterParams, SafetyFilter
+
+    flt = SafetyFilter("global", R, FilterParams(eps=EPS, gain=k, d_min=0.0), sigma=SIG)
+    flt.reset(X0, dt=dt)
+    return flt
 
 
 def test_pair_lambda2_closed_form_matches_fiedler():
@@ -179,93 +169,36 @@ def test_pair_lambda2_closed_form_matches_fiedler():
         assert abs(fiedler(x, R, SIG).lambda2 - lam2_pair(d)) < 1e-12
 
 
-def test_continuous_row_lets_an_euler_violation_through_and_the_retry_fixes_it():
-    u0 = _resolve(0.0)
-    beta = _beta(X0)
+def test_continuous_row_lets_an_euler_violation_through_and_the_filter_tightens_it():
+    """λ2(d) is concave near d = 1: the projection onto the continuous row (closed form) ends the
+    Euler step below the linear target; the filter's sampled-data check re-solves with a tightened
+    row and its step meets the target, by the closed form λ2 = 2·a_12."""
+    u0 = _projection(K)
     h0 = lam2_pair(D0) - EPS
     assert h0 > 0
-    assert math.isclose(beta @ u0.ravel(), -K * h0, rel_tol=1e-12)  # the row is active
-    # λ2(d) is concave near d = 1, so the Euler step ends below the linear target
     x1 = X0 + DT * u0
     h1 = lam2_pair(float(x1[1, 0] - x1[0, 0])) - EPS
     assert h1 < (1 - K * DT) * h0 - 1e-3  # hand check: 0.0846 < 0.0890
-    calls: list[float] = []
-
-    def resolve(mu: float) -> np.ndarray:
-        calls.append(mu)
-        return _resolve(mu)
-
-    res = dc.verify_step(X0, u0, DT, _check, resolve, max_retries=4)
-    assert res.ok and 1 <= res.retries <= 4
-    assert res.margin >= 0.0
-    assert calls[0] == pytest.approx(((1 - K * DT) * h0 - h1) / DT)  # deficit/dt = ½ M dt ‖u‖²
-    d1 = float(res.x_next[1, 0] - res.x_next[0, 0])
-    assert lam2_pair(d1) - EPS >= (1 - K * DT) * h0  # by the closed form, not by the code
-    assert np.allclose(res.x_next, X0 + DT * res.u)
-    print(f"pair: deficit {(1 - K * DT) * h0 - h1:.4g}, retries {res.retries}, margin {res.margin:.3g}")
-
-
-def test_verify_step_accepts_a_good_step_without_resolving():
-    def resolve(mu: float) -> np.ndarray:
-        raise AssertionError("must not re-solve")
-
-    u = _resolve(0.0) * 0.1  # a slow step: the concavity loss is second order in dt·u
-    res = dc.verify_step(X0, u, 0.01, lambda x, y: 1.0, resolve)
-    assert res.ok and res.retries == 0 and res.margin == 1.0 and res.tightening == 0.0
-
-
-def test_verify_step_doubles_the_margin_until_the_check_passes():
-    """Synthetic check: satisfied once the tightening reaches 5× the first margin (needs 4 tries)."""
-    u0 = np.array([[0.0, 0.0], [1.0, 0.0]])  # ‖u‖² = 1, dt = 0.5, deficit 0.1 → first margin 0.2
-    state = {"mu": 0.0}
-
-    def check(x: np.ndarray, x_next: np.ndarray) -> float:
-        return -0.1 if state["mu"] < 5 * 0.2 - 1e-12 else 0.01
-
-    def resolve(mu: float) -> np.ndarray:
-        state["mu"] = mu
-        return u0
-
-    res = dc.verify_step(X0, u0, 0.5, check, resolve, max_retries=4)
-    assert res.ok and res.retries == 4 and res.tightening == pytest.approx(1.6)  # 0.2·2³
-    state["mu"] = 0.0
-    res = dc.verify_step(X0, u0, 0.5, check, resolve, max_retries=3)  # 0.8 < 1.0: not enough
-    assert not res.ok and res.retries == 3
-
-
-def test_verify_step_gives_up_after_max_retries_or_infeasible():
-    res = dc.verify_step(X0, _resolve(0.0), DT, lambda x, y: -1.0, _resolve, max_retries=3)
-    assert not res.ok and res.retries == 3 and res.margin == -1.0
-    res = dc.verify_step(X0, _resolve(0.0), DT, lambda x, y: -1.0, lambda mu: None, max_retries=3)
-    assert not res.ok and res.retries == 1
-    with pytest.raises(ParameterError):
-        dc.verify_step(X0, _resolve(0.0), -1.0, _check, _resolve)
+    step = _pair_filter(K, DT).step(X0, U_DES)
+    assert step.result is not None and step.result.found and step.fallback == ""
+    assert step.discrete_retries >= 1
+    assert np.allclose(step.u, u0, atol=0.5) and not np.allclose(step.u, u0, atol=1e-6)  # a tightened u
+    xs = X0 + DT * step.u
+    assert lam2_pair(float(xs[1, 0] - xs[0, 0])) - EPS >= (1 - K * DT) * h0 - 1e-12
 
 
 @pytest.mark.parametrize("k,dt,below", [(1.0, 1.0, 1e-3), (2.0, 1.0, 0.1), (4.0, 0.5, 0.1), (3.0, 1.0, 0.1)])
-def test_with_k_dt_one_or_more_the_row_alone_leaves_C_and_the_check_keeps_it(k, dt, below):
+def test_with_k_dt_one_or_more_the_row_alone_leaves_C_and_the_filter_keeps_it(k, dt, below):
     """k·dt = 1: the continuous row aims at h_{k+1} = 0 to first order, so any concavity of λ2
-    lands below ε. k·dt > 1: it aims at (1 − k·dt)·h < 0, and the unclamped Euler target of the
-    same row accepted such a step. The sampled-data check (target clamped at 0) keeps
-    λ2(x_{k+1}) ≥ ε (closed form λ2 = 2 a_12)."""
-    beta = _beta(X0)
-    h0 = lam2_pair(D0) - EPS
-
-    def resolve(mu: float) -> np.ndarray:
-        viol = (-k * h0 + mu) - beta @ U_DES
-        return (U_DES + max(0.0, viol) / (beta @ beta) * beta).reshape(2, 2)
-
-    def check(x: np.ndarray, x_next: np.ndarray) -> float:
-        h1 = lam2_pair(float(np.linalg.norm(x_next[1] - x_next[0]))) - EPS
-        return float(dc.discrete_cbf_margin(h1, h0, dt, "linear", k))
-
-    u0 = resolve(0.0)
+    lands below ε. k·dt > 1: it aims at (1 − k·dt)·h < 0. The filter's sampled-data check (target
+    clamped at 0) keeps λ2(x_{k+1}) ≥ ε (closed form λ2 = 2 a_12)."""
+    u0 = _projection(k)
     x1 = X0 + dt * u0
     assert lam2_pair(float(x1[1, 0] - x1[0, 0])) < EPS - below  # the row alone: λ2 below ε
-    res = dc.verify_step(X0, u0, dt, check, resolve)
-    assert res.ok and res.retries >= 1
-    d1 = float(res.x_next[1, 0] - res.x_next[0, 0])
-    assert lam2_pair(d1) >= EPS - 1e-9
+    step = _pair_filter(k, dt).step(X0, U_DES)
+    xs = X0 + dt * step.u
+    assert lam2_pair(float(xs[1, 0] - xs[0, 0])) >= EPS - 1e-9
+    assert step.discrete_retries >= 1 or step.fallback in ("scaled", "held")
 
 
 # ---------------------------------------------------------------- the filter with k·dt > 1
