@@ -17,6 +17,9 @@ from conncbf.errors import ConnCBFError
 
 from .errors import USER_ERRORS, one_line
 
+PDF_HELP = ("figures.pdf: by default built when latexmk or pdflatex is on PATH (else a note); "
+            "--pdf requires it (an error when it cannot be built); --no-pdf skips it.")
+
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
@@ -627,8 +630,9 @@ def _print_report(res, md: bool = True) -> None:
 @app.command()
 def report(
     sources: list[str] = typer.Argument(..., help="Sweep id/dir, results root or run dirs."),
-    output: Path = typer.Option(Path("report"), "-o", "--output", help="Report directory."),
-    pdf: bool = typer.Option(False, "--pdf", help="Compile figures.tex (needs latexmk or pdflatex)."),
+    output: Path = typer.Option(Path("report"), "-o", "--output",
+                                help="Report folder (it holds one report: the previous report's files are replaced)."),
+    pdf: bool | None = typer.Option(None, "--pdf/--no-pdf", show_default=False, help=PDF_HELP),
     png: bool = typer.Option(True, "--png/--no-png", help="PNG previews (matplotlib)."),
     root: Path = typer.Option(Path("results"), "--root", "-r", help="Results root for sweep ids."),
 ) -> None:
@@ -636,23 +640,25 @@ def report(
 
     Runs that are not the paper's experiments as stored (any other sweep, or a named experiment
     with changed keys) get the study report: grouped seed statistics, paired comparisons, verdicts
-    and band figures (in -o, or in -o/study next to the paper's figures for a mixed set).
+    and figures over time (in -o, or in -o/study next to the paper's figures for a mixed set).
+    Corrupt runs (checksums) are skipped with a note.
     """
     from conncbf.report import build_report
+    from conncbf.report.latex import pdf_error
 
     try:
         paths = _resolve_sources(sources, root)
-        res = build_report(paths if len(paths) > 1 else paths[0], output, pdf=pdf, png=png)
+        res = build_report(paths if len(paths) > 1 else paths[0], output, pdf=pdf is not False, png=png)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     _print_report(res)
-    if not getattr(res, "study", False) and (output / "study" / "summary.md").exists():
-        out.print(f"runs outside the paper set (or changed paper experiments): study report → {output / 'study'}",
+    if res.companion is not None:
+        out.print(f"runs outside the paper set (or changed paper experiments): study report → {res.companion.out}",
                   highlight=False)
-    if not getattr(res, "study", False) and not res.claims:
+    if res.kind == "paper" and not res.claims:
         fail("no claim of the paper could be checked on these runs (see the notes above)")
-    if pdf and res.pdf is None:
-        fail("--pdf: figures.pdf was not built (" + (res.notes[-1] if res.notes else "no LaTeX") + ")")
+    if (err := pdf_error(pdf, res.pdf, res.notes)) is not None:
+        fail(err)
     if not res.all_passed:
         raise typer.Exit(1)
 
@@ -662,12 +668,13 @@ def reproduce(
     output: Path = typer.Option(Path("paper_report"), "-o", "--output", help="Report directory."),
     jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs."),
     root: Path = typer.Option(Path("results"), "--root", "-r", help="Results root."),
-    pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Compile figures.pdf when LaTeX is present."),
+    pdf: bool | None = typer.Option(None, "--pdf/--no-pdf", show_default=False, help=PDF_HELP),
 ) -> None:
     """Run the paper's experiment set as one sweep, then `report` on it (about a minute on 2 cores)."""
     from conncbf.paper import LAUNCH_ORDER
     from conncbf.pipeline.manifest import new_id
     from conncbf.report import build_report
+    from conncbf.report.latex import pdf_error
 
     t0 = time.perf_counter()
     ctx_args = [f"paper={','.join(LAUNCH_ORDER)}", f"output.root={root}"]
@@ -675,11 +682,13 @@ def reproduce(
     # which another job may be writing)
     sweep_dir = _sweep_impl(ctx_args, jobs, None, True, sweep_id=new_id("sweep-"))
     try:
-        res = build_report(sweep_dir, output, pdf=pdf, png=True)
+        res = build_report(sweep_dir, output, pdf=pdf is not False, png=True)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     _print_report(res)
     out.print(f"reproduce: {time.perf_counter() - t0:.1f} s wall, sweep {sweep_dir}", highlight=False)
+    if (err := pdf_error(pdf, res.pdf, res.notes)) is not None:
+        fail(err)
     if not res.all_passed:
         fail("some claims of the paper did not hold (see summary.md)")
 
@@ -713,16 +722,17 @@ def study(
     ctx: typer.Context,
     name: str = typer.Argument(..., help="A shipped study: conncbf/experiments/studies/NAME.yaml, e.g. global_vs_local."),
     jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs."),
-    output: Path | None = typer.Option(None, "-o", "--output", help="Report directory (default report/NAME)."),
+    output: Path | None = typer.Option(None, "-o", "--output", help="Report folder (default study_report/NAME)."),
     root: Path = typer.Option(Path("results"), "--root", "-r", help="Results root."),
-    pdf: bool = typer.Option(True, "--pdf/--no-pdf", help="Compile figures.pdf when LaTeX is present."),
+    pdf: bool | None = typer.Option(None, "--pdf/--no-pdf", show_default=False, help=PDF_HELP),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Live progress bar."),
 ) -> None:
     """Run a shipped study as one sweep, then report it (grouped statistics, figures), e.g.
 
     conncbf study global_vs_local -j 2          (extra overrides replace an axis: seed=1,2)
     """
-    from conncbf.report.study import build_study
+    from conncbf.report import build_report
+    from conncbf.report.latex import pdf_error
 
     t0 = time.perf_counter()
     try:
@@ -745,10 +755,12 @@ def study(
         fail(f"no sweep directory appeared under {root}")
     sim_wall = time.perf_counter() - t0
     try:
-        res = build_study(new[-1], output or Path("report") / name, pdf=pdf, png=True)
+        res = build_report(new[-1], output or Path("study_report") / name, pdf=pdf is not False, png=True, kind="study")
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     _print_report(res)
+    if (err := pdf_error(pdf, res.pdf, res.notes)) is not None:
+        fail(err)
     out.print(f"study {name}: sweep {sim_wall:.1f} s, total {time.perf_counter() - t0:.1f} s wall, sweep {new[-1]}",
               highlight=False)
     if incomplete:

@@ -1,9 +1,12 @@
 """Stored runs -> frames: every completed run below some paths, one run per experiment.
 
 Run discovery is :func:`conncbf.pipeline.catalog.find_runs` (the one implementation). A run
-counts when its ``manifest.json`` says ``completed`` and its ``steps.parquet`` reads; anything else
-becomes a note. If several runs of one experiment are completed, the one with the lowest seed
-(then run_id) feeds the figures and the per-experiment claims, and a note says so.
+counts when its status is ``completed`` -- :func:`conncbf.pipeline.manifest.run_status`, the status
+``runs list`` and ``conncbf.load`` give it, so a run whose files fail their recorded size or checksum
+is ``corrupt`` and skipped -- its config is a mapping and its ``steps.parquet`` reads; anything else
+becomes a note naming the run by its path inside the folder given (``controller=global/seed=2``,
+not the leaf folder alone). If several runs of one experiment are completed, the one with the lowest
+seed (then run_id) feeds the paper's figures and per-experiment claims, and a note says so.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ class RunData:
     path: Path
     manifest: dict[str, Any]
     steps: pl.DataFrame
+    label: str = ""  # the run's path inside the folder it was found in (notes)
 
     @property
     def config(self) -> dict[str, Any]:
@@ -104,51 +108,90 @@ class RunSet:
     notes: list[str] = field(default_factory=list)
 
 
-def discover(runs: Runs) -> list[Path]:
-    """Run directories in ``runs`` (run dirs or roots), via ``catalog.find_runs``; sorted, unique.
-    A path that does not exist contributes none."""
+def discover(runs: Runs) -> dict[Path, str]:
+    """Run directories in ``runs`` (run dirs or roots), via ``catalog.find_runs``: resolved path ->
+    its label, the path relative to the root given (a run dir given itself: its name); sorted,
+    unique. A path that does not exist contributes none."""
     from conncbf.pipeline.catalog import find_runs
 
     roots = [Path(runs)] if isinstance(runs, (str, os.PathLike)) else [Path(r) for r in runs]
-    found: set[Path] = set()
+    found: dict[Path, str] = {}
     for root in roots:
         if root.exists():
-            found.update(p.resolve() for p in find_runs(root))
-    return sorted(found)
+            for p in find_runs(root):
+                rel = p.relative_to(root).as_posix() if p != root else ""
+                found.setdefault(p.resolve(), rel or p.resolve().name)
+    return dict(sorted(found.items()))
 
 
-def _read(d: Path, notes: list[str]) -> RunData | None:
+#: config sections the report reads; each must be a mapping when present
+SECTIONS = ("filter", "robots", "sim", "task", "controller")
+
+
+def _config_problem(manifest: Any) -> str | None:
+    if not isinstance(manifest, dict):
+        return "manifest.json is not a JSON object"
+    cfg = manifest.get("config")
+    if cfg is None:
+        return None
+    if not isinstance(cfg, dict):
+        return f"manifest.json's config is a {type(cfg).__name__}, not a mapping"
+    for k in SECTIONS:
+        if cfg.get(k) is not None and not isinstance(cfg[k], dict):
+            return f"manifest.json's config.{k} is a {type(cfg[k]).__name__}, not a mapping"
+    return None
+
+
+def read_run(d: Path, notes: list[str], label: str | None = None) -> RunData | None:
+    """The completed run in ``d``, or None with one note (``ignored <label>: why``)."""
+    from conncbf.pipeline.manifest import run_status
+
+    label = label or d.name
     try:
         manifest = json.loads((d / "manifest.json").read_text())
     except (OSError, ValueError) as exc:
-        notes.append(f"ignored {d}: unreadable manifest.json ({exc})")
+        notes.append(f"ignored {label}: unreadable manifest.json ({exc})")
         return None
-    status = manifest.get("status")
+    problem = _config_problem(manifest)
+    if problem:
+        notes.append(f"ignored {label}: {problem}")
+        return None
+    status, damage = run_status(manifest, d)
+    if status == "corrupt":
+        notes.append(f"ignored {label}: corrupt ({damage})")
+        return None
     if status != "completed":
-        notes.append(f"ignored {d.name}: status {status!r} (only 'completed' runs count)")
+        notes.append(f"ignored {label}: status {status!r} (only 'completed' runs count)")
         return None
     if manifest.get("schema_version") != 1:
-        notes.append(f"{d.name}: schema_version {manifest.get('schema_version')!r} != 1, reading anyway")
+        notes.append(f"{label}: schema_version {manifest.get('schema_version')!r} != 1, reading anyway")
     try:
         steps = pl.read_parquet(d / "steps.parquet").sort("step")
     except Exception as exc:
-        notes.append(f"ignored {d.name}: unreadable steps.parquet ({exc})")
+        notes.append(f"ignored {label}: unreadable steps.parquet ({exc})")
         return None
     if steps.height == 0 or "t" not in steps.columns:
-        notes.append(f"ignored {d.name}: steps.parquet is empty or has no t column")
+        notes.append(f"ignored {label}: steps.parquet is empty or has no t column")
         return None
-    return RunData(path=d, manifest=manifest, steps=steps)
+    return RunData(path=d, manifest=manifest, steps=steps, label=label)
 
 
-def load_runs(runs: Runs | RunSet) -> RunSet:
-    """Load every *completed* run below ``runs``; non-completed or unreadable runs become notes."""
-    if isinstance(runs, RunSet):
-        return runs
+def read_runs(runs: Runs | list[RunData]) -> tuple[list[RunData], list[str]]:
+    """Every *completed* run below ``runs`` (already read runs pass through) and the notes on the
+    others."""
+    if isinstance(runs, list) and all(isinstance(r, RunData) for r in runs) and runs:
+        return runs, []
     notes: list[str] = []
-    dirs = discover(runs)
+    dirs = discover(runs)  # type: ignore[arg-type]
     if not dirs:
         notes.append(f"no run directory (manifest.json) found in {runs!s}")
-    completed = [r for r in (_read(d, notes) for d in dirs) if r is not None]
+    return [r for r in (read_run(d, notes, lab) for d, lab in dirs.items()) if r is not None], notes
+
+
+def group(completed: list[RunData], notes: list[str] | None = None) -> RunSet:
+    """``completed`` with the one run per experiment that the paper's figures use (the lowest seed,
+    then run_id; a note when there are several)."""
+    notes = list(notes or [])
     groups: dict[str, list[RunData]] = {}
     for r in completed:
         groups.setdefault(r.experiment, []).append(r)
@@ -159,3 +202,10 @@ def load_runs(runs: Runs | RunSet) -> RunSet:
         if len(rs) > 1:
             notes.append(f"{len(rs)} completed runs of {exp}; figures and claims use {rs[0].run_id} (lowest seed)")
     return RunSet(completed=completed, by_experiment=by_experiment, notes=notes)
+
+
+def load_runs(runs: Runs | list[RunData] | RunSet) -> RunSet:
+    """:func:`read_runs`, then :func:`group`."""
+    if isinstance(runs, RunSet):
+        return runs
+    return group(*read_runs(runs))

@@ -1,13 +1,13 @@
-"""PNG previews with matplotlib's object API only (``Figure`` + ``FigureCanvasAgg``): no pyplot, no
-global backend switch, one style (:data:`STYLE`) passed explicitly to every artist."""
+"""matplotlib primitives shared by the paper's and the study's PNG previews: the object API only
+(``Figure`` + ``FigureCanvasAgg``: no pyplot, no global backend switch), one style (:data:`STYLE`)
+passed explicitly to every artist, the palette of :mod:`conncbf.report.style`."""
 
 from __future__ import annotations
 
-from pathlib import Path
+import math
+from typing import Any
 
-from conncbf.report.pgfplots import limits
-from conncbf.report.specs import COLORS, CYCLE
-from conncbf.report.tables import Panel, Snapshot
+from conncbf.report.style import COLORS
 
 STYLE = {
     "dpi": 120,
@@ -25,7 +25,7 @@ STYLE = {
 }
 
 
-def _figure(width: float, height: float):  # -> matplotlib.figure.Figure
+def new_figure(width: float, height: float) -> Any:  # -> matplotlib.figure.Figure
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -34,61 +34,31 @@ def _figure(width: float, height: float):  # -> matplotlib.figure.Figure
     return fig
 
 
-def figure_png(path: Path, panels: list[Panel], title: str) -> Path:
-    """One paper figure's panels side by side."""
-    w, h = STYLE["panel_size"]
-    fig = _figure(w * len(panels), h)
-    axes = fig.subplots(1, len(panels), squeeze=False)[0]
-    for ax, p in zip(axes, panels, strict=True):
-        (x0, x1), (y0, y1), outside = limits(p)
-        if p.ref is not None:
-            ax.plot([x0, x1], [p.ref[0], p.ref[0]], color=STYLE["ref_color"], lw=STYLE["ref_width"],
-                    label=p.ref[2], zorder=3)
-        if p.n_pairs is not None:
-            for k, y in enumerate(p.ys):
-                ax.plot(p.t, y, color=COLORS[CYCLE[k % len(CYCLE)]], lw=STYLE["pair_width"])
-        else:
-            lines = [ln for ln, ok in zip(p.spec.lines, p.present, strict=True) if ok]
-            for ln, y in zip(lines, p.ys, strict=True):
-                ax.plot(p.t, y, color=COLORS[ln.color], lw=ln.width, label=ln.label)
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0, y1)
-        if p.spec.yticks is not None:
-            ax.set_yticks(list(p.spec.yticks))
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel(p.spec.ylabel_mpl)
-        title = p.title or p.spec.name
-        if outside is not None:
-            title += f"\n(data span [{outside[0]:.3g}, {outside[1]:.3g}]: outside the paper's axis)"
-        ax.set_title(title, fontsize=STYLE["title_size"])
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=STYLE["legend_size"], loc="upper left" if p.spec.legend_pos == "north west" else "best")
-    fig.suptitle(title, fontsize=STYLE["suptitle_size"])
-    fig.savefig(path, format="png")
-    return path
+def panel_grid(n: int, ncol: int, size: tuple[float, float] | None = None) -> tuple[Any, list[Any]]:
+    """A figure of ``n`` panels in rows of at most ``ncol``; the unused cells hidden."""
+    ncol = max(1, min(ncol, n))
+    nrow = max(1, math.ceil(n / ncol))
+    w, h = size or STYLE["panel_size"]
+    fig = new_figure(w * ncol, h * nrow)
+    axes = list(fig.subplots(nrow, ncol, squeeze=False).ravel())
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    return fig, axes[:n]
 
 
-def snapshots_png(path: Path, snaps: list[Snapshot]) -> Path:
-    """Robot positions, trails and communication edges at given times (the paper's snapshots)."""
-    from matplotlib.patches import Rectangle
-
-    w, h = STYLE["snapshot_size"]
-    fig = _figure(w * len(snaps), h)
-    axes = fig.subplots(1, len(snaps), squeeze=False)[0]
-    for ax, s in zip(axes, snaps, strict=True):
-        for i, j in s.edges:
-            ax.plot(s.xy[[i, j], 0], s.xy[[i, j], 1], color=STYLE["edge_color"], lw=0.8, zorder=1)
-        for tr in s.trails:
-            ax.plot(tr[:, 0], tr[:, 1], lw=0.5, color=STYLE["robot_color"], alpha=0.4)
-        ax.scatter(s.xy[:, 0], s.xy[:, 1], s=25, color=STYLE["robot_color"], zorder=2)
-        if s.domain is not None:
-            x0, x1, y0, y1 = s.domain
-            ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, lw=0.8))
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title(f"{s.caption}\n(t = {s.t:.2f} s, R = {s.R:g})", fontsize=STYLE["title_size"] - 1)
-        ax.tick_params(labelsize=STYLE["tick_size"])
-    fig.savefig(path, format="png")
-    return path
+def ref_line(ax: Any, value: float, x0: float, x1: float, label: str) -> None:
+    """The horizontal reference line (ε, d_min) in the report's red, with its legend entry."""
+    ax.plot([x0, x1], [value, value], color=STYLE["ref_color"], lw=STYLE["ref_width"], label=label, zorder=3)
 
 
-__all__ = ["STYLE", "figure_png", "snapshots_png"]
+def finish(ax: Any, xlabel: str, ylabel: str, title: str, legend_loc: str = "best") -> None:
+    """Axis labels (with units), the panel title, tick size and the legend when anything has a label."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=STYLE["title_size"])
+    ax.tick_params(labelsize=STYLE["tick_size"])
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=STYLE["legend_size"], loc=legend_loc)
+
+
+__all__ = ["STYLE", "finish", "new_figure", "panel_grid", "ref_line"]

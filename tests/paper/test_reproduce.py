@@ -48,7 +48,7 @@ def test_reproduce_writes_the_paper_figures(tmp_path):
     assert len(runs) == len(_ALL)  # the paper set (incl. the lambda2-row-only variants)
     # `report` (stored runs of the sweep) and `regress` (in-process runs) agree claim by claim
     from conncbf.paper import EXPERIMENTS, record
-    from conncbf.report.summary import CSV_VERDICT
+    from conncbf.report.paper.summary import CSV_VERDICT
     from tests.helpers import paper_run
 
     regress = record.claims_of([record.measured_of(n, *paper_run(n)) for n in EXPERIMENTS])

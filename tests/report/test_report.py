@@ -25,135 +25,18 @@ from conncbf.report import (
     thin_indices,
 )
 from tests.helpers import REPO
+from tests.report.fabricated import (
+    D_MIN,
+    EPS,
+    lam_consensus_global,
+    lam_consensus_none,
+    lam_disgregative_4,
+    make_paper_set,
+    read_csv,
+    write_run,
+)
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-EPS, D_MIN = 0.1, 1.5
-
-
-# ------------------------------------------------------------------------------------ fixtures
-def _positions(n: int, t: np.ndarray, seed: int) -> np.ndarray:
-    """(steps, n, 2) trajectories: jittered grid contracting towards its centroid, pairs stay >= ~1.7 m."""
-    rng = np.random.default_rng(seed)
-    side = int(np.ceil(np.sqrt(n)))
-    grid = np.array([(3.5 * (k % side), 3.5 * (k // side)) for k in range(n)], dtype=float)
-    p0 = grid + rng.uniform(-0.3, 0.3, size=(n, 2))
-    c = p0.mean(axis=0)
-    scale = 0.6 + 0.4 * np.exp(-0.3 * t)
-    return c + (p0 - c)[None, :, :] * scale[:, None, None]
-
-
-def write_run(
-    root: Path,
-    name: str,
-    experiment: str,
-    *,
-    n: int = 4,
-    dt: float = 0.01,
-    T: float = 20.0,
-    lam=None,
-    H=None,
-    status: str = "completed",
-    d_min: float = 0.0,
-    eps: float = EPS,
-    edges_kept=None,
-    seed: int = 0,
-    controller: str = "global",
-    task: str = "consensus",
-) -> tuple[Path, np.ndarray, np.ndarray]:
-    """Write manifest.json, steps.parquet, distances.parquet; returns (dir, t, positions)."""
-    d = root / name
-    d.mkdir(parents=True)
-    steps = round(T / dt) + 1
-    t = np.arange(steps) * dt
-    pos = _positions(n, t, seed)
-    iu, ju = np.triu_indices(n, k=1)
-    dist = np.linalg.norm(pos[:, iu, :] - pos[:, ju, :], axis=-1)  # (steps, pairs)
-    lam_v = np.asarray(lam(t) if lam is not None else 0.5 + 0.3 * np.exp(-t), dtype=float)
-    H_v = np.asarray(H(t) if H is not None else np.full(steps, np.nan), dtype=float)
-    ek = np.asarray(edges_kept(t) if edges_kept is not None else np.full(steps, 3), dtype=np.int32)
-    pl.DataFrame(
-        {
-            "step": pl.Series(np.arange(steps, dtype=np.int32)),
-            "t": t,
-            "lambda2": lam_v,
-            "h": lam_v - eps,
-            "min_distance": dist.min(axis=1),
-            "locational_cost": H_v,
-            "n_constraints": np.full(steps, 1 + len(iu), dtype=np.int32),
-            "n_active": np.zeros(steps, dtype=np.int32),
-            "qp_status": ["solved"] * steps,
-            "qp_iterations": np.full(steps, 7, dtype=np.int32),
-            "qp_solve_s": np.full(steps, 1e-4),
-            "slack": np.zeros(steps),
-            "edges_kept": pl.Series(ek, dtype=pl.Int32),
-            "degenerate": np.zeros(steps, dtype=bool),
-        }
-    ).write_parquet(d / "steps.parquet")
-    k = np.repeat(np.arange(steps), len(iu))
-    pl.DataFrame(
-        {
-            "step": pl.Series(k.astype(np.int32)),
-            "t": t[k],
-            "i": pl.Series(np.tile(iu, steps).astype(np.int32)),
-            "j": pl.Series(np.tile(ju, steps).astype(np.int32)),
-            "distance": dist.ravel(),
-            "within_range": dist.ravel() <= 4.0,
-        }
-    ).write_parquet(d / "distances.parquet")
-    manifest = {
-        "schema_version": 1,
-        "run_id": name,
-        "status": status,
-        "config": {
-            "experiment": experiment,
-            "task": {"name": task},
-            "controller": {"name": controller},
-            "robots": {"n": n, "dim": 2, "R": 4.0},
-            "sim": {"dt": dt, "T": T},
-            "filter": {"eps": eps, "d_min": d_min},
-            "seed": seed,
-        },
-        "summary": {},
-    }
-    (d / "manifest.json").write_text(json.dumps(manifest))
-    return d, t, pos
-
-
-def lam_consensus_global(t):
-    return 0.1 + 0.6 * np.exp(-0.8 * t) + 0.05 * (1 - np.exp(-0.2 * t))
-
-
-def lam_consensus_none(t):
-    return np.clip(0.7 - 1.2 * t, 0.0, None)  # disconnects at t = 0.583 s
-
-
-def lam_disgregative_4(t):
-    return 0.1 - 0.07 * np.exp(-1.5 * t)  # starts at 0.03 < eps, approaches eps from below
-
-
-def make_paper_set(root: Path, *, dt: float = 0.01, T: float = 20.0) -> dict[str, Path]:
-    runs = {}
-    runs["consensus_global"] = write_run(root, "cg", "consensus_global", n=9, dt=dt, T=T, d_min=D_MIN,
-                                         lam=lam_consensus_global, seed=1)[0]
-    runs["consensus_none"] = write_run(root, "cn", "consensus_none", n=9, dt=dt, T=T, d_min=D_MIN,
-                                       lam=lam_consensus_none, controller="none", seed=1)[0]
-    runs["disgregative_4"] = write_run(root, "d4", "disgregative_4", n=4, dt=dt, T=T,
-                                       lam=lam_disgregative_4, task="disgregative")[0]
-    runs["disgregative_40"] = write_run(root, "d40", "disgregative_40", n=40, dt=dt, T=T,
-                                        lam=lambda t: 0.1 + 3.5 * np.exp(-0.5 * t), task="disgregative")[0]
-    runs["coverage_global"] = write_run(root, "covg", "coverage_global", n=4, dt=dt, T=T, task="coverage",
-                                        lam=lambda t: 0.1 + 2.9 * np.exp(-t),
-                                        H=lambda t: 2 + 6 * np.exp(-t))[0]
-    runs["coverage_local"] = write_run(root, "covl", "coverage_local", n=4, dt=dt, T=T, task="coverage",
-                                       controller="local", lam=lambda t: 0.03 + 2.97 * np.exp(-t),
-                                       H=lambda t: 3 + 5 * np.exp(-t))[0]
-    return runs
-
-
-def read_csv(path: Path) -> tuple[list[str], np.ndarray]:
-    with path.open() as f:
-        rows = list(csv.reader(f))
-    return rows[0], np.array(rows[1:], dtype=float)
 
 
 @pytest.fixture
@@ -276,12 +159,41 @@ def test_thinning_keeps_first_and_last(tmp_path):
     assert np.array_equal(thin_indices(10, 5000), np.arange(10))
 
 
+def test_decimation_keeps_first_last_extrema_and_narrow_events():
+    """decimate_indices on 20001 rows: at most the budget, first and last rows, every column's min and
+    max, and a one-step spike far narrower than the evenly spaced rows' spacing (a dip below eps)."""
+    from conncbf.report import decimate_indices
+
+    n = 20001
+    t = np.linspace(0.0, 20.0, n)
+    a = 0.5 + 0.3 * np.sin(3 * t) * np.exp(-0.1 * t)
+    b = 0.1 + 3.5 * np.exp(-0.5 * t)
+    a[7777] = 0.05  # one step below eps
+    b[12345] = 9.0  # one step above everything
+    for budget in (1200, 300, 40):
+        k = decimate_indices([a, b], budget)
+        assert k.size <= budget and np.all(np.diff(k) > 0)
+        assert k[0] == 0 and k[-1] == n - 1
+        for y in (a, b):
+            assert y[k].min() == y.min() and y[k].max() == y.max()
+        assert 7777 in k and 12345 in k
+    # at full budget the kept rows follow the curve: away from the two one-step spikes (whose
+    # neighbours are drawn one bucket wide), linear interpolation between them misses the full
+    # series by < 0.5 % of the data span -- below a line's width on a 4.6 cm axis
+    k = decimate_indices([a, b], 1200)
+    away = (np.abs(np.arange(n) - 7777) > 100) & (np.abs(np.arange(n) - 12345) > 100)
+    for y in (a, b):
+        err = np.abs(np.interp(np.arange(n), k, y[k]) - y)[away]
+        assert err.max() < 0.005 * (y.max() - y.min())
+    assert np.array_equal(decimate_indices([a[:500], b[:500]], 1200), np.arange(500))  # short: every row
+
+
 def test_alignment_of_runs_with_different_dt(tmp_path):
     write_run(tmp_path / "runs", "cg", "consensus_global", n=9, dt=0.01, T=20.0, d_min=D_MIN,
               lam=lambda t: 0.1 + 0.02 * t)
     write_run(tmp_path / "runs", "cn", "consensus_none", n=9, dt=0.04, T=10.0, d_min=D_MIN,
               lam=lambda t: 1.0 - 0.05 * t)
-    build_report(tmp_path / "runs", tmp_path / "out", png=False)
+    build_report(tmp_path / "runs", tmp_path / "out", png=False, max_points=5000)  # no decimation
     _, a = read_csv(tmp_path / "out" / "data" / "consensus_lambda_2_all.csv")
     t = a[:, 2]
     assert t[0] == 0.0 and t[-1] == pytest.approx(20.0)
@@ -465,17 +377,32 @@ def test_pngs_without_pyplot_or_backend_switch(paper_set, tmp_path):
 
 def test_specs_cover_the_paper_set():
     from conncbf.paper import EXPERIMENTS
-    from conncbf.report.specs import FIGURES, data_files
+    from conncbf.report.paper.specs import FIGURES, data_files
 
     used = set()
     for f in FIGURES:
         for p in f.panels:
-            used |= set(p.experiments)
+            used |= set(p.data.experiments)  # every experiment is in a figure's data file
             for ln in p.lines:
                 assert 0 <= ln.y_index < len(p.data.columns), p.name
     assert used == set(EXPERIMENTS)
     names = [d.name for d in data_files()]
     assert len(names) == len(set(names)) == 6  # the paper's five + l2only_lambda_2.csv
+
+
+def test_finding_figure_names_the_default_crossing_condition():
+    """The finding compares λ2's row only with the defaults: the default crossing condition is the
+    eigenspace condition (FilterParams), not rows per eigenvalue; and the coverage pair, identical runs
+    (λ2 and λ3 separate at once on the 10 x 5 domain), is not drawn as two coinciding curves."""
+    from conncbf.core.control import FilterParams
+    from conncbf.paper import EXPERIMENTS
+    from conncbf.report.paper.specs import L2ONLY_FIGURE
+
+    assert FilterParams().crossing == "lmi"  # the eigenspace condition
+    assert "eigenspace condition" in L2ONLY_FIGURE.caption and "eigenvalues near" not in L2ONLY_FIGURE.caption
+    assert all("eigenvalue rows" not in ln.label for p in L2ONLY_FIGURE.panels for ln in p.lines)
+    drawn = {e for p in L2ONLY_FIGURE.panels for e in p.experiments}
+    assert drawn == {"disgregative_40", "disgregative_40_l2only"} and "coverage_global_l2only" in EXPERIMENTS
 
 
 def test_csv_rows_are_rows_of_the_parquet(tmp_path):
@@ -494,8 +421,9 @@ def test_csv_rows_are_rows_of_the_parquet(tmp_path):
     k = np.array([int(np.argmin(np.abs(t_all - tt))) for tt in a[:, 4]])
     np.testing.assert_allclose(a[:, 4], t_all[k], rtol=1e-9, atol=1e-12)  # stored times (%.10g)
     assert k[0] == 0 and k[-1] == t_all.size - 1
-    gaps = np.diff(k)
-    assert gaps.min() >= 1 and gaps.max() - gaps.min() <= 1  # evenly spaced indices
+    assert np.all(np.diff(k) >= 1)  # rows of the stored steps, in order
+    for col, src in ((0, g["lambda2"]), (1, g["locational_cost"]), (2, loc["lambda2"]), (3, loc["locational_cost"])):
+        assert a[:, col].min() == pytest.approx(min(src)) and a[:, col].max() == pytest.approx(max(src))
     np.testing.assert_allclose(a[:, 0], np.asarray(g["lambda2"])[k], rtol=1e-9)
     np.testing.assert_allclose(a[:, 1], np.asarray(g["locational_cost"])[k], rtol=1e-9)
     np.testing.assert_allclose(a[:, 2], np.asarray(loc["lambda2"])[k], rtol=1e-9)
@@ -518,7 +446,7 @@ def test_claims_use_the_same_metrics_as_regress(paper_set):
 
 # ------------------------------------------------------------------ lambda2-row-only comparison
 def test_sign_reversals_and_time_below_by_hand():
-    from conncbf.report.variants import sign_reversals, time_below
+    from conncbf.report.paper.variants import sign_reversals, time_below
 
     # two robots in 1-D; steps: +, +, -, -, + (stacked inner products: >0, <0, >0, <0)
     u = np.array([[[1.0], [0.5]], [[2.0], [1.0]], [[-1.0], [-0.1]], [[-1.0], [-3.0]], [[0.2], [0.1]]])
@@ -565,7 +493,7 @@ def test_coverage_lower_lambda2_claims(local_min, passes):
 
 def test_summary_shows_not_binding_verdicts():
     """A claim whose constraint never shaped u reads "not binding" in summary.md, not PASS."""
-    from conncbf.report import summary as summary_mod
+    from conncbf.report.paper.summary import claim_rows
 
     common = {"compared": "≥ x", "margin": 0.5, "tolerance": 0.0}
     claims = [
@@ -573,8 +501,8 @@ def test_summary_shows_not_binding_verdicts():
         {"claim": "min d", "experiment": "b", "value": 0.5, "threshold": 0.5, "verdict": "PASS", **common},
         {"claim": "min l2", "experiment": "c", "value": 0.0, "threshold": 0.1, "verdict": "FAIL", **common},
     ]
-    lines = summary_mod.claim_lines(claims)
-    assert "| not binding |" in lines[0] and "| PASS |" in lines[1] and "| **FAIL** |" in lines[2]
+    rows = claim_rows(claims)
+    assert rows[0][5] == "not binding" and rows[1][5] == "PASS" and rows[2][5] == "**FAIL**"
 
 
 def _no_collision_row_bound(run_dir: Path, binding: int = 0) -> None:

@@ -15,7 +15,7 @@ from conncbf.pipeline.config import compose
 from conncbf.pipeline.metrics import deadlock_time, safety_verdict, study_metrics
 from conncbf.pipeline.runner import execute
 from conncbf.report.build import build_report
-from conncbf.report.study import build_study, is_paper_set, swept_keys
+from conncbf.report.study.runs import is_paper_set, swept_keys
 
 FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.05", "sim.T=0.5", "filter.d_min=1.0",
         "output.mcap=false", "output.distances=false"]
@@ -88,8 +88,8 @@ def test_swept_keys_come_from_the_sweep_record_and_hive_path(sweep):
 
 def test_study_report_groups_by_controller_with_seed_statistics(sweep, tmp_path):
     res = build_report(sweep, tmp_path / "rep", png=True)
-    assert getattr(res, "study", False) and res.group_keys == ["controller"]
-    assert [len(v) for v in res.groups.values()] == [2, 2]
+    assert res.kind == "study" and res.study.group_keys == ["controller"]
+    assert [len(v) for v in res.study.groups.values()] == [2, 2]
     rows = list(csv.DictReader((tmp_path / "rep" / "summary.csv").open()))
     # min lambda2 per run, read independently from steps.parquet with pyarrow
     per = {c: [float(np.min(pq.read_table(sweep / f"controller={c}" / f"seed={s}" / "steps.parquet")
@@ -115,7 +115,8 @@ def test_study_report_groups_by_controller_with_seed_statistics(sweep, tmp_path)
         assert (tmp_path / "rep" / f"fig_study_{stem}.png").stat().st_size > 0
     with (tmp_path / "rep" / "data" / "study_lambda2_0.csv").open() as fh:
         header = next(csv.reader(fh))
-    assert header[0] == "t" and {"global_mean", "global_lo", "global_hi", "local_mean"} <= set(header)
+    # 2 seeds per controller (< SMALL_N): each run is drawn, no interval
+    assert header == ["t", "global_seed1", "global_seed2", "local_seed1", "local_seed2"]
 
 
 def test_a_changed_paper_experiment_is_flagged_and_reported_as_a_study(tmp_path):
@@ -123,8 +124,8 @@ def test_a_changed_paper_experiment_is_flagged_and_reported_as_a_study(tmp_path)
     execute(compose(o), tmp_path / "changed", "changed", o)
     only_paper, notes = is_paper_set(tmp_path)
     assert not only_paper and len(notes) == 1 and "sim.T" in notes[0] and "study" in notes[0]
-    res = build_study(tmp_path, tmp_path / "rep", png=False, notes=notes)
-    assert any("sim.T" in n for n in res.notes)
+    res = build_report(tmp_path, tmp_path / "rep", png=False)
+    assert res.kind == "study" and any("sim.T" in n for n in res.notes)
 
 
 def test_an_unmodified_paper_experiment_keeps_the_paper_report(tmp_path):
@@ -132,7 +133,7 @@ def test_an_unmodified_paper_experiment_keeps_the_paper_report(tmp_path):
     execute(compose(o), tmp_path / "same", "same", o)
     assert is_paper_set(tmp_path) == (True, [])
     res = build_report(tmp_path, tmp_path / "rep", png=False)
-    assert not getattr(res, "study", False) and "disgregative_4" in res.runs_used
+    assert res.kind == "paper" and "disgregative_4" in res.runs_used
 
 
 def test_a_mixed_set_keeps_the_paper_figure_for_unchanged_runs_only(tmp_path):
@@ -141,7 +142,7 @@ def test_a_mixed_set_keeps_the_paper_figure_for_unchanged_runs_only(tmp_path):
     execute(compose(same), tmp_path / "runs" / "same", "same", same)
     execute(compose(changed), tmp_path / "runs" / "changed", "changed", changed)
     res = build_report(tmp_path / "runs", tmp_path / "rep", png=False)
-    assert not getattr(res, "study", False)
+    assert res.kind == "paper" and res.companion is not None and res.companion.out == tmp_path / "rep" / "study"
     assert res.runs_used == {"disgregative_4": str((tmp_path / "runs" / "same").resolve())}
     md = (tmp_path / "rep" / "study" / "summary.md").read_text()
     assert "1 completed runs" in md and "sim.T" in md

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from conncbf.report.loading import RunData, RunSet
-from conncbf.report.series import MAX_POINTS, align_present, thin_indices
-from conncbf.report.specs import AXIS_POINT_BUDGET, FIGURES, DataFile, FigureSpec, PanelSpec
+from conncbf.report.paper.specs import AXIS_POINT_BUDGET, FIGURES, DataFile, FigureSpec, PanelSpec
+from conncbf.report.pgfplots import fmt
+from conncbf.report.series import MAX_POINTS, align_present, decimate_indices
 
 PAPER_PAIRS = 72  # N = 9: the paper's consensus_distance.csv has 72 distance columns
 
@@ -55,15 +55,9 @@ class Resolved:
     notes: list[str] = field(default_factory=list)
 
 
-def fmt(x: float) -> str:
-    """Number as written into TeX (6 significant digits, no "-0")."""
-    s = f"{x:.6g}"
-    return "0" if s == "-0" else s
-
-
 def pairs_table(run: RunData, max_points: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """(t, D[k, p] for ordered pairs p = (i, j), i != j row-major, N) of a run, thinned to the
-    axis budget."""
+    """(t, D[k, p] for ordered pairs p = (i, j), i != j row-major, N) of a run, decimated to the
+    axis budget (:func:`conncbf.report.series.decimate_indices`: every pair's extrema kept)."""
     import polars as pl
 
     n = run.n_robots
@@ -71,24 +65,25 @@ def pairs_table(run: RunData, max_points: int) -> tuple[np.ndarray, np.ndarray, 
     lf = run.distances()
     if n is None:
         n = int(lf.select(pl.max_horizontal(pl.col("i").max(), pl.col("j").max())).collect().item()) + 1
-    rows = min(max_points, max(2, AXIS_POINT_BUDGET // max(1, n * (n - 1))))
-    idx = thin_indices(steps.size, rows)
-    keep = steps[idx]
     df = (
-        lf.filter(pl.col("step").cast(pl.Int64).is_in(keep.tolist()))
-        .select(pl.col("step").cast(pl.Int64), pl.col("i").cast(pl.Int64), pl.col("j").cast(pl.Int64),
-                pl.col("distance").cast(pl.Float64))
+        lf.select(pl.col("step").cast(pl.Int64), pl.col("i").cast(pl.Int64), pl.col("j").cast(pl.Int64),
+                  pl.col("distance").cast(pl.Float64))
         .collect()
     )
-    pos = {int(s): k for k, s in enumerate(keep)}
-    sym = np.full((keep.size, n, n), np.nan)
+    pos = {int(s): k for k, s in enumerate(steps)}
+    sym = np.full((steps.size, n, n), np.nan)
     if df.height:
-        k = np.array([pos[int(s)] for s in df["step"].to_numpy()], dtype=int)
-        i, j, d = df["i"].to_numpy(), df["j"].to_numpy(), df["distance"].to_numpy()
-        sym[k, i, j] = d
-        sym[k, j, i] = d
+        k = np.array([pos.get(int(s), -1) for s in df["step"].to_numpy()], dtype=int)
+        ok = k >= 0
+        i, j, d = df["i"].to_numpy()[ok], df["j"].to_numpy()[ok], df["distance"].to_numpy()[ok]
+        sym[k[ok], i, j] = d
+        sym[k[ok], j, i] = d
     off = ~np.eye(n, dtype=bool)
-    return run.t[idx], sym[:, off], n  # the mask flattens row-major: (0,1),(0,2),...,(1,0),(1,2),...
+    D = sym[:, off]  # the mask flattens row-major: (0,1),(0,2),...,(1,0),(1,2),...
+    stored = np.flatnonzero(np.isfinite(D).any(axis=1))  # steps with stored distances (distances_every)
+    rows = min(max_points, max(2, AXIS_POINT_BUDGET // max(1, n * (n - 1))))
+    idx = stored[decimate_indices(list(D[stored].T), rows)] if stored.size else stored
+    return run.t[idx], D[idx], n
 
 
 def _table(spec: DataFile, rs: RunSet, max_points: int, notes: list[str]) -> Table:
@@ -161,14 +156,6 @@ def resolve(rs: RunSet, figures: Sequence[FigureSpec] = FIGURES, max_points: int
         if panels:
             out.figures.append((fig, panels))
     return out
-
-
-def write_csv(path: Path, table: Table) -> Path:
-    """``table`` as CSV with a header row (``%.10g``; NaN written ``nan``, which pgfplots skips)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    arr = np.column_stack([np.asarray(c, dtype=float) for c in table.columns])
-    np.savetxt(path, arr, fmt="%.10g", delimiter=",", header=",".join(table.header), comments="")
-    return path
 
 
 @dataclass

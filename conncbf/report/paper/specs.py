@@ -10,29 +10,18 @@ The data files have exactly the column layout read by the paper's
 - ``disgregative_4_lambda_2.csv`` / ``disgregative_40_lambda_2.csv``: lambda2, t
 - ``coverage_all.csv``: lambda2 with h, H with h, lambda2 with h_local, H with h_local, t
 
-Nothing here computes: :mod:`conncbf.report.tables` fills the files, :mod:`.pgfplots` and
-:mod:`.mpl` draw the panels.
+Nothing here computes: :mod:`conncbf.report.paper.tables` fills the files,
+:mod:`conncbf.report.paper.figures` draws the panels.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-#: pdflatex's main memory holds only ~20k coordinates per axis: the distance file (N(N-1) series in
-#: one axis) is thinned to AXIS_POINT_BUDGET // (N(N-1)) rows (208 for N = 9)
-AXIS_POINT_BUDGET = 15000
-
-#: the paper preamble's colours (MATLAB palette) and the distance plot's cycle list
-COLORS: dict[str, tuple[float, float, float]] = {
-    "color1": (0.0, 0.4470, 0.7410),
-    "color2": (0.8500, 0.3250, 0.0980),
-    "color3": (0.9290, 0.6940, 0.1250),
-    "color4": (0.4940, 0.1840, 0.5560),
-    "color5": (0.4660, 0.6740, 0.1880),
-    "color6": (19 / 255, 122 / 255, 16 / 255),
-}
-CYCLE = ("color1", "color3", "color4", "color5", "color4")
-
+#: pdflatex's main memory holds only ~20k coordinates per axis, and pgfplots' time is linear in the
+#: coordinates (the distance panel re-reads its N(N-1) + 1 columns per series): the distance file is
+#: decimated to AXIS_POINT_BUDGET // (N(N-1)) rows (138 for N = 9), each pair's extrema kept
+AXIS_POINT_BUDGET = 10000
 
 @dataclass(frozen=True)
 class Column:
@@ -174,7 +163,7 @@ FIGURES: tuple[FigureSpec, ...] = (
                 title_mpl="lambda2: h(x) (blue), h_local (green)",
             ),
             PanelSpec(
-                "coverage_HC", COVERAGE, r"Value of $H(x)$.", "fig:coverage_HC", "HC", "HC", (0, 9), None,
+                "coverage_HC", COVERAGE, r"Value of $H(x)$.", "fig:coverage_HC", r"$H(x)$ [\si{\m\squared}]", "H(x) [m²]", (0, 9), None,
                 (Line(1, "h(x)", "color1", 0.8), Line(3, "h_local", "color6", 0.8)),
                 title_mpl="locational cost H: h(x) (blue), h_local (green)",
             ),
@@ -182,9 +171,14 @@ FIGURES: tuple[FigureSpec, ...] = (
     ),
 )
 
-#: Not a paper figure: the paper's QP as written (lambda2's row only, Eq. 12) against the QP with a
-#: row per eigenvalue near lambda2, on the paper's two global scenarios with crossings (Sec. VI-B/C);
-#: on the paper's axes. Compared in summary.md (:mod:`conncbf.report.variants`).
+#: Not a paper figure: the paper's QP as written (lambda2's row only, Eq. 12, ``filter.crossing=none``,
+#: no sampled-data check) against the defaults (the eigenspace condition
+#: ``V^T Ldot(u) V + alpha(Lambda_V - eps I) >= 0`` over the eigenvalues near lambda2,
+#: ``filter.crossing=lmi``, and the sampled-data check), on the paper's two global scenarios
+#: (Sec. VI-B/C); on the paper's axes. Compared in summary.md (:mod:`conncbf.report.paper.variants`).
+#: The data file keeps both scenarios; the figure draws N = 40 only: on the coverage domain (10 x 5)
+#: lambda2 and lambda3 separate right after t = 0, so both QPs give the same run -- a panel of two
+#: identical curves (summary.md's table gives their numbers).
 L2ONLY = DataFile("l2only_lambda_2.csv", (
     Column("lambda2_coverage", "coverage_global", "lambda2"),
     Column("lambda2_coverage_l2only", "coverage_global_l2only", "lambda2"),
@@ -193,22 +187,19 @@ L2ONLY = DataFile("l2only_lambda_2.csv", (
 ))
 L2ONLY_FIGURE = FigureSpec(
     "l2only",
-    r"Finding (not in the paper): $\conn$ with the QP of the paper as written (\color{color2}\ding{110}"
-    r"\color{black} the $\conn$ row only) and with rows for the eigenvalues near $\conn$ "
-    r"(\color{color1}\ding{110}\color{black}).",
-    "fig:l2only", "lambda2 row only vs eigenvalue rows (finding)",
+    r"Finding (not in the paper): $\conn$ at $N = 40$ with the QP of the paper as written "
+    r"(\color{color2}\ding{110}\color{black} the $\conn$ row only) and with the defaults "
+    r"(\color{color1}\ding{110}\color{black} the eigenspace condition "
+    r"$V^\top \dot L(u) V + \alpha(\Lambda_V - \epsilon I) \succeq 0$ and the sampled-data check). "
+    r"Coverage is not drawn: there $\conn$ and $\lambda_3$ separate right after $t = 0$ and both QPs "
+    r"give the same run (summary.md).",
+    "fig:l2only", "lambda2 row only vs the eigenspace condition, N = 40 (finding)",
     (
-        PanelSpec(
-            "l2only_coverage", L2ONLY, r"Coverage, $h(x)$.", "fig:l2only_coverage", LAMBDA2_TEX, LAMBDA2_MPL,
-            (-0.5, 3.5), (0, 1, 2, 3),
-            (Line(0, "eigenvalue rows", "color1", 1.4), Line(1, "lambda2 row only", "color2", 1.0)),
-            ref="eps", title_mpl="coverage: eigenvalue rows (blue), lambda2 row only (orange)",
-        ),
         PanelSpec(
             "l2only_disgregative_40", L2ONLY, r"$N = 40$, disconnecting $u_{des}$.", "fig:l2only_n40",
             LAMBDA2_TEX, LAMBDA2_MPL, (-0.5, 4.5), (0, 2, 4),
-            (Line(2, "eigenvalue rows", "color1", 1.4), Line(3, "lambda2 row only", "color2", 1.0)),
-            ref="eps", title_mpl="N = 40: eigenvalue rows (blue), lambda2 row only (orange)",
+            (Line(2, "eigenspace condition (default)", "color1", 1.4), Line(3, "lambda2 row only", "color2", 1.0)),
+            ref="eps", title_mpl="N = 40: eigenspace condition (blue), lambda2 row only (orange)",
         ),
     ),
 )
@@ -237,3 +228,4 @@ SNAPSHOTS: tuple[tuple[str, float, str], ...] = (
 def data_files() -> tuple[DataFile, ...]:
     """Every data file of :data:`FIGURES`, once each, in figure order."""
     return tuple(dict.fromkeys(p.data for f in FIGURES for p in f.panels))
+

@@ -1,11 +1,12 @@
-"""Finding: the paper's QP as written (λ2's row only, Eq. 12) against the QP with a row for every
-eigenvalue near λ2, on the paper's global scenarios where eigenvalues cross (Sec. VI-B, VI-C).
+"""Finding: the paper's QP as written (λ2's row only, Eq. 12) against the defaults (the eigenspace
+condition over the eigenvalues near λ2, ``filter.crossing=lmi``, and the sampled-data check), on the
+paper's global scenarios (Sec. VI-B, VI-C).
 
 For each pair (:data:`PAIRS`) of stored runs: min λ2, the time spent below ε (λ2 < ε − 1e-9, each
 step counted with its dt), and the number of input sign reversals (steps k ≥ 1 where the stacked
 applied input turns back, ``⟨u_k, u_{k−1}⟩ < 0``: λ2 and λ3 trading places flips the gradient of
 λ2). :func:`markdown` is the section of ``summary.md``; the λ2(t) figure is ``fig_l2only`` of
-:mod:`conncbf.report.specs`.
+:mod:`conncbf.report.paper.specs`.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 if TYPE_CHECKING:
     from conncbf.report.loading import RunData, RunSet
 
-#: (QP with the eigenvalue rows, the same scenario with λ2's row only)
+#: (the defaults, the same scenario with λ2's row only)
 PAIRS: tuple[tuple[str, str], ...] = (
     ("coverage_global", "coverage_global_l2only"),
     ("disgregative_40", "disgregative_40_l2only"),
@@ -90,7 +91,8 @@ def markdown(rows: list[dict[str, Any]]) -> list[str]:
           "The paper's QP (Eq. 12) constrains lambda2's derivative only. Where lambda2 and lambda3 cross "
           "or nearly cross, that row follows whichever eigenvector `eigh` returns: the input can turn back "
           "and forth and lambda2 can leave C. Where they stay apart the two QPs coincide. Same scenarios, "
-          "same starts; `fig_l2only.png` / `fig_l2only.tex` show lambda2(t) of both.", "",
+          "same starts; `fig_l2only.png` / `fig_l2only.tex` show lambda2(t) of both at N = 40 (on the coverage "
+          "domain lambda2 and lambda3 separate right after t = 0: the two runs coincide, see the table).", "",
           "| experiment | QP | min lambda2 | time below eps [s] | input sign reversals (steps) |",
           "|---|---|---|---|---|"]
     for r in rows:
