@@ -159,3 +159,78 @@ def test_study_command_overrides_and_unknown_study():
     assert {"task=consensus,disgregative,coverage", "controller=global,local,none", "robots.n=4,8,16"} <= set(ov)
     r = CliRunner().invoke(app, ["study", "nope"])
     assert r.exit_code == 2 and "global_vs_local" in r.output and "Traceback" not in r.output
+
+
+# --------------------------------------------------------------- small n and the quantity's range
+def _seeds(root: Path, n: int) -> Path:
+    """n seeds x 2 controllers of a non-paper experiment, hive layout; λ2 is 0 for every seed but
+    the last, which is far above (so a t-interval of the mean reaches below 0)."""
+    from tests.report.fabricated import write_run
+
+    for c in ("global", "local"):
+        for s in range(1, n + 1):
+            high = 2.0 if c == "global" else 1.0
+            write_run(root, f"controller={c}/seed={s}", "probe", n=4, dt=0.05, T=2.0, seed=s, controller=c, d_min=0.5,
+                      lam=(lambda t, h=high: h + 0 * t) if s == n else (lambda t: 0.0 * t))
+    return root
+
+
+def _header(path: Path) -> list[str]:
+    with path.open() as fh:
+        return next(csv.reader(fh))
+
+
+def test_two_seeds_draw_each_run_and_warn(tmp_path):
+    from conncbf.report.study.summary import WARN
+
+    res = build_report(_seeds(tmp_path / "sweep", 2), tmp_path / "rep", png=True, pdf=False)
+    assert res.kind == "study"
+    data = tmp_path / "rep" / "data"
+    assert _header(data / "study_lambda2_0.csv") == ["t", "global_seed1", "global_seed2", "local_seed1", "local_seed2"]
+    tex = (tmp_path / "rep" / "fig_study_lambda2.tex").read_text()
+    assert "fill between" not in tex and "global: each run (n = 2)" in tex
+    assert "$\\epsilon = 0.1$" in tex  # the ε reference line
+    dist = (tmp_path / "rep" / "fig_study_min_distance.tex").read_text()
+    assert "$d_{min} = 0.5$" in dist
+    md = (tmp_path / "rep" / "summary.md").read_text()
+    assert f"{WARN} Small samples (n = 2 < 5)" in md and "0.5 at n = 2" in md
+    row = next(ln for ln in md.splitlines() if ln.startswith("| global |"))
+    assert f"(2 {WARN})" in row
+    pair = next(ln for ln in md.splitlines() if "| global | local | min_lambda2" in ln)
+    assert f"| 2 {WARN} |" in pair
+
+
+def test_twenty_seeds_draw_a_band_inside_the_range(tmp_path):
+    import polars as pl
+    from scipy import stats as sps
+
+    from conncbf.report.study.summary import WARN
+
+    res = build_report(_seeds(tmp_path / "sweep", 20), tmp_path / "rep", png=True, pdf=False)
+    a = pl.read_csv(tmp_path / "rep" / "data" / "study_lambda2_0.csv")
+    assert a.columns == ["t", "global_mean", "global_lo", "global_hi", "local_mean", "local_lo", "local_hi"]
+    # by hand: 19 zeros and one 2.0 -> mean 0.1, t-interval 0.1 -/+ t(0.975, 19) sd / sqrt(20)
+    vals = np.r_[np.zeros(19), 2.0]
+    half = sps.t.ppf(0.975, 19) * vals.std(ddof=1) / np.sqrt(20)
+    assert 0.1 - half < 0  # the plain t-interval leaves the range of λ2 ...
+    assert np.allclose(a["global_mean"], 0.1) and np.allclose(a["global_hi"], 0.1 + half)
+    assert np.allclose(a["global_lo"], 0.0)  # ... the band does not
+    for f in ("study_lambda2_0.csv", "study_min_distance_0.csv"):
+        lo = pl.read_csv(tmp_path / "rep" / "data" / f).select(pl.col("^.*_lo$")).to_numpy()
+        assert np.nanmin(lo) >= 0.0, f
+    tex = (tmp_path / "rep" / "fig_study_lambda2.tex").read_text()
+    assert "fill between" in tex and "global: mean, 95\\% CI (n = 20)" in tex
+    md = (tmp_path / "rep" / "summary.md").read_text()
+    assert WARN not in md
+    assert res.study is not None and all(r["n"] == 20 for r in res.study.pairs)
+
+
+@pytest.mark.latex
+def test_study_figures_compile(tmp_path):
+    """Bands (fill between, from the one preamble) and per-run lines compile with the paper's toolchain."""
+    from conncbf.report import latex_toolchain
+
+    if latex_toolchain() is None:
+        pytest.fail("no LaTeX toolchain on PATH (texlive-latex-base texlive-pictures texlive-latex-extra latexmk)")
+    res = build_report(_seeds(tmp_path / "sweep", 5), tmp_path / "rep", png=False, pdf=True)
+    assert res.pdf is not None and res.pdf.read_bytes()[:5] == b"%PDF-", "\n".join(res.notes)
