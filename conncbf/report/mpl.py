@@ -46,9 +46,10 @@ def panel_grid(n: int, ncol: int, size: tuple[float, float] | None = None) -> tu
     return fig, axes[:n]
 
 
-def ref_line(ax: Any, value: float, x0: float, x1: float, label: str) -> None:
+def ref_line(ax: Any, value: float, x0: float, x1: float, label: str, dashed: bool = False) -> None:
     """The horizontal reference line (ε, d_min) in the report's red, with its legend entry."""
-    ax.plot([x0, x1], [value, value], color=STYLE["ref_color"], lw=STYLE["ref_width"], label=label, zorder=3)
+    ax.plot([x0, x1], [value, value], color=STYLE["ref_color"], lw=STYLE["ref_width"], label=label, zorder=3,
+            ls="--" if dashed else "-")
 
 
 def finish(ax: Any, xlabel: str, ylabel: str, title: str, legend_loc: str = "best") -> None:

@@ -43,7 +43,8 @@ def table_plot(style: str, csv: str, x: str | int, y: str | int, plus: bool = Fa
 
 
 def hline(value: float, x0: float, x1: float, width: str = "1.0pt", color: str = "red") -> list[str]:
-    """A horizontal reference line at ``value`` across [x0, x1] (the paper's ε / d_min line)."""
+    """A horizontal reference line at ``value`` across [x0, x1] (the paper's ε / d_min line;
+    ``color`` may carry more style, e.g. ``red, dashed``)."""
     return [f"\\addplot [line width={width}, color={color}]", "table[x = x_pos, y = y_pos]", "{",
             "\tx_pos\ty_pos", f"\t{fmt(x0)}  {fmt(value)}", f"\t{fmt(x1)}  {fmt(value)}", "};"]
 

@@ -11,7 +11,7 @@ What a panel draws per controller, by the number n of runs in it:
   t quantile (12.7 at n = 2) and says little.
 
 The legend gives n either way; the ε (λ2) and d_min (min distance, when > 0) of the panel's runs
-are red reference lines.
+are dashed red reference lines.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from conncbf.report.latex import Input, figure_env, tex_escape
 from conncbf.report.mpl import STYLE, finish, panel_grid, ref_line
 from conncbf.report.pgfplots import axis, band, fmt, hline, table_plot
 from conncbf.report.result import Report
-from conncbf.report.series import decimate_indices, step_size
+from conncbf.report.series import GRID_CAP, align_on_t, decimate_indices
 from conncbf.report.study.runs import SERIES, StudyRun
 from conncbf.report.study.tables import UNITS
 from conncbf.report.style import COLORS, controller_color
@@ -41,27 +41,23 @@ MAX_ROWS = 1200
 T_TEX, T_MPL = r"t [\si{\second}]", "t [s]"
 
 
-def grid_of(rs: list[StudyRun]) -> np.ndarray:
-    """The runs' common t grid: [0, the shortest run's end] at the finest step among them."""
-    T = min(float(r.series["t"][-1]) for r in rs)
-    dts = [d for d in (step_size(r.series["t"]) for r in rs) if math.isfinite(d) and d > 0]
-    n = round(T / min(dts)) + 1 if dts and T > 0 else 2
-    return np.linspace(0.0, T, max(2, n))
-
-
-def curves(rs: list[StudyRun], col: str, grid: np.ndarray, lower: float) -> tuple[dict[str, np.ndarray], str] | None:
-    """The columns a panel draws for one controller's runs (see the module docstring), keyed
-    ``mean``/``lo``/``hi`` (``"band"``) or ``seed<k>`` (``"runs"``); None when no run has the column."""
-    ys = [(r.seed, np.interp(grid, r.series["t"], r.series[col])) for r in rs
-          if np.any(np.isfinite(r.series[col]))]
-    if not ys:
+def curves(rs: list[StudyRun], col: str, lower: float) -> tuple[np.ndarray, dict[str, np.ndarray], str, int] | None:
+    """The t grid, the columns a panel draws for one controller's runs (see the module docstring),
+    keyed ``mean``/``lo``/``hi`` (``"band"``) or ``seed<k>`` (``"runs"``), the kind and n (the runs
+    with the column); None when no run has the column. The runs are joined on t by :func:`conncbf.report.series.align_on_t` (every row), up to
+    the shortest run's end."""
+    rs = [r for r in rs if np.any(np.isfinite(r.series[col]))]
+    if not rs:
         return None
+    grid, ys = align_on_t([(r.series["t"], [r.series[col]]) for r in rs], GRID_CAP)
+    keep = grid <= min(float(r.series["t"][-1]) for r in rs) + 1e-12
+    grid, ys = grid[keep], [y[keep] for y in ys]
     if len(ys) < SMALL_N:
-        return {f"seed{s}": y for s, y in ys}, "runs"
-    a = np.asarray([y for _, y in ys])
+        return grid, {f"seed{r.seed}": y for r, y in zip(rs, ys, strict=True)}, "runs", len(ys)
+    a = np.asarray(ys)
     mean = a.mean(axis=0)
     half = sps.t.ppf(0.5 + LEVEL / 2, a.shape[0] - 1) * a.std(axis=0, ddof=1) / math.sqrt(a.shape[0])
-    return {"mean": mean, "lo": np.maximum(mean - half, lower), "hi": mean + half}, "band"
+    return grid, {"mean": mean, "lo": np.maximum(mean - half, lower), "hi": mean + half}, "band", len(ys)
 
 
 def _panels(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) -> dict[tuple[str, ...], dict[str, list[StudyRun]]]:
@@ -103,16 +99,15 @@ def write_figures(res: Report, png: bool) -> list[list[str]]:
         blocks, drawn = [], []
         for pi, (rest, ctrl) in enumerate(panels.items()):
             runs = [r for rs in ctrl.values() for r in rs]
-            grid = grid_of(runs)
-            cols: dict[str, np.ndarray] = {}
-            lines = []
-            for c, rs in ctrl.items():
-                got = curves(rs, col, grid, lower)
-                if got is not None:
-                    cols.update({f"{c}_{k}": v for k, v in got[0].items()})
-                    lines.append((c, got[1], len(rs), list(got[0])))
-            if not lines:
+            got = {c: curves(rs, col, lower) for c, rs in ctrl.items()}
+            got = {c: g for c, g in got.items() if g is not None}
+            if not got:
                 continue
+            # one grid per panel: the controllers' grids joined on t (identical for one sweep's runs)
+            grid, joined = align_on_t([(g[0], list(g[1].values())) for g in got.values()], GRID_CAP)
+            it = iter(joined)
+            cols = {f"{c}_{k}": next(it) for c, g in got.items() for k in g[1]}
+            lines = [(c, g[2], g[3], list(g[1])) for c, g in got.items()]
             idx = decimate_indices(list(cols.values()), MAX_ROWS)
             name = f"study_{stem}_{pi}.csv"
             res.files.append(files.write_columns(res.out / "data" / name, ["t", *cols],
@@ -122,7 +117,7 @@ def write_figures(res: Report, png: bool) -> list[list[str]]:
             rl = refs(runs, ref)
             body: list[str] = []
             for v, tex, _ in rl:
-                body += [*hline(v, 0.0, x1, "0.8pt"), f"\\addlegendentry{{{tex}}}"]
+                body += [*hline(v, 0.0, x1, "0.8pt", "red, dashed"), f"\\addlegendentry{{{tex}}}"]
             for c, kind, n, ks in lines:
                 color = controller_color(c)
                 if kind == "band":
@@ -144,7 +139,7 @@ def write_figures(res: Report, png: bool) -> list[list[str]]:
         res.files.append(files.write_text(res.out / fname, "\n".join(blocks)))
         caption = (f"{ylab_tex} over time per controller: with {SMALL_N} or more runs the mean over seeds and "
                    f"its {LEVEL * 100:.0f}\\,\\% t-interval (cut at the quantity's lower bound {fmt(lower)}); with fewer, "
-                   "every run. n in the legend" + ("; red: the runs' reference value." if ref else "."))
+                   "every run. n in the legend" + ("; dashed red: the runs' reference value." if ref else "."))
         envs.append(figure_env([Input(fname)], caption))
         if png:
             res.files.append(files.save_figure(bands_png(drawn, ylab_mpl), res.out / f"fig_study_{stem}.png"))
@@ -158,7 +153,7 @@ def bands_png(panels: list, ylabel: str) -> Any:
     fig, axes = panel_grid(len(panels), 3)
     for ax, (title, t, cols, lines, rl) in zip(axes, panels, strict=True):
         for v, _, lab in rl:
-            ref_line(ax, v, float(t[0]), float(t[-1]), lab)
+            ref_line(ax, v, float(t[0]), float(t[-1]), lab, dashed=True)
         for c, kind, n, ks in lines:
             rgb = COLORS[controller_color(c)]
             if kind == "band":
