@@ -63,22 +63,27 @@ def build_report(
     files.check_output_dir(out)
     cleared = files.clear_previous(out)
     out.mkdir(parents=True, exist_ok=True)
-    if isinstance(runs, RunSet):
-        paper, study, notes, more = runs.completed, None, [], []
-    else:
-        completed, notes = read_runs(runs)
-        paper, study, more = route(completed, kind)
-        notes += more
-    if paper is None:
-        res = write_study(study or [], Report("study", out, notes=cleared + notes), pdf=pdf, png=png)
-    else:
-        rs = runs if isinstance(runs, RunSet) else group(paper)
-        res = write_paper(rs, Report("paper", out, notes=cleared + notes), pdf=pdf, png=png,
-                          max_points=max_points)
-        if study:
-            res.companion = write_study(study, Report("study", out / COMPANION, notes=list(more)), pdf=pdf, png=png)
-            res.files += res.companion.files
-    files.record(out, res.files)
+    before = files.present(out)  # the user's files: never recorded, so never removed
+    res: Report | None = None
+    try:
+        if isinstance(runs, RunSet):
+            paper, study, notes, more = runs.completed, None, [], []
+        else:
+            completed, notes = read_runs(runs)
+            paper, study, more = route(completed, kind)
+            notes += more
+        if paper is None:
+            res = write_study(study or [], Report("study", out, notes=cleared + notes), pdf=pdf, png=png)
+        else:
+            rs = runs if isinstance(runs, RunSet) else group(paper)
+            res = write_paper(rs, Report("paper", out, notes=cleared + notes), pdf=pdf, png=png,
+                              max_points=max_points)
+            if study:
+                res.companion = write_study(study, Report("study", out / COMPANION, notes=list(more)), pdf=pdf,
+                                            png=png)
+                res.files += res.companion.files
+    finally:  # also when a writer failed half-way: what it wrote is the next report's to remove
+        files.record(out, [*(res.files if res else []), *(files.present(out) - before)])
     return res
 
 

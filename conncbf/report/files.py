@@ -121,6 +121,11 @@ def clear_previous(out: Path) -> list[str]:
     return notes
 
 
+def present(out: Path) -> set[Path]:
+    """Every file now in ``out`` (recursively, the record itself excluded)."""
+    return {p for p in Path(out).rglob("*") if p.is_file() and p.name != RECORD}
+
+
 def record(out: Path, files: Iterable[Path]) -> Path:
     """Write ``out``'s record: every file of ``files`` inside ``out``, relative to it."""
     out = Path(out)
@@ -130,5 +135,5 @@ def record(out: Path, files: Iterable[Path]) -> Path:
     return write_text(out / RECORD, json.dumps({"written_by": "conncbf report", "files": rel}, indent=1) + "\n")
 
 
-__all__ = ["RECORD", "check_output_dir", "clear_previous", "record", "save_figure", "write_columns",
+__all__ = ["RECORD", "check_output_dir", "clear_previous", "present", "record", "save_figure", "write_columns",
            "write_rows", "write_text"]

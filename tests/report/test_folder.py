@@ -111,3 +111,23 @@ def test_a_manifest_whose_config_is_a_list_is_one_note(tmp_path):
     r = runner.invoke(app, ["report", str(only), "-o", str(tmp_path / "rep2"), "--no-png", "--no-pdf"])
     assert r.exit_code == 1 and "Traceback" not in r.output
     assert "config is a list" in r.output and "error: no claim of the paper could be checked" in r.output
+
+
+def test_a_report_that_fails_half_way_still_records_what_it_wrote(tmp_path, monkeypatch):
+    import conncbf.report.paper.summary as paper_summary
+
+    out = tmp_path / "rep"
+    out.mkdir()
+    (out / "mine.txt").write_text("mine")
+
+    def broken(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(paper_summary, "write_summary", broken)
+    with pytest.raises(OSError):
+        build_report(_paper_run(tmp_path / "paper"), out, png=False, pdf=False)
+    listed = set(json.loads((out / RECORD).read_text())["files"])
+    assert "data/disgregative_40_lambda_2.csv" in listed and "mine.txt" not in listed
+    monkeypatch.undo()
+    build_report(_study_set(tmp_path / "study"), out, png=False, pdf=False)
+    assert not (out / "data" / "disgregative_40_lambda_2.csv").exists() and (out / "mine.txt").is_file()

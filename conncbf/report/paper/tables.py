@@ -1,6 +1,6 @@
 """Figure specs + stored runs -> the numbers: data files (``data/*.csv``) and resolved panels.
 
-Every figure CSV is written from here, in the layout its :class:`~.specs.DataFile` declares. A
+Every figure CSV's numbers come from here, in the layout its :class:`~.specs.DataFile` declares. A
 missing experiment never stops the report: its columns are NaN (not plotted) or, when a panel has
 no run at all, the panel is skipped with a note.
 """
