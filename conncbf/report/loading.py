@@ -156,7 +156,11 @@ def read_run(d: Path, notes: list[str], label: str | None = None) -> RunData | N
     if problem:
         notes.append(f"ignored {label}: {problem}")
         return None
-    status, damage = run_status(manifest, d)
+    try:
+        status, damage = run_status(manifest, d)
+    except (TypeError, AttributeError, ValueError) as exc:  # e.g. "files" or "checksums" of the wrong type
+        notes.append(f"ignored {label}: malformed manifest.json ({type(exc).__name__}: {exc})")
+        return None
     if status == "corrupt":
         notes.append(f"ignored {label}: corrupt ({damage})")
         return None

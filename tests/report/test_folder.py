@@ -96,6 +96,17 @@ def test_corrupt_runs_are_skipped_and_named_by_their_path_in_the_sweep(tmp_path)
     assert sum(len(v) for v in res.study.groups.values()) == 3  # the corrupt run is not reported
 
 
+def test_a_manifest_with_malformed_file_records_is_one_note(tmp_path):
+    root = _paper_run(tmp_path / "runs")
+    d = write_run(root, "odd", "disgregative_4", dt=0.05, T=2.0)[0]
+    m = json.loads((d / "manifest.json").read_text())
+    m["files"], m["checksums"] = ["steps.parquet"], ["not", "a", "mapping"]
+    (d / "manifest.json").write_text(json.dumps(m))
+    res = build_report(root, tmp_path / "rep", png=False, pdf=False)
+    assert any(n.startswith("ignored odd: malformed manifest.json") for n in res.notes), res.notes
+    assert res.runs_used.keys() == {"disgregative_40"}
+
+
 def test_a_manifest_whose_config_is_a_list_is_one_note(tmp_path):
     root = _paper_run(tmp_path / "runs")
     d = write_run(root, "odd", "disgregative_4", dt=0.05, T=2.0)[0]
