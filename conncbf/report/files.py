@@ -84,8 +84,8 @@ def check_output_dir(out: Path) -> None:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConnCBFError(f"{out}: the report output is a file, not a folder")
-    if out.is_dir() and ((out / "manifest.json").is_file() or (out / "sweep.json").is_file()
-                         or any(out.glob("*/manifest.json"))):
+    marks = ("manifest.json", "sweep.json", "*/manifest.json", "*/sweep.json")  # a run, a sweep, a results root
+    if out.is_dir() and any(any(out.glob(m)) for m in marks):
         raise ConnCBFError(f"{out}: holds stored runs (manifest.json); write the report to another folder (-o)")
 
 

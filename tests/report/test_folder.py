@@ -67,6 +67,10 @@ def test_a_folder_of_runs_is_refused_in_one_line(tmp_path):
     r = runner.invoke(app, ["report", str(runs), "-o", str(runs), "--no-png", "--no-pdf"])
     assert r.exit_code == 2 and "holds stored runs" in r.output and "Traceback" not in r.output
     assert (runs / "d40" / "steps.parquet").is_file()
+    (tmp_path / "results" / "sweep-1").mkdir(parents=True)
+    (tmp_path / "results" / "sweep-1" / "sweep.json").write_text("{}")  # a results root
+    with pytest.raises(ConnCBFError, match="holds stored runs"):
+        build_report(runs, tmp_path / "results", png=False, pdf=False)
 
 
 def _checksummed(d: Path) -> None:
