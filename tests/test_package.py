@@ -83,47 +83,90 @@ def test_unknown_attribute_is_an_attribute_error():
         conncbf.no_such_thing  # noqa: B018
 
 
-def _core_imports() -> dict[str, set[str]]:
-    """Every ``conncbf.core`` module and the ``conncbf.core`` modules it imports anywhere in its
-    body (function-local imports included), read from the source with ``ast``."""
+#: modules written at build time (setup.py), absent from the source tree
+GENERATED = {"conncbf._build_info"}
+#: the one cycle allowed: the Hydra launcher plugin and the module it calls (Hydra finds
+#: launchers only in the ``hydra_plugins`` namespace)
+PLUGIN_PAIR = {"hydra_plugins.conncbf_slurm_launcher.slurm_launcher", "conncbf.pipeline.slurm"}
+
+
+def _imports() -> dict[str, set[str]]:
+    """Every module of ``conncbf`` and ``hydra_plugins`` and the package modules it imports anywhere
+    in its body (function-local imports included, relative ones resolved), read with ``ast``.
+    ``from P import x`` depends on the module ``P.x`` when that is a module, else on ``P``."""
     import ast
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1] / "conncbf" / "core"
+    root = Path(__file__).resolve().parents[1]
     mods: dict[str, Path] = {}
-    for f in root.rglob("*.py"):
-        parts = ["conncbf", "core", *f.relative_to(root).with_suffix("").parts]
-        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
-        mods[name] = f
+    for top in ("conncbf", "hydra_plugins"):
+        for f in (root / top).rglob("*.py"):
+            parts = f.relative_to(root).with_suffix("").parts
+            mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = f
+    known = set(mods) | GENERATED
     out: dict[str, set[str]] = {}
     for name, f in mods.items():
+        pkg = name if f.name == "__init__.py" else name.rpartition(".")[0]
         deps: set[str] = set()
         for node in ast.walk(ast.parse(f.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("conncbf.core"):
-                deps.add(node.module)
-                deps.update(f"{node.module}.{a.name}" for a in node.names if f"{node.module}.{a.name}" in mods)
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = pkg.split(".")[: len(pkg.split(".")) - (node.level - 1)]
+                    base = ".".join([*up, *([node.module] if node.module else [])])
+                for a in node.names:
+                    deps.add(f"{base}.{a.name}" if f"{base}.{a.name}" in known else base)
             elif isinstance(node, ast.Import):
-                deps.update(a.name for a in node.names if a.name.startswith("conncbf.core"))
+                deps.update(a.name for a in node.names)
         out[name] = {d for d in deps if d in mods and d != name}
     return out
 
 
-def test_no_import_cycle_inside_core():
-    """``conncbf.core`` imports (function-local ones included) form a DAG: no module depends on
-    itself through others."""
-    graph = _core_imports()
-    assert "conncbf.core.control.safety_filter" in graph and "conncbf.core.qp.dense" in graph
-    state: dict[str, int] = {}
+def _cycles(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components with more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    found: list[set[str]] = []
 
-    def visit(m: str, path: list[str]) -> None:
-        state[m] = 1
-        for d in sorted(graph[m]):
-            if state.get(d) == 1:
-                raise AssertionError("import cycle: " + " -> ".join([*path, m, d]))
-            if d not in state:
-                visit(d, [*path, m])
-        state[m] = 2
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(comp)
 
-    for m in sorted(graph):
-        if m not in state:
-            visit(m, [])
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_cycle_in_the_package():
+    """The modules' imports (function-local ones included) form a DAG but for the Hydra plugin
+    pair: no module depends on itself through others."""
+    graph = _imports()
+    assert "conncbf.core.control.safety_filter" in graph and "conncbf.cli.app" in graph
+    assert "conncbf.pipeline.slurm" in graph["hydra_plugins.conncbf_slurm_launcher.slurm_launcher"]
+    cycles = [c for c in _cycles(graph) if c != PLUGIN_PAIR]
+    assert not cycles, f"import cycles: {[sorted(c) for c in cycles]}"
+
+
+def test_the_cycle_finder_finds_a_cycle():
+    assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [{"a", "b", "c"}]
+    assert _cycles({"a": {"b"}, "b": set()}) == []
