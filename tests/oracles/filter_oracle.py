@@ -26,6 +26,9 @@ Equations (Capelli & Sabattini, ICRA 2020):
   weights ``ȧ_ab = ∂a_ab/∂x_a · (u_a − u_b)``.
 * eq. (cbf_collision), every pair: ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −α_c(d² − d_min²)``.
 * local kind (Sec. VI-C), every initial edge: ``−2(x_i − x_j)ᵀ(u_i − u_j) ≥ −α(R² − d²)``.
+* obstacles (beyond the paper), capsules ``(a, b, r)`` and a body radius ``r_b``: every robot and
+  obstacle, ``2(x_i − p)ᵀu_i ≥ −α_c(‖x_i − p‖² − (r + r_b)²)`` with ``p`` the point of the
+  segment closest to ``x_i`` (bisection on the derivative along the segment). Hard.
 * relaxed (hard QP infeasible, ``infeasible="relax"``): each connectivity / local row gets a slack
   ``s ≥ 0`` (``g u + s ≥ b``), the LMI ``M(u) + tI ⪰ 0``, ``t ≥ 0``; cost ``ρ(s + ½s²)`` each.
   Collision rows and the speed limit stay hard.
@@ -45,6 +48,8 @@ import numpy as np
 #: Clarabel's settings for the oracle's solves, tried in turn while Clarabel fails (a stall at the
 #: tightest tolerances); the polish and its KKT check decide how exact the answer is
 SETTINGS = tuple({"tol_gap_abs": t, "tol_gap_rel": t, "tol_feas": t, "max_iter": 400} for t in (1e-12, 1e-10, 1e-8))
+#: row kinds the relaxation never softens
+HARD = ("collision", "obstacle")
 #: a row (or the LMI, or a speed limit) with residual below this times (1 + scale) counts as binding
 BINDING_RTOL = 1e-7
 
@@ -177,8 +182,29 @@ class _Problem:
     u_max: float | None
 
 
-def build_problem(kind: str, R: float, x: np.ndarray, u_des: np.ndarray, p, initial_x=None, sigma=None):
-    """The rows (and LMI) of one step; returns (problem, λ2, eig_dim)."""
+def closest_on_segment(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The point of the segment [a, b] closest to q: bisection on the sign of the derivative of
+    the convex ``t ↦ ‖q − a − t(b − a)‖²`` over [0, 1] (to machine precision in t)."""
+    ab = b - a
+    slope = lambda t: float(-2.0 * (q - a - t * ab) @ ab)  # noqa: E731
+    if slope(0.0) >= 0.0:
+        return a.copy()
+    if slope(1.0) <= 0.0:
+        return b.copy()
+    lo, hi = 0.0, 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if slope(mid) < 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return a + 0.5 * (lo + hi) * ab
+
+
+def build_problem(kind: str, R: float, x: np.ndarray, u_des: np.ndarray, p, initial_x=None, sigma=None,
+                  obstacles=(), robot_radius: float = 0.0):
+    """The rows (and LMI) of one step; returns (problem, λ2, eig_dim). ``obstacles``: (a, b, r)
+    capsules."""
     x = np.asarray(x, dtype=float)
     N = x.shape[0]
     sigma = default_sigma(R) if sigma is None else sigma
@@ -213,6 +239,16 @@ def build_problem(kind: str, R: float, x: np.ndarray, u_des: np.ndarray, p, init
             for j in range(i + 1, N):
                 h = (x[i] - x[j]) @ (x[i] - x[j]) - p.d_min**2
                 rows.append(("collision", pair_row(x, i, j, +1.0), -float(class_k(h, p.alpha, kc))))
+    if kind != "off":
+        kc = p.gain if p.collision_gain is None else p.collision_gain
+        n = x.shape[1]
+        for i in range(N):
+            for a, b, r in obstacles:
+                q = closest_on_segment(x[i], np.asarray(a, float), np.asarray(b, float))
+                g = np.zeros(N * n)
+                g[i * n:(i + 1) * n] = 2.0 * (x[i] - q)
+                h = float((x[i] - q) @ (x[i] - q)) - (r + robot_radius) ** 2
+                rows.append(("obstacle", g, -float(class_k(h, p.alpha, kc))))
     prob = _Problem(x, np.asarray(u_des, dtype=float), rows, V, offset, R, sigma, p.u_max)
     return prob, lam2, eig_dim
 
@@ -233,8 +269,8 @@ def _solve(prob: _Problem, penalty: float | None):
     u = cp.Variable(N * n)
     cost = 0.5 * cp.sum_squares(u - ud)
     cons = []
-    hard = [(g, b) for kind, g, b in prob.rows if kind == "collision"]
-    soft = [(g, b) for kind, g, b in prob.rows if kind != "collision"]
+    hard = [(g, b) for kind, g, b in prob.rows if kind in HARD]
+    soft = [(g, b) for kind, g, b in prob.rows if kind not in HARD]
     if hard:
         cons.append(np.array([g for g, _ in hard]) @ u >= np.array([b for _, b in hard]))
     s = t = None
@@ -310,7 +346,7 @@ def _polish_step(prob: _Problem, u: np.ndarray, slack_vec: np.ndarray | None, pe
     b = np.array([b for _, _, b in prob.rows])
     if penalty is None:
         return polish(G, b, ud, u)
-    soft = np.array([kind != "collision" for kind, _, _ in prob.rows], dtype=bool)
+    soft = np.array([kind not in HARD for kind, _, _ in prob.rows], dtype=bool)
     S = np.zeros((len(prob.rows), int(soft.sum())))
     S[soft.nonzero()[0], np.arange(S.shape[1])] = 1.0  # g·u + s ≥ b on soft rows
     Gz = np.block([[G, S], [np.zeros((S.shape[1], N * n)), np.eye(S.shape[1])]])  # and s ≥ 0
@@ -452,11 +488,12 @@ def _binding(prob: _Problem, u: np.ndarray) -> dict[str, int]:
     return {k: v for k, v in out.items() if v}
 
 
-def oracle_step(kind: str, R: float, x, u_des, params, initial_x=None, sigma=None) -> OracleStep:
+def oracle_step(kind: str, R: float, x, u_des, params, initial_x=None, sigma=None, obstacles=(),
+                robot_radius: float = 0.0) -> OracleStep:
     """One filter step. ``params``: any object with the fields of ``FilterParams`` (eps, gain,
     alpha, d_min, collision_gain, u_max, infeasible, slack_penalty, eig_band, eig_max, crossing);
     ``initial_x`` fixes the local kind's edges."""
-    prob, lam2, eig_dim = build_problem(kind, R, x, u_des, params, initial_x, sigma)
+    prob, lam2, eig_dim = build_problem(kind, R, x, u_des, params, initial_x, sigma, obstacles, robot_radius)
     h = lam2 - params.eps
     N, n = prob.x.shape
     shape = (N, n)
@@ -476,7 +513,7 @@ def oracle_step(kind: str, R: float, x, u_des, params, initial_x=None, sigma=Non
     if exact:
         u = u_exact
         if penalty is not None:  # the slacks of the exact u: s = max(b − g·u, 0) on the soft rows
-            s = np.array([max(b - g @ u, 0.0) for k_, g, b in prob.rows if k_ != "collision"])
+            s = np.array([max(b - g @ u, 0.0) for k_, g, b in prob.rows if k_ not in HARD])
     slack = max([*(s if s is not None else []), *([t] if t is not None else [])], default=0.0)
     binding = _binding(prob, u) if status in ("solved", "relaxed") else {}
     return OracleStep(u.reshape(shape), lam2, h, status, exact, eig_dim, prob.V is not None, float(slack), binding, sstat)

@@ -1,4 +1,4 @@
-"""Row selection: which collision pairs and local edges enter the QP.
+"""Row selection: which collision pairs, local edges and obstacle rows enter the QP.
 
 Constraint generation is exact. A pair's collision row (eq. cbf_collision, ``h = d² − d_min²``)
 reads ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −α(h)``. With ``‖u_i‖ ≤ U`` the left side is at least
@@ -6,7 +6,9 @@ reads ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −α(h)``. With ``‖u_i‖ ≤ U`` 
 ``d ≥ d*(U)`` (:func:`safe_radius`). Starting from a few rows, the filter solves, checks every pair
 closer than ``d*(max ‖u_i‖)`` (and every local edge) against the solution, adds the violated ones
 and solves again until none is: that ``u`` is optimal for a relaxation of the full QP and feasible
-for it, hence the optimum of the QP with all N(N−1)/2 pairs.
+for it, hence the optimum of the QP with all N(N−1)/2 pairs. Obstacle rows
+(:mod:`conncbf.core.obstacles`; N·M of them, M obstacles) are generated the same way: every one is
+evaluated on each solution and the violated ones join the next solve.
 """
 
 from __future__ import annotations
@@ -81,6 +83,7 @@ class WarmStart:
 
     pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.intp))  # collision
     local: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # local edges
+    obstacle: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # (robot, obstacle) rows
     fixed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # connectivity rows
     speed: float = 0.0
     ready: bool = False  # a solved step exists
@@ -92,9 +95,11 @@ class WarmStart:
         self.u = res.u
         self.speed = speed(res.u) if res.u.size else 0.0
 
-    def remember(self, res: QPResult, pairs: np.ndarray, local_ids: np.ndarray | None) -> None:
+    def remember(self, res: QPResult, pairs: np.ndarray, local_ids: np.ndarray | None,
+                 obstacle_ids: np.ndarray | None = None) -> None:
         """Keep the binding rows of ``res``: collision rows map to ``pairs``, local rows to
-        ``local_ids`` (None: the local block holds every edge in order)."""
+        ``local_ids`` and obstacle rows to ``obstacle_ids`` (None: the block holds every row in
+        order)."""
         act = res.binding("collision")
         self.pairs = pairs[act - res.offset("collision")] if act.size else np.zeros((0, 2), dtype=np.intp)
         b_loc = res.binding("local")
@@ -102,20 +107,30 @@ class WarmStart:
             self.local = b_loc - (res.offset("local") if b_loc.size else 0)
         else:
             self.local = local_ids[b_loc - res.offset("local")] if b_loc.size else np.zeros(0, dtype=np.intp)
+        b_obs = res.binding("obstacle")
+        if not b_obs.size:
+            self.obstacle = np.zeros(0, dtype=np.intp)
+        elif obstacle_ids is None:
+            self.obstacle = b_obs - res.offset("obstacle")
+        else:
+            self.obstacle = obstacle_ids[b_obs - res.offset("obstacle")]
         self.fixed = res.binding("connectivity")
 
-    def fixed_rows(self, n_conn: int) -> np.ndarray:
-        """Warm rows among connectivity rows ``0..n_conn`` followed by the full local block."""
-        return np.concatenate([self.fixed[self.fixed < n_conn], n_conn + self.local])
+    def fixed_rows(self, n_conn: int, n_local: int = 0) -> np.ndarray:
+        """Warm rows among connectivity rows ``0..n_conn`` followed by the full local block
+        (``n_local`` rows) and the full obstacle block."""
+        return np.concatenate([self.fixed[self.fixed < n_conn], n_conn + self.local, n_conn + n_local + self.obstacle])
 
 
 @dataclass
 class RowGenerator:
-    """Collision pairs and local edges of one state ``x``, for constraint generation."""
+    """Collision pairs, local edges and obstacle rows of one state ``x``, for constraint generation."""
 
     x: np.ndarray
     params: FilterParams
     local: PairRows | None = None
+    #: every (robot, obstacle) row at ``x`` (None: no obstacles)
+    obstacle: Constraints | None = None
     #: sampled-data tightening (issue 9 §2): the row of pair (i, j) reads ``… ≥ b + pair_mu[(i, j)]``
     pair_mu: dict[tuple[int, int], float] = field(default_factory=dict)
     #: the pair geometry of ``x`` (:class:`~conncbf.core.graph.DenseGeometry`, small teams): the
@@ -124,10 +139,15 @@ class RowGenerator:
     with_collision: bool = field(init=False)  # d_min > 0: collision rows exist
     #: the local rows as built, before any sampled-data tightening of ``local``
     base_local: PairRows | None = field(init=False)
+    #: the obstacle rows as built, before any sampled-data tightening of ``obstacle``
+    base_obstacle: Constraints | None = field(init=False)
 
     def __post_init__(self) -> None:
         self.with_collision = self.params.d_min > 0
         self.base_local = self.local
+        if self.obstacle is not None and self.obstacle.m == 0:
+            self.obstacle = None
+        self.base_obstacle = self.obstacle
 
     def candidates(self, U: float, sort: bool = True) -> np.ndarray:
         """Pairs closer than ``d*(U)``, shape (P, 2): the only ones inputs ``‖u_i‖ ≤ U`` can violate."""
@@ -202,23 +222,34 @@ class RowGenerator:
         assert self.local is not None
         return np.flatnonzero(_violated(self.local.residual(u), self.local.b))
 
-    def start(self, u_des: np.ndarray, warm: WarmStart) -> tuple[np.ndarray, np.ndarray]:
-        """First pairs and local edges: last step's binding rows, or on a cold start those
-        ``u_des`` itself violates."""
+    def violated_obstacles(self, u: np.ndarray) -> np.ndarray:
+        """Indices of the obstacle rows ``u`` violates."""
+        assert self.obstacle is not None
+        return np.flatnonzero(_violated(self.obstacle.residual(u), self.obstacle.b))
+
+    def start(self, u_des: np.ndarray, warm: WarmStart) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """First pairs, local edges and obstacle rows: last step's binding rows, or on a cold
+        start those ``u_des`` itself violates."""
         active = np.zeros((0, 2), dtype=np.intp)
         if self.with_collision:
             active = self.violated_pairs(u_des, speed(u_des)) if not warm.ready else warm.pairs
         loc = np.zeros(0, dtype=np.intp)
         if self.local is not None:
             loc = self.violated_edges(u_des) if not warm.ready else warm.local
-        return active, loc
+        obs = np.zeros(0, dtype=np.intp)
+        if self.obstacle is not None:
+            obs = self.violated_obstacles(u_des) if not warm.ready else warm.obstacle[warm.obstacle < self.obstacle.m]
+        return active, loc, obs
 
-    def blocks(self, pairs: np.ndarray, loc: np.ndarray) -> list[Constraints]:
-        """The rows of the local edges ``loc`` and of the collision ``pairs``."""
+    def blocks(self, pairs: np.ndarray, loc: np.ndarray, obs: np.ndarray | None = None) -> list[Constraints]:
+        """The rows of the local edges ``loc``, of the obstacle rows ``obs`` and of the
+        collision ``pairs``."""
         p = self.params
         out: list[Constraints] = []
         if self.local is not None:
             out.append(self.local.select(loc))
+        if self.obstacle is not None:
+            out.append(self.obstacle.select(np.zeros(0, dtype=np.intp) if obs is None else obs))
         if self.with_collision:
             if not pairs.size:
                 out.append(_no_rows("collision", self.x.size))
@@ -227,12 +258,16 @@ class RowGenerator:
             out.append(replace(c, b=self._tight(pairs, c.b)) if self.pair_mu else c)
         return out
 
-    def new_rows(self, u: np.ndarray, seen: set[tuple[int, int]], loc: np.ndarray) -> tuple[list, np.ndarray]:
-        """Pairs not in ``seen`` and edges not in ``loc`` whose rows ``u`` violates."""
+    def new_rows(
+        self, u: np.ndarray, seen: set[tuple[int, int]], loc: np.ndarray, obs: np.ndarray
+    ) -> tuple[list, np.ndarray, np.ndarray]:
+        """Pairs not in ``seen``, edges not in ``loc`` and obstacle rows not in ``obs`` whose rows
+        ``u`` violates."""
         new_loc = np.setdiff1d(self.violated_edges(u), loc) if self.local is not None else loc[:0]
+        new_obs = np.setdiff1d(self.violated_obstacles(u), obs) if self.obstacle is not None else obs[:0]
         new: list = []
         if self.with_collision:
             p = self.params
             U = p.u_max if p.u_max is not None else speed(u)
             new = [q for q in self.violated_pairs(u, U).tolist() if tuple(q) not in seen]
-        return new, new_loc
+        return new, new_loc, new_obs

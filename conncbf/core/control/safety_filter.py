@@ -20,6 +20,7 @@ from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, s
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
+from conncbf.core.obstacles import Obstacles, obstacle_constraints
 from conncbf.core.qp import STRATEGIES, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
 from conncbf.errors import ParameterError, check_positive
 
@@ -94,27 +95,33 @@ def check_filter_setup(kind: str, R: float, params: FilterParams) -> None:
 @dataclass
 class _Tightening:
     """Sampled-data tightening of one step's rows (row units, ≥ 0): the connectivity row / LMI
-    (``M(u) ⪰ μI``), each local edge, each collision pair."""
+    (``M(u) ⪰ μI``), each local edge, each collision pair, each (robot, obstacle) row."""
 
     conn: float = 0.0
     local: np.ndarray = field(default_factory=lambda: np.zeros(0))
     pairs: dict[tuple[int, int], float] = field(default_factory=dict)
+    obst: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def any(self) -> bool:
-        return self.conn > 0.0 or bool(self.local.any()) or bool(self.pairs)
+        return self.conn > 0.0 or bool(self.local.any()) or bool(self.pairs) or bool(self.obst.any())
+
+    def cleared(self) -> _Tightening:
+        """No tightening, with this one's row counts."""
+        return _Tightening(local=np.zeros_like(self.local), obst=np.zeros_like(self.obst))
 
 
 @dataclass
 class _Check:
     """The discrete CBF conditions of one Euler step ``x⁺ = x + dt·u``: the smallest margin
     (barrier units) and each family's margins (connectivity; local edges; collision pairs closer
-    than d_min at x⁺), with the state's graph for the next step."""
+    than d_min at x⁺; every obstacle row's ``h(x⁺)``), with the state's graph for the next step."""
 
     margin: float
     conn: float
     local: np.ndarray
     pairs: dict[tuple[int, int], float]
     state: GraphState | None
+    obst: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 class SafetyFilter:
@@ -152,9 +159,15 @@ class SafetyFilter:
         params: FilterParams | None = None,
         initial_x: np.ndarray | None = None,
         sigma: float | None = None,
+        obstacles: Obstacles | None = None,
+        robot_radius: float = 0.0,
     ) -> None:
         params = FilterParams() if params is None else params
         check_filter_setup(kind, R, params)
+        #: static obstacles (:mod:`conncbf.core.obstacles`) and the robots' body radius they keep
+        #: clear of: hard rows of every kind but ``off``
+        self.obstacles = obstacles if obstacles is not None and obstacles.m else None
+        self.robot_radius = check_positive("world.robot_radius", robot_radius, strict=False)
         self.kind = kind
         self.R = float(R)
         self.sigma = default_sigma(R) if sigma is None else check_positive("sigma", sigma)
@@ -178,11 +191,17 @@ class SafetyFilter:
         start, no back-off, no carried tightening. ``dt`` enables the sampled-data check
         (``filter.discrete=verify``); None (e.g. a filter stepped by hand) leaves it off."""
         x0 = check_positions(x0, "robots.positions")
+        if self.obstacles is not None and self.obstacles.dim != x0.shape[1]:
+            raise ParameterError("world.obstacles", f"{self.obstacles.dim}-D obstacles",
+                                 f"must have the robots' dimension {x0.shape[1]}")
         self.initial_edges = edges(x0, self.R)
         self.warm = WarmStart()
         self.backoff.reset()
         self._next.clear()
-        self._carried = _Tightening(local=np.zeros(len(self.initial_edges)) if self.kind == "local" else np.zeros(0))
+        self._carried = _Tightening(
+            local=np.zeros(len(self.initial_edges)) if self.kind == "local" else np.zeros(0),
+            obst=np.zeros(x0.shape[0] * self.obstacles.m if self.obstacles is not None else 0),
+        )
         self.dt = None if dt is None else check_positive("sim.dt", dt)
 
     # -- the step ---------------------------------------------------------------------------------
@@ -201,7 +220,10 @@ class SafetyFilter:
         eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
         p = self.params
         local = local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
-        gen = RowGenerator(x, p, local, geometry=st.geo)
+        obst = None
+        if self.obstacles is not None:
+            obst = obstacle_constraints(x, self.obstacles, self.robot_radius, p.alpha, p.k_collision)
+        gen = RowGenerator(x, p, local, obst, geometry=st.geo)
         verify = p.discrete == "verify" and self.dt is not None
         res = None
         mu = self._carried if verify else _Tightening()
@@ -209,7 +231,7 @@ class SafetyFilter:
             # the carried tightening first; when that QP is infeasible the nominal one below
             res = self._rows_qp(gen, u_des, blocks, cones, mu, relax=False)
             if not res.found:
-                res, mu = None, _Tightening(local=np.zeros_like(mu.local))
+                res, mu = None, mu.cleared()
         if res is None:
             res = self._rows_qp(gen, u_des, blocks, cones, mu, relax=True)
         margin, retries, fb, scale = math.nan, 0, "", 1.0
@@ -278,8 +300,12 @@ class SafetyFilter:
             base = gen.base_local
             if base is not None and mu.local.any():
                 gen.local = replace(base, b=base.b + mu.local)
+            ob = gen.base_obstacle
+            if ob is not None and mu.obst.any():
+                gen.obstacle = replace(ob, b=ob.b + mu.obst)
         else:
             gen.local = gen.base_local
+            gen.obstacle = gen.base_obstacle
             gen.pair_mu = {}
         if all(c.cone == "soc" for c in cones) and self._attempt_active_set():
             return self._solve_with_candidates(gen, u_des, blocks, cones, relax)
@@ -307,15 +333,16 @@ class SafetyFilter:
         step goes to constraint generation and :class:`~conncbf.core.control.backoff.Backoff`
         schedules the next attempt.
         """
-        fixed: list[Constraints | PairRows] = [*blocks, *([gen.local] if gen.local is not None else [])]
+        fixed: list[Constraints | PairRows] = [*blocks, *([gen.local] if gen.local is not None else []),
+                                               *([gen.obstacle] if gen.obstacle is not None else [])]
         n_conn = sum(blk.m for blk in blocks)
-        warm_rows = self.warm.fixed_rows(n_conn)
+        warm_rows = self.warm.fixed_rows(n_conn, gen.local.m if gen.local is not None else 0)
         res, cand = self._guess_speed_bound(gen, u_des, fixed, warm_rows, cones)
         if not res.found:
             self.backoff.failure()
             return self._solve_lazily(gen, u_des, blocks, cones, relax)
         self.backoff.success()
-        self.warm.remember(res, cand, None)
+        self.warm.remember(res, cand, None, None)
         return res
 
     def _guess_speed_bound(
@@ -359,6 +386,8 @@ class SafetyFilter:
             warm_rows = res.binding("connectivity")
             if gen.local is not None:
                 warm_rows = np.concatenate([warm_rows, res.binding("local")])
+            if gen.obstacle is not None:
+                warm_rows = np.concatenate([warm_rows, res.binding("obstacle")])
             hit = cand[res.binding("collision") - res.offset("collision")]
             last = hit[:, 0] * N + hit[:, 1]
         # every guess fell short: a pair beyond the last d*(U) may be violated, nothing certified
@@ -377,27 +406,29 @@ class SafetyFilter:
         :mod:`conncbf.core.control.rows`): start from last step's binding rows, add the violated
         ones after each solve, stop when none is violated. The cone blocks (eigenspace LMI) are in
         every solve; the residual checks use each solve's u."""
-        active, loc = gen.start(u_des, self.warm)
+        active, loc, obs = gen.start(u_des, self.warm)
         seen: set[tuple[int, int]] = {(int(a), int(b)) for a, b in active.tolist()}
         for _ in range(MAX_GENERATION_ROUNDS):
-            res = self._solve(u_des, blocks + gen.blocks(active, loc), cones, relax=relax)
+            res = self._solve(u_des, blocks + gen.blocks(active, loc, obs), cones, relax=relax)
             if not res.found:
                 break
-            new, new_loc = gen.new_rows(res.u, seen, loc)
-            if not new and not new_loc.size:
+            new, new_loc, new_obs = gen.new_rows(res.u, seen, loc, obs)
+            if not new and not new_loc.size and not new_obs.size:
                 break
             seen.update(tuple(q) for q in new)
             if new:
                 active = np.vstack([active.reshape(-1, 2), np.asarray(new)])
             loc = np.union1d(loc, new_loc)
+            obs = np.union1d(obs, new_obs)
         else:  # pragma: no cover - safety net: every row that could ever bind
             p = self.params
             U = p.u_max if p.u_max is not None else 2.0 * speed(res.u)
             active = gen.candidates(U) if gen.with_collision else active
             loc = np.arange(gen.local.m) if gen.local is not None else loc
-            res = self._solve(u_des, blocks + gen.blocks(active, loc), cones, relax=relax)
+            obs = np.arange(gen.obstacle.m) if gen.obstacle is not None else obs
+            res = self._solve(u_des, blocks + gen.blocks(active, loc, obs), cones, relax=relax)
         if res.found:
-            self.warm.remember(res, active, loc)
+            self.warm.remember(res, active, loc, obs)
         return res
 
     def _solve(
@@ -455,7 +486,17 @@ class SafetyFilter:
                 pairs = dict(zip(zip(close.i.tolist(), close.j.tolist()), g.tolist()))
             elif nxt is None:
                 margins.append(-math.inf)
-        return _Check(min(margins), conn, loc, pairs, nxt)
+        obst = np.zeros(0)
+        if gen.base_obstacle is not None:
+            assert self.obstacles is not None
+            # h(x⁺) of every obstacle row (robot-major, as the rows); only the negative ones are
+            # margins (a body inside an obstacle), as for the collision pairs
+            obst = self.obstacles.barrier(x1, self.robot_radius)[1].ravel() if np.isfinite(x1).all() \
+                else np.full(gen.base_obstacle.m, -math.inf)
+            low = float(obst.min())
+            if low < 0.0:
+                margins.append(low)
+        return _Check(min(margins), conn, loc, pairs, nxt, obst)
 
     def _verify(
         self,
@@ -482,7 +523,7 @@ class SafetyFilter:
         assert dt is not None
         chk = self._check(st, res.u, h0, gen)
         retries = 0
-        mu = _Tightening(mu.conn, mu.local.copy(), dict(mu.pairs))
+        mu = _Tightening(mu.conn, mu.local.copy(), dict(mu.pairs), mu.obst.copy())
         while chk.margin < -DISCRETE_TOL and retries < MAX_DISCRETE_RETRIES:
             u = res.u
 
@@ -497,6 +538,8 @@ class SafetyFilter:
             for q, g in chk.pairs.items():
                 if g < -DISCRETE_TOL:
                     mu.pairs[q] = grow(mu.pairs.get(q, 0.0), -g)
+            for k in np.flatnonzero(chk.obst < -DISCRETE_TOL):
+                mu.obst[k] = grow(float(mu.obst[k]), float(-chk.obst[k]))
             new = self._rows_qp(gen, u_des, blocks, cones, mu, relax=False)
             retries += 1
             if not new.found:
@@ -537,7 +580,7 @@ class SafetyFilter:
             else:
                 hi = mid
         fb = "scaled" if lo > 0.0 else "held"
-        self._carried = _Tightening(local=np.zeros_like(self._carried.local))
+        self._carried = self._carried.cleared()
         self.warm.u = u
         out = replace(res, u=u, status=QPStatus.SCALED if lo > 0.0 else QPStatus.HELD, found=True,
                       message=f"sampled-data fallback: {fb} s={lo:.6g} (QP input margin {chk.margin:.3g})")
@@ -557,7 +600,10 @@ class SafetyFilter:
             g = chk.pairs.get(q)
             if g is not None and (need := m - g / dt) > 0.0:
                 pairs[q] = c * need
-        self._carried = _Tightening(conn, loc, pairs)
+        obst = mu.obst
+        if obst.size and obst.any():
+            obst = np.where(obst > 0.0, c * np.maximum(0.0, obst - chk.obst / dt), 0.0)
+        self._carried = _Tightening(conn, loc, pairs, obst)
 
 
 def lmi_block(C: np.ndarray, lambdas: np.ndarray, p: FilterParams, cone: str | None = None) -> ConeBlock:

@@ -1,4 +1,4 @@
-"""Desired controllers (tasks) of the paper's evaluation (Sec. VI)."""
+"""Desired controllers (tasks): the paper's evaluation (Sec. VI) and the narrow passage (Sec. I)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ from conncbf.core.tasks.base import Task
 from conncbf.core.tasks.consensus import Consensus
 from conncbf.core.tasks.coverage import Coverage, Density, GaussianBump
 from conncbf.core.tasks.disgregative import Disgregative
+from conncbf.core.tasks.passage import Passage
 from conncbf.errors import ParameterError
 
-TASKS = ("consensus", "disgregative", "coverage")
+TASKS = ("consensus", "disgregative", "coverage", "passage")
 
 
 def make_task(name: str, R: float, **params: Any) -> Task:
@@ -27,7 +28,9 @@ def make_task(name: str, R: float, **params: Any) -> Task:
         if dens is not None:
             params["density"] = dens
         return Coverage(**params)
+    if name == "passage":
+        return Passage(**params)
     raise ParameterError("task", name, "must be one of " + "|".join(TASKS))
 
 
-__all__ = ["TASKS", "Consensus", "Coverage", "Density", "Disgregative", "GaussianBump", "Task", "make_task"]
+__all__ = ["TASKS", "Consensus", "Coverage", "Density", "Disgregative", "GaussianBump", "Passage", "Task", "make_task"]
