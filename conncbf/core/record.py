@@ -75,6 +75,19 @@ STEP_FIELDS: tuple[Field, ...] = (
         "1",
         "s of the applied input s*u_QP: 1 the QP's input; 0 < s < 1 scaled, 0 held by the sampled-data fallback",
     ),
+    Field(
+        "holding",
+        "str",
+        "",
+        "row kinds with a positive multiplier at the solution, '+'-joined (connectivity, local, collision, obstacle)",
+    ),
+    Field(
+        "min_clearance",
+        "float64",
+        "m",
+        "smallest body clearance to an obstacle, d(x_i, O) - r_O - r_robot; NaN without obstacles",
+        nullable=True,
+    ),
 )
 
 STEP_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in STEP_FIELDS)
@@ -109,6 +122,8 @@ class StepRecord:
     discrete_margin: float = float("nan")
     discrete_retries: int = 0
     fallback_scale: float = 1.0
+    holding: str = ""
+    min_clearance: float = float("nan")
 
     def scalars(self) -> dict[str, object]:
         """The per-step scalars as ``{name: value}`` in :data:`STEP_FIELDS` order."""

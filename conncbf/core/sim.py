@@ -35,11 +35,12 @@ from conncbf.errors import ConnCBFError, ParameterError, check_positive
 #: per-step figures the filter itself reports (FilterStep attributes of the same name)
 _FILTER_STEP_KEYS = (
     "eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries", "fallback_scale",
+    "holding",
 )
 #: their value for a filter that does not report them
 _FILTER_STEP_DEFAULTS: dict[str, Any] = {
     "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
-    "fallback_scale": 1.0,
+    "fallback_scale": 1.0, "holding": "",
 }
 
 
@@ -70,6 +71,9 @@ class SimResult:
     discrete_margin: np.ndarray = field(default_factory=lambda: np.zeros(0))
     discrete_retries: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     fallback_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    holding: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
+    #: smallest body clearance to an obstacle per step [m] (NaN: no obstacles)
+    min_clearance: np.ndarray = field(default_factory=lambda: np.zeros(0))
     stopped: bool = False
     message: str = ""
     wall_s: float = 0.0
@@ -82,7 +86,10 @@ class SimResult:
         for name in _FILTER_STEP_KEYS:
             if np.asarray(getattr(self, name)).size != K:
                 fill = _FILTER_STEP_DEFAULTS[name]
-                setattr(self, name, np.full(K, fill, dtype=float if isinstance(fill, float) else int))
+                kind = float if isinstance(fill, float) else object if isinstance(fill, str) else int
+                setattr(self, name, np.full(K, fill, dtype=kind))
+        if np.asarray(self.min_clearance).size != K:
+            self.min_clearance = np.full(K, np.nan)
 
     @property
     def n_steps(self) -> int:
@@ -180,8 +187,11 @@ def _py(v: Any) -> Any:
 class _Columns:
     """Preallocated per-step columns of one run (rows ``0..K``): no per-step object churn."""
 
-    def __init__(self, K: int, N: int, n: int, E: int) -> None:
+    def __init__(self, K: int, N: int, n: int, E: int, obstacles: Any = None, robot_radius: float = 0.0) -> None:
         rows = K + 1
+        #: the world's obstacles (:class:`~conncbf.core.obstacles.Obstacles`, the filter's) for the clearance
+        self.obstacles = obstacles
+        self.robot_radius = robot_radius
         self.x = np.empty((rows, N, n))
         self.u = np.empty((rows, N, n))
         self.u_des = np.empty((rows, N, n))
@@ -224,6 +234,8 @@ class _Columns:
         c["h"][k] = step.h
         c["min_distance"][k] = min_d
         c["locational_cost"][k] = task.locational_cost(x)
+        obs = self.obstacles
+        c["min_clearance"][k] = float(obs.clearance(x, self.robot_radius).min()) if obs is not None else np.nan
         if res is not None:
             c["n_constraints"][k] = res.n_constraints
             c["n_active"][k] = res.n_active
@@ -256,6 +268,7 @@ _COLUMN_DTYPES: dict[str, type] = {
     "n_constraints": int,
     "n_active": int,
     "qp_status": object,
+    "holding": object,
     "qp_iterations": int,
     "edges_kept": int,
     "degenerate": bool,
@@ -320,7 +333,8 @@ def simulate(
     filter.reset(x, dt=dt)
     E = edges(x, filter.R)
     K = round(T / dt)
-    cols = _Columns(K, x.shape[0], x.shape[1], E.shape[0])
+    cols = _Columns(K, x.shape[0], x.shape[1], E.shape[0], getattr(filter, "obstacles", None),
+                    getattr(filter, "robot_radius", 0.0))
     wall0 = time.perf_counter()
     # The per-step matrices are small (tens to a few thousand rows): OpenBLAS' thread pool costs
     # more than it gains there, and parallel sweep workers would oversubscribe the cores.
@@ -351,6 +365,7 @@ def simulate(
         initial_edges=E,
         edge_kept=cols.edge_kept[:n],
         **{k: c[k] for k in _FILTER_STEP_KEYS},
+        min_clearance=c["min_clearance"],
         stopped=stopped,
         message=message,
         wall_s=wall,

@@ -191,8 +191,11 @@ def test_metrics_and_inputs_values(run):
         jsonschema.validate(inp, schemas["/inputs"])
         assert m["step"] == k and m["t"] == result.t[k]
         for f in STEP_FIELDS:
-            if f.name != "locational_cost":
-                assert m[f.name] == getattr(result, f.name)[k], f.name
+            v = getattr(result, f.name)[k]
+            if f.nullable and np.isnan(v):
+                assert m[f.name] is None, f.name  # NaN -> null
+            else:
+                assert m[f.name] == v, f.name
         assert m["locational_cost"] is None  # NaN for this task -> null
         assert m["n_edges"] == len(pairs_within(result.x[k]))
         np.testing.assert_array_equal(np.array(inp["u"]), result.u[k])

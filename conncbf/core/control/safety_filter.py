@@ -44,6 +44,8 @@ DISCRETE_TOL = 1e-12
 CARRY_FACTOR = 1.25
 #: bisection steps of the fallback's line search on ``s ∈ [0, 1]`` (s resolution 2⁻²⁰)
 FALLBACK_STEPS = 20
+#: the row kinds :attr:`FilterStep.holding` names, in its order
+HOLDING_KINDS = ("connectivity", "local", "collision", "obstacle")
 #: the per-step ``fallback`` labels: the QP's input applied, the largest safe ``s·u`` (s < 1),
 #: or ``u = 0`` (x⁺ = x, which meets every discrete condition at a state of the safe set)
 FALLBACKS = ("", "scaled", "held")
@@ -65,6 +67,7 @@ class FilterStep:
     collision_binding: int = 0  # collision rows with a positive multiplier at the solution
     fallback: str = ""  # "" | "scaled" | "held" (FALLBACKS): the sampled-data fallback of this step
     fallback_scale: float = 1.0  # s of the applied s·u (1: the QP's input; 0: held)
+    holding: str = ""  # the row kinds with a positive multiplier, "+"-joined in HOLDING_KINDS order
 
 
 @runtime_checkable
@@ -237,9 +240,10 @@ class SafetyFilter:
         margin, retries, fb, scale = math.nan, 0, "", 1.0
         if verify and res.found:
             res, margin, retries, fb, scale = self._verify(st, u_des, h, gen, blocks, cones, res, mu)
+        holding = "+".join(k for k in HOLDING_KINDS if res.binding(k).size) if res.found else ""
         return FilterStep(
             res.u, lam, h, st.degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
-            int(res.binding("collision").size), fb, scale,
+            int(res.binding("collision").size), fb, scale, holding,
         )
 
     def _state(self, x: np.ndarray) -> GraphState:
