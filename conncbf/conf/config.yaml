@@ -1,12 +1,14 @@
-# conncbf root config. Groups mirror the code: task (conncbf/tasks), controller
-# (conncbf/controllers.py), robots (conncbf/layouts.py), sim (conncbf/sim.py),
-# filter (conncbf/filter.py + cbf.py), output (conncbf/store.py, mcaplog.py).
+# conncbf root config. Groups mirror the code: task (conncbf/core/tasks), controller
+# (conncbf/core/control), robots (conncbf/core/layouts.py), sim (conncbf/core/sim.py),
+# filter (conncbf/core/control + qp + cbf.py), world (conncbf/core/obstacles.py),
+# output (conncbf/pipeline/store.py, mcaplog.py).
 defaults:
   - schema
   - task: consensus
   - controller: global
   - robots: default
   - sim: default
+  - world: open
   - filter: default
   - output: default
   - _self_

@@ -98,14 +98,37 @@ class Obstacles:
 
     def barrier(self, x: np.ndarray, robot_radius: float) -> tuple[np.ndarray, np.ndarray]:
         """``(x_i − p*(x_i), h_im)``: the residuals (N, M, n) and barriers (N, M)."""
-        diff = x[:, None, :] - self.closest(x)
-        rho = self.r + robot_radius
-        return diff, np.einsum("imk,imk->im", diff, diff) - rho[None] ** 2
+        st = self.state(x, robot_radius)
+        return st.diff, st.h
 
     def clearance(self, x: np.ndarray, robot_radius: float) -> np.ndarray:
         """Surface-to-body distance ``d_im − ρ_m`` (N, M) [m]: negative inside an obstacle."""
+        return self.state(x, robot_radius).clearance()
+
+    def state(self, x: np.ndarray, robot_radius: float) -> ObstacleState:
+        """The obstacle geometry of one state, computed once for its rows, its check and its record."""
         diff = x[:, None, :] - self.closest(x)
-        return np.sqrt(np.einsum("imk,imk->im", diff, diff)) - (self.r + robot_radius)[None]
+        d2 = np.einsum("imk,imk->im", diff, diff)
+        rho = self.r + robot_radius
+        return ObstacleState(diff, d2 - rho[None] ** 2, d2, rho)
+
+
+@dataclass(frozen=True)
+class ObstacleState:
+    """One state's residuals ``x_i − p*(x_i)`` (N, M, n), barriers ``h`` and squared distances
+    ``d²`` (N, M), and the radii ``ρ`` (M,)."""
+
+    diff: np.ndarray
+    h: np.ndarray
+    d2: np.ndarray
+    rho: np.ndarray
+
+    def clearance(self) -> np.ndarray:
+        """``d_im − ρ_m`` (N, M) [m]."""
+        return np.sqrt(self.d2) - self.rho[None]
+
+    def min_clearance(self) -> float:
+        return float(self.clearance().min())
 
 
 def obstacle_safe_radius(U: float, rho: np.ndarray, alpha: str, gain: float) -> np.ndarray:
@@ -132,13 +155,15 @@ def obstacle_safe_radius(U: float, rho: np.ndarray, alpha: str, gain: float) -> 
 
 def obstacle_constraints(
     x: np.ndarray, obstacles: Obstacles, robot_radius: float, alpha: str = "linear", gain: float = 1.0,
-    pairs: np.ndarray | None = None,
+    pairs: np.ndarray | None = None, state: ObstacleState | None = None,
 ) -> Constraints:
     """The rows ``2(x_i − p*(x_i))ᵀ u_i ≥ −α(h_im)`` of the (robot, obstacle) ``pairs`` (K, 2)
     (default: every pair, robot-major), as :class:`~conncbf.core.cbf.Constraints` of kind
-    ``obstacle`` whose ``pairs`` are ``(i, m)``."""
+    ``obstacle`` whose ``pairs`` are ``(i, m)``; ``state``: :meth:`Obstacles.state` of ``x``, if
+    already computed."""
     N, n = x.shape
-    diff, h = obstacles.barrier(x, robot_radius)
+    st = obstacles.state(x, robot_radius) if state is None else state
+    diff, h = st.diff, st.h
     if pairs is None:
         i, m = np.divmod(np.arange(N * obstacles.m), max(obstacles.m, 1))
         pairs = np.stack([i, m], axis=1).astype(np.intp) if obstacles.m else np.zeros((0, 2), dtype=np.intp)

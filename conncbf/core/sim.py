@@ -35,12 +35,12 @@ from conncbf.errors import ConnCBFError, ParameterError, check_positive
 #: per-step figures the filter itself reports (FilterStep attributes of the same name)
 _FILTER_STEP_KEYS = (
     "eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries", "fallback_scale",
-    "holding",
+    "holding", "min_clearance",
 )
 #: their value for a filter that does not report them
 _FILTER_STEP_DEFAULTS: dict[str, Any] = {
     "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
-    "fallback_scale": 1.0, "holding": "",
+    "fallback_scale": 1.0, "holding": "", "min_clearance": np.nan,
 }
 
 
@@ -88,8 +88,7 @@ class SimResult:
                 fill = _FILTER_STEP_DEFAULTS[name]
                 kind = float if isinstance(fill, float) else object if isinstance(fill, str) else int
                 setattr(self, name, np.full(K, fill, dtype=kind))
-        if np.asarray(self.min_clearance).size != K:
-            self.min_clearance = np.full(K, np.nan)
+
 
     @property
     def n_steps(self) -> int:
@@ -187,11 +186,8 @@ def _py(v: Any) -> Any:
 class _Columns:
     """Preallocated per-step columns of one run (rows ``0..K``): no per-step object churn."""
 
-    def __init__(self, K: int, N: int, n: int, E: int, obstacles: Any = None, robot_radius: float = 0.0) -> None:
+    def __init__(self, K: int, N: int, n: int, E: int) -> None:
         rows = K + 1
-        #: the world's obstacles (:class:`~conncbf.core.obstacles.Obstacles`, the filter's) for the clearance
-        self.obstacles = obstacles
-        self.robot_radius = robot_radius
         self.x = np.empty((rows, N, n))
         self.u = np.empty((rows, N, n))
         self.u_des = np.empty((rows, N, n))
@@ -234,8 +230,6 @@ class _Columns:
         c["h"][k] = step.h
         c["min_distance"][k] = min_d
         c["locational_cost"][k] = task.locational_cost(x)
-        obs = self.obstacles
-        c["min_clearance"][k] = float(obs.clearance(x, self.robot_radius).min()) if obs is not None else np.nan
         if res is not None:
             c["n_constraints"][k] = res.n_constraints
             c["n_active"][k] = res.n_active
@@ -333,8 +327,7 @@ def simulate(
     filter.reset(x, dt=dt)
     E = edges(x, filter.R)
     K = round(T / dt)
-    cols = _Columns(K, x.shape[0], x.shape[1], E.shape[0], getattr(filter, "obstacles", None),
-                    getattr(filter, "robot_radius", 0.0))
+    cols = _Columns(K, x.shape[0], x.shape[1], E.shape[0])
     wall0 = time.perf_counter()
     # The per-step matrices are small (tens to a few thousand rows): OpenBLAS' thread pool costs
     # more than it gains there, and parallel sweep workers would oversubscribe the cores.
@@ -365,7 +358,6 @@ def simulate(
         initial_edges=E,
         edge_kept=cols.edge_kept[:n],
         **{k: c[k] for k in _FILTER_STEP_KEYS},
-        min_clearance=c["min_clearance"],
         stopped=stopped,
         message=message,
         wall_s=wall,

@@ -46,14 +46,13 @@ LAUNCH_ORDER: tuple[str, ...] = tuple(e.name for e in sorted(PAPER_SET, key=lamb
 
 def run_experiment(name: str) -> tuple[DictConfig, RunSpec, SimResult]:
     """Compose, build and simulate one named experiment (in-process, same path as ``conncbf run``)."""
-    from conncbf.core.control import SafetyFilter
     from conncbf.core.sim import simulate
     from conncbf.pipeline.build import build
     from conncbf.pipeline.config import compose_many
 
     (cfg,) = compose_many([[f"paper={name}"]])
     spec = build(cfg)
-    r = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T)
+    r = simulate(spec.x0, spec.task, spec.filter(), spec.dt, spec.T)
     return cfg, spec, r
 
 

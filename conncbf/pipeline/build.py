@@ -12,7 +12,8 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from conncbf.core import layouts
-from conncbf.core.control import FilterParams
+from conncbf.core.control import FilterParams, SafetyFilter
+from conncbf.core.obstacles import Obstacles
 from conncbf.core.sim import validate_setup
 from conncbf.core.tasks import Task, make_task
 from conncbf.errors import ParameterError, check_positive
@@ -34,6 +35,60 @@ class RunSpec:
     params: FilterParams
     dt: float
     T: float
+    obstacles: Obstacles | None = None
+    robot_radius: float = 0.0
+
+    def filter(self) -> SafetyFilter:
+        """The run's safety filter (its kind, range, parameters, initial edges and obstacles)."""
+        return SafetyFilter(self.controller, self.R, self.params, initial_x=self.x0, obstacles=self.obstacles,
+                            robot_radius=self.robot_radius)
+
+
+WORLDS = ("open", "passage")
+#: world=passage: the default wall line lies this far beyond the rightmost robot at the start [m]
+PASSAGE_STANDOFF = 1.0
+#: task=passage: the default goal centre lies this far beyond the wall [m]
+GOAL_BEYOND = 2.5
+
+
+def world_obstacles(w: Any, x0: np.ndarray, d_min: float) -> tuple[Obstacles | None, float, tuple[float, float]]:
+    """The world's obstacles, the robots' body radius and the passage's gap centre (wall_x, gap_y)."""
+    n = x0.shape[1]
+    if w.name not in WORLDS:
+        raise ParameterError("world", w.name, "must be one of " + "|".join(WORLDS))
+    rr = float(d_min) / 2.0 if w.robot_radius is None else float(w.robot_radius)
+    if not (math.isfinite(rr) and rr >= 0):
+        raise ParameterError("world.robot_radius", w.robot_radius, "must be >= 0")
+    walls = [list(v) for v in (w.walls or [])]
+    gap_at = (math.nan, math.nan)
+    if w.name == "passage":
+        if n != 2:
+            raise ParameterError("world", "passage", "needs robots.dim = 2")
+        gap, th, length = float(w.gap), float(w.thickness), float(w.length)
+        for key, v in (("world.gap", gap), ("world.thickness", th), ("world.length", length)):
+            if not (math.isfinite(v) and v > 0):
+                raise ParameterError(key, v, "must be > 0")
+        wx = float(x0[:, 0].max()) + PASSAGE_STANDOFF if w.wall_x is None else float(w.wall_x)
+        gy = float(x0[:, 1].mean()) if w.gap_y is None else float(w.gap_y)
+        e = 0.5 * gap + 0.5 * th  # the capsules' axis ends: their rounded surfaces leave `gap` free
+        walls += [[wx, gy + e, wx, gy + e + length, th], [wx, gy - e, wx, gy - e - length, th]]
+        gap_at = (wx, gy)
+    discs = [list(v) for v in (w.discs or [])]
+    obs = Obstacles.of(discs, walls, n)
+    return (obs if obs.m else None), rr, gap_at
+
+
+def check_clear_start(x0: np.ndarray, obstacles: Obstacles | None, rr: float, allow: bool) -> None:
+    """No robot's body starts inside an obstacle (unless ``checks.allow_collision_start=true``)."""
+    if allow or obstacles is None:
+        return
+    c = obstacles.clearance(x0, rr)
+    if c.min() < 0:
+        i, m = np.unravel_index(int(np.argmin(c)), c.shape)
+        raise ParameterError(
+            "robots.positions", f"robot {i} {c.min():.4g} m into obstacle {m}",
+            "a body starts inside an obstacle (world.*; checks.allow_collision_start=true to run anyway)",
+        )
 
 
 
@@ -131,11 +186,20 @@ def build(cfg: DictConfig | Config) -> RunSpec:
             resolution=int(t.resolution),
             density=OmegaConf.to_container(t.density) if OmegaConf.is_config(t.density) else t.density,
         )
+    allow = bool(cfg.checks.allow_collision_start) if "checks" in cfg else False
+    x0 = np.asarray(x0, dtype=float)
+    obstacles, rr, (wx, gy) = world_obstacles(cfg.world, x0, params.d_min) if "world" in cfg else (None, 0.0, (math.nan, math.nan))
+    if t.name == "passage":
+        if not math.isfinite(wx) and (t.goal is None or t.via is None):
+            raise ParameterError("task.goal", None, "task=passage needs world=passage, or task.goal and task.via")
+        goal = [wx + GOAL_BEYOND, gy] if t.goal is None else list(t.goal)
+        via = [wx, gy] if t.via is None else list(t.via)
+        task_params.update(goal=goal, via=via, spacing=float(t.spacing), v_max=float(t.v_max))
     task = make_task(t.name, float(r.R), **task_params)
     validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
-    check_start(np.asarray(x0, dtype=float), params.d_min,
-                bool(cfg.checks.allow_collision_start) if "checks" in cfg else False)
-    return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T))
+    check_start(x0, params.d_min, allow)
+    check_clear_start(x0, obstacles, rr, allow)
+    return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T), obstacles, rr)
 
 
 def config_warnings(spec: RunSpec) -> list[str]:

@@ -31,7 +31,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 
 from conncbf.core.control import FilterParams
 from conncbf.core.sim import simulate
-from conncbf.core.tasks import Consensus, Coverage, Density
+from conncbf.core.tasks import Consensus, Coverage, Density, Passage
 
 
 def structured_from(cls: type, name: str) -> type:
@@ -93,6 +93,12 @@ class TaskConf:
     domain: List[float] = field(default_factory=lambda: list(_default(Coverage, "domain")))
     resolution: int = _default(Coverage, "resolution")
     density: DensityConf = field(default_factory=DensityConf)
+    # task=passage: the goals' centre and the gap's mouth (null: from the world's passage,
+    # conncbf.pipeline.build.passage_targets), the goal grid's spacing and the speed cap
+    goal: Optional[List[float]] = None
+    via: Optional[List[float]] = None
+    spacing: float = _default(Passage, "spacing")
+    v_max: float = _default(Passage, "v_max")
 
 
 @dataclass
@@ -126,6 +132,22 @@ FilterConf = structured_from(FilterParams, "FilterConf")
 
 
 @dataclass
+class WorldConf:
+    """Static obstacles (conncbf/core/obstacles.py): ``open`` has none; ``passage`` a straight wall
+    with one gap, placed from the start layout unless given; ``discs``/``walls`` add obstacles."""
+
+    name: str = "open"
+    discs: List[List[float]] = field(default_factory=list)  # [x, y, radius]
+    walls: List[List[float]] = field(default_factory=list)  # [x1, y1, x2, y2, thickness]
+    gap: float = 0.6  # passage: free width between the two wall ends [m]
+    wall_x: Optional[float] = None  # passage: the wall is the line x = wall_x (null: 1 m beyond the start)
+    gap_y: Optional[float] = None  # passage: the gap's centre (null: the team's mean y at the start)
+    thickness: float = 0.1  # passage: wall thickness [m]
+    length: float = 6.0  # passage: each wall piece's length [m]
+    robot_radius: Optional[float] = None  # body radius the obstacles keep clear of (null: filter.d_min / 2)
+
+
+@dataclass
 class OutputConf:
     root: str = "results"
     run_id: Optional[str] = None  # set by the CLI (conncbf run); None in sweeps
@@ -153,6 +175,7 @@ class Config:
     controller: ControllerConf = field(default_factory=ControllerConf)
     robots: RobotsConf = field(default_factory=RobotsConf)
     sim: SimConf = field(default_factory=SimConf)
+    world: WorldConf = field(default_factory=WorldConf)
     filter: FilterConf = field(default_factory=FilterConf)  # type: ignore[valid-type]
     output: OutputConf = field(default_factory=OutputConf)
     checks: ChecksConf = field(default_factory=ChecksConf)

@@ -16,7 +16,6 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from conncbf.core.control import SafetyFilter
 from conncbf.core.record import StepRecord
 from conncbf.core.sim import simulate
 from conncbf.pipeline.build import build, config_warnings
@@ -130,7 +129,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
             if log_step:
                 log_step(k, rec)
 
-        result = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T, on_step=on_step)
+        result = simulate(spec.x0, spec.task, spec.filter(), spec.dt, spec.T, on_step=on_step)
         if logger:
             t = time.perf_counter()
             logger.close(ok=True)

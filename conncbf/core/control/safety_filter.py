@@ -20,7 +20,7 @@ from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, s
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
-from conncbf.core.obstacles import Obstacles, obstacle_constraints
+from conncbf.core.obstacles import Obstacles, ObstacleState, obstacle_constraints
 from conncbf.core.qp import STRATEGIES, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
 from conncbf.errors import ParameterError, check_positive
 
@@ -68,6 +68,7 @@ class FilterStep:
     fallback: str = ""  # "" | "scaled" | "held" (FALLBACKS): the sampled-data fallback of this step
     fallback_scale: float = 1.0  # s of the applied s·u (1: the QP's input; 0: held)
     holding: str = ""  # the row kinds with a positive multiplier, "+"-joined in HOLDING_KINDS order
+    min_clearance: float = math.nan  # smallest body clearance to an obstacle [m] (NaN: no obstacles)
 
 
 @runtime_checkable
@@ -125,6 +126,7 @@ class _Check:
     pairs: dict[tuple[int, int], float]
     state: GraphState | None
     obst: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    obst_state: ObstacleState | None = None
 
 
 class SafetyFilter:
@@ -183,8 +185,10 @@ class SafetyFilter:
         self.dt: float | None = None
         #: eigenpairs each state's graph computes: λ1..λ_{eig_max+2} for the global kind, λ1..λ3 else
         self._k_hi = params.eig_max + 1 if kind == "global" else 2
-        #: graphs of the states the last step's sampled-data check evaluated, by the state's bytes
+        #: graphs (and obstacle geometry) of the states the last step's sampled-data check
+        #: evaluated, by the state's bytes
         self._next: dict[bytes, GraphState] = {}
+        self._next_obst: dict[bytes, ObstacleState] = {}
         self._carried = _Tightening()
         if initial_x is not None:
             self.reset(initial_x)
@@ -201,6 +205,7 @@ class SafetyFilter:
         self.warm = WarmStart()
         self.backoff.reset()
         self._next.clear()
+        self._next_obst.clear()
         self._carried = _Tightening(
             local=np.zeros(len(self.initial_edges)) if self.kind == "local" else np.zeros(0),
             obst=np.zeros(x0.shape[0] * self.obstacles.m if self.obstacles is not None else 0),
@@ -215,17 +220,20 @@ class SafetyFilter:
         if u_des.shape != x.shape:
             raise ParameterError("u_des", f"array of shape {u_des.shape}", f"must have shape {x.shape}")
         st = self._state(x)
+        ost = self._obstacle_state(x)
+        clear = ost.min_clearance() if ost is not None else math.nan
         lam = st.lambda2
         h = lam - self.params.eps
         if self.kind == "off":
-            return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0)
+            return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         blocks, cones = self._connectivity(st, u_des)
         eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
         p = self.params
         local = local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
         obst = None
-        if self.obstacles is not None:
-            obst = obstacle_constraints(x, self.obstacles, self.robot_radius, p.alpha, p.k_collision)
+        if ost is not None:
+            assert self.obstacles is not None
+            obst = obstacle_constraints(x, self.obstacles, self.robot_radius, p.alpha, p.k_collision, state=ost)
         gen = RowGenerator(x, p, local, obst, geometry=st.geo)
         verify = p.discrete == "verify" and self.dt is not None
         res = None
@@ -243,7 +251,7 @@ class SafetyFilter:
         holding = "+".join(k for k in HOLDING_KINDS if res.binding(k).size) if res.found else ""
         return FilterStep(
             res.u, lam, h, st.degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
-            int(res.binding("collision").size), fb, scale, holding,
+            int(res.binding("collision").size), fb, scale, holding, clear,
         )
 
     def _state(self, x: np.ndarray) -> GraphState:
@@ -256,6 +264,14 @@ class SafetyFilter:
                 st = None
             self._next.clear()
         return st if st is not None else GraphState(x, self.R, self.sigma, self._k_hi)
+
+    def _obstacle_state(self, x: np.ndarray) -> ObstacleState | None:
+        """The obstacle geometry of ``x``: last step's check's when ``x`` is its checked state."""
+        if self.obstacles is None:
+            return None
+        ost = self._next_obst.pop(x.tobytes(), None) if self._next_obst else None
+        self._next_obst.clear()
+        return ost if ost is not None else self.obstacles.state(x, self.robot_radius)
 
     def _band(self, st: GraphState, u_des: np.ndarray) -> float:
         """The band of eigenvalues in the connectivity condition: ``eig_band``, or with
@@ -491,16 +507,20 @@ class SafetyFilter:
             elif nxt is None:
                 margins.append(-math.inf)
         obst = np.zeros(0)
+        ost = None
         if gen.base_obstacle is not None:
             assert self.obstacles is not None
             # h(x⁺) of every obstacle row (robot-major, as the rows); only the negative ones are
             # margins (a body inside an obstacle), as for the collision pairs
-            obst = self.obstacles.barrier(x1, self.robot_radius)[1].ravel() if np.isfinite(x1).all() \
-                else np.full(gen.base_obstacle.m, -math.inf)
+            if np.isfinite(x1).all():
+                ost = self.obstacles.state(x1, self.robot_radius)
+                obst = ost.h.ravel()
+            else:
+                obst = np.full(gen.base_obstacle.m, -math.inf)
             low = float(obst.min())
             if low < 0.0:
                 margins.append(low)
-        return _Check(min(margins), conn, loc, pairs, nxt, obst)
+        return _Check(min(margins), conn, loc, pairs, nxt, obst, ost)
 
     def _verify(
         self,
@@ -557,6 +577,8 @@ class SafetyFilter:
             self._carry(res, chk, mu, dt)
         if chk.state is not None:
             self._next[chk.state.x.tobytes()] = chk.state
+            if chk.obst_state is not None:
+                self._next_obst[chk.state.x.tobytes()] = chk.obst_state
         return res, chk.margin, retries, fb, scale
 
     def _fallback(

@@ -34,7 +34,8 @@ import numpy as np
 def perturbed_run(name: str, delta: float, seed: int | None) -> dict[str, Any]:
     """The metrics of record of experiment ``name`` with ``x0 + delta·N(0, 1)`` (seed ``seed``;
     None: the stored start)."""
-    from conncbf.core.control import SafetyFilter
+    from dataclasses import replace
+
     from conncbf.core.sim import simulate
     from conncbf.paper.claims import RECORD_METRICS
     from conncbf.pipeline.build import build
@@ -44,7 +45,7 @@ def perturbed_run(name: str, delta: float, seed: int | None) -> dict[str, Any]:
     (cfg,) = compose_many([[f"paper={name}"]])
     spec = build(cfg)
     x0 = spec.x0 if seed is None else spec.x0 + delta * np.random.default_rng(seed).standard_normal(spec.x0.shape)
-    flt = SafetyFilter(spec.controller, spec.R, spec.params, initial_x=x0)
+    flt = replace(spec, x0=x0).filter()
     m = result_metrics(simulate(x0, spec.task, flt, spec.dt, spec.T), spec.params.eps)
     return {k: m.get(k) for k in RECORD_METRICS}
 

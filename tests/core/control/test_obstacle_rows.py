@@ -12,7 +12,7 @@ from conncbf.core.control import FilterParams, SafetyFilter
 from conncbf.core.obstacles import Obstacles
 from conncbf.core.sim import simulate
 from conncbf.core.tasks import Passage
-from tests.oracles.filter_oracle import oracle_step
+from tests.oracles.filter_oracle import closest_on_segment, oracle_step
 
 R = 2.0
 #: a wall along x = 0 with a gap of 0.6 m around y = 0 (capsules of radius 0.05), and a disc
@@ -82,6 +82,10 @@ def test_bodies_stay_clear_of_every_obstacle_at_every_step(kind, dt):
     r = simulate(x0, Passage(goal=[1.5, 0.0], spacing=0.4), flt, dt, 6.0, on_step=watch)
     assert len(clear) == r.n_steps
     assert min(clear) >= -1e-9
+    for k in range(0, r.n_steps, max(1, r.n_steps // 10)):  # the recorded clearance, recomputed
+        want = min(np.linalg.norm(xi - closest_on_segment(xi, a, b)) - rad - BODY
+                   for xi in r.x[k] for a, b, rad in CAPSULES)
+        assert r.min_clearance[k] == pytest.approx(want, abs=1e-12)
     assert max(binding) >= 1  # the obstacle rows shaped the input (not "not binding")
     assert r.min_distance.min() >= 0.2 - 1e-9
     if kind == "global":
