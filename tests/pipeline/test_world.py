@@ -1,0 +1,67 @@
+"""The world group: obstacles built from the config (the passage's wall placed from the start), the
+passage task's targets, and one-line refusals of bad worlds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conncbf.errors import ConnCBFError
+from conncbf.pipeline.build import GOAL_BEYOND, PASSAGE_STANDOFF, build
+from conncbf.pipeline.config import compose_many
+
+PASSAGE = ["world=passage", "task=passage", "robots.n=5", "filter.d_min=0.3", "seed=2"]
+
+
+def _spec(overrides):
+    (cfg,) = compose_many([overrides])
+    return build(cfg)
+
+
+def test_the_passage_wall_is_placed_from_the_start_and_leaves_the_gap_free():
+    spec = _spec([*PASSAGE, "world.gap=0.8", "world.thickness=0.2"])
+    obs = spec.obstacles
+    assert obs is not None and obs.m == 2
+    wx = spec.x0[:, 0].max() + PASSAGE_STANDOFF
+    gy = spec.x0[:, 1].mean()
+    assert np.allclose(obs.a[:, 0], wx) and np.allclose(obs.b[:, 0], wx)
+    # the free width between the two capsules' surfaces is the gap
+    inner = sorted(obs.a[:, 1])
+    assert inner[1] - inner[0] - 2 * 0.1 == pytest.approx(0.8)
+    assert np.mean(inner) == pytest.approx(gy)
+    assert spec.robot_radius == pytest.approx(0.15)  # d_min / 2: bodies that keep d_min apart
+    # the task goes to the gap's mouth, then to a grid beyond the wall
+    assert spec.task.via == pytest.approx([wx, gy])
+    assert spec.task.goal == pytest.approx([wx + GOAL_BEYOND, gy])
+    u = spec.task.desired(spec.x0, 0.0)
+    to_mouth = np.array([wx, gy]) - spec.x0
+    cos = np.einsum("ik,ik->i", u, to_mouth) / np.linalg.norm(u, axis=1) / np.linalg.norm(to_mouth, axis=1)
+    assert np.allclose(cos, 1.0)  # every robot starts on the near side: heads for the mouth
+    assert np.linalg.norm(u, axis=1).max() <= spec.task.v_max + 1e-12
+
+
+def test_the_filter_of_the_spec_holds_the_obstacles():
+    spec = _spec(PASSAGE)
+    flt = spec.filter()
+    assert flt.obstacles is spec.obstacles and flt.robot_radius == spec.robot_radius
+
+
+def test_open_world_has_no_obstacles_and_explicit_discs_are_kept():
+    assert _spec(["robots.n=4"]).obstacles is None
+    spec = _spec(["robots.n=4", "world.discs=[[50.0, 50.0, 1.0]]", "world.robot_radius=0.2"])
+    assert spec.obstacles is not None and spec.obstacles.m == 1 and spec.robot_radius == 0.2
+
+
+@pytest.mark.parametrize("overrides,says", [
+    (["task=passage"], "task=passage needs world=passage"),
+    (["world=passage", "robots.dim=3"], "world='passage' is invalid: needs robots.dim = 2"),
+    (["world=passage", "world.gap=0"], "world.gap"),
+    (["world.robot_radius=-1"], "world.robot_radius"),
+    (["world.discs=[[1.0, 2.0]]"], "world.discs[0]"),
+    (["robots.layout=explicit", "robots.n=2", "robots.positions=[[0,0],[1,0]]", "world.discs=[[0.0, 0.1, 0.5]]"],
+     "a body starts inside an obstacle"),
+])
+def test_bad_worlds_are_one_line(overrides, says):
+    with pytest.raises(ConnCBFError) as e:
+        _spec(overrides)
+    assert says in str(e.value) and "\n" not in str(e.value)
