@@ -58,6 +58,8 @@ ROBOT_COLOR = (0.12, 0.47, 0.71, 1.0)  # r, g, b, a
 EDGE_COLOR = (0.2, 0.63, 0.17, 0.8)
 ROBOT_SIZE = 0.3  # sphere diameter (m)
 EDGE_THICKNESS = 0.04  # m
+OBSTACLE_COLOR = (0.45, 0.45, 0.45, 0.9)
+OBSTACLE_HEIGHT = 0.3  # m: the extrusion of 2-D obstacles
 
 # --------------------------------------------------------------------------- JSON schemas
 
@@ -157,14 +159,60 @@ def _xyz(x: np.ndarray) -> np.ndarray:
     return out
 
 
+def _obstacle_entity(ent: Any, obstacles: Any) -> None:
+    """The static obstacles (:class:`~conncbf.core.obstacles.Obstacles`, capsules) as primitives of
+    ``ent``: a disc is a cylinder of diameter 2r (2-D) or a sphere (3-D); a segment a cube of its
+    length and width 2r rotated onto it (2-D) or a cylinder along it (3-D), with rounded ends
+    (cylinders or spheres of diameter 2r at both ends). 2-D obstacles are extruded to
+    :data:`OBSTACLE_HEIGHT`."""
+    two_d = obstacles.dim == 2
+    for a, b, r in zip(_xyz(obstacles.a), _xyz(obstacles.b), obstacles.r.tolist()):
+        ends = [a] if np.allclose(a, b) else [a, b]
+        for p in ends:
+            prim = ent.cylinders.add() if two_d else ent.spheres.add()
+            prim.pose.position.x, prim.pose.position.y, prim.pose.position.z = p.tolist()
+            prim.pose.orientation.w = 1.0
+            prim.size.x = prim.size.y = 2.0 * r
+            prim.size.z = OBSTACLE_HEIGHT if two_d else 2.0 * r
+            prim.color.r, prim.color.g, prim.color.b, prim.color.a = OBSTACLE_COLOR
+        if len(ends) == 1:
+            continue
+        d = b - a
+        L = float(np.linalg.norm(d))
+        prim = ent.cubes.add() if two_d else ent.cylinders.add()
+        prim.pose.position.x, prim.pose.position.y, prim.pose.position.z = (0.5 * (a + b)).tolist()
+        if two_d:  # yaw onto the segment: the cube's x axis along it
+            yaw = math.atan2(d[1], d[0])
+            prim.pose.orientation.z, prim.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+            prim.size.x, prim.size.y, prim.size.z = L, 2.0 * r, OBSTACLE_HEIGHT
+        else:  # the cylinder's z axis onto the segment: rotate z about z × d by the angle between
+            z = np.array([0.0, 0.0, 1.0])
+            axis = np.cross(z, d / L)
+            s, c = float(np.linalg.norm(axis)), float(d[2] / L)
+            ang = math.atan2(s, c)
+            axis = axis / s if s > 1e-12 else np.array([1.0, 0.0, 0.0])
+            q = prim.pose.orientation
+            q.x, q.y, q.z = (math.sin(ang / 2) * axis).tolist()
+            q.w = math.cos(ang / 2)
+            prim.size.x = prim.size.y = 2.0 * r
+            prim.size.z = L
+        prim.color.r, prim.color.g, prim.color.b, prim.color.a = OBSTACLE_COLOR
+
+
 class _Scene:
     """One reusable ``SceneUpdate`` for N robots: each step only the positions, the edge indices
     and the timestamp change, so they are written into the same message objects (building the
-    ~2N nested messages afresh costs ~6x more)."""
+    ~2N nested messages afresh costs ~6x more). The obstacles (if any) are a second entity,
+    ``obstacles``, in every message, so a viewer that seeks shows them at any time."""
 
-    def __init__(self, n_robots: int, R: float) -> None:
+    def __init__(self, n_robots: int, R: float, obstacles: Any = None) -> None:
         self.n = n_robots
         self.msg = SceneUpdate()
+        self._stamps = []
+        if obstacles is not None and obstacles.m:
+            obs = self.msg.entities.add(frame_id="world", id="obstacles")
+            _obstacle_entity(obs, obstacles)
+            self._stamps.append(obs.timestamp)
         ent = self.msg.entities.add(frame_id="world", id="swarm")
         ent.metadata.add(key="R", value=repr(float(R)))
         self._n_edges = ent.metadata.add(key="n_edges")
@@ -194,13 +242,16 @@ class _Scene:
         self._line.indices.extend(np.asarray(E, dtype=np.int64).reshape(-1).tolist())
         self._n_edges.value = str(len(E))
         self._stamp.FromNanoseconds(t_ns)
+        for s in self._stamps:
+            s.FromNanoseconds(t_ns)
         return self.msg
 
 
-def scene_update(x: np.ndarray, R: float, t_ns: int) -> SceneUpdate:
-    """The ``foxglove.SceneUpdate`` of positions ``x`` (N, n) at time ``t_ns`` (a new message)."""
+def scene_update(x: np.ndarray, R: float, t_ns: int, obstacles: Any = None) -> SceneUpdate:
+    """The ``foxglove.SceneUpdate`` of positions ``x`` (N, n) at time ``t_ns`` (a new message),
+    with the static ``obstacles`` (:class:`~conncbf.core.obstacles.Obstacles`, optional)."""
     x = np.asarray(x, dtype=float)
-    return _Scene(x.shape[0], R).fill(x, edges(x, R), t_ns)
+    return _Scene(x.shape[0], R, obstacles).fill(x, edges(x, R), t_ns)
 
 
 # --------------------------------------------------------------------------- writer
@@ -232,6 +283,7 @@ class McapLogger:
         metadata: dict[str, str] | None = None,
         hz: float = 0.0,
         start_ns: int | None = None,
+        obstacles: Any = None,
     ) -> None:
         if flush_every < 1:
             raise ValueError("flush_every must be >= 1")
@@ -254,6 +306,7 @@ class McapLogger:
         self.closed = False
         self._ok = False
         self._scene: _Scene | None = None
+        self.obstacles = obstacles
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.partial_path, "wb")  # noqa: SIM115 - kept open across steps, closed in close()
         try:
@@ -299,7 +352,7 @@ class McapLogger:
         x = np.asarray(rec.x, dtype=float)
         E = edges(x, self.R)
         if self._scene is None or self._scene.n != x.shape[0]:
-            self._scene = _Scene(x.shape[0], self.R)
+            self._scene = _Scene(x.shape[0], self.R, self.obstacles)
         scene = self._scene.fill(x, E, t_ns).SerializeToString()
         metrics: dict[str, Any] = {"step": int(k)}
         for name, conv in _METRIC_CONVERTERS:

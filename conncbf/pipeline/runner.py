@@ -113,6 +113,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
                 int(cfg.output.flush_every),
                 hz=float(cfg.output.mcap_hz),
                 start_ns=ns_from_iso(m["started"]),
+                obstacles=spec.obstacles,
             )
         mcap_s, io_acc = [0.0], [0.0]
         log_step = _timed(logger.on_step, mcap_s) if logger else None

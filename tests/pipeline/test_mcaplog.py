@@ -430,3 +430,44 @@ def test_sigkill_leaves_readable_prefix(tmp_path):
         np.testing.assert_array_equal(sphere_xyz(scene)[:, :2], x)
         assert line_edges(scene) == pairs_within(x)
         assert scene.entities[0].timestamp.ToNanoseconds() == 10**18 + round(0.1 * k * 1e9)
+
+
+def _rotate(q, v: np.ndarray) -> np.ndarray:
+    """v rotated by the unit quaternion q (x, y, z, w): v + 2w(u × v) + 2u × (u × v)."""
+    u = np.array([q.x, q.y, q.z])
+    return v + 2.0 * q.w * np.cross(u, v) + 2.0 * np.cross(u, np.cross(u, v))
+
+
+def test_scene_draws_the_obstacles_in_every_message():
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+    from conncbf.core.obstacles import Obstacles
+
+    obs = Obstacles.of(discs=[[1.0, 2.0, 0.5]], walls=[[0.0, 0.0, 3.0, 4.0, 0.2]])
+    x = np.array([[5.0, 5.0], [6.0, 5.0]])
+    msg = SceneUpdate.FromString(scene_update(x, 4.0, 123, obs).SerializeToString())
+    ents = {e.id: e for e in msg.entities}
+    assert set(ents) == {"obstacles", "swarm"}
+    o = ents["obstacles"]
+    assert o.timestamp.ToNanoseconds() == 123
+    assert len(o.cylinders) == 3 and len(o.cubes) == 1  # the disc, the wall's two rounded ends, its body
+    disc = o.cylinders[0]
+    assert (disc.pose.position.x, disc.pose.position.y, disc.size.x) == (1.0, 2.0, 1.0)
+    cube = o.cubes[0]
+    assert (cube.pose.position.x, cube.pose.position.y) == pytest.approx((1.5, 2.0))
+    assert (cube.size.x, cube.size.y) == pytest.approx((5.0, 0.2))  # length 5, thickness 0.2
+    assert _rotate(cube.pose.orientation, np.array([1.0, 0.0, 0.0])) == pytest.approx([0.6, 0.8, 0.0])
+    assert len(ents["swarm"].spheres) == 2
+    assert "obstacles" not in {e.id for e in scene_update(x, 4.0, 0).entities}
+
+
+def test_scene_obstacles_in_3d_lie_along_their_segment():
+    from conncbf.core.obstacles import Obstacles
+
+    obs = Obstacles.of(walls=[[0.0, 0.0, 0.0, 1.0, 2.0, 2.0, 0.4]], dim=3)
+    msg = scene_update(np.array([[5.0, 5.0, 5.0], [6.0, 5.0, 5.0]]), 4.0, 0, obs)
+    (o,) = [e for e in msg.entities if e.id == "obstacles"]
+    assert len(o.spheres) == 2 and len(o.cylinders) == 1
+    cyl = o.cylinders[0]
+    assert cyl.size.z == pytest.approx(3.0) and cyl.size.x == pytest.approx(0.4)
+    assert _rotate(cyl.pose.orientation, np.array([0.0, 0.0, 1.0])) == pytest.approx(np.array([1.0, 2.0, 2.0]) / 3.0)
