@@ -36,6 +36,8 @@ class RunSpec:
     T: float
     obstacles: Obstacles | None = None
     robot_radius: float = 0.0
+    #: world=passage: a robot whose first coordinate exceeds this is through (its body past the wall)
+    crossing: float | None = None
 
     def filter(self) -> SafetyFilter:
         """The run's safety filter (its kind, range, parameters, initial edges and obstacles)."""
@@ -50,8 +52,9 @@ PASSAGE_STANDOFF = 1.0
 GOAL_BEYOND = 2.5
 
 
-def world_obstacles(w: Any, x0: np.ndarray, d_min: float) -> tuple[Obstacles | None, float, tuple[float, float]]:
-    """The world's obstacles, the robots' body radius and the passage's gap centre (wall_x, gap_y)."""
+def world_obstacles(w: Any, x0: np.ndarray, d_min: float) -> tuple[Obstacles | None, float, tuple[float, float, float]]:
+    """The world's obstacles, the robots' body radius and the passage's gap centre and crossing
+    line (wall_x, gap_y, wall_x + thickness/2 + body radius; NaN without a passage)."""
     n = x0.shape[1]
     if w.name not in WORLDS:
         raise ParameterError("world", w.name, "must be one of " + "|".join(WORLDS))
@@ -59,7 +62,7 @@ def world_obstacles(w: Any, x0: np.ndarray, d_min: float) -> tuple[Obstacles | N
     if not (math.isfinite(rr) and rr >= 0):
         raise ParameterError("world.robot_radius", w.robot_radius, "must be >= 0")
     walls = [list(v) for v in (w.walls or [])]
-    gap_at = (math.nan, math.nan)
+    gap_at = (math.nan, math.nan, math.nan)
     if w.name == "passage":
         if n != 2:
             raise ParameterError("world", "passage", "needs robots.dim = 2")
@@ -71,7 +74,7 @@ def world_obstacles(w: Any, x0: np.ndarray, d_min: float) -> tuple[Obstacles | N
         gy = float(x0[:, 1].mean()) if w.gap_y is None else float(w.gap_y)
         e = 0.5 * gap + 0.5 * th  # the capsules' axis ends: their rounded surfaces leave `gap` free
         walls += [[wx, gy + e, wx, gy + e + length, th], [wx, gy - e, wx, gy - e - length, th]]
-        gap_at = (wx, gy)
+        gap_at = (wx, gy, wx + 0.5 * th + rr)
     discs = [list(v) for v in (w.discs or [])]
     obs = Obstacles.of(discs, walls, n)
     return (obs if obs.m else None), rr, gap_at
@@ -196,7 +199,8 @@ def build(cfg: DictConfig) -> RunSpec:
         )
     allow = bool(cfg.checks.allow_collision_start) if "checks" in cfg else False
     x0 = np.asarray(x0, dtype=float)
-    obstacles, rr, (wx, gy) = world_obstacles(cfg.world, x0, params.d_min) if "world" in cfg else (None, 0.0, (math.nan, math.nan))
+    no_world: tuple[None, float, tuple[float, float, float]] = (None, 0.0, (math.nan, math.nan, math.nan))
+    obstacles, rr, (wx, gy, cross) = world_obstacles(cfg.world, x0, params.d_min) if "world" in cfg else no_world
     if t.name == "passage":
         if not math.isfinite(wx) and (t.goal is None or t.via is None):
             raise ParameterError("task.goal", None, "task=passage needs world=passage, or task.goal and task.via")
@@ -207,7 +211,8 @@ def build(cfg: DictConfig) -> RunSpec:
     validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
     check_start(x0, params.d_min, allow)
     check_clear_start(x0, obstacles, rr, allow)
-    return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T), obstacles, rr)
+    return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T), obstacles, rr,
+                   cross if math.isfinite(cross) else None)
 
 
 def config_warnings(spec: RunSpec) -> list[str]:

@@ -49,6 +49,9 @@ FALLBACK_STATUSES = ("scaled", "held")
 #: (``h_held`` of :meth:`RunMetrics.verdict`); edges -- the initial edges (h_local); collision --
 #: the collision CBFs, when d_min > 0; ``off`` guarantees nothing
 CLAIMS = {"global": ("connectivity", "collision"), "local": ("edges", "collision"), "none": ("collision",), "off": ()}
+#: every filter kind but ``off`` also guarantees the obstacle clearance when the world has obstacles
+#: (min_clearance >= -D_MIN_TOL at every step)
+OBSTACLE_CLAIM = "obstacle"
 
 
 class Columns(Protocol):
@@ -86,6 +89,12 @@ class Columns(Protocol):
     def u(self) -> np.ndarray | None: ...  # (K+1, N, n) or (K+1, N*n)
     @property
     def u_des(self) -> np.ndarray | None: ...
+    @property
+    def min_clearance(self) -> np.ndarray | None: ...  # NaN where the world has no obstacles
+    @property
+    def holding(self) -> np.ndarray | None: ...  # str per step (FilterStep.holding)
+    @property
+    def x(self) -> np.ndarray | None: ...  # (K+1, N, n) positions
 
 
 @dataclass(frozen=True)
@@ -107,6 +116,9 @@ class FrameColumns:
     discrete_margin: np.ndarray | None
     u: np.ndarray | None = None
     u_des: np.ndarray | None = None
+    min_clearance: np.ndarray | None = None
+    holding: np.ndarray | None = None
+    x: np.ndarray | None = None
 
 
 def frame_columns(frame: Any) -> FrameColumns:
@@ -131,6 +143,7 @@ def frame_columns(frame: Any) -> FrameColumns:
         qp_solve_s=core("qp_solve_s"), degenerate=col("degenerate"), edges_kept=col("edges_kept"),
         n_collision_rows=col("n_collision_rows"), collision_binding=col("collision_binding"),
         discrete_retries=col("discrete_retries"), discrete_margin=col("discrete_margin"),
+        min_clearance=col("min_clearance"), holding=col("holding", str),
     )
 
 
@@ -202,6 +215,19 @@ class RunMetrics:
     #: total re-solves of the sampled-data check; its smallest recorded margin (None if never checked)
     discrete_retries: int | None
     discrete_margin_min: float | None
+    #: obstacles (None without): the smallest body clearance [m], the steps below -D_MIN_TOL
+    min_clearance: float | None = None
+    obstacle_steps: int | None = None
+    #: passage (None without a crossing line): the fraction of robots through at the end, the
+    #: first t with every robot through
+    through_fraction: float | None = None
+    time_all_through: float | None = None
+    #: the row kinds holding the team at its deadlock steps (FilterStep.holding, e.g.
+    #: "collision+obstacle"): steps per kind, and the most frequent (None: no deadlock step)
+    deadlock_kinds: dict[str, int] | None = None
+    deadlock_kind: str | None = None
+    #: edges (d <= R) at the end that were not initial edges (None without positions and R)
+    edges_formed: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The metrics by their stored names (``eps`` and ``d_min`` are the run's config, not
@@ -210,6 +236,7 @@ class RunMetrics:
         ``ms_per_step`` = 1e3 ``qp_solve_s_median``, ``n_scaled`` / ``n_held`` from ``fallback``)."""
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("eps", "d_min", "approach_times")}
         d["fallback"] = None if self.fallback is None else dict(self.fallback)
+        d["deadlock_kinds"] = None if self.deadlock_kinds is None else dict(self.deadlock_kinds)
         d.update({approach_key(delta): v for delta, v in zip(APPROACH_DELTAS, self.approach_times)})
         fb = self.fallback or {}
         d.update(edge_loss_steps=self.edges_kept_changes, ms_per_step=self.qp_solve_s_median * 1e3,
@@ -225,18 +252,21 @@ class RunMetrics:
           back (it need not reach eps within T: with linear alpha h = h0 e^(-t)).
         * ``starts_in_C``: lambda2(0) >= eps - IN_C_TOL (the forward-invariance claim proper).
         * ``d_min_held``: min distance >= d_min - D_MIN_TOL (collision CBFs), True when d_min = 0.
+        * ``clearance_held``: min clearance >= -D_MIN_TOL (obstacle CBFs); True without obstacles.
         * ``relaxed_steps``, ``solver_failures``: steps whose QP was relaxed / infeasible or failed.
         * ``ok``: all of the above held with no relaxed step and no failure.
         """
         h_held = self.disconnect_time is None and self.c_violations == 0
         dmin_held = bool(self.d_min <= 0 or self.min_distance >= self.d_min - D_MIN_TOL)
+        clear_held = not self.obstacle_steps
         return {
             "h_held": h_held,
             "starts_in_C": self.starts_in_C,
             "d_min_held": dmin_held,
+            "clearance_held": clear_held,
             "relaxed_steps": self.n_relaxed,
             "solver_failures": self.n_infeasible,
-            "ok": h_held and dmin_held and self.n_relaxed == 0 and self.n_infeasible == 0,
+            "ok": h_held and dmin_held and clear_held and self.n_relaxed == 0 and self.n_infeasible == 0,
         }
 
     def guarantee(self, controller: str) -> dict[str, Any]:
@@ -252,9 +282,12 @@ class RunMetrics:
         safety fallback; a fallback alone loses nothing); ``starts_in_C`` and ``disconnect_time``."""
         v = self.verdict()
         claims = [c for c in CLAIMS.get(controller, ()) if c != "collision" or self.d_min > 0]
+        if self.min_clearance is not None and controller in CLAIMS and controller != "off":
+            claims.append(OBSTACLE_CLAIM)
         lost = bool(claims) and (("connectivity" in claims and not v["h_held"])
                                  or ("edges" in claims and bool(self.edges_kept_changes))
                                  or ("collision" in claims and not v["d_min_held"])
+                                 or (OBSTACLE_CLAIM in claims and not v["clearance_held"])
                                  or self.n_relaxed > 0 or self.n_infeasible > 0)
         return {
             "claims": claims,
@@ -265,6 +298,7 @@ class RunMetrics:
             "c_violations": self.c_violations if "connectivity" in claims else None,
             "edge_loss_steps": (self.edges_kept_changes or 0) if "edges" in claims else None,
             "collision_steps": self.collision_steps if "collision" in claims else None,
+            "obstacle_steps": self.obstacle_steps if OBSTACLE_CLAIM in claims else None,
             "relaxed_steps": self.n_relaxed,
             "solver_failures": self.n_infeasible,
             "fallback": None if self.fallback is None else dict(self.fallback),
@@ -302,11 +336,7 @@ def deadlock_time(t: np.ndarray, u: np.ndarray, u_des: np.ndarray) -> float:
     t = _f(t)
     if t.size < 2:
         return 0.0
-    K = t.size
-    un = np.linalg.norm(_f(u).reshape(K, -1), axis=1)
-    dn = np.linalg.norm(_f(u_des).reshape(K, -1), axis=1)
-    stuck = (un < DEADLOCK_U) & (dn > DEADLOCK_U_DES)
-    return float(np.sum(np.diff(t)[stuck[:-1]]))
+    return float(np.sum(np.diff(t)[deadlock_steps(u, u_des)[:-1]]))
 
 
 def fallback_counts(qp_status: np.ndarray | None, steps: int) -> dict[str, int] | None:
@@ -344,10 +374,56 @@ def _approach(t: np.ndarray, lam: np.ndarray, eps: float) -> tuple[tuple[float |
     return tuple(times), ok
 
 
-def metrics(columns: Columns, eps: float, d_min: float) -> RunMetrics:
+def deadlock_steps(u: np.ndarray, u_des: np.ndarray) -> np.ndarray:
+    """The steps (bool, one per sample) where the team is stuck (:func:`deadlock_time`'s test)."""
+    K = np.asarray(u).shape[0]
+    un = np.linalg.norm(_f(u).reshape(K, -1), axis=1)
+    dn = np.linalg.norm(_f(u_des).reshape(K, -1), axis=1)
+    return (un < DEADLOCK_U) & (dn > DEADLOCK_U_DES)
+
+
+def _kinds(holding: np.ndarray | None, stuck: np.ndarray | None) -> tuple[dict[str, int] | None, str | None]:
+    """Steps per holding kind at the stuck steps (the last sample excluded, as in
+    :func:`deadlock_time`), and the most frequent kind ('none': no row binding)."""
+    if holding is None or stuck is None or np.asarray(holding).size != stuck.size:
+        return None, None
+    at = np.asarray(holding).astype(str)[:-1][stuck[:-1]]
+    if not at.size:
+        return {}, None
+    names, counts = np.unique(np.where(at == "", "none", at), return_counts=True)
+    kinds = {str(k): int(c) for k, c in zip(names, counts)}
+    return kinds, max(sorted(kinds), key=lambda k: kinds[k])
+
+
+def _through(t: np.ndarray, x: np.ndarray | None, crossing: float | None) -> tuple[float | None, float | None]:
+    """The fraction of robots beyond the line ``x_0 = crossing`` at the end, and the first t with
+    all of them beyond it."""
+    if x is None or crossing is None:
+        return None, None
+    beyond = _f(x)[..., 0] > crossing  # (K+1, N)
+    return float(beyond[-1].mean()), _first_t(t, beyond.all(axis=1))
+
+
+def _edges_formed(x: np.ndarray | None, R: float | None) -> int | None:
+    """Pairs within R at the last step that were not within R at the first."""
+    if x is None or R is None:
+        return None
+    x = _f(x)
+
+    def within(p: np.ndarray) -> np.ndarray:
+        d = p[:, None, :] - p[None, :, :]
+        return np.triu(np.einsum("ijk,ijk->ij", d, d) <= R * R, 1)
+
+    return int(np.sum(within(x[-1]) & ~within(x[0])))
+
+
+def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = None,
+            crossing: float | None = None) -> RunMetrics:
     """The :class:`RunMetrics` of one run from its per-step series (a ``SimResult``, or the
     :func:`frame_columns` of a stored ``steps`` table), with the run's ``filter.eps`` and
-    ``filter.d_min``."""
+    ``filter.d_min``; ``R`` (the range) for the edges formed and ``crossing`` (the first
+    coordinate beyond which a robot is through a passage) for the passage metrics, both from the
+    positions (``columns.x``)."""
     t, lam = _f(columns.t), _f(columns.lambda2)
     dist, H = _f(columns.min_distance), _f(columns.locational_cost)
     n = int(lam.size)
@@ -365,6 +441,12 @@ def metrics(columns: Columns, eps: float, d_min: float) -> RunMetrics:
     margin = None if columns.discrete_margin is None else _f(columns.discrete_margin)
     approach_times, approaches = _approach(t, lam, eps)
     min_distance = float(np.min(dist)) if dist.size else math.nan
+    clear = getattr(columns, "min_clearance", None)
+    clear = None if clear is None or not np.isfinite(_f(clear)).any() else _f(clear)
+    x = getattr(columns, "x", None)
+    stuck = None if u is None or u_des is None or not len(t) else deadlock_steps(u, u_des)
+    kinds, kind = _kinds(getattr(columns, "holding", None), stuck)
+    through, all_through = _through(t, x, crossing)
     return RunMetrics(
         eps=float(eps),
         d_min=float(d_min),
@@ -402,11 +484,18 @@ def metrics(columns: Columns, eps: float, d_min: float) -> RunMetrics:
         collision_binding_steps=_count(columns.collision_binding),
         discrete_retries=None if retries is None or not len(retries) else int(np.sum(_f(retries))),
         discrete_margin_min=float(np.nanmin(margin)) if margin is not None and np.isfinite(margin).any() else None,
+        min_clearance=None if clear is None else float(np.nanmin(clear)),
+        obstacle_steps=None if clear is None else int(np.sum(clear < -D_MIN_TOL)),
+        through_fraction=through,
+        time_all_through=all_through,
+        deadlock_kinds=kinds,
+        deadlock_kind=kind,
+        edges_formed=_edges_formed(x, R),
     )
 
 
 __all__ = [
     "APPROACH_DELTAS", "CLAIMS", "DEADLOCK_U", "DEADLOCK_U_DES", "DELTA_FRAC", "D_MIN_TOL", "FAILED_STATUSES",
     "FALLBACK_STATUSES", "IN_C_TOL", "ZERO_TOL", "Columns", "FrameColumns", "RunMetrics", "approach_key",
-    "c_violations", "deadlock_time", "fallback_counts", "frame_columns", "metrics",
+    "c_violations", "deadlock_steps", "deadlock_time", "fallback_counts", "frame_columns", "metrics",
 ]

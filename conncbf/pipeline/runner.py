@@ -139,7 +139,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
         t_io = time.perf_counter()
         stream.close()
         io_s = io_acc[0] + time.perf_counter() - t_io
-        run_metrics = metrics(result, spec.params.eps, spec.params.d_min)
+        run_metrics = metrics(result, spec.params.eps, spec.params.d_min, R=spec.R, crossing=spec.crossing)
         summary = {**run_metrics.as_dict(), "verdict": run_metrics.verdict(),
                    "guarantee": run_metrics.guarantee(spec.controller), "stopped": result.stopped,
                    "message": result.message, "initial_edges": int(result.initial_edges.shape[0]),

@@ -155,7 +155,7 @@ def test_approach_from_below_is_not_a_violation():
 def test_verdict_on_a_fabricated_run():
     r = m([0.05, 0.12, 0.2, 0.15, 0.11], [2.0, 1.5, 1.2, 1.1, 1.3],
           qp_status=np.array(["solved", "relaxed", "solved", "solved", "infeasible"]))
-    assert r.verdict() == {"h_held": True, "starts_in_C": False, "d_min_held": True, "relaxed_steps": 1,
+    assert r.verdict() == {"h_held": True, "starts_in_C": False, "d_min_held": True, "clearance_held": True, "relaxed_steps": 1,
                            "solver_failures": 1, "ok": False}
     v2 = m([0.2, 0.15, 0.05, 0.0, 0.0], [0.9] * 5).verdict()  # leaves C, disconnects, inside d_min
     assert not v2["h_held"] and not v2["d_min_held"] and not v2["ok"]
