@@ -50,6 +50,9 @@ WORLDS = ("open", "passage")
 PASSAGE_STANDOFF = 1.0
 #: task=passage: the default goal centre lies this far beyond the wall [m]
 GOAL_BEYOND = 2.5
+#: task=passage: the default aim point before the wall lies this far beyond it, in the gap's line
+#: (aiming at the mouth itself, the proportional law would slow to a stop short of it) [m]
+VIA_BEYOND = 1.0
 
 
 def world_obstacles(w: Any, x0: np.ndarray, d_min: float) -> tuple[Obstacles | None, float, tuple[float, float, float]]:
@@ -205,7 +208,7 @@ def build(cfg: DictConfig) -> RunSpec:
         if not math.isfinite(wx) and (t.goal is None or t.via is None):
             raise ParameterError("task.goal", None, "task=passage needs world=passage, or task.goal and task.via")
         goal = [wx + GOAL_BEYOND, gy] if t.goal is None else list(t.goal)
-        via = [wx, gy] if t.via is None else list(t.via)
+        via = [wx + VIA_BEYOND, gy] if t.via is None else list(t.via)
         task_params.update(goal=goal, via=via, spacing=float(t.spacing), v_max=float(t.v_max))
     task = make_task(t.name, float(r.R), **task_params)
     validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)

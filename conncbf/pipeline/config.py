@@ -93,7 +93,7 @@ class TaskConf:
     domain: List[float] = field(default_factory=lambda: list(_default(Coverage, "domain")))
     resolution: int = _default(Coverage, "resolution")
     density: DensityConf = field(default_factory=DensityConf)
-    # task=passage: the goals' centre and the gap's mouth (null: from the world's passage,
+    # task=passage: the goals' centre and the aim point before the wall (null: from the world's passage,
     # conncbf.pipeline.build.passage_targets), the goal grid's spacing and the speed cap
     goal: Optional[List[float]] = None
     via: Optional[List[float]] = None

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conncbf.errors import ConnCBFError
-from conncbf.pipeline.build import GOAL_BEYOND, PASSAGE_STANDOFF, build
+from conncbf.pipeline.build import GOAL_BEYOND, PASSAGE_STANDOFF, VIA_BEYOND, build
 from conncbf.pipeline.config import compose_many
 
 PASSAGE = ["world=passage", "task=passage", "robots.n=5", "filter.d_min=0.3", "seed=2"]
@@ -30,13 +30,13 @@ def test_the_passage_wall_is_placed_from_the_start_and_leaves_the_gap_free():
     assert inner[1] - inner[0] - 2 * 0.1 == pytest.approx(0.8)
     assert np.mean(inner) == pytest.approx(gy)
     assert spec.robot_radius == pytest.approx(0.15)  # d_min / 2: bodies that keep d_min apart
-    # the task goes to the gap's mouth, then to a grid beyond the wall
-    assert spec.task.via == pytest.approx([wx, gy])
+    # the task aims through the gap, then goes to a grid beyond the wall
+    assert spec.task.via == pytest.approx([wx + VIA_BEYOND, gy])
     assert spec.task.goal == pytest.approx([wx + GOAL_BEYOND, gy])
     u = spec.task.desired(spec.x0, 0.0)
-    to_mouth = np.array([wx, gy]) - spec.x0
+    to_mouth = np.array([wx + VIA_BEYOND, gy]) - spec.x0
     cos = np.einsum("ik,ik->i", u, to_mouth) / np.linalg.norm(u, axis=1) / np.linalg.norm(to_mouth, axis=1)
-    assert np.allclose(cos, 1.0)  # every robot starts on the near side: heads for the mouth
+    assert np.allclose(cos, 1.0)  # every robot starts on the near side: aims through the gap
     assert np.linalg.norm(u, axis=1).max() <= spec.task.v_max + 1e-12
 
 

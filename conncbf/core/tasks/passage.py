@@ -2,10 +2,11 @@
 
 Robot ``i`` is driven to a target ``p_i`` with a saturated proportional law,
 ``u_des,i = k (p_i − x_i) · min(1, v_max / (k ‖p_i − x_i‖))``: speed ``k·‖e‖`` near the target, at
-most ``v_max`` far from it. The target is the passage's mouth ``via`` while the robot is on the
-start side of it (its first coordinate below ``via``'s), then its goal ``g_i``: a straight line to
-the goal would press most robots flat against the wall, where the obstacle rows stop them whatever
-the connectivity rows do. The goals form a grid of ``spacing`` around ``goal`` (robot ``i`` at cell ``i``,
+most ``v_max`` far from it. The target is the aim point ``via`` (in the gap's line, a little beyond
+the wall) while the robot is short of it (its first coordinate below ``via``'s), then its goal
+``g_i``. Robots off the gap's line meet the wall on the way, and the obstacle rows turn the push
+into a slide along it towards the gap; a straight line to the goals instead would press robots
+flat against the wall. The goals form a grid of ``spacing`` around ``goal`` (robot ``i`` at cell ``i``,
 row-major, ``ceil(√N)`` columns), so a team that gets through the gap can settle without a
 collision. The obstacles themselves are the world's (``world.*``), seen by the filter only: the
 desired input drives straight at the goals, the filter makes it safe.
