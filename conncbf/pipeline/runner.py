@@ -16,7 +16,6 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from conncbf.core.control import SafetyFilter
 from conncbf.core.record import StepRecord
 from conncbf.core.sim import simulate
 from conncbf.pipeline.build import build, config_warnings
@@ -114,6 +113,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
                 int(cfg.output.flush_every),
                 hz=float(cfg.output.mcap_hz),
                 start_ns=ns_from_iso(m["started"]),
+                obstacles=spec.obstacles,
             )
         mcap_s, io_acc = [0.0], [0.0]
         log_step = _timed(logger.on_step, mcap_s) if logger else None
@@ -130,7 +130,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
             if log_step:
                 log_step(k, rec)
 
-        result = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T, on_step=on_step)
+        result = simulate(spec.x0, spec.task, spec.filter(), spec.dt, spec.T, on_step=on_step)
         if logger:
             t = time.perf_counter()
             logger.close(ok=True)
@@ -139,7 +139,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
         t_io = time.perf_counter()
         stream.close()
         io_s = io_acc[0] + time.perf_counter() - t_io
-        run_metrics = metrics(result, spec.params.eps, spec.params.d_min)
+        run_metrics = metrics(result, spec.params.eps, spec.params.d_min, R=spec.R, crossing=spec.crossing)
         summary = {**run_metrics.as_dict(), "verdict": run_metrics.verdict(),
                    "guarantee": run_metrics.guarantee(spec.controller), "stopped": result.stopped,
                    "message": result.message, "initial_edges": int(result.initial_edges.shape[0]),
