@@ -35,11 +35,12 @@ from conncbf.errors import ConnCBFError, ParameterError, check_positive
 #: per-step figures the filter itself reports (FilterStep attributes of the same name)
 _FILTER_STEP_KEYS = (
     "eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries", "fallback_scale",
+    "holding", "min_clearance",
 )
 #: their value for a filter that does not report them
 _FILTER_STEP_DEFAULTS: dict[str, Any] = {
     "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
-    "fallback_scale": 1.0,
+    "fallback_scale": 1.0, "holding": "", "min_clearance": np.nan,
 }
 
 
@@ -70,6 +71,9 @@ class SimResult:
     discrete_margin: np.ndarray = field(default_factory=lambda: np.zeros(0))
     discrete_retries: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     fallback_scale: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    holding: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
+    #: smallest body clearance to an obstacle per step [m] (NaN: no obstacles)
+    min_clearance: np.ndarray = field(default_factory=lambda: np.zeros(0))
     stopped: bool = False
     message: str = ""
     wall_s: float = 0.0
@@ -82,7 +86,9 @@ class SimResult:
         for name in _FILTER_STEP_KEYS:
             if np.asarray(getattr(self, name)).size != K:
                 fill = _FILTER_STEP_DEFAULTS[name]
-                setattr(self, name, np.full(K, fill, dtype=float if isinstance(fill, float) else int))
+                kind = float if isinstance(fill, float) else object if isinstance(fill, str) else int
+                setattr(self, name, np.full(K, fill, dtype=kind))
+
 
     @property
     def n_steps(self) -> int:
@@ -243,6 +249,7 @@ _COLUMN_DTYPES: dict[str, type] = {
     "n_constraints": int,
     "n_active": int,
     "qp_status": object,
+    "holding": object,
     "qp_iterations": int,
     "edges_kept": int,
     "degenerate": bool,
