@@ -401,7 +401,7 @@ def _through(t: np.ndarray, x: np.ndarray | None, crossing: float | None) -> tup
     if x is None or crossing is None:
         return None, None
     beyond = _f(x)[..., 0] > crossing  # (K+1, N)
-    return float(beyond[-1].mean()), _first_t(t, beyond.all(axis=1))
+    return float(beyond[-1].mean()), _first_t(t, np.asarray(beyond.all(axis=1)))
 
 
 def _edges_formed(x: np.ndarray | None, R: float | None) -> int | None:
