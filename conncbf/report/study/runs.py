@@ -35,7 +35,14 @@ METRICS: tuple[tuple[str, str, bool, str], ...] = (
     ("max_slack", "1", True, "max slack"),
     ("deadlock_time", "s", True, "deadlock time"),
     ("ms_per_step", "ms", True, "median QP ms/step"),
+    ("min_clearance", "m", False, "min obstacle clearance"),
+    ("through_fraction", "1", False, "fraction through"),
+    ("time_all_through", "s", True, "time all through"),
+    ("edges_formed", "1", False, "edges formed"),
 )
+#: run metrics that need the positions, which the steps table does not hold: read from the
+#: manifest's summary (written by the runner from the full result)
+FROM_SUMMARY = ("through_fraction", "time_all_through", "edges_formed", "deadlock_kinds", "deadlock_kind")
 #: time series of the study figures: (steps column, y label TeX, y label mpl, file stem, the
 #: quantity's lower bound, its reference line: "eps" / "d_min" of the runs, or None)
 SERIES: tuple[tuple[str, str, str, str, float, str | None], ...] = (
@@ -166,7 +173,8 @@ def load_study(paths: Runs | list[RunData], notes: list[str]) -> list[StudyRun]:
         dl = summ.get("deadlock_time")
         if dl is None:
             dl = _deadlock(r.path, r.t)
-        rm = replace(metrics(frame_columns(r.steps), eps, d_min), deadlock_time=dl)
+        rm = replace(metrics(frame_columns(r.steps), eps, d_min), deadlock_time=dl,
+                     **{k: summ[k] for k in FROM_SUMMARY if summ.get(k) is not None})
         hive = _hive(r.path)
         kv = {k: _value(r.manifest, hive, k) or "?" for k in keys}
         series = {"t": r.t, **{c[0]: r.col(c[0]) for c in SERIES}}

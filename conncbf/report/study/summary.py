@@ -51,7 +51,8 @@ def small_n_warning(st: StudyTables) -> list[str]:
             ""]
 
 
-MD_METRICS = ("final_H", "min_lambda2", "min_distance_margin", "time_below_eps", "deadlock_time", "ms_per_step")
+MD_METRICS = ("final_H", "min_lambda2", "min_distance_margin", "time_below_eps", "deadlock_time", "ms_per_step",
+              "through_fraction", "time_all_through", "min_clearance")
 
 
 def summary_md(res: Report, n_runs: int) -> str:
@@ -72,11 +73,16 @@ def summary_md(res: Report, n_runs: int) -> str:
     L += ["", "## Safety verdict per group", "",
           "h held: never disconnected and at no step λ2(t_k) < min(λ2(t_k−1), ε) − 1e-9 — inside C = {λ2 ≥ ε} it "
           "stayed there, from a start below ε it rose towards C without falling back (it need not reach ε within T); "
-          "d_min held: min distance ≥ d_min − 1e-9; outside C at start: λ2(0) < ε − 1e-9.",
+          "d_min held: min distance ≥ d_min − 1e-9; with obstacles also every body's clearance ≥ −1e-9 m (a "
+          "violation is any of the three failing); outside C at start: λ2(0) < ε − 1e-9. With a passage: "
+          "all_through — every robot's body past the wall by T; deadlock — some time with the team stuck "
+          "(‖u‖ < 1e-3 m/s while ‖u_des‖ > 0.1 m/s).",
           "Rates k/n with 95 % Wilson intervals (scipy.stats.binomtest(...).proportion_ci(method='wilson')).", ""]
-    rnames = ("verdict_ok", "violation", "starts_outside_C", "relaxed", "disconnected", "solver_failure")
+    rnames = ["verdict_ok", "violation", "starts_outside_C", "relaxed", "disconnected", "solver_failure"]
+    rnames += [e for e in ("all_through", "deadlock") if any(r["event"] == e for r in st.rates)]
     ridx = {(tuple(r[k] for k in keys), r["event"]): r for r in st.rates}
-    L += summary.table([*keys, *rnames], ([*gk, *(_rate(ridx[(gk, n)]) for n in rnames)] for gk in st.groups))
+    L += summary.table([*keys, *rnames], ([*gk, *(_rate(ridx[(gk, n)]) if (gk, n) in ridx else "–" for n in rnames)]
+                                          for gk in st.groups))
     if st.pairs:
         others = [k for k in keys if k != "controller"]
         L += ["", "## Paired by seed (A − B)", "",

@@ -14,7 +14,8 @@ from conncbf.report.style import CONTROLLER_COLORS
 UNITS = {m: u for m, u, _, _ in METRICS}
 LOWER_BETTER = {m: lb for m, _, lb, _ in METRICS}
 #: metrics of the paired controller comparison
-PAIRED = ("final_H", "min_lambda2", "time_below_eps", "deadlock_time", "ms_per_step")
+PAIRED = ("final_H", "min_lambda2", "time_below_eps", "deadlock_time", "ms_per_step", "through_fraction",
+          "time_all_through")
 
 
 def group_runs(runs: list[StudyRun], keys: list[str]) -> dict[tuple[str, ...], list[StudyRun]]:
@@ -76,21 +77,31 @@ def paired_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str])
 
 
 def rate_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) -> list[dict[str, Any]]:
-    """Per group: any violation (h or d_min), a start outside C (lambda2(0) < eps: the guarantee
-    there is the approach from below), any relaxed step, disconnection, solver failure, verdict ok
-    -- each as k/n with its Wilson interval."""
+    """Per group: any violation (h, d_min or obstacle clearance), a start outside C (lambda2(0) < eps:
+    the guarantee there is the approach from below), any relaxed step, disconnection, solver
+    failure, verdict ok -- each as k/n with its Wilson interval; with a passage (runs that report
+    ``through_fraction``) also ``all_through`` (every robot through by T) and ``deadlock`` (any time
+    with the team stuck), over the runs that report them."""
     rows = []
-    tests = {
-        "violation": lambda r: not (r.verdict["h_held"] and r.verdict["d_min_held"]),
+    tests: dict[str, Any] = {
+        "violation": lambda r: not (r.verdict["h_held"] and r.verdict["d_min_held"] and r.verdict.get("clearance_held", True)),
         "starts_outside_C": lambda r: not r.verdict.get("starts_in_C", True),
         "relaxed": lambda r: r.verdict["relaxed_steps"] > 0,
         "disconnected": lambda r: r.scalars.get("disconnect_time") is not None,
         "solver_failure": lambda r: r.verdict["solver_failures"] > 0,
         "verdict_ok": lambda r: r.verdict["ok"],
     }
+    #: events defined only for some runs: (name, the scalar they need, the test)
+    optional = (("all_through", "through_fraction", lambda r: r.scalars["through_fraction"] >= 1.0),
+                ("deadlock", "deadlock_time", lambda r: r.scalars["deadlock_time"] > 0.0))
     for gk, rs in groups.items():
         for name, f in tests.items():
             rows.append({**dict(zip(keys, gk)), "event": name, **stats.wilson(sum(bool(f(r)) for r in rs), len(rs))})
+        for name, need, f in optional:
+            have = [r for r in rs if r.scalars.get(need) is not None]
+            if have and (name != "deadlock" or any(r.scalars.get("through_fraction") is not None for r in rs)):
+                rows.append({**dict(zip(keys, gk)), "event": name,
+                             **stats.wilson(sum(bool(f(r)) for r in have), len(have))})
     return rows
 
 
