@@ -8,6 +8,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import NoReturn
 
 import typer
 from rich.console import Console
@@ -37,7 +38,7 @@ out = Console() if sys.stdout.isatty() else Console(width=200)
 PASS = {"allow_extra_args": True, "ignore_unknown_options": True}
 
 
-def fail(msg: str, code: int = 1) -> None:
+def fail(msg: str, code: int = 1) -> NoReturn:
     console.print(f"[bold red]error:[/] {msg}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
@@ -840,9 +841,9 @@ def regress(
     ct = Table(title="claims of the paper (conncbf.paper.claims)")
     for c in ("claim", "experiment", "value", "threshold (compared with)", "verdict"):
         ct.add_column(c)
-    for c in claims:
-        ct.add_row(c["claim"], c["experiment"], _fmt(c["value"]), c["compared"], c["verdict"],
-                   style="red" if c["verdict"] == "FAIL" else "")
+    for v in claims:
+        ct.add_row(v["claim"], v["experiment"], _fmt(v["value"]), v["compared"], v["verdict"],
+                   style="red" if v["verdict"] == "FAIL" else "")
     out.print(ct)
     out.print(headline(claims), highlight=False)
     for n in notes if only else []:

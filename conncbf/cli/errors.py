@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 from hydra.errors import HydraException, MissingConfigException
 from omegaconf.errors import OmegaConfBaseException
 
 from conncbf.errors import ConnCBFError
 
 
-def _chain(e: BaseException):
-    seen = set()
+def _chain(e: BaseException | None) -> Iterator[BaseException]:
+    seen: set[int] = set()
     while e is not None and id(e) not in seen:
         seen.add(id(e))
         yield e

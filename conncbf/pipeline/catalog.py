@@ -300,7 +300,7 @@ def load(root: Path | str = "results", where: Iterable[str] = ()) -> pl.LazyFram
         lits += [pl.lit(row[c], dtype=SCHEMA[c]).alias(c) for c in PARAMS]
         present = pl.read_parquet_schema(p)
         typed = {c: t for c, t in STEPS_SCHEMA.items() if c in present and present[c] != t}
-        frames.append(pl.scan_parquet(p).cast(typed).with_columns(lits))
+        frames.append(pl.scan_parquet(p).cast(pl.Schema(typed)).with_columns(lits))
     if not frames:
         raise ConnCBFError(f"{root}: no completed run")
     return pl.concat(frames, how="diagonal_relaxed")

@@ -110,8 +110,8 @@ def compare_runs(refs: Sequence[str], root: Path | str) -> RunsComparison:
         vals = tuple(f.get(k) for f in flats)
         if any(v != vals[0] for v in vals[1:]):
             diff.append((k, vals))
-    vals = [_values(m) for m in ms]
-    rows = tuple((k, tuple(v[k] for v in vals)) for k in METRICS if any(v[k] is not None for v in vals))
+    values = [_values(m) for m in ms]
+    rows = tuple((k, tuple(v[k] for v in values)) for k in METRICS if any(v[k] is not None for v in values))
     return RunsComparison(names, tuple(refs), tuple(m.get("status") for m in ms), tuple(diff), rows)
 
 

@@ -94,7 +94,7 @@ def expand_sweep(overrides: list[str]) -> list[list[str]]:
         if o.is_sweep_override():
             axes.append([f"{key}={v}" for v in o.sweep_string_iterator()])
         else:
-            axes.append([o.input_line])
+            axes.append([o.input_line or f"{key}={o.get_value_element_as_str()}"])
     return [list(c) for c in itertools.product(*axes)] if axes else [[]]
 
 

@@ -139,7 +139,7 @@ def _rows(a: np.ndarray) -> list:
     a = np.asarray(a, dtype=float)
     if np.isfinite(a).all():
         return a.tolist()
-    return np.where(np.isfinite(a), a, None).tolist()
+    return np.where(np.isfinite(a), a, np.array(None, dtype=object)).tolist()
 
 
 def _dumps(obj: Any) -> bytes:

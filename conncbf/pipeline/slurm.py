@@ -102,7 +102,7 @@ except ImportError:  # pragma: no cover - submitit is a dependency of the launch
     _Watcher = object  # type: ignore[assignment,misc]
 
 
-class _SqueueWatcher(_Watcher):  # type: ignore[misc,valid-type]
+class _SqueueWatcher(_Watcher):
     def update(self) -> None:
         todo = sorted(self._registered - self._finished)
         if not todo:

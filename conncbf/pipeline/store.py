@@ -95,7 +95,7 @@ def _column(f: Field, values: object, K: int) -> pa.Array:
     return pa.array(np.asarray(values, dtype=np.dtype(f.dtype)).reshape(K), type=ARROW_TYPES[f.dtype])
 
 
-def steps_table(result: SimResult, k0: int = 0) -> dict[str, pa.Array]:
+def steps_table(result: SimResult | _Chunk, k0: int = 0) -> dict[str, pa.Array]:
     """The ``steps`` columns: ``step`` then one column per :data:`STEP_FIELDS` entry, read from
     the :class:`SimResult` attribute of the same name (``k0``: index of its first step)."""
     K = result.n_steps
@@ -105,7 +105,7 @@ def steps_table(result: SimResult, k0: int = 0) -> dict[str, pa.Array]:
     return cols
 
 
-def robots_table(result: SimResult, k0: int = 0) -> dict[str, pa.Array]:
+def robots_table(result: SimResult | _Chunk, k0: int = 0) -> dict[str, pa.Array]:
     x = np.asarray(result.x, dtype=np.float64)
     K, N, n = x.shape
     cols: dict[str, pa.Array] = {
@@ -137,7 +137,7 @@ def distances_every(K: int, N: int, max_rows: int = DISTANCES_MAX_ROWS) -> int:
     return max(1, -(-K * P // max_rows))
 
 
-def distances_table(result: SimResult, R: float, every: int = 1, k0: int = 0,
+def distances_table(result: SimResult | _Chunk, R: float, every: int = 1, k0: int = 0,
                     local: np.ndarray | None = None) -> dict[str, pa.Array]:
     """All pairwise distances at every ``every``-th step (and the last): the table is N(N-1)/2 rows
     per stored step, so at large N it is decimated in time (:func:`distances_every`). ``local``
@@ -155,7 +155,7 @@ def distances_table(result: SimResult, R: float, every: int = 1, k0: int = 0,
     K, N, _ = x.shape
     i, j = np.triu_indices(N, k=1)
     P = i.size
-    d2 = np.zeros((K, i.size))
+    d2: np.ndarray = np.zeros((K, i.size))
     for d in range(x.shape[2]):  # per component: ~4x faster than one (K, P, n) difference array
         xd = np.ascontiguousarray(x[:, :, d])
         diff = xd[:, i] - xd[:, j]
@@ -203,7 +203,7 @@ def write_run_tables(
         R = float(result.params["R"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError("result.params['R'] (the communication range) is required") from exc
-    builders = {
+    builders: dict[str, tuple[dict[str, pa.Array], dict[str, str]]] = {
         "steps": (steps_table(result), {}),
         "robots": (robots_table(result), {}),
     }
@@ -266,7 +266,7 @@ class TableStream:
                       "distances": {"conncbf.R": repr(self.R), "conncbf.distances_every": str(self.every)}}
         self._buf: list = []
         self._k0 = 0
-        self._last = None  # (k, rec) of the last step seen
+        self._last: tuple[int, object] | None = None  # (k, rec) of the last step seen
         self._stored_last = False
         self._parts = 0
         for name in self.tables:

@@ -65,6 +65,9 @@ def build_report(
     out.mkdir(parents=True, exist_ok=True)
     before = files.present(out)  # the user's files: never recorded, so never removed
     res: Report | None = None
+    paper: list[RunData] | None
+    notes: list[str]
+    more: list[str]
     try:
         if isinstance(runs, RunSet):
             paper, study, notes, more = runs.completed, None, [], []

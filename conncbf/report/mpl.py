@@ -9,7 +9,7 @@ from typing import Any
 
 from conncbf.report.style import COLORS
 
-STYLE = {
+STYLE: dict[str, Any] = {
     "dpi": 120,
     "panel_size": (4.2, 3.4),  # inches per panel
     "snapshot_size": (3.2, 3.4),

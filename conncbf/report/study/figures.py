@@ -99,8 +99,7 @@ def write_figures(res: Report, png: bool) -> list[list[str]]:
         blocks, drawn = [], []
         for pi, (rest, ctrl) in enumerate(panels.items()):
             runs = [r for rs in ctrl.values() for r in rs]
-            got = {c: curves(rs, col, lower) for c, rs in ctrl.items()}
-            got = {c: g for c, g in got.items() if g is not None}
+            got = {c: g for c, rs in ctrl.items() if (g := curves(rs, col, lower)) is not None}
             if not got:
                 continue
             # one grid per panel: the controllers' grids joined on t (identical for one sweep's runs)
