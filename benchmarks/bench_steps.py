@@ -33,7 +33,10 @@ _CHILD = r"""
 import json, sys, cProfile, pstats
 from conncbf.core.control import SafetyFilter, FilterParams
 from conncbf.core.sim import simulate
-from conncbf.pipeline.build import build
+try:
+    from conncbf.pipeline.build import build
+except ImportError:  # a baseline from before the config split
+    from conncbf.pipeline.config import build
 from conncbf.pipeline.config import compose_many
 exps, solvers, calls, cvx = json.loads(sys.argv[1])
 out = []

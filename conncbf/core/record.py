@@ -79,7 +79,8 @@ STEP_FIELDS: tuple[Field, ...] = (
         "holding",
         "str",
         "",
-        "row kinds with a positive multiplier at the solution, '+'-joined (connectivity, local, collision, obstacle)",
+        "row kinds with a positive multiplier at the solution, '+'-joined (connectivity, local, collision, obstacle;"
+        " cone blocks -- the eigenspace LMI, the speed limit -- not counted)",
     ),
     Field(
         "min_clearance",

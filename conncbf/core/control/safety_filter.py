@@ -107,11 +107,16 @@ class _Tightening:
     obst: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def any(self) -> bool:
-        return self.conn > 0.0 or bool(self.local.any()) or bool(self.pairs) or bool(self.obst.any())
+        return self.conn > 0.0 or bool(self.local.any()) or bool(self.pairs) or bool(self.obst.size and self.obst.any())
 
     def cleared(self) -> _Tightening:
         """No tightening, with this one's row counts."""
         return _Tightening(local=np.zeros_like(self.local), obst=np.zeros_like(self.obst))
+
+
+#: no margins (a shared, read-only empty array)
+_NO_MARGINS = np.zeros(0)
+_NO_MARGINS.flags.writeable = False
 
 
 @dataclass
@@ -125,7 +130,7 @@ class _Check:
     local: np.ndarray
     pairs: dict[tuple[int, int], float]
     state: GraphState | None
-    obst: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    obst: np.ndarray = field(default_factory=lambda: _NO_MARGINS)
     obst_state: ObstacleState | None = None
 
 
@@ -248,7 +253,7 @@ class SafetyFilter:
         margin, retries, fb, scale = math.nan, 0, "", 1.0
         if verify and res.found:
             res, margin, retries, fb, scale = self._verify(st, u_des, h, gen, blocks, cones, res, mu)
-        holding = "+".join(k for k in HOLDING_KINDS if res.binding(k).size) if res.found else ""
+        holding = res.holding(HOLDING_KINDS) if res.found else ""
         return FilterStep(
             res.u, lam, h, st.degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
             int(res.binding("collision").size), fb, scale, holding, clear,
@@ -439,7 +444,8 @@ class SafetyFilter:
             if new:
                 active = np.vstack([active.reshape(-1, 2), np.asarray(new)])
             loc = np.union1d(loc, new_loc)
-            obs = np.union1d(obs, new_obs)
+            if new_obs.size:
+                obs = np.union1d(obs, new_obs)
         else:  # pragma: no cover - safety net: every row that could ever bind
             p = self.params
             U = p.u_max if p.u_max is not None else 2.0 * speed(res.u)
@@ -506,7 +512,7 @@ class SafetyFilter:
                 pairs = dict(zip(zip(close.i.tolist(), close.j.tolist()), g.tolist()))
             elif nxt is None:
                 margins.append(-math.inf)
-        obst = np.zeros(0)
+        obst = _NO_MARGINS
         ost = None
         if gen.base_obstacle is not None:
             assert self.obstacles is not None

@@ -298,6 +298,15 @@ class QPResult:
         out = by_kind.get(kind)
         return out if out is not None else _NO_ROWS
 
+    def holding(self, kinds: tuple[str, ...], rtol: float = 1e-7) -> str:
+        """The kinds among ``kinds`` with a binding row (:meth:`binding`), ``+``-joined in that
+        order (cone blocks -- the eigenspace LMI, the speed limit -- are not rows and not counted)."""
+        if not kinds:
+            return ""
+        self.binding(kinds[0], rtol)  # fills the per-kind cache
+        by_kind = self.__dict__["_binding"][rtol]
+        return "+".join(k for k in kinds if k in by_kind and by_kind[k].size)
+
     @property
     def n_active(self) -> int:
         return int(sum(len(v) for v in self.active.values())) + self.cone_active
