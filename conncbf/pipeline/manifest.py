@@ -151,9 +151,9 @@ def read_manifest(run_dir: Path) -> dict | None:
     if not p.exists():
         return None
     try:
-        m = json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError) as e:
-        raise ConnCBFError(f"{p}: unreadable manifest ({e})") from None
+        m = json.loads(p.read_bytes())  # bytes: a non-UTF-8 byte is a ValueError here, not a crash
+    except (OSError, ValueError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise ConnCBFError(f"{p}: unreadable manifest ({' '.join(str(e).split())})") from None
     if not isinstance(m, dict) or "status" not in m:
         raise ConnCBFError(f"{p}: not a conncbf manifest")
     return m

@@ -222,3 +222,27 @@ def test_load_is_every_step_with_its_parameters(real_runs):
 def test_load_without_completed_runs_is_one_line(tree):
     with pytest.raises(ConnCBFError, match="no completed run"):
         load(tree / "empty")
+
+
+def test_a_non_utf8_byte_in_one_manifest_is_that_run_corrupt(real_runs, tmp_path):
+    """One bad byte in one manifest: catalog and load() name that run corrupt, the other is read."""
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from conncbf.cli.app import app
+
+    root = tmp_path / "r"
+    shutil.copytree(real_runs, root)
+    mp = root / "s1" / "manifest.json"
+    blob = mp.read_bytes()
+    i = blob.index(b'"experiment"')
+    mp.write_bytes(blob[:i + 2] + b"\xff" + blob[i + 3:])
+    cat = catalog(root)
+    st = dict(zip(cat["run"].to_list(), cat["status"].to_list()))
+    assert st == {"s1": "corrupt", "s2": "completed"}
+    assert str(mp) in cat.filter(pl.col("run") == "s1")["error"][0]
+    with pytest.warns(UserWarning, match="skipping corrupt run s1"):
+        assert load(root).collect()["run"].unique().to_list() == ["s2"]
+    r = CliRunner().invoke(app, ["runs", "show", str(root / "s1")])
+    assert r.exit_code == 2 and str(mp) in r.output and "Traceback" not in r.output
