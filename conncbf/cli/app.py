@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -39,56 +38,6 @@ def fail(msg: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
-def _root_of(overrides: list[str]) -> Path:
-    for o in overrides:
-        if o.startswith("output.root="):
-            return Path(o.split("=", 1)[1])
-    return Path("results")
-
-
-def _validate(combos: list[list[str]]) -> None:
-    """Compose and range-check every job's config before anything runs (one line on error); print
-    each distinct :func:`~conncbf.pipeline.build.config_warnings` line once (stderr)."""
-    from conncbf.pipeline.build import build, config_warnings
-    from conncbf.pipeline.config import compose_many
-    from conncbf.pipeline.hydra_app import check_output_root
-    from conncbf.pipeline.overrides import check_overrides
-
-    plain = [[o for o in c if not o.lstrip("+~").startswith("hydra")] for c in combos]
-    for c in plain:
-        check_overrides(c)
-    roots: set[str] = set()
-    warned: dict[str, int] = {}
-    for combo, cfg in zip(combos, compose_many(plain)):
-        if str(cfg.output.root) not in roots:
-            roots.add(str(cfg.output.root))
-            check_output_root(Path(str(cfg.output.root)))
-        try:
-            spec = build(cfg)
-        except ConnCBFError as e:
-            extra = f" (job: {' '.join(combo)})" if len(combos) > 1 else ""
-            raise ConnCBFError(f"{e}{extra}") from None
-        for w in config_warnings(spec):
-            warned[w] = warned.get(w, 0) + 1
-    for w, n in warned.items():
-        jobs = f" ({n} of {len(combos)} jobs)" if len(combos) > 1 else ""
-        console.print(f"[yellow]warning:[/] {w}{jobs}", highlight=False, soft_wrap=True)
-
-
-def _call_hydra(argv: list[str]) -> None:
-    from conncbf.pipeline.hydra_app import hydra_main
-
-    old = sys.argv
-    sys.argv = ["conncbf", *argv]
-    try:
-        hydra_main()
-    except SystemExit as e:
-        if e.code not in (0, None):
-            raise ConnCBFError("Hydra stopped with an error (see above)") from None
-    finally:
-        sys.argv = old
-
-
 #: Hydra's own flags that print something instead of running (``--cfg job``, ``--info``, ...)
 HYDRA_INFO_FLAGS = ("--cfg", "-c", "--info", "-i", "--hydra-help", "--shell-completion", "-sc")
 
@@ -119,10 +68,23 @@ def check_flags(cmd: str, args: list[str]) -> None:
                            f"or task=coverage; see conncbf {cmd} --help)")
 
 
+def _say(line: str) -> None:
+    """A line the pipeline says before it launches (``warning: ...``, ``note: ...``, the sweep's
+    folder), on stderr; the text is shown as is (no markup: values hold brackets)."""
+    from rich.text import Text
+
+    t = Text(line)
+    if line.startswith(("warning:", "note:")):
+        t.stylize("yellow", 0, line.index(":") + 1)
+    console.print(t, highlight=False, soft_wrap=True)
+
+
 def _pass_to_hydra(args: list[str]) -> None:
     """Hand Hydra's own flags to Hydra unchanged (it prints and exits; nothing runs)."""
+    from conncbf.pipeline.hydra_app import call_hydra
+
     try:
-        _call_hydra(args)
+        call_hydra(args)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
 
@@ -161,7 +123,7 @@ checks.allow_collision_start=true override the pre-run checks.
 
 @app.command(context_settings=PASS, help=RUN_HELP, short_help="Run one simulation (arguments: Hydra overrides).")
 def run(ctx: typer.Context) -> None:
-    from conncbf.pipeline.manifest import new_id, read_manifest
+    from conncbf.pipeline.sweep import run_single
 
     overrides = list(ctx.args)
     if any(o in ("-m", "--multirun") for o in overrides):
@@ -173,15 +135,9 @@ def run(ctx: typer.Context) -> None:
     if _hydra_info(overrides):
         return _pass_to_hydra(overrides)
     try:
-        _validate([overrides])
-        run_id = new_id()
-        _call_hydra([*overrides, f"output.run_id={run_id}"])
-        run_dir = _root_of(overrides) / run_id
-        m = read_manifest(run_dir)
+        m, run_dir = run_single(overrides, say=_say)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
-    if m is None:
-        fail(f"{run_dir}: the run left no manifest")
     _print_run_line(m, run_dir)
     if m["status"] != "completed":
         raise typer.Exit(1)
@@ -239,52 +195,34 @@ def _fallbacks_used(g: dict | None) -> str:
     return f"  — guarantee held; {_steps(sum(fb.values()), 'with a safety fallback')} ({', '.join(f'{k} {v}' for k, v in fb.items())})"
 
 
-def _count(sweep_dir: Path) -> tuple[int, int, int]:
-    """Completed, failed and stopped runs in ``sweep_dir`` so far (unreadable manifests: not yet)."""
-    from conncbf.pipeline.catalog import find_runs
-    from conncbf.pipeline.manifest import read_manifest
-
-    done = failed = stopped = 0
-    for d in find_runs(sweep_dir):
-        try:
-            st = (read_manifest(d) or {}).get("status")
-        except ConnCBFError:
-            continue
-        done += st == "completed"
-        failed += st == "failed"
-        stopped += st == "stopped"
-    return done, failed, stopped
+def _describe(counts) -> str:
+    """``done d · failed f`` (and any other final status) for the progress bar."""
+    other = [f"{k} {v}" for k, v in sorted(counts.items()) if k not in ("completed", "failed") and v]
+    return " · ".join([f"done {counts.get('completed', 0)}", f"failed {counts.get('failed', 0)}", *other])
 
 
-def _describe(d: int, f: int, s: int) -> str:
-    return f"done {d} · failed {f}" + (f" · stopped {s}" if s else "")
+class _Bar:
+    """The sweep's live progress bar (rich, on stderr), started at its first update; the
+    pipeline calls it with the counts of final statuses so far (from a thread of its own)."""
 
+    def __init__(self) -> None:
+        self.prog = None
+        self.task = None
 
-def _progress_thread(sweep_dir: Path, total: int, stop: threading.Event) -> threading.Thread:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    def __call__(self, counts, total: int) -> None:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    def loop() -> None:
-        with Progress(
-            TextColumn("[bold]sweep[/]"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.description}"),
-            TimeRemainingColumn(),
-            console=console,
-            transient=False,
-        ) as prog:
-            t = prog.add_task("", total=total)
-            while True:
-                d, f, s = _count(sweep_dir)
-                prog.update(t, completed=d + f + s, description=_describe(d, f, s))
-                if stop.wait(0.5):
-                    d, f, s = _count(sweep_dir)
-                    prog.update(t, completed=d + f + s, description=_describe(d, f, s))
-                    return
+        if self.prog is None:
+            self.prog = Progress(TextColumn("[bold]sweep[/]"), BarColumn(), MofNCompleteColumn(),
+                                 TextColumn("{task.description}"), TimeRemainingColumn(), console=console)
+            self.prog.start()
+            self.task = self.prog.add_task("", total=total)
+        self.prog.update(self.task, completed=sum(counts.values()), description=_describe(counts))
 
-    th = threading.Thread(target=loop, daemon=True)
-    th.start()
-    return th
+    def close(self) -> None:
+        if self.prog is not None:
+            self.prog.stop()
+            self.prog = None
 
 
 @app.command(context_settings=PASS, short_help="Hydra multirun over the overrides' cartesian product.")
@@ -330,48 +268,41 @@ def sweep(
     _sweep_impl(args, jobs, resume, progress)
 
 
+def _run_sweep(args: list[str], jobs: int, resume: str | None, progress: bool,
+               sweep_id: str | None = None):
+    """Run (or resume) a sweep (:func:`conncbf.pipeline.sweep.run_sweep`) and show its runs; return
+    the :class:`~conncbf.pipeline.sweep.SweepOutcome`. Exits 2 on bad input (nothing written),
+    128 + the signal when interrupted (saying how to resume)."""
+    from conncbf.pipeline.sweep import Interrupted, run_sweep
+
+    bar = _Bar() if progress else None
+    try:
+        outcome = run_sweep(args, jobs, resume, sweep_id, say=_say, on_progress=bar)
+    except Interrupted as e:
+        if bar:
+            bar.close()
+        console.print(str(e), style="yellow", highlight=False, markup=False, soft_wrap=True)
+        raise typer.Exit(128 + e.signum) from None
+    except USER_ERRORS as e:
+        if bar:
+            bar.close()
+        fail(one_line(e), 2)
+    if bar:
+        bar.close()
+    cat = outcome.catalog()
+    _print_catalog(cat, title=f"sweep {outcome.plan.sweep_id} ({outcome.wall_s:.1f} s)", jobs=_slurm_jobs(cat))
+    _print_guarantees(cat)
+    return outcome
+
+
 def _sweep_impl(args: list[str], jobs: int, resume: str | None, progress: bool, sweep_id: str | None = None) -> Path:
     """Run (or resume) a sweep; return its folder. Exits 1 (after the summary) when runs did not
     complete, 2 on bad input. ``sweep_id`` names a new sweep (default: a fresh id)."""
-    from conncbf.pipeline.catalog import catalog
-    from conncbf.pipeline.hydra_app import check_folder_names, expand_sweep
-    from conncbf.pipeline.locks import locked
-    from conncbf.pipeline.manifest import new_id
-
-    overrides = [o for o in args if o not in ("-m", "--multirun")]
-    try:
-        if resume:
-            sweep_dir = Path(resume) if (Path(resume) / "sweep.json").exists() else _root_of(overrides) / resume
-            meta_p = sweep_dir / "sweep.json"
-            if not meta_p.exists():
-                raise ConnCBFError(f"--resume {resume}: no sweep.json in {sweep_dir}")
-            meta = json.loads(meta_p.read_text())
-            if overrides and overrides != meta["overrides"]:
-                raise ConnCBFError("--resume reruns the sweep's own overrides; do not pass new ones")
-            overrides = list(meta["overrides"])
-            sweep_id, root = sweep_dir.name, sweep_dir.parent
-        else:
-            sweep_id, root = sweep_id or new_id("sweep-"), _root_of(overrides)
-            sweep_dir = root / sweep_id
-        combos = expand_sweep(overrides)
-        check_folder_names(combos)
-        _validate(combos)
-        own_launcher = any(o.startswith(("hydra/launcher=", "hydra.launcher.n_jobs")) for o in overrides)
-        sweep_dir.mkdir(parents=True, exist_ok=True)
-        with locked(sweep_dir, "sweep"):
-            if resume:
-                _say_resume(sweep_dir, len(combos))
-            wall = _launch(sweep_dir, sweep_id, root, overrides, combos, jobs, own_launcher, progress)
-        cat = catalog(sweep_dir)
-    except USER_ERRORS as e:
-        fail(one_line(e), 2)
-    _print_catalog(cat, title=f"sweep {sweep_id} ({wall:.1f} s)", jobs=_slurm_jobs(cat))
-    _print_guarantees(cat)
-    bad = cat.filter(cat["status"] != "completed")
-    if len(bad) or len(cat) < len(combos):
-        names = ", ".join(bad["run"].to_list()) or "missing runs"
-        fail(f"{len(bad)} of {len(combos)} runs did not complete: {names}")
-    return sweep_dir
+    outcome = _run_sweep(args, jobs, resume, progress, sweep_id)
+    line = outcome.closing_line()
+    if line:
+        fail(line)
+    return outcome.sweep_dir
 
 
 #: at most this many runs are named in the sweep's "lost the guarantee" line
@@ -401,48 +332,6 @@ def _print_guarantees(cat) -> None:
     style = "bold red" if lost else "green"
     out.print(f"[{style}]{len(lost)} of {len(claimed)} runs lost the guarantee[/]"
               + (": " + "; ".join(lost[:LOST_SHOWN]) + more if lost else ""), highlight=False, soft_wrap=True)
-
-
-def _say_resume(sweep_dir: Path, n_runs: int) -> None:
-    """One line: which runs ``--resume`` skips (complete, or stopped: final) and which it reruns."""
-    from collections import Counter
-
-    from conncbf.pipeline.catalog import catalog
-
-    st = Counter(catalog(sweep_dir)["status"].to_list())
-    done = st.pop("completed", 0) + st.pop("stopped", 0)
-    missing = max(n_runs - done - sum(st.values()), 0)
-    again = [f"{k} {v}" for k, v in sorted(st.items())] + ([f"not started {missing}"] if missing else [])
-    console.print(f"resume: skipping {done} of {n_runs} runs (complete or stopped); rerunning "
-                  f"{n_runs - done}" + (f" ({', '.join(again)})" if again else ""), highlight=False)
-
-
-def _launch(sweep_dir: Path, sweep_id: str, root: Path, overrides: list[str], combos: list[list[str]],
-            jobs: int, own_launcher: bool, progress: bool) -> float:
-    """Write ``sweep.json`` and run the sweep through Hydra (the caller holds the sweep lock)."""
-    from conncbf.pipeline.atomic import atomic_write_bytes
-    from conncbf.pipeline.hydra_app import PARENT_ENV
-    from conncbf.pipeline.manifest import now_iso
-
-    meta = {"sweep_id": sweep_id, "overrides": overrides, "jobs": jobs, "n_runs": len(combos), "started": now_iso()}
-    atomic_write_bytes(sweep_dir / "sweep.json", json.dumps(meta, indent=2).encode())
-    # absolute: a reused launcher worker may sit in another working directory
-    argv = ["--multirun", *overrides, f"output.root={root.resolve()}", f"output.sweep_id={sweep_id}"]
-    if not own_launcher:
-        argv.append(f"hydra.launcher.n_jobs={jobs}")
-    jobs_txt = "" if own_launcher else f", {jobs} jobs"
-    console.print(f"sweep [bold]{sweep_id}[/]: {len(combos)} runs{jobs_txt} → {sweep_dir}", highlight=False)
-    stop = threading.Event()
-    th = _progress_thread(sweep_dir, len(combos), stop) if progress else None
-    t0 = time.perf_counter()
-    os.environ[PARENT_ENV] = str(os.getpid())  # launcher workers exit when this process is gone
-    try:
-        _call_hydra(argv)
-    finally:
-        stop.set()
-        if th:
-            th.join(timeout=5)
-    return time.perf_counter() - t0
 
 
 def _fmt(v: object) -> str:
@@ -766,26 +655,20 @@ def study(
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     overrides.append(f"output.root={root}")
-    before = set(root.iterdir()) if root.exists() else set()
-    incomplete = False
-    try:
-        _sweep_impl(overrides, jobs, None, progress)
-    except typer.Exit as e:
-        if e.exit_code == 2:  # a bad override or config: nothing ran (the one-line error is printed)
-            raise
-        incomplete = bool(e.exit_code)
-        if incomplete:
-            console.print("[yellow]note:[/] some runs did not complete; reporting the completed ones", highlight=False)
-    new = sorted(set(root.iterdir()) - before, key=lambda p: p.stat().st_mtime) if root.exists() else []
-    if not new:
-        fail(f"no sweep directory appeared under {root}")
+    # the report is on the sweep launched here (never "the newest folder" of a root others write in)
+    outcome = _run_sweep(overrides, jobs, None, progress)
+    line = outcome.closing_line()
+    incomplete = line is not None
+    if incomplete:
+        _say(f"note: {line}; reporting the completed ones")
+    sweep_dir = outcome.sweep_dir
     sim_wall = time.perf_counter() - t0
     try:
-        res = build_study(new[-1], output or Path("report") / name, pdf=pdf, png=True)
+        res = build_study(sweep_dir, output or Path("report") / name, pdf=pdf, png=True)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
     _print_report(res)
-    out.print(f"study {name}: sweep {sim_wall:.1f} s, total {time.perf_counter() - t0:.1f} s wall, sweep {new[-1]}",
+    out.print(f"study {name}: sweep {sim_wall:.1f} s, total {time.perf_counter() - t0:.1f} s wall, sweep {sweep_dir}",
               highlight=False)
     if incomplete:
         raise typer.Exit(1)  # reported, but not every run completed (named above)
@@ -878,8 +761,10 @@ def _completion(argv: list[str]) -> int:
         if words[1] not in ("run", "sweep"):
             return 0
         os.environ["COMP_LINE"] = " ".join([words[0], *words[2:]]) + (" " if line.endswith(" ") else "")
+    from conncbf.pipeline.hydra_app import call_hydra
+
     try:
-        _call_hydra(argv)
+        call_hydra(argv)
     except USER_ERRORS as e:
         console.print(f"[bold red]error:[/] {one_line(e)}", highlight=False)
         return 2

@@ -33,9 +33,10 @@ PARENT_ENV = "CONNCBF_SWEEP_PID"
 _watching = False
 
 
-def watch_parent(interval_s: float = 0.5) -> bool:
-    """In a launcher worker (a direct child of the ``conncbf sweep`` process), exit as soon as that
-    process is gone, so that no worker outlives a ``kill -9`` of the sweep.
+def watch_parent(parent: int | None = None, interval_s: float = 0.5) -> bool:
+    """In a launcher worker (a direct child of the ``conncbf sweep`` process: ``parent``, by default
+    read from :data:`PARENT_ENV`), exit as soon as that process is gone, so that no worker outlives
+    a ``kill -9`` of the sweep.
 
     The orphaned worker is re-parented, so ``os.getppid()`` changes: it then exits at once
     (``os._exit``, exit code 137 as for SIGKILL), leaving its run's manifest ``running``, which
@@ -46,10 +47,11 @@ def watch_parent(interval_s: float = 0.5) -> bool:
     global _watching
     if _watching:
         return True
-    try:
-        parent = int(os.environ.get(PARENT_ENV, ""))
-    except ValueError:
-        return False
+    if parent is None:
+        try:
+            parent = int(os.environ.get(PARENT_ENV, ""))
+        except ValueError:
+            return False
     if os.getppid() != parent or parent == os.getpid():
         return False
 
@@ -78,6 +80,22 @@ def hydra_main(cfg: DictConfig) -> str:
         log.error(str(e))
         return "rejected"
     return execute(cfg, run_dir, run_id, list(hc.overrides.task))["status"]
+
+
+def call_hydra(argv: list[str]) -> None:
+    """Run :func:`hydra_main` with ``argv`` as its command line (Hydra reads ``sys.argv``); a
+    non-zero exit of Hydra's becomes :class:`~conncbf.errors.ConnCBFError` (Hydra printed why)."""
+    import sys
+
+    old = sys.argv
+    sys.argv = ["conncbf", *argv]
+    try:
+        hydra_main()
+    except SystemExit as e:
+        if e.code not in (0, None):
+            raise ConnCBFError("Hydra stopped with an error (see above)") from None
+    finally:
+        sys.argv = old
 
 
 def expand_sweep(overrides: list[str]) -> list[list[str]]:

@@ -48,7 +48,8 @@ def locked(folder: str | os.PathLike, what: str) -> Iterator[Path]:
 
     path = Path(folder) / LOCK
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        # O_NOFOLLOW: a `.lock` planted as a symlink is an error, never a write through it
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:

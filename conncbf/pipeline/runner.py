@@ -19,7 +19,9 @@ from omegaconf import DictConfig, OmegaConf
 from conncbf.core.control import SafetyFilter
 from conncbf.core.record import StepRecord
 from conncbf.core.sim import simulate
-from conncbf.pipeline.build import build, config_warnings
+from conncbf.errors import ConnCBFError
+from conncbf.pipeline.atomic import atomic_write_bytes
+from conncbf.pipeline.build import RunSpec, build, config_warnings
 from conncbf.pipeline.config import config_hash, science_dict
 from conncbf.pipeline.locks import LockedError, locked
 from conncbf.pipeline.manifest import (
@@ -49,15 +51,31 @@ def expected_files(cfg: DictConfig) -> list[str]:
     return files
 
 
-def is_complete(run_dir: Path, h: str) -> bool:
-    """True when ``run_dir`` holds a completed run of the same config hash whose files are all there
-    with their recorded sizes and checksums (a damaged run is rerun)."""
+def prior_state(run_dir: Path, h: str) -> str:
+    """What ``run_dir`` holds for a run of config hash ``h`` before it is (re)run: ``completed`` or
+    ``stopped`` (final: a resume skips it; every file there with its recorded size and checksum),
+    else ``not started``, ``changed`` (another config's run), ``failed``, ``interrupted``, ``running``
+    or ``corrupt`` (an unreadable manifest, or damaged files)."""
     try:
         m = read_manifest(run_dir)
-    except Exception:
-        return False
-    # a stopped run is final too: the same config stops at the same step again
-    return bool(m and m.get("config_hash") == h and run_status(m, run_dir)[0] in ("completed", "stopped"))
+    except ConnCBFError:
+        return "corrupt"
+    except OSError:
+        return "not started"
+    if m is None:
+        return "not started"
+    if m.get("config_hash") != h:
+        return "changed"
+    try:
+        return run_status(m, run_dir)[0]
+    except OSError:
+        return "corrupt"
+
+
+def is_complete(run_dir: Path, h: str) -> bool:
+    """True when ``run_dir`` holds a completed (or stopped: the same config stops at the same step
+    again) run of config hash ``h`` whose files are intact (:func:`prior_state`)."""
+    return prior_state(run_dir, h) in ("completed", "stopped")
 
 
 def _timed(listener: Callable[[int, StepRecord], None], acc: list[float]) -> Callable[[int, StepRecord], None]:
@@ -71,28 +89,85 @@ def _timed(listener: Callable[[int, StepRecord], None], acc: list[float]) -> Cal
     return log_step
 
 
-def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -> dict:
+def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], *, spec: RunSpec | None = None,
+            save_config: bool = False) -> dict:
     """Run ``cfg`` into ``run_dir``; return the final manifest (status completed/failed/stopped/skipped).
 
-    The run folder is locked while the run executes (:mod:`conncbf.pipeline.locks`): a second
-    process given the same folder returns ``{"status": "locked", "error": ...}`` and touches nothing.
+    ``spec`` is ``build(cfg)`` when the caller has built it already (it is built here otherwise);
+    ``save_config`` writes ``.hydra/config.yaml`` and ``.hydra/overrides.yaml`` as a Hydra job does
+    (when Hydra did not launch the run). Never raises for the run's own trouble: what goes wrong
+    before the run starts (the folder cannot be made, a ``.lock`` that is a directory, a full
+    disk, a value that does not resolve) is that run's recorded failure, as is what goes wrong
+    during it. The run folder is locked while the run executes (:mod:`conncbf.pipeline.locks`): a
+    second process given the same folder returns ``{"status": "locked", "error": ...}`` (naming
+    the holder) and touches nothing.
     """
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     try:
+        run_dir.mkdir(parents=True, exist_ok=True)
         with locked(run_dir, "run"):
-            return _execute(cfg, run_dir, run_id, overrides)
+            return _execute(cfg, run_dir, run_id, overrides, spec, save_config)
     except LockedError as e:
         return {"run_id": run_id, "status": "locked", "error": str(e)}
+    except Exception as e:  # before the run could start (its own errors are caught in _execute)
+        why = _oserror(e) if isinstance(e, OSError) else f"{type(e).__name__}: {e}"
+        return mark_failed(cfg, run_dir, run_id, overrides, f"before the run started: {why}", lock=False)
 
 
-def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) -> dict:
+def mark_failed(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], error: str, *,
+                lock: bool = True) -> dict:
+    """Record ``run_dir``'s run ``failed`` with ``error`` when it could not record its end itself:
+    its process was killed (``lock``: taken here; a ``running`` manifest is updated, a missing or
+    unreadable one replaced, a final one left alone, a folder another process holds not touched),
+    or it failed before it started (``lock=False``: the caller could not take it; any manifest is
+    replaced). Best effort, never raises; returns the manifest as recorded (or as it would be)."""
+    m: dict = {"run_id": run_id, "status": "failed", "error": error}
+    try:
+        with locked(run_dir, "run") if lock else contextlib.nullcontext():
+            try:
+                old = read_manifest(run_dir)
+            except ConnCBFError:
+                old = None
+            if lock and old is not None and old.get("status") != "running":
+                return old
+            if old is None or not lock:
+                try:
+                    config = science_dict(cfg)
+                    config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
+                    h = config_hash(cfg)
+                except Exception:  # the config itself may be what failed: record what is known
+                    config, h = {}, None
+                old = base_manifest(run_id, config, h, overrides)
+            _remove_data_files(run_dir)
+            old.update(status="failed", error=error, ended=now_iso(), files=[], checksums={})
+            m = old
+            write_manifest(run_dir, m)
+    except Exception as e:  # no folder, no disk, held elsewhere: the caller still reports `error`
+        log.error(f"{run_dir}: run failed ({error}); its manifest could not be written: {type(e).__name__}: {e}")
+    return m
+
+
+def save_job_config(run_dir: Path, cfg: DictConfig, overrides: list[str]) -> None:
+    """``.hydra/config.yaml`` (the composed config) and ``.hydra/overrides.yaml``, as Hydra writes
+    them for a job it launches; refused when ``.hydra`` leads out of the run folder (a symlink)."""
+    d = run_dir / ".hydra"
+    d.mkdir(exist_ok=True)
+    if d.is_symlink() or not d.resolve().is_relative_to(run_dir.resolve()):
+        raise ConnCBFError(f"{d}: leads out of the run folder (a symlink); nothing written there")
+    atomic_write_bytes(d / "config.yaml", OmegaConf.to_yaml(cfg).encode())
+    atomic_write_bytes(d / "overrides.yaml", OmegaConf.to_yaml(OmegaConf.create(list(overrides))).encode())
+
+
+def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], spec: RunSpec | None,
+             save_config: bool) -> dict:
     h = config_hash(cfg)
     if is_complete(run_dir, h):
         m = read_manifest(run_dir)
         assert m is not None
         return {**m, "status": "skipped"}
     _remove_data_files(run_dir)  # stale files (and stream parts) of an interrupted or failed attempt
+    if save_config:
+        save_job_config(run_dir, cfg, overrides)
     config = science_dict(cfg)
     config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
     m = base_manifest(run_id, config, h, overrides)
@@ -104,7 +179,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str]) 
     t0 = time.perf_counter()
     logger: McapLogger | None = None
     try:
-        spec = build(cfg)
+        spec = spec or build(cfg)
         m["warnings"] = config_warnings(spec)  # the lines `conncbf run` printed before the run
         if cfg.output.mcap:
             logger = McapLogger(

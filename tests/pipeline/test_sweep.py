@@ -111,3 +111,284 @@ def test_submitit_local_launcher_same_code_path(tmp_path):
     assert r.returncode == 0, r.stderr
     ms = manifests(tmp_path / "results")
     assert len(ms) == 2 and {m["status"] for m in ms} == {"completed"}
+
+
+# --------------------------------------------------------------- conncbf.pipeline.sweep
+
+from typer.testing import CliRunner  # noqa: E402
+
+from conncbf.cli.app import app  # noqa: E402
+
+runner = CliRunner()
+SHORT = [*FAST, "sim.T=0.1"]
+
+
+def one_line(r, code: int = 2) -> str:
+    text = r.output.strip()
+    assert r.exit_code == code, text
+    assert text.startswith("error:") and "Traceback" not in text, text
+    assert len(text.splitlines()) <= 2, text
+    return text
+
+
+def test_plan_composes_each_job_as_hydra_does():
+    """The plan's per-job configs (one composition per set of group overrides, plain values
+    applied by Hydra's override step) equal Hydra's own composition of each job."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf, open_dict
+
+    from conncbf.pipeline.sweep import _compose
+
+    combos = [["seed=1", "task=coverage", "robots.n=8"], ["seed=2", "task=coverage", "robots.n=4"],
+              ["+studies=global_vs_local", "controller=local", "seed=3", "robots.n=4"],
+              ["paper=coverage_global", "sim.T=1"], ["filter.eps=0.2", "output.root=/x", "experiment=e"],
+              ["hydra.sweep.subdir=same", "seed=2"], ["sim.dt=0.02", "seed=5"], ["++checks.force=true", "controller=none"]]
+    got = _compose(combos)
+    with initialize_config_module(config_module="conncbf.conf", version_base="1.3"):
+        for combo, (cfg, subdir) in zip(combos, got):
+            want = compose(config_name="config", overrides=combo, return_hydra_config=True)
+            HydraConfig.instance().set_config(want)
+            assert subdir == str(OmegaConf.select(want, "hydra.sweep.subdir")), combo
+            with open_dict(want):
+                del want["hydra"]
+            assert OmegaConf.to_container(cfg) == OmegaConf.to_container(want), combo
+
+
+def test_the_job_receives_the_validated_spec(in_tmp, monkeypatch):
+    """Composed and built once, in the plan: the run itself does not build the config again."""
+    from conncbf.pipeline import runner as run_mod
+
+    def again(cfg):
+        raise AssertionError("the config was built a second time")
+
+    monkeypatch.setattr(run_mod, "build", again)
+    r = runner.invoke(app, ["sweep", *SHORT, "seed=1,2", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["run", *SHORT])
+    assert r.exit_code == 0, r.output
+
+
+def test_a_killed_run_process_costs_only_its_own_run(tmp_path):
+    """kill -9 of one run's process (as the OOM killer would): that run is recorded failed with the
+    signal, the run beside it and the queued one complete, exit 1, no traceback."""
+    slow = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.01", "output.distances=false",
+            "output.mcap=false"]
+    p = subprocess.Popen([*CONNCBF, "sweep", *slow, "sim.T=40,6,7", "-j", "2", "--no-progress"], cwd=tmp_path,
+                         start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    root = tmp_path / "results"
+    try:
+        victim = None
+        deadline = time.time() + 300
+        while time.time() < deadline and victim is None and p.poll() is None:
+            for m in manifests(root) if root.exists() else []:
+                if m["status"] == "running" and m["config"]["sim"]["T"] == 40:
+                    victim = m["host"]["pid"]
+            time.sleep(0.05)
+        assert victim and victim != p.pid
+        os.kill(victim, signal.SIGKILL)
+        _, err = p.communicate(timeout=600)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 1, err
+    assert "Traceback" not in err and "TerminatedWorkerError" not in err
+    st = {m["config"]["sim"]["T"]: m for m in manifests(root)}
+    assert len(manifests(root)) == 3
+    assert st[40]["status"] == "failed" and "SIGKILL" in st[40]["error"]
+    assert st[6]["status"] == st[7]["status"] == "completed"
+    assert "1 of 3 runs did not complete: " in err and "sim.T=40" in err and "killed by SIGKILL" in err
+
+
+def test_errors_before_a_run_starts_are_that_runs_failure(in_tmp, monkeypatch):
+    """A run folder that is a file, a `.lock` that is a directory, a full disk as the folder is
+    made, a path over PATH_MAX: each is its own run's failure; the other runs complete."""
+    import errno
+    import pathlib
+
+    long = "y" * 240  # a 251-byte folder name (NAME_MAX is 255)
+    root = in_tmp
+    while len(str(root)) < 3600:  # then 3850 bytes: only the run with the long name passes PATH_MAX
+        root = root / ("d" * 200)
+    root = root / ("d" * (3850 - len(str(root)) - 1))
+    sweep_id = "sweep-x"
+    sweep = root / sweep_id
+    tail = "robots.layout=disgregative_4/sim.T=0.1/sim.dt=0.05/task=disgregative"  # the rest of the name
+    (sweep / "experiment=file").mkdir(parents=True)
+    (sweep / "experiment=file" / tail.split("/")[0]).write_text("not a folder")
+    (sweep / "experiment=lockdir" / tail / ".lock").mkdir(parents=True)
+    real_mkdir = pathlib.Path.mkdir
+
+    def full(self, *a, **k):
+        if self.name == "experiment=full":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_mkdir(self, *a, **k)
+
+    monkeypatch.setattr(pathlib.Path, "mkdir", full)
+    from conncbf.cli import app as cli
+
+    out = cli._run_sweep([*SHORT, f"experiment=file,lockdir,full,{long},ok", f"output.root={root}"], 1, None,
+                         False, sweep_id=sweep_id)
+    st = {r.run.split("/")[0]: r for r in out.results.values()}  # experiment=... sorts first
+    assert st["experiment=ok"].status == "completed"
+    assert st["experiment=file"].status == "failed" and "Not a directory" in st["experiment=file"].error
+    assert st["experiment=lockdir"].status == "failed" and "Is a directory" in st["experiment=lockdir"].error
+    assert st["experiment=full"].status == "failed" and "No space left" in st["experiment=full"].error
+    assert st[f"experiment={long}"].status == "failed" and "File name too long" in st[f"experiment={long}"].error
+    m = json.loads(next((sweep / "experiment=lockdir").rglob("manifest.json")).read_text())
+    assert m["status"] == "failed" and "Is a directory" in m["error"]
+    line = out.closing_line()
+    assert line.startswith("4 of 5 runs did not complete:") and "No space left" in line
+
+
+def test_resume_reruns_a_run_whose_manifest_has_a_non_utf8_byte(in_tmp):
+    r = runner.invoke(app, ["sweep", *SHORT, "seed=1,2", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (sweep,) = (in_tmp / "results").iterdir()
+    mp = sorted(sweep.rglob("manifest.json"))[0]
+    mp.write_bytes(mp.read_bytes().replace(b'"experiment"', b'"exp\xffriment"', 1))
+    r = runner.invoke(app, ["sweep", "--resume", sweep.name, "--no-progress", "-j", "1"])
+    assert r.exit_code == 0, r.output
+    assert "skipping 1 of 2 runs (complete or stopped); rerunning 1 (corrupt 1)" in r.output
+    assert json.loads(mp.read_text())["status"] == "completed"
+
+
+def test_output_root_is_resolved_once_after_interpolation(in_tmp, monkeypatch):
+    target = in_tmp / "elsewhere"
+    monkeypatch.setenv("CONNCBF_TEST_ROOT", str(target))
+    r = runner.invoke(app, ["sweep", *SHORT, "seed=1,2", "output.root=${oc.env:CONNCBF_TEST_ROOT}", "-j", "1",
+                            "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (sweep,) = target.iterdir()
+    assert (sweep / "sweep.json").exists() and len(list(sweep.rglob("manifest.json"))) == 2
+    assert sorted(p.name for p in in_tmp.iterdir()) == ["elsewhere"]  # no `${oc.env:...}` folder, nothing in cwd
+    r = runner.invoke(app, ["run", *SHORT, "output.root=${oc.env:CONNCBF_TEST_ROOT}"])
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in in_tmp.iterdir()) == ["elsewhere"] and len(list(target.iterdir())) == 2
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["seed=1,2", "output.root=a,b"], "one sweep has one results root"),
+        (["seed=1,2", "output.sweep_id=x"], "output.sweep_id=x: set by conncbf"),
+        (["seed=1,2", "hydra.sweep.dir=/tmp/x"], "hydra.sweep.dir=/tmp/x: conncbf places a sweep"),
+        (["seed=1,1"], "seed=1/sim.T=0.1/sim.dt=0.05/task=disgregative: task=disgregative"),
+        (["seed=1,2", "hydra.sweep.subdir=same"], "two jobs would write the same folder same:"),
+        (["seed=1,2", "output.root=/"], "output.root=/: the file-system root"),
+        (["seed=1,2", "experiment=${oc.env:CONNCBF_SURELY_UNSET}"], "experiment"),
+        ([], "no key=value override to name its run folder by"),
+    ],
+)
+def test_sweeps_refused_before_launch(in_tmp, args, needle):
+    r = runner.invoke(app, ["sweep", *(SHORT if args else []), *args, "--no-progress"])
+    assert needle in one_line(r)
+    assert list(in_tmp.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["hydra.run.dir=/etc/x"], "hydra.run.dir=/etc/x: conncbf places a run"),
+        (["output.root=/"], "the file-system root"),
+        (["experiment=${oc.env:CONNCBF_SURELY_UNSET}"], "experiment"),
+    ],
+)
+def test_runs_refused_before_launch(in_tmp, args, needle):
+    assert needle in one_line(runner.invoke(app, ["run", *SHORT, *args]))
+    assert list(in_tmp.iterdir()) == []
+
+
+def test_a_symlink_planted_in_the_root_is_refused(in_tmp):
+    r = runner.invoke(app, ["sweep", *SHORT, "seed=1,2", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (sweep,) = (in_tmp / "results").iterdir()
+    victim = next(sweep.rglob("manifest.json")).parent
+    outside = in_tmp / "outside"
+    outside.mkdir()
+    import shutil
+
+    shutil.rmtree(victim)
+    victim.symlink_to(outside)
+    assert "outside the results root" in one_line(runner.invoke(app, ["sweep", "--resume", sweep.name, "--no-progress"]))
+    assert list(outside.iterdir()) == []
+
+
+def test_a_locked_run_names_its_holder(in_tmp):
+    r = runner.invoke(app, ["sweep", *SHORT, "seed=1,2", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (sweep,) = (in_tmp / "results").iterdir()
+    victim = sorted(sweep.rglob("manifest.json"))[0].parent
+    (victim / "steps.parquet").write_bytes(b"damaged")  # so that resume reruns it
+    code = ("import sys, time; from conncbf.pipeline.locks import locked\n"
+            "with locked(sys.argv[1], 'run'):\n    print('held', flush=True); time.sleep(120)\n")
+    q = subprocess.Popen([sys.executable, "-c", code, str(victim)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert q.stdout.readline().strip() == "held"
+        r = runner.invoke(app, ["sweep", "--resume", sweep.name, "--no-progress", "-j", "1"])
+    finally:
+        q.kill()
+        q.wait()
+    assert r.exit_code == 1
+    assert (f"1 of 2 runs did not complete: {victim.relative_to(sweep)} (locked: in use by pid {q.pid} on host"
+            in r.output.replace("\n", "")) and "missing runs" not in r.output
+
+
+def test_jobs_above_the_cores_are_capped(in_tmp):
+    cores = len(os.sched_getaffinity(0))
+    r = runner.invoke(app, ["sweep", *SHORT, "seed=1,2", "-j", "500", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert f"note: -j 500 is more than this machine's {cores} cores: running {cores} at a time" in r.output
+    (sweep,) = (in_tmp / "results").iterdir()
+    assert json.loads((sweep / "sweep.json").read_text())["jobs"] == min(cores, 2)
+
+
+def test_resume_counts_only_the_sweeps_runs_and_launches_nothing_when_complete(in_tmp):
+    import shutil
+
+    r = runner.invoke(app, ["sweep", *SHORT, "seed=1,2", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (sweep,) = (in_tmp / "results").iterdir()
+    run = sorted(sweep.rglob("manifest.json"))[0].parent
+    shutil.copytree(run, sweep / "foreign")  # a folder the sweep's overrides do not produce
+    meta = (sweep / "sweep.json").read_text()
+    r = runner.invoke(app, ["sweep", "--resume", sweep.name, "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert "resume: skipping 2 of 2 runs (complete or stopped); rerunning 0\n" in r.output
+    assert (sweep / "sweep.json").read_text() == meta  # nothing launched: the record is untouched
+    assert not (sweep / ".lock").exists() and f"sweep {sweep.name}: " not in r.output
+
+
+@pytest.mark.parametrize("blob, needle", [(b"{}", "not a conncbf sweep record"), (b"[1]", "not a conncbf sweep"),
+                                          (b"\xff", "unreadable")])
+def test_a_broken_sweep_record_is_one_line(in_tmp, blob, needle):
+    d = in_tmp / "results" / "sweep-x"
+    d.mkdir(parents=True)
+    (d / "sweep.json").write_bytes(blob)
+    assert needle in one_line(runner.invoke(app, ["sweep", "--resume", "sweep-x", "--no-progress"]))
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_sweep_says_how_to_resume(tmp_path, sig, code):
+    slow = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.01", "sim.T=60", "output.distances=false",
+            "output.mcap=false"]
+    p = subprocess.Popen([*CONNCBF, "sweep", *slow, "seed=1,2,3", "-j", "2", "--no-progress"],
+                         cwd=tmp_path, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    root = tmp_path / "results"
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline and p.poll() is None and not [m for m in (manifests(root) if root.exists() else [])
+                                              if m["status"] == "running"]:
+            time.sleep(0.05)
+        os.killpg(p.pid, sig) if sig == signal.SIGINT else os.kill(p.pid, sig)  # Ctrl-C: the group
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    (sweep,) = root.iterdir()
+    assert p.returncode == code, err
+    assert err.strip().splitlines()[-1] == f"interrupted; resume with `conncbf sweep --resume {sweep.name}`"
+    assert "Traceback" not in err and "leaked" not in err
+    assert not list(Path("/dev/shm").glob(f"sem.loky-{p.pid}-*"))  # no loky semaphore left behind
+    st = catalog(sweep)["status"].to_list()
+    assert "interrupted" in st and set(st) <= {"interrupted", "completed"}
