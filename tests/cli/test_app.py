@@ -249,3 +249,32 @@ def test_catalog_tables_never_cut_a_cell_inside_a_word(monkeypatch, width):
     if dropped:
         assert f"not shown at {width} columns: {', '.join(dropped)}" in " ".join(text.split())
     assert width < 200 or not dropped
+
+
+def test_study_reports_the_sweep_it_launched(in_tmp, monkeypatch):
+    """Another writer's folder appears in the root as the study's sweep ends (newer than the
+    study's own): the report is still on the study's sweep."""
+    import types
+
+    import conncbf.pipeline.catalog as cat_mod
+    import conncbf.report.study as study_mod
+
+    seen: dict = {}
+    real = cat_mod.catalog
+
+    def someone_else_writes_then_catalog(*a, **k):
+        (in_tmp / "results" / "zz-someone-else").mkdir(exist_ok=True)
+        return real(*a, **k)
+
+    def fake_study(src, output, pdf, png):
+        seen["src"] = Path(src)
+        return types.SimpleNamespace(notes=[], out=in_tmp / "r", pdf=None, all_passed=True)
+
+    monkeypatch.setattr(cat_mod, "catalog", someone_else_writes_then_catalog)
+    monkeypatch.setattr(study_mod, "build_study", fake_study)
+    r = runner.invoke(app, ["study", "global_vs_local", "task=disgregative", "controller=global", "robots.n=4",
+                            "seed=1", "sim.T=0.05", "-j", "1", "--no-pdf", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (mine,) = [p for p in (in_tmp / "results").iterdir() if p.name.startswith("sweep-")]
+    assert (in_tmp / "results" / "zz-someone-else").is_dir()
+    assert seen["src"].resolve() == mine.resolve() and (mine / "sweep.json").is_file()

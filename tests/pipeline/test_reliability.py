@@ -36,10 +36,11 @@ def one_line_error(r, code: int = 2) -> str:
     ],
 )
 def test_unsafe_sweep_value_is_refused_before_launch(in_tmp, value, needle):
+    before = set(in_tmp.parent.glob("**/experiment=*"))  # other tests' folders
     r = runner.invoke(app, ["sweep", *FAST, f"experiment={value},ok", "--no-progress"])
     assert needle in one_line_error(r)
     assert not (in_tmp / "results").exists()
-    assert not list(in_tmp.parent.glob("**/experiment=*"))
+    assert set(in_tmp.parent.glob("**/experiment=*")) == before
 
 
 def test_folder_name_check_accepts_the_ordinary_values():
