@@ -134,10 +134,13 @@ def run(ctx: typer.Context) -> None:
         fail(one_line(e), 2)
     if _hydra_info(overrides):
         return _pass_to_hydra(overrides)
+    bar = _RunBar()
     try:
-        m, run_dir = run_single(overrides, say=_say)
+        m, run_dir = run_single(overrides, say=_say, progress=bar if console.is_terminal else None)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
+    finally:
+        bar.close()
     _print_run_line(m, run_dir)
     if m["status"] != "completed":
         raise typer.Exit(1)
@@ -201,6 +204,42 @@ def _describe(counts) -> str:
     return " · ".join([f"done {counts.get('completed', 0)}", f"failed {counts.get('failed', 0)}", *other])
 
 
+class _RunBar:
+    """A long run's progress bar (steps, ETA; rich, on stderr): shown once the run has gone on for
+    :data:`RUN_BAR_AFTER_S` (a short run prints nothing), updated at most ten times a second."""
+
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+        self.prog = None
+        self.task = None
+
+    def __call__(self, k: int, total: int) -> None:
+        now = time.perf_counter()
+        if now - self.last < 0.1 and k < total:
+            return
+        self.last = now
+        if self.prog is None:
+            if now - self.t0 < RUN_BAR_AFTER_S:
+                return
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.prog = Progress(TextColumn("[bold]run[/] steps"), BarColumn(), MofNCompleteColumn(),
+                                 TimeRemainingColumn(), console=console, transient=True)
+            self.prog.start()
+            self.task = self.prog.add_task("", total=total)
+        self.prog.update(self.task, completed=k)
+
+    def close(self) -> None:
+        if self.prog is not None:
+            self.prog.stop()
+            self.prog = None
+
+
+#: a run's progress bar appears after this many seconds
+RUN_BAR_AFTER_S = 2.0
+
+
 class _Bar:
     """The sweep's live progress bar (rich, on stderr), started at its first update; the
     pipeline calls it with the counts of final statuses so far (from a thread of its own)."""
@@ -228,7 +267,7 @@ class _Bar:
 @app.command(context_settings=PASS, short_help="Hydra multirun over the overrides' cartesian product.")
 def sweep(
     ctx: typer.Context,
-    jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Parallel jobs (joblib launcher)."),
+    jobs: int = typer.Option(os.cpu_count() or 1, "-j", "--jobs", min=1, help="Runs at a time (one process each, at most the cores)."),
     resume: str | None = typer.Option(None, "--resume", help="Sweep id under the results root, or its path."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Live progress bar."),
 ) -> None:

@@ -90,12 +90,12 @@ def _timed(listener: Callable[[int, StepRecord], None], acc: list[float]) -> Cal
 
 
 def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], *, spec: RunSpec | None = None,
-            save_config: bool = False) -> dict:
+            save_config: bool = False, progress: Callable[[int, int], None] | None = None) -> dict:
     """Run ``cfg`` into ``run_dir``; return the final manifest (status completed/failed/stopped/skipped).
 
     ``spec`` is ``build(cfg)`` when the caller has built it already (it is built here otherwise);
     ``save_config`` writes ``.hydra/config.yaml`` and ``.hydra/overrides.yaml`` as a Hydra job does
-    (when Hydra did not launch the run). Never raises for the run's own trouble: what goes wrong
+    (when Hydra did not launch the run); ``progress(k, n_steps)`` is called after each step. Never raises for the run's own trouble: what goes wrong
     before the run starts (the folder cannot be made, a ``.lock`` that is a directory, a full
     disk, a value that does not resolve) is that run's recorded failure, as is what goes wrong
     during it. The run folder is locked while the run executes (:mod:`conncbf.pipeline.locks`): a
@@ -106,7 +106,7 @@ def execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], *
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         with locked(run_dir, "run"):
-            return _execute(cfg, run_dir, run_id, overrides, spec, save_config)
+            return _execute(cfg, run_dir, run_id, overrides, spec, save_config, progress)
     except LockedError as e:
         return {"run_id": run_id, "status": "locked", "error": str(e)}
     except Exception as e:  # before the run could start (its own errors are caught in _execute)
@@ -159,7 +159,7 @@ def save_job_config(run_dir: Path, cfg: DictConfig, overrides: list[str]) -> Non
 
 
 def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], spec: RunSpec | None,
-             save_config: bool) -> dict:
+             save_config: bool, progress: Callable[[int, int], None] | None) -> dict:
     h = config_hash(cfg)
     if is_complete(run_dir, h):
         m = read_manifest(run_dir)
@@ -200,10 +200,14 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], 
         )
         store_step = _timed(stream.on_step, io_acc)
 
+        n_steps = round(spec.T / spec.dt) + 1
+
         def on_step(k: int, rec: StepRecord) -> None:
             store_step(k, rec)
             if log_step:
                 log_step(k, rec)
+            if progress:
+                progress(k + 1, n_steps)
 
         result = simulate(spec.x0, spec.task, SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0), spec.dt, spec.T, on_step=on_step)
         if logger:

@@ -299,6 +299,7 @@ def plan_sweep(overrides: list[str], jobs: int, resume: str | None = None, sweep
     from conncbf.pipeline.config import config_hash
     from conncbf.pipeline.hydra_app import check_folder_names, expand_sweep
     from conncbf.pipeline.manifest import new_id
+    from conncbf.pipeline.preflight import estimate_line, run_estimate
     from conncbf.pipeline.runner import prior_state
 
     overrides = [o for o in overrides if o not in ("-m", "--multirun")]
@@ -346,6 +347,12 @@ def plan_sweep(overrides: list[str], jobs: int, resume: str | None = None, sweep
             notes.append("note: " + note)
     else:  # a cluster launcher: its own parallelism
         n_jobs = jobs
+    longest = max(todo, key=lambda j: run_estimate(j.cfg)[1], default=None)
+    line = estimate_line(longest.cfg) if longest is not None else None
+    if line:
+        total = sum(run_estimate(j.cfg)[1] for j in todo) / n_jobs
+        notes.append(f"note: {line} (the longest of {len(todo)} runs; all in about {total / 60:.2g} min at "
+                     f"{n_jobs} at a time)")
     if resume:
         notes.append(resume_line(plan_jobs))
     return SweepPlan(sweep_id, sweep_dir, root, overrides, plan_jobs, launcher, n_jobs, notes, bool(resume))
@@ -594,14 +601,17 @@ def _reap(job: Job, status: int, data: bytes) -> RunResult:
 # --------------------------------------------------------------------------------- single run
 
 
-def run_single(overrides: list[str], say: Callable[[str], None] = print) -> tuple[dict, Path]:
+def run_single(overrides: list[str], say: Callable[[str], None] = print,
+               progress: Callable[[int, int], None] | None = None) -> tuple[dict, Path]:
     """``conncbf run``: compose and check once, then run in this process; ``(manifest, run folder)``.
 
     The manifest is the run's own, or the failure recorded for it when the run could not start
-    (its folder or lock could not be made, the disk was full...)."""
+    (its folder or lock could not be made, the disk was full...). A run estimated above a few
+    minutes says its estimate first; ``progress(k, n_steps)`` is called after each step."""
     from conncbf.pipeline.build import build, config_warnings
     from conncbf.pipeline.config import config_hash
     from conncbf.pipeline.manifest import new_id
+    from conncbf.pipeline.preflight import estimate_line
     from conncbf.pipeline.runner import execute
 
     check_sweep_overrides(overrides)
@@ -615,7 +625,10 @@ def run_single(overrides: list[str], say: Callable[[str], None] = print) -> tupl
     _check_paths(root, None, [job])
     for w in config_warnings(spec):
         say("warning: " + w)
-    m = execute(cfg, job.run_dir, run_id, job.overrides, spec=spec, save_config=True)
+    line = estimate_line(cfg)
+    if line:
+        say("note: " + line)
+    m = execute(cfg, job.run_dir, run_id, job.overrides, spec=spec, save_config=True, progress=progress)
     return m, job.run_dir
 
 

@@ -278,3 +278,33 @@ def test_study_reports_the_sweep_it_launched(in_tmp, monkeypatch):
     (mine,) = [p for p in (in_tmp / "results").iterdir() if p.name.startswith("sweep-")]
     assert (in_tmp / "results" / "zz-someone-else").is_dir()
     assert seen["src"].resolve() == mine.resolve() and (mine / "sweep.json").is_file()
+
+
+def test_a_long_run_shows_a_progress_bar_on_a_terminal_only(monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    import conncbf.cli.app as cli
+
+    buf = io.StringIO()
+    monkeypatch.setattr(cli, "console", Console(file=buf, force_terminal=True, width=100))
+    bar = cli._RunBar()
+    bar(10, 1000)  # a run that has just started: nothing yet
+    assert buf.getvalue() == "" and bar.prog is None
+    bar.t0 -= cli.RUN_BAR_AFTER_S + 1
+    bar.last = 0.0
+    bar(500, 1000)
+    assert bar.prog is not None and bar.prog.tasks[0].completed == 500 and bar.prog.tasks[0].total == 1000
+    bar.close()
+    assert "500/1000" in buf.getvalue()
+    seen = {}
+
+    def fake_run_single(overrides, say, progress):
+        seen["progress"] = progress
+        raise cli.ConnCBFError("stop here")
+
+    monkeypatch.setattr("conncbf.pipeline.sweep.run_single", fake_run_single)
+    monkeypatch.setattr(cli, "console", Console(file=io.StringIO()))  # not a terminal
+    runner.invoke(app, ["run", *FAST])
+    assert seen["progress"] is None

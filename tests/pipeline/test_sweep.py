@@ -392,3 +392,35 @@ def test_an_interrupted_sweep_says_how_to_resume(tmp_path, sig, code):
     assert not list(Path("/dev/shm").glob(f"sem.loky-{p.pid}-*"))  # no loky semaphore left behind
     st = catalog(sweep)["status"].to_list()
     assert "interrupted" in st and set(st) <= {"interrupted", "completed"}
+
+
+def test_a_run_estimated_above_a_few_minutes_says_so_before_it_starts(in_tmp):
+    import re
+
+    from conncbf.pipeline.preflight import estimate
+    from conncbf.pipeline.sweep import plan_sweep
+
+    long = plan_sweep(["task=disgregative", "robots.n=40", "sim.T=600", "seed=1,2"], 2)
+    (line,) = [n for n in long.notes if "estimated" in n]
+    mem, secs = estimate(40, 2, 0.01, 600, "global", True)
+    assert secs > 120 and re.fullmatch(
+        rf"note: estimated {secs / 60:.2g} min and {mem / 1e9:.3g} GB for 60000 steps of 40 robots "
+        rf"\(the longest of 2 runs; all in about {secs / 60 * 2 / long.n_jobs:.2g} min at {long.n_jobs} at a time\)",
+        line), line
+    short = plan_sweep([*SHORT, "seed=1,2"], 2)
+    assert not [n for n in short.notes if "estimated" in n]
+    assert list(in_tmp.iterdir()) == []  # a plan writes nothing
+
+
+def test_the_estimate_follows_the_measured_per_step_costs():
+    """A per-step constant plus the N-dependent cost (Machine.step_s_filter, measured): N = 4 is
+    about 1 ms a step, not 2.5e-7·N³ = 16 µs; beyond the last measured N it grows as N³."""
+    from conncbf.pipeline.preflight import MACHINE, step_seconds
+
+    for n, s in MACHINE.step_s_filter:
+        assert step_seconds(n, "global") == pytest.approx(s)
+    assert step_seconds(2, "global") == MACHINE.step_s_filter[0][1]
+    assert 3.55e-3 < step_seconds(60, "global") < 8e-3  # between its neighbours (log-log)
+    assert step_seconds(2000, "global") == pytest.approx(290.0 * 8)
+    assert step_seconds(1000, "none") == pytest.approx(MACHINE.step_s_base + 1e-8 * 1e9)
+    assert step_seconds(4, "none") <= step_seconds(4, "global")
