@@ -1,8 +1,11 @@
-"""The Hydra application behind ``conncbf run`` / ``conncbf sweep``.
+"""The Hydra application: Hydra's own flags (``--cfg``, ``--info``, shell completion) and sweeps
+handed to a Hydra launcher (``hydra/launcher=joblib|submitit_local|slurm``).
 
-The Typer CLI sets ``sys.argv`` and calls :func:`hydra_main`; Hydra composes the config, applies
-the overrides and, for sweeps, hands each job to the launcher (joblib locally, submitit/SLURM
-or Ray beyond one machine). Each job runs :func:`conncbf.pipeline.runner.execute`.
+:func:`call_hydra` sets ``sys.argv`` and calls :func:`hydra_main`; Hydra composes the config,
+applies the overrides and, for sweeps, hands each job to the launcher. Each job runs
+:func:`conncbf.pipeline.runner.execute` (composing and building its config where it runs). Local
+sweeps and ``conncbf run`` do not come here: :mod:`conncbf.pipeline.sweep` composes each config
+once and runs it itself.
 """
 
 from __future__ import annotations
