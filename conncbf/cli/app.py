@@ -7,7 +7,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 import typer
 from rich.console import Console
@@ -16,6 +16,9 @@ from rich.table import Table
 from conncbf.errors import ConnCBFError
 
 from .errors import USER_ERRORS, one_line
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
 
 #: -h wherever --help works (subcommands inherit the context's help option names)
 HELP = {"help_option_names": ["-h", "--help"]}
@@ -215,8 +218,8 @@ class _RunBar:
     def __init__(self) -> None:
         self.t0 = time.perf_counter()
         self.last = 0.0
-        self.prog = None
-        self.task = None
+        self.prog: Progress | None = None
+        self.task: TaskID | None = None
 
     def __call__(self, k: int, total: int) -> None:
         now = time.perf_counter()
@@ -232,6 +235,7 @@ class _RunBar:
                                  TimeRemainingColumn(), console=console, transient=True)
             self.prog.start()
             self.task = self.prog.add_task("", total=total)
+        assert self.task is not None  # added with the bar, above
         self.prog.update(self.task, completed=k)
 
     def close(self) -> None:
@@ -249,8 +253,8 @@ class _Bar:
     pipeline calls it with the counts of final statuses so far (from a thread of its own)."""
 
     def __init__(self) -> None:
-        self.prog = None
-        self.task = None
+        self.prog: Progress | None = None
+        self.task: TaskID | None = None
 
     def __call__(self, counts, total: int) -> None:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -260,6 +264,7 @@ class _Bar:
                                  TextColumn("{task.description}"), TimeRemainingColumn(), console=console)
             self.prog.start()
             self.task = self.prog.add_task("", total=total)
+        assert self.task is not None  # added with the bar, above
         self.prog.update(self.task, completed=sum(counts.values()), description=_describe(counts))
 
     def close(self) -> None:

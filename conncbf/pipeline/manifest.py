@@ -230,7 +230,7 @@ def effective_status(m: dict, run_dir: Path | None = None) -> str:
     return "running"
 
 
-def base_manifest(run_id: str, config: dict, config_hash: str, overrides: list[str]) -> dict:
+def base_manifest(run_id: str, config: dict, config_hash: str | None, overrides: list[str]) -> dict:
     return {
         "schema_version": SCHEMA_VERSION,
         "run_id": run_id,

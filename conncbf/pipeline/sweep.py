@@ -395,7 +395,7 @@ def run_sweep(overrides: list[str], jobs: int, resume: str | None = None, sweep_
         return _outcome(plan, results, t0, 0)
     plan.sweep_dir.mkdir(parents=True, exist_ok=True)
     with locked(plan.sweep_dir, "sweep"), _signals_raise(plan.sweep_dir):
-        meta = {"sweep_id": plan.sweep_id, "overrides": plan.overrides, "jobs": plan.n_jobs,
+        meta: dict[str, Any] = {"sweep_id": plan.sweep_id, "overrides": plan.overrides, "jobs": plan.n_jobs,
                 "n_runs": len(plan.jobs), "started": now_iso()}
         atomic_write_bytes(plan.sweep_dir / "sweep.json", json.dumps(meta, indent=2).encode())
         how = f", {plan.n_jobs} at a time" if plan.launcher in (None, "joblib") else f", hydra/launcher={plan.launcher}"
