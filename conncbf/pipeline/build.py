@@ -210,6 +210,8 @@ def build(cfg: DictConfig) -> RunSpec:
         goal = [wx + GOAL_BEYOND, gy] if t.goal is None else list(t.goal)
         via = [wx + VIA_BEYOND, gy] if t.via is None else list(t.via)
         task_params.update(goal=goal, via=via, spacing=float(t.spacing), v_max=float(t.v_max))
+    if t.name == "coverage" and obstacles is not None:
+        task_params["obstacles"] = obstacles  # Lloyd over the free space
     task = make_task(t.name, float(r.R), **task_params)
     validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
     check_start(x0, params.d_min, allow)

@@ -15,6 +15,7 @@ Both are tested against closed forms and finer rasters.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -180,13 +181,19 @@ def voronoi_integrals_reference(x: np.ndarray, raster: Raster) -> CellIntegrals:
 
 @dataclass
 class Coverage:
-    """Lloyd coverage over ``domain = (xmin, xmax, ymin, ymax)`` with density φ."""
+    """Lloyd coverage over ``domain = (xmin, xmax, ymin, ymax)`` with density φ.
+
+    ``obstacles`` (:class:`~conncbf.core.obstacles.Obstacles`, optional): the raster keeps only
+    the points of the free space (the domain minus the obstacles), so masses, centroids and H are
+    integrals over the free part of each cell. A centroid of a cell that the obstacles make
+    non-convex may lie inside an obstacle; the filter's obstacle rows keep the robot out of it."""
 
     domain: tuple[float, float, float, float] = (0.0, 10.0, 0.0, 10.0)
     gain: float = 1.0
     density: Density = field(default_factory=Density)
     resolution: int = 100
     name: str = "coverage"
+    obstacles: Any = None
 
     def __post_init__(self) -> None:
         check_positive("task.gain", self.gain)
@@ -194,6 +201,10 @@ class Coverage:
         if len(self.domain) != 4:
             raise ParameterError("task.domain", self.domain, "must be [xmin, xmax, ymin, ymax]")
         self.raster = make_raster(self.domain, self.density, self.resolution)
+        if self.obstacles is not None and self.obstacles.m:
+            r = self.raster
+            free = self.obstacles.clearance(r.points, 0.0).min(axis=1) > 0.0
+            self.raster = Raster(r.points, np.where(free, r.weights, 0.0), r.cell_area, r.axes)
         self._cache: tuple[bytes, CellIntegrals] | None = None
 
     def cells(self, x: np.ndarray) -> CellIntegrals:

@@ -72,3 +72,32 @@ def test_bad_coverage_parameters(kwargs, name):
 def test_coverage_needs_2d():
     with pytest.raises(ParameterError, match=r"robots\.dim"):
         Coverage().desired(np.zeros((3, 3)), 0.0)
+
+
+def test_coverage_with_obstacles_integrates_over_the_free_space():
+    """Uniform density on [0, 10]² minus a disc of radius 2 at (7, 5): one robot's cell is the
+    whole free space; its mass is 100 − 4π and its centroid (100·c_sq − 4π·c_disc)/(100 − 4π)."""
+    from conncbf.core.obstacles import Obstacles
+
+    obs = Obstacles.of(discs=[[7.0, 5.0, 2.0]])
+    cov = Coverage(domain=(0.0, 10.0, 0.0, 10.0), resolution=400, obstacles=obs)
+    cells = voronoi_integrals(np.array([[1.0, 1.0]]), cov.raster)
+    free = 100.0 - 4.0 * np.pi
+    assert cells.mass[0] == pytest.approx(free, rel=2e-3)
+    want = (100.0 * np.array([5.0, 5.0]) - 4.0 * np.pi * np.array([7.0, 5.0])) / free
+    assert np.allclose(cells.centroid[0], want, atol=5e-3)
+    assert np.isclose(Coverage(domain=(0.0, 10.0, 0.0, 10.0), resolution=400).cells(np.array([[1.0, 1.0]])).mass[0], 100.0)
+
+
+def test_coverage_run_with_an_obstacle_keeps_every_body_clear():
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose_many
+
+    (cfg,) = compose_many([["task=coverage", "robots.n=6", "seed=2", "sim.T=3.0", "sim.dt=0.05", "filter.d_min=0.4",
+                            "world.discs=[[6.0, 6.0, 1.5]]", "task.resolution=60"]])
+    spec = build(cfg)
+    assert spec.task.obstacles is spec.obstacles
+    from conncbf.core.sim import simulate
+
+    r = simulate(spec.x0, spec.task, spec.filter(), spec.dt, spec.T)
+    assert np.nanmin(r.min_clearance) >= -1e-9
