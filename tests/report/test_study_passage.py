@@ -22,10 +22,10 @@ BASE = ["+studies=passage", "robots.n=4", "sim.T=6.0"]
 def sweep(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("results") / "sweep-p"
     d.mkdir()
-    (d / "sweep.json").write_text(json.dumps({"overrides": [*BASE, "world.gap=0.35,1.2", "controller=global,none",
+    (d / "sweep.json").write_text(json.dumps({"overrides": [*BASE, "world.gap=0.35,1.2", "controller=global,local",
                                                              "seed=1,2"]}))
     for g in ("0.35", "1.2"):
-        for c in ("global", "none"):
+        for c in ("global", "local"):
             for s in (1, 2):
                 o = [*BASE, f"world.gap={g}", f"controller={c}", f"seed={s}"]
                 run = f"world.gap={g}/controller={c}/seed={s}"
@@ -67,7 +67,7 @@ def test_passage_metrics_in_the_manifests_match_the_positions(sweep):
 
 
 def test_study_report_rates_and_metrics(sweep, tmp_path):
-    res = build_report([sweep], tmp_path / "rep", pdf=False, png=False)
+    res = build_report([sweep], tmp_path / "rep", pdf=False, png=True)
     assert res.study is not None
     rates = list(csv.DictReader((tmp_path / "rep" / "rates.csv").open()))
     through = [r for r in rates if r["event"] == "all_through"]
@@ -80,3 +80,11 @@ def test_study_report_rates_and_metrics(sweep, tmp_path):
     assert {"through_fraction", "time_all_through", "min_clearance"} <= {r["metric"] for r in table}
     md = (tmp_path / "rep" / "summary.md").read_text()
     assert "all_through" in md and "through_fraction" in md
+    # the snapshot figure: a global and a local run through the narrowest gap, the wall drawn
+    rep = tmp_path / "rep"
+    assert (rep / "fig_study_passage.png").stat().st_size > 0
+    tex = [rep / f"fig_study_passage_{c}_{k}.tex" for c in ("global", "local") for k in range(3)]
+    assert all(f.exists() for f in tex)
+    assert "fill=black!25" in tex[0].read_text()  # the wall's capsules as filled polygons
+    assert "fig:passage" in (rep / "figures.tex").read_text()
+    assert "(0.35 m free)" in (rep / "figures.tex").read_text()  # the narrowest gap

@@ -112,6 +112,9 @@ def snapshot_tex(snap: Snapshot) -> str:
             f"xmin={fmt(lo[0])}, xmax={fmt(hi[0])}, ymin={fmt(lo[1])}, ymax={fmt(hi[1])}",
             r"ticklabel style={font=\scriptsize}, label style={font=\scriptsize}"]
     body = []
+    for poly in snap.obstacles:
+        coords = " ".join(f"({fmt(p[0])},{fmt(p[1])})" for p in poly)
+        body.append(f"\\addplot [fill=black!25, draw=black!50, line width=0.3pt] coordinates {{{coords}}};")
     for tr in snap.trails:
         tr = np.asarray(tr, dtype=float)
         idx = np.unique(np.linspace(0, len(tr) - 1, min(len(tr), 60)).astype(int))
@@ -156,10 +159,17 @@ def figure(panels: list[Panel], title: str) -> Any:
 
 def snapshots(snaps: list[Snapshot]) -> Any:
     """Robot positions, trails and communication edges at given times (the paper's snapshots)."""
-    from matplotlib.patches import Rectangle
+    from matplotlib.patches import Polygon, Rectangle
 
     fig, axes = panel_grid(len(snaps), len(snaps), STYLE["snapshot_size"])
     for ax, s in zip(axes, snaps, strict=True):
+        if s.obstacles:
+            pts = np.concatenate([s.xy, *s.trails])
+            lo, hi = pts.min(axis=0) - 1.0, pts.max(axis=0) + 1.0
+            for poly in s.obstacles:
+                ax.add_patch(Polygon(poly, closed=True, facecolor="0.75", edgecolor="0.5", lw=0.5, zorder=0))
+            ax.set_xlim(lo[0], hi[0])
+            ax.set_ylim(lo[1], hi[1])
         for i, j in s.edges:
             ax.plot(s.xy[[i, j], 0], s.xy[[i, j], 1], color=STYLE["edge_color"], lw=0.8, zorder=1)
         for tr in s.trails:

@@ -169,6 +169,38 @@ class Snapshot:
     trails: list[np.ndarray]  # per robot (k, 2)
     edges: list[tuple[int, int]]
     domain: tuple[float, float, float, float] | None  # coverage domain (xmin, xmax, ymin, ymax)
+    #: the world's obstacles as capsule outlines (closed polygons, (k, 2) each)
+    obstacles: list[np.ndarray] = field(default_factory=list)
+
+
+def capsule_outline(a: np.ndarray, b: np.ndarray, r: float, arc: int = 16) -> np.ndarray:
+    """The boundary of the capsule {q : dist(q, [a, b]) ≤ r} (a disc when a = b) as a closed
+    polygon: a half circle around each end joined by the two sides."""
+    a, b = np.asarray(a, dtype=float)[:2], np.asarray(b, dtype=float)[:2]
+    d = b - a
+    ang = float(np.arctan2(d[1], d[0])) if np.linalg.norm(d) > 0 else 0.0
+    th = np.linspace(-np.pi / 2, np.pi / 2, arc)
+    around_b = b + r * np.c_[np.cos(ang + th), np.sin(ang + th)]
+    around_a = a + r * np.c_[np.cos(ang + np.pi + th), np.sin(ang + np.pi + th)]
+    poly = np.vstack([around_b, around_a])
+    return np.vstack([poly, poly[:1]])
+
+
+def world_outlines(config: dict, x0: np.ndarray) -> list[np.ndarray]:
+    """The capsule outlines of a run's obstacles, rebuilt from its ``world`` config and its start
+    (a passage's wall is placed from the start): :func:`conncbf.pipeline.build.world_obstacles`."""
+    from omegaconf import OmegaConf
+
+    from conncbf.pipeline.build import world_obstacles
+
+    world = config.get("world")
+    if not world or x0.shape[1] != 2:
+        return []
+    d_min = float((config.get("filter") or {}).get("d_min", 0.0) or 0.0)
+    obs, _, _ = world_obstacles(OmegaConf.create(world), x0, d_min)
+    if obs is None:
+        return []
+    return [capsule_outline(a, b, r) for a, b, r in zip(obs.a, obs.b, obs.r.tolist())]
 
 
 def snapshot(run: RunData, t: float, caption: str) -> Snapshot:
@@ -191,4 +223,6 @@ def snapshot(run: RunData, t: float, caption: str) -> Snapshot:
     edges = [(int(i), int(j)) for i, j in zip(*np.nonzero(np.triu(d <= run.R, 1)), strict=True)]
     dom = (run.config.get("task") or {}).get("domain") if run.experiment.startswith("coverage") else None
     domain = tuple(float(v) for v in dom[:4]) if dom else None
-    return Snapshot(caption, float(times[k_near]), run.R, xy, trails, edges, domain)  # type: ignore[arg-type]
+    x0 = robots.filter(pl.col("step") == int(steps[0])).sort("robot").select("x", "y").to_numpy()
+    return Snapshot(caption, float(times[k_near]), run.R, xy, trails, edges, domain,  # type: ignore[arg-type]
+                    world_outlines(run.config, x0))

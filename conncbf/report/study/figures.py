@@ -146,6 +146,9 @@ def write_figures(res: Report, png: bool) -> list[list[str]]:
     strip = _strip(res, panels, other, png)
     if strip:
         envs.append(strip)
+    passage = passage_snapshots(res, [r for rs in res.study.groups.values() for r in rs], png)
+    if passage:
+        envs.append(passage)
     return envs
 
 
@@ -229,3 +232,50 @@ def strip_png(panels: list) -> Any:
 
 
 __all__ = ["LEVEL", "SMALL_N", "curves", "refs", "write_figures"]
+
+
+#: the passage snapshots: these fractions of the horizon
+PASSAGE_TIMES = (0.0, 0.35, 1.0)
+
+
+def passage_snapshots(res: Report, rs: list[StudyRun], png: bool) -> list[str] | None:
+    """Snapshots of one global and one local run through the same gap (robots, edges within R,
+    trails, the wall) at :data:`PASSAGE_TIMES` of the horizon, PGF + PNG: the narrowest gap both
+    controllers ran, the largest team, the smallest seed both ran. None without such a pair."""
+    from conncbf.report.loading import read_runs
+    from conncbf.report.paper.figures import snapshot_tex, snapshots
+    from conncbf.report.paper.tables import snapshot
+
+    def world(r: StudyRun) -> dict:
+        return (r.manifest.get("config") or {}).get("world") or {}
+
+    def n(r: StudyRun) -> int:
+        return int(((r.manifest.get("config") or {}).get("robots") or {}).get("n", 0))
+
+    cand = [r for r in rs if world(r).get("name") == "passage" and r.controller in ("global", "local")
+            and (r.path / "robots.parquet").exists()]
+    by: dict[tuple[float, int, int], dict[str, StudyRun]] = {}
+    for r in cand:
+        by.setdefault((float(world(r).get("gap", 0.0)), -n(r), r.seed), {})[r.controller] = r
+    pairs = sorted(k for k, v in by.items() if {"global", "local"} <= set(v))
+    if not pairs:
+        return None
+    key = pairs[0]
+    chosen = by[key]
+    inputs: list[Input] = []
+    snaps = []
+    for ctrl in ("global", "local"):
+        (data,), _ = read_runs([chosen[ctrl].path])
+        T = float(data.t[-1])
+        for k, f in enumerate(PASSAGE_TIMES):
+            s = snapshot(data, f * T, f"{ctrl}, gap {key[0]:g} m")
+            snaps.append(s)
+            name = f"fig_study_passage_{ctrl}_{k}.tex"
+            res.files.append(files.write_text(res.out / name, snapshot_tex(s)))
+            inputs.append(Input(name, f"{ctrl}, t = {s.t:.1f} s"))
+    if png:
+        res.files.append(files.save_figure(snapshots(snaps), res.out / "fig_study_passage.png"))
+    caption = (f"The passage: one global and one local run through the same gap ({key[0]:g} m free), N = {-key[1]}, "
+               f"seed {key[2]}: robots, edges within R, trails and the wall at "
+               f"{', '.join(f'{f:g}' for f in PASSAGE_TIMES)} of the horizon.")
+    return figure_env(inputs, caption, "fig:passage", "0.32")
