@@ -11,13 +11,19 @@ cvxpy implementation (``benchmarks.bench_filter.cvxpy_typical``: numpy ``eigh`` 
 constraint per pair, rebuilt every step) is timed on states of the same run in the same call.
 
     PYTHONPATH=. python -m benchmarks.bench_steps --baseline e0e29e3 --repeats 5 --calls
+
+``--markdown`` prints the table as benchmarks/README.md holds it: one row per (code, experiment,
+solver) with the machine (CPU model, cores), the date (UTC) and the commit of the code measured
+(``+dirty`` for a working tree with uncommitted changes), so a row can be pasted as it is.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
+import platform
 import statistics
 import subprocess
 import sys
@@ -78,6 +84,63 @@ def _tree(rev: str, dest: Path) -> Path:
     return dest / "src"
 
 
+def machine() -> str:
+    """The CPU model and core count, e.g. ``AMD EPYC, 2 cores``."""
+    model = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "")
+    except OSError:
+        pass
+    return f"{model or platform.processor() or platform.machine()}, {os.cpu_count()} cores"
+
+
+def commit(rev: str | None) -> str:
+    """The short commit of ``rev``; of the working tree (``rev=None``) HEAD, ``+dirty`` if it has
+    uncommitted changes to tracked files."""
+    git = ["git", "-C", str(ROOT)]
+    sha = subprocess.run([*git, "rev-parse", "--short", rev or "HEAD"], capture_output=True, text=True,
+                         check=False).stdout.strip() or (rev or "unknown")
+    if rev is None:
+        dirty = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, check=False).stdout.strip()
+        sha += "+dirty" if dirty else ""
+    return sha
+
+
+#: the columns of the table (``--markdown`` prints them as a Markdown table)
+COLUMNS = ("machine", "date", "commit", "experiment", "filter.solver", "min ms/step", "median ms/step",
+           "re-solves/step", "Python calls/step", "cvxpy typical ms (ratio)")
+
+
+def table_rows(samples: dict[tuple[str, str, str], list[dict]], commits: dict[str, str], where: str,
+               day: str) -> list[list[str]]:
+    """One row of :data:`COLUMNS` per (code, experiment, solver): min and median over the samples."""
+    out = []
+    for (label, exp, solver), rows in samples.items():
+        ms = [r["ms"] for r in rows]
+        calls = next((f"{r['calls_per_step']:.0f}" for r in rows if "calls_per_step" in r), "")
+        cv = [r["cvxpy_ms"] for r in rows if "cvxpy_ms" in r]
+        ratio = ""
+        if cv:
+            c = statistics.median(cv)
+            ratio = f"{c:.0f} ({c / statistics.median(ms):.0f}×)"
+        rs = rows[0].get("retries_per_step")
+        rs = "" if rs is None else f"{rs:.3f}"
+        out.append([where, day, commits[label], exp, solver, f"{min(ms):.3f}", f"{statistics.median(ms):.3f}",
+                    rs, calls, ratio])
+    return out
+
+
+def render(rows: list[list[str]], markdown: bool) -> str:
+    """:data:`COLUMNS` and ``rows`` as a Markdown table, or as aligned plain text."""
+    if markdown:
+        sep = "|" + "---|" * len(COLUMNS)
+        return "\n".join(["| " + " | ".join(COLUMNS) + " |", sep, *("| " + " | ".join(r) + " |" for r in rows)])
+    width = [max(len(r[i]) for r in [COLUMNS, *rows]) for i in range(len(COLUMNS))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, width)).rstrip() for r in [COLUMNS, *rows])
+
+
 def _sample(tree: Path, exps: list[str], solvers: list[str], calls: bool, cvx: int) -> list[dict]:
     env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{ROOT}", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     p = subprocess.run(
@@ -98,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--solvers", default="auto,clarabel", help="filter.solver values for the new code")
     ap.add_argument("--calls", action="store_true", help="also count Python calls per step (cProfile)")
     ap.add_argument("--cvxpy-states", type=int, default=15, help="disgregative_40 states for cvxpy (0: off)")
+    ap.add_argument("--markdown", action="store_true",
+                    help="print the table in Markdown, as benchmarks/README.md holds it")
     a = ap.parse_args(argv)
     if a.repeats < 1:
         print("bench_steps: --repeats must be >= 1", file=sys.stderr)
@@ -114,19 +179,9 @@ def main(argv: list[str] | None = None) -> int:
                 first = rep == 0
                 for row in _sample(tree, exps, solv, a.calls and first, a.cvxpy_states if label == "new" else 0):
                     samples.setdefault((label, row["experiment"], row["solver"]), []).append(row)
-    print("| code | experiment | filter.solver | min ms/step | median ms/step | re-solves/step | Python calls/step | cvxpy typical ms (ratio) |")
-    print("|---|---|---|---|---|---|---|---|")
-    for (label, exp, solver), rows in samples.items():
-        ms = [r["ms"] for r in rows]
-        calls = next((f"{r['calls_per_step']:.0f}" for r in rows if "calls_per_step" in r), "")
-        cv = [r["cvxpy_ms"] for r in rows if "cvxpy_ms" in r]
-        ratio = ""
-        if cv:
-            c = statistics.median(cv)
-            ratio = f"{c:.0f} ({c / statistics.median(ms):.0f}×)"
-        rs = rows[0].get("retries_per_step")
-        rs = "" if rs is None else f"{rs:.3f}"
-        print(f"| {label} | {exp} | {solver} | {min(ms):.3f} | {statistics.median(ms):.3f} | {rs} | {calls} | {ratio} |")
+    commits = {"new": commit(None), **({a.baseline: commit(a.baseline)} if a.baseline else {})}
+    day = datetime.datetime.now(datetime.UTC).date().isoformat()
+    print(render(table_rows(samples, commits, machine(), day), a.markdown))
     return 0
 
 
