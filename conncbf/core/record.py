@@ -2,7 +2,7 @@
 
 :data:`STEP_FIELDS` is the single source of the per-step scalar schema. The simulator's
 :class:`~conncbf.core.sim.SimResult` arrays, the ``steps`` Parquet table and its key-value
-metadata, the MCAP ``/metrics`` schema, the catalog's per-step columns and the README's column
+metadata, the MCAP ``/metrics`` schema, the catalog's per-step columns and docs/data.md's column
 table are all derived from it (or checked against it by a test). Adding a metric is one entry here
 plus the line of the simulation loop that computes it.
 

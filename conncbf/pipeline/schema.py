@@ -4,7 +4,7 @@
 index column followed by :data:`conncbf.core.record.STEP_FIELDS` (names, order, dtypes, units and
 descriptions come from there and are not restated here). The store writes :data:`COLUMNS` into
 each Parquet file's key-value metadata; the catalog types :func:`~conncbf.pipeline.catalog.load`
-with :data:`STEPS_COLUMNS`; the README's column tables are :func:`markdown_tables`
+with :data:`STEPS_COLUMNS`; docs/data.md's column tables are :func:`markdown_tables`
 (``python -m conncbf.pipeline.store --markdown``), checked by a test.
 """
 
@@ -53,7 +53,7 @@ README_END = "<!-- columns: end -->"
 
 
 def markdown_tables() -> str:
-    """The data dictionary as Markdown tables (the README's "What every run stores" tables).
+    """The data dictionary as Markdown tables (docs/data.md, "Parquet tables").
 
     ``steps`` also gives each column's type (from :data:`STEP_FIELDS`); columns of ``robots``
     and ``distances`` marked "3-D only" exist when ``dim == 3``.

@@ -14,7 +14,7 @@ Each file is written to a dot-named temporary file in the same directory, fsynce
 ``runs/*/steps.parquet`` never sees a truncated file (Polars' ``scan_parquet`` over a glob fails
 entirely on one bad file).
 
-``python -m conncbf.pipeline.store --markdown`` prints the data dictionary as the README's tables.
+``python -m conncbf.pipeline.store --markdown`` prints the data dictionary as docs/data.md's tables.
 """
 
 from __future__ import annotations

@@ -29,4 +29,4 @@ hydra:
       task: consensus,disgregative,coverage
       controller: global,local,none
       robots.n: 4,8,16
-      seed: range(1,21)      # 20 seeds: 540 runs, about 8 min on this 2-core machine (README)
+      seed: range(1,21)      # 20 seeds: 540 runs, about 10 min on 2 cores (docs/studies/global_vs_local.md)

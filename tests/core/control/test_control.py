@@ -60,7 +60,7 @@ def test_consensus_default_weighting_equals_the_cli():
     x = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.5]])
     A = edge_weights(x, 4.0)
     L = np.diag(A.sum(axis=1)) - A
-    assert np.allclose(task.desired(x, 0.0), -L @ x)  # README: u = −Lx
+    assert np.allclose(task.desired(x, 0.0), -L @ x)  # docs/configs.md: u = −Lx
 
 
 @pytest.mark.parametrize("name", ["disgregative", "coverage"])

@@ -2,7 +2,7 @@
 # hydra-submitit-launcher's submitit_slurm options (timeout_min, cpus_per_task, mem_gb,
 # array_parallelism, qos, account, additional_parameters, setup, ...), run by
 # conncbf.pipeline.slurm.SlurmLauncher: no sacct noise without accounting, waits for every job,
-# marks runs whose job was cancelled / timed out as failed (README: "Sweeps on a SLURM cluster").
+# marks runs whose job was cancelled / timed out as failed (docs/slurm.md).
 defaults:
   - submitit_slurm
 
