@@ -17,12 +17,16 @@ from conncbf.errors import ConnCBFError
 
 from .errors import USER_ERRORS, one_line
 
+#: -h wherever --help works (subcommands inherit the context's help option names)
+HELP = {"help_option_names": ["-h", "--help"]}
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
+    context_settings=HELP,
     help="Connectivity maintenance with Control Barrier Functions: run, sweep, catalog and report experiments.",
 )
-runs_app = typer.Typer(no_args_is_help=True, help="The run catalog: list, show and compare stored runs.")
+runs_app = typer.Typer(no_args_is_help=True, context_settings=HELP,
+                       help="The run catalog: list, show and compare stored runs.")
 app.add_typer(runs_app, name="runs")
 console = Console(stderr=True)
 # tables are data: do not squeeze them to 80 columns when stdout is a pipe or a file
@@ -44,9 +48,11 @@ def _root_of(overrides: list[str]) -> Path:
 
 def _validate(combos: list[list[str]]) -> None:
     """Compose and range-check every job's config before anything runs (one line on error); print
-    each distinct :func:`~conncbf.pipeline.config.config_warnings` line once (stderr)."""
-    from conncbf.pipeline.config import build, check_overrides, compose_many, config_warnings
+    each distinct :func:`~conncbf.pipeline.build.config_warnings` line once (stderr)."""
+    from conncbf.pipeline.build import build, config_warnings
+    from conncbf.pipeline.config import compose_many
     from conncbf.pipeline.hydra_app import check_output_root
+    from conncbf.pipeline.overrides import check_overrides
 
     plain = [[o for o in c if not o.lstrip("+~").startswith("hydra")] for c in combos]
     for c in plain:
@@ -89,6 +95,28 @@ HYDRA_INFO_FLAGS = ("--cfg", "-c", "--info", "-i", "--hydra-help", "--shell-comp
 
 def _hydra_info(args: list[str]) -> bool:
     return any(a in HYDRA_INFO_FLAGS or a.startswith(("--cfg=", "--info=", "--shell-completion=")) for a in args)
+
+
+#: Hydra flags that only modify an info flag (``--cfg job -p filter --resolve``)
+HYDRA_MODIFIERS = ("-p", "--package", "--resolve")
+
+
+def check_flags(cmd: str, args: list[str]) -> None:
+    """Refuse, in one line, a dash argument that is neither Hydra's info flag nor its modifier
+    (Hydra would answer with an override-grammar lexer error)."""
+    info = _hydra_info(args)
+    for a in args:
+        if not a.startswith("-") or a in HYDRA_INFO_FLAGS or a in ("-m", "--multirun") \
+                or a.startswith(("--cfg=", "--info=", "--shell-completion=")):
+            continue
+        if a in HYDRA_MODIFIERS or a.startswith("--package="):
+            if not info:
+                raise ConnCBFError(f"{a} goes with --cfg: e.g. conncbf {cmd} --cfg job -p filter")
+            continue
+        if a == "--version":
+            raise ConnCBFError(f"--version is an option of conncbf, not of {cmd}: conncbf --version")
+        raise ConnCBFError(f"{cmd}: unknown option {a} (arguments are Hydra overrides such as robots.n=8 "
+                           f"or task=coverage; see conncbf {cmd} --help)")
 
 
 def _pass_to_hydra(args: list[str]) -> None:
@@ -138,6 +166,10 @@ def run(ctx: typer.Context) -> None:
     overrides = list(ctx.args)
     if any(o in ("-m", "--multirun") for o in overrides):
         fail("use `conncbf sweep` for multirun", 2)
+    try:
+        check_flags("run", overrides)
+    except ConnCBFError as e:
+        fail(one_line(e), 2)
     if _hydra_info(overrides):
         return _pass_to_hydra(overrides)
     try:
@@ -270,6 +302,10 @@ def sweep(
     complete (failed, interrupted, corrupt, never started) and says which it skipped.
     """
     args = [a for a in ctx.args if a not in ("-m", "--multirun")]
+    try:
+        check_flags("sweep", args)
+    except ConnCBFError as e:
+        fail(one_line(e), 2)
     if _hydra_info(args):  # Hydra takes --cfg/--info without --multirun: show the first job's
         from conncbf.pipeline.hydra_app import expand_sweep
 
@@ -435,18 +471,55 @@ def _slurm_jobs(df) -> dict[str, str]:
     return jobs
 
 
+#: columns dropped first when a table does not fit the terminal (least telling first)
+DROP_ORDER = ("wall_s", "final_H", "seed", "n", "min_distance")
+#: the narrowest the run column gets before other columns are dropped
+RUN_MIN = 24
+
+
+def catalog_layout(cells: dict[str, list[str]], width: int) -> tuple[list[str], dict[str, str], list[str]]:
+    """Which catalog columns to show at ``width`` characters: (shown, constants, dropped).
+
+    A column with one value in every row (and more than one row) is said once in the caption instead
+    (``task=coverage``); then the columns of :data:`DROP_ORDER` go until the others fit at their
+    full width with at least :data:`RUN_MIN` characters for the run path, which alone folds. No cell
+    is ever cut inside a word."""
+    rows = len(next(iter(cells.values()), []))
+    keep = ("run", "status")
+    constants = {c: v[0] for c, v in cells.items() if c not in keep and rows > 1 and len(set(v)) == 1}
+    shown = [c for c in cells if c not in constants]
+    dropped: list[str] = []
+
+    def need(cols: list[str]) -> int:  # rich: one space of padding each side, one border per column
+        return sum(max(len(c), *(len(x) for x in cells[c])) + 3 for c in cols if c != "run") + RUN_MIN + 4
+
+    for c in DROP_ORDER:
+        if need(shown) <= width:
+            break
+        if c in shown:
+            shown.remove(c)
+            dropped.append(c)
+    return shown, constants, dropped
+
+
 def _print_catalog(df, title: str = "runs", jobs: dict[str, str] | None = None) -> None:
-    t = Table(title=title, show_lines=False)
-    for c in SHOWN:
-        # run names are hive paths: fold them over lines rather than cut them to "contr…"
-        t.add_column(c, justify="right" if c not in ("run", "task", "controller", "status") else "left",
-                     overflow="fold", min_width=12 if c == "run" else None)
+    cells = {c: [_fmt(v) for v in df[c].to_list()] for c in SHOWN}
     if jobs:
-        t.add_column("slurm_job", justify="left")
-    for row in df.iter_rows(named=True):
+        cells["slurm_job"] = [jobs.get(r, "–") for r in df["run"].to_list()]
+    shown, constants, dropped = catalog_layout(cells, out.width)
+    caption = "  ".join(f"{c}={v}" for c, v in constants.items())
+    if dropped:
+        caption += ("  " if caption else "") + f"(not shown at {out.width} columns: {', '.join(dropped)}; --csv has all)"
+    t = Table(title=title, caption=caption or None, show_lines=False)
+    for c in shown:
+        # run names are hive paths: fold them over lines; every other cell at its full width
+        left = c in ("run", "task", "controller", "status", "slurm_job")
+        t.add_column(c, justify="left" if left else "right", overflow="fold" if c == "run" else "ellipsis",
+                     no_wrap=c != "run", min_width=RUN_MIN if c == "run" else max(len(c), *(len(x) for x in cells[c])))
+    for i, row in enumerate(df.iter_rows(named=True)):
         style = {"completed": "", "failed": "red", "stopped": "magenta", "interrupted": "yellow",
                  "running": "cyan"}.get(row["status"], "red")
-        t.add_row(*[_fmt(row[c]) for c in SHOWN], *([jobs.get(row["run"], "–")] if jobs else []), style=style)
+        t.add_row(*[cells[c][i] for c in shown], style=style)
     out.print(t)
 
 
@@ -454,7 +527,7 @@ def _print_catalog(df, title: str = "runs", jobs: dict[str, str] | None = None) 
 def runs_list(
     root: Path = typer.Argument(Path("results"), help="Results root, sweep directory or SWEEP_ID (under --root)."),
     where: list[str] = typer.Option(
-        [], "--where", "-w", help="KEY OP VALUE, OP one of = != > < >= <= (catalog column or dotted config key)."
+        [], "--where", "-w", help="KEY OP VALUE, OP one of = (or ==) != > < >= <= (catalog column or dotted config key)."
     ),
     as_json: bool = typer.Option(False, "--json", help="JSON lines."),
     as_csv: bool = typer.Option(False, "--csv", help="CSV."),
@@ -499,33 +572,8 @@ def runs_show(
     out.print_json(json.dumps(m))
 
 
-def _flat(d: dict, prefix: str = "") -> dict:
-    o: dict = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            o.update(_flat(v, f"{prefix}{k}."))
-        else:
-            o[f"{prefix}{k}"] = v
-    return o
-
-
-#: summary metrics of ``runs compare`` (numbers; Δ and ratio against the first run / group A)
-COMPARED = ("steps", "wall_s", "min_lambda2", "final_lambda2", "min_distance", "min_distance_margin", "final_H",
-            "time_to_enter_C", "disconnect_time", "time_below_eps", "max_slack", "n_relaxed", "deadlock_time",
-            "qp_solve_s_median")
-
-
-def _metric_values(m: dict) -> dict:
-    s = m.get("summary") or {}
-    v = {k: s.get(k) for k in COMPARED}
-    v["steps"], v["wall_s"] = m.get("steps"), m.get("wall_s")
-    return v
-
-
-def _delta_ratio(a: object, b: object) -> tuple[str, str]:
-    if isinstance(a, bool) or isinstance(b, bool) or not isinstance(a, (int, float)) or not isinstance(b, (int, float)):
-        return "–", "–"
-    return _fmt(float(b) - float(a)), (_fmt(float(b) / float(a)) if a != 0 else "–")
+def _ratio_cells(delta: float | None, ratio: float | None) -> list[str]:
+    return [_fmt(delta), _fmt(ratio)]
 
 
 @runs_app.command("compare")
@@ -537,71 +585,58 @@ def runs_compare(
 ) -> None:
     """Compare runs: the config keys that differ, then metrics side by side with Δ and ratio
     columns against the first run; or two groups (``--a controller=global --b controller=local``)
-    by their mean metrics (Δ = B − A, ratio = B / A).
+    by their mean metrics per task (Δ = B − A, ratio = B / A; each mean with its run count).
     """
-    from conncbf.pipeline.catalog import catalog, resolve_run
-    from conncbf.pipeline.manifest import read_manifest
+    from conncbf.pipeline.compare import compare_groups, compare_runs, delta_ratio
 
     runs = list(runs or [])
     try:
         if where_a or where_b:
             if runs or not (where_a and where_b):
                 raise ConnCBFError("compare groups with both --a and --b (and no run arguments), or give two or more runs")
-            _compare_groups(catalog(root, where_a), catalog(root, where_b), where_a, where_b)
+            _print_groups(compare_groups(root, where_a, where_b))
             return
-        if len(runs) < 2:
-            raise ConnCBFError("runs compare needs two or more runs, or two groups --a ... --b ...")
-        ms = [read_manifest(resolve_run(r, root)) for r in runs]
+        cmp = compare_runs(runs, root)
     except USER_ERRORS as e:
         fail(one_line(e), 2)
-    names = [chr(ord("A") + i) if i < 26 else f"R{i}" for i in range(len(ms))]
-    for n, r in zip(names, runs):
+    for n, r in zip(cmp.names, cmp.refs):
         out.print(f"{n}: {r}", highlight=False)
-    flats = [_flat({k: v for k, v in (m or {}).get("config", {}).items() if k != "output"}) for m in ms]
     t = Table(title="config differences")
-    for c in ("key", *names):
+    for c in ("key", *cmp.names):
         t.add_column(c)
-    for k in sorted(set().union(*flats)):
-        vals = [f.get(k) for f in flats]
-        if any(v != vals[0] for v in vals[1:]):
-            t.add_row(k, *[_fmt(v) for v in vals])
+    for k, vals in cmp.config_diff:
+        t.add_row(k, *[_fmt(v) for v in vals])
     out.print(t)
     s = Table(title="metrics (Δ = X − A, ratio = X / A)")
     s.add_column("metric")
-    for n in names:
+    for n in cmp.names:
         s.add_column(n, justify="right")
-    for n in names[1:]:
+    for n in cmp.names[1:]:
         s.add_column(f"Δ {n}", justify="right")
         s.add_column(f"ratio {n}", justify="right")
-    s.add_row("status", *[_fmt((m or {}).get("status")) for m in ms], *["", ""] * (len(ms) - 1))
-    vals = [_metric_values(m or {}) for m in ms]
-    for k in COMPARED:
-        row = [v.get(k) for v in vals]
-        if all(x is None for x in row):
-            continue
-        extra = [x for v in row[1:] for x in _delta_ratio(row[0], v)]
+    s.add_row("status", *[_fmt(x) for x in cmp.status], *["", ""] * (len(cmp.names) - 1))
+    for k, row in cmp.metrics:
+        extra = [c for v in row[1:] for c in _ratio_cells(*delta_ratio(row[0], v))]
         s.add_row(k, *[_fmt(x) for x in row], *extra)
     out.print(s)
 
 
-def _compare_groups(a, b, wa: list[str], wb: list[str]) -> None:
-    import polars as pl
-
-    a, b = a.filter(pl.col("status") == "completed"), b.filter(pl.col("status") == "completed")
-    if a.is_empty() or b.is_empty():
-        raise ConnCBFError(f"no completed run in group {'A' if a.is_empty() else 'B'} "
-                           f"({' '.join(wa if a.is_empty() else wb)})")
-    t = Table(title=f"A: {' '.join(wa)} (n={len(a)})   B: {' '.join(wb)} (n={len(b)})   mean per group; Δ = B − A")
-    for c in ("metric", "A", "B", "Δ", "ratio"):
-        t.add_column(c, justify="left" if c == "metric" else "right")
-    for c, dtype in a.schema.items():
-        if c in ("n", "seed", "dim") or not dtype.is_numeric():
-            continue
-        ma, mb = a[c].mean(), b[c].mean()
-        if ma is None and mb is None:
-            continue
-        t.add_row(c, _fmt(ma), _fmt(mb), *_delta_ratio(ma, mb))
-    out.print(t)
+def _print_groups(g) -> None:
+    """One table per task; a mean taken over fewer runs than the group holds shows "(k of n)"."""
+    for tc in g.tasks:
+        t = Table(title=f"task {tc.task}   A: {' '.join(g.where_a)} (n={tc.runs_a})   "
+                        f"B: {' '.join(g.where_b)} (n={tc.runs_b})   mean per group; Δ = B − A")
+        for c in ("metric", "A", "B", "Δ", "ratio"):
+            t.add_column(c, justify="left" if c == "metric" else "right")
+        for m in tc.metrics:
+            a = _fmt(m.a) + (f" ({m.n_a} of {tc.runs_a})" if m.n_a < tc.runs_a else "")
+            b = _fmt(m.b) + (f" ({m.n_b} of {tc.runs_b})" if m.n_b < tc.runs_b else "")
+            t.add_row(m.metric, a, b, *_ratio_cells(m.delta, m.ratio))
+        out.print(t)
+    for name, only in (("A", g.only_a), ("B", g.only_b)):
+        for task, n in only.items():
+            console.print(f"[yellow]note:[/] {n} completed run(s) of task {task} in group {name} only: not compared",
+                          highlight=False)
 
 
 def _resolve_sources(sources: list[str], root: Path) -> list[Path]:
@@ -726,6 +761,7 @@ def study(
 
     t0 = time.perf_counter()
     try:
+        check_flags("study", list(ctx.args))
         overrides = _study_overrides(name, list(ctx.args))
     except USER_ERRORS as e:
         fail(one_line(e), 2)

@@ -21,10 +21,37 @@ def _only_run(root: Path) -> Path:
     return m.parent
 
 
-def test_help_on_every_command():
-    for cmd in ([], ["run"], ["sweep"], ["runs"], ["runs", "list"], ["runs", "show"], ["runs", "compare"]):
-        r = runner.invoke(app, [*cmd, "--help"])
-        assert r.exit_code == 0 and "Usage" in r.output
+COMMANDS = ([], ["run"], ["sweep"], ["runs"], ["runs", "list"], ["runs", "show"], ["runs", "compare"], ["report"],
+            ["reproduce"], ["study"], ["regress"])
+
+
+@pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: " ".join(c) or "conncbf")
+def test_help_on_every_command_as_h_and_help(cmd):
+    long = runner.invoke(app, [*cmd, "--help"])
+    short = runner.invoke(app, [*cmd, "-h"])
+    assert long.exit_code == 0 and "Usage" in long.output
+    assert short.exit_code == 0 and short.output == long.output
+
+
+@pytest.mark.parametrize("args,says", [
+    (["run", "--version"], "--version is an option of conncbf, not of run: conncbf --version"),
+    (["sweep", "--version"], "--version is an option of conncbf, not of sweep"),
+    (["run", "-p", "filter"], "-p goes with --cfg"),
+    (["run", "--bogus"], "run: unknown option --bogus"),
+    (["sweep", "seed=1,2", "-x"], "sweep: unknown option -x"),
+    (["study", "global_vs_local", "--nope"], "study: unknown option --nope"),
+])
+def test_a_dash_argument_hydra_would_not_parse_is_one_line(in_tmp, args, says):
+    r = runner.invoke(app, args)
+    assert r.exit_code == 2 and says in r.output
+    assert "Lexer" not in r.output and "Traceback" not in r.output
+    assert len([ln for ln in r.output.splitlines() if ln.strip()]) == 1
+    assert not (in_tmp / "results").exists()
+
+
+def test_hydra_package_flag_still_goes_with_cfg():
+    r = runner.invoke(app, ["run", "--cfg", "job", "-p", "filter"])
+    assert r.exit_code == 0 and "eps:" in r.output
 
 
 def test_run_writes_a_complete_run(in_tmp):
@@ -180,3 +207,45 @@ def test_closing_line_parts_of_a_guarantee_record():
     local = {**g, "claims": ["edges"], "steps_below_eps": None, "c_violations": None, "edge_loss_steps": 4,
              "collision_steps": None, "solver_failures": 0, "fallback": None}
     assert cli._losses(local) == "4 steps with an initial edge lost, 3 steps relaxed"
+
+
+def _catalog_frame(k: int):
+    from conncbf.pipeline.catalog import SCHEMA
+
+    rows = [{c: None for c in SCHEMA} | {
+        "run": f"sweep-20261218-101010-abcdef/task=coverage,controller={'global' if i % 2 else 'local'},seed={i}",
+        "task": "coverage", "controller": "global" if i % 2 else "local", "n": 8, "seed": i,
+        "status": ("completed", "interrupted", "failed")[i % 3], "min_lambda2": 0.1 + i / 7,
+        "min_distance": 0.5 + i / 11, "final_H": 540.0 + i, "wall_s": 12.0 + i} for i in range(k)]
+    return pl.DataFrame(rows, schema=SCHEMA, strict=False)
+
+
+@pytest.mark.parametrize("width", [80, 100, 200])
+def test_catalog_tables_never_cut_a_cell_inside_a_word(monkeypatch, width):
+    import io
+
+    from rich.console import Console
+
+    import conncbf.cli.app as cli
+
+    df = _catalog_frame(6)
+    buf = io.StringIO()
+    monkeypatch.setattr(cli, "out", Console(width=width, file=buf, color_system=None))
+    cli._print_catalog(df, title="runs")
+    text = buf.getvalue()
+    assert max(len(line) for line in text.splitlines()) <= width
+    shown, constants, dropped = cli.catalog_layout({c: [cli._fmt(v) for v in df[c].to_list()] for c in cli.SHOWN}, width)
+    assert constants == {"task": "coverage", "n": "8"}  # one value in every row: said once, in the caption
+    assert "task=coverage" in text and "n=8" in text
+    body = [ln.split("│")[1:-1] for ln in text.splitlines() if ln.startswith("│")]
+    for c in shown:
+        if c == "run":
+            continue
+        col = [cells[shown.index(c)].strip() for cells in body]
+        # every value whole, on one line (no fold, no ellipsis)
+        assert [v for v in col if v] == [cli._fmt(v) for v in df[c].to_list()], c
+    runs = "".join(cells[shown.index("run")].strip() for cells in body)
+    assert all(r in runs for r in df["run"].to_list())  # the run path folds, but all of it is there
+    if dropped:
+        assert f"not shown at {width} columns: {', '.join(dropped)}" in " ".join(text.split())
+    assert width < 200 or not dropped
