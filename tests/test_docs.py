@@ -195,11 +195,55 @@ def test_bench_steps_table_is_the_one_the_benchmark_prints():
     assert "bench_steps" in text and "--markdown" in text
 
 
+def _conncbf() -> str:
+    return str(Path(sys.executable).parent / "conncbf")
+
+
+def _value(text: str):
+    """A default as docs/configs.md writes it (`code` or plain, YAML-ish) as a Python value."""
+    text = text.strip().strip("`")
+    try:
+        return float(text)
+    except ValueError:
+        return yaml.safe_load(text)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, int | float) and isinstance(b, int | float):
+        return float(a) == float(b)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    return a == b
+
+
+def test_configs_page_defaults_are_the_composed_defaults(tmp_path):
+    """Every ``| `group.key` | default |`` row of docs/configs.md equals ``conncbf run --cfg job``."""
+    out = subprocess.run([_conncbf(), "run", "--cfg", "job"], cwd=tmp_path, capture_output=True, text=True,
+                         timeout=300, check=True).stdout
+    composed = yaml.safe_load(out)
+    rows = re.findall(r"^\| `([a-z_]+\.[a-z_0-9]+)` \| ([^|]+) \|", (REPO / "docs" / "configs.md").read_text(), re.M)
+    assert len(rows) >= 30
+    wrong = []
+    for key, default in rows:
+        if default.strip() == "–":  # no default (e.g. robots.positions)
+            continue
+        got = composed
+        for part in key.split("."):
+            got = got[part]
+        if not _same(got, _value(default)):
+            wrong.append(f"{key}: docs say {default.strip()}, the composed default is {got!r}")
+    assert not wrong, "docs/configs.md: " + "; ".join(wrong)
+
+
 # --------------------------------------------------------------------------- the blocks, run
 
 
 def _run_shell(code: str, cwd: Path, where: str) -> None:
-    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+    env = {**os.environ, "PATH": f"{Path(_conncbf()).parent}{os.pathsep}{os.environ.get('PATH', '')}",
            "COLUMNS": "200"}
     r = subprocess.run(["bash", "-euo", "pipefail", "-c", code], cwd=cwd, env=env, capture_output=True,
                        text=True, timeout=600)
