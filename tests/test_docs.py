@@ -237,6 +237,11 @@ def test_configs_page_defaults_are_the_composed_defaults(tmp_path):
         if not _same(got, _value(default)):
             wrong.append(f"{key}: docs say {default.strip()}, the composed default is {got!r}")
     assert not wrong, "docs/configs.md: " + "; ".join(wrong)
+    # and every key of every group is on the page (the group's own `name` is its option)
+    text = (REPO / "docs" / "configs.md").read_text()
+    keys = [f"{g}.{k}" for g, node in composed.items() if isinstance(node, dict) for k in node if k != "name"]
+    undocumented = [k for k in keys if f"`{k}`" not in text]
+    assert not undocumented, f"docs/configs.md does not name {undocumented}"
 
 
 # --------------------------------------------------------------------------- the blocks, run

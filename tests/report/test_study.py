@@ -15,7 +15,7 @@ from conncbf.pipeline.config import compose
 from conncbf.pipeline.metrics import deadlock_time
 from conncbf.pipeline.runner import execute
 from conncbf.report.build import build_report
-from conncbf.report.study import build_study, is_paper_set, swept_keys
+from conncbf.report.study.runs import is_paper_set, swept_keys
 
 FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.05", "sim.T=0.5", "filter.d_min=1.0",
         "output.mcap=false", "output.distances=false"]
@@ -49,7 +49,7 @@ def test_deadlock_time_counts_stuck_steps_team_wide():
 def test_manifest_carries_deadlock_and_verdict(sweep):
     for mf in sweep.rglob("manifest.json"):
         s = json.loads(mf.read_text())["summary"]
-        assert set(s["verdict"]) == {"h_held", "starts_in_C", "d_min_held", "relaxed_steps", "solver_failures", "ok"}
+        assert set(s["verdict"]) == {"h_held", "starts_in_C", "d_min_held", "clearance_held", "relaxed_steps", "solver_failures", "ok"}
         # the deadlock time recomputed from robots.parquet (read with pyarrow)
         rb = pq.read_table(mf.parent / "robots.parquet").sort_by([("step", "ascending"), ("robot", "ascending")])
         col = {c: rb.column(c).to_numpy() for c in ("step", "t", "ux", "uy", "ux_des", "uy_des")}
@@ -68,8 +68,8 @@ def test_swept_keys_come_from_the_sweep_record_and_hive_path(sweep):
 
 def test_study_report_groups_by_controller_with_seed_statistics(sweep, tmp_path):
     res = build_report(sweep, tmp_path / "rep", png=True)
-    assert getattr(res, "study", False) and res.group_keys == ["controller"]
-    assert [len(v) for v in res.groups.values()] == [2, 2]
+    assert res.kind == "study" and res.study.group_keys == ["controller"]
+    assert [len(v) for v in res.study.groups.values()] == [2, 2]
     rows = list(csv.DictReader((tmp_path / "rep" / "summary.csv").open()))
     # min lambda2 per run, read independently from steps.parquet with pyarrow
     per = {c: [float(np.min(pq.read_table(sweep / f"controller={c}" / f"seed={s}" / "steps.parquet")
@@ -95,7 +95,8 @@ def test_study_report_groups_by_controller_with_seed_statistics(sweep, tmp_path)
         assert (tmp_path / "rep" / f"fig_study_{stem}.png").stat().st_size > 0
     with (tmp_path / "rep" / "data" / "study_lambda2_0.csv").open() as fh:
         header = next(csv.reader(fh))
-    assert header[0] == "t" and {"global_mean", "global_lo", "global_hi", "local_mean"} <= set(header)
+    # 2 seeds per controller (< SMALL_N): each run is drawn, no interval
+    assert header == ["t", "global_seed1", "global_seed2", "local_seed1", "local_seed2"]
 
 
 def test_a_changed_paper_experiment_is_flagged_and_reported_as_a_study(tmp_path):
@@ -103,8 +104,8 @@ def test_a_changed_paper_experiment_is_flagged_and_reported_as_a_study(tmp_path)
     execute(compose(o), tmp_path / "changed", "changed", o)
     only_paper, notes = is_paper_set(tmp_path)
     assert not only_paper and len(notes) == 1 and "sim.T" in notes[0] and "study" in notes[0]
-    res = build_study(tmp_path, tmp_path / "rep", png=False, notes=notes)
-    assert any("sim.T" in n for n in res.notes)
+    res = build_report(tmp_path, tmp_path / "rep", png=False)
+    assert res.kind == "study" and any("sim.T" in n for n in res.notes)
 
 
 def test_an_unmodified_paper_experiment_keeps_the_paper_report(tmp_path):
@@ -112,7 +113,7 @@ def test_an_unmodified_paper_experiment_keeps_the_paper_report(tmp_path):
     execute(compose(o), tmp_path / "same", "same", o)
     assert is_paper_set(tmp_path) == (True, [])
     res = build_report(tmp_path, tmp_path / "rep", png=False)
-    assert not getattr(res, "study", False) and "disgregative_4" in res.runs_used
+    assert res.kind == "paper" and "disgregative_4" in res.runs_used
 
 
 def test_a_mixed_set_keeps_the_paper_figure_for_unchanged_runs_only(tmp_path):
@@ -121,7 +122,7 @@ def test_a_mixed_set_keeps_the_paper_figure_for_unchanged_runs_only(tmp_path):
     execute(compose(same), tmp_path / "runs" / "same", "same", same)
     execute(compose(changed), tmp_path / "runs" / "changed", "changed", changed)
     res = build_report(tmp_path / "runs", tmp_path / "rep", png=False)
-    assert not getattr(res, "study", False)
+    assert res.kind == "paper" and res.companion is not None and res.companion.out == tmp_path / "rep" / "study"
     assert res.runs_used == {"disgregative_4": str((tmp_path / "runs" / "same").resolve())}
     md = (tmp_path / "rep" / "study" / "summary.md").read_text()
     assert "1 completed runs" in md and "sim.T" in md
@@ -138,3 +139,78 @@ def test_study_command_overrides_and_unknown_study():
     assert {"task=consensus,disgregative,coverage", "controller=global,local,none", "robots.n=4,8,16"} <= set(ov)
     r = CliRunner().invoke(app, ["study", "nope"])
     assert r.exit_code == 2 and "global_vs_local" in r.output and "Traceback" not in r.output
+
+
+# --------------------------------------------------------------- small n and the quantity's range
+def _seeds(root: Path, n: int) -> Path:
+    """n seeds x 2 controllers of a non-paper experiment, hive layout; λ2 is 0 for every seed but
+    the last, which is far above (so a t-interval of the mean reaches below 0)."""
+    from tests.report.fabricated import write_run
+
+    for c in ("global", "local"):
+        for s in range(1, n + 1):
+            high = 2.0 if c == "global" else 1.0
+            write_run(root, f"controller={c}/seed={s}", "probe", n=4, dt=0.05, T=2.0, seed=s, controller=c, d_min=0.5,
+                      lam=(lambda t, h=high: h + 0 * t) if s == n else (lambda t: 0.0 * t))
+    return root
+
+
+def _header(path: Path) -> list[str]:
+    with path.open() as fh:
+        return next(csv.reader(fh))
+
+
+def test_two_seeds_draw_each_run_and_warn(tmp_path):
+    from conncbf.report.study.summary import WARN
+
+    res = build_report(_seeds(tmp_path / "sweep", 2), tmp_path / "rep", png=True, pdf=False)
+    assert res.kind == "study"
+    data = tmp_path / "rep" / "data"
+    assert _header(data / "study_lambda2_0.csv") == ["t", "global_seed1", "global_seed2", "local_seed1", "local_seed2"]
+    tex = (tmp_path / "rep" / "fig_study_lambda2.tex").read_text()
+    assert "fill between" not in tex and "global: each run (n = 2)" in tex
+    assert "$\\epsilon = 0.1$" in tex  # the ε reference line
+    dist = (tmp_path / "rep" / "fig_study_min_distance.tex").read_text()
+    assert "$d_{min} = 0.5$" in dist
+    md = (tmp_path / "rep" / "summary.md").read_text()
+    assert f"{WARN} Small samples (n = 2 < 5)" in md and "0.5 at n = 2" in md
+    row = next(ln for ln in md.splitlines() if ln.startswith("| global |"))
+    assert f"(2 {WARN})" in row
+    pair = next(ln for ln in md.splitlines() if "| global | local | min_lambda2" in ln)
+    assert f"| 2 {WARN} |" in pair
+
+
+def test_twenty_seeds_draw_a_band_inside_the_range(tmp_path):
+    import polars as pl
+    from scipy import stats as sps
+
+    from conncbf.report.study.summary import WARN
+
+    res = build_report(_seeds(tmp_path / "sweep", 20), tmp_path / "rep", png=True, pdf=False)
+    a = pl.read_csv(tmp_path / "rep" / "data" / "study_lambda2_0.csv")
+    assert a.columns == ["t", "global_mean", "global_lo", "global_hi", "local_mean", "local_lo", "local_hi"]
+    # by hand: 19 zeros and one 2.0 -> mean 0.1, t-interval 0.1 -/+ t(0.975, 19) sd / sqrt(20)
+    vals = np.r_[np.zeros(19), 2.0]
+    half = sps.t.ppf(0.975, 19) * vals.std(ddof=1) / np.sqrt(20)
+    assert 0.1 - half < 0  # the plain t-interval leaves the range of λ2 ...
+    assert np.allclose(a["global_mean"], 0.1) and np.allclose(a["global_hi"], 0.1 + half)
+    assert np.allclose(a["global_lo"], 0.0)  # ... the band does not
+    for f in ("study_lambda2_0.csv", "study_min_distance_0.csv"):
+        lo = pl.read_csv(tmp_path / "rep" / "data" / f).select(pl.col("^.*_lo$")).to_numpy()
+        assert np.nanmin(lo) >= 0.0, f
+    tex = (tmp_path / "rep" / "fig_study_lambda2.tex").read_text()
+    assert "fill between" in tex and "global: mean, 95\\% CI (n = 20)" in tex
+    md = (tmp_path / "rep" / "summary.md").read_text()
+    assert WARN not in md
+    assert res.study is not None and all(r["n"] == 20 for r in res.study.pairs)
+
+
+@pytest.mark.latex
+def test_study_figures_compile(tmp_path):
+    """Bands (fill between, from the one preamble) and per-run lines compile with the paper's toolchain."""
+    from conncbf.report import latex_toolchain
+
+    if latex_toolchain() is None:
+        pytest.fail("no LaTeX toolchain on PATH (texlive-latex-base texlive-pictures texlive-latex-extra latexmk)")
+    res = build_report(_seeds(tmp_path / "sweep", 5), tmp_path / "rep", png=False, pdf=True)
+    assert res.pdf is not None and res.pdf.read_bytes()[:5] == b"%PDF-", "\n".join(res.notes)
