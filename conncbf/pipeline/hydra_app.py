@@ -1,8 +1,11 @@
-"""The Hydra application behind ``conncbf run`` / ``conncbf sweep``.
+"""The Hydra application: Hydra's own flags (``--cfg``, ``--info``, shell completion) and sweeps
+handed to a Hydra launcher (``hydra/launcher=joblib|submitit_local|slurm``).
 
-The Typer CLI sets ``sys.argv`` and calls :func:`hydra_main`; Hydra composes the config, applies
-the overrides and, for sweeps, hands each job to the launcher (joblib locally, submitit/SLURM
-or Ray beyond one machine). Each job runs :func:`conncbf.pipeline.runner.execute`.
+:func:`call_hydra` sets ``sys.argv`` and calls :func:`hydra_main`; Hydra composes the config,
+applies the overrides and, for sweeps, hands each job to the launcher. Each job runs
+:func:`conncbf.pipeline.runner.execute` (composing and building its config where it runs). Local
+sweeps and ``conncbf run`` do not come here: :mod:`conncbf.pipeline.sweep` composes each config
+once and runs it itself.
 """
 
 from __future__ import annotations
@@ -33,9 +36,10 @@ PARENT_ENV = "CONNCBF_SWEEP_PID"
 _watching = False
 
 
-def watch_parent(interval_s: float = 0.5) -> bool:
-    """In a launcher worker (a direct child of the ``conncbf sweep`` process), exit as soon as that
-    process is gone, so that no worker outlives a ``kill -9`` of the sweep.
+def watch_parent(parent: int | None = None, interval_s: float = 0.5) -> bool:
+    """In a launcher worker (a direct child of the ``conncbf sweep`` process: ``parent``, by default
+    read from :data:`PARENT_ENV`), exit as soon as that process is gone, so that no worker outlives
+    a ``kill -9`` of the sweep.
 
     The orphaned worker is re-parented, so ``os.getppid()`` changes: it then exits at once
     (``os._exit``, exit code 137 as for SIGKILL), leaving its run's manifest ``running``, which
@@ -46,10 +50,11 @@ def watch_parent(interval_s: float = 0.5) -> bool:
     global _watching
     if _watching:
         return True
-    try:
-        parent = int(os.environ.get(PARENT_ENV, ""))
-    except ValueError:
-        return False
+    if parent is None:
+        try:
+            parent = int(os.environ.get(PARENT_ENV, ""))
+        except ValueError:
+            return False
     if os.getppid() != parent or parent == os.getpid():
         return False
 
@@ -78,6 +83,22 @@ def hydra_main(cfg: DictConfig) -> str:
         log.error(str(e))
         return "rejected"
     return execute(cfg, run_dir, run_id, list(hc.overrides.task))["status"]
+
+
+def call_hydra(argv: list[str]) -> None:
+    """Run :func:`hydra_main` with ``argv`` as its command line (Hydra reads ``sys.argv``); a
+    non-zero exit of Hydra's becomes :class:`~conncbf.errors.ConnCBFError` (Hydra printed why)."""
+    import sys
+
+    old = sys.argv
+    sys.argv = ["conncbf", *argv]
+    try:
+        hydra_main()
+    except SystemExit as e:
+        if e.code not in (0, None):
+            raise ConnCBFError("Hydra stopped with an error (see above)") from None
+    finally:
+        sys.argv = old
 
 
 def expand_sweep(overrides: list[str]) -> list[list[str]]:
