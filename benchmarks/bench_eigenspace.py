@@ -1,4 +1,4 @@
-"""Per-call cost of the eigenspace (crossing) LMI versus today's diagonal band rows (issue 9 §1).
+"""Per-call cost of the eigenspace (crossing) LMI versus today's diagonal band rows (docs/design.md#eigenvalue-crossings).
 
 Both methods start from the same eigen-decomposition (``V``, ``Λ_V``; its cost is printed
 separately, it is common to both) and solve ``min ½‖u − u_des‖²`` with Clarabel:
@@ -14,7 +14,7 @@ separately, it is common to both) and solve ``min ½‖u − u_des‖²`` with C
 
 Scenarios: ``conn`` (connectivity only) and ``conn+coll`` (plus the collision row of every in-range pair,
 ``2(x_i − x_j)ᵀ(u_i − u_j) ≥ −(d_ij² − d_min²)``, as a dense block: the shape of the full QP).
-States: N = 4 the square of issue 9 (R = 4, side 3, λ2 = λ3), N = 40 a jittered grid; u_des
+States: N = 4 the square of docs/design.md#eigenvalue-crossings (R = 4, side 3, λ2 = λ3), N = 40 a jittered grid; u_des
 alternates between a push that makes the connectivity condition bind and plain noise.
 
 Run: ``.venv/bin/python -m benchmarks.bench_eigenspace [--reps 300]``. Prints min, median and p90

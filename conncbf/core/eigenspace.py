@@ -30,7 +30,7 @@ cone in its QP.
 * :func:`psd_triangle_rows` -- ``A u + s = b`` with ``s ∈ PSDTriangleConeT(m)`` (Clarabel).
 * :func:`soc_rows` -- the exact m = 2 alternative: a 2×2 matrix is PSD iff
   ``(M11 + M22, M11 − M22, 2 M12)`` lies in the second-order cone.
-* :func:`one_sided_derivative` -- ``(λ2(x + τu) − λ2(x))/τ``, the check of issue 9.
+* :func:`one_sided_derivative` -- ``(λ2(x + τu) − λ2(x))/τ``, the check of docs/design.md#eigenvalue-crossings.
 """
 
 from __future__ import annotations
@@ -181,7 +181,7 @@ def soc_rows(
 def one_sided_derivative(
     x: np.ndarray, u: np.ndarray, R: float, sigma: float | None = None, tau: float = 1e-7
 ) -> float:
-    """``(λ2(x + τu) − λ2(x))/τ``: the one-sided derivative of λ2 along u (issue 9's check), which
+    """``(λ2(x + τu) − λ2(x))/τ``: the one-sided derivative of λ2 along u (the crossings' check), which
     at a repeated λ2 equals ``λ_min(Vᵀ L̇(u) V)`` up to O(τ). λ2 from :func:`conncbf.core.graph.fiedler`."""
     x = check_positions(x)
     check_positive("tau", tau)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: an initial edge counts as kept while ``d_ij ≤ R + EDGE_TOL`` [m] (issue 9 §3): the QP holds the
+#: an initial edge counts as kept while ``d_ij ≤ R + EDGE_TOL`` [m] (docs/design.md#claims-and-tolerances): the QP holds the
 #: local rows to Clarabel's tolerance 1e-9 and the sampled-data check holds ``R² − d²`` at the
 #: next state to 1e-12, so an edge at ``d − R = +1e-9`` is solver noise, not a lost edge
 EDGE_TOL = 1e-6

@@ -80,7 +80,7 @@ class SimResult:
     params: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        # the filter's own per-step figures (issue 9) default to "not reported" for results built
+        # the filter's own per-step figures (docs/design.md#sampled-data-check) default to "not reported" for results built
         # without them: 0 counts, NaN margins, one per step
         K = int(np.asarray(self.t).shape[0])
         for name in _FILTER_STEP_KEYS:

@@ -126,7 +126,7 @@ CLAIMS: tuple[Claim, ...] = (
         "Fig. coverage (b): the global h(x) ends with a lower locational cost H(x) than h_local (strict)",
         detail="value = final H with h(x), threshold = final H with h_local",
     ),
-    # --- added by the paperfig helper (scenarios on the paper's axes, issue 9 sec. 4) -----------
+    # --- added by the paperfig helper (scenarios on the paper's axes, docs/design.md#claims-and-tolerances)
     Claim(
         "coverage with h_local stays connected", ("coverage_local",), "min_lambda2", ">=", "zero", ZERO_TOL,
         f"Fig. coverage (a): with h_local the group stays connected, lambda2(t) >= {ZERO_TOL:g} for all t",

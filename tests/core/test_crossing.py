@@ -1,4 +1,4 @@
-"""Issue 9 §1–§2: the eigenspace (crossing) condition in the safety filter and the sampled-data check.
+"""docs/design.md#eigenvalue-crossings and #sampled-data-check: the eigenspace (crossing) condition in the safety filter and the sampled-data check.
 
 Every expected value is computed here independently: Laplacians and their derivatives by finite
 differences of a dense Laplacian built in this file, eigenvectors by ``numpy.linalg.eigh``, the

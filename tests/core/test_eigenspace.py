@@ -1,4 +1,4 @@
-"""The eigenspace (crossing) LMI of issue 9 §1 against independent computations.
+"""The eigenspace (crossing) LMI of docs/design.md#eigenvalue-crossings against independent computations.
 
 Independent references built here, not in conncbf: a dense Laplacian from the paper's weight
 formula (eq. weight), central finite differences of ``Vᵀ L(x) V``, cvxpy SDPs (its own PSD
@@ -323,7 +323,7 @@ def test_basis_invariance_rotating_V(seed):
     assert moved_diag > 1e-2  # the diagonal rows, by contrast, depend on the basis
 
 
-# ---------------------------------------------------------------- the square of issue 9
+# ---------------------------------------- the square of docs/design.md#eigenvalue-crossings
 def _diag_rows_qp(u_des, C, lams, eps, gain=1.0):
     """Today's eig_band rows: v_kᵀ L̇(u) v_k ≥ −α(λ_k − ε), one per eigenvector (cvxpy)."""
     return _rows_qp(u_des, np.einsum("jjk->jk", C), lams, eps, gain)

@@ -60,7 +60,7 @@ def test_all_pass_with_thresholds_as_stated():
     assert all(x["pass"] for x in v), [x for x in v if not x["pass"]]
     assert len(v) == 9 + 6  # nine single claims + min distance on each of the six runs
     b = by(v)
-    # "≥ eps" means ≥ eps − 1e-9 (issue 9 §3: no hidden 1e-3)
+    # "≥ eps" means ≥ eps − 1e-9 (docs/design.md#claims-and-tolerances: no hidden 1e-3)
     assert b[("min lambda2 with h(x) stays >= eps", "consensus_global")]["threshold"] == pytest.approx(0.1 - 1e-9, abs=1e-15)
     assert b[("min inter-robot distance stays >= d_min", "disgregative_4")]["threshold"] == pytest.approx(1 - 1e-9, abs=1e-15)
     n4 = b[("N=4 starting below eps approaches eps", "disgregative_4")]

@@ -16,12 +16,12 @@ from conncbf.errors import ConnCBFError, ParameterError
 from conncbf.pipeline.build import build
 from conncbf.pipeline.config import compose, compose_many, config_hash, science_dict
 
-#: The CLI defaults of the filter group (conf/filter/default.yaml at 0c2711e, plus issue 9's
-#: crossing and discrete and issue 12's solver), written out.
+#: The CLI defaults of the filter group (conf/filter/default.yaml at 0c2711e, plus crossing and
+#: discrete, docs/design.md#eigenvalue-crossings and #sampled-data-check, and solver, docs/design.md#solvers), written out.
 CLI_FILTER_DEFAULTS = {
     "eps": 0.1, "gain": 1.0, "alpha": "linear", "d_min": 0.5, "collision_gain": None, "u_max": None,
     "infeasible": "relax", "slack_penalty": 1e6, "eig_band": 0.05, "band_mode": "fixed", "eig_max": 4, "tol": 1e-9,
-    "solver": "auto", "crossing": "lmi", "discrete": "verify",  # solver: issue 12; the last two: issue 9
+    "solver": "auto", "crossing": "lmi", "discrete": "verify",  # docs/design.md: #solvers; #eigenvalue-crossings, #sampled-data-check
 }  # fmt: skip
 
 

@@ -1,4 +1,4 @@
-"""Issue 11: hostile and careless use of the pipeline (paths, locks, damaged files, statuses, checks)."""
+"""Hostile and careless use of the pipeline (docs/cli.md: paths, locks, damaged files, statuses, checks)."""
 
 from __future__ import annotations
 

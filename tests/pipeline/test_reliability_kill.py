@@ -1,4 +1,4 @@
-"""Issue 11, item 2: kill -9 of the sweep's own process (only its PID): no worker survives; locks."""
+"""docs/cli.md#locks: kill -9 of the sweep's own process (only its PID): no worker survives; locks."""
 
 from __future__ import annotations
 

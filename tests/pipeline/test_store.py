@@ -265,7 +265,7 @@ def test_large_run_round_trips(tmp_path):
     np.testing.assert_allclose(last["distance"].to_numpy(), np.linalg.norm(result.x[-1, iu] - result.x[-1, ju], axis=1))
 
 
-# ----------------------------------------------------------------- streamed tables (issue 11, item 6)
+# ----------------------------------------------------------------- streamed tables (docs/data.md#parquet-tables)
 
 
 @pytest.mark.parametrize("chunk, cap", [(7, 5_000_000), (67, 300), (10, 0)])

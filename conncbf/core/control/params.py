@@ -15,7 +15,7 @@ from conncbf.errors import ParameterError, check_positive
 #: kinds of safety filter: global (λ2 CBF, eq. cbf), local (initial edges, Sec. VI-C),
 #: none (collision rows only), off (no filter: u = u_des)
 CONTROLLERS = ("global", "local", "none", "off")
-#: how the global filter treats eigenvalues within ``eig_band`` of λ2 (issue 9 §1):
+#: how the global filter treats eigenvalues within ``eig_band`` of λ2 (docs/design.md#eigenvalue-crossings):
 #: lmi -- the eigenspace condition Vᵀ L̇(u) V + α(Λ_V − εI) ⪰ 0 (one PSD/SOC cone; with only λ2 in
 #: the band it is the paper's single row); rows -- one row per eigenvalue (its diagonal);
 #: none -- the paper's QP as written, the λ2 row only
@@ -24,7 +24,7 @@ CROSSINGS = ("lmi", "rows", "none")
 #: step -- every eigenvalue that can reach λ2 within one step, ``λ_k − λ2 ≤ 2·dt·B(U)`` with
 #: ``B(U) ≥ |λ̇_k|`` a Gershgorin bound on ‖L̇(u)‖ for speeds ≤ U (:func:`conncbf.core.graph.rate_bound`)
 BAND_MODES = ("fixed", "step")
-#: sampled-data check of each Euler step (issue 9 §2): verify -- check x + dt·u, tighten and
+#: sampled-data check of each Euler step (docs/design.md#sampled-data-check): verify -- check x + dt·u, tighten and
 #: re-solve on failure; off -- the continuous-time rows only
 DISCRETE = ("verify", "off")
 #: strategies of the filter's QPs (``filter.solver``): the keys of the one strategy table,

@@ -131,7 +131,7 @@ class RowGenerator:
     local: PairRows | None = None
     #: every (robot, obstacle) row at ``x`` (None: no obstacles)
     obstacle: Constraints | None = None
-    #: sampled-data tightening (issue 9 §2): the row of pair (i, j) reads ``… ≥ b + pair_mu[(i, j)]``
+    #: sampled-data tightening (docs/design.md#sampled-data-check): the row of pair (i, j) reads ``… ≥ b + pair_mu[(i, j)]``
     pair_mu: dict[tuple[int, int], float] = field(default_factory=dict)
     #: the pair geometry of ``x`` (:class:`~conncbf.core.graph.DenseGeometry`, small teams): the
     #: candidate searches of every round read its distances instead of recomputing them

@@ -1,7 +1,7 @@
 """The QP of eq. (qp) as data: :class:`QPProblem` in, :class:`QPResult` out (never ``None``).
 
     u* = argmin_u ½‖u − u_des‖²   s.t.   G u ≥ b   (stacked CBF row blocks, :mod:`conncbf.core.cbf`)
-                                         F u + f ∈ K   (cone blocks: the eigenspace LMI, issue 9)
+                                         F u + f ∈ K   (cone blocks: the eigenspace LMI, docs/design.md#eigenvalue-crossings)
                                          ‖u_i‖ ≤ u_max  (optional speed limit)
 
 In the mould of ``qpsolvers``: a problem type, a solution type with ``found`` and a status, and
