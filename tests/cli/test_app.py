@@ -257,7 +257,7 @@ def test_study_reports_the_sweep_it_launched(in_tmp, monkeypatch):
     import types
 
     import conncbf.pipeline.catalog as cat_mod
-    import conncbf.report.study as study_mod
+    import conncbf.report as report_mod
 
     seen: dict = {}
     real = cat_mod.catalog
@@ -266,12 +266,13 @@ def test_study_reports_the_sweep_it_launched(in_tmp, monkeypatch):
         (in_tmp / "results" / "zz-someone-else").mkdir(exist_ok=True)
         return real(*a, **k)
 
-    def fake_study(src, output, pdf, png):
+    def fake_report(src, output, pdf, png, **kw):
         seen["src"] = Path(src)
-        return types.SimpleNamespace(notes=[], out=in_tmp / "r", pdf=None, all_passed=True)
+        return types.SimpleNamespace(notes=[], out=in_tmp / "r", pdf=None, all_passed=True, kind="study",
+                                     claims=[], companion=None)
 
     monkeypatch.setattr(cat_mod, "catalog", someone_else_writes_then_catalog)
-    monkeypatch.setattr(study_mod, "build_study", fake_study)
+    monkeypatch.setattr(report_mod, "build_report", fake_report)
     r = runner.invoke(app, ["study", "global_vs_local", "task=disgregative", "controller=global", "robots.n=4",
                             "seed=1", "sim.T=0.05", "-j", "1", "--no-pdf", "--no-progress"])
     assert r.exit_code == 0, r.output

@@ -33,7 +33,12 @@ def seen(monkeypatch, tmp_path):
         return types.SimpleNamespace(notes=[], out=Path(output), pdf=None, all_passed=True, kind="paper",
                                      claims=[{}], companion=None)
 
-    monkeypatch.setattr(cli, "_sweep_impl", fake_sweep)
+    def fake_run_sweep(args, jobs, resume, progress, sweep_id=None):
+        d = fake_sweep(args, jobs, resume, progress, sweep_id)
+        return types.SimpleNamespace(sweep_dir=d, closing_line=lambda: None)
+
+    monkeypatch.setattr(cli, "_sweep_impl", fake_sweep)  # reproduce
+    monkeypatch.setattr(cli, "_run_sweep", fake_run_sweep)  # study
     monkeypatch.setattr(report, "build_report", fake_report)
     monkeypatch.chdir(tmp_path)
     (tmp_path / "results" / "s1").mkdir(parents=True)
