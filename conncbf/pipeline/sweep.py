@@ -44,6 +44,9 @@ _FORBIDDEN = {
     "output.sweep_id": "set by conncbf (a fresh id; `conncbf sweep --resume ID` for an existing sweep)",
     "output.run_id": "set by conncbf (a fresh id for each run)",
 }
+#: overrides of the launcher (its config group and its keys): Hydra's launch applies them, the
+#: plan of the jobs' configs leaves them out
+LAUNCHER_KEYS = ("hydra/", "hydra.launcher.")
 #: a run's error in the sweep's closing line is cut to this many characters
 ERROR_SHOWN = 160
 #: at most this many incomplete runs are named in the closing line
@@ -201,8 +204,10 @@ def _compose(combos: list[list[str]]) -> list[tuple[DictConfig, str]]:
     out = []
     with initialize_config_module(config_module="conncbf.conf", version_base="1.3"):
         for combo in combos:
-            # hydra/<group>=... selects a launcher plugin's config: the plan does not need it
-            parsed = parser.parse_overrides([o for o in combo if not o.lstrip("+~").startswith("hydra/")])
+            # hydra/<group>=... selects a launcher plugin's config and hydra.launcher.* sets its keys:
+            # the plan needs neither (Hydra's launch applies both), and without the group selected
+            # here the keys would not compose
+            parsed = parser.parse_overrides([o for o in combo if not o.lstrip("+~").startswith(LAUNCHER_KEYS)])
             values = [o for o in parsed if plain_value(o)]
             rest = tuple(str(o.input_line) for o in parsed if not plain_value(o))
             if rest not in bases:
