@@ -63,6 +63,7 @@ nav:
   - Studies:
       - studies/index.md
       - Global h(x) vs h_local: studies/global_vs_local.md
+      - The narrow passage: studies/passage.md
   - Benchmarks: benchmarks.md
   - Changelog: changelog.md
   - API reference:
