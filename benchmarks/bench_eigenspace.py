@@ -5,8 +5,8 @@ separately, it is common to both) and solve ``min ½‖u − u_des‖²`` with C
 
 ``band_rows``  one row per eigenvector, ``∂λ_k/∂x · u ≥ −α(λ_k − ε)`` (``graph.gradient_from_pairs``
                + a NonnegativeConeT(m) problem, as ``filter.eig_band`` builds them today);
-``lmi_soc``    ``eigenspace_coefficients`` + ``solve_eigenspace_qp(cone="soc")`` (m = 2 only);
-``lmi_psd``    ``eigenspace_coefficients`` + ``solve_eigenspace_qp(cone="psd")``;
+``lmi_soc``    ``eigenspace_coefficients`` + the filter's ``lmi_block`` (SOC(3), m = 2 only) by Clarabel;
+``lmi_psd``    ``eigenspace_coefficients`` + ``lmi_block(cone="psd")`` by Clarabel;
 ``band_dense`` / ``lmi_dense``  the same two problems as the filter's ``filter.solver=auto``
                strategy solves them (``QPProblem`` + ``solve_problem(..., ("dense", "clarabel"))``: the exact
                dense backend, Clarabel when it does not certify; the LMI as
@@ -34,7 +34,7 @@ import scipy.sparse as sp
 from conncbf.core.cbf import Constraints
 from conncbf.core.control import FilterParams
 from conncbf.core.control.safety_filter import lmi_block
-from conncbf.core.eigenspace import eigenspace_basis, eigenspace_coefficients, solve_eigenspace_qp
+from conncbf.core.eigenspace import eigenspace_basis, eigenspace_coefficients
 from conncbf.core.graph import default_sigma, gradient_from_pairs, pairs_within
 from conncbf.core.layouts import grid
 from conncbf.core.qp import QPProblem, solve_problem
@@ -67,8 +67,11 @@ def band_rows(x, u_des, lams, V, extra, sig):
 
 
 def lmi(x, u_des, lams, V, extra, sig, cone):
+    """The filter's cone block (``lmi_block``, SOC(3) or PSD triangle) by Clarabel alone."""
     C = eigenspace_coefficients(x, R, sig, V)
-    return solve_eigenspace_qp(u_des, C, lams, EPS, extra_rows=extra, cone=cone).iterations
+    block = lmi_block(C, lams, FilterParams(eps=EPS), cone=cone)
+    blocks = (_block(extra[0], extra[1], "collision"),) if extra is not None else ()
+    return solve_problem(QPProblem(_shape(u_des), blocks, cones=(block,)), ("clarabel",)).iterations
 
 
 def _block(G: np.ndarray, b: np.ndarray, kind: str) -> Constraints:

@@ -8,6 +8,7 @@ import pytest
 from benchmarks import bench_filter as bf
 from conncbf.core.cbf import collision_constraints, local_constraints, spectral_constraints
 from conncbf.core.graph import low_spectrum_gradients
+from tests.helpers import REPO
 
 SETUP = bf.Setup()
 STEPS = 3
@@ -166,3 +167,12 @@ def test_cli_quick(tmp_path, capsys):
     rc = bf.main(["--quick", "--sizes", "4", "--steps", "2", "--scenarios", "local", "--out", str(out)])
     assert rc == 0 and out.exists()
     assert "conncbf" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("module", sorted(p.stem for p in (REPO / "benchmarks").glob("*.py") if p.stem != "__init__"))
+def test_every_benchmark_imports(module):
+    """A benchmark that no longer imports (it calls a removed function) fails here, not when someone
+    needs its numbers."""
+    import importlib
+
+    importlib.import_module(f"benchmarks.{module}")
