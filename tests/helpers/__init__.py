@@ -61,3 +61,21 @@ __all__ = ["connected_layout", "disgregative4_positions", "paper_run"]
 
 #: a short run (N = 4 disgregative, 7 steps) for CLI tests
 FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]
+
+
+def dense_block(G: np.ndarray, b: np.ndarray, kind: str = "collision"):
+    """Rows ``G u >= b`` of a dense matrix as a :class:`~conncbf.core.cbf.Constraints` block."""
+    from conncbf.core.cbf import Constraints
+
+    r, c = np.nonzero(G)
+    return Constraints(kind, r, c, G[r, c], b, b.copy(), G.shape[1])
+
+
+def random_feasible(rng: np.random.Generator, N: int = 5, n: int = 2, m: int = 8):
+    """``m`` random rows ``G u >= b`` that a random ``u0`` meets strictly, and a desired input
+    (N, n): ``(G, b, u_des)``."""
+    u0 = rng.normal(size=N * n)
+    G = rng.normal(size=(m, N * n))
+    b = G @ u0 - rng.uniform(0, 1, size=m)
+    return G, b, rng.normal(scale=3.0, size=(N, n))
+

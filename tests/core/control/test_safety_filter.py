@@ -6,25 +6,12 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from conncbf.core.cbf import Constraints, collision_constraints, spectral_constraints
+from conncbf.core.cbf import collision_constraints, spectral_constraints
 from conncbf.core.control import FilterParams, SafetyFilter, safe_radius
 from conncbf.core.graph import edges, low_spectrum_gradients
 from conncbf.core.qp import QPProblem, active_set_qp, solve_problem, solve_qp
 from conncbf.errors import InfeasibleError, ParameterError
-from tests.helpers import connected_layout
-
-
-def dense_block(G: np.ndarray, b: np.ndarray, kind: str = "collision") -> Constraints:
-    r, c = np.nonzero(G)
-    return Constraints(kind, r, c, G[r, c], b, b.copy(), G.shape[1])
-
-
-def random_feasible(rng, N=5, n=2, m=8):
-    u0 = rng.normal(size=N * n)
-    G = rng.normal(size=(m, N * n))
-    b = G @ u0 - rng.uniform(0, 1, size=m)  # u0 strictly feasible
-    u_des = rng.normal(scale=3.0, size=(N, n))
-    return G, b, u_des
+from tests.helpers import connected_layout, dense_block, random_feasible
 
 
 def cvxpy_reference(G, b, u_des, u_max=None):

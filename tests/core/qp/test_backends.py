@@ -7,21 +7,10 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from conncbf.core.cbf import Constraints, collision_pair_rows
+from conncbf.core.cbf import collision_pair_rows
 from conncbf.core.qp import QPProblem, QPStatus, Solution, available, get, register, solve_problem
 from conncbf.errors import ParameterError
-
-
-def block(G: np.ndarray, b: np.ndarray, kind: str = "collision") -> Constraints:
-    r, c = np.nonzero(G)
-    return Constraints(kind, r, c, G[r, c], b, b.copy(), G.shape[1])
-
-
-def feasible(rng, N=5, n=2, m=8):
-    u0 = rng.normal(size=N * n)
-    G = rng.normal(size=(m, N * n))
-    b = G @ u0 - rng.uniform(0, 1, size=m)
-    return G, b, rng.normal(scale=3.0, size=(N, n))
+from tests.helpers import dense_block, random_feasible
 
 
 def scs(G, b, u_des, u_max=None):
@@ -64,23 +53,23 @@ def test_closed_form_is_the_half_space_projection(viol):
     g = rng.normal(size=6)
     u_des = rng.normal(size=(3, 2))
     b = g @ u_des.ravel() + (1.0 if viol else -1.0)
-    sol = get("closed_form")(QPProblem(u_des, (block(g[None, :], np.array([b])),)))
+    sol = get("closed_form")(QPProblem(u_des, (dense_block(g[None, :], np.array([b])),)))
     expect = u_des.ravel() + max(0.0, b - g @ u_des.ravel()) / (g @ g) * g  # by hand
     assert sol.status == QPStatus.CLOSED_FORM and np.allclose(sol.u, expect, atol=1e-13)
     assert np.allclose(sol.u, scs(g[None, :], np.array([b]), u_des), atol=1e-6)
 
 
 def test_closed_form_zero_row_with_positive_bound_is_infeasible():
-    sol = get("closed_form")(QPProblem(np.ones((2, 2)), (block(np.zeros((1, 4)) + 0.0, np.array([1.0])),)))
+    sol = get("closed_form")(QPProblem(np.ones((2, 2)), (dense_block(np.zeros((1, 4)) + 0.0, np.array([1.0])),)))
     assert sol.status == QPStatus.INFEASIBLE
 
 
 @pytest.mark.parametrize("u_max", [None, 0.7])
 def test_clarabel_matches_scs_and_kkt(u_max):
     rng = np.random.default_rng(2)
-    G, b, u_des = feasible(rng)
+    G, b, u_des = random_feasible(rng)
     b = np.minimum(b, -0.05)  # u = 0 strictly feasible: feasible with the speed limit too
-    sol = get("clarabel")(QPProblem(u_des, (block(G, b),), u_max=u_max))
+    sol = get("clarabel")(QPProblem(u_des, (dense_block(G, b),), u_max=u_max))
     assert sol.status == QPStatus.SOLVED
     assert np.allclose(sol.u, scs(G, b, u_des, u_max), atol=1e-5)
     if u_max is None:
@@ -94,7 +83,7 @@ def test_relaxed_matches_the_slack_qp_by_cvxpy():
     g = rng.normal(size=6)
     G = np.array([g, -g, rng.normal(size=6)])
     b = np.array([1.0, 1.0, -0.5])  # rows 0 and 1 contradict; row 2 (collision) stays hard
-    conn, coll = block(G[:2], b[:2], "connectivity"), block(G[2:], b[2:], "collision")
+    conn, coll = dense_block(G[:2], b[:2], "connectivity"), dense_block(G[2:], b[2:], "collision")
     u_des = rng.normal(size=(3, 2))
     rho = 10.0
     sol = get("relaxed_clarabel")(QPProblem(u_des, (conn, coll), penalty=rho))
@@ -123,7 +112,7 @@ def test_active_set_is_exact_kkt_on_explicit_and_implicit_rows():
 
 def test_active_set_reports_uncertified_and_front_end_falls_back():
     g = np.array([1.0, 2.0, 0.0, -1.0])
-    conn = block(np.array([g, -g]), np.array([1.0, 1.0]), "connectivity")
+    conn = dense_block(np.array([g, -g]), np.array([1.0, 1.0]), "connectivity")
     p = QPProblem(np.ones((2, 2)), (conn,))
     sol = get("active_set")(p)
     assert sol.status == QPStatus.FAILED and sol.solver_status == "ActiveSetUncertified"
@@ -134,8 +123,8 @@ def test_active_set_reports_uncertified_and_front_end_falls_back():
 
 def test_front_end_uses_closed_form_for_one_row_and_clarabel_otherwise():
     rng = np.random.default_rng(5)
-    G, b, u_des = feasible(rng, m=3)
-    one = solve_problem(QPProblem(u_des, (block(G[:1], b[:1]),)))
-    three = solve_problem(QPProblem(u_des, (block(G, b),)))
+    G, b, u_des = random_feasible(rng, m=3)
+    one = solve_problem(QPProblem(u_des, (dense_block(G[:1], b[:1]),)))
+    three = solve_problem(QPProblem(u_des, (dense_block(G, b),)))
     assert one.status == QPStatus.CLOSED_FORM and three.status == QPStatus.SOLVED
     assert np.allclose(three.u.ravel(), scs(G, b, u_des), atol=1e-5)
