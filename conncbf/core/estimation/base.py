@@ -1,0 +1,51 @@
+"""What a robot team believes about its connectivity after one control step's message rounds."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from conncbf.core.graph import GraphState
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """Each robot's view of λ2 and of the Fiedler vector after one control step.
+
+    ``vector[i]`` is robot i's own component ``v̂_i``; a robot forms its gradient component
+    ``∂λ2/∂x_i = Σ_j ∂a_ij/∂x_i (v̂_i − v̂_j)²`` (eq. der_conn) from its own and its neighbours'
+    components, so the vector is read only through pairs of neighbours. The vector is normalised
+    over the team (``Σ v̂_i² = 1`` when the estimator has converged; its sign is arbitrary)."""
+
+    #: (N,) λ̂2,i: robot i's estimate of λ2
+    lambda2: np.ndarray
+    #: (N,) v̂_i: robot i's component of the Fiedler-vector estimate
+    vector: np.ndarray
+    #: (N,) a bound on |λ̂2,i − λ2| where the estimator provides one (None: no bound)
+    error_bound: np.ndarray | None = None
+    #: failure modes met this step, "+"-joined (e.g. "repeated" for λ2 = λ3, "joined", "lost-edge")
+    flags: str = ""
+
+
+class Estimator(Protocol):
+    """A decentralized estimator: robots exchange messages with their current neighbours only."""
+
+    name: str
+
+    def reset(self, W: np.ndarray, rng: np.random.Generator) -> None:
+        """Start an episode on the weighted adjacency ``W`` (N, N) of the initial graph."""
+        ...
+
+    def update(self, W: np.ndarray) -> Estimate:
+        """Run this control step's message rounds on the current graph ``W`` (its ``a_ij``; a
+        message passes between i and j only where ``W[i, j] > 0``) and return the estimate."""
+        ...
+
+
+def exact_estimate(st: GraphState) -> Estimate:
+    """The centralized estimate: every robot holds the dense eigen-solve's λ2 and v2 (zero error)."""
+    s = st.spectrum()
+    N = st.N
+    return Estimate(np.full(N, s.lambda2), s.v2, np.zeros(N), "repeated" if s.degenerate else "")
