@@ -100,10 +100,13 @@ def _groups_help() -> str:
     """The config groups and their options, read from the packaged ``conf/`` (and experiments)."""
     from importlib.resources import files
 
+    from conncbf.pipeline.config import config_groups
+
     lines = []
-    for pkg, groups in (("conncbf.conf", ("task", "controller", "robots", "sim", "filter", "output")),
-                        ("conncbf.experiments", ("paper",))):
-        for g in groups:
+    for g in config_groups():
+        if g == "studies":  # study presets are swept by `conncbf study NAME`, not selected per run
+            continue
+        for pkg in ("conncbf.conf", "conncbf.experiments"):
             try:
                 opts = sorted(p.name[:-5] for p in (files(pkg) / g).iterdir() if p.name.endswith(".yaml"))
             except (FileNotFoundError, NotADirectoryError, ModuleNotFoundError):

@@ -224,19 +224,20 @@ def compose_many(override_sets: list[list[str]]) -> list[DictConfig]:
         return [_compose(config_name="config", overrides=list(o)) for o in override_sets]
 
 
-#: Config groups (``key=option`` selects a file): conf/<group>/ and the experiments' ``paper`` group
-GROUPS = ("task", "controller", "robots", "sim", "filter", "output", "paper")
+def _folders(package: str) -> list[str]:
+    from importlib import resources
+
+    return sorted(d.name for d in resources.files(package).iterdir()
+                  if d.is_dir() and not d.name.startswith(("_", ".")))
 
 
 def config_groups() -> tuple[str, ...]:
-    """Every config group an override may name: :data:`GROUPS` and the folders of the
-    ``conncbf.experiments`` search path (``paper``, ``studies``, ...)."""
-    from importlib import resources
-
-    extra = sorted(
-        d.name for d in resources.files("conncbf.experiments").iterdir() if d.is_dir() and not d.name.startswith("_")
-    )
-    return tuple(dict.fromkeys((*GROUPS, *extra)))
+    """Every config group an override may name (``key=option`` selects a file): the folders of
+    ``conncbf/conf`` (but ``hydra``, whose groups are Hydra's own) and of the
+    ``conncbf.experiments`` search path (``paper``, ``studies``, ...), read from the package so
+    that a new group is one new folder."""
+    return tuple(dict.fromkeys(
+        [*(g for g in _folders("conncbf.conf") if g != "hydra"), *_folders("conncbf.experiments")]))
 
 
 def paper_configs() -> list[str]:

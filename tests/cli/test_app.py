@@ -69,6 +69,17 @@ def test_run_writes_a_complete_run(in_tmp):
     assert steps.height == 7 and steps["lambda2"].min() == pytest.approx(m["summary"]["min_lambda2"])
 
 
+@pytest.mark.parametrize("group, option", [("world", "passage"), ("task", "passage"), ("controller", "local")])
+def test_every_config_group_is_selectable_from_the_command_line(in_tmp, group, option):
+    # a group the override planner did not know was applied as a value ("world: Invalid type
+    # assigned: str is not a subclass of WorldConf"); the passage is the scenario's own command
+    args = ["world=passage", "task=passage", "robots.n=4", "filter.d_min=0.3", "sim.T=0.2", "sim.dt=0.05"]
+    r = runner.invoke(app, ["run", *args, f"{group}={option}"])
+    assert r.exit_code == 0, r.output
+    m = json.loads((_only_run(in_tmp / "results") / "manifest.json").read_text())
+    assert m["status"] == "completed" and m["config"][group]["name"] == option
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [
