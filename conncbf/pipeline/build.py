@@ -56,8 +56,8 @@ VIA_BEYOND = 1.0
 
 
 def world_obstacles(w: Any, x0: np.ndarray, d_min: float) -> tuple[Obstacles | None, float, tuple[float, float, float]]:
-    """The world's obstacles, the robots' body radius and the passage's gap centre and crossing
-    line (wall_x, gap_y, wall_x + thickness/2 + body radius; NaN without a passage)."""
+    """The world's obstacles, the robots' body radius and the passage's exit and crossing line
+    (wall_x + depth, gap_y, wall_x + depth + thickness/2 + body radius; NaN without a passage)."""
     n = x0.shape[1]
     if w.name not in WORLDS:
         raise ParameterError("world", w.name, "must be one of " + "|".join(WORLDS))
@@ -69,14 +69,21 @@ def world_obstacles(w: Any, x0: np.ndarray, d_min: float) -> tuple[Obstacles | N
     if w.name == "passage":
         if n != 2:
             raise ParameterError("world", "passage", "needs robots.dim = 2")
-        gap, th, length = float(w.gap), float(w.thickness), float(w.length)
+        gap, th, length, depth = float(w.gap), float(w.thickness), float(w.length), float(w.depth)
         for key, v in (("world.gap", gap), ("world.thickness", th), ("world.length", length)):
             if not (math.isfinite(v) and v > 0):
                 raise ParameterError(key, v, "must be > 0")
+        if not (math.isfinite(depth) and depth >= 0):
+            raise ParameterError("world.depth", depth, "must be >= 0")
         wx = float(x0[:, 0].max()) + PASSAGE_STANDOFF if w.wall_x is None else float(w.wall_x)
         gy = float(x0[:, 1].mean()) if w.gap_y is None else float(w.gap_y)
         e = 0.5 * gap + 0.5 * th  # the capsules' axis ends: their rounded surfaces leave `gap` free
         walls += [[wx, gy + e, wx, gy + e + length, th], [wx, gy - e, wx, gy - e - length, th]]
+        if depth > 0:
+            # a channel of that length beyond the gap: two walls along x from the gap's ends (the
+            # capsules join the wall's at their axis ends, so the free width stays `gap` throughout)
+            walls += [[wx, gy + e, wx + depth, gy + e, th], [wx, gy - e, wx + depth, gy - e, th]]
+        wx += depth  # the passage's exit: targets and the crossing line are beyond it
         gap_at = (wx, gy, wx + 0.5 * th + rr)
     discs = [list(v) for v in (w.discs or [])]
     obs = Obstacles.of(discs, walls, n)

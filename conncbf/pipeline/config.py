@@ -145,6 +145,7 @@ class WorldConf:
     gap_y: Optional[float] = None  # passage: the gap's centre (null: the team's mean y at the start)
     thickness: float = 0.1  # passage: wall thickness [m]
     length: float = 6.0  # passage: each wall piece's length [m]
+    depth: float = 0.0  # passage: length of a channel of width `gap` beyond the wall [m] (0: a gap in a wall)
     robot_radius: Optional[float] = None  # body radius the obstacles keep clear of (null: filter.d_min / 2)
 
 

@@ -40,6 +40,26 @@ def test_the_passage_wall_is_placed_from_the_start_and_leaves_the_gap_free():
     assert np.linalg.norm(u, axis=1).max() <= spec.task.v_max + 1e-12
 
 
+def test_a_deep_passage_is_a_channel_of_the_gap_width_and_the_targets_are_beyond_its_exit():
+    depth = 2.5
+    spec = _spec([*PASSAGE, "world.gap=0.5", "world.thickness=0.1", f"world.depth={depth}"])
+    obs = spec.obstacles
+    assert obs is not None and obs.m == 4
+    wx = spec.x0[:, 0].max() + PASSAGE_STANDOFF
+    gy = spec.x0[:, 1].mean()
+    # inside the channel the free width is the gap all along: a body of radius r centred on the
+    # axis has clearance gap/2 - r to the nearest wall surface, at every depth (sampled densely)
+    r = 0.05
+    for s in np.linspace(0.0, depth, 11):
+        c = obs.clearance(np.array([[wx + s, gy]]), r)
+        assert c.min() == pytest.approx(0.25 - r, abs=1e-12)
+        # and a body a little off the axis, towards a wall, has less
+        assert obs.clearance(np.array([[wx + s, gy + 0.1]]), r).min() == pytest.approx(0.15 - r, abs=1e-12)
+    assert spec.task.via == pytest.approx([wx + depth + VIA_BEYOND, gy])
+    assert spec.task.goal == pytest.approx([wx + depth + GOAL_BEYOND, gy])
+    assert spec.crossing == pytest.approx(wx + depth + 0.05 + spec.robot_radius)
+
+
 def test_the_filter_of_the_spec_holds_the_obstacles():
     spec = _spec(PASSAGE)
     flt = spec.filter()
@@ -56,6 +76,7 @@ def test_open_world_has_no_obstacles_and_explicit_discs_are_kept():
     (["task=passage"], "task=passage needs world=passage"),
     (["world=passage", "robots.dim=3"], "world='passage' is invalid: needs robots.dim = 2"),
     (["world=passage", "world.gap=0"], "world.gap"),
+    (["world=passage", "world.depth=-1"], "world.depth"),
     (["world.robot_radius=-1"], "world.robot_radius"),
     (["world.discs=[[1.0, 2.0]]"], "world.discs[0]"),
     (["robots.layout=explicit", "robots.n=2", "robots.positions=[[0,0],[1,0]]", "world.discs=[[0.0, 0.1, 0.5]]"],
