@@ -240,7 +240,8 @@ PASSAGE_TIMES = (0.0, 0.35, 1.0)
 def passage_snapshots(res: Report, rs: list[StudyRun], png: bool) -> list[str] | None:
     """Snapshots of one global and one local run through the same gap (robots, edges within R,
     trails, the wall) at :data:`PASSAGE_TIMES` of the horizon, PGF + PNG: the narrowest gap both
-    controllers ran, the largest team, the smallest seed both ran. None without such a pair."""
+    controllers ran, the deepest channel (``world.depth``), the largest team, the smallest seed
+    both ran. None without such a pair."""
     from conncbf.report.loading import read_runs
     from conncbf.report.paper.figures import snapshot_tex, snapshots
     from conncbf.report.paper.tables import snapshot
@@ -253,28 +254,31 @@ def passage_snapshots(res: Report, rs: list[StudyRun], png: bool) -> list[str] |
 
     cand = [r for r in rs if world(r).get("name") == "passage" and r.controller in ("global", "local")
             and (r.path / "robots.parquet").exists()]
-    by: dict[tuple[float, int, int], dict[str, StudyRun]] = {}
+    by: dict[tuple[float, float, int, int], dict[str, StudyRun]] = {}
     for r in cand:
-        by.setdefault((float(world(r).get("gap", 0.0)), -n(r), r.seed), {})[r.controller] = r
+        key = (float(world(r).get("gap", 0.0)), -float(world(r).get("depth", 0.0)), -n(r), r.seed)
+        by.setdefault(key, {})[r.controller] = r
     pairs = sorted(k for k, v in by.items() if {"global", "local"} <= set(v))
     if not pairs:
         return None
     key = pairs[0]
     chosen = by[key]
+    where = f"gap {key[0]:g} m" + (f", channel {-key[1]:g} m long" if key[1] else "")
     inputs: list[Input] = []
     snaps = []
     for ctrl in ("global", "local"):
         (data,), _ = read_runs([chosen[ctrl].path])
         T = float(data.t[-1])
         for k, f in enumerate(PASSAGE_TIMES):
-            s = snapshot(data, f * T, f"{ctrl}, gap {key[0]:g} m")
+            s = snapshot(data, f * T, f"{ctrl}, {where}")
             snaps.append(s)
             name = f"fig_study_passage_{ctrl}_{k}.tex"
             res.files.append(files.write_text(res.out / name, snapshot_tex(s)))
             inputs.append(Input(name, f"{ctrl}, t = {s.t:.1f} s"))
     if png:
         res.files.append(files.save_figure(snapshots(snaps), res.out / "fig_study_passage.png"))
-    caption = (f"The passage: one global and one local run through the same gap ({key[0]:g} m free), N = {-key[1]}, "
-               f"seed {key[2]}: robots, edges within R, trails and the wall at "
+    caption = (f"The passage: one global and one local run through the same gap ({key[0]:g} m free"
+               + (f", a channel {-key[1]:g} m long" if key[1] else "") + f"), N = {-key[2]}, "
+               f"seed {key[3]}: robots, edges within R, trails and the wall at "
                f"{', '.join(f'{f:g}' for f in PASSAGE_TIMES)} of the horizon.")
     return figure_env(inputs, caption, "fig:passage", "0.32")
