@@ -223,7 +223,11 @@ class RunMetrics:
     through_fraction: float | None = None
     time_all_through: float | None = None
     #: the row kinds holding the team at its deadlock steps (FilterStep.holding, e.g.
-    #: "collision+obstacle"): steps per kind, and the most frequent (None: no deadlock step)
+    #: "collision+obstacle"): steps per kind, and the most frequent (None: no deadlock step).
+    #: The kinds with a positive multiplier at the QP optimum: by the KKT conditions
+    #: ``u − u_des = Σ λ_k g_k``, ``λ ≥ 0``, so at a stalled ``u ≈ 0`` they certify that ``u_des``
+    #: lies in the cone of their rows' negated gradients -- the deadlock test of Zhang et al.
+    #: (T-RO 2025); tests/pipeline/test_deadlock_cone.py checks it by NNLS on independent rows
     deadlock_kinds: dict[str, int] | None = None
     deadlock_kind: str | None = None
     #: edges (d <= R) at the end that were not initial edges (None without positions and R)
