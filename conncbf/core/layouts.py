@@ -95,10 +95,48 @@ def random_connected(
         if box is None and k % SHRINK_EVERY == 0:
             side = max(0.9 * side, min(side, floor))
     if not spaced:
+        # a large team: uniform draws of all N at once almost never keep every pair apart (the
+        # expected number of close pairs grows as N²); place the robots one at a time instead
+        x = _sequential(n, R, dim, side, d_min, seed, min_lambda2, resize=box is None)
+        if x is not None:
+            return x
         raise ParameterError("filter.d_min", d_min, f"no random layout of {n} robots with every distance above it "
                              f"in a box of {side:g} ({DRAWS} draws): a larger robots.box or a smaller filter.d_min")
     raise ParameterError("robots.min_lambda2", min_lambda2, f"no random layout with λ2 above it found ({DRAWS} "
                          f"draws, last box {side:g}): a smaller robots.min_lambda2, or robots.box")
+
+
+#: layouts :func:`_sequential` tries, and the candidate points per robot
+SEQUENTIAL_LAYOUTS, SEQUENTIAL_TRIES = 50, 1000
+
+
+def _sequential(n: int, R: float, dim: int, side: float, d_min: float, seed: int,
+                min_lambda2: float, resize: bool = True) -> np.ndarray | None:
+    """Random sequential placement in a box: each robot uniform among the points farther than
+    d_min from those placed before it (rejection, :data:`SEQUENTIAL_TRIES` candidates), the layout
+    kept when λ2 > ``min_lambda2``; with ``resize`` (no ``robots.box`` given) the box shrinks by
+    5 % after a layout with too small a λ2 (a denser team has a larger λ2) and grows by 10 % after
+    one that could not place every robot.
+    Its own seeded stream (``seed`` spawns it), so the uniform draws of :func:`random_connected`
+    keep their seeds. None when no layout is found."""
+    from conncbf.core.graph import fiedler
+
+    rng = np.random.default_rng([seed, 1])
+    for _ in range(SEQUENTIAL_LAYOUTS):
+        x = np.empty((n, dim))
+        k = 0
+        for _ in range(n * SEQUENTIAL_TRIES):
+            p = rng.uniform(0.0, side, size=dim)
+            if k == 0 or ((x[:k] - p) ** 2).sum(axis=1).min() > d_min * d_min:
+                x[k] = p
+                k += 1
+                if k == n:
+                    break
+        if k == n and fiedler(x, R).lambda2 > min_lambda2:
+            return x
+        if resize:
+            side *= 1.1 if k < n else 0.95
+    return None
 
 
 @dataclass(frozen=True)

@@ -96,6 +96,17 @@ def test_random_connected_is_connected_and_spread(n, dim, d_min, seed):
     np.testing.assert_array_equal(x, layouts.random_connected(n, R, dim, None, d_min, seed))  # seeded
 
 
+def test_a_large_team_is_placed_one_robot_at_a_time_inside_C():
+    # 100 robots at the CLI's defaults (R = 4, d_min = 0.5, ε = 0.1): uniform draws of all at once
+    # keep every pair apart with probability ~e^-10 in the densest box; sequential placement does
+    R, d_min, eps = 4.0, 0.5, 0.1
+    x = layouts.random_connected(100, R, 2, None, d_min, 0, min_lambda2=eps)
+    d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))[np.triu_indices(100, 1)]
+    assert d.min() > d_min and disk_graph_connected(x, R)
+    assert nx_lambda2(x, R) > eps
+    np.testing.assert_array_equal(x, layouts.random_connected(100, R, 2, None, d_min, 0, min_lambda2=eps))
+
+
 def test_random_connected_box_is_respected():
     x = layouts.random_connected(5, 4.0, 2, box=3.0, seed=1)
     assert np.all((x >= 0) & (x <= 3.0))
