@@ -97,9 +97,9 @@ def random_connected(
     if not spaced:
         # a large team: uniform draws of all N at once almost never keep every pair apart (the
         # expected number of close pairs grows as N²); place the robots one at a time instead
-        x = _sequential(n, R, dim, side, d_min, seed, min_lambda2, resize=box is None)
-        if x is not None:
-            return x
+        placed = _sequential(n, R, dim, side, d_min, seed, min_lambda2, resize=box is None)
+        if placed is not None:
+            return placed
         raise ParameterError("filter.d_min", d_min, f"no random layout of {n} robots with every distance above it "
                              f"in a box of {side:g} ({DRAWS} draws): a larger robots.box or a smaller filter.d_min")
     raise ParameterError("robots.min_lambda2", min_lambda2, f"no random layout with λ2 above it found ({DRAWS} "
