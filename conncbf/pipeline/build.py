@@ -75,6 +75,9 @@ def world_obstacles(w: Any, x0: np.ndarray, d_min: float) -> tuple[Obstacles | N
                 raise ParameterError(key, v, "must be > 0")
         if not (math.isfinite(depth) and depth >= 0):
             raise ParameterError("world.depth", depth, "must be >= 0")
+        if gap <= 2.0 * rr:
+            raise ParameterError("world.gap", gap, f"must be wider than one body (2 × world.robot_radius = {2.0 * rr:g} m): "
+                                 "no robot could pass")
         wx = float(x0[:, 0].max()) + PASSAGE_STANDOFF if w.wall_x is None else float(w.wall_x)
         gy = float(x0[:, 1].mean()) if w.gap_y is None else float(w.gap_y)
         e = 0.5 * gap + 0.5 * th  # the capsules' axis ends: their rounded surfaces leave `gap` free
@@ -102,6 +105,20 @@ def check_clear_start(x0: np.ndarray, obstacles: Obstacles | None, rr: float, al
             "a body starts inside an obstacle (world.*; checks.allow_collision_start=true to run anyway)",
         )
 
+
+
+def check_clear_targets(task: Any, x0: np.ndarray, obstacles: Obstacles, rr: float) -> None:
+    """No goal of the passage task, nor its aim point, puts a body inside an obstacle (the task
+    would push the team into a wall it can never reach through)."""
+    N, n = x0.shape
+    for key, pts in (("task.goal", task.goals(N, n)), ("task.via", None if task.via is None else np.asarray([task.via], float))):
+        if pts is None:
+            continue
+        c = obstacles.clearance(pts, rr)
+        if c.min() < 0:
+            i, m = np.unravel_index(int(np.argmin(c)), c.shape)
+            where = f"goal {i} at {np.round(pts[i], 3).tolist()}" if key == "task.goal" else f"{np.round(pts[0], 3).tolist()}"
+            raise ParameterError(key, where, f"puts a body {-c.min():.3g} m inside obstacle {m} (world.*)")
 
 
 def initial_positions(r: Any, seed: int, d_min: float) -> np.ndarray:
@@ -220,6 +237,8 @@ def build(cfg: DictConfig) -> RunSpec:
     if t.name == "coverage" and obstacles is not None:
         task_params["obstacles"] = obstacles  # Lloyd over the free space
     task = make_task(t.name, float(r.R), **task_params)
+    if t.name == "passage" and obstacles is not None:
+        check_clear_targets(task, x0, obstacles, rr)
     validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
     check_start(x0, params.d_min, allow)
     check_clear_start(x0, obstacles, rr, allow)

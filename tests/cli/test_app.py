@@ -95,6 +95,9 @@ def test_every_config_group_is_selectable_from_the_command_line(in_tmp, group, o
         (["robots.layout=consensus_9"], "robots.n"),
         (["robots.dynamics=unicycle"], "robots.dynamics"),
         (["task=coverage", "robots.dim=3"], "robots.dim"),
+        (["world=passage", "task=passage", "filter.d_min=0.3", "world.gap=0.2"], "world.gap"),
+        (["world=passage", "task=passage", "task.goal=[10,0]", "task.via=[5,0]", "world.discs=[[10.0,0.0,1.0]]"],
+         "task.goal"),
         (["==="], ""),
     ],
 )

@@ -77,6 +77,9 @@ def test_open_world_has_no_obstacles_and_explicit_discs_are_kept():
     (["world=passage", "robots.dim=3"], "world='passage' is invalid: needs robots.dim = 2"),
     (["world=passage", "world.gap=0"], "world.gap"),
     (["world=passage", "world.depth=-1"], "world.depth"),
+    (["world=passage", "world.gap=0.3"], "world.gap=0.3 is invalid: must be wider than one body"),  # bodies 0.3 m across
+    ([*PASSAGE, "task.goal=[10,0]", "task.via=[5,0]", "world.discs=[[10.0,0.0,1.0]]"], "puts a body"),
+    ([*PASSAGE, "task.goal=[10,0]", "task.via=[5,0]", "world.discs=[[5.0,0.2,0.3]]"], "task.via"),
     (["world.robot_radius=-1"], "world.robot_radius"),
     (["world.discs=[[1.0, 2.0]]"], "world.discs[0]"),
     (["robots.layout=explicit", "robots.n=2", "robots.positions=[[0,0],[1,0]]", "world.discs=[[0.0, 0.1, 0.5]]"],
