@@ -89,6 +89,14 @@ STEP_FIELDS: tuple[Field, ...] = (
         "smallest body clearance to an obstacle, d(x_i, O) - r_O - r_robot; NaN without obstacles",
         nullable=True,
     ),
+    Field("per_robot_infeasible", "int32", "", "filter.mode=per_robot: robots whose hard QP was infeasible (0 centralized)"),
+    Field(
+        "robot_solve_max_s",
+        "float64",
+        "s",
+        "filter.mode=per_robot: the slowest robot's QP solve time (wall clock); NaN centralized",
+        nullable=True,
+    ),
 )
 
 STEP_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in STEP_FIELDS)
@@ -125,6 +133,8 @@ class StepRecord:
     fallback_scale: float = 1.0
     holding: str = ""
     min_clearance: float = float("nan")
+    per_robot_infeasible: int = 0
+    robot_solve_max_s: float = float("nan")
 
     def scalars(self) -> dict[str, object]:
         """The per-step scalars as ``{name: value}`` in :data:`STEP_FIELDS` order."""

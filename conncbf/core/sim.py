@@ -35,12 +35,13 @@ from conncbf.errors import ConnCBFError, ParameterError, check_positive
 #: per-step figures the filter itself reports (FilterStep attributes of the same name)
 _FILTER_STEP_KEYS = (
     "eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries", "fallback_scale",
-    "holding", "min_clearance",
+    "holding", "min_clearance", "per_robot_infeasible", "robot_solve_max_s",
 )
 #: their value for a filter that does not report them
 _FILTER_STEP_DEFAULTS: dict[str, Any] = {
     "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
-    "fallback_scale": 1.0, "holding": "", "min_clearance": np.nan,
+    "fallback_scale": 1.0, "holding": "", "min_clearance": np.nan, "per_robot_infeasible": 0,
+    "robot_solve_max_s": np.nan,
 }
 
 
@@ -74,6 +75,9 @@ class SimResult:
     holding: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
     #: smallest body clearance to an obstacle per step [m] (NaN: no obstacles)
     min_clearance: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: filter.mode=per_robot: robots whose hard QP was infeasible, the slowest robot's solve time [s]
+    per_robot_infeasible: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    robot_solve_max_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     stopped: bool = False
     message: str = ""
     wall_s: float = 0.0
@@ -257,6 +261,7 @@ _COLUMN_DTYPES: dict[str, type] = {
     "n_collision_rows": int,
     "collision_binding": int,
     "discrete_retries": int,
+    "per_robot_infeasible": int,
 }
 
 

@@ -95,6 +95,10 @@ class Columns(Protocol):
     def holding(self) -> np.ndarray | None: ...  # str per step (FilterStep.holding)
     @property
     def x(self) -> np.ndarray | None: ...  # (K+1, N, n) positions
+    @property
+    def per_robot_infeasible(self) -> np.ndarray | None: ...  # filter.mode=per_robot: robots relaxed per step
+    @property
+    def robot_solve_max_s(self) -> np.ndarray | None: ...  # the slowest robot's QP per step (NaN: centralized)
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,8 @@ class FrameColumns:
     min_clearance: np.ndarray | None = None
     holding: np.ndarray | None = None
     x: np.ndarray | None = None
+    per_robot_infeasible: np.ndarray | None = None
+    robot_solve_max_s: np.ndarray | None = None
 
 
 def frame_columns(frame: Any) -> FrameColumns:
@@ -144,6 +150,7 @@ def frame_columns(frame: Any) -> FrameColumns:
         n_collision_rows=col("n_collision_rows"), collision_binding=col("collision_binding"),
         discrete_retries=col("discrete_retries"), discrete_margin=col("discrete_margin"),
         min_clearance=col("min_clearance"), holding=col("holding", str),
+        per_robot_infeasible=col("per_robot_infeasible"), robot_solve_max_s=col("robot_solve_max_s"),
     )
 
 
@@ -228,6 +235,11 @@ class RunMetrics:
     deadlock_kind: str | None = None
     #: edges (d <= R) at the end that were not initial edges (None without positions and R)
     edges_formed: int | None = None
+    #: filter.mode=per_robot (None for a centralized run): steps with a robot whose hard QP was
+    #: infeasible, the robot-steps summed, and the median over steps of the slowest robot's QP [s]
+    per_robot_infeasible_steps: int | None = None
+    per_robot_infeasible: int | None = None
+    robot_solve_max_s_median: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The metrics by their stored names (``eps`` and ``d_min`` are the run's config, not
@@ -447,6 +459,8 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
     stuck = None if u is None or u_des is None or not len(t) else deadlock_steps(u, u_des)
     kinds, kind = _kinds(getattr(columns, "holding", None), stuck)
     through, all_through = _through(t, x, crossing)
+    pr_inf, pr_steps, pr_solve = _per_robot(getattr(columns, "per_robot_infeasible", None),
+                                            getattr(columns, "robot_solve_max_s", None))
     return RunMetrics(
         eps=float(eps),
         d_min=float(d_min),
@@ -491,7 +505,19 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
         deadlock_kinds=kinds,
         deadlock_kind=kind,
         edges_formed=_edges_formed(x, R),
+        per_robot_infeasible_steps=pr_steps,
+        per_robot_infeasible=pr_inf,
+        robot_solve_max_s_median=pr_solve,
     )
+
+
+def _per_robot(infeasible: np.ndarray | None, solve_max: np.ndarray | None) -> tuple[int | None, int | None, float | None]:
+    """The per-robot figures (robot-steps infeasible, steps with one, median slowest solve); all None
+    for a centralized run (its ``robot_solve_max_s`` is NaN at every step) or without the columns."""
+    if solve_max is None or infeasible is None or not np.isfinite(_f(solve_max)).any():
+        return None, None, None
+    inf = _f(infeasible)
+    return int(inf.sum()), int(np.sum(inf > 0)), float(np.nanmedian(_f(solve_max)))
 
 
 __all__ = [

@@ -80,6 +80,7 @@ def test_run_writes_a_complete_run(in_tmp):
         (["sim.dt=0"], "sim.dt"),
         (["robots.n=1"], "robots.n"),
         (["filter.infeasible=ignore"], "filter.infeasible"),
+        (["filter.mode=decentralised"], "filter.mode"),
         (["robots.bogus=1"], "robots.bogus"),
         (["robots.layout=consensus_9"], "robots.n"),
         (["robots.dynamics=unicycle"], "robots.dynamics"),

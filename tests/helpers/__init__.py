@@ -57,7 +57,32 @@ def disgregative4_positions(dim: int) -> np.ndarray:
     return x
 
 
-__all__ = ["connected_layout", "disgregative4_positions", "paper_run"]
+def dense_fiedler(x: np.ndarray, R: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """λ2, a unit Fiedler vector and ``∂λ2/∂x`` (N, n) written out from the paper: eq. (weight)
+    pair by pair (σ = R⁴/ln 2), the Laplacian, a dense ``numpy.linalg.eigh``, and eq. (der_conn)
+    ``∂λ2/∂x_i = Σ_j ∂a_ij/∂x_i (v_i − v_j)²`` with
+    ``∂a_ij/∂x_i = −(4/σ)(R² − d²) exp((R² − d²)²/σ)(x_i − x_j)`` over the pairs within R."""
+    N, n = x.shape
+    sig = R**4 / np.log(2.0)
+    A = np.zeros((N, N))
+    for i in range(N):
+        for j in range(i + 1, N):
+            d2 = float(np.sum((x[i] - x[j]) ** 2))
+            if d2 <= R * R:
+                A[i, j] = A[j, i] = np.exp((R * R - d2) ** 2 / sig) - 1.0
+    vals, vecs = np.linalg.eigh(np.diag(A.sum(axis=1)) - A)
+    v = vecs[:, 1]
+    g = np.zeros((N, n))
+    for i in range(N):
+        for j in range(N):
+            d2 = float(np.sum((x[i] - x[j]) ** 2))
+            if j != i and d2 <= R * R:
+                s = R * R - d2
+                g[i] += -(4.0 / sig) * s * np.exp(s * s / sig) * (x[i] - x[j]) * (v[i] - v[j]) ** 2
+    return float(vals[1]), v, g
+
+
+__all__ = ["connected_layout", "dense_fiedler", "disgregative4_positions", "paper_run"]
 
 #: a short run (N = 4 disgregative, 7 steps) for CLI tests
 FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]

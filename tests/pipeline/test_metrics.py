@@ -100,6 +100,15 @@ def test_filter_figures_count_steps():
     assert m([0.2] * 2, discrete_margin=np.array([np.nan, np.nan])).discrete_margin_min is None
 
 
+def test_per_robot_figures_by_hand():
+    r = m([0.2] * 4, per_robot_infeasible=np.array([0, 2, 0, 1]), robot_solve_max_s=np.array([1e-4, 3e-4, 2e-4, 5e-4]))
+    assert (r.per_robot_infeasible, r.per_robot_infeasible_steps) == (3, 2)
+    assert r.robot_solve_max_s_median == pytest.approx(2.5e-4)  # median of 1, 2, 3, 5 (×1e-4)
+    central = m([0.2] * 3, per_robot_infeasible=np.zeros(3), robot_solve_max_s=np.full(3, np.nan))
+    assert central.per_robot_infeasible is None and central.robot_solve_max_s_median is None
+    assert m([0.2] * 3).per_robot_infeasible_steps is None  # a run stored without the columns
+
+
 def test_approach_to_eps_of_an_exponential():
     """h = h0·e^(−t) with h0 = −0.04, dt = 0.01: λ2 ≥ ε − δ from t = ln(0.04/δ) on (3.69 s for
     1e-3, 10.60 s for 1e-6, rounded up to the grid); ε itself never."""

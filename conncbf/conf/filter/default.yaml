@@ -16,3 +16,4 @@
 #   solver          auto (closed form for one row, exact dense dual QP for small QPs, Clarabel otherwise) | clarabel (closed form, else Clarabel) | active_set (every candidate pair in one warm-started exact active-set QP, Clarabel fallback; no u_max); the table: conncbf.core.qp.STRATEGIES
 #   crossing        lmi: eigenspace condition V^T Ldot(u) V + alpha(Lambda_V - eps I) >= 0 (PSD) | rows | none
 #   discrete        verify: check the Euler step x + dt*u, tighten and re-solve on failure | off
+#   mode            centralized: one QP over the team's input | per_robot: each robot one QP over its own input with its share of every team row (lambda2 row 1/N, pair rows 1/2; docs/design.md)

@@ -32,6 +32,10 @@ DISCRETE = ("verify", "off")
 #: closed form, Clarabel; active_set -- every candidate pair as an implicit row of one QP, the
 #: sparse active-set method, Clarabel)
 FILTER_SOLVERS = tuple(STRATEGIES)
+#: who solves the QP (docs/design.md#per-robot-qps): centralized -- one QP over the team's input
+#: (eq. qp); per_robot -- each robot one QP over its own input with its share of every team row
+#: (:mod:`conncbf.core.control.per_robot`)
+MODES = ("centralized", "per_robot")
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,7 @@ class FilterParams:
     solver: str = "auto"  # auto | clarabel | active_set (FILTER_SOLVERS)
     crossing: str = "lmi"  # lmi: eigenspace LMI | rows: one row per eigenvalue | none: λ2 row only
     discrete: str = "verify"  # verify: check x + dt·u and tighten on failure | off
+    mode: str = "centralized"  # centralized: one team QP | per_robot: one QP per robot over its own input
 
     def __post_init__(self) -> None:
         if self.solver not in FILTER_SOLVERS:
@@ -74,6 +79,8 @@ class FilterParams:
             raise ParameterError("filter.band_mode", self.band_mode, "must be one of " + "|".join(BAND_MODES))
         if self.discrete not in DISCRETE:
             raise ParameterError("filter.discrete", self.discrete, "must be one of " + "|".join(DISCRETE))
+        if self.mode not in MODES:
+            raise ParameterError("filter.mode", self.mode, "must be one of " + "|".join(MODES))
         if self.infeasible not in POLICIES:
             raise ParameterError("filter.infeasible", self.infeasible, "must be one of " + "|".join(POLICIES))
 

@@ -16,9 +16,11 @@ import numpy as np
 from conncbf.core.cbf import Constraints, PairRows, class_k, local_pair_rows, spectral_constraints
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
+from conncbf.core.control.per_robot import belief_rows, solve_per_robot
 from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, speed
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
+from conncbf.core.estimation import Estimate, exact_estimate
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
 from conncbf.core.obstacles import Obstacles, ObstacleState, obstacle_constraints
 from conncbf.core.qp import STRATEGIES, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
@@ -69,6 +71,8 @@ class FilterStep:
     fallback_scale: float = 1.0  # s of the applied s·u (1: the QP's input; 0: held)
     holding: str = ""  # the row kinds with a positive multiplier, "+"-joined in HOLDING_KINDS order
     min_clearance: float = math.nan  # smallest body clearance to an obstacle [m] (NaN: no obstacles)
+    per_robot_infeasible: int = 0  # filter.mode=per_robot: robots whose hard QP was infeasible
+    robot_solve_max_s: float = math.nan  # filter.mode=per_robot: the slowest robot's QP wall time [s]
 
 
 @runtime_checkable
@@ -232,8 +236,9 @@ class SafetyFilter:
         if self.kind == "off":
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         blocks, cones = self._connectivity(st, u_des)
-        eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
         p = self.params
+        # per_robot: the λ2 row's N rows are the robots' beliefs of one row
+        eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones) if p.mode == "centralized" else int(bool(blocks))
         local = local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
         obst = None
         if ost is not None:
@@ -254,10 +259,17 @@ class SafetyFilter:
         if verify and res.found:
             res, margin, retries, fb, scale = self._verify(st, u_des, h, gen, blocks, cones, res, mu)
         holding = res.holding(HOLDING_KINDS) if res.found else ""
+        sub = res.sub_solve_s
         return FilterStep(
             res.u, lam, h, st.degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
-            int(res.binding("collision").size), fb, scale, holding, clear,
+            int(res.binding("collision").size), fb, scale, holding, clear, res.sub_infeasible,
+            float(sub.max()) if sub is not None and sub.size else math.nan,
         )
+
+    def _estimate(self, st: GraphState) -> Estimate:
+        """The robots' estimate of λ2 and the Fiedler vector at this state: here the exact one
+        (:func:`~conncbf.core.estimation.exact_estimate`, the dense eigen-solve)."""
+        return exact_estimate(st)
 
     def _state(self, x: np.ndarray) -> GraphState:
         """The graph of ``x``: that of last step's sampled-data check when ``x`` is its checked
@@ -295,6 +307,9 @@ class SafetyFilter:
         if self.kind != "global":
             return [], []
         p = self.params
+        if p.mode == "per_robot":
+            # the λ2 row as each robot believes it (the eigenspace condition couples every robot)
+            return [belief_rows(st, self._estimate(st), p)], []
         band = self._band(st, u_des)
         if p.crossing == "lmi":
             ks = st.band(band, p.eig_max)
@@ -332,6 +347,11 @@ class SafetyFilter:
             gen.local = gen.base_local
             gen.obstacle = gen.base_obstacle
             gen.pair_mu = {}
+        if self.params.mode == "per_robot":
+            res = solve_per_robot(gen, u_des, blocks[0] if blocks else None, self.params, self.warm.u, relax)
+            if res.found:
+                self.warm.solved(res)
+            return res
         if all(c.cone == "soc" for c in cones) and self._attempt_active_set():
             return self._solve_with_candidates(gen, u_des, blocks, cones, relax)
         return self._solve_lazily(gen, u_des, blocks, cones, relax)

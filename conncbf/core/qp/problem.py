@@ -261,6 +261,11 @@ class QPResult:
     cone_dim: int = 0  # matrix dimension of the cone blocks (0: none)
     cone_active: int = 0  # cone blocks with λ_min(M(u)) at the boundary
     backend: str = ""  # the backend that answered (closed_form | dense | active_set | clarabel | relaxed_clarabel)
+    #: a result assembled from independent sub-QPs (the per-robot QPs of ``filter.mode=per_robot``):
+    #: each sub-QP's wall-clock solve time [s] (None: one QP), and how many of them had an
+    #: infeasible hard QP (relaxed, or not found)
+    sub_solve_s: np.ndarray | None = None
+    sub_infeasible: int = 0
 
     @property
     def success(self) -> bool:
