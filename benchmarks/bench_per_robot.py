@@ -8,7 +8,10 @@ Per run: the mean over steps of the team's ``‖u − u_des‖`` (the QP's objec
 the task metric (coverage: the final locational cost H, eq. locational_cost; disgregative: the
 final mean distance of the robots to their centroid [m], larger = more of the task done), min λ2
 and min distance (the guarantee), steps with a relaxed robot, and the solve time per step
-(centralized: the QP; per_robot: the slowest robot's QP and the sum over robots, wall clock).
+(centralized: the QP; per_robot: the slowest robot's QP and the sum over robots, wall clock),
+the steps where the sampled-data fallback scaled or held the input, and the whole step's cost.
+Team figures are means over the seeds, min λ2 and min d the least over them, counts summed; the
+"Δ" column is the mean over seeds of the per-seed ratio of the mean deviation (paired by start).
 
     python -m benchmarks.bench_per_robot                  # N = 4, 10; seeds 1-3; T = 6 s
     python -m benchmarks.bench_per_robot --sizes 4 --seeds 1 --T 1 --markdown
@@ -46,6 +49,8 @@ class Row:
     min_lambda2: float
     min_distance: float
     relaxed_steps: int
+    fallback_steps: int  # steps the sampled-data fallback scaled or held the team's input
+    step_ms: float  # whole step (desired input, filter, recording): SimResult.wall_s / steps
     solve_ms: float  # median per step: centralized QP / slowest robot
     solve_sum_ms: float  # median per step: sum over robots (per_robot), the QP (centralized)
 
@@ -68,6 +73,7 @@ def run(task: str, N: int, seed: int, mode: str, T: float) -> Row:
     per = mode == "per_robot"
     return Row(task, N, seed, mode, float(dev.mean()), task_metric(task, r), float(r.lambda2.min()),
                float(r.min_distance.min()), int(np.sum(r.qp_status == "relaxed")),
+               int(np.sum(np.isin(r.qp_status, ("scaled", "held")))), 1e3 * r.wall_s / K,
                1e3 * float(np.median(r.robot_solve_max_s if per else r.qp_solve_s)),
                1e3 * float(np.median(r.qp_solve_s)))
 
@@ -90,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = [run(task, int(N), int(s), mode, a.T) for task in TASKS for N in a.sizes.split(",")
             for s in a.seeds.split(",") for mode in MODES]
     cols = ("task", "N", "mode", "runs", "mean ‖u − u_des‖", "Δ vs centralized", "task metric",
-            "min λ2", "min d", "relaxed steps", "solve ms/step (max robot)", "solve ms/step (sum)")
+            "min λ2", "min d", "relaxed steps", "fallback steps", "step ms", "solve ms/step (max robot)",
+            "solve ms/step (sum)")
     print(f"machine: {platform.processor() or platform.machine()}, commit {_git()}, T = {a.T} s, seeds {a.seeds}")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
@@ -104,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"| {task} | {N} | {mode} | {len(g)} | {np.mean([r.dev_mean for r in g]):.4g} | "
                       f"×{np.nanmean(ratio):.3f} | {np.mean([r.task_metric for r in g]):.4g} | "
                       f"{min(r.min_lambda2 for r in g):.4g} | {min(r.min_distance for r in g):.4g} | "
-                      f"{sum(r.relaxed_steps for r in g)} | {np.mean([r.solve_ms for r in g]):.3f} | "
+                      f"{sum(r.relaxed_steps for r in g)} | {sum(r.fallback_steps for r in g)} | "
+                      f"{np.mean([r.step_ms for r in g]):.2f} | {np.mean([r.solve_ms for r in g]):.3f} | "
                       f"{np.mean([r.solve_sum_ms for r in g]):.3f} |")
     return 0
 

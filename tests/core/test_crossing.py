@@ -19,36 +19,14 @@ from conncbf.core.eigenspace import eigenspace_coefficients, one_sided_derivativ
 from conncbf.core.qp import ConeBlock, QPStatus, solve_qp
 from conncbf.core.sim import simulate
 from conncbf.core.tasks import make_task
+from tests.helpers import fd_coefficients, laplacian
 
 R = 4.0
 SQUARE = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]])  # side 3 m: λ2 = λ3
 
 
-def laplacian(x: np.ndarray, R: float = R) -> np.ndarray:
-    """Dense weighted Laplacian of eq. (weight), written out: a = exp((R² − d²)²/σ) − 1 for d ≤ R,
-    σ = R⁴/ln 2 (a = 1 at d = 0)."""
-    sigma = R**4 / math.log(2.0)
-    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(-1)
-    A = np.where(d2 <= R * R, np.exp((R * R - d2) ** 2 / sigma) - 1.0, 0.0)
-    np.fill_diagonal(A, 0.0)
-    return np.diag(A.sum(1)) - A
-
-
 def lam2(x: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(laplacian(x, R))[1])
-
-
-def fd_coefficients(x: np.ndarray, V: np.ndarray, Rr: float = R, h: float = 1e-6) -> np.ndarray:
-    """``Vᵀ ∂L/∂x_{i,c} V`` by central differences of :func:`laplacian`, shape (m, m, N·n)."""
-    N, n = x.shape
-    out = np.zeros((V.shape[1], V.shape[1], N * n))
-    for i in range(N):
-        for c in range(n):
-            e = np.zeros_like(x)
-            e[i, c] = h
-            dL = (laplacian(x + e, Rr) - laplacian(x - e, Rr)) / (2 * h)
-            out[:, :, i * n + c] = V.T @ dL @ V
-    return out
 
 
 def test_test_laplacian_matches_the_square_of_the_issue():
@@ -116,7 +94,7 @@ def test_lmi_with_collision_rows_matches_an_independent_sdp():
     L = laplacian(SQUARE, R)
     w, Q = np.linalg.eigh(L)
     V = Q[:, 1:3]
-    C = fd_coefficients(SQUARE, V)
+    C = fd_coefficients(SQUARE, V, R)
     u = cp.Variable(8)
     M = sum(C[:, :, k] * u[k] for k in range(8)) + np.diag(w[1:3] - p.eps)
     cons = [0.5 * (M + M.T) >> 0]

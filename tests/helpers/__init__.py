@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
 
 import numpy as np
@@ -57,20 +58,37 @@ def disgregative4_positions(dim: int) -> np.ndarray:
     return x
 
 
+def laplacian(x: np.ndarray, R: float) -> np.ndarray:
+    """Dense weighted Laplacian of eq. (weight), written out: a = exp((R² − d²)²/σ) − 1 for d ≤ R,
+    σ = R⁴/ln 2 (a = 1 at d = 0)."""
+    sigma = R**4 / math.log(2.0)
+    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(-1)
+    A = np.where(d2 <= R * R, np.exp((R * R - d2) ** 2 / sigma) - 1.0, 0.0)
+    np.fill_diagonal(A, 0.0)
+    return np.diag(A.sum(1)) - A
+
+
+def fd_coefficients(x: np.ndarray, V: np.ndarray, Rr: float, h: float = 1e-6) -> np.ndarray:
+    """``Vᵀ ∂L/∂x_{i,c} V`` by central differences of :func:`laplacian`, shape (m, m, N·n)."""
+    N, n = x.shape
+    out = np.zeros((V.shape[1], V.shape[1], N * n))
+    for i in range(N):
+        for c in range(n):
+            e = np.zeros_like(x)
+            e[i, c] = h
+            dL = (laplacian(x + e, Rr) - laplacian(x - e, Rr)) / (2 * h)
+            out[:, :, i * n + c] = V.T @ dL @ V
+    return out
+
+
 def dense_fiedler(x: np.ndarray, R: float) -> tuple[float, np.ndarray, np.ndarray]:
-    """λ2, a unit Fiedler vector and ``∂λ2/∂x`` (N, n) written out from the paper: eq. (weight)
-    pair by pair (σ = R⁴/ln 2), the Laplacian, a dense ``numpy.linalg.eigh``, and eq. (der_conn)
+    """λ2, a unit Fiedler vector and ``∂λ2/∂x`` (N, n) written out from the paper: the Laplacian of
+    :func:`laplacian`, a dense ``numpy.linalg.eigh``, and eq. (der_conn)
     ``∂λ2/∂x_i = Σ_j ∂a_ij/∂x_i (v_i − v_j)²`` with
     ``∂a_ij/∂x_i = −(4/σ)(R² − d²) exp((R² − d²)²/σ)(x_i − x_j)`` over the pairs within R."""
     N, n = x.shape
     sig = R**4 / np.log(2.0)
-    A = np.zeros((N, N))
-    for i in range(N):
-        for j in range(i + 1, N):
-            d2 = float(np.sum((x[i] - x[j]) ** 2))
-            if d2 <= R * R:
-                A[i, j] = A[j, i] = np.exp((R * R - d2) ** 2 / sig) - 1.0
-    vals, vecs = np.linalg.eigh(np.diag(A.sum(axis=1)) - A)
+    vals, vecs = np.linalg.eigh(laplacian(x, R))
     v = vecs[:, 1]
     g = np.zeros((N, n))
     for i in range(N):
@@ -82,7 +100,7 @@ def dense_fiedler(x: np.ndarray, R: float) -> tuple[float, np.ndarray, np.ndarra
     return float(vals[1]), v, g
 
 
-__all__ = ["connected_layout", "dense_fiedler", "disgregative4_positions", "paper_run"]
+__all__ = ["connected_layout", "dense_fiedler", "disgregative4_positions", "fd_coefficients", "laplacian", "paper_run"]
 
 #: a short run (N = 4 disgregative, 7 steps) for CLI tests
 FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]

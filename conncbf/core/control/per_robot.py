@@ -19,7 +19,15 @@ conservatism measured in ``benchmarks/README.md``). The weights:
   robot i keeps ``2(x_i − x_j)ᵀu_i ≥ −α(h_ij)/2``, robot j ``−2(x_i − x_j)ᵀu_j ≥ −α(h_ij)/2``;
   each needs only the other's position.
 * **obstacle rows**: robot i alone has columns, ``w = 1`` (its own row, not split).
-* **the λ2 row** (eq. full_constraint, ``Σ_i ∂λ2/∂x_i·u_i ≥ −α(λ2 − ε)``): ``w = 1/N``, built from
+* **the connectivity condition**, ``w = 1/N`` (a row: ``1/|S_r|``, the robots with a nonzero
+  gradient component; all N in practice). With the exact estimate (the dense eigen-solve,
+  :func:`~conncbf.core.estimation.exact_estimate`; the default) the robots split the centralized
+  filter's own condition: its rows (eq. full_constraint, one per eigenvalue of the band with
+  ``crossing=rows``) as above, and at a crossing its eigenspace LMI ``M(u) = Σ_i C_i u_i + D ⪰ 0``
+  (docs/design.md#eigenvalue-crossings) as ``C_i u_i + D/N ⪰ 0`` per robot (:func:`split_cone`):
+  a sum of positive semidefinite matrices is positive semidefinite, so the shares imply
+  ``M(u) ⪰ 0`` (and a tightening ``M ⪰ μI`` splits as ``(D − μI)/N``). With an estimator's
+  estimate (one vector per robot) the λ2 row of eq. (full_constraint) is built from
   robot i's own belief (:class:`~conncbf.core.estimation.Estimate`): ``ĝ_i·u_i ≥ −α(λ̂2,i − ε)/N``
   with ``ĝ_i = Σ_j ∂a_ij/∂x_i (v̂_i − v̂_j)²`` (eq. der_conn/beta: its own and its neighbours'
   components ``v̂_j``; ``∂a_ij/∂x_i = 0`` beyond R, so only neighbours enter). With the exact
@@ -34,10 +42,9 @@ conservatism measured in ``benchmarks/README.md``). The weights:
   every ``ĝ_i·u_des,i`` has one sign); the robots would need ``Σ_j ‖ĝ_j‖²``, one more average
   consensus over the message rounds. Not implemented: the split is ``1/N``.
 
-With ``filter.crossing`` the centralized filter constrains the eigenspace of λ2 at a crossing (an
-LMI coupling every robot); a decentralized estimator provides one vector, so the per-robot QPs
-take the λ2 row only (as ``crossing=none``), and the sampled-data check below catches what the
-row misses at crossings.
+A decentralized estimator provides one vector, not the eigenspace at a crossing: with one the
+per-robot QPs take the λ2 row only (as ``crossing=none``), and the sampled-data check below
+catches what the row misses at crossings.
 
 **Which collision pairs.** Robot i's share ``2(x_i − x_j)ᵀu_i ≥ −α(h_ij)/2`` holds whenever
 ``α(h_ij)/2 ≥ 2 d_ij ‖u_i‖``, i.e. ``α(h_ij) ≥ 4 d_ij ‖u_i‖``: the radius ``d*(‖u_i‖)`` of
@@ -70,7 +77,7 @@ from conncbf.core.control.params import FilterParams
 from conncbf.core.control.rows import RowGenerator, safe_radius
 from conncbf.core.estimation import Estimate
 from conncbf.core.graph import GraphState, edge_sum
-from conncbf.core.qp import STRATEGIES, QPProblem, QPResult, QPStatus, solve_problem
+from conncbf.core.qp import STRATEGIES, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
 
 #: each robot's share of a pair row (collision, local): Wang, Ames & Egerstedt 2017
 PAIR_SHARE = 0.5
@@ -95,10 +102,22 @@ def belief_rows(st: GraphState, est: Estimate, p: FilterParams) -> Constraints:
     return spectral_constraints(lam, np.broadcast_to(g, (st.N, g.size)), p.eps, p.alpha, p.gain)
 
 
-def split_rows(block: Constraints, robot: int, n: int, share: float, only: int | None = None) -> Constraints:
+def robots_in_rows(block: Constraints, n: int) -> np.ndarray:
+    """``|S_r|`` of every row: how many robots have an entry in it (a gradient row of
+    :func:`~conncbf.core.cbf.spectral_constraints` keeps its nonzero entries only, so a robot whose
+    component is 0 has none)."""
+    if not block.m:
+        return np.zeros(0, dtype=np.intp)
+    key = np.unique(block.rows * (block.n_vars // n) + block.cols // n)
+    return np.bincount(key // (block.n_vars // n), minlength=block.m)
+
+
+def split_rows(block: Constraints, robot: int, n: int, share: float | np.ndarray,
+               only: int | None = None) -> Constraints:
     """Robot ``robot``'s share (share) of ``block``: each row with an entry on its columns
     ``robot·n .. robot·n + n − 1`` (``only``: row ``only`` alone), those entries as a row over its
-    own ``n`` inputs, right-hand side ``share·b``. The barrier values ``h`` are kept as they are."""
+    own ``n`` inputs, right-hand side ``w·b`` (``share``: one weight, or one per row of ``block``).
+    The barrier values ``h`` are kept as they are."""
     lo = robot * n
     own = (block.cols >= lo) & (block.cols < lo + n)
     if only is not None:
@@ -106,8 +125,18 @@ def split_rows(block: Constraints, robot: int, n: int, share: float, only: int |
     r = block.rows[own]
     ids = np.unique(r)
     pairs = block.pairs[ids] if block.pairs is not None else None
+    w = share[ids] if isinstance(share, np.ndarray) else share
     return Constraints(block.kind, np.searchsorted(ids, r), block.cols[own] - lo, block.vals[own],
-                       share * block.b[ids], block.h[ids], n, pairs)
+                       w * block.b[ids], block.h[ids], n, pairs)
+
+
+def split_cone(cone: ConeBlock, robot: int, n: int, share: float) -> ConeBlock:
+    """Robot ``robot``'s share of the cone block ``F u + f ∈ K`` of ``M(u) = Σ_i C_i u_i + D``:
+    its columns of ``F`` and ``C`` and ``share·f``, ``share·D`` (``f`` is linear in ``D``:
+    :func:`~conncbf.core.eigenspace.soc_rows`, :func:`~conncbf.core.eigenspace.psd_triangle_rows`)."""
+    sl = slice(robot * n, robot * n + n)
+    return ConeBlock(cone.kind, cone.F[:, sl], share * cone.f, cone.cone, cone.size, cone.relax_dir,
+                     cone.C[:, :, sl], share * cone.d)
 
 
 def _pair_distance2(rows_h: np.ndarray, d_min: float) -> np.ndarray:
@@ -116,8 +145,8 @@ def _pair_distance2(rows_h: np.ndarray, d_min: float) -> np.ndarray:
 
 
 def solve_per_robot(
-    gen: RowGenerator, u_des: np.ndarray, conn: Constraints | None, p: FilterParams,
-    last_u: np.ndarray | None, relax: bool,
+    gen: RowGenerator, u_des: np.ndarray, conn: list[Constraints], cones: list[ConeBlock], beliefs: bool,
+    p: FilterParams, last_u: np.ndarray | None, relax: bool,
 ) -> QPResult:
     """Every robot's QP at this state (the module docstring's split), assembled into one team
     :class:`~conncbf.core.qp.QPResult`: the stacked input, every robot's rows in robot order, the
@@ -126,11 +155,13 @@ def solve_per_robot(
     guesses) and the count of robots whose hard QP was infeasible (``sub_infeasible``).
 
     ``gen`` holds the team's pair, local and obstacle rows (with any sampled-data tightening),
-    ``conn`` the :func:`belief_rows` (tightened alike; None: no connectivity row)."""
+    ``conn`` and ``cones`` the team's connectivity rows and cone blocks (tightened alike), or with
+    ``beliefs`` the :func:`belief_rows` (robot i takes row i)."""
     N, n = u_des.shape
     backends = STRATEGIES[p.solver].backends
     local = gen.local.explicit() if gen.local is not None else None
-    own = [_own_rows(i, n, N, conn, local, gen.obstacle) for i in range(N)]
+    own = [_own_rows(i, n, N, conn, beliefs, local, gen.obstacle) for i in range(N)]
+    own_cones = [tuple(split_cone(c, i, n, 1.0 / N) for c in cones) for i in range(N)]
     base = np.linalg.norm(u_des, axis=1)
     if last_u is not None and last_u.shape == u_des.shape:
         base = np.maximum(base, np.linalg.norm(last_u, axis=1))
@@ -152,7 +183,7 @@ def solve_per_robot(
             if gen.with_collision:
                 blocks.append(_collision_share(rows, i, n, radius[i], p.d_min))
             problem = QPProblem(u_des[i : i + 1], tuple(blocks), u_max=p.u_max, policy=p.infeasible,
-                                penalty=p.slack_penalty, tol=p.tol)
+                                penalty=p.slack_penalty, tol=p.tol, cones=own_cones[i])
             t0 = time.perf_counter()
             res = solve_problem(problem, backends, relax=relax)
             times[i] += time.perf_counter() - t0
@@ -167,13 +198,15 @@ def solve_per_robot(
     return combine(done, times)
 
 
-def _own_rows(i: int, n: int, N: int, conn: Constraints | None, local: Constraints | None,
+def _own_rows(i: int, n: int, N: int, conn: list[Constraints], beliefs: bool, local: Constraints | None,
               obstacle: Constraints | None) -> list[Constraints]:
-    """Robot i's shares of the rows that do not depend on its speed guess: its λ2 belief row
-    (1/N), the local edges it is in (1/2), its own obstacle rows (1)."""
-    out = []
-    if conn is not None:
-        out.append(split_rows(conn, i, n, 1.0 / N, only=i))
+    """Robot i's shares of the rows that do not depend on its speed guess: the connectivity rows
+    (``1/|S_r|``, :func:`robots_in_rows`; of the beliefs its own row only, 1/N), the local edges it
+    is in (1/2), its own obstacle rows (1)."""
+    if beliefs:
+        out = [split_rows(c, i, n, 1.0 / N, only=i) for c in conn]
+    else:
+        out = [split_rows(c, i, n, 1.0 / np.maximum(robots_in_rows(c, n), 1)) for c in conn]
     if local is not None:
         out.append(split_rows(local, i, n, PAIR_SHARE))
     if obstacle is not None:

@@ -199,6 +199,8 @@ class SafetyFilter:
         self._next: dict[bytes, GraphState] = {}
         self._next_obst: dict[bytes, ObstacleState] = {}
         self._carried = _Tightening()
+        #: filter.mode=per_robot with an estimator: the connectivity rows are the robots' beliefs
+        self._beliefs = False
         if initial_x is not None:
             self.reset(initial_x)
 
@@ -237,8 +239,8 @@ class SafetyFilter:
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         blocks, cones = self._connectivity(st, u_des)
         p = self.params
-        # per_robot: the λ2 row's N rows are the robots' beliefs of one row
-        eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones) if p.mode == "centralized" else int(bool(blocks))
+        # the robots' beliefs (per_robot with an estimator): N rows of one λ2 row
+        eig_dim = int(bool(blocks)) if self._beliefs else sum(b.m for b in blocks) + sum(c.m for c in cones)
         local = local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
         obst = None
         if ost is not None:
@@ -308,8 +310,12 @@ class SafetyFilter:
             return [], []
         p = self.params
         if p.mode == "per_robot":
-            # the λ2 row as each robot believes it (the eigenspace condition couples every robot)
-            return [belief_rows(st, self._estimate(st), p)], []
+            # the robots' own beliefs of the λ2 row, unless they hold the eigen-solve itself: then
+            # the centralized condition below, which the per-robot QPs split (per_robot module)
+            est = self._estimate(st)
+            self._beliefs = not est.exact
+            if self._beliefs:
+                return [belief_rows(st, est, p)], []
         band = self._band(st, u_des)
         if p.crossing == "lmi":
             ks = st.band(band, p.eig_max)
@@ -348,7 +354,7 @@ class SafetyFilter:
             gen.obstacle = gen.base_obstacle
             gen.pair_mu = {}
         if self.params.mode == "per_robot":
-            res = solve_per_robot(gen, u_des, blocks[0] if blocks else None, self.params, self.warm.u, relax)
+            res = solve_per_robot(gen, u_des, blocks, cones, self._beliefs, self.params, self.warm.u, relax)
             if res.found:
                 self.warm.solved(res)
             return res

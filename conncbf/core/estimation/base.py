@@ -27,6 +27,9 @@ class Estimate:
     error_bound: np.ndarray | None = None
     #: failure modes met this step, "+"-joined (e.g. "repeated" for λ2 = λ3, "joined", "lost-edge")
     flags: str = ""
+    #: the dense eigen-solve's own λ2 and v2 (:func:`exact_estimate`): every robot then also holds
+    #: what the centralized filter holds, e.g. the eigenspace at a crossing
+    exact: bool = False
 
 
 class Estimator(Protocol):
@@ -48,4 +51,4 @@ def exact_estimate(st: GraphState) -> Estimate:
     """The centralized estimate: every robot holds the dense eigen-solve's λ2 and v2 (zero error)."""
     s = st.spectrum()
     N = st.N
-    return Estimate(np.full(N, s.lambda2), s.v2, np.zeros(N), "repeated" if s.degenerate else "")
+    return Estimate(np.full(N, s.lambda2), s.v2, np.zeros(N), "repeated" if s.degenerate else "", exact=True)

@@ -1,6 +1,7 @@
 """conncbf.core.control.per_robot (``filter.mode=per_robot``): the split rows against team rows
 written out from the paper (dense eigen-solve, eq. der_conn, eq. cbf_collision by hand), each
-robot's QP against an independent solve (active sets enumerated in the plane, every pair), the guarantee of a short
+robot's QP against an independent solve (active sets enumerated in the plane, every pair; at a
+crossing cvxpy's PSD form of the robot's share of the eigenspace condition), the guarantee of a short
 run recomputed from the positions, the infeasible-robot count against the bound ‖g_i‖·u_max."""
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from conncbf.core.obstacles import Obstacles, obstacle_constraints
 from conncbf.core.sim import simulate
 from conncbf.core.tasks import make_task
 from conncbf.errors import ParameterError
-from tests.helpers import connected_layout, dense_fiedler
+from tests.helpers import connected_layout, dense_fiedler, fd_coefficients, laplacian
 
 R, EPS, D_MIN, K = 4.0, 0.1, 0.7, 1.0
 
@@ -189,6 +190,44 @@ def test_each_robots_qp_against_slsqp_and_the_team_rows(kind, u_max, seed):
                            initial_x=x).step(x, ud)
     assert np.linalg.norm(central.u - ud) <= np.linalg.norm(step.u - ud) + 1e-9
     assert np.isnan(central.robot_solve_max_s) and central.per_robot_infeasible == 0
+
+
+SQUARE = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 3.0], [0.0, 3.0]])  # side 3 m: λ2 = λ3
+
+
+@pytest.mark.parametrize("seed", [1, 5])
+def test_lmi_shares_at_a_crossing_against_per_robot_sdps(seed):
+    """At the square (λ2 = λ3) the exact per-robot mode splits the eigenspace condition
+    ``M(u) = Σ_i C_i u_i + D ⪰ 0`` as ``C_i u_i + D/N ⪰ 0``: each robot's QP (answered by the dense backend's SOC form) against
+    cvxpy's PSD form of that share built here (finite-difference C, numpy eigenvectors, every pair's half row),
+    and M(u) of the combined input, rebuilt the same way, is PSD."""
+    import cvxpy as cp
+
+    x, N, n, d_min = SQUARE, 4, 2, 2.9
+    p = FilterParams(d_min=d_min, mode="per_robot")
+    ud = np.random.default_rng(seed).normal(size=x.shape)
+    ud[0] += [1.5, 0.0]
+    ud[1] -= [1.5, 0.0]  # robots 0 and 1 pushed together: their collision halves bind
+    got = SafetyFilter("global", R, p, initial_x=x).step(x, ud)
+    assert got.eig_dim == 2 and got.result.found and "clarabel" not in got.result.backend
+    w, Q = np.linalg.eigh(laplacian(x, R))
+    C = fd_coefficients(x, Q[:, 1:3], R)
+    D = np.diag(w[1:3] - p.eps)
+    for i in range(N):
+        u = cp.Variable(n)
+        Mi = sum(C[:, :, i * n + c] * u[c] for c in range(n)) + D / N
+        cons = [0.5 * (Mi + Mi.T) >> 0]
+        for j in range(N):
+            if j != i:
+                d = x[i] - x[j]
+                cons.append(2 * d @ u >= -(d @ d - d_min**2) / 2)
+        # cvxpy's own PSD form at tolerance 1e-12 (CVXOPT stops 6e-5 off here: a flat minimum eigenvalue)
+        cp.Problem(cp.Minimize(cp.sum_squares(u - ud[i])), cons).solve(
+            solver="CLARABEL", tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+        np.testing.assert_allclose(got.u[i], u.value, atol=1e-6)
+    M = np.tensordot(C, got.u.ravel(), axes=([2], [0])) + D
+    assert np.linalg.eigvalsh(0.5 * (M + M.T))[0] >= -1e-6
+    assert np.linalg.norm(got.u - ud) > 0.1
 
 
 def test_infeasible_robots_are_counted_and_relaxed_or_stopped():

@@ -19,3 +19,4 @@ def test_exact_estimate_is_the_dense_fiedler_pair(N):
     vals, vecs = np.linalg.eigh(np.diag(A.sum(1)) - A)
     assert np.allclose(est.lambda2, vals[1], rtol=1e-10)
     assert abs(abs(est.vector @ vecs[:, 1]) - 1.0) < 1e-9
+    assert est.exact  # the per-robot QPs then split the centralized condition (docs/design.md#per-robot-qps)
