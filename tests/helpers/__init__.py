@@ -81,15 +81,12 @@ def fd_coefficients(x: np.ndarray, V: np.ndarray, Rr: float, h: float = 1e-6) ->
     return out
 
 
-def dense_fiedler(x: np.ndarray, R: float) -> tuple[float, np.ndarray, np.ndarray]:
-    """λ2, a unit Fiedler vector and ``∂λ2/∂x`` (N, n) written out from the paper: the Laplacian of
-    :func:`laplacian`, a dense ``numpy.linalg.eigh``, and eq. (der_conn)
-    ``∂λ2/∂x_i = Σ_j ∂a_ij/∂x_i (v_i − v_j)²`` with
-    ``∂a_ij/∂x_i = −(4/σ)(R² − d²) exp((R² − d²)²/σ)(x_i − x_j)`` over the pairs within R."""
+def dense_gradient(x: np.ndarray, R: float, v: np.ndarray) -> np.ndarray:
+    """eq. (der_conn) with the vector ``v``, written out: ``∂λ2/∂x_i = Σ_j ∂a_ij/∂x_i (v_i − v_j)²``
+    with ``∂a_ij/∂x_i = −(4/σ)(R² − d²) exp((R² − d²)²/σ)(x_i − x_j)`` over the pairs within R
+    (σ = R⁴/ln 2), shape (N, n)."""
     N, n = x.shape
     sig = R**4 / np.log(2.0)
-    vals, vecs = np.linalg.eigh(laplacian(x, R))
-    v = vecs[:, 1]
     g = np.zeros((N, n))
     for i in range(N):
         for j in range(N):
@@ -97,10 +94,18 @@ def dense_fiedler(x: np.ndarray, R: float) -> tuple[float, np.ndarray, np.ndarra
             if j != i and d2 <= R * R:
                 s = R * R - d2
                 g[i] += -(4.0 / sig) * s * np.exp(s * s / sig) * (x[i] - x[j]) * (v[i] - v[j]) ** 2
-    return float(vals[1]), v, g
+    return g
 
 
-__all__ = ["connected_layout", "dense_fiedler", "disgregative4_positions", "fd_coefficients", "laplacian", "paper_run"]
+def dense_fiedler(x: np.ndarray, R: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """λ2, a unit Fiedler vector (dense ``numpy.linalg.eigh`` of :func:`laplacian`) and
+    ``∂λ2/∂x`` (N, n) by :func:`dense_gradient`."""
+    vals, vecs = np.linalg.eigh(laplacian(x, R))
+    v = vecs[:, 1]
+    return float(vals[1]), v, dense_gradient(x, R, v)
+
+
+__all__ = ["connected_layout", "dense_fiedler", "dense_gradient", "disgregative4_positions", "fd_coefficients", "laplacian", "paper_run"]
 
 #: a short run (N = 4 disgregative, 7 steps) for CLI tests
 FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]

@@ -21,7 +21,7 @@ from conncbf.core.obstacles import Obstacles, obstacle_constraints
 from conncbf.core.sim import simulate
 from conncbf.core.tasks import make_task
 from conncbf.errors import ParameterError
-from tests.helpers import connected_layout, dense_fiedler, fd_coefficients, laplacian
+from tests.helpers import connected_layout, dense_fiedler, dense_gradient, fd_coefficients, laplacian
 
 R, EPS, D_MIN, K = 4.0, 0.1, 0.7, 1.0
 
@@ -228,6 +228,34 @@ def test_lmi_shares_at_a_crossing_against_per_robot_sdps(seed):
     M = np.tensordot(C, got.u.ravel(), axes=([2], [0])) + D
     assert np.linalg.eigvalsh(0.5 * (M + M.T))[0] >= -1e-6
     assert np.linalg.norm(got.u - ud) > 0.1
+
+
+class Believing(SafetyFilter):
+    """A filter whose robots hold an estimate (not the eigen-solve): λ̂2,i of its own, the
+    eigen-solve's vector."""
+
+    beliefs = np.array([0.30, 0.25, 0.20, 0.15])
+
+    def _estimate(self, st):
+        return Estimate(self.beliefs, exact_estimate(st).vector)
+
+
+def test_robots_with_an_estimate_take_their_own_lambda2_row():
+    """At the square (λ2 = λ3) robots holding an estimate have one vector: the λ2 row of their
+    beliefs (one row in the record), each robot's QP against the plane's active sets."""
+    x, N = SQUARE, 4
+    p = FilterParams(d_min=0.5, mode="per_robot")
+    ud = np.random.default_rng(3).normal(size=x.shape) * 2.0
+    got = Believing("global", R, p, initial_x=x).step(x, ud)
+    assert got.eig_dim == 1 and got.result.found
+    st = GraphState(x, R, default_sigma(R), 2)
+    v = exact_estimate(st).vector  # at λ2 = λ3 the vector is the solver's choice: use the same one
+    G = dense_gradient(x, R, v)  # eq. der_conn: robot i's component from its neighbours' v_j
+    for i in range(N):
+        g = G[i]
+        A = [g] + [2.0 * (x[i] - x[j]) for j in range(N) if j != i]
+        b = [-(Believing.beliefs[i] - EPS) / N] + [-(np.sum((x[i] - x[j]) ** 2) - 0.25) / 2 for j in range(N) if j != i]
+        np.testing.assert_allclose(got.u[i], qp2d(ud[i], np.array(A), np.array(b), None), atol=2e-6)
 
 
 def test_infeasible_robots_are_counted_and_relaxed_or_stopped():
