@@ -69,6 +69,18 @@ def test_run_writes_a_complete_run(in_tmp):
     assert steps.height == 7 and steps["lambda2"].min() == pytest.approx(m["summary"]["min_lambda2"])
 
 
+def test_run_per_robot_records_the_robots_qps(in_tmp):
+    r = runner.invoke(app, ["run", *FAST, "filter.mode=per_robot"])
+    assert r.exit_code == 0, r.output
+    d = _only_run(in_tmp / "results")
+    m = json.loads((d / "manifest.json").read_text())
+    assert m["config"]["filter"]["mode"] == "per_robot"
+    steps = pl.read_parquet(d / "steps.parquet")
+    assert steps["robot_solve_max_s"].min() > 0 and steps["per_robot_infeasible"].dtype == pl.Int32
+    assert m["summary"]["per_robot_infeasible"] == steps["per_robot_infeasible"].sum()
+    assert m["summary"]["robot_solve_max_s_median"] == pytest.approx(steps["robot_solve_max_s"].median())
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [

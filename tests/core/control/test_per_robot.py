@@ -248,8 +248,8 @@ def test_robots_with_an_estimate_take_their_own_lambda2_row():
     ud = np.random.default_rng(3).normal(size=x.shape) * 2.0
     got = Believing("global", R, p, initial_x=x).step(x, ud)
     assert got.eig_dim == 1 and got.result.found
-    st = GraphState(x, R, default_sigma(R), 2)
-    v = exact_estimate(st).vector  # at λ2 = λ3 the vector is the solver's choice: use the same one
+    # at λ2 = λ3 the vector is the eigen-solver's choice: the one of the filter's own graph state
+    v = exact_estimate(GraphState(x, R, default_sigma(R), p.eig_max + 1)).vector
     G = dense_gradient(x, R, v)  # eq. der_conn: robot i's component from its neighbours' v_j
     for i in range(N):
         g = G[i]
