@@ -93,12 +93,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--T", type=float, default=6.0)
     ap.add_argument("--markdown", action="store_true")
     a = ap.parse_args(argv)
+    commit = _git()  # the code that runs (read before the runs)
     rows = [run(task, int(N), int(s), mode, a.T) for task in TASKS for N in a.sizes.split(",")
             for s in a.seeds.split(",") for mode in MODES]
     cols = ("task", "N", "mode", "runs", "mean ‖u − u_des‖", "Δ vs centralized", "task metric",
             "min λ2", "min d", "relaxed steps", "fallback steps", "step ms", "solve ms/step (max robot)",
             "solve ms/step (sum)")
-    print(f"machine: {platform.processor() or platform.machine()}, commit {_git()}, T = {a.T} s, seeds {a.seeds}")
+    print(f"machine: {platform.processor() or platform.machine()}, commit {commit}, T = {a.T} s, seeds {a.seeds}")
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
     for task in TASKS:
