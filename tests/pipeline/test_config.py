@@ -22,6 +22,7 @@ CLI_FILTER_DEFAULTS = {
     "eps": 0.1, "gain": 1.0, "alpha": "linear", "d_min": 0.5, "collision_gain": None, "u_max": None,
     "infeasible": "relax", "slack_penalty": 1e6, "eig_band": 0.05, "band_mode": "fixed", "eig_max": 4, "tol": 1e-9,
     "solver": "auto", "crossing": "lmi", "discrete": "verify",  # docs/design.md: #solvers; #eigenvalue-crossings, #sampled-data-check
+    "mode": "centralized",  # docs/design.md#per-robot-qps
 }  # fmt: skip
 
 
