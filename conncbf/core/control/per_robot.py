@@ -72,7 +72,7 @@ import time
 
 import numpy as np
 
-from conncbf.core.cbf import Constraints, empty, spectral_constraints
+from conncbf.core.cbf import Constraints, PairRows, empty, spectral_constraints
 from conncbf.core.control.params import FilterParams
 from conncbf.core.control.rows import RowGenerator, safe_radius
 from conncbf.core.estimation import Estimate
@@ -130,6 +130,18 @@ def split_rows(block: Constraints, robot: int, n: int, share: float | np.ndarray
                        w * block.b[ids], block.h[ids], n, pairs)
 
 
+def split_pair_rows(rows: PairRows, idx: np.ndarray, robot: int, share: float) -> Constraints:
+    """:func:`split_rows` of the implicit pair rows ``idx`` of ``rows`` (each with ``robot`` as its
+    i or j) without making them explicit first: robot i keeps ``c·u_i ≥ share·b``, robot j
+    ``−c·u_j ≥ share·b`` (``c ᵀ(u_i − u_j) ≥ b`` the row, :class:`~conncbf.core.cbf.PairRows`)."""
+    n = rows.coef.shape[0]
+    i, j = rows.i[idx], rows.j[idx]
+    coef = rows.coef[:, idx].T * np.where(i == robot, 1.0, -1.0)[:, None]  # (m, n)
+    m = idx.size
+    return Constraints(rows.kind, np.repeat(np.arange(m), n), np.tile(np.arange(n), m), coef.ravel(),
+                       share * rows.b[idx], rows.h[idx], n, np.stack([i, j], axis=1))
+
+
 def split_cone(cone: ConeBlock, robot: int, n: int, share: float) -> ConeBlock:
     """Robot ``robot``'s share of the cone block ``F u + f ∈ K`` of ``M(u) = Σ_i C_i u_i + D``:
     its columns of ``F`` and ``C`` and ``share·f``, ``share·D`` (``f`` is linear in ``D``:
@@ -160,7 +172,8 @@ def solve_per_robot(
     N, n = u_des.shape
     backends = STRATEGIES[p.solver].backends
     local = gen.local.explicit() if gen.local is not None else None
-    own = [_own_rows(i, n, N, conn, beliefs, local, gen.obstacle) for i in range(N)]
+    weights = [1.0 / np.maximum(robots_in_rows(c, n), 1) for c in conn]
+    own = [_own_rows(i, n, N, conn, weights, beliefs, local, gen.obstacle) for i in range(N)]
     own_cones = [tuple(split_cone(c, i, n, 1.0 / N) for c in cones) for i in range(N)]
     base = np.linalg.norm(u_des, axis=1)
     if last_u is not None and last_u.shape == u_des.shape:
@@ -198,15 +211,15 @@ def solve_per_robot(
     return combine(done, times)
 
 
-def _own_rows(i: int, n: int, N: int, conn: list[Constraints], beliefs: bool, local: Constraints | None,
-              obstacle: Constraints | None) -> list[Constraints]:
+def _own_rows(i: int, n: int, N: int, conn: list[Constraints], weights: list[np.ndarray], beliefs: bool,
+              local: Constraints | None, obstacle: Constraints | None) -> list[Constraints]:
     """Robot i's shares of the rows that do not depend on its speed guess: the connectivity rows
     (``1/|S_r|``, :func:`robots_in_rows`; of the beliefs its own row only, 1/N), the local edges it
     is in (1/2), its own obstacle rows (1)."""
     if beliefs:
         out = [split_rows(c, i, n, 1.0 / N, only=i) for c in conn]
     else:
-        out = [split_rows(c, i, n, 1.0 / np.maximum(robots_in_rows(c, n), 1)) for c in conn]
+        out = [split_rows(c, i, n, w) for c, w in zip(conn, weights)]
     if local is not None:
         out.append(split_rows(local, i, n, PAIR_SHARE))
     if obstacle is not None:
@@ -214,7 +227,7 @@ def _own_rows(i: int, n: int, N: int, conn: list[Constraints], beliefs: bool, lo
     return out
 
 
-def _collision_share(rows, i: int, n: int, radius: float, d_min: float) -> Constraints:
+def _collision_share(rows: PairRows | None, i: int, n: int, radius: float, d_min: float) -> Constraints:
     """Robot i's halves of the collision rows of the pairs it is in within ``radius``."""
     if rows is None:
         return empty("collision", n)
@@ -222,7 +235,7 @@ def _collision_share(rows, i: int, n: int, radius: float, d_min: float) -> Const
     idx = np.flatnonzero(mine)
     if not idx.size:
         return empty("collision", n)
-    return split_rows(rows.select(idx), i, n, PAIR_SHARE)
+    return split_pair_rows(rows, idx, i, PAIR_SHARE)
 
 
 #: status order for the team's status: the first one a robot has wins

@@ -11,9 +11,9 @@ import itertools
 import numpy as np
 import pytest
 
-from conncbf.core.cbf import collision_constraints, local_constraints
+from conncbf.core.cbf import collision_constraints, collision_pair_rows, local_constraints
 from conncbf.core.control import FilterParams, SafetyFilter
-from conncbf.core.control.per_robot import PAIR_SHARE, belief_rows, split_rows
+from conncbf.core.control.per_robot import PAIR_SHARE, belief_rows, split_pair_rows, split_rows
 from conncbf.core.estimation import Estimate, exact_estimate
 from conncbf.core.graph import GraphState, default_sigma, edges
 from conncbf.core.layouts import circle
@@ -75,13 +75,15 @@ def test_lambda2_shares_of_differing_beliefs_sum_to_the_mean_alpha():
     assert b == pytest.approx(-np.mean(2.0 * (beliefs - EPS)))  # (1/N) Σ α(ĥ_i), linear α
 
 
-@pytest.mark.parametrize("kind", ["collision", "local", "obstacle"])
+@pytest.mark.parametrize("kind", ["collision", "collision-implicit", "local", "obstacle"])
 def test_pair_and_obstacle_shares_sum_to_the_team_rows_by_hand(kind):
     x, _ = state(4, 5)
     N, n = x.shape
     pairs = np.array(list(itertools.combinations(range(N), 2)))
     if kind == "collision":
         block = collision_constraints(x, pairs, D_MIN, "linear", K)
+    elif kind == "collision-implicit":
+        block = collision_pair_rows(x, pairs, D_MIN, "linear", K)
     elif kind == "local":
         pairs = edges(x, R)
         block = local_constraints(x, pairs, R, "linear", K)
@@ -91,7 +93,10 @@ def test_pair_and_obstacle_shares_sum_to_the_team_rows_by_hand(kind):
     share = 1.0 if kind == "obstacle" else PAIR_SHARE
     got: dict[tuple[int, int], list] = {}
     for i in range(N):
-        mine = split_rows(block, i, n, share)
+        if kind == "collision-implicit":
+            mine = split_pair_rows(block, np.flatnonzero((block.i == i) | (block.j == i)), i, share)
+        else:
+            mine = split_rows(block, i, n, share)
         G = embed(mine, i, n, N)
         for r, q in enumerate(mine.pairs):
             got.setdefault(tuple(q), []).append((G[r], float(mine.b[r])))
@@ -108,8 +113,8 @@ def test_pair_and_obstacle_shares_sum_to_the_team_rows_by_hand(kind):
             i, j = q
             assert len(parts) == 2  # both robots take half
             d = x[i] - x[j]
-            sign = 1.0 if kind == "collision" else -1.0
-            h = sign * (float(d @ d) - (D_MIN**2 if kind == "collision" else R**2))
+            sign = -1.0 if kind == "local" else 1.0
+            h = sign * (float(d @ d) - (R**2 if kind == "local" else D_MIN**2))
             want = np.zeros(N * n)
             want[i * n : i * n + n], want[j * n : j * n + n] = sign * 2.0 * d, -sign * 2.0 * d
         np.testing.assert_allclose(G, want, rtol=1e-12, atol=1e-12)
