@@ -37,10 +37,13 @@ conservatism measured in ``benchmarks/README.md``). The weights:
   ``α(ĥ_i)``; it implies the true row when (a) ``(1/N)Σ_i α(ĥ_i) ≤ α(h)`` (e.g. every
   ``ĥ_i ≤ h``, which a margin for the estimation error provides: α is increasing) and (b) the
   gradient error ``Σ_i (∂λ2/∂x_i − ĝ_i)·u_i`` is covered by a margin too — neither is given by the
-  split itself. A better split would weight ``w_i = ‖ĝ_i‖² / Σ_j ‖ĝ_j‖²`` (the share where the
-  input pays least for it; for a λ2 row that binds alone it is the projection of the team QP when
-  every ``ĝ_i·u_des,i`` has one sign); the robots would need ``Σ_j ‖ĝ_j‖²``, one more average
-  consensus over the message rounds. Not implemented: the split is ``1/N``.
+  split itself. **A better split** (not implemented: the split is ``1/N``): when the λ2 row
+  ``g·u ≥ b`` binds alone, the team optimum is ``u = u_des + λg``, ``λ = (b − g·u_des)/‖g‖²``;
+  the weights ``w_i = (g_i·u_des,i + λ‖g_i‖²)/b`` sum to 1 (``Σ_i w_i = (g·u_des + b − g·u_des)/b``)
+  and robot i's projection onto ``g_i·u_i ≥ w_i·b`` is then ``u_des,i + λg_i``: exactly the team
+  optimum. The robots would need the two team sums ``g·u_des = Σ_j g_j·u_des,j`` and
+  ``‖g‖² = Σ_j ‖g_j‖²`` — two more average consensus quantities over the message rounds. With
+  collision rows binding too it is no longer exact; the fixed ``1/N`` needs nothing.
 
 A decentralized estimator provides one vector, not the eigenspace at a crossing: with one the
 per-robot QPs take the λ2 row only (as ``crossing=none``), and the sampled-data check below
