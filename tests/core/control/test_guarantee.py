@@ -5,7 +5,8 @@ d ≥ d_min, every initial edge within R for the local one). Claim: at every ste
 ≥ −1e-9 (``IN_C_TOL``), whatever the filter had to do — re-solve, scale its input or hold it
 (``qp_status`` ``scaled`` / ``held``). The matrix crosses team size, dimension, range, step,
 class-K function and gain (k·dt from 0.01 to 5, above 1 included: the discrete target is then
-clamped at 0), and desired inputs much faster than the paper's, each drawn from a seed. Each
+clamped at 0), desired inputs much faster than the paper's, each drawn from a seed, and both
+filter modes (``filter.mode``: one team QP, or one QP per robot with its share of every row). Each
 barrier is recomputed here from the stored positions (all pairs, dense eigenvalues), not read
 from the filter's own figures.
 """
@@ -97,13 +98,14 @@ CASES = [
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("mode", ["centralized", "per_robot"])  # per_robot: docs/design.md#per-robot-qps
 @pytest.mark.parametrize("seed", [0, 1])
 @pytest.mark.parametrize("case", CASES, ids=[f"N{c[0]}-d{c[1]}-dt{c[3]}-{c[4]}-k{c[5]}-{c[9]}" for c in CASES])
-def test_a_run_that_starts_safe_stays_safe(case, seed):
+def test_a_run_that_starts_safe_stays_safe(case, seed, mode):
     N, n, R, dt, alpha, gain, speed, pull, d_min, kind = case
     x0 = start_in_C(N, n, R, d_min, seed, margin=1e-6 if seed == 0 else 0.05)
     assert lambda2(x0, R) >= EPS and min_distance(x0) > d_min
-    p = FilterParams(eps=EPS, gain=gain, alpha=alpha, d_min=d_min)
+    p = FilterParams(eps=EPS, gain=gain, alpha=alpha, d_min=d_min, mode=mode)
     flt = SafetyFilter(kind, R, p, initial_x=x0)
     r = simulate(x0, Push(N, n, speed, pull, seed), flt, dt=dt, T=40 * dt)
     assert not r.stopped
