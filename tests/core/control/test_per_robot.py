@@ -311,3 +311,14 @@ def test_a_short_per_robot_run_keeps_every_barrier(task, N, seed):
 def test_mode_is_range_checked():
     with pytest.raises(ParameterError, match=r"filter\.mode"):
         FilterParams(mode="decentralised")
+
+
+def test_same_start_same_run():
+    """Determinism: the robots' QPs in robot order, nothing random; every table but the timings
+    is the same from run to run."""
+    x0 = connected_layout(np.random.default_rng(7), 5, 2, R)
+    p = FilterParams(eps=EPS, d_min=D_MIN, mode="per_robot")
+    a, b = (simulate(x0, make_task("disgregative", R, gain=3.0), SafetyFilter("global", R, p, initial_x=x0),
+                     dt=0.01, T=0.5) for _ in range(2))
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.u, b.u)
+    assert np.array_equal(a.qp_status, b.qp_status) and np.array_equal(a.per_robot_infeasible, b.per_robot_infeasible)
