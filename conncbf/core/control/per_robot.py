@@ -5,7 +5,7 @@ with its share of every team row (docs/design.md#per-robot-qps).
 of :mod:`conncbf.core.obstacles`) reads ``Σ_{i ∈ S} g_i·u_i ≥ b``, ``S`` the robots with a column
 in it. Robot i takes
 
-    g_i·u_i ≥ w_i·b,       w_i ≥ 0,   Σ_{i ∈ S} w_i = 1                              (share)
+    g_i·u_i ≥ w_i·b,       Σ_{i ∈ S} w_i = 1                                        (share)
 
 **Claim**: an input whose every robot meets its shares meets every team row. *Proof*: summing
 (share) over ``i ∈ S`` gives ``Σ_i g_i·u_i ≥ (Σ_i w_i)·b = b``. So when every robot's QP is
