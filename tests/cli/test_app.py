@@ -80,6 +80,18 @@ def test_every_config_group_is_selectable_from_the_command_line(in_tmp, group, o
     assert m["status"] == "completed" and m["config"][group]["name"] == option
 
 
+def test_run_per_robot_records_the_robots_qps(in_tmp):
+    r = runner.invoke(app, ["run", *FAST, "filter.mode=per_robot"])
+    assert r.exit_code == 0, r.output
+    d = _only_run(in_tmp / "results")
+    m = json.loads((d / "manifest.json").read_text())
+    assert m["config"]["filter"]["mode"] == "per_robot"
+    steps = pl.read_parquet(d / "steps.parquet")
+    assert steps["robot_solve_max_s"].min() > 0 and steps["per_robot_infeasible"].dtype == pl.Int32
+    assert m["summary"]["per_robot_infeasible"] == steps["per_robot_infeasible"].sum()
+    assert m["summary"]["robot_solve_max_s_median"] == pytest.approx(steps["robot_solve_max_s"].median())
+
+
 @pytest.mark.parametrize(
     "args, needle",
     [
@@ -91,6 +103,7 @@ def test_every_config_group_is_selectable_from_the_command_line(in_tmp, group, o
         (["sim.dt=0"], "sim.dt"),
         (["robots.n=1"], "robots.n"),
         (["filter.infeasible=ignore"], "filter.infeasible"),
+        (["filter.mode=decentralised"], "filter.mode"),
         (["robots.bogus=1"], "robots.bogus"),
         (["robots.layout=consensus_9"], "robots.n"),
         (["robots.dynamics=unicycle"], "robots.dynamics"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +58,54 @@ def disgregative4_positions(dim: int) -> np.ndarray:
     return x
 
 
-__all__ = ["connected_layout", "disgregative4_positions", "paper_run"]
+def laplacian(x: np.ndarray, R: float) -> np.ndarray:
+    """Dense weighted Laplacian of eq. (weight), written out: a = exp((R² − d²)²/σ) − 1 for d ≤ R,
+    σ = R⁴/ln 2 (a = 1 at d = 0)."""
+    sigma = R**4 / math.log(2.0)
+    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(-1)
+    A = np.where(d2 <= R * R, np.exp((R * R - d2) ** 2 / sigma) - 1.0, 0.0)
+    np.fill_diagonal(A, 0.0)
+    return np.diag(A.sum(1)) - A
+
+
+def fd_coefficients(x: np.ndarray, V: np.ndarray, Rr: float, h: float = 1e-6) -> np.ndarray:
+    """``Vᵀ ∂L/∂x_{i,c} V`` by central differences of :func:`laplacian`, shape (m, m, N·n)."""
+    N, n = x.shape
+    out = np.zeros((V.shape[1], V.shape[1], N * n))
+    for i in range(N):
+        for c in range(n):
+            e = np.zeros_like(x)
+            e[i, c] = h
+            dL = (laplacian(x + e, Rr) - laplacian(x - e, Rr)) / (2 * h)
+            out[:, :, i * n + c] = V.T @ dL @ V
+    return out
+
+
+def dense_gradient(x: np.ndarray, R: float, v: np.ndarray) -> np.ndarray:
+    """eq. (der_conn) with the vector ``v``, written out: ``∂λ2/∂x_i = Σ_j ∂a_ij/∂x_i (v_i − v_j)²``
+    with ``∂a_ij/∂x_i = −(4/σ)(R² − d²) exp((R² − d²)²/σ)(x_i − x_j)`` over the pairs within R
+    (σ = R⁴/ln 2), shape (N, n)."""
+    N, n = x.shape
+    sig = R**4 / np.log(2.0)
+    g = np.zeros((N, n))
+    for i in range(N):
+        for j in range(N):
+            d2 = float(np.sum((x[i] - x[j]) ** 2))
+            if j != i and d2 <= R * R:
+                s = R * R - d2
+                g[i] += -(4.0 / sig) * s * np.exp(s * s / sig) * (x[i] - x[j]) * (v[i] - v[j]) ** 2
+    return g
+
+
+def dense_fiedler(x: np.ndarray, R: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """λ2, a unit Fiedler vector (dense ``numpy.linalg.eigh`` of :func:`laplacian`) and
+    ``∂λ2/∂x`` (N, n) by :func:`dense_gradient`."""
+    vals, vecs = np.linalg.eigh(laplacian(x, R))
+    v = vecs[:, 1]
+    return float(vals[1]), v, dense_gradient(x, R, v)
+
+
+__all__ = ["connected_layout", "dense_fiedler", "dense_gradient", "disgregative4_positions", "fd_coefficients", "laplacian", "paper_run"]
 
 #: a short run (N = 4 disgregative, 7 steps) for CLI tests
 FAST = ["task=disgregative", "robots.layout=disgregative_4", "sim.T=0.3", "sim.dt=0.05"]
