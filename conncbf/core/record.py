@@ -86,9 +86,38 @@ STEP_FIELDS: tuple[Field, ...] = (
         "min_clearance",
         "float64",
         "m",
-        "smallest body clearance to an obstacle, d(x_i, O) - r_O - r_robot; NaN without obstacles",
+        "smallest body clearance to an obstacle, d(x_i, O) - r_O - r_robot; NaN without obstacles"
+        " (unicycles: of the look-ahead points with radius r_robot + l, a lower bound of the bodies')",
         nullable=True,
     ),
+    Field(
+        "lambda2_centres",
+        "float64",
+        "1",
+        "lambda2 of the robot centres (what the radio sees); lambda2 is that of the points the filter holds"
+        " (equal for single integrators, whose points are the robots)",
+    ),
+    Field(
+        "limit_violations",
+        "int32",
+        "",
+        "actuator limits (|v|, |omega|, each wheel's speed) exceeded by more than LIMIT_RTOL = 1e-6 of the"
+        " limit, summed over robots (0 without limits)",
+    ),
+)
+
+#: a unicycle limit counts as violated beyond ``(1 + LIMIT_RTOL)·limit`` (the QP holds its rows
+#: to ``filter.tol`` = 1e-9 in row units; ω's row is ``l·ω``, so 1e-9 there is 1e-9/l in ω)
+LIMIT_RTOL = 1e-6
+
+#: Per-robot columns of a unicycle run (name, unit, description), in ``robots.parquet`` after the
+#: inputs; absent for single integrators
+ROBOT_FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("theta", "rad", "heading theta_i in [-pi, pi) (unicycles only)"),
+    ("v", "m/s", "forward speed v_i applied over [t_k, t_k+1) (unicycles only)"),
+    ("omega", "rad/s", "turn rate omega_i applied over [t_k, t_k+1) (unicycles only)"),
+    ("px", "m", "look-ahead point x + l cos(theta), x component: what the filter acts on (unicycles only)"),
+    ("py", "m", "look-ahead point y + l sin(theta), y component (unicycles only)"),
 )
 
 STEP_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in STEP_FIELDS)
@@ -125,6 +154,10 @@ class StepRecord:
     fallback_scale: float = 1.0
     holding: str = ""
     min_clearance: float = float("nan")
+    lambda2_centres: float = float("nan")
+    limit_violations: int = 0
+    #: (N, len(ROBOT_FIELDS)) per-robot unicycle columns (None: single integrator)
+    robot: np.ndarray | None = None
 
     def scalars(self) -> dict[str, object]:
         """The per-step scalars as ``{name: value}`` in :data:`STEP_FIELDS` order."""
@@ -132,11 +165,11 @@ class StepRecord:
 
 
 def _check_record_matches_fields() -> None:
-    names = [f for f in StepRecord.__dataclass_fields__ if f not in ("x", "u", "u_des", "edge_kept")]
+    names = [f for f in StepRecord.__dataclass_fields__ if f not in ("x", "u", "u_des", "edge_kept", "robot")]
     if tuple(names) != STEP_FIELD_NAMES:  # pragma: no cover - import-time guard
         raise AssertionError(f"StepRecord fields {names} != STEP_FIELDS {STEP_FIELD_NAMES}")
 
 
 _check_record_matches_fields()
 
-__all__ = ["EDGE_TOL", "FIELDS_BY_NAME", "STEP_FIELDS", "STEP_FIELD_NAMES", "Field", "StepRecord"]
+__all__ = ["EDGE_TOL", "FIELDS_BY_NAME", "LIMIT_RTOL", "ROBOT_FIELDS", "STEP_FIELDS", "STEP_FIELD_NAMES", "Field", "StepRecord"]

@@ -1,4 +1,6 @@
-"""Simulator: single integrator ``ẋ = u`` (eq. sinint), forward Euler ``x⁺ = x + dt·u``.
+"""Simulator: single integrator ``ẋ = u`` (eq. sinint), forward Euler ``x⁺ = x + dt·u``; or any
+motion model of :mod:`conncbf.core.dynamics` (the filter's ``dynamics``), stepped by its
+``advance`` (a unicycle: the exact arc of each step's constant ``(v, ω)``).
 
 :func:`simulate` composes a task (desired input), a safety filter (the
 :class:`~conncbf.core.control.SafetyFilter` a user builds, or any object with the
@@ -20,15 +22,15 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from conncbf.core.control import Filter, FilterParams, check_filter_setup
+from conncbf.core.dynamics import SINGLE_INTEGRATOR, Dynamics, Unicycle
 from conncbf.core.graph import (
-    check_positions,
     edges,
     fiedler,
     min_pairwise_distance,
     pairwise_distances,
     upper_pairs,
 )
-from conncbf.core.record import EDGE_TOL, STEP_FIELD_NAMES, StepRecord
+from conncbf.core.record import EDGE_TOL, LIMIT_RTOL, ROBOT_FIELDS, STEP_FIELD_NAMES, StepRecord
 from conncbf.core.tasks.base import Task
 from conncbf.errors import ConnCBFError, ParameterError, check_positive
 
@@ -42,6 +44,8 @@ _FILTER_STEP_DEFAULTS: dict[str, Any] = {
     "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
     "fallback_scale": 1.0, "holding": "", "min_clearance": np.nan,
 }
+#: per-step figures the simulator computes from the robot state (and their "not reported" value)
+_ROBOT_STEP_DEFAULTS: dict[str, Any] = {"lambda2_centres": np.nan, "limit_violations": 0}
 
 
 @dataclass
@@ -74,6 +78,12 @@ class SimResult:
     holding: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
     #: smallest body clearance to an obstacle per step [m] (NaN: no obstacles)
     min_clearance: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: λ2 of the robot centres per step (= lambda2 for single integrators)
+    lambda2_centres: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: actuator limits exceeded per step (:data:`~conncbf.core.record.LIMIT_RTOL`), summed over robots
+    limit_violations: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    #: (K+1, N, len(ROBOT_FIELDS)) unicycle columns theta, v, omega, px, py (None: single integrator)
+    robot: np.ndarray | None = None
     stopped: bool = False
     message: str = ""
     wall_s: float = 0.0
@@ -83,9 +93,8 @@ class SimResult:
         # the filter's own per-step figures (docs/design.md#sampled-data-check) default to "not reported" for results built
         # without them: 0 counts, NaN margins, one per step
         K = int(np.asarray(self.t).shape[0])
-        for name in _FILTER_STEP_KEYS:
+        for name, fill in (_FILTER_STEP_DEFAULTS | _ROBOT_STEP_DEFAULTS).items():
             if np.asarray(getattr(self, name)).size != K:
-                fill = _FILTER_STEP_DEFAULTS[name]
                 kind = float if isinstance(fill, float) else object if isinstance(fill, str) else int
                 setattr(self, name, np.full(K, fill, dtype=kind))
 
@@ -103,14 +112,15 @@ class SimResult:
 MAX_STEPS = 10_000_000
 
 
-def check_run(x0: np.ndarray, R: float, dt: float, T: float) -> np.ndarray:
-    """Check the run's own parameters (positions, step, horizon, initial connectivity)."""
-    x0 = check_positions(x0, "robots.positions")
+def check_run(x0: np.ndarray, R: float, dt: float, T: float, dynamics: Dynamics = SINGLE_INTEGRATOR) -> np.ndarray:
+    """Check the run's own parameters (robot state, step, horizon, initial connectivity of the
+    points the filter acts on)."""
+    x0 = dynamics.check_state(x0)
     check_positive("sim.dt", dt)
     check_positive("sim.T", T)
     if not T / dt <= MAX_STEPS:
         raise ParameterError("sim.T", T, f"gives {T / dt:.3g} steps with sim.dt={dt}; at most {MAX_STEPS:.0e}")
-    lam = fiedler(x0, R).lambda2
+    lam = fiedler(dynamics.points(x0), R).lambda2
     if not lam > 1e-12:
         raise ParameterError(
             "robots.positions",
@@ -121,12 +131,13 @@ def check_run(x0: np.ndarray, R: float, dt: float, T: float) -> np.ndarray:
 
 
 def validate_setup(
-    x0: np.ndarray, R: float, params: FilterParams, dt: float, T: float, controller: str
+    x0: np.ndarray, R: float, params: FilterParams, dt: float, T: float, controller: str,
+    dynamics: Dynamics = SINGLE_INTEGRATOR,
 ) -> np.ndarray:
     """Check every parameter before anything runs; raise :class:`ParameterError` naming it."""
-    x0 = check_positions(x0, "robots.positions")
+    x0 = dynamics.check_state(x0)
     check_filter_setup(controller, R, params)
-    return check_run(x0, R, dt, T)
+    return check_run(x0, R, dt, T, dynamics)
 
 
 def _min_distance(x: np.ndarray) -> float:
@@ -173,8 +184,9 @@ def _py(v: Any) -> Any:
 class _Columns:
     """Preallocated per-step columns of one run (rows ``0..K``): no per-step object churn."""
 
-    def __init__(self, K: int, N: int, n: int, E: int) -> None:
+    def __init__(self, K: int, N: int, n: int, E: int, unicycle: bool = False) -> None:
         rows = K + 1
+        self.robot = np.empty((rows, N, len(ROBOT_FIELDS))) if unicycle else None
         self.x = np.empty((rows, N, n))
         self.u = np.empty((rows, N, n))
         self.u_des = np.empty((rows, N, n))
@@ -235,13 +247,31 @@ class _Columns:
         c["degenerate"][k] = step.degenerate
         for name in _FILTER_STEP_KEYS:
             c[name][k] = getattr(step, name, _FILTER_STEP_DEFAULTS[name])
+        c["lambda2_centres"][k] = step.lambda2
+        c["limit_violations"][k] = 0
         self.rows = k + 1
+
+    def put_unicycle(self, k: int, state: np.ndarray, p: np.ndarray, u: np.ndarray, dyn: Unicycle, R: float,
+                     sigma: float | None) -> None:
+        """Step ``k``'s unicycle columns (after :meth:`put`): heading, the applied ``(v, ω)``, the
+        look-ahead point, λ2 of the centres and the limits exceeded."""
+        assert self.robot is not None
+        v, w = dyn.to_robot(state, u)
+        r = self.robot[k]
+        r[:, 0] = state[:, 2]
+        r[:, 1] = v
+        r[:, 2] = w
+        r[:, 3:5] = p
+        self.scalars["lambda2_centres"][k] = fiedler(dyn.centres(state), R, sigma).lambda2
+        self.scalars["limit_violations"][k] = int(dyn.violations(v, w, LIMIT_RTOL).sum())
 
     def record(self, k: int) -> StepRecord:
         """The :class:`StepRecord` of row ``k``, built only for a listener. Its arrays are
         read-only views of the columns (row ``k`` is final once written: nothing to copy)."""
         sc = {name: _py(self.scalars[name][k]) for name in STEP_FIELD_NAMES}
-        return StepRecord(x=_frozen(self.x[k]), u=_frozen(self.u[k]), u_des=_frozen(self.u_des[k]), edge_kept=_frozen(self.edge_kept[k]), **sc)
+        robot = _frozen(self.robot[k]) if self.robot is not None else None
+        return StepRecord(x=_frozen(self.x[k]), u=_frozen(self.u[k]), u_des=_frozen(self.u_des[k]),
+                          edge_kept=_frozen(self.edge_kept[k]), robot=robot, **sc)
 
 
 #: column dtypes of :class:`_Columns` (the rest float64); the SimResult dtypes
@@ -257,6 +287,7 @@ _COLUMN_DTYPES: dict[str, type] = {
     "n_collision_rows": int,
     "collision_binding": int,
     "discrete_retries": int,
+    "limit_violations": int,
 }
 
 
@@ -269,28 +300,38 @@ def _run_loop(
     dt: float,
     out: _Columns,
     on_step: Callable[[int, StepRecord], None] | None,
+    dyn: Dynamics = SINGLE_INTEGRATOR,
 ) -> tuple[bool, str]:
-    """Steps 0..K of :func:`simulate`, writing each step's row into ``out``."""
+    """Steps 0..K of :func:`simulate`, writing each step's row into ``out``. ``x`` is the robot
+    state; the task sees the points the filter acts on, the record the robot centres."""
     R = flt.R
+    uni = dyn if isinstance(dyn, Unicycle) else None
+    sigma = getattr(flt, "sigma", None)
     for k in range(K + 1):
-        u_des = np.asarray(task.desired(x, k * dt), dtype=float)
+        p = dyn.points(x)
+        u_des = np.asarray(task.desired(p, k * dt), dtype=float)
         step = flt.step(x, u_des)
-        out.put(k, x, u_des, step, task, E, R, dt)
+        out.put(k, dyn.centres(x), u_des, step, task, E, R, dt)
+        if uni is not None:
+            out.put_unicycle(k, x, p, step.u, uni, R, sigma)
         if on_step is not None:
             on_step(k, out.record(k))
         if step.result is not None and not step.result.found:
             return True, f"step {k} (t={k * dt:.3f}s): {step.result.message}"
         if k < K:
-            x = x + dt * step.u
+            # the step the filter's sampled-data check evaluated (dyn.next_points), bit for bit
+            x = dyn.advance(x, step.u, dt)
             if not np.all(np.isfinite(x)):
                 raise ConnCBFError(f"state became non-finite at step {k + 1}")
     return False, ""
 
 
 def _describe(flt: Filter, dt: float, T: float) -> dict:
-    params = getattr(flt, "params", None)
+    params = getattr(flt, "robot_params", getattr(flt, "params", None))  # the parameters as given (not the points' d_min + 2l)
     extra = dict(vars(params)) if dataclasses.is_dataclass(params) else {}
-    return {"R": flt.R, "dt": dt, "T": T, "controller": getattr(flt, "kind", type(flt).__name__), **extra}
+    dyn = getattr(flt, "dynamics", SINGLE_INTEGRATOR)
+    return {"R": flt.R, "dt": dt, "T": T, "controller": getattr(flt, "kind", type(flt).__name__), **extra,
+            **({"dynamics": dyn.name} if dyn is not SINGLE_INTEGRATOR else {})}
 
 
 def simulate(
@@ -301,7 +342,11 @@ def simulate(
     T: float = 20.0,
     on_step: Callable[[int, StepRecord], None] | None = None,
 ) -> SimResult:
-    """Run ``task`` through ``filter`` from ``x0`` (N, n) for ``T`` seconds with Euler step ``dt``.
+    """Run ``task`` through ``filter`` from ``x0`` for ``T`` seconds with step ``dt``.
+
+    ``x0`` is the robot state of the filter's ``dynamics`` (:mod:`conncbf.core.dynamics`; none:
+    single integrators, (N, n) positions); a unicycle's is (N, 3) ``(x, y, θ)``, and the result's
+    ``x`` holds the robot centres, ``robot`` the heading, ``(v, ω)`` and the look-ahead point.
 
     ``filter`` is e.g. ``SafetyFilter("global", R, FilterParams(), initial_x=x0)``; it is
     ``reset(x0)`` first, so a filter object can run several episodes. ``on_step(k, rec)``
@@ -310,17 +355,19 @@ def simulate(
     """
     if not isinstance(filter, Filter):
         raise ParameterError("filter", type(filter).__name__, "must have R, reset(x0) and step(x, u_des)")
-    x = check_run(x0, filter.R, dt, T).copy()
+    dyn: Dynamics = getattr(filter, "dynamics", SINGLE_INTEGRATOR)
+    x = check_run(x0, filter.R, dt, T, dyn).copy()
     filter.reset(x, dt=dt)
-    E = edges(x, filter.R)
+    centres = dyn.centres(x)
+    E = edges(centres, filter.R)  # the record's initial edges: of the robots
     K = round(T / dt)
-    cols = _Columns(K, x.shape[0], x.shape[1], E.shape[0])
+    cols = _Columns(K, centres.shape[0], centres.shape[1], E.shape[0], isinstance(dyn, Unicycle))
     wall0 = time.perf_counter()
     # The per-step matrices are small (tens to a few thousand rows): OpenBLAS' thread pool costs
     # more than it gains there, and parallel sweep workers would oversubscribe the cores.
     blas = threadpool_limits(limits=1, user_api="blas")
     try:
-        stopped, message = _run_loop(x, task, filter, E, K, dt, cols, on_step)
+        stopped, message = _run_loop(x, task, filter, E, K, dt, cols, on_step, dyn)
     finally:
         blas.restore_original_limits()
     wall = time.perf_counter() - wall0
@@ -344,7 +391,8 @@ def simulate(
         n_active=c["n_active"],
         initial_edges=E,
         edge_kept=cols.edge_kept[:n],
-        **{k: c[k] for k in _FILTER_STEP_KEYS},
+        **{k: c[k] for k in (*_FILTER_STEP_KEYS, *_ROBOT_STEP_DEFAULTS)},
+        robot=cols.robot[:n] if cols.robot is not None else None,
         stopped=stopped,
         message=message,
         wall_s=wall,

@@ -18,6 +18,7 @@ from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, speed
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
+from conncbf.core.dynamics import SINGLE_INTEGRATOR, Dynamics
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
 from conncbf.core.obstacles import Obstacles, ObstacleState, obstacle_constraints
@@ -45,7 +46,7 @@ CARRY_FACTOR = 1.25
 #: bisection steps of the fallback's line search on ``s ∈ [0, 1]`` (s resolution 2⁻²⁰)
 FALLBACK_STEPS = 20
 #: the row kinds :attr:`FilterStep.holding` names, in its order
-HOLDING_KINDS = ("connectivity", "local", "collision", "obstacle")
+HOLDING_KINDS = ("connectivity", "local", "collision", "obstacle", "limit")
 #: the per-step ``fallback`` labels: the QP's input applied, the largest safe ``s·u`` (s < 1),
 #: or ``u = 0`` (x⁺ = x, which meets every discrete condition at a state of the safe set)
 FALLBACKS = ("", "scaled", "held")
@@ -78,12 +79,13 @@ class Filter(Protocol):
     R: float  # communication range: the simulator records which initial edges stay within it
 
     def reset(self, x0: np.ndarray, dt: float | None = None) -> None:
-        """Start an episode at ``x0`` (N, n) with Euler step ``dt`` (None: unknown, no sampled-data
-        check): forget warm starts, fix initial edges. :func:`~conncbf.core.sim.simulate` passes dt."""
+        """Start an episode at the robot state ``x0`` ((N, n) positions for single integrators) with
+        step ``dt`` (None: unknown, no sampled-data check): forget warm starts, fix initial edges.
+        :func:`~conncbf.core.sim.simulate` passes dt."""
         ...
 
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
-        """The safe input at ``x`` for the desired input ``u_des`` (both (N, n))."""
+        """The safe point input (N, n) at the robot state ``x`` for the desired point input ``u_des``."""
         ...
 
 
@@ -160,6 +162,17 @@ class SafetyFilter:
     ≥ 0 (λ2 ≥ ε, every pair at d ≥ d_min, every initial edge within R), every applied input keeps
     each barrier ≥ −DISCRETE_TOL at the next sampling instant (u = 0 keeps x⁺ = x). A relaxed QP
     (``infeasible=relax``) is solved only when the nominal QP is infeasible.
+
+    Motion models (``dynamics``, :mod:`conncbf.core.dynamics`): the rows act on the points
+    ``p = dynamics.points(x)`` of the robot state ``x`` with ``ṗ = u``; for a unicycle those are
+    the look-ahead points, the collision distance on them is ``d_min + 2l`` (the bodies keep
+    ``d_min``), the obstacles' body radius grows by ``l``, the limit rows
+    (:meth:`~conncbf.core.dynamics.Unicycle.limit_rows`, kind ``limit``, hard) are in every QP,
+    and the sampled-data check evaluates the actual next points after the arc
+    (:meth:`~conncbf.core.dynamics.Unicycle.next_points`), not ``p + dt·u``. The fallback's
+    argument holds unchanged: the limit rows are symmetric about 0, so ``s·u`` meets them when
+    ``u`` does, and ``u = 0`` gives ``v = ω = 0``, ``x⁺ = x``. What is held is λ2 of the points;
+    λ2 of the robot centres is within :func:`~conncbf.core.dynamics.centre_lambda2_gap` of it.
     """
 
     def __init__(
@@ -171,13 +184,25 @@ class SafetyFilter:
         sigma: float | None = None,
         obstacles: Obstacles | None = None,
         robot_radius: float = 0.0,
+        dynamics: Dynamics | None = None,
     ) -> None:
         params = FilterParams() if params is None else params
+        #: the motion model (:mod:`conncbf.core.dynamics`): the rows act on its points, the
+        #: sampled-data check evaluates its actual next points, its limit rows are in every QP
+        self.dynamics = SINGLE_INTEGRATOR if dynamics is None else dynamics
+        pad = self.dynamics.pad
+        #: the parameters as given (``params`` below holds the points' collision distance)
+        self.robot_params = params
+        if pad and params.d_min > 0:
+            # bodies ≥ d_min apart when their points are ≥ d_min + 2l apart (triangle inequality)
+            params = replace(params, d_min=params.d_min + pad)
         check_filter_setup(kind, R, params)
         #: static obstacles (:mod:`conncbf.core.obstacles`) and the robots' body radius they keep
-        #: clear of: hard rows of every kind but ``off``
+        #: clear of: hard rows of every kind but ``off`` (on the points: radius + l covers the body)
         self.obstacles = obstacles if obstacles is not None and obstacles.m else None
-        self.robot_radius = check_positive("world.robot_radius", robot_radius, strict=False)
+        self.robot_radius = check_positive("world.robot_radius", robot_radius, strict=False) + self.dynamics.lookahead
+        #: the robot state of the current step (the sampled-data check advances it)
+        self._robot: np.ndarray | None = None
         self.kind = kind
         self.R = float(R)
         self.sigma = default_sigma(R) if sigma is None else check_positive("sigma", sigma)
@@ -202,7 +227,7 @@ class SafetyFilter:
         """Start an episode at ``x0`` with Euler step ``dt``: initial edges from ``x0``, no warm
         start, no back-off, no carried tightening. ``dt`` enables the sampled-data check
         (``filter.discrete=verify``); None (e.g. a filter stepped by hand) leaves it off."""
-        x0 = check_positions(x0, "robots.positions")
+        x0 = self.dynamics.points(self.dynamics.check_state(x0))
         if self.obstacles is not None and self.obstacles.dim != x0.shape[1]:
             raise ParameterError("world.obstacles", f"{self.obstacles.dim}-D obstacles",
                                  f"must have the robots' dimension {x0.shape[1]}")
@@ -219,8 +244,16 @@ class SafetyFilter:
 
     # -- the step ---------------------------------------------------------------------------------
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
-        if not (type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 2):
-            x = check_positions(x)
+        """The safe input at the robot state ``x`` for the point input ``u_des``: the rows act on
+        the points ``dynamics.points(x)`` (single integrator: ``x`` itself)."""
+        dyn = self.dynamics
+        if dyn is SINGLE_INTEGRATOR:
+            if not (type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 2):
+                x = check_positions(x)
+            self._robot = x
+        else:
+            self._robot = dyn.check_state(x)
+            x = dyn.points(self._robot)
         u_des = np.asarray(u_des, dtype=float)
         if u_des.shape != x.shape:
             raise ParameterError("u_des", f"array of shape {u_des.shape}", f"must have shape {x.shape}")
@@ -233,6 +266,9 @@ class SafetyFilter:
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         blocks, cones = self._connectivity(st, u_des)
         eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
+        limits = dyn.limit_rows(self._robot) if dyn is not SINGLE_INTEGRATOR else None
+        if limits is not None:
+            blocks = [*blocks, limits]  # hard (not a soft kind), in every solve of the step
         p = self.params
         local = local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
         obst = None
@@ -319,7 +355,8 @@ class SafetyFilter:
         (:meth:`_solve_lazily`). ``relax=False``: an infeasible QP comes back not found."""
         if mu.any():
             if mu.conn:
-                blocks = [Constraints(b.kind, b.rows, b.cols, b.vals, b.b + mu.conn, b.h, b.n_vars, b.pairs) for b in blocks]
+                blocks = [Constraints(b.kind, b.rows, b.cols, b.vals, b.b + mu.conn, b.h, b.n_vars, b.pairs)
+                          if b.kind == "connectivity" else b for b in blocks]
                 cones = [c.tightened(mu.conn) for c in cones]
             gen.pair_mu = mu.pairs
             base = gen.base_local
@@ -486,8 +523,9 @@ class SafetyFilter:
         p = self.params
         dt = self.dt
         assert dt is not None
-        x = st.x
-        x1 = x + dt * u  # exactly the simulator's step (eq. sinint): the next step finds this state
+        assert self._robot is not None
+        # exactly the simulator's step (eq. sinint; a unicycle's arc): the next step finds this state
+        x1 = self.dynamics.next_points(self._robot, u, dt)
         margins = [math.inf]
         conn = math.inf
         nxt = None

@@ -1,0 +1,369 @@
+"""Robot motion models: the single integrator of the paper and the differential-drive unicycle.
+
+The filter (:class:`~conncbf.core.control.SafetyFilter`) always acts on an (N, n) array of
+*points* with ``ṗ_i = u_i`` (eq. sinint), so every CBF row of :mod:`conncbf.core.cbf` applies
+unchanged. A motion model says what the points of a robot state are, how a state moves under a
+point input held for one step, and which input rows its actuators impose.
+
+* :class:`SingleIntegrator` (the paper, eq. sinint): the state is the points, ``x⁺ = x + dt·u``,
+  no limit rows.
+* :class:`Unicycle` (beyond the paper): state ``(x, y, θ)`` per robot, inputs ``(v, ω)``,
+  ``ẋ = v cos θ, ẏ = v sin θ, θ̇ = ω``. The filter acts on the look-ahead point
+  ``p = (x, y) + l (cos θ, sin θ)`` (the near-identity map of the Robotarium's barrier
+  certificates; Wilson et al., "The Robotarium", IEEE Control Systems 2020, Sec. "Barrier
+  certificates"), whose velocity is
+
+      ṗ = v (cos θ, sin θ) + l ω (−sin θ, cos θ) =: T(θ) (v, l ω),
+
+  ``T(θ)`` a rotation, so a point input ``u`` is realised exactly by
+  ``v = (cos θ, sin θ)·u``, ``ω = (−sin θ, cos θ)·u / l`` (:meth:`Unicycle.to_robot`).
+  Each step holds ``(v, ω)`` constant over ``dt`` and integrates the arc in closed form
+  (:meth:`Unicycle.advance`); the point then does not move exactly by ``dt·u``, which is why the
+  filter's sampled-data check evaluates :meth:`next_points`, the actual next point.
+
+Actuator limits are linear in ``u`` at a fixed heading (the map is linear in ``u``), so they are
+hard rows ``G u ≥ b`` of kind ``"limit"`` (:meth:`Unicycle.limit_rows`): never relaxed (not in
+:data:`conncbf.core.qp.problem.SOFT_KINDS`) and never left out by constraint generation (the
+filter puts every limit row in every QP). They are symmetric about ``u = 0``, so the sampled-data
+fallback's ``s·u`` (``0 ≤ s ≤ 1``) and ``u = 0`` satisfy them whenever ``u`` does; ``u = 0`` gives
+``v = ω = 0``: the robot, and so its point, stays where it is (``x⁺ = x``), which is the argument
+of the filter's "held" fallback.
+
+Guarantees on the robots (``‖c − p‖ = l`` for centre ``c`` and point ``p``):
+
+* bodies: ``‖c_i − c_j‖ ≥ ‖p_i − p_j‖ − 2l`` (triangle inequality), so collision rows on the
+  points with distance ``d_min + 2l`` keep the centres ``d_min`` apart (:attr:`Dynamics.pad`);
+  the same ``l`` is added to the body radius kept clear of obstacles.
+* connectivity: the filter holds λ2 of the *points*; λ2 of the *centres* (what the radio sees)
+  differs by at most :func:`centre_lambda2_gap` (Weyl's inequality and the weight's Lipschitz
+  bound over a ``2l`` perturbation of each distance), recorded per step as ``lambda2_centres``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from conncbf.core.cbf import Constraints
+from conncbf.core.graph import check_positions, default_sigma
+from conncbf.errors import ParameterError, check_positive
+
+#: the motion models (``robots.dynamics``)
+DYNAMICS = ("single_integrator", "unicycle")
+#: default look-ahead distance l [m] (the Robotarium's ``projection_distance``)
+DEFAULT_LOOKAHEAD = 0.05
+
+
+@dataclass(frozen=True)
+class Wheels:
+    """Differential-drive wheels: radius ``r`` [m], axle length ``b`` [m] (wheel to wheel) and the
+    largest wheel speed [rad/s]. Wheel speeds ``ω_R,L = (v ± b ω / 2) / r``."""
+
+    radius: float
+    axle: float
+    omega_max: float
+
+    def __post_init__(self) -> None:
+        for key in ("radius", "axle", "omega_max"):
+            check_positive(f"robots.wheels.{key}", getattr(self, key))
+
+
+#: the Robotarium's GRITSbot (FIELD_NOTES, "Beyond the paper": r = 0.016 m, b = 0.105 m, 12.5 rad/s)
+GRITSBOT = Wheels(radius=0.016, axle=0.105, omega_max=12.5)
+#: named wheel presets (``robots.wheels``)
+WHEEL_PRESETS = {"gritsbot": GRITSBOT}
+
+
+@runtime_checkable
+class Dynamics(Protocol):
+    """A motion model: what :func:`~conncbf.core.sim.simulate` and the filter need of it."""
+
+    @property
+    def name(self) -> str:
+        """The ``robots.dynamics`` value."""
+        ...
+
+    @property
+    def lookahead(self) -> float:
+        """The body's offset from the filter's point [m] (0: the point is the robot)."""
+        ...
+
+    @property
+    def pad(self) -> float:
+        """Extra collision distance on the points that keeps the bodies ``d_min`` apart (``2l``)."""
+        ...
+
+    def check_state(self, state: np.ndarray) -> np.ndarray:
+        """``state`` as a float (N, ·) array, or raise :class:`ParameterError`."""
+        ...
+
+    def points(self, state: np.ndarray) -> np.ndarray:
+        """The (N, n) points the filter acts on."""
+        ...
+
+    def centres(self, state: np.ndarray) -> np.ndarray:
+        """The (N, n) robot centres (what the tables' ``x, y`` hold)."""
+        ...
+
+    def advance(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """The state one step later under the point input ``u`` held for ``dt``."""
+        ...
+
+    def next_points(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """``points(advance(state, u, dt))``: the same operations, so the same floats."""
+        ...
+
+    def limit_rows(self, state: np.ndarray) -> Constraints | None:
+        """The actuator limits as hard rows ``G u ≥ b`` of kind ``"limit"`` (None: no limits)."""
+        ...
+
+
+@dataclass(frozen=True)
+class SingleIntegrator:
+    """``ẋ = u`` (eq. sinint), forward Euler ``x⁺ = x + dt·u``: the points are the state."""
+
+    name: str = "single_integrator"
+    lookahead: float = 0.0
+
+    @property
+    def pad(self) -> float:
+        return 0.0
+
+    def check_state(self, state: np.ndarray) -> np.ndarray:
+        return check_positions(state, "robots.positions")
+
+    def points(self, state: np.ndarray) -> np.ndarray:
+        return state
+
+    def centres(self, state: np.ndarray) -> np.ndarray:
+        return state
+
+    def advance(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        return state + dt * u
+
+    def next_points(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        return state + dt * u  # exactly advance(): the simulator steps to this array
+
+    def limit_rows(self, state: np.ndarray) -> Constraints | None:
+        return None
+
+
+#: the paper's model (shared: it holds no state)
+SINGLE_INTEGRATOR = SingleIntegrator()
+
+
+@dataclass(frozen=True)
+class Unicycle:
+    """Differential-drive robots, state ``(x, y, θ)`` (N, 3), filtered at the look-ahead point.
+
+    ``v_max`` [m/s] bounds ``|v|``, ``omega_max`` [rad/s] bounds ``|ω|``, ``wheels`` bounds each
+    wheel's speed ``|v ± bω/2| ≤ r·ω_wheel,max`` (any subset; None: no such limit)."""
+
+    lookahead: float = DEFAULT_LOOKAHEAD
+    v_max: float | None = None
+    omega_max: float | None = None
+    wheels: Wheels | None = None
+    name: str = "unicycle"
+
+    def __post_init__(self) -> None:
+        check_positive("robots.lookahead", self.lookahead)
+        for key in ("v_max", "omega_max"):
+            if getattr(self, key) is not None:
+                check_positive(f"robots.{key}", getattr(self, key))
+
+    @property
+    def pad(self) -> float:
+        return 2.0 * self.lookahead
+
+    def check_state(self, state: np.ndarray) -> np.ndarray:
+        s = np.asarray(state, dtype=float)
+        if s.ndim != 2 or s.shape[1] != 3:
+            raise ParameterError("robots.positions", f"array of shape {s.shape}",
+                                 "a unicycle state must have shape (N, 3): x, y, theta")
+        if s.shape[0] < 2:
+            raise ParameterError("robots.n", s.shape[0], "must be >= 2")
+        if not np.isfinite(s).all():
+            raise ParameterError("robots.positions", "a non-finite entry", "must be finite")
+        return s
+
+    @classmethod
+    def from_points(cls, p: np.ndarray, theta: np.ndarray, lookahead: float) -> np.ndarray:
+        """The state whose look-ahead points are ``p`` (N, 2) at headings ``theta`` (N,):
+        centres ``p − l (cos θ, sin θ)``."""
+        p = np.asarray(p, dtype=float)
+        th = np.broadcast_to(np.asarray(theta, dtype=float), (p.shape[0],))
+        c = p - lookahead * np.stack([np.cos(th), np.sin(th)], axis=1)
+        return np.column_stack([c, th])
+
+    def points(self, state: np.ndarray) -> np.ndarray:
+        """``p_i = (x_i, y_i) + l (cos θ_i, sin θ_i)`` (N, 2)."""
+        th = state[:, 2]
+        out = np.empty((state.shape[0], 2))
+        out[:, 0] = state[:, 0] + self.lookahead * np.cos(th)
+        out[:, 1] = state[:, 1] + self.lookahead * np.sin(th)
+        return out
+
+    def centres(self, state: np.ndarray) -> np.ndarray:
+        return state[:, :2]
+
+    def to_robot(self, state: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(v, ω)`` (each (N,)) that make the point move at ``u``: ``T(θ)⁻¹ u`` with
+        ``v = cos θ u_x + sin θ u_y``, ``ω = (−sin θ u_x + cos θ u_y) / l``."""
+        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
+        v = c * u[:, 0] + s * u[:, 1]
+        w = (-s * u[:, 0] + c * u[:, 1]) / self.lookahead
+        return v, w
+
+    def from_robot(self, state: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """The point velocity ``ṗ = v (cos θ, sin θ) + l ω (−sin θ, cos θ)`` (N, 2) of ``(v, ω)``."""
+        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
+        lw = self.lookahead * np.asarray(omega)
+        return np.stack([c * v - s * lw, s * v + c * lw], axis=1)
+
+    def advance(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """The exact solution after ``dt`` with ``(v, ω) = to_robot(state, u)`` held constant:
+        with ``φ = ω·dt``,
+
+            θ⁺ = θ + φ,   (x, y)⁺ = (x, y) + v·dt·sinc(φ/2)·(cos(θ + φ/2), sin(θ + φ/2)),
+
+        ``sinc z = sin z / z`` (the arc's chord: ``(v/ω)(sin(θ+φ) − sin θ) = v·dt·sinc(φ/2)·cos(θ + φ/2)``
+        by the sum-to-product identity, likewise for y). ``sinc`` is analytic at 0, so the
+        formula is continuous in ω and is the straight line ``v·dt (cos θ, sin θ)`` at ω = 0;
+        no threshold on |ω|. θ⁺ is wrapped into [−π, π)."""
+        v, w = self.to_robot(state, u)
+        phi = w * dt
+        half = state[:, 2] + 0.5 * phi
+        chord = v * dt * np.sinc(phi / (2.0 * math.pi))  # numpy's sinc(x) = sin(πx)/(πx)
+        out = np.empty_like(state)
+        out[:, 0] = state[:, 0] + chord * np.cos(half)
+        out[:, 1] = state[:, 1] + chord * np.sin(half)
+        out[:, 2] = np.remainder(state[:, 2] + phi + math.pi, 2.0 * math.pi) - math.pi
+        return out
+
+    def next_points(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        return self.points(self.advance(state, u, dt))
+
+    def limit_directions(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The limits as ``|w_k,i · u_i| ≤ β_k`` for directions ``w`` (K, N, 2) and bounds ``β`` (K,).
+
+        From :meth:`to_robot`: ``v = e_θ·u`` with ``e_θ = (cos θ, sin θ)`` and
+        ``l ω = n_θ·u`` with ``n_θ = (−sin θ, cos θ)``, so ``|v| ≤ v_max`` is ``|e_θ·u| ≤ v_max``,
+        ``|ω| ≤ ω_max`` is ``|n_θ·u| ≤ l ω_max``, and the wheel speeds
+        ``|v ± bω/2| ≤ r ω_w`` are ``|(e_θ ± (b/2l) n_θ)·u| ≤ r ω_w``."""
+        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
+        e = np.stack([c, s], axis=1)
+        nrm = np.stack([-s, c], axis=1)
+        dirs, bounds = [], []
+        if self.v_max is not None:
+            dirs.append(e)
+            bounds.append(self.v_max)
+        if self.omega_max is not None:
+            dirs.append(nrm)
+            bounds.append(self.lookahead * self.omega_max)
+        if self.wheels is not None:
+            k = 0.5 * self.wheels.axle / self.lookahead
+            lim = self.wheels.radius * self.wheels.omega_max
+            dirs += [e + k * nrm, e - k * nrm]
+            bounds += [lim, lim]
+        if not dirs:
+            return np.zeros((0, state.shape[0], 2)), np.zeros(0)
+        return np.stack(dirs), np.asarray(bounds, dtype=float)
+
+    def limit_rows(self, state: np.ndarray) -> Constraints | None:
+        """Each limit ``|w·u_i| ≤ β`` as the two rows ``w·u_i ≥ −β`` and ``−w·u_i ≥ −β``, robot-major
+        (robot i's rows together), kind ``"limit"``; ``h`` holds each row's bound ``β`` (its
+        margin at ``u = 0``). None without limits."""
+        W, beta = self.limit_directions(state)
+        K, N = W.shape[0], state.shape[0]
+        if K == 0:
+            return None
+        # rows per robot: for each limit k, +w then −w
+        sign = np.array([1.0, -1.0])
+        coef = (W.transpose(1, 0, 2)[:, :, None, :] * sign[None, None, :, None]).reshape(N * 2 * K, 2)
+        b = -np.tile(np.repeat(beta, 2), N)
+        m = N * 2 * K
+        rows = np.repeat(np.arange(m), 2)
+        robot = np.repeat(np.arange(N), 2 * K)
+        cols = (robot[:, None] * 2 + np.arange(2)).ravel()
+        return Constraints("limit", rows, cols, coef.ravel(), b, -b, 2 * N)
+
+    def wheel_speeds(self, v: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Right and left wheel speeds ``(v ± bω/2)/r`` [rad/s] (needs ``wheels``)."""
+        if self.wheels is None:
+            raise ParameterError("robots.wheels", None, "wheel speeds need a wheel model")
+        w = self.wheels
+        return (v + 0.5 * w.axle * omega) / w.radius, (v - 0.5 * w.axle * omega) / w.radius
+
+    def violations(self, v: np.ndarray, omega: np.ndarray, tol: float) -> np.ndarray:
+        """Per robot, the number of limits ``|v| ≤ v_max``, ``|ω| ≤ ω_max``, wheel speeds exceeded by
+        more than ``tol`` (relative to each limit, ``|q| > (1 + tol)·limit``), computed from
+        ``(v, ω)`` themselves (not from the rows)."""
+        bad = np.zeros(np.shape(v), dtype=int)
+        if self.v_max is not None:
+            bad += np.abs(v) > (1.0 + tol) * self.v_max
+        if self.omega_max is not None:
+            bad += np.abs(omega) > (1.0 + tol) * self.omega_max
+        if self.wheels is not None:
+            lim = (1.0 + tol) * self.wheels.omega_max
+            right, left = self.wheel_speeds(v, omega)
+            bad += (np.abs(right) > lim).astype(int) + (np.abs(left) > lim).astype(int)
+        return bad
+
+
+def weight_slope_bound(lo: np.ndarray, hi: np.ndarray, R: float, sigma: float | None = None) -> np.ndarray:
+    """An upper bound of ``|da/dd|`` on ``[lo, hi]`` for the weight of eq. (weight),
+    ``a(d) = exp((R² − d²)²/σ) − 1`` for ``d < R`` and 0 beyond (C¹ at R).
+
+    ``|a'(d)| = (4 d (R² − d²)/σ)·exp((R² − d²)²/σ)`` on ``[0, R]``: a product of nonnegative
+    factors, ``d`` increasing and ``R² − d²`` decreasing in d, so on ``[lo, hi] ∩ [0, R]`` it is at
+    most ``(4 hi' (R² − lo'²)/σ)·exp((R² − lo'²)²/σ)`` with ``lo' = max(lo, 0)``,
+    ``hi' = clip(hi, 0, R)`` (distances are ≥ 0); 0 where ``lo ≥ R``."""
+    s = default_sigma(R) if sigma is None else sigma
+    lo = np.maximum(np.asarray(lo, dtype=float), 0.0)
+    hi = np.clip(np.asarray(hi, dtype=float), 0.0, R)
+    g = R * R - lo * lo
+    out = 4.0 * hi * g / s * np.exp(g * g / s)
+    return np.where(lo < R, out, 0.0)
+
+
+def centre_lambda2_gap(points: np.ndarray, R: float, lookahead: float, sigma: float | None = None) -> float:
+    """A bound ``Δ`` with ``|λ2(centres) − λ2(points)| ≤ Δ`` for any centres within ``l`` of their
+    points (the unicycle's ``‖c_i − p_i‖ = l``).
+
+    Proof: ``|d_ij(c) − d_ij(p)| ≤ 2l`` (triangle inequality), so by the mean-value theorem
+    ``|Δa_ij| ≤ 2l·S_ij``, ``S_ij`` = :func:`weight_slope_bound` on ``[d_ij − 2l, d_ij + 2l]``.
+    ``ΔL = L(c) − L(p)`` is symmetric, so ``‖ΔL‖₂ ≤ ‖ΔL‖_∞ = max_i (|Σ_j Δa_ij| + Σ_j |Δa_ij|)
+    ≤ 2 max_i Σ_j |Δa_ij|``, and Weyl's inequality gives ``|λ_k(L(c)) − λ_k(L(p))| ≤ ‖ΔL‖₂`` for
+    every k, λ2 included. Hence ``Δ = 4l·max_i Σ_j S_ij``. Dense over all pairs: O(N²)."""
+    p = np.asarray(points, dtype=float)
+    diff = p[:, None, :] - p[None, :, :]
+    d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    S = weight_slope_bound(d - 2.0 * lookahead, d + 2.0 * lookahead, R, sigma)
+    np.fill_diagonal(S, 0.0)
+    return float(4.0 * lookahead * S.sum(axis=1).max())
+
+
+def make_dynamics(name: str, lookahead: float = DEFAULT_LOOKAHEAD, v_max: float | None = None,
+                  omega_max: float | None = None, wheels: str | Wheels | None = None) -> Dynamics:
+    """The motion model ``robots.dynamics`` names, with its keys range-checked."""
+    if name not in DYNAMICS:
+        raise ParameterError("robots.dynamics", name, "must be one of " + "|".join(DYNAMICS))
+    if name == "single_integrator":
+        for key, val in (("robots.v_max", v_max), ("robots.omega_max", omega_max), ("robots.wheels", wheels)):
+            if val is not None:
+                raise ParameterError(key, val, "is used only with robots.dynamics=unicycle")
+        return SINGLE_INTEGRATOR
+    if isinstance(wheels, str):
+        if wheels not in WHEEL_PRESETS:
+            raise ParameterError("robots.wheels", wheels, "must be null or one of " + "|".join(WHEEL_PRESETS))
+        wheels = WHEEL_PRESETS[wheels]
+    return Unicycle(float(lookahead), v_max, omega_max, wheels)
+
+
+__all__ = [
+    "DEFAULT_LOOKAHEAD", "DYNAMICS", "GRITSBOT", "SINGLE_INTEGRATOR", "WHEEL_PRESETS", "Dynamics",
+    "SingleIntegrator", "Unicycle", "Wheels", "centre_lambda2_gap", "make_dynamics", "weight_slope_bound",
+]
