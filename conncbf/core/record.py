@@ -95,7 +95,8 @@ STEP_FIELDS: tuple[Field, ...] = (
         "float64",
         "1",
         "lambda2 of the robot centres (what the radio sees); lambda2 is that of the points the filter holds"
-        " (equal for single integrators, whose points are the robots)",
+        " (equal for single integrators, whose points are the robots); NaN where not recorded",
+        nullable=True,
     ),
     Field(
         "limit_violations",

@@ -13,13 +13,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from conncbf.core import layouts
 from conncbf.core.control import FilterParams, SafetyFilter
+from conncbf.core.dynamics import DYNAMICS, SINGLE_INTEGRATOR, Dynamics, Unicycle, make_dynamics
 from conncbf.core.obstacles import Obstacles
 from conncbf.core.sim import MAX_STEPS, validate_setup
 from conncbf.core.tasks import Task, make_task
 from conncbf.errors import ParameterError, check_positive
 from conncbf.pipeline.preflight import check_sizes
 
-DYNAMICS = ("single_integrator",)
 LAYOUTS = ("random", "grid", "circle", "explicit", *layouts.PAPER_LAYOUTS)
 
 
@@ -38,11 +38,49 @@ class RunSpec:
     robot_radius: float = 0.0
     #: world=passage: a robot whose first coordinate exceeds this is through (its body past the wall)
     crossing: float | None = None
+    #: the motion model; ``x0`` is its state ((N, 3) x, y, θ for a unicycle)
+    dynamics: Dynamics = SINGLE_INTEGRATOR
+
+    @property
+    def positions(self) -> np.ndarray:
+        """The robot centres at the start (N, n)."""
+        return self.dynamics.centres(self.x0)
 
     def filter(self) -> SafetyFilter:
-        """The run's safety filter (its kind, range, parameters, initial edges and obstacles)."""
+        """The run's safety filter (its kind, range, parameters, initial edges, obstacles, dynamics)."""
         return SafetyFilter(self.controller, self.R, self.params, initial_x=self.x0, obstacles=self.obstacles,
-                            robot_radius=self.robot_radius)
+                            robot_radius=self.robot_radius, dynamics=self.dynamics)
+
+
+#: the start headings' seed stream (``robots.heading=null``): independent of the layout's draws
+HEADING_STREAM = 0x7EAD
+
+
+def robot_dynamics(r: Any) -> Dynamics:
+    """The motion model of the ``robots`` group (keys range-checked by :func:`make_dynamics`)."""
+    if r.dynamics not in DYNAMICS:
+        raise ParameterError("robots.dynamics", r.dynamics, "must be one of " + "|".join(DYNAMICS))
+    if r.dynamics == "unicycle" and int(r.dim) != 2:
+        raise ParameterError("robots.dim", r.dim, "robots.dynamics=unicycle needs dim = 2")
+    if r.dynamics != "unicycle" and r.heading is not None:
+        raise ParameterError("robots.heading", r.heading, "is used only with robots.dynamics=unicycle")
+    return make_dynamics(str(r.dynamics), float(r.lookahead), r.v_max, r.omega_max, r.wheels)
+
+
+def start_state(points: np.ndarray, dyn: Dynamics, heading: float | None, seed: int) -> np.ndarray:
+    """The robot state whose points are the layout's ``points``: for a unicycle the centres
+    ``l`` behind them at ``robots.heading`` (null: uniform in [−π, π), seeded by ``seed``)."""
+    if not isinstance(dyn, Unicycle):
+        return points
+    N = points.shape[0]
+    if heading is None:
+        th = np.asarray(np.random.default_rng([int(seed), HEADING_STREAM]).uniform(-math.pi, math.pi, N))
+    else:
+        h = float(heading)
+        if not math.isfinite(h):
+            raise ParameterError("robots.heading", heading, "must be finite (radians) or null")
+        th = np.full(N, h)
+    return Unicycle.from_points(points, th, dyn.lookahead)
 
 
 WORLDS = ("open", "passage")
@@ -175,8 +213,7 @@ def build(cfg: DictConfig) -> RunSpec:
     check_steps(float(s.dt), float(s.T))
     check_positive("sim.dt", s.dt)
     check_positive("sim.T", s.T)
-    if r.dynamics not in DYNAMICS:
-        raise ParameterError("robots.dynamics", r.dynamics, "must be one of " + "|".join(DYNAMICS))
+    dyn = robot_dynamics(r)
     # the `filter` group's schema is FilterParams' (structured_from): its __post_init__ checks
     # every filter key; the controller name is checked by validate_setup, the task by make_task
     params = FilterParams(**{fld.name: f[fld.name] for fld in fields(FilterParams)})
@@ -186,9 +223,14 @@ def build(cfg: DictConfig) -> RunSpec:
         raise ParameterError("robots.R", r.R, "must be > 0")
     if params.d_min >= float(r.R):
         raise ParameterError("filter.d_min", params.d_min, f"must be < robots.R = {r.R}")
+    # the points' collision distance: d_min + 2l for unicycles (the bodies keep d_min)
+    d_pts = params.d_min + dyn.pad if params.d_min > 0 else 0.0
+    if d_pts >= float(r.R):
+        raise ParameterError("robots.lookahead", dyn.lookahead,
+                             f"filter.d_min + 2 l = {d_pts:g} must be < robots.R = {r.R}")
     if int(r.n) >= 2:
         check_sizes(cfg)  # before drawing a layout: that alone can take minutes at huge N
-    x0 = initial_positions(r, int(cfg.seed), float(f.d_min))
+    x0 = initial_positions(r, int(cfg.seed), d_pts)
     task_params: dict[str, Any] = {"gain": t.gain}
     if t.name == "consensus":
         task_params["weighting"] = t.weighting
@@ -203,6 +245,7 @@ def build(cfg: DictConfig) -> RunSpec:
     allow = bool(cfg.checks.allow_collision_start) if "checks" in cfg else False
     x0 = np.asarray(x0, dtype=float)
     no_world: tuple[None, float, tuple[float, float, float]] = (None, 0.0, (math.nan, math.nan, math.nan))
+    # x0 are the points the filter acts on (a unicycle's look-ahead points): the world is placed from them
     obstacles, rr, (wx, gy, cross) = world_obstacles(cfg.world, x0, params.d_min) if "world" in cfg else no_world
     if t.name == "passage":
         if not math.isfinite(wx) and (t.goal is None or t.via is None):
@@ -213,11 +256,12 @@ def build(cfg: DictConfig) -> RunSpec:
     if t.name == "coverage" and obstacles is not None:
         task_params["obstacles"] = obstacles  # Lloyd over the free space
     task = make_task(t.name, float(r.R), **task_params)
-    validate_setup(x0, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name)
-    check_start(x0, params.d_min, allow)
-    check_clear_start(x0, obstacles, rr, allow)
-    return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T), obstacles, rr,
-                   cross if math.isfinite(cross) else None)
+    state = start_state(x0, dyn, r.heading, int(cfg.seed))
+    validate_setup(state, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name, dyn)
+    check_start(x0, d_pts, allow)
+    check_clear_start(x0, obstacles, rr + dyn.lookahead, allow)
+    return RunSpec(state, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T), obstacles, rr,
+                   cross if math.isfinite(cross) else None, dyn)
 
 
 def config_warnings(spec: RunSpec) -> list[str]:

@@ -111,7 +111,13 @@ class RobotsConf:
     n: int = 4
     dim: int = 2
     R: float = 4.0
+    # single_integrator (eq. sinint) | unicycle (conncbf/core/dynamics.py: filtered at the look-ahead point)
     dynamics: str = "single_integrator"
+    lookahead: float = 0.05  # unicycle: look-ahead distance l [m]
+    v_max: Optional[float] = None  # unicycle: |v| <= v_max [m/s] (null: no limit)
+    omega_max: Optional[float] = None  # unicycle: |omega| <= omega_max [rad/s] (null: no limit)
+    wheels: Optional[str] = None  # unicycle: wheel-speed limits of a preset (gritsbot; null: none)
+    heading: Optional[float] = None  # unicycle: every start heading [rad] (null: seeded uniform in [-pi, pi))
     layout: str = "random"
     spacing: float = 1.0
     radius: float = 2.0

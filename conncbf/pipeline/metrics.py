@@ -95,6 +95,10 @@ class Columns(Protocol):
     def holding(self) -> np.ndarray | None: ...  # str per step (FilterStep.holding)
     @property
     def x(self) -> np.ndarray | None: ...  # (K+1, N, n) positions
+    @property
+    def lambda2_centres(self) -> np.ndarray | None: ...  # λ2 of the robot centres (unicycles: ≠ lambda2)
+    @property
+    def limit_violations(self) -> np.ndarray | None: ...  # actuator limits exceeded per step
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,8 @@ class FrameColumns:
     min_clearance: np.ndarray | None = None
     holding: np.ndarray | None = None
     x: np.ndarray | None = None
+    lambda2_centres: np.ndarray | None = None
+    limit_violations: np.ndarray | None = None
 
 
 def frame_columns(frame: Any) -> FrameColumns:
@@ -144,6 +150,7 @@ def frame_columns(frame: Any) -> FrameColumns:
         n_collision_rows=col("n_collision_rows"), collision_binding=col("collision_binding"),
         discrete_retries=col("discrete_retries"), discrete_margin=col("discrete_margin"),
         min_clearance=col("min_clearance"), holding=col("holding", str),
+        lambda2_centres=col("lambda2_centres"), limit_violations=col("limit_violations"),
     )
 
 
@@ -228,6 +235,12 @@ class RunMetrics:
     deadlock_kind: str | None = None
     #: edges (d <= R) at the end that were not initial edges (None without positions and R)
     edges_formed: int | None = None
+    #: the smallest lambda2 of the robot centres (= min_lambda2 for single integrators; None
+    #: without the column): what the radio sees, where lambda2 is what the filter holds
+    min_lambda2_centres: float | None = None
+    #: actuator limits exceeded (core.record.LIMIT_RTOL), summed over steps and robots (None
+    #: without the column)
+    limit_violations: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The metrics by their stored names (``eps`` and ``d_min`` are the run's config, not
@@ -447,6 +460,9 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
     stuck = None if u is None or u_des is None or not len(t) else deadlock_steps(u, u_des)
     kinds, kind = _kinds(getattr(columns, "holding", None), stuck)
     through, all_through = _through(t, x, crossing)
+    lam_c = getattr(columns, "lambda2_centres", None)
+    lam_c = None if lam_c is None or not np.isfinite(_f(lam_c)).any() else _f(lam_c)
+    limits = getattr(columns, "limit_violations", None)
     return RunMetrics(
         eps=float(eps),
         d_min=float(d_min),
@@ -491,6 +507,8 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
         deadlock_kinds=kinds,
         deadlock_kind=kind,
         edges_formed=_edges_formed(x, R),
+        min_lambda2_centres=None if lam_c is None else float(np.nanmin(lam_c)),
+        limit_violations=None if limits is None or not len(limits) else int(np.sum(_f(limits))),
     )
 
 

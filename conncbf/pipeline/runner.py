@@ -184,7 +184,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], 
             logger = McapLogger(
                 run_dir / "run.mcap",
                 spec.R,
-                spec.x0.shape[1],
+                spec.positions.shape[1],
                 int(cfg.output.flush_every),
                 hz=float(cfg.output.mcap_hz),
                 start_ns=ns_from_iso(m["started"]),

@@ -10,7 +10,7 @@ with :data:`STEPS_COLUMNS`; docs/data.md's column tables are :func:`markdown_tab
 
 from __future__ import annotations
 
-from conncbf.core.record import STEP_FIELDS, Field
+from conncbf.core.record import ROBOT_FIELDS, STEP_FIELDS, Field
 
 TABLES = ("steps", "robots", "distances")
 
@@ -27,15 +27,16 @@ COLUMNS: dict[str, dict[str, tuple[str, str]]] = {
         "step": ("", "step index k"),
         "t": ("s", "time t_k"),
         "robot": ("", "robot index i = 0..N-1"),
-        "x": ("m", "position, x component"),
-        "y": ("m", "position, y component"),
+        "x": ("m", "position (a unicycle's centre), x component"),
+        "y": ("m", "position (a unicycle's centre), y component"),
         "z": ("m", "position, z component (3-D only)"),
-        "ux": ("m/s", "applied (filtered) input, x component"),
+        "ux": ("m/s", "applied (filtered) input, x component (unicycles: of the look-ahead point)"),
         "uy": ("m/s", "applied (filtered) input, y component"),
         "uz": ("m/s", "applied (filtered) input, z component (3-D only)"),
         "ux_des": ("m/s", "desired (task) input, x component"),
         "uy_des": ("m/s", "desired (task) input, y component"),
         "uz_des": ("m/s", "desired (task) input, z component (3-D only)"),
+        **{name: (unit, desc) for name, unit, desc in ROBOT_FIELDS},
     },
     "distances": {
         "step": ("", "step index k"),

@@ -31,7 +31,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from conncbf.core.record import STEP_FIELDS, Field
+from conncbf.core.record import ROBOT_FIELDS, STEP_FIELDS, Field
 from conncbf.core.sim import SimResult
 from conncbf.pipeline.atomic import atomic_path, atomic_write_bytes
 from conncbf.pipeline.schema import COLUMNS, STEP_INDEX, STEPS_COLUMNS, TABLES, markdown_tables
@@ -120,6 +120,11 @@ def robots_table(result: SimResult | _Chunk, k0: int = 0) -> dict[str, pa.Array]
     ):
         flat = arr.reshape(K * N, n)
         for d, name in enumerate(names):
+            cols[name] = pa.array(np.ascontiguousarray(flat[:, d]))
+    robot = getattr(result, "robot", None)
+    if robot is not None:  # unicycles: heading, (v, ω), look-ahead point (core.record.ROBOT_FIELDS)
+        flat = np.asarray(robot, dtype=np.float64).reshape(K * N, len(ROBOT_FIELDS))
+        for d, (name, _unit, _desc) in enumerate(ROBOT_FIELDS):
             cols[name] = pa.array(np.ascontiguousarray(flat[:, d]))
     return cols
 
@@ -235,6 +240,7 @@ class _Chunk:
         self.x = np.asarray([r.x for r in recs])
         self.u = np.asarray([r.u for r in recs])
         self.u_des = np.asarray([r.u_des for r in recs])
+        self.robot = np.asarray([r.robot for r in recs]) if recs and recs[0].robot is not None else None
         for f in STEP_FIELDS:
             setattr(self, f.name, [getattr(r, f.name) for r in recs])
         self.n_steps = len(recs)

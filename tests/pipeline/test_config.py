@@ -85,7 +85,9 @@ def test_overrides_reach_the_library_objects():
         ("robots.R=-1", "robots.R"),
         ("robots.n=1", "robots.n"),
         ("robots.dim=4", "robots.dim"),
-        ("robots.dynamics=unicycle", "robots.dynamics"),
+        ("robots.dynamics=bicycle", "robots.dynamics"),
+        ("robots.v_max=1", "robots.v_max"),
+        ("robots.heading=0", "robots.heading"),
         ("sim.dt=0", "sim.dt"),
         ("sim.T=-1", "sim.T"),
         ("output.mcap_hz=-1", "output.mcap_hz"),
@@ -98,6 +100,42 @@ def test_bad_value_is_one_line_naming_the_key(override, key):
         build(compose([override]))
     msg = str(e.value)
     assert msg.startswith(f"{key}=") and "\n" not in msg, msg
+
+
+@pytest.mark.parametrize(
+    "overrides, key",
+    [
+        (["robots.lookahead=0"], "robots.lookahead"),
+        (["robots.lookahead=2"], "robots.lookahead"),  # d_min + 2l >= R
+        (["robots.v_max=-1"], "robots.v_max"),
+        (["robots.omega_max=0"], "robots.omega_max"),
+        (["robots.wheels=roomba"], "robots.wheels"),
+        (["robots.dim=3"], "robots.dim"),
+        (["robots.heading=inf"], "robots.heading"),
+    ],
+)
+def test_bad_unicycle_value_is_one_line_naming_the_key(overrides, key):
+    with pytest.raises(ParameterError) as e:
+        build(compose(["robots.dynamics=unicycle", *overrides]))
+    msg = str(e.value)
+    assert msg.startswith(f"{key}=") and "\n" not in msg, msg
+
+
+def test_unicycle_start_puts_the_layout_at_the_look_ahead_points():
+    """The layout's points are where the filter acts; the centres sit l behind them at the
+    seeded headings (the same seed: the same headings)."""
+    base = build(compose(["seed=4", "robots.n=5"]))
+    uni = build(compose(["seed=4", "robots.n=5", "robots.dynamics=unicycle", "robots.v_max=0.3",
+                         "robots.wheels=gritsbot"]))
+    assert uni.x0.shape == (5, 3)
+    th = uni.x0[:, 2]
+    np.testing.assert_allclose(uni.x0[:, :2] + 0.05 * np.column_stack([np.cos(th), np.sin(th)]), base.x0,
+                               atol=1e-14)
+    again = build(compose(["seed=4", "robots.n=5", "robots.dynamics=unicycle"]))
+    np.testing.assert_array_equal(again.x0[:, 2], th)
+    fixed = build(compose(["seed=4", "robots.n=5", "robots.dynamics=unicycle", "robots.heading=1.5"]))
+    np.testing.assert_array_equal(fixed.x0[:, 2], 1.5)
+    assert uni.dynamics.wheels is not None and uni.dynamics.wheels.radius == 0.016
 
 
 def test_type_errors_are_caught_at_compose():

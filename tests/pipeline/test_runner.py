@@ -95,3 +95,33 @@ def test_a_failing_run_is_recorded_not_raised(tmp_path):
 def test_a_bad_parameter_inside_a_job_is_recorded(tmp_path):
     _, m = run(tmp_path, [*FAST, "filter.eps=-1"])
     assert m["status"] == "failed" and m["error"].startswith("ParameterError: filter.eps=")
+
+
+@pytest.mark.parametrize("task", ["consensus", "disgregative", "coverage"])
+def test_unicycle_run_records_robots_and_its_guarantees(tmp_path, task):
+    """A unicycle run end to end: robots.parquet carries theta, v, omega and the look-ahead point
+    with units, steps.parquet lambda2 of the points and of the centres; the manifest's metrics
+    agree with the tables evaluated here (limits from v, omega, wheel speeds directly)."""
+    ov = [f"task={task}", "robots.n=4", "seed=2", "sim.dt=0.05", "sim.T=0.5", "robots.dynamics=unicycle",
+          "robots.v_max=0.2", "robots.omega_max=3", "robots.wheels=gritsbot"]
+    d, m = run(tmp_path, ov)
+    assert m["status"] == "completed"
+    rob = pq.read_table(d / "robots.parquet")
+    cols = json.loads(rob.schema.metadata[b"conncbf.columns"])
+    assert {c: cols[c]["unit"] for c in ("theta", "v", "omega", "px", "py")} == {
+        "theta": "rad", "v": "m/s", "omega": "rad/s", "px": "m", "py": "m"}
+    r = rob.to_pydict()
+    K = m["steps"]
+    th, v, w = (np.asarray(r[c]).reshape(K, 4) for c in ("theta", "v", "omega"))
+    x = np.stack([r["x"], r["y"]], axis=1).reshape(K, 4, 2)
+    p = np.stack([r["px"], r["py"]], axis=1).reshape(K, 4, 2)
+    np.testing.assert_allclose(p - x, 0.05 * np.stack([np.cos(th), np.sin(th)], -1), atol=1e-14)
+    over = (np.abs(v) > 0.2 * (1 + 1e-6)) | (np.abs(w) > 3 * (1 + 1e-6))
+    for sgn in (1, -1):
+        over |= np.abs((v + sgn * 0.0525 * w) / 0.016) > 12.5 * (1 + 1e-6)
+    assert not over.any() and m["summary"]["limit_violations"] == 0
+    steps = pq.read_table(d / "steps.parquet").to_pydict()
+    assert m["summary"]["min_lambda2_centres"] == min(steps["lambda2_centres"])
+    assert m["summary"]["min_lambda2"] == min(steps["lambda2"]) >= 0.1 - 1e-9
+    dmin = min(np.linalg.norm(x[k, i] - x[k, j]) for k in range(K) for i, j in itertools.combinations(range(4), 2))
+    assert m["summary"]["min_distance"] == pytest.approx(dmin, rel=1e-12) and dmin >= 0.5 - 1e-9

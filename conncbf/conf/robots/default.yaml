@@ -2,7 +2,13 @@
 #   n          number of robots (default: 4)
 #   dim        2 or 3 (default: 2)
 #   R          communication range [m] (default: 4.0)
-#   dynamics   single_integrator: eq. (sinint), the only dynamics of the paper
+#   dynamics   single_integrator: eq. (sinint), the paper's | unicycle: differential drive (x, y, theta),
+#              filtered at the look-ahead point (conncbf/core/dynamics.py) (default: single_integrator)
+#   lookahead  unicycle: look-ahead distance l [m]; collision distance on the points d_min + 2l (default: 0.05)
+#   v_max      unicycle: |v| <= v_max [m/s], hard (null: no limit)
+#   omega_max  unicycle: |omega| <= omega_max [rad/s], hard (null: no limit)
+#   wheels     unicycle: wheel-speed limits of a preset, gritsbot (r 0.016 m, axle 0.105 m, 12.5 rad/s) (null: none)
+#   heading    unicycle: every start heading [rad] (null: seeded uniform in [-pi, pi)); the layout places the points
 #   layout     random | grid | circle | explicit | a named paper layout (default: random)
 #   spacing    grid spacing [m] (default: 1.0)
 #   radius     circle radius [m] (default: 2.0)
