@@ -64,6 +64,7 @@ nav:
       - studies/index.md
       - Global h(x) vs h_local: studies/global_vs_local.md
       - The narrow passage: studies/passage.md
+      - Single integrators vs unicycles: studies/unicycle.md
   - Benchmarks: benchmarks.md
   - Changelog: changelog.md
   - API reference:

@@ -12,6 +12,10 @@ constraint per pair, rebuilt every step) is timed on states of the same run in t
 
     PYTHONPATH=. python -m benchmarks.bench_steps --baseline e0e29e3 --repeats 5 --calls
 
+``--variant OVERRIDES`` (repeatable; space-separated Hydra overrides, e.g. ``robots=unicycle``)
+adds the working tree with those overrides appended to every experiment, interleaved with the
+rest; its rows' commit reads ``<commit> [OVERRIDES]``.
+
 ``--markdown`` prints the table as benchmarks/README.md holds it: one row per (code, experiment,
 solver) with the machine (CPU model, cores), the date (UTC) and the commit of the code measured
 (``+dirty`` for a working tree with uncommitted changes), so a row can be pasted as it is.
@@ -44,15 +48,18 @@ try:
 except ImportError:  # a baseline from before the config split
     from conncbf.pipeline.config import build
 from conncbf.pipeline.config import compose_many
-exps, solvers, calls, cvx = json.loads(sys.argv[1])
+exps, solvers, calls, cvx, extra = json.loads(sys.argv[1])
 out = []
 for name in exps:
     for solver_path in solvers:
         solver = solver_path
-        over = [f"paper={name}", f"filter.solver={solver}"]
+        over = [f"paper={name}", f"filter.solver={solver}", *extra]
         (cfg,) = compose_many([over])
         spec = build(cfg)
-        mk = lambda: SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0)
+        if extra:  # a variant (robots=unicycle, ...): the run's own filter, with its dynamics
+            mk = spec.filter
+        else:
+            mk = lambda: SafetyFilter(spec.controller, spec.R, spec.params, initial_x=spec.x0)
         r = simulate(spec.x0, spec.task, mk(), spec.dt, spec.T)
         row = {"experiment": name, "solver": solver, "ms": 1e3 * r.wall_s / r.n_steps, "steps": r.n_steps,
                "retries_per_step": float(r.discrete_retries.mean())}
@@ -145,10 +152,11 @@ def render(rows: list[list[str]], markdown: bool) -> str:
     return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, width)).rstrip() for r in [COLUMNS, *rows])
 
 
-def _sample(tree: Path, exps: list[str], solvers: list[str], calls: bool, cvx: int) -> list[dict]:
+def _sample(tree: Path, exps: list[str], solvers: list[str], calls: bool, cvx: int,
+            extra: list[str] | None = None) -> list[dict]:
     env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{ROOT}", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
     p = subprocess.run(
-        [sys.executable, "-c", _CHILD, json.dumps([exps, solvers, calls, cvx])],
+        [sys.executable, "-c", _CHILD, json.dumps([exps, solvers, calls, cvx, extra or []])],
         env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True, check=False,
     )
     line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT")), None)
@@ -165,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--solvers", default="auto,clarabel", help="filter.solver values for the new code")
     ap.add_argument("--calls", action="store_true", help="also count Python calls per step (cProfile)")
     ap.add_argument("--cvxpy-states", type=int, default=15, help="disgregative_40 states for cvxpy (0: off)")
+    ap.add_argument("--variant", action="append", default=[],
+                    help="the working tree with these space-separated overrides appended (repeatable)")
     ap.add_argument("--markdown", action="store_true",
                     help="print the table in Markdown, as benchmarks/README.md holds it")
     a = ap.parse_args(argv)
@@ -175,15 +185,17 @@ def main(argv: list[str] | None = None) -> int:
     solvers = [s for s in a.solvers.split(",") if s]
     samples: dict[tuple[str, str, str, str], list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        trees = [("new", ROOT, solvers)]
+        trees: list[tuple[str, Path, list[str], list[str]]] = [("new", ROOT, solvers, [])]
         if a.baseline:
-            trees.insert(0, (a.baseline, _tree(a.baseline, Path(tmp)), ["auto"]))
+            trees.insert(0, (a.baseline, _tree(a.baseline, Path(tmp)), ["auto"], []))
+        trees += [(v, ROOT, solvers, v.split()) for v in a.variant]
         for rep in range(a.repeats):
-            for label, tree, solv in trees:
+            for label, tree, solv, extra in trees:
                 first = rep == 0
-                for row in _sample(tree, exps, solv, a.calls and first, a.cvxpy_states if label == "new" else 0):
+                for row in _sample(tree, exps, solv, a.calls and first, a.cvxpy_states if label == "new" else 0, extra):
                     samples.setdefault((label, row["experiment"], row["solver"]), []).append(row)
-    commits = {"new": commit(None), **({a.baseline: commit(a.baseline)} if a.baseline else {})}
+    commits = {"new": commit(None), **({a.baseline: commit(a.baseline)} if a.baseline else {}),
+               **{v: f"{commit(None)} [{v}]" for v in a.variant}}
     day = datetime.datetime.now(datetime.UTC).date().isoformat()
     print(render(table_rows(samples, commits, machine(), day), a.markdown))
     return 0

@@ -6,7 +6,8 @@
   maintained ``foxglove-schemas-protobuf`` package): one entity ``"swarm"`` in frame ``"world"``
   with the robots as ``spheres`` and the communication edges (pairs with ``d_ij <= R``, from
   :func:`conncbf.core.graph.edges`) as one ``LINE_LIST`` line primitive whose ``points`` are the
-  robot positions and whose ``indices`` are the pairs ``[i0, j0, i1, j1, ...]``.
+  robot positions and whose ``indices`` are the pairs ``[i0, j0, i1, j1, ...]``; unicycles
+  (records with a heading) add one ``arrows`` primitive per robot at its centre, yawed to θ.
 * ``/metrics`` -- ``conncbf.Metrics`` (JSON, schema encoding ``jsonschema``): ``step``, every
   field of :data:`conncbf.core.record.STEP_FIELDS` and ``n_edges``. The JSON Schema is generated
   from ``STEP_FIELDS`` (:func:`metrics_schema`); non-finite values of nullable fields are ``null``.
@@ -60,6 +61,8 @@ ROBOT_SIZE = 0.3  # sphere diameter (m)
 EDGE_THICKNESS = 0.04  # m
 OBSTACLE_COLOR = (0.45, 0.45, 0.45, 0.9)
 OBSTACLE_HEIGHT = 0.3  # m: the extrusion of 2-D obstacles
+HEADING_COLOR = (0.85, 0.33, 0.1, 1.0)
+HEADING_LENGTH = 0.3  # m: a unicycle's heading arrow (shaft + head)
 
 # --------------------------------------------------------------------------- JSON schemas
 
@@ -205,8 +208,9 @@ class _Scene:
     ~2N nested messages afresh costs ~6x more). The obstacles (if any) are a second entity,
     ``obstacles``, in every message, so a viewer that seeks shows them at any time."""
 
-    def __init__(self, n_robots: int, R: float, obstacles: Any = None) -> None:
+    def __init__(self, n_robots: int, R: float, obstacles: Any = None, oriented: bool = False) -> None:
         self.n = n_robots
+        self.oriented = oriented
         self.msg = SceneUpdate()
         self._stamps = []
         if obstacles is not None and obstacles.m:
@@ -229,8 +233,16 @@ class _Scene:
             line.points.add()
         self._line = line
         self._pos = [(s.pose.position, p) for s, p in zip(ent.spheres, line.points)]
+        self._arrows = []
+        if oriented:  # unicycles: an arrow along each heading, at the robot's centre
+            for _ in range(n_robots):
+                a = ent.arrows.add(shaft_length=0.7 * HEADING_LENGTH, head_length=0.3 * HEADING_LENGTH,
+                                   shaft_diameter=0.04, head_diameter=0.1)
+                a.color.r, a.color.g, a.color.b, a.color.a = HEADING_COLOR
+                self._arrows.append(a.pose)
 
-    def fill(self, x: np.ndarray, E: np.ndarray, t_ns: int) -> SceneUpdate:
+    def fill(self, x: np.ndarray, E: np.ndarray, t_ns: int, theta: np.ndarray | None = None) -> SceneUpdate:
+        """Write the positions ``x``, edges ``E``, time and (oriented scenes) headings ``theta``."""
         p = _xyz(x)
         if not np.isfinite(p).all():
             raise ValueError("/scene: non-finite robot position")
@@ -240,6 +252,12 @@ class _Scene:
             a.z = b.z = pz
         del self._line.indices[:]
         self._line.indices.extend(np.asarray(E, dtype=np.int64).reshape(-1).tolist())
+        if self._arrows:
+            if theta is None or not np.isfinite(theta).all():
+                raise ValueError("/scene: an oriented scene needs finite headings")
+            for pose, (px, py, pz), th in zip(self._arrows, p.tolist(), np.asarray(theta, dtype=float).tolist()):
+                pose.position.x, pose.position.y, pose.position.z = px, py, pz
+                pose.orientation.z, pose.orientation.w = math.sin(0.5 * th), math.cos(0.5 * th)
         self._n_edges.value = str(len(E))
         self._stamp.FromNanoseconds(t_ns)
         for s in self._stamps:
@@ -351,9 +369,11 @@ class McapLogger:
         t_ns = self.start_ns + round(t * 1e9)
         x = np.asarray(rec.x, dtype=float)
         E = edges(x, self.R)
-        if self._scene is None or self._scene.n != x.shape[0]:
-            self._scene = _Scene(x.shape[0], self.R, self.obstacles)
-        scene = self._scene.fill(x, E, t_ns).SerializeToString()
+        robot = getattr(rec, "robot", None)
+        theta = None if robot is None else np.asarray(robot)[:, 0]  # ROBOT_FIELDS[0]: the heading
+        if self._scene is None or self._scene.n != x.shape[0] or self._scene.oriented != (theta is not None):
+            self._scene = _Scene(x.shape[0], self.R, self.obstacles, oriented=theta is not None)
+        scene = self._scene.fill(x, E, t_ns, theta).SerializeToString()
         metrics: dict[str, Any] = {"step": int(k)}
         for name, conv in _METRIC_CONVERTERS:
             metrics[name] = conv(getattr(rec, name))

@@ -471,3 +471,28 @@ def test_scene_obstacles_in_3d_lie_along_their_segment():
     cyl = o.cylinders[0]
     assert cyl.size.z == pytest.approx(3.0) and cyl.size.x == pytest.approx(0.4)
     assert _rotate(cyl.pose.orientation, np.array([0.0, 0.0, 1.0])) == pytest.approx(np.array([1.0, 2.0, 2.0]) / 3.0)
+
+
+def test_unicycle_scene_has_an_arrow_along_each_heading(tmp_path):
+    """Arrows at the centres, yawed to the recorded heading: the quaternion's yaw, recovered with
+    atan2(2wz, 1 − 2z²), is θ; spheres stay at the centres."""
+    from conncbf.core.dynamics import Unicycle
+
+    path = tmp_path / "uni.mcap"
+    logger = McapLogger(path, R=R, dim=2, flush_every=5, start_ns=START)
+    dyn = Unicycle(0.05, v_max=0.5, omega_max=4.0)
+    x0 = Unicycle.from_points(circle4(2), np.array([0.1, 2.0, -1.0, 3.0]), 0.05)
+    flt = SafetyFilter("global", R, FilterParams(d_min=1.0), dynamics=dyn)
+    result = simulate(x0, make_task("disgregative", R=R), flt, dt=0.05, T=0.5, on_step=logger.on_step)
+    logger.close(ok=True)
+    scenes = read_mcap(path)["/scene"]
+    assert len(scenes) == result.n_steps
+    for k in (0, result.n_steps - 1):
+        arrows = scenes[k].entities[0].arrows
+        assert len(arrows) == 4
+        yaw = [np.arctan2(2 * a.pose.orientation.w * a.pose.orientation.z, 1 - 2 * a.pose.orientation.z ** 2)
+               for a in arrows]
+        np.testing.assert_allclose(np.angle(np.exp(1j * (np.array(yaw) - result.robot[k, :, 0]))), 0, atol=1e-12)
+        pos = np.array([[a.pose.position.x, a.pose.position.y] for a in arrows])
+        np.testing.assert_allclose(pos, result.x[k], atol=1e-15)
+        np.testing.assert_allclose(sphere_xyz(scenes[k])[:, :2], result.x[k], atol=1e-15)
