@@ -8,7 +8,10 @@ closer than ``d*(max ‖u_i‖)`` (and every local edge) against the solution, a
 and solves again until none is: that ``u`` is optimal for a relaxation of the full QP and feasible
 for it, hence the optimum of the QP with all N(N−1)/2 pairs. Obstacle rows
 (:mod:`conncbf.core.obstacles`; N·M of them, M obstacles) are generated the same way: every one is
-evaluated on each solution and the violated ones join the next solve.
+evaluated on each solution and the violated ones join the next solve. A unicycle's limit rows
+(:meth:`conncbf.core.dynamics.Unicycle.limit_rows`, hard, 4–8 per robot) likewise: each is
+evaluated on every solution, so none is ever left out of the optimum, but only those that bind
+(last step's, or the violated ones) make the QP larger.
 """
 
 from __future__ import annotations
@@ -84,6 +87,7 @@ class WarmStart:
     pairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.intp))  # collision
     local: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # local edges
     obstacle: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # (robot, obstacle) rows
+    limit: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # actuator limit rows
     fixed: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.intp))  # connectivity rows
     speed: float = 0.0
     ready: bool = False  # a solved step exists
@@ -136,6 +140,8 @@ class RowGenerator:
     #: the pair geometry of ``x`` (:class:`~conncbf.core.graph.DenseGeometry`, small teams): the
     #: candidate searches of every round read its distances instead of recomputing them
     geometry: DenseGeometry | None = None
+    #: every actuator limit row at ``x`` (kind ``limit``, hard; None: no limits)
+    limit: Constraints | None = None
     with_collision: bool = field(init=False)  # d_min > 0: collision rows exist
     #: the local rows as built, before any sampled-data tightening of ``local``
     base_local: PairRows | None = field(init=False)
@@ -226,6 +232,33 @@ class RowGenerator:
         """Indices of the obstacle rows ``u`` violates."""
         assert self.obstacle is not None
         return np.flatnonzero(_violated(self.obstacle.residual(u), self.obstacle.b))
+
+    def limit_start(self, u_des: np.ndarray, warm: WarmStart) -> np.ndarray:
+        """First limit rows: last step's binding ones, or on a cold start those ``u_des`` violates."""
+        if self.limit is None:
+            return np.zeros(0, dtype=np.intp)
+        if warm.ready:
+            return warm.limit[warm.limit < self.limit.m]
+        return np.flatnonzero(_violated(self.limit.residual(u_des), self.limit.b))
+
+    def limit_blocks(self, lim: np.ndarray) -> list[Constraints]:
+        """The limit rows ``lim`` (ascending) as a block (none without limits): ``Constraints.select``
+        without its ``isin``, as each limit row is two consecutive entries (one robot's u_x, u_y)."""
+        c = self.limit
+        if c is None:
+            return []
+        idx = np.asarray(lim, dtype=np.intp)
+        two = np.empty(2 * idx.size, dtype=np.intp)
+        two[0::2] = 2 * idx
+        two[1::2] = 2 * idx + 1
+        rows = np.repeat(np.arange(idx.size), 2)
+        return [Constraints(c.kind, rows, c.cols[two], c.vals[two], c.b[idx], c.h[idx], c.n_vars, None)]
+
+    def new_limits(self, u: np.ndarray, lim: np.ndarray) -> np.ndarray:
+        """Limit rows not in ``lim`` that ``u`` violates (every row is evaluated)."""
+        if self.limit is None:
+            return lim[:0]
+        return np.setdiff1d(np.flatnonzero(_violated(self.limit.residual(u), self.limit.b)), lim)
 
     def start(self, u_des: np.ndarray, warm: WarmStart) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """First pairs, local edges and obstacle rows: last step's binding rows, or on a cold

@@ -116,6 +116,10 @@ class _Tightening:
         return _Tightening(local=np.zeros_like(self.local), obst=np.zeros_like(self.obst))
 
 
+#: no row indices (a shared, read-only empty array)
+_NO_INDICES = np.zeros(0, dtype=np.intp)
+_NO_INDICES.flags.writeable = False
+
 #: no margins (a shared, read-only empty array)
 _NO_MARGINS = np.zeros(0)
 _NO_MARGINS.flags.writeable = False
@@ -266,16 +270,15 @@ class SafetyFilter:
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         blocks, cones = self._connectivity(st, u_des)
         eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
+        # hard (not a soft kind); every one is checked on every solution (RowGenerator.new_limits)
         limits = dyn.limit_rows(self._robot) if dyn is not SINGLE_INTEGRATOR else None
-        if limits is not None:
-            blocks = [*blocks, limits]  # hard (not a soft kind), in every solve of the step
         p = self.params
         local = local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
         obst = None
         if ost is not None:
             assert self.obstacles is not None
             obst = obstacle_constraints(x, self.obstacles, self.robot_radius, p.alpha, p.k_collision, state=ost)
-        gen = RowGenerator(x, p, local, obst, geometry=st.geo)
+        gen = RowGenerator(x, p, local, obst, geometry=st.geo, limit=limits)
         verify = p.discrete == "verify" and self.dt is not None
         res = None
         mu = self._carried if verify else _Tightening()
@@ -396,7 +399,8 @@ class SafetyFilter:
         schedules the next attempt.
         """
         fixed: list[Constraints | PairRows] = [*blocks, *([gen.local] if gen.local is not None else []),
-                                               *([gen.obstacle] if gen.obstacle is not None else [])]
+                                               *([gen.obstacle] if gen.obstacle is not None else []),
+                                               *([gen.limit] if gen.limit is not None else [])]
         n_conn = sum(blk.m for blk in blocks)
         warm_rows = self.warm.fixed_rows(n_conn, gen.local.m if gen.local is not None else 0)
         res, cand = self._guess_speed_bound(gen, u_des, fixed, warm_rows, cones)
@@ -467,15 +471,22 @@ class SafetyFilter:
         """Constraint generation over collision pairs and local edges (exact, see
         :mod:`conncbf.core.control.rows`): start from last step's binding rows, add the violated
         ones after each solve, stop when none is violated. The cone blocks (eigenspace LMI) are in
-        every solve; the residual checks use each solve's u."""
+        every solve; the residual checks use each solve's u. Limit rows (unicycles) are generated
+        the same way: every one is evaluated on each solution."""
         active, loc, obs = gen.start(u_des, self.warm)
+        limited = gen.limit is not None
+        lim = gen.limit_start(u_des, self.warm) if limited else _NO_INDICES
         seen: set[tuple[int, int]] = {(int(a), int(b)) for a, b in active.tolist()}
         for _ in range(MAX_GENERATION_ROUNDS):
-            res = self._solve(u_des, blocks + gen.blocks(active, loc, obs), cones, relax=relax)
+            rows = blocks + gen.blocks(active, loc, obs)
+            res = self._solve(u_des, rows + gen.limit_blocks(lim) if limited else rows, cones, relax=relax)
             if not res.found:
                 break
             new, new_loc, new_obs = gen.new_rows(res.u, seen, loc, obs)
-            if not new and not new_loc.size and not new_obs.size:
+            new_lim = gen.new_limits(res.u, lim) if limited else _NO_INDICES
+            if new_lim.size:
+                lim = np.union1d(lim, new_lim)
+            if not new and not new_loc.size and not new_obs.size and not new_lim.size:
                 break
             seen.update(tuple(q) for q in new)
             if new:
@@ -489,9 +500,13 @@ class SafetyFilter:
             active = gen.candidates(U) if gen.with_collision else active
             loc = np.arange(gen.local.m) if gen.local is not None else loc
             obs = np.arange(gen.obstacle.m) if gen.obstacle is not None else obs
-            res = self._solve(u_des, blocks + gen.blocks(active, loc, obs), cones, relax=relax)
+            lim = np.arange(gen.limit.m) if gen.limit is not None else lim
+            res = self._solve(u_des, blocks + gen.blocks(active, loc, obs) + gen.limit_blocks(lim), cones, relax=relax)
         if res.found:
             self.warm.remember(res, active, loc, obs)
+            if limited:
+                b_lim = res.binding("limit")
+                self.warm.limit = lim[b_lim - res.offset("limit")] if b_lim.size else lim[:0]
         return res
 
     def _solve(

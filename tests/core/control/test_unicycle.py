@@ -122,3 +122,43 @@ def test_single_integrator_records_its_points_as_centres():
     a = simulate(x0, make_task("disgregative", R=R), SafetyFilter("global", R, FilterParams()), dt=0.02, T=0.4)
     np.testing.assert_allclose(a.lambda2_centres, [_lambda2(x) for x in a.x], atol=1e-10)
     assert a.robot is None and a.limit_violations.sum() == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_generated_limit_rows_give_the_qp_with_every_row(seed):
+    """Limit rows enter by constraint generation; the result is the optimum of the QP with every
+    limit and collision row, solved here independently by SLSQP from the rows written out by hand."""
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(seed)
+    N = 5
+    p = np.array([[0.0, 0.0], [0.7, 0.1], [1.4, -0.2], [0.3, 0.8], [1.1, 0.9]])
+    th = rng.uniform(-math.pi, math.pi, N)
+    x0 = Unicycle.from_points(p, th, L)
+    dyn = Unicycle(L, v_max=0.3, omega_max=2.0, wheels=GRITSBOT)
+    flt = SafetyFilter("none", R, FilterParams(d_min=D_MIN, discrete="off"), dynamics=dyn)
+    flt.reset(x0)
+    u_des = rng.normal(scale=0.6, size=(N, 2))
+    u = flt.step(x0, u_des).u
+    d_pts = D_MIN + 2 * L
+    cons = []
+    for i in range(N):
+        for j in range(i + 1, N):
+            dij = p[i] - p[j]
+            cons.append(lambda z, i=i, j=j, dij=dij: 2 * dij @ (z[2 * i:2 * i + 2] - z[2 * j:2 * j + 2])
+                        + (dij @ dij - d_pts**2))
+    e = np.column_stack([np.cos(th), np.sin(th)])
+    n = np.column_stack([-np.sin(th), np.cos(th)])
+    for i in range(N):
+        for w, beta in ((e[i], 0.3), (n[i], L * 2.0), (e[i] + 0.105 / (2 * L) * n[i], 0.016 * 12.5),
+                        (e[i] - 0.105 / (2 * L) * n[i], 0.016 * 12.5)):
+            cons.append(lambda z, i=i, w=w, beta=beta: beta - w @ z[2 * i:2 * i + 2])
+            cons.append(lambda z, i=i, w=w, beta=beta: beta + w @ z[2 * i:2 * i + 2])
+    ref = minimize(lambda z: 0.5 * np.sum((z - u_des.ravel()) ** 2), np.zeros(2 * N), jac=lambda z: z - u_des.ravel(),
+                   constraints=[{"type": "ineq", "fun": c} for c in cons], method="SLSQP",
+                   options={"ftol": 1e-14, "maxiter": 500})
+    assert ref.success
+    np.testing.assert_allclose(u.ravel(), ref.x, atol=1e-6)
+    assert min(c(u.ravel()) for c in cons) >= -1e-9
+    n_pairs = N * (N - 1) // 2
+    assert min(c(ref.x) for c in cons[n_pairs:]) < 1e-8  # a limit binds: the test exercises them
