@@ -37,6 +37,7 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     "n": ("config", "robots", "n"),
     "dim": ("config", "robots", "dim"),
     "R": ("config", "robots", "R"),
+    "dynamics": ("config", "robots", "dynamics"),
     "seed": ("config", "seed"),
     "eps": ("config", "filter", "eps"),
     "d_min": ("config", "filter", "d_min"),
@@ -48,6 +49,8 @@ COLUMNS: dict[str, tuple[str, ...]] = {
     "min_lambda2": ("summary", "min_lambda2"),
     "min_distance": ("summary", "min_distance"),
     "final_H": ("summary", "final_H"),
+    "min_lambda2_centres": ("summary", "min_lambda2_centres"),
+    "limit_violations": ("summary", "limit_violations"),
     "disconnect_time": ("summary", "disconnect_time"),
     "time_to_enter_C": ("summary", "time_to_enter_C"),
     "max_slack": ("summary", "max_slack"),
@@ -72,6 +75,7 @@ SCHEMA: dict[str, Any] = {
     "n": pl.Int64,
     "dim": pl.Int64,
     "R": pl.Float64,
+    "dynamics": pl.String,
     "seed": pl.Int64,
     "eps": pl.Float64,
     "d_min": pl.Float64,
@@ -83,6 +87,8 @@ SCHEMA: dict[str, Any] = {
     "min_lambda2": pl.Float64,
     "min_distance": pl.Float64,
     "final_H": pl.Float64,
+    "min_lambda2_centres": pl.Float64,
+    "limit_violations": pl.Int64,
     "disconnect_time": pl.Float64,
     "time_to_enter_C": pl.Float64,
     "max_slack": pl.Float64,
@@ -100,7 +106,7 @@ SCHEMA: dict[str, Any] = {
     "path": pl.String,
 }
 #: parameters attached to every step row by :func:`load`
-PARAMS = ("experiment", "task", "controller", "n", "dim", "R", "seed", "eps", "d_min", "alpha", "gain", "dt", "T")
+PARAMS = ("experiment", "task", "controller", "n", "dim", "R", "dynamics", "seed", "eps", "d_min", "alpha", "gain", "dt", "T")
 
 
 def _get(d: Any, path: tuple[str, ...]) -> Any:
