@@ -6,7 +6,8 @@ approach through Control Barrier Functions" (ICRA 2020).
 The public surface (:data:`__all__`): the safety filter of eq. (qp) and its parameters
 (:class:`SafetyFilter`, :class:`FilterParams`, the :class:`Filter` protocol, :class:`FilterStep`,
 :data:`CONTROLLERS`), the simulator (:func:`simulate`, :class:`SimResult`), the tasks
-(:func:`make_task` and the task classes), λ2 and its gradient (:func:`fiedler`,
+(:func:`make_task` and the task classes), the motion models (:class:`SingleIntegrator`,
+:class:`Unicycle`, :func:`make_dynamics`), λ2 and its gradient (:func:`fiedler`,
 :func:`lambda2_gradient`), the errors, and the stored-run readers :func:`load` / :func:`catalog`.
 Everything else is importable under its module (``conncbf.core.qp``, ``conncbf.core.cbf``, ...).
 
@@ -36,6 +37,9 @@ _PUBLIC: dict[str, str] = {
     "Disgregative": "conncbf.core.tasks",
     "Task": "conncbf.core.tasks",
     "make_task": "conncbf.core.tasks",
+    "SingleIntegrator": "conncbf.core.dynamics",
+    "Unicycle": "conncbf.core.dynamics",
+    "make_dynamics": "conncbf.core.dynamics",
     "fiedler": "conncbf.core.graph",
     "lambda2_gradient": "conncbf.core.graph",
     "ConnCBFError": "conncbf.errors",
@@ -47,6 +51,7 @@ _PUBLIC: dict[str, str] = {
 
 if TYPE_CHECKING:
     from conncbf.core.control import CONTROLLERS, Filter, FilterParams, FilterStep, SafetyFilter
+    from conncbf.core.dynamics import SingleIntegrator, Unicycle, make_dynamics
     from conncbf.core.graph import fiedler, lambda2_gradient
     from conncbf.core.sim import SimResult, simulate
     from conncbf.core.tasks import Consensus, Coverage, Disgregative, Task, make_task
@@ -83,11 +88,14 @@ __all__ = [
     "ParameterError",
     "SafetyFilter",
     "SimResult",
+    "SingleIntegrator",
     "Task",
+    "Unicycle",
     "catalog",
     "fiedler",
     "lambda2_gradient",
     "load",
+    "make_dynamics",
     "make_task",
     "simulate",
 ]
