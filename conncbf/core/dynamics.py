@@ -23,8 +23,8 @@ point input held for one step, and which input rows its actuators impose.
 
 Actuator limits are linear in ``u`` at a fixed heading (the map is linear in ``u``), so they are
 hard rows ``G u ≥ b`` of kind ``"limit"`` (:meth:`Unicycle.limit_rows`): never relaxed (not in
-:data:`conncbf.core.qp.problem.SOFT_KINDS`) and never left out by constraint generation (the
-filter puts every limit row in every QP). They are symmetric about ``u = 0``, so the sampled-data
+:data:`conncbf.core.qp.problem.SOFT_KINDS`) and never left out of the optimum (constraint
+generation evaluates every limit row on every solution, :mod:`conncbf.core.control.rows`). They are symmetric about ``u = 0``, so the sampled-data
 fallback's ``s·u`` (``0 ≤ s ≤ 1``) and ``u = 0`` satisfy them whenever ``u`` does; ``u = 0`` gives
 ``v = ω = 0``: the robot, and so its point, stays where it is (``x⁺ = x``), which is the argument
 of the filter's "held" fallback.
