@@ -79,7 +79,7 @@ STEP_FIELDS: tuple[Field, ...] = (
         "holding",
         "str",
         "",
-        "row kinds with a positive multiplier at the solution, '+'-joined (connectivity, local, collision, obstacle;"
+        "row kinds with a positive multiplier at the solution, '+'-joined (connectivity, local, collision, obstacle, limit;"
         " cone blocks -- the eigenspace LMI, the speed limit -- not counted)",
     ),
     Field(

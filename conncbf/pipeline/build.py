@@ -185,17 +185,19 @@ def check_steps(dt: float, T: float) -> None:
         raise ParameterError("sim.T", T, f"must be a multiple of sim.dt = {dt} (T/dt = {k:.6g})")
 
 
-def check_start(x0: np.ndarray, d_min: float, allow: bool) -> None:
+def check_start(x0: np.ndarray, d_min: float, allow: bool, pad: float = 0.0) -> None:
     """No two robots start closer than ``filter.d_min`` (the collision distance), nor on top of each
-    other, unless ``checks.allow_collision_start=true``."""
+    other, unless ``checks.allow_collision_start=true``. ``x0`` are the filter's points and
+    ``d_min`` their distance: for unicycles ``filter.d_min + pad`` (``pad = 2l``)."""
     if allow or x0.shape[0] < 2:
         return
     d = float(np.sqrt(min(((x0[i + 1:] - x0[i]) ** 2).sum(axis=1).min() for i in range(x0.shape[0] - 1))))
     if d <= 0 or d < d_min:
         raise ParameterError(
             "robots.positions", f"min distance {d:.4g}",
-            f"two robots start inside the collision distance filter.d_min = {d_min:g} "
-            "(checks.allow_collision_start=true to run anyway)",
+            f"two robots start inside the collision distance filter.d_min = {d_min - pad:g}"
+            + (f" (+ 2 robots.lookahead: {d_min:g} between look-ahead points) " if pad else " ")
+            + "(checks.allow_collision_start=true to run anyway)",
         )
 
 
@@ -258,7 +260,7 @@ def build(cfg: DictConfig) -> RunSpec:
     task = make_task(t.name, float(r.R), **task_params)
     state = start_state(x0, dyn, r.heading, int(cfg.seed))
     validate_setup(state, float(r.R), params, float(s.dt), float(s.T), cfg.controller.name, dyn)
-    check_start(x0, d_pts, allow)
+    check_start(x0, d_pts, allow, d_pts - params.d_min)
     check_clear_start(x0, obstacles, rr + dyn.lookahead, allow)
     return RunSpec(state, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T), obstacles, rr,
                    cross if math.isfinite(cross) else None, dyn)

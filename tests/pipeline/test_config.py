@@ -274,3 +274,14 @@ def test_size_refusals_name_robots_n_or_the_step_count(monkeypatch, overrides, k
         build(compose(overrides))
     msg = str(e.value)
     assert msg.startswith(f"{key}=") and "\n" not in msg and "estimated" in msg, msg
+
+
+def test_unicycle_start_too_close_names_the_points_distance():
+    """Points 0.55 m apart: enough for single integrators at d_min = 0.5, not for unicycles, whose
+    points must be d_min + 2l = 0.6 m apart."""
+    pos = "robots.positions=[[0,0],[0.55,0],[1.1,0]]"
+    base = ["robots.n=3", "robots.layout=explicit", pos, "filter.d_min=0.5"]
+    build(compose(base))
+    with pytest.raises(ParameterError) as e:
+        build(compose([*base, "robots.dynamics=unicycle"]))
+    assert str(e.value).startswith("robots.positions=") and "0.6 between look-ahead points" in str(e.value)
