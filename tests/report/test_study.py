@@ -214,3 +214,22 @@ def test_study_figures_compile(tmp_path):
         pytest.fail("no LaTeX toolchain on PATH (texlive-latex-base texlive-pictures texlive-latex-extra latexmk)")
     res = build_report(_seeds(tmp_path / "sweep", 5), tmp_path / "rep", png=False, pdf=True)
     assert res.pdf is not None and res.pdf.read_bytes()[:5] == b"%PDF-", "\n".join(res.notes)
+
+
+def test_unicycle_sweep_reports_centres_and_limits(tmp_path):
+    """robots.dynamics swept like any key: summary.md gains λ2 of the centres and the limits
+    exceeded, with the values of the runs' own steps tables."""
+    d = tmp_path / "sweep-u"
+    d.mkdir()
+    base = ["task=disgregative", "robots.n=4", "seed=1", "sim.dt=0.05", "sim.T=0.5", "output.mcap=false",
+            "output.distances=false", "robots.v_max=0.5"]
+    (d / "sweep.json").write_text(json.dumps({"overrides": [*base, "robots.dynamics=unicycle"]}))
+    o = [*base, "robots.dynamics=unicycle"]
+    assert execute(compose(o), d / "robots.dynamics=unicycle", "sweep-u/robots.dynamics=unicycle", o)["status"] == "completed"
+    res = build_report(d, tmp_path / "rep", pdf=False, png=False, kind="study")
+    md = (res.out / "summary.md").read_text()
+    assert "min_lambda2_centres [1]" in md and "limit_violations [1]" in md
+    steps = pq.read_table(d / "robots.dynamics=unicycle" / "steps.parquet").to_pydict()
+    row = {r["metric"]: r for r in res.study.table}
+    assert row["min_lambda2_centres"]["mean"] == pytest.approx(min(steps["lambda2_centres"]), rel=1e-12)
+    assert row["limit_violations"]["mean"] == sum(steps["limit_violations"]) == 0

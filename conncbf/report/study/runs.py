@@ -39,7 +39,11 @@ METRICS: tuple[tuple[str, str, bool, str], ...] = (
     ("through_fraction", "1", False, "fraction through"),
     ("time_all_through", "s", True, "time all through"),
     ("edges_formed", "1", False, "edges formed"),
+    ("min_lambda2_centres", "1", False, "min λ2 of the robot centres"),
+    ("limit_violations", "1", True, "actuator limits exceeded (step × robot × limit)"),
 )
+#: the metrics of unicycle runs (conncbf/core/dynamics.py): in summary.md when a run is one
+UNICYCLE_METRICS = ("min_lambda2_centres", "limit_violations")
 #: run metrics that need the positions, which the steps table does not hold: read from the
 #: manifest's summary (written by the runner from the full result)
 FROM_SUMMARY = ("through_fraction", "time_all_through", "edges_formed", "deadlock_kinds", "deadlock_kind")
@@ -226,4 +230,4 @@ def is_paper_set(paths: Runs | list[RunData]) -> tuple[bool, list[str]]:
     return not diffs, notes
 
 
-__all__ = ["METRICS", "SERIES", "StudyRun", "is_paper_set", "load_study", "paper_differences", "swept_keys"]
+__all__ = ["METRICS", "SERIES", "UNICYCLE_METRICS", "StudyRun", "is_paper_set", "load_study", "paper_differences", "swept_keys"]

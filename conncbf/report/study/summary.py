@@ -15,6 +15,7 @@ from typing import Any
 from conncbf.report import summary
 from conncbf.report.result import Report, StudyTables
 from conncbf.report.study.figures import SMALL_N
+from conncbf.report.study.runs import UNICYCLE_METRICS
 from conncbf.report.study.tables import UNITS
 
 WARN = "⚠"
@@ -67,7 +68,10 @@ def summary_md(res: Report, n_runs: int) -> str:
          f"method {'/'.join(methods) or 'BCa'} (percentile where BCa is undefined), 9999 resamples, seed 0.", ""]
     L += small_n_warning(st)
     idx = {(tuple(r[k] for k in keys), r["metric"]): r for r in st.table}
-    shown = [m for m in MD_METRICS if any(r["metric"] == m for r in st.table)]
+    unicycle = any(((r.manifest.get("config") or {}).get("robots") or {}).get("dynamics") == "unicycle"
+                   for g in st.groups.values() for r in g)
+    wanted = (*MD_METRICS, *UNICYCLE_METRICS) if unicycle else MD_METRICS
+    shown = [m for m in wanted if any(r["metric"] == m for r in st.table)]
     L += summary.table([*keys, *[f"{m} [{UNITS[m]}]" for m in shown]],
                        ([*gk, *(_cell(idx.get((gk, m))) for m in shown)] for gk in st.groups))
     L += ["", "## Safety verdict per group", "",
