@@ -266,20 +266,25 @@ class RunMetrics:
         * ``starts_in_C``: lambda2(0) >= eps - IN_C_TOL (the forward-invariance claim proper).
         * ``d_min_held``: min distance >= d_min - D_MIN_TOL (collision CBFs), True when d_min = 0.
         * ``clearance_held``: min clearance >= -D_MIN_TOL (obstacle CBFs); True without obstacles.
+        * ``limits_held``: no actuator limit exceeded (``limit_violations`` = 0, unicycles'
+          hard limit rows; :data:`conncbf.core.record.LIMIT_RTOL`); True without the column.
         * ``relaxed_steps``, ``solver_failures``: steps whose QP was relaxed / infeasible or failed.
         * ``ok``: all of the above held with no relaxed step and no failure.
         """
         h_held = self.disconnect_time is None and self.c_violations == 0
         dmin_held = bool(self.d_min <= 0 or self.min_distance >= self.d_min - D_MIN_TOL)
         clear_held = not self.obstacle_steps
+        limits_held = not self.limit_violations
         return {
             "h_held": h_held,
             "starts_in_C": self.starts_in_C,
             "d_min_held": dmin_held,
             "clearance_held": clear_held,
+            "limits_held": limits_held,
             "relaxed_steps": self.n_relaxed,
             "solver_failures": self.n_infeasible,
-            "ok": h_held and dmin_held and clear_held and self.n_relaxed == 0 and self.n_infeasible == 0,
+            "ok": (h_held and dmin_held and clear_held and limits_held and self.n_relaxed == 0
+                   and self.n_infeasible == 0),
         }
 
     def guarantee(self, controller: str) -> dict[str, Any]:

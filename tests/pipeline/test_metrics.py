@@ -155,8 +155,8 @@ def test_approach_from_below_is_not_a_violation():
 def test_verdict_on_a_fabricated_run():
     r = m([0.05, 0.12, 0.2, 0.15, 0.11], [2.0, 1.5, 1.2, 1.1, 1.3],
           qp_status=np.array(["solved", "relaxed", "solved", "solved", "infeasible"]))
-    assert r.verdict() == {"h_held": True, "starts_in_C": False, "d_min_held": True, "clearance_held": True, "relaxed_steps": 1,
-                           "solver_failures": 1, "ok": False}
+    assert r.verdict() == {"h_held": True, "starts_in_C": False, "d_min_held": True, "clearance_held": True,
+                           "limits_held": True, "relaxed_steps": 1, "solver_failures": 1, "ok": False}
     v2 = m([0.2, 0.15, 0.05, 0.0, 0.0], [0.9] * 5).verdict()  # leaves C, disconnects, inside d_min
     assert not v2["h_held"] and not v2["d_min_held"] and not v2["ok"]
 
@@ -240,3 +240,14 @@ def test_manifest_summary_keys_and_values_of_a_real_run():
     status = list(r.qp_status)
     assert (s["n_scaled"], s["n_held"]) == (status.count("scaled"), status.count("held"))
     assert s["edges_kept_min"] == int(r.edge_kept.sum(axis=1).min())
+
+
+def test_limit_violations_and_centres_lambda2_by_hand():
+    """Unicycle columns: violations summed over steps, λ2 of the centres' minimum, the verdict."""
+    r = m([0.2, 0.15, 0.12], limit_violations=np.array([0, 2, 1]), lambda2_centres=np.array([0.19, 0.09, 0.11]))
+    assert r.limit_violations == 3 and r.min_lambda2_centres == 0.09
+    assert not r.verdict()["limits_held"] and not r.verdict()["ok"]
+    ok = m([0.2, 0.15, 0.12], limit_violations=np.zeros(3, int), lambda2_centres=np.array([0.19, 0.09, 0.11]))
+    assert ok.verdict()["limits_held"] and ok.verdict()["ok"]  # λ2 of the centres is recorded, not claimed
+    old = m([0.2, 0.15, 0.12])  # a run stored before the columns
+    assert old.limit_violations is None and old.min_lambda2_centres is None and old.verdict()["limits_held"]

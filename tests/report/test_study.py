@@ -49,7 +49,8 @@ def test_deadlock_time_counts_stuck_steps_team_wide():
 def test_manifest_carries_deadlock_and_verdict(sweep):
     for mf in sweep.rglob("manifest.json"):
         s = json.loads(mf.read_text())["summary"]
-        assert set(s["verdict"]) == {"h_held", "starts_in_C", "d_min_held", "clearance_held", "relaxed_steps", "solver_failures", "ok"}
+        assert set(s["verdict"]) == {"h_held", "starts_in_C", "d_min_held", "clearance_held", "limits_held", "relaxed_steps",
+                                    "solver_failures", "ok"}
         # the deadlock time recomputed from robots.parquet (read with pyarrow)
         rb = pq.read_table(mf.parent / "robots.parquet").sort_by([("step", "ascending"), ("robot", "ascending")])
         col = {c: rb.column(c).to_numpy() for c in ("step", "t", "ux", "uy", "ux_des", "uy_des")}

@@ -77,8 +77,9 @@ def summary_md(res: Report, n_runs: int) -> str:
     L += ["", "## Safety verdict per group", "",
           "h held: never disconnected and at no step λ2(t_k) < min(λ2(t_k−1), ε) − 1e-9 — inside C = {λ2 ≥ ε} it "
           "stayed there, from a start below ε it rose towards C without falling back (it need not reach ε within T); "
-          "d_min held: min distance ≥ d_min − 1e-9; with obstacles also every body's clearance ≥ −1e-9 m (a "
-          "violation is any of the three failing); outside C at start: λ2(0) < ε − 1e-9. With a passage: "
+          "d_min held: min distance ≥ d_min − 1e-9; with obstacles also every body's clearance ≥ −1e-9 m; with "
+          "unicycles also no actuator limit exceeded by more than 1e-6 of it (a violation is any of these "
+          "failing); outside C at start: λ2(0) < ε − 1e-9. With a passage: "
           "all_through — every robot's body past the wall by T; deadlock — some time with the team stuck "
           "(‖u‖ < 1e-3 m/s while ‖u_des‖ > 0.1 m/s).",
           "Rates k/n with 95 % Wilson intervals (scipy.stats.binomtest(...).proportion_ci(method='wilson')).", ""]

@@ -84,7 +84,8 @@ def rate_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) -
     with the team stuck), over the runs that report them."""
     rows = []
     tests: dict[str, Any] = {
-        "violation": lambda r: not (r.verdict["h_held"] and r.verdict["d_min_held"] and r.verdict.get("clearance_held", True)),
+        "violation": lambda r: not (r.verdict["h_held"] and r.verdict["d_min_held"] and r.verdict.get("clearance_held", True)
+                                    and r.verdict.get("limits_held", True)),
         "starts_outside_C": lambda r: not r.verdict.get("starts_in_C", True),
         "relaxed": lambda r: r.verdict["relaxed_steps"] > 0,
         "disconnected": lambda r: r.scalars.get("disconnect_time") is not None,
