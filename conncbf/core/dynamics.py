@@ -41,6 +41,7 @@ Guarantees on the robots (``‖c − p‖ = l`` for centre ``c`` and point ``p``
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -281,14 +282,12 @@ class Unicycle:
         if K == 0:
             return None
         # rows per robot: for each limit k, +w then −w
-        sign = np.array([1.0, -1.0])
-        coef = (W.transpose(1, 0, 2)[:, :, None, :] * sign[None, None, :, None]).reshape(N * 2 * K, 2)
-        b = -np.tile(np.repeat(beta, 2), N)
-        m = N * 2 * K
-        rows = np.repeat(np.arange(m), 2)
-        robot = np.repeat(np.arange(N), 2 * K)
-        cols = (robot[:, None] * 2 + np.arange(2)).ravel()
-        return Constraints("limit", rows, cols, coef.ravel(), b, -b, 2 * N)
+        coef = np.empty((N, K, 2, 2))
+        Wt = W.transpose(1, 0, 2)
+        coef[:, :, 0] = Wt
+        coef[:, :, 1] = -Wt
+        rows, cols, b, h = _limit_pattern(N, tuple(beta.tolist()))
+        return Constraints("limit", rows, cols, coef.ravel(), b, h, 2 * N)
 
     def wheel_speeds(self, v: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Right and left wheel speeds ``(v ± bω/2)/r`` [rad/s] (needs ``wheels``)."""
@@ -311,6 +310,22 @@ class Unicycle:
             right, left = self.wheel_speeds(v, omega)
             bad += (np.abs(right) > lim).astype(int) + (np.abs(left) > lim).astype(int)
         return bad
+
+
+@functools.lru_cache(maxsize=16)
+def _limit_pattern(N: int, beta: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The index pattern, right-hand sides and bounds of :meth:`Unicycle.limit_rows` for N robots
+    and the bounds ``beta`` (they do not depend on the state; shared, read-only)."""
+    K = len(beta)
+    m = N * 2 * K
+    rows = np.repeat(np.arange(m), 2)
+    robot = np.repeat(np.arange(N), 2 * K)
+    cols = (robot[:, None] * 2 + np.arange(2)).ravel()
+    b = -np.tile(np.repeat(np.asarray(beta), 2), N)
+    h = -b
+    for a in (rows, cols, b, h):
+        a.flags.writeable = False
+    return rows, cols, b, h
 
 
 def weight_slope_bound(lo: np.ndarray, hi: np.ndarray, R: float, sigma: float | None = None) -> np.ndarray:
