@@ -76,6 +76,7 @@ nav:
           - safety filter: api/core/safety_filter.md
           - qp: api/core/qp.md
           - sim: api/core/sim.md
+          - dynamics: api/core/dynamics.md
           - tasks: api/core/tasks.md
       - pipeline:
           - catalog: api/pipeline/catalog.md
