@@ -7,9 +7,9 @@
 # Axes: robots = default (single integrator) | unicycle (conf/robots/unicycle.yaml: |v| <= 1 m/s,
 # |omega| <= 10 rad/s, look-ahead l = 0.05 m), the three tasks, N = 4, 8, 16, 20 seeds, the global
 # filter: 360 runs. The settings of the global_vs_local study (starts random inside C, d_min = 0.8 m
-# between bodies, T = 6 s at dt = 0.01 s). A unicycle's layout places its look-ahead points (the
-# same points as the single integrator's start of the same seed), its centres l behind them at
-# seeded headings. Read per run: the task metric, min lambda2 (the points': held by the filter)
+# between bodies, T = 6 s at dt = 0.01 s). A unicycle's layout places its look-ahead points with
+# spacing d_min + 2l (the single integrator's draw of the same seed when that keeps the spacing,
+# else a redraw), its centres l behind them at seeded headings. Read per run: the task metric, min lambda2 (the points': held by the filter)
 # and min lambda2_centres (the robots': recorded), limit_violations, min distance of the bodies,
 # and the QP's solve time per step.
 experiment: unicycle

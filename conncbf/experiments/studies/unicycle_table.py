@@ -8,8 +8,9 @@ as mean [95 % CI], the smallest λ2 of the points (held by the filter) and of th
 (recorded) over the runs, the limit violations summed over runs (``limit_violations``: |v|, |ω|,
 wheel speeds beyond (1 + 1e-6)× their limit), the runs whose bodies came closer than d_min − 1e-9,
 the runs starting in C whose λ2 fell below ε − 1e-9, and the simulation's wall time per step
-(``summary.sim_wall_s / steps``: desired input, filter, recording). Paired by (task, N, seed) —
-the two dynamics start from the same points —: the mean difference unicycle − single integrator
+(``summary.sim_wall_s / steps``: desired input, filter, recording). Paired by (task, N, seed) (the
+same seed; the start is the same only where the seed's random draw keeps the unicycle's spacing
+d_min + 2l, docs/studies/unicycle.md): the mean difference unicycle − single integrator
 of the task metric and the mean ratio of the per-step times, each with a 95 % bootstrap CI of the
 mean (``scipy.stats.bootstrap``, 9999 resamples, seed 0; percentile where BCa is undefined).
 """
