@@ -65,6 +65,7 @@ nav:
       - Global h(x) vs h_local: studies/global_vs_local.md
       - The narrow passage: studies/passage.md
       - The channel: studies/corridor.md
+      - Single integrators vs unicycles: studies/unicycle.md
   - Benchmarks: benchmarks.md
   - Changelog: changelog.md
   - API reference:
@@ -76,6 +77,7 @@ nav:
           - safety filter: api/core/safety_filter.md
           - qp: api/core/qp.md
           - sim: api/core/sim.md
+          - dynamics: api/core/dynamics.md
           - tasks: api/core/tasks.md
       - pipeline:
           - catalog: api/pipeline/catalog.md

@@ -99,6 +99,9 @@ class Columns(Protocol):
     def per_robot_infeasible(self) -> np.ndarray | None: ...  # filter.mode=per_robot: robots relaxed per step
     @property
     def robot_solve_max_s(self) -> np.ndarray | None: ...  # the slowest robot's QP per step (NaN: centralized)
+    def lambda2_centres(self) -> np.ndarray | None: ...  # λ2 of the robot centres (unicycles: ≠ lambda2)
+    @property
+    def limit_violations(self) -> np.ndarray | None: ...  # actuator limits exceeded per step
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,8 @@ class FrameColumns:
     x: np.ndarray | None = None
     per_robot_infeasible: np.ndarray | None = None
     robot_solve_max_s: np.ndarray | None = None
+    lambda2_centres: np.ndarray | None = None
+    limit_violations: np.ndarray | None = None
 
 
 def frame_columns(frame: Any) -> FrameColumns:
@@ -151,6 +156,7 @@ def frame_columns(frame: Any) -> FrameColumns:
         discrete_retries=col("discrete_retries"), discrete_margin=col("discrete_margin"),
         min_clearance=col("min_clearance"), holding=col("holding", str),
         per_robot_infeasible=col("per_robot_infeasible"), robot_solve_max_s=col("robot_solve_max_s"),
+        lambda2_centres=col("lambda2_centres"), limit_violations=col("limit_violations"),
     )
 
 
@@ -244,6 +250,12 @@ class RunMetrics:
     per_robot_infeasible_steps: int | None = None
     per_robot_infeasible: int | None = None
     robot_solve_max_s_median: float | None = None
+    #: the smallest lambda2 of the robot centres (= min_lambda2 for single integrators; None
+    #: without the column): what the radio sees, where lambda2 is what the filter holds
+    min_lambda2_centres: float | None = None
+    #: actuator limits exceeded (core.record.LIMIT_RTOL), summed over steps and robots (None
+    #: without the column)
+    limit_violations: int | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The metrics by their stored names (``eps`` and ``d_min`` are the run's config, not
@@ -269,20 +281,25 @@ class RunMetrics:
         * ``starts_in_C``: lambda2(0) >= eps - IN_C_TOL (the forward-invariance claim proper).
         * ``d_min_held``: min distance >= d_min - D_MIN_TOL (collision CBFs), True when d_min = 0.
         * ``clearance_held``: min clearance >= -D_MIN_TOL (obstacle CBFs); True without obstacles.
+        * ``limits_held``: no actuator limit exceeded (``limit_violations`` = 0, unicycles'
+          hard limit rows; :data:`conncbf.core.record.LIMIT_RTOL`); True without the column.
         * ``relaxed_steps``, ``solver_failures``: steps whose QP was relaxed / infeasible or failed.
         * ``ok``: all of the above held with no relaxed step and no failure.
         """
         h_held = self.disconnect_time is None and self.c_violations == 0
         dmin_held = bool(self.d_min <= 0 or self.min_distance >= self.d_min - D_MIN_TOL)
         clear_held = not self.obstacle_steps
+        limits_held = not self.limit_violations
         return {
             "h_held": h_held,
             "starts_in_C": self.starts_in_C,
             "d_min_held": dmin_held,
             "clearance_held": clear_held,
+            "limits_held": limits_held,
             "relaxed_steps": self.n_relaxed,
             "solver_failures": self.n_infeasible,
-            "ok": h_held and dmin_held and clear_held and self.n_relaxed == 0 and self.n_infeasible == 0,
+            "ok": (h_held and dmin_held and clear_held and limits_held and self.n_relaxed == 0
+                   and self.n_infeasible == 0),
         }
 
     def guarantee(self, controller: str) -> dict[str, Any]:
@@ -465,6 +482,9 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
     through, all_through = _through(t, x, crossing)
     pr_inf, pr_steps, pr_solve = _per_robot(getattr(columns, "per_robot_infeasible", None),
                                             getattr(columns, "robot_solve_max_s", None))
+    lam_c = getattr(columns, "lambda2_centres", None)
+    lam_c = None if lam_c is None or not np.isfinite(_f(lam_c)).any() else _f(lam_c)
+    limits = getattr(columns, "limit_violations", None)
     return RunMetrics(
         eps=float(eps),
         d_min=float(d_min),
@@ -512,6 +532,8 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
         per_robot_infeasible_steps=pr_steps,
         per_robot_infeasible=pr_inf,
         robot_solve_max_s_median=pr_solve,
+        min_lambda2_centres=None if lam_c is None else float(np.nanmin(lam_c)),
+        limit_violations=None if limits is None or not len(limits) else int(np.sum(_f(limits))),
     )
 
 

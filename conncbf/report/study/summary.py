@@ -15,6 +15,7 @@ from typing import Any
 from conncbf.report import summary
 from conncbf.report.result import Report, StudyTables
 from conncbf.report.study.figures import SMALL_N
+from conncbf.report.study.runs import UNICYCLE_METRICS
 from conncbf.report.study.tables import UNITS
 
 WARN = "⚠"
@@ -67,14 +68,18 @@ def summary_md(res: Report, n_runs: int) -> str:
          f"method {'/'.join(methods) or 'BCa'} (percentile where BCa is undefined), 9999 resamples, seed 0.", ""]
     L += small_n_warning(st)
     idx = {(tuple(r[k] for k in keys), r["metric"]): r for r in st.table}
-    shown = [m for m in MD_METRICS if any(r["metric"] == m for r in st.table)]
+    unicycle = any(((r.manifest.get("config") or {}).get("robots") or {}).get("dynamics") == "unicycle"
+                   for g in st.groups.values() for r in g)
+    wanted = (*MD_METRICS, *UNICYCLE_METRICS) if unicycle else MD_METRICS
+    shown = [m for m in wanted if any(r["metric"] == m for r in st.table)]
     L += summary.table([*keys, *[f"{m} [{UNITS[m]}]" for m in shown]],
                        ([*gk, *(_cell(idx.get((gk, m))) for m in shown)] for gk in st.groups))
     L += ["", "## Safety verdict per group", "",
           "h held: never disconnected and at no step λ2(t_k) < min(λ2(t_k−1), ε) − 1e-9 — inside C = {λ2 ≥ ε} it "
           "stayed there, from a start below ε it rose towards C without falling back (it need not reach ε within T); "
-          "d_min held: min distance ≥ d_min − 1e-9; with obstacles also every body's clearance ≥ −1e-9 m (a "
-          "violation is any of the three failing); outside C at start: λ2(0) < ε − 1e-9. With a passage: "
+          "d_min held: min distance ≥ d_min − 1e-9; with obstacles also every body's clearance ≥ −1e-9 m; with "
+          "unicycles also no actuator limit exceeded by more than 1e-6 of it (a violation is any of these "
+          "failing); outside C at start: λ2(0) < ε − 1e-9. With a passage: "
           "all_through — every robot's body past the wall by T; deadlock — some time with the team stuck "
           "(‖u‖ < 1e-3 m/s while ‖u_des‖ > 0.1 m/s).",
           "Rates k/n with 95 % Wilson intervals (scipy.stats.binomtest(...).proportion_ci(method='wilson')).", ""]
