@@ -99,6 +99,7 @@ class Columns(Protocol):
     def per_robot_infeasible(self) -> np.ndarray | None: ...  # filter.mode=per_robot: robots relaxed per step
     @property
     def robot_solve_max_s(self) -> np.ndarray | None: ...  # the slowest robot's QP per step (NaN: centralized)
+    @property
     def lambda2_centres(self) -> np.ndarray | None: ...  # λ2 of the robot centres (unicycles: ≠ lambda2)
     @property
     def limit_violations(self) -> np.ndarray | None: ...  # actuator limits exceeded per step
