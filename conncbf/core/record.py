@@ -89,6 +89,26 @@ STEP_FIELDS: tuple[Field, ...] = (
         "smallest body clearance to an obstacle, d(x_i, O) - r_O - r_robot; NaN without obstacles",
         nullable=True,
     ),
+    Field("lambda2_hat_min", "float64", "1", "min over robots of the estimate lambda2_hat_i; NaN without an estimator",
+          nullable=True),
+    Field("lambda2_hat_max", "float64", "1", "max over robots of the estimate lambda2_hat_i; NaN without an estimator",
+          nullable=True),
+    Field("estimate_error", "float64", "1", "max over robots of |lambda2_hat_i - lambda2|; NaN without an estimator",
+          nullable=True),
+    Field(
+        "gradient_error",
+        "float64",
+        "1",
+        "relative error ||grad_hat - grad|| / ||grad|| of the connectivity row's gradient (eq. der_conn from the"
+        " estimated vector); NaN without an estimator",
+        nullable=True,
+    ),
+    Field(
+        "silent_violation",
+        "bool",
+        "",
+        "true lambda2 < eps while every robot's barrier lambda2_hat_i - margin said >= eps (False without an estimator)",
+    ),
 )
 
 STEP_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in STEP_FIELDS)
@@ -125,6 +145,13 @@ class StepRecord:
     fallback_scale: float = 1.0
     holding: str = ""
     min_clearance: float = float("nan")
+    lambda2_hat_min: float = float("nan")
+    lambda2_hat_max: float = float("nan")
+    estimate_error: float = float("nan")
+    gradient_error: float = float("nan")
+    silent_violation: bool = False
+    #: (N,) each robot's λ̂2,i (NaN: no estimator); not a per-step scalar (the robots table)
+    lambda2_hat: np.ndarray | None = None
 
     def scalars(self) -> dict[str, object]:
         """The per-step scalars as ``{name: value}`` in :data:`STEP_FIELDS` order."""
@@ -132,7 +159,7 @@ class StepRecord:
 
 
 def _check_record_matches_fields() -> None:
-    names = [f for f in StepRecord.__dataclass_fields__ if f not in ("x", "u", "u_des", "edge_kept")]
+    names = [f for f in StepRecord.__dataclass_fields__ if f not in ("x", "u", "u_des", "edge_kept", "lambda2_hat")]
     if tuple(names) != STEP_FIELD_NAMES:  # pragma: no cover - import-time guard
         raise AssertionError(f"StepRecord fields {names} != STEP_FIELDS {STEP_FIELD_NAMES}")
 

@@ -35,12 +35,14 @@ from conncbf.errors import ConnCBFError, ParameterError, check_positive
 #: per-step figures the filter itself reports (FilterStep attributes of the same name)
 _FILTER_STEP_KEYS = (
     "eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries", "fallback_scale",
-    "holding", "min_clearance",
+    "holding", "min_clearance", "lambda2_hat_min", "lambda2_hat_max", "estimate_error", "gradient_error",
+    "silent_violation",
 )
 #: their value for a filter that does not report them
 _FILTER_STEP_DEFAULTS: dict[str, Any] = {
     "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
-    "fallback_scale": 1.0, "holding": "", "min_clearance": np.nan,
+    "fallback_scale": 1.0, "holding": "", "min_clearance": np.nan, "lambda2_hat_min": np.nan,
+    "lambda2_hat_max": np.nan, "estimate_error": np.nan, "gradient_error": np.nan, "silent_violation": False,
 }
 
 
@@ -74,6 +76,14 @@ class SimResult:
     holding: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
     #: smallest body clearance to an obstacle per step [m] (NaN: no obstacles)
     min_clearance: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: the estimator's per-step figures (docs/design.md#decentralized-connectivity; NaN/False without one)
+    lambda2_hat_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lambda2_hat_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    estimate_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    gradient_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    silent_violation: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    #: (K+1, N) each robot's λ̂2,i per step (NaN without an estimator)
+    lambda2_hat: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     stopped: bool = False
     message: str = ""
     wall_s: float = 0.0
@@ -86,8 +96,12 @@ class SimResult:
         for name in _FILTER_STEP_KEYS:
             if np.asarray(getattr(self, name)).size != K:
                 fill = _FILTER_STEP_DEFAULTS[name]
-                kind = float if isinstance(fill, float) else object if isinstance(fill, str) else int
+                kind = (bool if isinstance(fill, bool) else float if isinstance(fill, float)
+                        else object if isinstance(fill, str) else int)
                 setattr(self, name, np.full(K, fill, dtype=kind))
+        N = int(np.asarray(self.x).shape[1]) if np.asarray(self.x).ndim == 3 else 0
+        if np.asarray(self.lambda2_hat).shape != (K, N):
+            self.lambda2_hat = np.full((K, N), np.nan)
 
 
     @property
@@ -179,6 +193,7 @@ class _Columns:
         self.u = np.empty((rows, N, n))
         self.u_des = np.empty((rows, N, n))
         self.edge_kept = np.empty((rows, E), dtype=bool)
+        self.lambda2_hat = np.full((rows, N), np.nan)
         self.scalars: dict[str, np.ndarray] = {
             name: np.empty(rows, dtype=_COLUMN_DTYPES.get(name, float)) for name in STEP_FIELD_NAMES
         }
@@ -235,13 +250,17 @@ class _Columns:
         c["degenerate"][k] = step.degenerate
         for name in _FILTER_STEP_KEYS:
             c[name][k] = getattr(step, name, _FILTER_STEP_DEFAULTS[name])
+        est = getattr(step, "estimate", None)
+        if est is not None:
+            self.lambda2_hat[k] = est.lambda2
         self.rows = k + 1
 
     def record(self, k: int) -> StepRecord:
         """The :class:`StepRecord` of row ``k``, built only for a listener. Its arrays are
         read-only views of the columns (row ``k`` is final once written: nothing to copy)."""
         sc = {name: _py(self.scalars[name][k]) for name in STEP_FIELD_NAMES}
-        return StepRecord(x=_frozen(self.x[k]), u=_frozen(self.u[k]), u_des=_frozen(self.u_des[k]), edge_kept=_frozen(self.edge_kept[k]), **sc)
+        return StepRecord(x=_frozen(self.x[k]), u=_frozen(self.u[k]), u_des=_frozen(self.u_des[k]), edge_kept=_frozen(self.edge_kept[k]),
+                          lambda2_hat=_frozen(self.lambda2_hat[k]), **sc)
 
 
 #: column dtypes of :class:`_Columns` (the rest float64); the SimResult dtypes
@@ -257,6 +276,7 @@ _COLUMN_DTYPES: dict[str, type] = {
     "n_collision_rows": int,
     "collision_binding": int,
     "discrete_retries": int,
+    "silent_violation": bool,
 }
 
 
@@ -345,6 +365,7 @@ def simulate(
         initial_edges=E,
         edge_kept=cols.edge_kept[:n],
         **{k: c[k] for k in _FILTER_STEP_KEYS},
+        lambda2_hat=cols.lambda2_hat[:n],
         stopped=stopped,
         message=message,
         wall_s=wall,

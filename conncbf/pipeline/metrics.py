@@ -119,6 +119,8 @@ class FrameColumns:
     min_clearance: np.ndarray | None = None
     holding: np.ndarray | None = None
     x: np.ndarray | None = None
+    estimate_error: np.ndarray | None = None
+    silent_violation: np.ndarray | None = None
 
 
 def frame_columns(frame: Any) -> FrameColumns:
@@ -144,6 +146,7 @@ def frame_columns(frame: Any) -> FrameColumns:
         n_collision_rows=col("n_collision_rows"), collision_binding=col("collision_binding"),
         discrete_retries=col("discrete_retries"), discrete_margin=col("discrete_margin"),
         min_clearance=col("min_clearance"), holding=col("holding", str),
+        estimate_error=col("estimate_error"), silent_violation=col("silent_violation"),
     )
 
 
@@ -228,6 +231,10 @@ class RunMetrics:
     deadlock_kind: str | None = None
     #: edges (d <= R) at the end that were not initial edges (None without positions and R)
     edges_formed: int | None = None
+    #: a decentralized estimator (None without): steps with true λ2 < ε while every robot's barrier
+    #: said ≥ ε (silent violations), the largest max_i |λ̂2,i − λ2| over the run
+    silent_violations: int | None = None
+    max_estimate_error: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The metrics by their stored names (``eps`` and ``d_min`` are the run's config, not
@@ -447,6 +454,9 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
     stuck = None if u is None or u_des is None or not len(t) else deadlock_steps(u, u_des)
     kinds, kind = _kinds(getattr(columns, "holding", None), stuck)
     through, all_through = _through(t, x, crossing)
+    est_err = getattr(columns, "estimate_error", None)
+    est_err = None if est_err is None or not np.isfinite(_f(est_err)).any() else _f(est_err)
+    silent = getattr(columns, "silent_violation", None)
     return RunMetrics(
         eps=float(eps),
         d_min=float(d_min),
@@ -491,6 +501,8 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
         deadlock_kinds=kinds,
         deadlock_kind=kind,
         edges_formed=_edges_formed(x, R),
+        silent_violations=None if est_err is None or silent is None else int(np.sum(_f(silent) > 0)),
+        max_estimate_error=None if est_err is None else float(np.nanmax(est_err)),
     )
 
 

@@ -36,6 +36,8 @@ COLUMNS: dict[str, dict[str, tuple[str, str]]] = {
         "ux_des": ("m/s", "desired (task) input, x component"),
         "uy_des": ("m/s", "desired (task) input, y component"),
         "uz_des": ("m/s", "desired (task) input, z component (3-D only)"),
+        "lambda2_hat": ("1", "robot i's estimate of lambda2 (estimator.kind yang|power; NaN with exact)"),
+        "lambda2_hat_error": ("1", "|lambda2_hat_i - lambda2| (NaN with estimator.kind=exact)"),
     },
     "distances": {
         "step": ("", "step index k"),

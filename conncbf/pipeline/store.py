@@ -121,6 +121,10 @@ def robots_table(result: SimResult | _Chunk, k0: int = 0) -> dict[str, pa.Array]
         flat = arr.reshape(K * N, n)
         for d, name in enumerate(names):
             cols[name] = pa.array(np.ascontiguousarray(flat[:, d]))
+    # each robot's estimate λ̂2,i and its error |λ̂2,i − λ2| (NaN without an estimator)
+    lam_hat = np.asarray(result.lambda2_hat, dtype=np.float64).reshape(K, N)
+    cols["lambda2_hat"] = pa.array(lam_hat.ravel())
+    cols["lambda2_hat_error"] = pa.array(np.abs(lam_hat - np.asarray(result.lambda2, dtype=np.float64)[:, None]).ravel())
     return cols
 
 
@@ -235,8 +239,11 @@ class _Chunk:
         self.x = np.asarray([r.x for r in recs])
         self.u = np.asarray([r.u for r in recs])
         self.u_des = np.asarray([r.u_des for r in recs])
+        N = self.x.shape[1] if self.x.ndim == 3 else 0
+        self.lambda2_hat = np.asarray([r.lambda2_hat if r.lambda2_hat is not None else np.full(N, np.nan) for r in recs])
         for f in STEP_FIELDS:
             setattr(self, f.name, [getattr(r, f.name) for r in recs])
+        self.lambda2 = [r.lambda2 for r in recs]  # (set above too; named for the robots table's error)
         self.n_steps = len(recs)
 
 

@@ -116,8 +116,11 @@ def test_robots_values(written):
     df = read_table(run_dir, "robots")
     K, N, n = result.x.shape
     axes = "xyz"[:n]
-    expected = ["step", "t", "robot", *axes, *(f"u{a}" for a in axes), *(f"u{a}_des" for a in axes)]
+    expected = ["step", "t", "robot", *axes, *(f"u{a}" for a in axes), *(f"u{a}_des" for a in axes),
+                "lambda2_hat", "lambda2_hat_error"]
     assert df.columns == expected
+    # no estimator: no robot holds an estimate
+    assert df["lambda2_hat"].is_nan().all() and df["lambda2_hat_error"].is_nan().all()
     assert df.height == K * N
     assert df.schema["robot"] == pl.Int32 and df.schema["step"] == pl.Int32
     df = df.sort(["step", "robot"])

@@ -19,7 +19,8 @@ from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, speed
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
-from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
+from conncbf.core.estimation import Estimate, Estimator, adjacency, exact_estimate
+from conncbf.core.graph import GraphState, check_positions, default_sigma, edge_sum, edges
 from conncbf.core.obstacles import Obstacles, ObstacleState, obstacle_constraints
 from conncbf.core.qp import STRATEGIES, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
 from conncbf.errors import ParameterError, check_positive
@@ -69,6 +70,13 @@ class FilterStep:
     fallback_scale: float = 1.0  # s of the applied s·u (1: the QP's input; 0: held)
     holding: str = ""  # the row kinds with a positive multiplier, "+"-joined in HOLDING_KINDS order
     min_clearance: float = math.nan  # smallest body clearance to an obstacle [m] (NaN: no obstacles)
+    #: the robots' estimate (None: no estimator, the exact λ2 of the dense eigen-solve is used)
+    estimate: Estimate | None = None
+    lambda2_hat_min: float = math.nan  # min_i λ̂2,i (NaN: no estimator)
+    lambda2_hat_max: float = math.nan  # max_i λ̂2,i
+    estimate_error: float = math.nan  # max_i |λ̂2,i − λ2|
+    gradient_error: float = math.nan  # ‖∇̂λ2 − ∇λ2‖/‖∇λ2‖ of the connectivity row's gradient
+    silent_violation: bool = False  # λ2 < ε while every robot's barrier λ̂2,i − margin said ≥ ε
 
 
 @runtime_checkable
@@ -171,6 +179,9 @@ class SafetyFilter:
         sigma: float | None = None,
         obstacles: Obstacles | None = None,
         robot_radius: float = 0.0,
+        estimator: Estimator | None = None,
+        estimate_margin: float = 0.0,
+        seed: int = 0,
     ) -> None:
         params = FilterParams() if params is None else params
         check_filter_setup(kind, R, params)
@@ -182,6 +193,12 @@ class SafetyFilter:
         self.R = float(R)
         self.sigma = default_sigma(R) if sigma is None else check_positive("sigma", sigma)
         self.params = params
+        #: the robots' decentralized estimator of λ2 and v2 (:mod:`conncbf.core.estimation`; None:
+        #: the exact eigen-solve), the margin its barrier keeps for the estimation error
+        #: (``estimator.margin``) and the seed of its messages' losses
+        self.estimator = estimator
+        self.estimate_margin = check_positive("estimator.margin", estimate_margin, strict=False)
+        self.seed = int(seed)
         if kind == "local" and initial_x is None:
             raise ParameterError("initial_x", None, "the local controller needs the initial positions")
         self.initial_edges = np.zeros((0, 2), dtype=np.intp)
@@ -216,6 +233,9 @@ class SafetyFilter:
             obst=np.zeros(x0.shape[0] * self.obstacles.m if self.obstacles is not None else 0),
         )
         self.dt = None if dt is None else check_positive("sim.dt", dt)
+        if self.estimator is not None:
+            st0 = GraphState(x0, self.R, self.sigma, self._k_hi)
+            self.estimator.reset(adjacency(st0), np.random.default_rng(self.seed))
 
     # -- the step ---------------------------------------------------------------------------------
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
@@ -231,7 +251,8 @@ class SafetyFilter:
         h = lam - self.params.eps
         if self.kind == "off":
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
-        blocks, cones = self._connectivity(st, u_des)
+        est = self._estimate(st) if self.estimator is not None else None
+        blocks, cones = self._connectivity(st, u_des, est)
         eig_dim = sum(b.m for b in blocks) + sum(c.m for c in cones)
         p = self.params
         local = local_pair_rows(x, self.initial_edges, self.R, p.alpha, p.gain) if self.kind == "local" else None
@@ -254,10 +275,59 @@ class SafetyFilter:
         if verify and res.found:
             res, margin, retries, fb, scale = self._verify(st, u_des, h, gen, blocks, cones, res, mu)
         holding = res.holding(HOLDING_KINDS) if res.found else ""
-        return FilterStep(
+        out = FilterStep(
             res.u, lam, h, st.degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
             int(res.binding("collision").size), fb, scale, holding, clear,
         )
+        if est is not None:
+            self._record_estimate(out, st, est, blocks)
+        return out
+
+    # -- the robots' estimate ---------------------------------------------------------------------
+    def _estimate(self, st: GraphState) -> Estimate:
+        """This step's estimate of λ2 and v2: the estimator's message rounds on the graph of ``st``
+        (its weights a_ij), or :func:`~conncbf.core.estimation.exact_estimate` without one. Called
+        once per control step (each call runs the step's rounds)."""
+        if self.estimator is None:
+            return exact_estimate(st)
+        return self.estimator.update(adjacency(st))
+
+    def _barrier_lambda(self, est: Estimate) -> float:
+        """The λ of the team's connectivity barrier ``h = λ − ε`` from the robots' estimates:
+        ``min_i λ̂2,i − margin`` (the most demanding robot's value; a silent violation then needs
+        every robot to be optimistic). No robot with an estimate yet: ε (h = 0, the row asks
+        ``λ̇2 ≥ 0``)."""
+        lam = est.lambda2[np.isfinite(est.lambda2)]
+        if lam.size == 0:
+            return self.params.eps
+        return float(lam.min()) - self.estimate_margin
+
+    def _estimated_row(self, st: GraphState, est: Estimate) -> Constraints:
+        """The connectivity row eq. (full_constraint) from the estimate: robot i's gradient
+        component ``Σ_j ∂a_ij/∂x_i (v̂_i − v̂_j)²`` (eq. der_conn; the slopes are the robots' own
+        geometry, only v̂ is estimated) and ``h = λ − ε`` of :meth:`_barrier_lambda`."""
+        p = st.pairs
+        v = est.vector
+        D = (v.take(p.i) - v.take(p.j))[:, None]
+        grad = edge_sum(p.i, p.j, st.c, D, st.diff, st.N).reshape(1, st.N, st.n)
+        return spectral_constraints(np.array([self._barrier_lambda(est)]), grad, self.params.eps,
+                                    self.params.alpha, self.params.gain)
+
+    def _record_estimate(self, out: FilterStep, st: GraphState, est: Estimate, blocks: list[Constraints]) -> None:
+        """The step's estimation figures against the exact eigen-solve of ``st`` (recorded only:
+        the robots never see them)."""
+        lam = est.lambda2
+        out.estimate = est
+        fin = np.isfinite(lam)
+        out.lambda2_hat_min = float(lam[fin].min()) if fin.any() else math.nan
+        out.lambda2_hat_max = float(lam[fin].max()) if fin.any() else math.nan
+        out.estimate_error = float(np.abs(lam - st.lambda2).max()) if fin.all() else math.inf
+        if blocks and blocks[0].m:
+            g_hat = blocks[0].dense()[0]
+            g = st.gradients([1])[0].ravel()
+            ng = float(np.linalg.norm(g))
+            out.gradient_error = float(np.linalg.norm(g_hat - g) / ng) if ng > 0.0 else math.nan
+        out.silent_violation = bool(st.lambda2 < self.params.eps and self._barrier_lambda(est) >= self.params.eps)
 
     def _state(self, x: np.ndarray) -> GraphState:
         """The graph of ``x``: that of last step's sampled-data check when ``x`` is its checked
@@ -290,10 +360,17 @@ class SafetyFilter:
         U = p.u_max if p.u_max is not None else SPEED_GUESS_MARGIN * max(speed(u_des), self.warm.speed)
         return 2.0 * self.dt * st.rate_bound(U)
 
-    def _connectivity(self, st: GraphState, u_des: np.ndarray) -> tuple[list[Constraints], list[ConeBlock]]:
-        """The connectivity rows or cone of the global kind (none for the other kinds)."""
+    def _connectivity(
+        self, st: GraphState, u_des: np.ndarray, est: Estimate | None = None
+    ) -> tuple[list[Constraints], list[ConeBlock]]:
+        """The connectivity rows or cone of the global kind (none for the other kinds). With an
+        estimate (a decentralized estimator), the single row of :meth:`_estimated_row`: the
+        eigenspace LMI and the extra rows need eigenvectors the estimators do not have
+        (``crossing`` is then ``none`` in effect)."""
         if self.kind != "global":
             return [], []
+        if est is not None:
+            return [self._estimated_row(st, est)], []
         p = self.params
         band = self._band(st, u_des)
         if p.crossing == "lmi":
@@ -493,7 +570,8 @@ class SafetyFilter:
         nxt = None
         if np.isfinite(x1).all():
             nxt = GraphState(x1, self.R, self.sigma, self._k_hi)
-        if self.kind == "global":
+        if self.kind == "global" and self.estimator is None:
+            # (with an estimator the robots cannot evaluate λ2 at x⁺: no connectivity margin)
             lam1 = nxt.lambda2 if nxt is not None else -math.inf
             conn = float(discrete_cbf_margin(lam1 - p.eps, h0, dt, p.alpha, p.gain))
             margins.append(conn)

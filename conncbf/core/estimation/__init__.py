@@ -5,6 +5,14 @@ each robot's estimate of λ2 and of its own component of the Fiedler vector.
 QPs, the per-step tables); :func:`exact_estimate` is the centralized one (every robot knows the
 dense eigen-solve of :class:`~conncbf.core.graph.GraphState`)."""
 
-from conncbf.core.estimation.base import Estimate, Estimator, exact_estimate
+from conncbf.core.estimation.base import Estimate, Estimator, adjacency, exact_estimate
+from conncbf.core.estimation.comm import Channel, check_comm
+from conncbf.core.estimation.power import PowerEstimator
+from conncbf.core.estimation.yang import YangEstimator
 
-__all__ = ["Estimate", "Estimator", "exact_estimate"]
+#: ``estimator.kind``: exact -- the dense eigen-solve (no estimator object); yang -- Yang et al.
+#: 2010; power -- the deflated power iteration (Bertrand & Moonen 2013)
+ESTIMATORS = ("exact", "yang", "power")
+
+__all__ = ["ESTIMATORS", "Channel", "Estimate", "Estimator", "PowerEstimator", "YangEstimator", "adjacency",
+           "check_comm", "exact_estimate"]

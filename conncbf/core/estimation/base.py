@@ -44,6 +44,35 @@ class Estimator(Protocol):
         ...
 
 
+def adjacency(st: GraphState) -> np.ndarray:
+    """The weighted adjacency ``W`` (N, N) of eq. (weight) of a state's graph: ``W[i, j] = a_ij``
+    on the in-range pairs, 0 elsewhere (what an :class:`Estimator` is updated with)."""
+    p = st.pairs
+    W = np.zeros((st.N, st.N))
+    W[p.i, p.j] = st.w
+    W[p.j, p.i] = st.w
+    return W
+
+
+def topology_flags(before: np.ndarray | None, after: np.ndarray) -> str:
+    """The failure modes a change of neighbour sets (boolean (N, N) link masks) shows each robot:
+    ``joined`` -- some robot gained a neighbour (its estimate has not mixed with the newcomer's),
+    ``lost-edge`` -- some robot lost one; "+"-joined, "" when nothing changed."""
+    if before is None or before.shape != after.shape:
+        return ""
+    out = []
+    if (after & ~before).any():
+        out.append("joined")
+    if (before & ~after).any():
+        out.append("lost-edge")
+    return "+".join(out)
+
+
+def join_flags(*flags: str) -> str:
+    """Flags "+"-joined, empty ones left out."""
+    return "+".join(f for f in flags if f)
+
+
 def exact_estimate(st: GraphState) -> Estimate:
     """The centralized estimate: every robot holds the dense eigen-solve's λ2 and v2 (zero error)."""
     s = st.spectrum()

@@ -1,0 +1,165 @@
+"""A decentralized deflated power iteration for λ2 and the Fiedler vector (Bertrand & Moonen,
+"Distributed computation of the Fiedler vector with application to topology inference in ad hoc
+networks", Signal Processing 93(5), 2013), the best of the estimators in the open-loop comparison
+of docs/design.md#decentralized-connectivity.
+
+Each robot i holds one component ``f_i`` of the iterate and two dynamic-average trackers. A round
+(one message exchange of ``(f_i, zp_i, zq_i)`` with the current neighbours, :class:`Channel`):
+
+* power step ``f ← (I − L/c) f`` with ``c = 2(N − 1)·a_max ≥ 2·max_i d_i ≥ λ_N`` (Gershgorin; every
+  robot knows N and the weight bound ``a_max`` of eq. (weight), no message needed), so the
+  eigenvalues ``1 − λ_k/c`` of the iteration lie in [0, 1] and, on vectors orthogonal to ``1``,
+  the largest is ``1 − λ2/c``: the iterate turns to v2 at the rate ``(c − λ3)/(c − λ2)`` per round;
+* deflation: ``1`` is an eigenvector of ``I − L/c`` with eigenvalue 1, the iteration preserves the
+  mean of f on a perfect channel (``1ᵀL = 0``), and ``L f`` has mean 0. The first round and every
+  :data:`DEFLATE_LOG`-th round (a round count every robot knows) replace the power step by
+  ``f_i ← (L s∘f)_i / λ̂2,i`` (``s_i = 1/√(N zq_i)`` the robot's own normalisation): the mean
+  (grown from round-off or from lost messages) is removed, the v2 component is kept at ≈ unit
+  scale. A deflation multiplies the v_k component by ``λ_k/λ̂2`` relative to v2, which the next
+  :data:`DEFLATE_LOG` power rounds undo;
+* consensus normalisation: ``zp, zq`` track the team averages of ``p_i = f_i (L f)_i`` and
+  ``q_i = f_i²`` (first-order dynamic average consensus ``z ← (I − L/c) z + Δp``, whose mean equals
+  the signal's mean on a perfect channel). Robot i's estimates are the Rayleigh quotient
+  ``λ̂2,i = zp_i / zq_i ≈ fᵀLf / fᵀf`` and ``v̂_i = f_i / √(N zq_i)`` (``Σ v̂_i² ≈ 1``).
+
+Error bound: none (``estimator.margin_mode=bound`` is refused). For ``f ⟂ 1`` the team's Rayleigh
+quotient is ≥ λ2 (Courant–Fischer), and its residual ``‖Lf − ρf‖/‖f‖`` bounds the distance from
+ρ to *some* eigenvalue only; it lower-bounds λ2 only with a known gap to λ3, which the robots do
+not have. The estimate therefore errs on the optimistic side once converged.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
+from conncbf.core.estimation.comm import Channel
+from conncbf.errors import ParameterError, check_positive
+
+#: a deflation round comes once the mean may have grown by e^DEFLATE_LOG relative to v2 (from
+#: round-off 1e-16 on a perfect channel: to ≤ 1e-8), i.e. after ``DEFLATE_LOG·c/λ̃`` rounds. A
+#: deflation multiplies each v_k component by λ_k/λ2 relative to v2 (r = λ3/λ2 > 1 for v3), the
+#: rounds since the last one by ``((c − λ3)/(c − λ2))^{18c/λ2} ≤ e^{−18(r − 1)}``: net
+#: ``r·e^{−18(r − 1)} < 1`` for every r > 1, so deflations never undo the convergence
+DEFLATE_LOG = 18.0
+#: a tracked quotient below this (or a non-positive zq) is not used as a divisor (the deflation
+#: round divides by c instead)
+_TINY = 1e-12
+#: message width: (f_i, f_i (L f)_i, f_i², zq_i) -- the iterate, the two terms of the
+#: neighbourhood quotient (sent one round late), the tracker of mean(f²) -- and the three
+#: max-floods (λ̂, weighted degree, |f|)
+_WIDTH = 7
+
+
+def check_rounds(rounds: int) -> int:
+    """``estimator.rounds``: an integer ≥ 1."""
+    if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 1:
+        raise ParameterError("estimator.rounds", rounds, "must be an integer >= 1")
+    return int(rounds)
+
+
+class PowerEstimator:
+    """``estimator.kind=power``: the deflated power iteration with consensus normalisation."""
+
+    name = "power"
+
+    def __init__(self, rounds: int = 20, channel: Channel | None = None, a_max: float = 1.0) -> None:
+        self.rounds = check_rounds(rounds)
+        self.channel = channel if channel is not None else Channel()
+        self.a_max = check_positive("estimator.a_max", a_max)
+        self.t = 0  # rounds run this episode (known to every robot: the control steps are synchronous)
+        self._S = np.zeros((0, _WIDTH))  # each robot's row of messages
+        self._prev = np.zeros(0)  # the last f_i² the tracker saw
+        self._link: np.ndarray | None = None
+
+    def reset(self, W: np.ndarray, rng: np.random.Generator) -> None:
+        N = W.shape[0]
+        self.window = max(N - 1, 1)  # ≥ the graph's diameter: a max-flood reaches every robot
+        self.channel.reset(N, _WIDTH, rng)
+        self._S = np.zeros((N, _WIDTH))
+        self._S[:, 0] = rng.standard_normal(N)
+        self._prev = np.zeros(N)
+        self._lam = np.zeros(N)
+        # each robot's c_i (first window: the message-free bound 2(N − 1)·a_max) and λ̃_i
+        self._c = np.full(N, 2.0 * max(N - 1, 1) * self.a_max)
+        self._g = np.zeros(N)
+        self._last = np.zeros(N, dtype=np.int64)  # round of each robot's last deflation
+        self._link = None
+        self.t = 0
+
+    @property
+    def c(self) -> np.ndarray:
+        """(N,) each robot's iteration constant ``c_i`` (equal over the team on a perfect channel)."""
+        return self._c
+
+    def _round(self, W: np.ndarray) -> None:
+        S, t = self._S, self.t
+        c = self._c
+        LS = self.channel.laplacian(W, S)
+        f = S[:, 0].copy()
+        Lf = LS[:, 0]
+        if t > 0:
+            num, den = self._neighbourhood(W, LS)
+            ok = (den > 0.0) & (num > 0.0)
+            self._lam = np.where(ok, np.minimum(num / np.where(ok, den, 1.0), 0.5 * c), 0.0)
+        # max-floods (λ̂, degree, |f|) over a window of ≥ diameter rounds: common values
+        fl = S[:, 4:7]
+        for k in range(3):
+            fl[:, k] = np.maximum(fl[:, k], self.channel.held_max(W, fl[:, k], 4 + k))
+        if t % self.window == 0:
+            if t > 0:
+                self._g = fl[:, 0].copy()
+                self._c = np.maximum(2.0 * fl[:, 1], self._g / 0.5)
+                c = self._c
+                m = np.where(fl[:, 2] > 0.0, fl[:, 2], 1.0)  # common rescale: max |f| = 1
+                f /= m
+                Lf = Lf / m
+                LS[:, 3] /= m * m
+                S[:, 3] /= m * m
+                self._prev /= m * m
+            fl[:, 0], fl[:, 1], fl[:, 2] = self._lam, W.sum(axis=1), np.abs(f)
+        q = f * f
+        S[:, 3] += -LS[:, 3] / c + (q - self._prev)
+        self._prev = q
+        S[:, 1], S[:, 2] = f * Lf, q
+        g = self._g
+        deflate = np.zeros(len(f), dtype=bool)
+        if t % self.window == 0:
+            # the mean grows by at most (1 − λ2/c)⁻¹ per round relative to v2: deflate once
+            # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8)
+            deflate = (t == 0) | ((t - self._last) * g >= DEFLATE_LOG * c)
+            self._last = np.where(deflate, t, self._last)
+        S[:, 0] = np.where(deflate, Lf / np.where(g > 0.0, g, c), (f - Lf / c) / (1.0 - g / c))
+        self.t += 1
+
+    def _neighbourhood(self, W: np.ndarray, LS: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``Σ_{j ∈ N̄_i} w_ij s_j`` of the quotient's terms ``s = (f (L f), f²)`` (last round's):
+        from the weighted Laplacian product as ``d_i s_i − (L̃ s)_i = Σ_j a_ij s̃_ij``, plus the
+        robot's own term (weight 1; a far neighbour counts less)."""
+        d = W.sum(axis=1) if self.channel.perfect else self.channel.degree
+        own = self._S[:, 1:3]
+        acc = d[:, None] * own - LS[:, 1:3] + own
+        return acc[:, 0], acc[:, 1]
+
+    def update(self, W: np.ndarray) -> Estimate:
+        link = W > 0.0
+        flags = topology_flags(self._link, link)
+        self._link = link
+        for _ in range(self.rounds):
+            self._round(W)
+        return self.estimate(flags)
+
+    def estimate(self, flags: str = "") -> Estimate:
+        """The robots' current estimates (no further rounds): λ̂2,i the neighbourhood quotient,
+        ``v̂_i = f_i/√(N zq_i)`` (0 where the tracker is not yet positive: flag ``no-norm``)."""
+        S, N = self._S, self._S.shape[0]
+        zq = S[:, 3]
+        ok = np.isfinite(S).all(axis=1) & (zq > 0.0)
+        lam = np.where(np.isfinite(self._lam) & (self.t > 1), self._lam, math.nan)
+        v = np.where(ok, S[:, 0] / np.sqrt(N * np.where(ok, zq, 1.0)), 0.0)
+        return Estimate(lam, v, None, join_flags(flags, "" if ok.all() else "no-norm"))
+
+
+__all__ = ["DEFLATE_LOG", "PowerEstimator", "check_rounds"]
