@@ -1,0 +1,109 @@
+"""The filter's connectivity row from a decentralized estimate: its gradient against finite
+differences of a dense eigen-solve, its right-hand side against the margin rule, the silent
+violation against its definition, the recorded figures in a simulated run."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conncbf.core.control import FilterParams, SafetyFilter
+from conncbf.core.estimation import Estimate, PowerEstimator
+from conncbf.core.graph import GraphState, default_sigma
+from conncbf.core.sim import simulate
+from conncbf.core.tasks import Disgregative
+from conncbf.errors import ParameterError
+from conncbf.pipeline.metrics import metrics
+from tests.core.estimation.test_power import R, fiedler_pair, weights
+
+X = np.array([[0.0, 0.0], [1.4, 0.2], [2.6, -0.3], [1.2, 1.5], [3.5, 0.9]])
+
+
+class Fixed:
+    """An Estimator whose robots report given values (the QP side tested alone)."""
+
+    name = "fixed"
+
+    def __init__(self, lam=None, vec=None):
+        self.lam, self.vec = lam, vec
+
+    def reset(self, W, rng):
+        pass
+
+    def update(self, W):
+        lam2, v2 = fiedler_pair(W)
+        N = W.shape[0]
+        lam = np.full(N, lam2) if self.lam is None else np.asarray(self.lam, float)
+        return Estimate(lam, v2 if self.vec is None else self.vec, None, "")
+
+
+def lambda2_of(x):
+    return fiedler_pair(weights(x))[0]
+
+
+def fd_gradient(x, h=1e-5):
+    """Central differences with one Richardson step (error O(h⁴))."""
+    g = np.zeros_like(x)
+    for i in range(x.shape[0]):
+        for a in range(x.shape[1]):
+            def d(s):
+                xp, xm = x.copy(), x.copy()
+                xp[i, a] += s
+                xm[i, a] -= s
+                return (lambda2_of(xp) - lambda2_of(xm)) / (2 * s)
+            g[i, a] = (4 * d(h / 2) - d(h)) / 3
+    return g
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.05])
+def test_row_from_the_exact_pair_is_the_gradient_and_the_margin_shifts_h(margin):
+    p = FilterParams(eps=0.1, gain=2.0)
+    flt = SafetyFilter("global", R, p, initial_x=X, estimator=Fixed(), estimate_margin=margin)
+    st = GraphState(X, R, default_sigma(R))
+    est = flt._estimate(st)
+    row = flt._estimated_row(st, est)
+    np.testing.assert_allclose(row.dense()[0], fd_gradient(X).ravel(), atol=1e-7)
+    lam2 = lambda2_of(X)
+    np.testing.assert_allclose(row.b, [-2.0 * (lam2 - margin - 0.1)], rtol=1e-12)
+
+
+def test_barrier_uses_the_smallest_robot_estimate():
+    lam = np.array([0.9, 0.5, 0.7, 0.8, 0.6])
+    flt = SafetyFilter("global", R, FilterParams(eps=0.1), initial_x=X, estimator=Fixed(lam=lam), estimate_margin=0.1)
+    st = GraphState(X, R, default_sigma(R))
+    row = flt._estimated_row(st, flt._estimate(st))
+    np.testing.assert_allclose(row.h, [0.5 - 0.1 - 0.1])
+
+
+@pytest.mark.parametrize("margin,silent", [(0.0, True), (0.95, False)])
+def test_silent_violation_is_true_lambda2_below_eps_while_every_barrier_says_above(margin, silent):
+    far = np.array([[0.0, 0.0], [1.95, 0.0], [3.9, 0.0]])  # a chain at the range limit: λ2 ≪ 0.1
+    assert lambda2_of(far) < 0.1
+    flt = SafetyFilter("global", R, FilterParams(eps=0.1, d_min=0.0), initial_x=far,
+                       estimator=Fixed(lam=[1.0, 1.0, 1.0]), estimate_margin=margin)
+    step = flt.step(far, np.zeros_like(far))
+    assert step.silent_violation is silent
+    np.testing.assert_allclose(step.estimate_error, 1.0 - lambda2_of(far), rtol=1e-9)
+
+
+def test_no_estimator_records_nothing():
+    flt = SafetyFilter("global", R, FilterParams(), initial_x=X)
+    step = flt.step(X, np.zeros_like(X))
+    assert step.estimate is None and np.isnan(step.estimate_error) and not step.silent_violation
+
+
+def test_margin_must_be_nonnegative():
+    with pytest.raises(ParameterError, match="estimator.margin"):
+        SafetyFilter("global", R, FilterParams(), initial_x=X, estimator=Fixed(), estimate_margin=-0.1)
+
+
+def test_simulated_run_records_each_robot_estimate_and_the_metrics():
+    flt = SafetyFilter("global", R, FilterParams(), initial_x=X, estimator=PowerEstimator(rounds=20))
+    res = simulate(X, Disgregative(), flt, dt=0.05, T=0.5)
+    K = res.n_steps
+    assert res.lambda2_hat.shape == (K, 5)
+    # the recorded error is the robots' estimate against the recorded exact λ2
+    np.testing.assert_allclose(res.estimate_error, np.abs(res.lambda2_hat - res.lambda2[:, None]).max(axis=1))
+    m = metrics(res, eps=0.1, d_min=0.5)
+    assert m.silent_violations == int(res.silent_violation.sum())
+    assert m.max_estimate_error == pytest.approx(float(res.estimate_error.max()))

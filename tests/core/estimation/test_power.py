@@ -1,0 +1,91 @@
+"""The deflated power iteration against dense eigen-solves of independently built Laplacians."""
+
+import numpy as np
+import pytest
+
+from conncbf.core.estimation import Channel, PowerEstimator
+from conncbf.core.estimation.power import check_rounds
+from conncbf.core.layouts import random_connected
+from conncbf.errors import ParameterError
+
+R = 2.0
+SIGMA = R**4 / np.log(2.0)
+
+
+def weights(x):
+    """eq. (weight) written out: a_ij = exp((R² − d²)²/σ) − 1 for d ≤ R."""
+    d2 = ((x[:, None, :] - x[None, :, :]) ** 2).sum(-1)
+    A = np.where(d2 <= R * R, np.exp((R * R - d2) ** 2 / SIGMA) - 1.0, 0.0)
+    np.fill_diagonal(A, 0.0)
+    return A
+
+
+def fiedler_pair(W):
+    vals, vecs = np.linalg.eigh(np.diag(W.sum(1)) - W)
+    return vals[1], vecs[:, 1]
+
+
+def test_static_graphs_median_error_within_500_rounds():
+    """The open-loop target on a sample of 20 random connected layouts (N = 10, the package's
+    `random_connected` box): median over graphs of the median over robots of |λ̂ − λ2|/λ2 ≤ 1 % after
+    500 rounds (the benchmark runs 100 graphs)."""
+    errs, align = [], []
+    for s in range(20):
+        W = weights(random_connected(10, R, seed=s))
+        lam, v = fiedler_pair(W)
+        est = PowerEstimator(rounds=500)
+        est.reset(W, np.random.default_rng(s))
+        e = est.update(W)
+        errs.append(np.median(np.abs(e.lambda2 - lam) / lam))
+        align.append(abs(e.vector @ v) / np.linalg.norm(e.vector))
+    assert np.median(errs) <= 0.01
+    assert np.median(align) >= 0.99  # the vector converges at the first-order rate (c − λ3)/(c − λ2)
+
+
+def test_warm_start_tracks_a_moving_graph():
+    """Positions drift slowly (0.002 R per control step, 20 rounds each): after the first 40 steps
+    the warm-started estimate stays within 2 % of the moving λ2 (median over robots)."""
+    rng = np.random.default_rng(3)
+    x = random_connected(10, R, seed=3)
+    vel = rng.standard_normal(x.shape)
+    vel *= 0.002 * R / np.linalg.norm(vel, axis=1, keepdims=True)
+    est = PowerEstimator(rounds=20)
+    est.reset(weights(x), np.random.default_rng(0))
+    errs = []
+    for k in range(120):
+        x = x + vel
+        W = weights(x)
+        lam, _ = fiedler_pair(W)
+        assert lam > 1e-6  # the drift keeps the graph connected over these steps
+        e = est.update(W)
+        if k >= 40:
+            errs.append(np.median(np.abs(e.lambda2 - lam) / lam))
+    assert max(errs) <= 0.02
+
+
+def test_flags_name_a_joined_and_a_lost_edge():
+    x = np.array([[0.0, 0.0], [1.5, 0.0], [3.0, 0.0]])
+    est = PowerEstimator(rounds=2)
+    W = weights(x)
+    est.reset(W, np.random.default_rng(0))
+    assert not {"joined", "lost-edge"} & set(est.update(W).flags.split("+"))
+    x2 = x.copy()
+    x2[2] = [1.0, 1.0]  # 2 now within R of 0 and of 1: a new edge (0, 2)
+    assert "joined" in est.update(weights(x2)).flags
+    assert "lost-edge" in est.update(W).flags
+
+
+def test_same_seed_same_estimates_under_loss():
+    W = weights(random_connected(8, R, seed=1))
+    out = []
+    for _ in range(2):
+        est = PowerEstimator(rounds=30, channel=Channel(0.1, 1))
+        est.reset(W, np.random.default_rng(5))
+        out.append([est.update(W).lambda2 for _ in range(5)])
+    np.testing.assert_array_equal(np.array(out[0]), np.array(out[1]))
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True])
+def test_rounds_must_be_a_positive_integer(bad):
+    with pytest.raises(ParameterError, match="estimator.rounds"):
+        check_rounds(bad)
