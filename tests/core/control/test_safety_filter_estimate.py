@@ -43,15 +43,16 @@ def lambda2_of(x):
 
 def fd_gradient(x, h=1e-5):
     """Central differences with one Richardson step (error O(h⁴))."""
+    def d(i, a, s):
+        xp, xm = x.copy(), x.copy()
+        xp[i, a] += s
+        xm[i, a] -= s
+        return (lambda2_of(xp) - lambda2_of(xm)) / (2 * s)
+
     g = np.zeros_like(x)
     for i in range(x.shape[0]):
         for a in range(x.shape[1]):
-            def d(s):
-                xp, xm = x.copy(), x.copy()
-                xp[i, a] += s
-                xm[i, a] -= s
-                return (lambda2_of(xp) - lambda2_of(xm)) / (2 * s)
-            g[i, a] = (4 * d(h / 2) - d(h)) / 3
+            g[i, a] = (4 * d(i, a, h / 2) - d(i, a, h)) / 3
     return g
 
 
@@ -93,7 +94,7 @@ def test_no_estimator_records_nothing():
 
 
 def test_margin_must_be_nonnegative():
-    with pytest.raises(ParameterError, match="estimator.margin"):
+    with pytest.raises(ParameterError, match=r"estimator\.margin"):
         SafetyFilter("global", R, FilterParams(), initial_x=X, estimator=Fixed(), estimate_margin=-0.1)
 
 

@@ -1,5 +1,7 @@
 """The message channel against hand-built Laplacian products."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -84,5 +86,5 @@ def test_same_seed_same_losses(W):
 @pytest.mark.parametrize("loss,delay,key", [(1.0, 0, "comm.loss"), (-0.1, 0, "comm.loss"), ("x", 0, "comm.loss"),
                                             (0.0, -1, "comm.delay"), (0.0, 1.5, "comm.delay")])
 def test_bad_values_name_their_key(loss, delay, key):
-    with pytest.raises(ParameterError, match=key):
+    with pytest.raises(ParameterError, match=re.escape(key)):
         check_comm(loss, delay)

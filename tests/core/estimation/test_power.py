@@ -87,5 +87,5 @@ def test_same_seed_same_estimates_under_loss():
 
 @pytest.mark.parametrize("bad", [0, -3, 2.5, True])
 def test_rounds_must_be_a_positive_integer(bad):
-    with pytest.raises(ParameterError, match="estimator.rounds"):
+    with pytest.raises(ParameterError, match=r"estimator\.rounds"):
         check_rounds(bad)
