@@ -1,6 +1,7 @@
 # conncbf root config. Groups mirror the code: task (conncbf/core/tasks), controller
 # (conncbf/core/control), robots (conncbf/core/layouts.py), sim (conncbf/core/sim.py),
 # filter (conncbf/core/control + qp + cbf.py), world (conncbf/core/obstacles.py),
+# estimator, comm (conncbf/core/estimation),
 # output (conncbf/pipeline/store.py, mcaplog.py).
 defaults:
   - schema
@@ -10,6 +11,8 @@ defaults:
   - sim: default
   - world: open
   - filter: default
+  - estimator: default
+  - comm: default
   - output: default
   - _self_
   - optional paper: null   # conncbf/experiments/paper/*.yaml: the paper's figures

@@ -5,7 +5,7 @@ the warnings a valid config runs with."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -13,6 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from conncbf.core import layouts
 from conncbf.core.control import FilterParams, SafetyFilter
+from conncbf.core.estimation import CommParams, EstimatorParams, make_estimator
 from conncbf.core.obstacles import Obstacles
 from conncbf.core.sim import MAX_STEPS, validate_setup
 from conncbf.core.tasks import Task, make_task
@@ -38,11 +39,18 @@ class RunSpec:
     robot_radius: float = 0.0
     #: world=passage: a robot whose first coordinate exceeds this is through (its body past the wall)
     crossing: float | None = None
+    #: the robots' estimator and messages (``estimator``, ``comm``; kind exact: the eigen-solve)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    comm: CommParams = field(default_factory=CommParams)
+    seed: int = 0
 
     def filter(self) -> SafetyFilter:
-        """The run's safety filter (its kind, range, parameters, initial edges and obstacles)."""
+        """The run's safety filter (its kind, range, parameters, initial edges, obstacles and the
+        robots' estimator, its message losses seeded by the run's seed)."""
+        e = self.estimator
         return SafetyFilter(self.controller, self.R, self.params, initial_x=self.x0, obstacles=self.obstacles,
-                            robot_radius=self.robot_radius)
+                            robot_radius=self.robot_radius, estimator=make_estimator(e, self.comm),
+                            estimate_margin=e.margin, seed=self.seed, margin_mode=e.margin_mode)
 
 
 WORLDS = ("open", "passage")
@@ -180,6 +188,11 @@ def build(cfg: DictConfig) -> RunSpec:
     # the `filter` group's schema is FilterParams' (structured_from): its __post_init__ checks
     # every filter key; the controller name is checked by validate_setup, the task by make_task
     params = FilterParams(**{fld.name: f[fld.name] for fld in fields(FilterParams)})
+    estimator, comm = EstimatorParams(), CommParams()
+    if "estimator" in cfg:
+        estimator = EstimatorParams(**{fld.name: cfg.estimator[fld.name] for fld in fields(EstimatorParams)})
+    if "comm" in cfg:
+        comm = CommParams(**{fld.name: cfg.comm[fld.name] for fld in fields(CommParams)})
     # R and d_min < R are checked again by validate_setup (for library callers); here they guard
     # the random layout, which needs both before the setup can be validated
     if not float(r.R) > 0:
@@ -217,7 +230,7 @@ def build(cfg: DictConfig) -> RunSpec:
     check_start(x0, params.d_min, allow)
     check_clear_start(x0, obstacles, rr, allow)
     return RunSpec(x0, task, cfg.controller.name, float(r.R), params, float(s.dt), float(s.T), obstacles, rr,
-                   cross if math.isfinite(cross) else None)
+                   cross if math.isfinite(cross) else None, estimator, comm, int(cfg.seed))
 
 
 def config_warnings(spec: RunSpec) -> list[str]:

@@ -30,6 +30,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import II, MISSING, DictConfig, OmegaConf
 
 from conncbf.core.control import FilterParams
+from conncbf.core.estimation import CommParams, EstimatorParams
 from conncbf.core.sim import simulate
 from conncbf.core.tasks import Consensus, Coverage, Density, Passage
 
@@ -130,6 +131,10 @@ class SimConf:
 
 #: The ``filter`` group: exactly the fields, types and defaults of :class:`~conncbf.FilterParams`.
 FilterConf = structured_from(FilterParams, "FilterConf")
+#: The ``estimator`` and ``comm`` groups: the fields of :class:`~conncbf.core.estimation.EstimatorParams`
+#: and :class:`~conncbf.core.estimation.CommParams`.
+EstimatorConf = structured_from(EstimatorParams, "EstimatorConf")
+CommConf = structured_from(CommParams, "CommConf")
 
 
 @dataclass
@@ -178,6 +183,8 @@ class Config:
     sim: SimConf = field(default_factory=SimConf)
     world: WorldConf = field(default_factory=WorldConf)
     filter: FilterConf = field(default_factory=FilterConf)  # type: ignore[valid-type]
+    estimator: EstimatorConf = field(default_factory=EstimatorConf)  # type: ignore[valid-type]
+    comm: CommConf = field(default_factory=CommConf)  # type: ignore[valid-type]
     output: OutputConf = field(default_factory=OutputConf)
     checks: ChecksConf = field(default_factory=ChecksConf)
     experiment: str = "adhoc"
@@ -225,7 +232,7 @@ def compose_many(override_sets: list[list[str]]) -> list[DictConfig]:
 
 
 #: Config groups (``key=option`` selects a file): conf/<group>/ and the experiments' ``paper`` group
-GROUPS = ("task", "controller", "robots", "sim", "filter", "output", "paper")
+GROUPS = ("task", "controller", "robots", "sim", "filter", "estimator", "comm", "output", "paper")
 
 
 def config_groups() -> tuple[str, ...]:

@@ -182,6 +182,7 @@ class SafetyFilter:
         estimator: Estimator | None = None,
         estimate_margin: float = 0.0,
         seed: int = 0,
+        margin_mode: str = "fixed",
     ) -> None:
         params = FilterParams() if params is None else params
         check_filter_setup(kind, R, params)
@@ -198,6 +199,9 @@ class SafetyFilter:
         #: (``estimator.margin``) and the seed of its messages' losses
         self.estimator = estimator
         self.estimate_margin = check_positive("estimator.margin", estimate_margin, strict=False)
+        if margin_mode not in ("fixed", "bound"):
+            raise ParameterError("estimator.margin_mode", margin_mode, "must be one of fixed|bound")
+        self.margin_mode = margin_mode
         self.seed = int(seed)
         if kind == "local" and initial_x is None:
             raise ParameterError("initial_x", None, "the local controller needs the initial positions")
@@ -295,9 +299,15 @@ class SafetyFilter:
     def _barrier_lambda(self, est: Estimate) -> float:
         """The λ of the team's connectivity barrier ``h = λ − ε`` from the robots' estimates:
         ``min_i λ̂2,i − margin`` (the most demanding robot's value; a silent violation then needs
-        every robot to be optimistic). No robot with an estimate yet: ε (h = 0, the row asks
-        ``λ̇2 ≥ 0``)."""
-        lam = est.lambda2[np.isfinite(est.lambda2)]
+        every robot to be optimistic); ``margin_mode=bound``: ``min_i (λ̂2,i − bound_i) − margin``
+        with the estimate's own error bound. No robot with an estimate yet: ε (h = 0, the row
+        asks ``λ̇2 ≥ 0``)."""
+        lam = est.lambda2
+        if self.margin_mode == "bound":
+            if est.error_bound is None:
+                raise ParameterError("estimator.margin_mode", "bound", "this step's estimate has no error bound")
+            lam = lam - est.error_bound
+        lam = lam[np.isfinite(lam)]
         if lam.size == 0:
             return self.params.eps
         return float(lam.min()) - self.estimate_margin

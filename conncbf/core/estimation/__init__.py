@@ -7,12 +7,9 @@ dense eigen-solve of :class:`~conncbf.core.graph.GraphState`)."""
 
 from conncbf.core.estimation.base import Estimate, Estimator, adjacency, exact_estimate
 from conncbf.core.estimation.comm import Channel, check_comm
+from conncbf.core.estimation.params import ESTIMATORS, CommParams, EstimatorParams, make_estimator
 from conncbf.core.estimation.power import PowerEstimator
 from conncbf.core.estimation.yang import YangEstimator
 
-#: ``estimator.kind``: exact -- the dense eigen-solve (no estimator object); yang -- Yang et al.
-#: 2010; power -- the deflated power iteration (Bertrand & Moonen 2013)
-ESTIMATORS = ("exact", "yang", "power")
-
-__all__ = ["ESTIMATORS", "Channel", "Estimate", "Estimator", "PowerEstimator", "YangEstimator", "adjacency",
-           "check_comm", "exact_estimate"]
+__all__ = ["ESTIMATORS", "Channel", "CommParams", "Estimate", "Estimator", "EstimatorParams", "PowerEstimator",
+           "YangEstimator", "adjacency", "check_comm", "exact_estimate", "make_estimator"]

@@ -47,6 +47,10 @@ DEFLATE_LOG = 18.0
 #: a tracked quotient below this (or a non-positive zq) is not used as a divisor (the deflation
 #: round divides by c instead)
 _TINY = 1e-12
+#: rounds the robots run at rest on the initial graph in :meth:`PowerEstimator.reset`, per robot
+#: (N = 10: 500 rounds, the open-loop target's budget), so that the first control step starts
+#: from a converged estimate instead of a random vector
+WARMUP_PER_ROBOT = 50
 #: message width: (f_i, f_i (L f)_i, f_i², zq_i) -- the iterate, the two terms of the
 #: neighbourhood quotient (sent one round late), the tracker of mean(f²) -- and the three
 #: max-floods (λ̂, weighted degree, |f|)
@@ -65,8 +69,11 @@ class PowerEstimator:
 
     name = "power"
 
-    def __init__(self, rounds: int = 20, channel: Channel | None = None, a_max: float = 1.0) -> None:
+    def __init__(self, rounds: int = 20, channel: Channel | None = None, a_max: float = 1.0,
+                 warmup: int | None = None) -> None:
         self.rounds = check_rounds(rounds)
+        #: rounds at rest in :meth:`reset` (None: WARMUP_PER_ROBOT·N)
+        self.warmup = warmup
         self.channel = channel if channel is not None else Channel()
         self.a_max = check_positive("estimator.a_max", a_max)
         self.t = 0  # rounds run this episode (known to every robot: the control steps are synchronous)
@@ -88,6 +95,8 @@ class PowerEstimator:
         self._last = np.zeros(N, dtype=np.int64)  # round of each robot's last deflation
         self._link = None
         self.t = 0
+        for _ in range(WARMUP_PER_ROBOT * N if self.warmup is None else self.warmup):  # at rest, before step 0
+            self._round(W)
 
     @property
     def c(self) -> np.ndarray:
@@ -131,7 +140,7 @@ class PowerEstimator:
             # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8)
             deflate = (t == 0) | ((t - self._last) * g >= DEFLATE_LOG * c)
             self._last = np.where(deflate, t, self._last)
-        S[:, 0] = np.where(deflate, Lf / np.where(g > 0.0, g, c), (f - Lf / c) / (1.0 - g / c))
+        S[:, 0] = np.where(deflate, Lf / np.where(g > 0.0, g, c), (f - Lf / c) / np.maximum(1.0 - g / c, 0.5))
         self.t += 1
 
     def _neighbourhood(self, W: np.ndarray, LS: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -41,7 +41,7 @@ import numpy as np
 
 from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
 from conncbf.core.estimation.comm import Channel
-from conncbf.core.estimation.power import check_rounds
+from conncbf.core.estimation.power import WARMUP_PER_ROBOT, check_rounds
 
 #: k1 = k3 = GAIN_FACTOR·k2·λ̄2 at reset (λ̄2 the Fiedler bound of the initial graph)
 GAIN_FACTOR = 2.0
@@ -66,8 +66,11 @@ class YangEstimator:
 
     name = "yang"
 
-    def __init__(self, rounds: int = 20, channel: Channel | None = None, k2: float = 1.0) -> None:
+    def __init__(self, rounds: int = 20, channel: Channel | None = None, k2: float = 1.0,
+                 warmup: int | None = None) -> None:
         self.rounds = check_rounds(rounds)
+        #: rounds at rest in :meth:`reset` (None: WARMUP_PER_ROBOT·N)
+        self.warmup = warmup
         self.channel = channel if channel is not None else Channel()
         self.k2 = k2
         self._X = np.zeros((0, 5))
@@ -86,6 +89,9 @@ class YangEstimator:
         y = rng.standard_normal(N)
         self._X = np.column_stack([y, y, y * y, np.zeros(N), np.zeros(N)])
         self._link = None
+        tau = self.sub_step(W)
+        for _ in range(WARMUP_PER_ROBOT * N if self.warmup is None else self.warmup):  # at rest, before step 0
+            self._round(W, tau)
 
     def sub_step(self, W: np.ndarray) -> float:
         """The Euler sub-step τ of this graph (module docstring: the three stability bounds)."""

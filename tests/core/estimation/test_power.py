@@ -33,7 +33,7 @@ def test_static_graphs_median_error_within_500_rounds():
     for s in range(20):
         W = weights(random_connected(10, R, seed=s))
         lam, v = fiedler_pair(W)
-        est = PowerEstimator(rounds=500)
+        est = PowerEstimator(rounds=500, warmup=0)
         est.reset(W, np.random.default_rng(s))
         e = est.update(W)
         errs.append(np.median(np.abs(e.lambda2 - lam) / lam))
@@ -49,7 +49,7 @@ def test_warm_start_tracks_a_moving_graph():
     x = random_connected(10, R, seed=3)
     vel = rng.standard_normal(x.shape)
     vel *= 0.002 * R / np.linalg.norm(vel, axis=1, keepdims=True)
-    est = PowerEstimator(rounds=20)
+    est = PowerEstimator(rounds=20, warmup=0)
     est.reset(weights(x), np.random.default_rng(0))
     errs = []
     for k in range(120):
