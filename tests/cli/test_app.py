@@ -84,6 +84,8 @@ def test_run_writes_a_complete_run(in_tmp):
         (["robots.layout=consensus_9"], "robots.n"),
         (["robots.dynamics=unicycle"], "robots.dynamics"),
         (["task=coverage", "robots.dim=3"], "robots.dim"),
+        (["estimator.kind=power", "estimator.margin_mode=bound"], "estimator.margin_mode"),
+        (["comm.loss=2"], "comm.loss"),
         (["==="], ""),
     ],
 )

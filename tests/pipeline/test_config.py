@@ -91,6 +91,12 @@ def test_overrides_reach_the_library_objects():
         ("output.mcap_hz=-1", "output.mcap_hz"),
         ("controller.name=centralised", "controller"),
         ("task.name=flocking", "task"),
+        ("estimator.kind=gossip", "estimator.kind"),
+        ("estimator.rounds=0", "estimator.rounds"),
+        ("estimator.margin=-0.1", "estimator.margin"),
+        ("estimator.margin_mode=guess", "estimator.margin_mode"),
+        ("comm.loss=1.0", "comm.loss"),
+        ("comm.delay=-1", "comm.delay"),
     ],
 )
 def test_bad_value_is_one_line_naming_the_key(override, key):
@@ -236,3 +242,18 @@ def test_size_refusals_name_robots_n_or_the_step_count(monkeypatch, overrides, k
         build(compose(overrides))
     msg = str(e.value)
     assert msg.startswith(f"{key}=") and "\n" not in msg and "estimated" in msg, msg
+
+
+@pytest.mark.parametrize("kind", ["power", "yang"])
+def test_bound_margin_is_refused_for_an_estimator_without_a_bound(kind):
+    with pytest.raises(ParameterError) as e:
+        build(compose([f"estimator.kind={kind}", "estimator.margin_mode=bound"]))
+    assert str(e.value).startswith("estimator.margin_mode=") and f"estimator.kind={kind}" in str(e.value)
+
+
+def test_estimator_config_builds_the_filter_estimator():
+    spec = build(compose(["estimator.kind=power", "estimator.rounds=7", "comm.loss=0.1", "comm.delay=2", "seed=3"]))
+    flt = spec.filter()
+    assert flt.estimator is not None and flt.estimator.name == "power" and flt.estimator.rounds == 7
+    assert (flt.estimator.channel.loss, flt.estimator.channel.delay, flt.seed) == (0.1, 2, 3)
+    assert build(compose([])).filter().estimator is None  # exact: the paper's filter
