@@ -1,0 +1,145 @@
+"""The decentralized λ2 estimators open-loop and in the loop.
+
+Open loop: static random layouts (``conncbf.core.layouts.random_connected(N, R, seed=s)``, the
+package's default box, graphs of eq. (weight)), each estimator from a random start without warm-up;
+the median over graphs of the median over robots of ``|λ̂2,i − λ2|/λ2`` (λ2 by a dense
+``numpy.linalg.eigvalsh``) after each checkpoint of rounds, and the first checkpoint at which it is
+≤ 1 % and ≤ 5 %, per team size and message loss.
+
+In the loop (``--loop``): whole-step cost (``SimResult.wall_s / steps``) of ``paper=disgregative_40``
+with ``estimator.kind`` exact | power | yang at ``estimator.rounds`` (samples interleaved), and the
+ratio to exact.
+
+    PYTHONPATH=. python -m benchmarks.bench_estimators --graphs 100 --sizes 10,40 --loss 0,0.05,0.2
+    PYTHONPATH=. python -m benchmarks.bench_estimators --loop --rounds 20 --T 2 --repeats 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import platform
+import statistics
+import subprocess
+
+import numpy as np
+
+from conncbf.core.estimation import Channel, PowerEstimator, YangEstimator
+from conncbf.core.estimation.base import adjacency
+from conncbf.core.graph import GraphState, default_sigma
+from conncbf.core.layouts import random_connected
+
+R = 4.0
+CHECKPOINTS = (50, 100, 200, 300, 500, 1000, 1500, 2000, 4000, 8000)
+
+
+def make(kind: str, loss: float, step: int):
+    channel = Channel(loss, 0)
+    if kind == "power":
+        return PowerEstimator(step, channel, warmup=0)
+    return YangEstimator(step, channel, warmup=0)
+
+
+def errors(kind: str, N: int, loss: float, graphs: int, max_rounds: int) -> dict[int, float]:
+    """Median over graphs of the median over robots of the relative error, per checkpoint."""
+    marks = [c for c in CHECKPOINTS if c <= max_rounds]
+    out: dict[int, list[float]] = {c: [] for c in marks}
+    for s in range(graphs):
+        x = random_connected(N, R, seed=s)
+        st = GraphState(x, R, default_sigma(R))
+        W = adjacency(st)
+        lam = float(np.linalg.eigvalsh(np.diag(W.sum(1)) - W)[1])
+        done = 0
+        est = make(kind, loss, 1)
+        est.reset(W, np.random.default_rng(1000 + s))
+        with np.errstate(all="ignore"):
+            for c in marks:
+                est.rounds = c - done
+                e = est.update(W)
+                done = c
+                rel = np.abs(e.lambda2 - lam) / lam
+                out[c].append(float(np.median(np.where(np.isfinite(rel), rel, np.inf))))
+    return {c: float(np.median(v)) for c, v in out.items()}
+
+
+def first_below(errs: dict[int, float], level: float) -> str:
+    hit = [c for c, e in errs.items() if e <= level]
+    return str(hit[0]) if hit else f"> {max(errs)}"
+
+
+def machine() -> str:
+    try:
+        cpu = next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        cpu = platform.processor() or platform.machine()
+    import os
+
+    return f"{cpu}, {os.cpu_count()} cores"
+
+
+def commit() -> str:
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.strip()
+        return rev + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def open_loop(args: argparse.Namespace) -> None:
+    print(f"open loop: {args.graphs} graphs each, R = {R}, machine {machine()}, "
+          f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d}, commit {commit()}")
+    print("| estimator | N | loss | " + " | ".join(str(c) for c in CHECKPOINTS if c <= args.max_rounds)
+          + " | rounds to 1 % | rounds to 5 % |")
+    for kind in args.kinds.split(","):
+        for N in (int(n) for n in args.sizes.split(",")):
+            for loss in (float(v) for v in args.loss.split(",")):
+                e = errors(kind, N, loss, args.graphs, args.max_rounds)
+                cells = " | ".join(f"{v:.2g}" for v in e.values())
+                print(f"| {kind} | {N} | {loss:g} | {cells} | {first_below(e, 0.01)} | {first_below(e, 0.05)} |", flush=True)
+
+
+def loop_cost(args: argparse.Namespace) -> None:
+    from conncbf.core.sim import simulate
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose
+
+    kinds = ("exact", "power", "yang")
+    walls: dict[str, list[float]] = {k: [] for k in kinds}
+    for _ in range(args.repeats):
+        for k in kinds:
+            spec = build(compose(["paper=disgregative_40", f"sim.T={args.T}", f"estimator.kind={k}",
+                                  f"estimator.rounds={args.rounds}"]))
+            with np.errstate(all="ignore"):
+                res = simulate(spec.x0, spec.task, spec.filter(), dt=spec.dt, T=spec.T)
+            walls[k].append(res.wall_s / res.n_steps * 1e3)
+    print(f"in the loop: paper=disgregative_40, sim.T={args.T}, estimator.rounds={args.rounds}, "
+          f"{args.repeats} interleaved samples, machine {machine()}, "
+          f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d}, commit {commit()}")
+    base = statistics.median(walls["exact"])
+    print("| estimator | ms/step (median) | ms/step (min) | ratio to exact (medians) |")
+    for k in kinds:
+        print(f"| {k} | {statistics.median(walls[k]):.3f} | {min(walls[k]):.3f} | {statistics.median(walls[k]) / base:.2f} |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_estimators", description=__doc__.splitlines()[0])
+    ap.add_argument("--graphs", type=int, default=100)
+    ap.add_argument("--sizes", default="10,40")
+    ap.add_argument("--loss", default="0,0.05,0.2")
+    ap.add_argument("--kinds", default="power,yang")
+    ap.add_argument("--max-rounds", type=int, default=8000)
+    ap.add_argument("--loop", action="store_true", help="the in-the-loop step cost instead")
+    ap.add_argument("--rounds", type=int, default=20)
+    ap.add_argument("--T", type=float, default=2.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    if args.loop:
+        loop_cost(args)
+    else:
+        open_loop(args)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
