@@ -18,16 +18,20 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import platform
 import statistics
-import subprocess
 
 import numpy as np
 
+from benchmarks.bench_steps import commit as _commit
+from benchmarks.bench_steps import machine
 from conncbf.core.estimation import Channel, PowerEstimator, YangEstimator
 from conncbf.core.estimation.base import adjacency
 from conncbf.core.graph import GraphState, default_sigma
 from conncbf.core.layouts import random_connected
+
+
+def commit() -> str:
+    return _commit(None)
 
 R = 4.0
 CHECKPOINTS = (50, 100, 200, 300, 500, 1000, 1500, 2000, 4000, 8000)
@@ -67,28 +71,9 @@ def first_below(errs: dict[int, float], level: float) -> str:
     return str(hit[0]) if hit else f"> {max(errs)}"
 
 
-def machine() -> str:
-    try:
-        cpu = next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
-    except (OSError, StopIteration):
-        cpu = platform.processor() or platform.machine()
-    import os
-
-    return f"{cpu}, {os.cpu_count()} cores"
-
-
-def commit() -> str:
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.strip()
-        return rev + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def open_loop(args: argparse.Namespace) -> None:
     print(f"open loop: {args.graphs} graphs each, R = {R}, machine {machine()}, "
-          f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d}, commit {commit()}")
+          f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d}, commit {commit()}")
     print("| estimator | N | loss | " + " | ".join(str(c) for c in CHECKPOINTS if c <= args.max_rounds)
           + " | rounds to 1 % | rounds to 5 % |")
     for kind in args.kinds.split(","):
@@ -115,7 +100,7 @@ def loop_cost(args: argparse.Namespace) -> None:
             walls[k].append(res.wall_s / res.n_steps * 1e3)
     print(f"in the loop: paper=disgregative_40, sim.T={args.T}, estimator.rounds={args.rounds}, "
           f"{args.repeats} interleaved samples, machine {machine()}, "
-          f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d}, commit {commit()}")
+          f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d}, commit {commit()}")
     base = statistics.median(walls["exact"])
     print("| estimator | ms/step (median) | ms/step (min) | ratio to exact (medians) |")
     for k in kinds:

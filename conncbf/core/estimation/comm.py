@@ -61,11 +61,22 @@ class Channel:
         self._valid = np.zeros((N, N), dtype=bool)
         self._sent = []
 
+    def _prepare(self, W: np.ndarray) -> None:
+        """Cache the graph's degrees and its "−inf off the neighbours" mask (one graph per
+        control step, many rounds on it)."""
+        if W is not getattr(self, "_W", None):
+            self._W = W
+            self._d = W.sum(axis=1)
+            self._neg = np.where(W > 0.0, 0.0, -np.inf)
+            self._buf = np.empty((0, 0, 0))
+
     def laplacian(self, W: np.ndarray, S: np.ndarray) -> np.ndarray:
         """One round: every robot sends its row of ``S`` (N, width); returns ``(L̃ S)_i =
         Σ_j a_ij (S_i − S̃_ij)`` over the messages robot i holds (perfect channel: ``L S``)."""
         if self.perfect:
-            return W.sum(axis=1)[:, None] * S - W @ S
+            self._prepare(W)
+            self.degree = self._d
+            return self._d[:, None] * S - W @ S
         link = W > 0.0
         self._sent.append(S.copy())
         if len(self._sent) > self.delay + 1:
@@ -80,12 +91,17 @@ class Channel:
         self.degree = Wv.sum(axis=1)
         return Wv.sum(axis=1)[:, None] * S - np.einsum("ij,ijk->ik", Wv, self._held)
 
-    def held_max(self, W: np.ndarray, s: np.ndarray, col: int) -> np.ndarray:
-        """``max_j s̃_ij`` over robot i's neighbours' messages (column ``col`` of the last round's;
-        perfect channel: ``max_{j: a_ij > 0} s_j``), −inf without one."""
+    def held_max(self, W: np.ndarray, S: np.ndarray, cols: slice) -> np.ndarray:
+        """``max_j S̃_ij`` over robot i's neighbours' messages, columns ``cols`` of the last round's
+        (perfect channel: ``max_{j: a_ij > 0} S_j``), −inf without one; (N, k)."""
         if self.perfect:
-            return np.where(W > 0.0, s[None, :], -np.inf).max(axis=1)
-        return np.where(self._valid, self._held[:, :, col], -np.inf).max(axis=1)
+            self._prepare(W)
+            T = S[:, cols].T
+            if self._buf.shape != (T.shape[0], *W.shape):  # one buffer: a fresh (k, N, N) array per round costs 5×
+                self._buf = np.empty((T.shape[0], *W.shape))
+            np.add(self._neg[None, :, :], T[:, None, :], out=self._buf)
+            return self._buf.max(axis=2).T
+        return np.where(self._valid[:, :, None], self._held[:, :, cols], -np.inf).max(axis=1)
 
 
 __all__ = ["Channel", "check_comm"]

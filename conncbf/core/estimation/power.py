@@ -104,53 +104,56 @@ class PowerEstimator:
         return self._c
 
     def _round(self, W: np.ndarray) -> None:
-        S, t = self._S, self.t
-        c = self._c
-        LS = self.channel.laplacian(W, S)
+        S, t, c = self._S, self.t, self._c
+        ch = self.channel
+        LS = ch.laplacian(W, S)
         f = S[:, 0].copy()
         Lf = LS[:, 0]
         if t > 0:
-            num, den = self._neighbourhood(W, LS)
+            # Σ_{j∈N̄i} a_ij s_j of last round's quotient terms s = (f (Lf), f²): the Laplacian
+            # product gives d_i s_i − (L̃ s)_i = Σ_j a_ij s̃_ij; plus the robot's own term (weight 1)
+            acc = (ch.degree + 1.0)[:, None] * S[:, 1:3] - LS[:, 1:3]
+            num, den = acc[:, 0], acc[:, 1]
             ok = (den > 0.0) & (num > 0.0)
             self._lam = np.where(ok, np.minimum(num / np.where(ok, den, 1.0), 0.5 * c), 0.0)
-        # max-floods (λ̂, degree, |f|) over a window of ≥ diameter rounds: common values
+        # max-floods (λ̂, weighted degree, |f|) over a window of ≥ diameter rounds: common values
         fl = S[:, 4:7]
-        for k in range(3):
-            fl[:, k] = np.maximum(fl[:, k], self.channel.held_max(W, fl[:, k], 4 + k))
-        if t % self.window == 0:
+        np.maximum(fl, ch.held_max(W, S, slice(4, 7)), out=fl)
+        boundary = t % self.window == 0
+        if boundary:
             if t > 0:
                 self._g = fl[:, 0].copy()
-                self._c = np.maximum(2.0 * fl[:, 1], self._g / 0.5)
-                c = self._c
+                self._c = c = np.maximum(2.0 * fl[:, 1], 2.0 * self._g)
                 m = np.where(fl[:, 2] > 0.0, fl[:, 2], 1.0)  # common rescale: max |f| = 1
+                m2 = m * m
                 f /= m
                 Lf = Lf / m
-                LS[:, 3] /= m * m
-                S[:, 3] /= m * m
-                self._prev /= m * m
+                LS[:, 3] /= m2
+                S[:, 3] /= m2
+                self._prev /= m2
             fl[:, 0], fl[:, 1], fl[:, 2] = self._lam, W.sum(axis=1), np.abs(f)
         q = f * f
-        S[:, 3] += -LS[:, 3] / c + (q - self._prev)
+        S[:, 3] += (q - self._prev) - LS[:, 3] / c
         self._prev = q
-        S[:, 1], S[:, 2] = f * Lf, q
+        S[:, 1] = f * Lf
+        S[:, 2] = q
         g = self._g
-        deflate = np.zeros(len(f), dtype=bool)
-        if t % self.window == 0:
+        if boundary:
             # the mean grows by at most (1 − λ2/c)⁻¹ per round relative to v2: deflate once
             # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8)
             deflate = (t == 0) | ((t - self._last) * g >= DEFLATE_LOG * c)
-            self._last = np.where(deflate, t, self._last)
-        S[:, 0] = np.where(deflate, Lf / np.where(g > 0.0, g, c), (f - Lf / c) / np.maximum(1.0 - g / c, 0.5))
+            if deflate.any():
+                self._last = np.where(deflate, t, self._last)
+                S[:, 0] = np.where(deflate, Lf / np.where(g > 0.0, g, c), (f - Lf / c) / np.maximum(1.0 - g / c, 0.5))
+                self.t += 1
+                return
+        S[:, 0] = (f - Lf / c) * self._scale(g, c)
         self.t += 1
 
-    def _neighbourhood(self, W: np.ndarray, LS: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``Σ_{j ∈ N̄_i} w_ij s_j`` of the quotient's terms ``s = (f (L f), f²)`` (last round's):
-        from the weighted Laplacian product as ``d_i s_i − (L̃ s)_i = Σ_j a_ij s̃_ij``, plus the
-        robot's own term (weight 1; a far neighbour counts less)."""
-        d = W.sum(axis=1) if self.channel.perfect else self.channel.degree
-        own = self._S[:, 1:3]
-        acc = d[:, None] * own - LS[:, 1:3] + own
-        return acc[:, 0], acc[:, 1]
+    @staticmethod
+    def _scale(g: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """The common growth factor ``1/(1 − λ̃/c)`` (λ̃ ≤ c/2: at most 2)."""
+        return 1.0 / np.maximum(1.0 - g / c, 0.5)
 
     def update(self, W: np.ndarray) -> Estimate:
         link = W > 0.0
