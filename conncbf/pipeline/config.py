@@ -198,6 +198,11 @@ def register() -> None:
 register()
 
 
+#: Groups left out of :func:`science_dict` while at their defaults: ``estimator.kind=exact`` on a
+#: perfect channel is the paper's filter, so a run's hash (and the metrics of record's) is the one
+#: it had before these groups existed
+_DEFAULT_GROUPS = {"estimator": dataclasses.asdict(EstimatorParams()), "comm": dataclasses.asdict(CommParams())}
+
 #: Keys that do not change a run's results (excluded from the config hash).
 NON_SCIENCE_KEYS = ("output", "checks")
 
@@ -208,6 +213,9 @@ def science_dict(cfg: DictConfig) -> dict:
     assert isinstance(d, dict)
     for k in NON_SCIENCE_KEYS:
         d.pop(k, None)
+    for k, default in _DEFAULT_GROUPS.items():
+        if d.get(k) == default:
+            d.pop(k)  # at its defaults the group is the filter as it was before the group existed
     return d
 
 

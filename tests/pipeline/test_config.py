@@ -257,3 +257,12 @@ def test_estimator_config_builds_the_filter_estimator():
     assert flt.estimator is not None and flt.estimator.name == "power" and flt.estimator.rounds == 7
     assert (flt.estimator.channel.loss, flt.estimator.channel.delay, flt.seed) == (0.1, 2, 3)
     assert build(compose([])).filter().estimator is None  # exact: the paper's filter
+
+
+def test_estimator_and_comm_at_defaults_leave_the_hash_as_before_they_existed():
+    base = compose([])
+    d = science_dict(base)
+    assert "estimator" not in d and "comm" not in d
+    assert config_hash(compose(["estimator.kind=power"])) != config_hash(base)
+    assert config_hash(compose(["comm.loss=0.05"])) != config_hash(base)
+    assert "estimator" in science_dict(compose(["estimator.rounds=5"]))
