@@ -116,6 +116,9 @@ def test_config_hash_is_sha256_of_the_science_keys():
     d = OmegaConf.to_container(cfg, resolve=True)
     d.pop("output")
     d.pop("checks")  # pre-run check overrides (checks.force, ...) do not change the results
+    # the estimator and comm groups at their defaults: the paper's filter, hashed as before they existed
+    assert d.pop("estimator") == {"kind": "exact", "rounds": 20, "margin": 0.0, "margin_mode": "fixed"}
+    assert d.pop("comm") == {"loss": 0.0, "delay": 0}
     blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
     assert config_hash(cfg) == hashlib.sha256(blob).hexdigest()[:16]
     assert "output" not in science_dict(cfg) and "checks" not in science_dict(cfg)
