@@ -1,21 +1,24 @@
 """The robots' messages: one round = every robot reads its current neighbours' last messages.
 
-A round of a decentralized estimator is a Laplacian-type product ``(L̃ s)_i = Σ_j a_ij (s_i − s̃_ij)``
-(``s̃_ij``: what robot i holds from neighbour j). On a perfect channel ``s̃_ij = s_j`` and the product
-is ``L s`` (Sec. III-A, ``L = D − W``). :class:`Channel` models the two faults of the issue:
+A round of a decentralized estimator is a Laplacian product ``(L̃ s)_i = Σ_j a_ij e_ij (s_i − s_j)``
+(Sec. III-A, ``L = D − W``), every value as sent ``d`` rounds ago. :class:`Channel` models the
+issue's two faults:
 
-* **loss** (``comm.loss``): each directed message ``j → i`` of each round is lost with probability
-  ``loss``, independently (Bernoulli, drawn from the run's seeded generator);
-* **delay** (``comm.delay = d``): a message delivered at round ``t`` was sent at round ``t − d``
-  (a ring buffer of the last ``d + 1`` sent values; nothing arrives in the first ``d`` rounds).
+* **loss** (``comm.loss = p``): each directed message ``j → i`` of each round is lost with
+  probability p, independently (Bernoulli, drawn from the run's seeded generator). An exchange
+  counts (``e_ij = e_ji = 1``) only when **both** directions arrived (each message carries the
+  acknowledgement of the last one received; a pair survives a round with probability (1 − p)²);
+  otherwise both robots drop the term for that round;
+* **delay** (``comm.delay = d``): the values exchanged at round ``t`` are those sent at round
+  ``t − d``, both ends alike (a ring buffer of the last ``d + 1`` sent values; nothing arrives in
+  the first ``d`` rounds).
 
-A lost message is replaced by the **last value received** from that sender (hold), not dropped:
-dropping the term ``a_ij (s_i − s_j)`` removes the edge from this round's Laplacian (a different
-graph every round, and ``1ᵀL̃ ≠ 0`` by a whole edge term), while holding errs by
-``a_ij (s_j − s̃_ij)`` — the change of the sender's state since its last delivered message, which is
-small for the slowly varying states of a warm-started iteration. A pair that is not in range
-(``a_ij = 0``) forgets what it held, so a neighbour that (re)joins starts from a fresh message, and
-until its first message arrives the term is 0 (as if the edge were absent)."""
+Why drop both ends and not hold the last received value: with either one-sided rule (hold the
+last value, or drop at the receiver only) ``1ᵀL̃ ≠ 0``, so the team mean — the eigenvalue-1
+direction of the power iteration — is fed every lost message and overtakes the Fiedler direction
+(measured for the hold rule: the power iteration stopped converging at 0.1 % loss). With the
+symmetric rule every round is the Laplacian of a sub-graph, which preserves the mean exactly.
+A pair out of range (``a_ij = 0``) exchanges nothing."""
 
 from __future__ import annotations
 
@@ -43,11 +46,12 @@ class Channel:
     def __init__(self, loss: float = 0.0, delay: int = 0) -> None:
         self.loss, self.delay = check_comm(loss, delay)
         self._rng = np.random.default_rng(0)
-        self._held = np.zeros((0, 0, 0))
         self._valid = np.zeros((0, 0), dtype=bool)
+        self._old = np.zeros((0, 0))
         self._sent: list[np.ndarray] = []
-        #: (N,) Σ_j a_ij over the messages each robot held in the last round
+        #: (N,) Σ_j a_ij e_ij and (N, width) Σ_j a_ij e_ij S_j of the last round
         self.degree = np.zeros(0)
+        self.neighbour_sum = np.zeros((0, 0))
 
     @property
     def perfect(self) -> bool:
@@ -57,8 +61,8 @@ class Channel:
     def reset(self, N: int, width: int, rng: np.random.Generator) -> None:
         """Forget every message; ``width`` values per message; ``rng`` draws the losses."""
         self._rng = rng
-        self._held = np.zeros((N, N, width))
         self._valid = np.zeros((N, N), dtype=bool)
+        self._old = np.zeros((N, width))
         self._sent = []
 
     def _prepare(self, W: np.ndarray) -> None:
@@ -72,24 +76,32 @@ class Channel:
 
     def laplacian(self, W: np.ndarray, S: np.ndarray) -> np.ndarray:
         """One round: every robot sends its row of ``S`` (N, width); returns ``(L̃ S)_i =
-        Σ_j a_ij (S_i − S̃_ij)`` over the messages robot i holds (perfect channel: ``L S``)."""
+        Σ_j a_ij e_ij (S_i − S_j)`` at the values sent ``delay`` rounds ago, over the exchanges
+        ``e_ij = e_ji`` that went through (perfect channel: ``L S``). Also sets :attr:`degree`
+        (``Σ_j a_ij e_ij``) and :attr:`neighbour_sum` (``Σ_j a_ij e_ij S_j``)."""
         if self.perfect:
             self._prepare(W)
             self.degree = self._d
-            return self._d[:, None] * S - W @ S
-        link = W > 0.0
+            self.neighbour_sum = W @ S
+            return self._d[:, None] * S - self.neighbour_sum
         self._sent.append(S.copy())
         if len(self._sent) > self.delay + 1:
             self._sent.pop(0)
-        self._valid &= link  # out of range: forget (a re-joining neighbour starts afresh)
-        if len(self._sent) == self.delay + 1:  # the message sent `delay` rounds ago arrives now
-            arrive = link & (self._rng.random(link.shape) >= self.loss)
-            old = self._sent[0]
-            self._held = np.where(arrive[:, :, None], old[None, :, :], self._held)
-            self._valid |= arrive
-        Wv = np.where(self._valid, W, 0.0)
+        N = W.shape[0]
+        if len(self._sent) < self.delay + 1:  # nothing has arrived yet
+            self._valid = np.zeros((N, N), dtype=bool)
+            self.degree = np.zeros(N)
+            self.neighbour_sum = np.zeros_like(S)
+            return np.zeros_like(S)
+        old = self._sent[0]
+        ok = (W > 0.0) & (self._rng.random((N, N)) >= self.loss)
+        ok &= ok.T  # an exchange counts only when both directions arrived
+        self._valid = ok
+        self._old = old
+        Wv = np.where(ok, W, 0.0)
         self.degree = Wv.sum(axis=1)
-        return Wv.sum(axis=1)[:, None] * S - np.einsum("ij,ijk->ik", Wv, self._held)
+        self.neighbour_sum = Wv @ old
+        return self.degree[:, None] * old - self.neighbour_sum
 
     def held_max(self, W: np.ndarray, S: np.ndarray, cols: slice) -> np.ndarray:
         """``max_j S̃_ij`` over robot i's neighbours' messages, columns ``cols`` of the last round's
@@ -101,7 +113,9 @@ class Channel:
                 self._buf = np.empty((T.shape[0], *W.shape))
             np.add(self._neg[None, :, :], T[:, None, :], out=self._buf)
             return self._buf.max(axis=2).T
-        return np.where(self._valid[:, :, None], self._held[:, :, cols], -np.inf).max(axis=1)
+        if not self._valid.any():
+            return np.full((S.shape[0], S[:, cols].shape[1]), -np.inf)
+        return np.where(self._valid[:, :, None], self._old[None, :, cols], -np.inf).max(axis=1)
 
 
 __all__ = ["Channel", "check_comm"]

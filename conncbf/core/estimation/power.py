@@ -110,9 +110,9 @@ class PowerEstimator:
         f = S[:, 0].copy()
         Lf = LS[:, 0]
         if t > 0:
-            # Σ_{j∈N̄i} a_ij s_j of last round's quotient terms s = (f (Lf), f²): the Laplacian
-            # product gives d_i s_i − (L̃ s)_i = Σ_j a_ij s̃_ij; plus the robot's own term (weight 1)
-            acc = (ch.degree + 1.0)[:, None] * S[:, 1:3] - LS[:, 1:3]
+            # Σ_{j∈N̄i} a_ij s_j of last round's quotient terms s = (f (Lf), f²), the neighbours'
+            # sent with this round's messages, plus the robot's own term (weight 1)
+            acc = ch.neighbour_sum[:, 1:3] + S[:, 1:3]
             num, den = acc[:, 0], acc[:, 1]
             ok = (den > 0.0) & (num > 0.0)
             self._lam = np.where(ok, np.minimum(num / np.where(ok, den, 1.0), 0.5 * c), 0.0)

@@ -39,9 +39,11 @@ def test_first_product_matches_the_messages_that_arrived(W, loss, delay):
         # nothing has arrived in the first `delay` rounds: every term is 0
         np.testing.assert_array_equal(out, np.zeros_like(S))
     else:
-        # the arrived messages form a directed sub-graph; lost ones count 0 before any arrived
-        assert 0 < np.count_nonzero(ch._valid) < np.count_nonzero(W)
-        np.testing.assert_allclose(out, dense_laplacian_product(np.where(ch._valid, W, 0.0), S), atol=1e-13)
+        # the exchanges that went through form a symmetric sub-graph: its Laplacian, exactly
+        ok = ch._valid
+        assert (ok == ok.T).all() and 0 < np.count_nonzero(ok) < np.count_nonzero(W)
+        np.testing.assert_allclose(out, dense_laplacian_product(np.where(ok, W, 0.0), S), atol=1e-13)
+        np.testing.assert_allclose(out.sum(axis=0), 0.0, atol=1e-12)  # the team mean is preserved
 
 
 def test_delay_delivers_the_values_sent_d_rounds_ago(W):
@@ -49,28 +51,26 @@ def test_delay_delivers_the_values_sent_d_rounds_ago(W):
     ch.reset(6, 1, np.random.default_rng(0))
     sent = [np.full((6, 1), float(k)) + np.arange(6)[:, None] for k in range(4)]
     outs = [ch.laplacian(W, s) for s in sent]
-    # round 2 delivers round 0's values: Σ_j a_ij (s2_i − s0_j)
-    expect = W.sum(1)[:, None] * sent[2] - W @ sent[0]
+    # round 2 exchanges round 0's values at both ends: Σ_j a_ij (s0_i − s0_j)
+    expect = dense_laplacian_product(W, sent[0])
     np.testing.assert_allclose(outs[2], expect, atol=1e-13)
 
 
-def test_a_lost_message_is_replaced_by_the_last_received_value():
-    W = np.array([[0.0, 1.0], [1.0, 0.0]])
+def test_an_exchange_counts_only_when_both_directions_arrived():
+    W = np.array([[0.0, 1.0, 0.5], [1.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
 
-    class Draws:  # round 0 delivers everything, round 1 loses everything
-        def __init__(self):
-            self.k = 0
-
+    class Draws:  # message 1 -> 0 lost (row 0, column 1), every other one arrives
         def random(self, shape):
-            self.k += 1
-            return np.ones(shape) if self.k == 1 else np.zeros(shape)
+            r = np.ones(shape)
+            r[0, 1] = 0.0
+            return r
 
     ch = Channel(0.5, 0)
-    ch.reset(2, 1, Draws())
-    ch.laplacian(W, np.array([[1.0], [2.0]]))
-    out = ch.laplacian(W, np.array([[5.0], [7.0]]))
-    # robot 0 holds robot 1's old value 2, robot 1 holds 1
-    np.testing.assert_allclose(out, [[5.0 - 2.0], [7.0 - 1.0]])
+    ch.reset(3, 1, Draws())
+    S = np.array([[1.0], [2.0], [4.0]])
+    out = ch.laplacian(W, S)
+    # the pair (0, 1) is dropped at both ends; (0, 2) goes through
+    np.testing.assert_allclose(out, [[0.5 * (1.0 - 4.0)], [0.0], [0.5 * (4.0 - 1.0)]])
 
 
 def test_same_seed_same_losses(W):
