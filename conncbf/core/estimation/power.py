@@ -3,29 +3,34 @@
 networks", Signal Processing 93(5), 2013), the best of the estimators in the open-loop comparison
 of docs/design.md#decentralized-connectivity.
 
-Each robot i holds one component ``f_i`` of the iterate and two dynamic-average trackers. A round
-(one message exchange of ``(f_i, zp_i, zq_i)`` with the current neighbours, :class:`Channel`):
+Each robot i holds one component ``f_i`` of the iterate, the two terms of its quotient, a tracker
+and three max-floods (one row of messages, :data:`_WIDTH` values, exchanged each round with the
+current neighbours over a :class:`~conncbf.core.estimation.comm.Channel`):
 
-* power step ``f ← (I − L/c) f`` with ``c = 2(N − 1)·a_max ≥ 2·max_i d_i ≥ λ_N`` (Gershgorin; every
-  robot knows N and the weight bound ``a_max`` of eq. (weight), no message needed), so the
-  eigenvalues ``1 − λ_k/c`` of the iteration lie in [0, 1] and, on vectors orthogonal to ``1``,
-  the largest is ``1 − λ2/c``: the iterate turns to v2 at the rate ``(c − λ3)/(c − λ2)`` per round;
-* deflation: ``1`` is an eigenvector of ``I − L/c`` with eigenvalue 1, the iteration preserves the
-  mean of f on a perfect channel (``1ᵀL = 0``), and ``L f`` has mean 0. The first round and every
-  :data:`DEFLATE_LOG`-th round (a round count every robot knows) replace the power step by
-  ``f_i ← (L s∘f)_i / λ̂2,i`` (``s_i = 1/√(N zq_i)`` the robot's own normalisation): the mean
-  (grown from round-off or from lost messages) is removed, the v2 component is kept at ≈ unit
-  scale. A deflation multiplies the v_k component by ``λ_k/λ̂2`` relative to v2, which the next
-  :data:`DEFLATE_LOG` power rounds undo;
-* consensus normalisation: ``zp, zq`` track the team averages of ``p_i = f_i (L f)_i`` and
-  ``q_i = f_i²`` (first-order dynamic average consensus ``z ← (I − L/c) z + Δp``, whose mean equals
-  the signal's mean on a perfect channel). Robot i's estimates are the Rayleigh quotient
-  ``λ̂2,i = zp_i / zq_i ≈ fᵀLf / fᵀf`` and ``v̂_i = f_i / √(N zq_i)`` (``Σ v̂_i² ≈ 1``).
+* power step ``f ← (I − L/c) f`` with one team-wide ``c``: in the first window ``2(N − 1)·a_max``
+  (every robot knows N and the weight bound a_max of eq. (weight): no message needed), then
+  ``max(2·d̄, 2·λ̃)`` with d̄ the max-flooded weighted degree (Gershgorin: ``λ_N ≤ 2 max_i d_i``),
+  so the eigenvalues ``1 − λ_k/c`` lie in [0, 1] and, on vectors orthogonal to ``1``, the largest
+  is ``1 − λ2/c``: the iterate turns to v2 at the rate ``(c − λ3)/(c − λ2)`` per round. A flood
+  runs over a window of N − 1 ≥ diameter rounds, so on a perfect channel every robot ends the
+  window with the same value;
+* robot i's estimate is its neighbourhood quotient ``λ̂2,i = Σ_{j∈N̄i} w_ij f_j (Lf)_j / Σ w_ij f_j²``
+  (``w_ij = a_ij``, own weight 1; the neighbours' terms of the last round): exact for every robot
+  once f is an eigenvector, defined where ``f_i ≈ 0``;
+* scale: each round is multiplied by the common ``1/(1 − λ̃/c)`` (λ̃ the max-flooded λ̂ of the
+  last window), and at each window boundary f is divided by the flooded ``max_j |f_j|``;
+* deflation: ``1`` is the eigenvalue-1 direction of ``I − L/c``; every round preserves the mean
+  of f (``1ᵀL = 0``, also on the lossy channel, whose rounds are sub-graph Laplacians), which grows
+  from round-off only. At a window boundary once ``(t − t_last)·λ̃ ≥ DEFLATE_LOG·c`` the round is
+  ``f ← L f / λ̃`` (mean 0); the v_k component is then multiplied by ``λ_k/λ2`` relative to v2,
+  which the rounds since the last deflation have shrunk by more (:data:`DEFLATE_LOG`);
+* ``v̂_i = f_i / √(N zq_i)`` with ``zq`` a first-order dynamic average-consensus tracker of
+  ``mean(f²)`` (``z ← (I − L/c) z + Δq``), so ``Σ v̂_i² ≈ 1``.
 
 Error bound: none (``estimator.margin_mode=bound`` is refused). For ``f ⟂ 1`` the team's Rayleigh
 quotient is ≥ λ2 (Courant–Fischer), and its residual ``‖Lf − ρf‖/‖f‖`` bounds the distance from
 ρ to *some* eigenvalue only; it lower-bounds λ2 only with a known gap to λ3, which the robots do
-not have. The estimate therefore errs on the optimistic side once converged.
+not have. The neighbourhood quotient is not a Rayleigh quotient of the team and may err either way.
 """
 
 from __future__ import annotations
@@ -39,7 +44,7 @@ from conncbf.core.estimation.comm import Channel
 from conncbf.errors import ParameterError, check_positive
 
 #: a deflation round comes once the mean may have grown by e^DEFLATE_LOG relative to v2 (from
-#: round-off 1e-16 on a perfect channel: to ≤ 1e-8), i.e. after ``DEFLATE_LOG·c/λ̃`` rounds. A
+#: round-off 1e-16: to ≤ 1e-8), i.e. after ``DEFLATE_LOG·c/λ̃`` rounds. A
 #: deflation multiplies each v_k component by λ_k/λ2 relative to v2 (r = λ3/λ2 > 1 for v3), the
 #: rounds since the last one by ``((c − λ3)/(c − λ2))^{18c/λ2} ≤ e^{−18(r − 1)}``: net
 #: ``r·e^{−18(r − 1)} < 1`` for every r > 1, so deflations never undo the convergence
