@@ -103,6 +103,13 @@ class Channel:
         self.neighbour_sum = Wv @ old
         return self.degree[:, None] * old - self.neighbour_sum
 
+    def rescale(self, factors: np.ndarray, cols: slice) -> None:
+        """Divide the messages still in transit (sent, not yet exchanged) by their sender's
+        ``factors`` (N, k) in columns ``cols``: a sender that rescales its state tags its later
+        messages with the new scale, and the receiver converts the older ones it gets."""
+        for old in self._sent:
+            old[:, cols] /= factors
+
     def held_max(self, W: np.ndarray, S: np.ndarray, cols: slice) -> np.ndarray:
         """``max_j S̃_ij`` over robot i's neighbours' messages, columns ``cols`` of the last round's
         (perfect channel: ``max_{j: a_ij > 0} S_j``), −inf without one; (N, k)."""

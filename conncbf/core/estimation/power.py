@@ -9,7 +9,7 @@ current neighbours over a :class:`~conncbf.core.estimation.comm.Channel`):
 
 * power step ``f ← (I − L/c) f`` with one team-wide ``c``: in the first window ``2(N − 1)·a_max``
   (every robot knows N and the weight bound a_max of eq. (weight): no message needed), then
-  ``max(2·d̄, 2·λ̃)`` with d̄ the max-flooded weighted degree (Gershgorin: ``λ_N ≤ 2 max_i d_i``),
+  ``max(2·d̄, 2·λ̃)`` with d̄ the max-flooded weighted degree and λ̃ the min-flooded λ̂ (Gershgorin: ``λ_N ≤ 2 max_i d_i``),
   so the eigenvalues ``1 − λ_k/c`` lie in [0, 1] and, on vectors orthogonal to ``1``, the largest
   is ``1 − λ2/c``: the iterate turns to v2 at the rate ``(c − λ3)/(c − λ2)`` per round. A flood
   runs over a window of N − 1 ≥ diameter rounds, so on a perfect channel every robot ends the
@@ -17,8 +17,9 @@ current neighbours over a :class:`~conncbf.core.estimation.comm.Channel`):
 * robot i's estimate is its neighbourhood quotient ``λ̂2,i = Σ_{j∈N̄i} w_ij f_j (Lf)_j / Σ w_ij f_j²``
   (``w_ij = a_ij``, own weight 1; the neighbours' terms of the last round): exact for every robot
   once f is an eigenvector, defined where ``f_i ≈ 0``;
-* scale: each round is multiplied by the common ``1/(1 − λ̃/c)`` (λ̃ the max-flooded λ̂ of the
-  last window), and at each window boundary f is divided by the flooded ``max_j |f_j|``;
+* scale: each round is multiplied by the common ``1/(1 − λ̃/c)`` (λ̃ the min-flooded λ̂ of the
+  last window: the min, because robots far from a weak cut read λ3-like values while the iterate
+  still carries v3, and a deflation dividing by λ3 would shrink v2 by λ2/λ3), and at each window boundary f is divided by the flooded ``max_j |f_j|``;
 * deflation: ``1`` is the eigenvalue-1 direction of ``I − L/c``; every round preserves the mean
   of f (``1ᵀL = 0``, also on the lossy channel, whose rounds are sub-graph Laplacians), which grows
   from round-off only. At a window boundary once ``(t − t_last)·λ̃ ≥ DEFLATE_LOG·c`` the round is
@@ -98,6 +99,7 @@ class PowerEstimator:
         self._c = np.full(N, 2.0 * max(N - 1, 1) * self.a_max)
         self._g = np.zeros(N)
         self._last = np.zeros(N, dtype=np.int64)  # round of each robot's last deflation
+        self._deflated = np.zeros(N, dtype=bool)  # each robot's first deflation done
         self._link = None
         self.t = 0
         for _ in range(WARMUP_PER_ROBOT * N if self.warmup is None else self.warmup):  # at rest, before step 0
@@ -121,13 +123,13 @@ class PowerEstimator:
             num, den = acc[:, 0], acc[:, 1]
             ok = (den > 0.0) & (num > 0.0)
             self._lam = np.where(ok, np.minimum(num / np.where(ok, den, 1.0), 0.5 * c), 0.0)
-        # max-floods (λ̂, weighted degree, |f|) over a window of ≥ diameter rounds: common values
+        # max-floods (−λ̂, weighted degree, |f|) over a window of ≥ diameter rounds: common values
         fl = S[:, 4:7]
         np.maximum(fl, ch.held_max(W, S, slice(4, 7)), out=fl)
         boundary = t % self.window == 0
         if boundary:
             if t > 0:
-                self._g = fl[:, 0].copy()
+                self._g = -fl[:, 0]  # the flooded min λ̂ (the flood carries −λ̂)
                 self._c = c = np.maximum(2.0 * fl[:, 1], 2.0 * self._g)
                 m = np.where(fl[:, 2] > 0.0, fl[:, 2], 1.0)  # common rescale: max |f| = 1
                 m2 = m * m
@@ -135,8 +137,9 @@ class PowerEstimator:
                 Lf = Lf / m
                 LS[:, 3] /= m2
                 S[:, 3] /= m2
+                ch.rescale(np.column_stack([m, m2, m2, m2]), slice(0, 4))
                 self._prev /= m2
-            fl[:, 0], fl[:, 1], fl[:, 2] = self._lam, W.sum(axis=1), np.abs(f)
+            fl[:, 0], fl[:, 1], fl[:, 2] = -self._lam, W.sum(axis=1), np.abs(f)
         q = f * f
         S[:, 3] += (q - self._prev) - LS[:, 3] / c
         self._prev = q
@@ -146,7 +149,10 @@ class PowerEstimator:
         if boundary:
             # the mean grows by at most (1 − λ2/c)⁻¹ per round relative to v2: deflate once
             # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8)
-            deflate = (t == 0) | ((t - self._last) * g >= DEFLATE_LOG * c)
+            # (and at the first boundary with messages received: the random start's mean)
+            got = ch.degree > 0.0
+            deflate = got & (~self._deflated | ((t - self._last) * g >= DEFLATE_LOG * c))
+            self._deflated |= deflate
             if deflate.any():
                 self._last = np.where(deflate, t, self._last)
                 S[:, 0] = np.where(deflate, Lf / np.where(g > 0.0, g, c), (f - Lf / c) / np.maximum(1.0 - g / c, 0.5))
