@@ -89,3 +89,20 @@ def test_same_seed_same_estimates_under_loss():
 def test_rounds_must_be_a_positive_integer(bad):
     with pytest.raises(ParameterError, match=r"estimator\.rounds"):
         check_rounds(bad)
+
+
+@pytest.mark.parametrize("loss,delay,rounds,bound", [(0.0, 1, 600, 0.05), (0.05, 0, 2000, 0.3)])
+def test_faulty_channel_keeps_the_estimate_near_lambda2(loss, delay, rounds, bound):
+    """A delayed or lossy channel (every round a sub-graph Laplacian: the mean is preserved) does
+    not send the iterate to the consensus direction: median over 20 graphs (N = 10) of the median
+    relative error below ``bound`` (measured 0.02 at delay 1, ≈ 0.1 at 5 % loss)."""
+    errs = []
+    for s in range(20):
+        W = weights(random_connected(10, R, seed=s))
+        lam, _ = fiedler_pair(W)
+        est = PowerEstimator(rounds=rounds, channel=Channel(loss, delay), warmup=0)
+        est.reset(W, np.random.default_rng(s))
+        with np.errstate(all="ignore"):
+            e = est.update(W)
+        errs.append(np.median(np.abs(e.lambda2 - lam) / lam))
+    assert np.median(errs) <= bound
