@@ -109,6 +109,8 @@ STEP_FIELDS: tuple[Field, ...] = (
         "",
         "true lambda2 < eps while every robot's barrier lambda2_hat_i - margin said >= eps (False without an estimator)",
     ),
+    Field("estimate_flags", "str", "", "the estimator's failure modes this step, '+'-joined (joined, lost-edge,"
+          " no-norm, gains, reset; empty without an estimator)"),
 )
 
 STEP_FIELD_NAMES: tuple[str, ...] = tuple(f.name for f in STEP_FIELDS)
@@ -150,6 +152,7 @@ class StepRecord:
     estimate_error: float = float("nan")
     gradient_error: float = float("nan")
     silent_violation: bool = False
+    estimate_flags: str = ""
     #: (N,) each robot's λ̂2,i (NaN: no estimator); not a per-step scalar (the robots table)
     lambda2_hat: np.ndarray | None = None
 

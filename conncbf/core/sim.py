@@ -36,13 +36,14 @@ from conncbf.errors import ConnCBFError, ParameterError, check_positive
 _FILTER_STEP_KEYS = (
     "eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries", "fallback_scale",
     "holding", "min_clearance", "lambda2_hat_min", "lambda2_hat_max", "estimate_error", "gradient_error",
-    "silent_violation",
+    "silent_violation", "estimate_flags",
 )
 #: their value for a filter that does not report them
 _FILTER_STEP_DEFAULTS: dict[str, Any] = {
     "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
     "fallback_scale": 1.0, "holding": "", "min_clearance": np.nan, "lambda2_hat_min": np.nan,
     "lambda2_hat_max": np.nan, "estimate_error": np.nan, "gradient_error": np.nan, "silent_violation": False,
+    "estimate_flags": "",
 }
 
 
@@ -82,6 +83,7 @@ class SimResult:
     estimate_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     gradient_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
     silent_violation: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    estimate_flags: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
     #: (K+1, N) each robot's λ̂2,i per step (NaN without an estimator)
     lambda2_hat: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     stopped: bool = False
@@ -277,6 +279,7 @@ _COLUMN_DTYPES: dict[str, type] = {
     "collision_binding": int,
     "discrete_retries": int,
     "silent_violation": bool,
+    "estimate_flags": object,
 }
 
 

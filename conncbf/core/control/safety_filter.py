@@ -77,6 +77,7 @@ class FilterStep:
     estimate_error: float = math.nan  # max_i |λ̂2,i − λ2|
     gradient_error: float = math.nan  # ‖∇̂λ2 − ∇λ2‖/‖∇λ2‖ of the connectivity row's gradient
     silent_violation: bool = False  # λ2 < ε while every robot's barrier λ̂2,i − margin said ≥ ε
+    estimate_flags: str = ""  # Estimate.flags of this step (the estimator's failure modes)
 
 
 @runtime_checkable
@@ -328,6 +329,7 @@ class SafetyFilter:
         the robots never see them)."""
         lam = est.lambda2
         out.estimate = est
+        out.estimate_flags = est.flags
         fin = np.isfinite(lam)
         out.lambda2_hat_min = float(lam[fin].min()) if fin.any() else math.nan
         out.lambda2_hat_max = float(lam[fin].max()) if fin.any() else math.nan

@@ -98,13 +98,29 @@ def test_margin_must_be_nonnegative():
         SafetyFilter("global", R, FilterParams(), initial_x=X, estimator=Fixed(), estimate_margin=-0.1)
 
 
+class Logged(PowerEstimator):
+    """The power estimator, keeping the flags of each update."""
+
+    def reset(self, W, rng):
+        self.log = []
+        super().reset(W, rng)
+
+    def update(self, W):
+        e = super().update(W)
+        self.log.append(e.flags)
+        return e
+
+
 def test_simulated_run_records_each_robot_estimate_and_the_metrics():
-    flt = SafetyFilter("global", R, FilterParams(), initial_x=X, estimator=PowerEstimator(rounds=20))
+    est = Logged(rounds=20, warmup=0)  # no warm-up: the first steps carry the no-norm flag
+    flt = SafetyFilter("global", R, FilterParams(), initial_x=X, estimator=est)
     res = simulate(X, Disgregative(), flt, dt=0.05, T=0.5)
     K = res.n_steps
     assert res.lambda2_hat.shape == (K, 5)
     # the recorded error is the robots' estimate against the recorded exact λ2
     np.testing.assert_allclose(res.estimate_error, np.abs(res.lambda2_hat - res.lambda2[:, None]).max(axis=1))
+    # the estimator's failure modes, step by step
+    assert list(res.estimate_flags) == est.log and any(est.log)
     m = metrics(res, eps=0.1, d_min=0.5)
     assert m.silent_violations == int(res.silent_violation.sum())
     assert m.max_estimate_error == pytest.approx(float(res.estimate_error.max()))
