@@ -9,7 +9,8 @@ current neighbours over a :class:`~conncbf.core.estimation.comm.Channel`):
 
 * power step ``f ← (I − L/c) f`` with one team-wide ``c``: in the first window ``2(N − 1)·a_max``
   (every robot knows N and the weight bound a_max of eq. (weight): no message needed), then
-  ``max(2·d̄, 2·λ̃)`` with d̄ the max-flooded weighted degree and λ̃ the min-flooded λ̂ (Gershgorin: ``λ_N ≤ 2 max_i d_i``),
+  ``max(2·d̄, 2·λ̃)`` with d̄ the max-flooded weighted degree and λ̃ the min-flooded λ̂
+  (Gershgorin: ``λ_N ≤ 2 max_i d_i``),
   so the eigenvalues ``1 − λ_k/c`` lie in [0, 1] and, on vectors orthogonal to ``1``, the largest
   is ``1 − λ2/c``: the iterate turns to v2 at the rate ``(c − λ3)/(c − λ2)`` per round. A flood
   runs over a window of N − 1 ≥ diameter rounds, so on a perfect channel every robot ends the
