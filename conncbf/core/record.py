@@ -113,6 +113,28 @@ STEP_FIELDS: tuple[Field, ...] = (
         "actuator limits (|v|, |omega|, each wheel's speed) exceeded by more than LIMIT_RTOL = 1e-6 of the"
         " limit, summed over robots (0 without limits)",
     ),
+    Field("lambda2_hat_min", "float64", "1", "min over robots of the estimate lambda2_hat_i; NaN without an estimator",
+          nullable=True),
+    Field("lambda2_hat_max", "float64", "1", "max over robots of the estimate lambda2_hat_i; NaN without an estimator",
+          nullable=True),
+    Field("estimate_error", "float64", "1", "max over robots of |lambda2_hat_i - lambda2|; NaN without an estimator",
+          nullable=True),
+    Field(
+        "gradient_error",
+        "float64",
+        "1",
+        "relative error ||grad_hat - grad|| / ||grad|| of the connectivity row's gradient (eq. der_conn from the"
+        " estimated vector); NaN without an estimator",
+        nullable=True,
+    ),
+    Field(
+        "silent_violation",
+        "bool",
+        "",
+        "true lambda2 < eps while every robot's barrier lambda2_hat_i - margin said >= eps (False without an estimator)",
+    ),
+    Field("estimate_flags", "str", "", "the estimator's failure modes this step, '+'-joined (joined, lost-edge,"
+          " no-norm, gains, reset; empty without an estimator)"),
 )
 
 #: a unicycle limit counts as violated beyond ``(1 + LIMIT_RTOL)·limit`` (the QP holds its rows
@@ -169,6 +191,14 @@ class StepRecord:
     limit_violations: int = 0
     #: (N, len(ROBOT_FIELDS)) per-robot unicycle columns (None: single integrator)
     robot: np.ndarray | None = None
+    lambda2_hat_min: float = float("nan")
+    lambda2_hat_max: float = float("nan")
+    estimate_error: float = float("nan")
+    gradient_error: float = float("nan")
+    silent_violation: bool = False
+    estimate_flags: str = ""
+    #: (N,) each robot's λ̂2,i (NaN: no estimator); not a per-step scalar (the robots table)
+    lambda2_hat: np.ndarray | None = None
 
     def scalars(self) -> dict[str, object]:
         """The per-step scalars as ``{name: value}`` in :data:`STEP_FIELDS` order."""
@@ -176,7 +206,7 @@ class StepRecord:
 
 
 def _check_record_matches_fields() -> None:
-    names = [f for f in StepRecord.__dataclass_fields__ if f not in ("x", "u", "u_des", "edge_kept", "robot")]
+    names = [f for f in StepRecord.__dataclass_fields__ if f not in ("x", "u", "u_des", "edge_kept", "robot", "lambda2_hat")]
     if tuple(names) != STEP_FIELD_NAMES:  # pragma: no cover - import-time guard
         raise AssertionError(f"StepRecord fields {names} != STEP_FIELDS {STEP_FIELD_NAMES}")
 

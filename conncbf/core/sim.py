@@ -37,13 +37,16 @@ from conncbf.errors import ConnCBFError, ParameterError, check_positive
 #: per-step figures the filter itself reports (FilterStep attributes of the same name)
 _FILTER_STEP_KEYS = (
     "eig_dim", "n_collision_rows", "collision_binding", "discrete_margin", "discrete_retries", "fallback_scale",
-    "holding", "min_clearance", "per_robot_infeasible", "robot_solve_max_s",
+    "holding", "min_clearance", "per_robot_infeasible", "robot_solve_max_s", "lambda2_hat_min", "lambda2_hat_max", "estimate_error", "gradient_error",
+    "silent_violation", "estimate_flags",
 )
 #: their value for a filter that does not report them
 _FILTER_STEP_DEFAULTS: dict[str, Any] = {
     "eig_dim": 0, "n_collision_rows": 0, "collision_binding": 0, "discrete_margin": np.nan, "discrete_retries": 0,
     "fallback_scale": 1.0, "holding": "", "min_clearance": np.nan, "per_robot_infeasible": 0,
-    "robot_solve_max_s": np.nan,
+    "robot_solve_max_s": np.nan, "lambda2_hat_min": np.nan,
+    "lambda2_hat_max": np.nan, "estimate_error": np.nan, "gradient_error": np.nan, "silent_violation": False,
+    "estimate_flags": "",
 }
 #: per-step figures the simulator computes from the robot state (and their "not reported" value)
 _ROBOT_STEP_DEFAULTS: dict[str, Any] = {"lambda2_centres": np.nan, "limit_violations": 0}
@@ -88,6 +91,15 @@ class SimResult:
     limit_violations: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     #: (K+1, N, len(ROBOT_FIELDS)) unicycle columns theta, v, omega, px, py (None: single integrator)
     robot: np.ndarray | None = None
+    #: the estimator's per-step figures (docs/design.md#decentralized-connectivity; NaN/False without one)
+    lambda2_hat_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lambda2_hat_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    estimate_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    gradient_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    silent_violation: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    estimate_flags: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=object))
+    #: (K+1, N) each robot's λ̂2,i per step (NaN without an estimator)
+    lambda2_hat: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     stopped: bool = False
     message: str = ""
     wall_s: float = 0.0
@@ -99,8 +111,12 @@ class SimResult:
         K = int(np.asarray(self.t).shape[0])
         for name, fill in (_FILTER_STEP_DEFAULTS | _ROBOT_STEP_DEFAULTS).items():
             if np.asarray(getattr(self, name)).size != K:
-                kind = float if isinstance(fill, float) else object if isinstance(fill, str) else int
+                kind = (bool if isinstance(fill, bool) else float if isinstance(fill, float)
+                        else object if isinstance(fill, str) else int)
                 setattr(self, name, np.full(K, fill, dtype=kind))
+        N = int(np.asarray(self.x).shape[1]) if np.asarray(self.x).ndim == 3 else 0
+        if np.asarray(self.lambda2_hat).shape != (K, N):
+            self.lambda2_hat = np.full((K, N), np.nan)
 
 
     @property
@@ -195,6 +211,7 @@ class _Columns:
         self.u = np.empty((rows, N, n))
         self.u_des = np.empty((rows, N, n))
         self.edge_kept = np.empty((rows, E), dtype=bool)
+        self.lambda2_hat = np.full((rows, N), np.nan)
         self.scalars: dict[str, np.ndarray] = {
             name: np.empty(rows, dtype=_COLUMN_DTYPES.get(name, float)) for name in STEP_FIELD_NAMES
         }
@@ -253,6 +270,9 @@ class _Columns:
             c[name][k] = getattr(step, name, _FILTER_STEP_DEFAULTS[name])
         c["lambda2_centres"][k] = step.lambda2
         c["limit_violations"][k] = 0
+        est = getattr(step, "estimate", None)
+        if est is not None:
+            self.lambda2_hat[k] = est.lambda2
         self.rows = k + 1
 
     def put_unicycle(self, k: int, state: np.ndarray, p: np.ndarray, u: np.ndarray, dyn: Unicycle, R: float,
@@ -275,7 +295,7 @@ class _Columns:
         sc = {name: _py(self.scalars[name][k]) for name in STEP_FIELD_NAMES}
         robot = _frozen(self.robot[k]) if self.robot is not None else None
         return StepRecord(x=_frozen(self.x[k]), u=_frozen(self.u[k]), u_des=_frozen(self.u_des[k]),
-                          edge_kept=_frozen(self.edge_kept[k]), robot=robot, **sc)
+                          edge_kept=_frozen(self.edge_kept[k]), robot=robot, lambda2_hat=_frozen(self.lambda2_hat[k]), **sc)
 
 
 #: column dtypes of :class:`_Columns` (the rest float64); the SimResult dtypes
@@ -293,6 +313,8 @@ _COLUMN_DTYPES: dict[str, type] = {
     "discrete_retries": int,
     "per_robot_infeasible": int,
     "limit_violations": int,
+    "silent_violation": bool,
+    "estimate_flags": object,
 }
 
 
@@ -398,6 +420,7 @@ def simulate(
         edge_kept=cols.edge_kept[:n],
         **{k: c[k] for k in (*_FILTER_STEP_KEYS, *_ROBOT_STEP_DEFAULTS)},
         robot=cols.robot[:n] if cols.robot is not None else None,
+        lambda2_hat=cols.lambda2_hat[:n],
         stopped=stopped,
         message=message,
         wall_s=wall,

@@ -30,6 +30,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import II, MISSING, DictConfig, OmegaConf
 
 from conncbf.core.control import FilterParams
+from conncbf.core.estimation import CommParams, EstimatorParams
 from conncbf.core.sim import simulate
 from conncbf.core.tasks import Consensus, Coverage, Density, Passage
 
@@ -136,6 +137,10 @@ class SimConf:
 
 #: The ``filter`` group: exactly the fields, types and defaults of :class:`~conncbf.FilterParams`.
 FilterConf = structured_from(FilterParams, "FilterConf")
+#: The ``estimator`` and ``comm`` groups: the fields of :class:`~conncbf.core.estimation.EstimatorParams`
+#: and :class:`~conncbf.core.estimation.CommParams`.
+EstimatorConf = structured_from(EstimatorParams, "EstimatorConf")
+CommConf = structured_from(CommParams, "CommConf")
 
 
 @dataclass
@@ -185,6 +190,8 @@ class Config:
     sim: SimConf = field(default_factory=SimConf)
     world: WorldConf = field(default_factory=WorldConf)
     filter: FilterConf = field(default_factory=FilterConf)  # type: ignore[valid-type]
+    estimator: EstimatorConf = field(default_factory=EstimatorConf)  # type: ignore[valid-type]
+    comm: CommConf = field(default_factory=CommConf)  # type: ignore[valid-type]
     output: OutputConf = field(default_factory=OutputConf)
     checks: ChecksConf = field(default_factory=ChecksConf)
     experiment: str = "adhoc"
@@ -198,6 +205,11 @@ def register() -> None:
 register()
 
 
+#: Groups left out of :func:`science_dict` while at their defaults: ``estimator.kind=exact`` on a
+#: perfect channel is the paper's filter, so a run's hash (and the metrics of record's) is the one
+#: it had before these groups existed
+_DEFAULT_GROUPS = {"estimator": dataclasses.asdict(EstimatorParams()), "comm": dataclasses.asdict(CommParams())}
+
 #: Keys that do not change a run's results (excluded from the config hash).
 NON_SCIENCE_KEYS = ("output", "checks")
 
@@ -208,6 +220,9 @@ def science_dict(cfg: DictConfig) -> dict:
     assert isinstance(d, dict)
     for k in NON_SCIENCE_KEYS:
         d.pop(k, None)
+    for k, default in _DEFAULT_GROUPS.items():
+        if d.get(k) == default:
+            d.pop(k)  # at its defaults the group is the filter as it was before the group existed
     return d
 
 

@@ -131,6 +131,8 @@ class FrameColumns:
     robot_solve_max_s: np.ndarray | None = None
     lambda2_centres: np.ndarray | None = None
     limit_violations: np.ndarray | None = None
+    estimate_error: np.ndarray | None = None
+    silent_violation: np.ndarray | None = None
 
 
 def frame_columns(frame: Any) -> FrameColumns:
@@ -158,6 +160,7 @@ def frame_columns(frame: Any) -> FrameColumns:
         min_clearance=col("min_clearance"), holding=col("holding", str),
         per_robot_infeasible=col("per_robot_infeasible"), robot_solve_max_s=col("robot_solve_max_s"),
         lambda2_centres=col("lambda2_centres"), limit_violations=col("limit_violations"),
+        estimate_error=col("estimate_error"), silent_violation=col("silent_violation"),
     )
 
 
@@ -257,6 +260,10 @@ class RunMetrics:
     #: actuator limits exceeded (core.record.LIMIT_RTOL), summed over steps and robots (None
     #: without the column)
     limit_violations: int | None = None
+    #: a decentralized estimator (None without): steps with true λ2 < ε while every robot's barrier
+    #: said ≥ ε (silent violations), the largest max_i |λ̂2,i − λ2| over the run
+    silent_violations: int | None = None
+    max_estimate_error: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The metrics by their stored names (``eps`` and ``d_min`` are the run's config, not
@@ -486,6 +493,9 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
     lam_c = getattr(columns, "lambda2_centres", None)
     lam_c = None if lam_c is None or not np.isfinite(_f(lam_c)).any() else _f(lam_c)
     limits = getattr(columns, "limit_violations", None)
+    est_err = getattr(columns, "estimate_error", None)
+    est_err = None if est_err is None or not np.isfinite(_f(est_err)).any() else _f(est_err)
+    silent = getattr(columns, "silent_violation", None)
     return RunMetrics(
         eps=float(eps),
         d_min=float(d_min),
@@ -535,6 +545,8 @@ def metrics(columns: Columns, eps: float, d_min: float, *, R: float | None = Non
         robot_solve_max_s_median=pr_solve,
         min_lambda2_centres=None if lam_c is None else float(np.nanmin(lam_c)),
         limit_violations=None if limits is None or not len(limits) else int(np.sum(_f(limits))),
+        silent_violations=None if est_err is None or silent is None else int(np.sum(_f(silent) > 0)),
+        max_estimate_error=None if est_err is None else float(np.nanmax(est_err)),
     )
 
 

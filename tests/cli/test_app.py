@@ -114,6 +114,8 @@ def test_run_per_robot_records_the_robots_qps(in_tmp):
         (["world=passage", "task=passage", "filter.d_min=0.3", "world.gap=0.2"], "world.gap"),
         (["world=passage", "task=passage", "task.goal=[10,0]", "task.via=[5,0]", "world.discs=[[10.0,0.0,1.0]]"],
          "task.goal"),
+        (["estimator.kind=power", "estimator.margin_mode=bound"], "estimator.margin_mode"),
+        (["comm.loss=2"], "comm.loss"),
         (["==="], ""),
     ],
 )

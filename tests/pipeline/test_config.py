@@ -94,6 +94,12 @@ def test_overrides_reach_the_library_objects():
         ("output.mcap_hz=-1", "output.mcap_hz"),
         ("controller.name=centralised", "controller"),
         ("task.name=flocking", "task"),
+        ("estimator.kind=gossip", "estimator.kind"),
+        ("estimator.rounds=0", "estimator.rounds"),
+        ("estimator.margin=-0.1", "estimator.margin"),
+        ("estimator.margin_mode=guess", "estimator.margin_mode"),
+        ("comm.loss=1.0", "comm.loss"),
+        ("comm.delay=-1", "comm.delay"),
     ],
 )
 def test_bad_value_is_one_line_naming_the_key(override, key):
@@ -149,6 +155,9 @@ def test_config_hash_is_sha256_of_the_science_keys():
     d = OmegaConf.to_container(cfg, resolve=True)
     d.pop("output")
     d.pop("checks")  # pre-run check overrides (checks.force, ...) do not change the results
+    # the estimator and comm groups at their defaults: the paper's filter, hashed as before they existed
+    assert d.pop("estimator") == {"kind": "exact", "rounds": 20, "margin": 0.0, "margin_mode": "fixed"}
+    assert d.pop("comm") == {"loss": 0.0, "delay": 0}
     blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
     assert config_hash(cfg) == hashlib.sha256(blob).hexdigest()[:16]
     assert "output" not in science_dict(cfg) and "checks" not in science_dict(cfg)
@@ -286,3 +295,27 @@ def test_unicycle_start_too_close_names_the_points_distance():
     with pytest.raises(ParameterError) as e:
         build(compose([*base, "robots.dynamics=unicycle"]))
     assert str(e.value).startswith("robots.positions=") and "0.6 between look-ahead points" in str(e.value)
+
+
+@pytest.mark.parametrize("kind", ["power", "yang"])
+def test_bound_margin_is_refused_for_an_estimator_without_a_bound(kind):
+    with pytest.raises(ParameterError) as e:
+        build(compose([f"estimator.kind={kind}", "estimator.margin_mode=bound"]))
+    assert str(e.value).startswith("estimator.margin_mode=") and f"estimator.kind={kind}" in str(e.value)
+
+
+def test_estimator_config_builds_the_filter_estimator():
+    spec = build(compose(["estimator.kind=power", "estimator.rounds=7", "comm.loss=0.1", "comm.delay=2", "seed=3"]))
+    flt = spec.filter()
+    assert flt.estimator is not None and flt.estimator.name == "power" and flt.estimator.rounds == 7
+    assert (flt.estimator.channel.loss, flt.estimator.channel.delay, flt.seed) == (0.1, 2, 3)
+    assert build(compose([])).filter().estimator is None  # exact: the paper's filter
+
+
+def test_estimator_and_comm_at_defaults_leave_the_hash_as_before_they_existed():
+    base = compose([])
+    d = science_dict(base)
+    assert "estimator" not in d and "comm" not in d
+    assert config_hash(compose(["estimator.kind=power"])) != config_hash(base)
+    assert config_hash(compose(["comm.loss=0.05"])) != config_hash(base)
+    assert "estimator" in science_dict(compose(["estimator.rounds=5"]))

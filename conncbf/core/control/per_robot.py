@@ -78,8 +78,8 @@ import numpy as np
 from conncbf.core.cbf import Constraints, PairRows, empty, spectral_constraints
 from conncbf.core.control.params import FilterParams
 from conncbf.core.control.rows import RowGenerator, safe_radius
-from conncbf.core.estimation import Estimate
-from conncbf.core.graph import GraphState, edge_sum
+from conncbf.core.estimation import Estimate, estimated_gradient
+from conncbf.core.graph import GraphState
 from conncbf.core.qp import STRATEGIES, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
 
 #: each robot's share of a pair row (collision, local): Wang, Ames & Egerstedt 2017
@@ -98,9 +98,7 @@ def belief_rows(st: GraphState, est: Estimate, p: FilterParams) -> Constraints:
     vector ``v̂`` (:func:`~conncbf.core.graph.edge_sum`: in-range pairs only) and robot i's
     λ̂2,i, both from ``est``; N rows of :func:`~conncbf.core.cbf.spectral_constraints`. Robot i
     takes row i's columns of its own input (:func:`split_rows`, share 1/N)."""
-    pr = st.pairs
-    v = np.asarray(est.vector, dtype=float)
-    g = edge_sum(pr.i, pr.j, st.c, (v[pr.i] - v[pr.j])[:, None], st.diff, st.N)[0, 0]
+    g = estimated_gradient(st, est.vector).ravel()
     lam = np.maximum(np.asarray(est.lambda2, dtype=float), 0.0)
     return spectral_constraints(lam, np.broadcast_to(g, (st.N, g.size)), p.eps, p.alpha, p.gain)
 

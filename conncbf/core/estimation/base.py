@@ -7,7 +7,7 @@ from typing import Protocol
 
 import numpy as np
 
-from conncbf.core.graph import GraphState
+from conncbf.core.graph import GraphState, edge_sum
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,46 @@ class Estimator(Protocol):
         """Run this control step's message rounds on the current graph ``W`` (its ``a_ij``; a
         message passes between i and j only where ``W[i, j] > 0``) and return the estimate."""
         ...
+
+
+def estimated_gradient(st: GraphState, vector: np.ndarray) -> np.ndarray:
+    """``∂λ2/∂x`` of eq. (der_conn) with the estimated vector: robot i's component
+    ``Σ_j ∂a_ij/∂x_i (v̂_i − v̂_j)²`` over its in-range neighbours (the slopes are the state's own
+    geometry, only ``v̂`` is estimated), shape (N, n). With the exact unit eigenvector it is the
+    gradient of λ2 (:meth:`~conncbf.core.graph.GraphState.gradients`)."""
+    p = st.pairs
+    v = np.asarray(vector, dtype=float)
+    D = (v.take(p.i) - v.take(p.j))[:, None]
+    return edge_sum(p.i, p.j, st.c, D, st.diff, st.N).reshape(st.N, st.n)
+
+
+def adjacency(st: GraphState) -> np.ndarray:
+    """The weighted adjacency ``W`` (N, N) of eq. (weight) of a state's graph: ``W[i, j] = a_ij``
+    on the in-range pairs, 0 elsewhere (what an :class:`Estimator` is updated with)."""
+    p = st.pairs
+    W = np.zeros((st.N, st.N))
+    W[p.i, p.j] = st.w
+    W[p.j, p.i] = st.w
+    return W
+
+
+def topology_flags(before: np.ndarray | None, after: np.ndarray) -> str:
+    """The failure modes a change of neighbour sets (boolean (N, N) link masks) shows each robot:
+    ``joined`` -- some robot gained a neighbour (its estimate has not mixed with the newcomer's),
+    ``lost-edge`` -- some robot lost one; "+"-joined, "" when nothing changed."""
+    if before is None or before.shape != after.shape:
+        return ""
+    out = []
+    if (after & ~before).any():
+        out.append("joined")
+    if (before & ~after).any():
+        out.append("lost-edge")
+    return "+".join(out)
+
+
+def join_flags(*flags: str) -> str:
+    """Flags "+"-joined, empty ones left out."""
+    return "+".join(f for f in flags if f)
 
 
 def exact_estimate(st: GraphState) -> Estimate:

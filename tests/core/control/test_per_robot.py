@@ -235,11 +235,26 @@ def test_lmi_shares_at_a_crossing_against_per_robot_sdps(seed):
     assert np.linalg.norm(got.u - ud) > 0.1
 
 
+class _Held:
+    """An estimator whose robots hold what :meth:`Believing._estimate` says (no message rounds)."""
+
+    name = "held"
+
+    def reset(self, W, rng):
+        pass
+
+    def update(self, W):  # pragma: no cover - Believing._estimate answers instead
+        raise AssertionError("not called")
+
+
 class Believing(SafetyFilter):
     """A filter whose robots hold an estimate (not the eigen-solve): λ̂2,i of its own, the
     eigen-solve's vector."""
 
     beliefs = np.array([0.30, 0.25, 0.20, 0.15])
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, estimator=_Held(), **kw)
 
     def _estimate(self, st):
         return Estimate(self.beliefs, exact_estimate(st).vector)

@@ -1,0 +1,90 @@
+"""The message channel against hand-built Laplacian products."""
+
+import re
+
+import numpy as np
+import pytest
+
+from conncbf.core.estimation import Channel, check_comm
+from conncbf.errors import ParameterError
+
+
+@pytest.fixture
+def W():
+    rng = np.random.default_rng(0)
+    A = rng.uniform(0.1, 1.0, (6, 6)) * (rng.random((6, 6)) < 0.6)
+    A = np.triu(A, 1)
+    return A + A.T
+
+
+def dense_laplacian_product(W, S):
+    """Σ_j a_ij (S_i − S_j), term by term."""
+    N = W.shape[0]
+    out = np.zeros_like(S)
+    for i in range(N):
+        for j in range(N):
+            out[i] += W[i, j] * (S[i] - S[j])
+    return out
+
+
+@pytest.mark.parametrize("loss,delay", [(0.0, 0), (0.3, 0), (0.0, 2)])
+def test_first_product_matches_the_messages_that_arrived(W, loss, delay):
+    S = np.random.default_rng(1).standard_normal((6, 3))
+    ch = Channel(loss, delay)
+    ch.reset(6, 3, np.random.default_rng(2))
+    out = ch.laplacian(W, S)
+    if loss == 0.0 and delay == 0:
+        np.testing.assert_allclose(out, dense_laplacian_product(W, S), rtol=1e-13, atol=1e-13)
+    elif delay:
+        # nothing has arrived in the first `delay` rounds: every term is 0
+        np.testing.assert_array_equal(out, np.zeros_like(S))
+    else:
+        # the exchanges that went through form a symmetric sub-graph: its Laplacian, exactly
+        ok = ch._valid
+        assert (ok == ok.T).all() and 0 < np.count_nonzero(ok) < np.count_nonzero(W)
+        np.testing.assert_allclose(out, dense_laplacian_product(np.where(ok, W, 0.0), S), atol=1e-13)
+        np.testing.assert_allclose(out.sum(axis=0), 0.0, atol=1e-12)  # the team mean is preserved
+
+
+def test_delay_delivers_the_values_sent_d_rounds_ago(W):
+    ch = Channel(0.0, 2)
+    ch.reset(6, 1, np.random.default_rng(0))
+    sent = [np.full((6, 1), float(k)) + np.arange(6)[:, None] for k in range(4)]
+    outs = [ch.laplacian(W, s) for s in sent]
+    # round 2 exchanges round 0's values at both ends: Σ_j a_ij (s0_i − s0_j)
+    expect = dense_laplacian_product(W, sent[0])
+    np.testing.assert_allclose(outs[2], expect, atol=1e-13)
+
+
+def test_an_exchange_counts_only_when_both_directions_arrived():
+    W = np.array([[0.0, 1.0, 0.5], [1.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
+
+    class Draws:  # message 1 -> 0 lost (row 0, column 1), every other one arrives
+        def random(self, shape):
+            r = np.ones(shape)
+            r[0, 1] = 0.0
+            return r
+
+    ch = Channel(0.5, 0)
+    ch.reset(3, 1, Draws())
+    S = np.array([[1.0], [2.0], [4.0]])
+    out = ch.laplacian(W, S)
+    # the pair (0, 1) is dropped at both ends; (0, 2) goes through
+    np.testing.assert_allclose(out, [[0.5 * (1.0 - 4.0)], [0.0], [0.5 * (4.0 - 1.0)]])
+
+
+def test_same_seed_same_losses(W):
+    S = np.random.default_rng(1).standard_normal((6, 2))
+    outs = []
+    for _ in range(2):
+        ch = Channel(0.2, 1)
+        ch.reset(6, 2, np.random.default_rng(7))
+        outs.append([ch.laplacian(W, S * k) for k in range(5)])
+    np.testing.assert_array_equal(np.array(outs[0]), np.array(outs[1]))
+
+
+@pytest.mark.parametrize("loss,delay,key", [(1.0, 0, "comm.loss"), (-0.1, 0, "comm.loss"), ("x", 0, "comm.loss"),
+                                            (0.0, -1, "comm.delay"), (0.0, 1.5, "comm.delay")])
+def test_bad_values_name_their_key(loss, delay, key):
+    with pytest.raises(ParameterError, match=re.escape(key)):
+        check_comm(loss, delay)
