@@ -131,7 +131,10 @@ class PowerEstimator:
         if boundary:
             if t > 0:
                 self._g = -fl[:, 0]  # the flooded min λ̂ (the flood carries −λ̂)
-                self._c = c = np.maximum(2.0 * fl[:, 1], 2.0 * self._g)
+                # a robot that heard no degree this window (isolated: Lf = 0, f stays put) keeps
+                # its c, so it never divides by 0
+                cn = np.maximum(2.0 * fl[:, 1], 2.0 * self._g)
+                self._c = c = np.where(cn > 0.0, cn, self._c)
                 m = np.where(fl[:, 2] > 0.0, fl[:, 2], 1.0)  # common rescale: max |f| = 1
                 m2 = m * m
                 f /= m

@@ -106,3 +106,19 @@ def test_faulty_channel_keeps_the_estimate_near_lambda2(loss, delay, rounds, bou
             e = est.update(W)
         errs.append(np.median(np.abs(e.lambda2 - lam) / lam))
     assert np.median(errs) <= bound
+
+
+def test_a_robot_that_loses_every_neighbour_keeps_a_finite_estimate():
+    """A team that splits (robot 0 out of range of all): the isolated robot hears no degree, its
+    iteration constant stays as it was (Lf = 0 there), and no value turns NaN (warnings are errors)."""
+    x = random_connected(6, R, seed=4)
+    W = weights(x)
+    est = PowerEstimator(rounds=40, warmup=0)
+    est.reset(W, np.random.default_rng(0))
+    est.update(W)
+    W2 = W.copy()
+    W2[0, :] = W2[:, 0] = 0.0
+    with np.errstate(all="raise"):
+        for _ in range(5):
+            e = est.update(W2)
+    assert np.isfinite(e.vector).all() and np.isfinite(est.c).all() and (est.c > 0).all()
