@@ -41,9 +41,14 @@ METRICS: tuple[tuple[str, str, bool, str], ...] = (
     ("edges_formed", "1", False, "edges formed"),
     ("min_lambda2_centres", "1", False, "min λ2 of the robot centres"),
     ("limit_violations", "1", True, "actuator limits exceeded (step × robot × limit)"),
+    ("silent_violations", "steps", True, "silent violations: λ2 < ε while every robot's barrier said ≥ ε"),
+    ("max_estimate_error", "1", True, "max over steps and robots of |λ̂2,i − λ2|"),
 )
 #: the metrics of unicycle runs (conncbf/core/dynamics.py): in summary.md when a run is one
 UNICYCLE_METRICS = ("min_lambda2_centres", "limit_violations")
+#: the metrics of runs with a decentralized estimator (conncbf/core/estimation/): in summary.md
+#: when a run has one
+ESTIMATOR_METRICS = ("silent_violations", "max_estimate_error")
 #: run metrics that need the positions, which the steps table does not hold: read from the
 #: manifest's summary (written by the runner from the full result)
 FROM_SUMMARY = ("through_fraction", "time_all_through", "edges_formed", "deadlock_kinds", "deadlock_kind")
@@ -230,4 +235,4 @@ def is_paper_set(paths: Runs | list[RunData]) -> tuple[bool, list[str]]:
     return not diffs, notes
 
 
-__all__ = ["METRICS", "SERIES", "UNICYCLE_METRICS", "StudyRun", "is_paper_set", "load_study", "paper_differences", "swept_keys"]
+__all__ = ["ESTIMATOR_METRICS", "METRICS", "SERIES", "UNICYCLE_METRICS", "StudyRun", "is_paper_set", "load_study", "paper_differences", "swept_keys"]

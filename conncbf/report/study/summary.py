@@ -15,8 +15,8 @@ from typing import Any
 from conncbf.report import summary
 from conncbf.report.result import Report, StudyTables
 from conncbf.report.study.figures import SMALL_N
-from conncbf.report.study.runs import UNICYCLE_METRICS
-from conncbf.report.study.tables import UNITS
+from conncbf.report.study.runs import ESTIMATOR_METRICS, UNICYCLE_METRICS
+from conncbf.report.study.tables import ARMS, UNITS
 
 WARN = "⚠"
 
@@ -70,7 +70,9 @@ def summary_md(res: Report, n_runs: int) -> str:
     idx = {(tuple(r[k] for k in keys), r["metric"]): r for r in st.table}
     unicycle = any(((r.manifest.get("config") or {}).get("robots") or {}).get("dynamics") == "unicycle"
                    for g in st.groups.values() for r in g)
-    wanted = (*MD_METRICS, *UNICYCLE_METRICS) if unicycle else MD_METRICS
+    estimated = any(((r.manifest.get("config") or {}).get("estimator") or {}).get("kind", "exact") != "exact"
+                    for g in st.groups.values() for r in g)
+    wanted = (*MD_METRICS, *(UNICYCLE_METRICS if unicycle else ()), *(ESTIMATOR_METRICS if estimated else ()))
     shown = [m for m in wanted if any(r["metric"] == m for r in st.table)]
     L += summary.table([*keys, *[f"{m} [{UNITS[m]}]" for m in shown]],
                        ([*gk, *(_cell(idx.get((gk, m))) for m in shown)] for gk in st.groups))
@@ -81,16 +83,18 @@ def summary_md(res: Report, n_runs: int) -> str:
           "unicycles also no actuator limit exceeded by more than 1e-6 of it (a violation is any of these "
           "failing); outside C at start: λ2(0) < ε − 1e-9. With a passage: "
           "all_through — every robot's body past the wall by T; deadlock — some time with the team stuck "
-          "(‖u‖ < 1e-3 m/s while ‖u_des‖ > 0.1 m/s).",
+          "(‖u‖ < 1e-3 m/s while ‖u_des‖ > 0.1 m/s). With a decentralized estimator: silent — some step with "
+          "the true λ2 < ε while every robot's barrier λ̂2,i − margin said ≥ ε.",
           "Rates k/n with 95 % Wilson intervals (scipy.stats.binomtest(...).proportion_ci(method='wilson')).", ""]
     rnames = ["verdict_ok", "violation", "starts_outside_C", "relaxed", "disconnected", "solver_failure"]
-    rnames += [e for e in ("all_through", "deadlock") if any(r["event"] == e for r in st.rates)]
+    rnames += [e for e in ("all_through", "deadlock", "silent") if any(r["event"] == e for r in st.rates)]
     ridx = {(tuple(r[k] for k in keys), r["event"]): r for r in st.rates}
     L += summary.table([*keys, *rnames], ([*gk, *(_rate(ridx[(gk, n)]) if (gk, n) in ridx else "–" for n in rnames)]
                                           for gk in st.groups))
     if st.pairs:
-        others = [k for k in keys if k != "controller"]
-        L += ["", "## Paired by seed (A − B)", "",
+        arm = next(k for k in ARMS if k in keys)
+        others = [k for k in keys if k != arm]
+        L += ["", f"## Paired by seed (A − B, the options of {arm})", "",
               "Δ = mean of A − B over seeds run by both, [95 % bootstrap CI]; win = share of seeds where A is "
               "better (lower, except λ2 and distances: higher; ties half); p = two-sided Wilcoxon signed-rank "
               "(scipy.stats.wilcoxon).", ""]

@@ -15,7 +15,7 @@ UNITS = {m: u for m, u, _, _ in METRICS}
 LOWER_BETTER = {m: lb for m, _, lb, _ in METRICS}
 #: metrics of the paired controller comparison
 PAIRED = ("final_H", "min_lambda2", "time_below_eps", "deadlock_time", "ms_per_step", "through_fraction",
-          "time_all_through")
+          "time_all_through", "silent_violations")
 
 
 def group_runs(runs: list[StudyRun], keys: list[str]) -> dict[tuple[str, ...], list[StudyRun]]:
@@ -47,17 +47,24 @@ def group_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) 
     return rows
 
 
+#: the swept key whose options are paired, the first of these a study sweeps: the filters, the
+#: robots' estimators (exact first: the difference to the eigen-solve), the QP modes, the robots
+ARMS = ("controller", "estimator.kind", "filter.mode", "robots")
+
+
 def paired_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) -> list[dict[str, Any]]:
-    """Groups that differ only in ``controller``, matched by seed: A - B per metric of PAIRED."""
-    if "controller" not in keys:
+    """Groups that differ only in the arm key (:data:`ARMS`: ``controller`` when it is swept),
+    matched by seed: A - B per metric of PAIRED."""
+    arm = next((k for k in ARMS if k in keys), None)
+    if arm is None:
         return []
-    ci = keys.index("controller")
-    others = [k for k in keys if k != "controller"]
+    ci = keys.index(arm)
+    others = [k for k in keys if k != arm]
     by_rest: dict[tuple[str, ...], dict[str, list[StudyRun]]] = {}
     for gk, rs in groups.items():
         rest = gk[:ci] + gk[ci + 1:]
         by_rest.setdefault(rest, {})[gk[ci]] = rs
-    order = [c for c in CONTROLLER_COLORS if any(c in v for v in by_rest.values())]
+    order = [c for c in (*CONTROLLER_COLORS, "exact", "centralized", "default") if any(c in v for v in by_rest.values())]
     rows = []
     for rest, ctrl in by_rest.items():
         names = [c for c in order if c in ctrl] + sorted(c for c in ctrl if c not in order)
@@ -81,7 +88,9 @@ def rate_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) -
     the guarantee there is the approach from below), any relaxed step, disconnection, solver
     failure, verdict ok -- each as k/n with its Wilson interval; with a passage (runs that report
     ``through_fraction``) also ``all_through`` (every robot through by T) and ``deadlock`` (any time
-    with the team stuck), over the runs that report them."""
+    with the team stuck); with a decentralized estimator (runs that report ``silent_violations``)
+    ``silent`` (some step with λ2 < ε while every robot's barrier said ≥ ε); each over the runs that
+    report it."""
     rows = []
     tests: dict[str, Any] = {
         "violation": lambda r: not (r.verdict["h_held"] and r.verdict["d_min_held"] and r.verdict.get("clearance_held", True)
@@ -94,7 +103,8 @@ def rate_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) -
     }
     #: events defined only for some runs: (name, the scalar they need, the test)
     optional = (("all_through", "through_fraction", lambda r: r.scalars["through_fraction"] >= 1.0),
-                ("deadlock", "deadlock_time", lambda r: r.scalars["deadlock_time"] > 0.0))
+                ("deadlock", "deadlock_time", lambda r: r.scalars["deadlock_time"] > 0.0),
+                ("silent", "silent_violations", lambda r: r.scalars["silent_violations"] > 0))
     for gk, rs in groups.items():
         for name, f in tests.items():
             rows.append({**dict(zip(keys, gk)), "event": name, **stats.wilson(sum(bool(f(r)) for r in rs), len(rs))})
@@ -106,4 +116,4 @@ def rate_table(groups: dict[tuple[str, ...], list[StudyRun]], keys: list[str]) -
     return rows
 
 
-__all__ = ["LOWER_BETTER", "PAIRED", "UNITS", "group_runs", "group_table", "paired_table", "rate_table"]
+__all__ = ["ARMS", "LOWER_BETTER", "PAIRED", "UNITS", "group_runs", "group_table", "paired_table", "rate_table"]
