@@ -66,6 +66,7 @@ nav:
       - The narrow passage: studies/passage.md
       - The channel: studies/corridor.md
       - Single integrators vs unicycles: studies/unicycle.md
+      - Decentralized connectivity: studies/decentralized.md
   - Benchmarks: benchmarks.md
   - Changelog: changelog.md
   - API reference:
