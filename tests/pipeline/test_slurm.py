@@ -76,7 +76,7 @@ def test_slurm_sweep_matches_joblib_and_tracks_jobs(tmp_path):
     assert len(ms) == 2 and set(ms) == set(mj)
     assert {m["status"] for m in [*ms.values(), *mj.values()]} == {"completed"}
     # the same seeds give the same science, bit for bit, whichever launcher ran them
-    assert {"qp_solve_s"} == TIMING, "only the QP solve time is a wall-clock column"
+    assert {"qp_solve_s", "robot_solve_max_s"} == TIMING, "only the QP solve times are wall-clock columns"
     (sweep_s,), (sweep_j,) = list((sl / "results").iterdir()), list((jl / "results").iterdir())
     for run in ms:
         for table in ("steps.parquet", "robots.parquet"):
