@@ -18,11 +18,18 @@ last value, or drop at the receiver only) ``1ᵀL̃ ≠ 0``, so the team mean �
 direction of the power iteration — is fed every lost message and overtakes the Fiedler direction
 (measured for the hold rule: the power iteration stopped converging at 0.1 % loss). With the
 symmetric rule every round is the Laplacian of a sub-graph, which preserves the mean exactly.
-A pair out of range (``a_ij = 0``) exchanges nothing."""
+A pair out of range (``a_ij = 0``) exchanges nothing.
+
+One round is one compiled kernel, :func:`exchange` (Numba), which the estimators call from their
+own compiled loops (:mod:`~conncbf.core.estimation.power`) or once per round through
+:meth:`Channel.laplacian`: a control step's 20 rounds are then a few microseconds each instead
+of some twenty NumPy calls each. The losses of all of a step's rounds are drawn in one call
+(:meth:`Channel.draws`), in the order a round-by-round draw would take them from the stream."""
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from conncbf.errors import ParameterError
 
@@ -40,18 +47,69 @@ def check_comm(loss: float, delay: int) -> tuple[float, int]:
     return loss_f, int(delay)
 
 
+@njit(cache=True)
+def exchange(W, S, n_sum, buf, head, n_sent, U, r, loss, ok, LS, nsum, nmax, deg):  # pragma: no cover - compiled
+    """One round on the graph ``W`` (N, N): every robot sends its row of ``S`` (N, k).
+
+    The values exchanged are those sent ``delay`` rounds ago (``buf`` (delay + 1, N, k) is the ring
+    of sent rows, ``head`` its next slot, ``n_sent`` ≤ delay + 1 the rows in it; with delay 0 the
+    current ``S``). The exchange ``j ↔ i`` counts (``ok[i, j]``) where ``a_ij > 0`` and, on a lossy
+    channel (``U`` not empty), both directions arrived: ``U[r, i, j] ≥ loss`` and ``U[r, j, i] ≥
+    loss`` (``U`` holds one uniform draw per directed message per arrived round; ``r`` indexes it).
+    Writes, in the first ``n_sum`` columns, ``LS[i] = Σ_j a_ij e_ij (old_i − old_j)`` and ``nsum[i]
+    = Σ_j a_ij e_ij old_j``, in the others ``nmax[i] = max_{j: e_ij} old_j`` (−inf without one),
+    and ``deg[i] = Σ_j a_ij e_ij``; returns ``(head, n_sent, r)`` after the round (nothing has
+    arrived while ``n_sent < delay + 1``: every term 0)."""
+    N, k = S.shape
+    D = buf.shape[0]
+    old = S
+    if D > 1:
+        buf[head] = S
+        head = (head + 1) % D
+        if n_sent < D:
+            n_sent += 1
+        if n_sent < D:
+            ok[:, :] = False
+            LS[:, :] = 0.0
+            nsum[:, :] = 0.0
+            nmax[:, :] = -np.inf
+            deg[:] = 0.0
+            return head, n_sent, r
+        old = buf[head]  # the oldest row in the full ring: sent D − 1 = delay rounds ago
+    lossy = U.shape[0] > 0
+    for i in range(N):
+        d = 0.0
+        for c in range(k):
+            nsum[i, c] = 0.0
+            nmax[i, c] = -np.inf
+        for j in range(N):
+            w = W[i, j]
+            e = w > 0.0
+            if e and lossy:
+                e = U[r, i, j] >= loss and U[r, j, i] >= loss
+            ok[i, j] = e
+            if e:
+                d += w
+                for c in range(n_sum):
+                    nsum[i, c] += w * old[j, c]
+                for c in range(n_sum, k):
+                    if old[j, c] > nmax[i, c]:
+                        nmax[i, c] = old[j, c]
+        deg[i] = d
+        for c in range(n_sum):
+            LS[i, c] = d * old[i, c] - nsum[i, c]
+    if lossy:
+        r += 1
+    return head, n_sent, r
+
+
 class Channel:
-    """Message passing between neighbours with seeded Bernoulli loss and a fixed delay in rounds."""
+    """Message passing between neighbours with seeded Bernoulli loss and a fixed delay in rounds:
+    the rounds' state (:func:`exchange`'s ring of sent rows and its outputs) and the loss draws."""
 
     def __init__(self, loss: float = 0.0, delay: int = 0) -> None:
         self.loss, self.delay = check_comm(loss, delay)
-        self._rng = np.random.default_rng(0)
-        self._valid = np.zeros((0, 0), dtype=bool)
-        self._old = np.zeros((0, 0))
-        self._sent: list[np.ndarray] = []
-        #: (N,) Σ_j a_ij e_ij and (N, width) Σ_j a_ij e_ij S_j of the last round
-        self.degree = np.zeros(0)
-        self.neighbour_sum = np.zeros((0, 0))
+        self.reset(0, 0, np.random.default_rng(0))
 
     @property
     def perfect(self) -> bool:
@@ -61,68 +119,37 @@ class Channel:
     def reset(self, N: int, width: int, rng: np.random.Generator) -> None:
         """Forget every message; ``width`` values per message; ``rng`` draws the losses."""
         self._rng = rng
-        self._valid = np.zeros((N, N), dtype=bool)
-        self._old = np.zeros((N, width))
-        self._sent = []
+        self.buf = np.zeros((self.delay + 1, N, width))
+        self.head = 0
+        self.n_sent = 0
+        #: the last round's exchanges that counted (symmetric (N, N))
+        self._valid = np.zeros((N, N), dtype=np.bool_)
+        #: the last round's (N, width) products ``L̃ S``, ``Σ_j a_ij e_ij S_j``, ``max_j S_j``, and
+        #: (N,) ``Σ_j a_ij e_ij``
+        self.LS = np.zeros((N, width))
+        self.neighbour_sum = np.zeros((N, width))
+        self.neighbour_max = np.zeros((N, width))
+        self.degree = np.zeros(N)
 
-    def _prepare(self, W: np.ndarray) -> None:
-        """Cache the graph's degrees and its "−inf off the neighbours" mask (one graph per
-        control step, many rounds on it)."""
-        if W is not getattr(self, "_W", None):
-            self._W = W
-            self._d = W.sum(axis=1)
-            self._neg = np.where(W > 0.0, 0.0, -np.inf)
-            self._buf = np.empty((0, 0, 0))
+    def draws(self, rounds: int) -> np.ndarray:
+        """The uniform draws of the next ``rounds`` rounds, one per directed message of each round
+        in which messages arrive ((n, N, N); empty on a loss-free channel)."""
+        N = self._valid.shape[0]
+        if self.loss == 0.0:
+            return np.zeros((0, N, N))
+        waiting = max(0, min(rounds, self.delay - self.n_sent))  # rounds before the first arrival
+        return np.asarray(self._rng.random((rounds - waiting, N, N)), dtype=float)
 
     def laplacian(self, W: np.ndarray, S: np.ndarray) -> np.ndarray:
         """One round: every robot sends its row of ``S`` (N, width); returns ``(L̃ S)_i =
         Σ_j a_ij e_ij (S_i − S_j)`` at the values sent ``delay`` rounds ago, over the exchanges
         ``e_ij = e_ji`` that went through (perfect channel: ``L S``). Also sets :attr:`degree`
         (``Σ_j a_ij e_ij``) and :attr:`neighbour_sum` (``Σ_j a_ij e_ij S_j``)."""
-        if self.perfect:
-            self._prepare(W)
-            self.degree = self._d
-            self.neighbour_sum = W @ S
-            return self._d[:, None] * S - self.neighbour_sum
-        self._sent.append(S.copy())
-        if len(self._sent) > self.delay + 1:
-            self._sent.pop(0)
-        N = W.shape[0]
-        if len(self._sent) < self.delay + 1:  # nothing has arrived yet
-            self._valid = np.zeros((N, N), dtype=bool)
-            self.degree = np.zeros(N)
-            self.neighbour_sum = np.zeros_like(S)
-            return np.zeros_like(S)
-        old = self._sent[0]
-        ok = (W > 0.0) & (self._rng.random((N, N)) >= self.loss)
-        ok &= ok.T  # an exchange counts only when both directions arrived
-        self._valid = ok
-        self._old = old
-        Wv = np.where(ok, W, 0.0)
-        self.degree = Wv.sum(axis=1)
-        self.neighbour_sum = Wv @ old
-        return self.degree[:, None] * old - self.neighbour_sum
-
-    def rescale(self, factors: np.ndarray, cols: slice) -> None:
-        """Divide the messages still in transit (sent, not yet exchanged) by their sender's
-        ``factors`` (N, k) in columns ``cols``: a sender that rescales its state tags its later
-        messages with the new scale, and the receiver converts the older ones it gets."""
-        for old in self._sent:
-            old[:, cols] /= factors
-
-    def held_max(self, W: np.ndarray, S: np.ndarray, cols: slice) -> np.ndarray:
-        """``max_j S̃_ij`` over robot i's neighbours' messages, columns ``cols`` of the last round's
-        (perfect channel: ``max_{j: a_ij > 0} S_j``), −inf without one; (N, k)."""
-        if self.perfect:
-            self._prepare(W)
-            T = S[:, cols].T
-            if self._buf.shape != (T.shape[0], *W.shape):  # one buffer: a fresh (k, N, N) array per round costs 5×
-                self._buf = np.empty((T.shape[0], *W.shape))
-            np.add(self._neg[None, :, :], T[:, None, :], out=self._buf)
-            return self._buf.max(axis=2).T
-        if not self._valid.any():
-            return np.full((S.shape[0], S[:, cols].shape[1]), -np.inf)
-        return np.where(self._valid[:, :, None], self._old[None, :, cols], -np.inf).max(axis=1)
+        U = self.draws(1)
+        self.head, self.n_sent, _ = exchange(
+            np.ascontiguousarray(W, dtype=float), np.ascontiguousarray(S, dtype=float), S.shape[1], self.buf, self.head,
+            self.n_sent, U, 0, self.loss, self._valid, self.LS, self.neighbour_sum, self.neighbour_max, self.degree)
+        return self.LS.copy()
 
 
-__all__ = ["Channel", "check_comm"]
+__all__ = ["Channel", "check_comm", "exchange"]

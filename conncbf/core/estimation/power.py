@@ -5,16 +5,24 @@ of docs/design.md#decentralized-connectivity.
 
 Each robot i holds one component ``f_i`` of the iterate, the two terms of its quotient, a tracker
 and three max-floods (one row of messages, :data:`_WIDTH` values, exchanged each round with the
-current neighbours over a :class:`~conncbf.core.estimation.comm.Channel`):
+current neighbours over a :class:`~conncbf.core.estimation.comm.Channel`; a control step's
+rounds run in one compiled loop, :func:`power_rounds`):
 
 * power step ``f ← (I − L/c) f`` with one team-wide ``c``: in the first window ``2(N − 1)·a_max``
   (every robot knows N and the weight bound a_max of eq. (weight): no message needed), then
-  ``max(2·d̄, 2·λ̃)`` with d̄ the max-flooded weighted degree and λ̃ the min-flooded λ̂
-  (Gershgorin: ``λ_N ≤ 2 max_i d_i``),
-  so the eigenvalues ``1 − λ_k/c`` lie in [0, 1] and, on vectors orthogonal to ``1``, the largest
-  is ``1 − λ2/c``: the iterate turns to v2 at the rate ``(c − λ3)/(c − λ2)`` per round. A flood
-  runs over a window of N − 1 ≥ diameter rounds, so on a perfect channel every robot ends the
-  window with the same value;
+  ``c = max(μ̄/2 + λ̃, 2λ̃)`` with λ̃ > 0 the min-flooded λ̂ and μ̄ the max-flooded
+  ``μ_i = d_i + Σ_j a_ij d_j / d_i`` (d_i the weighted degree; each robot sends its own, so
+  ``Σ_j a_ij d_j`` is one more column of the round's product), and ``c = μ̄`` while λ̃ ≤ 0.
+  **Why μ̄ bounds the spectrum**: ``xᵀLx = Σ a_ij (x_i − x_j)² ≤ Σ a_ij (|x_i| + |x_j|)²``, so
+  λ_N(L) ≤ ρ(D + W), and ``D⁻¹(D + W)D`` (similar, non-negative) has row sums μ_i, which bound its
+  spectral radius: ``λ_N ≤ max_i μ_i`` (Merris 1998, "A note on Laplacian graph eigenvalues",
+  LAA 285; ≤ the Gershgorin bound 2·max_i d_i). **Why this c converges**: on vectors orthogonal
+  to ``1`` the factors are ``1 − λ_k/c``; v2 dominates iff ``|1 − λ_N/c| < 1 − λ2/c``, i.e.
+  ``2c > λ_N + λ2``, which ``c ≥ μ̄/2 + λ̃`` gives whenever λ̃ > λ2/2 (λ̃ ≥ λ2 once converged), and
+  the rate ``max(c − λ3, λ_N − c)/(c − λ2)`` per round is that of the half-size constant (about
+  twice as fast as ``c = 2·d̄``: ``benchmarks/README.md``). A flood runs over a window of
+  N − 1 ≥ diameter rounds, so on a perfect channel every robot ends the window with the same
+  value; on a lossy channel μ_i averages the degrees that arrived (an estimate of the bound);
 * robot i's estimate is its neighbourhood quotient ``λ̂2,i = Σ_{j∈N̄i} w_ij f_j (Lf)_j / Σ w_ij f_j²``
   (``w_ij = a_ij``, own weight 1; the neighbours' terms of the last round): exact for every robot
   once f is an eigenvector, defined where ``f_i ≈ 0``;
@@ -26,8 +34,15 @@ current neighbours over a :class:`~conncbf.core.estimation.comm.Channel`):
   from round-off only. At a window boundary once ``(t − t_last)·λ̃ ≥ DEFLATE_LOG·c`` the round is
   ``f ← L f / λ̃`` (mean 0); the v_k component is then multiplied by ``λ_k/λ2`` relative to v2,
   which the rounds since the last deflation have shrunk by more (:data:`DEFLATE_LOG`);
-* ``v̂_i = f_i / √(N zq_i)`` with ``zq`` a first-order dynamic average-consensus tracker of
-  ``mean(f²)`` (``z ← (I − L/c) z + Δq``), so ``Σ v̂_i² ≈ 1``.
+* ``v̂_i = f_i / √(N Z)``: ``zq`` is a first-order dynamic average-consensus tracker of
+  ``mean(f²)`` (``z ← (I − L/c) z + Δq``), whose mean is exact (``1ᵀL = 0``: ``Σ zq = Σ f²``,
+  also on the lossy and delayed channels) while each robot's own value may be far from it in the
+  loop (measured: 0.1–5× the mean); ``Z`` is its max over the team, flooded over the last window
+  (rescaled with f). Every robot divides by the same ``Z ≥ mean(f²) > 0``, so the gradient of
+  eq. (der_conn) from v̂ points the right way and is under-scaled by one common factor
+  ``mean(f²)/Z ∈ (0, 1]`` (a CBF row scaled by s > 0 is the same row with gain α/s). Dividing by
+  each robot's own zq_i instead gave gradients 0.02–9× the true norm, pointing up to 116° off
+  (disgregative input, N = 10: ``benchmarks/README.md``).
 
 Error bound: none (``estimator.margin_mode=bound`` is refused). For ``f ⟂ 1`` the team's Rayleigh
 quotient is ≥ λ2 (Courant–Fischer), and its residual ``‖Lf − ρf‖/‖f‖`` bounds the distance from
@@ -40,9 +55,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
-from conncbf.core.estimation.comm import Channel
+from conncbf.core.estimation.comm import Channel, exchange
 from conncbf.errors import ParameterError, check_positive
 
 #: a deflation round comes once the mean may have grown by e^DEFLATE_LOG relative to v2 (from
@@ -51,17 +67,16 @@ from conncbf.errors import ParameterError, check_positive
 #: rounds since the last one by ``((c − λ3)/(c − λ2))^{18c/λ2} ≤ e^{−18(r − 1)}``: net
 #: ``r·e^{−18(r − 1)} < 1`` for every r > 1, so deflations never undo the convergence
 DEFLATE_LOG = 18.0
-#: a tracked quotient below this (or a non-positive zq) is not used as a divisor (the deflation
-#: round divides by c instead)
-_TINY = 1e-12
 #: rounds the robots run at rest on the initial graph in :meth:`PowerEstimator.reset`, per robot
 #: (N = 10: 500 rounds, the open-loop target's budget), so that the first control step starts
 #: from a converged estimate instead of a random vector
 WARMUP_PER_ROBOT = 50
-#: message width: (f_i, f_i (L f)_i, f_i², zq_i) -- the iterate, the two terms of the
-#: neighbourhood quotient (sent one round late), the tracker of mean(f²) -- and the three
-#: max-floods (λ̂, weighted degree, |f|)
-_WIDTH = 7
+#: message width: (f_i, f_i (L f)_i, f_i², zq_i, d_i) -- the iterate, the two terms of the
+#: neighbourhood quotient (sent one round late), the tracker of mean(f²), the robot's own
+#: weighted degree: the summed columns -- and the four max-floods (−λ̂, μ, |f|, zq)
+_WIDTH = 9
+#: the first _SUMMED columns enter the round's sums, the others its max-floods
+_SUMMED = 5
 
 
 def check_rounds(rounds: int) -> int:
@@ -69,6 +84,94 @@ def check_rounds(rounds: int) -> int:
     if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 1:
         raise ParameterError("estimator.rounds", rounds, "must be an integer >= 1")
     return int(rounds)
+
+
+@njit(cache=True)
+def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds,
+                 buf, head, n_sent, U, loss, ok, LS, nsum, nmax, deg):  # pragma: no cover - compiled
+    """``rounds`` rounds of the iteration (module docstring) on the graph ``W``, in place on the
+    robots' states: ``S`` (N, _WIDTH) their messages, ``prev`` the last f_i² the tracker saw,
+    ``lam`` the quotients λ̂, ``c`` and ``g`` (λ̃) the iteration constants, ``Z`` the common
+    normaliser (the flooded max of the trackers, 0 before the first window), ``last`` and
+    ``deflated`` the deflation record; the channel's ring and outputs as in
+    :func:`~conncbf.core.estimation.comm.exchange`. Returns ``(t, head, n_sent)`` after them."""
+    N = S.shape[0]
+    d_own = np.zeros(N)
+    for i in range(N):
+        for j in range(N):
+            d_own[i] += W[i, j]
+    r = 0
+    delayed = buf.shape[0] > 1
+    for _ in range(rounds):
+        for i in range(N):
+            S[i, 4] = d_own[i]
+        head, n_sent, r = exchange(W, S, _SUMMED, buf, head, n_sent, U, r, loss, ok, LS, nsum, nmax, deg)
+        boundary = t % window == 0
+        for i in range(N):
+            if t > 0:
+                # Σ_{j∈N̄i} a_ij s_j of last round's quotient terms s = (f (Lf), f²), the
+                # neighbours' sent with this round's messages, plus the robot's own (weight 1)
+                num = nsum[i, 1] + S[i, 1]
+                den = nsum[i, 2] + S[i, 2]
+                lam[i] = min(num / den, 0.5 * c[i]) if (den > 0.0 and num > 0.0) else 0.0
+            # max-floods (−λ̂, μ, |f|, zq) over a window of ≥ diameter rounds: common values
+            for col in range(5, 9):
+                if nmax[i, col] > S[i, col]:
+                    S[i, col] = nmax[i, col]
+            f = S[i, 0]
+            Lf = LS[i, 0]
+            L3 = LS[i, 3]
+            if boundary:
+                if t > 0:
+                    g_prev = g[i]
+                    g[i] = -S[i, 5]  # the flooded min λ̂ (the flood carries −λ̂)
+                    mu = S[i, 6]
+                    if g[i] > 0.0:
+                        c[i] = max(0.5 * mu + g[i], 2.0 * g[i])
+                    elif not deflated[i] and mu > 0.0:
+                        c[i] = mu
+                    # else: some robot's quotient was not positive this window, or a robot
+                    # heard no degree (isolated: Lf = 0, f stays put): c and λ̃ stay as they
+                    # were, so c never jumps to the slow bound and never divides by 0
+                    if g[i] <= 0.0 and deflated[i]:
+                        g[i] = g_prev
+                    m = S[i, 7] if S[i, 7] > 0.0 else 1.0  # common rescale: max |f| = 1
+                    m2 = m * m
+                    # the per-round growth that would have kept max |f| at 1 over the window
+                    sc[i] = min(max(sc[i] * m ** (-1.0 / window), 1.0), 2.0)
+                    f /= m
+                    Lf /= m
+                    L3 /= m2
+                    S[i, 3] /= m2
+                    prev[i] /= m2
+                    Z[i] = S[i, 8] / m2
+                    if delayed:
+                        # its messages still in transit carry the old scale: the receivers
+                        # convert them (the sender tags its later messages with the new one)
+                        for b in range(buf.shape[0]):
+                            buf[b, i, 0] /= m
+                            for col in range(1, 4):
+                                buf[b, i, col] /= m2
+                S[i, 5] = -lam[i]
+                S[i, 6] = d_own[i] + nsum[i, 4] / deg[i] if deg[i] > 0.0 else 2.0 * d_own[i]
+                S[i, 7] = abs(f)
+                S[i, 8] = S[i, 3]
+            q = f * f
+            S[i, 3] += (q - prev[i]) - L3 / c[i]
+            prev[i] = q
+            S[i, 1] = f * Lf
+            S[i, 2] = q
+            # the mean grows by at most (1 − λ2/c)⁻¹ per round relative to v2: deflate once
+            # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8) (and
+            # at the first boundary with messages received: the random start's mean)
+            if boundary and deg[i] > 0.0 and (not deflated[i] or (t - last[i]) * g[i] >= DEFLATE_LOG * c[i]):
+                deflated[i] = True
+                last[i] = t
+                S[i, 0] = Lf / (g[i] if g[i] > 0.0 else c[i])
+            else:
+                S[i, 0] = (f - Lf / c[i]) * sc[i]
+        t += 1
+    return t, head, n_sent
 
 
 class PowerEstimator:
@@ -85,7 +188,6 @@ class PowerEstimator:
         self.a_max = check_positive("estimator.a_max", a_max)
         self.t = 0  # rounds run this episode (known to every robot: the control steps are synchronous)
         self._S = np.zeros((0, _WIDTH))  # each robot's row of messages
-        self._prev = np.zeros(0)  # the last f_i² the tracker saw
         self._link: np.ndarray | None = None
 
     def reset(self, W: np.ndarray, rng: np.random.Generator) -> None:
@@ -94,99 +196,51 @@ class PowerEstimator:
         self.channel.reset(N, _WIDTH, rng)
         self._S = np.zeros((N, _WIDTH))
         self._S[:, 0] = rng.standard_normal(N)
-        self._prev = np.zeros(N)
+        self._prev = np.zeros(N)  # the last f_i² the tracker saw
         self._lam = np.zeros(N)
         # each robot's c_i (first window: the message-free bound 2(N − 1)·a_max) and λ̃_i
         self._c = np.full(N, 2.0 * max(N - 1, 1) * self.a_max)
         self._g = np.zeros(N)
+        self._Z = np.zeros(N)
+        self._sc = np.ones(N)
         self._last = np.zeros(N, dtype=np.int64)  # round of each robot's last deflation
-        self._deflated = np.zeros(N, dtype=bool)  # each robot's first deflation done
+        self._deflated = np.zeros(N, dtype=np.bool_)  # each robot's first deflation done
         self._link = None
         self.t = 0
-        for _ in range(WARMUP_PER_ROBOT * N if self.warmup is None else self.warmup):  # at rest, before step 0
-            self._round(W)
+        self._run(W, WARMUP_PER_ROBOT * N if self.warmup is None else self.warmup)  # at rest, before step 0
 
     @property
     def c(self) -> np.ndarray:
         """(N,) each robot's iteration constant ``c_i`` (equal over the team on a perfect channel)."""
         return self._c
 
-    def _round(self, W: np.ndarray) -> None:
-        S, t, c = self._S, self.t, self._c
+    def _run(self, W: np.ndarray, rounds: int) -> None:
+        if rounds <= 0:
+            return
         ch = self.channel
-        LS = ch.laplacian(W, S)
-        f = S[:, 0].copy()
-        Lf = LS[:, 0]
-        if t > 0:
-            # Σ_{j∈N̄i} a_ij s_j of last round's quotient terms s = (f (Lf), f²), the neighbours'
-            # sent with this round's messages, plus the robot's own term (weight 1)
-            acc = ch.neighbour_sum[:, 1:3] + S[:, 1:3]
-            num, den = acc[:, 0], acc[:, 1]
-            ok = (den > 0.0) & (num > 0.0)
-            self._lam = np.where(ok, np.minimum(num / np.where(ok, den, 1.0), 0.5 * c), 0.0)
-        # max-floods (−λ̂, weighted degree, |f|) over a window of ≥ diameter rounds: common values
-        fl = S[:, 4:7]
-        np.maximum(fl, ch.held_max(W, S, slice(4, 7)), out=fl)
-        boundary = t % self.window == 0
-        if boundary:
-            if t > 0:
-                self._g = -fl[:, 0]  # the flooded min λ̂ (the flood carries −λ̂)
-                # a robot that heard no degree this window (isolated: Lf = 0, f stays put) keeps
-                # its c, so it never divides by 0
-                cn = np.maximum(2.0 * fl[:, 1], 2.0 * self._g)
-                self._c = c = np.where(cn > 0.0, cn, self._c)
-                m = np.where(fl[:, 2] > 0.0, fl[:, 2], 1.0)  # common rescale: max |f| = 1
-                m2 = m * m
-                f /= m
-                Lf = Lf / m
-                LS[:, 3] /= m2
-                S[:, 3] /= m2
-                ch.rescale(np.column_stack([m, m2, m2, m2]), slice(0, 4))
-                self._prev /= m2
-            fl[:, 0], fl[:, 1], fl[:, 2] = -self._lam, W.sum(axis=1), np.abs(f)
-        q = f * f
-        S[:, 3] += (q - self._prev) - LS[:, 3] / c
-        self._prev = q
-        S[:, 1] = f * Lf
-        S[:, 2] = q
-        g = self._g
-        if boundary:
-            # the mean grows by at most (1 − λ2/c)⁻¹ per round relative to v2: deflate once
-            # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8)
-            # (and at the first boundary with messages received: the random start's mean)
-            got = ch.degree > 0.0
-            deflate = got & (~self._deflated | ((t - self._last) * g >= DEFLATE_LOG * c))
-            self._deflated |= deflate
-            if deflate.any():
-                self._last = np.where(deflate, t, self._last)
-                S[:, 0] = np.where(deflate, Lf / np.where(g > 0.0, g, c), (f - Lf / c) / np.maximum(1.0 - g / c, 0.5))
-                self.t += 1
-                return
-        S[:, 0] = (f - Lf / c) * self._scale(g, c)
-        self.t += 1
-
-    @staticmethod
-    def _scale(g: np.ndarray, c: np.ndarray) -> np.ndarray:
-        """The common growth factor ``1/(1 − λ̃/c)`` (λ̃ ≤ c/2: at most 2)."""
-        return 1.0 / np.maximum(1.0 - g / c, 0.5)
+        self.t, ch.head, ch.n_sent = power_rounds(
+            np.ascontiguousarray(W, dtype=float), self._S, self._prev, self._lam, self._c, self._g, self._Z, self._sc, self._last,
+            self._deflated, self.t, self.window, rounds, ch.buf, ch.head, ch.n_sent, ch.draws(rounds), ch.loss,
+            ch._valid, ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
 
     def update(self, W: np.ndarray) -> Estimate:
         link = W > 0.0
         flags = topology_flags(self._link, link)
         self._link = link
-        for _ in range(self.rounds):
-            self._round(W)
+        self._run(W, self.rounds)
         return self.estimate(flags)
 
     def estimate(self, flags: str = "") -> Estimate:
         """The robots' current estimates (no further rounds): λ̂2,i the neighbourhood quotient,
-        ``v̂_i = f_i/√(N zq_i)`` (0 where the tracker is not yet positive: flag ``no-norm``)."""
+        ``v̂_i = f_i/√(N Z)`` with ``Z`` the common normaliser of the module docstring (before the
+        first window has flooded it, the robot's own tracker ``zq_i``; 0 where neither is positive:
+        flag ``no-norm``)."""
         S, N = self._S, self._S.shape[0]
-        zq = S[:, 3]
-        ok = np.isfinite(S).all(axis=1) & (zq > 0.0)
+        Z = np.where(self._Z > 0.0, self._Z, S[:, 3])
+        ok = np.isfinite(S).all(axis=1) & (Z > 0.0)
         lam = np.where(np.isfinite(self._lam) & (self.t > 1), self._lam, math.nan)
-        v = np.where(ok, S[:, 0] / np.sqrt(N * np.where(ok, zq, 1.0)), 0.0)
+        v = np.where(ok, S[:, 0] / np.sqrt(N * np.where(ok, Z, 1.0)), 0.0)
         return Estimate(lam, v, None, join_flags(flags, "" if ok.all() else "no-norm"))
 
 
-__all__ = ["DEFLATE_LOG", "PowerEstimator", "check_rounds"]
+__all__ = ["DEFLATE_LOG", "PowerEstimator", "check_rounds", "power_rounds"]

@@ -4,6 +4,8 @@ violation against its definition, the recorded figures in a simulated run."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -99,7 +101,8 @@ def test_margin_must_be_nonnegative():
 
 
 class Logged(PowerEstimator):
-    """The power estimator, keeping the flags of each update."""
+    """The power estimator, its flags joined with the update's number (every step's flags differ),
+    keeping each update's flags."""
 
     def reset(self, W, rng):
         self.log = []
@@ -107,12 +110,13 @@ class Logged(PowerEstimator):
 
     def update(self, W):
         e = super().update(W)
+        e = dataclasses.replace(e, flags="+".join(f for f in (e.flags, f"update{len(self.log)}") if f))
         self.log.append(e.flags)
         return e
 
 
 def test_simulated_run_records_each_robot_estimate_and_the_metrics():
-    est = Logged(rounds=20, warmup=0)  # no warm-up: the first steps carry the no-norm flag
+    est = Logged(rounds=20, warmup=0)
     flt = SafetyFilter("global", R, FilterParams(), initial_x=X, estimator=est)
     res = simulate(X, Disgregative(), flt, dt=0.05, T=0.5)
     K = res.n_steps

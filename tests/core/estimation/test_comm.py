@@ -59,10 +59,10 @@ def test_delay_delivers_the_values_sent_d_rounds_ago(W):
 def test_an_exchange_counts_only_when_both_directions_arrived():
     W = np.array([[0.0, 1.0, 0.5], [1.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
 
-    class Draws:  # message 1 -> 0 lost (row 0, column 1), every other one arrives
+    class Draws:  # message 1 -> 0 lost (receiver 0, sender 1, in every round drawn), every other one arrives
         def random(self, shape):
             r = np.ones(shape)
-            r[0, 1] = 0.0
+            r[..., 0, 1] = 0.0
             return r
 
     ch = Channel(0.5, 0)

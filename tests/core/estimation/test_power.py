@@ -122,3 +122,44 @@ def test_a_robot_that_loses_every_neighbour_keeps_a_finite_estimate():
         for _ in range(5):
             e = est.update(W2)
     assert np.isfinite(e.vector).all() and np.isfinite(est.c).all() and (est.c > 0).all()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_merris_bound_caps_the_spectrum_and_is_tighter_than_gershgorin(seed):
+    """The iteration constant's bound (module docstring): λ_N ≤ max_i (d_i + Σ_j a_ij d_j / d_i)
+    ≤ 2 max_i d_i, against numpy's eigenvalues of the weighted Laplacian."""
+    W = weights(random_connected(12, R, seed=seed))
+    d = W.sum(1)
+    lam_max = np.linalg.eigvalsh(np.diag(d) - W)[-1]
+    mu = (d + (W @ d) / d).max()
+    assert lam_max <= mu * (1 + 1e-12) and mu <= 2 * d.max() * (1 + 1e-12)
+
+
+def test_static_graphs_at_forty_robots_within_2000_rounds():
+    """The open-loop target at N = 40 on 10 random connected layouts: median over graphs of the
+    median relative error ≤ 5 % after 2000 rounds (the benchmark runs 100 graphs)."""
+    errs = []
+    for s in range(10):
+        W = weights(random_connected(40, R, seed=s))
+        lam, _ = fiedler_pair(W)
+        est = PowerEstimator(rounds=2000, warmup=0)
+        est.reset(W, np.random.default_rng(s))
+        errs.append(np.median(np.abs(est.update(W).lambda2 - lam) / lam))
+    assert np.median(errs) <= 0.05
+
+
+def test_the_tracker_keeps_the_team_sum_of_f_squared():
+    """The normaliser's tracker is a dynamic average consensus: Σ_i zq_i = Σ_i f_i² after every
+    step, also while the graph moves (a perfect channel: the floods give every robot one c);
+    checked against the sum of the iterate's squares. (Under loss or delay a flood may miss a
+    robot within its window, the c_i differ and the sum drifts: not claimed.)"""
+    rng = np.random.default_rng(2)
+    x = random_connected(10, R, seed=2)
+    vel = 0.01 * rng.standard_normal(x.shape)
+    est = PowerEstimator(rounds=20, warmup=0)
+    est.reset(weights(x), np.random.default_rng(0))
+    for _ in range(60):
+        x = x + vel
+        est.update(weights(x))
+        f2 = est._prev.sum()  # the f_i² the tracker last took in
+        assert abs(est._S[:, 3].sum() - f2) <= 1e-9 * f2
