@@ -26,9 +26,13 @@ rounds run in one compiled loop, :func:`power_rounds`):
 * robot i's estimate is its neighbourhood quotient ``λ̂2,i = Σ_{j∈N̄i} w_ij f_j (Lf)_j / Σ w_ij f_j²``
   (``w_ij = a_ij``, own weight 1; the neighbours' terms of the last round): exact for every robot
   once f is an eigenvector, defined where ``f_i ≈ 0``;
-* scale: each round is multiplied by the common ``1/(1 − λ̃/c)`` (λ̃ the min-flooded λ̂ of the
-  last window: the min, because robots far from a weak cut read λ3-like values while the iterate
-  still carries v3, and a deflation dividing by λ3 would shrink v2 by λ2/λ3), and at each window boundary f is divided by the flooded ``max_j |f_j|``;
+* scale: each round is multiplied by a common growth factor ``s`` (1 at the start; at each
+  window boundary ``s ← s·m^{−1/window}`` clipped to [1, 2], m the flooded ``max_j |f_j|`` of the
+  window, by which f is then divided), so max |f| stays near 1 -- with a fixed factor
+  ``1/(1 − λ̃/c)`` f decayed within each window whenever λ̃ (the min-flooded λ̂: the min, because
+  robots far from a weak cut read λ3-like values while the iterate still carries v3, and a
+  deflation dividing by λ3 would shrink v2 by λ2/λ3) was below the iterate's own rate, and each
+  rescale by 1/m² then grew the tracker's neutral mode (its round-off) relative to f²;
 * deflation: ``1`` is the eigenvalue-1 direction of ``I − L/c``; every round preserves the mean
   of f (``1ᵀL = 0``, also on the lossy channel, whose rounds are sub-graph Laplacians), which grows
   from round-off only. At a window boundary once ``(t − t_last)·λ̃ ≥ DEFLATE_LOG·c`` the round is
