@@ -21,7 +21,14 @@ from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, s
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
 from conncbf.core.dynamics import SINGLE_INTEGRATOR, Dynamics
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
-from conncbf.core.estimation import Estimate, Estimator, adjacency, estimated_gradient, exact_estimate
+from conncbf.core.estimation import (
+    Estimate,
+    Estimator,
+    adjacency,
+    estimated_gradient,
+    exact_estimate,
+    neighbourhood_quotients,
+)
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
 from conncbf.core.obstacles import Obstacles, ObstacleState, obstacle_constraints
 from conncbf.core.qp import STRATEGIES, ConeBlock, QPProblem, QPResult, QPStatus, solve_problem
@@ -249,6 +256,8 @@ class SafetyFilter:
         self._next: dict[bytes, GraphState] = {}
         self._next_obst: dict[bytes, ObstacleState] = {}
         self._carried = _Tightening()
+        #: with an estimator: this step's v̂ and the check's barrier value at x (the quotients)
+        self._est_check: tuple[np.ndarray, float] | None = None
         #: filter.mode=per_robot with an estimator: the connectivity rows are the robots' beliefs
         self._beliefs = False
         if initial_x is not None:
@@ -300,6 +309,11 @@ class SafetyFilter:
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         est = self._estimate(st) if self.estimator is not None else None
         blocks, cones = self._connectivity(st, u_des, est)
+        self._est_check = None
+        if est is not None and not est.exact and self.params.discrete == "verify" and self.dt is not None:
+            # the sampled-data check's connectivity baseline from the robots' own terms at x
+            self._est_check = (est.vector, float(neighbourhood_quotients(st, est.vector).min())
+                               - self.estimate_margin - self.params.eps)
         # hard (not a soft kind); every one is checked on every solution (RowGenerator.new_limits)
         limits = dyn.limit_rows(self._robot) if dyn is not SINGLE_INTEGRATOR else None
         p = self.params
@@ -660,9 +674,16 @@ class SafetyFilter:
         if np.isfinite(x1).all():
             nxt = GraphState(x1, self.R, self.sigma, self._k_hi)
         if self.kind == "global" and self.estimator is None:
-            # (with an estimator the robots cannot evaluate λ2 at x⁺: no connectivity margin)
             lam1 = nxt.lambda2 if nxt is not None else -math.inf
             conn = float(discrete_cbf_margin(lam1 - p.eps, h0, dt, p.alpha, p.gain))
+            margins.append(conn)
+        elif self.kind == "global" and self._est_check is not None:
+            # with an estimator the robots cannot evaluate λ2 at x⁺; they evaluate their
+            # barrier's estimate there: the neighbourhood quotients of this step's v̂ on the
+            # graph of x⁺ (docs/design.md#decentralized-connectivity), against the same at x
+            v_hat, h0_est = self._est_check
+            lam1 = float(neighbourhood_quotients(nxt, v_hat).min()) - self.estimate_margin if nxt is not None else -math.inf
+            conn = float(discrete_cbf_margin(lam1 - p.eps, h0_est, dt, p.alpha, p.gain))
             margins.append(conn)
         loc = np.zeros(0)
         if gen.base_local is not None and gen.base_local.m:

@@ -58,6 +58,24 @@ def estimated_gradient(st: GraphState, vector: np.ndarray) -> np.ndarray:
     return edge_sum(p.i, p.j, st.c, D, st.diff, st.N).reshape(st.N, st.n)
 
 
+def neighbourhood_quotients(st: GraphState, vector: np.ndarray) -> np.ndarray:
+    """Robot i's neighbourhood quotient of ``v`` on the graph of ``st`` (the power estimator's
+    λ̂2,i, :mod:`~conncbf.core.estimation.power`): ``Σ_{j∈N̄i} w_ij v_j (Lv)_j / Σ_{j∈N̄i} w_ij v_j²``
+    over itself (weight 1) and its in-range neighbours (``w_ij = a_ij`` of eq. weight), (N,). Equal
+    to λ for every robot when ``v`` is an eigenvector of eigenvalue λ; 0 where it is not positive
+    (an isolated robot: ``Lv = 0`` there). Robot i needs its neighbours' ``v_j`` and ``(Lv)_j``:
+    two message rounds on that graph."""
+    W = adjacency(st)
+    v = np.asarray(vector, dtype=float)
+    Lv = W.sum(axis=1) * v - W @ v
+    a = v * Lv
+    q = v * v
+    num = a + W @ a
+    den = q + W @ q
+    ok = (den > 0.0) & (num > 0.0)
+    return np.where(ok, num / np.where(ok, den, 1.0), 0.0)
+
+
 def adjacency(st: GraphState) -> np.ndarray:
     """The weighted adjacency ``W`` (N, N) of eq. (weight) of a state's graph: ``W[i, j] = a_ij``
     on the in-range pairs, 0 elsewhere (what an :class:`Estimator` is updated with)."""
