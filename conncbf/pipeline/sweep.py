@@ -516,6 +516,10 @@ def _launch_forked(plan: SweepPlan, todo: list[Job], results: dict[str, RunResul
     (:func:`_reap`). On an exception here (SIGINT/SIGTERM) the children are stopped and reaped."""
     import sys
 
+    if any(OmegaConf.select(j.cfg, "estimator.kind", default="exact") != "exact" for j in todo):
+        from conncbf.core.estimation.power import compile_rounds
+
+        compile_rounds()  # once here: every forked child inherits the compiled kernels
     queue = list(todo)
     running: dict[int, tuple[Job, int]] = {}
     parent = os.getpid()

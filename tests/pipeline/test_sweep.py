@@ -424,3 +424,16 @@ def test_the_estimate_follows_the_measured_per_step_costs():
     assert step_seconds(2000, "global") == pytest.approx(290.0 * 8)
     assert step_seconds(1000, "none") == pytest.approx(MACHINE.step_s_base + 1e-8 * 1e9)
     assert step_seconds(4, "none") <= step_seconds(4, "global")
+
+
+@pytest.mark.parametrize("kind,calls", [("power", 1), ("exact", 0)])
+def test_the_estimators_kernels_are_compiled_once_before_the_runs_fork(in_tmp, monkeypatch, kind, calls):
+    """A sweep with an estimator compiles its kernels in the parent (the forked runs inherit
+    them), once for all its runs; one without an estimator does not."""
+    from conncbf.core.estimation import power
+
+    seen = []
+    monkeypatch.setattr(power, "compile_rounds", lambda: seen.append(1))
+    r = runner.invoke(app, ["sweep", *SHORT, f"estimator.kind={kind}", "seed=1,2", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert len(seen) == calls

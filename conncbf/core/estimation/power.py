@@ -247,4 +247,18 @@ class PowerEstimator:
         return Estimate(lam, v, None, join_flags(flags, "" if ok.all() else "no-norm"))
 
 
-__all__ = ["DEFLATE_LOG", "PowerEstimator", "check_rounds", "power_rounds"]
+def compile_rounds() -> None:
+    """Compile (or load from Numba's cache) the estimators' kernels now: a sweep does it once
+    before forking its runs, which inherit the compiled code instead of loading it each (≈ 0.6 s
+    a process, measured under load)."""
+    W = np.array([[0.0, 1.0], [1.0, 0.0]])
+    rng = np.random.default_rng(0)
+    est = PowerEstimator(rounds=1, warmup=0)
+    est.reset(W, rng)
+    est.update(W)
+    ch = Channel()
+    ch.reset(2, 1, rng)
+    ch.laplacian(W, np.zeros((2, 1)))
+
+
+__all__ = ["DEFLATE_LOG", "PowerEstimator", "check_rounds", "compile_rounds", "power_rounds"]
