@@ -1,50 +1,63 @@
 """Yang et al. 2010 (Automatica 46(2), "Decentralized estimation and control of graph
 connectivity for mobile sensor networks"): a continuous-time power iteration with PI average
-consensus, discretised by forward Euler with a stated stable sub-step.
+consensus, discretised by forward Euler with a stated stable sub-step, its gains scheduled from a
+flooded Rayleigh-quotient bound (beyond the paper, issue 24).
 
-Robot i holds ``y_i`` and the PI consensus states ``z_i, w_i ∈ R²`` that estimate the team
-averages of ``α_i = (y_i, y_i²)`` (Freeman, Yang & Lynch 2006, eq. (5) of Yang et al.):
+Robot i holds ``y_i`` and the PI consensus states ``z_i, w_i ∈ R³`` that estimate the team
+averages of ``α_i = (y_i, y_i², y_i (L y)_i)`` (Freeman, Yang & Lynch 2006; Yang et al. use the
+first two, the third feeds the gain schedule):
 
-    ẏ_i  = −k1 z¹_i − k2 Σ_j a_ij (y_i − y_j) − k3 (z²_i − 1) y_i       (Yang et al., eq. (9))
+    ẏ_i  = −k1 z¹_i − k2 Σ_j a_ij (y_i − y_j) − k3 (z²_i − 1) y_i       (Yang et al. 2010)
     ż_i  = γ (α_i − z_i) − K_P Σ_j a_ij (z_i − z_j) + K_I Σ_j a_ij (w_i − w_j)
     ẇ_i  = −K_I Σ_j a_ij (z_i − z_j)
 
 At the equilibrium ``z¹ = mean(y) = 0`` and ``L y = (k3/k2)(1 − z²) y``: y is an eigenvector with
-``mean(y²) = z² = 1 − k2 λ/k3``; it is the Fiedler vector (the stable equilibrium, Yang et al.
-Thm. 1) when ``k3 > k2 λ2`` and ``k1 > k2 λ2`` and the consensus is faster than the iteration.
-Robot i's estimates: ``λ̂2,i = (k3/k2)(1 − z²_i)``, ``v̂_i = y_i / √(N z²_i)``. The PI consensus
-has no steady-state error for a constant input (``ẇ = 0`` forces ``L z = 0``, the mean of ``ż``
-forces ``z̄ = ᾱ``), so on a static graph the estimate is exact at the equilibrium.
+``mean(y²) = z² = 1 − k2 λ/k3``; it is the Fiedler vector (the stable equilibrium) when
+``k3 > k2 λ2`` and ``k1 > k2 λ2`` and the consensus is faster than the iteration. Robot i's
+estimates: ``λ̂2,i = (k3/k2)(1 − z²_i)``, ``v̂_i = y_i / √(N z²_i)``. The PI consensus has no
+steady-state error for a constant input (``ẇ = 0`` forces ``L z = 0``, the mean of ``ż`` forces
+``z̄ = ᾱ``), so on a static graph the estimate is exact at the equilibrium.
 
-**Rates (the linearisation at the equilibrium, modes of L; τ the sub-step).** Per round:
+**Rates (the linearisation at the equilibrium, Laplacian modes; τ the sub-step).** Per round:
 
 * iteration: the v_k component relative to v2 decays at ``k2 (λ_k − λ2) τ`` (slowest k = 3);
 * mean loop: ``ȳ, z̄¹`` obey ``s² + (γ − k2 λ2) s + γ (k1 − k2 λ2) = 0`` -- stable iff
-  ``γ > k2 λ2`` and ``k1 > k2 λ2`` (the filtered mean feeds back through ``k1``);
+  ``γ > k2 λ2`` and ``k1 > k2 λ2`` (the mean is removed only through the filtered ``z̄¹``);
 * amplitude loop: ``mean(y²), z̄²`` obey ``s² + γ s + 2 γ (k3 − k2 λ2) = 0``;
-* consensus disagreement in mode λ: ``s² + (γ + K_P λ) s + K_I² λ² = 0``, whose slow root
-  ``≈ K_I² λ2² / (γ + K_P λ2)`` removes the bias of z at λ2 (it is ≤ K_I² λ2/K_P: the PI
-  consensus is never faster than the graph's λ2);
-* the z¹ feedback slows the v_k (k ≥ 3) iteration by ``1 + k1 γ/(K_I² λ_k²)`` (the local
-  ``z¹_i`` follows the local ``y_i``).
+* consensus disagreement in mode λ: ``s² + (γ + K_P λ) s + K_I² λ² = 0``; its slow root
+  ``≈ K_I² λ2²/(γ + K_P λ2)`` removes the bias of z at λ2;
+* the z¹ feedback: in a slow consensus mode ``z¹_i`` follows the local ``y_i``, so ``−k1 z¹``
+  damps that mode of y too. The v2-against-v_k competition slows to
+  ``≈ k2 (λ_k − λ2)/(1 + k1 γ/(K_I² λ2²))``: with λ3 ≫ λ2 (a weak cut) and k1, γ of the order of
+  λ3, the v3 equilibrium is unstable only by that margin (seed 9 of the benchmark graphs at
+  N = 10, λ3/λ2 = 73, gains at λ3, K_P = 3 k2: growth 3.9e-5 against k2 (λ3 − λ2) = 0.12), and the
+  estimate sits at λ3. This is the "consensus faster than the iteration" condition in numbers: it
+  needs ``K_I λ2 ≳ √(k1 γ)``, i.e. a separation K_P/k2 ∝ λ3/λ2, and τ shrinks as 1/K_P.
 
-Every rate is a graph scale (λ2, λ3 − λ2) times τ ∝ 1/λ̄, so the estimator needs ``O(λ̄/λ2)``
-rounds whatever the gains; the consensus and mean rates are ∝ λ2 where the iteration's is ∝
-λ3 − λ2. Measured (docs/design.md#decentralized-connectivity, 10 static graphs, N = 10): the
-slowest mode of the linearised Euler map decays at a median 3.5e-3 per round (the power
-iteration's ``(λ3 − λ2)/(c − λ2)`` is 2.9e-2); with the gains before issue 24 (``K_P = 20 k2``,
-``γ = k3``, ``TAU_SAFETY = 0.5``) at 4.1e-4.
+Every rate is a graph scale (λ2, λ3 − λ2) times τ ∝ 1/λ̄: the estimator needs ``O(λ̄/λ2)`` rounds
+and more on graphs with a weak cut. Measured before issue 24 (``K_P = 20 k2``, ``K_I = 5 k2``,
+``γ = k3 = 2 k2 λ̄2``, ``k1 = 2 k3``, ``TAU_SAFETY = 0.5``): the slowest mode of the linearised
+Euler map decayed at a median 4.1e-4 per round (8 static graphs, N = 10; the power iteration's
+``(λ3 − λ2)/(c − λ2)`` is 2.9e-2), and from a random start the amplitude collapsed (``mean(y²)``
+0.03 against the equilibrium's 0.53) while ``z̄²`` lagged at the slow rate γ = k3 ∝ λ̄2, and the
+mean mode came back (76 % of ``‖y‖²`` after 4000 rounds on one graph) because the mean loop's
+damping ``γ − k3 (1 − z²)`` vanishes as z² → 0. The Euler bound below was never violated.
 
-**Gains.** λ2 ≤ λ̄2 = N/(N − 1)·min_i d_i (Fiedler 1973; d_i the weighted degree, which a
-min-flood gives every robot in ≤ diameter rounds). At reset ``k3 = GAIN_FACTOR·k2·λ̄2``,
-``k1 = MEAN_FACTOR·k3``, ``γ = GAMMA_FACTOR·k2·λ̄2`` (all > k2 λ̄2 ≥ k2 λ2: the three conditions
-above), ``K_P = KP_FACTOR·k2`` (the consensus's proportional rate ``K_P λ`` is KP_FACTOR times the
-iteration's ``k2 λ`` in every mode: the time-scale separation), ``K_I = KI_FACTOR·K_P``. The
-factors maximise the median slowest rate of the linearised Euler map over static random graphs
-(N = 10; KP_FACTOR = 2 gives a median 3.0e-3 per round, 3 gives 3.5e-3, 6 gives 2.9e-3, and
-1 leaves the equilibrium unstable on some graphs): τ shrinks as 1/K_P, so the separation is the
-smallest that keeps the equilibrium stable with margin. A later step whose bound exceeds ``k3/k2``, ``k1/k2`` or
-``γ/k2`` is flagged ``gains`` (the conditions can no longer be certified).
+**Gains.** Each robot's gain scale λ̃_i: at reset λ̄2 = N/(N − 1)·min_i d_i ≥ λ2 (Fiedler 1973;
+d_i the weighted degree, which a min-flood gives every robot in ≤ diameter rounds); then at the
+end of each window of N − 1 rounds (≥ the diameter) the smaller of λ̄2 and the window's max-flood
+of the robots' tracked Rayleigh quotients ``ρ̂_i = z³_i/(z²_i − (z¹_i)²)`` of y. Once the consensus
+has converged ``ρ̂_i = yᵀL y/‖y − ȳ‖² ≥ λ2`` (Courant–Fischer) for any y, and → λ2 as y → v2, so the
+gains approach the best fixed gains for the graph (those with λ̃ = λ2) while keeping the
+conditions. ``k3 = GAIN_FACTOR·k2·λ̃``, ``k1 = MEAN_FACTOR·k3``, ``γ = GAMMA_FACTOR·k2·λ̃`` (all
+> k2 λ̃ ≥ k2 λ2: the three conditions above), ``K_P = KP_FACTOR·k2`` (the proportional consensus
+rate ``K_P λ`` is KP_FACTOR times the iteration's ``k2 λ`` in every mode: the time-scale
+separation), ``K_I = KI_FACTOR·K_P``. The factors were picked by the median error after 2000
+rounds over the 30 benchmark graphs at N = 10: with (GAIN, MEAN, GAMMA, KI) = (1.5, 1.5, 2, 0.7),
+K_P = 3, 4, 6, 10, 15 k2 gave 0.028, 0.038, 0.0074, 0.019, 0.081; MEAN_FACTOR = 1.2 at K_P = 6 k2
+gave 0.0057 (the shipped factors). With the gains fixed at λ̃ = λ̄2 (commit 823a504)
+the median at N = 10 was 0.2 after 2000 rounds and 0.013 after 4000. A step whose gains fail
+``k3, k1, γ > k2·min(λ̄2, Rayleigh quotient of y)`` on its graph is flagged ``gains``.
 
 **Stable sub-step.** Per Laplacian mode λ ∈ [0, λ̄], λ̄ = 2·max_i d_i ≥ λ_N (Gershgorin), the PI
 consensus is ``(ż, ẇ) = [[−(γ + K_P λ), K_I λ], [−K_I λ, 0]] (z, w)`` with characteristic
@@ -55,9 +68,10 @@ has modes ≥ −(k2 λ̄ + k3 + k1) (at z² ≥ 0), stable for ``τ < 2/(k2 λ�
 
     τ = TAU_SAFETY · min(2/(γ + K_P λ̄), (γ + K_P λ̄)/(K_I λ̄)², 2/(k2 λ̄ + k3 + k1)),
 
-recomputed from each step's graph (the robots would flood the max degree); a non-finite state
-resets the estimator (flag ``reset``). One sub-step is one round (one message exchange of
-``(y, z, w)``). The gains are kept across control steps and so is the state (warm start).
+each robot's from its own gains (equal over the team on a perfect channel), recomputed every
+round (the robots would flood the max degree); a non-finite state resets the estimator (flag
+``reset``). One sub-step is one round (one message exchange of ``(y, z, w)`` and the flood). State
+and gains are kept across control steps (warm start).
 
 Error bound: none (``estimator.margin_mode=bound`` is refused): the estimate is an equilibrium of
 the dynamics, with no residual the robots could bound.
@@ -73,21 +87,21 @@ from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
 from conncbf.core.estimation.comm import Channel
 from conncbf.core.estimation.power import check_rounds
 
-#: k3 = GAIN_FACTOR·k2·λ̄2 at reset (λ̄2 the Fiedler bound of the initial graph): the equilibrium
-#: ``z² = 1 − k2 λ2/k3`` amplifies an error δ of z² into ``(k3/(k2 λ2)) δ`` of λ̂2/λ2, so k3 is
-#: kept near the bound
-GAIN_FACTOR = 1.2
-#: k1 = MEAN_FACTOR·k3 (> k2 λ̄2: the mean loop's condition)
-MEAN_FACTOR = 1.5
+#: k3 = GAIN_FACTOR·k2·λ̃ (λ̃ the gain scale of the window, ≥ λ2): the equilibrium
+#: ``z² = 1 − k2 λ2/k3`` amplifies an error δ of z² into ``(k3/(k2 λ2)) δ`` of λ̂2/λ2
+GAIN_FACTOR = 1.5
+#: k1 = MEAN_FACTOR·k3 (> k2 λ̃ ≥ k2 λ2: the mean loop's condition)
+MEAN_FACTOR = 1.2
 #: the sub-step is this fraction of the smallest Euler stability bound
 TAU_SAFETY = 0.9
-#: γ = GAMMA_FACTOR·k2·λ̄2 (> k2 λ2: the mean loop's condition; larger slows the consensus's
-#: slow root K_I² λ2²/(γ + K_P λ2)), K_P = KP_FACTOR·k2 (the time-scale separation), K_I =
-#: KI_FACTOR·K_P (module docstring: "Gains")
-GAMMA_FACTOR, KP_FACTOR, KI_FACTOR = 1.1, 3.0, 0.7
-#: rounds at rest in :meth:`YangEstimator.reset`, per robot (N = 10: 3000 rounds, where the
-#: open-loop median error is below 1e-4 in benchmarks/README.md)
-WARMUP_PER_ROBOT = 300
+#: γ = GAMMA_FACTOR·k2·λ̃ (> k2 λ2: the mean loop's condition), K_P = KP_FACTOR·k2 (the
+#: time-scale separation), K_I = KI_FACTOR·K_P (module docstring: "Gains")
+GAMMA_FACTOR, KP_FACTOR, KI_FACTOR = 2.0, 6.0, 0.7
+#: rounds at rest in :meth:`YangEstimator.reset`, per robot (N = 10: 4000 rounds, where the
+#: open-loop median error of benchmarks/README.md is below 1e-4)
+WARMUP_PER_ROBOT = 400
+#: message width: y, z = (z¹, z², z³), w = (w¹, w², w³) and the max-flood of the Rayleigh quotient
+_WIDTH = 8
 
 
 def fiedler_upper_bound(W: np.ndarray) -> float:
@@ -97,7 +111,8 @@ def fiedler_upper_bound(W: np.ndarray) -> float:
 
 
 class YangEstimator:
-    """``estimator.kind=yang``: Yang et al. 2010, Euler sub-steps of :func:`sub_step`."""
+    """``estimator.kind=yang``: Yang et al. 2010, Euler sub-steps of :meth:`sub_step`, gains
+    scheduled per window from the flooded Rayleigh bound."""
 
     name = "yang"
 
@@ -108,66 +123,99 @@ class YangEstimator:
         self.warmup = warmup
         self.channel = channel if channel is not None else Channel()
         self.k2 = k2
-        self._X = np.zeros((0, 5))
+        self.kp = KP_FACTOR * k2
+        self.ki = KI_FACTOR * self.kp
+        self.t = 0
+        self._X = np.zeros((0, _WIDTH))
         self._link: np.ndarray | None = None
+        self.set_gains(np.zeros(0))
+
+    def set_gains(self, lam: np.ndarray) -> None:
+        """Each robot's ``k3, k1, γ`` from its gain scale ``λ̃_i`` (module docstring: "Gains")."""
+        self.lam_gain = np.asarray(lam, dtype=float)
+        self.k3 = GAIN_FACTOR * self.k2 * self.lam_gain
+        self.k1 = MEAN_FACTOR * self.k3
+        self.gamma = GAMMA_FACTOR * self.k2 * self.lam_gain
 
     def reset(self, W: np.ndarray, rng: np.random.Generator) -> None:
         N = W.shape[0]
         self._rng = rng
-        lam_ub = max(fiedler_upper_bound(W), 1e-9)
-        self.k3 = GAIN_FACTOR * self.k2 * lam_ub
-        self.k1 = MEAN_FACTOR * self.k3
-        self.gamma = GAMMA_FACTOR * self.k2 * lam_ub
-        self.kp = KP_FACTOR * self.k2
-        self.ki = KI_FACTOR * self.kp
-        self.channel.reset(N, 5, rng)
-        # rows (y, z¹, z², w¹, w²): y random with mean(y²) ≈ 1, z at the local values
+        self.window = max(N - 1, 1)  # ≥ the graph's diameter: a max-flood reaches every robot
+        self.set_gains(np.full(N, max(fiedler_upper_bound(W), 1e-9)))
+        self.channel.reset(N, _WIDTH, rng)
+        # rows (y, z¹, z², z³, w¹, w², w³, flood): y random with mean(y²) ≈ 1, z at the local values
         y = rng.standard_normal(N)
-        self._X = np.column_stack([y, y, y * y, np.zeros(N), np.zeros(N)])
+        self._X = np.zeros((N, _WIDTH))
+        self._X[:, 0], self._X[:, 1], self._X[:, 2] = y, y, y * y
         self._link = None
-        tau = self.sub_step(W)
+        self.t = 0
         for _ in range(WARMUP_PER_ROBOT * N if self.warmup is None else self.warmup):  # at rest, before step 0
-            self._round(W, tau)
+            self._round(W)
 
-    def sub_step(self, W: np.ndarray) -> float:
-        """The Euler sub-step τ of this graph (module docstring: the three stability bounds)."""
+    def sub_step(self, W: np.ndarray) -> np.ndarray:
+        """Each robot's Euler sub-step τ_i on this graph (module docstring: the three stability
+        bounds at its own gains; equal over the team when the gains are)."""
         lam_bar = 2.0 * float(W.sum(axis=1).max())
         a = self.gamma + self.kp * lam_bar
-        bounds = [2.0 / a, 2.0 / (self.k2 * lam_bar + self.k3 + self.k1)]
+        b = np.minimum(2.0 / a, 2.0 / (self.k2 * lam_bar + self.k3 + self.k1))
         if self.ki > 0.0 and lam_bar > 0.0:
-            bounds.append(a / (self.ki * lam_bar) ** 2)
-        return TAU_SAFETY * min(bounds)
+            b = np.minimum(b, a / (self.ki * lam_bar) ** 2)
+        return TAU_SAFETY * b
+
+    def rayleigh(self) -> np.ndarray:
+        """Each robot's tracked Rayleigh quotient ``z³_i/(z²_i − (z¹_i)²)`` of y (+inf where the
+        denominator is not positive)."""
+        z = self._X[:, 1:4]
+        den = z[:, 1] - z[:, 0] ** 2
+        ok = (den > 0.0) & (z[:, 2] > 0.0)
+        return np.where(ok, z[:, 2] / np.where(ok, den, 1.0), np.inf)
 
     def gains_certified(self, W: np.ndarray) -> bool:
-        """``k3, k1, γ > k2·λ̄2`` on this graph (λ̄2 ≥ λ2 the Fiedler bound): the equilibrium is the
-        Fiedler pair and the mean loop is stable (module docstring: "Rates")."""
-        bound = self.k2 * fiedler_upper_bound(W)
-        return min(self.k3, self.k1, self.gamma) > bound
+        """``k3, k1, γ > k2·λ̄`` for every robot, λ̄ the smaller of the Fiedler bound of this graph
+        and the Rayleigh quotient of the team's y on it (both ≥ λ2: Fiedler 1973, Courant–Fischer):
+        the equilibrium is the Fiedler pair and the mean loop is stable (module docstring). The
+        quotient is the one the robots' tracker converges to, computed here from y directly: the
+        flag is the simulation's diagnostic, not a robot's decision."""
+        y = self._X[:, 0] - self._X[:, 0].mean()
+        yy = float(y @ y)
+        L = np.diag(W.sum(axis=1)) - W
+        bound = fiedler_upper_bound(W) if yy <= 0.0 else min(fiedler_upper_bound(W), float(y @ L @ y) / yy)
+        return bool((np.minimum(np.minimum(self.k3, self.k1), self.gamma) > self.k2 * bound).all())
 
-    def _round(self, W: np.ndarray, tau: float) -> None:
-        X = self._X
-        LX = self.channel.laplacian(W, X)
-        y, z = X[:, 0], X[:, 1:3]
-        alpha = np.column_stack([y, y * y])
-        dy = -self.k1 * z[:, 0] - self.k2 * LX[:, 0] - self.k3 * (z[:, 1] - 1.0) * y
-        dz = self.gamma * (alpha - z) - self.kp * LX[:, 1:3] + self.ki * LX[:, 3:5]
-        dw = -self.ki * LX[:, 1:3]
+    def _round(self, W: np.ndarray) -> None:
+        X, ch = self._X, self.channel
+        LX = ch.laplacian(W, X)
+        fl = X[:, 7]
+        np.maximum(fl, ch.held_max(W, X, slice(7, 8))[:, 0], out=fl)
+        if self.t % self.window == 0:
+            if self.t > 0:  # the flooded max of the robots' Rayleigh quotients: λ̃ for the next window
+                self.set_gains(np.where(np.isfinite(fl) & (fl > 0.0),
+                                        np.minimum(fl, fiedler_upper_bound(W)), self.lam_gain))
+            r = self.rayleigh()
+            fl[:] = np.where(np.isfinite(r), r, 0.0)  # 0: no value (a quotient is > 0)
+        tau = self.sub_step(W)
+        y, z = X[:, 0], X[:, 1:4]
+        Ly = LX[:, 0]
+        alpha = np.column_stack([y, y * y, y * Ly])
+        dy = -self.k1 * z[:, 0] - self.k2 * Ly - self.k3 * (z[:, 1] - 1.0) * y
+        dz = self.gamma[:, None] * (alpha - z) - self.kp * LX[:, 1:4] + self.ki * LX[:, 4:7]
+        dw = -self.ki * LX[:, 1:4]
         X[:, 0] += tau * dy
-        X[:, 1:3] += tau * dz
-        X[:, 3:5] += tau * dw
+        X[:, 1:4] += tau[:, None] * dz
+        X[:, 4:7] += tau[:, None] * dw
+        self.t += 1
 
     def update(self, W: np.ndarray) -> Estimate:
         link = W > 0.0
         flags = [topology_flags(self._link, link)]
         self._link = link
-        if not self.gains_certified(W):
-            flags.append("gains")
-        tau = self.sub_step(W)
         for _ in range(self.rounds):
-            self._round(W, tau)
-        if not np.isfinite(self._X).all():
+            self._round(W)
+        if not np.isfinite(self._X[:, :7]).all():
             self.reset(W, self._rng)
             flags.append("reset")
+        if not self.gains_certified(W):
+            flags.append("gains")
         return self.estimate(join_flags(*flags))
 
     def estimate(self, flags: str = "") -> Estimate:
