@@ -102,6 +102,11 @@ GAMMA_FACTOR, KP_FACTOR, KI_FACTOR = 2.0, 6.0, 0.7
 WARMUP_PER_ROBOT = 400
 #: message width: y, z = (z¹, z², z³), w = (w¹, w², w³) and the max-flood of the Rayleigh quotient
 _WIDTH = 8
+#: a tracked variance of y at or below this fraction of the tracked mean(y²) gives no quotient
+_VAR_TINY = 1e-6
+#: a tracked z² below this (the equilibrium's is 1 − 1/GAIN_FACTOR = 1/3 at λ̃ = λ2) sends the
+#: robot's gain scale back to the Fiedler bound: its k3 is at or below k2 λ2 and y is decaying
+Z_LOW = 0.05
 
 
 def fiedler_upper_bound(W: np.ndarray) -> float:
@@ -164,10 +169,11 @@ class YangEstimator:
 
     def rayleigh(self) -> np.ndarray:
         """Each robot's tracked Rayleigh quotient ``z³_i/(z²_i − (z¹_i)²)`` of y (+inf where the
-        denominator is not positive)."""
+        tracked variance is not above ``_VAR_TINY·z²_i``: a y that has decayed to its mean carries
+        no quotient)."""
         z = self._X[:, 1:4]
         den = z[:, 1] - z[:, 0] ** 2
-        ok = (den > 0.0) & (z[:, 2] > 0.0)
+        ok = (den > _VAR_TINY * np.abs(z[:, 1])) & (z[:, 2] > 0.0)
         return np.where(ok, z[:, 2] / np.where(ok, den, 1.0), np.inf)
 
     def gains_certified(self, W: np.ndarray) -> bool:
@@ -188,9 +194,12 @@ class YangEstimator:
         fl = X[:, 7]
         np.maximum(fl, ch.held_max(W, X, slice(7, 8))[:, 0], out=fl)
         if self.t % self.window == 0:
-            if self.t > 0:  # the flooded max of the robots' Rayleigh quotients: λ̃ for the next window
-                self.set_gains(np.where(np.isfinite(fl) & (fl > 0.0),
-                                        np.minimum(fl, fiedler_upper_bound(W)), self.lam_gain))
+            if self.t > 0:
+                # the flooded max of the robots' Rayleigh quotients; the Fiedler bound where there is
+                # none or where z² has fallen below Z_LOW (no equilibrium: k3 ≤ k2 λ2)
+                ub = fiedler_upper_bound(W)
+                keep = (fl > 0.0) & (X[:, 2] >= Z_LOW)
+                self.set_gains(np.where(keep, np.minimum(fl, ub), ub))
             r = self.rayleigh()
             fl[:] = np.where(np.isfinite(r), r, 0.0)  # 0: no value (a quotient is > 0)
         tau = self.sub_step(W)

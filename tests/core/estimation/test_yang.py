@@ -1,5 +1,5 @@
-"""Yang et al. 2010: the Euler sub-step against the eigenvalues of the discretised modes, the
-equilibrium against a dense eigen-solve, the run-time gain check."""
+"""Yang et al. 2010: the Euler sub-step against the spectral radius of the iteration matrices
+built here, the equilibrium and the convergence against dense eigen-solves, the gain check."""
 
 import numpy as np
 import pytest
@@ -14,43 +14,132 @@ def graph(request):
     return weights(random_connected(request.param, R, seed=request.param))
 
 
-def test_sub_step_makes_every_discretised_mode_stable(graph):
-    est = YangEstimator(rounds=1)
-    est.reset(graph, np.random.default_rng(0))
-    tau = est.sub_step(graph)
-    lams = np.linalg.eigvalsh(np.diag(graph.sum(1)) - graph)
-    for lam in lams:
-        A = np.array([[-(est.gamma + est.kp * lam), est.ki * lam], [-est.ki * lam, 0.0]])
-        assert max(abs(np.linalg.eigvals(np.eye(2) + tau * A))) < 1.0 or lam < 1e-12
-        assert abs(1.0 - tau * (est.k2 * lam + est.k3 + est.k1)) < 1.0
+def laplacian(W):
+    return np.diag(W.sum(1)) - W
+
+
+def at_fiedler_gains(W):
+    """An estimator whose gain scale is λ2 (dense eigen-solve): the scale the schedule tends to."""
+    lam2, _ = fiedler_pair(W)
+    est = YangEstimator(rounds=1, warmup=0)
+    est.reset(W, np.random.default_rng(0))
+    est.set_gains(np.full(W.shape[0], lam2))
+    return est, lam2
+
+
+def test_sub_step_makes_the_consensus_and_y_iterations_stable(graph):
+    """The PI consensus with its input frozen is the linear map ``(z, w) ← M (z, w)`` with
+    ``M = [[I − τ(γI + K_P L), τ K_I L], [−τ K_I L, I]]`` built here: at the docstring's τ its
+    spectral radius is 1 only on the invariant mean of w (one eigenvalue exactly 1), < 1 on every
+    other direction; the linear y map ``I − τ(k2 L + k3 (z² − 1) I)`` has no eigenvalue ≤ −1 (no
+    Euler overshoot; those above 1 are the intended growth while z² < 1) for z² ∈ [0, 2]."""
+    N = graph.shape[0]
+    L = laplacian(graph)
+    Id = np.eye(N)
+    for scale in (fiedler_pair(graph)[0], N / (N - 1) * graph.sum(1).min()):
+        est = YangEstimator(rounds=1, warmup=0)
+        est.reset(graph, np.random.default_rng(0))
+        est.set_gains(np.full(N, scale))
+        tau = est.sub_step(graph)
+        assert np.ptp(tau) == 0.0
+        t, g, kp, ki = tau[0], est.gamma[0], est.kp, est.ki
+        M = np.block([[Id - t * (g * Id + kp * L), t * ki * L], [-t * ki * L, Id]])
+        mu = np.sort(np.abs(np.linalg.eigvals(M)))[::-1]
+        assert abs(mu[0] - 1.0) < 1e-9 and mu[1] < 1.0 - 1e-9
+        for z2 in (0.0, 1.0, 2.0):
+            My = Id - t * (est.k2 * L + est.k3[0] * (z2 - 1.0) * Id)
+            assert np.linalg.eigvalsh(My).min() > -1.0
+
+
+def test_euler_map_is_contracting_at_the_fiedler_equilibrium(graph):
+    """The Jacobian of the whole continuous dynamics (y, z¹, z², z³, w¹, w², w³) at the Fiedler
+    equilibrium, built here from the module docstring's equations: the Euler map ``I + τ J`` has
+    eigenvalue 1 on the three invariant means of w and modulus < 1 elsewhere (the equilibrium is
+    stable for the discretised iteration, not only for the flow)."""
+    N = graph.shape[0]
+    L = laplacian(graph)
+    est, lam2 = at_fiedler_gains(graph)
+    _, v2 = fiedler_pair(graph)
+    k1, k2, k3, g, kp, ki = est.k1[0], est.k2, est.k3[0], est.gamma[0], est.kp, est.ki
+    y = np.sqrt(N * (1.0 - k2 * lam2 / k3)) * v2
+    Id, Z, Y = np.eye(N), np.zeros((N, N)), np.diag(y)
+    C = -g * Id - kp * L  # consensus block of each channel
+    J = np.block([
+        [-k2 * (L - lam2 * Id), -k1 * Id, -k3 * Y, Z, Z, Z, Z],
+        [g * Id, C, Z, Z, ki * L, Z, Z],
+        [2 * g * Y, Z, C, Z, Z, ki * L, Z],
+        [g * (lam2 * Y + Y @ L), Z, Z, C, Z, Z, ki * L],  # ∂(y·Ly)/∂y = diag(Ly) + diag(y) L
+        [Z, -ki * L, Z, Z, Z, Z, Z],
+        [Z, Z, -ki * L, Z, Z, Z, Z],
+        [Z, Z, Z, -ki * L, Z, Z, Z],
+    ])
+    mu = np.linalg.eigvals(np.eye(7 * N) + est.sub_step(graph)[0] * J)
+    one = np.argsort(np.abs(mu - 1.0))[:3]
+    assert np.abs(mu[one] - 1.0).max() < 1e-9
+    assert np.abs(np.delete(mu, one)).max() < 1.0
 
 
 def test_equilibrium_is_the_fiedler_pair(graph):
-    """At ``y = √(N(1 − k2 λ2/k3)) v2``, ``z = (0, mean y²)`` and the ``w`` with ``ż = 0`` the
-    dynamics stay put and every robot reads ``λ̂2,i = λ2`` (dense eigen-solve)."""
+    """At ``y = √(N(1 − k2 λ2/k3)) v2``, ``z = (0, mean y², mean y·Ly)`` and the ``w`` with ``ż = 0``
+    (gain scale λ2) the dynamics and the gain schedule stay put and every robot reads
+    ``λ̂2,i = λ2`` (dense eigen-solve)."""
     N = graph.shape[0]
-    lam2, v2 = fiedler_pair(graph)
-    est = YangEstimator(rounds=1)
-    est.reset(graph, np.random.default_rng(0))
-    z2 = 1.0 - est.k2 * lam2 / est.k3
-    y = np.sqrt(N * z2) * v2
-    z = np.column_stack([np.zeros(N), np.full(N, (y * y).mean())])
-    alpha = np.column_stack([y, y * y])
-    L = np.diag(graph.sum(1)) - graph
-    w = -est.gamma * np.linalg.pinv(L) @ (alpha - z) / est.ki  # K_I L w = −γ (α − z)
-    est._X = np.column_stack([y, z, w])
+    L = laplacian(graph)
+    est, lam2 = at_fiedler_gains(graph)
+    _, v2 = fiedler_pair(graph)
+    y = np.sqrt(N * (1.0 - est.k2 * lam2 / est.k3[0])) * v2
+    alpha = np.column_stack([y, y * y, y * (L @ y)])
+    z = np.tile(alpha.mean(0), (N, 1))
+    z[:, 0] = 0.0
+    w = -est.gamma[0] * np.linalg.pinv(L) @ (alpha - z) / est.ki  # K_I L w = −γ (α − z)
+    est._X = np.column_stack([y, z, w, np.full(N, lam2)])
     X0 = est._X.copy()
     e = est.update(graph)
-    np.testing.assert_allclose(est._X, X0, atol=1e-10)
+    est.rounds = 3 * est.window  # across window boundaries: the schedule's flooded quotient is λ2
+    e = est.update(graph)
+    np.testing.assert_allclose(est._X[:, :7], X0[:, :7], atol=1e-10)
+    np.testing.assert_allclose(est.lam_gain, lam2, rtol=1e-9)
     np.testing.assert_allclose(e.lambda2, lam2, rtol=1e-8)
     assert abs(abs(e.vector @ v2) - 1.0) < 1e-9
 
 
+def test_static_graphs_without_a_weak_cut_converge_within_3000_rounds():
+    """N = 10, the layouts ``random_connected(10, R, seed=s)``, s < 30, whose λ3/λ2 ≤ 3.5 (dense
+    eigen-solve; 13 of the 30): from a random start every one reads λ2 within 1 % (median over
+    robots) after 3000 rounds, its gain scale within 1 % of λ2 and its vector aligned with v2.
+    Graphs with a weak cut (λ3 ≫ λ2) are outside the claim (module docstring: the v3
+    equilibrium is left at a rate ∝ (λ2/λ3)²)."""
+    used = 0
+    for s in range(30):
+        W = weights(random_connected(10, R, seed=s))
+        vals, vecs = np.linalg.eigh(laplacian(W))
+        if vals[2] > 3.5 * vals[1]:
+            continue
+        used += 1
+        est = YangEstimator(rounds=3000, warmup=0)
+        est.reset(W, np.random.default_rng(s))
+        e = est.update(W)
+        assert np.median(np.abs(e.lambda2 - vals[1]) / vals[1]) <= 0.01, s
+        assert abs(np.median(est.lam_gain) / vals[1] - 1.0) <= 0.01, s
+        assert abs(e.vector @ vecs[:, 1]) / np.linalg.norm(e.vector) >= 0.99, s
+    assert used == 13
+
+
 def test_gain_condition_is_flagged_when_it_cannot_be_certified():
+    """From a sparse graph to a dense one (λ2 × 400): with the sparse graph's gains the condition
+    is not certified on the dense one (flag); y decays, z² falls below Z_LOW, the schedule goes
+    back to the Fiedler bound, and 2000 rounds later the condition holds again, with
+    ``k3, k1, γ > k2 λ2`` and λ̂2 within 1e-3 of λ2 of the dense graph (dense eigen-solve)."""
     sparse = weights(np.array([[0.0, 0.0], [1.9, 0.0], [3.8, 0.0]]))
     dense = weights(np.array([[0.0, 0.0], [0.3, 0.0], [0.0, 0.3]]))
-    est = YangEstimator(rounds=5)
+    est = YangEstimator(rounds=200, warmup=0)
     est.reset(sparse, np.random.default_rng(0))
     assert "gains" not in est.update(sparse).flags.split("+")
-    # the dense graph's bound N/(N − 1)·min d_i exceeds k3/k2 chosen for the sparse one
+    est.rounds = 1
     assert "gains" in est.update(dense).flags.split("+")
+    est.rounds = 2000
+    e = est.update(dense)
+    assert "gains" not in e.flags.split("+")
+    lam2 = fiedler_pair(dense)[0]
+    assert (np.minimum(np.minimum(est.k3, est.k1), est.gamma) > est.k2 * lam2).all()
+    np.testing.assert_allclose(e.lambda2, lam2, rtol=1e-3)
