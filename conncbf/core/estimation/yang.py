@@ -73,6 +73,16 @@ round (the robots would flood the max degree); a non-finite state resets the est
 ``reset``). One sub-step is one round (one message exchange of ``(y, z, w)`` and the flood). State
 and gains are kept across control steps (warm start).
 
+**Loss.** On a lossy channel (``comm.py``: an exchange counts in a round with probability
+``(1 − p)²``) every Laplacian product is that of a random sub-graph with mean ``(1 − p)² L``, so the
+iteration settles at ``k3 (1 − z²) = k2 (1 − p)² λ2`` and ``(k3/k2)(1 − z²)`` reads ``(1 − p)² λ2``
+(measured at N = 10 before this correction: λ̂2/λ2 = 0.88–0.95 at p = 0.05, 0.61–0.72 at p = 0.2).
+Each robot divides by its own fraction ``q̂_i = Σ_t Σ_j a_ij e_ij / Σ_t Σ_j a_ij`` of weighted
+exchanges that went through since reset (it counts its own acknowledgements: no message), an
+unbiased estimate of ``(1 − p)²`` for independent losses. The Rayleigh quotient and the gain
+schedule see the same factor on both sides (``k3 > k2 (1 − p)² λ2`` is the condition of the mean
+dynamics), so they need no correction.
+
 Error bound: none (``estimator.margin_mode=bound`` is refused): the estimate is an equilibrium of
 the dynamics, with no residual the robots could bound.
 """
@@ -132,6 +142,7 @@ class YangEstimator:
         self.ki = KI_FACTOR * self.kp
         self.t = 0
         self._X = np.zeros((0, _WIDTH))
+        self._heard = self._asked = np.zeros(0)
         self._link: np.ndarray | None = None
         self.set_gains(np.zeros(0))
 
@@ -154,6 +165,8 @@ class YangEstimator:
         self._X[:, 0], self._X[:, 1], self._X[:, 2] = y, y, y * y
         self._link = None
         self.t = 0
+        self._heard = np.zeros(N)  # Σ over rounds of Σ_j a_ij e_ij (the exchanges that went through)
+        self._asked = np.zeros(N)  # Σ over rounds of Σ_j a_ij
         for _ in range(WARMUP_PER_ROBOT * N if self.warmup is None else self.warmup):  # at rest, before step 0
             self._round(W)
 
@@ -191,6 +204,8 @@ class YangEstimator:
     def _round(self, W: np.ndarray) -> None:
         X, ch = self._X, self.channel
         LX = ch.laplacian(W, X)
+        self._heard += ch.degree
+        self._asked += W.sum(axis=1)
         fl = X[:, 7]
         np.maximum(fl, ch.held_max(W, X, slice(7, 8))[:, 0], out=fl)
         if self.t % self.window == 0:
@@ -227,12 +242,19 @@ class YangEstimator:
             flags.append("gains")
         return self.estimate(join_flags(*flags))
 
+    def heard(self) -> np.ndarray:
+        """Each robot's fraction ``q̂_i`` of weighted exchanges that went through since reset (1 on a
+        perfect channel; → (1 − p)² at loss p)."""
+        return np.where(self._asked > 0.0, self._heard / np.where(self._asked > 0.0, self._asked, 1.0), 1.0)
+
     def estimate(self, flags: str = "") -> Estimate:
-        """The robots' current estimates (no further rounds)."""
+        """The robots' current estimates (no further rounds): ``λ̂2,i = (k3/k2)(1 − z²_i)/q̂_i``
+        (module docstring: "Loss")."""
         X, N = self._X, self._X.shape[0]
         z2 = X[:, 2]
         ok = z2 > 0.0
-        lam = (self.k3 / self.k2) * (1.0 - z2)
+        q = self.heard()
+        lam = (self.k3 / self.k2) * (1.0 - z2) / np.where(q > 0.0, q, 1.0)
         v = np.where(ok, X[:, 0] / np.sqrt(N * np.where(ok, z2, 1.0)), 0.0)
         return Estimate(np.where(np.isfinite(lam), lam, math.nan), v, None,
                         join_flags(flags, "" if ok.all() else "no-norm"))

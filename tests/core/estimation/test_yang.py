@@ -4,7 +4,7 @@ built here, the equilibrium and the convergence against dense eigen-solves, the 
 import numpy as np
 import pytest
 
-from conncbf.core.estimation import YangEstimator
+from conncbf.core.estimation import Channel, YangEstimator
 from conncbf.core.layouts import random_connected
 from tests.core.estimation.test_power import R, fiedler_pair, weights
 
@@ -143,3 +143,21 @@ def test_gain_condition_is_flagged_when_it_cannot_be_certified():
     lam2 = fiedler_pair(dense)[0]
     assert (np.minimum(np.minimum(est.k3, est.k1), est.gamma) > est.k2 * lam2).all()
     np.testing.assert_allclose(e.lambda2, lam2, rtol=1e-3)
+
+
+def test_loss_bias_is_removed_by_the_heard_fraction():
+    """At 5 % loss every exchange counts with probability (1 − p)² (``comm.py``): the iteration
+    settles at ``(k3/k2)(1 − z²) ≈ (1 − p)² λ2`` (dense eigen-solve), and dividing by each robot's
+    heard fraction reads λ2 again (median over 5 graphs without a weak cut, 4000 rounds)."""
+    p = 0.05
+    raw, corrected = [], []
+    for s in (1, 2, 6, 7, 8):
+        W = weights(random_connected(10, R, seed=s))
+        lam2, _ = fiedler_pair(W)
+        est = YangEstimator(rounds=4000, channel=Channel(p, 0), warmup=0)
+        est.reset(W, np.random.default_rng(s))
+        e = est.update(W)
+        raw.append(np.median(est.k3 / est.k2 * (1.0 - est._X[:, 2])) / lam2)
+        corrected.append(np.median(e.lambda2) / lam2)
+    assert abs(np.median(raw) - (1.0 - p) ** 2) <= 0.02
+    assert abs(np.median(corrected) - 1.0) <= 0.02
