@@ -34,7 +34,7 @@ def commit() -> str:
     return _commit(None)
 
 R = 4.0
-CHECKPOINTS = (50, 100, 200, 300, 500, 1000, 1500, 2000, 4000, 8000)
+CHECKPOINTS = (50, 100, 200, 300, 500, 1000, 1500, 2000, 4000, 8000, 16000, 32000)
 
 
 def make(kind: str, loss: float, step: int):
