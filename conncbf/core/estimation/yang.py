@@ -81,7 +81,7 @@ Each robot divides by its own fraction ``q̂_i = Σ_t Σ_j a_ij e_ij / Σ_t Σ_j
 exchanges that went through since reset (it counts its own acknowledgements: no message), an
 unbiased estimate of ``(1 − p)²`` for independent losses. The Rayleigh quotient and the gain
 schedule see the same factor on both sides (``k3 > k2 (1 − p)² λ2`` is the condition of the mean
-dynamics), so they need no correction.
+dynamics), so they need no correction; the ``gains`` check multiplies its bound by q̂_i.
 
 Error bound: none (``estimator.margin_mode=bound`` is refused): the estimate is an equilibrium of
 the dynamics, with no residual the robots could bound.
@@ -190,16 +190,18 @@ class YangEstimator:
         return np.where(ok, z[:, 2] / np.where(ok, den, 1.0), np.inf)
 
     def gains_certified(self, W: np.ndarray) -> bool:
-        """``k3, k1, γ > k2·λ̄`` for every robot, λ̄ the smaller of the Fiedler bound of this graph
-        and the Rayleigh quotient of the team's y on it (both ≥ λ2: Fiedler 1973, Courant–Fischer):
-        the equilibrium is the Fiedler pair and the mean loop is stable (module docstring). The
-        quotient is the one the robots' tracker converges to, computed here from y directly: the
-        flag is the simulation's diagnostic, not a robot's decision."""
+        """``k3, k1, γ > k2·q̂_i·λ̄`` for every robot, λ̄ the smaller of the Fiedler bound of this
+        graph and the Rayleigh quotient of the team's y on it (both ≥ λ2: Fiedler 1973,
+        Courant–Fischer), q̂_i the heard fraction (the lossy iteration's Laplacian is ``q L`` on
+        average, "Loss"): the equilibrium is the Fiedler pair and the mean loop is stable (module
+        docstring). The quotient is the one the robots' tracker converges to, computed here from
+        y directly: the flag is the simulation's diagnostic, not a robot's decision."""
         y = self._X[:, 0] - self._X[:, 0].mean()
         yy = float(y @ y)
         L = np.diag(W.sum(axis=1)) - W
         bound = fiedler_upper_bound(W) if yy <= 0.0 else min(fiedler_upper_bound(W), float(y @ L @ y) / yy)
-        return bool((np.minimum(np.minimum(self.k3, self.k1), self.gamma) > self.k2 * bound).all())
+        gains = np.minimum(np.minimum(self.k3, self.k1), self.gamma)
+        return bool((gains > self.k2 * self.heard() * bound).all())
 
     def _round(self, W: np.ndarray) -> None:
         X, ch = self._X, self.channel

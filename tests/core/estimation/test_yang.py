@@ -161,3 +161,15 @@ def test_loss_bias_is_removed_by_the_heard_fraction():
         corrected.append(np.median(e.lambda2) / lam2)
     assert abs(np.median(raw) - (1.0 - p) ** 2) <= 0.02
     assert abs(np.median(corrected) - 1.0) <= 0.02
+
+
+def test_gain_check_accounts_for_the_heard_fraction():
+    """At 20 % loss the scheduled gains sit near (1 − p)² = 0.64 of the loss-free ones: measured
+    against k2·q̂·λ̄ they are certified (against k2·λ̄ alone, with k3 ≈ 1.5·0.65 k2 λ2 < k2 λ2, 8 of
+    these 10 steps were flagged)."""
+    W = weights(random_connected(10, R, seed=2))
+    est = YangEstimator(rounds=20, channel=Channel(0.2, 0), warmup=3000)
+    est.reset(W, np.random.default_rng(0))
+    flags = [est.update(W).flags.split("+") for _ in range(10)]
+    assert not any("gains" in f for f in flags)
+    assert abs(np.median(est.heard()) - 0.64) <= 0.02
