@@ -173,3 +173,27 @@ def test_gain_check_accounts_for_the_heard_fraction():
     flags = [est.update(W).flags.split("+") for _ in range(10)]
     assert not any("gains" in f for f in flags)
     assert abs(np.median(est.heard()) - 0.64) <= 0.02
+
+
+def test_warm_start_tracks_a_moving_graph_without_a_weak_cut_or_a_crossing():
+    """Positions drift slowly (0.002 R per control step, 20 rounds each, the default warm-up at
+    reset): of the layouts s = 1..12, those that stay connected with 1.25 ≤ λ3/λ2 ≤ 3.5 at every
+    step (dense eigen-solve; 4 of them) keep the warm-started estimate within 2 % of the moving
+    λ2 after the first 40 steps (median over robots). Near a crossing (λ3/λ2 → 1) or a weak cut
+    the error reached 8–41 % on the others (seeds 1, 4, 6, 11, 12)."""
+    used = 0
+    for seed in range(1, 13):
+        rng = np.random.default_rng(seed)
+        x = random_connected(10, R, seed=seed)
+        vel = rng.standard_normal(x.shape)
+        vel *= 0.002 * R / np.linalg.norm(vel, axis=1, keepdims=True)
+        steps = [weights(x + (k + 1) * vel) for k in range(120)]
+        vals = [np.linalg.eigvalsh(laplacian(W))[1:3] for W in steps]
+        if min(v[0] for v in vals) < 1e-6 or not all(1.25 <= v[1] / v[0] <= 3.5 for v in vals):
+            continue
+        used += 1
+        est = YangEstimator(rounds=20)
+        est.reset(weights(x), np.random.default_rng(0))
+        errs = [np.median(np.abs(est.update(W).lambda2 - v[0]) / v[0]) for W, v in zip(steps, vals)]
+        assert max(errs[40:]) <= 0.02, seed
+    assert used == 4
