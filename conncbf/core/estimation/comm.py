@@ -140,16 +140,21 @@ class Channel:
         waiting = max(0, min(rounds, self.delay - self.n_sent))  # rounds before the first arrival
         return np.asarray(self._rng.random((rounds - waiting, N, N)), dtype=float)
 
-    def laplacian(self, W: np.ndarray, S: np.ndarray) -> np.ndarray:
+    def laplacian(self, W: np.ndarray, S: np.ndarray, n_sum: int | None = None) -> np.ndarray:
         """One round: every robot sends its row of ``S`` (N, width); returns ``(L̃ S)_i =
         Σ_j a_ij e_ij (S_i − S_j)`` at the values sent ``delay`` rounds ago, over the exchanges
-        ``e_ij = e_ji`` that went through (perfect channel: ``L S``). Also sets :attr:`degree`
-        (``Σ_j a_ij e_ij``) and :attr:`neighbour_sum` (``Σ_j a_ij e_ij S_j``)."""
+        ``e_ij = e_ji`` that went through (perfect channel: ``L S``), in the first ``n_sum``
+        columns (None: all; the others are 0). Also sets :attr:`degree` (``Σ_j a_ij e_ij``),
+        :attr:`neighbour_sum` (``Σ_j a_ij e_ij S_j``, first ``n_sum`` columns) and
+        :attr:`neighbour_max` (``max_{j: e_ij} S_j``, the other columns; −inf without one)."""
         U = self.draws(1)
+        k = S.shape[1] if n_sum is None else n_sum
         self.head, self.n_sent, _ = exchange(
-            np.ascontiguousarray(W, dtype=float), np.ascontiguousarray(S, dtype=float), S.shape[1], self.buf, self.head,
+            np.ascontiguousarray(W, dtype=float), np.ascontiguousarray(S, dtype=float), k, self.buf, self.head,
             self.n_sent, U, 0, self.loss, self._valid, self.LS, self.neighbour_sum, self.neighbour_max, self.degree)
-        return self.LS.copy()
+        out = self.LS.copy()
+        out[:, k:] = 0.0
+        return out
 
 
 __all__ = ["Channel", "check_comm", "exchange"]
