@@ -117,9 +117,30 @@ class Dynamics(Protocol):
         """``points(advance(state, u, dt))``: the same operations, so the same floats."""
         ...
 
+    def transition(self, state: np.ndarray, u: np.ndarray, dt: float) -> Transition:
+        """One step under ``u`` held for ``dt``: the next state (= ``advance``), its points
+        (= ``next_points``) and the robot inputs, computed once."""
+        ...
+
     def limit_rows(self, state: np.ndarray) -> Constraints | None:
         """The actuator limits as hard rows ``G u ≥ b`` of kind ``"limit"`` (None: no limits)."""
         ...
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One step of a motion model from ``state`` under the point input ``u`` held for ``dt``
+    (:meth:`Dynamics.transition`): the next robot ``state`` (:meth:`Dynamics.advance`), its
+    ``points`` (:meth:`Dynamics.next_points`, bit for bit) and, for a unicycle, the held
+    ``(v, ω)`` (:meth:`Unicycle.to_robot`; None for single integrators). The filter's
+    sampled-data check computes it for the input it accepts and hands it to the simulator, which
+    steps to ``state`` and records ``(v, ω)``: the arc is computed once per step."""
+
+    u: np.ndarray
+    state: np.ndarray
+    points: np.ndarray
+    v: np.ndarray | None = None
+    omega: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -147,6 +168,10 @@ class SingleIntegrator:
 
     def next_points(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
         return state + dt * u  # exactly advance(): the simulator steps to this array
+
+    def transition(self, state: np.ndarray, u: np.ndarray, dt: float) -> Transition:
+        nxt = state + dt * u  # advance(): the state is its points
+        return Transition(u, nxt, nxt)
 
     def limit_rows(self, state: np.ndarray) -> Constraints | None:
         return None
@@ -234,7 +259,10 @@ class Unicycle:
         by the sum-to-product identity, likewise for y). ``sinc`` is analytic at 0, so the
         formula is continuous in ω and is the straight line ``v·dt (cos θ, sin θ)`` at ω = 0;
         no threshold on |ω|. θ⁺ is wrapped into [−π, π)."""
-        v, w = self.to_robot(state, u)
+        return self._arc(state, *self.to_robot(state, u), dt)
+
+    def _arc(self, state: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
+        """The closed-form arc of :meth:`advance` for the held ``(v, ω)``."""
         phi = w * dt
         half = state[:, 2] + 0.5 * phi
         chord = v * dt * np.sinc(phi / (2.0 * math.pi))  # numpy's sinc(x) = sin(πx)/(πx)
@@ -247,45 +275,58 @@ class Unicycle:
     def next_points(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
         return self.points(self.advance(state, u, dt))
 
-    def limit_directions(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The limits as ``|w_k,i · u_i| ≤ β_k`` for directions ``w`` (K, N, 2) and bounds ``β`` (K,).
+    def transition(self, state: np.ndarray, u: np.ndarray, dt: float) -> Transition:
+        """:meth:`advance` and :meth:`next_points` in one (the same operations, the same floats),
+        with the held ``(v, ω)`` of :meth:`to_robot`."""
+        v, w = self.to_robot(state, u)
+        nxt = self._arc(state, v, w, dt)
+        return Transition(u, nxt, self.points(nxt), v, w)
 
-        From :meth:`to_robot`: ``v = e_θ·u`` with ``e_θ = (cos θ, sin θ)`` and
-        ``l ω = n_θ·u`` with ``n_θ = (−sin θ, cos θ)``, so ``|v| ≤ v_max`` is ``|e_θ·u| ≤ v_max``,
-        ``|ω| ≤ ω_max`` is ``|n_θ·u| ≤ l ω_max``, and the wheel speeds
-        ``|v ± bω/2| ≤ r ω_w`` are ``|(e_θ ± (b/2l) n_θ)·u| ≤ r ω_w``."""
-        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
-        e = np.stack([c, s], axis=1)
-        nrm = np.stack([-s, c], axis=1)
-        dirs, bounds = [], []
+    @functools.cached_property
+    def _limit_basis(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each limit ``k`` as ``(a_k, b_k)`` (K, 2) with direction ``a_k e_θ + b_k n_θ`` and its
+        bound ``β_k`` (K,) (:meth:`limit_directions`); they do not depend on the state."""
+        ab, bounds = [], []
         if self.v_max is not None:
-            dirs.append(e)
+            ab.append((1.0, 0.0))
             bounds.append(self.v_max)
         if self.omega_max is not None:
-            dirs.append(nrm)
+            ab.append((0.0, 1.0))
             bounds.append(self.lookahead * self.omega_max)
         if self.wheels is not None:
             k = 0.5 * self.wheels.axle / self.lookahead
             lim = self.wheels.radius * self.wheels.omega_max
-            dirs += [e + k * nrm, e - k * nrm]
+            ab += [(1.0, k), (1.0, -k)]
             bounds += [lim, lim]
-        if not dirs:
-            return np.zeros((0, state.shape[0], 2)), np.zeros(0)
-        return np.stack(dirs), np.asarray(bounds, dtype=float)
+        return np.asarray(ab, dtype=float).reshape(-1, 2), np.asarray(bounds, dtype=float)
+
+    def limit_directions(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The limits as ``|w_i,k · u_i| ≤ β_k`` for directions ``w`` (N, K, 2) and bounds ``β`` (K,).
+
+        From :meth:`to_robot`: ``v = e_θ·u`` with ``e_θ = (cos θ, sin θ)`` and
+        ``l ω = n_θ·u`` with ``n_θ = (−sin θ, cos θ)``, so ``|v| ≤ v_max`` is ``|e_θ·u| ≤ v_max``,
+        ``|ω| ≤ ω_max`` is ``|n_θ·u| ≤ l ω_max``, and the wheel speeds
+        ``|v ± bω/2| ≤ r ω_w`` are ``|(e_θ ± (b/2l) n_θ)·u| ≤ r ω_w``: each direction is
+        ``a_k e_θ + b_k n_θ`` (:attr:`_limit_basis`), computed for all robots and limits at once."""
+        ab, beta = self._limit_basis
+        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
+        e = np.stack([c, s], axis=1)[:, None, :]
+        nrm = np.stack([-s, c], axis=1)[:, None, :]
+        # elementwise (no fused multiply-add): a·e + b·n is e itself for (1, 0), n for (0, 1)
+        return ab[:, 0, None] * e + ab[:, 1, None] * nrm, beta
 
     def limit_rows(self, state: np.ndarray) -> Constraints | None:
         """Each limit ``|w·u_i| ≤ β`` as the two rows ``w·u_i ≥ −β`` and ``−w·u_i ≥ −β``, robot-major
         (robot i's rows together), kind ``"limit"``; ``h`` holds each row's bound ``β`` (its
         margin at ``u = 0``). None without limits."""
         W, beta = self.limit_directions(state)
-        K, N = W.shape[0], state.shape[0]
+        N, K = W.shape[0], W.shape[1]
         if K == 0:
             return None
         # rows per robot: for each limit k, +w then −w
         coef = np.empty((N, K, 2, 2))
-        Wt = W.transpose(1, 0, 2)
-        coef[:, :, 0] = Wt
-        coef[:, :, 1] = -Wt
+        coef[:, :, 0] = W
+        np.negative(W, out=coef[:, :, 1])
         rows, cols, b, h = _limit_pattern(N, tuple(beta.tolist()))
         return Constraints("limit", rows, cols, coef.ravel(), b, h, 2 * N)
 
@@ -380,5 +421,5 @@ def make_dynamics(name: str, lookahead: float = DEFAULT_LOOKAHEAD, v_max: float 
 
 __all__ = [
     "DEFAULT_LOOKAHEAD", "DYNAMICS", "GRITSBOT", "SINGLE_INTEGRATOR", "WHEEL_PRESETS", "Dynamics",
-    "SingleIntegrator", "Unicycle", "Wheels", "centre_lambda2_gap", "make_dynamics", "weight_slope_bound",
+    "SingleIntegrator", "Transition", "Unicycle", "Wheels", "centre_lambda2_gap", "make_dynamics", "weight_slope_bound",
 ]

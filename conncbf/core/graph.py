@@ -217,6 +217,31 @@ def eigh_lowest(L: np.ndarray, k_hi: int, finite: bool = False) -> tuple[np.ndar
     return w[:m], v[:, :m]
 
 
+def lambda2_value(x: np.ndarray, R: float, sigma: float | None = None) -> float:
+    """``λ2`` alone of the weighted Laplacian of ``x`` (eq. weight, Sec. III-A): no eigenvectors.
+
+    Up to :data:`PAIRS_DENSE_MAX_N` robots the Laplacian of :class:`GraphState` (the same pairs,
+    weights and entries) and the single eigenvalue ``λ2`` by LAPACK ``dsyevr`` without vectors
+    (``scipy.linalg.eigh(L, subset_by_index=[1, 1], eigvals_only=True)``, without its argument
+    checks): about a third of the eigenpair solve at N = 40, for the value to round-off. Beyond
+    that, or where ``dsyevr`` reports failure, :func:`fiedler`. Clipped at 0 as
+    :attr:`GraphState.lambda2`. For a quantity recorded, not controlled (a unicycle's centres,
+    docs/design.md#unicycles)."""
+    x = check_positions(x)
+    N = x.shape[0]
+    sig = _sigma(R, sigma)
+    if not DenseGeometry.applies(x):
+        return fiedler(x, R, sig).lambda2
+    L = _dense_laplacian(DenseGeometry(x), R, sig)[0]
+    lwork, liwork = _syevr_lwork(N)
+    w, _, m, _, info = scipy.linalg.lapack.dsyevr(
+        L, compute_v=0, range="I", lower=1, il=2, iu=2, lwork=lwork, liwork=liwork
+    )
+    if info != 0 or m != 1:
+        return fiedler(x, R, sig).lambda2
+    return max(float(w[0]), 0.0) + 0.0
+
+
 def eigh_subset(L: np.ndarray, k_hi: int) -> tuple[np.ndarray, np.ndarray]:
     """The ``k_hi + 1`` smallest eigenpairs by ``scipy.linalg.eigh``: the MRRR driver ``evr``
     first; LAPACK's MRRR can fail to converge ("Internal Error", seen on Laplacians of
@@ -466,6 +491,23 @@ def _pattern(N: int, inside: np.ndarray) -> tuple[np.ndarray, ...]:
     return out
 
 
+def _dense_laplacian(geo: DenseGeometry, R: float, sig: float) -> tuple[np.ndarray, np.ndarray, Pairs, np.ndarray, np.ndarray]:
+    """The Laplacian ``L = D − A`` (Sec. III-A) of the in-range pairs of ``geo`` (N ≤
+    :data:`PAIRS_DENSE_MAX_N`), with the pairs' positions among all pairs, the pairs, their weights
+    ``a = exp(s²/σ) − 1`` (eq. weight) and ``s = R² − d²``."""
+    N = geo.N
+    keep, i, j, fij, fji = _pattern(N, geo.d2 <= R * R)
+    d2 = geo.d2.take(keep)
+    s = R * R - d2
+    w = np.expm1(s * s / sig)  # eq. (weight)
+    Lf = np.zeros(N * N)
+    Lf[fij] = -w
+    Lf[fji] = -w
+    L = Lf.reshape(N, N)
+    Lf[:: N + 1] = -L.sum(axis=1)
+    return L, keep, Pairs(i, j, d2, N), w, s
+
+
 class GraphState:
     """The graph of one state, computed once and read by every consumer of that state: the pair
     geometry (small teams: every pair, :class:`DenseGeometry`), the in-range pairs with their
@@ -491,21 +533,9 @@ class GraphState:
         self.geo: DenseGeometry | None = None
         if N <= PAIRS_DENSE_MAX_N and DenseGeometry.applies(x):
             geo = self.geo = DenseGeometry(x)
-            inside = geo.d2 <= R * R
-            keep, i, j, fij, fji = _pattern(N, inside)
-            d2 = geo.d2.take(keep)
-            self.pairs = Pairs(i, j, d2, N)
+            L, keep, self.pairs, self.w, s = _dense_laplacian(geo, R, sig)
             self.diff = geo.diff.take(keep, axis=0)  # (P, n): x_i − x_j
-            s = R * R - d2
-            q = s * s / sig
-            self.w = np.expm1(q)  # eq. (weight)
             self.c = (-4.0 / sig) * s * (self.w + 1.0)  # eq. (der_conn): weight_slope, exp(q) = w + 1
-            if N <= DENSE_MAX_N:
-                Lf = np.zeros(N * N)
-                Lf[fij] = -self.w
-                Lf[fji] = -self.w
-                L = Lf.reshape(N, N)
-                Lf[:: N + 1] = -L.sum(axis=1)
         else:
             x = check_positions(x)
             p = pairs_within(x, R, sort=False)

@@ -22,10 +22,11 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from conncbf.core.control import Filter, FilterParams, check_filter_setup
-from conncbf.core.dynamics import SINGLE_INTEGRATOR, Dynamics, Unicycle
+from conncbf.core.dynamics import SINGLE_INTEGRATOR, Dynamics, Transition, Unicycle
 from conncbf.core.graph import (
     edges,
     fiedler,
+    lambda2_value,
     min_pairwise_distance,
     pairwise_distances,
     upper_pairs,
@@ -275,18 +276,19 @@ class _Columns:
             self.lambda2_hat[k] = est.lambda2
         self.rows = k + 1
 
-    def put_unicycle(self, k: int, state: np.ndarray, p: np.ndarray, u: np.ndarray, dyn: Unicycle, R: float,
+    def put_unicycle(self, k: int, state: np.ndarray, p: np.ndarray, move: Transition, dyn: Unicycle, R: float,
                      sigma: float | None) -> None:
-        """Step ``k``'s unicycle columns (after :meth:`put`): heading, the applied ``(v, ω)``, the
-        look-ahead point, λ2 of the centres and the limits exceeded."""
-        assert self.robot is not None
-        v, w = dyn.to_robot(state, u)
+        """Step ``k``'s unicycle columns (after :meth:`put`): heading, the applied ``(v, ω)`` (the
+        step ``move`` under the applied input), the look-ahead point, λ2 of the centres
+        (:func:`~conncbf.core.graph.lambda2_value`: the value alone) and the limits exceeded."""
+        assert self.robot is not None and move.v is not None and move.omega is not None
+        v, w = move.v, move.omega
         r = self.robot[k]
         r[:, 0] = state[:, 2]
         r[:, 1] = v
         r[:, 2] = w
         r[:, 3:5] = p
-        self.scalars["lambda2_centres"][k] = fiedler(dyn.centres(state), R, sigma).lambda2
+        self.scalars["lambda2_centres"][k] = lambda2_value(dyn.centres(state), R, sigma)
         self.scalars["limit_violations"][k] = int(dyn.violations(v, w, LIMIT_RTOL).sum())
 
     def record(self, k: int) -> StepRecord:
@@ -334,20 +336,26 @@ def _run_loop(
     R = flt.R
     uni = dyn if isinstance(dyn, Unicycle) else None
     sigma = getattr(flt, "sigma", None)
+    p = dyn.points(x)
     for k in range(K + 1):
-        p = dyn.points(x)
         u_des = np.asarray(task.desired(p, k * dt), dtype=float)
         step = flt.step(x, u_des)
         out.put(k, dyn.centres(x), u_des, step, task, E, R, dt)
+        # the step under the applied input: the one the filter's sampled-data check evaluated
+        # (the same arc, so the next state is the one it checked), else computed here
+        move = getattr(step, "transition", None)
+        if move is None or move.u is not step.u or move.state.shape != x.shape:
+            move = dyn.transition(x, step.u, dt) if k < K or uni is not None else None
         if uni is not None:
-            out.put_unicycle(k, x, p, step.u, uni, R, sigma)
+            assert move is not None
+            out.put_unicycle(k, x, p, move, uni, R, sigma)
         if on_step is not None:
             on_step(k, out.record(k))
         if step.result is not None and not step.result.found:
             return True, f"step {k} (t={k * dt:.3f}s): {step.result.message}"
         if k < K:
-            # the step the filter's sampled-data check evaluated (dyn.next_points), bit for bit
-            x = dyn.advance(x, step.u, dt)
+            assert move is not None
+            x, p = move.state, move.points
             if not np.all(np.isfinite(x)):
                 raise ConnCBFError(f"state became non-finite at step {k + 1}")
     return False, ""

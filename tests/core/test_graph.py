@@ -18,6 +18,7 @@ from conncbf.core.graph import (
     edge_weights,
     fiedler,
     lambda2_gradient,
+    lambda2_value,
     laplacian,
     low_spectrum_gradients,
 )
@@ -336,3 +337,20 @@ def test_edge_sum_against_a_dense_oracle(data):
         want[:, :, i[p] * n:(i[p] + 1) * n] += term
         want[:, :, j[p] * n:(j[p] + 1) * n] -= term
     np.testing.assert_allclose(edge_sum(i, j, c, D, diff, N), want, atol=1e-12, rtol=1e-12)
+
+
+@pytest.mark.parametrize("N, spread", [(2, 3.0), (7, 6.0), (40, 14.0), (40, 30.0), (70, 20.0)])
+def test_lambda2_value_against_a_dense_eigvalsh(N, spread):
+    """λ2 alone (no eigenvectors; dense for N ≤ 60, else the eigenpair path) against numpy
+    ``eigvalsh`` of the Laplacian of eq. (weight) written out here, connected or not (spread 30:
+    a disconnected team, λ2 = 0 up to round-off, clipped at 0)."""
+    R = 4.0
+    x = np.random.default_rng(N).uniform(0.0, spread, size=(N, 2))
+    sig = R**4 / math.log(2)
+    d2 = ((x[:, None] - x[None]) ** 2).sum(-1)
+    A = np.where(d2 <= R * R, np.expm1(np.clip(R * R - d2, 0.0, None) ** 2 / sig), 0.0)
+    np.fill_diagonal(A, 0.0)
+    ref = max(float(np.linalg.eigvalsh(np.diag(A.sum(1)) - A)[1]), 0.0)
+    got = lambda2_value(x, R)
+    assert got >= 0.0
+    assert got == pytest.approx(ref, rel=1e-12, abs=1e-12)

@@ -258,7 +258,8 @@ class RowGenerator:
         """Limit rows not in ``lim`` that ``u`` violates (every row is evaluated)."""
         if self.limit is None:
             return lim[:0]
-        return np.setdiff1d(np.flatnonzero(_violated(self.limit.residual(u), self.limit.b)), lim)
+        bad = np.flatnonzero(_violated(self.limit.residual(u), self.limit.b))
+        return np.setdiff1d(bad, lim) if bad.size else bad
 
     def start(self, u_des: np.ndarray, warm: WarmStart) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """First pairs, local edges and obstacle rows: last step's binding rows, or on a cold

@@ -19,7 +19,7 @@ from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.per_robot import belief_rows, solve_per_robot
 from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, speed
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
-from conncbf.core.dynamics import SINGLE_INTEGRATOR, Dynamics
+from conncbf.core.dynamics import SINGLE_INTEGRATOR, Dynamics, Transition
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
 from conncbf.core.estimation import Estimate, Estimator, adjacency, estimated_gradient, exact_estimate
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
@@ -82,6 +82,9 @@ class FilterStep:
     gradient_error: float = math.nan  # ‖∇̂λ2 − ∇λ2‖/‖∇λ2‖ of the connectivity row's gradient
     silent_violation: bool = False  # λ2 < ε while every robot's barrier λ̂2,i − margin said ≥ ε
     estimate_flags: str = ""  # Estimate.flags of this step (the estimator's failure modes)
+    #: the motion model's step under ``u`` that the sampled-data check evaluated (None: not
+    #: checked); the simulator steps to its state instead of computing the arc again
+    transition: Transition | None = None
 
 
 @runtime_checkable
@@ -150,6 +153,7 @@ class _Check:
     state: GraphState | None
     obst: np.ndarray = field(default_factory=lambda: _NO_MARGINS)
     obst_state: ObstacleState | None = None
+    move: Transition | None = None  # the motion model's step the check evaluated
 
 
 class SafetyFilter:
@@ -223,6 +227,8 @@ class SafetyFilter:
         self.robot_radius = check_positive("world.robot_radius", robot_radius, strict=False) + self.dynamics.lookahead
         #: the robot state of the current step (the sampled-data check advances it)
         self._robot: np.ndarray | None = None
+        #: the motion model's step of the last accepted input (its points serve the next step)
+        self._moved: Transition | None = None
         self.kind = kind
         self.R = float(R)
         self.sigma = default_sigma(R) if sigma is None else check_positive("sigma", sigma)
@@ -267,6 +273,7 @@ class SafetyFilter:
         self.backoff.reset()
         self._next.clear()
         self._next_obst.clear()
+        self._moved = None
         self._carried = _Tightening(
             local=np.zeros(len(self.initial_edges)) if self.kind == "local" else np.zeros(0),
             obst=np.zeros(x0.shape[0] * self.obstacles.m if self.obstacles is not None else 0),
@@ -287,7 +294,10 @@ class SafetyFilter:
             self._robot = x
         else:
             self._robot = dyn.check_state(x)
-            x = dyn.points(self._robot)
+            moved, self._moved = self._moved, None
+            # the state last step's check stepped to (the simulator's next state): its points are known
+            same = moved is not None and moved.state.shape == self._robot.shape and moved.state.tobytes() == self._robot.tobytes()
+            x = moved.points if same and moved is not None else dyn.points(self._robot)
         u_des = np.asarray(u_des, dtype=float)
         if u_des.shape != x.shape:
             raise ParameterError("u_des", f"array of shape {u_des.shape}", f"must have shape {x.shape}")
@@ -321,15 +331,15 @@ class SafetyFilter:
                 res, mu = None, mu.cleared()
         if res is None:
             res = self._rows_qp(gen, u_des, blocks, cones, mu, relax=True)
-        margin, retries, fb, scale = math.nan, 0, "", 1.0
+        margin, retries, fb, scale, move = math.nan, 0, "", 1.0, None
         if verify and res.found:
-            res, margin, retries, fb, scale = self._verify(st, u_des, h, gen, blocks, cones, res, mu)
+            res, margin, retries, fb, scale, move = self._verify(st, u_des, h, gen, blocks, cones, res, mu)
         holding = res.holding(HOLDING_KINDS) if res.found else ""
         sub = res.sub_solve_s
         out = FilterStep(
             res.u, lam, h, st.degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
             int(res.binding("collision").size), fb, scale, holding, clear, res.sub_infeasible,
-            float(sub.max()) if sub is not None and sub.size else math.nan,
+            float(sub.max()) if sub is not None and sub.size else math.nan, transition=move,
         )
         if est is not None:
             self._record_estimate(out, st, est, blocks)
@@ -653,7 +663,8 @@ class SafetyFilter:
         assert dt is not None
         assert self._robot is not None
         # exactly the simulator's step (eq. sinint; a unicycle's arc): the next step finds this state
-        x1 = self.dynamics.next_points(self._robot, u, dt)
+        move = self.dynamics.transition(self._robot, u, dt)
+        x1 = move.points
         margins = [math.inf]
         conn = math.inf
         nxt = None
@@ -693,7 +704,7 @@ class SafetyFilter:
             low = float(obst.min())
             if low < 0.0:
                 margins.append(low)
-        return _Check(min(margins), conn, loc, pairs, nxt, obst, ost)
+        return _Check(min(margins), conn, loc, pairs, nxt, obst, ost, move)
 
     def _verify(
         self,
@@ -705,7 +716,7 @@ class SafetyFilter:
         cones: list[ConeBlock],
         res: QPResult,
         mu: _Tightening,
-    ) -> tuple[QPResult, float, int, str, float]:
+    ) -> tuple[QPResult, float, int, str, float, Transition | None]:
         """Sampled-data check of ``res``: evaluate the discrete CBF conditions at ``x + dt·u``; while
         one fails, raise the failing rows' right-hand sides and solve again (at most
         :data:`MAX_DISCRETE_RETRIES` times, each tightened QP without relaxation).
@@ -715,7 +726,8 @@ class SafetyFilter:
         after a further failure ``max(2μ, μ + deficit/dt)``. When no solve meets the conditions
         the fallback (:meth:`_fallback`) scales the last input. The tightening the accepted input
         needed is carried to the next step (:meth:`_carry`). Returns the result, the discrete
-        margin, the retries, the fallback label and scale."""
+        margin, the retries, the fallback label and scale, and the motion model's step under the
+        returned input."""
         dt = self.dt
         assert dt is not None
         chk = self._check(st, res.u, h0, gen)
@@ -752,7 +764,8 @@ class SafetyFilter:
             self._next[chk.state.x.tobytes()] = chk.state
             if chk.obst_state is not None:
                 self._next_obst[chk.state.x.tobytes()] = chk.obst_state
-        return res, chk.margin, retries, fb, scale
+        self._moved = chk.move
+        return res, chk.margin, retries, fb, scale, chk.move
 
     def _fallback(
         self, st: GraphState, h0: float, gen: RowGenerator, res: QPResult, chk: _Check

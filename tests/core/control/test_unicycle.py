@@ -95,6 +95,30 @@ def test_check_evaluates_the_arc_and_the_cache_is_used(start, monkeypatch):
     assert not any(np.array_equal(b, kept.x) for b in built)
 
 
+def test_the_arc_is_computed_once_per_step(start):
+    """The simulator steps to the state the filter's sampled-data check evaluated for the applied
+    input (its Transition) and records that step's (v, ω): the only arcs computed are the
+    check's, one per solve; the trajectory is the closed-form arc of the recorded (v, ω)."""
+    calls = []
+
+    class Counting(Unicycle):
+        def transition(self, state, u, dt):
+            calls.append(1)
+            return super().transition(state, u, dt)
+
+    dyn = Counting(L, v_max=0.3, omega_max=4.0)
+    flt = SafetyFilter("global", R, FilterParams(eps=EPS, d_min=D_MIN), initial_x=start, dynamics=dyn)
+    dt = 0.02
+    res = simulate(start, make_task("disgregative", R=R), flt, dt=dt, T=0.4)
+    assert (res.fallback_scale == 1.0).all()
+    assert len(calls) == res.n_steps + int(res.discrete_retries.sum())
+    th, v, w = res.robot[..., 0], res.robot[..., 1], res.robot[..., 2]
+    for k in range(res.n_steps - 1):
+        s = np.column_stack([res.x[k], th[k]])
+        nxt = _arc(s, v[k], w[k], dt)
+        np.testing.assert_allclose(res.x[k + 1], nxt[:, :2], atol=1e-12)
+
+
 def test_limit_rows_stay_hard_when_connectivity_is_relaxed():
     """Two robots at the edge of the range driven apart at the speed limit's scale: λ2's row needs
     more speed than the limits allow, so the QP is relaxed; the limits still hold."""
