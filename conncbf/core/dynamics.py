@@ -34,9 +34,12 @@ Guarantees on the robots (``‖c − p‖ = l`` for centre ``c`` and point ``p``
 * bodies: ``‖c_i − c_j‖ ≥ ‖p_i − p_j‖ − 2l`` (triangle inequality), so collision rows on the
   points with distance ``d_min + 2l`` keep the centres ``d_min`` apart (:attr:`Dynamics.pad`);
   the same ``l`` is added to the body radius kept clear of obstacles.
-* connectivity: the filter holds λ2 of the *points*; λ2 of the *centres* (what the radio sees)
-  differs by at most :func:`centre_lambda2_gap` (Weyl's inequality and the weight's Lipschitz
-  bound over a ``2l`` perturbation of each distance), recorded per step as ``lambda2_centres``.
+* connectivity: the filter holds λ2 of the *points* (``hold=points``, the default); λ2 of the
+  *centres* (what the radio sees) differs by at most :func:`centre_lambda2_gap` (Weyl's
+  inequality and the weight's Lipschitz bound over a ``2l`` perturbation of each distance),
+  recorded per step as ``lambda2_centres``. ``hold=centres`` holds the points' barrier with that
+  margin, ``λ2(p) ≥ ε + Δ(p)`` (:meth:`Unicycle.lambda2_margin`), so ``λ2(centres) ≥ ε`` at every
+  step where the points' barrier holds.
 """
 
 from __future__ import annotations
@@ -56,6 +59,9 @@ from conncbf.errors import ParameterError, check_positive
 DYNAMICS = ("single_integrator", "unicycle")
 #: default look-ahead distance l [m] (the Robotarium's ``projection_distance``)
 DEFAULT_LOOKAHEAD = 0.05
+#: which λ2 the filter holds ≥ ε (``robots.hold``): the points' (the default) or the centres'
+#: (by the points' barrier with the margin of :func:`centre_lambda2_gap`)
+HOLDS = ("points", "centres")
 
 
 @dataclass(frozen=True)
@@ -126,6 +132,11 @@ class Dynamics(Protocol):
         """The actuator limits as hard rows ``G u ≥ b`` of kind ``"limit"`` (None: no limits)."""
         ...
 
+    def lambda2_margin(self, points: np.ndarray, R: float, sigma: float) -> float:
+        """``Δ ≥ 0`` the connectivity barrier keeps above ε at these points: it holds
+        ``λ2(points) ≥ ε + Δ`` (0: λ2 of the points itself; docs/design.md#unicycles)."""
+        ...
+
 
 @dataclass(frozen=True)
 class Transition:
@@ -176,6 +187,9 @@ class SingleIntegrator:
     def limit_rows(self, state: np.ndarray) -> Constraints | None:
         return None
 
+    def lambda2_margin(self, points: np.ndarray, R: float, sigma: float) -> float:
+        return 0.0  # the points are the robots
+
 
 #: the paper's model (shared: it holds no state)
 SINGLE_INTEGRATOR = SingleIntegrator()
@@ -186,15 +200,20 @@ class Unicycle:
     """Differential-drive robots, state ``(x, y, θ)`` (N, 3), filtered at the look-ahead point.
 
     ``v_max`` [m/s] bounds ``|v|``, ``omega_max`` [rad/s] bounds ``|ω|``, ``wheels`` bounds each
-    wheel's speed ``|v ± bω/2| ≤ r·ω_wheel,max`` (any subset; None: no such limit)."""
+    wheel's speed ``|v ± bω/2| ≤ r·ω_wheel,max`` (any subset; None: no such limit). ``hold``
+    (:data:`HOLDS`) says which λ2 the filter holds ≥ ε: ``points`` (the look-ahead points') or
+    ``centres`` (:meth:`lambda2_margin`)."""
 
     lookahead: float = DEFAULT_LOOKAHEAD
     v_max: float | None = None
     omega_max: float | None = None
     wheels: Wheels | None = None
     name: str = "unicycle"
+    hold: str = "points"
 
     def __post_init__(self) -> None:
+        if self.hold not in HOLDS:
+            raise ParameterError("robots.hold", self.hold, "must be one of " + "|".join(HOLDS))
         check_positive("robots.lookahead", self.lookahead)
         for key in ("v_max", "omega_max"):
             if getattr(self, key) is not None:
@@ -330,6 +349,15 @@ class Unicycle:
         rows, cols, b, h = _limit_pattern(N, tuple(beta.tolist()))
         return Constraints("limit", rows, cols, coef.ravel(), b, h, 2 * N)
 
+    def lambda2_margin(self, points: np.ndarray, R: float, sigma: float) -> float:
+        """``hold=points``: 0. ``hold=centres``: ``Δ(p)`` = :func:`centre_lambda2_gap` of the
+        points, so that the points' barrier ``h = λ2(p) − ε − Δ(p) ≥ 0`` gives
+        ``λ2(c) ≥ λ2(p) − Δ(p) ≥ ε`` for the centres ``c`` (``‖c_i − p_i‖ = l``; Weyl's inequality,
+        the proof at :func:`centre_lambda2_gap`)."""
+        if self.hold == "points":
+            return 0.0
+        return centre_lambda2_gap(points, R, self.lookahead, sigma)
+
     def wheel_speeds(self, v: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Right and left wheel speeds ``(v ± bω/2)/r`` [rad/s] (needs ``wheels``)."""
         if self.wheels is None:
@@ -403,23 +431,28 @@ def centre_lambda2_gap(points: np.ndarray, R: float, lookahead: float, sigma: fl
 
 
 def make_dynamics(name: str, lookahead: float = DEFAULT_LOOKAHEAD, v_max: float | None = None,
-                  omega_max: float | None = None, wheels: str | Wheels | None = None) -> Dynamics:
+                  omega_max: float | None = None, wheels: str | Wheels | None = None,
+                  hold: str = "points") -> Dynamics:
     """The motion model ``robots.dynamics`` names, with its keys range-checked."""
     if name not in DYNAMICS:
         raise ParameterError("robots.dynamics", name, "must be one of " + "|".join(DYNAMICS))
+    if hold not in HOLDS:
+        raise ParameterError("robots.hold", hold, "must be one of " + "|".join(HOLDS))
     if name == "single_integrator":
         for key, val in (("robots.v_max", v_max), ("robots.omega_max", omega_max), ("robots.wheels", wheels)):
             if val is not None:
                 raise ParameterError(key, val, "is used only with robots.dynamics=unicycle")
+        if hold != "points":
+            raise ParameterError("robots.hold", hold, "is used only with robots.dynamics=unicycle")
         return SINGLE_INTEGRATOR
     if isinstance(wheels, str):
         if wheels not in WHEEL_PRESETS:
             raise ParameterError("robots.wheels", wheels, "must be null or one of " + "|".join(WHEEL_PRESETS))
         wheels = WHEEL_PRESETS[wheels]
-    return Unicycle(float(lookahead), v_max, omega_max, wheels)
+    return Unicycle(float(lookahead), v_max, omega_max, wheels, hold=hold)
 
 
 __all__ = [
-    "DEFAULT_LOOKAHEAD", "DYNAMICS", "GRITSBOT", "SINGLE_INTEGRATOR", "WHEEL_PRESETS", "Dynamics",
+    "DEFAULT_LOOKAHEAD", "DYNAMICS", "GRITSBOT", "HOLDS", "SINGLE_INTEGRATOR", "WHEEL_PRESETS", "Dynamics",
     "SingleIntegrator", "Transition", "Unicycle", "Wheels", "centre_lambda2_gap", "make_dynamics", "weight_slope_bound",
 ]

@@ -12,7 +12,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from conncbf.core import layouts
-from conncbf.core.control import FilterParams, SafetyFilter
+from conncbf.core.control import FilterParams, SafetyFilter, check_hold
 from conncbf.core.dynamics import DYNAMICS, SINGLE_INTEGRATOR, Dynamics, Unicycle, make_dynamics
 from conncbf.core.estimation import CommParams, EstimatorParams, make_estimator
 from conncbf.core.obstacles import Obstacles
@@ -73,7 +73,7 @@ def robot_dynamics(r: Any) -> Dynamics:
         raise ParameterError("robots.dim", r.dim, "robots.dynamics=unicycle needs dim = 2")
     if r.dynamics != "unicycle" and r.heading is not None:
         raise ParameterError("robots.heading", r.heading, "is used only with robots.dynamics=unicycle")
-    return make_dynamics(str(r.dynamics), float(r.lookahead), r.v_max, r.omega_max, r.wheels)
+    return make_dynamics(str(r.dynamics), float(r.lookahead), r.v_max, r.omega_max, r.wheels, str(r.hold))
 
 
 def start_state(points: np.ndarray, dyn: Dynamics, heading: float | None, seed: int) -> np.ndarray:
@@ -257,6 +257,7 @@ def build(cfg: DictConfig) -> RunSpec:
         estimator = EstimatorParams(**{fld.name: cfg.estimator[fld.name] for fld in fields(EstimatorParams)})
     if "comm" in cfg:
         comm = CommParams(**{fld.name: cfg.comm[fld.name] for fld in fields(CommParams)})
+    check_hold(dyn, str(cfg.controller.name), estimator.kind != "exact")
     # R and d_min < R are checked again by validate_setup (for library callers); here they guard
     # the random layout, which needs both before the setup can be validated
     if not float(r.R) > 0:

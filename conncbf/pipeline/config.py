@@ -119,6 +119,9 @@ class RobotsConf:
     omega_max: Optional[float] = None  # unicycle: |omega| <= omega_max [rad/s] (null: no limit)
     wheels: Optional[str] = None  # unicycle: wheel-speed limits of a preset (gritsbot; null: none)
     heading: Optional[float] = None  # unicycle: every start heading [rad] (null: seeded uniform in [-pi, pi))
+    # unicycle: which lambda2 the filter holds >= eps: points (look-ahead points') | centres (the points'
+    # barrier with the margin of conncbf.core.dynamics.centre_lambda2_gap)
+    hold: str = "points"
     layout: str = "random"
     spacing: float = 1.0
     radius: float = 2.0

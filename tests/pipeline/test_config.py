@@ -89,6 +89,7 @@ def test_overrides_reach_the_library_objects():
         ("robots.dynamics=bicycle", "robots.dynamics"),
         ("robots.v_max=1", "robots.v_max"),
         ("robots.heading=0", "robots.heading"),
+        ("robots.hold=centres", "robots.hold"),  # single integrators: their points are the robots
         ("sim.dt=0", "sim.dt"),
         ("sim.T=-1", "sim.T"),
         ("output.mcap_hz=-1", "output.mcap_hz"),
@@ -119,6 +120,9 @@ def test_bad_value_is_one_line_naming_the_key(override, key):
         (["robots.wheels=roomba"], "robots.wheels"),
         (["robots.dim=3"], "robots.dim"),
         (["robots.heading=inf"], "robots.heading"),
+        (["robots.hold=radios"], "robots.hold"),
+        (["robots.hold=centres", "controller.name=local"], "robots.hold"),
+        (["robots.hold=centres", "estimator.kind=power"], "robots.hold"),
     ],
 )
 def test_bad_unicycle_value_is_one_line_naming_the_key(overrides, key):

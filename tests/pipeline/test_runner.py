@@ -125,3 +125,33 @@ def test_unicycle_run_records_robots_and_its_guarantees(tmp_path, task):
     assert m["summary"]["min_lambda2"] == min(steps["lambda2"]) >= 0.1 - 1e-9
     dmin = min(np.linalg.norm(x[k, i] - x[k, j]) for k in range(K) for i, j in itertools.combinations(range(4), 2))
     assert m["summary"]["min_distance"] == pytest.approx(dmin, rel=1e-12) and dmin >= 0.5 - 1e-9
+
+
+def _lambda2_dense(x: np.ndarray, R: float = 4.0) -> float:
+    """λ2 of eq. (weight)'s Laplacian by numpy ``eigvalsh``, written out here."""
+    sigma = R**4 / np.log(2.0)
+    d2 = ((x[:, None] - x[None]) ** 2).sum(-1)
+    A = np.where(d2 <= R * R, np.expm1(np.clip(R * R - d2, 0.0, None) ** 2 / sigma), 0.0)
+    np.fill_diagonal(A, 0.0)
+    return float(np.linalg.eigvalsh(np.diag(A.sum(1)) - A)[1])
+
+
+def test_hold_centres_keeps_lambda2_of_the_centres(tmp_path):
+    """robots.hold=centres: λ2 of the centres (recomputed here from robots.parquet) ≥ ε at every
+    step, on a start inside the margined set (h(0) = λ2(p) − ε − Δ(p) ≥ 0) where the default
+    (hold=points) lets it fall below ε (the unicycle study's settings, seed 3, N = 4)."""
+    ov = ["robots=unicycle", "task=disgregative", "robots.n=4", "seed=3", "filter.eps=0.1", "filter.d_min=0.8",
+          "robots.layout=random", "robots.min_lambda2=0.1", "sim.T=6.0", "output.mcap=false"]
+    lam = {}
+    for hold in ("points", "centres"):
+        d, m = run(tmp_path, [*ov, f"robots.hold={hold}"], name=hold)
+        assert m["status"] == "completed"
+        r = pq.read_table(d / "robots.parquet").sort_by([("step", "ascending"), ("robot", "ascending")]).to_pydict()
+        x = np.stack([r["x"], r["y"]], axis=1).reshape(m["steps"], 4, 2)
+        lam[hold] = np.array([_lambda2_dense(c) for c in x])
+        steps = pq.read_table(d / "steps.parquet").to_pydict()
+        np.testing.assert_allclose(steps["lambda2_centres"], lam[hold], atol=1e-10)
+        if hold == "centres":
+            assert steps["h"][0] >= 0.0  # the guarantee's start condition
+    assert lam["points"].min() < 0.1 - 1e-4
+    assert lam["centres"].min() >= 0.1 - 1e-9

@@ -9,6 +9,8 @@
 #   omega_max  unicycle: |omega| <= omega_max [rad/s], hard (null: no limit)
 #   wheels     unicycle: wheel-speed limits of a preset, gritsbot (r 0.016 m, axle 0.105 m, 12.5 rad/s) (null: none)
 #   heading    unicycle: every start heading [rad] (null: seeded uniform in [-pi, pi)); the layout places the points
+#   hold       unicycle: which lambda2 the filter holds >= eps: points (the look-ahead points') | centres (the points'
+#              lambda2 >= eps + centre_lambda2_gap, so the centres' >= eps; controller=global, no estimator) (default: points)
 #   layout     random | grid | circle | explicit | a named paper layout (default: random)
 #   spacing    grid spacing [m] (default: 1.0)
 #   radius     circle radius [m] (default: 2.0)

@@ -6,7 +6,14 @@ from __future__ import annotations
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.rows import RowGenerator, WarmStart, safe_radius, speed
-from conncbf.core.control.safety_filter import FALLBACKS, Filter, FilterStep, SafetyFilter, check_filter_setup
+from conncbf.core.control.safety_filter import (
+    FALLBACKS,
+    Filter,
+    FilterStep,
+    SafetyFilter,
+    check_filter_setup,
+    check_hold,
+)
 
 __all__ = [
     "CONTROLLERS",
@@ -19,6 +26,7 @@ __all__ = [
     "SafetyFilter",
     "WarmStart",
     "check_filter_setup",
+    "check_hold",
     "safe_radius",
     "speed",
 ]

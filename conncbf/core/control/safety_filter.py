@@ -104,6 +104,18 @@ class Filter(Protocol):
         ...
 
 
+def check_hold(dynamics: Dynamics, kind: str, estimated: bool) -> bool:
+    """Whether the filter holds the centres' λ2 (``robots.hold=centres``), which needs the global
+    kind (the λ2 barrier) and the exact eigen-solve (``estimated``: an estimator's λ̂2 instead)."""
+    if getattr(dynamics, "hold", "points") != "centres":
+        return False
+    if kind != "global":
+        raise ParameterError("robots.hold", "centres", f"holds the lambda2 barrier: needs controller=global, not {kind}")
+    if estimated:
+        raise ParameterError("robots.hold", "centres", "needs the exact eigen-solve (estimator.kind=exact)")
+    return True
+
+
 def check_filter_setup(kind: str, R: float, params: FilterParams) -> None:
     """The cross-key checks of a filter (each key's own range is checked by its dataclass)."""
     check_positive("robots.R", R)
@@ -191,8 +203,14 @@ class SafetyFilter:
     and the sampled-data check evaluates the actual next points after the arc
     (:meth:`~conncbf.core.dynamics.Unicycle.next_points`), not ``p + dt·u``. The fallback's
     argument holds unchanged: the limit rows are symmetric about 0, so ``s·u`` meets them when
-    ``u`` does, and ``u = 0`` gives ``v = ω = 0``, ``x⁺ = x``. What is held is λ2 of the points;
-    λ2 of the robot centres is within :func:`~conncbf.core.dynamics.centre_lambda2_gap` of it.
+    ``u`` does, and ``u = 0`` gives ``v = ω = 0``, ``x⁺ = x``. What is held is λ2 of the points
+    (``robots.hold=points``); λ2 of the robot centres is within
+    :func:`~conncbf.core.dynamics.centre_lambda2_gap` ``Δ(p)`` of it. ``robots.hold=centres``
+    (global kind, exact eigen-solve): the connectivity barrier is ``h = λ2(p) − ε − Δ(p)``, its
+    rows ``λ_k − Δ − ε`` with Δ of the step's state, the sampled-data check's ``h(x⁺)`` with
+    ``Δ(p⁺)``; the guarantee above for this h (a start with ``λ2(p) ≥ ε + Δ(p)``) then gives
+    ``λ2(centres) ≥ λ2(p) − Δ(p) ≥ ε`` at every sampling instant. A start below ``ε + Δ`` is run
+    as a start outside C: the rows ask h to rise.
     """
 
     def __init__(
@@ -225,6 +243,9 @@ class SafetyFilter:
         #: clear of: hard rows of every kind but ``off`` (on the points: radius + l covers the body)
         self.obstacles = obstacles if obstacles is not None and obstacles.m else None
         self.robot_radius = check_positive("world.robot_radius", robot_radius, strict=False) + self.dynamics.lookahead
+        #: robots.hold=centres: the connectivity barrier keeps the margin Δ of
+        #: ``dynamics.lambda2_margin`` (λ2 of the points ≥ ε + Δ, so λ2 of the centres ≥ ε)
+        self._margined = check_hold(self.dynamics, kind, estimator is not None)
         #: the robot state of the current step (the sampled-data check advances it)
         self._robot: np.ndarray | None = None
         #: the motion model's step of the last accepted input (its points serve the next step)
@@ -305,11 +326,12 @@ class SafetyFilter:
         ost = self._obstacle_state(x)
         clear = ost.min_clearance() if ost is not None else math.nan
         lam = st.lambda2
-        h = lam - self.params.eps
+        gap = self._gap(x)
+        h = lam - self.params.eps - gap
         if self.kind == "off":
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         est = self._estimate(st) if self.estimator is not None else None
-        blocks, cones = self._connectivity(st, u_des, est)
+        blocks, cones = self._connectivity(st, u_des, est, gap)
         # hard (not a soft kind); every one is checked on every solution (RowGenerator.new_limits)
         limits = dyn.limit_rows(self._robot) if dyn is not SINGLE_INTEGRATOR else None
         p = self.params
@@ -432,13 +454,20 @@ class SafetyFilter:
         U = p.u_max if p.u_max is not None else SPEED_GUESS_MARGIN * max(speed(u_des), self.warm.speed)
         return 2.0 * self.dt * st.rate_bound(U)
 
+    def _gap(self, x: np.ndarray) -> float:
+        """The margin Δ the connectivity barrier keeps at the points ``x`` (0 unless
+        ``robots.hold=centres``: :meth:`~conncbf.core.dynamics.Unicycle.lambda2_margin`)."""
+        return self.dynamics.lambda2_margin(x, self.R, self.sigma) if self._margined else 0.0
+
     def _connectivity(
-        self, st: GraphState, u_des: np.ndarray, est: Estimate | None = None
+        self, st: GraphState, u_des: np.ndarray, est: Estimate | None = None, gap: float = 0.0
     ) -> tuple[list[Constraints], list[ConeBlock]]:
         """The connectivity rows or cone of the global kind (none for the other kinds). With an
         estimate (a decentralized estimator), the single row of :meth:`_estimated_row`: the
         eigenspace LMI and the extra rows need eigenvectors the estimators do not have
-        (``crossing`` is then ``none`` in effect)."""
+        (``crossing`` is then ``none`` in effect). ``gap``: the margin Δ of :meth:`_gap`, each
+        eigenvalue's barrier is ``λ_k − Δ − ε`` (eq. full_constraint with ε + Δ; Δ is held fixed
+        within the step, the sampled-data check evaluates it at the next state)."""
         if self.kind != "global":
             return [], []
         p = self.params
@@ -456,9 +485,9 @@ class SafetyFilter:
         if p.crossing == "lmi":
             ks = st.band(band, p.eig_max)
             if len(ks) > 1:
-                return [], [lmi_block(st.coefficients(ks), np.maximum(st.vals[ks], 0.0), p)]
+                return [], [lmi_block(st.coefficients(ks), np.maximum(st.vals[ks], 0.0) - gap, p)]
         ks = [1] if p.crossing == "none" else st.band(band, p.eig_max, clip=True)
-        rows = spectral_constraints(np.maximum(st.vals[ks], 0.0), st.gradients(ks), p.eps, p.alpha, p.gain)
+        rows = spectral_constraints(np.maximum(st.vals[ks], 0.0) - gap, st.gradients(ks), p.eps, p.alpha, p.gain)
         return [rows], []
 
     # -- the QP of one state ----------------------------------------------------------------------
@@ -672,7 +701,7 @@ class SafetyFilter:
             nxt = GraphState(x1, self.R, self.sigma, self._k_hi)
         if self.kind == "global" and self.estimator is None:
             # (with an estimator the robots cannot evaluate λ2 at x⁺: no connectivity margin)
-            lam1 = nxt.lambda2 if nxt is not None else -math.inf
+            lam1 = nxt.lambda2 - self._gap(x1) if nxt is not None else -math.inf
             conn = float(discrete_cbf_margin(lam1 - p.eps, h0, dt, p.alpha, p.gain))
             margins.append(conn)
         loc = np.zeros(0)
