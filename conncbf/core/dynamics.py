@@ -55,6 +55,8 @@ from conncbf.core.cbf import Constraints
 from conncbf.core.graph import check_positions, default_sigma
 from conncbf.errors import ParameterError, check_positive
 
+#: float64's machine epsilon (what numpy's ``sinc`` puts in place of 0)
+_F64_EPS = float(np.finfo(np.float64).eps)
 #: the motion models (``robots.dynamics``)
 DYNAMICS = ("single_integrator", "unicycle")
 #: default look-ahead distance l [m] (the Robotarium's ``projection_distance``)
@@ -284,7 +286,11 @@ class Unicycle:
         """The closed-form arc of :meth:`advance` for the held ``(v, ω)``."""
         phi = w * dt
         half = state[:, 2] + 0.5 * phi
-        chord = v * dt * np.sinc(phi / (2.0 * math.pi))  # numpy's sinc(x) = sin(πx)/(πx)
+        # numpy's sinc(φ/2π) = sin(πx)/(πx) by its own operations (the same floats) without its
+        # per-call dtype lookup: y = π·x, 0 replaced by float64's eps
+        y = math.pi * (phi / (2.0 * math.pi))
+        y[y == 0.0] = _F64_EPS
+        chord = v * dt * (np.sin(y) / y)
         out = np.empty_like(state)
         out[:, 0] = state[:, 0] + chord * np.cos(half)
         out[:, 1] = state[:, 1] + chord * np.sin(half)
@@ -304,7 +310,7 @@ class Unicycle:
     @functools.cached_property
     def _limit_basis(self) -> tuple[np.ndarray, np.ndarray]:
         """Each limit ``k`` as ``(a_k, b_k)`` (K, 2) with direction ``a_k e_θ + b_k n_θ`` and its
-        bound ``β_k`` (K,) (:meth:`limit_directions`); they do not depend on the state."""
+        bound ``β_k`` (K,) (:meth:`limit_rows`); they do not depend on the state."""
         ab, bounds = [], []
         if self.v_max is not None:
             ab.append((1.0, 0.0))
@@ -319,35 +325,31 @@ class Unicycle:
             bounds += [lim, lim]
         return np.asarray(ab, dtype=float).reshape(-1, 2), np.asarray(bounds, dtype=float)
 
-    def limit_directions(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The limits as ``|w_i,k · u_i| ≤ β_k`` for directions ``w`` (N, K, 2) and bounds ``β`` (K,).
+    def limit_rows(self, state: np.ndarray) -> Constraints | None:
+        """The limits as ``|w_i,k · u_i| ≤ β_k``, each as the two rows ``w·u_i ≥ −β`` and
+        ``−w·u_i ≥ −β``, robot-major (robot i's rows together: for each limit k, +w then −w),
+        kind ``"limit"``; ``h`` holds each row's bound ``β`` (its margin at ``u = 0``). None
+        without limits.
 
         From :meth:`to_robot`: ``v = e_θ·u`` with ``e_θ = (cos θ, sin θ)`` and
         ``l ω = n_θ·u`` with ``n_θ = (−sin θ, cos θ)``, so ``|v| ≤ v_max`` is ``|e_θ·u| ≤ v_max``,
         ``|ω| ≤ ω_max`` is ``|n_θ·u| ≤ l ω_max``, and the wheel speeds
         ``|v ± bω/2| ≤ r ω_w`` are ``|(e_θ ± (b/2l) n_θ)·u| ≤ r ω_w``: each direction is
-        ``a_k e_θ + b_k n_θ`` (:attr:`_limit_basis`), computed for all robots and limits at once."""
+        ``w = a_k e_θ + b_k n_θ = (a_k cos θ − b_k sin θ, a_k sin θ + b_k cos θ)``
+        (:attr:`_limit_basis`), computed for all robots and limits at once (elementwise, no fused
+        multiply-add: ``e_θ`` itself for (1, 0), ``n_θ`` for (0, 1))."""
         ab, beta = self._limit_basis
-        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
-        e = np.stack([c, s], axis=1)[:, None, :]
-        nrm = np.stack([-s, c], axis=1)[:, None, :]
-        # elementwise (no fused multiply-add): a·e + b·n is e itself for (1, 0), n for (0, 1)
-        return ab[:, 0, None] * e + ab[:, 1, None] * nrm, beta
-
-    def limit_rows(self, state: np.ndarray) -> Constraints | None:
-        """Each limit ``|w·u_i| ≤ β`` as the two rows ``w·u_i ≥ −β`` and ``−w·u_i ≥ −β``, robot-major
-        (robot i's rows together), kind ``"limit"``; ``h`` holds each row's bound ``β`` (its
-        margin at ``u = 0``). None without limits."""
-        W, beta = self.limit_directions(state)
-        N, K = W.shape[0], W.shape[1]
+        K, N = beta.size, state.shape[0]
         if K == 0:
             return None
-        # rows per robot: for each limit k, +w then −w
+        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
+        a, b = ab[:, 0], ab[:, 1]
         coef = np.empty((N, K, 2, 2))
-        coef[:, :, 0] = W
-        np.negative(W, out=coef[:, :, 1])
-        rows, cols, b, h = _limit_pattern(N, tuple(beta.tolist()))
-        return Constraints("limit", rows, cols, coef.ravel(), b, h, 2 * N)
+        np.subtract(np.multiply.outer(c, a), np.multiply.outer(s, b), out=coef[:, :, 0, 0])
+        np.add(np.multiply.outer(s, a), np.multiply.outer(c, b), out=coef[:, :, 0, 1])
+        np.negative(coef[:, :, 0], out=coef[:, :, 1])
+        rows, cols, bb, h = _limit_pattern(N, tuple(beta.tolist()))
+        return Constraints("limit", rows, cols, coef.ravel(), bb, h, 2 * N)
 
     def lambda2_margin(self, points: np.ndarray, R: float, sigma: float) -> float:
         """``hold=points``: 0. ``hold=centres``: ``Δ(p)`` = :func:`centre_lambda2_gap` of the

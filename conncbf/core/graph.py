@@ -217,7 +217,7 @@ def eigh_lowest(L: np.ndarray, k_hi: int, finite: bool = False) -> tuple[np.ndar
     return w[:m], v[:, :m]
 
 
-def lambda2_value(x: np.ndarray, R: float, sigma: float | None = None) -> float:
+def lambda2_value(x: np.ndarray, R: float, sigma: float | None = None, d2: np.ndarray | None = None) -> float:
     """``λ2`` alone of the weighted Laplacian of ``x`` (eq. weight, Sec. III-A): no eigenvectors.
 
     Up to :data:`PAIRS_DENSE_MAX_N` robots the Laplacian of :class:`GraphState` (the same pairs,
@@ -226,13 +226,16 @@ def lambda2_value(x: np.ndarray, R: float, sigma: float | None = None) -> float:
     checks): about a third of the eigenpair solve at N = 40, for the value to round-off. Beyond
     that, or where ``dsyevr`` reports failure, :func:`fiedler`. Clipped at 0 as
     :attr:`GraphState.lambda2`. For a quantity recorded, not controlled (a unicycle's centres,
-    docs/design.md#unicycles)."""
-    x = check_positions(x)
-    N = x.shape[0]
+    docs/design.md#unicycles). ``d2``: the squared distances of every pair ``i < j`` in
+    :func:`upper_pairs` order, when the caller has them (``x`` is then not read again)."""
     sig = _sigma(R, sigma)
-    if not DenseGeometry.applies(x):
-        return fiedler(x, R, sig).lambda2
-    L = _dense_laplacian(DenseGeometry(x), R, sig)[0]
+    if d2 is None:
+        x = check_positions(x)
+        if not DenseGeometry.applies(x):
+            return fiedler(x, R, sig).lambda2
+        d2 = DenseGeometry(x).d2
+    N = x.shape[0]
+    L = _dense_laplacian(N, d2, R, sig)[0]
     lwork, liwork = _syevr_lwork(N)
     w, _, m, _, info = scipy.linalg.lapack.dsyevr(
         L, compute_v=0, range="I", lower=1, il=2, iu=2, lwork=lwork, liwork=liwork
@@ -491,13 +494,12 @@ def _pattern(N: int, inside: np.ndarray) -> tuple[np.ndarray, ...]:
     return out
 
 
-def _dense_laplacian(geo: DenseGeometry, R: float, sig: float) -> tuple[np.ndarray, np.ndarray, Pairs, np.ndarray, np.ndarray]:
-    """The Laplacian ``L = D − A`` (Sec. III-A) of the in-range pairs of ``geo`` (N ≤
-    :data:`PAIRS_DENSE_MAX_N`), with the pairs' positions among all pairs, the pairs, their weights
-    ``a = exp(s²/σ) − 1`` (eq. weight) and ``s = R² − d²``."""
-    N = geo.N
-    keep, i, j, fij, fji = _pattern(N, geo.d2 <= R * R)
-    d2 = geo.d2.take(keep)
+def _dense_laplacian(N: int, d2_all: np.ndarray, R: float, sig: float) -> tuple[np.ndarray, np.ndarray, Pairs, np.ndarray, np.ndarray]:
+    """The Laplacian ``L = D − A`` (Sec. III-A) of N robots from the squared distances ``d2_all``
+    of every pair ``i < j`` (:func:`upper_pairs` order), with the in-range pairs' positions among
+    all pairs, the pairs, their weights ``a = exp(s²/σ) − 1`` (eq. weight) and ``s = R² − d²``."""
+    keep, i, j, fij, fji = _pattern(N, d2_all <= R * R)
+    d2 = d2_all.take(keep)
     s = R * R - d2
     w = np.expm1(s * s / sig)  # eq. (weight)
     Lf = np.zeros(N * N)
@@ -533,7 +535,7 @@ class GraphState:
         self.geo: DenseGeometry | None = None
         if N <= PAIRS_DENSE_MAX_N and DenseGeometry.applies(x):
             geo = self.geo = DenseGeometry(x)
-            L, keep, self.pairs, self.w, s = _dense_laplacian(geo, R, sig)
+            L, keep, self.pairs, self.w, s = _dense_laplacian(N, geo.d2, R, sig)
             self.diff = geo.diff.take(keep, axis=0)  # (P, n): x_i − x_j
             self.c = (-4.0 / sig) * s * (self.w + 1.0)  # eq. (der_conn): weight_slope, exp(q) = w + 1
         else:

@@ -220,6 +220,8 @@ class _Columns:
         # small teams: pair differences as one product with a ±1 difference matrix ((D x)_p is
         # x_i − x_j exactly) and squared norms by add.reduce (in order, as einsum sums, for n < 8)
         self.dense = N <= _DENSE_MIN_DISTANCE_N and n < 8
+        #: the squared distances of every pair of the row last written (dense teams; None: not kept)
+        self.d2: np.ndarray | None = None
         if self.dense:
             i, j = upper_pairs(N)
             self.D_all = _difference_matrix(i, j, N)
@@ -239,7 +241,8 @@ class _Columns:
                 d = self.D_E @ x
                 np.less_equal((d * d).sum(axis=1), (R + EDGE_TOL) ** 2, out=kept)
             d = self.D_all @ x
-            min_d = float(np.sqrt((d * d).sum(axis=1).min()))  # = _min_distance(x), bit for bit
+            self.d2 = (d * d).sum(axis=1)  # every pair's, in upper_pairs order (λ2 of the centres reads it)
+            min_d = float(np.sqrt(self.d2.min()))  # = _min_distance(x), bit for bit
         else:
             if E.size:
                 d = x[E[:, 0]] - x[E[:, 1]]
@@ -288,7 +291,8 @@ class _Columns:
         r[:, 1] = v
         r[:, 2] = w
         r[:, 3:5] = p
-        self.scalars["lambda2_centres"][k] = lambda2_value(dyn.centres(state), R, sigma)
+        # the centres are the row put() wrote: its pair distances serve
+        self.scalars["lambda2_centres"][k] = lambda2_value(dyn.centres(state), R, sigma, self.d2)
         self.scalars["limit_violations"][k] = int(dyn.violations(v, w, LIMIT_RTOL).sum())
 
     def record(self, k: int) -> StepRecord:
