@@ -34,9 +34,12 @@ Guarantees on the robots (``‖c − p‖ = l`` for centre ``c`` and point ``p``
 * bodies: ``‖c_i − c_j‖ ≥ ‖p_i − p_j‖ − 2l`` (triangle inequality), so collision rows on the
   points with distance ``d_min + 2l`` keep the centres ``d_min`` apart (:attr:`Dynamics.pad`);
   the same ``l`` is added to the body radius kept clear of obstacles.
-* connectivity: the filter holds λ2 of the *points*; λ2 of the *centres* (what the radio sees)
-  differs by at most :func:`centre_lambda2_gap` (Weyl's inequality and the weight's Lipschitz
-  bound over a ``2l`` perturbation of each distance), recorded per step as ``lambda2_centres``.
+* connectivity: the filter holds λ2 of the *points* (``hold=points``, the default); λ2 of the
+  *centres* (what the radio sees) differs by at most :func:`centre_lambda2_gap` (Weyl's
+  inequality and the weight's Lipschitz bound over a ``2l`` perturbation of each distance),
+  recorded per step as ``lambda2_centres``. ``hold=centres`` holds the points' barrier with that
+  margin, ``λ2(p) ≥ ε + Δ(p)`` (:meth:`Unicycle.lambda2_margin`), so ``λ2(centres) ≥ ε`` at every
+  step where the points' barrier holds.
 """
 
 from __future__ import annotations
@@ -52,10 +55,15 @@ from conncbf.core.cbf import Constraints
 from conncbf.core.graph import check_positions, default_sigma
 from conncbf.errors import ParameterError, check_positive
 
+#: float64's machine epsilon (what numpy's ``sinc`` puts in place of 0)
+_F64_EPS = float(np.finfo(np.float64).eps)
 #: the motion models (``robots.dynamics``)
 DYNAMICS = ("single_integrator", "unicycle")
 #: default look-ahead distance l [m] (the Robotarium's ``projection_distance``)
 DEFAULT_LOOKAHEAD = 0.05
+#: which λ2 the filter holds ≥ ε (``robots.hold``): the points' (the default) or the centres'
+#: (by the points' barrier with the margin of :func:`centre_lambda2_gap`)
+HOLDS = ("points", "centres")
 
 
 @dataclass(frozen=True)
@@ -117,9 +125,35 @@ class Dynamics(Protocol):
         """``points(advance(state, u, dt))``: the same operations, so the same floats."""
         ...
 
+    def transition(self, state: np.ndarray, u: np.ndarray, dt: float) -> Transition:
+        """One step under ``u`` held for ``dt``: the next state (= ``advance``), its points
+        (= ``next_points``) and the robot inputs, computed once."""
+        ...
+
     def limit_rows(self, state: np.ndarray) -> Constraints | None:
         """The actuator limits as hard rows ``G u ≥ b`` of kind ``"limit"`` (None: no limits)."""
         ...
+
+    def lambda2_margin(self, points: np.ndarray, R: float, sigma: float) -> float:
+        """``Δ ≥ 0`` the connectivity barrier keeps above ε at these points: it holds
+        ``λ2(points) ≥ ε + Δ`` (0: λ2 of the points itself; docs/design.md#unicycles)."""
+        ...
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One step of a motion model from ``state`` under the point input ``u`` held for ``dt``
+    (:meth:`Dynamics.transition`): the next robot ``state`` (:meth:`Dynamics.advance`), its
+    ``points`` (:meth:`Dynamics.next_points`, bit for bit) and, for a unicycle, the held
+    ``(v, ω)`` (:meth:`Unicycle.to_robot`; None for single integrators). The filter's
+    sampled-data check computes it for the input it accepts and hands it to the simulator, which
+    steps to ``state`` and records ``(v, ω)``: the arc is computed once per step."""
+
+    u: np.ndarray
+    state: np.ndarray
+    points: np.ndarray
+    v: np.ndarray | None = None
+    omega: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -148,8 +182,15 @@ class SingleIntegrator:
     def next_points(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
         return state + dt * u  # exactly advance(): the simulator steps to this array
 
+    def transition(self, state: np.ndarray, u: np.ndarray, dt: float) -> Transition:
+        nxt = state + dt * u  # advance(): the state is its points
+        return Transition(u, nxt, nxt)
+
     def limit_rows(self, state: np.ndarray) -> Constraints | None:
         return None
+
+    def lambda2_margin(self, points: np.ndarray, R: float, sigma: float) -> float:
+        return 0.0  # the points are the robots
 
 
 #: the paper's model (shared: it holds no state)
@@ -161,15 +202,20 @@ class Unicycle:
     """Differential-drive robots, state ``(x, y, θ)`` (N, 3), filtered at the look-ahead point.
 
     ``v_max`` [m/s] bounds ``|v|``, ``omega_max`` [rad/s] bounds ``|ω|``, ``wheels`` bounds each
-    wheel's speed ``|v ± bω/2| ≤ r·ω_wheel,max`` (any subset; None: no such limit)."""
+    wheel's speed ``|v ± bω/2| ≤ r·ω_wheel,max`` (any subset; None: no such limit). ``hold``
+    (:data:`HOLDS`) says which λ2 the filter holds ≥ ε: ``points`` (the look-ahead points') or
+    ``centres`` (:meth:`lambda2_margin`)."""
 
     lookahead: float = DEFAULT_LOOKAHEAD
     v_max: float | None = None
     omega_max: float | None = None
     wheels: Wheels | None = None
     name: str = "unicycle"
+    hold: str = "points"
 
     def __post_init__(self) -> None:
+        if self.hold not in HOLDS:
+            raise ParameterError("robots.hold", self.hold, "must be one of " + "|".join(HOLDS))
         check_positive("robots.lookahead", self.lookahead)
         for key in ("v_max", "omega_max"):
             if getattr(self, key) is not None:
@@ -234,10 +280,17 @@ class Unicycle:
         by the sum-to-product identity, likewise for y). ``sinc`` is analytic at 0, so the
         formula is continuous in ω and is the straight line ``v·dt (cos θ, sin θ)`` at ω = 0;
         no threshold on |ω|. θ⁺ is wrapped into [−π, π)."""
-        v, w = self.to_robot(state, u)
+        return self._arc(state, *self.to_robot(state, u), dt)
+
+    def _arc(self, state: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
+        """The closed-form arc of :meth:`advance` for the held ``(v, ω)``."""
         phi = w * dt
         half = state[:, 2] + 0.5 * phi
-        chord = v * dt * np.sinc(phi / (2.0 * math.pi))  # numpy's sinc(x) = sin(πx)/(πx)
+        # numpy's sinc(φ/2π) = sin(πx)/(πx) by its own operations (the same floats) without its
+        # per-call dtype lookup: y = π·x, 0 replaced by float64's eps
+        y = math.pi * (phi / (2.0 * math.pi))
+        y[y == 0.0] = _F64_EPS
+        chord = v * dt * (np.sin(y) / y)
         out = np.empty_like(state)
         out[:, 0] = state[:, 0] + chord * np.cos(half)
         out[:, 1] = state[:, 1] + chord * np.sin(half)
@@ -247,47 +300,65 @@ class Unicycle:
     def next_points(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
         return self.points(self.advance(state, u, dt))
 
-    def limit_directions(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The limits as ``|w_k,i · u_i| ≤ β_k`` for directions ``w`` (K, N, 2) and bounds ``β`` (K,).
+    def transition(self, state: np.ndarray, u: np.ndarray, dt: float) -> Transition:
+        """:meth:`advance` and :meth:`next_points` in one (the same operations, the same floats),
+        with the held ``(v, ω)`` of :meth:`to_robot`."""
+        v, w = self.to_robot(state, u)
+        nxt = self._arc(state, v, w, dt)
+        return Transition(u, nxt, self.points(nxt), v, w)
 
-        From :meth:`to_robot`: ``v = e_θ·u`` with ``e_θ = (cos θ, sin θ)`` and
-        ``l ω = n_θ·u`` with ``n_θ = (−sin θ, cos θ)``, so ``|v| ≤ v_max`` is ``|e_θ·u| ≤ v_max``,
-        ``|ω| ≤ ω_max`` is ``|n_θ·u| ≤ l ω_max``, and the wheel speeds
-        ``|v ± bω/2| ≤ r ω_w`` are ``|(e_θ ± (b/2l) n_θ)·u| ≤ r ω_w``."""
-        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
-        e = np.stack([c, s], axis=1)
-        nrm = np.stack([-s, c], axis=1)
-        dirs, bounds = [], []
+    @functools.cached_property
+    def _limit_basis(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each limit ``k`` as ``(a_k, b_k)`` (K, 2) with direction ``a_k e_θ + b_k n_θ`` and its
+        bound ``β_k`` (K,) (:meth:`limit_rows`); they do not depend on the state."""
+        ab, bounds = [], []
         if self.v_max is not None:
-            dirs.append(e)
+            ab.append((1.0, 0.0))
             bounds.append(self.v_max)
         if self.omega_max is not None:
-            dirs.append(nrm)
+            ab.append((0.0, 1.0))
             bounds.append(self.lookahead * self.omega_max)
         if self.wheels is not None:
             k = 0.5 * self.wheels.axle / self.lookahead
             lim = self.wheels.radius * self.wheels.omega_max
-            dirs += [e + k * nrm, e - k * nrm]
+            ab += [(1.0, k), (1.0, -k)]
             bounds += [lim, lim]
-        if not dirs:
-            return np.zeros((0, state.shape[0], 2)), np.zeros(0)
-        return np.stack(dirs), np.asarray(bounds, dtype=float)
+        return np.asarray(ab, dtype=float).reshape(-1, 2), np.asarray(bounds, dtype=float)
 
     def limit_rows(self, state: np.ndarray) -> Constraints | None:
-        """Each limit ``|w·u_i| ≤ β`` as the two rows ``w·u_i ≥ −β`` and ``−w·u_i ≥ −β``, robot-major
-        (robot i's rows together), kind ``"limit"``; ``h`` holds each row's bound ``β`` (its
-        margin at ``u = 0``). None without limits."""
-        W, beta = self.limit_directions(state)
-        K, N = W.shape[0], state.shape[0]
+        """The limits as ``|w_i,k · u_i| ≤ β_k``, each as the two rows ``w·u_i ≥ −β`` and
+        ``−w·u_i ≥ −β``, robot-major (robot i's rows together: for each limit k, +w then −w),
+        kind ``"limit"``; ``h`` holds each row's bound ``β`` (its margin at ``u = 0``). None
+        without limits.
+
+        From :meth:`to_robot`: ``v = e_θ·u`` with ``e_θ = (cos θ, sin θ)`` and
+        ``l ω = n_θ·u`` with ``n_θ = (−sin θ, cos θ)``, so ``|v| ≤ v_max`` is ``|e_θ·u| ≤ v_max``,
+        ``|ω| ≤ ω_max`` is ``|n_θ·u| ≤ l ω_max``, and the wheel speeds
+        ``|v ± bω/2| ≤ r ω_w`` are ``|(e_θ ± (b/2l) n_θ)·u| ≤ r ω_w``: each direction is
+        ``w = a_k e_θ + b_k n_θ = (a_k cos θ − b_k sin θ, a_k sin θ + b_k cos θ)``
+        (:attr:`_limit_basis`), computed for all robots and limits at once (elementwise, no fused
+        multiply-add: ``e_θ`` itself for (1, 0), ``n_θ`` for (0, 1))."""
+        ab, beta = self._limit_basis
+        K, N = beta.size, state.shape[0]
         if K == 0:
             return None
-        # rows per robot: for each limit k, +w then −w
+        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
+        a, b = ab[:, 0], ab[:, 1]
         coef = np.empty((N, K, 2, 2))
-        Wt = W.transpose(1, 0, 2)
-        coef[:, :, 0] = Wt
-        coef[:, :, 1] = -Wt
-        rows, cols, b, h = _limit_pattern(N, tuple(beta.tolist()))
-        return Constraints("limit", rows, cols, coef.ravel(), b, h, 2 * N)
+        np.subtract(np.multiply.outer(c, a), np.multiply.outer(s, b), out=coef[:, :, 0, 0])
+        np.add(np.multiply.outer(s, a), np.multiply.outer(c, b), out=coef[:, :, 0, 1])
+        np.negative(coef[:, :, 0], out=coef[:, :, 1])
+        rows, cols, bb, h = _limit_pattern(N, tuple(beta.tolist()))
+        return Constraints("limit", rows, cols, coef.ravel(), bb, h, 2 * N)
+
+    def lambda2_margin(self, points: np.ndarray, R: float, sigma: float) -> float:
+        """``hold=points``: 0. ``hold=centres``: ``Δ(p)`` = :func:`centre_lambda2_gap` of the
+        points, so that the points' barrier ``h = λ2(p) − ε − Δ(p) ≥ 0`` gives
+        ``λ2(c) ≥ λ2(p) − Δ(p) ≥ ε`` for the centres ``c`` (``‖c_i − p_i‖ = l``; Weyl's inequality,
+        the proof at :func:`centre_lambda2_gap`)."""
+        if self.hold == "points":
+            return 0.0
+        return centre_lambda2_gap(points, R, self.lookahead, sigma)
 
     def wheel_speeds(self, v: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Right and left wheel speeds ``(v ± bω/2)/r`` [rad/s] (needs ``wheels``)."""
@@ -362,23 +433,28 @@ def centre_lambda2_gap(points: np.ndarray, R: float, lookahead: float, sigma: fl
 
 
 def make_dynamics(name: str, lookahead: float = DEFAULT_LOOKAHEAD, v_max: float | None = None,
-                  omega_max: float | None = None, wheels: str | Wheels | None = None) -> Dynamics:
+                  omega_max: float | None = None, wheels: str | Wheels | None = None,
+                  hold: str = "points") -> Dynamics:
     """The motion model ``robots.dynamics`` names, with its keys range-checked."""
     if name not in DYNAMICS:
         raise ParameterError("robots.dynamics", name, "must be one of " + "|".join(DYNAMICS))
+    if hold not in HOLDS:
+        raise ParameterError("robots.hold", hold, "must be one of " + "|".join(HOLDS))
     if name == "single_integrator":
         for key, val in (("robots.v_max", v_max), ("robots.omega_max", omega_max), ("robots.wheels", wheels)):
             if val is not None:
                 raise ParameterError(key, val, "is used only with robots.dynamics=unicycle")
+        if hold != "points":
+            raise ParameterError("robots.hold", hold, "is used only with robots.dynamics=unicycle")
         return SINGLE_INTEGRATOR
     if isinstance(wheels, str):
         if wheels not in WHEEL_PRESETS:
             raise ParameterError("robots.wheels", wheels, "must be null or one of " + "|".join(WHEEL_PRESETS))
         wheels = WHEEL_PRESETS[wheels]
-    return Unicycle(float(lookahead), v_max, omega_max, wheels)
+    return Unicycle(float(lookahead), v_max, omega_max, wheels, hold=hold)
 
 
 __all__ = [
-    "DEFAULT_LOOKAHEAD", "DYNAMICS", "GRITSBOT", "SINGLE_INTEGRATOR", "WHEEL_PRESETS", "Dynamics",
-    "SingleIntegrator", "Unicycle", "Wheels", "centre_lambda2_gap", "make_dynamics", "weight_slope_bound",
+    "DEFAULT_LOOKAHEAD", "DYNAMICS", "GRITSBOT", "HOLDS", "SINGLE_INTEGRATOR", "WHEEL_PRESETS", "Dynamics",
+    "SingleIntegrator", "Transition", "Unicycle", "Wheels", "centre_lambda2_gap", "make_dynamics", "weight_slope_bound",
 ]

@@ -19,7 +19,7 @@ from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.per_robot import belief_rows, solve_per_robot
 from conncbf.core.control.rows import VIOLATION_RTOL, RowGenerator, WarmStart, speed
 from conncbf.core.discrete import discrete_cbf_margin, initial_margin, secant_curvature
-from conncbf.core.dynamics import SINGLE_INTEGRATOR, Dynamics
+from conncbf.core.dynamics import SINGLE_INTEGRATOR, Dynamics, Transition
 from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
 from conncbf.core.estimation import (
     Estimate,
@@ -89,6 +89,9 @@ class FilterStep:
     gradient_error: float = math.nan  # ‖∇̂λ2 − ∇λ2‖/‖∇λ2‖ of the connectivity row's gradient
     silent_violation: bool = False  # λ2 < ε while every robot's barrier λ̂2,i − margin said ≥ ε
     estimate_flags: str = ""  # Estimate.flags of this step (the estimator's failure modes)
+    #: the motion model's step under ``u`` that the sampled-data check evaluated (None: not
+    #: checked); the simulator steps to its state instead of computing the arc again
+    transition: Transition | None = None
 
 
 @runtime_checkable
@@ -106,6 +109,18 @@ class Filter(Protocol):
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
         """The safe point input (N, n) at the robot state ``x`` for the desired point input ``u_des``."""
         ...
+
+
+def check_hold(dynamics: Dynamics, kind: str, estimated: bool) -> bool:
+    """Whether the filter holds the centres' λ2 (``robots.hold=centres``), which needs the global
+    kind (the λ2 barrier) and the exact eigen-solve (``estimated``: an estimator's λ̂2 instead)."""
+    if getattr(dynamics, "hold", "points") != "centres":
+        return False
+    if kind != "global":
+        raise ParameterError("robots.hold", "centres", f"holds the lambda2 barrier: needs controller=global, not {kind}")
+    if estimated:
+        raise ParameterError("robots.hold", "centres", "needs the exact eigen-solve (estimator.kind=exact)")
+    return True
 
 
 def check_filter_setup(kind: str, R: float, params: FilterParams) -> None:
@@ -157,6 +172,7 @@ class _Check:
     state: GraphState | None
     obst: np.ndarray = field(default_factory=lambda: _NO_MARGINS)
     obst_state: ObstacleState | None = None
+    move: Transition | None = None  # the motion model's step the check evaluated
 
 
 class SafetyFilter:
@@ -194,8 +210,14 @@ class SafetyFilter:
     and the sampled-data check evaluates the actual next points after the arc
     (:meth:`~conncbf.core.dynamics.Unicycle.next_points`), not ``p + dt·u``. The fallback's
     argument holds unchanged: the limit rows are symmetric about 0, so ``s·u`` meets them when
-    ``u`` does, and ``u = 0`` gives ``v = ω = 0``, ``x⁺ = x``. What is held is λ2 of the points;
-    λ2 of the robot centres is within :func:`~conncbf.core.dynamics.centre_lambda2_gap` of it.
+    ``u`` does, and ``u = 0`` gives ``v = ω = 0``, ``x⁺ = x``. What is held is λ2 of the points
+    (``robots.hold=points``); λ2 of the robot centres is within
+    :func:`~conncbf.core.dynamics.centre_lambda2_gap` ``Δ(p)`` of it. ``robots.hold=centres``
+    (global kind, exact eigen-solve): the connectivity barrier is ``h = λ2(p) − ε − Δ(p)``, its
+    rows ``λ_k − Δ − ε`` with Δ of the step's state, the sampled-data check's ``h(x⁺)`` with
+    ``Δ(p⁺)``; the guarantee above for this h (a start with ``λ2(p) ≥ ε + Δ(p)``) then gives
+    ``λ2(centres) ≥ λ2(p) − Δ(p) ≥ ε`` at every sampling instant. A start below ``ε + Δ`` is run
+    as a start outside C: the rows ask h to rise.
     """
 
     def __init__(
@@ -228,8 +250,13 @@ class SafetyFilter:
         #: clear of: hard rows of every kind but ``off`` (on the points: radius + l covers the body)
         self.obstacles = obstacles if obstacles is not None and obstacles.m else None
         self.robot_radius = check_positive("world.robot_radius", robot_radius, strict=False) + self.dynamics.lookahead
+        #: robots.hold=centres: the connectivity barrier keeps the margin Δ of
+        #: ``dynamics.lambda2_margin`` (λ2 of the points ≥ ε + Δ, so λ2 of the centres ≥ ε)
+        self._margined = check_hold(self.dynamics, kind, estimator is not None)
         #: the robot state of the current step (the sampled-data check advances it)
         self._robot: np.ndarray | None = None
+        #: the motion model's step of the last accepted input (its points serve the next step)
+        self._moved: Transition | None = None
         self.kind = kind
         self.R = float(R)
         self.sigma = default_sigma(R) if sigma is None else check_positive("sigma", sigma)
@@ -276,6 +303,7 @@ class SafetyFilter:
         self.backoff.reset()
         self._next.clear()
         self._next_obst.clear()
+        self._moved = None
         self._carried = _Tightening(
             local=np.zeros(len(self.initial_edges)) if self.kind == "local" else np.zeros(0),
             obst=np.zeros(x0.shape[0] * self.obstacles.m if self.obstacles is not None else 0),
@@ -296,7 +324,10 @@ class SafetyFilter:
             self._robot = x
         else:
             self._robot = dyn.check_state(x)
-            x = dyn.points(self._robot)
+            moved, self._moved = self._moved, None
+            # the state last step's check stepped to (the simulator's next state): its points are known
+            same = moved is not None and moved.state.shape == self._robot.shape and moved.state.tobytes() == self._robot.tobytes()
+            x = moved.points if same and moved is not None else dyn.points(self._robot)
         u_des = np.asarray(u_des, dtype=float)
         if u_des.shape != x.shape:
             raise ParameterError("u_des", f"array of shape {u_des.shape}", f"must have shape {x.shape}")
@@ -304,11 +335,12 @@ class SafetyFilter:
         ost = self._obstacle_state(x)
         clear = ost.min_clearance() if ost is not None else math.nan
         lam = st.lambda2
-        h = lam - self.params.eps
+        gap = self._gap(x)
+        h = lam - self.params.eps - gap
         if self.kind == "off":
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         est = self._estimate(st) if self.estimator is not None else None
-        blocks, cones = self._connectivity(st, u_des, est)
+        blocks, cones = self._connectivity(st, u_des, est, gap)
         self._est_check = None
         if est is not None and not est.exact and self.params.discrete == "verify" and self.dt is not None:
             # the sampled-data check's connectivity baseline from the robots' own terms at x
@@ -335,15 +367,15 @@ class SafetyFilter:
                 res, mu = None, mu.cleared()
         if res is None:
             res = self._rows_qp(gen, u_des, blocks, cones, mu, relax=True)
-        margin, retries, fb, scale = math.nan, 0, "", 1.0
+        margin, retries, fb, scale, move = math.nan, 0, "", 1.0, None
         if verify and res.found:
-            res, margin, retries, fb, scale = self._verify(st, u_des, h, gen, blocks, cones, res, mu)
+            res, margin, retries, fb, scale, move = self._verify(st, u_des, h, gen, blocks, cones, res, mu)
         holding = res.holding(HOLDING_KINDS) if res.found else ""
         sub = res.sub_solve_s
         out = FilterStep(
             res.u, lam, h, st.degenerate, res, res.rows_of_kind("collision"), margin, retries, eig_dim,
             int(res.binding("collision").size), fb, scale, holding, clear, res.sub_infeasible,
-            float(sub.max()) if sub is not None and sub.size else math.nan,
+            float(sub.max()) if sub is not None and sub.size else math.nan, transition=move,
         )
         if est is not None:
             self._record_estimate(out, st, est, blocks)
@@ -436,13 +468,20 @@ class SafetyFilter:
         U = p.u_max if p.u_max is not None else SPEED_GUESS_MARGIN * max(speed(u_des), self.warm.speed)
         return 2.0 * self.dt * st.rate_bound(U)
 
+    def _gap(self, x: np.ndarray) -> float:
+        """The margin Δ the connectivity barrier keeps at the points ``x`` (0 unless
+        ``robots.hold=centres``: :meth:`~conncbf.core.dynamics.Unicycle.lambda2_margin`)."""
+        return self.dynamics.lambda2_margin(x, self.R, self.sigma) if self._margined else 0.0
+
     def _connectivity(
-        self, st: GraphState, u_des: np.ndarray, est: Estimate | None = None
+        self, st: GraphState, u_des: np.ndarray, est: Estimate | None = None, gap: float = 0.0
     ) -> tuple[list[Constraints], list[ConeBlock]]:
         """The connectivity rows or cone of the global kind (none for the other kinds). With an
         estimate (a decentralized estimator), the single row of :meth:`_estimated_row`: the
         eigenspace LMI and the extra rows need eigenvectors the estimators do not have
-        (``crossing`` is then ``none`` in effect)."""
+        (``crossing`` is then ``none`` in effect). ``gap``: the margin Δ of :meth:`_gap`, each
+        eigenvalue's barrier is ``λ_k − Δ − ε`` (eq. full_constraint with ε + Δ; Δ is held fixed
+        within the step, the sampled-data check evaluates it at the next state)."""
         if self.kind != "global":
             return [], []
         p = self.params
@@ -460,9 +499,9 @@ class SafetyFilter:
         if p.crossing == "lmi":
             ks = st.band(band, p.eig_max)
             if len(ks) > 1:
-                return [], [lmi_block(st.coefficients(ks), np.maximum(st.vals[ks], 0.0), p)]
+                return [], [lmi_block(st.coefficients(ks), np.maximum(st.vals[ks], 0.0) - gap, p)]
         ks = [1] if p.crossing == "none" else st.band(band, p.eig_max, clip=True)
-        rows = spectral_constraints(np.maximum(st.vals[ks], 0.0), st.gradients(ks), p.eps, p.alpha, p.gain)
+        rows = spectral_constraints(np.maximum(st.vals[ks], 0.0) - gap, st.gradients(ks), p.eps, p.alpha, p.gain)
         return [rows], []
 
     # -- the QP of one state ----------------------------------------------------------------------
@@ -667,14 +706,15 @@ class SafetyFilter:
         assert dt is not None
         assert self._robot is not None
         # exactly the simulator's step (eq. sinint; a unicycle's arc): the next step finds this state
-        x1 = self.dynamics.next_points(self._robot, u, dt)
+        move = self.dynamics.transition(self._robot, u, dt)
+        x1 = move.points
         margins = [math.inf]
         conn = math.inf
         nxt = None
         if np.isfinite(x1).all():
             nxt = GraphState(x1, self.R, self.sigma, self._k_hi)
         if self.kind == "global" and self.estimator is None:
-            lam1 = nxt.lambda2 if nxt is not None else -math.inf
+            lam1 = nxt.lambda2 - self._gap(x1) if nxt is not None else -math.inf
             conn = float(discrete_cbf_margin(lam1 - p.eps, h0, dt, p.alpha, p.gain))
             margins.append(conn)
         elif self.kind == "global" and self._est_check is not None:
@@ -714,7 +754,7 @@ class SafetyFilter:
             low = float(obst.min())
             if low < 0.0:
                 margins.append(low)
-        return _Check(min(margins), conn, loc, pairs, nxt, obst, ost)
+        return _Check(min(margins), conn, loc, pairs, nxt, obst, ost, move)
 
     def _verify(
         self,
@@ -726,7 +766,7 @@ class SafetyFilter:
         cones: list[ConeBlock],
         res: QPResult,
         mu: _Tightening,
-    ) -> tuple[QPResult, float, int, str, float]:
+    ) -> tuple[QPResult, float, int, str, float, Transition | None]:
         """Sampled-data check of ``res``: evaluate the discrete CBF conditions at ``x + dt·u``; while
         one fails, raise the failing rows' right-hand sides and solve again (at most
         :data:`MAX_DISCRETE_RETRIES` times, each tightened QP without relaxation).
@@ -736,7 +776,8 @@ class SafetyFilter:
         after a further failure ``max(2μ, μ + deficit/dt)``. When no solve meets the conditions
         the fallback (:meth:`_fallback`) scales the last input. The tightening the accepted input
         needed is carried to the next step (:meth:`_carry`). Returns the result, the discrete
-        margin, the retries, the fallback label and scale."""
+        margin, the retries, the fallback label and scale, and the motion model's step under the
+        returned input."""
         dt = self.dt
         assert dt is not None
         chk = self._check(st, res.u, h0, gen)
@@ -773,7 +814,8 @@ class SafetyFilter:
             self._next[chk.state.x.tobytes()] = chk.state
             if chk.obst_state is not None:
                 self._next_obst[chk.state.x.tobytes()] = chk.obst_state
-        return res, chk.margin, retries, fb, scale
+        self._moved = chk.move
+        return res, chk.margin, retries, fb, scale, chk.move
 
     def _fallback(
         self, st: GraphState, h0: float, gen: RowGenerator, res: QPResult, chk: _Check

@@ -1,7 +1,7 @@
 """Yang et al. 2010 (Automatica 46(2), "Decentralized estimation and control of graph
 connectivity for mobile sensor networks"): a continuous-time power iteration with PI average
 consensus, discretised by forward Euler with a stated stable sub-step, its gains scheduled from a
-flooded Rayleigh-quotient bound (beyond the paper, issue 24).
+flooded Rayleigh-quotient bound (beyond the paper).
 
 Robot i holds ``y_i`` and the PI consensus states ``z_i, w_i ∈ R³`` that estimate the team
 averages of ``α_i = (y_i, y_i², y_i (L y)_i)`` (Freeman, Yang & Lynch 2006; Yang et al. use the
@@ -35,7 +35,7 @@ steady-state error for a constant input (``ẇ = 0`` forces ``L z = 0``, the mea
   needs ``K_I λ2 ≳ √(k1 γ)``, i.e. a separation K_P/k2 ∝ λ3/λ2, and τ shrinks as 1/K_P.
 
 Every rate is a graph scale (λ2, λ3 − λ2) times τ ∝ 1/λ̄: the estimator needs ``O(λ̄/λ2)`` rounds
-and more on graphs with a weak cut. Measured before issue 24 (``K_P = 20 k2``, ``K_I = 5 k2``,
+and more on graphs with a weak cut. Measured with the first gains (``K_P = 20 k2``, ``K_I = 5 k2``,
 ``γ = k3 = 2 k2 λ̄2``, ``k1 = 2 k3``, ``TAU_SAFETY = 0.5``): the slowest mode of the linearised
 Euler map decayed at a median 4.1e-4 per round (8 static graphs, N = 10; the power iteration's
 ``(λ3 − λ2)/(c − λ2)`` is 2.9e-2), and from a random start the amplitude collapsed (``mean(y²)``
