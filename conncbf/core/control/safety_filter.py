@@ -85,7 +85,7 @@ class FilterStep:
     estimate: Estimate | None = None
     lambda2_hat_min: float = math.nan  # min_i λ̂2,i (NaN: no estimator)
     lambda2_hat_max: float = math.nan  # max_i λ̂2,i
-    estimate_error: float = math.nan  # max_i |λ̂2,i − λ2| over the robots with an estimate
+    estimate_error: float = math.nan  # max_i |λ̂2,i − λ2|
     gradient_error: float = math.nan  # ‖∇̂λ2 − ∇λ2‖/‖∇λ2‖ of the connectivity row's gradient
     silent_violation: bool = False  # λ2 < ε while every robot's barrier λ̂2,i − margin said ≥ ε
     estimate_flags: str = ""  # Estimate.flags of this step (the estimator's failure modes)
@@ -429,8 +429,7 @@ class SafetyFilter:
         fin = np.isfinite(lam)
         out.lambda2_hat_min = float(lam[fin].min()) if fin.any() else math.nan
         out.lambda2_hat_max = float(lam[fin].max()) if fin.any() else math.nan
-        # over the robots with an estimate (the others are flagged: no-quotient, no-norm)
-        out.estimate_error = float(np.abs(lam[fin] - st.lambda2).max()) if fin.any() else math.nan
+        out.estimate_error = float(np.abs(lam - st.lambda2).max()) if fin.all() else math.inf
         if blocks and blocks[0].m:
             g_hat = blocks[0].dense()[0]
             g = st.gradients([1])[0].ravel()

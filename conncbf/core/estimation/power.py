@@ -242,14 +242,9 @@ class PowerEstimator:
         S, N = self._S, self._S.shape[0]
         Z = np.where(self._Z > 0.0, self._Z, S[:, 3])
         ok = np.isfinite(S).all(axis=1) & (Z > 0.0)
-        # a quotient that was not positive (f ≈ 0 around the robot, or a lossy round left it
-        # without its terms) is no estimate: NaN, which the barrier's min leaves out, flag
-        # ``no-quotient`` (reading it as λ̂ = 0 asked the QP for an unbounded input)
-        has = np.isfinite(self._lam) & (self._lam > 0.0) & (self.t > 1)
-        lam = np.where(has, self._lam, math.nan)
+        lam = np.where(np.isfinite(self._lam) & (self.t > 1), self._lam, math.nan)
         v = np.where(ok, S[:, 0] / np.sqrt(N * np.where(ok, Z, 1.0)), 0.0)
-        return Estimate(lam, v, None, join_flags(flags, "" if ok.all() else "no-norm",
-                                                 "" if has.all() or self.t <= 1 else "no-quotient"))
+        return Estimate(lam, v, None, join_flags(flags, "" if ok.all() else "no-norm"))
 
 
 def compile_rounds() -> None:

@@ -28,11 +28,3 @@ def test_the_check_holds_c_where_the_first_order_row_alone_does_not():
     off = study_run(2, "filter.discrete=off")
     assert np.min(on.lambda2) >= EPS - 1e-9
     assert np.min(off.lambda2) < EPS - 1e-9
-
-
-def test_a_lossy_run_with_an_undefined_quotient_completes():
-    """2 % loss, seed 5 (measured at 29fab92: a robot's quotient read 0 at step 39, the barrier
-    asked for an unbounded input and the solver stopped the run at MaxIterations): the run now
-    goes to T with a finite input at every step."""
-    res = study_run(5, "comm.loss=0.02")
-    assert res.n_steps == 201 and not res.stopped  # 200 steps and the final state

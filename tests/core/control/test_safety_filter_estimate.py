@@ -122,7 +122,7 @@ def test_simulated_run_records_each_robot_estimate_and_the_metrics():
     K = res.n_steps
     assert res.lambda2_hat.shape == (K, 5)
     # the recorded error is the robots' estimate against the recorded exact λ2
-    np.testing.assert_allclose(res.estimate_error, np.nanmax(np.abs(res.lambda2_hat - res.lambda2[:, None]), axis=1))
+    np.testing.assert_allclose(res.estimate_error, np.abs(res.lambda2_hat - res.lambda2[:, None]).max(axis=1))
     # the estimator's failure modes, step by step
     assert list(res.estimate_flags) == est.log and any(est.log)
     m = metrics(res, eps=0.1, d_min=0.5)

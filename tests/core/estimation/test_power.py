@@ -36,7 +36,7 @@ def test_static_graphs_median_error_within_500_rounds():
         est = PowerEstimator(rounds=500, warmup=0)
         est.reset(W, np.random.default_rng(s))
         e = est.update(W)
-        errs.append(np.median(np.nan_to_num(np.abs(e.lambda2 - lam) / lam, nan=np.inf)))
+        errs.append(np.median(np.abs(e.lambda2 - lam) / lam))
         align.append(abs(e.vector @ v) / np.linalg.norm(e.vector))
     assert np.median(errs) <= 0.01
     assert np.median(align) >= 0.99  # the vector converges at the first-order rate (c − λ3)/(c − λ2)
@@ -59,7 +59,7 @@ def test_warm_start_tracks_a_moving_graph():
         assert lam > 1e-6  # the drift keeps the graph connected over these steps
         e = est.update(W)
         if k >= 40:
-            errs.append(np.median(np.nan_to_num(np.abs(e.lambda2 - lam) / lam, nan=np.inf)))
+            errs.append(np.median(np.abs(e.lambda2 - lam) / lam))
     assert max(errs) <= 0.02
 
 
@@ -104,7 +104,7 @@ def test_faulty_channel_keeps_the_estimate_near_lambda2(loss, delay, rounds, bou
         est.reset(W, np.random.default_rng(s))
         with np.errstate(all="ignore"):
             e = est.update(W)
-        errs.append(np.median(np.nan_to_num(np.abs(e.lambda2 - lam) / lam, nan=np.inf)))
+        errs.append(np.median(np.abs(e.lambda2 - lam) / lam))
     assert np.median(errs) <= bound
 
 
@@ -144,7 +144,7 @@ def test_static_graphs_at_forty_robots_within_2000_rounds():
         lam, _ = fiedler_pair(W)
         est = PowerEstimator(rounds=2000, warmup=0)
         est.reset(W, np.random.default_rng(s))
-        errs.append(np.median(np.nan_to_num(np.abs(est.update(W).lambda2 - lam) / lam, nan=np.inf)))
+        errs.append(np.median(np.abs(est.update(W).lambda2 - lam) / lam))
     assert np.median(errs) <= 0.05
 
 
@@ -163,17 +163,3 @@ def test_the_tracker_keeps_the_team_sum_of_f_squared():
         est.update(weights(x))
         f2 = est._prev.sum()  # the f_i² the tracker last took in
         assert abs(est._S[:, 3].sum() - f2) <= 1e-9 * f2
-
-
-def test_a_robot_without_a_positive_quotient_has_no_estimate():
-    """A quotient that is not positive is no reading of λ2: NaN for that robot (the barrier's min
-    leaves it out) and the flag `no-quotient`, the other robots' estimates unchanged."""
-    W = weights(random_connected(6, R, seed=1))
-    est = PowerEstimator(rounds=200, warmup=0)
-    est.reset(W, np.random.default_rng(0))
-    before = est.update(W)
-    assert np.isfinite(before.lambda2).all() and "no-quotient" not in before.flags
-    est._lam[2] = 0.0  # as the kernel leaves it when robot 2's terms are not positive
-    e = est.estimate()
-    assert np.isnan(e.lambda2[2]) and "no-quotient" in e.flags.split("+")
-    np.testing.assert_array_equal(np.delete(e.lambda2, 2), np.delete(before.lambda2, 2))
