@@ -117,7 +117,7 @@ STEP_FIELDS: tuple[Field, ...] = (
           nullable=True),
     Field("lambda2_hat_max", "float64", "1", "max over robots of the estimate lambda2_hat_i; NaN without an estimator",
           nullable=True),
-    Field("estimate_error", "float64", "1", "max over the robots with an estimate of |lambda2_hat_i - lambda2|; NaN without one",
+    Field("estimate_error", "float64", "1", "max over robots of |lambda2_hat_i - lambda2|; NaN without an estimator",
           nullable=True),
     Field(
         "gradient_error",
@@ -134,7 +134,7 @@ STEP_FIELDS: tuple[Field, ...] = (
         "true lambda2 < eps while every robot's barrier lambda2_hat_i - margin said >= eps (False without an estimator)",
     ),
     Field("estimate_flags", "str", "", "the estimator's failure modes this step, '+'-joined (joined, lost-edge,"
-          " no-norm, no-quotient, gains, reset; empty without an estimator)"),
+          " no-norm, gains, reset; empty without an estimator)"),
 )
 
 #: a unicycle limit counts as violated beyond ``(1 + LIMIT_RTOL)·limit`` (the QP holds its rows
