@@ -96,7 +96,8 @@ def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds
     """``rounds`` rounds of the iteration (module docstring) on the graph ``W``, in place on the
     robots' states: ``S`` (N, _WIDTH) their messages, ``prev`` the last f_i² the tracker saw,
     ``lam`` the quotients λ̂, ``c`` and ``g`` (λ̃) the iteration constants, ``Z`` the common
-    normaliser (the flooded max of the trackers, 0 before the first window), ``last`` and
+    normaliser (the flooded max of the trackers, 0 before the first window), ``sc`` the per-round
+    growth factors (the scale bullet of the module docstring), ``last`` and
     ``deflated`` the deflation record; the channel's ring and outputs as in
     :func:`~conncbf.core.estimation.comm.exchange`. Returns ``(t, head, n_sent)`` after them."""
     N = S.shape[0]
