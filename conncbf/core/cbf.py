@@ -62,7 +62,9 @@ class Constraints:
         return sp.csr_matrix((self.vals, (self.rows, self.cols)), shape=(self.m, self.n_vars))
 
     def dense(self) -> np.ndarray:
-        return self.matrix().toarray()
+        """``G`` as a dense (m, n_vars) array (repeated entries summed, as in :meth:`matrix`)."""
+        flat = self.rows * self.n_vars + self.cols
+        return np.bincount(flat, weights=self.vals, minlength=self.m * self.n_vars).reshape(self.m, self.n_vars)
 
     def residual(self, u: np.ndarray) -> np.ndarray:
         """``G u − b`` (≥ 0 where satisfied) for a stacked or (N, n) input."""

@@ -340,7 +340,8 @@ class FiedlerGradient:
 
 
 def edge_sum(
-    i: np.ndarray, j: np.ndarray, c: np.ndarray, D: np.ndarray, diff: np.ndarray, N: int
+    i: np.ndarray, j: np.ndarray, c: np.ndarray, D: np.ndarray, diff: np.ndarray, N: int,
+    bins: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """``C[k, l, a·n + c'] = Σ_(a,b) c_p (x_a − x_b)_c' D[p, k] D[p, l]`` over the pairs ``p = (i, j)``
     (each pair adds to robot i and subtracts from robot j), shape (m, m, N·n).
@@ -348,16 +349,15 @@ def edge_sum(
     The one kernel of eq. (der_conn) and of the eigenspace condition: with ``c_p = ∂a_p/∂d²·2 =
     −(4/σ)(R² − d²) exp((R² − d²)²/σ)`` and ``D = V[i] − V[j]`` (eigenvectors as columns), the
     diagonal ``C[k, k]`` is ``∂λ_k/∂x`` (eq. der_conn for v_k) and ``C`` the coefficients of
-    ``Vᵀ L̇(u) V`` (:mod:`conncbf.core.eigenspace`). ``diff`` is (P, n)."""
+    ``Vᵀ L̇(u) V`` (:mod:`conncbf.core.eigenspace`). ``diff`` is (P, n). ``bins``: the one-vector
+    path's :func:`gradient_bins` of these pairs, when the caller keeps them (a state does)."""
     P, n = diff.shape
     m = D.shape[1]
     if P == 0:
         return np.zeros((m, m, N * n))
     if m == 1:  # one vector: the gradient of eq. (der_conn), the same sums with fewer reshapes
         w = ((c * D[:, 0] * D[:, 0])[:, None] * diff).ravel()
-        k = np.arange(n)
-        bi = (i[:, None] * n + k).ravel()
-        bj = (j[:, None] * n + k).ravel()
+        bi, bj = gradient_bins(i, j, n) if bins is None else bins
         return (np.bincount(bi, weights=w, minlength=N * n) - np.bincount(bj, weights=w, minlength=N * n))[None, None, :]
     K = m * m * n
     T = ((c[:, None, None] * D[:, :, None] * D[:, None, :])[..., None] * diff[:, None, None, :]).reshape(P, K)
@@ -366,6 +366,13 @@ def edge_sum(
     Tf = T.ravel()
     acc = np.bincount(idx, weights=np.concatenate([Tf, -Tf]), minlength=N * K).reshape(N, m, m, n)
     return np.ascontiguousarray(acc.transpose(1, 2, 0, 3).reshape(m, m, N * n))
+
+
+def gradient_bins(i: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The flat output positions ``i·n + k`` and ``j·n + k`` of each pair's n components: the
+    bins of :func:`edge_sum`'s one-vector path."""
+    k = np.arange(n)
+    return (i[:, None] * n + k).ravel(), (j[:, None] * n + k).ravel()
 
 
 def weight_slope(s: np.ndarray, sigma: float) -> np.ndarray:
@@ -522,12 +529,13 @@ class GraphState:
     candidates, the sampled-data check at ``x + dt·u`` and — when that state is the next one — the
     next step all read it."""
 
-    __slots__ = ("N", "R", "c", "degenerate", "diff", "geo", "k_hi", "lambda2", "lambda3", "n", "pairs",
+    __slots__ = ("N", "R", "_bins", "c", "degenerate", "diff", "geo", "k_hi", "lambda2", "lambda3", "n", "pairs",
                  "sig", "vals", "vecs", "w", "x")
 
     def __init__(self, x: np.ndarray, R: float, sig: float, k_hi: int = 2, method: str = "auto") -> None:
         N, n = x.shape
         self.x, self.N, self.n, self.R, self.sig = x, N, n, R, sig
+        self._bins: tuple[np.ndarray, np.ndarray] | None = None
         self.k_hi = k_hi = max(1, min(int(k_hi), N - 1))
         if method not in ("auto", "dense", "sparse"):
             raise ParameterError("method", method, "must be one of auto|dense|sparse")
@@ -593,6 +601,18 @@ class GraphState:
         row = np.bincount(p.i, weights=t, minlength=self.N) + np.bincount(p.j, weights=t, minlength=self.N)
         return 4.0 * U * float(row.max())
 
+    def gradient_of(self, v: np.ndarray) -> np.ndarray:
+        """``Σ_j ∂a_ij/∂x_i (v_i − v_j)²`` of eq. (der_conn) for any vector ``v`` (N,) on this
+        state's pairs, flat (N·n,): ``∂λ2/∂x`` at the unit v2, an estimated gradient at an
+        estimated vector. The pairs' output bins are kept with the state (its row and its
+        recorded figures both sum over them)."""
+        p = self.pairs
+        if self._bins is None:
+            self._bins = gradient_bins(p.i, p.j, self.n)
+        v = np.asarray(v, dtype=float)
+        D = (v.take(p.i) - v.take(p.j))[:, None]
+        return edge_sum(p.i, p.j, self.c, D, self.diff, self.N, self._bins)[0, 0]
+
     def coefficients(self, ks: list[int]) -> np.ndarray:
         """``C[a, b] = v_aᵀ (∂L/∂x) v_b`` over the eigenvectors ``ks`` (:func:`edge_sum`), (m, m, N·n)."""
         p = self.pairs
@@ -603,9 +623,7 @@ class GraphState:
         """``∂λ_k/∂x`` (eq. der_conn) for the eigenvectors ``ks``, shape (len(ks), N, n)."""
         p = self.pairs
         if len(ks) == 1:  # eq. (der_conn) for one eigenvector: edge_sum's one-vector path
-            v = self.vecs[:, ks[0]]
-            D = (v.take(p.i) - v.take(p.j))[:, None]
-            return edge_sum(p.i, p.j, self.c, D, self.diff, self.N).reshape(1, self.N, self.n)
+            return self.gradient_of(self.vecs[:, ks[0]]).reshape(1, self.N, self.n)
         V = self.vecs[:, ks]
         D = V[p.i] - V[p.j]
         return np.stack([edge_sum(p.i, p.j, self.c, D[:, a : a + 1], self.diff, self.N)[0, 0] for a in range(len(ks))]).reshape(

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 from conncbf.core.cbf import (
+    Constraints,
     all_pairs,
     class_k,
     collision_constraints,
@@ -86,3 +88,15 @@ def test_pair_rows_are_the_collision_rows():
         # a row by hand: 2 (x_i − x_j)ᵀ(u_i − u_j) + 2 (d² − d_min²)³ for pair (0, 1)
         d = x[0] - x[1]
         assert pr.residual(u)[0] == pytest.approx(2 * d @ (u[0] - u[1]) + 2.0 * (d @ d - 0.09) ** 3)
+
+
+def test_dense_sums_repeated_entries_like_scipy(rng):
+    """``Constraints.dense`` against SciPy's COO → dense conversion (repeated entries summed)."""
+    m, n_vars = 3, 7
+    rows = rng.integers(0, m, 20)
+    cols = rng.integers(0, n_vars, 20)  # 20 entries in 21 slots: some repeat
+    vals = rng.standard_normal(20)
+    c = Constraints("collision", rows, cols, vals, np.zeros(m), np.zeros(m), n_vars)
+    expect = sp.coo_matrix((vals, (rows, cols)), shape=(m, n_vars)).toarray()
+    assert len(set(zip(rows.tolist(), cols.tolist()))) < 20
+    np.testing.assert_allclose(c.dense(), expect, rtol=0, atol=1e-15)

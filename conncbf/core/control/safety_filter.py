@@ -426,16 +426,24 @@ class SafetyFilter:
         lam = est.lambda2
         out.estimate = est
         out.estimate_flags = est.flags
-        fin = np.isfinite(lam)
-        out.lambda2_hat_min = float(lam[fin].min()) if fin.any() else math.nan
-        out.lambda2_hat_max = float(lam[fin].max()) if fin.any() else math.nan
-        out.estimate_error = float(np.abs(lam - st.lambda2).max()) if fin.all() else math.inf
+        if np.isfinite(lam).all():  # the common case: every robot has an estimate
+            out.lambda2_hat_min, out.lambda2_hat_max = float(lam.min()), float(lam.max())
+            out.estimate_error = float(np.abs(lam - st.lambda2).max())
+        else:
+            fin = np.isfinite(lam)
+            out.lambda2_hat_min = float(lam[fin].min()) if fin.any() else math.nan
+            out.lambda2_hat_max = float(lam[fin].max()) if fin.any() else math.nan
+            out.estimate_error = math.inf
         if blocks and blocks[0].m:
             g_hat = blocks[0].dense()[0]
             g = st.gradients([1])[0].ravel()
-            ng = float(np.linalg.norm(g))
-            out.gradient_error = float(np.linalg.norm(g_hat - g) / ng) if ng > 0.0 else math.nan
-        out.silent_violation = bool(st.lambda2 < self.params.eps and self._barrier_lambda(est) >= self.params.eps)
+            ng = math.sqrt(float(g @ g))
+            e = g_hat - g
+            out.gradient_error = math.sqrt(float(e @ e)) / ng if ng > 0.0 else math.nan
+        # the single row's h is λ − ε with λ = _barrier_lambda (x − y ≥ 0 iff x ≥ y in floats)
+        h_row = float(blocks[0].h[0]) if blocks and blocks[0].m == 1 and not self._beliefs else None
+        believed = h_row >= 0.0 if h_row is not None else self._barrier_lambda(est) >= self.params.eps
+        out.silent_violation = bool(st.lambda2 < self.params.eps and believed)
 
     def _state(self, x: np.ndarray) -> GraphState:
         """The graph of ``x``: that of last step's sampled-data check when ``x`` is its checked

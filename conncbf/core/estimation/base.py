@@ -6,8 +6,9 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
-from conncbf.core.graph import GraphState, edge_sum
+from conncbf.core.graph import GraphState
 
 
 @dataclass(frozen=True)
@@ -52,10 +53,7 @@ def estimated_gradient(st: GraphState, vector: np.ndarray) -> np.ndarray:
     ``Σ_j ∂a_ij/∂x_i (v̂_i − v̂_j)²`` over its in-range neighbours (the slopes are the state's own
     geometry, only ``v̂`` is estimated), shape (N, n). With the exact unit eigenvector it is the
     gradient of λ2 (:meth:`~conncbf.core.graph.GraphState.gradients`)."""
-    p = st.pairs
-    v = np.asarray(vector, dtype=float)
-    D = (v.take(p.i) - v.take(p.j))[:, None]
-    return edge_sum(p.i, p.j, st.c, D, st.diff, st.N).reshape(st.N, st.n)
+    return st.gradient_of(vector).reshape(st.N, st.n)
 
 
 def neighbourhood_quotients(st: GraphState, vector: np.ndarray) -> np.ndarray:
@@ -64,26 +62,43 @@ def neighbourhood_quotients(st: GraphState, vector: np.ndarray) -> np.ndarray:
     over itself (weight 1) and its in-range neighbours (``w_ij = a_ij`` of eq. weight), (N,). Equal
     to λ for every robot when ``v`` is an eigenvector of eigenvalue λ; 0 where it is not positive
     (an isolated robot: ``Lv = 0`` there). Robot i needs its neighbours' ``v_j`` and ``(Lv)_j``:
-    two message rounds on that graph."""
-    W = adjacency(st)
-    v = np.asarray(vector, dtype=float)
-    Lv = W.sum(axis=1) * v - W @ v
-    a = v * Lv
-    q = v * v
-    num = a + W @ a
-    den = q + W @ q
-    ok = (den > 0.0) & (num > 0.0)
-    return np.where(ok, num / np.where(ok, den, 1.0), 0.0)
+    two message rounds on that graph (here two compiled passes over the in-range pairs)."""
+    p = st.pairs
+    return _pair_quotients(p.i, p.j, st.w, np.ascontiguousarray(vector, dtype=float), st.N)
+
+
+@njit(cache=True)
+def _pair_quotients(i, j, w, v, N):  # pragma: no cover - compiled
+    """:func:`neighbourhood_quotients` over the pairs ``(i, j)`` of weights ``w``."""
+    Lv = np.zeros(N)
+    for p in range(i.size):
+        t = w[p] * (v[i[p]] - v[j[p]])
+        Lv[i[p]] += t
+        Lv[j[p]] -= t
+    num = v * Lv  # own terms (weight 1)
+    den = v * v
+    a = num.copy()
+    q = den.copy()
+    for p in range(i.size):
+        num[i[p]] += w[p] * a[j[p]]
+        num[j[p]] += w[p] * a[i[p]]
+        den[i[p]] += w[p] * q[j[p]]
+        den[j[p]] += w[p] * q[i[p]]
+    out = np.zeros(N)
+    for k in range(N):
+        if den[k] > 0.0 and num[k] > 0.0:
+            out[k] = num[k] / den[k]
+    return out
 
 
 def adjacency(st: GraphState) -> np.ndarray:
     """The weighted adjacency ``W`` (N, N) of eq. (weight) of a state's graph: ``W[i, j] = a_ij``
     on the in-range pairs, 0 elsewhere (what an :class:`Estimator` is updated with)."""
-    p = st.pairs
-    W = np.zeros((st.N, st.N))
-    W[p.i, p.j] = st.w
-    W[p.j, p.i] = st.w
-    return W
+    p, N = st.pairs, st.N
+    W = np.zeros(N * N)
+    W.put(p.i * N + p.j, st.w)
+    W.put(p.j * N + p.i, st.w)
+    return W.reshape(N, N)
 
 
 def topology_flags(before: np.ndarray | None, after: np.ndarray) -> str:
@@ -91,6 +106,8 @@ def topology_flags(before: np.ndarray | None, after: np.ndarray) -> str:
     ``joined`` -- some robot gained a neighbour (its estimate has not mixed with the newcomer's),
     ``lost-edge`` -- some robot lost one; "+"-joined, "" when nothing changed."""
     if before is None or before.shape != after.shape:
+        return ""
+    if np.array_equal(before, after):  # the common case: the same neighbours
         return ""
     out = []
     if (after & ~before).any():

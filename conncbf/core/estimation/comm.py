@@ -20,7 +20,8 @@ direction of the power iteration — is fed every lost message and overtakes the
 symmetric rule every round is the Laplacian of a sub-graph, which preserves the mean exactly.
 A pair out of range (``a_ij = 0``) exchanges nothing.
 
-One round is one compiled kernel, :func:`exchange` (Numba), which the estimators call from their
+One round is one compiled kernel, :func:`exchange` (Numba) over the graph's neighbour lists
+(:func:`neighbour_lists`, built once per control step), which the estimators call from their
 own compiled loops (:mod:`~conncbf.core.estimation.power`) or once per round through
 :meth:`Channel.laplacian`: a control step's 20 rounds are then a few microseconds each instead
 of some twenty NumPy calls each. The losses of all of a step's rounds are drawn in one call
@@ -48,19 +49,51 @@ def check_comm(loss: float, delay: int) -> tuple[float, int]:
 
 
 @njit(cache=True)
-def exchange(W, S, n_sum, buf, head, n_sent, U, r, loss, ok, LS, nsum, nmax, deg):  # pragma: no cover - compiled
-    """One round on the graph ``W`` (N, N): every robot sends its row of ``S`` (N, k).
+def neighbour_lists(W):  # pragma: no cover - compiled
+    """The in-range pairs of ``W`` (N, N) as neighbour lists (CSR, each list in increasing j):
+    robot i's neighbours are ``idx[ptr[i]:ptr[i + 1]]``, with weights ``wt`` (``a_ij > 0``). Built
+    once per control step: its rounds all run on the same graph."""
+    N = W.shape[0]
+    ptr = np.zeros(N + 1, dtype=np.int64)
+    for i in range(N):
+        n = 0
+        for j in range(N):
+            if W[i, j] > 0.0:
+                n += 1
+        ptr[i + 1] = ptr[i] + n
+    idx = np.empty(ptr[N], dtype=np.int64)
+    wt = np.empty(ptr[N])
+    e = 0
+    for i in range(N):
+        for j in range(N):
+            if W[i, j] > 0.0:
+                idx[e] = j
+                wt[e] = W[i, j]
+                e += 1
+    return ptr, idx, wt
+
+
+@njit(cache=True)
+def exchange(ptr, idx, wt, S, n_sum, n_max0, k, buf, head, n_sent, U, r, loss, ok, LS, nsum, nmax, deg):  # pragma: no cover - compiled
+    """One round on the graph of :func:`neighbour_lists` ``(ptr, idx, wt)``: every robot sends its
+    row of ``S`` (N, k).
 
     The values exchanged are those sent ``delay`` rounds ago (``buf`` (delay + 1, N, k) is the ring
     of sent rows, ``head`` its next slot, ``n_sent`` ≤ delay + 1 the rows in it; with delay 0 the
-    current ``S``). The exchange ``j ↔ i`` counts (``ok[i, j]``) where ``a_ij > 0`` and, on a lossy
-    channel (``U`` not empty), both directions arrived: ``U[r, i, j] ≥ loss`` and ``U[r, j, i] ≥
-    loss`` (``U`` holds one uniform draw per directed message per arrived round; ``r`` indexes it).
-    Writes, in the first ``n_sum`` columns, ``LS[i] = Σ_j a_ij e_ij (old_i − old_j)`` and ``nsum[i]
-    = Σ_j a_ij e_ij old_j``, in the others ``nmax[i] = max_{j: e_ij} old_j`` (−inf without one),
-    and ``deg[i] = Σ_j a_ij e_ij``; returns ``(head, n_sent, r)`` after the round (nothing has
-    arrived while ``n_sent < delay + 1``: every term 0)."""
-    N, k = S.shape
+    current ``S``). The exchange ``j ↔ i`` counts (``ok[e]`` for the entry e of j in i's list)
+    where ``a_ij > 0`` and, on a lossy channel (``U`` not empty), both directions arrived:
+    ``U[r, i, j] ≥ loss`` and ``U[r, j, i] ≥ loss`` (``U`` holds one uniform draw per directed
+    message per arrived round; ``r`` indexes it). Writes, in the first ``n_sum`` columns, ``LS[i] =
+    Σ_j a_ij e_ij (old_i − old_j)`` and ``nsum[i] = Σ_j a_ij e_ij old_j``, in the columns
+    ``n_max0..k − 1`` ``nmax[i] = max_{j: e_ij} old_j`` (−inf without one; the columns between are
+    not read this round and keep their last outputs), and ``deg[i] = Σ_j a_ij e_ij``; returns ``(head, n_sent, r)`` after the round (nothing has arrived while ``n_sent <
+    delay + 1``: every term 0). The sums run over j in increasing order, as a dense scan would.
+
+    Called from a compiled loop with constant ``n_sum``, ``n_max0`` and ``k`` (an estimator's message
+    layout), LLVM inlines it with the widths known and keeps one robot's sums and maxes in
+    registers (``acc`` is a fresh array, so it aliases nothing): measured 3–4× faster per round
+    than the dense scan with the sums written to ``nsum`` as they go (``benchmarks/README.md``)."""
+    N = S.shape[0]
     D = buf.shape[0]
     old = S
     if D > 1:
@@ -69,7 +102,7 @@ def exchange(W, S, n_sum, buf, head, n_sent, U, r, loss, ok, LS, nsum, nmax, deg
         if n_sent < D:
             n_sent += 1
         if n_sent < D:
-            ok[:, :] = False
+            ok[:] = False
             LS[:, :] = 0.0
             nsum[:, :] = 0.0
             nmax[:, :] = -np.inf
@@ -77,27 +110,32 @@ def exchange(W, S, n_sum, buf, head, n_sent, U, r, loss, ok, LS, nsum, nmax, deg
             return head, n_sent, r
         old = buf[head]  # the oldest row in the full ring: sent D − 1 = delay rounds ago
     lossy = U.shape[0] > 0
+    acc = np.empty(k)  # one robot's sums and maxes: a fresh array, so they stay in registers
     for i in range(N):
         d = 0.0
-        for c in range(k):
-            nsum[i, c] = 0.0
-            nmax[i, c] = -np.inf
-        for j in range(N):
-            w = W[i, j]
-            e = w > 0.0
-            if e and lossy:
-                e = U[r, i, j] >= loss and U[r, j, i] >= loss
-            ok[i, j] = e
-            if e:
-                d += w
-                for c in range(n_sum):
-                    nsum[i, c] += w * old[j, c]
-                for c in range(n_sum, k):
-                    if old[j, c] > nmax[i, c]:
-                        nmax[i, c] = old[j, c]
+        for c in range(n_sum):
+            acc[c] = 0.0
+        for c in range(n_max0, k):
+            acc[c] = -np.inf
+        for e in range(ptr[i], ptr[i + 1]):
+            j = idx[e]
+            if lossy and not (U[r, i, j] >= loss and U[r, j, i] >= loss):
+                ok[e] = False
+                continue
+            ok[e] = True
+            w = wt[e]
+            d += w
+            for c in range(n_sum):
+                acc[c] += w * old[j, c]
+            for c in range(n_max0, k):
+                if old[j, c] > acc[c]:
+                    acc[c] = old[j, c]
         deg[i] = d
         for c in range(n_sum):
-            LS[i, c] = d * old[i, c] - nsum[i, c]
+            nsum[i, c] = acc[c]
+            LS[i, c] = d * old[i, c] - acc[c]
+        for c in range(n_max0, k):
+            nmax[i, c] = acc[c]
     if lossy:
         r += 1
     return head, n_sent, r
@@ -122,8 +160,12 @@ class Channel:
         self.buf = np.zeros((self.delay + 1, N, width))
         self.head = 0
         self.n_sent = 0
-        #: the last round's exchanges that counted (symmetric (N, N))
-        self._valid = np.zeros((N, N), dtype=np.bool_)
+        self._N = N
+        #: the graph of the last round and its neighbour lists (consecutive rounds of a control
+        #: step share them), and which list entries counted in the last round
+        self._W: np.ndarray | None = None
+        self._lists = neighbour_lists(np.zeros((N, N)))
+        self._ok = np.zeros(0, dtype=np.bool_)
         #: the last round's (N, width) products ``L̃ S``, ``Σ_j a_ij e_ij S_j``, ``max_j S_j``, and
         #: (N,) ``Σ_j a_ij e_ij``
         self.LS = np.zeros((N, width))
@@ -131,10 +173,18 @@ class Channel:
         self.neighbour_max = np.zeros((N, width))
         self.degree = np.zeros(N)
 
+    @property
+    def valid(self) -> np.ndarray:
+        """The last :meth:`laplacian` round's exchanges that counted, (N, N) boolean (symmetric)."""
+        ptr, idx, _ = self._lists
+        out = np.zeros((self._N, self._N), dtype=np.bool_)
+        out[np.repeat(np.arange(self._N), np.diff(ptr)), idx] = self._ok
+        return out
+
     def draws(self, rounds: int) -> np.ndarray:
         """The uniform draws of the next ``rounds`` rounds, one per directed message of each round
         in which messages arrive ((n, N, N); empty on a loss-free channel)."""
-        N = self._valid.shape[0]
+        N = self._N
         if self.loss == 0.0:
             return np.zeros((0, N, N))
         waiting = max(0, min(rounds, self.delay - self.n_sent))  # rounds before the first arrival
@@ -149,12 +199,17 @@ class Channel:
         :attr:`neighbour_max` (``max_{j: e_ij} S_j``, the other columns; −inf without one)."""
         U = self.draws(1)
         k = S.shape[1] if n_sum is None else n_sum
+        if self._W is None or not np.array_equal(W, self._W):
+            self._W = np.array(W, dtype=float)
+            self._lists = neighbour_lists(self._W)
+            self._ok = np.zeros(self._lists[1].size, dtype=np.bool_)
+        ptr, idx, wt = self._lists
         self.head, self.n_sent, _ = exchange(
-            np.ascontiguousarray(W, dtype=float), np.ascontiguousarray(S, dtype=float), k, self.buf, self.head,
-            self.n_sent, U, 0, self.loss, self._valid, self.LS, self.neighbour_sum, self.neighbour_max, self.degree)
+            ptr, idx, wt, np.ascontiguousarray(S, dtype=float), k, k, S.shape[1], self.buf, self.head,
+            self.n_sent, U, 0, self.loss, self._ok, self.LS, self.neighbour_sum, self.neighbour_max, self.degree)
         out = self.LS.copy()
         out[:, k:] = 0.0
         return out
 
 
-__all__ = ["Channel", "check_comm", "exchange"]
+__all__ = ["Channel", "check_comm", "exchange", "neighbour_lists"]

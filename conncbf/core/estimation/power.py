@@ -61,8 +61,8 @@ import math
 import numpy as np
 from numba import njit
 
-from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
-from conncbf.core.estimation.comm import Channel, exchange
+from conncbf.core.estimation.base import Estimate, _pair_quotients, join_flags, topology_flags
+from conncbf.core.estimation.comm import Channel, exchange, neighbour_lists
 from conncbf.errors import ParameterError, check_positive
 
 #: a deflation round comes once the mean may have grown by e^DEFLATE_LOG relative to v2 (from
@@ -75,12 +75,16 @@ DEFLATE_LOG = 18.0
 #: (N = 10: 500 rounds, the open-loop target's budget), so that the first control step starts
 #: from a converged estimate instead of a random vector
 WARMUP_PER_ROBOT = 50
-#: message width: (f_i, f_i (L f)_i, f_i², zq_i, d_i) -- the iterate, the two terms of the
-#: neighbourhood quotient (sent one round late), the tracker of mean(f²), the robot's own
-#: weighted degree: the summed columns -- and the four max-floods (−λ̂, μ, |f|, zq)
+#: message width: (f_i, zq_i, f_i (L f)_i, f_i², d_i) -- the iterate, the tracker of mean(f²),
+#: the two terms of the neighbourhood quotient (sent one round late), the robot's own weighted
+#: degree: the summed columns -- and the four max-floods (−λ̂, μ, |f|, zq)
 _WIDTH = 9
 #: the first _SUMMED columns enter the round's sums, the others its max-floods
 _SUMMED = 5
+#: the columns every round reads the sums of (f, zq); the quotient's and the degree's sums are
+#: read only in a window's boundary round (λ̂ and μ start their floods there) and in a step's
+#: last round (the estimate), so the other rounds skip them (the same values, fewer products)
+_EVERY_ROUND = 2
 
 
 def check_rounds(rounds: int) -> int:
@@ -92,7 +96,7 @@ def check_rounds(rounds: int) -> int:
 
 @njit(cache=True)
 def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds,
-                 buf, head, n_sent, U, loss, ok, LS, nsum, nmax, deg):  # pragma: no cover - compiled
+                 buf, head, n_sent, U, loss, LS, nsum, nmax, deg):  # pragma: no cover - compiled
     """``rounds`` rounds of the iteration (module docstring) on the graph ``W``, in place on the
     robots' states: ``S`` (N, _WIDTH) their messages, ``prev`` the last f_i² the tracker saw,
     ``lam`` the quotients λ̂, ``c`` and ``g`` (λ̃) the iteration constants, ``Z`` the common
@@ -101,23 +105,31 @@ def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds
     ``deflated`` the deflation record; the channel's ring and outputs as in
     :func:`~conncbf.core.estimation.comm.exchange`. Returns ``(t, head, n_sent)`` after them."""
     N = S.shape[0]
+    ptr, idx, wt = neighbour_lists(W)
+    ok = np.empty(idx.size, dtype=np.bool_)
     d_own = np.zeros(N)
     for i in range(N):
-        for j in range(N):
-            d_own[i] += W[i, j]
+        for e in range(ptr[i], ptr[i + 1]):
+            d_own[i] += wt[e]
     r = 0
     delayed = buf.shape[0] > 1
-    for _ in range(rounds):
+    for k in range(rounds):
         for i in range(N):
             S[i, 4] = d_own[i]
-        head, n_sent, r = exchange(W, S, _SUMMED, buf, head, n_sent, U, r, loss, ok, LS, nsum, nmax, deg)
         boundary = t % window == 0
+        full = boundary or k == rounds - 1
+        if full:
+            head, n_sent, r = exchange(ptr, idx, wt, S, _SUMMED, _SUMMED, _WIDTH, buf, head, n_sent, U, r, loss, ok,
+                                       LS, nsum, nmax, deg)
+        else:
+            head, n_sent, r = exchange(ptr, idx, wt, S, _EVERY_ROUND, _SUMMED, _WIDTH, buf, head, n_sent, U, r, loss,
+                                       ok, LS, nsum, nmax, deg)
         for i in range(N):
-            if t > 0:
+            if t > 0 and full:
                 # Σ_{j∈N̄i} a_ij s_j of last round's quotient terms s = (f (Lf), f²), the
                 # neighbours' sent with this round's messages, plus the robot's own (weight 1)
-                num = nsum[i, 1] + S[i, 1]
-                den = nsum[i, 2] + S[i, 2]
+                num = nsum[i, 2] + S[i, 2]
+                den = nsum[i, 3] + S[i, 3]
                 lam[i] = min(num / den, 0.5 * c[i]) if (den > 0.0 and num > 0.0) else 0.0
             # max-floods (−λ̂, μ, |f|, zq) over a window of ≥ diameter rounds: common values
             for col in range(5, 9):
@@ -125,7 +137,7 @@ def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds
                     S[i, col] = nmax[i, col]
             f = S[i, 0]
             Lf = LS[i, 0]
-            L3 = LS[i, 3]
+            L3 = LS[i, 1]
             if boundary:
                 if t > 0:
                     g_prev = g[i]
@@ -147,7 +159,7 @@ def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds
                     f /= m
                     Lf /= m
                     L3 /= m2
-                    S[i, 3] /= m2
+                    S[i, 1] /= m2
                     prev[i] /= m2
                     Z[i] = S[i, 8] / m2
                     if delayed:
@@ -160,12 +172,12 @@ def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds
                 S[i, 5] = -lam[i]
                 S[i, 6] = d_own[i] + nsum[i, 4] / deg[i] if deg[i] > 0.0 else 2.0 * d_own[i]
                 S[i, 7] = abs(f)
-                S[i, 8] = S[i, 3]
+                S[i, 8] = S[i, 1]
             q = f * f
-            S[i, 3] += (q - prev[i]) - L3 / c[i]
+            S[i, 1] += (q - prev[i]) - L3 / c[i]
             prev[i] = q
-            S[i, 1] = f * Lf
-            S[i, 2] = q
+            S[i, 2] = f * Lf
+            S[i, 3] = q
             # the mean grows by at most (1 − λ2/c)⁻¹ per round relative to v2: deflate once
             # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8) (and
             # at the first boundary with messages received: the random start's mean)
@@ -177,6 +189,26 @@ def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds
                 S[i, 0] = (f - Lf / c[i]) * sc[i]
         t += 1
     return t, head, n_sent
+
+
+@njit(cache=True)
+def _read_estimate(S, Z, lam, started):  # pragma: no cover - compiled
+    """:meth:`PowerEstimator.estimate`'s arrays: ``(λ̂, v̂, every robot normalised)``."""
+    N = S.shape[0]
+    lam_out = np.full(N, np.nan)
+    v = np.zeros(N)
+    all_ok = True
+    for i in range(N):
+        if started and np.isfinite(lam[i]):
+            lam_out[i] = lam[i]
+        z = Z[i] if Z[i] > 0.0 else S[i, 1]
+        ok = z > 0.0
+        for col in range(S.shape[1]):
+            ok = ok and np.isfinite(S[i, col])
+        if ok:
+            v[i] = S[i, 0] / np.sqrt(N * z)
+        all_ok = all_ok and ok
+    return lam_out, v, all_ok
 
 
 class PowerEstimator:
@@ -226,7 +258,7 @@ class PowerEstimator:
         self.t, ch.head, ch.n_sent = power_rounds(
             np.ascontiguousarray(W, dtype=float), self._S, self._prev, self._lam, self._c, self._g, self._Z, self._sc, self._last,
             self._deflated, self.t, self.window, rounds, ch.buf, ch.head, ch.n_sent, ch.draws(rounds), ch.loss,
-            ch._valid, ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
+            ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
 
     def update(self, W: np.ndarray) -> Estimate:
         link = W > 0.0
@@ -240,12 +272,8 @@ class PowerEstimator:
         ``v̂_i = f_i/√(N Z)`` with ``Z`` the common normaliser of the module docstring (before the
         first window has flooded it, the robot's own tracker ``zq_i``; 0 where neither is positive:
         flag ``no-norm``)."""
-        S, N = self._S, self._S.shape[0]
-        Z = np.where(self._Z > 0.0, self._Z, S[:, 3])
-        ok = np.isfinite(S).all(axis=1) & (Z > 0.0)
-        lam = np.where(np.isfinite(self._lam) & (self.t > 1), self._lam, math.nan)
-        v = np.where(ok, S[:, 0] / np.sqrt(N * np.where(ok, Z, 1.0)), 0.0)
-        return Estimate(lam, v, None, join_flags(flags, "" if ok.all() else "no-norm"))
+        lam, v, ok = _read_estimate(self._S, self._Z, self._lam, self.t > 1)
+        return Estimate(lam, v, None, join_flags(flags, "" if ok else "no-norm"))
 
 
 def compile_rounds() -> None:
@@ -257,9 +285,11 @@ def compile_rounds() -> None:
     est = PowerEstimator(rounds=1, warmup=0)
     est.reset(W, rng)
     est.update(W)
+    est.estimate()
     ch = Channel()
     ch.reset(2, 1, rng)
     ch.laplacian(W, np.zeros((2, 1)))
+    _pair_quotients(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.ones(2), 2)
 
 
 __all__ = ["DEFLATE_LOG", "PowerEstimator", "check_rounds", "compile_rounds", "power_rounds"]

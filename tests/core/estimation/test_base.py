@@ -27,7 +27,7 @@ def _weights(x, R, sig):
     return np.where((d2 <= R * R) & (d2 > 0), np.exp((R * R - d2) ** 2 / sig) - 1.0, 0.0)
 
 
-@pytest.mark.parametrize("N", [4, 9])
+@pytest.mark.parametrize("N", [4, 9, 45])
 def test_neighbourhood_quotients_term_by_term(N):
     """Robot i's quotient Σ_{j∈N̄i} w_ij v_j (Lv)_j / Σ_{j∈N̄i} w_ij v_j² (own weight 1), written
     out with loops over eq. (weight), for a random vector; and λ for every robot at an

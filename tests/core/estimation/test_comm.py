@@ -40,7 +40,7 @@ def test_first_product_matches_the_messages_that_arrived(W, loss, delay):
         np.testing.assert_array_equal(out, np.zeros_like(S))
     else:
         # the exchanges that went through form a symmetric sub-graph: its Laplacian, exactly
-        ok = ch._valid
+        ok = ch.valid
         assert (ok == ok.T).all() and 0 < np.count_nonzero(ok) < np.count_nonzero(W)
         np.testing.assert_allclose(out, dense_laplacian_product(np.where(ok, W, 0.0), S), atol=1e-13)
         np.testing.assert_allclose(out.sum(axis=0), 0.0, atol=1e-12)  # the team mean is preserved
