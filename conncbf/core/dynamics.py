@@ -50,6 +50,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from numba import njit
 
 from conncbf.core.cbf import Constraints
 from conncbf.core.graph import check_positions, default_sigma
@@ -220,6 +221,7 @@ class Unicycle:
         for key in ("v_max", "omega_max"):
             if getattr(self, key) is not None:
                 check_positive(f"robots.{key}", getattr(self, key))
+        compile_kernels()  # before the first step: loading them is not a step's cost
 
     @property
     def pad(self) -> float:
@@ -247,11 +249,7 @@ class Unicycle:
 
     def points(self, state: np.ndarray) -> np.ndarray:
         """``p_i = (x_i, y_i) + l (cos θ_i, sin θ_i)`` (N, 2)."""
-        th = state[:, 2]
-        out = np.empty((state.shape[0], 2))
-        out[:, 0] = state[:, 0] + self.lookahead * np.cos(th)
-        out[:, 1] = state[:, 1] + self.lookahead * np.sin(th)
-        return out
+        return _points_k(_c64(state), self.lookahead)
 
     def centres(self, state: np.ndarray) -> np.ndarray:
         return state[:, :2]
@@ -259,10 +257,7 @@ class Unicycle:
     def to_robot(self, state: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(v, ω)`` (each (N,)) that make the point move at ``u``: ``T(θ)⁻¹ u`` with
         ``v = cos θ u_x + sin θ u_y``, ``ω = (−sin θ u_x + cos θ u_y) / l``."""
-        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
-        v = c * u[:, 0] + s * u[:, 1]
-        w = (-s * u[:, 0] + c * u[:, 1]) / self.lookahead
-        return v, w
+        return _robot_inputs_k(_c64(state), _c64(u), self.lookahead)
 
     def from_robot(self, state: np.ndarray, v: np.ndarray, omega: np.ndarray) -> np.ndarray:
         """The point velocity ``ṗ = v (cos θ, sin θ) + l ω (−sin θ, cos θ)`` (N, 2) of ``(v, ω)``."""
@@ -280,32 +275,16 @@ class Unicycle:
         by the sum-to-product identity, likewise for y). ``sinc`` is analytic at 0, so the
         formula is continuous in ω and is the straight line ``v·dt (cos θ, sin θ)`` at ω = 0;
         no threshold on |ω|. θ⁺ is wrapped into [−π, π)."""
-        return self._arc(state, *self.to_robot(state, u), dt)
-
-    def _arc(self, state: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
-        """The closed-form arc of :meth:`advance` for the held ``(v, ω)``."""
-        phi = w * dt
-        half = state[:, 2] + 0.5 * phi
-        # numpy's sinc(φ/2π) = sin(πx)/(πx) by its own operations (the same floats) without its
-        # per-call dtype lookup: y = π·x, 0 replaced by float64's eps
-        y = math.pi * (phi / (2.0 * math.pi))
-        y[y == 0.0] = _F64_EPS
-        chord = v * dt * (np.sin(y) / y)
-        out = np.empty_like(state)
-        out[:, 0] = state[:, 0] + chord * np.cos(half)
-        out[:, 1] = state[:, 1] + chord * np.sin(half)
-        out[:, 2] = np.remainder(state[:, 2] + phi + math.pi, 2.0 * math.pi) - math.pi
-        return out
+        return self.transition(state, u, dt).state
 
     def next_points(self, state: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
-        return self.points(self.advance(state, u, dt))
+        return self.transition(state, u, dt).points
 
     def transition(self, state: np.ndarray, u: np.ndarray, dt: float) -> Transition:
-        """:meth:`advance` and :meth:`next_points` in one (the same operations, the same floats),
-        with the held ``(v, ω)`` of :meth:`to_robot`."""
-        v, w = self.to_robot(state, u)
-        nxt = self._arc(state, v, w, dt)
-        return Transition(u, nxt, self.points(nxt), v, w)
+        """:meth:`advance` and :meth:`next_points` in one (one compiled pass: :meth:`to_robot`,
+        the arc, :meth:`points` of the next state), with the held ``(v, ω)``."""
+        v, w, nxt, pts = _transition_k(_c64(state), _c64(u), float(dt), self.lookahead)
+        return Transition(u, nxt, pts, v, w)
 
     @functools.cached_property
     def _limit_basis(self) -> tuple[np.ndarray, np.ndarray]:
@@ -325,6 +304,10 @@ class Unicycle:
             bounds += [lim, lim]
         return np.asarray(ab, dtype=float).reshape(-1, 2), np.asarray(bounds, dtype=float)
 
+    @functools.cached_property
+    def _limit_key(self) -> tuple[float, ...]:
+        return tuple(self._limit_basis[1].tolist())
+
     def limit_rows(self, state: np.ndarray) -> Constraints | None:
         """The limits as ``|w_i,k · u_i| ≤ β_k``, each as the two rows ``w·u_i ≥ −β`` and
         ``−w·u_i ≥ −β``, robot-major (robot i's rows together: for each limit k, +w then −w),
@@ -342,14 +325,8 @@ class Unicycle:
         K, N = beta.size, state.shape[0]
         if K == 0:
             return None
-        c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
-        a, b = ab[:, 0], ab[:, 1]
-        coef = np.empty((N, K, 2, 2))
-        np.subtract(np.multiply.outer(c, a), np.multiply.outer(s, b), out=coef[:, :, 0, 0])
-        np.add(np.multiply.outer(s, a), np.multiply.outer(c, b), out=coef[:, :, 0, 1])
-        np.negative(coef[:, :, 0], out=coef[:, :, 1])
-        rows, cols, bb, h = _limit_pattern(N, tuple(beta.tolist()))
-        return Constraints("limit", rows, cols, coef.ravel(), bb, h, 2 * N)
+        rows, cols, bb, h = _limit_pattern(N, self._limit_key)
+        return Constraints("limit", rows, cols, _limit_coef_k(_c64(state), ab), bb, h, 2 * N)
 
     def lambda2_margin(self, points: np.ndarray, R: float, sigma: float) -> float:
         """``hold=points``: 0. ``hold=centres``: ``Δ(p)`` = :func:`centre_lambda2_gap` of the
@@ -458,3 +435,105 @@ __all__ = [
     "DEFAULT_LOOKAHEAD", "DYNAMICS", "GRITSBOT", "HOLDS", "SINGLE_INTEGRATOR", "WHEEL_PRESETS", "Dynamics",
     "SingleIntegrator", "Transition", "Unicycle", "Wheels", "centre_lambda2_gap", "make_dynamics", "weight_slope_bound",
 ]
+
+
+# -- the unicycle's compiled kernels (one pass over the robots each; the same operations as the
+# formulas in the methods' docstrings, elementwise, no fused multiply-add) ---------------------
+
+
+def _c64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+@njit(cache=True)
+def _robot_inputs_k(state, u, look):  # pragma: no cover - compiled
+    """:meth:`Unicycle.to_robot`: ``v = cos θ u_x + sin θ u_y``, ``ω = (−sin θ u_x + cos θ u_y)/l``."""
+    N = state.shape[0]
+    v = np.empty(N)
+    w = np.empty(N)
+    for i in range(N):
+        c = math.cos(state[i, 2])
+        s = math.sin(state[i, 2])
+        v[i] = c * u[i, 0] + s * u[i, 1]
+        w[i] = (-s * u[i, 0] + c * u[i, 1]) / look
+    return v, w
+
+
+@njit(cache=True)
+def _arc_k(state, v, w, dt):  # pragma: no cover - compiled
+    """The closed-form arc of :meth:`Unicycle.advance` for the held ``(v, ω)``: ``chord = v·dt·
+    sinc(φ/2)`` with ``sinc(φ/2) = sin(y)/y``, ``y = π·(φ/2π)`` (numpy's ``sinc`` by its own
+    operations, 0 replaced by float64's eps), θ⁺ wrapped into [−π, π) (Python's floor ``%``, as
+    ``np.remainder``)."""
+    N = state.shape[0]
+    out = np.empty((N, 3))
+    for i in range(N):
+        phi = w[i] * dt
+        half = state[i, 2] + 0.5 * phi
+        y = math.pi * (phi / (2.0 * math.pi))
+        if y == 0.0:
+            y = _F64_EPS
+        chord = v[i] * dt * (math.sin(y) / y)
+        out[i, 0] = state[i, 0] + chord * math.cos(half)
+        out[i, 1] = state[i, 1] + chord * math.sin(half)
+        out[i, 2] = (state[i, 2] + phi + math.pi) % (2.0 * math.pi) - math.pi
+    return out
+
+
+@njit(cache=True)
+def _points_k(state, look):  # pragma: no cover - compiled
+    """:meth:`Unicycle.points`: ``p_i = (x_i, y_i) + l (cos θ_i, sin θ_i)``."""
+    N = state.shape[0]
+    out = np.empty((N, 2))
+    for i in range(N):
+        out[i, 0] = state[i, 0] + look * math.cos(state[i, 2])
+        out[i, 1] = state[i, 1] + look * math.sin(state[i, 2])
+    return out
+
+
+@njit(cache=True)
+def _transition_k(state, u, dt, look):  # pragma: no cover - compiled
+    """:meth:`Unicycle.transition`: ``(v, ω, state⁺, points⁺)`` (``look`` the look-ahead l)."""
+    v, w = _robot_inputs_k(state, u, look)
+    nxt = _arc_k(state, v, w, dt)
+    return v, w, nxt, _points_k(nxt, look)
+
+
+@njit(cache=True)
+def _limit_coef_k(state, ab):  # pragma: no cover - compiled
+    """:meth:`Unicycle.limit_rows`' coefficients, robot-major (N, K, 2, 2) flattened: for robot i
+    and limit k the direction ``w = (a cos θ − b sin θ, a sin θ + b cos θ)`` and ``−w``."""
+    N, K = state.shape[0], ab.shape[0]
+    out = np.empty((N, K, 2, 2))
+    for i in range(N):
+        c = math.cos(state[i, 2])
+        s = math.sin(state[i, 2])
+        for k in range(K):
+            a, b = ab[k, 0], ab[k, 1]
+            wx = c * a - s * b
+            wy = s * a + c * b
+            out[i, k, 0, 0] = wx
+            out[i, k, 0, 1] = wy
+            out[i, k, 1, 0] = -wx
+            out[i, k, 1, 1] = -wy
+    return out.ravel()
+
+
+_COMPILED = False
+
+
+def compile_kernels() -> None:
+    """Compile (or load from Numba's cache) the unicycle's kernels once per process: a unicycle
+    model does it when built, so that its runs' steps never pay for it (≈ 0.4 s in a process
+    that has not run a compiled kernel yet, Numba's own start, then ≈ 10 ms a kernel: measured
+    under load 2.8, ``benchmarks/README.md``); a sweep builds every run's spec before it forks the runs, which
+    inherit them."""
+    global _COMPILED
+    if _COMPILED:
+        return
+    state, u = np.zeros((1, 3)), np.zeros((1, 2))
+    _points_k(state, 0.05)
+    _robot_inputs_k(state, u, 0.05)
+    _transition_k(state, u, 0.1, 0.05)
+    _limit_coef_k(state, np.ones((1, 2)))
+    _COMPILED = True

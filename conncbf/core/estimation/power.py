@@ -56,8 +56,6 @@ not have. The neighbourhood quotient is not a Rayleigh quotient of the team and 
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
