@@ -217,13 +217,20 @@ def eigh_lowest(L: np.ndarray, k_hi: int, finite: bool = False) -> tuple[np.ndar
     return w[:m], v[:, :m]
 
 
+#: ``dstebz``'s absolute tolerance for :func:`lambda2_value`: twice the smallest normal float,
+#: LAPACK's advice for the most accurate eigenvalues
+_BISECT_TOL = 2.0 * float(np.finfo(np.float64).tiny)
+
+
 def lambda2_value(x: np.ndarray, R: float, sigma: float | None = None, d2: np.ndarray | None = None) -> float:
     """``λ2`` alone of the weighted Laplacian of ``x`` (eq. weight, Sec. III-A): no eigenvectors.
 
     Up to :data:`PAIRS_DENSE_MAX_N` robots the Laplacian of :class:`GraphState` (the same pairs,
-    weights and entries) and the single eigenvalue ``λ2`` by LAPACK ``dsyevr`` without vectors
-    (``scipy.linalg.eigh(L, subset_by_index=[1, 1], eigvals_only=True)``, without its argument
-    checks): about a third of the eigenpair solve at N = 40, for the value to round-off. Beyond
+    weights and entries), its tridiagonal form (LAPACK ``dsytrd``, orthogonal similarity) and the
+    single eigenvalue ``λ2`` of that by bisection (``dstebz``, absolute tolerance ``2·safmin``:
+    the most accurate it offers): what ``dsyevr`` does for one eigenvalue without vectors, minus
+    its scaling and workspace queries (measured ~25 % faster at N = 40, ``benchmarks/README.md``),
+    to round-off (≈ 1e-15·‖L‖, against ``eigvalsh`` in the tests). Beyond
     that, or where ``dsyevr`` reports failure, :func:`fiedler`. Clipped at 0 as
     :attr:`GraphState.lambda2`. For a quantity recorded, not controlled (a unicycle's centres,
     docs/design.md#unicycles). ``d2``: the squared distances of every pair ``i < j`` in
@@ -236,10 +243,9 @@ def lambda2_value(x: np.ndarray, R: float, sigma: float | None = None, d2: np.nd
         d2 = DenseGeometry(x).d2
     N = x.shape[0]
     L = _dense_laplacian(N, d2, R, sig)[0]
-    lwork, liwork = _syevr_lwork(N)
-    w, _, m, _, info = scipy.linalg.lapack.dsyevr(
-        L, compute_v=0, range="I", lower=1, il=2, iu=2, lwork=lwork, liwork=liwork
-    )
+    _, d, e, _, info = scipy.linalg.lapack.dsytrd(L, lower=1)
+    if info == 0:
+        m, w, _, _, info = scipy.linalg.lapack.dstebz(d, e, 3, 0.0, 0.0, 2, 2, _BISECT_TOL, "E")
     if info != 0 or m != 1:
         return fiedler(x, R, sig).lambda2
     return max(float(w[0]), 0.0) + 0.0

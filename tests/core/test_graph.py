@@ -339,13 +339,14 @@ def test_edge_sum_against_a_dense_oracle(data):
     np.testing.assert_allclose(edge_sum(i, j, c, D, diff, N), want, atol=1e-12, rtol=1e-12)
 
 
-@pytest.mark.parametrize("N, spread", [(2, 3.0), (7, 6.0), (40, 14.0), (40, 30.0), (70, 20.0)])
-def test_lambda2_value_against_a_dense_eigvalsh(N, spread):
+@pytest.mark.parametrize("N, spread, seed", [(2, 3.0, 0), (7, 6.0, 0), (40, 14.0, 0), (40, 10.0, 1), (40, 8.0, 2),
+                                             (40, 30.0, 0), (70, 20.0, 0)])
+def test_lambda2_value_against_a_dense_eigvalsh(N, spread, seed):
     """λ2 alone (no eigenvectors; dense for N ≤ 60, else the eigenpair path) against numpy
     ``eigvalsh`` of the Laplacian of eq. (weight) written out here, connected or not (spread 30:
     a disconnected team, λ2 = 0 up to round-off, clipped at 0)."""
     R = 4.0
-    x = np.random.default_rng(N).uniform(0.0, spread, size=(N, 2))
+    x = np.random.default_rng(N + 100 * seed).uniform(0.0, spread, size=(N, 2))
     sig = R**4 / math.log(2)
     d2 = ((x[:, None] - x[None]) ** 2).sum(-1)
     A = np.where(d2 <= R * R, np.expm1(np.clip(R * R - d2, 0.0, None) ** 2 / sig), 0.0)
