@@ -22,10 +22,11 @@ A pair out of range (``a_ij = 0``) exchanges nothing.
 
 One round is one compiled kernel, :func:`exchange` (Numba) over the graph's neighbour lists
 (:func:`neighbour_lists`, built once per control step), which the estimators call from their
-own compiled loops (:mod:`~conncbf.core.estimation.power`) or once per round through
-:meth:`Channel.laplacian`: a control step's 20 rounds are then a few microseconds each instead
-of some twenty NumPy calls each. The losses of all of a step's rounds are drawn in one call
-(:meth:`Channel.draws`), in the order a round-by-round draw would take them from the stream."""
+own compiled loops (:mod:`~conncbf.core.estimation.power`, :mod:`~conncbf.core.estimation.yang`);
+:meth:`Channel.laplacian` runs one round from Python. A control step's 20 rounds are then a few
+microseconds each instead of some twenty NumPy calls each. The losses of all of a step's rounds
+are drawn in one call (:meth:`Channel.draws`), in the order a round-by-round draw would take them
+from the stream."""
 
 from __future__ import annotations
 

@@ -278,12 +278,17 @@ def compile_rounds() -> None:
     """Compile (or load from Numba's cache) the estimators' kernels now: a sweep does it once
     before forking its runs, which inherit the compiled code instead of loading it each (≈ 0.6 s
     a process, measured under load)."""
+    from conncbf.core.estimation.yang import YangEstimator  # yang imports this module
+
     W = np.array([[0.0, 1.0], [1.0, 0.0]])
     rng = np.random.default_rng(0)
     est = PowerEstimator(rounds=1, warmup=0)
     est.reset(W, rng)
     est.update(W)
     est.estimate()
+    yang = YangEstimator(rounds=1, warmup=0)
+    yang.reset(W, rng)
+    yang.update(W)
     ch = Channel()
     ch.reset(2, 1, rng)
     ch.laplacian(W, np.zeros((2, 1)))

@@ -71,7 +71,9 @@ has modes ≥ −(k2 λ̄ + k3 + k1) (at z² ≥ 0), stable for ``τ < 2/(k2 λ�
 each robot's from its own gains (equal over the team on a perfect channel), recomputed every
 round (the robots would flood the max degree); a non-finite state resets the estimator (flag
 ``reset``). One sub-step is one round (one message exchange of ``(y, z, w)`` and the flood). State
-and gains are kept across control steps (warm start).
+and gains are kept across control steps (warm start). A control step's rounds (and the warm-up at
+reset) run in one compiled loop, :func:`yang_rounds`, on the graph's neighbour lists, as
+:func:`~conncbf.core.estimation.power.power_rounds` does.
 
 **Loss.** On a lossy channel (``comm.py``: an exchange counts in a round with probability
 ``(1 − p)²``) every Laplacian product is that of a random sub-graph with mean ``(1 − p)² L``, so the
@@ -92,9 +94,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
-from conncbf.core.estimation.comm import Channel
+from conncbf.core.estimation.comm import Channel, exchange, neighbour_lists
 from conncbf.core.estimation.power import check_rounds
 
 #: k3 = GAIN_FACTOR·k2·λ̃ (λ̃ the gain scale of the window, ≥ λ2): the equilibrium
@@ -112,6 +115,12 @@ GAMMA_FACTOR, KP_FACTOR, KI_FACTOR = 2.0, 6.0, 0.7
 WARMUP_PER_ROBOT = 400
 #: message width: y, z = (z¹, z², z³), w = (w¹, w², w³) and the max-flood of the Rayleigh quotient
 _WIDTH = 8
+#: the first _SUMMED columns (y, z, w) enter the round's Laplacian products, the last one its max-flood
+_SUMMED = 7
+#: at most this many loss draws (one per directed message per round) are held at once: the
+#: warm-up's rounds run in calls of at most ``_DRAWS // N²`` rounds (N = 40: 16000 rounds would be
+#: 205 MB of draws in one); the stream is consumed in the same order either way
+_DRAWS = 1 << 20
 #: a tracked variance of y at or below this fraction of the tracked mean(y²) gives no quotient
 _VAR_TINY = 1e-6
 #: a tracked z² below this (the equilibrium's is 1 − 1/GAIN_FACTOR = 1/3 at λ̃ = λ2) sends the
@@ -123,6 +132,88 @@ def fiedler_upper_bound(W: np.ndarray) -> float:
     """λ2 ≤ N/(N − 1)·min_i d_i (Fiedler 1973), d_i = Σ_j a_ij."""
     N = W.shape[0]
     return N / max(N - 1, 1) * float(W.sum(axis=1).min())
+
+
+@njit(cache=True, error_model="numpy")  # x/0 is ±inf or NaN as in NumPy (update then resets)
+def yang_rounds(W, X, lam_gain, k3, k1, gamma, heard, asked, k2, kp, ki, t, window, rounds,
+                buf, head, n_sent, U, loss, LS, nsum, nmax, deg):  # pragma: no cover - compiled
+    """``rounds`` rounds of the Euler-discretised dynamics (module docstring) on the graph ``W``, in
+    place on the robots' states: ``X`` (N, _WIDTH) their messages (y, z¹, z², z³, w¹, w², w³, the
+    flooded Rayleigh bound), ``lam_gain``, ``k3``, ``k1``, ``gamma`` their gains (rescheduled at
+    each window boundary as :meth:`YangEstimator.set_gains`), ``heard`` and ``asked`` the sums of
+    the heard fraction q̂ ("Loss"); the channel's ring and outputs as in
+    :func:`~conncbf.core.estimation.comm.exchange`. Each round computes what
+    :func:`fiedler_upper_bound`, :meth:`YangEstimator.rayleigh` and :meth:`YangEstimator.sub_step`
+    do, robot by robot. Returns ``(t, head, n_sent)`` after them.
+
+    The weighted degrees ``d_i = Σ_j a_ij`` are summed over the neighbour lists in increasing j (as
+    the round's own degree): on a perfect channel ``heard = asked`` exactly."""
+    N = X.shape[0]
+    ptr, idx, wt = neighbour_lists(W)
+    ok = np.empty(idx.size, dtype=np.bool_)
+    d_own = np.zeros(N)
+    for i in range(N):
+        for e in range(ptr[i], ptr[i + 1]):
+            d_own[i] += wt[e]
+    d_min, d_max = np.inf, 0.0
+    for i in range(N):
+        d_min = min(d_min, d_own[i])
+        d_max = max(d_max, d_own[i])
+    ub = N / max(N - 1, 1) * d_min  # λ2 ≤ N/(N − 1)·min_i d_i (Fiedler 1973)
+    lam_bar = 2.0 * d_max  # ≥ λ_N (Gershgorin): the sub-step's bound
+    r = 0
+    for _ in range(rounds):
+        # columns 0-6 summed, 7 (the Rayleigh bound) max-flooded
+        head, n_sent, r = exchange(ptr, idx, wt, X, _SUMMED, _SUMMED, _WIDTH, buf, head, n_sent, U, r, loss, ok,
+                                   LS, nsum, nmax, deg)
+        boundary = t % window == 0
+        for i in range(N):
+            heard[i] += deg[i]
+            asked[i] += d_own[i]
+            fl = X[i, 7]
+            nm = nmax[i, 7]
+            if nm > fl or nm != nm:  # np.maximum: NaN wins
+                fl = nm
+            y, z1, z2, z3 = X[i, 0], X[i, 1], X[i, 2], X[i, 3]
+            if boundary:
+                if t > 0:
+                    # the flooded max of the robots' Rayleigh quotients; the Fiedler bound where
+                    # there is none or where z² has fallen below Z_LOW (no equilibrium: k3 ≤ k2 λ2)
+                    lam = min(fl, ub) if (fl > 0.0 and z2 >= Z_LOW) else ub
+                    lam_gain[i] = lam
+                    k3[i] = GAIN_FACTOR * k2 * lam
+                    k1[i] = MEAN_FACTOR * k3[i]
+                    gamma[i] = GAMMA_FACTOR * k2 * lam
+                # the robot's own tracked Rayleigh quotient z³/(z² − (z¹)²) starts the flood
+                # (0: no value, a quotient is > 0)
+                den = z2 - z1 * z1
+                fl = 0.0
+                if den > _VAR_TINY * abs(z2) and z3 > 0.0:
+                    q = z3 / den
+                    if np.isfinite(q):
+                        fl = q
+            X[i, 7] = fl
+            # the sub-step: TAU_SAFETY · the smallest of the three Euler bounds at the robot's gains
+            a = gamma[i] + kp * lam_bar
+            b = min(2.0 / a, 2.0 / (k2 * lam_bar + k3[i] + k1[i]))
+            if ki > 0.0 and lam_bar > 0.0:
+                b = min(b, a / (ki * lam_bar) ** 2)
+            tau = TAU_SAFETY * b
+            # forward Euler of (ẏ, ż, ẇ) with α = (y, y², y (L y)), all from the round's start
+            Ly = LS[i, 0]
+            g = gamma[i]
+            dy = -k1[i] * z1 - k2 * Ly - k3[i] * (z2 - 1.0) * y
+            dz1 = g * (y - z1) - kp * LS[i, 1] + ki * LS[i, 4]
+            dz2 = g * (y * y - z2) - kp * LS[i, 2] + ki * LS[i, 5]
+            dz3 = g * (y * Ly - z3) - kp * LS[i, 3] + ki * LS[i, 6]
+            X[i, 0] = y + tau * dy
+            X[i, 1] = z1 + tau * dz1
+            X[i, 2] = z2 + tau * dz2
+            X[i, 3] = z3 + tau * dz3
+            for c in range(3):
+                X[i, 4 + c] += tau * (-ki * LS[i, 1 + c])
+        t += 1
+    return t, head, n_sent
 
 
 class YangEstimator:
@@ -148,7 +239,7 @@ class YangEstimator:
 
     def set_gains(self, lam: np.ndarray) -> None:
         """Each robot's ``k3, k1, γ`` from its gain scale ``λ̃_i`` (module docstring: "Gains")."""
-        self.lam_gain = np.asarray(lam, dtype=float)
+        self.lam_gain = np.array(lam, dtype=float)  # a copy: the rounds reschedule it in place
         self.k3 = GAIN_FACTOR * self.k2 * self.lam_gain
         self.k1 = MEAN_FACTOR * self.k3
         self.gamma = GAMMA_FACTOR * self.k2 * self.lam_gain
@@ -167,8 +258,7 @@ class YangEstimator:
         self.t = 0
         self._heard = np.zeros(N)  # Σ over rounds of Σ_j a_ij e_ij (the exchanges that went through)
         self._asked = np.zeros(N)  # Σ over rounds of Σ_j a_ij
-        for _ in range(WARMUP_PER_ROBOT * N if self.warmup is None else self.warmup):  # at rest, before step 0
-            self._round(W)
+        self._run(W, WARMUP_PER_ROBOT * N if self.warmup is None else self.warmup)  # at rest, before step 0
 
     def sub_step(self, W: np.ndarray) -> np.ndarray:
         """Each robot's Euler sub-step τ_i on this graph (module docstring: the three stability
@@ -203,40 +293,27 @@ class YangEstimator:
         gains = np.minimum(np.minimum(self.k3, self.k1), self.gamma)
         return bool((gains > self.k2 * self.heard() * bound).all())
 
-    def _round(self, W: np.ndarray) -> None:
-        X, ch = self._X, self.channel
-        LX = ch.laplacian(W, X, n_sum=7)  # columns 0-6 summed, 7 (the Rayleigh bound) max-flooded
-        self._heard += ch.degree
-        self._asked += W.sum(axis=1)
-        fl = X[:, 7]
-        np.maximum(fl, ch.neighbour_max[:, 7], out=fl)
-        if self.t % self.window == 0:
-            if self.t > 0:
-                # the flooded max of the robots' Rayleigh quotients; the Fiedler bound where there is
-                # none or where z² has fallen below Z_LOW (no equilibrium: k3 ≤ k2 λ2)
-                ub = fiedler_upper_bound(W)
-                keep = (fl > 0.0) & (X[:, 2] >= Z_LOW)
-                self.set_gains(np.where(keep, np.minimum(fl, ub), ub))
-            r = self.rayleigh()
-            fl[:] = np.where(np.isfinite(r), r, 0.0)  # 0: no value (a quotient is > 0)
-        tau = self.sub_step(W)
-        y, z = X[:, 0], X[:, 1:4]
-        Ly = LX[:, 0]
-        alpha = np.column_stack([y, y * y, y * Ly])
-        dy = -self.k1 * z[:, 0] - self.k2 * Ly - self.k3 * (z[:, 1] - 1.0) * y
-        dz = self.gamma[:, None] * (alpha - z) - self.kp * LX[:, 1:4] + self.ki * LX[:, 4:7]
-        dw = -self.ki * LX[:, 1:4]
-        X[:, 0] += tau * dy
-        X[:, 1:4] += tau[:, None] * dz
-        X[:, 4:7] += tau[:, None] * dw
-        self.t += 1
+    def _run(self, W: np.ndarray, rounds: int) -> None:
+        """``rounds`` rounds of :func:`yang_rounds` on ``W``, the losses of a call drawn at once
+        (:meth:`~conncbf.core.estimation.comm.Channel.draws`: the stream's order of a round-by-round
+        draw)."""
+        ch = self.channel
+        W = np.ascontiguousarray(W, dtype=float)
+        N = W.shape[0]
+        chunk = max(1, _DRAWS // max(N * N, 1)) if ch.loss > 0.0 else max(rounds, 1)
+        while rounds > 0:
+            n = min(rounds, chunk)
+            self.t, ch.head, ch.n_sent = yang_rounds(
+                W, self._X, self.lam_gain, self.k3, self.k1, self.gamma, self._heard, self._asked,
+                float(self.k2), float(self.kp), float(self.ki), self.t, self.window, n, ch.buf, ch.head, ch.n_sent,
+                ch.draws(n), ch.loss, ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
+            rounds -= n
 
     def update(self, W: np.ndarray) -> Estimate:
         link = W > 0.0
         flags = [topology_flags(self._link, link)]
         self._link = link
-        for _ in range(self.rounds):
-            self._round(W)
+        self._run(W, self.rounds)
         if not np.isfinite(self._X[:, :7]).all():
             self.reset(W, self._rng)
             flags.append("reset")
@@ -262,4 +339,4 @@ class YangEstimator:
                         join_flags(flags, "" if ok.all() else "no-norm"))
 
 
-__all__ = ["GAIN_FACTOR", "TAU_SAFETY", "WARMUP_PER_ROBOT", "YangEstimator", "fiedler_upper_bound"]
+__all__ = ["GAIN_FACTOR", "TAU_SAFETY", "WARMUP_PER_ROBOT", "YangEstimator", "fiedler_upper_bound", "yang_rounds"]

@@ -1,10 +1,12 @@
-"""Yang et al. 2010: the Euler sub-step against the spectral radius of the iteration matrices
-built here, the equilibrium and the convergence against dense eigen-solves, the gain check."""
+"""Yang et al. 2010: the compiled rounds against a NumPy oracle of one round, the Euler sub-step
+against the spectral radius of the iteration matrices built here, the equilibrium and the
+convergence against dense eigen-solves, the gain check."""
 
 import numpy as np
 import pytest
 
 from conncbf.core.estimation import Channel, YangEstimator
+from conncbf.core.estimation.yang import Z_LOW, fiedler_upper_bound
 from conncbf.core.layouts import random_connected
 from tests.core.estimation.test_power import R, fiedler_pair, weights
 
@@ -25,6 +27,62 @@ def at_fiedler_gains(W):
     est.reset(W, np.random.default_rng(0))
     est.set_gains(np.full(W.shape[0], lam2))
     return est, lam2
+
+
+def oracle_round(est, W):
+    """One round of the module docstring's dynamics in NumPy, the robots side by side: the exchange
+    of ``Channel.laplacian``, the heard fraction's sums, the max-flood of the Rayleigh quotient and
+    the gains rescheduled at a window boundary (``set_gains``, ``rayleigh``), then one forward Euler
+    step of ``(ẏ, ż, ẇ)`` at ``sub_step``."""
+    X, ch = est._X, est.channel
+    LX = ch.laplacian(W, X, n_sum=7)  # columns 0-6 summed, 7 (the Rayleigh bound) max-flooded
+    est._heard += ch.degree
+    est._asked += W.sum(axis=1)
+    fl = X[:, 7]
+    np.maximum(fl, ch.neighbour_max[:, 7], out=fl)
+    if est.t % est.window == 0:
+        if est.t > 0:
+            ub = fiedler_upper_bound(W)
+            keep = (fl > 0.0) & (X[:, 2] >= Z_LOW)
+            est.set_gains(np.where(keep, np.minimum(fl, ub), ub))
+        r = est.rayleigh()
+        fl[:] = np.where(np.isfinite(r), r, 0.0)
+    tau = est.sub_step(W)
+    y, z = X[:, 0], X[:, 1:4]
+    Ly = LX[:, 0]
+    alpha = np.column_stack([y, y * y, y * Ly])
+    dy = -est.k1 * z[:, 0] - est.k2 * Ly - est.k3 * (z[:, 1] - 1.0) * y
+    dz = est.gamma[:, None] * (alpha - z) - est.kp * LX[:, 1:4] + est.ki * LX[:, 4:7]
+    dw = -est.ki * LX[:, 1:4]
+    X[:, 0] += tau * dy
+    X[:, 1:4] += tau[:, None] * dz
+    X[:, 4:7] += tau[:, None] * dw
+    est.t += 1
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.1])
+def test_compiled_rounds_equal_the_oracle(loss):
+    """300 compiled rounds (15 control steps of 20, across window boundaries) against 300 rounds
+    of :func:`oracle_round` from the same seed on a random graph, N = 12: the states, the gains,
+    the heard fraction and the estimates agree to 1e-10 (the degrees are summed in a different
+    order: round-off only)."""
+    W = weights(random_connected(12, R, seed=5))
+    fast = YangEstimator(rounds=20, channel=Channel(loss, 0), warmup=0)
+    slow = YangEstimator(rounds=20, channel=Channel(loss, 0), warmup=0)
+    fast.reset(W, np.random.default_rng(7))
+    slow.reset(W, np.random.default_rng(7))
+    for _ in range(15):
+        e = fast.update(W)
+        for _ in range(20):
+            oracle_round(slow, W)
+    assert fast.t == slow.t == 300
+    np.testing.assert_allclose(fast._X, slow._X, rtol=0.0, atol=1e-10)
+    for a, b in ((fast.lam_gain, slow.lam_gain), (fast.k3, slow.k3), (fast.k1, slow.k1),
+                 (fast.gamma, slow.gamma), (fast.heard(), slow.heard())):
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=0.0)
+    np.testing.assert_allclose(e.lambda2, slow.estimate().lambda2, rtol=1e-10, atol=0.0)
+    if loss > 0.0:
+        assert (fast.heard() < 1.0).all()  # the losses were drawn and applied
 
 
 def test_sub_step_makes_the_consensus_and_y_iterations_stable(graph):
