@@ -241,9 +241,17 @@ def compose(overrides: list[str] | None = None) -> DictConfig:
 
 
 def compose_many(override_sets: list[list[str]]) -> list[DictConfig]:
-    """Compose one config per override list, inside a single Hydra initialisation."""
+    """Compose one config per override list, inside a single Hydra initialisation. Each list is
+    checked first (:func:`~conncbf.pipeline.overrides.check_overrides`): what Hydra would accept
+    silently -- ``paper=<typo>`` composes the defaults, as the group is optional -- is a one-line
+    :class:`~conncbf.errors.ConnCBFError` here too, not only on the command line."""
     from hydra import compose as _compose
     from hydra import initialize_config_module
+
+    from conncbf.pipeline.overrides import check_overrides
+
+    for o in override_sets:
+        check_overrides([v for v in o if not v.lstrip("+~").startswith("hydra")])
 
     with initialize_config_module(config_module="conncbf.conf", version_base="1.3"):
         return [_compose(config_name="config", overrides=list(o)) for o in override_sets]

@@ -323,3 +323,12 @@ def test_estimator_and_comm_at_defaults_leave_the_hash_as_before_they_existed():
     assert config_hash(compose(["estimator.kind=power"])) != config_hash(base)
     assert config_hash(compose(["comm.loss=0.05"])) != config_hash(base)
     assert "estimator" in science_dict(compose(["estimator.rounds=5"]))
+
+
+@pytest.mark.parametrize("overrides", [["paper=disgregative_10"], ["robots.n=5", "paper=coverage"]])
+def test_the_python_compose_refuses_an_unknown_experiment(overrides):
+    """``compose`` (the Python API) refuses ``paper=<typo>`` as the CLI does: the group is
+    optional, so Hydra alone would compose the defaults (a consensus of 4 robots) silently."""
+    with pytest.raises(ConnCBFError, match=r"paper=\w+: unknown experiment; available: .*disgregative_40"):
+        compose(overrides)
+    assert compose(["paper=disgregative_40"]).robots.n == 40
