@@ -12,8 +12,8 @@ OmegaConf checks types against these dataclasses when a config is composed;
 which raise :class:`~conncbf.errors.ParameterError` naming the key and the allowed range: each
 key is range-checked once, where the library defines it. The other concerns live beside this
 module: :mod:`~conncbf.pipeline.build` (config -> :class:`~conncbf.pipeline.build.RunSpec`),
-:mod:`~conncbf.pipeline.preflight` (size and time estimates), :mod:`~conncbf.pipeline.overrides`
-(override checks).
+:mod:`~conncbf.pipeline.preflight` (size and time estimates). The override checks
+(:func:`check_overrides`) are here, run by every composition.
 """
 
 from __future__ import annotations
@@ -242,13 +242,11 @@ def compose(overrides: list[str] | None = None) -> DictConfig:
 
 def compose_many(override_sets: list[list[str]]) -> list[DictConfig]:
     """Compose one config per override list, inside a single Hydra initialisation. Each list is
-    checked first (:func:`~conncbf.pipeline.overrides.check_overrides`): what Hydra would accept
+    checked first (:func:`check_overrides`): what Hydra would accept
     silently -- ``paper=<typo>`` composes the defaults, as the group is optional -- is a one-line
     :class:`~conncbf.errors.ConnCBFError` here too, not only on the command line."""
     from hydra import compose as _compose
     from hydra import initialize_config_module
-
-    from conncbf.pipeline.overrides import check_overrides
 
     for o in override_sets:
         check_overrides([v for v in o if not v.lstrip("+~").startswith("hydra")])
@@ -281,3 +279,42 @@ def paper_configs() -> list[str]:
                   if p.name.endswith(".yaml"))
 
 
+def check_overrides(overrides: list[str]) -> None:
+    """Refuse what Hydra would accept silently (one line, :class:`~conncbf.errors.ConnCBFError`):
+
+    * ``paper=<name>`` naming no experiment (the group is optional, so Hydra ignores a typo);
+    * ``+key=value`` / ``++key=value`` adding a key the structured schema does not have
+      (``+`` opens the closed schema: the run would go on, with a changed hash, doing nothing).
+    """
+    import difflib
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from conncbf.errors import ConnCBFError
+
+    schema = OmegaConf.structured(Config)
+    for o in OverridesParser.create().parse_overrides(overrides=list(overrides)):
+        key = o.get_key_element().lstrip("+~")
+        if key.startswith("hydra"):
+            continue
+        if key == "paper" and o.value() is not None and not o.is_delete():
+            names = paper_configs()
+            vals = list(o.sweep_string_iterator()) if o.is_sweep_override() else [o.get_value_element_as_str()]
+            for v in vals:
+                if v not in names and v != "null":
+                    raise ConnCBFError(f"paper={v}: unknown experiment; available: {', '.join(names)}")
+        if not (o.is_add() or o.is_force_add()) or key in config_groups():
+            continue
+        node: Any = schema
+        for i, part in enumerate(key.split(".")):
+            if not OmegaConf.is_dict(node):
+                break  # below a list or a leaf: Hydra itself reports it
+            typ = OmegaConf.get_type(node)
+            if part not in node:
+                if typ is dict:  # an open mapping (none in the schema today)
+                    break
+                where = ".".join(key.split(".")[:i])
+                close = difflib.get_close_matches(part, [str(k) for k in node], n=1)
+                hint = f" (did you mean {where + '.' if where else ''}{close[0]}?)" if close else ""
+                raise ConnCBFError(f"{key}: no such key in the config{hint}; `+` cannot add keys to its schema")
+            node = node[part]

@@ -153,7 +153,7 @@ def check_sweep_overrides(overrides: list[str]) -> str | None:
     option when the overrides choose one (else None)."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from conncbf.pipeline.overrides import check_overrides
+    from conncbf.pipeline.config import check_overrides
 
     launcher = None
     for o in OverridesParser.create().parse_overrides(overrides=list(overrides)):
@@ -517,9 +517,9 @@ def _launch_forked(plan: SweepPlan, todo: list[Job], results: dict[str, RunResul
     import sys
 
     if any(OmegaConf.select(j.cfg, "estimator.kind", default="exact") != "exact" for j in todo):
-        from conncbf.core.estimation.power import compile_rounds
+        from conncbf.core import estimation
 
-        compile_rounds()  # once here: every forked child inherits the compiled kernels
+        estimation.compile_rounds()  # once here: every forked child inherits the compiled kernels
     queue = list(todo)
     running: dict[int, tuple[Job, int]] = {}
     parent = os.getpid()

@@ -159,8 +159,7 @@ def test_plus_a_config_group_is_not_a_key():
     """`+studies=<preset>` adds a defaults entry of the experiments' `studies` group (how
     `conncbf study` launches its preset): the unknown-key check must let it through, and the
     preset's sweep axes must compose."""
-    from conncbf.pipeline.config import compose, config_groups
-    from conncbf.pipeline.overrides import check_overrides
+    from conncbf.pipeline.config import check_overrides, compose, config_groups
 
     assert "studies" in config_groups() and "paper" in config_groups()
     check_overrides(["+studies=global_vs_local"])  # raises ConnCBFError if taken for a key

@@ -430,10 +430,10 @@ def test_the_estimate_follows_the_measured_per_step_costs():
 def test_the_estimators_kernels_are_compiled_once_before_the_runs_fork(in_tmp, monkeypatch, kind, calls):
     """A sweep with an estimator compiles its kernels in the parent (the forked runs inherit
     them), once for all its runs; one without an estimator does not."""
-    from conncbf.core.estimation import power
+    from conncbf.core import estimation
 
     seen = []
-    monkeypatch.setattr(power, "compile_rounds", lambda: seen.append(1))
+    monkeypatch.setattr(estimation, "compile_rounds", lambda: seen.append(1))
     r = runner.invoke(app, ["sweep", *SHORT, f"estimator.kind={kind}", "seed=1,2", "-j", "1", "--no-progress"])
     assert r.exit_code == 0, r.output
     assert len(seen) == calls

@@ -18,6 +18,27 @@ from conncbf.core.estimation.params import ESTIMATORS, CommParams, EstimatorPara
 from conncbf.core.estimation.power import PowerEstimator
 from conncbf.core.estimation.yang import YangEstimator
 
+
+def compile_rounds() -> None:
+    """Compile (or load from Numba's cache) the estimators' kernels now: a sweep does it once
+    before forking its runs, which inherit the compiled code instead of loading it each (≈ 0.6 s
+    a process, measured under load)."""
+    import numpy as np
+
+    from conncbf.core.estimation.base import _pair_quotients
+
+    W = np.array([[0.0, 1.0], [1.0, 0.0]])
+    rng = np.random.default_rng(0)
+    for est in (PowerEstimator(rounds=1, warmup=0), YangEstimator(rounds=1, warmup=0)):
+        est.reset(W, rng)
+        est.update(W)
+        est.estimate()
+    ch = Channel()
+    ch.reset(2, 1, rng)
+    ch.laplacian(W, np.zeros((2, 1)))
+    _pair_quotients(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.ones(2), 2)
+
+
 __all__ = ["ESTIMATORS", "Channel", "CommParams", "Estimate", "Estimator", "EstimatorParams", "PowerEstimator",
-           "YangEstimator", "adjacency", "check_comm", "estimated_gradient", "exact_estimate", "make_estimator",
+           "YangEstimator", "adjacency", "check_comm", "compile_rounds", "estimated_gradient", "exact_estimate", "make_estimator",
            "neighbourhood_quotients"]

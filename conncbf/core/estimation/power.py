@@ -59,7 +59,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from conncbf.core.estimation.base import Estimate, _pair_quotients, join_flags, topology_flags
+from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
 from conncbf.core.estimation.comm import Channel, exchange, neighbour_lists
 from conncbf.errors import ParameterError, check_positive
 
@@ -274,25 +274,4 @@ class PowerEstimator:
         return Estimate(lam, v, None, join_flags(flags, "" if ok else "no-norm"))
 
 
-def compile_rounds() -> None:
-    """Compile (or load from Numba's cache) the estimators' kernels now: a sweep does it once
-    before forking its runs, which inherit the compiled code instead of loading it each (≈ 0.6 s
-    a process, measured under load)."""
-    from conncbf.core.estimation.yang import YangEstimator  # yang imports this module
-
-    W = np.array([[0.0, 1.0], [1.0, 0.0]])
-    rng = np.random.default_rng(0)
-    est = PowerEstimator(rounds=1, warmup=0)
-    est.reset(W, rng)
-    est.update(W)
-    est.estimate()
-    yang = YangEstimator(rounds=1, warmup=0)
-    yang.reset(W, rng)
-    yang.update(W)
-    ch = Channel()
-    ch.reset(2, 1, rng)
-    ch.laplacian(W, np.zeros((2, 1)))
-    _pair_quotients(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.ones(2), 2)
-
-
-__all__ = ["DEFLATE_LOG", "PowerEstimator", "check_rounds", "compile_rounds", "power_rounds"]
+__all__ = ["DEFLATE_LOG", "PowerEstimator", "check_rounds", "power_rounds"]
