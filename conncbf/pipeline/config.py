@@ -215,14 +215,37 @@ _DEFAULT_GROUPS = {"estimator": dataclasses.asdict(EstimatorParams()), "comm": d
 
 #: Keys that do not change a run's results (excluded from the config hash).
 NON_SCIENCE_KEYS = ("output", "checks")
+#: the estimator kind that reads no message and no ``estimator`` key but ``kind`` (the dense eigen-solve)
+EXACT = "exact"
 
 
 def science_dict(cfg: DictConfig) -> dict:
-    """The resolved config minus keys that cannot change the results (output paths...)."""
+    """The resolved config minus keys that cannot change the results: the run's identity.
+
+    Left out:
+
+    * :data:`NON_SCIENCE_KEYS` (output paths and flags, pre-run check overrides);
+    * with ``estimator.kind=exact``, the ``comm`` group and every ``estimator`` key but ``kind``
+      (``rounds``, ``margin``, ``margin_mode``): the exact kind is the dense eigen-solve, with no
+      estimator object and no message (:func:`conncbf.core.estimation.make_estimator` returns None
+      and never builds a channel), and the filter reads ``estimate_margin`` and ``margin_mode``
+      only from a decentralized estimate (:class:`~conncbf.core.control.SafetyFilter`: the
+      estimated rows, the robots' beliefs and the estimated sampled-data check, all behind
+      ``estimator is not None``). So exact runs that differ only in those keys are the same run
+      (they are still range-checked by :func:`~conncbf.pipeline.build.build`), and a sweep runs
+      them once (:mod:`conncbf.pipeline.sweep`);
+    * then the ``estimator`` and ``comm`` groups when they equal their defaults (an exact run's
+      always do after the rule above): at its defaults a group is the filter as it was before the
+      group existed, so the hash is the one it had then.
+    """
     d = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(d, dict)
     for k in NON_SCIENCE_KEYS:
         d.pop(k, None)
+    est = d.get("estimator", {})
+    if isinstance(est, dict) and est.get("kind", EXACT) == EXACT:  # no group: build() makes it exact too
+        d["estimator"] = {**_DEFAULT_GROUPS["estimator"], "kind": EXACT}
+        d["comm"] = dict(_DEFAULT_GROUPS["comm"])
     for k, default in _DEFAULT_GROUPS.items():
         if d.get(k) == default:
             d.pop(k)  # at its defaults the group is the filter as it was before the group existed

@@ -332,3 +332,26 @@ def test_the_python_compose_refuses_an_unknown_experiment(overrides):
     with pytest.raises(ConnCBFError, match=r"paper=\w+: unknown experiment; available: .*disgregative_40"):
         compose(overrides)
     assert compose(["paper=disgregative_40"]).robots.n == 40
+
+
+    assert config_hash(compose(["estimator.kind=power", "comm.loss=0.05"])) != config_hash(compose(["estimator.kind=power"]))
+    assert "estimator" in science_dict(compose(["estimator.kind=power", "estimator.rounds=5"]))
+
+
+def test_keys_an_exact_run_does_not_read_are_not_its_identity():
+    """estimator.kind=exact reads no message and no estimator key but kind: its comm group and
+    estimator.rounds/margin/margin_mode leave the hash (and the science config) as plain exact's;
+    an estimator that reads them keeps them."""
+    a, b, c, p, q, r = compose_many([
+        ["estimator.kind=exact"],
+        ["estimator.kind=exact", "comm.loss=0.05", "estimator.rounds=7"],
+        ["estimator.margin=0.02", "estimator.margin_mode=bound", "comm.delay=3", "seed=0"],
+        ["estimator.kind=power"], ["estimator.kind=power", "comm.loss=0.05"], ["estimator.kind=power", "estimator.margin=0.02"],
+    ])
+    assert config_hash(a) == config_hash(b) == config_hash(c) == config_hash(compose([]))
+    assert science_dict(b) == science_dict(a) and "comm" not in science_dict(b) and "estimator" not in science_dict(b)
+    assert len({config_hash(p), config_hash(q), config_hash(r)}) == 3
+    assert science_dict(q)["comm"]["loss"] == 0.05
+    # not read is not unchecked: an exact run's bad value still fails its build
+    with pytest.raises(ParameterError):
+        build(compose(["estimator.kind=exact", "comm.loss=2"]))
