@@ -219,8 +219,29 @@ NON_SCIENCE_KEYS = ("output", "checks")
 EXACT = "exact"
 
 
+def _drop_default_groups(d: dict) -> dict:
+    for k, default in _DEFAULT_GROUPS.items():
+        if d.get(k) == default:
+            d.pop(k)  # at its defaults the group is the filter as it was before the group existed
+    return d
+
+
+def recorded_config(cfg: DictConfig) -> dict:
+    """The config a run's manifest records (``config``, with ``output`` added by the runner): the
+    resolved config minus :data:`NON_SCIENCE_KEYS` and minus the ``estimator`` and ``comm`` groups
+    when they equal their defaults. It keeps what :func:`science_dict` leaves out of an exact run
+    (its ``comm`` group, its ``estimator`` keys), so a run records every value it was given: the
+    reports and ``--where`` read a run's swept values there."""
+    d = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(d, dict)
+    for k in NON_SCIENCE_KEYS:
+        d.pop(k, None)
+    return _drop_default_groups(d)
+
+
 def science_dict(cfg: DictConfig) -> dict:
-    """The resolved config minus keys that cannot change the results: the run's identity.
+    """The resolved config minus keys that cannot change the results: the run's identity, the
+    input of :func:`config_hash`.
 
     Left out:
 
@@ -232,11 +253,13 @@ def science_dict(cfg: DictConfig) -> dict:
       only from a decentralized estimate (:class:`~conncbf.core.control.SafetyFilter`: the
       estimated rows, the robots' beliefs and the estimated sampled-data check, all behind
       ``estimator is not None``). So exact runs that differ only in those keys are the same run
-      (they are still range-checked by :func:`~conncbf.pipeline.build.build`), and a sweep runs
-      them once (:mod:`conncbf.pipeline.sweep`);
+      (the keys are still range-checked by :func:`~conncbf.pipeline.build.build`), and a sweep
+      runs them once (:mod:`conncbf.pipeline.sweep`);
     * then the ``estimator`` and ``comm`` groups when they equal their defaults (an exact run's
       always do after the rule above): at its defaults a group is the filter as it was before the
       group existed, so the hash is the one it had then.
+
+    :func:`recorded_config` is this without the exact rule (what a manifest records).
     """
     d = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(d, dict)
@@ -246,10 +269,7 @@ def science_dict(cfg: DictConfig) -> dict:
     if isinstance(est, dict) and est.get("kind", EXACT) == EXACT:  # no group: build() makes it exact too
         d["estimator"] = {**_DEFAULT_GROUPS["estimator"], "kind": EXACT}
         d["comm"] = dict(_DEFAULT_GROUPS["comm"])
-    for k, default in _DEFAULT_GROUPS.items():
-        if d.get(k) == default:
-            d.pop(k)  # at its defaults the group is the filter as it was before the group existed
-    return d
+    return _drop_default_groups(d)
 
 
 def config_hash(cfg: DictConfig) -> str:

@@ -21,7 +21,7 @@ from conncbf.core.sim import simulate
 from conncbf.errors import ConnCBFError
 from conncbf.pipeline.atomic import atomic_write_bytes
 from conncbf.pipeline.build import RunSpec, build, config_warnings
-from conncbf.pipeline.config import config_hash, science_dict
+from conncbf.pipeline.config import config_hash, recorded_config
 from conncbf.pipeline.locks import LockedError, locked
 from conncbf.pipeline.manifest import (
     base_manifest,
@@ -131,7 +131,7 @@ def mark_failed(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str
                 return old
             if old is None or not lock:
                 try:
-                    config = science_dict(cfg)
+                    config = recorded_config(cfg)
                     config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
                     h = config_hash(cfg)
                 except Exception:  # the config itself may be what failed: record what is known
@@ -167,7 +167,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], 
     _remove_data_files(run_dir)  # stale files (and stream parts) of an interrupted or failed attempt
     if save_config:
         save_job_config(run_dir, cfg, overrides)
-    config = science_dict(cfg)
+    config = recorded_config(cfg)
     config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
     m = base_manifest(run_id, config, h, overrides)
     try:

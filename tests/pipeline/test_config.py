@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 from conncbf import FilterParams
 from conncbf.errors import ConnCBFError, ParameterError
 from conncbf.pipeline.build import build
-from conncbf.pipeline.config import compose, compose_many, config_hash, science_dict
+from conncbf.pipeline.config import compose, compose_many, config_hash, recorded_config, science_dict
 
 #: The CLI defaults of the filter group (conf/filter/default.yaml at 0c2711e, plus crossing and
 #: discrete, docs/design.md#eigenvalue-crossings and #sampled-data-check, and solver, docs/design.md#solvers), written out.
@@ -352,6 +352,9 @@ def test_keys_an_exact_run_does_not_read_are_not_its_identity():
     assert science_dict(b) == science_dict(a) and "comm" not in science_dict(b) and "estimator" not in science_dict(b)
     assert len({config_hash(p), config_hash(q), config_hash(r)}) == 3
     assert science_dict(q)["comm"]["loss"] == 0.05
+    # the manifest records every value an exact run was given (the reports read swept values there)
+    assert recorded_config(b)["comm"]["loss"] == 0.05 and recorded_config(b)["estimator"]["rounds"] == 7
+    assert "comm" not in recorded_config(a) and "estimator" not in recorded_config(a)
     # not read is not unchecked: an exact run's bad value still fails its build
     with pytest.raises(ParameterError):
         build(compose(["estimator.kind=exact", "comm.loss=2"]))

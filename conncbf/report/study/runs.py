@@ -197,7 +197,7 @@ def paper_differences(paths: Runs | list[RunData]) -> dict[str, list[str]]:
     """``{run dir: [differing config keys]}`` for completed runs named as a paper experiment whose
     science config differs from the stored experiment (``paper=<name>`` composed)."""
     from conncbf.paper import EXPERIMENTS
-    from conncbf.pipeline.config import compose_many, science_dict
+    from conncbf.pipeline.config import compose_many, recorded_config
     from conncbf.report.loading import read_runs
 
     # a run written by the runner records its overrides; manifests without them (fabricated or
@@ -206,7 +206,7 @@ def paper_differences(paths: Runs | list[RunData]) -> dict[str, list[str]]:
     names = sorted({r.experiment for r in runs})
     if not names:
         return {}
-    ref = {n: _flat(science_dict(c)) for n, c in zip(names, compose_many([[f"paper={n}"] for n in names]))}
+    ref = {n: _flat(recorded_config(c)) for n, c in zip(names, compose_many([[f"paper={n}"] for n in names]))}
     out = {}
     for r in runs:
         got = _flat({k: v for k, v in r.config.items() if k != "output"})
