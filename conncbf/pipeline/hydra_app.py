@@ -11,6 +11,7 @@ once and runs it itself.
 from __future__ import annotations
 
 import itertools
+import json
 import logging
 import os
 import threading
@@ -68,6 +69,17 @@ def watch_parent(parent: int | None = None, interval_s: float = 0.5) -> bool:
     return True
 
 
+def is_copy(sweep_dir: Path, subdir: str) -> bool:
+    """Is the job in ``subdir`` of the sweep a copy (``sweep.json``'s ``same_as``: the same config
+    hash as an earlier job, :func:`conncbf.pipeline.sweep.run_sweep`)? A copy is not run."""
+    try:
+        meta = json.loads((sweep_dir / "sweep.json").read_bytes())
+    except (OSError, ValueError):
+        return False
+    same = meta.get("same_as") if isinstance(meta, dict) else None
+    return isinstance(same, dict) and subdir in same
+
+
 @hydra.main(config_path="pkg://conncbf.conf", config_name="config", version_base="1.3")
 def hydra_main(cfg: DictConfig) -> str:
     watch_parent()
@@ -75,6 +87,8 @@ def hydra_main(cfg: DictConfig) -> str:
     run_dir = Path(hc.runtime.output_dir)
     if hc.mode == RunMode.MULTIRUN:
         run_id = f"{cfg.output.sweep_id}/{hc.sweep.subdir}".rstrip("/")
+        if is_copy(Path(str(cfg.output.root)) / str(cfg.output.sweep_id), str(hc.sweep.subdir)):
+            return "copy"  # the same run as an earlier job: the sweep's process copies it after the launch
     else:
         run_id = str(cfg.output.run_id)
     try:  # never write outside the results root (check_folder_names refused such sweeps already)

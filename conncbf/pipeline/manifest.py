@@ -252,4 +252,5 @@ def base_manifest(run_id: str, config: dict, config_hash: str | None, overrides:
         "summary": None,
         "files": [],
         "checksums": {},
+        "same_as": None,  # a sweep's copy: the run_id of the run whose results these are (conncbf.pipeline.runner.copy_run)
     }

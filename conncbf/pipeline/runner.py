@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import shutil
 import time
 import traceback
@@ -19,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from conncbf.core.record import StepRecord
 from conncbf.core.sim import simulate
 from conncbf.errors import ConnCBFError
-from conncbf.pipeline.atomic import atomic_write_bytes
+from conncbf.pipeline.atomic import atomic_path, atomic_write_bytes
 from conncbf.pipeline.build import RunSpec, build, config_warnings
 from conncbf.pipeline.config import config_hash, recorded_config
 from conncbf.pipeline.locks import LockedError, locked
@@ -144,6 +145,77 @@ def mark_failed(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str
     except Exception as e:  # no folder, no disk, held elsewhere: the caller still reports `error`
         log.error(f"{run_dir}: run failed ({error}); its manifest could not be written: {type(e).__name__}: {e}")
     return m
+
+
+#: the statuses a copy takes over from its source with the source's data files
+COPIED = ("completed", "stopped")
+
+
+def copy_run(src_dir: Path, cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], *,
+             save_config: bool = False) -> dict:
+    """Make ``run_dir`` the same run as the one in ``src_dir`` (a sweep's job whose config hash is
+    the source's: :mod:`conncbf.pipeline.sweep` runs such jobs once); return its manifest.
+
+    A ``completed`` or ``stopped`` source: its data files are hard-linked into ``run_dir`` (copied
+    where a link cannot be made), each through a temporary name, and ``run_dir`` gets a manifest of
+    its own: its ``run_id``, ``overrides`` and ``config`` (:func:`recorded_config`, with its
+    ``output``), ``same_as`` the source's run_id, everything else (status, summary, files,
+    checksums, wall_s, started, host...) the source's. A ``running`` manifest (this process) is
+    written before the first file and the final one after the last, so an interruption leaves a
+    copy that reads ``interrupted``, never one that reads complete. A ``failed`` source: ``run_dir``
+    is recorded ``failed`` with the source's error (``--resume`` reruns the source, then copies
+    it). Any other source (interrupted, running, corrupt, absent): nothing is written and
+    ``{"status": "not started", "error": ...}`` is returned. Like :func:`execute`, never raises
+    for the copy's own trouble, and a folder another process holds is ``locked``.
+    """
+    run_dir, src_dir = Path(run_dir), Path(src_dir)
+    try:
+        src = read_manifest(src_dir)
+        st, problem = run_status(src, src_dir, deep=False) if src is not None else ("not started", None)
+    except (ConnCBFError, OSError) as e:
+        src, st, problem = None, "corrupt", str(e)
+    src_id = str((src or {}).get("same_as") or (src or {}).get("run_id") or src_dir.name)
+    h = config_hash(cfg)
+    if src is not None and src.get("config_hash") != h:
+        st, problem = "changed", f"{src_dir} holds another config's run"
+    if src is None or st not in (*COPIED, "failed"):
+        why = f": {problem}" if problem else ""
+        return {"run_id": run_id, "status": "not started", "error": f"the same run as {src_id}, which is {st}{why}"}
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with locked(run_dir, "run"):
+            if is_complete(run_dir, h):
+                m = read_manifest(run_dir)
+                assert m is not None
+                return {**m, "status": "skipped"}
+            _remove_data_files(run_dir)
+            if save_config:
+                save_job_config(run_dir, cfg, overrides)
+            config = recorded_config(cfg)
+            config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
+            own = {"run_id": run_id, "overrides": list(overrides), "config": config, "same_as": src_id}
+            if st == "failed":
+                m = {**src, **own, "files": [], "checksums": {},
+                     "error": f"the same run as {src_id}, which failed: {src.get('error')}"}
+                write_manifest(run_dir, m)
+                return m
+            write_manifest(run_dir, {**base_manifest(run_id, config, h, overrides), "same_as": src_id})
+            for name in src.get("files") or []:
+                if Path(name).name != name or name.startswith("."):
+                    raise ConnCBFError(f"{src_dir}: data file {name!r} is not a plain name")
+                with atomic_path(run_dir / name) as tmp:
+                    try:
+                        os.link(src_dir / name, tmp)
+                    except OSError:  # another file system, or links not allowed: a copy
+                        shutil.copyfile(src_dir / name, tmp)
+            m = {**src, **own}
+            write_manifest(run_dir, m)
+            return m
+    except LockedError as e:
+        return {"run_id": run_id, "status": "locked", "error": str(e)}
+    except Exception as e:
+        why = _oserror(e) if isinstance(e, OSError) else f"{type(e).__name__}: {e}"
+        return mark_failed(cfg, run_dir, run_id, overrides, f"copying the run {src_id}: {why}")
 
 
 def save_job_config(run_dir: Path, cfg: DictConfig, overrides: list[str]) -> None:

@@ -75,10 +75,18 @@ class Job:
     config_hash: str
     prior: str = "not started"  # what the folder held before the launch (runner.prior_state)
     spec: Any = None  # RunSpec, built for the jobs that run
+    #: the first job of the plan with this job's config hash, when that is not this job: this job
+    #: is a copy of it (runner.copy_run), never run itself
+    same_as: Job | None = None
 
     @property
     def todo(self) -> bool:
         return self.prior not in ("completed", "stopped")
+
+    @property
+    def runs(self) -> bool:
+        """Will this job be executed (not complete yet, and no copy)?"""
+        return self.todo and self.same_as is None
 
 
 @dataclass
@@ -92,6 +100,20 @@ class SweepPlan:
     n_jobs: int
     notes: list[str] = field(default_factory=list)  # said before the launch (warnings, caps, resume)
     resumed: bool = False
+
+    @property
+    def copies(self) -> list[Job]:
+        """The jobs that are the same run as an earlier job of the plan (equal config hash)."""
+        return [j for j in self.jobs if j.same_as is not None]
+
+    def start_line(self) -> str:
+        """``sweep ID: n runs (k the same as another: run once)[ (r to run, c to copy)], how → folder``."""
+        k = len(self.copies)
+        runs, copies = sum(j.runs for j in self.jobs), sum(j.todo and j.same_as is not None for j in self.jobs)
+        how = f", {self.n_jobs} at a time" if self.launcher in (None, "joblib") else f", hydra/launcher={self.launcher}"
+        left = f" ({runs} to run" + (f", {copies} to copy" if copies else "") + ")" if self.resumed else ""
+        same = f" ({k} the same as another: run once)" if k else ""
+        return f"sweep {self.sweep_id}: {len(self.jobs)} runs{same}{left}{how} → {self.sweep_dir}"
 
 
 @dataclass
@@ -330,6 +352,11 @@ def plan_sweep(overrides: list[str], jobs: int, resume: str | None = None, sweep
         h = config_hash(cfg)  # resolves every value: a missing ${oc.env:...} is named here
         plan_jobs.append(Job(list(combo), subdir, sweep_dir / subdir, f"{sweep_id}/{subdir}".rstrip("/"), cfg, h))
     _check_paths(root, sweep_dir, plan_jobs)
+    first: dict[str, Job] = {}
+    for j in plan_jobs:  # one config, one run: the first job of each hash runs, the others copy it
+        src = first.setdefault(j.config_hash, j)
+        if src is not j:
+            j.same_as = src
     notes: list[str] = []
     warned: Counter[str] = Counter()
     for j in plan_jobs:
@@ -345,7 +372,7 @@ def plan_sweep(overrides: list[str], jobs: int, resume: str | None = None, sweep
         warned.update(config_warnings(j.spec))
     for w, n in warned.items():
         notes.append("warning: " + w + (f" ({n} of {len(combos)} jobs)" if len(combos) > 1 else ""))
-    todo = [j for j in plan_jobs if j.todo]
+    todo = [j for j in plan_jobs if j.runs]  # the runs that execute (copies take no simulation)
     if launcher in (None, "joblib"):
         n_jobs, note = usable_jobs(jobs, len(todo))
         if note:
@@ -356,20 +383,27 @@ def plan_sweep(overrides: list[str], jobs: int, resume: str | None = None, sweep
     line = estimate_line(longest.cfg) if longest is not None else None
     if line:
         total = sum(run_estimate(j.cfg)[1] for j in todo) / n_jobs
-        notes.append(f"note: {line} (the longest of {len(todo)} runs; all in about {total / 60:.2g} min at "
-                     f"{n_jobs} at a time)")
+        notes.append(f"note: {line} (the longest of {len(todo)} runs that execute; all in about {total / 60:.2g} min "
+                     f"at {n_jobs} at a time)")
     if resume:
         notes.append(resume_line(plan_jobs))
     return SweepPlan(sweep_id, sweep_dir, root, overrides, plan_jobs, launcher, n_jobs, notes, bool(resume))
 
 
 def resume_line(jobs: list[Job]) -> str:
-    """``resume: skipping k of n runs (complete or stopped); rerunning n-k (failed a, ...)``."""
-    again = Counter(j.prior for j in jobs if j.todo)
-    done = len(jobs) - sum(again.values())
-    detail = ", ".join(f"{k} {v}" for k, v in sorted(again.items()))
+    """``resume: skipping k of n runs (complete or stopped); rerunning r (failed a, ...)[; copying c
+    (not started b, ...)]``: the copies are the jobs made again from the run they are the same as."""
+    again = Counter(j.prior for j in jobs if j.runs)
+    copy = Counter(j.prior for j in jobs if j.todo and not j.runs)
+    done = len(jobs) - sum(again.values()) - sum(copy.values())
+
+    def detail(c: Counter[str]) -> str:
+        d = ", ".join(f"{k} {v}" for k, v in sorted(c.items()))
+        return f" ({d})" if d else ""
+
     return (f"resume: skipping {done} of {len(jobs)} runs (complete or stopped); rerunning "
-            f"{sum(again.values())}" + (f" ({detail})" if detail else ""))
+            f"{sum(again.values())}{detail(again)}"
+            + (f"; copying {sum(copy.values())}{detail(copy)}" if copy else ""))
 
 
 # ------------------------------------------------------------------------------------- launch
@@ -394,30 +428,44 @@ def run_sweep(overrides: list[str], jobs: int, resume: str | None = None, sweep_
     for n in plan.notes:
         say(n)
     todo = [j for j in plan.jobs if j.todo]
+    runs = [j for j in todo if j.runs]
     results: dict[str, RunResult] = {j.run: RunResult(j.run, j.prior) for j in plan.jobs if not j.todo}
     t0 = time.perf_counter()
     if not todo:  # nothing to launch: no lock taken, no launcher started
         return _outcome(plan, results, t0, 0)
     plan.sweep_dir.mkdir(parents=True, exist_ok=True)
     with locked(plan.sweep_dir, "sweep"), _signals_raise(plan.sweep_dir):
+        # same_as: each copy's folder -> its source's (a Hydra launcher's jobs read it: a copy is not run)
         meta: dict[str, Any] = {"sweep_id": plan.sweep_id, "overrides": plan.overrides, "jobs": plan.n_jobs,
-                "n_runs": len(plan.jobs), "started": now_iso()}
+                "n_runs": len(plan.jobs), "same_as": {j.run: j.same_as.run for j in plan.copies if j.same_as},
+                "started": now_iso()}
         atomic_write_bytes(plan.sweep_dir / "sweep.json", json.dumps(meta, indent=2).encode())
-        how = f", {plan.n_jobs} at a time" if plan.launcher in (None, "joblib") else f", hydra/launcher={plan.launcher}"
-        say(f"sweep {plan.sweep_id}: {len(plan.jobs)} runs" + (f" ({len(todo)} to run)" if plan.resumed else "")
-            + f"{how} → {plan.sweep_dir}")
+        say(plan.start_line())
         stop = threading.Event()
         poll = _poller(plan, results, meta["started"], on_progress, stop) if on_progress else None
         try:
             if plan.launcher is None:
-                _launch_forked(plan, todo, results)
+                _launch_forked(plan, runs, results)
             else:
-                _launch_hydra(plan)
+                if runs:
+                    _launch_hydra(plan)
+                _copy_jobs(plan, [j for j in todo if not j.runs], results)
         finally:
             stop.set()
             if poll:
                 poll.join(timeout=5)
-    return _outcome(plan, results, t0, len(todo))
+    return _outcome(plan, results, t0, len(runs))
+
+
+def _copy_jobs(plan: SweepPlan, copies: list[Job], results: dict[str, RunResult]) -> None:
+    """Make each copy from its source's folder, in this process (:func:`~conncbf.pipeline.runner.copy_run`)."""
+    from conncbf.pipeline.runner import copy_run
+
+    for j in copies:
+        assert j.same_as is not None
+        m = copy_run(j.same_as.run_dir, j.cfg, j.run_dir, j.run_id, j.overrides, save_config=plan.launcher is None)
+        st = str(m.get("status"))
+        results[j.run] = RunResult(j.run, j.prior if st == "skipped" else st, m.get("error"))
 
 
 def _outcome(plan: SweepPlan, results: dict[str, RunResult], t0: float, launched: int) -> SweepOutcome:
@@ -520,6 +568,13 @@ def _launch_forked(plan: SweepPlan, todo: list[Job], results: dict[str, RunResul
         from conncbf.core import estimation
 
         estimation.compile_rounds()  # once here: every forked child inherits the compiled kernels
+    # the copies: those of a complete run now, the others once their source's process has ended
+    waiting: dict[str, list[Job]] = {}
+    ready: list[Job] = []
+    for j in plan.jobs:
+        if j.todo and j.same_as is not None:
+            (waiting.setdefault(j.same_as.run, []) if j.same_as.todo else ready).append(j)
+    _copy_jobs(plan, ready, results)
     queue = list(todo)
     running: dict[int, tuple[Job, int]] = {}
     parent = os.getpid()
@@ -542,6 +597,7 @@ def _launch_forked(plan: SweepPlan, todo: list[Job], results: dict[str, RunResul
                 if done:
                     job, r = running.pop(pid)
                     results[job.run] = _reap(job, status, _read_all(r))
+                    _copy_jobs(plan, waiting.pop(job.run, []), results)
                     ended = True
             if not ended:
                 time.sleep(0.05)
