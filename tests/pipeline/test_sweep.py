@@ -437,3 +437,200 @@ def test_the_estimators_kernels_are_compiled_once_before_the_runs_fork(in_tmp, m
     r = runner.invoke(app, ["sweep", *SHORT, f"estimator.kind={kind}", "seed=1,2", "-j", "1", "--no-progress"])
     assert r.exit_code == 0, r.output
     assert len(seen) == calls
+
+
+# ------------------------------------------------------------- one config, one run: copies
+
+LOSSES = ["estimator.kind=exact", "comm.loss=0,0.05"]
+
+
+def counted(monkeypatch, log: Path) -> None:
+    """Every execution of a run (in the forked children too) appends a line to ``log``."""
+    from conncbf.pipeline import runner as run_mod
+
+    real = run_mod.execute
+
+    def execute(cfg, run_dir, *a, **k):
+        with open(log, "a") as f:
+            f.write(f"{run_dir}\n")
+        return real(cfg, run_dir, *a, **k)
+
+    monkeypatch.setattr(run_mod, "execute", execute)
+
+
+def executed(log: Path) -> list[str]:
+    return log.read_text().splitlines() if log.exists() else []
+
+
+def runs_of(sweep: Path) -> dict[str, tuple[Path, dict]]:
+    """comm.loss value -> (run folder, manifest)."""
+    out = {}
+    for p in sweep.rglob("manifest.json"):
+        m = json.loads(p.read_text())
+        out[next(o.split("=")[1] for o in m["overrides"] if o.startswith("comm.loss="))] = (p.parent, m)
+    return out
+
+
+def test_a_sweep_runs_each_distinct_config_once(in_tmp, monkeypatch):
+    """exact reads no message: its two loss rates are one run, the second folder a copy of the first
+    (the same tables, hard-linked; a manifest with its own overrides and config, naming the source)."""
+    from conncbf.pipeline.manifest import run_status
+
+    log = in_tmp / "executed"
+    counted(monkeypatch, log)
+    r = runner.invoke(app, ["sweep", *SHORT, *LOSSES, "-j", "2", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert "2 runs (1 the same as another: run once)" in r.output
+    assert len(executed(log)) == 1
+    (sweep,) = (in_tmp / "results").iterdir()
+    got = runs_of(sweep)
+    (src, ms), (cp, mc) = got["0"], got["0.05"]
+    assert ms["same_as"] is None and mc["same_as"] == ms["run_id"] != mc["run_id"]
+    assert mc["run_id"] == f"{sweep.name}/{cp.relative_to(sweep)}"
+    assert "comm.loss=0.05" in mc["overrides"] and "comm.loss=0" in ms["overrides"]
+    assert mc["config"]["comm"]["loss"] == 0.05 and "comm" not in ms["config"]  # each run's own values
+    for k in ("status", "summary", "checksums", "files", "wall_s", "config_hash", "started", "steps"):
+        assert mc[k] == ms[k], k
+    assert run_status(mc, cp, deep=True) == ("completed", None)
+    for f in ms["files"]:
+        assert pl.read_parquet(cp / f).equals(pl.read_parquet(src / f)) if f.endswith(".parquet") else True
+        assert (cp / f).stat().st_ino == (src / f).stat().st_ino  # hard-linked
+    from omegaconf import OmegaConf
+
+    assert OmegaConf.load(cp / ".hydra" / "config.yaml").comm.loss == 0.05
+    cat = catalog(sweep)
+    assert cat.height == 2 and cat["status"].to_list() == ["completed"] * 2
+    assert cat.filter(pl.col("run").str.contains("comm.loss=0.05"))["min_lambda2"].to_list() == \
+        cat.filter(~pl.col("run").str.contains("comm.loss=0.05"))["min_lambda2"].to_list()
+    assert catalog(sweep, where=["comm.loss=0.05"]).height == 1
+
+
+def test_a_sweep_of_an_estimator_that_reads_the_messages_runs_every_loss(in_tmp, monkeypatch):
+    log = in_tmp / "executed"
+    counted(monkeypatch, log)
+    r = runner.invoke(app, ["sweep", *SHORT, "estimator.kind=power", "comm.loss=0,0.05", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    assert "the same as another" not in r.output and len(executed(log)) == 2
+    (sweep,) = (in_tmp / "results").iterdir()
+    assert all(m["same_as"] is None for _, m in runs_of(sweep).values())
+
+
+def test_resume_remakes_a_deleted_copy_without_running_it(in_tmp, monkeypatch):
+    import shutil
+
+    r = runner.invoke(app, ["sweep", *SHORT, "estimator.kind=exact", "comm.loss=0,0.05,0.2", "-j", "1", "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (sweep,) = (in_tmp / "results").iterdir()
+    before = runs_of(sweep)
+    shutil.rmtree(before["0.2"][0])
+    log = in_tmp / "executed"
+    counted(monkeypatch, log)
+    r = runner.invoke(app, ["sweep", "--resume", sweep.name, "--no-progress", "-j", "1"])
+    assert r.exit_code == 0, r.output
+    assert "resume: skipping 2 of 3 runs (complete or stopped); rerunning 0; copying 1 (not started 1)" in r.output
+    assert "(0 to run, 1 to copy)" in r.output
+    assert executed(log) == []
+    after = runs_of(sweep)
+    assert after["0.2"][1]["same_as"] == before["0"][1]["run_id"] and after["0.2"][1]["status"] == "completed"
+    assert after["0.05"][1] == before["0.05"][1]  # the complete copy is left as it was
+    assert set(catalog(sweep)["status"].to_list()) == {"completed"}
+    # the source deleted: it runs again (once); its complete copies stay
+    shutil.rmtree(before["0"][0])
+    r = runner.invoke(app, ["sweep", "--resume", sweep.name, "--no-progress", "-j", "1"])
+    assert r.exit_code == 0, r.output
+    assert len(executed(log)) == 1 and "rerunning 1 (not started 1)" in r.output
+    assert set(catalog(sweep)["status"].to_list()) == {"completed"}
+
+
+def test_a_failed_source_fails_its_copies_and_resume_runs_it_then_copies_it(in_tmp, monkeypatch):
+    from conncbf.pipeline import runner as run_mod
+
+    real = run_mod.execute
+
+    def killed(cfg, run_dir, *a, **k):  # the run's process dies once its folder is there (the OOM killer)
+        Path(run_dir).mkdir(parents=True, exist_ok=True)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    monkeypatch.setattr(run_mod, "execute", killed)
+    r = runner.invoke(app, ["sweep", *SHORT, *LOSSES, "-j", "1", "--no-progress"])
+    assert r.exit_code == 1
+    (sweep,) = (in_tmp / "results").iterdir()
+    got = runs_of(sweep)
+    assert got["0"][1]["status"] == got["0.05"][1]["status"] == "failed"
+    assert got["0.05"][1]["same_as"] == got["0"][1]["run_id"] and "SIGKILL" in got["0.05"][1]["error"]
+    assert not [f for f in got["0.05"][0].iterdir() if f.suffix in (".parquet", ".mcap")]
+    assert "2 of 2 runs did not complete" in r.output
+    monkeypatch.setattr(run_mod, "execute", real)
+    r = runner.invoke(app, ["sweep", "--resume", sweep.name, "--no-progress", "-j", "1"])
+    assert r.exit_code == 0, r.output
+    assert "rerunning 1 (failed 1); copying 1 (failed 1)" in r.output
+    assert set(catalog(sweep)["status"].to_list()) == {"completed"}
+    assert runs_of(sweep)["0.05"][1]["same_as"] == runs_of(sweep)["0"][1]["run_id"]
+
+
+def test_an_interrupted_source_leaves_no_complete_copy(tmp_path):
+    slow = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.01", "sim.T=60", "output.distances=false",
+            "output.mcap=false"]
+    p = subprocess.Popen([*CONNCBF, "sweep", *slow, *LOSSES, "-j", "2", "--no-progress"], cwd=tmp_path,
+                         start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    root = tmp_path / "results"
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline and p.poll() is None and not [m for m in (manifests(root) if root.exists() else [])
+                                                                  if m["status"] == "running"]:
+            time.sleep(0.05)
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, err
+    (sweep,) = root.iterdir()
+    assert len(manifests(sweep)) == 1  # the source, interrupted; the copy was never made
+    assert catalog(sweep)["status"].to_list() == ["interrupted"]
+
+
+def test_a_copy_interrupted_midway_never_reads_complete(tmp_path, monkeypatch):
+    """copy_run writes a `running` manifest before the first file and the final one after the last:
+    stopped between two files, the copy reads running (interrupted once this process is gone)."""
+    from conncbf.pipeline import runner as run_mod
+    from conncbf.pipeline.config import compose
+    from conncbf.pipeline.manifest import read_manifest, run_status
+
+    src, cp = tmp_path / "src", tmp_path / "cp"
+    cfg = compose([*SHORT, "estimator.kind=exact", "comm.loss=0"])
+    assert run_mod.execute(cfg, src, "src", [])["status"] == "completed"
+    other = compose([*SHORT, "estimator.kind=exact", "comm.loss=0.05"])
+    real, calls = os.link, []
+
+    def link(a, b):
+        calls.append(a)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        real(a, b)
+
+    monkeypatch.setattr(run_mod.os, "link", link)
+    with pytest.raises(KeyboardInterrupt):
+        run_mod.copy_run(src, other, cp, "cp", ["comm.loss=0.05"])
+    m = read_manifest(cp)
+    assert m["status"] == "running" and m["same_as"] == "src" and m["files"] == []
+    assert run_status(m, cp)[0] == "running" and not run_mod.is_complete(cp, m["config_hash"])
+    assert not list(cp.glob(".*.tmp-*"))
+    # no hard links (another file system): the files are copied
+    monkeypatch.setattr(run_mod.os, "link", lambda a, b: (_ for _ in ()).throw(OSError(18, "Invalid cross-device link")))
+    m = run_mod.copy_run(src, other, cp, "cp", ["comm.loss=0.05"])
+    assert m["status"] == "completed" and run_status(m, cp) == ("completed", None)
+    assert (cp / "steps.parquet").stat().st_ino != (src / "steps.parquet").stat().st_ino
+
+
+def test_a_hydra_launcher_runs_no_copy(in_tmp):
+    """With hydra/launcher=joblib each job runs in a worker: a copy's job returns at once and the
+    sweep's process makes it after the launch."""
+    r = runner.invoke(app, ["sweep", *SHORT, "estimator.kind=exact", "comm.loss=0,0.05,0.2", "hydra/launcher=joblib",
+                            "--no-progress"])
+    assert r.exit_code == 0, r.output
+    (sweep,) = (in_tmp / "results").iterdir()
+    got = runs_of(sweep)
+    src = got["0"][1]["run_id"]
+    assert got["0.05"][1]["same_as"] == got["0.2"][1]["same_as"] == src  # made by the parent, not run
+    assert set(catalog(sweep)["status"].to_list()) == {"completed"}
