@@ -383,8 +383,8 @@ def plan_sweep(overrides: list[str], jobs: int, resume: str | None = None, sweep
     line = estimate_line(longest.cfg) if longest is not None else None
     if line:
         total = sum(run_estimate(j.cfg)[1] for j in todo) / n_jobs
-        notes.append(f"note: {line} (the longest of {len(todo)} runs that execute; all in about {total / 60:.2g} min "
-                     f"at {n_jobs} at a time)")
+        notes.append(f"note: {line} (the longest of {len(todo)} runs; all in about {total / 60:.2g} min at "
+                     f"{n_jobs} at a time)")
     if resume:
         notes.append(resume_line(plan_jobs))
     return SweepPlan(sweep_id, sweep_dir, root, overrides, plan_jobs, launcher, n_jobs, notes, bool(resume))

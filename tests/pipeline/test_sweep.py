@@ -407,6 +407,9 @@ def test_a_run_estimated_above_a_few_minutes_says_so_before_it_starts(in_tmp):
         rf"note: estimated {secs / 60:.2g} min and {mem / 1e9:.3g} GB for 60000 steps of 40 robots "
         rf"\(the longest of 2 runs; all in about {secs / 60 * 2 / long.n_jobs:.2g} min at {long.n_jobs} at a time\)",
         line), line
+    # the copies take no simulation: exact's two loss rates are one run of the estimate
+    same = plan_sweep(["task=disgregative", "robots.n=40", "sim.T=600", "seed=1,2", "comm.loss=0,0.05"], 2)
+    assert [n for n in same.notes if "estimated" in n] == [line] and len(same.copies) == 2
     short = plan_sweep([*SHORT, "seed=1,2"], 2)
     assert not [n for n in short.notes if "estimated" in n]
     assert list(in_tmp.iterdir()) == []  # a plan writes nothing
