@@ -506,6 +506,11 @@ def test_a_sweep_runs_each_distinct_config_once(in_tmp, monkeypatch):
     assert cat.filter(pl.col("run").str.contains("comm.loss=0.05"))["min_lambda2"].to_list() == \
         cat.filter(~pl.col("run").str.contains("comm.loss=0.05"))["min_lambda2"].to_list()
     assert catalog(sweep, where=["comm.loss=0.05"]).height == 1
+    from conncbf.report.study.runs import load_study
+
+    notes: list[str] = []
+    study = load_study(sweep, notes)  # the study report's runs: the copy under its own loss rate
+    assert sorted(r.keys["comm.loss"] for r in study) == ["0", "0.05"] and notes == []
 
 
 def test_a_sweep_of_an_estimator_that_reads_the_messages_runs_every_loss(in_tmp, monkeypatch):
