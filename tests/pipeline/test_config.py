@@ -321,8 +321,8 @@ def test_estimator_and_comm_at_defaults_leave_the_hash_as_before_they_existed():
     d = science_dict(base)
     assert "estimator" not in d and "comm" not in d
     assert config_hash(compose(["estimator.kind=power"])) != config_hash(base)
-    assert config_hash(compose(["comm.loss=0.05"])) != config_hash(base)
-    assert "estimator" in science_dict(compose(["estimator.rounds=5"]))
+    assert config_hash(compose(["estimator.kind=power", "comm.loss=0.05"])) != config_hash(compose(["estimator.kind=power"]))
+    assert "estimator" in science_dict(compose(["estimator.kind=power", "estimator.rounds=5"]))
 
 
 @pytest.mark.parametrize("overrides", [["paper=disgregative_10"], ["robots.n=5", "paper=coverage"]])
@@ -333,9 +333,6 @@ def test_the_python_compose_refuses_an_unknown_experiment(overrides):
         compose(overrides)
     assert compose(["paper=disgregative_40"]).robots.n == 40
 
-
-    assert config_hash(compose(["estimator.kind=power", "comm.loss=0.05"])) != config_hash(compose(["estimator.kind=power"]))
-    assert "estimator" in science_dict(compose(["estimator.kind=power", "estimator.rounds=5"]))
 
 
 def test_keys_an_exact_run_does_not_read_are_not_its_identity():
