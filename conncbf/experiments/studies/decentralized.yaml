@@ -7,9 +7,9 @@
 #     conncbf study decentralized -j 2
 #
 # Axes: the three estimators x the two modes x three loss rates, on the disconnecting input and
-# coverage, N = 4 and 10, 10 seeds: 720 runs. (exact reads no message: its three loss rates are
+# coverage, N = 4 and 10, 20 seeds: 1440 runs. (exact reads no message: its three loss rates are
 # the same runs, kept so every cell has the same axes; one config hash, so the sweep runs each
-# once and copies it: 560 runs execute.) Starts random inside C, the settings of
+# once and copies it: 1120 runs execute.) Starts random inside C, the settings of
 # global_vs_local (R = 4 m, d_min = 0.8 m), at dt = 0.02 s for T = 4 s (200 steps).
 experiment: decentralized
 robots: {R: 4.0, layout: random, min_lambda2: "${filter.eps}"}
@@ -30,4 +30,4 @@ hydra:
       filter.mode: centralized,per_robot
       comm.loss: 0,0.05,0.2
       robots.n: 4,10
-      seed: range(1,11)
+      seed: range(1,21)
