@@ -335,7 +335,7 @@ def check_overrides(overrides: list[str]) -> None:
 
     from conncbf.errors import ConnCBFError
 
-    schema = OmegaConf.structured(Config)
+    schema: Any = None  # the structured schema, built only for a `+key` (≈ 35 ms a build)
     for o in OverridesParser.create().parse_overrides(overrides=list(overrides)):
         key = o.get_key_element().lstrip("+~")
         if key.startswith("hydra"):
@@ -348,6 +348,8 @@ def check_overrides(overrides: list[str]) -> None:
                     raise ConnCBFError(f"paper={v}: unknown experiment; available: {', '.join(names)}")
         if not (o.is_add() or o.is_force_add()) or key in config_groups():
             continue
+        if schema is None:
+            schema = OmegaConf.structured(Config)
         node: Any = schema
         for i, part in enumerate(key.split(".")):
             if not OmegaConf.is_dict(node):
