@@ -35,6 +35,18 @@ from numba import njit
 
 from conncbf.errors import ParameterError
 
+#: at most this many loss draws (one per directed message per round) are held at once: an
+#: estimator's long call (its warm-up: 50·N rounds for power, 400·N for yang) runs in calls of at
+#: most ``MAX_DRAWS // N²`` rounds on a lossy channel (power at N = 200 would otherwise draw
+#: 3.2 GB at once); the stream is consumed in the same order either way
+MAX_DRAWS = 1 << 20
+
+
+def rounds_per_call(channel: Channel, N: int, rounds: int) -> int:
+    """The rounds of one compiled call: all of them on a loss-free channel, else at most
+    :data:`MAX_DRAWS` ``// N²`` (≥ 1)."""
+    return max(1, MAX_DRAWS // max(N * N, 1)) if channel.loss > 0.0 else max(rounds, 1)
+
 
 def check_comm(loss: float, delay: int) -> tuple[float, int]:
     """``comm.loss`` ∈ [0, 1) and ``comm.delay`` an integer ≥ 0 (one-line errors naming the key)."""
@@ -213,4 +225,4 @@ class Channel:
         return out
 
 
-__all__ = ["Channel", "check_comm", "exchange", "neighbour_lists"]
+__all__ = ["MAX_DRAWS", "Channel", "check_comm", "exchange", "neighbour_lists", "rounds_per_call"]

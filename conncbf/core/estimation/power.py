@@ -60,7 +60,7 @@ import numpy as np
 from numba import njit
 
 from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
-from conncbf.core.estimation.comm import Channel, exchange, neighbour_lists
+from conncbf.core.estimation.comm import Channel, exchange, neighbour_lists, rounds_per_call
 from conncbf.errors import ParameterError, check_positive
 
 #: a deflation round comes once the mean may have grown by e^DEFLATE_LOG relative to v2 (from
@@ -253,10 +253,18 @@ class PowerEstimator:
         if rounds <= 0:
             return
         ch = self.channel
-        self.t, ch.head, ch.n_sent = power_rounds(
-            np.ascontiguousarray(W, dtype=float), self._S, self._prev, self._lam, self._c, self._g, self._Z, self._sc, self._last,
-            self._deflated, self.t, self.window, rounds, ch.buf, ch.head, ch.n_sent, ch.draws(rounds), ch.loss,
-            ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
+        W = np.ascontiguousarray(W, dtype=float)
+        # in calls of at most MAX_DRAWS // N² rounds on a lossy channel (the same stream, the same
+        # rounds: a call's last round also sums the quotient's columns, whose values the next
+        # full round overwrites before anything reads them)
+        chunk = rounds_per_call(ch, W.shape[0], rounds)
+        while rounds > 0:
+            n = min(rounds, chunk)
+            self.t, ch.head, ch.n_sent = power_rounds(
+                W, self._S, self._prev, self._lam, self._c, self._g, self._Z, self._sc, self._last,
+                self._deflated, self.t, self.window, n, ch.buf, ch.head, ch.n_sent, ch.draws(n), ch.loss,
+                ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
+            rounds -= n
 
     def update(self, W: np.ndarray) -> Estimate:
         link = W > 0.0

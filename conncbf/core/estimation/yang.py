@@ -97,7 +97,7 @@ import numpy as np
 from numba import njit
 
 from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
-from conncbf.core.estimation.comm import Channel, exchange, neighbour_lists
+from conncbf.core.estimation.comm import Channel, exchange, neighbour_lists, rounds_per_call
 from conncbf.core.estimation.power import check_rounds
 
 #: k3 = GAIN_FACTOR·k2·λ̃ (λ̃ the gain scale of the window, ≥ λ2): the equilibrium
@@ -117,10 +117,6 @@ WARMUP_PER_ROBOT = 400
 _WIDTH = 8
 #: the first _SUMMED columns (y, z, w) enter the round's Laplacian products, the last one its max-flood
 _SUMMED = 7
-#: at most this many loss draws (one per directed message per round) are held at once: the
-#: warm-up's rounds run in calls of at most ``_DRAWS // N²`` rounds (N = 40: 16000 rounds would be
-#: 205 MB of draws in one); the stream is consumed in the same order either way
-_DRAWS = 1 << 20
 #: a tracked variance of y at or below this fraction of the tracked mean(y²) gives no quotient
 _VAR_TINY = 1e-6
 #: a tracked z² below this (the equilibrium's is 1 − 1/GAIN_FACTOR = 1/3 at λ̃ = λ2) sends the
@@ -300,7 +296,7 @@ class YangEstimator:
         ch = self.channel
         W = np.ascontiguousarray(W, dtype=float)
         N = W.shape[0]
-        chunk = max(1, _DRAWS // max(N * N, 1)) if ch.loss > 0.0 else max(rounds, 1)
+        chunk = rounds_per_call(ch, N, rounds)  # N = 40: the 16000-round warm-up, 205 MB of draws in one
         while rounds > 0:
             n = min(rounds, chunk)
             self.t, ch.head, ch.n_sent = yang_rounds(

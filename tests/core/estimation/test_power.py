@@ -163,3 +163,25 @@ def test_the_tracker_keeps_the_team_sum_of_f_squared():
         est.update(weights(x))
         f2 = est._prev.sum()  # the f_i² the tracker last took in
         assert abs(est._S[:, 3].sum() - f2) <= 1e-9 * f2
+
+
+@pytest.mark.parametrize("kind", ["power", "yang"])
+def test_a_long_lossy_call_in_chunks_is_the_same_call(monkeypatch, kind):
+    """On a lossy channel an estimator runs a long call (its warm-up) in calls of at most
+    MAX_DRAWS // N² rounds, so the loss draws held at once stay bounded: the same stream in the
+    same order, so the same states bit for bit as one call (here 7 rounds a call against one)."""
+    from conncbf.core.estimation import YangEstimator, comm
+
+    W = weights(random_connected(12, R, seed=4))
+    cls = PowerEstimator if kind == "power" else YangEstimator
+    out = []
+    for draws in (comm.MAX_DRAWS, 7 * 12 * 12):
+        monkeypatch.setattr(comm, "MAX_DRAWS", draws)
+        est = cls(rounds=20, channel=Channel(0.1, 0), warmup=300)
+        est.reset(W, np.random.default_rng(5))
+        e = est.update(W)
+        out.append((e.lambda2.copy(), e.vector.copy(), est.t))
+    assert comm.rounds_per_call(Channel(0.1, 0), 12, 300) == 7 and comm.rounds_per_call(Channel(), 12, 300) == 300
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    assert out[0][2] == out[1][2] == 320
