@@ -368,11 +368,16 @@ def test_a_broken_sweep_record_is_one_line(in_tmp, blob, needle):
     assert needle in one_line(runner.invoke(app, ["sweep", "--resume", "sweep-x", "--no-progress"]))
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
-def test_an_interrupted_sweep_says_how_to_resume(tmp_path, sig, code):
-    slow = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.01", "sim.T=60", "output.distances=false",
-            "output.mcap=false"]
-    p = subprocess.Popen([*CONNCBF, "sweep", *slow, "seed=1,2,3", "-j", "2", "--no-progress"],
+#: a sweep's runs slow enough to be stopped while one is running
+SLOW = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.01", "sim.T=60", "output.distances=false",
+        "output.mcap=false"]
+
+
+def _stop_while_running(tmp_path: Path, sweep_args: list[str], sig: int) -> tuple[subprocess.Popen, str, Path]:
+    """Start ``conncbf sweep SLOW + sweep_args`` in ``tmp_path``, send ``sig`` once a run is
+    ``running`` (SIGINT to the process group, as Ctrl-C; SIGTERM to the sweep process), and return
+    the process, its stderr and the results root."""
+    p = subprocess.Popen([*CONNCBF, "sweep", *SLOW, *sweep_args, "-j", "2", "--no-progress"],
                          cwd=tmp_path, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     root = tmp_path / "results"
     try:
@@ -385,6 +390,12 @@ def test_an_interrupted_sweep_says_how_to_resume(tmp_path, sig, code):
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
+    return p, err, root
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_sweep_says_how_to_resume(tmp_path, sig, code):
+    p, err, root = _stop_while_running(tmp_path, ["seed=1,2,3"], sig)
     (sweep,) = root.iterdir()
     assert p.returncode == code, err
     assert err.strip().splitlines()[-1] == f"interrupted; resume with `conncbf sweep --resume {sweep.name}`"
@@ -577,21 +588,7 @@ def test_a_failed_source_fails_its_copies_and_resume_runs_it_then_copies_it(in_t
 
 
 def test_an_interrupted_source_leaves_no_complete_copy(tmp_path):
-    slow = ["task=disgregative", "robots.layout=disgregative_4", "sim.dt=0.01", "sim.T=60", "output.distances=false",
-            "output.mcap=false"]
-    p = subprocess.Popen([*CONNCBF, "sweep", *slow, *LOSSES, "-j", "2", "--no-progress"], cwd=tmp_path,
-                         start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    root = tmp_path / "results"
-    try:
-        deadline = time.time() + 300
-        while time.time() < deadline and p.poll() is None and not [m for m in (manifests(root) if root.exists() else [])
-                                                                  if m["status"] == "running"]:
-            time.sleep(0.05)
-        os.killpg(p.pid, signal.SIGINT)
-        _, err = p.communicate(timeout=120)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
+    p, err, root = _stop_while_running(tmp_path, LOSSES, signal.SIGINT)
     assert p.returncode == 130, err
     (sweep,) = root.iterdir()
     assert len(manifests(sweep)) == 1  # the source, interrupted; the copy was never made

@@ -64,8 +64,9 @@ def check_comm(loss: float, delay: int) -> tuple[float, int]:
 @njit(cache=True)
 def neighbour_lists(W):  # pragma: no cover - compiled
     """The in-range pairs of ``W`` (N, N) as neighbour lists (CSR, each list in increasing j):
-    robot i's neighbours are ``idx[ptr[i]:ptr[i + 1]]``, with weights ``wt`` (``a_ij > 0``). Built
-    once per control step: its rounds all run on the same graph."""
+    robot i's neighbours are ``idx[ptr[i]:ptr[i + 1]]``, with weights ``wt`` (``a_ij > 0``), and
+    its weighted degree ``d[i] = Σ_j a_ij`` (summed over its list in increasing j, as a round's own
+    degree). Built once per control step: its rounds all run on the same graph."""
     N = W.shape[0]
     ptr = np.zeros(N + 1, dtype=np.int64)
     for i in range(N):
@@ -76,14 +77,16 @@ def neighbour_lists(W):  # pragma: no cover - compiled
         ptr[i + 1] = ptr[i] + n
     idx = np.empty(ptr[N], dtype=np.int64)
     wt = np.empty(ptr[N])
+    d = np.zeros(N)
     e = 0
     for i in range(N):
         for j in range(N):
             if W[i, j] > 0.0:
                 idx[e] = j
                 wt[e] = W[i, j]
+                d[i] += W[i, j]
                 e += 1
-    return ptr, idx, wt
+    return ptr, idx, wt, d
 
 
 @njit(cache=True)
@@ -189,7 +192,7 @@ class Channel:
     @property
     def valid(self) -> np.ndarray:
         """The last :meth:`laplacian` round's exchanges that counted, (N, N) boolean (symmetric)."""
-        ptr, idx, _ = self._lists
+        ptr, idx, _, _ = self._lists
         out = np.zeros((self._N, self._N), dtype=np.bool_)
         out[np.repeat(np.arange(self._N), np.diff(ptr)), idx] = self._ok
         return out
@@ -216,7 +219,7 @@ class Channel:
             self._W = np.array(W, dtype=float)
             self._lists = neighbour_lists(self._W)
             self._ok = np.zeros(self._lists[1].size, dtype=np.bool_)
-        ptr, idx, wt = self._lists
+        ptr, idx, wt, _ = self._lists
         self.head, self.n_sent, _ = exchange(
             ptr, idx, wt, np.ascontiguousarray(S, dtype=float), k, k, S.shape[1], self.buf, self.head,
             self.n_sent, U, 0, self.loss, self._ok, self.LS, self.neighbour_sum, self.neighbour_max, self.degree)

@@ -103,12 +103,8 @@ def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds
     ``deflated`` the deflation record; the channel's ring and outputs as in
     :func:`~conncbf.core.estimation.comm.exchange`. Returns ``(t, head, n_sent)`` after them."""
     N = S.shape[0]
-    ptr, idx, wt = neighbour_lists(W)
+    ptr, idx, wt, d_own = neighbour_lists(W)
     ok = np.empty(idx.size, dtype=np.bool_)
-    d_own = np.zeros(N)
-    for i in range(N):
-        for e in range(ptr[i], ptr[i + 1]):
-            d_own[i] += wt[e]
     r = 0
     delayed = buf.shape[0] > 1
     for k in range(rounds):

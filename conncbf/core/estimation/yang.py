@@ -145,12 +145,8 @@ def yang_rounds(W, X, lam_gain, k3, k1, gamma, heard, asked, k2, kp, ki, t, wind
     The weighted degrees ``d_i = Σ_j a_ij`` are summed over the neighbour lists in increasing j (as
     the round's own degree): on a perfect channel ``heard = asked`` exactly."""
     N = X.shape[0]
-    ptr, idx, wt = neighbour_lists(W)
+    ptr, idx, wt, d_own = neighbour_lists(W)
     ok = np.empty(idx.size, dtype=np.bool_)
-    d_own = np.zeros(N)
-    for i in range(N):
-        for e in range(ptr[i], ptr[i + 1]):
-            d_own[i] += wt[e]
     d_min, d_max = np.inf, 0.0
     for i in range(N):
         d_min = min(d_min, d_own[i])
