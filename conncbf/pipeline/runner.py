@@ -132,8 +132,7 @@ def mark_failed(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str
                 return old
             if old is None or not lock:
                 try:
-                    config = recorded_config(cfg)
-                    config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
+                    config = manifest_config(cfg)
                     h = config_hash(cfg)
                 except Exception:  # the config itself may be what failed: record what is known
                     config, h = {}, None
@@ -145,6 +144,13 @@ def mark_failed(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str
     except Exception as e:  # no folder, no disk, held elsewhere: the caller still reports `error`
         log.error(f"{run_dir}: run failed ({error}); its manifest could not be written: {type(e).__name__}: {e}")
     return m
+
+
+def manifest_config(cfg: DictConfig) -> dict:
+    """The ``config`` a manifest records: :func:`recorded_config` with the run's ``output``."""
+    config = recorded_config(cfg)
+    config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
+    return config
 
 
 #: the statuses a copy takes over from its source with the source's data files
@@ -191,8 +197,7 @@ def copy_run(src_dir: Path, cfg: DictConfig, run_dir: Path, run_id: str, overrid
             _remove_data_files(run_dir)
             if save_config:
                 save_job_config(run_dir, cfg, overrides)
-            config = recorded_config(cfg)
-            config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
+            config = manifest_config(cfg)
             own = {"run_id": run_id, "overrides": list(overrides), "config": config, "same_as": src_id}
             if st == "failed":
                 m = {**src, **own, "files": [], "checksums": {},
@@ -239,8 +244,7 @@ def _execute(cfg: DictConfig, run_dir: Path, run_id: str, overrides: list[str], 
     _remove_data_files(run_dir)  # stale files (and stream parts) of an interrupted or failed attempt
     if save_config:
         save_job_config(run_dir, cfg, overrides)
-    config = recorded_config(cfg)
-    config["output"] = OmegaConf.to_container(cfg.output, resolve=True)
+    config = manifest_config(cfg)
     m = base_manifest(run_id, config, h, overrides)
     try:
         write_manifest(run_dir, m)
