@@ -53,7 +53,7 @@ import numpy as np
 from numba import njit
 
 from conncbf.core.cbf import Constraints
-from conncbf.core.graph import check_positions, default_sigma
+from conncbf.core.graph import check_positions, default_sigma, lambda2_value
 from conncbf.errors import ParameterError, check_positive
 
 #: float64's machine epsilon (what numpy's ``sinc`` puts in place of 0)
@@ -347,17 +347,13 @@ class Unicycle:
     def violations(self, v: np.ndarray, omega: np.ndarray, tol: float) -> np.ndarray:
         """Per robot, the number of limits ``|v| ≤ v_max``, ``|ω| ≤ ω_max``, wheel speeds exceeded by
         more than ``tol`` (relative to each limit, ``|q| > (1 + tol)·limit``), computed from
-        ``(v, ω)`` themselves (not from the rows)."""
-        bad = np.zeros(np.shape(v), dtype=int)
-        if self.v_max is not None:
-            bad += np.abs(v) > (1.0 + tol) * self.v_max
-        if self.omega_max is not None:
-            bad += np.abs(omega) > (1.0 + tol) * self.omega_max
-        if self.wheels is not None:
-            lim = (1.0 + tol) * self.wheels.omega_max
-            right, left = self.wheel_speeds(v, omega)
-            bad += (np.abs(right) > lim).astype(int) + (np.abs(left) > lim).astype(int)
-        return bad
+        ``(v, ω)`` themselves (not from the rows; one compiled pass, :func:`_violations_k`)."""
+        w = self.wheels
+        inf = math.inf
+        return _violations_k(_c64(v), _c64(omega), float(tol), inf if self.v_max is None else self.v_max,
+                             inf if self.omega_max is None else self.omega_max, w is not None,
+                             1.0 if w is None else w.radius, 0.0 if w is None else w.axle,
+                             inf if w is None else w.omega_max)
 
 
 @functools.lru_cache(maxsize=16)
@@ -519,6 +515,81 @@ def _limit_coef_k(state, ab):  # pragma: no cover - compiled
     return out.ravel()
 
 
+@njit(cache=True)
+def _violations_k(v, w, tol, v_max, w_max, wheels, radius, axle, wheel_max):  # pragma: no cover - compiled
+    """:meth:`Unicycle.violations`: per robot ``[|v| > (1+tol) v_max] + [|ω| > (1+tol) ω_max]`` and,
+    with wheels, ``[|ω_R| > (1+tol) ω_w] + [|ω_L| > (1+tol) ω_w]`` with ``ω_R,L = (v ± (b/2) ω)/r``
+    (:meth:`Unicycle.wheel_speeds`'s operations); an absent limit is ``inf``."""
+    N = v.shape[0]
+    out = np.zeros(N, dtype=np.int64)
+    vl = (1.0 + tol) * v_max
+    wl = (1.0 + tol) * w_max
+    ql = (1.0 + tol) * wheel_max
+    for i in range(N):
+        c = 0
+        if abs(v[i]) > vl:
+            c += 1
+        if abs(w[i]) > wl:
+            c += 1
+        if wheels:
+            if abs((v[i] + 0.5 * axle * w[i]) / radius) > ql:
+                c += 1
+            if abs((v[i] - 0.5 * axle * w[i]) / radius) > ql:
+                c += 1
+        out[i] = c
+    return out
+
+
+@njit(cache=True)
+def _limit_violated_k(vals, cols, b, u, skip, rtol):  # pragma: no cover - compiled
+    """The limit rows ``r`` (two entries ``2r, 2r + 1`` each, :meth:`Unicycle.limit_rows`) not in
+    ``skip`` with ``G_r u − b_r < −rtol·(1 + |b_r|)``, ascending: the residual summed as
+    ``Constraints.residual``'s ``bincount`` sums it (``0 + g₁u₁``, then ``+ g₂u₂``, then ``− b``)."""
+    m = b.shape[0]
+    skipped = np.zeros(m, dtype=np.bool_)
+    for r in skip:
+        skipped[r] = True
+    out = np.empty(m, dtype=np.intp)
+    k = 0
+    for r in range(m):
+        res = (0.0 + vals[2 * r] * u[cols[2 * r]] + vals[2 * r + 1] * u[cols[2 * r + 1]]) - b[r]
+        if res < -rtol * (1.0 + abs(b[r])) and not skipped[r]:
+            out[k] = r
+            k += 1
+    return out[:k]
+
+
+@njit(cache=True)
+def _limit_take_k(cols, vals, idx):  # pragma: no cover - compiled
+    """Rows ``idx`` of the limit block: their block-local row of each entry, columns and values."""
+    n = idx.shape[0]
+    rows = np.empty(2 * n, dtype=np.intp)
+    c = np.empty(2 * n, dtype=np.intp)
+    v = np.empty(2 * n)
+    for q in range(n):
+        r = idx[q]
+        for t in range(2):
+            rows[2 * q + t] = q
+            c[2 * q + t] = cols[2 * r + t]
+            v[2 * q + t] = vals[2 * r + t]
+    return rows, c, v
+
+
+def limit_violated(limit: Constraints, u: np.ndarray, skip: np.ndarray, rtol: float) -> np.ndarray:
+    """Rows of ``limit`` (the block of :meth:`Unicycle.limit_rows`) not in ``skip`` that ``u``
+    violates by more than ``rtol·(1 + |b|)``, ascending (one compiled pass)."""
+    return _limit_violated_k(limit.vals, limit.cols, limit.b, _c64(np.ravel(u)), np.asarray(skip, dtype=np.intp),
+                             float(rtol))
+
+
+def limit_select(limit: Constraints, idx: np.ndarray) -> Constraints:
+    """The rows ``idx`` (ascending) of ``limit`` as a block: ``Constraints.select`` for a block whose
+    every row is two consecutive entries (one robot's u_x, u_y), without its ``isin``."""
+    idx = np.asarray(idx, dtype=np.intp)
+    rows, cols, vals = _limit_take_k(limit.cols, limit.vals, idx)
+    return Constraints(limit.kind, rows, cols, vals, limit.b[idx], limit.h[idx], limit.n_vars, None)
+
+
 _COMPILED = False
 
 
@@ -535,5 +606,9 @@ def compile_kernels() -> None:
     _points_k(state, 0.05)
     _robot_inputs_k(state, u, 0.05)
     _transition_k(state, u, 0.1, 0.05)
-    _limit_coef_k(state, np.ones((1, 2)))
+    rows, cols, b, h = _limit_pattern(1, (1.0,))
+    lim = Constraints("limit", rows, cols, _limit_coef_k(state, np.ones((1, 2))), b, h, 2)
+    limit_select(lim, limit_violated(lim, np.ones(2), np.zeros(0, dtype=np.intp), 1e-9))
+    _violations_k(np.zeros(1), np.zeros(1), 0.0, 1.0, 1.0, True, 1.0, 1.0, 1.0)
+    lambda2_value(np.zeros((2, 2)), 1.0)  # the centres' λ2, recorded every step
     _COMPILED = True

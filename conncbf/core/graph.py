@@ -1,7 +1,7 @@
 """Graph maths of the paper: edge weights, weighted Laplacian, Fiedler value and its gradient.
 
 Positions ``x`` have shape ``(N, n)``: N robots in n-dimensional space (paper, Sec. IV).
-All functions are pure NumPy/SciPy.
+All functions are pure NumPy/SciPy, but one compiled pass for λ2 alone (:func:`lambda2_value`).
 
 * :func:`edge_weights` -- eq. (weight): ``a_ij = exp((R² − d_ij²)²/σ) − 1`` for ``d_ij ≤ R``, else 0.
 * :func:`laplacian`    -- ``L = D − A`` (Sec. III-A).
@@ -26,6 +26,7 @@ import scipy.linalg
 import scipy.linalg.lapack
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from numba import njit
 from scipy.spatial import cKDTree
 
 from conncbf.errors import ParameterError, check_positive
@@ -217,24 +218,19 @@ def eigh_lowest(L: np.ndarray, k_hi: int, finite: bool = False) -> tuple[np.ndar
     return w[:m], v[:, :m]
 
 
-#: ``dstebz``'s absolute tolerance for :func:`lambda2_value`: twice the smallest normal float,
-#: LAPACK's advice for the most accurate eigenvalues
-_BISECT_TOL = 2.0 * float(np.finfo(np.float64).tiny)
-
-
 def lambda2_value(x: np.ndarray, R: float, sigma: float | None = None, d2: np.ndarray | None = None) -> float:
     """``λ2`` alone of the weighted Laplacian of ``x`` (eq. weight, Sec. III-A): no eigenvectors.
 
-    Up to :data:`PAIRS_DENSE_MAX_N` robots the Laplacian of :class:`GraphState` (the same pairs,
-    weights and entries), its tridiagonal form (LAPACK ``dsytrd``, orthogonal similarity) and the
-    single eigenvalue ``λ2`` of that by bisection (``dstebz``, absolute tolerance ``2·safmin``:
-    the most accurate it offers): what ``dsyevr`` does for one eigenvalue without vectors, minus
-    its scaling and workspace queries (measured ~25 % faster at N = 40, ``benchmarks/README.md``),
-    to round-off (≈ 1e-15·‖L‖, against ``eigvalsh`` in the tests). Beyond
-    that, or where ``dsyevr`` reports failure, :func:`fiedler`. Clipped at 0 as
-    :attr:`GraphState.lambda2`. For a quantity recorded, not controlled (a unicycle's centres,
-    docs/design.md#unicycles). ``d2``: the squared distances of every pair ``i < j`` in
-    :func:`upper_pairs` order, when the caller has them (``x`` is then not read again)."""
+    Up to :data:`PAIRS_DENSE_MAX_N` robots one compiled pass (:func:`_lambda2_k`): the Laplacian
+    of :class:`GraphState` (the same pairs and weights), its tridiagonal form by Householder
+    reflections (an orthogonal similarity, LAPACK ``dsytd2``'s algorithm) and ``λ2`` of that by
+    Sturm-count bisection (``dstebz``'s method) finished by a bracketed Newton iteration: the
+    LAPACK pair ``dsytrd`` + ``dstebz`` without their calls, workspace and the Laplacian's
+    assembly in NumPy (measured 64 → 29 µs at N = 40 on random teams, ``benchmarks/README.md``),
+    to round-off (≈ 1e-15·‖L‖, against ``eigvalsh`` in the tests). Beyond that, :func:`fiedler`. Clipped at 0 as :attr:`GraphState.lambda2`. For a
+    quantity recorded, not controlled (a unicycle's centres, docs/design.md#unicycles). ``d2``:
+    the squared distances of every pair ``i < j`` in :func:`upper_pairs` order, when the caller
+    has them (``x`` is then not read again)."""
     sig = _sigma(R, sigma)
     if d2 is None:
         x = check_positions(x)
@@ -242,13 +238,150 @@ def lambda2_value(x: np.ndarray, R: float, sigma: float | None = None, d2: np.nd
             return fiedler(x, R, sig).lambda2
         d2 = DenseGeometry(x).d2
     N = x.shape[0]
-    L = _dense_laplacian(N, d2, R, sig)[0]
-    _, d, e, _, info = scipy.linalg.lapack.dsytrd(L, lower=1)
-    if info == 0:
-        m, w, _, _, info = scipy.linalg.lapack.dstebz(d, e, 3, 0.0, 0.0, 2, 2, _BISECT_TOL, "E")
-    if info != 0 or m != 1:
-        return fiedler(x, R, sig).lambda2
-    return max(float(w[0]), 0.0) + 0.0
+    if N < 2:
+        return fiedler(x, R, sig).lambda2  # its error: a team needs two robots
+    return max(_lambda2_k(np.ascontiguousarray(d2, dtype=np.float64), N, float(R), float(sig)), 0.0) + 0.0
+
+
+@njit(cache=True)
+def _lambda2_k(d2, N, R, sig):  # pragma: no cover - compiled
+    """:func:`lambda2_value`'s pass. (1) ``L`` (upper triangle, row-major) from the pairs' ``d²``
+    (eq. weight: ``a = exp((R² − d²)²/σ) − 1`` for ``d² ≤ R²``). (2) Householder tridiagonalisation:
+    for column k the reflector ``H = I − β v vᵀ`` with ``v = x − α e₁``, ``α = −sign(x₀)‖x‖``,
+    ``β = 2/‖v‖²``, and the two-sided update ``A ← A − v wᵀ − w vᵀ``, ``w = p − (β/2)(vᵀp) v``,
+    ``p = β A v`` (Golub & Van Loan, Alg. 8.3.1). (3) The second smallest eigenvalue of the
+    tridiagonal ``T`` by bisection on Gershgorin's interval with Sturm counts (:func:`_sturm`,
+    ``dstebz``'s method) until the interval holds ``λ2`` alone (one eigenvalue below its lower
+    end, two below its upper), then Newton's method on ``det(T − μI)`` safeguarded by that
+    bracket (a step leaving it is a bisection) until a step is ≤ 4 ulp; at a repeated ``λ2``
+    (the bracket never isolates it) bisection until the interval cannot be halved."""
+    A = np.zeros((N, N))
+    RR = R * R
+    q = 0
+    for i in range(N):
+        for j in range(i + 1, N):
+            if d2[q] <= RR:
+                s = RR - d2[q]
+                w = math.expm1(s * s / sig)
+                A[i, j] = -w
+                A[i, i] += w
+                A[j, j] += w
+            q += 1
+    n = N
+    d = np.empty(n)
+    e = np.zeros(n - 1)
+    v = np.empty(n)
+    p = np.empty(n)
+    for k in range(n - 2):
+        d[k] = A[k, k]
+        x2 = 0.0
+        for i in range(k + 1, n):
+            x2 += A[k, i] * A[k, i]
+        if x2 == 0.0:
+            continue  # the column is already reduced: e[k] = 0
+        x0 = A[k, k + 1]
+        alpha = -math.sqrt(x2) if x0 > 0.0 else math.sqrt(x2)
+        for i in range(k + 1, n):
+            v[i] = A[k, i]
+        v[k + 1] = x0 - alpha
+        v2 = x2 - x0 * x0 + v[k + 1] * v[k + 1]
+        e[k] = alpha
+        beta = 2.0 / v2
+        for i in range(k + 1, n):
+            p[i] = 0.0
+        for j in range(k + 1, n):  # p = A v from the upper triangle
+            vj = v[j]
+            s = A[j, j] * vj
+            for i in range(j + 1, n):
+                a = A[j, i]
+                p[i] += a * vj
+                s += a * v[i]
+            p[j] += s
+        vp = 0.0
+        for i in range(k + 1, n):
+            p[i] *= beta
+            vp += v[i] * p[i]
+        half = 0.5 * beta * vp
+        for i in range(k + 1, n):
+            p[i] -= half * v[i]
+        for j in range(k + 1, n):
+            vj = v[j]
+            pj = p[j]
+            for i in range(j, n):
+                A[j, i] -= v[i] * pj + p[i] * vj
+    d[n - 2] = A[n - 2, n - 2]
+    d[n - 1] = A[n - 1, n - 1]
+    e[n - 2] = A[n - 2, n - 1]
+    lo = math.inf
+    hi = -math.inf
+    emax = 1.0
+    for i in range(n):
+        r = 0.0
+        if i > 0:
+            r += abs(e[i - 1])
+        if i < n - 1:
+            r += abs(e[i])
+            emax = max(emax, e[i] * e[i])
+        lo = min(lo, d[i] - r)
+        hi = max(hi, d[i] + r)
+    pivmin = _SAFMIN * emax
+    e2 = np.empty(n - 1)
+    for i in range(n - 1):
+        e2[i] = e[i] * e[i]
+    n_lo, n_hi = 0, n
+    mu = 0.5 * (lo + hi)
+    while lo < mu < hi:
+        below, s, ok = _sturm(d, e2, mu, pivmin)
+        if below >= 2:
+            hi, n_hi = mu, below
+        else:
+            lo, n_lo = mu, below
+        nxt = 0.5 * (lo + hi)
+        if n_lo == 1 and n_hi == 2 and ok and s != 0.0:
+            # λ2 is the one eigenvalue in (lo, hi), a simple root of det(T − μI): Newton's step
+            # μ − det/det' = μ − 1/s, kept inside the bracket (else the bisection's midpoint)
+            newton = mu - 1.0 / s
+            if lo < newton < hi:
+                if abs(newton - mu) <= 4.0 * _EPS * abs(newton):
+                    return newton
+                nxt = newton
+        mu = nxt
+    return 0.5 * (lo + hi)
+
+
+@njit(cache=True)
+def _sturm(d, e2, mu, pivmin):  # pragma: no cover - compiled
+    """Sturm count of the tridiagonal ``T`` (diagonal ``d``, squared off-diagonal ``e2``) at
+    ``μ``: the number of negative pivots ``q_i = d_i − μ − e²_{i−1}/q_{i−1}`` of ``T − μI`` (=
+    eigenvalues below ``μ``; a pivot of magnitude ≤ pivmin replaced by −pivmin as in ``dstebz``),
+    with ``s = Σ q'_i/q_i = det'/det`` (``q'_i = −1 + e²_{i−1} q'_{i−1}/q²_{i−1}``) and whether no
+    pivot was replaced (``s`` is then the log-derivative of ``det(T − μI)``)."""
+    below = 0
+    ok = True
+    q = d[0] - mu
+    dq = -1.0
+    if abs(q) <= pivmin:
+        q = -pivmin
+        ok = False
+    if q < 0.0:
+        below += 1
+    s = dq / q
+    for i in range(1, d.shape[0]):
+        r = e2[i - 1] / q
+        dq = -1.0 + r * dq / q
+        q = d[i] - mu - r
+        if abs(q) <= pivmin:
+            q = -pivmin
+            ok = False
+        if q < 0.0:
+            below += 1
+        s += dq / q
+    return below, s, ok and math.isfinite(s)
+
+
+#: the smallest normal float64 (LAPACK's ``safmin``): :func:`_lambda2_k`'s pivot floor
+_SAFMIN = float(np.finfo(np.float64).tiny)
+_EPS = float(np.finfo(np.float64).eps)
 
 
 def eigh_subset(L: np.ndarray, k_hi: int) -> tuple[np.ndarray, np.ndarray]:

@@ -17,6 +17,8 @@ from conncbf.core.dynamics import (
     Unicycle,
     Wheels,
     centre_lambda2_gap,
+    limit_select,
+    limit_violated,
     make_dynamics,
     weight_slope_bound,
 )
@@ -148,6 +150,34 @@ def test_limit_rows_are_the_limits(rng, wheels):
     v0 = math.cos(s[0, 2]) * u[0, 0] + math.sin(s[0, 2]) * u[0, 1]
     r = dyn.limit_rows(s).residual(u)
     assert r[0] == pytest.approx(0.2 + v0, abs=1e-14) and r[1] == pytest.approx(0.2 - v0, abs=1e-14)
+
+
+@pytest.mark.parametrize("wheels", [None, GRITSBOT])
+def test_violated_and_selected_limit_rows_against_the_dense_rows(rng, wheels):
+    """``limit_violated`` against ``G u − b < −rtol (1 + |b|)`` of the dense rows (minus the rows
+    skipped), ``limit_select`` against the dense rows picked by index, and ``violations``' counts
+    per robot against v, ω and wheel speeds counted here."""
+    dyn = Unicycle(lookahead=0.05, v_max=0.2, omega_max=3.0, wheels=wheels)
+    s = _state(rng, 6)
+    rows = dyn.limit_rows(s)
+    G = rows.dense()
+    for _ in range(50):
+        u = rng.normal(scale=0.3, size=(6, 2))
+        bad = np.flatnonzero(G @ u.ravel() - rows.b < -1e-9 * (1.0 + np.abs(rows.b)))
+        skip = np.sort(rng.choice(rows.m, size=3, replace=False))
+        np.testing.assert_array_equal(limit_violated(rows, u, skip, 1e-9), np.setdiff1d(bad, skip))
+        pick = np.sort(rng.choice(rows.m, size=5, replace=False))
+        sel = limit_select(rows, pick)
+        np.testing.assert_array_equal(sel.dense(), G[pick])
+        np.testing.assert_array_equal(sel.b, rows.b[pick])
+        th = s[:, 2]
+        v = np.cos(th) * u[:, 0] + np.sin(th) * u[:, 1]
+        w = (-np.sin(th) * u[:, 0] + np.cos(th) * u[:, 1]) / 0.05
+        want = (np.abs(v) > 0.2).astype(int) + (np.abs(w) > 3.0)
+        if wheels is not None:
+            want += (np.abs((v + 0.105 / 2 * w) / 0.016) > 12.5).astype(int) + (np.abs((v - 0.105 / 2 * w) / 0.016) > 12.5)
+        np.testing.assert_array_equal(dyn.violations(v, w, 0.0), want)
+    assert limit_violated(rows, np.zeros((6, 2)), np.zeros(0, dtype=np.intp), 1e-9).size == 0  # u = 0 is inside
 
 
 def test_no_limits_no_rows(rng):

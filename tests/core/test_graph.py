@@ -355,3 +355,31 @@ def test_lambda2_value_against_a_dense_eigvalsh(N, spread, seed):
     got = lambda2_value(x, R)
     assert got >= 0.0
     assert got == pytest.approx(ref, rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize("layout", ["square", "hexagon", "grid", "pair", "coincident"])
+def test_lambda2_value_at_a_repeated_eigenvalue(layout):
+    """Symmetric layouts where λ2 = λ3 (square, hexagon, grid: the bisection must return the
+    double eigenvalue, not λ4), two robots (no reflector at all) and robots on one spot (equal
+    weights everywhere): against numpy ``eigvalsh``, and against the pair's closed form
+    ``λ2 = 2 a`` for two robots."""
+    R = 4.0
+    sig = R**4 / math.log(2)
+
+    def ring(k: int, r: float) -> np.ndarray:
+        a = 2 * np.pi * np.arange(k) / k
+        return r * np.stack([np.cos(a), np.sin(a)], 1)
+
+    grid = np.stack(np.meshgrid(np.arange(3.0), np.arange(3.0)), -1).reshape(-1, 2) * 1.5
+    x = {"square": ring(4, 2.0), "hexagon": ring(6, 2.5), "grid": grid, "pair": np.array([[0.0, 0.0], [3.0, 1.0]]),
+         "coincident": np.zeros((5, 2))}[layout]
+    d2 = ((x[:, None] - x[None]) ** 2).sum(-1)
+    A = np.where(d2 <= R * R, np.expm1(np.clip(R * R - d2, 0.0, None) ** 2 / sig), 0.0)
+    np.fill_diagonal(A, 0.0)
+    ev = np.linalg.eigvalsh(np.diag(A.sum(1)) - A)
+    got = lambda2_value(x, R)
+    assert got == pytest.approx(ev[1], rel=1e-12, abs=1e-12)
+    if layout == "pair":
+        assert got == pytest.approx(2.0 * math.expm1((R * R - 10.0) ** 2 / sig), rel=1e-14)
+    if layout in ("square", "hexagon", "grid"):
+        assert ev[2] - ev[1] < 1e-9 * ev[1]  # the layout does repeat λ2

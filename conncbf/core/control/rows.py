@@ -24,6 +24,7 @@ import numpy as np
 
 from conncbf.core.cbf import Constraints, PairRows, class_k, collision_constraints, collision_pair_rows, empty
 from conncbf.core.control.params import FilterParams
+from conncbf.core.dynamics import limit_select, limit_violated
 from conncbf.core.graph import DenseGeometry, pair_differences, pairs_within
 from conncbf.core.qp import QPResult
 
@@ -74,6 +75,9 @@ def _pair_array(i: np.ndarray, j: np.ndarray) -> np.ndarray:
 def _no_rows(kind: str, n_vars: int) -> Constraints:
     """An empty block of ``kind`` (shared: its arrays are empty and never written)."""
     return empty(kind, n_vars)
+
+
+_NO_ROWS = np.zeros(0, dtype=np.intp)
 
 
 def _violated(residual: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -239,27 +243,18 @@ class RowGenerator:
             return np.zeros(0, dtype=np.intp)
         if warm.ready:
             return warm.limit[warm.limit < self.limit.m]
-        return np.flatnonzero(_violated(self.limit.residual(u_des), self.limit.b))
+        return limit_violated(self.limit, u_des, _NO_ROWS, VIOLATION_RTOL)
 
     def limit_blocks(self, lim: np.ndarray) -> list[Constraints]:
-        """The limit rows ``lim`` (ascending) as a block (none without limits): ``Constraints.select``
-        without its ``isin``, as each limit row is two consecutive entries (one robot's u_x, u_y)."""
-        c = self.limit
-        if c is None:
-            return []
-        idx = np.asarray(lim, dtype=np.intp)
-        two = np.empty(2 * idx.size, dtype=np.intp)
-        two[0::2] = 2 * idx
-        two[1::2] = 2 * idx + 1
-        rows = np.repeat(np.arange(idx.size), 2)
-        return [Constraints(c.kind, rows, c.cols[two], c.vals[two], c.b[idx], c.h[idx], c.n_vars, None)]
+        """The limit rows ``lim`` (ascending) as a block (none without limits or rows: an empty
+        block would only cost the QP's assembly)."""
+        return [] if self.limit is None or not len(lim) else [limit_select(self.limit, lim)]
 
     def new_limits(self, u: np.ndarray, lim: np.ndarray) -> np.ndarray:
         """Limit rows not in ``lim`` that ``u`` violates (every row is evaluated)."""
         if self.limit is None:
             return lim[:0]
-        bad = np.flatnonzero(_violated(self.limit.residual(u), self.limit.b))
-        return np.setdiff1d(bad, lim) if bad.size else bad
+        return limit_violated(self.limit, u, lim, VIOLATION_RTOL)
 
     def start(self, u_des: np.ndarray, warm: WarmStart) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """First pairs, local edges and obstacle rows: last step's binding rows, or on a cold
