@@ -52,8 +52,11 @@ DISCRETE_TOL = 1e-12
 #: (:meth:`SafetyFilter._carry`): the curvature of h changes little from step to step, so the
 #: sampled-data check's re-solves become the exception
 CARRY_FACTOR = 1.25
-#: bisection steps of the fallback's line search on ``s ∈ [0, 1]`` (s resolution 2⁻²⁰)
-FALLBACK_STEPS = 20
+#: the fallback's line search on ``s ∈ [0, 1]`` ends when its bracket is this narrow (2⁻²⁰:
+#: twenty bisection steps' resolution) ...
+FALLBACK_WIDTH = 2.0**-20
+#: ... or after this many checks (a bisection alone needs 20)
+FALLBACK_STEPS = 40
 #: the row kinds :attr:`FilterStep.holding` names, in its order
 HOLDING_KINDS = ("connectivity", "local", "collision", "obstacle", "limit")
 #: the per-step ``fallback`` labels: the QP's input applied, the largest safe ``s·u`` (s < 1),
@@ -829,10 +832,19 @@ class SafetyFilter:
         self, st: GraphState, h0: float, gen: RowGenerator, res: QPResult, chk: _Check
     ) -> tuple[QPResult, _Check, str, float]:
         """The largest ``s ∈ [0, 1)`` whose step ``x + dt·s·u`` meets every discrete condition
-        (bisection keeping a satisfied lower end, :data:`FALLBACK_STEPS` steps), or ``u = 0``
-        (``x⁺ = x``: every barrier keeps its value, which meets each condition at a state of the
-        safe set). The result is relabelled ``scaled`` / ``held`` with its scale. At a state
-        outside the safe set (``u = 0`` fails too) the QP's input stays."""
+        (to :data:`FALLBACK_WIDTH`), or ``u = 0`` (``x⁺ = x``: every barrier keeps its value,
+        which meets each condition at a state of the safe set). The result is relabelled
+        ``scaled`` / ``held`` with its scale. At a state outside the safe set (``u = 0`` fails
+        too) the QP's input stays.
+
+        The search keeps a bracket ``[lo, hi]``: ``lo`` passes (``f = margin + DISCRETE_TOL ≥
+        0``), ``hi`` fails (s = 1: the QP's input). Its next point is where the chord through the
+        two ends meets ``f = 0`` (regula falsi, with the Illinois rule: the end kept twice in a row
+        has its ``f`` halved, so both ends converge), a bisection when that point is not inside
+        or an end's margin is not finite, and every third point when the bracket has not halved
+        since; a point is kept half the final width from either end (a root at an end is then
+        closed in on by the next check): at most twice the bisection's checks, typically far fewer on the smooth margins
+        (λ2 and d² at ``x + dt·s·u``). The input applied is always one that passed."""
         lo, hi = 0.0, 1.0
         u = np.zeros_like(res.u)
         best = self._check(st, u, h0, gen)
@@ -841,14 +853,33 @@ class SafetyFilter:
             # here, and holding still would not bring the team back; the QP's input (which asks
             # every barrier to grow, e.g. λ2 from D \ C) is applied and its margin recorded
             return res, chk, "", 1.0
-        for _ in range(FALLBACK_STEPS):
+        f_lo, f_hi = best.margin + DISCRETE_TOL, chk.margin + DISCRETE_TOL
+        kept, width = 0, 1.0  # kept: +k the lower end moved k times in a row, −k the upper end
+        for n in range(FALLBACK_STEPS):
+            if hi - lo <= FALLBACK_WIDTH:
+                break
             mid = 0.5 * (lo + hi)
-            us = mid * res.u
-            c = self._check(st, us, h0, gen)
-            if c.margin >= -DISCRETE_TOL:
-                lo, best, u = mid, c, us
+            s = mid
+            halved = n % 3 != 2 or hi - lo <= 0.5 * width  # else this point bisects
+            if halved and math.isfinite(f_lo) and math.isfinite(f_hi) and f_lo > f_hi:
+                chord = lo + (hi - lo) * f_lo / (f_lo - f_hi)
+                # at least half the final width from either end (the bracket is wider than
+                # that): a root at an end is then closed in on by the next check
+                s = min(max(chord, lo + 0.5 * FALLBACK_WIDTH), hi - 0.5 * FALLBACK_WIDTH)
+            if n % 3 == 2:
+                width = hi - lo
+            c = self._check(st, s * res.u, h0, gen)
+            f = c.margin + DISCRETE_TOL
+            if f >= 0.0:
+                lo, f_lo, best, u = s, f, c, s * res.u
+                kept = kept + 1 if kept > 0 else 1
+                if kept >= 2:
+                    f_hi *= 0.5
             else:
-                hi = mid
+                hi, f_hi = s, f
+                kept = kept - 1 if kept < 0 else -1
+                if kept <= -2:
+                    f_lo *= 0.5
         fb = "scaled" if lo > 0.0 else "held"
         self._carried = self._carried.cleared()
         self.warm.u = u

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import cvxpy as cp
 import numpy as np
 import pytest
@@ -346,3 +348,47 @@ def test_qps_with_collision_rows_are_solved_to_the_optimum():
                 seen["cone" if cones else "rows"] += 1
             x = x + spec.dt * step.u
     assert seen["cone"] > 0 and seen["rows"] > 0 and seen["clarabel"] < seen["cone"] + seen["rows"], seen
+
+
+@pytest.mark.parametrize("shape", ["smooth", "kink", "wall", "steep"])
+def test_fallback_search_finds_the_boundary_of_the_passing_scales(shape):
+    """The fallback's bracketed search (regula falsi with the Illinois rule, bisection
+    safeguards) on margins of known root ``s*`` (passing iff ``s ≤ s*``): its scale passes, lies
+    within ``FALLBACK_WIDTH`` of ``s*``, and the search checks at most ``FALLBACK_STEPS + 1``
+    inputs (smooth margins: fewer than the twenty-one of a plain bisection). ``wall``: the margin
+    is −inf beyond s* (a non-finite next state), so only bisection steps apply there."""
+    from dataclasses import replace as dc_replace
+
+    import conncbf.core.control.safety_filter as sf
+
+    root = {"smooth": 0.3**0.5, "kink": 0.62, "wall": 0.41, "steep": 0.05}[shape]
+
+    def margin(s: float) -> float:
+        if shape == "smooth":
+            return 0.3 - s * s
+        if shape == "kink":
+            return min(0.9 - s, 2.0 * (0.62 - s))  # two conditions, the kink at s = 0.34
+        if shape == "wall":
+            return 1.0 - s if s <= root else -math.inf
+        return math.expm1(40.0 * (root - s))  # steep, convex
+
+    x = np.zeros((4, 2))
+    flt = SafetyFilter("global", 3.0, FilterParams(eps=0.1))
+    u = np.ones_like(x)
+    calls: list[float] = []
+
+    def fake_check(st, us, h0, gen):
+        s = float(us.flat[0])
+        calls.append(s)
+        return sf._Check(margin(s), margin(s), np.zeros(0), {}, None)
+
+    flt._check = fake_check
+    res0 = solve_problem(QPProblem(u, ()), ("dense",))
+    res0 = dc_replace(res0, u=u)
+    out, _, fb, s = flt._fallback(None, 0.0, None, res0, sf._Check(margin(1.0), margin(1.0), np.zeros(0), {}, None))
+    assert fb == "scaled" and margin(s) >= -sf.DISCRETE_TOL
+    assert root - sf.FALLBACK_WIDTH <= s <= root + sf.DISCRETE_TOL  # passing: margin ≥ −DISCRETE_TOL (slopes ≥ 1 here)
+    assert np.array_equal(out.u, s * u)
+    assert len(calls) <= sf.FALLBACK_STEPS + 1
+    if shape in ("smooth", "kink"):
+        assert len(calls) < 21
