@@ -12,6 +12,7 @@ size or checksum. A reader trusts a run's tables only when its status is ``compl
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import hashlib
 import json
 import os
@@ -63,6 +64,13 @@ def now_iso() -> str:
 
 
 def versions() -> dict[str, str | None]:
+    """The interpreter's and the pinned packages' versions: read once per process (the code that
+    runs is the code imported at its start), a fresh copy each call."""
+    return dict(_versions())
+
+
+@functools.cache
+def _versions() -> dict[str, str | None]:
     out: dict[str, str | None] = {"python": platform.python_version()}
     for p in _PACKAGES:
         try:
@@ -109,6 +117,14 @@ def git_state(here: Path | None = None) -> dict[str, Any]:
     neither is known (e.g. built from an sdist outside git).
     """
     here = Path(__file__).resolve().parent if here is None else Path(here)
+    return dict(_git_state(here))
+
+
+@functools.cache
+def _git_state(here: Path) -> dict[str, Any]:
+    """:func:`git_state`, once per process and directory: the commit of the code this process
+    imported (a sweep's runs, forked from it, inherit it; a commit made while it runs is not the
+    code that runs)."""
     return _checkout_state(here) or _build_state() or {"sha": None, "dirty": None, "source": None}
 
 

@@ -568,6 +568,9 @@ def _launch_forked(plan: SweepPlan, todo: list[Job], results: dict[str, RunResul
         from conncbf.core import estimation
 
         estimation.compile_rounds()  # once here: every forked child inherits the compiled kernels
+    from conncbf.pipeline.manifest import git_state, versions
+
+    git_state(), versions()  # read once here (a git call, package metadata): the children inherit them
     # the copies: those of a complete run now, the others once their source's process has ended
     waiting: dict[str, list[Job]] = {}
     ready: list[Job] = []
@@ -591,16 +594,13 @@ def _launch_forked(plan: SweepPlan, todo: list[Job], results: dict[str, RunResul
                     _child(job, w, parent)
                 os.close(w)
                 running[pid] = (job, r)
-            ended = False
-            for pid in list(running):
-                done, status = os.waitpid(pid, os.WNOHANG)
-                if done:
-                    job, r = running.pop(pid)
-                    results[job.run] = _reap(job, status, _read_all(r))
-                    _copy_jobs(plan, waiting.pop(job.run, []), results)
-                    ended = True
-            if not ended:
-                time.sleep(0.05)
+            # block until a child ends (no polling: the next job starts the moment a slot is
+            # free); a signal (SIGINT, SIGTERM: _signals_raise) interrupts the wait
+            pid, status = os.waitpid(-1, 0)
+            if pid in running:
+                job, r = running.pop(pid)
+                results[job.run] = _reap(job, status, _read_all(r))
+                _copy_jobs(plan, waiting.pop(job.run, []), results)
     finally:
         for pid in running:
             with contextlib.suppress(ProcessLookupError):
