@@ -70,6 +70,7 @@ not decentralized.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -138,9 +139,8 @@ def split_pair_rows(rows: PairRows, idx: np.ndarray, robot: int, share: float) -
     n = rows.coef.shape[0]
     i, j = rows.i[idx], rows.j[idx]
     coef = rows.coef[:, idx].T * np.where(i == robot, 1.0, -1.0)[:, None]  # (m, n)
-    m = idx.size
-    return Constraints(rows.kind, np.repeat(np.arange(m), n), np.tile(np.arange(n), m), coef.ravel(),
-                       share * rows.b[idx], rows.h[idx], n, np.stack([i, j], axis=1))
+    r, c = _share_pattern(idx.size, n)
+    return Constraints(rows.kind, r, c, coef.ravel(), share * rows.b[idx], rows.h[idx], n, np.stack([i, j], axis=1))
 
 
 def split_cone(cone: ConeBlock, robot: int, n: int, share: float) -> ConeBlock:
@@ -192,10 +192,11 @@ def solve_per_robot(
         if gen.with_collision:
             _, rows = gen.candidate_rows(math.inf if every else float(U[todo].max()))
         nxt = []
+        shares = _collision_shares(rows, todo, n, radius, p.d_min) if gen.with_collision else {}
         for i in todo:
             blocks = list(own[i])
             if gen.with_collision:
-                blocks.append(_collision_share(rows, i, n, radius[i], p.d_min))
+                blocks.append(shares[i])
             problem = QPProblem(u_des[i : i + 1], tuple(blocks), u_max=p.u_max, policy=p.infeasible,
                                 penalty=p.slack_penalty, tol=p.tol, cones=own_cones[i])
             t0 = time.perf_counter()
@@ -228,15 +229,33 @@ def _own_rows(i: int, n: int, N: int, conn: list[Constraints], weights: list[np.
     return out
 
 
-def _collision_share(rows: PairRows | None, i: int, n: int, radius: float, d_min: float) -> Constraints:
-    """Robot i's halves of the collision rows of the pairs it is in within ``radius``."""
+def _collision_shares(rows: PairRows | None, robots: list[int], n: int, radius: dict[int, float],
+                      d_min: float) -> dict[int, Constraints]:
+    """Each robot's halves (:func:`split_pair_rows`, share 1/2) of the collision rows of the pairs
+    it is in within its ``radius``, in pair order: every pair's two ends sorted by robot once
+    (stable, so each robot's pairs stay in order), then one slice per robot."""
     if rows is None:
-        return empty("collision", n)
-    mine = ((rows.i == i) | (rows.j == i)) & (_pair_distance2(rows.h, d_min) <= radius * radius)
-    idx = np.flatnonzero(mine)
-    if not idx.size:
-        return empty("collision", n)
-    return split_pair_rows(rows, idx, i, PAIR_SHARE)
+        return {i: empty("collision", n) for i in robots}
+    ends = np.empty(2 * rows.m, dtype=np.intp)
+    ends[0::2], ends[1::2] = rows.i, rows.j
+    order = np.argsort(ends, kind="stable")
+    first = np.searchsorted(ends[order], np.arange(rows.n_vars // n + 1))
+    pair = order // 2
+    d2 = _pair_distance2(rows.h, d_min)
+    out: dict[int, Constraints] = {}
+    for i in robots:
+        q = pair[first[i]:first[i + 1]]
+        q = q[d2.take(q) <= radius[i] * radius[i]]
+        out[i] = split_pair_rows(rows, q, i, PAIR_SHARE) if q.size else empty("collision", n)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _share_pattern(m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The COO rows and columns of ``m`` dense rows over ``n`` inputs (shared, read-only)."""
+    r, c = np.repeat(np.arange(m), n), np.tile(np.arange(n), m)
+    r.flags.writeable = c.flags.writeable = False
+    return r, c
 
 
 #: status order for the team's status: the first one a robot has wins

@@ -840,11 +840,13 @@ class SafetyFilter:
         The search keeps a bracket ``[lo, hi]``: ``lo`` passes (``f = margin + DISCRETE_TOL ≥
         0``), ``hi`` fails (s = 1: the QP's input). Its next point is where the chord through the
         two ends meets ``f = 0`` (regula falsi, with the Illinois rule: the end kept twice in a row
-        has its ``f`` halved, so both ends converge), a bisection when that point is not inside
-        or an end's margin is not finite, and every third point when the bracket has not halved
-        since; a point is kept half the final width from either end (a root at an end is then
-        closed in on by the next check): at most twice the bisection's checks, typically far fewer on the smooth margins
-        (λ2 and d² at ``x + dt·s·u``). The input applied is always one that passed."""
+        has its ``f`` halved, so both ends converge), kept half the final width from either end
+        (a root at an end is then closed in on by the next check); the midpoint instead when an
+        end's margin is not finite (a next state that is not), and as every third point when the
+        bracket has not halved since. At most :data:`FALLBACK_STEPS` checks (twice a bisection's),
+        typically far fewer on these smooth margins (λ2 and d² at ``x + dt·s·u``: 4420 → 1464
+        checks in a power run at N = 10, ``benchmarks/README.md``). The input applied is always
+        one that passed."""
         lo, hi = 0.0, 1.0
         u = np.zeros_like(res.u)
         best = self._check(st, u, h0, gen)
