@@ -661,8 +661,8 @@ class SafetyFilter:
                 break
             new, new_loc, new_obs = gen.new_rows(res.u, seen, loc, obs)
             new_lim = gen.new_limits(res.u, lim) if limited else _NO_INDICES
-            if new_lim.size:
-                lim = np.union1d(lim, new_lim)
+            if new_lim.size:  # disjoint from lim (new_limits skips it), both ascending
+                lim = np.sort(np.concatenate([lim, new_lim]))
             if not new and not new_loc.size and not new_obs.size and not new_lim.size:
                 break
             seen.update(tuple(q) for q in new)
