@@ -326,10 +326,13 @@ class SafetyFilter:
                 x = check_positions(x)
             self._robot = x
         else:
-            self._robot = dyn.check_state(x)
+            # as for the single integrator: a float64 array of the right shape is taken as it is
+            ok = type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 2 and x.shape[1] == 3 and x.shape[0] >= 2
+            self._robot = x if ok else dyn.check_state(x)
             moved, self._moved = self._moved, None
             # the state last step's check stepped to (the simulator's next state): its points are known
-            same = moved is not None and moved.state.shape == self._robot.shape and moved.state.tobytes() == self._robot.tobytes()
+            same = moved is not None and (moved.state is self._robot or (
+                moved.state.shape == self._robot.shape and moved.state.tobytes() == self._robot.tobytes()))
             x = moved.points if same and moved is not None else dyn.points(self._robot)
         u_des = np.asarray(u_des, dtype=float)
         if u_des.shape != x.shape:
