@@ -5,7 +5,7 @@ then ``completed`` (after every data file is in place, each with its size and SH
 ``checksums``), ``stopped`` (the simulation ended early at an infeasible QP, ``filter.infeasible=stop``;
 its tables hold the steps up to there) or ``failed`` (with the error). Two more statuses are
 derived when reading (:func:`run_status`): ``interrupted`` for a ``running`` manifest whose process
-is gone, and ``corrupt`` for a completed run whose files are missing or differ from their recorded
+is gone (or has ended and awaits its parent's reaping), and ``corrupt`` for a completed run whose files are missing or differ from their recorded
 size or checksum. A reader trusts a run's tables only when its status is ``completed``.
 """
 
@@ -229,7 +229,8 @@ def run_status(m: dict, run_dir: Path | None = None, *, deep: bool = True) -> tu
 
 
 def effective_status(m: dict, run_dir: Path | None = None) -> str:
-    """``interrupted`` for a ``running`` manifest whose process no longer exists on this host;
+    """``interrupted`` for a ``running`` manifest whose process no longer exists on this host or
+    has ended unreaped (a zombie);
     with ``run_dir``, ``corrupt`` for a completed run whose files are damaged (:func:`run_status`)."""
     if run_dir is not None:
         return run_status(m, run_dir)[0]
@@ -243,7 +244,21 @@ def effective_status(m: dict, run_dir: Path | None = None) -> str:
             return "interrupted"
         except PermissionError:
             pass
+        if _zombie(h["pid"]):  # killed, not yet reaped by its parent (e.g. a sweep killed as a group)
+            return "interrupted"
     return "running"
+
+
+def _zombie(pid: int) -> bool:
+    """Whether ``pid`` has ended but not been reaped (``Z``/``X`` in ``/proc/<pid>/stat``; False
+    where there is no ``/proc``): its id still answers a signal, yet it runs nothing."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read()
+    except OSError:
+        return False
+    state = stat[stat.rfind(b")") + 2:stat.rfind(b")") + 3]  # the field after "(comm)"
+    return state in (b"Z", b"X")
 
 
 def base_manifest(run_id: str, config: dict, config_hash: str | None, overrides: list[str]) -> dict:

@@ -7,6 +7,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 from importlib import metadata
 
 import numpy as np
@@ -78,6 +79,26 @@ def test_running_manifest_of_a_dead_process_is_interrupted():
     # another machine's run cannot be checked from here: still "running"
     assert effective_status({"status": "running", "host": {"host": host + "-elsewhere", "pid": p.pid}}) == "running"
     assert effective_status({"status": "completed", "host": {"host": host, "pid": p.pid}}) == "completed"
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="needs /proc (Linux)")
+def test_running_manifest_of_a_killed_unreaped_process_is_interrupted():
+    """A process that was killed but not yet reaped (a zombie: its pid still answers a signal, as
+    a sweep's children do right after the sweep was killed as a group) ran its last step."""
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    host = socket.gethostname()
+    m = {"status": "running", "host": {"host": host, "pid": p.pid}}
+    assert effective_status(m) == "running"
+    p.kill()
+    deadline = time.time() + 10
+    while time.time() < deadline:  # dead, not reaped: /proc shows it as Z
+        with open(f"/proc/{p.pid}/stat", "rb") as f:
+            if f.read().split(b")")[-1].split()[0] == b"Z":
+                break
+        time.sleep(0.01)
+    os.kill(p.pid, 0)  # the pid still answers
+    assert effective_status(m) == "interrupted"
+    p.wait()
 
 
 def test_new_ids_sort_by_time_and_do_not_collide():
