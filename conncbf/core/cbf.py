@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 
 from conncbf.core.graph import pair_differences
 from conncbf.errors import ParameterError, check_positive
@@ -71,15 +72,82 @@ class Constraints:
         u = np.ravel(u)
         return np.bincount(self.rows, weights=self.vals * u[self.cols], minlength=self.m) - self.b
 
+    def violated(self, u: np.ndarray, rtol: float, skip: np.ndarray | None = None) -> np.ndarray:
+        """The rows (ascending) with ``(G u − b)_r < −rtol·(1 + |b_r|)``, those in ``skip`` left
+        out: :meth:`residual` and the threshold in one compiled pass (:func:`_violated_rows_k`,
+        the same sums in the same order)."""
+        skip = _NO_ROWS if skip is None else np.asarray(skip, dtype=np.intp)
+        u = np.ascontiguousarray(np.ravel(u), dtype=np.float64)
+        return _violated_rows_k(self.rows, self.cols, self.vals, self.b, u, skip, float(rtol))
+
     def select(self, idx: np.ndarray) -> Constraints:
-        """The rows ``idx`` (ascending) as a new block."""
+        """The rows ``idx`` (ascending) as a new block (:func:`_select_k`: each entry of a kept
+        row, in its order, renumbered by the row's position in ``idx``)."""
         idx = np.asarray(idx, dtype=np.intp)
-        keep = np.isin(self.rows, idx)
-        new_row = np.searchsorted(idx, self.rows[keep])
+        keep, new_row = _select_k(self.rows, self.m, idx)
         pairs = self.pairs[idx] if self.pairs is not None else None
         return Constraints(
             self.kind, new_row, self.cols[keep], self.vals[keep], self.b[idx], self.h[idx], self.n_vars, pairs
         )
+
+
+_NO_ROWS = np.zeros(0, dtype=np.intp)
+
+
+@njit(cache=True)
+def _violated_rows_k(rows, cols, vals, b, u, skip, rtol):  # pragma: no cover - compiled
+    """:meth:`Constraints.violated`: ``acc[rows[e]] += vals[e]·u[cols[e]]`` over the entries in
+    order (as ``np.bincount`` sums them), then the rows with ``acc − b < −rtol(1 + |b|)`` not in
+    ``skip``."""
+    m = b.shape[0]
+    acc = np.zeros(m)
+    for e in range(rows.shape[0]):
+        acc[rows[e]] += vals[e] * u[cols[e]]
+    skipped = np.zeros(m, dtype=np.bool_)
+    for r in skip:
+        skipped[r] = True
+    out = np.empty(m, dtype=np.intp)
+    k = 0
+    for r in range(m):
+        if acc[r] - b[r] < -rtol * (1.0 + abs(b[r])) and not skipped[r]:
+            out[k] = r
+            k += 1
+    return out[:k]
+
+
+@njit(cache=True)
+def _select_k(rows, m, idx):  # pragma: no cover - compiled
+    """:meth:`Constraints.select`'s entries: those whose row is in ``idx`` (ascending), in order,
+    and their row's position in ``idx``."""
+    pos = np.full(m, -1, dtype=np.intp)
+    for q in range(idx.shape[0]):
+        pos[idx[q]] = q
+    keep = np.empty(rows.shape[0], dtype=np.intp)
+    new_row = np.empty(rows.shape[0], dtype=np.intp)
+    k = 0
+    for e in range(rows.shape[0]):
+        q = pos[rows[e]]
+        if q >= 0:
+            keep[k] = e
+            new_row[k] = q
+            k += 1
+    return keep[:k], new_row[:k]
+
+
+def compile_kernels() -> None:
+    """Compile (or load from Numba's cache) :meth:`Constraints.violated` and
+    :meth:`Constraints.select` once per process, before a filter's first step (a filter calls it
+    when it is built)."""
+    global _COMPILED
+    if _COMPILED:
+        return
+    z = np.zeros(1, dtype=np.intp)
+    c = Constraints("warm", z, z, np.ones(1), np.ones(1), np.ones(1), 1)
+    c.select(c.violated(np.zeros(1), 1e-9, _NO_ROWS))
+    _COMPILED = True
+
+
+_COMPILED = False
 
 
 @dataclass(frozen=True)

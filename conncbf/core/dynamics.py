@@ -342,7 +342,9 @@ class Unicycle:
         if self.wheels is None:
             raise ParameterError("robots.wheels", None, "wheel speeds need a wheel model")
         w = self.wheels
-        return (v + 0.5 * w.axle * omega) / w.radius, (v - 0.5 * w.axle * omega) / w.radius
+        v, omega = np.broadcast_arrays(np.asarray(v, dtype=float), np.asarray(omega, dtype=float))
+        right, left = _wheel_speeds_k(_c64(v.ravel()), _c64(omega.ravel()), w.radius, w.axle)
+        return right.reshape(v.shape), left.reshape(v.shape)
 
     def violations(self, v: np.ndarray, omega: np.ndarray, tol: float) -> np.ndarray:
         """Per robot, the number of limits ``|v| ≤ v_max``, ``|ω| ≤ ω_max``, wheel speeds exceeded by
@@ -516,10 +518,26 @@ def _limit_coef_k(state, ab):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _wheels_k(v, w, radius, axle):  # pragma: no cover - compiled
+    """One robot's wheel speeds ``ω_R,L = (v ± (b/2) ω)/r``."""
+    return (v + 0.5 * axle * w) / radius, (v - 0.5 * axle * w) / radius
+
+
+@njit(cache=True)
+def _wheel_speeds_k(v, w, radius, axle):  # pragma: no cover - compiled
+    """:meth:`Unicycle.wheel_speeds`: :func:`_wheels_k` of every robot."""
+    right = np.empty(v.shape[0])
+    left = np.empty(v.shape[0])
+    for i in range(v.shape[0]):
+        right[i], left[i] = _wheels_k(v[i], w[i], radius, axle)
+    return right, left
+
+
+@njit(cache=True)
 def _violations_k(v, w, tol, v_max, w_max, wheels, radius, axle, wheel_max):  # pragma: no cover - compiled
     """:meth:`Unicycle.violations`: per robot ``[|v| > (1+tol) v_max] + [|ω| > (1+tol) ω_max]`` and,
     with wheels, ``[|ω_R| > (1+tol) ω_w] + [|ω_L| > (1+tol) ω_w]`` with ``ω_R,L = (v ± (b/2) ω)/r``
-    (:meth:`Unicycle.wheel_speeds`'s operations); an absent limit is ``inf``."""
+    (:func:`_wheels_k`, as :meth:`Unicycle.wheel_speeds`); an absent limit is ``inf``."""
     N = v.shape[0]
     out = np.zeros(N, dtype=np.int64)
     vl = (1.0 + tol) * v_max
@@ -532,62 +550,13 @@ def _violations_k(v, w, tol, v_max, w_max, wheels, radius, axle, wheel_max):  # 
         if abs(w[i]) > wl:
             c += 1
         if wheels:
-            if abs((v[i] + 0.5 * axle * w[i]) / radius) > ql:
+            right, left = _wheels_k(v[i], w[i], radius, axle)
+            if abs(right) > ql:
                 c += 1
-            if abs((v[i] - 0.5 * axle * w[i]) / radius) > ql:
+            if abs(left) > ql:
                 c += 1
         out[i] = c
     return out
-
-
-@njit(cache=True)
-def _limit_violated_k(vals, cols, b, u, skip, rtol):  # pragma: no cover - compiled
-    """The limit rows ``r`` (two entries ``2r, 2r + 1`` each, :meth:`Unicycle.limit_rows`) not in
-    ``skip`` with ``G_r u − b_r < −rtol·(1 + |b_r|)``, ascending: the residual summed as
-    ``Constraints.residual``'s ``bincount`` sums it (``0 + g₁u₁``, then ``+ g₂u₂``, then ``− b``)."""
-    m = b.shape[0]
-    skipped = np.zeros(m, dtype=np.bool_)
-    for r in skip:
-        skipped[r] = True
-    out = np.empty(m, dtype=np.intp)
-    k = 0
-    for r in range(m):
-        res = (0.0 + vals[2 * r] * u[cols[2 * r]] + vals[2 * r + 1] * u[cols[2 * r + 1]]) - b[r]
-        if res < -rtol * (1.0 + abs(b[r])) and not skipped[r]:
-            out[k] = r
-            k += 1
-    return out[:k]
-
-
-@njit(cache=True)
-def _limit_take_k(cols, vals, idx):  # pragma: no cover - compiled
-    """Rows ``idx`` of the limit block: their block-local row of each entry, columns and values."""
-    n = idx.shape[0]
-    rows = np.empty(2 * n, dtype=np.intp)
-    c = np.empty(2 * n, dtype=np.intp)
-    v = np.empty(2 * n)
-    for q in range(n):
-        r = idx[q]
-        for t in range(2):
-            rows[2 * q + t] = q
-            c[2 * q + t] = cols[2 * r + t]
-            v[2 * q + t] = vals[2 * r + t]
-    return rows, c, v
-
-
-def limit_violated(limit: Constraints, u: np.ndarray, skip: np.ndarray, rtol: float) -> np.ndarray:
-    """Rows of ``limit`` (the block of :meth:`Unicycle.limit_rows`) not in ``skip`` that ``u``
-    violates by more than ``rtol·(1 + |b|)``, ascending (one compiled pass)."""
-    return _limit_violated_k(limit.vals, limit.cols, limit.b, _c64(np.ravel(u)), np.asarray(skip, dtype=np.intp),
-                             float(rtol))
-
-
-def limit_select(limit: Constraints, idx: np.ndarray) -> Constraints:
-    """The rows ``idx`` (ascending) of ``limit`` as a block: ``Constraints.select`` for a block whose
-    every row is two consecutive entries (one robot's u_x, u_y), without its ``isin``."""
-    idx = np.asarray(idx, dtype=np.intp)
-    rows, cols, vals = _limit_take_k(limit.cols, limit.vals, idx)
-    return Constraints(limit.kind, rows, cols, vals, limit.b[idx], limit.h[idx], limit.n_vars, None)
 
 
 _COMPILED = False
@@ -606,9 +575,8 @@ def compile_kernels() -> None:
     _points_k(state, 0.05)
     _robot_inputs_k(state, u, 0.05)
     _transition_k(state, u, 0.1, 0.05)
-    rows, cols, b, h = _limit_pattern(1, (1.0,))
-    lim = Constraints("limit", rows, cols, _limit_coef_k(state, np.ones((1, 2))), b, h, 2)
-    limit_select(lim, limit_violated(lim, np.ones(2), np.zeros(0, dtype=np.intp), 1e-9))
+    _limit_coef_k(state, np.ones((1, 2)))
     _violations_k(np.zeros(1), np.zeros(1), 0.0, 1.0, 1.0, True, 1.0, 1.0, 1.0)
+    _wheel_speeds_k(np.zeros(1), np.zeros(1), 1.0, 1.0)
     lambda2_value(np.zeros((2, 2)), 1.0)  # the centres' λ2, recorded every step
     _COMPILED = True

@@ -100,3 +100,28 @@ def test_dense_sums_repeated_entries_like_scipy(rng):
     expect = sp.coo_matrix((vals, (rows, cols)), shape=(m, n_vars)).toarray()
     assert len(set(zip(rows.tolist(), cols.tolist()))) < 20
     np.testing.assert_allclose(c.dense(), expect, rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_violated_and_select_against_the_dense_block(seed):
+    """``Constraints.violated`` against ``G u − b < −rtol (1 + |b|)`` of the dense matrix (repeated
+    entries summed; minus the rows skipped) and ``select`` against the dense rows picked, on a
+    random COO block with unsorted, repeated entries."""
+    rng = np.random.default_rng(seed)
+    m, n, nnz = 12, 7, 40
+    c = Constraints("test", rng.integers(0, m, nnz), rng.integers(0, n, nnz), rng.normal(size=nnz),
+                    rng.normal(size=m), rng.normal(size=m), n, rng.integers(0, 5, (m, 2)))
+    G = np.zeros((m, n))
+    np.add.at(G, (c.rows, c.cols), c.vals)
+    for _ in range(20):
+        u = rng.normal(size=n)
+        bad = np.flatnonzero(G @ u - c.b < -1e-9 * (1.0 + np.abs(c.b)))
+        skip = np.sort(rng.choice(m, size=3, replace=False))
+        np.testing.assert_array_equal(c.violated(u, 1e-9, skip), np.setdiff1d(bad, skip))
+        np.testing.assert_array_equal(c.violated(u, 1e-9), bad)
+        pick = np.sort(rng.choice(m, size=5, replace=False))
+        sel = c.select(pick)
+        np.testing.assert_allclose(sel.dense(), G[pick], atol=1e-14)
+        np.testing.assert_array_equal(sel.b, c.b[pick])
+        np.testing.assert_array_equal(sel.pairs, c.pairs[pick])
+    assert c.select(np.zeros(0, dtype=np.intp)).m == 0

@@ -17,8 +17,6 @@ from conncbf.core.dynamics import (
     Unicycle,
     Wheels,
     centre_lambda2_gap,
-    limit_select,
-    limit_violated,
     make_dynamics,
     weight_slope_bound,
 )
@@ -154,8 +152,8 @@ def test_limit_rows_are_the_limits(rng, wheels):
 
 @pytest.mark.parametrize("wheels", [None, GRITSBOT])
 def test_violated_and_selected_limit_rows_against_the_dense_rows(rng, wheels):
-    """``limit_violated`` against ``G u − b < −rtol (1 + |b|)`` of the dense rows (minus the rows
-    skipped), ``limit_select`` against the dense rows picked by index, and ``violations``' counts
+    """``Constraints.violated`` of the limit rows against ``G u − b < −rtol (1 + |b|)`` of the dense
+    rows (minus the rows skipped), ``Constraints.select`` against the dense rows picked by index, and ``violations``' counts
     per robot against v, ω and wheel speeds counted here."""
     dyn = Unicycle(lookahead=0.05, v_max=0.2, omega_max=3.0, wheels=wheels)
     s = _state(rng, 6)
@@ -165,9 +163,9 @@ def test_violated_and_selected_limit_rows_against_the_dense_rows(rng, wheels):
         u = rng.normal(scale=0.3, size=(6, 2))
         bad = np.flatnonzero(G @ u.ravel() - rows.b < -1e-9 * (1.0 + np.abs(rows.b)))
         skip = np.sort(rng.choice(rows.m, size=3, replace=False))
-        np.testing.assert_array_equal(limit_violated(rows, u, skip, 1e-9), np.setdiff1d(bad, skip))
+        np.testing.assert_array_equal(rows.violated(u, 1e-9, skip), np.setdiff1d(bad, skip))
         pick = np.sort(rng.choice(rows.m, size=5, replace=False))
-        sel = limit_select(rows, pick)
+        sel = rows.select(pick)
         np.testing.assert_array_equal(sel.dense(), G[pick])
         np.testing.assert_array_equal(sel.b, rows.b[pick])
         th = s[:, 2]
@@ -176,8 +174,12 @@ def test_violated_and_selected_limit_rows_against_the_dense_rows(rng, wheels):
         want = (np.abs(v) > 0.2).astype(int) + (np.abs(w) > 3.0)
         if wheels is not None:
             want += (np.abs((v + 0.105 / 2 * w) / 0.016) > 12.5).astype(int) + (np.abs((v - 0.105 / 2 * w) / 0.016) > 12.5)
+            right, left = dyn.wheel_speeds(v, w)
+            np.testing.assert_allclose(right, (v + 0.105 / 2 * w) / 0.016, rtol=1e-14)
+            np.testing.assert_allclose(left, (v - 0.105 / 2 * w) / 0.016, rtol=1e-14)
+            assert np.shape(dyn.wheel_speeds(0.1, 2.0)[0]) == ()  # scalars in, scalars out
         np.testing.assert_array_equal(dyn.violations(v, w, 0.0), want)
-    assert limit_violated(rows, np.zeros((6, 2)), np.zeros(0, dtype=np.intp), 1e-9).size == 0  # u = 0 is inside
+    assert rows.violated(np.zeros((6, 2)), 1e-9).size == 0  # u = 0 is inside
 
 
 def test_no_limits_no_rows(rng):

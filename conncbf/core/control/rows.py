@@ -24,7 +24,6 @@ import numpy as np
 
 from conncbf.core.cbf import Constraints, PairRows, class_k, collision_constraints, collision_pair_rows, empty
 from conncbf.core.control.params import FilterParams
-from conncbf.core.dynamics import limit_select, limit_violated
 from conncbf.core.graph import DenseGeometry, pair_differences, pairs_within
 from conncbf.core.qp import QPResult
 
@@ -75,9 +74,6 @@ def _pair_array(i: np.ndarray, j: np.ndarray) -> np.ndarray:
 def _no_rows(kind: str, n_vars: int) -> Constraints:
     """An empty block of ``kind`` (shared: its arrays are empty and never written)."""
     return empty(kind, n_vars)
-
-
-_NO_ROWS = np.zeros(0, dtype=np.intp)
 
 
 def _violated(residual: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -235,7 +231,7 @@ class RowGenerator:
     def violated_obstacles(self, u: np.ndarray) -> np.ndarray:
         """Indices of the obstacle rows ``u`` violates."""
         assert self.obstacle is not None
-        return np.flatnonzero(_violated(self.obstacle.residual(u), self.obstacle.b))
+        return self.obstacle.violated(u, VIOLATION_RTOL)
 
     def limit_start(self, u_des: np.ndarray, warm: WarmStart) -> np.ndarray:
         """First limit rows: last step's binding ones, or on a cold start those ``u_des`` violates."""
@@ -243,18 +239,18 @@ class RowGenerator:
             return np.zeros(0, dtype=np.intp)
         if warm.ready:
             return warm.limit[warm.limit < self.limit.m]
-        return limit_violated(self.limit, u_des, _NO_ROWS, VIOLATION_RTOL)
+        return self.limit.violated(u_des, VIOLATION_RTOL)
 
     def limit_blocks(self, lim: np.ndarray) -> list[Constraints]:
         """The limit rows ``lim`` (ascending) as a block (none without limits or rows: an empty
         block would only cost the QP's assembly)."""
-        return [] if self.limit is None or not len(lim) else [limit_select(self.limit, lim)]
+        return [] if self.limit is None or not len(lim) else [self.limit.select(lim)]
 
     def new_limits(self, u: np.ndarray, lim: np.ndarray) -> np.ndarray:
         """Limit rows not in ``lim`` that ``u`` violates (every row is evaluated)."""
         if self.limit is None:
             return lim[:0]
-        return limit_violated(self.limit, u, lim, VIOLATION_RTOL)
+        return self.limit.violated(u, VIOLATION_RTOL, lim)
 
     def start(self, u_des: np.ndarray, warm: WarmStart) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """First pairs, local edges and obstacle rows: last step's binding rows, or on a cold

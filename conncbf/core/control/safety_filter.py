@@ -14,6 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from conncbf.core.cbf import Constraints, PairRows, class_k, local_pair_rows, spectral_constraints
+from conncbf.core.cbf import compile_kernels as compile_constraint_kernels
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
 from conncbf.core.control.per_robot import belief_rows, solve_per_robot
@@ -239,6 +240,7 @@ class SafetyFilter:
         margin_mode: str = "fixed",
     ) -> None:
         params = FilterParams() if params is None else params
+        compile_constraint_kernels()  # before the first step: loading them is not a step's cost
         #: the motion model (:mod:`conncbf.core.dynamics`): the rows act on its points, the
         #: sampled-data check evaluates its actual next points, its limit rows are in every QP
         self.dynamics = SINGLE_INTEGRATOR if dynamics is None else dynamics
