@@ -47,8 +47,13 @@ _INF = 1e30  # DAQP's "no bound"
 MAX_ROWS = 400
 #: most inputs (N·n) of the DAQP path
 MAX_VARS = 400
-#: Lawson–Hanson rounds (entering rows) before giving up
-MAX_ROUNDS = 200
+#: the dual's iteration budget per row (plus 10): on a well-conditioned Gram matrix DAQP adds or
+#: drops one row per iteration and ends within about k of them (measured ≤ 0.5·k over the paper's
+#: N = 40 run), while a nearly singular one (dependent collision rows of a compressed formation,
+#: condition 1e19) cycles for thousands -- the primal form (H = I) then answers in about n of them
+DUAL_ITERATIONS = 2
+
+
 def applies(problem: QPProblem) -> bool:
     """No speed limit, and at most one cone block: SOC(3) or a PSD triangle (the eigenspace LMI;
     a PSD cone is certified when it does not bind or binds at its apex ``M(u) = 0``)."""
@@ -76,7 +81,7 @@ def nonnegative_qp(H: np.ndarray, c: np.ndarray, feas: np.ndarray, free: int = 0
 
     k = c.size
     A0, hi, lo = _bounds(k, free)
-    lam, _, flag, _ = daqp.solve(H, -c, A0, hi, lo, primal_tol=1e-14, iter_limit=50 * (k + 10))
+    lam, _, flag, _ = daqp.solve(H, -c, A0, hi, lo, primal_tol=1e-14, iter_limit=DUAL_ITERATIONS * (k + 10))
     if int(flag) != 1:
         return None
     lam = np.asarray(lam, dtype=float)

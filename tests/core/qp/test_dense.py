@@ -93,6 +93,33 @@ def test_binding_collision_rows_of_a_packed_team():
     kkt_rows(G, b, u_des, sol.u, sol.duals, 1e-9)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_nearly_square_rank_deficient_rows_equal_the_references(seed):
+    """Almost as many rows as inputs, some rows sums of others (a singular Gram matrix, as the
+    dependent collision rows of a compressed formation give): the dual may not finish within its
+    budget (``DUAL_ITERATIONS``), the primal form then answers; certified and equal to the
+    references on every coordinate either way."""
+    rng = np.random.default_rng(100 + seed)
+    nv = 20
+    G = rng.normal(size=(nv - 6, nv))
+    G = np.vstack([G, G[:4] + G[4:8]])  # 4 dependent rows: rank nv − 6 of nv − 2 rows
+    u0 = rng.normal(size=nv)
+    b = G @ u0 - np.concatenate([rng.uniform(0, 0.1, size=nv - 6), np.zeros(4)])
+    b[nv - 6:] = b[:4] + b[4:8]  # the dependent rows are the sums of theirs (consistent)
+    u_des = rng.normal(scale=5.0, size=(nv // 2, 2))
+    prob = QPProblem(u_des, (block(G, b),))
+    sol = dense.solve(prob)
+    assert sol.status == QPStatus.SOLVED
+    assert (G @ u_des.ravel() < b).any()  # rows bind
+    ref = reference(prob)
+    # the references on a singular Gram matrix agree with each other to ~1e-10 relative
+    assert np.abs(sol.u - ref).max() <= 1e-9 * (1.0 + np.abs(ref).max())
+    # feasible, and no worse than the reference (the multipliers of dependent rows are not unique,
+    # so the row-by-row complementarity of kkt_rows is not the check here)
+    assert (G @ sol.u - b).min() >= -1e-9 * (1.0 + np.abs(b).max())
+    assert objective(prob, sol.u) <= objective(prob, ref) * (1.0 + 1e-12) + 1e-12
+
+
 def cone_instance(rng, N=10, n=2, m=4, push=3.0):
     nv = N * n
     F = rng.normal(size=(3, nv))
