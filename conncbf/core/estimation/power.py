@@ -42,9 +42,14 @@ rounds run in one compiled loop, :func:`power_rounds`):
   ``mean(f²)`` (``z ← (I − L/c) z + Δq``), whose mean is exact (``1ᵀL = 0``: ``Σ zq = Σ f²``,
   also on the lossy and delayed channels) while each robot's own value may be far from it in the
   loop (measured: 0.1–5× the mean); ``Z`` is its max over the team, flooded over the last window
-  (rescaled with f). Every robot divides by the same ``Z ≥ mean(f²) > 0``, so the gradient of
+  (rescaled with f) and carried forward by the growth of f² that every robot predicts for
+  f ≈ v2: ``ρ² = ((1 − λ̃/c)·s)²`` per power round, 1 per deflation round (the flooded values
+  were sent at the window's start, and f grows or decays by up to s per round in between: with Z
+  held fixed between boundaries ``Σ v̂²`` ranged over 0.01–49 (5–95 % of the steps) in the paper's
+  N = 40 run, with the carried Z over 0.25–1.04). Every robot divides by the same ``Z``, about
+  ``≥ mean(f²) > 0`` (exactly so when f ∝ v2 and λ̃ = λ2), so the gradient of
   eq. (der_conn) from v̂ points the right way and is under-scaled by one common factor
-  ``mean(f²)/Z ∈ (0, 1]`` (a CBF row scaled by s > 0 is the same row with gain α/s). Dividing by
+  ``mean(f²)/Z`` (a CBF row scaled by s > 0 is the same row with gain α/s). Dividing by
   each robot's own zq_i instead gave gradients 0.02–9× the true norm, pointing up to 116° off
   (disgregative input, N = 10: ``benchmarks/README.md``).
 
@@ -93,13 +98,14 @@ def check_rounds(rounds: int) -> int:
 
 
 @njit(cache=True)
-def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds,
+def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rounds,
                  buf, head, n_sent, U, loss, LS, nsum, nmax, deg):  # pragma: no cover - compiled
     """``rounds`` rounds of the iteration (module docstring) on the graph ``W``, in place on the
     robots' states: ``S`` (N, _WIDTH) their messages, ``prev`` the last f_i² the tracker saw,
     ``lam`` the quotients λ̂, ``c`` and ``g`` (λ̃) the iteration constants, ``Z`` the common
-    normaliser (the flooded max of the trackers, 0 before the first window), ``sc`` the per-round
-    growth factors (the scale bullet of the module docstring), ``last`` and
+    normaliser (the flooded max of the trackers carried forward by the predicted growth, 0 before
+    the first window), ``G`` the predicted growth of f² since the last window boundary, ``sc`` the
+    per-round growth factors (the scale bullet of the module docstring), ``last`` and
     ``deflated`` the deflation record; the channel's ring and outputs as in
     :func:`~conncbf.core.estimation.comm.exchange`. Returns ``(t, head, n_sent)`` after them."""
     N = S.shape[0]
@@ -155,7 +161,10 @@ def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds
                     L3 /= m2
                     S[i, 1] /= m2
                     prev[i] /= m2
-                    Z[i] = S[i, 8] / m2
+                    # the flooded trackers were sent at the last boundary: carried to this
+                    # round by the growth predicted since (G), in the new scale
+                    Z[i] = S[i, 8] * G[i] / m2
+                    G[i] = 1.0
                     if delayed:
                         # its messages still in transit carry the old scale: the receivers
                         # convert them (the sender tags its later messages with the new one)
@@ -179,8 +188,14 @@ def power_rounds(W, S, prev, lam, c, g, Z, sc, last, deflated, t, window, rounds
                 deflated[i] = True
                 last[i] = t
                 S[i, 0] = Lf / (g[i] if g[i] > 0.0 else c[i])
+                rho = 1.0  # v2's factor λ2/λ̃, ≈ 1
             else:
                 S[i, 0] = (f - Lf / c[i]) * sc[i]
+                rho = (1.0 - max(g[i], 0.0) / c[i]) * sc[i]  # v2's factor (1 − λ2/c)·s, λ2 ≈ λ̃
+            # mean(f²) grows by ρ² per round once f ≈ v2: the normaliser follows it, so that
+            # v̂ = f/√(N Z) keeps its scale between the boundaries that refresh Z
+            G[i] *= rho * rho
+            Z[i] *= rho * rho
         t += 1
     return t, head, n_sent
 
@@ -233,6 +248,7 @@ class PowerEstimator:
         self._c = np.full(N, 2.0 * max(N - 1, 1) * self.a_max)
         self._g = np.zeros(N)
         self._Z = np.zeros(N)
+        self._G = np.ones(N)
         self._sc = np.ones(N)
         self._last = np.zeros(N, dtype=np.int64)  # round of each robot's last deflation
         self._deflated = np.zeros(N, dtype=np.bool_)  # each robot's first deflation done
@@ -257,7 +273,7 @@ class PowerEstimator:
         while rounds > 0:
             n = min(rounds, chunk)
             self.t, ch.head, ch.n_sent = power_rounds(
-                W, self._S, self._prev, self._lam, self._c, self._g, self._Z, self._sc, self._last,
+                W, self._S, self._prev, self._lam, self._c, self._g, self._Z, self._G, self._sc, self._last,
                 self._deflated, self.t, self.window, n, ch.buf, ch.head, ch.n_sent, ch.draws(n), ch.loss,
                 ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
             rounds -= n

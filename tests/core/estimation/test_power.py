@@ -165,6 +165,26 @@ def test_the_tracker_keeps_the_team_sum_of_f_squared():
         assert abs(est._S[:, 3].sum() - f2) <= 1e-9 * f2
 
 
+@pytest.mark.parametrize(("N", "seed"), [(10, 1), (10, 2), (10, 3), (20, 1), (20, 2), (20, 3)])
+def test_the_normaliser_keeps_the_vector_scale_between_windows(N, seed):
+    """``Σ v̂_i² = mean(f²)/Z``: with Z carried between the window boundaries by the predicted
+    growth of f², the vector's squared norm stays in [0.1, 1] at every step on a drifting graph
+    (measured 0.17–0.98 here; with Z held fixed between boundaries it swung to 1.4–3.0 on these
+    graphs, and over 0.01–49 in the paper's N = 40 run). Against the vector's own squares."""
+    rng = np.random.default_rng(seed)
+    x = random_connected(N, R, seed=seed)
+    vel = rng.standard_normal(x.shape)
+    vel *= 0.002 * R / np.linalg.norm(vel, axis=1, keepdims=True)
+    est = PowerEstimator(rounds=20)
+    est.reset(weights(x), np.random.default_rng(0))
+    norms = []
+    for _ in range(150):
+        x = x + vel
+        v = est.update(weights(x)).vector
+        norms.append(float(np.sum(v * v)))
+    assert min(norms) >= 0.1 and max(norms) <= 1.0
+
+
 @pytest.mark.parametrize("kind", ["power", "yang"])
 def test_a_long_lossy_call_in_chunks_is_the_same_call(monkeypatch, kind):
     """On a lossy channel an estimator runs a long call (its warm-up) in calls of at most
