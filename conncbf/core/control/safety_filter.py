@@ -292,6 +292,8 @@ class SafetyFilter:
         self._est_check: tuple[np.ndarray, float] | None = None
         #: filter.mode=per_robot with an estimator: the connectivity rows are the robots' beliefs
         self._beliefs = False
+        #: the start (x0, seed) the estimator was last reset at, None once it has stepped
+        self._estimator_start: tuple[bytes, int] | None = None
         if initial_x is not None:
             self.reset(initial_x)
 
@@ -315,8 +317,14 @@ class SafetyFilter:
         )
         self.dt = None if dt is None else check_positive("sim.dt", dt)
         if self.estimator is not None:
-            st0 = GraphState(x0, self.R, self.sigma, self._k_hi)
-            self.estimator.reset(adjacency(st0), np.random.default_rng(self.seed))
+            key = (x0.tobytes(), self.seed)
+            # the reset is a function of (x0, seed): a second one at the same start with no step
+            # in between (a filter built with initial_x, then reset by simulate) would redo the
+            # same warm-up rounds to the same states
+            if key != self._estimator_start:
+                st0 = GraphState(x0, self.R, self.sigma, self._k_hi)
+                self.estimator.reset(adjacency(st0), np.random.default_rng(self.seed))
+                self._estimator_start = key
 
     # -- the step ---------------------------------------------------------------------------------
     def step(self, x: np.ndarray, u_des: np.ndarray) -> FilterStep:
@@ -348,6 +356,7 @@ class SafetyFilter:
         if self.kind == "off":
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         est = self._estimate(st) if self.estimator is not None else None
+        self._estimator_start = None  # the estimator has left its reset state
         blocks, cones = self._connectivity(st, u_des, est, gap)
         self._est_check = None
         if est is not None and not est.exact and self.params.discrete == "verify" and self.dt is not None:

@@ -128,3 +128,30 @@ def test_simulated_run_records_each_robot_estimate_and_the_metrics():
     m = metrics(res, eps=0.1, d_min=0.5)
     assert m.silent_violations == int(res.silent_violation.sum())
     assert m.max_estimate_error == pytest.approx(float(res.estimate_error.max()))
+
+
+class Counted(PowerEstimator):
+    """The power estimator, counting its resets (each one runs the warm-up rounds)."""
+
+    resets = 0
+
+    def reset(self, W, rng):
+        self.resets += 1
+        super().reset(W, rng)
+
+
+def test_the_warm_up_runs_once_per_episode():
+    """A filter built at ``initial_x`` and then reset by ``simulate`` at that same start warms up
+    once (the reset is a function of the start and the seed); an episode after steps warms up
+    again and gives the same tables."""
+    est = Counted(rounds=5, warmup=40)
+    flt = SafetyFilter("global", R, FilterParams(), initial_x=X, estimator=est)
+    assert est.resets == 1
+    first = simulate(X, Disgregative(), flt, dt=0.05, T=0.3)
+    assert est.resets == 1
+    second = simulate(X, Disgregative(), flt, dt=0.05, T=0.3)
+    assert est.resets == 2
+    np.testing.assert_array_equal(first.x, second.x)
+    np.testing.assert_array_equal(first.lambda2_hat, second.lambda2_hat)
+    flt.reset(X + 0.01)  # another start: a new warm-up
+    assert est.resets == 3
