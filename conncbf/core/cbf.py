@@ -94,11 +94,17 @@ class Constraints:
 _NO_ROWS = np.zeros(0, dtype=np.intp)
 
 
+def below(residual: np.ndarray, b: np.ndarray, rtol: float) -> np.ndarray:
+    """The one rule of a violated row, as a mask: ``residual < −rtol·(1 + |b|)`` (residual
+    ``G u − b``). :func:`_violated_rows_k` applies the same comparison inside its compiled pass."""
+    return residual < -rtol * (1.0 + np.abs(b))
+
+
 @njit(cache=True)
 def _violated_rows_k(rows, cols, vals, b, u, skip, rtol):  # pragma: no cover - compiled
     """:meth:`Constraints.violated`: ``acc[rows[e]] += vals[e]·u[cols[e]]`` over the entries in
-    order (as ``np.bincount`` sums them), then the rows with ``acc − b < −rtol(1 + |b|)`` not in
-    ``skip``."""
+    order (as ``np.bincount`` sums them), then the rows with ``acc − b < −rtol(1 + |b|)`` (the rule
+    of :func:`below`) not in ``skip``."""
     m = b.shape[0]
     acc = np.zeros(m)
     for e in range(rows.shape[0]):

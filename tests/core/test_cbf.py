@@ -9,6 +9,7 @@ import scipy.sparse as sp
 from conncbf.core.cbf import (
     Constraints,
     all_pairs,
+    below,
     class_k,
     collision_constraints,
     local_constraints,
@@ -104,7 +105,7 @@ def test_dense_sums_repeated_entries_like_scipy(rng):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_violated_and_select_against_the_dense_block(seed):
-    """``Constraints.violated`` against ``G u − b < −rtol (1 + |b|)`` of the dense matrix (repeated
+    """``Constraints.violated`` and :func:`below` against ``G u − b < −rtol (1 + |b|)`` of the dense matrix (repeated
     entries summed; minus the rows skipped) and ``select`` against the dense rows picked, on a
     random COO block with unsorted, repeated entries."""
     rng = np.random.default_rng(seed)
@@ -119,6 +120,8 @@ def test_violated_and_select_against_the_dense_block(seed):
         skip = np.sort(rng.choice(m, size=3, replace=False))
         np.testing.assert_array_equal(c.violated(u, 1e-9, skip), np.setdiff1d(bad, skip))
         np.testing.assert_array_equal(c.violated(u, 1e-9), bad)
+        # the NumPy form of the rule (implicit pair rows, local edges) on the same residuals
+        np.testing.assert_array_equal(np.flatnonzero(below(c.residual(u), c.b, 1e-9)), bad)
         pick = np.sort(rng.choice(m, size=5, replace=False))
         sel = c.select(pick)
         np.testing.assert_allclose(sel.dense(), G[pick], atol=1e-14)

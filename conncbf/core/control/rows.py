@@ -22,7 +22,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from conncbf.core.cbf import Constraints, PairRows, class_k, collision_constraints, collision_pair_rows, empty
+from conncbf.core.cbf import (
+    Constraints,
+    PairRows,
+    below,
+    class_k,
+    collision_constraints,
+    collision_pair_rows,
+    empty,
+)
 from conncbf.core.control.params import FilterParams
 from conncbf.core.graph import DenseGeometry, pair_differences, pairs_within
 from conncbf.core.qp import QPResult
@@ -74,10 +82,6 @@ def _pair_array(i: np.ndarray, j: np.ndarray) -> np.ndarray:
 def _no_rows(kind: str, n_vars: int) -> Constraints:
     """An empty block of ``kind`` (shared: its arrays are empty and never written)."""
     return empty(kind, n_vars)
-
-
-def _violated(residual: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return residual < -VIOLATION_RTOL * (1.0 + np.abs(b))
 
 
 @dataclass
@@ -207,7 +211,7 @@ class RowGenerator:
             cand, c = self.candidate_rows(U)
             if c is None:
                 return cand
-            return cand[_violated(c.residual(u), c.b)]
+            return cand[below(c.residual(u), c.b, VIOLATION_RTOL)]
         p = self.params
         r = safe_radius(U, p.d_min, p.alpha, p.k_collision)
         keep = (geo.d2 <= r * r).nonzero()[0]  # one nonzero, then takes (= boolean masks)
@@ -220,13 +224,13 @@ class RowGenerator:
         if self.pair_mu:
             b = self._tight(_pair_array(i, j), b)
         du = pair_differences(np.reshape(u, (-1, n)), i, j)
-        bad = _violated(np.einsum("kp,kp->p", 2.0 * d, du) - b, b)
+        bad = below(np.einsum("kp,kp->p", 2.0 * d, du) - b, b, VIOLATION_RTOL)
         return _pair_array(i[bad], j[bad])
 
     def violated_edges(self, u: np.ndarray) -> np.ndarray:
         """Indices of the local edges whose row ``u`` violates."""
         assert self.local is not None
-        return np.flatnonzero(_violated(self.local.residual(u), self.local.b))
+        return np.flatnonzero(below(self.local.residual(u), self.local.b, VIOLATION_RTOL))
 
     def violated_obstacles(self, u: np.ndarray) -> np.ndarray:
         """Indices of the obstacle rows ``u`` violates."""

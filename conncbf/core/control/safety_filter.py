@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from conncbf.core.cbf import Constraints, PairRows, class_k, local_pair_rows, spectral_constraints
+from conncbf.core.cbf import Constraints, PairRows, below, class_k, local_pair_rows, spectral_constraints
 from conncbf.core.cbf import compile_kernels as compile_constraint_kernels
 from conncbf.core.control.backoff import Backoff
 from conncbf.core.control.params import CONTROLLERS, FilterParams
@@ -630,7 +630,7 @@ class SafetyFilter:
                 if last.size:
                     was = np.flatnonzero(np.isin(cand[:, 0] * N + cand[:, 1], last, kind="table"))
                 if hint is not None:
-                    bad = (rows.residual(hint) < -VIOLATION_RTOL * (1.0 + np.abs(rows.b))).nonzero()[0]
+                    bad = below(rows.residual(hint), rows.b, VIOLATION_RTOL).nonzero()[0]
                     was = np.union1d(was, bad)
                     hint = None
             res = self._solve(
