@@ -8,7 +8,8 @@ the median over graphs of the median over robots of ``|λ̂2,i − λ2|/λ2`` (�
 
 In the loop (``--loop``): whole-step cost (``SimResult.wall_s / steps``) of ``paper=disgregative_40``
 with ``estimator.kind`` exact | power | yang at ``estimator.rounds`` (samples interleaved), and the
-ratio to exact.
+ratio to exact; per estimator the run's steps whose input the sampled-data fallback scaled or held,
+and its re-solves (tightened QPs), the cost the safe action adds.
 
     PYTHONPATH=. python -m benchmarks.bench_estimators --graphs 100 --sizes 10,40 --loss 0,0.05,0.2
     PYTHONPATH=. python -m benchmarks.bench_estimators --loop --rounds 20 --T 2 --repeats 3
@@ -91,6 +92,7 @@ def loop_cost(args: argparse.Namespace) -> None:
 
     kinds = ("exact", "power", "yang")
     walls: dict[str, list[float]] = {k: [] for k in kinds}
+    safe: dict[str, tuple[int, int, int]] = {}  # the run's scaled or held steps, steps, re-solves (deterministic)
     for _ in range(args.repeats):
         for k in kinds:
             spec = build(compose(["paper=disgregative_40", f"sim.T={args.T}", f"estimator.kind={k}",
@@ -98,13 +100,15 @@ def loop_cost(args: argparse.Namespace) -> None:
             with np.errstate(all="ignore"):
                 res = simulate(spec.x0, spec.task, spec.filter(), dt=spec.dt, T=spec.T)
             walls[k].append(res.wall_s / res.n_steps * 1e3)
+            safe[k] = (int(np.sum(np.asarray(res.fallback_scale) < 1.0)), res.n_steps, int(np.sum(res.discrete_retries)))
     print(f"in the loop: paper=disgregative_40, sim.T={args.T}, estimator.rounds={args.rounds}, "
           f"{args.repeats} interleaved samples, machine {machine()}, "
           f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d}, commit {commit()}")
     base = statistics.median(walls["exact"])
-    print("| estimator | ms/step (median) | ms/step (min) | ratio to exact (medians) |")
+    print("| estimator | ms/step (median) | ms/step (min) | ratio to exact (medians) | steps scaled or held | re-solves |")
     for k in kinds:
-        print(f"| {k} | {statistics.median(walls[k]):.3f} | {min(walls[k]):.3f} | {statistics.median(walls[k]) / base:.2f} |")
+        print(f"| {k} | {statistics.median(walls[k]):.3f} | {min(walls[k]):.3f} | {statistics.median(walls[k]) / base:.2f} "
+              f"| {safe[k][0]} / {safe[k][1]} | {safe[k][2]} |")
 
 
 def main(argv: list[str] | None = None) -> int:
