@@ -668,8 +668,8 @@ class GraphState:
     candidates, the sampled-data check at ``x + dt·u`` and — when that state is the next one — the
     next step all read it."""
 
-    __slots__ = ("N", "R", "_bins", "c", "degenerate", "diff", "geo", "k_hi", "lambda2", "lambda3", "n", "pairs",
-                 "sig", "vals", "vecs", "w", "x")
+    __slots__ = ("N", "R", "_L", "_bins", "_degenerate", "_lambda2", "_lambda3", "_method", "_vals", "_vecs", "c",
+                 "diff", "geo", "k_hi", "n", "pairs", "sig", "w", "x")
 
     def __init__(self, x: np.ndarray, R: float, sig: float, k_hi: int = 2, method: str = "auto") -> None:
         N, n = x.shape
@@ -686,32 +686,72 @@ class GraphState:
             self.diff = geo.diff.take(keep, axis=0)  # (P, n): x_i − x_j
             self.c = (-4.0 / sig) * s * (self.w + 1.0)  # eq. (der_conn): weight_slope, exp(q) = w + 1
         else:
-            x = check_positions(x)
+            self.x = x = check_positions(x)
             p = pairs_within(x, R, sort=False)
             self.pairs, self.w = p, pair_weights(p.d2, R, sig)
             self.diff = pair_differences(x, p.i, p.j).T
             self.c = weight_slope(R * R - p.d2, sig)
+        self._L, self._method = L, method
+        self._vals: np.ndarray | None = None  # the eigen-solve runs on first use (_solve)
+
+    def _solve(self) -> None:
+        """The eigen-solve of the state's Laplacian, on the first read of its spectrum: a state
+        only built for its pairs (e.g. a sampled-data check with an estimator, whose input is
+        then rejected) never pays for it."""
+        N, k_hi, method = self.N, self.k_hi, self._method
         if method == "dense" or (method == "auto" and N <= DENSE_MAX_N) or k_hi + 3 > N:
+            L = self._L
             if L is None:
                 L = np.zeros((N, N))
                 p = self.pairs
                 L[p.i, p.j] = -self.w
                 L[p.j, p.i] = -self.w
                 L[np.arange(N), np.arange(N)] = -L.sum(axis=1)
-            self.vals, self.vecs = eigh_lowest(L, k_hi, finite=True)
+            vals, vecs = eigh_lowest(L, k_hi, finite=True)
         else:
-            vals, Y = _sparse_eigs(self.pairs, self.w, k_hi, x)
+            vals, vecs = _sparse_eigs(self.pairs, self.w, k_hi, self.x)
             gaps = np.diff(vals[1:])
             if gaps.size and float(gaps.min()) <= DEGENERATE_RTOL * max(1.0, float(vals[-1])):
                 # a (nearly) repeated eigenvalue: make V orthonormal within it by Rayleigh–Ritz
-                Q, _ = np.linalg.qr(Y)
+                Q, _ = np.linalg.qr(vecs)
                 vals, Z = np.linalg.eigh(Q.T @ (_sparse_laplacian(self.pairs, self.w) @ Q))
-                Y = Q @ Z
-            self.vals, self.vecs = vals, Y
-        vl = self.vals[:3].tolist()
-        self.lambda2 = max(vl[1], 0.0) + 0.0
-        self.lambda3 = vl[2] if len(vl) > 2 else math.inf
-        self.degenerate = bool(self.lambda3 - self.lambda2 <= DEGENERATE_RTOL * max(self.lambda2, 1.0))
+                vecs = Q @ Z
+        self._L = None
+        self._vals, self._vecs = vals, vecs
+        vl = vals[:3].tolist()
+        self._lambda2 = max(vl[1], 0.0) + 0.0
+        self._lambda3 = vl[2] if len(vl) > 2 else math.inf
+        self._degenerate = bool(self._lambda3 - self._lambda2 <= DEGENERATE_RTOL * max(self._lambda2, 1.0))
+
+    def _solved(self) -> GraphState:
+        if self._vals is None:
+            self._solve()
+        return self
+
+    @property
+    def vals(self) -> np.ndarray:
+        """The lowest eigenvalues ``λ1..λ_{k_hi+1}`` (ascending)."""
+        return self._solved()._vals  # type: ignore[return-value]
+
+    @property
+    def vecs(self) -> np.ndarray:
+        """Their orthonormal eigenvectors, as columns (N, k_hi + 1)."""
+        return self._solved()._vecs
+
+    @property
+    def lambda2(self) -> float:
+        """λ2, clipped at 0."""
+        return self._solved()._lambda2
+
+    @property
+    def lambda3(self) -> float:
+        """λ3 (inf for a pair)."""
+        return self._solved()._lambda3
+
+    @property
+    def degenerate(self) -> bool:
+        """λ3 − λ2 within DEGENERATE_RTOL of max(λ2, 1): λ2 is (nearly) repeated."""
+        return self._solved()._degenerate
 
     def spectrum(self) -> Spectrum:
         """λ2, its unit-norm eigenvector, λ3 and the degeneracy flag."""

@@ -383,3 +383,28 @@ def test_lambda2_value_at_a_repeated_eigenvalue(layout):
         assert got == pytest.approx(2.0 * math.expm1((R * R - 10.0) ** 2 / sig), rel=1e-14)
     if layout in ("square", "hexagon", "grid"):
         assert ev[2] - ev[1] < 1e-9 * ev[1]  # the layout does repeat λ2
+
+
+@pytest.mark.parametrize("method", ["dense", "sparse"])
+def test_a_state_solves_its_spectrum_once_and_only_when_read(monkeypatch, method):
+    """The pairs, weights and slopes come at construction; the eigen-solve on the first read of
+    the spectrum (a checked state whose input is rejected never needs it), once, with the
+    eigenvalues of an independently built Laplacian."""
+    import conncbf.core.graph as g
+
+    R = 2.0
+    x = connected_layout(np.random.default_rng(3), 30, 2, R)
+    calls = []
+    for name in ("eigh_lowest", "_sparse_eigs"):
+        real = getattr(g, name)
+        monkeypatch.setattr(g, name, lambda *a, _real=real, _n=name, **k: calls.append(_n) or _real(*a, **k))
+    st = g.GraphState(x, R, g.default_sigma(R), 2, method)
+    assert st.pairs.i.size and st.w.size and calls == []
+    lam2, vals, vecs, deg = st.lambda2, st.vals, st.vecs, st.degenerate
+    assert len(calls) == 1 and vecs.shape == (30, 3) and isinstance(deg, bool)
+    d2 = ((x[:, None] - x[None]) ** 2).sum(-1)
+    A = np.where(d2 <= R * R, np.exp((R * R - d2) ** 2 / g.default_sigma(R)) - 1.0, 0.0)
+    np.fill_diagonal(A, 0.0)
+    ref = np.linalg.eigvalsh(np.diag(A.sum(1)) - A)[:3]
+    np.testing.assert_allclose(vals, ref, atol=1e-8)
+    assert lam2 == pytest.approx(ref[1], abs=1e-8)
