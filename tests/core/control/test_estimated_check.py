@@ -22,7 +22,7 @@ def study_run(seed: int, *extra: str):
 
 
 def test_the_check_holds_c_where_the_first_order_row_alone_does_not():
-    """Seed 2 (measured at 9383269+: min λ2 0.089 with `filter.discrete=off`): with the check,
+    """Seed 2 (measured at eb15800: min λ2 0.084 with `filter.discrete=off`, 0.222 with it): with the check,
     λ2 ≥ ε − 1e-9 at every step; without it the run leaves C (the test fails if either flips)."""
     on = study_run(2)
     off = study_run(2, "filter.discrete=off")
