@@ -48,6 +48,19 @@ def rounds_per_call(channel: Channel, N: int, rounds: int) -> int:
     return max(1, MAX_DRAWS // max(N * N, 1)) if channel.loss > 0.0 else max(rounds, 1)
 
 
+def delay_factor(delay: int) -> float:
+    """``f(d) = sin(π/(2(2d + 1)))``, the estimators' step factor on a channel of delay d (1 at
+    d = 0). A round reads every value as sent d rounds ago, the robot's own included, so a
+    Laplacian mode whose loss-free step is ``x_{t+1} = x_t − a·x_t`` becomes
+    ``x_{t+1} = x_t − a·x_{t−d}``: asymptotically stable iff ``0 < a < 2 f(d)`` (Levin & May 1976,
+    "A note on difference-delay equations", Theor. Popul. Biol. 9), against ``a < 2`` at d = 0.
+    Scaling the step by f(d) keeps every mode at half that limit or below: there its roots have
+    modulus ≤ 0.71, 0.82, 0.87 at d = 1, 2, 3, while a slow mode (small a) keeps its root near
+    1 − a (real and decreasing in a up to ``a = d^d/(d + 1)^{d+1}``; checked with ``np.roots``
+    in ``tests/core/estimation/test_comm.py``)."""
+    return float(np.sin(np.pi / (2.0 * (2 * int(delay) + 1))))
+
+
 def check_comm(loss: float, delay: int) -> tuple[float, int]:
     """``comm.loss`` ∈ [0, 1) and ``comm.delay`` an integer ≥ 0 (one-line errors naming the key)."""
     try:
@@ -228,4 +241,4 @@ class Channel:
         return out
 
 
-__all__ = ["MAX_DRAWS", "Channel", "check_comm", "exchange", "neighbour_lists", "rounds_per_call"]
+__all__ = ["MAX_DRAWS", "Channel", "check_comm", "delay_factor", "exchange", "neighbour_lists", "rounds_per_call"]

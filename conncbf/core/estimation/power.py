@@ -53,6 +53,18 @@ rounds run in one compiled loop, :func:`power_rounds`):
   each robot's own zq_i instead gave gradients 0.02–9× the true norm, pointing up to 116° off
   (disgregative input, N = 10: ``benchmarks/README.md``).
 
+Delay (``comm.delay = d ≥ 1``): a round reads every value as sent d rounds ago, so a mode of the
+power step is ``x_{t+1} = x_t − (λ/c)·x_{t−d}``, which the loss-free ``c`` (``λ_N/c`` up to 2)
+makes diverge. With delay ``c = μ̄/f(d)``, f the channel's
+:func:`~conncbf.core.estimation.comm.delay_factor` (first window ``2(N − 1)·a_max/f(d)``): every
+mode sits at half the delayed stability limit, where v2 still decays slowest. A window is
+``(N − 1)(d + 1)`` rounds (a flood's hop takes d + 1 rounds), and at its boundary a robot's flood
+values still in transit are left out of the new window's floods (as if tagged with the window's
+index: otherwise the old window's result re-enters every later flood). Measured on 20 static
+graphs at N = 10: median error 0.4 % after 2000 rounds at d = 1 and 2 (< 0.01 % at d = 0), and
+0.1–0.3 % after 8000: a floor, likely from the quotient's own terms being d rounds fresher than
+its neighbours'.
+
 Error bound: none (``estimator.margin_mode=bound`` is refused). For ``f ⟂ 1`` the team's Rayleigh
 quotient is ≥ λ2 (Courant–Fischer), and its residual ``‖Lf − ρf‖/‖f‖`` bounds the distance from
 ρ to *some* eigenvalue only; it lower-bounds λ2 only with a known gap to λ3, which the robots do
@@ -65,7 +77,7 @@ import numpy as np
 from numba import njit
 
 from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
-from conncbf.core.estimation.comm import Channel, exchange, neighbour_lists, rounds_per_call
+from conncbf.core.estimation.comm import Channel, delay_factor, exchange, neighbour_lists, rounds_per_call
 from conncbf.errors import ParameterError, check_positive
 
 #: a deflation round comes once the mean may have grown by e^DEFLATE_LOG relative to v2 (from
@@ -97,8 +109,8 @@ def check_rounds(rounds: int) -> int:
     return int(rounds)
 
 
-@njit(cache=True)
-def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rounds,
+@njit(cache=True, error_model="numpy")  # x/0 is ±inf or NaN as in NumPy (the estimate is then flagged)
+def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rounds, dfac,
                  buf, head, n_sent, U, loss, LS, nsum, nmax, deg):  # pragma: no cover - compiled
     """``rounds`` rounds of the iteration (module docstring) on the graph ``W``, in place on the
     robots' states: ``S`` (N, _WIDTH) their messages, ``prev`` the last f_i² the tracker saw,
@@ -143,7 +155,11 @@ def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rou
                     g_prev = g[i]
                     g[i] = -S[i, 5]  # the flooded min λ̂ (the flood carries −λ̂)
                     mu = S[i, 6]
-                    if g[i] > 0.0:
+                    if delayed and mu > 0.0:
+                        c[i] = mu / dfac  # every mode at half the delayed stability limit (delay_factor)
+                    elif delayed:
+                        pass  # no degree heard: c stays (as below)
+                    elif g[i] > 0.0:
                         c[i] = max(0.5 * mu + g[i], 2.0 * g[i])
                     elif not deflated[i] and mu > 0.0:
                         c[i] = mu
@@ -168,10 +184,17 @@ def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rou
                     if delayed:
                         # its messages still in transit carry the old scale: the receivers
                         # convert them (the sender tags its later messages with the new one)
+                        # (the sender tags its later messages with the new one); their flood
+                        # columns belong to the old window: tagged with its index, so the
+                        # receivers leave them out of the new window's floods (−inf: the neutral
+                        # value of a max). Without the tag the old window's result re-enters
+                        # every later flood for d rounds (a λ̂ of 0 then holds λ̃ at 0 for good)
                         for b in range(buf.shape[0]):
                             buf[b, i, 0] /= m
                             for col in range(1, 4):
                                 buf[b, i, col] /= m2
+                            for col in range(5, 9):
+                                buf[b, i, col] = -np.inf
                 S[i, 5] = -lam[i]
                 S[i, 6] = d_own[i] + nsum[i, 4] / deg[i] if deg[i] > 0.0 else 2.0 * d_own[i]
                 S[i, 7] = abs(f)
@@ -238,14 +261,16 @@ class PowerEstimator:
 
     def reset(self, W: np.ndarray, rng: np.random.Generator) -> None:
         N = W.shape[0]
-        self.window = max(N - 1, 1)  # ≥ the graph's diameter: a max-flood reaches every robot
+        # ≥ the graph's diameter in hops, each hop taking delay + 1 rounds: a max-flood reaches
+        # every robot within one window
+        self.window = max(N - 1, 1) * (self.channel.delay + 1)
         self.channel.reset(N, _WIDTH, rng)
         self._S = np.zeros((N, _WIDTH))
         self._S[:, 0] = rng.standard_normal(N)
         self._prev = np.zeros(N)  # the last f_i² the tracker saw
         self._lam = np.zeros(N)
         # each robot's c_i (first window: the message-free bound 2(N − 1)·a_max) and λ̃_i
-        self._c = np.full(N, 2.0 * max(N - 1, 1) * self.a_max)
+        self._c = np.full(N, 2.0 * max(N - 1, 1) * self.a_max / delay_factor(self.channel.delay))
         self._g = np.zeros(N)
         self._Z = np.zeros(N)
         self._G = np.ones(N)
@@ -274,7 +299,8 @@ class PowerEstimator:
             n = min(rounds, chunk)
             self.t, ch.head, ch.n_sent = power_rounds(
                 W, self._S, self._prev, self._lam, self._c, self._g, self._Z, self._G, self._sc, self._last,
-                self._deflated, self.t, self.window, n, ch.buf, ch.head, ch.n_sent, ch.draws(n), ch.loss,
+                self._deflated, self.t, self.window, n, delay_factor(ch.delay), ch.buf, ch.head, ch.n_sent,
+                ch.draws(n), ch.loss,
                 ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
             rounds -= n
 

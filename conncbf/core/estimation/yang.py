@@ -69,7 +69,10 @@ has modes ≥ −(k2 λ̄ + k3 + k1) (at z² ≥ 0), stable for ``τ < 2/(k2 λ�
     τ = TAU_SAFETY · min(2/(γ + K_P λ̄), (γ + K_P λ̄)/(K_I λ̄)², 2/(k2 λ̄ + k3 + k1)),
 
 each robot's from its own gains (equal over the team on a perfect channel), recomputed every
-round (the robots would flood the max degree); a non-finite state resets the estimator (flag
+round (the robots would flood the max degree), and multiplied on a channel of delay d by
+:func:`~conncbf.core.estimation.comm.delay_factor` (its real modes then stay at half the delayed
+Euler map's stability limit; the window is ``(N − 1)(d + 1)`` rounds and a robot's flood value
+still in transit at a boundary is left out of the new window's flood, as in ``power``); a non-finite state resets the estimator (flag
 ``reset``). One sub-step is one round (one message exchange of ``(y, z, w)`` and the flood). State
 and gains are kept across control steps (warm start). A control step's rounds (and the warm-up at
 reset) run in one compiled loop, :func:`yang_rounds`, on the graph's neighbour lists, as
@@ -97,7 +100,7 @@ import numpy as np
 from numba import njit
 
 from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
-from conncbf.core.estimation.comm import Channel, exchange, neighbour_lists, rounds_per_call
+from conncbf.core.estimation.comm import Channel, delay_factor, exchange, neighbour_lists, rounds_per_call
 from conncbf.core.estimation.power import check_rounds
 
 #: k3 = GAIN_FACTOR·k2·λ̃ (λ̃ the gain scale of the window, ≥ λ2): the equilibrium
@@ -131,7 +134,7 @@ def fiedler_upper_bound(W: np.ndarray) -> float:
 
 
 @njit(cache=True, error_model="numpy")  # x/0 is ±inf or NaN as in NumPy (update then resets)
-def yang_rounds(W, X, lam_gain, k3, k1, gamma, heard, asked, k2, kp, ki, t, window, rounds,
+def yang_rounds(W, X, lam_gain, k3, k1, gamma, heard, asked, k2, kp, ki, t, window, rounds, dfac,
                 buf, head, n_sent, U, loss, LS, nsum, nmax, deg):  # pragma: no cover - compiled
     """``rounds`` rounds of the Euler-discretised dynamics (module docstring) on the graph ``W``, in
     place on the robots' states: ``X`` (N, _WIDTH) their messages (y, z¹, z², z³, w¹, w², w³, the
@@ -153,6 +156,7 @@ def yang_rounds(W, X, lam_gain, k3, k1, gamma, heard, asked, k2, kp, ki, t, wind
         d_max = max(d_max, d_own[i])
     ub = N / max(N - 1, 1) * d_min  # λ2 ≤ N/(N − 1)·min_i d_i (Fiedler 1973)
     lam_bar = 2.0 * d_max  # ≥ λ_N (Gershgorin): the sub-step's bound
+    delayed = buf.shape[0] > 1
     r = 0
     for _ in range(rounds):
         # columns 0-6 summed, 7 (the Rayleigh bound) max-flooded
@@ -176,6 +180,11 @@ def yang_rounds(W, X, lam_gain, k3, k1, gamma, heard, asked, k2, kp, ki, t, wind
                     k3[i] = GAIN_FACTOR * k2 * lam
                     k1[i] = MEAN_FACTOR * k3[i]
                     gamma[i] = GAMMA_FACTOR * k2 * lam
+                # its flood values still in transit belong to the old window: tagged with its
+                # index, the receivers leave them out (−inf, the neutral value of a max), as in
+                # power_rounds
+                for b in range(buf.shape[0] if delayed else 0):
+                    buf[b, i, 7] = -np.inf
                 # the robot's own tracked Rayleigh quotient z³/(z² − (z¹)²) starts the flood
                 # (0: no value, a quotient is > 0)
                 den = z2 - z1 * z1
@@ -190,7 +199,7 @@ def yang_rounds(W, X, lam_gain, k3, k1, gamma, heard, asked, k2, kp, ki, t, wind
             b = min(2.0 / a, 2.0 / (k2 * lam_bar + k3[i] + k1[i]))
             if ki > 0.0 and lam_bar > 0.0:
                 b = min(b, a / (ki * lam_bar) ** 2)
-            tau = TAU_SAFETY * b
+            tau = TAU_SAFETY * b * dfac  # comm.delay_factor: 1 without delay
             # forward Euler of (ẏ, ż, ẇ) with α = (y, y², y (L y)), all from the round's start
             Ly = LS[i, 0]
             g = gamma[i]
@@ -239,7 +248,8 @@ class YangEstimator:
     def reset(self, W: np.ndarray, rng: np.random.Generator) -> None:
         N = W.shape[0]
         self._rng = rng
-        self.window = max(N - 1, 1)  # ≥ the graph's diameter: a max-flood reaches every robot
+        # ≥ the graph's diameter in hops, each taking delay + 1 rounds: a max-flood reaches every robot
+        self.window = max(N - 1, 1) * (self.channel.delay + 1)
         self.set_gains(np.full(N, max(fiedler_upper_bound(W), 1e-9)))
         self.channel.reset(N, _WIDTH, rng)
         # rows (y, z¹, z², z³, w¹, w², w³, flood): y random with mean(y²) ≈ 1, z at the local values
@@ -260,7 +270,7 @@ class YangEstimator:
         b = np.minimum(2.0 / a, 2.0 / (self.k2 * lam_bar + self.k3 + self.k1))
         if self.ki > 0.0 and lam_bar > 0.0:
             b = np.minimum(b, a / (self.ki * lam_bar) ** 2)
-        return TAU_SAFETY * b
+        return TAU_SAFETY * b * delay_factor(self.channel.delay)
 
     def rayleigh(self) -> np.ndarray:
         """Each robot's tracked Rayleigh quotient ``z³_i/(z²_i − (z¹_i)²)`` of y (+inf where the
@@ -297,7 +307,8 @@ class YangEstimator:
             n = min(rounds, chunk)
             self.t, ch.head, ch.n_sent = yang_rounds(
                 W, self._X, self.lam_gain, self.k3, self.k1, self.gamma, self._heard, self._asked,
-                float(self.k2), float(self.kp), float(self.ki), self.t, self.window, n, ch.buf, ch.head, ch.n_sent,
+                float(self.k2), float(self.kp), float(self.ki), self.t, self.window, n, delay_factor(ch.delay),
+                ch.buf, ch.head, ch.n_sent,
                 ch.draws(n), ch.loss, ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
             rounds -= n
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conncbf.core.estimation import Channel, check_comm
+from conncbf.core.estimation.comm import delay_factor
 from conncbf.errors import ParameterError
 
 
@@ -88,3 +89,27 @@ def test_same_seed_same_losses(W):
 def test_bad_values_name_their_key(loss, delay, key):
     with pytest.raises(ParameterError, match=re.escape(key)):
         check_comm(loss, delay)
+
+
+def delayed_roots(a, d):
+    """The roots of ``z^{d+1} − z^d + a``: the modes of ``x_{t+1} = x_t − a·x_{t−d}``."""
+    return np.roots([1.0, -1.0] + [0.0] * (d - 1) + [a])
+
+
+@pytest.mark.parametrize("d", [1, 2, 3, 4])
+def test_delay_factor_is_half_the_delayed_stability_limit(d):
+    """Against ``np.roots``: ``x_{t+1} = x_t − a·x_{t−d}`` is stable just below ``a = 2 f(d)`` and
+    not just above; at ``a ≤ f(d)`` every root has modulus ≤ 0.9; below ``d^d/(d + 1)^{d+1}`` the
+    largest root is real and decreases with a (the slowest mode, λ2, keeps the largest root)."""
+    f = delay_factor(d)
+    assert np.abs(delayed_roots(2 * f * (1 - 1e-3), d)).max() < 1.0
+    assert np.abs(delayed_roots(2 * f * (1 + 1e-3), d)).max() > 1.0
+    assert max(np.abs(delayed_roots(a, d)).max() for a in np.linspace(d**d / (d + 1) ** (d + 1), f, 50)) <= 0.9
+    top = []
+    for a in np.linspace(1e-4, d**d / (d + 1) ** (d + 1), 50):
+        r = delayed_roots(a, d)
+        k = np.argmax(np.abs(r))
+        assert abs(r[k].imag) < 1e-6 and r[k].real > 0
+        top.append(r[k].real)
+    assert np.all(np.diff(top) < 0)
+    assert delay_factor(0) == 1.0

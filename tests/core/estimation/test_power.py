@@ -91,11 +91,13 @@ def test_rounds_must_be_a_positive_integer(bad):
         check_rounds(bad)
 
 
-@pytest.mark.parametrize("loss,delay,rounds,bound", [(0.0, 1, 600, 0.05), (0.05, 0, 2000, 0.3)])
+@pytest.mark.parametrize("loss,delay,rounds,bound",
+                         [(0.0, 1, 2000, 0.01), (0.0, 2, 2000, 0.01), (0.05, 0, 2000, 0.3)])
 def test_faulty_channel_keeps_the_estimate_near_lambda2(loss, delay, rounds, bound):
     """A delayed or lossy channel (every round a sub-graph Laplacian: the mean is preserved) does
     not send the iterate to the consensus direction: median over 20 graphs (N = 10) of the median
-    relative error below ``bound`` (measured 0.02 at delay 1, ≈ 0.1 at 5 % loss)."""
+    relative error below ``bound`` (measured 0.004 at delays 1 and 2 after 2000 rounds, with
+    ``c = μ̄/delay_factor(d)`` and the old window's floods left out; ≈ 0.1 at 5 % loss)."""
     errs = []
     for s in range(20):
         W = weights(random_connected(10, R, seed=s))
@@ -106,6 +108,24 @@ def test_faulty_channel_keeps_the_estimate_near_lambda2(loss, delay, rounds, bou
             e = est.update(W)
         errs.append(np.median(np.abs(e.lambda2 - lam) / lam))
     assert np.median(errs) <= bound
+
+
+@pytest.mark.parametrize("kind", ["power", "yang"])
+@pytest.mark.parametrize("delay", [1, 2])
+def test_a_delayed_channel_in_the_loop(kind, delay):
+    """The decentralized study's start seed 2 (disgregative input, N = 10) on a channel of delay
+    1 and 2: the run completes with a finite estimate at every step and holds C without a silent
+    step (measured min λ2 0.20–0.22; before the delay rules power raised ZeroDivisionError in its
+    rounds and yang let λ2 fall to 0)."""
+    from conncbf.core.sim import simulate
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose
+
+    spec = build(compose(["+studies=decentralized", "task=disgregative", "robots.n=10", f"estimator.kind={kind}",
+                          f"comm.delay={delay}", "seed=2"]))
+    res = simulate(spec.x0, spec.task, spec.filter(), dt=spec.dt, T=spec.T)
+    assert not res.stopped and np.isfinite(res.lambda2_hat).all()
+    assert np.min(res.lambda2) >= 0.1 - 1e-9 and not res.silent_violation.any()
 
 
 def test_a_robot_that_loses_every_neighbour_keeps_a_finite_estimate():

@@ -183,6 +183,26 @@ def test_static_graphs_without_a_weak_cut_converge_within_3000_rounds():
     assert used == 13
 
 
+@pytest.mark.parametrize(("delay", "rounds"), [(1, 6000), (2, 12000)])
+def test_a_delayed_channel_converges_with_the_delay_factor(delay, rounds):
+    """The same 13 graphs on a channel of delay 1 and 2 (every value d rounds old, the sub-step
+    multiplied by ``comm.delay_factor``): each reads λ2 within 1 % after 6000 and 12000 rounds
+    (measured ≤ 7e-4 and ≤ 2e-4; before the factor the delayed Euler map diverged and a run in
+    the loop disconnected the team)."""
+    used = 0
+    for s in range(30):
+        W = weights(random_connected(10, R, seed=s))
+        vals = np.linalg.eigvalsh(laplacian(W))
+        if vals[2] > 3.5 * vals[1]:
+            continue
+        used += 1
+        est = YangEstimator(rounds=rounds, channel=Channel(0.0, delay), warmup=0)
+        est.reset(W, np.random.default_rng(s))
+        e = est.update(W)
+        assert np.median(np.abs(e.lambda2 - vals[1]) / vals[1]) <= 0.01, s
+    assert used == 13
+
+
 def test_gain_condition_is_flagged_when_it_cannot_be_certified():
     """From a sparse graph to a dense one (λ2 × 400): with the sparse graph's gains the condition
     is not certified on the dense one (flag); y decays, z² falls below Z_LOW, the schedule goes
