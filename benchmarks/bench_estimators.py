@@ -12,6 +12,7 @@ ratio to exact; per estimator the run's steps whose input the sampled-data fallb
 and its re-solves (tightened QPs), the cost the safe action adds.
 
     PYTHONPATH=. python -m benchmarks.bench_estimators --graphs 100 --sizes 10,40 --loss 0,0.05,0.2
+    PYTHONPATH=. python -m benchmarks.bench_estimators --graphs 100 --sizes 10 --loss 0 --delay 0,1,2
     PYTHONPATH=. python -m benchmarks.bench_estimators --loop --rounds 20 --T 2 --repeats 3
 """
 
@@ -38,14 +39,14 @@ R = 4.0
 CHECKPOINTS = (50, 100, 200, 300, 500, 1000, 1500, 2000, 4000, 8000, 16000, 32000)
 
 
-def make(kind: str, loss: float, step: int):
-    channel = Channel(loss, 0)
+def make(kind: str, loss: float, step: int, delay: int = 0):
+    channel = Channel(loss, delay)
     if kind == "power":
         return PowerEstimator(step, channel, warmup=0)
     return YangEstimator(step, channel, warmup=0)
 
 
-def errors(kind: str, N: int, loss: float, graphs: int, max_rounds: int) -> dict[int, float]:
+def errors(kind: str, N: int, loss: float, graphs: int, max_rounds: int, delay: int = 0) -> dict[int, float]:
     """Median over graphs of the median over robots of the relative error, per checkpoint."""
     marks = [c for c in CHECKPOINTS if c <= max_rounds]
     out: dict[int, list[float]] = {c: [] for c in marks}
@@ -55,7 +56,7 @@ def errors(kind: str, N: int, loss: float, graphs: int, max_rounds: int) -> dict
         W = adjacency(st)
         lam = float(np.linalg.eigvalsh(np.diag(W.sum(1)) - W)[1])
         done = 0
-        est = make(kind, loss, 1)
+        est = make(kind, loss, 1, delay)
         est.reset(W, np.random.default_rng(1000 + s))
         with np.errstate(all="ignore"):
             for c in marks:
@@ -75,14 +76,16 @@ def first_below(errs: dict[int, float], level: float) -> str:
 def open_loop(args: argparse.Namespace) -> None:
     print(f"open loop: {args.graphs} graphs each, R = {R}, machine {machine()}, "
           f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d}, commit {commit()}")
-    print("| estimator | N | loss | " + " | ".join(str(c) for c in CHECKPOINTS if c <= args.max_rounds)
+    print("| estimator | N | loss | delay | " + " | ".join(str(c) for c in CHECKPOINTS if c <= args.max_rounds)
           + " | rounds to 1 % | rounds to 5 % |")
     for kind in args.kinds.split(","):
         for N in (int(n) for n in args.sizes.split(",")):
             for loss in (float(v) for v in args.loss.split(",")):
-                e = errors(kind, N, loss, args.graphs, args.max_rounds)
-                cells = " | ".join(f"{v:.2g}" for v in e.values())
-                print(f"| {kind} | {N} | {loss:g} | {cells} | {first_below(e, 0.01)} | {first_below(e, 0.05)} |", flush=True)
+                for delay in (int(v) for v in args.delay.split(",")):
+                    e = errors(kind, N, loss, args.graphs, args.max_rounds, delay)
+                    cells = " | ".join(f"{v:.2g}" for v in e.values())
+                    print(f"| {kind} | {N} | {loss:g} | {delay} | {cells} | {first_below(e, 0.01)} "
+                          f"| {first_below(e, 0.05)} |", flush=True)
 
 
 def loop_cost(args: argparse.Namespace) -> None:
@@ -116,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--graphs", type=int, default=100)
     ap.add_argument("--sizes", default="10,40")
     ap.add_argument("--loss", default="0,0.05,0.2")
+    ap.add_argument("--delay", default="0", help="comm.delay values (rounds), e.g. 0,1,2")
     ap.add_argument("--kinds", default="power,yang")
     ap.add_argument("--max-rounds", type=int, default=8000)
     ap.add_argument("--loop", action="store_true", help="the in-the-loop step cost instead")
