@@ -178,12 +178,15 @@ def _steps(n: int, what: str) -> str:
 
 def _losses(g: dict) -> str:
     """The step counts of a run's guarantee (manifest ``summary.guarantee``, computed once by
-    :func:`conncbf.pipeline.metrics.guarantee`): each claimed part, relaxed steps, and solver
-    failures and safety fallbacks where there are any (fallbacks: where the steps table has them)."""
+    :func:`conncbf.pipeline.metrics.guarantee`): each claimed part (with an estimator also its
+    silent steps), relaxed steps, and solver failures and safety fallbacks where there are any
+    (fallbacks: where the steps table has them)."""
     parts = []
     if g.get("steps_below_eps") is not None:  # the connectivity CBF
         parts.append(_steps(g["steps_below_eps"], "below eps") if g.get("starts_in_C")
                      else _steps(g["c_violations"], "with λ2 falling back below eps (start outside C)"))
+        if g.get("silent_steps") is not None:  # an estimator: how many of them the robots missed
+            parts.append(_steps(g["silent_steps"], "silent (every robot's barrier said λ2 ≥ eps)"))
         if g.get("disconnect_time") is not None:
             parts.append(f"disconnected at t={g['disconnect_time']:.4g} s")
     if g.get("edge_loss_steps") is not None:

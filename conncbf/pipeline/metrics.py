@@ -320,7 +320,9 @@ class RunMetrics:
         the part is not claimed): ``steps_below_eps``, ``c_violations`` (the count that applies
         to a start outside C: steps where lambda2 fell back), ``edge_loss_steps``,
         ``collision_steps``; ``relaxed_steps``, ``solver_failures``; ``fallback`` (steps per
-        safety fallback; a fallback alone loses nothing); ``starts_in_C`` and ``disconnect_time``."""
+        safety fallback; a fallback alone loses nothing); ``starts_in_C`` and ``disconnect_time``;
+        ``silent_steps`` (with an estimator: steps with λ2 < ε while every robot's barrier said
+        ≥ ε; None without one)."""
         v = self.verdict()
         claims = [c for c in CLAIMS.get(controller, ()) if c != "collision" or self.d_min > 0]
         if self.min_clearance is not None and controller in CLAIMS and controller != "off":
@@ -343,6 +345,7 @@ class RunMetrics:
             "relaxed_steps": self.n_relaxed,
             "solver_failures": self.n_infeasible,
             "fallback": None if self.fallback is None else dict(self.fallback),
+            "silent_steps": self.silent_violations if "connectivity" in claims else None,
         }
 
 

@@ -224,6 +224,20 @@ def test_sweep_summary_counts_the_runs_that_lost_the_guarantee(in_tmp):
     assert "filter.discrete=verify" not in line
 
 
+def test_an_estimated_run_that_loses_the_guarantee_counts_its_silent_steps(in_tmp):
+    """With an estimator the closing line also says how many of the steps below ε the robots'
+    barrier missed: the count of the stored table's ``silent_violation``."""
+    r = runner.invoke(app, ["run", *LOSES, "filter.discrete=off", "estimator.kind=power"])
+    assert r.exit_code == 0, r.output
+    (line,) = [x for x in r.output.splitlines() if x.startswith("completed")]
+    steps = pl.read_parquet(_only_run(in_tmp / "results") / "steps.parquet")
+    below = int((steps["lambda2"] < 0.1 - 1e-9).sum())
+    silent = int(steps["silent_violation"].sum())
+    assert below >= 1
+    assert f"{below} step{'' if below == 1 else 's'} below eps, {silent} step{'' if silent == 1 else 's'} silent " \
+           "(every robot's barrier said λ2 ≥ eps)" in line
+
+
 def test_closing_line_parts_of_a_guarantee_record():
     import conncbf.cli.app as cli
 
@@ -233,6 +247,8 @@ def test_closing_line_parts_of_a_guarantee_record():
     assert cli._losses(g) == ("2 steps with λ2 falling back below eps (start outside C), disconnected at t=1.5 s, "
                               "1 step with a collision, 3 steps relaxed, 1 step with a solver failure, "
                               "3 steps with a safety fallback (held 1, scaled 2)")
+    assert cli._losses({**g, "starts_in_C": True, "silent_steps": 4, "disconnect_time": None}).startswith(
+        "9 steps below eps, 4 steps silent (every robot's barrier said λ2 ≥ eps), 1 step with a collision")
     held = {**g, "lost": False}
     assert cli._fallbacks_used(held) == "  — guarantee held; 3 steps with a safety fallback (held 1, scaled 2)"
     assert cli._fallbacks_used({**held, "fallback": {}}) == cli._fallbacks_used({**held, "fallback": None}) == ""
