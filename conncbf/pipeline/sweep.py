@@ -342,6 +342,14 @@ def plan_sweep(overrides: list[str], jobs: int, resume: str | None = None, sweep
     launcher = check_sweep_overrides(overrides)
     combos = expand_sweep(overrides)
     check_folder_names(combos)
+    if len(combos) > 1 and not resume:
+        # a bad value every job shares (a typo in an override) is named by the first job alone,
+        # before the others are composed and built: a study has hundreds (~25 s to plan)
+        ((cfg0, _),) = _compose(combos[:1])
+        try:
+            build(cfg0)
+        except ConnCBFError as e:
+            raise ConnCBFError(f"{e} (job: {' '.join(combos[0])})") from None
     composed = _compose(combos)
     # resumed: the folder given is the sweep (wherever it was moved); output.root is not in the hash
     root = sweep_dir.parent if resume else resolve_root([c for c, _ in composed])

@@ -173,6 +173,19 @@ def test_study_with_a_bad_override_is_one_line(in_tmp):
     assert not (in_tmp / "results").exists()
 
 
+def test_a_bad_value_every_job_shares_is_named_before_the_others_are_composed(in_tmp, monkeypatch):
+    """The study's hundreds of jobs are composed only once the first job builds: a typo costs one
+    composition, not the whole plan."""
+    import conncbf.pipeline.sweep as sweep
+
+    sizes = []
+    real = sweep._compose
+    monkeypatch.setattr(sweep, "_compose", lambda combos: sizes.append(len(combos)) or real(combos))
+    r = runner.invoke(app, ["study", "global_vs_local", "filter.eps=-1"])
+    assert r.exit_code == 2 and "filter.eps" in one_line_error(r)
+    assert sizes == [1]
+
+
 def test_paper_typo_in_a_sweep_is_an_error(in_tmp):
     r = runner.invoke(app, ["sweep", "paper=coverage_global,consensus_globl", "--no-progress"])
     assert "paper=consensus_globl: unknown experiment" in one_line_error(r)
