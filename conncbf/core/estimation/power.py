@@ -155,10 +155,9 @@ def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rou
                     g_prev = g[i]
                     g[i] = -S[i, 5]  # the flooded min λ̂ (the flood carries −λ̂)
                     mu = S[i, 6]
-                    if delayed and mu > 0.0:
-                        c[i] = mu / dfac  # every mode at half the delayed stability limit (delay_factor)
-                    elif delayed:
-                        pass  # no degree heard: c stays (as below)
+                    if delayed:
+                        if mu > 0.0:  # every mode at half the delayed stability limit (delay_factor)
+                            c[i] = mu / dfac
                     elif g[i] > 0.0:
                         c[i] = max(0.5 * mu + g[i], 2.0 * g[i])
                     elif not deflated[i] and mu > 0.0:
@@ -183,12 +182,11 @@ def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rou
                     G[i] = 1.0
                     if delayed:
                         # its messages still in transit carry the old scale: the receivers
-                        # convert them (the sender tags its later messages with the new one)
-                        # (the sender tags its later messages with the new one); their flood
-                        # columns belong to the old window: tagged with its index, so the
-                        # receivers leave them out of the new window's floods (−inf: the neutral
-                        # value of a max). Without the tag the old window's result re-enters
-                        # every later flood for d rounds (a λ̂ of 0 then holds λ̃ at 0 for good)
+                        # convert them (the sender tags its later messages with the new one).
+                        # Their flood columns belong to the old window: tagged with its index,
+                        # the receivers leave them out of the new window's floods (−inf, the
+                        # neutral value of a max). Without the tag the old window's result
+                        # re-enters every later flood (a λ̂ of 0 then holds λ̃ at 0 for good)
                         for b in range(buf.shape[0]):
                             buf[b, i, 0] /= m
                             for col in range(1, 4):

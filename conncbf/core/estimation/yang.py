@@ -72,8 +72,8 @@ each robot's from its own gains (equal over the team on a perfect channel), reco
 round (the robots would flood the max degree), and multiplied on a channel of delay d by
 :func:`~conncbf.core.estimation.comm.delay_factor` (its real modes then stay at half the delayed
 Euler map's stability limit; the window is ``(N − 1)(d + 1)`` rounds and a robot's flood value
-still in transit at a boundary is left out of the new window's flood, as in ``power``); a non-finite state resets the estimator (flag
-``reset``). One sub-step is one round (one message exchange of ``(y, z, w)`` and the flood). State
+still in transit at a boundary is left out of the new window's flood, as in ``power``); a
+non-finite state resets the estimator (flag ``reset``). One sub-step is one round (one message exchange of ``(y, z, w)`` and the flood). State
 and gains are kept across control steps (warm start). A control step's rounds (and the warm-up at
 reset) run in one compiled loop, :func:`yang_rounds`, on the graph's neighbour lists, as
 :func:`~conncbf.core.estimation.power.power_rounds` does.
