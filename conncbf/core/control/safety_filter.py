@@ -288,8 +288,9 @@ class SafetyFilter:
         self._next: dict[bytes, GraphState] = {}
         self._next_obst: dict[bytes, ObstacleState] = {}
         self._carried = _Tightening()
-        #: with an estimator: this step's v̂ and the check's barrier value at x (the quotients)
-        self._est_check: tuple[np.ndarray, float] | None = None
+        #: with an estimator: what the robots hold (v̂, or their two iterates and the robots that
+        #: read the pencil) and the check's barrier value at x (neighbourhood_quotients)
+        self._est_check: tuple[np.ndarray, np.ndarray | None, float] | None = None
         #: filter.mode=per_robot with an estimator: the connectivity rows are the robots' beliefs
         self._beliefs = False
         #: the start (x0, seed) the estimator was last reset at, None once it has stepped
@@ -361,7 +362,9 @@ class SafetyFilter:
         self._est_check = None
         if est is not None and not est.exact and self.params.discrete == "verify" and self.dt is not None:
             # the sampled-data check's connectivity baseline from the robots' own terms at x
-            self._est_check = (est.vector, float(neighbourhood_quotients(st, est.vector).min())
+            # (their estimated eigenspace where they hold one: its neighbourhood Ritz values)
+            held = est.basis if est.basis is not None else est.vector
+            self._est_check = (held, est.pencil, float(neighbourhood_quotients(st, held, est.pencil).min())
                                - self.estimate_margin - self.params.eps)
         # hard (not a soft kind); every one is checked on every solution (RowGenerator.new_limits)
         limits = dyn.limit_rows(self._robot) if dyn is not SINGLE_INTEGRATOR else None
@@ -432,10 +435,17 @@ class SafetyFilter:
     def _estimated_row(self, st: GraphState, est: Estimate) -> Constraints:
         """The connectivity row eq. (full_constraint) from the estimate: robot i's gradient
         component ``Σ_j ∂a_ij/∂x_i (v̂_i − v̂_j)²`` (eq. der_conn; the slopes are the robots' own
-        geometry, only v̂ is estimated) and ``h = λ − ε`` of :meth:`_barrier_lambda`."""
-        grad = estimated_gradient(st, est.vector).reshape(1, st.N, st.n)
-        return spectral_constraints(np.array([self._barrier_lambda(est)]), grad, self.params.eps,
-                                    self.params.alpha, self.params.gain)
+        geometry, only v̂ is estimated) and ``h = λ − ε`` of :meth:`_barrier_lambda`. At a repeated
+        pair (the estimate's ``vector3``) also the second eigenvalue's row, from the second Ritz
+        vector and ``min_i θ2,i − margin``: with λ2 ≈ λ3 either branch may become the smallest,
+        so neither may fall faster than the barrier allows (the band rows of the exact path)."""
+        lam = [self._barrier_lambda(est)]
+        vecs = [est.vector]
+        if est.vector3 is not None and est.lambda3 is not None and np.isfinite(est.lambda3).any():
+            lam.append(float(np.nanmin(est.lambda3)) - self.estimate_margin)
+            vecs.append(est.vector3)
+        grad = np.stack([estimated_gradient(st, v) for v in vecs])
+        return spectral_constraints(np.array(lam), grad, self.params.eps, self.params.alpha, self.params.gain)
 
     def _record_estimate(self, out: FilterStep, st: GraphState, est: Estimate, blocks: list[Constraints]) -> None:
         """The step's estimation figures against the exact eigen-solve of ``st`` (recorded only:
@@ -744,10 +754,11 @@ class SafetyFilter:
             margins.append(conn)
         elif self.kind == "global" and self._est_check is not None:
             # with an estimator the robots cannot evaluate λ2 at x⁺; they evaluate their
-            # barrier's estimate there: the neighbourhood quotients of this step's v̂ on the
-            # graph of x⁺ (docs/design.md#decentralized-connectivity), against the same at x
-            v_hat, h0_est = self._est_check
-            lam1 = float(neighbourhood_quotients(nxt, v_hat).min()) - self.estimate_margin if nxt is not None else -math.inf
+            # barrier's estimate there: the neighbourhood quotients of this step's v̂ (or Ritz
+            # values of their two iterates) on the graph of x⁺
+            # (docs/design.md#decentralized-connectivity), against the same at x
+            held, pencil, h0_est = self._est_check
+            lam1 = float(neighbourhood_quotients(nxt, held, pencil).min()) - self.estimate_margin if nxt is not None else -math.inf
             conn = float(discrete_cbf_margin(lam1 - p.eps, h0_est, dt, p.alpha, p.gain))
             margins.append(conn)
         loc = np.zeros(0)

@@ -31,6 +31,17 @@ class Estimate:
     #: the dense eigen-solve's own λ2 and v2 (:func:`exact_estimate`): every robot then also holds
     #: what the centralized filter holds, e.g. the eigenspace at a crossing
     exact: bool = False
+    #: (N, 2) the robots' two iterates where the estimator holds an estimated eigenspace
+    #: (``power``): λ̂2,i is robot i's neighbourhood Ritz value of their span
+    #: (:func:`neighbourhood_quotients`); None: one vector (``vector``)
+    basis: np.ndarray | None = None
+    #: (N,) with ``basis``: the robots whose λ̂2,i is their pencil's (:func:`pencil_reading`)
+    pencil: np.ndarray | None = None
+    #: at a repeated λ2 ≈ λ3 (flag ``repeated``): (N,) each robot's second Ritz value (NaN where it
+    #: reads none) and (N,) the second Ritz vector, normalised as ``vector``: the filter then keeps
+    #: both eigenvalues' rows (neither branch may fall faster than the barrier allows)
+    lambda3: np.ndarray | None = None
+    vector3: np.ndarray | None = None
 
 
 class Estimator(Protocol):
@@ -56,15 +67,120 @@ def estimated_gradient(st: GraphState, vector: np.ndarray) -> np.ndarray:
     return st.gradient_of(vector).reshape(st.N, st.n)
 
 
-def neighbourhood_quotients(st: GraphState, vector: np.ndarray) -> np.ndarray:
-    """Robot i's neighbourhood quotient of ``v`` on the graph of ``st`` (the power estimator's
-    λ̂2,i, :mod:`~conncbf.core.estimation.power`): ``Σ_{j∈N̄i} w_ij v_j (Lv)_j / Σ_{j∈N̄i} w_ij v_j²``
-    over itself (weight 1) and its in-range neighbours (``w_ij = a_ij`` of eq. weight), (N,). Equal
-    to λ for every robot when ``v`` is an eigenvector of eigenvalue λ; 0 where it is not positive
-    (an isolated robot: ``Lv = 0`` there). Robot i needs its neighbours' ``v_j`` and ``(Lv)_j``:
-    two message rounds on that graph (here two compiled passes over the in-range pairs)."""
+def neighbourhood_quotients(st: GraphState, vector: np.ndarray, pencil: np.ndarray | None = None) -> np.ndarray:
+    """Robot i's neighbourhood value of ``v`` on the graph of ``st`` (the power estimator's λ̂2,i,
+    :mod:`~conncbf.core.estimation.power`), (N,), over itself (weight 1) and its in-range
+    neighbours (``w_ij = a_ij`` of eq. weight); 0 where it is not positive (an isolated robot:
+    ``Lv = 0`` there). Robot i needs its neighbours' ``v_j`` and ``(Lv)_j``: two message rounds
+    on that graph (here two compiled passes over the in-range pairs).
+
+    * ``v`` (N,): the quotient ``Σ_{j∈N̄i} w_ij v_j (Lv)_j / Σ_{j∈N̄i} w_ij v_j²``, equal to λ for
+      every robot when ``v`` is an eigenvector of eigenvalue λ;
+    * ``V`` (N, 2): the smaller neighbourhood Ritz value of the span, :func:`ritz_pair` of the
+      pencil ``H_i = Σ_{j∈N̄i} w_ij V_j (LV)_jᵀ``, ``G_i = Σ_{j∈N̄i} w_ij V_j V_jᵀ``. When
+      ``V = E M`` spans two eigenvectors ``E`` (``LE = EΛ``, M invertible), ``H_i = Mᵀ E_i Λ M`` and
+      ``G_i = Mᵀ E_i M`` with ``E_i = Σ w_ij e_j e_jᵀ``, so ``G_i⁻¹ H_i = M⁻¹ Λ M``: every robot
+      reads the two eigenvalues whatever the rotation of its basis (the iterate's quotient reads
+      any mix of them). Never above the quotient of ``V[:, 0]`` (the pencil of a basis that is not
+      invariant may err either way; the smaller of the two keeps the one-vector reading as a cap),
+      which is also the value where ``G_i`` is singular (:data:`COLLAPSED`)."""
+    V = np.ascontiguousarray(vector, dtype=float)
     p = st.pairs
-    return _pair_quotients(p.i, p.j, st.w, np.ascontiguousarray(vector, dtype=float), st.N)
+    if V.ndim == 2:
+        use = np.ones(st.N, dtype=np.bool_) if pencil is None else np.ascontiguousarray(pencil, dtype=np.bool_)
+        return _pair_ritz(p.i, p.j, st.w, V, use, st.N)
+    return _pair_quotients(p.i, p.j, st.w, V, st.N)
+
+
+#: a neighbourhood Gram matrix with ``det ≤ COLLAPSED·G11·G22`` (the two vectors' neighbourhood
+#: correlation |ρ| ≥ 0.9995) spans one direction only: the quotient of the first is read instead
+#: (measured on drifting graphs at N = 10: beyond it the smaller Ritz value erred by up to 45 %,
+#: below it by ≤ 2.6 %)
+COLLAPSED = 1e-3
+
+
+@njit(cache=True)
+def _null_vector(g11, g12, g22, h11, h12, h21, h22, t):  # pragma: no cover - compiled
+    """The unit null vector of the 2 × 2 ``H − t G`` from its row of larger norm (a row (p, q)
+    gives (q, −p)); (1, 0) where both rows vanish (every direction is one)."""
+    p1, q1 = h11 - t * g11, h12 - t * g12
+    p2, q2 = h21 - t * g12, h22 - t * g22
+    if p1 * p1 + q1 * q1 >= p2 * p2 + q2 * q2:
+        c0, c1 = q1, -p1
+    else:
+        c0, c1 = q2, -p2
+    n = np.sqrt(c0 * c0 + c1 * c1)
+    if not n > 0.0:
+        return 1.0, 0.0
+    return c0 / n, c1 / n
+
+
+@njit(cache=True)
+def ritz_pair(g11, g12, g22, h11, h12, h21, h22):  # pragma: no cover - compiled
+    """The generalized eigenvalues ``θ1 ≤ θ2`` of ``H c = θ G c`` (G = [[g11, g12], [g12, g22]]
+    positive definite, H = [[h11, h12], [h21, h22]]) and their unit vectors: ``(θ1, θ2, c0, c1,
+    d0, d1, ok)``. The roots of ``det(H − θG) = det G·θ² − (h11 g22 + h22 g11 − g12 (h12 +
+    h21))·θ + det H``, their real part when complex (the pencil of a basis that is not exactly
+    invariant); ``ok`` False where G is singular (:data:`COLLAPSED`) or not positive."""
+    a = g11 * g22 - g12 * g12
+    if not (g11 > 0.0 and g22 > 0.0 and a > COLLAPSED * g11 * g22):
+        return 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, False
+    b = -(h11 * g22 + h22 * g11 - g12 * (h12 + h21))
+    cc = h11 * h22 - h12 * h21
+    disc = b * b - 4.0 * a * cc
+    r = np.sqrt(disc) if disc > 0.0 else 0.0
+    t1 = (-b - r) / (2.0 * a)
+    t2 = (-b + r) / (2.0 * a)
+    c0, c1 = _null_vector(g11, g12, g22, h11, h12, h21, h22, t1)
+    d0, d1 = _null_vector(g11, g12, g22, h11, h12, h21, h22, t2)
+    return t1, t2, c0, c1, d0, d1, True
+
+
+@njit(cache=True)
+def pencil_reading(g11, g12, g22, h11, h12, h21, h22, n_terms):  # pragma: no cover - compiled
+    """Robot i's reading of its neighbourhood pencil (:func:`ritz_pair`; ``n_terms`` robots in
+    N̄i): ``(θ1, θ2, c, d, use)`` with ``use`` where θ1 replaces the first vector's quotient
+    ``h11/g11``: a pencil of at least three robots (two points determine a 2 × 2 pencil: a leaf's
+    fits any basis) with θ1 in ``(0, h11/g11)`` -- never above the one-vector reading, since the
+    pencil of a basis that is not invariant may err either way. θ2 is NaN without a pencil."""
+    t1, t2, c0, c1, d0, d1, ok = ritz_pair(g11, g12, g22, h11, h12, h21, h22)
+    if not ok:
+        return t1, np.nan, c0, c1, d0, d1, False
+    use = n_terms >= 3 and 0.0 < t1 < h11 / g11
+    return t1, t2, c0, c1, d0, d1, use
+
+
+@njit(cache=True)
+def _pair_ritz(i, j, w, V, use, N):  # pragma: no cover - compiled
+    """:func:`neighbourhood_quotients` of a basis ``V`` (N, 2) over the pairs ``(i, j)``, the
+    pencil's value at the robots ``use``."""
+    LV = np.zeros((N, 2))
+    for p in range(i.size):
+        for k in range(2):
+            t = w[p] * (V[i[p], k] - V[j[p], k])
+            LV[i[p], k] += t
+            LV[j[p], k] -= t
+    # each robot's terms (V_a (LV)_b and V_a V_b), own weight 1, then its neighbours'
+    T = np.empty((N, 7))
+    for r in range(N):
+        f1, f2, l1, l2 = V[r, 0], V[r, 1], LV[r, 0], LV[r, 1]
+        T[r, 0], T[r, 1], T[r, 2], T[r, 3] = f1 * f1, f1 * f2, f2 * f2, f1 * l1
+        T[r, 4], T[r, 5], T[r, 6] = f1 * l2, f2 * l1, f2 * l2
+    A = T.copy()
+    for p in range(i.size):
+        for k in range(7):
+            A[i[p], k] += w[p] * T[j[p], k]
+            A[j[p], k] += w[p] * T[i[p], k]
+    out = np.zeros(N)
+    for r in range(N):
+        q = A[r, 3] / A[r, 0] if A[r, 0] > 0.0 else 0.0  # the first vector's quotient
+        if use[r]:
+            t1, _, _, _, _, _, ok = ritz_pair(A[r, 0], A[r, 1], A[r, 2], A[r, 3], A[r, 4], A[r, 5], A[r, 6])
+            if ok and t1 < q:
+                q = t1
+        if q > 0.0:
+            out[r] = q
+    return out
 
 
 @njit(cache=True)

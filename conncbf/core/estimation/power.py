@@ -3,10 +3,14 @@
 networks", Signal Processing 93(5), 2013), the best of the estimators in the open-loop comparison
 of docs/design.md#decentralized-connectivity.
 
-Each robot i holds one component ``f_i`` of the iterate, the two terms of its quotient, a tracker
-and three max-floods (one row of messages, :data:`_WIDTH` values, exchanged each round with the
-current neighbours over a :class:`~conncbf.core.estimation.comm.Channel`; a control step's
-rounds run in one compiled loop, :func:`power_rounds`):
+Each robot i holds its components ``f_i`` of two iterates, the terms of its neighbourhood pencil,
+two trackers and seven max-floods (one row of messages, :data:`_WIDTH` values, exchanged each
+round with the current neighbours over a :class:`~conncbf.core.estimation.comm.Channel`; a
+control step's rounds run in one compiled loop, :func:`power_rounds`). The first iterate ``f1``
+is the power iteration below; the second ``f2`` keeps the eigenvector next to v2 (the band
+bullet), so that the two span v2 and v3 and the robots read λ2 in their span whatever its
+rotation: a single iterate follows the old eigenvector through a crossing (λ2 = λ3, where the
+eigenvectors swap) and reads λ3 while λ2 falls.
 
 * power step ``f ← (I − L/c) f`` with one team-wide ``c``: in the first window ``2(N − 1)·a_max``
   (every robot knows N and the weight bound a_max of eq. (weight): no message needed), then
@@ -23,9 +27,25 @@ rounds run in one compiled loop, :func:`power_rounds`):
   twice as fast as ``c = 2·d̄``: ``benchmarks/README.md``). A flood runs over a window of
   N − 1 ≥ diameter rounds, so on a perfect channel every robot ends the window with the same
   value; on a lossy channel μ_i averages the degrees that arrived (an estimate of the bound);
-* robot i's estimate is its neighbourhood quotient ``λ̂2,i = Σ_{j∈N̄i} w_ij f_j (Lf)_j / Σ w_ij f_j²``
-  (``w_ij = a_ij``, own weight 1; the neighbours' terms of the last round): exact for every robot
-  once f is an eigenvector, defined where ``f_i ≈ 0``;
+* robot i's estimate: the smaller generalized eigenvalue θ1 of its neighbourhood pencil
+  ``H_i = Σ_{j∈N̄i} w_ij F_j (LF)_jᵀ``, ``G_i = Σ_{j∈N̄i} w_ij F_j F_jᵀ`` of ``F = [f1 f2]``
+  (``w_ij = a_ij``, own weight 1; the neighbours' terms of the last round), exact for every robot
+  once F spans two eigenvectors (:func:`~conncbf.core.estimation.base.neighbourhood_quotients`),
+  capped at f1's own quotient ``Σ w_ij f_j (Lf)_j / Σ w_ij f_j²`` (a basis that is not invariant
+  may err either way), which is the reading of a robot with fewer than two neighbours or whose
+  ``G_i`` is singular (:func:`~conncbf.core.estimation.base.pencil_reading`). The Ritz vector of
+  θ1 of the robot with the smallest λ̂ (the barrier's robot) is the estimate's vector
+  (:func:`_read_estimate`); where its two Ritz values are within :data:`REPEATED_GAP` the pair
+  is flagged ``repeated`` and the second Ritz vector comes too (the filter then keeps both
+  eigenvalues' rows);
+* band: f2 runs ``m`` rounds ``f ← (I − L/c2)·s f`` (``c2 = μ̄`` ≥ λ_N: every factor in [0, 1])
+  and one ``f ← L f/λ̃`` (:func:`band_rounds`): the cycle's gain ``λ(1 − λ/c2)^m`` is the same at
+  λ̃ and at λ̃3, the min-flooded second Ritz value, so the two eigenvectors near λ2 keep their mix
+  in f2 while the mean and every other mode die out. With the gain peaked at λ̃ alone (the first
+  version) f2 fell onto v2 within a few hundred rounds on drifting graphs, and the pencil of two
+  near-parallel iterates read anything (0 for λ2 = 0.037, N = 20). Without a λ̃3 (no robot has a
+  pencil: f2 has fallen onto f1's direction) the L round is ``f ← (L − λ̃) f/λ̃``, which removes the
+  λ̃-eigenvector from f2;
 * scale: each round is multiplied by a common growth factor ``s`` (1 at the start; at each
   window boundary ``s ← s·m^{−1/window}`` clipped to [1, 2], m the flooded ``max_j |f_j|`` of the
   window, by which f is then divided), so max |f| stays near 1 -- with a fixed factor
@@ -38,7 +58,8 @@ rounds run in one compiled loop, :func:`power_rounds`):
   from round-off only. At a window boundary once ``(t − t_last)·λ̃ ≥ DEFLATE_LOG·c`` the round is
   ``f ← L f / λ̃`` (mean 0); the v_k component is then multiplied by ``λ_k/λ2`` relative to v2,
   which the rounds since the last deflation have shrunk by more (:data:`DEFLATE_LOG`);
-* ``v̂_i = f_i / √(N Z)``: ``zq`` is a first-order dynamic average-consensus tracker of
+* ``v̂_i = f_i / √(N Z)`` (one iterate; the Ritz combination of both: :func:`_combination`): ``zq``
+  (one per iterate) is a first-order dynamic average-consensus tracker of
   ``mean(f²)`` (``z ← (I − L/c) z + Δq``), whose mean is exact (``1ᵀL = 0``: ``Σ zq = Σ f²``,
   also on the lossy and delayed channels) while each robot's own value may be far from it in the
   loop (measured: 0.1–5× the mean); ``Z`` is its max over the team, flooded over the last window
@@ -76,7 +97,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from conncbf.core.estimation.base import Estimate, join_flags, topology_flags
+from conncbf.core.estimation.base import Estimate, join_flags, pencil_reading, topology_flags
 from conncbf.core.estimation.comm import Channel, delay_factor, exchange, neighbour_lists, rounds_per_call
 from conncbf.errors import ParameterError, check_positive
 
@@ -90,16 +111,26 @@ DEFLATE_LOG = 18.0
 #: (N = 10: 500 rounds, the open-loop target's budget), so that the first control step starts
 #: from a converged estimate instead of a random vector
 WARMUP_PER_ROBOT = 50
-#: message width: (f_i, zq_i, f_i (L f)_i, f_i², d_i) -- the iterate, the tracker of mean(f²),
-#: the two terms of the neighbourhood quotient (sent one round late), the robot's own weighted
-#: degree: the summed columns -- and the four max-floods (−λ̂, μ, |f|, zq)
-_WIDTH = 9
+#: message columns: the every-round sums (f1, zq1, f2, zq2) -- the two iterates and their
+#: trackers of mean(f²); the neighbourhood pencil's terms (f1·Lf1, f1², f2·Lf2, f2², f1·f2,
+#: f1·Lf2, f2·Lf1: sent one round late); the robot's own weighted degree -- and the seven
+#: max-floods (−λ̂, μ, |f1|, zq1, |f2|, zq2, −θ2)
+_WIDTH = 19
 #: the first _SUMMED columns enter the round's sums, the others its max-floods
-_SUMMED = 5
-#: the columns every round reads the sums of (f, zq); the quotient's and the degree's sums are
-#: read only in a window's boundary round (λ̂ and μ start their floods there) and in a step's
-#: last round (the estimate), so the other rounds skip them (the same values, fewer products)
-_EVERY_ROUND = 2
+_SUMMED = 12
+#: the columns every round reads the sums of (f1, zq1, f2, zq2); the pencil's and the degree's
+#: sums are read only in a window's boundary round (λ̂ and μ start their floods there) and in a
+#: step's last round (the estimate), so the other rounds skip them (the same values, fewer products)
+_EVERY_ROUND = 4
+#: the flood columns: −λ̂, μ, max |f1|, max zq1, max |f2|, max zq2, −θ2 (θ2 a robot's second Ritz value)
+_F_LAM, _F_MU, _F_F1, _F_Z1, _F_F2, _F_Z2, _F_TH2 = 12, 13, 14, 15, 16, 17, 18
+#: two Ritz values within this relative gap are flagged ``repeated`` (λ2 ≈ λ3: the Fiedler
+#: direction inside the estimated eigenspace is not unique)
+REPEATED_GAP = 0.05
+#: the estimate's vector is the Ritz combination of f1 and f2 only where their neighbourhood
+#: correlation |ρ| ≤ MIXED (a well-conditioned pair); closer to parallel its common scale, from
+#: the two normalisers, cancels badly (Σ v̂² from 0.02 to 36 on drifting graphs) and f1 is the vector
+MIXED = 0.99
 
 
 def check_rounds(rounds: int) -> int:
@@ -110,15 +141,20 @@ def check_rounds(rounds: int) -> int:
 
 
 @njit(cache=True, error_model="numpy")  # x/0 is ±inf or NaN as in NumPy (the estimate is then flagged)
-def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rounds, dfac,
+def power_rounds(W, S, prev, lam, th2, pen, C, rho, At, P, c, c2, g, g3, Z, G, sc, last, deflated, t, window, rounds, dfac,
                  buf, head, n_sent, U, loss, LS, nsum, nmax, deg):  # pragma: no cover - compiled
     """``rounds`` rounds of the iteration (module docstring) on the graph ``W``, in place on the
-    robots' states: ``S`` (N, _WIDTH) their messages, ``prev`` the last f_i² the tracker saw,
-    ``lam`` the quotients λ̂, ``c`` and ``g`` (λ̃) the iteration constants, ``Z`` the common
-    normaliser (the flooded max of the trackers carried forward by the predicted growth, 0 before
-    the first window), ``G`` the predicted growth of f² since the last window boundary, ``sc`` the
-    per-round growth factors (the scale bullet of the module docstring), ``last`` and
-    ``deflated`` the deflation record; the channel's ring and outputs as in
+    robots' states: ``S`` (N, _WIDTH) their messages, ``prev`` (N, 2) the last f1², f2² the
+    trackers saw, ``lam`` the robots' λ̂ (the smaller neighbourhood Ritz value), ``th2`` the larger
+    one (NaN without a pencil), ``pen`` where λ̂ is the pencil's, ``C`` (N, 4) the Ritz vectors of
+    the two in (f1, f2) and ``rho`` the neighbourhood correlation of f1 and f2, ``At`` (N, 4) the
+    (f1, f2, Z1, Z2) of the robot's last pencil terms and ``P`` those of its last pencil (the
+    iterates its λ̂ and Ritz vectors belong to), ``c``, ``c2`` and ``g`` (λ̃) the iteration constants of f1 and f2, ``Z`` (N, 2) the
+    common normalisers (the flooded max of the trackers carried forward by the predicted growth, 0
+    before the first window), ``G`` (N, 2) the predicted growth of f² since the last window
+    boundary, ``sc`` (N, 2) the per-round growth factors (the scale bullet of the module
+    docstring), ``last`` (N, 2) the rounds of f1's last deflation and of f2's last L round and
+    ``deflated`` the first deflation done; the channel's ring and outputs as in
     :func:`~conncbf.core.estimation.comm.exchange`. Returns ``(t, head, n_sent)`` after them."""
     N = S.shape[0]
     ptr, idx, wt, d_own = neighbour_lists(W)
@@ -127,7 +163,7 @@ def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rou
     delayed = buf.shape[0] > 1
     for k in range(rounds):
         for i in range(N):
-            S[i, 4] = d_own[i]
+            S[i, 11] = d_own[i]
         boundary = t % window == 0
         full = boundary or k == rounds - 1
         if full:
@@ -138,23 +174,48 @@ def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rou
                                        ok, LS, nsum, nmax, deg)
         for i in range(N):
             if t > 0 and full:
-                # Σ_{j∈N̄i} a_ij s_j of last round's quotient terms s = (f (Lf), f²), the
-                # neighbours' sent with this round's messages, plus the robot's own (weight 1)
-                num = nsum[i, 2] + S[i, 2]
-                den = nsum[i, 3] + S[i, 3]
+                # the neighbourhood pencil of last round's terms (the neighbours' sent with this
+                # round's messages, plus the robot's own, weight 1): λ̂ its smaller Ritz value
+                a = np.empty(7)
+                for col in range(7):
+                    a[col] = nsum[i, 4 + col] + S[i, 4 + col]
+                # columns: f1·Lf1, f1², f2·Lf2, f2², f1·f2, f1·Lf2, f2·Lf1
+                n_terms = 1
+                for e in range(ptr[i], ptr[i + 1]):
+                    if ok[e]:
+                        n_terms += 1
+                num, den = a[0], a[1]  # f1's quotient
+                t1, t2, r0, r1, s0, s1, use = pencil_reading(a[1], a[4], a[3], a[0], a[5], a[6], a[2], n_terms)
+                th2[i] = t2  # (NaN without a pencil)
+                pen[i] = use
+                for col in range(4):
+                    P[i, col] = At[i, col]
+                if use:
+                    num, den = t1, 1.0
+                    C[i, 0], C[i, 1], C[i, 2], C[i, 3] = r0, r1, s0, s1
+                    rho[i] = a[4] / np.sqrt(a[1] * a[3])
+                else:
+                    C[i, 0], C[i, 1], C[i, 2], C[i, 3] = 1.0, 0.0, 0.0, 1.0
+                    rho[i] = 0.0
                 lam[i] = min(num / den, 0.5 * c[i]) if (den > 0.0 and num > 0.0) else 0.0
-            # max-floods (−λ̂, μ, |f|, zq) over a window of ≥ diameter rounds: common values
-            for col in range(5, 9):
+            # max-floods (−λ̂, μ, |f1|, zq1, |f2|, zq2, β, −β) over a window of ≥ diameter rounds: common values
+            for col in range(_SUMMED, _WIDTH):
                 if nmax[i, col] > S[i, col]:
                     S[i, col] = nmax[i, col]
-            f = S[i, 0]
-            Lf = LS[i, 0]
-            L3 = LS[i, 1]
+            f1 = S[i, 0]
+            Lf1 = LS[i, 0]
+            Lz1 = LS[i, 1]
+            f2 = S[i, 2]
+            Lf2 = LS[i, 2]
+            Lz2 = LS[i, 3]
             if boundary:
                 if t > 0:
                     g_prev = g[i]
-                    g[i] = -S[i, 5]  # the flooded min λ̂ (the flood carries −λ̂)
-                    mu = S[i, 6]
+                    g[i] = -S[i, _F_LAM]  # the flooded min λ̂ (the flood carries −λ̂)
+                    g3[i] = -S[i, _F_TH2]  # the flooded min of the second Ritz values
+                    mu = S[i, _F_MU]
+                    if mu > 0.0:
+                        c2[i] = mu / dfac  # f2's factors 1 − λ/c2 in [0, 1] (delay: at half its limit)
                     if delayed:
                         if mu > 0.0:  # every mode at half the delayed stability limit (delay_factor)
                             c[i] = mu / dfac
@@ -167,19 +228,28 @@ def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rou
                     # were, so c never jumps to the slow bound and never divides by 0
                     if g[i] <= 0.0 and deflated[i]:
                         g[i] = g_prev
-                    m = S[i, 7] if S[i, 7] > 0.0 else 1.0  # common rescale: max |f| = 1
-                    m2 = m * m
+                    # common rescales: max |f1| = max |f2| = 1
+                    m1 = S[i, _F_F1] if S[i, _F_F1] > 0.0 else 1.0
+                    m2 = S[i, _F_F2] if S[i, _F_F2] > 0.0 else 1.0
                     # the per-round growth that would have kept max |f| at 1 over the window
-                    sc[i] = min(max(sc[i] * m ** (-1.0 / window), 1.0), 2.0)
-                    f /= m
-                    Lf /= m
-                    L3 /= m2
-                    S[i, 1] /= m2
-                    prev[i] /= m2
+                    sc[i, 0] = min(max(sc[i, 0] * m1 ** (-1.0 / window), 1.0), 2.0)
+                    sc[i, 1] = min(max(sc[i, 1] * m2 ** (-1.0 / window), 1.0), 2.0)
+                    f1 /= m1
+                    Lf1 /= m1
+                    Lz1 /= m1 * m1
+                    S[i, 1] /= m1 * m1
+                    prev[i, 0] /= m1 * m1
+                    f2 /= m2
+                    Lf2 /= m2
+                    Lz2 /= m2 * m2
+                    S[i, 3] /= m2 * m2
+                    prev[i, 1] /= m2 * m2
                     # the flooded trackers were sent at the last boundary: carried to this
                     # round by the growth predicted since (G), in the new scale
-                    Z[i] = S[i, 8] * G[i] / m2
-                    G[i] = 1.0
+                    Z[i, 0] = S[i, _F_Z1] * G[i, 0] / (m1 * m1)
+                    Z[i, 1] = S[i, _F_Z2] * G[i, 1] / (m2 * m2)
+                    G[i, 0] = 1.0
+                    G[i, 1] = 1.0
                     if delayed:
                         # its messages still in transit carry the old scale: the receivers
                         # convert them (the sender tags its later messages with the new one).
@@ -187,58 +257,142 @@ def power_rounds(W, S, prev, lam, c, g, Z, G, sc, last, deflated, t, window, rou
                         # the receivers leave them out of the new window's floods (−inf, the
                         # neutral value of a max). Without the tag the old window's result
                         # re-enters every later flood (a λ̂ of 0 then holds λ̃ at 0 for good)
-                        for b in range(buf.shape[0]):
-                            buf[b, i, 0] /= m
-                            for col in range(1, 4):
-                                buf[b, i, col] /= m2
-                            for col in range(5, 9):
-                                buf[b, i, col] = -np.inf
-                S[i, 5] = -lam[i]
-                S[i, 6] = d_own[i] + nsum[i, 4] / deg[i] if deg[i] > 0.0 else 2.0 * d_own[i]
-                S[i, 7] = abs(f)
-                S[i, 8] = S[i, 1]
-            q = f * f
-            S[i, 1] += (q - prev[i]) - L3 / c[i]
-            prev[i] = q
-            S[i, 2] = f * Lf
-            S[i, 3] = q
+                        for slot in range(buf.shape[0]):
+                            row = buf[slot, i]
+                            row[0] /= m1
+                            row[2] /= m2
+                            for col in (1, 4, 5):
+                                row[col] /= m1 * m1
+                            for col in (3, 6, 7):
+                                row[col] /= m2 * m2
+                            for col in (8, 9, 10):
+                                row[col] /= m1 * m2
+                            for col in range(_SUMMED, _WIDTH):
+                                row[col] = -np.inf
+                S[i, _F_LAM] = -lam[i]
+                S[i, _F_MU] = d_own[i] + nsum[i, 11] / deg[i] if deg[i] > 0.0 else 2.0 * d_own[i]
+                S[i, _F_F1] = abs(f1)
+                S[i, _F_Z1] = S[i, 1]
+                S[i, _F_F2] = abs(f2)
+                S[i, _F_Z2] = S[i, 3]
+                S[i, _F_TH2] = -th2[i] if np.isfinite(th2[i]) else -np.inf
+            q1 = f1 * f1
+            q2 = f2 * f2
+            S[i, 1] += (q1 - prev[i, 0]) - Lz1 / c[i]
+            S[i, 3] += (q2 - prev[i, 1]) - Lz2 / c[i]
+            prev[i, 0] = q1
+            prev[i, 1] = q2
+            At[i, 0], At[i, 1], At[i, 2], At[i, 3] = f1, f2, Z[i, 0], Z[i, 1]
+            S[i, 4] = f1 * Lf1
+            S[i, 5] = q1
+            S[i, 6] = f2 * Lf2
+            S[i, 7] = q2
+            S[i, 8] = f1 * f2
+            S[i, 9] = f1 * Lf2
+            S[i, 10] = f2 * Lf1
             # the mean grows by at most (1 − λ2/c)⁻¹ per round relative to v2: deflate once
             # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8) (and
             # at the first boundary with messages received: the random start's mean)
-            if boundary and deg[i] > 0.0 and (not deflated[i] or (t - last[i]) * g[i] >= DEFLATE_LOG * c[i]):
+            first = boundary and deg[i] > 0.0 and not deflated[i]
+            if first or (boundary and deg[i] > 0.0 and (t - last[i, 0]) * g[i] >= DEFLATE_LOG * c[i]):
                 deflated[i] = True
-                last[i] = t
-                S[i, 0] = Lf / (g[i] if g[i] > 0.0 else c[i])
-                rho = 1.0  # v2's factor λ2/λ̃, ≈ 1
+                last[i, 0] = t
+                S[i, 0] = Lf1 / (g[i] if g[i] > 0.0 else c[i])
+                rho1 = 1.0  # v2's factor λ2/λ̃, ≈ 1
             else:
-                S[i, 0] = (f - Lf / c[i]) * sc[i]
-                rho = (1.0 - max(g[i], 0.0) / c[i]) * sc[i]  # v2's factor (1 − λ2/c)·s, λ2 ≈ λ̃
+                S[i, 0] = (f1 - Lf1 / c[i]) * sc[i, 0]
+                rho1 = (1.0 - max(g[i], 0.0) / c[i]) * sc[i, 0]  # v2's factor (1 − λ2/c)·s, λ2 ≈ λ̃
+            # f2, the band iterate: band_rounds rounds f ← (I − L/c2) f, then one f ← L f/λ̃, a
+            # cycle whose gain λ(1 − λ/c2)^m is the same at λ̃ and λ̃3: the pair near λ2 keeps
+            # its mix in f2 and the other modes (and the mean) die out. Without a λ̃3 (no robot's
+            # pencil: f2 has fallen onto f1's direction) the round is f ← (L − λ̃) f/λ̃, which
+            # removes the λ̃-eigenvector and leaves f2 the rest of the spectrum
+            band = band_rounds(c2[i], g[i], g3[i]) if g[i] > 0.0 else window
+            if first or (deg[i] > 0.0 and g[i] > 0.0 and t - last[i, 1] > band):
+                last[i, 1] = t
+                if g[i] > 0.0 and not np.isfinite(g3[i]):
+                    S[i, 2] = Lf2 / g[i] - f2
+                else:
+                    S[i, 2] = Lf2 / (g[i] if g[i] > 0.0 else c2[i])
+                rho2 = 1.0
+            else:
+                S[i, 2] = (f2 - Lf2 / c2[i]) * sc[i, 1]
+                rho2 = (1.0 - max(g[i], 0.0) / c2[i]) * sc[i, 1]
             # mean(f²) grows by ρ² per round once f ≈ v2: the normaliser follows it, so that
             # v̂ = f/√(N Z) keeps its scale between the boundaries that refresh Z
-            G[i] *= rho * rho
-            Z[i] *= rho * rho
+            G[i, 0] *= rho1 * rho1
+            Z[i, 0] *= rho1 * rho1
+            G[i, 1] *= rho2 * rho2
+            Z[i, 1] *= rho2 * rho2
         t += 1
     return t, head, n_sent
 
 
 @njit(cache=True)
-def _read_estimate(S, Z, lam, started):  # pragma: no cover - compiled
-    """:meth:`PowerEstimator.estimate`'s arrays: ``(λ̂, v̂, every robot normalised)``."""
+def band_rounds(c2, g, g3):  # pragma: no cover - compiled
+    """f2's power rounds m between two of its L rounds: the cycle's gain ``λ (1 − λ/c2)^m`` is the
+    same at λ̃ and at λ̃3 (the flooded second Ritz value), ``m = ln(λ̃3/λ̃)/ln((c2 − λ̃)/(c2 − λ̃3))``,
+    so that neither v2 nor v3 gains on the other in f2 and every mode outside [λ̃, λ̃3] loses;
+    ``c2/λ̃ − 1`` (the gain's peak at λ̃) without a λ̃3 above λ̃."""
+    if np.isfinite(g3) and g < g3 < c2:
+        return max(1, int(np.log(g3 / g) / np.log((c2 - g) / (c2 - g3))))
+    return max(1, int(c2 / g) - 1)
+
+
+@njit(cache=True)
+def _combination(P, c0, c1, best, v):  # pragma: no cover - compiled
+    """``v = (c0 f1 + c1 f2)/√(N m)`` in place over the iterates of the robots' last pencils
+    (``P``: the values the Ritz vectors belong to; the iterates have moved on since, each mode by
+    its own factor), ``m = c0² Z1 + c1² Z2`` with the barrier robot's normalisers of those
+    iterates (the two taken as orthogonal: their neighbourhood correlation is no estimate of the
+    team's, it took the opposite sign on drifting graphs); False where m is not positive."""
+    N = P.shape[0]
+    m = c0 * c0 * P[best, 2] + c1 * c1 * P[best, 3]
+    if not m > 0.0:
+        return False
+    s = 1.0 / np.sqrt(N * m)
+    for i in range(N):
+        v[i] = (c0 * P[i, 0] + c1 * P[i, 1]) * s
+    return True
+
+
+@njit(cache=True)
+def _read_estimate(S, Z, P, lam, th2, pen, C, rho, started):  # pragma: no cover - compiled
+    """:meth:`PowerEstimator.estimate`'s arrays: ``(λ̂, v̂, every robot normalised, repeated, θ2,
+    v̂3)``. The vector is the Ritz vector of the robot with the smallest λ̂ (the barrier's robot)
+    over the team's two iterates (:func:`_combination`): one vector, one common scale; f1 with its
+    own normaliser where that robot does not read its pencil or has no Z yet. At a repeated pair
+    (the two Ritz values of that robot within :data:`REPEATED_GAP`) also its second Ritz vector."""
     N = S.shape[0]
     lam_out = np.full(N, np.nan)
+    lam3 = np.full(N, np.nan)
     v = np.zeros(N)
+    v3 = np.zeros(N)
     all_ok = True
+    best = -1
     for i in range(N):
         if started and np.isfinite(lam[i]):
             lam_out[i] = lam[i]
-        z = Z[i] if Z[i] > 0.0 else S[i, 1]
-        ok = z > 0.0
-        for col in range(S.shape[1]):
-            ok = ok and np.isfinite(S[i, col])
-        if ok:
-            v[i] = S[i, 0] / np.sqrt(N * z)
-        all_ok = all_ok and ok
-    return lam_out, v, all_ok
+            if pen[i]:
+                lam3[i] = th2[i]
+            if best < 0 or lam[i] < lam[best]:
+                best = i
+    for i in range(N):
+        for col in range(_SUMMED):  # the state (a flood may be −inf: nothing heard yet)
+            all_ok = all_ok and np.isfinite(S[i, col])
+    mixed = best >= 0 and P[best, 2] > 0.0 and P[best, 3] > 0.0 and pen[best] and abs(rho[best]) <= MIXED
+    mixed = mixed and all_ok and _combination(P, C[best, 0], C[best, 1], best, v)
+    repeated = mixed and th2[best] - lam[best] <= REPEATED_GAP * lam[best]
+    if repeated:
+        repeated = _combination(P, C[best, 2], C[best, 3], best, v3)
+    if not mixed:
+        for i in range(N):
+            z = Z[i, 0] if Z[i, 0] > 0.0 else S[i, 1]
+            ok = z > 0.0
+            if ok:
+                v[i] = S[i, 0] / np.sqrt(N * z)
+            all_ok = all_ok and ok
+    return lam_out, v, all_ok, repeated, lam3, v3
 
 
 class PowerEstimator:
@@ -265,15 +419,26 @@ class PowerEstimator:
         self.channel.reset(N, _WIDTH, rng)
         self._S = np.zeros((N, _WIDTH))
         self._S[:, 0] = rng.standard_normal(N)
-        self._prev = np.zeros(N)  # the last f_i² the tracker saw
+        self._S[:, 2] = rng.standard_normal(N)
+        self._prev = np.zeros((N, 2))  # the last f1², f2² the trackers saw
         self._lam = np.zeros(N)
-        # each robot's c_i (first window: the message-free bound 2(N − 1)·a_max) and λ̃_i
+        self._th2 = np.full(N, np.nan)  # the larger neighbourhood Ritz value
+        self._pen = np.zeros(N, dtype=np.bool_)  # λ̂ from the pencil (pencil_reading)
+        self._At = np.zeros((N, 4))  # (f1, f2, Z1, Z2) of the last pencil terms
+        self._P = np.zeros((N, 4))  # ... of the last pencil
+        self._C = np.zeros((N, 4))  # the Ritz vectors of λ̂ and of the second value in (f1, f2)
+        self._C[:, 0] = 1.0
+        self._C[:, 3] = 1.0
+        self._rho = np.zeros(N)  # the neighbourhood correlation of f1 and f2
+        # each robot's c_i (first window: the message-free bound 2(N − 1)·a_max), c2_i and λ̃_i
         self._c = np.full(N, 2.0 * max(N - 1, 1) * self.a_max / delay_factor(self.channel.delay))
+        self._c2 = 2.0 * self._c
         self._g = np.zeros(N)
-        self._Z = np.zeros(N)
-        self._G = np.ones(N)
-        self._sc = np.ones(N)
-        self._last = np.zeros(N, dtype=np.int64)  # round of each robot's last deflation
+        self._g3 = np.full(N, np.nan)  # the flooded second Ritz value
+        self._Z = np.zeros((N, 2))
+        self._G = np.ones((N, 2))
+        self._sc = np.ones((N, 2))
+        self._last = np.zeros((N, 2), dtype=np.int64)  # rounds of f1's last deflation, f2's last L round
         self._deflated = np.zeros(N, dtype=np.bool_)  # each robot's first deflation done
         self._link = None
         self.t = 0
@@ -296,7 +461,8 @@ class PowerEstimator:
         while rounds > 0:
             n = min(rounds, chunk)
             self.t, ch.head, ch.n_sent = power_rounds(
-                W, self._S, self._prev, self._lam, self._c, self._g, self._Z, self._G, self._sc, self._last,
+                W, self._S, self._prev, self._lam, self._th2, self._pen, self._C, self._rho, self._At, self._P, self._c, self._c2, self._g, self._g3,
+                self._Z, self._G, self._sc, self._last,
                 self._deflated, self.t, self.window, n, delay_factor(ch.delay), ch.buf, ch.head, ch.n_sent,
                 ch.draws(n), ch.loss,
                 ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
@@ -314,8 +480,11 @@ class PowerEstimator:
         ``v̂_i = f_i/√(N Z)`` with ``Z`` the common normaliser of the module docstring (before the
         first window has flooded it, the robot's own tracker ``zq_i``; 0 where neither is positive:
         flag ``no-norm``)."""
-        lam, v, ok = _read_estimate(self._S, self._Z, self._lam, self.t > 1)
-        return Estimate(lam, v, None, join_flags(flags, "" if ok else "no-norm"))
+        lam, v, ok, repeated, lam3, v3 = _read_estimate(self._S, self._Z, self._P, self._lam, self._th2, self._pen, self._C,
+                                                        self._rho, self.t > 1)
+        return Estimate(lam, v, None, join_flags(flags, "repeated" if repeated else "", "" if ok else "no-norm"),
+                        basis=self._P[:, :2].copy() if self._pen.any() else None, pencil=self._pen.copy(),
+                        lambda3=lam3 if repeated else None, vector3=v3 if repeated else None)
 
 
-__all__ = ["DEFLATE_LOG", "PowerEstimator", "check_rounds", "power_rounds"]
+__all__ = ["DEFLATE_LOG", "MIXED", "REPEATED_GAP", "PowerEstimator", "band_rounds", "check_rounds", "power_rounds"]

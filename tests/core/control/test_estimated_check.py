@@ -22,9 +22,10 @@ def study_run(seed: int, *extra: str):
 
 
 def test_the_check_holds_c_where_the_first_order_row_alone_does_not():
-    """Seed 2 (measured at eb15800: min λ2 0.084 with `filter.discrete=off`, 0.222 with it): with the check,
-    λ2 ≥ ε − 1e-9 at every step; without it the run leaves C (the test fails if either flips)."""
-    on = study_run(2)
-    off = study_run(2, "filter.discrete=off")
+    """Seed 19 (measured: min λ2 0.084 with `filter.discrete=off`, 0.112 with it; of seeds 1–20 the
+    only one whose row alone leaves C since the robots read their two-iterate pencil): with the
+    check, λ2 ≥ ε − 1e-9 at every step; without it the run leaves C (the test fails if either flips)."""
+    on = study_run(19)
+    off = study_run(19, "filter.discrete=off")
     assert np.min(on.lambda2) >= EPS - 1e-9
     assert np.min(off.lambda2) < EPS - 1e-9

@@ -48,3 +48,69 @@ def test_neighbourhood_quotients_term_by_term(N):
     vals, vecs = np.linalg.eigh(np.diag(A.sum(1)) - A)
     for k in (1, N - 1):
         np.testing.assert_allclose(neighbourhood_quotients(st, vecs[:, k]), vals[k], rtol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_ritz_pair_is_the_generalized_eigenproblem(seed):
+    """``ritz_pair`` against scipy's generalized eigensolver of ``H c = θ G c`` (G positive
+    definite, H any 2 × 2 with real eigenvalues of G⁻¹H): both values and a null vector of
+    ``H − θ1 G`` and of ``H − θ2 G``."""
+    import scipy.linalg
+
+    from conncbf.core.estimation.base import ritz_pair
+
+    rng = np.random.default_rng(seed)
+    B = rng.standard_normal((2, 2))
+    G = B @ B.T + 0.1 * np.eye(2)
+    M = rng.standard_normal((2, 2))
+    H = G @ M @ np.diag(rng.uniform(0.1, 2.0, 2)) @ np.linalg.inv(M)  # G⁻¹H similar to a diagonal
+    t1, t2, c0, c1, d0, d1, ok = ritz_pair(G[0, 0], G[0, 1], G[1, 1], H[0, 0], H[0, 1], H[1, 0], H[1, 1])
+    ref = np.sort(scipy.linalg.eigvals(H, G).real)
+    assert ok and np.allclose([t1, t2], ref, rtol=1e-9)
+    for t, c in ((t1, (c0, c1)), (t2, (d0, d1))):
+        assert np.linalg.norm((H - t * G) @ np.array(c)) <= 1e-9 * np.linalg.norm(H)
+
+
+def _local_pencils(A, V, L):
+    """Robot i's pencil written out: sums over N̄i (itself weight 1, neighbours a_ij) of
+    V_j V_jᵀ and V_j (LV)_jᵀ."""
+    N = A.shape[0]
+    LV = L @ V
+    out = []
+    for i in range(N):
+        w = A[i].copy()
+        w[i] = 1.0
+        G = sum(w[j] * np.outer(V[j], V[j]) for j in range(N) if w[j] > 0)
+        H = sum(w[j] * np.outer(V[j], LV[j]) for j in range(N) if w[j] > 0)
+        out.append((G, H, int((w > 0).sum())))
+    return out
+
+
+@pytest.mark.parametrize("N", [5, 9, 30])
+def test_neighbourhood_ritz_values_read_the_eigenvalues_of_any_basis_of_an_eigenspace(N):
+    """A basis ``V = [v2 v3] M`` (any invertible M) of the span of two eigenvectors of the dense
+    eigen-solve: every robot's pencil, written out with loops, has the eigenvalues λ2 and λ3
+    (scipy's generalized solver), whatever M -- where the iterate's own quotient (V's first
+    column) reads a mix; and ``neighbourhood_quotients(st, V)`` is min(θ1, that quotient) at every
+    robot of three or more (the pencil of a leaf fits any basis), the quotient elsewhere."""
+    import scipy.linalg
+
+    R = 2.0
+    sig = default_sigma(R)
+    x = connected_layout(np.random.default_rng(N + 7), N, 2, R)
+    st = GraphState(x, R, sig)
+    A = _weights(x, R, sig)
+    L = np.diag(A.sum(1)) - A
+    vals, vecs = np.linalg.eigh(L)
+    M = np.array([[0.8, 0.6], [-0.3, 1.1]])
+    V = vecs[:, 1:3] @ M
+    got = neighbourhood_quotients(st, V)
+    mixed = False
+    for i, (G, H, n) in enumerate(_local_pencils(A, V, L)):
+        theta = np.sort(scipy.linalg.eigvals(H, G).real)
+        assert np.allclose(theta, vals[1:3], rtol=1e-7)
+        q = H[0, 0] / G[0, 0]
+        mixed |= abs(q - vals[1]) > 1e-3 * vals[1]
+        want = min(theta[0], q) if n >= 3 else q
+        assert got[i] == pytest.approx(max(want, 0.0), rel=1e-9)
+    assert mixed  # the one-vector reading of this basis errs somewhere: the test can tell them apart

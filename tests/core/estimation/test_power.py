@@ -128,6 +128,23 @@ def test_a_delayed_channel_in_the_loop(kind, delay):
     assert np.min(res.lambda2) >= 0.1 - 1e-9 and not res.silent_violation.any()
 
 
+def test_a_near_repeated_pair_in_the_loop():
+    """The decentralized study's start seed 1 of coverage at N = 4, where λ2 and λ3 stay within a
+    few per cent of each other for most of the run and swap again and again: with the robots'
+    neighbourhood Ritz values (barrier and sampled-data check) and both rows at a repeated pair,
+    the run holds C without a silent step (measured min λ2 0.158; with one iterate it fell to 0:
+    the estimate followed v3 while λ2 fell)."""
+    from conncbf.core.sim import simulate
+    from conncbf.pipeline.build import build
+    from conncbf.pipeline.config import compose
+
+    spec = build(compose(["+studies=decentralized", "task=coverage", "robots.n=4", "estimator.kind=power", "seed=1"]))
+    res = simulate(spec.x0, spec.task, spec.filter(), dt=spec.dt, T=spec.T)
+    assert not res.stopped and np.isfinite(res.lambda2_hat).all()
+    assert np.min(res.lambda2) >= 0.1 - 1e-9 and not res.silent_violation.any()
+    assert any("repeated" in f for f in res.estimate_flags)
+
+
 def test_a_robot_that_loses_every_neighbour_keeps_a_finite_estimate():
     """A team that splits (robot 0 out of range of all): the isolated robot hears no degree, its
     iteration constant stays as it was (Lf = 0 there), and no value turns NaN (warnings are errors)."""
@@ -169,8 +186,8 @@ def test_static_graphs_at_forty_robots_within_2000_rounds():
 
 
 def test_the_tracker_keeps_the_team_sum_of_f_squared():
-    """The normaliser's tracker is a dynamic average consensus: Σ_i zq_i = Σ_i f_i² after every
-    step, also while the graph moves (a perfect channel: the floods give every robot one c);
+    """The normalisers' trackers are dynamic average consensus: Σ_i zq_i = Σ_i f_i² after every
+    step for each of the two iterates, also while the graph moves (a perfect channel: the floods give every robot one c);
     checked against the sum of the iterate's squares. (Under loss or delay a flood may miss a
     robot within its window, the c_i differ and the sum drifts: not claimed.)"""
     rng = np.random.default_rng(2)
@@ -181,16 +198,19 @@ def test_the_tracker_keeps_the_team_sum_of_f_squared():
     for _ in range(60):
         x = x + vel
         est.update(weights(x))
-        f2 = est._prev.sum()  # the f_i² the tracker last took in
-        assert abs(est._S[:, 3].sum() - f2) <= 1e-9 * f2
+        for col, zq in ((0, 1), (1, 3)):  # (f1, zq1), (f2, zq2)
+            q = est._prev[:, col].sum()  # the f_i² the tracker last took in
+            assert abs(est._S[:, zq].sum() - q) <= 1e-9 * q
 
 
 @pytest.mark.parametrize(("N", "seed"), [(10, 1), (10, 2), (10, 3), (20, 1), (20, 2), (20, 3)])
 def test_the_normaliser_keeps_the_vector_scale_between_windows(N, seed):
     """``Σ v̂_i² = mean(f²)/Z``: with Z carried between the window boundaries by the predicted
-    growth of f², the vector's squared norm stays in [0.1, 1] at every step on a drifting graph
-    (measured 0.17–0.98 here; with Z held fixed between boundaries it swung to 1.4–3.0 on these
-    graphs, and over 0.01–49 in the paper's N = 40 run). Against the vector's own squares."""
+    growth of f², the vector's squared norm stays in [0.05, 1.25] at every step on a drifting
+    graph (measured 0.17–0.99 here, 0.07–1.2 on the weak cut of N = 20, seed 1, where the vector is
+    the Ritz combination of the two iterates scaled as if they were orthogonal; with Z held fixed
+    between boundaries it swung to 1.4–3.0 on these graphs, and over 0.01–49 in the paper's N = 40
+    run). Against the vector's own squares."""
     rng = np.random.default_rng(seed)
     x = random_connected(N, R, seed=seed)
     vel = rng.standard_normal(x.shape)
@@ -202,7 +222,39 @@ def test_the_normaliser_keeps_the_vector_scale_between_windows(N, seed):
         x = x + vel
         v = est.update(weights(x)).vector
         norms.append(float(np.sum(v * v)))
-    assert min(norms) >= 0.1 and max(norms) <= 1.0
+    assert min(norms) >= 0.05 and max(norms) <= 1.25
+
+
+def test_a_crossing_of_lambda2_and_lambda3():
+    """Four robots on a rectangle whose sides pass through a square and back (λ2 = λ3 at the
+    square, the eigenvectors swap): every robot's λ̂ equals the dense eigen-solve's λ2 to 1e-6 at
+    every step, and the vector points along v2 (|cos| ≥ 0.999) wherever λ3 ≥ 1.05 λ2; the pair is
+    flagged ``repeated`` near the square. The one-iterate reading (the neighbourhood quotient of
+    the first iterate, the estimate before the second one) errs by more than 10 % on this path
+    (measured 30 %, and its vector 90° off after the crossing)."""
+    from conncbf.core.estimation import neighbourhood_quotients
+    from conncbf.core.graph import GraphState
+
+    def rect(a):
+        return 1.5 * np.array([[0.0, 0.0], [a, 0.0], [a, 1.0], [0.0, 1.0]])
+
+    path = np.concatenate([np.linspace(1.1, 0.9, 60), np.linspace(0.9, 1.1, 60)])
+    est = PowerEstimator(rounds=20)
+    est.reset(weights(rect(path[0])), np.random.default_rng(0))
+    repeated, one_vector = 0, 0.0
+    for a in path:
+        x = rect(a)
+        W = weights(x)
+        e = est.update(W)
+        vals, vecs = np.linalg.eigh(np.diag(W.sum(1)) - W)
+        assert np.max(np.abs(e.lambda2 - vals[1])) <= 1e-6 * vals[1]
+        if vals[2] >= 1.05 * vals[1]:
+            assert abs(e.vector @ vecs[:, 1]) >= 0.999 * np.linalg.norm(e.vector)
+        repeated += "repeated" in e.flags
+        f1 = e.basis[:, 0] if e.basis is not None else e.vector
+        q = neighbourhood_quotients(GraphState(x, R, SIGMA), f1)
+        one_vector = max(one_vector, float(np.max(np.abs(q - vals[1]) / vals[1])))
+    assert repeated > 0 and one_vector > 0.1
 
 
 @pytest.mark.parametrize("kind", ["power", "yang"])
