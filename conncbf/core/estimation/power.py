@@ -33,7 +33,10 @@ eigenvectors swap) and reads λ3 while λ2 falls.
   once F spans two eigenvectors (:func:`~conncbf.core.estimation.base.neighbourhood_quotients`),
   capped at f1's own quotient ``Σ w_ij f_j (Lf)_j / Σ w_ij f_j²`` (a basis that is not invariant
   may err either way), which is the reading of a robot with fewer than two neighbours or whose
-  ``G_i`` is singular (:func:`~conncbf.core.estimation.base.pencil_reading`). The Ritz vector of
+  ``G_i`` is singular (:func:`~conncbf.core.estimation.base.pencil_reading`), and of a robot
+  one of whose exchanges failed within the last window: on a lossy channel every round iterates
+  another sub-graph and the iterates span no eigenspace (at 5 % loss the pencil took 5 of 20
+  coverage runs at N = 10 out of C, f1's quotient 1). The Ritz vector of
   θ1 of the robot with the smallest λ̂ (the barrier's robot) is the estimate's vector
   (:func:`_read_estimate`); where its two Ritz values are within :data:`REPEATED_GAP` the pair
   is flagged ``repeated`` and the second Ritz vector comes too (the filter then keeps both
@@ -141,12 +144,13 @@ def check_rounds(rounds: int) -> int:
 
 
 @njit(cache=True, error_model="numpy")  # x/0 is ±inf or NaN as in NumPy (the estimate is then flagged)
-def power_rounds(W, S, prev, lam, th2, pen, C, rho, At, P, c, c2, g, g3, Z, G, sc, last, deflated, t, window, rounds, dfac,
+def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, Z, G, sc, last, deflated, t, window, rounds, dfac,
                  buf, head, n_sent, U, loss, LS, nsum, nmax, deg):  # pragma: no cover - compiled
     """``rounds`` rounds of the iteration (module docstring) on the graph ``W``, in place on the
     robots' states: ``S`` (N, _WIDTH) their messages, ``prev`` (N, 2) the last f1², f2² the
     trackers saw, ``lam`` the robots' λ̂ (the smaller neighbourhood Ritz value), ``th2`` the larger
-    one (NaN without a pencil), ``pen`` where λ̂ is the pencil's, ``C`` (N, 4) the Ritz vectors of
+    one (NaN without a pencil), ``pen`` where λ̂ is the pencil's, ``quiet`` the rounds since the
+    robot's last failed exchange, ``C`` (N, 4) the Ritz vectors of
     the two in (f1, f2) and ``rho`` the neighbourhood correlation of f1 and f2, ``At`` (N, 4) the
     (f1, f2, Z1, Z2) of the robot's last pencil terms and ``P`` those of its last pencil (the
     iterates its λ̂ and Ritz vectors belong to), ``c``, ``c2`` and ``g`` (λ̃) the iteration constants of f1 and f2, ``Z`` (N, 2) the
@@ -173,6 +177,12 @@ def power_rounds(W, S, prev, lam, th2, pen, C, rho, At, P, c, c2, g, g3, Z, G, s
             head, n_sent, r = exchange(ptr, idx, wt, S, _EVERY_ROUND, _SUMMED, _WIDTH, buf, head, n_sent, U, r, loss,
                                        ok, LS, nsum, nmax, deg)
         for i in range(N):
+            # rounds since one of robot i's exchanges failed (a lost message): its pencil is
+            # read only after a quiet window (QUIET)
+            failed = False
+            for e in range(ptr[i], ptr[i + 1]):
+                failed = failed or not ok[e]
+            quiet[i] = 0 if failed else quiet[i] + 1
             if t > 0 and full:
                 # the neighbourhood pencil of last round's terms (the neighbours' sent with this
                 # round's messages, plus the robot's own, weight 1): λ̂ its smaller Ritz value
@@ -187,6 +197,7 @@ def power_rounds(W, S, prev, lam, th2, pen, C, rho, At, P, c, c2, g, g3, Z, G, s
                 num, den = a[0], a[1]  # f1's quotient
                 t1, t2, r0, r1, s0, s1, use = pencil_reading(a[1], a[4], a[3], a[0], a[5], a[6], a[2], n_terms)
                 th2[i] = t2  # (NaN without a pencil)
+                use = use and quiet[i] > window
                 pen[i] = use
                 for col in range(4):
                     P[i, col] = At[i, col]
@@ -424,6 +435,7 @@ class PowerEstimator:
         self._lam = np.zeros(N)
         self._th2 = np.full(N, np.nan)  # the larger neighbourhood Ritz value
         self._pen = np.zeros(N, dtype=np.bool_)  # λ̂ from the pencil (pencil_reading)
+        self._quiet = np.zeros(N, dtype=np.int64)  # rounds since the robot's last failed exchange
         self._At = np.zeros((N, 4))  # (f1, f2, Z1, Z2) of the last pencil terms
         self._P = np.zeros((N, 4))  # ... of the last pencil
         self._C = np.zeros((N, 4))  # the Ritz vectors of λ̂ and of the second value in (f1, f2)
@@ -461,7 +473,7 @@ class PowerEstimator:
         while rounds > 0:
             n = min(rounds, chunk)
             self.t, ch.head, ch.n_sent = power_rounds(
-                W, self._S, self._prev, self._lam, self._th2, self._pen, self._C, self._rho, self._At, self._P, self._c, self._c2, self._g, self._g3,
+                W, self._S, self._prev, self._lam, self._th2, self._pen, self._quiet, self._C, self._rho, self._At, self._P, self._c, self._c2, self._g, self._g3,
                 self._Z, self._G, self._sc, self._last,
                 self._deflated, self.t, self.window, n, delay_factor(ch.delay), ch.buf, ch.head, ch.n_sent,
                 ch.draws(n), ch.loss,

@@ -128,6 +128,21 @@ def test_a_delayed_channel_in_the_loop(kind, delay):
     assert np.min(res.lambda2) >= 0.1 - 1e-9 and not res.silent_violation.any()
 
 
+def test_a_robot_reads_its_pencil_only_after_a_window_without_a_lost_message():
+    """On a perfect channel robots read their pencils (where it reads below f1's quotient:
+    measured 59 % of the robot-steps here); at 5 % loss (each round a different sub-graph, so the
+    iterates span no eigenspace) a robot reads it only after N − 1 rounds in which none of its
+    exchanges failed, which a robot with several neighbours rarely sees (measured 2 %: leaves)."""
+    x = random_connected(10, R, seed=3)
+    W = weights(x)
+    share = {}
+    for loss in (0.0, 0.05):
+        est = PowerEstimator(rounds=20, channel=Channel(loss=loss))
+        est.reset(W, np.random.default_rng(0))
+        share[loss] = np.mean([est.update(W).pencil for _ in range(20)])
+    assert share[0.0] >= 0.3 and share[0.05] <= 0.1
+
+
 def test_a_near_repeated_pair_in_the_loop():
     """The decentralized study's start seed 1 of coverage at N = 4, where λ2 and λ3 stay within a
     few per cent of each other for most of the run and swap again and again: with the robots'
