@@ -29,6 +29,7 @@ from conncbf.core.estimation import (
     estimated_gradient,
     exact_estimate,
     neighbourhood_quotients,
+    team_ritz_value,
 )
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
 from conncbf.core.obstacles import Obstacles, ObstacleState, obstacle_constraints
@@ -290,7 +291,7 @@ class SafetyFilter:
         self._carried = _Tightening()
         #: with an estimator: what the robots hold (v̂, or their two iterates and the robots that
         #: read the pencil) and the check's barrier value at x (neighbourhood_quotients)
-        self._est_check: tuple[np.ndarray, np.ndarray | None, float] | None = None
+        self._est_check: tuple[np.ndarray, np.ndarray | None, float, float] | None = None
         #: filter.mode=per_robot with an estimator: the connectivity rows are the robots' beliefs
         self._beliefs = False
         #: the start (x0, seed) the estimator was last reset at, None once it has stepped
@@ -364,7 +365,8 @@ class SafetyFilter:
             # the sampled-data check's connectivity baseline from the robots' own terms at x
             # (their estimated eigenspace where they hold one: its neighbourhood Ritz values)
             held = est.basis if est.basis is not None else est.vector
-            self._est_check = (held, est.pencil, float(neighbourhood_quotients(st, held, est.pencil).min())
+            ritz = team_ritz_value(st, held) if held.ndim == 2 else math.nan
+            self._est_check = (held, est.pencil, ritz, float(neighbourhood_quotients(st, held, est.pencil).min())
                                - self.estimate_margin - self.params.eps)
         # hard (not a soft kind); every one is checked on every solution (RowGenerator.new_limits)
         limits = dyn.limit_rows(self._robot) if dyn is not SINGLE_INTEGRATOR else None
@@ -757,8 +759,16 @@ class SafetyFilter:
             # barrier's estimate there: the neighbourhood quotients of this step's v̂ (or Ritz
             # values of their two iterates) on the graph of x⁺
             # (docs/design.md#decentralized-connectivity), against the same at x
-            held, pencil, h0_est = self._est_check
-            lam1 = float(neighbourhood_quotients(nxt, held, pencil).min()) - self.estimate_margin if nxt is not None else -math.inf
+            held, pencil, ritz, h0_est = self._est_check
+            if nxt is None:
+                lam1 = -math.inf
+            elif held.ndim == 2:
+                # two iterates: the barrier at x moved by the change of the team's Ritz value of
+                # their span (second order in the span's turn; the min of the robots' pencils at
+                # x⁺ was biased low by their spread, and failed the row's input on 99 % of steps)
+                lam1 = h0_est + p.eps + team_ritz_value(nxt, held) - ritz
+            else:
+                lam1 = float(neighbourhood_quotients(nxt, held, pencil).min()) - self.estimate_margin
             conn = float(discrete_cbf_margin(lam1 - p.eps, h0_est, dt, p.alpha, p.gain))
             margins.append(conn)
         loc = np.zeros(0)

@@ -12,6 +12,7 @@ from conncbf.core.estimation.base import (
     estimated_gradient,
     exact_estimate,
     neighbourhood_quotients,
+    team_ritz_value,
 )
 from conncbf.core.estimation.comm import Channel, check_comm
 from conncbf.core.estimation.params import ESTIMATORS, CommParams, EstimatorParams, make_estimator
@@ -25,7 +26,7 @@ def compile_rounds() -> None:
     a process, measured under load)."""
     import numpy as np
 
-    from conncbf.core.estimation.base import _pair_quotients
+    from conncbf.core.estimation.base import _pair_quotients, _pair_ritz, ritz_pair
 
     W = np.array([[0.0, 1.0], [1.0, 0.0]])
     rng = np.random.default_rng(0)
@@ -37,8 +38,10 @@ def compile_rounds() -> None:
     ch.reset(2, 1, rng)
     ch.laplacian(W, np.zeros((2, 1)))
     _pair_quotients(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.ones(2), 2)
+    _pair_ritz(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.eye(2), np.ones(2, dtype=np.bool_), 2)
+    ritz_pair(1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 2.0)
 
 
 __all__ = ["ESTIMATORS", "Channel", "CommParams", "Estimate", "Estimator", "EstimatorParams", "PowerEstimator",
            "YangEstimator", "adjacency", "check_comm", "compile_rounds", "estimated_gradient", "exact_estimate", "make_estimator",
-           "neighbourhood_quotients"]
+           "neighbourhood_quotients", "team_ritz_value"]

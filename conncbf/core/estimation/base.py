@@ -92,6 +92,21 @@ def neighbourhood_quotients(st: GraphState, vector: np.ndarray, pencil: np.ndarr
     return _pair_quotients(p.i, p.j, st.w, V, st.N)
 
 
+def team_ritz_value(st: GraphState, basis: np.ndarray) -> float:
+    """The smaller Ritz value of the team's span of ``basis`` (N, 2) on the graph of ``st``: the
+    smaller eigenvalue of the pencil ``(VᵀLV, VᵀV)``. When V spans two eigenvectors it is the
+    smaller of their eigenvalues; on a nearby graph it errs by the square of V's distance from
+    that graph's eigenspace (the Rayleigh–Ritz bound), and it is ≥ λ2 for V ⟂ 1 (Courant–Fischer):
+    the sampled-data check's change of the robots' barrier over a step (docs/design.md)."""
+    V = np.asarray(basis, dtype=float)
+    p = st.pairs
+    d = V[p.i] - V[p.j]
+    H = (st.w[:, None, None] * d[:, :, None] * d[:, None, :]).sum(0)  # VᵀLV = Σ_pairs a_ij (V_i − V_j)(V_i − V_j)ᵀ
+    G = V.T @ V
+    t1, _, _, _, _, _, ok = ritz_pair(G[0, 0], G[0, 1], G[1, 1], H[0, 0], H[0, 1], H[1, 0], H[1, 1])
+    return float(t1) if ok else float(H[0, 0] / G[0, 0]) if G[0, 0] > 0.0 else 0.0
+
+
 #: a neighbourhood Gram matrix with ``det ≤ COLLAPSED·G11·G22`` (the two vectors' neighbourhood
 #: correlation |ρ| ≥ 0.9995) spans one direction only: the quotient of the first is read instead
 #: (measured on drifting graphs at N = 10: beyond it the smaller Ritz value erred by up to 45 %,

@@ -114,3 +114,35 @@ def test_neighbourhood_ritz_values_read_the_eigenvalues_of_any_basis_of_an_eigen
         want = min(theta[0], q) if n >= 3 else q
         assert got[i] == pytest.approx(max(want, 0.0), rel=1e-9)
     assert mixed  # the one-vector reading of this basis errs somewhere: the test can tell them apart
+
+
+@pytest.mark.parametrize("N", [6, 20])
+def test_team_ritz_value_is_rayleigh_ritz_on_the_dense_laplacian(N):
+    """``team_ritz_value`` against scipy's symmetric generalized solver of ``(VᵀLV, VᵀV)`` with
+    L built from eq. (weight) in the test: a random basis; at a basis of [v2 v3] (any mixing) it
+    is λ2; on a graph moved by δ it errs by O(δ²) (halving δ quarters the error, within 20 %)."""
+    import scipy.linalg
+
+    from conncbf.core.estimation import team_ritz_value
+
+    R = 2.0
+    sig = default_sigma(R)
+    rng = np.random.default_rng(N)
+    x = connected_layout(rng, N, 2, R)
+    A = _weights(x, R, sig)
+    L = np.diag(A.sum(1)) - A
+    V = rng.standard_normal((N, 2))
+    want = scipy.linalg.eigh(V.T @ L @ V, V.T @ V, eigvals_only=True)[0]
+    assert team_ritz_value(GraphState(x, R, sig), V) == pytest.approx(want, rel=1e-10)
+    vals, vecs = np.linalg.eigh(L)
+    E = vecs[:, 1:3] @ np.array([[0.8, 0.6], [-0.3, 1.1]])
+    assert team_ritz_value(GraphState(x, R, sig), E) == pytest.approx(vals[1], rel=1e-10)
+    step = rng.standard_normal(x.shape)
+    errs = []
+    for delta in (1e-2, 5e-3):
+        y = x + delta * step
+        Ay = _weights(y, R, sig)
+        lam2 = np.linalg.eigvalsh(np.diag(Ay.sum(1)) - Ay)[1]
+        errs.append(team_ritz_value(GraphState(y, R, sig), E) - lam2)
+    assert errs[0] >= 0.0 and errs[1] >= 0.0  # Courant–Fischer: E ⟂ 1
+    assert 0.2 <= errs[1] / errs[0] <= 0.3
