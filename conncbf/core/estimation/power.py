@@ -130,9 +130,10 @@ _F_LAM, _F_MU, _F_F1, _F_Z1, _F_F2, _F_Z2, _F_TH2 = 12, 13, 14, 15, 16, 17, 18
 #: two Ritz values within this relative gap are flagged ``repeated`` (λ2 ≈ λ3: the Fiedler
 #: direction inside the estimated eigenspace is not unique)
 REPEATED_GAP = 0.05
-#: the estimate's vector is the Ritz combination of f1 and f2 only where their neighbourhood
-#: correlation |ρ| ≤ MIXED (a well-conditioned pair); closer to parallel its common scale, from
-#: the two normalisers, cancels badly (Σ v̂² from 0.02 to 36 on drifting graphs) and f1 is the vector
+#: the estimate's vector is the Ritz combination of f1 and f2 only where the barrier robot's
+#: neighbourhood correlation of the two is |ρ| ≤ MIXED; closer to parallel the pencil's second
+#: direction is round-off and f1 is the vector (at 0.95 the guard also refused the combination
+#: on a rectangle past its square, where f1 sat on v3 and the combination was v2)
 MIXED = 0.99
 
 
