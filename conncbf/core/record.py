@@ -134,7 +134,7 @@ STEP_FIELDS: tuple[Field, ...] = (
         "true lambda2 < eps while every robot's barrier lambda2_hat_i - margin said >= eps (False without an estimator)",
     ),
     Field("estimate_flags", "str", "", "the estimator's failure modes this step, '+'-joined (joined, lost-edge,"
-          " no-norm, gains, reset; empty without an estimator)"),
+          " no-norm, repeated, gains, reset; empty without an estimator)"),
 )
 
 #: a unicycle limit counts as violated beyond ``(1 + LIMIT_RTOL)·limit`` (the QP holds its rows
