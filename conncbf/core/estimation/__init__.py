@@ -26,7 +26,7 @@ def compile_rounds() -> None:
     a process, measured under load)."""
     import numpy as np
 
-    from conncbf.core.estimation.base import _pair_quotients, _pair_ritz, _team_ritz, ritz_pair
+    from conncbf.core.estimation.base import _pair_quotients, _pair_ritz, ritz_pair
 
     W = np.array([[0.0, 1.0], [1.0, 0.0]])
     rng = np.random.default_rng(0)
@@ -40,7 +40,6 @@ def compile_rounds() -> None:
     _pair_quotients(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.ones(2), 2)
     _pair_ritz(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.eye(2), np.ones(2, dtype=np.bool_), 2)
     ritz_pair(1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 2.0)
-    _team_ritz(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.eye(2))
 
 
 __all__ = ["ESTIMATORS", "Channel", "CommParams", "Estimate", "Estimator", "EstimatorParams", "PowerEstimator",

@@ -98,29 +98,13 @@ def team_ritz_value(st: GraphState, basis: np.ndarray) -> float:
     smaller of their eigenvalues; on a nearby graph it errs by the square of V's distance from
     that graph's eigenspace (the Rayleigh–Ritz bound), and it is ≥ λ2 for V ⟂ 1 (Courant–Fischer):
     the sampled-data check's change of the robots' barrier over a step (docs/design.md)."""
+    V = np.asarray(basis, dtype=float)
     p = st.pairs
-    return float(_team_ritz(p.i, p.j, st.w, np.ascontiguousarray(basis, dtype=float)))
-
-
-@njit(cache=True)
-def _team_ritz(i, j, w, V):  # pragma: no cover - compiled
-    """:func:`team_ritz_value` over the pairs ``(i, j)``: ``VᵀLV = Σ_pairs a_ij (V_i − V_j)(V_i − V_j)ᵀ``."""
-    h00 = h01 = h11 = 0.0
-    for p in range(i.size):
-        d0 = V[i[p], 0] - V[j[p], 0]
-        d1 = V[i[p], 1] - V[j[p], 1]
-        h00 += w[p] * d0 * d0
-        h01 += w[p] * d0 * d1
-        h11 += w[p] * d1 * d1
-    g00 = g01 = g11 = 0.0
-    for r in range(V.shape[0]):
-        g00 += V[r, 0] * V[r, 0]
-        g01 += V[r, 0] * V[r, 1]
-        g11 += V[r, 1] * V[r, 1]
-    t1, _, _, _, _, _, ok = ritz_pair(g00, g01, g11, h00, h01, h01, h11)
-    if ok:
-        return t1
-    return h00 / g00 if g00 > 0.0 else 0.0
+    d = V[p.i] - V[p.j]
+    H = (st.w[:, None, None] * d[:, :, None] * d[:, None, :]).sum(0)  # VᵀLV = Σ_pairs a_ij (V_i − V_j)(V_i − V_j)ᵀ
+    G = V.T @ V
+    t1, _, _, _, _, _, ok = ritz_pair(G[0, 0], G[0, 1], G[1, 1], H[0, 0], H[0, 1], H[1, 0], H[1, 1])
+    return float(t1) if ok else float(H[0, 0] / G[0, 0]) if G[0, 0] > 0.0 else 0.0
 
 
 #: a neighbourhood Gram matrix with ``det ≤ COLLAPSED·G11·G22`` (the two vectors' neighbourhood
