@@ -83,7 +83,8 @@ def neighbourhood_quotients(st: GraphState, vector: np.ndarray, pencil: np.ndarr
       reads the two eigenvalues whatever the rotation of its basis (the iterate's quotient reads
       any mix of them). Never above the quotient of ``V[:, 0]`` (the pencil of a basis that is not
       invariant may err either way; the smaller of the two keeps the one-vector reading as a cap),
-      which is also the value where ``G_i`` is singular (:data:`COLLAPSED`)."""
+      which is also the value where :func:`pencil_reading` refuses the pencil (fewer than three
+      robots, ``G_i`` singular: :data:`COLLAPSED`) and at the robots not in ``pencil``."""
     V = np.ascontiguousarray(vector, dtype=float)
     p = st.pairs
     if V.ndim == 2:
@@ -167,8 +168,9 @@ def pencil_reading(g11, g12, g22, h11, h12, h21, h22, n_terms):  # pragma: no co
 
 @njit(cache=True)
 def _pair_ritz(i, j, w, V, use, N):  # pragma: no cover - compiled
-    """:func:`neighbourhood_quotients` of a basis ``V`` (N, 2) over the pairs ``(i, j)``, the
-    pencil's value at the robots ``use``."""
+    """:func:`neighbourhood_quotients` of a basis ``V`` (N, 2) over the pairs ``(i, j)``: at the
+    robots ``use`` their pencil's reading where :func:`pencil_reading` takes it (the rule of the
+    power estimator's rounds), elsewhere the first vector's quotient."""
     LV = np.zeros((N, 2))
     for p in range(i.size):
         for k in range(2):
@@ -182,7 +184,10 @@ def _pair_ritz(i, j, w, V, use, N):  # pragma: no cover - compiled
         T[r, 0], T[r, 1], T[r, 2], T[r, 3] = f1 * f1, f1 * f2, f2 * f2, f1 * l1
         T[r, 4], T[r, 5], T[r, 6] = f1 * l2, f2 * l1, f2 * l2
     A = T.copy()
+    n_terms = np.ones(N, dtype=np.int64)
     for p in range(i.size):
+        n_terms[i[p]] += 1
+        n_terms[j[p]] += 1
         for k in range(7):
             A[i[p], k] += w[p] * T[j[p], k]
             A[j[p], k] += w[p] * T[i[p], k]
@@ -190,8 +195,9 @@ def _pair_ritz(i, j, w, V, use, N):  # pragma: no cover - compiled
     for r in range(N):
         q = A[r, 3] / A[r, 0] if A[r, 0] > 0.0 else 0.0  # the first vector's quotient
         if use[r]:
-            t1, _, _, _, _, _, ok = ritz_pair(A[r, 0], A[r, 1], A[r, 2], A[r, 3], A[r, 4], A[r, 5], A[r, 6])
-            if ok and t1 < q:
+            t1, _, _, _, _, _, pen = pencil_reading(A[r, 0], A[r, 1], A[r, 2], A[r, 3], A[r, 4], A[r, 5], A[r, 6],
+                                                    n_terms[r])
+            if pen:
                 q = t1
         if q > 0.0:
             out[r] = q

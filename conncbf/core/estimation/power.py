@@ -178,12 +178,13 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
             head, n_sent, r = exchange(ptr, idx, wt, S, _EVERY_ROUND, _SUMMED, _WIDTH, buf, head, n_sent, U, r, loss,
                                        ok, LS, nsum, nmax, deg)
         for i in range(N):
-            # rounds since one of robot i's exchanges failed (a lost message): its pencil is
-            # read only after a quiet window (QUIET)
-            failed = False
+            # the exchanges that went through this round; rounds since one failed (a lost
+            # message): the robot reads its pencil only after more than a window of them
+            n_ok = 0
             for e in range(ptr[i], ptr[i + 1]):
-                failed = failed or not ok[e]
-            quiet[i] = 0 if failed else quiet[i] + 1
+                if ok[e]:
+                    n_ok += 1
+            quiet[i] = 0 if n_ok < ptr[i + 1] - ptr[i] else quiet[i] + 1
             if t > 0 and full:
                 # the neighbourhood pencil of last round's terms (the neighbours' sent with this
                 # round's messages, plus the robot's own, weight 1): λ̂ its smaller Ritz value
@@ -191,12 +192,8 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
                 for col in range(7):
                     a[col] = nsum[i, 4 + col] + S[i, 4 + col]
                 # columns: f1·Lf1, f1², f2·Lf2, f2², f1·f2, f1·Lf2, f2·Lf1
-                n_terms = 1
-                for e in range(ptr[i], ptr[i + 1]):
-                    if ok[e]:
-                        n_terms += 1
                 num, den = a[0], a[1]  # f1's quotient
-                t1, t2, r0, r1, s0, s1, use = pencil_reading(a[1], a[4], a[3], a[0], a[5], a[6], a[2], n_terms)
+                t1, t2, r0, r1, s0, s1, use = pencil_reading(a[1], a[4], a[3], a[0], a[5], a[6], a[2], n_ok + 1)
                 th2[i] = t2  # (NaN without a pencil)
                 use = use and quiet[i] > window
                 pen[i] = use
@@ -210,7 +207,7 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
                     C[i, 0], C[i, 1], C[i, 2], C[i, 3] = 1.0, 0.0, 0.0, 1.0
                     rho[i] = 0.0
                 lam[i] = min(num / den, 0.5 * c[i]) if (den > 0.0 and num > 0.0) else 0.0
-            # max-floods (−λ̂, μ, |f1|, zq1, |f2|, zq2, β, −β) over a window of ≥ diameter rounds: common values
+            # max-floods (−λ̂, μ, |f1|, zq1, |f2|, zq2, −θ2) over a window of ≥ diameter rounds: common values
             for col in range(_SUMMED, _WIDTH):
                 if nmax[i, col] > S[i, col]:
                     S[i, col] = nmax[i, col]
