@@ -96,21 +96,26 @@ def loop_cost(args: argparse.Namespace) -> None:
     kinds = ("exact", "power", "yang")
     walls: dict[str, list[float]] = {k: [] for k in kinds}
     safe: dict[str, tuple[int, int, int]] = {}  # the run's scaled or held steps, steps, re-solves (deterministic)
-    for _ in range(args.repeats):
+    for n in range(args.repeats + 1):
         for k in kinds:
-            spec = build(compose(["paper=disgregative_40", f"sim.T={args.T}", f"estimator.kind={k}",
+            # sample 0 (not counted) loads each kind's compiled kernels (≈ 0.3 ms a step of a
+            # 2000-step run when counted)
+            spec = build(compose(["paper=disgregative_40", f"sim.T={args.T if n else 1.0}", f"estimator.kind={k}",
                                   f"estimator.rounds={args.rounds}"]))
             with np.errstate(all="ignore"):
                 res = simulate(spec.x0, spec.task, spec.filter(), dt=spec.dt, T=spec.T)
+            if n == 0:
+                continue
             walls[k].append(res.wall_s / res.n_steps * 1e3)
             safe[k] = (int(np.sum(np.asarray(res.fallback_scale) < 1.0)), res.n_steps, int(np.sum(res.discrete_retries)))
     print(f"in the loop: paper=disgregative_40, sim.T={args.T}, estimator.rounds={args.rounds}, "
           f"{args.repeats} interleaved samples, machine {machine()}, "
           f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d}, commit {commit()}")
     base = statistics.median(walls["exact"])
-    print("| estimator | ms/step (median) | ms/step (min) | ratio to exact (medians) | steps scaled or held | re-solves |")
+    print("| estimator | ms/step (median) | ms/step (min) | ratio to exact (medians) | ratio (mins) | steps scaled or held | re-solves |")
     for k in kinds:
         print(f"| {k} | {statistics.median(walls[k]):.3f} | {min(walls[k]):.3f} | {statistics.median(walls[k]) / base:.2f} "
+              f"| {min(walls[k]) / min(walls['exact']):.2f} "
               f"| {safe[k][0]} / {safe[k][1]} | {safe[k][2]} |")
 
 

@@ -794,8 +794,12 @@ class GraphState:
 
     def coefficients(self, ks: list[int]) -> np.ndarray:
         """``C[a, b] = v_aᵀ (∂L/∂x) v_b`` over the eigenvectors ``ks`` (:func:`edge_sum`), (m, m, N·n)."""
+        return self.coefficients_of(self.vecs[:, ks])
+
+    def coefficients_of(self, V: np.ndarray) -> np.ndarray:
+        """``C[a, b] = v_aᵀ (∂L/∂x) v_b`` over the columns of any ``V`` (N, m) on this state's
+        pairs (an estimated eigenspace's orthonormal basis), (m, m, N·n)."""
         p = self.pairs
-        V = self.vecs[:, ks]
         return edge_sum(p.i, p.j, self.c, V[p.i] - V[p.j], self.diff, self.N)
 
     def gradients(self, ks: list[int]) -> np.ndarray:

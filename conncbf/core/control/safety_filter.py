@@ -25,10 +25,12 @@ from conncbf.core.eigenspace import psd_triangle_rows, soc_rows, svec_index
 from conncbf.core.estimation import (
     Estimate,
     Estimator,
+    TeamRitz,
     adjacency,
     estimated_gradient,
     exact_estimate,
     neighbourhood_quotients,
+    team_ritz,
     team_ritz_value,
 )
 from conncbf.core.graph import GraphState, check_positions, default_sigma, edges
@@ -290,7 +292,7 @@ class SafetyFilter:
         self._next_obst: dict[bytes, ObstacleState] = {}
         self._carried = _Tightening()
         #: with an estimator: what the robots hold (v̂, or their two iterates and the robots that
-        #: read the pencil) and the check's barrier value at x (neighbourhood_quotients)
+        #: read the pencil), the team Ritz value of the two at x and the check's barrier at x
         self._est_check: tuple[np.ndarray, np.ndarray | None, float, float] | None = None
         #: filter.mode=per_robot with an estimator: the connectivity rows are the robots' beliefs
         self._beliefs = False
@@ -359,15 +361,20 @@ class SafetyFilter:
             return FilterStep(u_des.copy(), lam, h, st.degenerate, None, 0, min_clearance=clear)
         est = self._estimate(st) if self.estimator is not None else None
         self._estimator_start = None  # the estimator has left its reset state
-        blocks, cones = self._connectivity(st, u_des, est, gap)
+        # the team's Rayleigh–Ritz pair of the robots' two iterates (where they hold two): the
+        # centralized row's vectors and the sampled-data check's baseline, computed once
+        team = team_ritz(st, est.basis) if est is not None and est.basis is not None else None
+        blocks, cones = self._connectivity(st, u_des, est, gap, team)
         self._est_check = None
         if est is not None and not est.exact and self.params.discrete == "verify" and self.dt is not None:
-            # the sampled-data check's connectivity baseline from the robots' own terms at x
-            # (their estimated eigenspace where they hold one: its neighbourhood Ritz values)
-            held = est.basis if est.basis is not None else est.vector
-            ritz = team_ritz_value(st, held) if held.ndim == 2 else math.nan
-            self._est_check = (held, est.pencil, ritz, float(neighbourhood_quotients(st, held, est.pencil).min())
-                               - self.estimate_margin - self.params.eps)
+            if team is not None and est.basis is not None:
+                # the check's barrier at x is the row's (the robots' min λ̂2,i − margin: each
+                # robot's neighbourhood Ritz value of the span, the pencil_reading rule)
+                self._est_check = (est.basis, est.pencil, team.theta1, self._barrier_lambda(est) - self.params.eps)
+            else:
+                # one vector: the robots' own neighbourhood quotients of v̂ at x
+                self._est_check = (est.vector, None, math.nan, float(neighbourhood_quotients(st, est.vector).min())
+                                   - self.estimate_margin - self.params.eps)
         # hard (not a soft kind); every one is checked on every solution (RowGenerator.new_limits)
         limits = dyn.limit_rows(self._robot) if dyn is not SINGLE_INTEGRATOR else None
         p = self.params
@@ -400,7 +407,7 @@ class SafetyFilter:
             float(sub.max()) if sub is not None and sub.size else math.nan, transition=move,
         )
         if est is not None:
-            self._record_estimate(out, st, est, blocks)
+            self._record_estimate(out, st, est, blocks, team)
         return out
 
     # -- the robots' estimate ---------------------------------------------------------------------
@@ -434,22 +441,49 @@ class SafetyFilter:
             lam = lam - est.error_bound
         return lam - self.estimate_margin
 
-    def _estimated_row(self, st: GraphState, est: Estimate) -> Constraints:
-        """The connectivity row eq. (full_constraint) from the estimate: robot i's gradient
+    def _estimated_rows(
+        self, st: GraphState, u_des: np.ndarray, est: Estimate, team: TeamRitz | None = None
+    ) -> tuple[list[Constraints], list[ConeBlock]]:
+        """The connectivity condition eq. (full_constraint) from the estimate: robot i's gradient
         component ``Σ_j ∂a_ij/∂x_i (v̂_i − v̂_j)²`` (eq. der_conn; the slopes are the robots' own
-        geometry, only v̂ is estimated) and ``h = λ − ε`` of :meth:`_barrier_lambda`. At a repeated
-        pair (the estimate's ``vector3``) also the second eigenvalue's row, from the second Ritz
-        vector and ``min_i θ2,i − margin``: with λ2 ≈ λ3 either branch may become the smallest,
-        so neither may fall faster than the barrier allows (the band rows of the exact path)."""
-        lam = [self._barrier_lambda(est)]
+        geometry, only v̂ is estimated) and ``h = λ − ε`` of :meth:`_barrier_lambda`.
+
+        Where the robots hold two iterates, v̂ is the team's Ritz vector of their span (``team``,
+        :func:`~conncbf.core.estimation.team_ritz`): the centralized QP holds every robot's
+        iterates, and that vector's row is θ1's gradient, the value the sampled-data check moves
+        (the barrier robot's own neighbourhood Ritz vector, which ``filter.mode=per_robot`` uses,
+        left that check failing on 59 % of the steps of ``paper=disgregative_40``). When the
+        span's second Ritz value is within the band of the first (:meth:`_band`), or the robots
+        flag a repeated pair, the span is treated as the exact path treats an eigenspace
+        (``filter.crossing``): the LMI over the two orthonormal Ritz vectors, or a row each, the
+        second at ``λ + θ2 − θ1``; ``crossing=none``: the first row only. Without the team pair
+        (one vector), the estimate's own vector, and at a repeated pair its second Ritz vector's
+        row at ``min_i θ2,i − margin``."""
+        p = self.params
+        lam = self._barrier_lambda(est)
+        if team is not None:
+            near = team.vector2 is not None and (
+                team.theta2 - team.theta1 <= self._band(st, u_des) or est.vector3 is not None)
+            if not near or p.crossing == "none":
+                return [spectral_constraints(np.array([lam]), estimated_gradient(st, team.vector1)[None], p.eps,
+                                             p.alpha, p.gain)], []
+            assert team.vector2 is not None
+            lams = np.array([lam, lam + team.theta2 - team.theta1])
+            if p.crossing == "lmi":
+                return [], [lmi_block(st.coefficients_of(np.column_stack([team.vector1, team.vector2])), lams, p)]
+            grad = np.stack([estimated_gradient(st, v) for v in (team.vector1, team.vector2)])
+            return [spectral_constraints(lams, grad, p.eps, p.alpha, p.gain)], []
+        lams_l = [lam]
         vecs = [est.vector]
         if est.vector3 is not None and est.lambda3 is not None and np.isfinite(est.lambda3).any():
-            lam.append(float(np.nanmin(est.lambda3)) - self.estimate_margin)
+            lams_l.append(float(np.nanmin(est.lambda3)) - self.estimate_margin)
             vecs.append(est.vector3)
         grad = np.stack([estimated_gradient(st, v) for v in vecs])
-        return spectral_constraints(np.array(lam), grad, self.params.eps, self.params.alpha, self.params.gain)
+        return [spectral_constraints(np.array(lams_l), grad, p.eps, p.alpha, p.gain)], []
 
-    def _record_estimate(self, out: FilterStep, st: GraphState, est: Estimate, blocks: list[Constraints]) -> None:
+    def _record_estimate(
+        self, out: FilterStep, st: GraphState, est: Estimate, blocks: list[Constraints], team: TeamRitz | None
+    ) -> None:
         """The step's estimation figures against the exact eigen-solve of ``st`` (recorded only:
         the robots never see them)."""
         lam = est.lambda2
@@ -463,8 +497,12 @@ class SafetyFilter:
             out.lambda2_hat_min = float(lam[fin].min()) if fin.any() else math.nan
             out.lambda2_hat_max = float(lam[fin].max()) if fin.any() else math.nan
             out.estimate_error = math.inf
+        g_hat = None
         if blocks and blocks[0].m:
             g_hat = blocks[0].dense()[0]
+        elif team is not None and not self._beliefs:
+            g_hat = estimated_gradient(st, team.vector1).ravel()  # the LMI's first vector's
+        if g_hat is not None:
             g = st.gradients([1])[0].ravel()
             ng = math.sqrt(float(g @ g))
             e = g_hat - g
@@ -511,12 +549,13 @@ class SafetyFilter:
         return self.dynamics.lambda2_margin(x, self.R, self.sigma) if self._margined else 0.0
 
     def _connectivity(
-        self, st: GraphState, u_des: np.ndarray, est: Estimate | None = None, gap: float = 0.0
+        self, st: GraphState, u_des: np.ndarray, est: Estimate | None = None, gap: float = 0.0,
+        team: TeamRitz | None = None,
     ) -> tuple[list[Constraints], list[ConeBlock]]:
         """The connectivity rows or cone of the global kind (none for the other kinds). With an
-        estimate (a decentralized estimator), the single row of :meth:`_estimated_row`: the
-        eigenspace LMI and the extra rows need eigenvectors the estimators do not have
-        (``crossing`` is then ``none`` in effect). ``gap``: the margin Δ of :meth:`_gap`, each
+        estimate (a decentralized estimator), :meth:`_estimated_rows`: with one estimated vector
+        its row (``crossing`` is then ``none`` in effect), with two iterates the team's Ritz pair
+        of their span (``team``) as an eigenspace. ``gap``: the margin Δ of :meth:`_gap`, each
         eigenvalue's barrier is ``λ_k − Δ − ε`` (eq. full_constraint with ε + Δ; Δ is held fixed
         within the step, the sampled-data check evaluates it at the next state)."""
         if self.kind != "global":
@@ -531,7 +570,7 @@ class SafetyFilter:
                 assert est is not None
                 return [belief_rows(st, replace(est, lambda2=self._barrier_lambdas(est)), p)], []
         elif est is not None:
-            return [self._estimated_row(st, est)], []
+            return self._estimated_rows(st, u_des, est, team)
         band = self._band(st, u_des)
         if p.crossing == "lmi":
             ks = st.band(band, p.eig_max)
@@ -756,18 +795,18 @@ class SafetyFilter:
             margins.append(conn)
         elif self.kind == "global" and self._est_check is not None:
             # with an estimator the robots cannot evaluate λ2 at x⁺; they evaluate their
-            # barrier's estimate there: the neighbourhood quotients of this step's v̂ (or Ritz
-            # values of their two iterates) on the graph of x⁺
-            # (docs/design.md#decentralized-connectivity), against the same at x
+            # barrier's estimate there (docs/design.md#decentralized-connectivity)
             held, pencil, ritz, h0_est = self._est_check
             if nxt is None:
                 lam1 = -math.inf
             elif held.ndim == 2:
                 # two iterates: the barrier at x moved by the change of the team's Ritz value of
-                # their span (second order in the span's turn; the min of the robots' pencils at
-                # x⁺ was biased low by their spread, and failed the row's input on 99 % of steps)
+                # their span at fixed iterates, whose first-order change is the row's prediction
+                # (team_ritz; the min of the robots' pencils at x⁺ was biased low by their spread)
                 lam1 = h0_est + p.eps + team_ritz_value(nxt, held) - ritz
             else:
+                # one vector: the robots' neighbourhood quotients of v̂ on the graph of x⁺,
+                # against the same at x
                 lam1 = float(neighbourhood_quotients(nxt, held, pencil).min()) - self.estimate_margin
             conn = float(discrete_cbf_margin(lam1 - p.eps, h0_est, dt, p.alpha, p.gain))
             margins.append(conn)

@@ -8,10 +8,12 @@ dense eigen-solve of :class:`~conncbf.core.graph.GraphState`)."""
 from conncbf.core.estimation.base import (
     Estimate,
     Estimator,
+    TeamRitz,
     adjacency,
     estimated_gradient,
     exact_estimate,
     neighbourhood_quotients,
+    team_ritz,
     team_ritz_value,
 )
 from conncbf.core.estimation.comm import Channel, check_comm
@@ -26,7 +28,7 @@ def compile_rounds() -> None:
     a process, measured under load)."""
     import numpy as np
 
-    from conncbf.core.estimation.base import _pair_quotients, _pair_ritz, ritz_pair
+    from conncbf.core.estimation.base import _pair_quotients, _pair_ritz, _team_pencil, ritz_pair
 
     W = np.array([[0.0, 1.0], [1.0, 0.0]])
     rng = np.random.default_rng(0)
@@ -40,8 +42,9 @@ def compile_rounds() -> None:
     _pair_quotients(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.ones(2), 2)
     _pair_ritz(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.eye(2), np.ones(2, dtype=np.bool_), 2)
     ritz_pair(1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 2.0)
+    _team_pencil(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.eye(2))
 
 
-__all__ = ["ESTIMATORS", "Channel", "CommParams", "Estimate", "Estimator", "EstimatorParams", "PowerEstimator",
+__all__ = ["ESTIMATORS", "Channel", "CommParams", "Estimate", "Estimator", "EstimatorParams", "PowerEstimator", "TeamRitz",
            "YangEstimator", "adjacency", "check_comm", "compile_rounds", "estimated_gradient", "exact_estimate", "make_estimator",
-           "neighbourhood_quotients", "team_ritz_value"]
+           "neighbourhood_quotients", "team_ritz", "team_ritz_value"]

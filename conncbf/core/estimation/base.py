@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -93,19 +94,82 @@ def neighbourhood_quotients(st: GraphState, vector: np.ndarray, pencil: np.ndarr
     return _pair_quotients(p.i, p.j, st.w, V, st.N)
 
 
-def team_ritz_value(st: GraphState, basis: np.ndarray) -> float:
-    """The smaller Ritz value of the team's span of ``basis`` (N, 2) on the graph of ``st``: the
-    smaller eigenvalue of the pencil ``(VᵀLV, VᵀV)``. When V spans two eigenvectors it is the
-    smaller of their eigenvalues; on a nearby graph it errs by the square of V's distance from
-    that graph's eigenspace (the Rayleigh–Ritz bound), and it is ≥ λ2 for V ⟂ 1 (Courant–Fischer):
-    the sampled-data check's change of the robots' barrier over a step (docs/design.md)."""
+@dataclass(frozen=True)
+class TeamRitz:
+    """The Rayleigh–Ritz pair of the team's span of two iterates on one graph
+    (:func:`team_ritz`): the Ritz values ``θ1 ≤ θ2`` and their vectors, unit over the team."""
+
+    theta1: float
+    theta2: float
+    vector1: np.ndarray
+    vector2: np.ndarray | None  # None: one vector, or the span collapsed (``vector1`` = V[:, 0])
+
+
+def team_ritz(st: GraphState, basis: np.ndarray) -> TeamRitz:
+    """The Rayleigh–Ritz pair of the team's span of ``basis`` (N, 2), or the Rayleigh quotient
+    ``vᵀLv/vᵀv`` and ``v/‖v‖`` of one vector (N,), on the graph of ``st``: the
+    generalized eigenpairs of ``(VᵀLV, VᵀV)``, their vectors ``Vc`` orthonormal. When V
+    spans two eigenvectors the values are their eigenvalues; on a nearby graph θ1 errs by the
+    square of V's distance from that graph's eigenspace (the Rayleigh–Ritz bound), and θ1 ≥ λ2
+    for V ⟂ 1 (Courant–Fischer). θ1's gradient in x at fixed V is eq. (der_conn)'s form of its
+    vector (``dθ1 = cᵀVᵀ dL Vc / cᵀVᵀVc``, the generalized Hellmann–Feynman identity): the
+    centralized filter's row and its sampled-data check (docs/design.md#decentralized-connectivity)
+    then move the same value. Where the Gram matrix is singular (:data:`COLLAPSED`): the first
+    vector's quotient and vector."""
     V = np.asarray(basis, dtype=float)
     p = st.pairs
-    d = V[p.i] - V[p.j]
-    H = (st.w[:, None, None] * d[:, :, None] * d[:, None, :]).sum(0)  # VᵀLV = Σ_pairs a_ij (V_i − V_j)(V_i − V_j)ᵀ
-    G = V.T @ V
-    t1, _, _, _, _, _, ok = ritz_pair(G[0, 0], G[0, 1], G[1, 1], H[0, 0], H[0, 1], H[1, 0], H[1, 1])
-    return float(t1) if ok else float(H[0, 0] / G[0, 0]) if G[0, 0] > 0.0 else 0.0
+    if V.ndim == 1:  # one vector: its Rayleigh quotient
+        d1 = V[p.i] - V[p.j]
+        n2 = float(V @ V)
+        if not n2 > 0.0:
+            return TeamRitz(0.0, math.nan, V.copy(), None)
+        return TeamRitz(float(st.w @ (d1 * d1)) / n2, math.nan, V / math.sqrt(n2), None)
+    h11, h12, h22, g11, g12, g22 = _team_pencil(p.i, p.j, st.w, np.ascontiguousarray(V))
+    if not (g11 > 0.0 and g22 > 0.0 and g11 * g22 - g12 * g12 > COLLAPSED * g11 * g22):
+        return TeamRitz(h11 / g11 if g11 > 0.0 else 0.0, math.nan,
+                        V[:, 0] / math.sqrt(g11) if g11 > 0.0 else V[:, 0].copy(), None)
+    # V = Q Rc (Rc the Cholesky factor of G): the standard symmetric problem of QᵀLQ = TᵀHT with
+    # T = Rc⁻¹, whose orthonormal eigenvectors Y give Ritz vectors V T Y, orthonormal even where
+    # θ1 = θ2 (a null vector of H − θG is then any vector)
+    r11 = math.sqrt(g11)
+    r12 = g12 / r11
+    r22 = math.sqrt(g22 - r12 * r12)
+    t11, t12, t22 = 1.0 / r11, -r12 / (r11 * r22), 1.0 / r22
+    # M = TᵀHT, T = [[t11, t12], [0, t22]]
+    a = t11 * t11 * h11
+    b = t11 * (t12 * h11 + t22 * h12)
+    c = t12 * t12 * h11 + 2.0 * t12 * t22 * h12 + t22 * t22 * h22
+    # the symmetric 2 × 2 in closed form: the rotation by φ diagonalises it
+    phi = 0.5 * math.atan2(2.0 * b, a - c)
+    r = math.hypot(0.5 * (a - c), b)
+    cs, sn = math.cos(phi), math.sin(phi)
+    W = V @ np.array([[-t11 * sn + t12 * cs, t11 * cs + t12 * sn], [t22 * cs, t22 * sn]])
+    return TeamRitz(0.5 * (a + c) - r, 0.5 * (a + c) + r, W[:, 0], W[:, 1])
+
+
+@njit(cache=True)
+def _team_pencil(i, j, w, V):  # pragma: no cover - compiled
+    """``VᵀLV = Σ_pairs a_ij (V_i − V_j)(V_i − V_j)ᵀ`` and ``VᵀV`` of a basis V (N, 2), their
+    upper triangles ``(h11, h12, h22, g11, g12, g22)``."""
+    h11 = h12 = h22 = 0.0
+    for p in range(i.size):
+        d0 = V[i[p], 0] - V[j[p], 0]
+        d1 = V[i[p], 1] - V[j[p], 1]
+        h11 += w[p] * d0 * d0
+        h12 += w[p] * d0 * d1
+        h22 += w[p] * d1 * d1
+    g11 = g12 = g22 = 0.0
+    for r in range(V.shape[0]):
+        g11 += V[r, 0] * V[r, 0]
+        g12 += V[r, 0] * V[r, 1]
+        g22 += V[r, 1] * V[r, 1]
+    return h11, h12, h22, g11, g12, g22
+
+
+def team_ritz_value(st: GraphState, basis: np.ndarray) -> float:
+    """θ1 of :func:`team_ritz`: the sampled-data check's change of the robots' barrier over a step
+    (docs/design.md)."""
+    return team_ritz(st, basis).theta1
 
 
 #: a neighbourhood Gram matrix with ``det ≤ COLLAPSED·G11·G22`` (the two vectors' neighbourhood

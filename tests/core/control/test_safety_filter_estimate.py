@@ -64,7 +64,7 @@ def test_row_from_the_exact_pair_is_the_gradient_and_the_margin_shifts_h(margin)
     flt = SafetyFilter("global", R, p, initial_x=X, estimator=Fixed(), estimate_margin=margin)
     st = GraphState(X, R, default_sigma(R))
     est = flt._estimate(st)
-    row = flt._estimated_row(st, est)
+    row = flt._estimated_rows(st, np.zeros_like(X), est)[0][0]
     np.testing.assert_allclose(row.dense()[0], fd_gradient(X).ravel(), atol=1e-7)
     lam2 = lambda2_of(X)
     np.testing.assert_allclose(row.b, [-2.0 * (lam2 - margin - 0.1)], rtol=1e-12)
@@ -74,7 +74,7 @@ def test_barrier_uses_the_smallest_robot_estimate():
     lam = np.array([0.9, 0.5, 0.7, 0.8, 0.6])
     flt = SafetyFilter("global", R, FilterParams(eps=0.1), initial_x=X, estimator=Fixed(lam=lam), estimate_margin=0.1)
     st = GraphState(X, R, default_sigma(R))
-    row = flt._estimated_row(st, flt._estimate(st))
+    row = flt._estimated_rows(st, np.zeros_like(X), flt._estimate(st))[0][0]
     np.testing.assert_allclose(row.h, [0.5 - 0.1 - 0.1])
 
 
@@ -155,3 +155,42 @@ def test_the_warm_up_runs_once_per_episode():
     np.testing.assert_array_equal(first.lambda2_hat, second.lambda2_hat)
     flt.reset(X + 0.01)  # another start: a new warm-up
     assert est.resets == 3
+
+
+#: the mixing of Span's basis: any invertible M gives the same span
+MIX = np.array([[0.8, 0.6], [-0.3, 1.1]])
+
+
+class Span:
+    """An Estimator whose robots hold two iterates spanning the exact [v2 v3] (mixed by MIX)
+    and read the exact λ2."""
+
+    name = "span"
+
+    def reset(self, W, rng):
+        pass
+
+    def update(self, W):
+        L = np.diag(W.sum(1)) - W
+        vals, vecs = np.linalg.eigh(L)
+        E = vecs[:, 1:3] @ MIX
+        N = W.shape[0]
+        return Estimate(np.full(N, vals[1]), E[:, 0], None, "", basis=E, pencil=np.ones(N, dtype=bool))
+
+
+def test_two_iterates_at_a_crossing_give_the_exact_eigenspace_condition():
+    """A square (λ2 = λ3 exactly): with the robots' two iterates spanning the eigenspace in any
+    mixing, the filter's input equals the exact path's (its eigenspace LMI over the dense
+    eigenvectors) to 1e-9; the first Ritz vector's row alone (``crossing=none``) is another
+    input (the test can tell them apart)."""
+    sq = np.array([[0.0, 0.0], [1.5, 0.0], [1.5, 1.5], [0.0, 1.5]])
+    vals = GraphState(sq, R, default_sigma(R)).vals
+    assert abs(vals[2] - vals[1]) < 1e-12
+    u_des = 3.0 * (sq - sq.mean(0))
+    p = FilterParams(eps=0.1, d_min=0.0)
+    exact = SafetyFilter("global", R, p, initial_x=sq).step(sq, u_des)
+    est = SafetyFilter("global", R, p, initial_x=sq, estimator=Span()).step(sq, u_des)
+    assert exact.eig_dim == est.eig_dim == 2
+    np.testing.assert_allclose(est.u, exact.u, atol=1e-9)
+    one = SafetyFilter("global", R, dataclasses.replace(p, crossing="none"), initial_x=sq, estimator=Span()).step(sq, u_des)
+    assert np.abs(one.u - exact.u).max() > 0.1

@@ -146,3 +146,67 @@ def test_team_ritz_value_is_rayleigh_ritz_on_the_dense_laplacian(N):
         errs.append(team_ritz_value(GraphState(y, R, sig), E) - lam2)
     assert errs[0] >= 0.0 and errs[1] >= 0.0  # Courant–Fischer: E ⟂ 1
     assert 0.2 <= errs[1] / errs[0] <= 0.3
+
+
+@pytest.mark.parametrize("N", [6, 20])
+def test_team_ritz_pair_and_its_gradient(N):
+    """``team_ritz``: both Ritz values and vectors against scipy's generalized solver of
+    ``(VᵀLV, VᵀV)`` (L from eq. (weight) in the test), the vectors orthonormal; θ1's gradient
+    at fixed V, central finite differences of θ1 on the moved graphs, equals eq. (der_conn)'s
+    form of its vector (the generalized Hellmann–Feynman identity the filter's row relies on);
+    one vector: its Rayleigh quotient and unit vector."""
+    import scipy.linalg
+
+    from conncbf.core.estimation import estimated_gradient, team_ritz
+
+    R = 2.0
+    sig = default_sigma(R)
+    rng = np.random.default_rng(100 + N)
+    x = connected_layout(rng, N, 2, R)
+    A = _weights(x, R, sig)
+    L = np.diag(A.sum(1)) - A
+    V = rng.standard_normal((N, 2))
+    st = GraphState(x, R, sig)
+    got = team_ritz(st, V)
+    theta, C = scipy.linalg.eigh(V.T @ L @ V, V.T @ V)
+    assert (got.theta1, got.theta2) == pytest.approx(tuple(theta), rel=1e-10)
+    for v, c in ((got.vector1, C[:, 0]), (got.vector2, C[:, 1])):
+        w = V @ c
+        assert abs(v @ w) / np.linalg.norm(w) == pytest.approx(1.0, abs=1e-10)
+    assert np.linalg.norm(got.vector1) == pytest.approx(1.0) and abs(got.vector1 @ got.vector2) < 1e-10
+    h = 1e-6
+    fd = np.zeros_like(x)
+    for i in range(N):
+        for a in range(2):
+            xp, xm = x.copy(), x.copy()
+            xp[i, a] += h
+            xm[i, a] -= h
+            Lp = np.diag(_weights(xp, R, sig).sum(1)) - _weights(xp, R, sig)
+            Lm = np.diag(_weights(xm, R, sig).sum(1)) - _weights(xm, R, sig)
+            tp = scipy.linalg.eigh(V.T @ Lp @ V, V.T @ V, eigvals_only=True)[0]
+            tm = scipy.linalg.eigh(V.T @ Lm @ V, V.T @ V, eigvals_only=True)[0]
+            fd[i, a] = (tp - tm) / (2 * h)
+    np.testing.assert_allclose(estimated_gradient(st, got.vector1), fd, atol=1e-6 * np.abs(fd).max())
+    one = team_ritz(st, V[:, 0])
+    assert one.theta1 == pytest.approx(V[:, 0] @ L @ V[:, 0] / (V[:, 0] @ V[:, 0]), rel=1e-10)
+    assert one.vector2 is None and np.linalg.norm(one.vector1) == pytest.approx(1.0)
+
+
+def test_coefficients_of_any_basis_are_the_laplacian_derivative():
+    """``GraphState.coefficients_of(V)``: ``C[a, b] = v_aᵀ (∂L/∂x) v_b`` for an orthonormal V
+    that is no eigenbasis, against central differences of the dense Laplacian of eq. (weight)."""
+    R = 2.0
+    sig = default_sigma(R)
+    rng = np.random.default_rng(5)
+    x = connected_layout(rng, 8, 2, R)
+    V, _ = np.linalg.qr(rng.standard_normal((8, 2)))
+    C = GraphState(x, R, sig).coefficients_of(V)
+    h = 1e-6
+    for i in range(8):
+        for a in range(2):
+            xp, xm = x.copy(), x.copy()
+            xp[i, a] += h
+            xm[i, a] -= h
+            dL = ((np.diag(_weights(xp, R, sig).sum(1)) - _weights(xp, R, sig))
+                  - (np.diag(_weights(xm, R, sig).sum(1)) - _weights(xm, R, sig))) / (2 * h)
+            np.testing.assert_allclose(C[:, :, 2 * i + a], V.T @ dL @ V, atol=1e-6)

@@ -146,9 +146,11 @@ def test_a_robot_reads_its_pencil_only_after_a_window_without_a_lost_message():
 def test_a_near_repeated_pair_in_the_loop():
     """The decentralized study's start seed 1 of coverage at N = 4, where λ2 and λ3 stay within a
     few per cent of each other for most of the run and swap again and again: with the robots'
-    neighbourhood Ritz values (barrier and sampled-data check) and both rows at a repeated pair,
-    the run holds C without a silent step (measured min λ2 0.158; with one iterate it fell to 0:
-    the estimate followed v3 while λ2 fell)."""
+    neighbourhood Ritz values as barrier and the team's Ritz pair of their two iterates in the
+    row (the eigenspace LMI over the pair while its values are within the band), the run holds C
+    without a silent step (measured min λ2 0.126, the LMI on 188 of 201 steps; its first row
+    alone, ``filter.crossing=none``, 0.128; with one iterate it fell to 0: the estimate followed
+    v3 while λ2 fell)."""
     from conncbf.core.sim import simulate
     from conncbf.pipeline.build import build
     from conncbf.pipeline.config import compose
@@ -157,7 +159,7 @@ def test_a_near_repeated_pair_in_the_loop():
     res = simulate(spec.x0, spec.task, spec.filter(), dt=spec.dt, T=spec.T)
     assert not res.stopped and np.isfinite(res.lambda2_hat).all()
     assert np.min(res.lambda2) >= 0.1 - 1e-9 and not res.silent_violation.any()
-    assert any("repeated" in f for f in res.estimate_flags)
+    assert np.sum(res.eig_dim == 2) > len(res.t) // 2  # the run exercises the pair's LMI
 
 
 def test_a_robot_that_loses_every_neighbour_keeps_a_finite_estimate():
