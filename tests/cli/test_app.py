@@ -227,7 +227,9 @@ def test_sweep_summary_counts_the_runs_that_lost_the_guarantee(in_tmp):
 def test_an_estimated_run_that_loses_the_guarantee_counts_its_silent_steps(in_tmp):
     """With an estimator the closing line also says how many of the steps below ε the robots'
     barrier missed: the count of the stored table's ``silent_violation``."""
-    r = runner.invoke(app, ["run", *LOSES, "filter.discrete=off", "estimator.kind=power"])
+    # LOSES with start 3: at start 1 the power row (the team's Ritz pair) holds C
+    loses = [a if a != "seed=1" else "seed=3" for a in LOSES]
+    r = runner.invoke(app, ["run", *loses, "filter.discrete=off", "estimator.kind=power"])
     assert r.exit_code == 0, r.output
     (line,) = [x for x in r.output.splitlines() if x.startswith("completed")]
     steps = pl.read_parquet(_only_run(in_tmp / "results") / "steps.parquet")
