@@ -6,6 +6,7 @@ The minimiser of ``½‖u − u_des‖²`` over ``{u : g·u ≥ b}`` is the proj
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -32,6 +33,12 @@ def solve(problem: QPProblem) -> Solution:
     elif gg > 0:
         lam = viol / gg
         u, status, sstat = ud + lam * g, QPStatus.CLOSED_FORM, "Solved"
+        if not (math.isfinite(lam) and np.isfinite(u).all()):
+            # ‖g‖² near the smallest float (an estimated gradient of ~1e-160): the projection
+            # lies beyond the floats, so no finite minimiser can be returned; reported as
+            # infeasible, the relaxed QP (slack) or the caller's fallback answers instead
+            return Solution(ud.copy(), np.zeros(1), QPStatus.INFEASIBLE, "NumericallyInfeasible", 0,
+                            time.perf_counter() - t0)
     else:  # 0·u ≥ b > 0
         return Solution(ud.copy(), np.zeros(1), QPStatus.INFEASIBLE, "PrimalInfeasible", 0, time.perf_counter() - t0)
     residual = np.array([float(g @ u) - b])

@@ -64,6 +64,21 @@ def test_closed_form_zero_row_with_positive_bound_is_infeasible():
     assert sol.status == QPStatus.INFEASIBLE
 
 
+def test_closed_form_row_too_small_for_a_finite_projection_is_infeasible_and_relaxed():
+    """A row of entries 1e-160 (‖g‖² = 4e-320, a subnormal float) with b = 1: the projection
+    u_des + (b − g·u_des)/‖g‖² g is beyond the floats. The backend reports it infeasible instead
+    of an infinite input (measured once in a lossy power run: a near-zero estimated gradient), and
+    the front end's relaxed QP returns a finite input with the slack: near u_des, since the row
+    cannot be met."""
+    u_des = np.ones((2, 2))
+    blk = dense_block(np.full((1, 4), 1e-160), np.array([1.0]), kind="connectivity")
+    sol = get("closed_form")(QPProblem(u_des, (blk,)))
+    assert sol.status == QPStatus.INFEASIBLE
+    res = solve_problem(QPProblem(u_des, (blk,)), "auto")
+    assert res.found and res.status == QPStatus.RELAXED and np.isfinite(res.u).all()
+    np.testing.assert_allclose(res.u, u_des, atol=1e-6)
+
+
 @pytest.mark.parametrize("u_max", [None, 0.7])
 def test_clarabel_matches_scs_and_kkt(u_max):
     rng = np.random.default_rng(2)
