@@ -407,7 +407,7 @@ class SafetyFilter:
             float(sub.max()) if sub is not None and sub.size else math.nan, transition=move,
         )
         if est is not None:
-            self._record_estimate(out, st, est, blocks, team)
+            self._record_estimate(out, st, est, blocks, cones)
         return out
 
     # -- the robots' estimate ---------------------------------------------------------------------
@@ -482,7 +482,7 @@ class SafetyFilter:
         return [spectral_constraints(np.array(lams_l), grad, p.eps, p.alpha, p.gain)], []
 
     def _record_estimate(
-        self, out: FilterStep, st: GraphState, est: Estimate, blocks: list[Constraints], team: TeamRitz | None
+        self, out: FilterStep, st: GraphState, est: Estimate, blocks: list[Constraints], cones: list[ConeBlock]
     ) -> None:
         """The step's estimation figures against the exact eigen-solve of ``st`` (recorded only:
         the robots never see them)."""
@@ -500,8 +500,8 @@ class SafetyFilter:
         g_hat = None
         if blocks and blocks[0].m:
             g_hat = blocks[0].dense()[0]
-        elif team is not None and not self._beliefs:
-            g_hat = estimated_gradient(st, team.vector1).ravel()  # the LMI's first vector's
+        elif cones:
+            g_hat = cones[0].C[0, 0]  # the LMI's C[0, 0] = w1ᵀ(∂L/∂x)w1: its first vector's gradient
         if g_hat is not None:
             g = st.gradients([1])[0].ravel()
             ng = math.sqrt(float(g @ g))

@@ -157,8 +157,9 @@ def exchange(ptr, idx, wt, S, n_sum, n_max0, k, buf, head, n_sent, U, r, loss, o
             for c in range(n_sum):
                 acc[c] += w * old[j, c]
             for c in range(n_max0, k):
-                if old[j, c] > acc[c]:
-                    acc[c] = old[j, c]
+                v = old[j, c]
+                a = acc[c]
+                acc[c] = v if v > a else a  # a select (no branch): the same as "if v > a" on NaN
         deg[i] = d
         for c in range(n_sum):
             nsum[i, c] = acc[c]

@@ -177,13 +177,17 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
         else:
             head, n_sent, r = exchange(ptr, idx, wt, S, _EVERY_ROUND, _SUMMED, _WIDTH, buf, head, n_sent, U, r, loss,
                                        ok, LS, nsum, nmax, deg)
+        # every exchange went through: no loss draw, and a delayed channel's ring is full
+        every = U.shape[0] == 0 and (not delayed or n_sent >= buf.shape[0])
         for i in range(N):
             # the exchanges that went through this round; rounds since one failed (a lost
             # message): the robot reads its pencil only after more than a window of them
-            n_ok = 0
-            for e in range(ptr[i], ptr[i + 1]):
-                if ok[e]:
-                    n_ok += 1
+            n_ok = ptr[i + 1] - ptr[i]
+            if not every:
+                n_ok = 0
+                for e in range(ptr[i], ptr[i + 1]):
+                    if ok[e]:
+                        n_ok += 1
             quiet[i] = 0 if n_ok < ptr[i + 1] - ptr[i] else quiet[i] + 1
             if t > 0 and full:
                 # the neighbourhood pencil of last round's terms (the neighbours' sent with this
