@@ -146,7 +146,7 @@ def check_rounds(rounds: int) -> int:
 
 @njit(cache=True, error_model="numpy")  # x/0 is ±inf or NaN as in NumPy (the estimate is then flagged)
 def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, Z, G, sc, last, deflated, t, window, rounds, dfac,
-                 buf, head, n_sent, U, loss, LS, nsum, nmax, deg):  # pragma: no cover - compiled
+                 rhigh, buf, Ah, head, n_sent, U, loss, LS, nsum, nmax, deg):  # pragma: no cover - compiled
     """``rounds`` rounds of the iteration (module docstring) on the graph ``W``, in place on the
     robots' states: ``S`` (N, _WIDTH) their messages, ``prev`` (N, 2) the last f1², f2² the
     trackers saw, ``lam`` the robots' λ̂ (the smaller neighbourhood Ritz value), ``th2`` the larger
@@ -162,6 +162,7 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
     ``deflated`` the first deflation done; the channel's ring and outputs as in
     :func:`~conncbf.core.estimation.comm.exchange`. Returns ``(t, head, n_sent)`` after them."""
     N = S.shape[0]
+    lag = buf.shape[0] - 1  # the channel's delay in rounds
     ptr, idx, wt, d_own = neighbour_lists(W)
     ok = np.empty(idx.size, dtype=np.bool_)
     r = 0
@@ -171,6 +172,8 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
             S[i, 11] = d_own[i]
         boundary = t % window == 0
         full = boundary or k == rounds - 1
+        if delayed:
+            Ah[head] = At  # the terms this round sends are of these iterates (exchange's slot)
         if full:
             head, n_sent, r = exchange(ptr, idx, wt, S, _SUMMED, _SUMMED, _WIDTH, buf, head, n_sent, U, r, loss, ok,
                                        LS, nsum, nmax, deg)
@@ -192,9 +195,12 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
             if t > 0 and full:
                 # the neighbourhood pencil of last round's terms (the neighbours' sent with this
                 # round's messages, plus the robot's own, weight 1): λ̂ its smaller Ritz value
+                # (a delayed channel: the robot's own terms as sent with the values its
+                # neighbours' terms arrived with, from the ring, and the iterates of those terms)
+                own = buf[head, i] if delayed else S[i]
                 a = np.empty(7)
                 for col in range(7):
-                    a[col] = nsum[i, 4 + col] + S[i, 4 + col]
+                    a[col] = nsum[i, 4 + col] + own[4 + col]
                 # columns: f1·Lf1, f1², f2·Lf2, f2², f1·f2, f1·Lf2, f2·Lf1
                 num, den = a[0], a[1]  # f1's quotient
                 t1, t2, r0, r1, s0, s1, use = pencil_reading(a[1], a[4], a[3], a[0], a[5], a[6], a[2], n_ok + 1)
@@ -202,7 +208,7 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
                 use = use and quiet[i] > window
                 pen[i] = use
                 for col in range(4):
-                    P[i, col] = At[i, col]
+                    P[i, col] = Ah[head, i, col] if delayed else At[i, col]
                 if use:
                     num, den = t1, 1.0
                     C[i, 0], C[i, 1], C[i, 2], C[i, 3] = r0, r1, s0, s1
@@ -282,6 +288,10 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
                                 row[col] /= m1 * m2
                             for col in range(_SUMMED, _WIDTH):
                                 row[col] = -np.inf
+                            Ah[slot, i, 0] /= m1
+                            Ah[slot, i, 1] /= m2
+                            Ah[slot, i, 2] /= m1 * m1
+                            Ah[slot, i, 3] /= m2 * m2
                 S[i, _F_LAM] = -lam[i]
                 S[i, _F_MU] = d_own[i] + nsum[i, 11] / deg[i] if deg[i] > 0.0 else 2.0 * d_own[i]
                 S[i, _F_F1] = abs(f1)
@@ -295,14 +305,28 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
             S[i, 3] += (q2 - prev[i, 1]) - Lz2 / c[i]
             prev[i, 0] = q1
             prev[i, 1] = q2
-            At[i, 0], At[i, 1], At[i, 2], At[i, 3] = f1, f2, Z[i, 0], Z[i, 1]
-            S[i, 4] = f1 * Lf1
-            S[i, 5] = q1
-            S[i, 6] = f2 * Lf2
-            S[i, 7] = q2
-            S[i, 8] = f1 * f2
-            S[i, 9] = f1 * Lf2
-            S[i, 10] = f2 * Lf1
+            if delayed:
+                # the terms of the iterates Lf was computed from (sent `lag` rounds ago, in
+                # this round's scale): with the current ones the pencil mixed two times and
+                # read 0.08–0.42 for λ2 = 0.27 on a static graph at delay 2
+                e1, e2 = buf[head, i, 0], buf[head, i, 2]
+                At[i, 0], At[i, 1], At[i, 2], At[i, 3] = e1, e2, Z[i, 0], Z[i, 1]
+                S[i, 4] = e1 * Lf1
+                S[i, 5] = e1 * e1
+                S[i, 6] = e2 * Lf2
+                S[i, 7] = e2 * e2
+                S[i, 8] = e1 * e2
+                S[i, 9] = e1 * Lf2
+                S[i, 10] = e2 * Lf1
+            else:
+                At[i, 0], At[i, 1], At[i, 2], At[i, 3] = f1, f2, Z[i, 0], Z[i, 1]
+                S[i, 4] = f1 * Lf1
+                S[i, 5] = q1
+                S[i, 6] = f2 * Lf2
+                S[i, 7] = q2
+                S[i, 8] = f1 * f2
+                S[i, 9] = f1 * Lf2
+                S[i, 10] = f2 * Lf1
             # the mean grows by at most (1 − λ2/c)⁻¹ per round relative to v2: deflate once
             # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8) (and
             # at the first boundary with messages received: the random start's mean)
@@ -321,7 +345,10 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
             # pencil: f2 has fallen onto f1's direction) the round is f ← (L − λ̃) f/λ̃, which
             # removes the λ̃-eigenvector and leaves f2 the rest of the spectrum
             band = band_rounds(c2[i], g[i], g3[i]) if g[i] > 0.0 else window
-            if first or (deg[i] > 0.0 and g[i] > 0.0 and t - last[i, 1] > band):
+            if delayed and g[i] > 0.0:
+                band = max(band, delay_rounds(c2[i], g[i], dfac, lag, rhigh, window))
+            since = t - last[i, 1]
+            if first or (deg[i] > 0.0 and g[i] > 0.0 and since > band):
                 last[i, 1] = t
                 if g[i] > 0.0 and not np.isfinite(g3[i]):
                     S[i, 2] = Lf2 / g[i] - f2
@@ -339,6 +366,50 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
             Z[i, 1] *= rho2 * rho2
         t += 1
     return t, head, n_sent
+
+
+def fast_mode_modulus(delay: int) -> float:
+    """The largest root modulus of ``z^{d+1} − z^d + f(d)`` (``f = delay_factor``): the slowest
+    decay per round of f2's fastest mode ``λ_N ≤ μ̄ = c2·f(d)`` on a channel of delay d (its
+    step ``a = λ_N/c2 ≤ f(d)``; 0 without delay, where it is not used)."""
+    if delay <= 0:
+        return 0.0
+    coeffs = np.zeros(delay + 2)
+    coeffs[0], coeffs[1], coeffs[-1] = 1.0, -1.0, delay_factor(delay)
+    return float(np.abs(np.roots(coeffs)).max())
+
+
+@njit(cache=True)
+def slow_root(a, lag):  # pragma: no cover - compiled
+    """The real root near ``1 − a`` of ``z^{lag+1} − z^lag + a``: the per-round factor of a slow
+    mode of ``x_{t+1} = x_t − a·x_{t−lag}`` (Newton from 1; NaN where it has no real root above
+    ``lag/(lag + 1)``, ``a > lag^lag/(lag + 1)^{lag+1}``)."""
+    z = 1.0
+    for _ in range(60):
+        p = z ** (lag + 1) - z ** lag + a
+        dp = (lag + 1) * z ** lag - lag * z ** (lag - 1)
+        if dp <= 0.0:
+            return np.nan
+        step = p / dp
+        z -= step
+        if abs(step) < 1e-15:
+            break
+    return z if z > lag / (lag + 1.0) else np.nan
+
+
+@njit(cache=True)
+def delay_rounds(c2, g, dfac, lag, rhigh, window):  # pragma: no cover - compiled
+    """On a channel of delay ``lag``: f2's power rounds between two L rounds such that the
+    fastest mode (root modulus ≤ ``rhigh``, :func:`fast_mode_modulus`), amplified by at most
+    ``μ̄/λ̃`` in the L round, loses against λ̃'s slow root ``r`` (:func:`slow_root`) over the cycle:
+    ``m = ln(μ̄/λ̃)/ln(r/rhigh)`` (at most a window). Without it the band cycle's few rounds let
+    the delayed iteration's complex roots (modulus ≈ √a at delay 1, against 1 − a without delay)
+    keep v_N, and f2 fell onto v4 in a team of four."""
+    r = slow_root(g / c2, lag)
+    mu = c2 * dfac
+    if not (r > rhigh) or not (mu > g):
+        return window
+    return min(window, max(1, int(np.ceil(np.log(mu / g) / np.log(r / rhigh)))))
 
 
 @njit(cache=True)
@@ -429,6 +500,7 @@ class PowerEstimator:
         # ≥ the graph's diameter in hops, each hop taking delay + 1 rounds: a max-flood reaches
         # every robot within one window
         self.window = max(N - 1, 1) * (self.channel.delay + 1)
+        self._rhigh = fast_mode_modulus(self.channel.delay)
         self.channel.reset(N, _WIDTH, rng)
         self._S = np.zeros((N, _WIDTH))
         self._S[:, 0] = rng.standard_normal(N)
@@ -440,6 +512,8 @@ class PowerEstimator:
         self._quiet = np.zeros(N, dtype=np.int64)  # rounds since the robot's last failed exchange
         self._At = np.zeros((N, 4))  # (f1, f2, Z1, Z2) of the last pencil terms
         self._P = np.zeros((N, 4))  # ... of the last pencil
+        # a delayed channel: the At of each row in the channel's ring (the iterates its terms are of)
+        self._Ah = np.zeros((self.channel.delay + 1, N, 4))
         self._C = np.zeros((N, 4))  # the Ritz vectors of λ̂ and of the second value in (f1, f2)
         self._C[:, 0] = 1.0
         self._C[:, 3] = 1.0
@@ -477,7 +551,8 @@ class PowerEstimator:
             self.t, ch.head, ch.n_sent = power_rounds(
                 W, self._S, self._prev, self._lam, self._th2, self._pen, self._quiet, self._C, self._rho, self._At, self._P, self._c, self._c2, self._g, self._g3,
                 self._Z, self._G, self._sc, self._last,
-                self._deflated, self.t, self.window, n, delay_factor(ch.delay), ch.buf, ch.head, ch.n_sent,
+                self._deflated, self.t, self.window, n, delay_factor(ch.delay), self._rhigh, ch.buf, self._Ah, ch.head,
+                ch.n_sent,
                 ch.draws(n), ch.loss,
                 ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
             rounds -= n
