@@ -84,10 +84,16 @@ makes diverge. With delay ``c = μ̄/f(d)``, f the channel's
 mode sits at half the delayed stability limit, where v2 still decays slowest. A window is
 ``(N − 1)(d + 1)`` rounds (a flood's hop takes d + 1 rounds), and at its boundary a robot's flood
 values still in transit are left out of the new window's floods (as if tagged with the window's
-index: otherwise the old window's result re-enters every later flood). Measured on 20 static
-graphs at N = 10: median error 0.4 % after 2000 rounds at d = 1 and 2 (< 0.01 % at d = 0), and
-0.1–0.3 % after 8000: a floor, likely from the quotient's own terms being d rounds fresher than
-its neighbours'.
+index: otherwise the old window's result re-enters every later flood). A robot's pencil terms are
+those of the iterates its ``Lf`` was computed from (its own values as sent d rounds ago), and it
+reads its own terms and iterates from the ring, as sent with the neighbours' terms it adds them to
+(with the current ones the pencil mixed two times: a floor of 0.1–0.3 % after 8000 rounds on
+static graphs, and 0.08–0.42 for λ2 = 0.27 at N = 4). f2's cycle keeps at least
+:func:`delay_rounds` power rounds: the delayed iteration's fast modes decay at a root modulus
+of up to :func:`fast_mode_modulus` (0.71 at d = 1, against ``1 − λ/c2`` ≈ 0 without delay), so
+the band cycle's few rounds let the L round's gain ``λ_N/λ̃`` keep v_N in f2 (v4 in a team of four).
+Measured on 20 static graphs at N = 10: rounds to 1 % 500 at d = 1 and 2 (100 at d = 0), median
+error < 1e-8 after 8000.
 
 Error bound: none (``estimator.margin_mode=bound`` is refused). For ``f ⟂ 1`` the team's Rayleigh
 quotient is ≥ λ2 (Courant–Fischer), and its residual ``‖Lf − ρf‖/‖f‖`` bounds the distance from
