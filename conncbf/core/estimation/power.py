@@ -311,28 +311,18 @@ def power_rounds(W, S, prev, lam, th2, pen, quiet, C, rho, At, P, c, c2, g, g3, 
             S[i, 3] += (q2 - prev[i, 1]) - Lz2 / c[i]
             prev[i, 0] = q1
             prev[i, 1] = q2
-            if delayed:
-                # the terms of the iterates Lf was computed from (sent `lag` rounds ago, in
-                # this round's scale): with the current ones the pencil mixed two times and
-                # read 0.08–0.42 for λ2 = 0.27 on a static graph at delay 2
-                e1, e2 = buf[head, i, 0], buf[head, i, 2]
-                At[i, 0], At[i, 1], At[i, 2], At[i, 3] = e1, e2, Z[i, 0], Z[i, 1]
-                S[i, 4] = e1 * Lf1
-                S[i, 5] = e1 * e1
-                S[i, 6] = e2 * Lf2
-                S[i, 7] = e2 * e2
-                S[i, 8] = e1 * e2
-                S[i, 9] = e1 * Lf2
-                S[i, 10] = e2 * Lf1
-            else:
-                At[i, 0], At[i, 1], At[i, 2], At[i, 3] = f1, f2, Z[i, 0], Z[i, 1]
-                S[i, 4] = f1 * Lf1
-                S[i, 5] = q1
-                S[i, 6] = f2 * Lf2
-                S[i, 7] = q2
-                S[i, 8] = f1 * f2
-                S[i, 9] = f1 * Lf2
-                S[i, 10] = f2 * Lf1
+            # the pencil terms of the iterates Lf was computed from: the current ones, or on a
+            # delayed channel those sent `lag` rounds ago, in this round's scale (with the current
+            # ones the pencil mixed two times and read 0.08–0.42 for λ2 = 0.27 at delay 2)
+            e1, e2 = (buf[head, i, 0], buf[head, i, 2]) if delayed else (f1, f2)
+            At[i, 0], At[i, 1], At[i, 2], At[i, 3] = e1, e2, Z[i, 0], Z[i, 1]
+            S[i, 4] = e1 * Lf1
+            S[i, 5] = e1 * e1
+            S[i, 6] = e2 * Lf2
+            S[i, 7] = e2 * e2
+            S[i, 8] = e1 * e2
+            S[i, 9] = e1 * Lf2
+            S[i, 10] = e2 * Lf1
             # the mean grows by at most (1 − λ2/c)⁻¹ per round relative to v2: deflate once
             # e^{(t − t_last) λ̃/c} would exceed e^DEFLATE_LOG (from round-off 1e-16: 1e-8) (and
             # at the first boundary with messages received: the random start's mean)
