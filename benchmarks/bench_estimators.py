@@ -9,23 +9,31 @@ the median over graphs of the median over robots of ``|λ̂2,i − λ2|/λ2`` (�
 In the loop (``--loop``): whole-step cost (``SimResult.wall_s / steps``) of ``paper=disgregative_40``
 with ``estimator.kind`` exact | power | yang at ``estimator.rounds`` (samples interleaved), and the
 ratio to exact; per estimator the run's steps whose input the sampled-data fallback scaled or held,
-and its re-solves (tightened QPs), the cost the safe action adds.
+and its re-solves (tightened QPs), the cost the safe action adds. Each sample is a fresh
+interpreter; ``--baseline REV`` adds the code of git revision REV (``git archive``, same venv),
+its samples interleaved with the working tree's.
 
     PYTHONPATH=. python -m benchmarks.bench_estimators --graphs 100 --sizes 10,40 --loss 0,0.05,0.2
     PYTHONPATH=. python -m benchmarks.bench_estimators --graphs 100 --sizes 10 --loss 0 --delay 0,1,2
-    PYTHONPATH=. python -m benchmarks.bench_estimators --loop --rounds 20 --T 2 --repeats 3
+    PYTHONPATH=. python -m benchmarks.bench_estimators --loop --rounds 20 --T 20 --repeats 5 --baseline d1f4c31
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
+from benchmarks.bench_steps import ROOT, _tree, machine
 from benchmarks.bench_steps import commit as _commit
-from benchmarks.bench_steps import machine
 from conncbf.core.estimation import Channel, PowerEstimator, YangEstimator
 from conncbf.core.estimation.base import adjacency
 from conncbf.core.graph import GraphState, default_sigma
@@ -88,35 +96,61 @@ def open_loop(args: argparse.Namespace) -> None:
                           f"| {first_below(e, 0.05)} |", flush=True)
 
 
-def loop_cost(args: argparse.Namespace) -> None:
-    from conncbf.core.sim import simulate
-    from conncbf.pipeline.build import build
-    from conncbf.pipeline.config import compose
+#: one in-the-loop sample in a fresh interpreter: a 1 s run (loads the compiled kernels, not
+#: counted: ≈ 0.3 ms a step of a 2000-step run when counted), then the timed run; prints JSON
+_LOOP_CHILD = r"""
+import json, sys
+import numpy as np
+from conncbf.core.sim import simulate
+from conncbf.pipeline.build import build
+from conncbf.pipeline.config import compose
+kind, T, rounds = json.loads(sys.argv[1])
+for t in (1.0, T):
+    spec = build(compose(["paper=disgregative_40", f"sim.T={t}", f"estimator.kind={kind}", f"estimator.rounds={rounds}"]))
+    with np.errstate(all="ignore"):
+        res = simulate(spec.x0, spec.task, spec.filter(), dt=spec.dt, T=spec.T)
+print("RESULT" + json.dumps({"ms": res.wall_s / res.n_steps * 1e3, "steps": res.n_steps,
+      "scaled": int(np.sum(np.asarray(res.fallback_scale) < 1.0)), "resolves": int(np.sum(res.discrete_retries))}))
+"""
 
-    kinds = ("exact", "power", "yang")
-    walls: dict[str, list[float]] = {k: [] for k in kinds}
-    safe: dict[str, tuple[int, int, int]] = {}  # the run's scaled or held steps, steps, re-solves (deterministic)
-    for n in range(args.repeats + 1):
-        for k in kinds:
-            # sample 0 (not counted) loads each kind's compiled kernels (≈ 0.3 ms a step of a
-            # 2000-step run when counted)
-            spec = build(compose(["paper=disgregative_40", f"sim.T={args.T if n else 1.0}", f"estimator.kind={k}",
-                                  f"estimator.rounds={args.rounds}"]))
-            with np.errstate(all="ignore"):
-                res = simulate(spec.x0, spec.task, spec.filter(), dt=spec.dt, T=spec.T)
-            if n == 0:
-                continue
-            walls[k].append(res.wall_s / res.n_steps * 1e3)
-            safe[k] = (int(np.sum(np.asarray(res.fallback_scale) < 1.0)), res.n_steps, int(np.sum(res.discrete_retries)))
+
+def _loop_sample(tree: Path, kind: str, T: float, rounds: int) -> dict:
+    env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{ROOT}", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    p = subprocess.run([sys.executable, "-c", _LOOP_CHILD, json.dumps([kind, T, rounds])], env=env,
+                       cwd=tempfile.gettempdir(), capture_output=True, text=True, check=False)
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT")), None)
+    if p.returncode != 0 or line is None:
+        raise SystemExit(f"bench_estimators: sample {kind} in {tree} failed:\n{p.stderr[-2000:]}")
+    return json.loads(line[len("RESULT"):])
+
+
+def loop_cost(args: argparse.Namespace) -> None:
+    """The whole-step cost of each estimator against ``exact``, samples interleaved over the
+    estimators (and, with ``--baseline``, over the two codes): the ratio is of rows of one code."""
+    kinds = ["exact", *[k for k in args.kinds.split(",") if k and k != "exact"]]
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = [("new", ROOT)]
+        if args.baseline:
+            trees.insert(0, (args.baseline, _tree(args.baseline, Path(tmp))))
+        got: dict[tuple[str, str], list[dict]] = {}
+        for _ in range(args.repeats):
+            for label, tree in trees:
+                for k in kinds:
+                    got.setdefault((label, k), []).append(_loop_sample(tree, k, args.T, args.rounds))
+    names = {"new": commit(), **({args.baseline: _commit(args.baseline)} if args.baseline else {})}
     print(f"in the loop: paper=disgregative_40, sim.T={args.T}, estimator.rounds={args.rounds}, "
-          f"{args.repeats} interleaved samples, machine {machine()}, "
-          f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d}, commit {commit()}")
-    base = statistics.median(walls["exact"])
-    print("| estimator | ms/step (median) | ms/step (min) | ratio to exact (medians) | ratio (mins) | steps scaled or held | re-solves |")
-    for k in kinds:
-        print(f"| {k} | {statistics.median(walls[k]):.3f} | {min(walls[k]):.3f} | {statistics.median(walls[k]) / base:.2f} "
-              f"| {min(walls[k]) / min(walls['exact']):.2f} "
-              f"| {safe[k][0]} / {safe[k][1]} | {safe[k][2]} |")
+          f"{args.repeats} interleaved samples (a fresh interpreter each), machine {machine()}, "
+          f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d}")
+    print("| commit | estimator | ms/step (median) | ms/step (min) | ratio to exact (medians) | ratio (mins) "
+          "| steps scaled or held | re-solves |")
+    print("|---|---|---|---|---|---|---|---|")
+    for label, _ in trees:
+        ms = {k: [r["ms"] for r in got[(label, k)]] for k in kinds}
+        for k in kinds:
+            last = got[(label, k)][-1]
+            print(f"| {names[label]} | {k} | {statistics.median(ms[k]):.3f} | {min(ms[k]):.3f} "
+                  f"| {statistics.median(ms[k]) / statistics.median(ms['exact']):.2f} "
+                  f"| {min(ms[k]) / min(ms['exact']):.2f} | {last['scaled']} / {last['steps']} | {last['resolves']} |")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,7 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default="10,40")
     ap.add_argument("--loss", default="0,0.05,0.2")
     ap.add_argument("--delay", default="0", help="comm.delay values (rounds), e.g. 0,1,2")
-    ap.add_argument("--kinds", default="power,yang")
+    ap.add_argument("--kinds", default="power,yang", help="estimators (--loop: each against exact)")
+    ap.add_argument("--baseline", help="--loop: also the code of this git revision, interleaved")
     ap.add_argument("--max-rounds", type=int, default=8000)
     ap.add_argument("--loop", action="store_true", help="the in-the-loop step cost instead")
     ap.add_argument("--rounds", type=int, default=20)

@@ -478,26 +478,20 @@ class FiedlerGradient:
         return iter((self.lambda2, self.grad))
 
 
-def edge_sum(
-    i: np.ndarray, j: np.ndarray, c: np.ndarray, D: np.ndarray, diff: np.ndarray, N: int,
-    bins: tuple[np.ndarray, np.ndarray] | None = None,
-) -> np.ndarray:
+def edge_sum(i: np.ndarray, j: np.ndarray, c: np.ndarray, D: np.ndarray, diff: np.ndarray, N: int) -> np.ndarray:
     """``C[k, l, a·n + c'] = Σ_(a,b) c_p (x_a − x_b)_c' D[p, k] D[p, l]`` over the pairs ``p = (i, j)``
     (each pair adds to robot i and subtracts from robot j), shape (m, m, N·n).
 
     The one kernel of eq. (der_conn) and of the eigenspace condition: with ``c_p = ∂a_p/∂d²·2 =
     −(4/σ)(R² − d²) exp((R² − d²)²/σ)`` and ``D = V[i] − V[j]`` (eigenvectors as columns), the
     diagonal ``C[k, k]`` is ``∂λ_k/∂x`` (eq. der_conn for v_k) and ``C`` the coefficients of
-    ``Vᵀ L̇(u) V`` (:mod:`conncbf.core.eigenspace`). ``diff`` is (P, n). ``bins``: the one-vector
-    path's :func:`gradient_bins` of these pairs, when the caller keeps them (a state does)."""
+    ``Vᵀ L̇(u) V`` (:mod:`conncbf.core.eigenspace`). ``diff`` is (P, n)."""
     P, n = diff.shape
     m = D.shape[1]
     if P == 0:
         return np.zeros((m, m, N * n))
-    if m == 1:  # one vector: the gradient of eq. (der_conn), the same sums with fewer reshapes
-        w = ((c * D[:, 0] * D[:, 0])[:, None] * diff).ravel()
-        bi, bj = gradient_bins(i, j, n) if bins is None else bins
-        return (np.bincount(bi, weights=w, minlength=N * n) - np.bincount(bj, weights=w, minlength=N * n))[None, None, :]
+    if m == 1:  # one vector: the gradient of eq. (der_conn), one compiled pass over the pairs
+        return _vector_gradient(i, j, c, np.ascontiguousarray(D[:, 0]), diff, N)[None, None, :]
     K = m * m * n
     T = ((c[:, None, None] * D[:, :, None] * D[:, None, :])[..., None] * diff[:, None, None, :]).reshape(P, K)
     # one bincount over robot-major bins (i·K + entry): each bin sums its pairs in pair order
@@ -507,11 +501,21 @@ def edge_sum(
     return np.ascontiguousarray(acc.transpose(1, 2, 0, 3).reshape(m, m, N * n))
 
 
-def gradient_bins(i: np.ndarray, j: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The flat output positions ``i·n + k`` and ``j·n + k`` of each pair's n components: the
-    bins of :func:`edge_sum`'s one-vector path."""
-    k = np.arange(n)
-    return (i[:, None] * n + k).ravel(), (j[:, None] * n + k).ravel()
+@njit(cache=True)
+def _vector_gradient(i, j, c, d, diff, N):  # pragma: no cover - compiled
+    """:func:`edge_sum` for one vector, ``d = v_i − v_j`` (P,): robot r's components
+    ``Σ_(r,b) c_p d_p² (x_r − x_b) − Σ_(a,r) c_p d_p² (x_a − x_r)``, flat (N·n,), each sum taken in
+    pair order (the two sums as np.bincount forms them)."""
+    P, n = diff.shape
+    plus = np.zeros(N * n)
+    minus = np.zeros(N * n)
+    for p in range(P):
+        cd = c[p] * d[p] * d[p]
+        for k in range(n):
+            w = cd * diff[p, k]
+            plus[i[p] * n + k] += w
+            minus[j[p] * n + k] += w
+    return plus - minus
 
 
 def weight_slope(s: np.ndarray, sigma: float) -> np.ndarray:
@@ -668,13 +672,12 @@ class GraphState:
     candidates, the sampled-data check at ``x + dt·u`` and — when that state is the next one — the
     next step all read it."""
 
-    __slots__ = ("N", "R", "_L", "_bins", "_degenerate", "_lambda2", "_lambda3", "_method", "_vals", "_vecs", "c",
+    __slots__ = ("N", "R", "_L", "_degenerate", "_lambda2", "_lambda3", "_method", "_vals", "_vecs", "c",
                  "diff", "geo", "k_hi", "n", "pairs", "sig", "w", "x")
 
     def __init__(self, x: np.ndarray, R: float, sig: float, k_hi: int = 2, method: str = "auto") -> None:
         N, n = x.shape
         self.x, self.N, self.n, self.R, self.sig = x, N, n, R, sig
-        self._bins: tuple[np.ndarray, np.ndarray] | None = None
         self.k_hi = k_hi = max(1, min(int(k_hi), N - 1))
         if method not in ("auto", "dense", "sparse"):
             raise ParameterError("method", method, "must be one of auto|dense|sparse")
@@ -783,14 +786,12 @@ class GraphState:
     def gradient_of(self, v: np.ndarray) -> np.ndarray:
         """``Σ_j ∂a_ij/∂x_i (v_i − v_j)²`` of eq. (der_conn) for any vector ``v`` (N,) on this
         state's pairs, flat (N·n,): ``∂λ2/∂x`` at the unit v2, an estimated gradient at an
-        estimated vector. The pairs' output bins are kept with the state (its row and its
-        recorded figures both sum over them)."""
+        estimated vector."""
         p = self.pairs
-        if self._bins is None:
-            self._bins = gradient_bins(p.i, p.j, self.n)
         v = np.asarray(v, dtype=float)
-        D = (v.take(p.i) - v.take(p.j))[:, None]
-        return edge_sum(p.i, p.j, self.c, D, self.diff, self.N, self._bins)[0, 0]
+        if p.i.size == 0:
+            return np.zeros(self.N * self.n)
+        return _vector_gradient(p.i, p.j, self.c, v.take(p.i) - v.take(p.j), self.diff, self.N)
 
     def coefficients(self, ks: list[int]) -> np.ndarray:
         """``C[a, b] = v_aᵀ (∂L/∂x) v_b`` over the eigenvectors ``ks`` (:func:`edge_sum`), (m, m, N·n)."""

@@ -294,6 +294,7 @@ class SafetyFilter:
         #: with an estimator: what the robots hold (v̂, or their two iterates and the robots that
         #: read the pencil), the team Ritz value of the two at x and the check's barrier at x
         self._est_check: tuple[np.ndarray, np.ndarray | None, float, float] | None = None
+        self._barrier_cache: tuple[Estimate, float] | None = None
         #: filter.mode=per_robot with an estimator: the connectivity rows are the robots' beliefs
         self._beliefs = False
         #: the start (x0, seed) the estimator was last reset at, None once it has stepped
@@ -425,11 +426,14 @@ class SafetyFilter:
         every robot to be optimistic); ``margin_mode=bound``: ``min_i (λ̂2,i − bound_i) − margin``
         with the estimate's own error bound. No robot with an estimate yet: ε (h = 0, the row
         asks ``λ̇2 ≥ 0``)."""
+        cached = self._barrier_cache
+        if cached is not None and cached[0] is est:  # one value per step's estimate (rows, check, record)
+            return cached[1]
         lam = self._barrier_lambdas(est)
         lam = lam[np.isfinite(lam)]
-        if lam.size == 0:
-            return self.params.eps
-        return float(lam.min())
+        value = self.params.eps if lam.size == 0 else float(lam.min())
+        self._barrier_cache = (est, value)
+        return value
 
     def _barrier_lambdas(self, est: Estimate) -> np.ndarray:
         """Each robot's λ of its barrier: ``λ̂2,i − margin`` (``margin_mode=bound``: also minus its

@@ -124,27 +124,39 @@ def team_ritz(st: GraphState, basis: np.ndarray) -> TeamRitz:
         if not n2 > 0.0:
             return TeamRitz(0.0, math.nan, V.copy(), None)
         return TeamRitz(float(st.w @ (d1 * d1)) / n2, math.nan, V / math.sqrt(n2), None)
-    h11, h12, h22, g11, g12, g22 = _team_pencil(p.i, p.j, st.w, np.ascontiguousarray(V))
-    if not (g11 > 0.0 and g22 > 0.0 and g11 * g22 - g12 * g12 > COLLAPSED * g11 * g22):
+    pencil = _team_pencil(p.i, p.j, st.w, np.ascontiguousarray(V))
+    w = _whitened(*pencil)
+    if w is None:
+        h11, g11 = pencil[0], pencil[3]
         return TeamRitz(h11 / g11 if g11 > 0.0 else 0.0, math.nan,
                         V[:, 0] / math.sqrt(g11) if g11 > 0.0 else V[:, 0].copy(), None)
-    # V = Q Rc (Rc the Cholesky factor of G): the standard symmetric problem of QᵀLQ = TᵀHT with
-    # T = Rc⁻¹, whose orthonormal eigenvectors Y give Ritz vectors V T Y, orthonormal even where
-    # θ1 = θ2 (a null vector of H − θG is then any vector)
-    r11 = math.sqrt(g11)
-    r12 = g12 / r11
-    r22 = math.sqrt(g22 - r12 * r12)
-    t11, t12, t22 = 1.0 / r11, -r12 / (r11 * r22), 1.0 / r22
-    # M = TᵀHT, T = [[t11, t12], [0, t22]]
-    a = t11 * t11 * h11
-    b = t11 * (t12 * h11 + t22 * h12)
-    c = t12 * t12 * h11 + 2.0 * t12 * t22 * h12 + t22 * t22 * h22
+    a, b, c, t11, t12, t22 = w
     # the symmetric 2 × 2 in closed form: the rotation by φ diagonalises it
     phi = 0.5 * math.atan2(2.0 * b, a - c)
     r = math.hypot(0.5 * (a - c), b)
     cs, sn = math.cos(phi), math.sin(phi)
     W = V @ np.array([[-t11 * sn + t12 * cs, t11 * cs + t12 * sn], [t22 * cs, t22 * sn]])
     return TeamRitz(0.5 * (a + c) - r, 0.5 * (a + c) + r, W[:, 0], W[:, 1])
+
+
+def _whitened(
+    h11: float, h12: float, h22: float, g11: float, g12: float, g22: float
+) -> tuple[float, float, float, float, float, float] | None:
+    """The team pencil ``(H, G)`` as the standard symmetric 2 × 2 ``M = TᵀHT = [[a, b], [b, c]]``
+    with ``T = Rc⁻¹ = [[t11, t12], [0, t22]]`` (``G = RcᵀRc``, Cholesky): ``(a, b, c, t11, t12,
+    t22)``; None where G is singular (:data:`COLLAPSED`). V = Q Rc, so QᵀLQ = M, whose orthonormal
+    eigenvectors Y give Ritz vectors V T Y, orthonormal even where θ1 = θ2 (a null vector of
+    H − θG is then any vector)."""
+    if not (g11 > 0.0 and g22 > 0.0 and g11 * g22 - g12 * g12 > COLLAPSED * g11 * g22):
+        return None
+    r11 = math.sqrt(g11)
+    r12 = g12 / r11
+    r22 = math.sqrt(g22 - r12 * r12)
+    t11, t12, t22 = 1.0 / r11, -r12 / (r11 * r22), 1.0 / r22
+    a = t11 * t11 * h11
+    b = t11 * (t12 * h11 + t22 * h12)
+    c = t12 * t12 * h11 + 2.0 * t12 * t22 * h12 + t22 * t22 * h22
+    return a, b, c, t11, t12, t22
 
 
 @njit(cache=True)
@@ -167,9 +179,18 @@ def _team_pencil(i, j, w, V):  # pragma: no cover - compiled
 
 
 def team_ritz_value(st: GraphState, basis: np.ndarray) -> float:
-    """θ1 of :func:`team_ritz`: the sampled-data check's change of the robots' barrier over a step
-    (docs/design.md)."""
-    return team_ritz(st, basis).theta1
+    """θ1 of :func:`team_ritz` (the same floating-point operations, without its vectors): the
+    sampled-data check's change of the robots' barrier over a step (docs/design.md)."""
+    V = np.asarray(basis, dtype=float)
+    if V.ndim == 1:
+        return team_ritz(st, V).theta1
+    p = st.pairs
+    pencil = _team_pencil(p.i, p.j, st.w, np.ascontiguousarray(V))
+    w = _whitened(*pencil)
+    if w is None:
+        return pencil[0] / pencil[3] if pencil[3] > 0.0 else 0.0
+    a, b, c = w[0], w[1], w[2]
+    return 0.5 * (a + c) - math.hypot(0.5 * (a - c), b)
 
 
 #: a neighbourhood Gram matrix with ``det ≤ COLLAPSED·G11·G22`` (the two vectors' neighbourhood
@@ -295,11 +316,18 @@ def _pair_quotients(i, j, w, v, N):  # pragma: no cover - compiled
 def adjacency(st: GraphState) -> np.ndarray:
     """The weighted adjacency ``W`` (N, N) of eq. (weight) of a state's graph: ``W[i, j] = a_ij``
     on the in-range pairs, 0 elsewhere (what an :class:`Estimator` is updated with)."""
-    p, N = st.pairs, st.N
-    W = np.zeros(N * N)
-    W.put(p.i * N + p.j, st.w)
-    W.put(p.j * N + p.i, st.w)
-    return W.reshape(N, N)
+    p = st.pairs
+    return _adjacency(p.i, p.j, st.w, st.N)
+
+
+@njit(cache=True)
+def _adjacency(i, j, w, N):  # pragma: no cover - compiled
+    """:func:`adjacency` from the in-range pairs ``(i, j)`` and their weights ``w``."""
+    W = np.zeros((N, N))
+    for p in range(i.size):
+        W[i[p], j[p]] = w[p]
+        W[j[p], i[p]] = w[p]
+    return W
 
 
 def topology_flags(before: np.ndarray | None, after: np.ndarray) -> str:
