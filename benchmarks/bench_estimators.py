@@ -153,6 +153,88 @@ def loop_cost(args: argparse.Namespace) -> None:
                   f"| {min(ms[k]) / min(ms['exact']):.2f} | {last['scaled']} / {last['steps']} | {last['resolves']} |")
 
 
+#: the filter steps of several estimators in lockstep, in one interpreter: step k of each run
+#: back to back (the order rotating with k), so that the machine's speed, which drifts by tens of
+#: per cent over seconds on this VM, is the same for every estimator's step k
+_LOCKSTEP_CHILD = r"""
+import json, time
+import sys
+import numpy as np
+from threadpoolctl import threadpool_limits
+from conncbf.core.sim import simulate
+from conncbf.pipeline.build import build
+from conncbf.pipeline.config import compose
+kinds, T, rounds = json.loads(sys.argv[1])
+def spec_of(kind, t):
+    return build(compose(["paper=disgregative_40", f"sim.T={t}", f"estimator.kind={kind}", f"estimator.rounds={rounds}"]))
+runs = []
+for kind in kinds:
+    with np.errstate(all="ignore"):
+        simulate(*(lambda s: (s.x0, s.task, s.filter()))(spec_of(kind, 1.0)), dt=0.01, T=1.0)  # load the kernels
+    s = spec_of(kind, T)
+    f = s.filter()
+    x = s.x0.copy()
+    f.reset(x, dt=s.dt)
+    runs.append([kind, s, f, x, 0.0])
+K = round(T / runs[0][1].dt)
+with threadpool_limits(limits=1, user_api="blas"), np.errstate(all="ignore"):
+    for k in range(K + 1):
+        for r in range(len(runs)):
+            run = runs[(k + r) % len(runs)]
+            kind, s, f, x, _ = run
+            u_des = np.asarray(s.task.desired(x, k * s.dt), dtype=float)
+            t0 = time.perf_counter()
+            step = f.step(x, u_des)
+            run[4] += time.perf_counter() - t0
+            move = step.transition
+            if move is None or move.u is not step.u:
+                move = f.dynamics.transition(x, step.u, s.dt)
+            run[3] = move.state
+# the loop is the simulator's: its last state is simulate's
+check = {}
+for kind, s, f, x, _ in runs:
+    with np.errstate(all="ignore"):
+        res = simulate(s.x0, s.task, s.filter(), dt=s.dt, T=s.T)
+    check[kind] = bool(np.array_equal(res.x[-1] + s.dt * res.u[-1], x))
+print("RESULT" + json.dumps({kind: {"ms": t / (K + 1) * 1e3, "same_as_simulate": check[kind]} for kind, _, _, _, t in runs}))
+"""
+
+
+def lockstep(args: argparse.Namespace) -> None:
+    """The filter's step alone (``SafetyFilter.step``: the estimator's rounds, the rows, the QP,
+    the sampled-data check and the recorded estimation figures), each estimator against ``exact``,
+    in lockstep (:data:`_LOCKSTEP_CHILD`), ``--repeats`` fresh interpreters per code."""
+    kinds = ["exact", *[k for k in args.kinds.split(",") if k and k != "exact"]]
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = [("new", ROOT)]
+        if args.baseline:
+            trees.insert(0, (args.baseline, _tree(args.baseline, Path(tmp))))
+        got: dict[str, list[dict]] = {}
+        for _ in range(args.repeats):
+            for label, tree in trees:
+                env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{ROOT}", "OMP_NUM_THREADS": "1",
+                       "OPENBLAS_NUM_THREADS": "1"}
+                p = subprocess.run([sys.executable, "-c", _LOCKSTEP_CHILD, json.dumps([kinds, args.T, args.rounds])],
+                                   env=env, cwd=tempfile.gettempdir(), capture_output=True, text=True, check=False)
+                line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT")), None)
+                if p.returncode != 0 or line is None:
+                    raise SystemExit(f"bench_estimators: lockstep sample in {tree} failed:\n{p.stderr[-2000:]}")
+                got.setdefault(label, []).append(json.loads(line[len("RESULT"):]))
+    names = {"new": commit(), **({args.baseline: _commit(args.baseline)} if args.baseline else {})}
+    print(f"filter steps in lockstep: paper=disgregative_40, sim.T={args.T}, estimator.rounds={args.rounds}, "
+          f"{args.repeats} samples (a fresh interpreter each), machine {machine()}, "
+          f"{datetime.datetime.now(datetime.UTC):%Y-%m-%d}")
+    print("| commit | estimator | filter ms/step (median) | ratio to exact (median of the samples' ratios) "
+          "| ratio (min, max) | loop = simulate's |")
+    print("|---|---|---|---|---|---|")
+    for label, _ in trees:
+        for k in kinds:
+            ratios = [g[k]["ms"] / g["exact"]["ms"] for g in got[label]]
+            same = all(g[k]["same_as_simulate"] for g in got[label])
+            print(f"| {names[label]} | {k} | {statistics.median(g[k]['ms'] for g in got[label]):.3f} "
+                  f"| {statistics.median(ratios):.3f} | {min(ratios):.3f}, {max(ratios):.3f} | {same} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_estimators", description=__doc__.splitlines()[0])
     ap.add_argument("--graphs", type=int, default=100)
@@ -163,11 +245,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline", help="--loop: also the code of this git revision, interleaved")
     ap.add_argument("--max-rounds", type=int, default=8000)
     ap.add_argument("--loop", action="store_true", help="the in-the-loop step cost instead")
+    ap.add_argument("--lockstep", action="store_true",
+                    help="the filter's step alone, the estimators' runs stepped in lockstep")
     ap.add_argument("--rounds", type=int, default=20)
     ap.add_argument("--T", type=float, default=2.0)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)
-    if args.loop:
+    if args.lockstep:
+        lockstep(args)
+    elif args.loop:
         loop_cost(args)
     else:
         open_loop(args)

@@ -141,15 +141,19 @@ def _select_k(rows, m, idx):  # pragma: no cover - compiled
 
 
 def compile_kernels() -> None:
-    """Compile (or load from Numba's cache) :meth:`Constraints.violated` and
-    :meth:`Constraints.select` once per process, before a filter's first step (a filter calls it
-    when it is built)."""
+    """Compile (or load from Numba's cache) :meth:`Constraints.violated`,
+    :meth:`Constraints.select` and the one-vector gradient of eq. (der_conn) once per process,
+    before a filter's first step (a filter calls it when it is built)."""
     global _COMPILED
     if _COMPILED:
         return
     z = np.zeros(1, dtype=np.intp)
     c = Constraints("warm", z, z, np.ones(1), np.ones(1), np.ones(1), 1)
     c.select(c.violated(np.zeros(1), 1e-9, _NO_ROWS))
+    # the connectivity row's gradient (eq. der_conn), on a state's read-only pair arrays
+    from conncbf.core.graph import GraphState, default_sigma
+
+    GraphState(np.array([[0.0, 0.0], [1.0, 0.0]]), 2.0, default_sigma(2.0)).gradient_of(np.array([1.0, -1.0]))
     _COMPILED = True
 
 

@@ -480,7 +480,8 @@ class FiedlerGradient:
 
 def edge_sum(i: np.ndarray, j: np.ndarray, c: np.ndarray, D: np.ndarray, diff: np.ndarray, N: int) -> np.ndarray:
     """``C[k, l, a·n + c'] = Σ_(a,b) c_p (x_a − x_b)_c' D[p, k] D[p, l]`` over the pairs ``p = (i, j)``
-    (each pair adds to robot i and subtracts from robot j), shape (m, m, N·n).
+    (each pair adds to robot i and subtracts from robot j), shape (m, m, N·n), in one compiled
+    pass over the pairs.
 
     The one kernel of eq. (der_conn) and of the eigenspace condition: with ``c_p = ∂a_p/∂d²·2 =
     −(4/σ)(R² − d²) exp((R² − d²)²/σ)`` and ``D = V[i] − V[j]`` (eigenvectors as columns), the
@@ -492,13 +493,27 @@ def edge_sum(i: np.ndarray, j: np.ndarray, c: np.ndarray, D: np.ndarray, diff: n
         return np.zeros((m, m, N * n))
     if m == 1:  # one vector: the gradient of eq. (der_conn), one compiled pass over the pairs
         return _vector_gradient(i, j, c, np.ascontiguousarray(D[:, 0]), diff, N)[None, None, :]
-    K = m * m * n
-    T = ((c[:, None, None] * D[:, :, None] * D[:, None, :])[..., None] * diff[:, None, None, :]).reshape(P, K)
-    # one bincount over robot-major bins (i·K + entry): each bin sums its pairs in pair order
-    idx = np.concatenate([(i[:, None] * K + np.arange(K)).ravel(), (j[:, None] * K + np.arange(K)).ravel()])
-    Tf = T.ravel()
-    acc = np.bincount(idx, weights=np.concatenate([Tf, -Tf]), minlength=N * K).reshape(N, m, m, n)
-    return np.ascontiguousarray(acc.transpose(1, 2, 0, 3).reshape(m, m, N * n))
+    return _pair_coefficients(i, j, c, np.ascontiguousarray(D), diff, N)
+
+
+@njit(cache=True)
+def _pair_coefficients(i, j, c, D, diff, N):  # pragma: no cover - compiled
+    """:func:`edge_sum` for m vectors, (m, m, N·n): each entry sums the pairs of robot r as the
+    first index in pair order, then subtracts those of r as the second in pair order."""
+    P, n = diff.shape
+    m = D.shape[1]
+    out = np.zeros((m, m, N * n))
+    for side in range(2):
+        rob, sign = (i, 1.0) if side == 0 else (j, -1.0)  # a sign flip is exact
+        for p in range(P):
+            base = rob[p] * n
+            for k in range(m):
+                ck = c[p] * D[p, k]
+                for q in range(m):
+                    t = ck * D[p, q]
+                    for d in range(n):
+                        out[k, q, base + d] += sign * (t * diff[p, d])
+    return out
 
 
 @njit(cache=True)

@@ -27,6 +27,7 @@ from conncbf.core.estimation import (
     Estimator,
     TeamRitz,
     adjacency,
+    estimate_spread,
     estimated_gradient,
     exact_estimate,
     neighbourhood_quotients,
@@ -493,21 +494,14 @@ class SafetyFilter:
         lam = est.lambda2
         out.estimate = est
         out.estimate_flags = est.flags
-        if np.isfinite(lam).all():  # the common case: every robot has an estimate
-            out.lambda2_hat_min, out.lambda2_hat_max = float(lam.min()), float(lam.max())
-            out.estimate_error = float(np.abs(lam - st.lambda2).max())
-        else:
-            fin = np.isfinite(lam)
-            out.lambda2_hat_min = float(lam[fin].min()) if fin.any() else math.nan
-            out.lambda2_hat_max = float(lam[fin].max()) if fin.any() else math.nan
-            out.estimate_error = math.inf
+        out.lambda2_hat_min, out.lambda2_hat_max, out.estimate_error = estimate_spread(lam, st.lambda2)
         g_hat = None
         if blocks and blocks[0].m:
             g_hat = blocks[0].dense()[0]
         elif cones:
             g_hat = cones[0].C[0, 0]  # the LMI's C[0, 0] = w1ᵀ(∂L/∂x)w1: its first vector's gradient
         if g_hat is not None:
-            g = st.gradients([1])[0].ravel()
+            g = st.gradient_of(st.vecs[:, 1])  # eq. (der_conn) at the unit v2
             ng = math.sqrt(float(g @ g))
             e = g_hat - g
             out.gradient_error = math.sqrt(float(e @ e)) / ng if ng > 0.0 else math.nan

@@ -10,6 +10,7 @@ from conncbf.core.estimation.base import (
     Estimator,
     TeamRitz,
     adjacency,
+    estimate_spread,
     estimated_gradient,
     exact_estimate,
     neighbourhood_quotients,
@@ -28,7 +29,15 @@ def compile_rounds() -> None:
     a process, measured under load)."""
     import numpy as np
 
-    from conncbf.core.estimation.base import _pair_quotients, _pair_ritz, _team_pencil, ritz_pair
+    from conncbf.core.estimation.base import (
+        _adjacency,
+        _link_changes,
+        _pair_quotients,
+        _pair_ritz,
+        _team_pencil,
+        estimate_spread,
+        ritz_pair,
+    )
 
     W = np.array([[0.0, 1.0], [1.0, 0.0]])
     rng = np.random.default_rng(0)
@@ -43,8 +52,11 @@ def compile_rounds() -> None:
     _pair_ritz(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.eye(2), np.ones(2, dtype=np.bool_), 2)
     ritz_pair(1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 2.0)
     _team_pencil(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), np.eye(2))
+    _adjacency(np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.intp), np.ones(1), 2)
+    _link_changes(W, W)
+    estimate_spread(np.ones(2), 1.0)
 
 
 __all__ = ["ESTIMATORS", "Channel", "CommParams", "Estimate", "Estimator", "EstimatorParams", "PowerEstimator", "TeamRitz",
-           "YangEstimator", "adjacency", "check_comm", "compile_rounds", "estimated_gradient", "exact_estimate", "make_estimator",
+           "YangEstimator", "adjacency", "check_comm", "compile_rounds", "estimate_spread", "estimated_gradient", "exact_estimate", "make_estimator",
            "neighbourhood_quotients", "team_ritz", "team_ritz_value"]

@@ -331,19 +331,46 @@ def _adjacency(i, j, w, N):  # pragma: no cover - compiled
 
 
 def topology_flags(before: np.ndarray | None, after: np.ndarray) -> str:
-    """The failure modes a change of neighbour sets (boolean (N, N) link masks) shows each robot:
-    ``joined`` -- some robot gained a neighbour (its estimate has not mixed with the newcomer's),
-    ``lost-edge`` -- some robot lost one; "+"-joined, "" when nothing changed."""
+    """The failure modes a change of neighbour sets shows each robot, from the weighted
+    adjacencies (N, N) of two consecutive updates (a link where ``a_ij > 0``; boolean link masks
+    also do): ``joined`` -- some robot gained a neighbour (its estimate has not mixed with the
+    newcomer's), ``lost-edge`` -- some robot lost one; "+"-joined, "" when nothing changed."""
     if before is None or before.shape != after.shape:
         return ""
-    if np.array_equal(before, after):  # the common case: the same neighbours
-        return ""
-    out = []
-    if (after & ~before).any():
-        out.append("joined")
-    if (before & ~after).any():
-        out.append("lost-edge")
-    return "+".join(out)
+    joined, lost = _link_changes(np.ascontiguousarray(before, dtype=float), np.ascontiguousarray(after, dtype=float))
+    return "+".join(f for f, on in (("joined", joined), ("lost-edge", lost)) if on)
+
+
+@njit(cache=True)
+def _link_changes(before, after):  # pragma: no cover - compiled
+    """(some link of ``after`` not in ``before``, some link of ``before`` not in ``after``)."""
+    joined = lost = False
+    for i in range(after.shape[0]):
+        for j in range(after.shape[1]):
+            a, b = after[i, j] > 0.0, before[i, j] > 0.0
+            joined = joined or (a and not b)
+            lost = lost or (b and not a)
+    return joined, lost
+
+
+@njit(cache=True)
+def estimate_spread(lam, lam2):  # pragma: no cover - compiled
+    """The recorded spread of the robots' estimates ``lam`` (N,) against the true ``lam2``:
+    ``(min_i λ̂2,i, max_i λ̂2,i, max_i |λ̂2,i − λ2|)`` over the robots with an estimate (finite;
+    NaN, NaN without one), the error inf when some robot has none."""
+    lo, hi, err = np.inf, -np.inf, 0.0
+    n = 0
+    for v in lam:
+        if np.isfinite(v):
+            n += 1
+            lo = min(lo, v)
+            hi = max(hi, v)
+            err = max(err, abs(v - lam2))
+    if n < lam.size:
+        err = np.inf
+    if n == 0:
+        return np.nan, np.nan, np.inf
+    return lo, hi, err
 
 
 def join_flags(*flags: str) -> str:

@@ -102,6 +102,18 @@ def neighbour_lists(W):  # pragma: no cover - compiled
     return ptr, idx, wt, d
 
 
+@njit(cache=True, inline="always")
+def _accumulate(acc, w, old, j, n_sum, n_max0, k):  # pragma: no cover - compiled
+    """One exchange's terms into a robot's ``acc``: ``w·old_j`` into the sums, ``old_j`` into the
+    maxes (a select, no branch: the same as ``if v > a`` on NaN)."""
+    for c in range(n_sum):
+        acc[c] += w * old[j, c]
+    for c in range(n_max0, k):
+        v = old[j, c]
+        a = acc[c]
+        acc[c] = v if v > a else a
+
+
 @njit(cache=True)
 def exchange(ptr, idx, wt, S, n_sum, n_max0, k, buf, head, n_sent, U, r, loss, ok, LS, nsum, nmax, deg):  # pragma: no cover - compiled
     """One round on the graph of :func:`neighbour_lists` ``(ptr, idx, wt)``: every robot sends its
@@ -120,8 +132,9 @@ def exchange(ptr, idx, wt, S, n_sum, n_max0, k, buf, head, n_sent, U, r, loss, o
 
     Called from a compiled loop with constant ``n_sum``, ``n_max0`` and ``k`` (an estimator's message
     layout), LLVM inlines it with the widths known and keeps one robot's sums and maxes in
-    registers (``acc`` is a fresh array, so it aliases nothing): measured 3–4× faster per round
-    than the dense scan with the sums written to ``nsum`` as they go (``benchmarks/README.md``)."""
+    registers (``acc`` is a fresh array, and on a loss-free channel its summing loop touches no
+    other written memory): measured 3–4× faster per round than the dense scan with the sums
+    written to ``nsum`` as they go (``benchmarks/README.md``)."""
     N = S.shape[0]
     D = buf.shape[0]
     old = S
@@ -146,20 +159,21 @@ def exchange(ptr, idx, wt, S, n_sum, n_max0, k, buf, head, n_sent, U, r, loss, o
             acc[c] = 0.0
         for c in range(n_max0, k):
             acc[c] = -np.inf
-        for e in range(ptr[i], ptr[i + 1]):
-            j = idx[e]
-            if lossy and not (U[r, i, j] >= loss and U[r, j, i] >= loss):
-                ok[e] = False
-                continue
-            ok[e] = True
-            w = wt[e]
-            d += w
-            for c in range(n_sum):
-                acc[c] += w * old[j, c]
-            for c in range(n_max0, k):
-                v = old[j, c]
-                a = acc[c]
-                acc[c] = v if v > a else a  # a select (no branch): the same as "if v > a" on NaN
+        lo, hi = ptr[i], ptr[i + 1]
+        if lossy:
+            for e in range(lo, hi):
+                j = idx[e]
+                ok[e] = U[r, i, j] >= loss and U[r, j, i] >= loss
+                if ok[e]:
+                    d += wt[e]
+                    _accumulate(acc, wt[e], old, j, n_sum, n_max0, k)
+        else:
+            # no access to ok in the summing loop: one (a load or a store, to memory LLVM cannot
+            # tell from acc's) kept acc out of registers, 1.6× the round's time at N = 40
+            ok[lo:hi] = True
+            for e in range(lo, hi):
+                d += wt[e]
+                _accumulate(acc, wt[e], old, idx[e], n_sum, n_max0, k)
         deg[i] = d
         for c in range(n_sum):
             nsum[i, c] = acc[c]

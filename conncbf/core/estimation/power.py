@@ -554,9 +554,8 @@ class PowerEstimator:
             rounds -= n
 
     def update(self, W: np.ndarray) -> Estimate:
-        link = W > 0.0
-        flags = topology_flags(self._link, link)
-        self._link = link
+        flags = topology_flags(self._link, W)
+        self._link = np.array(W, dtype=float)  # a copy: a caller may reuse its buffer
         self._run(W, self.rounds)
         return self.estimate(flags)
 

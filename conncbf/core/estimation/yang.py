@@ -313,9 +313,8 @@ class YangEstimator:
             rounds -= n
 
     def update(self, W: np.ndarray) -> Estimate:
-        link = W > 0.0
-        flags = [topology_flags(self._link, link)]
-        self._link = link
+        flags = [topology_flags(self._link, W)]
+        self._link = np.array(W, dtype=float)  # a copy: a caller may reuse its buffer
         self._run(W, self.rounds)
         if not np.isfinite(self._X[:, :7]).all():
             self.reset(W, self._rng)

@@ -210,3 +210,34 @@ def test_coefficients_of_any_basis_are_the_laplacian_derivative():
             dL = ((np.diag(_weights(xp, R, sig).sum(1)) - _weights(xp, R, sig))
                   - (np.diag(_weights(xm, R, sig).sum(1)) - _weights(xm, R, sig))) / (2 * h)
             np.testing.assert_allclose(C[:, :, 2 * i + a], V.T @ dL @ V, atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_topology_flags_are_the_changed_links(seed):
+    """``joined`` iff some link of the new adjacency is not in the old one, ``lost-edge`` iff the
+    reverse (set differences of the links ``a_ij > 0``); none at a first update."""
+    from conncbf.core.estimation.base import topology_flags
+
+    rng = np.random.default_rng(seed)
+    A, B = (np.triu(rng.uniform(0.1, 1.0, (5, 5)) * (rng.random((5, 5)) < 0.5), 1) for _ in range(2))
+    A, B = A + A.T, B + B.T
+    if seed == 0:
+        B = A * 0.5  # the same links, other weights
+    la = {(i, j) for i in range(5) for j in range(5) if A[i, j] > 0}
+    lb = {(i, j) for i in range(5) for j in range(5) if B[i, j] > 0}
+    want = "+".join(f for f, on in (("joined", bool(lb - la)), ("lost-edge", bool(la - lb))) if on)
+    assert topology_flags(A, B) == want
+    assert topology_flags(None, B) == ""
+
+
+def test_estimate_spread_over_the_robots_with_an_estimate():
+    """min, max and max |λ̂ − λ2| over the finite estimates; the error inf when some robot has
+    none; NaN, NaN, inf when no robot has one."""
+    from conncbf.core.estimation import estimate_spread
+
+    lam = np.array([0.3, 0.1, 0.25])
+    assert estimate_spread(lam, 0.2) == (0.1, 0.3, pytest.approx(0.1))
+    lo, hi, err = estimate_spread(np.array([np.nan, 0.4, 0.2]), 0.3)
+    assert (lo, hi, err) == (0.2, 0.4, np.inf)
+    lo, hi, err = estimate_spread(np.full(3, np.nan), 0.3)
+    assert np.isnan(lo) and np.isnan(hi) and err == np.inf

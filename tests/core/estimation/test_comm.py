@@ -113,3 +113,24 @@ def test_delay_factor_is_half_the_delayed_stability_limit(d):
         top.append(r[k].real)
     assert np.all(np.diff(top) < 0)
     assert delay_factor(0) == 1.0
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+@pytest.mark.parametrize("n_sum", [1, 3])
+def test_sums_maxes_and_degrees_of_a_round(W, loss, n_sum):
+    """A round's neighbour sums (first ``n_sum`` columns), maxes (the others) and degrees, term by
+    term over the exchanges that went through (``Channel.valid``; every one on a perfect channel)."""
+    S = np.random.default_rng(3).standard_normal((6, 5))
+    ch = Channel(loss, 0)
+    ch.reset(6, 5, np.random.default_rng(4))
+    ch.laplacian(W, S, n_sum)
+    ok = ch.valid
+    if loss == 0.0:
+        np.testing.assert_array_equal(ok, W > 0)
+    for i in range(6):
+        nb = [j for j in range(6) if ok[i, j]]
+        assert ch.degree[i] == pytest.approx(sum(W[i, j] for j in nb), abs=1e-15)
+        want_sum = sum((W[i, j] * S[j, :n_sum] for j in nb), np.zeros(n_sum))
+        np.testing.assert_allclose(ch.neighbour_sum[i, :n_sum], want_sum, atol=1e-14)
+        want_max = np.max(S[nb, n_sum:], axis=0) if nb else np.full(5 - n_sum, -np.inf)
+        np.testing.assert_array_equal(ch.neighbour_max[i, n_sum:], want_max)
