@@ -285,8 +285,10 @@ class SafetyFilter:
         self.warm = WarmStart()
         self.backoff = Backoff()
         self.dt: float | None = None
-        #: eigenpairs each state's graph computes: λ1..λ_{eig_max+2} for the global kind, λ1..λ3 else
-        self._k_hi = params.eig_max + 1 if kind == "global" else 2
+        #: eigenpairs each state's graph computes: λ1..λ_{eig_max+2} for the global kind's rows,
+        #: λ1..λ3 else (with an estimator the eigen-solve is the recorded truth: λ2, v2 and λ3
+        #: for the degeneracy flag; 3 pairs cost 89 against 130 µs for 6 at N = 40)
+        self._k_hi = params.eig_max + 1 if kind == "global" and estimator is None else 2
         #: graphs (and obstacle geometry) of the states the last step's sampled-data check
         #: evaluated, by the state's bytes
         self._next: dict[bytes, GraphState] = {}
