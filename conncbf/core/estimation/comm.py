@@ -201,6 +201,9 @@ class Channel:
     def reset(self, N: int, width: int, rng: np.random.Generator) -> None:
         """Forget every message; ``width`` values per message; ``rng`` draws the losses."""
         self._rng = rng
+        self._no_draws = np.zeros((0, N, N))  # a loss-free channel's draws (read only)
+        #: the estimators' step factor on this channel (:func:`delay_factor`)
+        self.factor = delay_factor(self.delay)
         self.buf = np.zeros((self.delay + 1, N, width))
         self.head = 0
         self.n_sent = 0
@@ -230,7 +233,7 @@ class Channel:
         in which messages arrive ((n, N, N); empty on a loss-free channel)."""
         N = self._N
         if self.loss == 0.0:
-            return np.zeros((0, N, N))
+            return self._no_draws
         waiting = max(0, min(rounds, self.delay - self.n_sent))  # rounds before the first arrival
         return np.asarray(self._rng.random((rounds - waiting, N, N)), dtype=float)
 

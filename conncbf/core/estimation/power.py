@@ -547,7 +547,7 @@ class PowerEstimator:
             self.t, ch.head, ch.n_sent = power_rounds(
                 W, self._S, self._prev, self._lam, self._th2, self._pen, self._quiet, self._C, self._rho, self._At, self._P, self._c, self._c2, self._g, self._g3,
                 self._Z, self._G, self._sc, self._last,
-                self._deflated, self.t, self.window, n, delay_factor(ch.delay), self._rhigh, ch.buf, self._Ah, ch.head,
+                self._deflated, self.t, self.window, n, ch.factor, self._rhigh, ch.buf, self._Ah, ch.head,
                 ch.n_sent,
                 ch.draws(n), ch.loss,
                 ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)

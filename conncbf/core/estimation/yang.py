@@ -307,7 +307,7 @@ class YangEstimator:
             n = min(rounds, chunk)
             self.t, ch.head, ch.n_sent = yang_rounds(
                 W, self._X, self.lam_gain, self.k3, self.k1, self.gamma, self._heard, self._asked,
-                float(self.k2), float(self.kp), float(self.ki), self.t, self.window, n, delay_factor(ch.delay),
+                float(self.k2), float(self.kp), float(self.ki), self.t, self.window, n, ch.factor,
                 ch.buf, ch.head, ch.n_sent,
                 ch.draws(n), ch.loss, ch.LS, ch.neighbour_sum, ch.neighbour_max, ch.degree)
             rounds -= n
