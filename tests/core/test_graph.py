@@ -318,7 +318,7 @@ def test_lambda2_between_zero_and_n_times_the_largest_weight(x):
 @settings(max_examples=40, deadline=None)
 @given(st.data())
 def test_edge_sum_against_a_dense_oracle(data):
-    """edge_sum (its compiled one-vector path m = 1 and the bincount of the general one) equals the sum
+    """edge_sum (its compiled paths for one vector, m = 1, and for m vectors) equals the sum
     written out pair by pair: pair p adds c_p diff_p D[p,k] D[p,l] to robot i_p, subtracts it from j_p."""
     N = data.draw(st.integers(2, 6))
     n = data.draw(st.integers(1, 3))
