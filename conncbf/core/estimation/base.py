@@ -124,19 +124,32 @@ def team_ritz(st: GraphState, basis: np.ndarray) -> TeamRitz:
         if not n2 > 0.0:
             return TeamRitz(0.0, math.nan, V.copy(), None)
         return TeamRitz(float(st.w @ (d1 * d1)) / n2, math.nan, V / math.sqrt(n2), None)
-    pencil = _team_pencil(p.i, p.j, st.w, np.ascontiguousarray(V))
-    w = _whitened(*pencil)
+    theta1, theta2, w, g11 = _team_values(st, V)
     if w is None:
-        h11, g11 = pencil[0], pencil[3]
-        return TeamRitz(h11 / g11 if g11 > 0.0 else 0.0, math.nan,
-                        V[:, 0] / math.sqrt(g11) if g11 > 0.0 else V[:, 0].copy(), None)
+        return TeamRitz(theta1, math.nan, V[:, 0] / math.sqrt(g11) if g11 > 0.0 else V[:, 0].copy(), None)
     a, b, c, t11, t12, t22 = w
     # the symmetric 2 × 2 in closed form: the rotation by φ diagonalises it
     phi = 0.5 * math.atan2(2.0 * b, a - c)
-    r = math.hypot(0.5 * (a - c), b)
     cs, sn = math.cos(phi), math.sin(phi)
     W = V @ np.array([[-t11 * sn + t12 * cs, t11 * cs + t12 * sn], [t22 * cs, t22 * sn]])
-    return TeamRitz(0.5 * (a + c) - r, 0.5 * (a + c) + r, W[:, 0], W[:, 1])
+    return TeamRitz(theta1, theta2, W[:, 0], W[:, 1])
+
+
+def _team_values(
+    st: GraphState, V: np.ndarray
+) -> tuple[float, float, tuple[float, float, float, float, float, float] | None, float]:
+    """The Ritz values ``θ1 ≤ θ2`` of the team pencil of a basis V (N, 2), its whitened form
+    (:func:`_whitened`) and ``VᵀV``'s first entry; where G is singular (whitened None) θ1 is the
+    first vector's quotient and θ2 NaN."""
+    p = st.pairs
+    pencil = _team_pencil(p.i, p.j, st.w, np.ascontiguousarray(V))
+    w = _whitened(*pencil)
+    h11, g11 = pencil[0], pencil[3]
+    if w is None:
+        return (h11 / g11 if g11 > 0.0 else 0.0), math.nan, None, g11
+    a, b, c = w[0], w[1], w[2]
+    r = math.hypot(0.5 * (a - c), b)
+    return 0.5 * (a + c) - r, 0.5 * (a + c) + r, w, g11
 
 
 def _whitened(
@@ -179,18 +192,12 @@ def _team_pencil(i, j, w, V):  # pragma: no cover - compiled
 
 
 def team_ritz_value(st: GraphState, basis: np.ndarray) -> float:
-    """θ1 of :func:`team_ritz` (the same floating-point operations, without its vectors): the
+    """θ1 of :func:`team_ritz` (:func:`_team_values`, without the vectors): the
     sampled-data check's change of the robots' barrier over a step (docs/design.md)."""
     V = np.asarray(basis, dtype=float)
     if V.ndim == 1:
         return team_ritz(st, V).theta1
-    p = st.pairs
-    pencil = _team_pencil(p.i, p.j, st.w, np.ascontiguousarray(V))
-    w = _whitened(*pencil)
-    if w is None:
-        return pencil[0] / pencil[3] if pencil[3] > 0.0 else 0.0
-    a, b, c = w[0], w[1], w[2]
-    return 0.5 * (a + c) - math.hypot(0.5 * (a - c), b)
+    return _team_values(st, V)[0]
 
 
 #: a neighbourhood Gram matrix with ``det ≤ COLLAPSED·G11·G22`` (the two vectors' neighbourhood

@@ -169,7 +169,8 @@ def exchange(ptr, idx, wt, S, n_sum, n_max0, k, buf, head, n_sent, U, r, loss, o
                     _accumulate(acc, wt[e], old, j, n_sum, n_max0, k)
         else:
             # no access to ok in the summing loop: one (a load or a store, to memory LLVM cannot
-            # tell from acc's) kept acc out of registers, 1.6× the round's time at N = 40
+            # tell from acc's) kept acc out of registers (20 exchanges at N = 40 took 1.7× as
+            # long, power's 20 rounds 1.4×)
             ok[lo:hi] = True
             for e in range(lo, hi):
                 d += wt[e]
